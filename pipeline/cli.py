@@ -1,0 +1,211 @@
+"""The animz command line."""
+from __future__ import annotations
+
+import json
+import os
+import sys
+
+import click
+import numpy as np
+
+from pipeline import __version__
+from stages.errors import AnimzError
+
+
+class AnimzGroup(click.Group):
+    """Turns every animz or OS error into one line on stderr and exit code 1."""
+
+    def invoke(self, ctx):
+        try:
+            return super().invoke(ctx)
+        except AnimzError as exc:
+            click.echo(f"animz: error: {exc}", err=True)
+            sys.exit(1)
+        except OSError as exc:
+            name = f"{exc.filename}: " if exc.filename else ""
+            click.echo(f"animz: error: {name}{exc.strerror or exc}", err=True)
+            sys.exit(1)
+        except MemoryError:
+            click.echo("animz: error: out of memory", err=True)
+            sys.exit(1)
+
+
+@click.group(cls=AnimzGroup, context_settings={"help_option_names": ["-h", "--help"]})
+@click.version_option(__version__, prog_name="animz")
+def main():
+    """animz: compress animated USD meshes within an error bound you set.
+
+    Meshes whose points are time-sampled are stored as chunks of frames (one keyframe
+    interval each) in an .animz container; any frame can be decoded on its own chunk.
+    """
+
+
+def _output_path(path: str, suffixes: tuple) -> str:
+    if not path.lower().endswith(suffixes):
+        raise click.BadParameter(f"{path}: expected a name ending in {', '.join(suffixes)}", param_hint="-o")
+    return path
+
+
+@main.command()
+@click.argument("input_path", metavar="INPUT.usd", type=click.Path(dir_okay=False))
+@click.option("-o", "--output", required=True, type=click.Path(dir_okay=False), help="Output .animz file.")
+@click.option("--tolerance", type=float, help="Maximum error per vertex, in scene units (Euclidean).")
+@click.option("--relative-tolerance", type=float,
+              help="Maximum error per vertex, times the bounding-box diagonal of each track's first "
+                   "frame. Default 1e-3 when no other bound is given.")
+@click.option("--lossless", is_flag=True, help="Decoded points are bit-identical to the input.")
+@click.option("--max-interval", default=32, show_default=True, type=int,
+              help="Frames per keyframe interval at most; bounds random-access cost and memory.")
+@click.option("--zstd-level", default=19, show_default=True, type=click.IntRange(1, 22),
+              help="zstandard level of the residual streams.")
+@click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON.")
+@click.option("-q", "--quiet", is_flag=True, help="No progress bar.")
+def encode(input_path, output, tolerance, relative_tolerance, lossless, max_interval, zstd_level, as_json, quiet):
+    """Compress the animated meshes of a USD stage (.usd, .usda, .usdc, .usdz).
+
+    Every vertex of every frame decodes within the tolerance of the original float32 point
+    (measured on the float32 values written out). Everything that is not animated points is
+    stored as a USD layer inside the container and comes back unchanged on decode.
+    """
+    from pipeline.encoder import EncodeOptions, encode_file, total_frames
+    from stages.read import UsdMeshReader
+
+    _output_path(output, (".animz",))
+    options = EncodeOptions(tolerance=tolerance, relative_tolerance=relative_tolerance,
+                            lossless=lossless, max_interval=max_interval, zstd_level=zstd_level)
+    frames = total_frames(UsdMeshReader(input_path))
+    with click.progressbar(length=frames, label="encoding", file=sys.stderr,
+                           hidden=quiet or as_json) as bar:
+        summary = encode_file(input_path, output, options, progress=bar.update)
+    report = summary.as_dict()
+    if as_json:
+        click.echo(json.dumps(report, indent=2))
+        return
+    click.echo(f"{input_path}: {report['source_bytes']:,} bytes -> {output}: {report['output_bytes']:,} bytes")
+    click.echo(f"  raw float32 points {report['raw_points_bytes']:,} bytes, ratio "
+               f"{report['ratio_vs_raw_points']:.1f}x, {report['bits_per_vertex_frame']:.3f} bits per vertex per frame")
+    for t in report["tracks"]:
+        bound = "lossless (bit exact)" if t["tolerance"] is None else \
+            f"max error {t['max_error']:.3g} <= tolerance {t['tolerance']:.3g} ({t['max_error_over_tolerance']:.3f})"
+        click.echo(f"  {t['path']}: {t['frames']} frames x {t['vertices']} vertices, {t['chunks']} chunks, {bound}")
+    click.echo(f"  {report['vertex_frames_per_second'] / 1e6:.2f} M vertex-frames/s")
+
+
+def _parse_range(text):
+    if text is None:
+        return None, None
+    start, sep, stop = text.partition(":")
+    if not sep:
+        raise click.BadParameter("expected START:END (either side may be empty)", param_hint="--frames")
+    try:
+        return (float(start) if start else None), (float(stop) if stop else None)
+    except ValueError:
+        raise click.BadParameter(f"{text!r} is not START:END with numbers", param_hint="--frames") from None
+
+
+@main.command()
+@click.argument("input_path", metavar="IN.animz", type=click.Path(dir_okay=False))
+@click.option("-o", "--output", required=True, type=click.Path(dir_okay=False),
+              help="Output stage: .usd, .usdc or .usda.")
+@click.option("--frames", "frame_range", metavar="START:END",
+              help="Only time codes START <= t < END (as authored; either side may be empty).")
+@click.option("-q", "--quiet", is_flag=True, help="No progress bar.")
+def decode(input_path, output, frame_range, quiet):
+    """Decode an .animz file back to a USD stage with time-sampled points."""
+    import pipeline
+    from pipeline.usdio import write_decoded_stage
+
+    _output_path(output, (".usd", ".usdc", ".usda"))
+    start, stop = _parse_range(frame_range)
+    with pipeline.open(input_path) as reader:
+        total = sum(int(((reader.times(t) >= (start if start is not None else -np.inf)) &
+                         (reader.times(t) < (stop if stop is not None else np.inf))).sum())
+                    for t in reader.tracks)
+        with click.progressbar(length=total, label="decoding", file=sys.stderr, hidden=quiet) as bar:
+            n = write_decoded_stage(reader, output, start, stop, progress=bar.update)
+    click.echo(f"{output}: {n} frames in {len(reader.tracks)} track(s)")
+
+
+@main.command()
+@click.argument("input_path", metavar="IN.animz", type=click.Path(dir_okay=False))
+@click.argument("time", type=float)
+@click.option("--track", help="Prim path of the mesh (needed when the file has several).")
+@click.option("-o", "--output", required=True, type=click.Path(dir_okay=False),
+              help="Output: .npy (float32 V x 3), .ply, .obj or .usda.")
+def frame(input_path, time, track, output):
+    """Decode the frame at USD time code TIME (as authored) by random access."""
+    import pipeline
+    from pipeline.export import write_frame
+
+    _output_path(output, (".npy", ".ply", ".obj", ".usda"))
+    with pipeline.open(input_path) as reader:
+        points = reader.frame(time, track=track)
+        write_frame(reader, track, time, points, output)
+    click.echo(f"{output}: {points.shape[0]} points at time {time:g}")
+
+
+@main.command()
+@click.argument("input_path", metavar="IN.animz", type=click.Path(dir_okay=False))
+@click.option("--json", "as_json", is_flag=True, help="Print as JSON.")
+def info(input_path, as_json):
+    """Describe an .animz file: tracks, frames, chunks, sizes, coding parameters."""
+    from pipeline.inspect import describe
+
+    report = describe(input_path)
+    if as_json:
+        click.echo(json.dumps(report, indent=2))
+        return
+    click.echo(f"{input_path}: animz format {'.'.join(map(str, report['format_version']))}, "
+               f"written by {report['writer']}, {report['bytes']:,} bytes"
+               f"{'' if report['complete'] else ' (INCOMPLETE: no valid index; read by scanning)'}")
+    click.echo(f"  mode: {json.dumps(report['mode'])}")
+    for t in report["tracks"]:
+        click.echo(f"  {t['path']}: {t['frames']} frames (times {t['t0']:g}..{t['t1']:g}), "
+                   f"{t['vertices']} vertices, {t['chunks']} chunks, {t['bytes']:,} bytes, "
+                   f"{t['bits_per_vertex_frame']:.3f} bpvf")
+    for d in report["damage"]:
+        click.echo(f"  damage: {d}")
+
+
+@main.command()
+@click.argument("input_path", metavar="IN.animz", type=click.Path(dir_okay=False))
+@click.option("--json", "as_json", is_flag=True, help="Print as JSON.")
+def verify(input_path, as_json):
+    """Check every record's checksum and decode every chunk; list the bad ones. Exit 1 if any."""
+    from pipeline.inspect import verify_file
+
+    report = verify_file(input_path)
+    if as_json:
+        click.echo(json.dumps(report, indent=2))
+    else:
+        for bad in report["bad"]:
+            click.echo(f"BAD {bad}")
+        click.echo(f"{input_path}: {report['chunks_ok']} chunks ok, {len(report['bad'])} bad"
+                   f"{'' if report['complete'] else ', file incomplete'}")
+    if report["bad"] or not report["complete"]:
+        sys.exit(1)
+
+
+@main.command(name="import")
+@click.argument("source", type=click.Path(exists=False))
+@click.option("-o", "--output", required=True, type=click.Path(dir_okay=False), help="Output .usdc/.usda/.usd.")
+@click.option("--animation", help="glTF: name (or index) of the animation to bake. Default: the first.")
+@click.option("--fps", default=30.0, show_default=True, type=float,
+              help="Frame rate: glTF baking rate, and timeCodesPerSecond of the stage.")
+@click.option("--prim", default="/Animated/Mesh", show_default=True, help="OBJ: prim path of the mesh.")
+def import_(source, output, animation, fps, prim):
+    """Convert an OBJ sequence (folder or .tar.xz) or a glTF/GLB animation to USD.
+
+    OBJ frames are taken in natural sort order (frame2 before frame10). glTF morph targets
+    and linear blend skinning are baked per frame at --fps.
+    """
+    from pipeline.importers import import_any
+
+    _output_path(output, (".usd", ".usdc", ".usda"))
+    report = import_any(source, output, animation=animation, fps=fps, prim=prim)
+    click.echo(f"{output}: {report['tracks']} mesh(es), {report['vertices']} vertices, "
+               f"{report['faces']} faces, {report['frames']} frames")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,202 @@
+"""Random-access reader of .animz files: decodes only the chunks a request needs."""
+from __future__ import annotations
+
+import bisect
+from collections import OrderedDict
+from dataclasses import dataclass
+from typing import Iterator
+
+import numpy as np
+
+from pipeline.chunk import decode_chunk
+from pipeline.container import KIND_CHUNK, KIND_LAYER, KIND_TOPOLOGY, ContainerFile, RecordRef
+from pipeline.schema import validate
+from pipeline.topology import forest_for, topology_from_body
+from stages.errors import CorruptChunkError, FormatError, FrameNotFoundError
+
+
+@dataclass(frozen=True)
+class ChunkEntry:
+    ref: RecordRef
+    track: int
+    first: int
+    times: tuple
+
+
+class Reader:
+    """``tracks``, ``times(track)``, ``frame(t, track)``, ``frames(start, stop, track)``."""
+
+    def __init__(self, path: str, cache_chunks: int = 2):
+        self.path = path
+        self._file = ContainerFile(path)
+        try:
+            validate(self._file.header, "header", f"{path}: header")
+            self._build()
+        except BaseException:
+            self._file.close()
+            raise
+        self._cache: OrderedDict = OrderedDict()
+        self._cache_size = cache_chunks
+        self._forests: dict = {}
+
+    def close(self):
+        self._file.close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+    @property
+    def header(self) -> dict:
+        return self._file.header
+
+    @property
+    def complete(self) -> bool:
+        """True when the file ends with a valid index (not truncated, not still being written)."""
+        return self._file.complete
+
+    @property
+    def damage(self) -> list:
+        return list(self._file.damage)
+
+    def _build(self):
+        self.tracks = [t["path"] for t in self.header["tracks"]]
+        self._layer = None
+        self._topologies: dict[int, RecordRef] = {}
+        chunks: dict[int, list] = {i: [] for i in range(len(self.tracks))}
+        for ref in self._file.records:
+            if ref.kind == KIND_LAYER and self._layer is None:
+                self._layer = ref
+            elif ref.kind == KIND_TOPOLOGY:
+                validate(ref.meta, "topology", f"{self.path}: topology at byte {ref.offset}")
+                self._topologies[ref.meta["id"]] = ref
+            elif ref.kind == KIND_CHUNK:
+                validate(ref.meta, "chunk", f"{self.path}: chunk at byte {ref.offset}")
+                track = ref.meta["track"]
+                if track >= len(self.tracks):
+                    raise FormatError(f"{self.path}: chunk at byte {ref.offset} names track {track}, "
+                                      f"the header has {len(self.tracks)}")
+                if len(ref.meta["times"]) != ref.meta["count"]:
+                    raise FormatError(f"{self.path}: chunk at byte {ref.offset} lists "
+                                      f"{len(ref.meta['times'])} times for {ref.meta['count']} frames")
+                chunks[track].append(ChunkEntry(ref, track, ref.meta["first"], tuple(ref.meta["times"])))
+        self._chunks = {}
+        self._starts = {}
+        for track, entries in chunks.items():
+            entries.sort(key=lambda e: e.first)
+            kept, next_first = [], 0
+            for e in entries:
+                if e.first < next_first or (kept and e.times[0] <= kept[-1].times[-1]):
+                    raise FormatError(f"{self.path}: track {self.tracks[track]} has overlapping or "
+                                      f"duplicated chunks at frame {e.first}")
+                if any(b <= a for a, b in zip(e.times, e.times[1:])):
+                    raise FormatError(f"{self.path}: chunk at byte {e.ref.offset} has times out of order")
+                kept.append(e)
+                next_first = e.first + len(e.times)
+            self._chunks[track] = kept
+            self._starts[track] = [e.times[0] for e in kept]
+
+    def _track_id(self, track) -> int:
+        if track is None:
+            if len(self.tracks) != 1:
+                raise FrameNotFoundError(f"{self.path} has {len(self.tracks)} tracks; name one with "
+                                         f"--track ({', '.join(self.tracks[:5])})")
+            return 0
+        if isinstance(track, int) and 0 <= track < len(self.tracks):
+            return track
+        try:
+            return self.tracks.index(track)
+        except ValueError:
+            raise FrameNotFoundError(f"{self.path}: no track {track!r} "
+                                     f"(tracks: {', '.join(self.tracks[:5])})") from None
+
+    def times(self, track=None) -> np.ndarray:
+        """Authored time codes of the frames this file holds for ``track``."""
+        tid = self._track_id(track)
+        return np.array([t for e in self._chunks[tid] for t in e.times], dtype=np.float64)
+
+    def chunks(self, track=None) -> list:
+        return list(self._chunks[self._track_id(track)])
+
+    def static_layer_bytes(self) -> bytes:
+        if self._layer is None:
+            raise FormatError(f"{self.path}: the stored USD layer is missing")
+        return self._file.body(self._layer)
+
+    def _forest(self, topology_id: int, vertices: int):
+        key = (topology_id, vertices)
+        if key not in self._forests:
+            ref = self._topologies.get(topology_id)
+            if ref is None:
+                raise FormatError(f"{self.path}: topology {topology_id} is missing")
+            topology = topology_from_body(ref.meta, self._file.body(ref))
+            self._forests[key] = forest_for(topology, vertices)
+        return self._forests[key]
+
+    def decode(self, entry: ChunkEntry) -> np.ndarray:
+        """All frames of one chunk, (N, V, 3) float32; cached."""
+        key = entry.ref.offset
+        if key in self._cache:
+            self._cache.move_to_end(key)
+            return self._cache[key]
+        body = self._file.body(entry.ref)
+        meta = entry.ref.meta
+        try:
+            frames = decode_chunk(meta, body, self._forest(meta["topology"], meta["vertices"]))
+        except FormatError as exc:
+            raise CorruptChunkError(f"{self.path}: track {self.tracks[entry.track]} frames "
+                                    f"{entry.first}..{entry.first + len(entry.times) - 1}: {exc}",
+                                    track=entry.track, frames=(entry.first, len(entry.times))) from None
+        frames.setflags(write=False)
+        self._cache[key] = frames
+        while len(self._cache) > self._cache_size:
+            self._cache.popitem(last=False)
+        return frames
+
+    def _locate(self, tid: int, time: float):
+        starts = self._starts[tid]
+        i = bisect.bisect_right(starts, time) - 1
+        if i >= 0:
+            entry = self._chunks[tid][i]
+            j = bisect.bisect_left(entry.times, time)
+            if j < len(entry.times) and entry.times[j] == time:
+                return entry, j
+        return None
+
+    def frame(self, t: float, track=None) -> np.ndarray:
+        """Points (V, 3) float32 of ``track`` at the authored time code ``t``."""
+        tid = self._track_id(track)
+        hit = self._locate(tid, float(t))
+        if hit is None:
+            times = self.times(tid)
+            span = f"{times[0]:g}..{times[-1]:g}" if times.size else "none"
+            raise FrameNotFoundError(f"{self.path}: track {self.tracks[tid]} has no frame at time "
+                                     f"{t:g} (authored times {span})")
+        entry, j = hit
+        return self.decode(entry)[j].copy()
+
+    def topology(self, t: float, track=None):
+        """Topology (face counts and indices) of ``track`` at time ``t``."""
+        tid = self._track_id(track)
+        hit = self._locate(tid, float(t))
+        if hit is None:
+            raise FrameNotFoundError(f"{self.path}: track {self.tracks[tid]} has no frame at time {t:g}")
+        ref = self._topologies.get(hit[0].ref.meta["topology"])
+        if ref is None:
+            raise FormatError(f"{self.path}: topology {hit[0].ref.meta['topology']} is missing")
+        return topology_from_body(ref.meta, self._file.body(ref))
+
+    def frames(self, start=None, stop=None, track=None) -> Iterator[tuple]:
+        """(time, points) for authored times ``start <= t < stop`` of ``track``, in order."""
+        tid = self._track_id(track)
+        lo = -np.inf if start is None else float(start)
+        hi = np.inf if stop is None else float(stop)
+        for entry in self._chunks[tid]:
+            if entry.times[-1] < lo or entry.times[0] >= hi:
+                continue
+            decoded = self.decode(entry)
+            for j, time in enumerate(entry.times):
+                if lo <= time < hi:
+                    yield time, decoded[j].copy()

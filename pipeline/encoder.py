@@ -1,0 +1,208 @@
+"""Streaming encoder: USD stage -> .animz, one keyframe interval in memory at a time."""
+from __future__ import annotations
+
+import math
+import os
+import time as _time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from pipeline import __version__
+from pipeline.chunk import encode_chunk
+from pipeline.container import KIND_CHUNK, KIND_LAYER, KIND_TOPOLOGY, ContainerWriter
+from pipeline.schema import validate
+from pipeline.topology import forest_for, topology_body
+from pipeline.usdio import strip_animated_points
+from stages.errors import InputError, ToleranceError
+from stages.keyframes import FixedIntervalKeyframes
+from stages.read import UsdMeshReader
+
+
+@dataclass(frozen=True)
+class EncodeOptions:
+    tolerance: float | None = None           # absolute, scene units
+    relative_tolerance: float | None = None  # times the first frame's bounding-box diagonal
+    lossless: bool = False
+    max_interval: int = 32
+    zstd_level: int = 19
+
+    def __post_init__(self):
+        given = sum(x is not None and x is not False for x in
+                    (self.tolerance, self.relative_tolerance, self.lossless or None))
+        if given > 1:
+            raise ToleranceError("give only one of --tolerance, --relative-tolerance, --lossless")
+        for name in ("tolerance", "relative_tolerance"):
+            value = getattr(self, name)
+            if value is not None and not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+                raise ToleranceError(f"{name.replace('_', '-')} must be a positive finite number, got {value!r}")
+        FixedIntervalKeyframes(self.max_interval)  # validates
+
+    @property
+    def mode(self):
+        if self.lossless:
+            return {"lossless": True}
+        if self.tolerance is not None:
+            return {"tolerance": self.tolerance}
+        return {"relative_tolerance": self.relative_tolerance if self.relative_tolerance is not None else 1e-3}
+
+    def tolerance_for(self, first_points: np.ndarray) -> float | None:
+        if self.lossless:
+            return None
+        if self.tolerance is not None:
+            return float(self.tolerance)
+        rel = self.mode["relative_tolerance"]
+        if not np.isfinite(first_points).all():
+            raise ToleranceError("points contain NaN or infinite values; only --lossless keeps them")
+        span = np.ptp(first_points, axis=0) if first_points.size else np.zeros(3)
+        diag = float(np.linalg.norm(span))
+        if diag == 0:
+            raise ToleranceError("relative tolerance needs a first frame with a non-zero bounding box; "
+                                 "use --tolerance")
+        return rel * diag
+
+
+@dataclass
+class TrackSummary:
+    path: str
+    frames: int = 0
+    vertices: int = 0
+    chunks: int = 0
+    tolerance: float | None = None
+    max_error: float = 0.0
+    sum_sq_error: float = 0.0
+    vertex_frames: int = 0
+
+
+@dataclass
+class EncodeSummary:
+    source: str
+    output: str
+    source_bytes: int
+    output_bytes: int = 0
+    raw_points_bytes: int = 0
+    seconds: float = 0.0
+    tracks: list = field(default_factory=list)
+
+    @property
+    def vertex_frames(self) -> int:
+        return sum(t.vertex_frames for t in self.tracks)
+
+    def as_dict(self) -> dict:
+        vf = self.vertex_frames
+        return {
+            "source": self.source, "output": self.output,
+            "source_bytes": self.source_bytes, "output_bytes": self.output_bytes,
+            "raw_points_bytes": self.raw_points_bytes,
+            "ratio_vs_raw_points": self.raw_points_bytes / self.output_bytes if self.output_bytes else None,
+            "ratio_vs_source": self.source_bytes / self.output_bytes if self.output_bytes else None,
+            "bits_per_vertex_frame": 8 * self.output_bytes / vf if vf else None,
+            "vertex_frames": vf, "seconds": self.seconds,
+            "vertex_frames_per_second": vf / self.seconds if self.seconds else None,
+            "tracks": [{
+                "path": t.path, "frames": t.frames, "vertices": t.vertices, "chunks": t.chunks,
+                "tolerance": t.tolerance, "max_error": t.max_error,
+                "rms_error": math.sqrt(t.sum_sq_error / t.vertex_frames) if t.vertex_frames else 0.0,
+                "max_error_over_tolerance": (t.max_error / t.tolerance) if t.tolerance else 0.0,
+            } for t in self.tracks],
+        }
+
+
+def total_frames(reader: UsdMeshReader) -> int:
+    return sum(len(t.times) for t in reader.tracks)
+
+
+def encode_file(src: str, dst: str, options: EncodeOptions, progress=None) -> EncodeSummary:
+    """Encode ``src`` to ``dst`` atomically: the output name only ever holds a complete file."""
+    started = _time.perf_counter()
+    reader = UsdMeshReader(src)
+    if not reader.tracks:
+        raise InputError(f"{src}: no UsdGeom.Mesh with time-sampled points")
+    summary = EncodeSummary(source=src, output=dst, source_bytes=os.path.getsize(src))
+    tmp = f"{dst}.tmp-{os.getpid()}"
+    try:
+        with open(tmp, "wb") as fh:
+            _encode_into(fh, reader, options, summary, progress)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, dst)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+    summary.output_bytes = os.path.getsize(dst)
+    summary.seconds = _time.perf_counter() - started
+    return summary
+
+
+def _encode_into(fh, reader: UsdMeshReader, options: EncodeOptions, summary: EncodeSummary, progress):
+    keyframes = FixedIntervalKeyframes(options.max_interval)
+    header = {
+        "format": "animz", "format_version": [1, 0], "writer": f"animz {__version__}",
+        "mode": options.mode,
+        "pipeline": [keyframes.get_config()],
+        "tracks": [{"path": t.path, "frames": len(t.times)} for t in reader.tracks],
+    }
+    validate(header, "header", "container header")
+    writer = ContainerWriter(fh, header)
+    static = strip_animated_points(reader.stage, [t.path for t in reader.tracks])
+    writer.append(KIND_LAYER, {"format": "usdc"}, static)
+    topologies = 0
+    for track_id, info in enumerate(reader.tracks):
+        ts = TrackSummary(path=info.path)
+        summary.tracks.append(ts)
+        state = {"digest": None, "topology": None, "forest": None, "vertices": None}
+        pending = []
+
+        def flush():
+            nonlocal pending
+            if pending:
+                _write_chunk(writer, track_id, state, pending, ts, options)
+                pending = []
+
+        for frame_index, frame in enumerate(reader.frames(info.path)):
+            if ts.tolerance is None and not options.lossless:
+                ts.tolerance = options.tolerance_for(frame.points)
+            digest = frame.topology.digest
+            vertices = frame.points.shape[0]
+            changed = digest != state["digest"] or vertices != state["vertices"]
+            if keyframes.starts_interval(len(pending), changed):
+                flush()
+            if changed:
+                if digest != state["digest"]:
+                    meta = {"track": track_id, "id": topologies, "digest": digest,
+                            "faces": int(frame.topology.face_counts.size),
+                            "indices": int(frame.topology.face_indices.size)}
+                    writer.append(KIND_TOPOLOGY, meta, topology_body(frame.topology),
+                                  {"track": track_id, "id": topologies})
+                    state["topology"] = topologies
+                    topologies += 1
+                state.update(digest=digest, vertices=vertices,
+                             forest=forest_for(frame.topology, vertices))
+            pending.append((frame_index, frame.time, frame.points))
+            ts.frames += 1
+            ts.vertices = vertices
+            ts.vertex_frames += vertices
+            summary.raw_points_bytes += frame.points.nbytes
+            if progress:
+                progress(1)
+        flush()
+    writer.finish()
+
+
+def _write_chunk(writer, track_id, state, pending, ts: TrackSummary, options: EncodeOptions):
+    points = np.stack([p for _, _, p in pending])
+    try:
+        chunk = encode_chunk(points, state["forest"], ts.tolerance, options.zstd_level)
+    except ToleranceError as exc:
+        raise ToleranceError(f"{ts.path} frames {pending[0][0]}..{pending[-1][0]}: {exc}") from None
+    first = pending[0][0]
+    times = [float(t) for _, t, _ in pending]
+    meta = {"track": track_id, "topology": state["topology"], "first": first, "times": times,
+            **chunk.meta}
+    validate(meta, "chunk", "chunk metadata")
+    writer.append(KIND_CHUNK, meta, chunk.body,
+                  {"track": track_id, "first": first, "count": len(pending),
+                   "t0": times[0], "t1": times[-1]})
+    ts.chunks += 1
+    ts.max_error = max(ts.max_error, chunk.max_error)
+    ts.sum_sq_error += chunk.sum_sq_error

@@ -1,0 +1,124 @@
+"""USD side of the container: the stage without its animated points, and the decoded stage.
+
+The stored stage is a flattened copy of the composed stage (same prim paths, attributes,
+metadata, relationships and time samples) in which the animated ``points`` carry no samples.
+Composition arcs are baked, so the copy opens in any USD tool without the original assets.
+"""
+from __future__ import annotations
+
+import os
+import tempfile
+
+import numpy as np
+
+from stages.errors import FormatError
+
+_STAGE_KEYS = ("timeCodesPerSecond", "framesPerSecond", "startTimeCode", "endTimeCode", "upAxis",
+               "metersPerUnit", "kilogramsPerUnit", "defaultPrim", "documentation",
+               "customLayerData")
+_PRIM_SKIP = {"specifier", "typeName", "references", "payload", "inheritPaths", "specializes",
+              "variantSets", "variantSetNames", "variantSelection", "clips", "clipSets",
+              "instanceable", "primOrder", "propertyOrder"}
+_ATTR_SKIP = {"typeName", "variability", "custom", "default", "timeSamples", "connectionPaths"}
+
+
+def _copy_metadata(src_items, spec, skip):
+    for key, value in src_items.items():
+        if key in skip:
+            continue
+        try:
+            spec.SetInfo(key, value)
+        except Exception:  # metadata USD refuses on a flattened spec is dropped, not fatal
+            pass
+
+
+def strip_animated_points(stage, track_paths) -> bytes:
+    """The composed stage as usdc bytes, with the time samples of the tracks' points removed."""
+    from pxr import Sdf, Usd
+
+    out = Sdf.Layer.CreateAnonymous("animz-static.usdc")
+    for key in _STAGE_KEYS:
+        if stage.HasAuthoredMetadata(key):
+            out.pseudoRoot.SetInfo(key, stage.GetMetadata(key))
+    animated = {Sdf.Path(p).AppendProperty("points") for p in track_paths}
+    predicate = Usd.TraverseInstanceProxies(Usd.PrimAllPrimsPredicate)
+    for prim in stage.Traverse(predicate):
+        spec = Sdf.CreatePrimInLayer(out, prim.GetPath())
+        spec.specifier = prim.GetSpecifier()
+        spec.typeName = prim.GetTypeName()
+        _copy_metadata(prim.GetAllAuthoredMetadata(), spec, _PRIM_SKIP)
+        for attr in prim.GetAuthoredAttributes():
+            _copy_attribute(out, spec, attr, attr.GetPath() in animated)
+        for rel in prim.GetAuthoredRelationships():
+            rspec = Sdf.RelationshipSpec(spec, rel.GetName(), rel.IsCustom())
+            rspec.targetPathList.explicitItems = rel.GetTargets()
+    for path in animated:
+        if not out.GetAttributeAtPath(path):
+            Sdf.AttributeSpec(out.GetPrimAtPath(path.GetPrimPath()), "points",
+                              Sdf.ValueTypeNames.Point3fArray)
+    with tempfile.TemporaryDirectory(prefix="animz-") as tmp:
+        path = os.path.join(tmp, "static.usdc")
+        out.Export(path)
+        with open(path, "rb") as fh:
+            return fh.read()
+
+
+def _copy_attribute(layer, prim_spec, attr, drop_samples: bool):
+    from pxr import Sdf, Usd
+
+    aspec = Sdf.AttributeSpec(prim_spec, attr.GetName(), attr.GetTypeName(),
+                              attr.GetVariability(), attr.IsCustom())
+    _copy_metadata(attr.GetAllAuthoredMetadata(), aspec, _ATTR_SKIP)
+    default = attr.Get(Usd.TimeCode.Default())
+    if default is not None and attr.HasAuthoredValue():
+        aspec.default = default
+    if not drop_samples:
+        for t in attr.GetTimeSamples():
+            layer.SetTimeSample(aspec.path, t, attr.Get(t))
+    connections = attr.GetConnections()
+    if connections:
+        aspec.connectionPathList.explicitItems = connections
+
+
+def open_static_layer(data: bytes, workdir: str):
+    """Open stored usdc bytes as an Sdf layer (USD reads crate files from disk)."""
+    from pxr import Sdf, Tf
+
+    path = os.path.join(workdir, "static.usdc")
+    with open(path, "wb") as fh:
+        fh.write(data)
+    try:
+        layer = Sdf.Layer.FindOrOpen(path)
+    except Tf.ErrorException:
+        layer = None
+    if layer is None:
+        raise FormatError("the stored USD layer cannot be opened")
+    return layer
+
+
+def write_decoded_stage(reader, out_path: str, start=None, stop=None, progress=None) -> int:
+    """Write the decoded stage to ``out_path`` (format from its suffix); returns frames written."""
+    from pxr import Sdf, Vt
+
+    written = 0
+    with tempfile.TemporaryDirectory(prefix="animz-") as tmp:
+        static = open_static_layer(reader.static_layer_bytes(), tmp)
+        out = Sdf.Layer.CreateAnonymous("decoded" + os.path.splitext(out_path)[1])
+        out.TransferContent(static)
+        for track in reader.tracks:
+            attr_path = Sdf.Path(track).AppendProperty("points")
+            for time, points in reader.frames(start, stop, track=track):
+                out.SetTimeSample(attr_path, time, Vt.Vec3fArray.FromNumpy(np.ascontiguousarray(points)))
+                written += 1
+                if progress:
+                    progress(1)
+        base, ext = os.path.splitext(out_path)
+        tmp_out = f"{base}.tmp-{os.getpid()}{ext}"
+        try:
+            if not out.Export(tmp_out):
+                raise OSError(f"USD could not write {out_path}")
+            os.replace(tmp_out, out_path)
+        finally:
+            if os.path.exists(tmp_out):
+                os.unlink(tmp_out)
+    return written

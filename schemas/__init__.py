@@ -1,0 +1,1 @@
+"""JSON Schemas of the .animz format, run configs and batch manifests (package data)."""

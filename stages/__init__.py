@@ -1,0 +1,1 @@
+"""Stages: small codecs with a JSON-able config, each knowing nothing of the others."""

@@ -1,0 +1,50 @@
+"""The codec protocol every stage follows (numcodecs style) and the id -> class registry.
+
+A stage is a frozen dataclass; its config is its fields plus an ``id``. Files record the
+configs, so a decoder rebuilds every stage from the file alone.
+"""
+from __future__ import annotations
+
+import dataclasses
+from typing import Any, ClassVar
+
+from stages.errors import FormatError
+
+_REGISTRY: dict[str, type] = {}
+
+
+def register(cls):
+    """Class decorator: make ``cls`` constructible from its config id."""
+    if cls.codec_id in _REGISTRY and _REGISTRY[cls.codec_id] is not cls:
+        raise ValueError(f"duplicate codec id {cls.codec_id}")
+    _REGISTRY[cls.codec_id] = cls
+    return cls
+
+
+class Codec:
+    codec_id: ClassVar[str] = ""
+
+    def get_config(self) -> dict[str, Any]:
+        return {"id": self.codec_id, **dataclasses.asdict(self)}
+
+    @classmethod
+    def from_config(cls, config: dict[str, Any]):
+        fields = {f.name for f in dataclasses.fields(cls)}
+        kwargs = {k: v for k, v in config.items() if k != "id"}
+        unknown = set(kwargs) - fields
+        if unknown:
+            raise FormatError(f"codec {cls.codec_id}: unknown parameters {sorted(unknown)}")
+        try:
+            return cls(**kwargs)
+        except (TypeError, ValueError) as exc:
+            raise FormatError(f"codec {cls.codec_id}: bad parameters ({exc})") from None
+
+
+def codec_from_config(config: Any) -> Codec:
+    """Rebuild a stage from the dict ``get_config`` produced."""
+    if not isinstance(config, dict) or not isinstance(config.get("id"), str):
+        raise FormatError(f"codec config is not an object with an id: {config!r:.80}")
+    cls = _REGISTRY.get(config["id"])
+    if cls is None:
+        raise FormatError(f"unknown codec id {config['id']!r}")
+    return cls.from_config(config)

@@ -1,0 +1,73 @@
+"""Entropy stage: signed integer residuals <-> bytes (zigzag, narrowest width, byte planes, zstd).
+
+Splitting the integers into byte planes puts the mostly-zero high bytes together, which zstd
+then squeezes to almost nothing; the low bytes keep their spatial order.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import zstandard
+
+from stages.codec import Codec, register
+from stages.errors import FormatError
+
+_WIDTHS = (1, 2, 4, 8)
+_DTYPES = {1: np.uint8, 2: np.uint16, 4: np.uint32, 8: np.uint64}
+
+
+def zigzag(values: np.ndarray) -> np.ndarray:
+    v = values.astype(np.int64)
+    return ((v << 1) ^ (v >> 63)).view(np.uint64)
+
+
+def unzigzag(codes: np.ndarray) -> np.ndarray:
+    c = codes.astype(np.uint64)
+    return ((c >> np.uint64(1)).view(np.int64)) ^ -((c & np.uint64(1)).view(np.int64))
+
+
+def narrowest_width(codes: np.ndarray) -> int:
+    top = int(codes.max()) if codes.size else 0
+    return next(w for w in _WIDTHS if top < (1 << (8 * w)))
+
+
+@register
+@dataclass(frozen=True)
+class ZstdResidualCodec(Codec):
+    codec_id = "animz.entropy.zstd-planes"
+    level: int = 19
+
+    def __post_init__(self):
+        if not (isinstance(self.level, int) and 1 <= self.level <= 22):
+            raise ValueError(f"zstd level must be 1..22, got {self.level!r}")
+
+    def encode(self, residuals: np.ndarray) -> bytes:
+        codes = zigzag(residuals.ravel())
+        width = narrowest_width(codes)
+        planes = codes.astype(_DTYPES[width]).view(np.uint8).reshape(-1, width).T
+        payload = bytes([width]) + np.ascontiguousarray(planes).tobytes()
+        return zstandard.ZstdCompressor(level=self.level).compress(payload)
+
+    def decode(self, data: bytes, count: int) -> np.ndarray:
+        """Decode exactly ``count`` residuals; anything else is a format error."""
+        expected = 1 + 8 * count
+        try:
+            declared = zstandard.frame_content_size(data)
+        except zstandard.ZstdError as exc:
+            raise FormatError(f"residual stream is not a zstd frame ({exc})") from None
+        if declared > expected:  # a lying header must not make us allocate
+            raise FormatError(f"residual stream declares {declared} bytes, at most {expected} allowed")
+        try:
+            payload = zstandard.ZstdDecompressor().decompress(data, max_output_size=expected)
+        except zstandard.ZstdError as exc:
+            raise FormatError(f"residual stream does not decompress ({exc})") from None
+        if not payload or payload[0] not in _WIDTHS:
+            raise FormatError("residual stream has no valid width byte")
+        width = payload[0]
+        if len(payload) != 1 + width * count:
+            raise FormatError(f"residual stream holds {len(payload) - 1} bytes, "
+                              f"expected {width * count}")
+        planes = np.frombuffer(payload, dtype=np.uint8, offset=1).reshape(width, count)
+        codes = np.ascontiguousarray(planes.T).view(_DTYPES[width]).ravel()
+        return unzigzag(codes)

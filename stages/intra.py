@@ -1,0 +1,95 @@
+"""Intra (keyframe) prediction along the mesh: each vertex is predicted by its parent in a
+breadth-first spanning forest of the mesh's edge graph.
+
+The forest depends only on the topology, so encoder and decoder rebuild it identically; its
+breadth-first order is also the vertex order of every residual stream, which keeps mesh
+neighbours adjacent in the bytes zstd sees.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.sparse.csgraph import connected_components
+
+from stages.codec import Codec, register
+from stages.errors import InputError
+
+
+@dataclass(frozen=True)
+class SpanningForest:
+    order: np.ndarray    # (V,) vertices in breadth-first order, component after component
+    parent: np.ndarray   # (V,) parent vertex, -1 for roots
+    levels: tuple        # per depth, the vertices at that depth (roots first)
+
+
+def edge_graph(face_counts: np.ndarray, face_indices: np.ndarray, vertex_count: int) -> sp.csr_matrix:
+    """Symmetric adjacency of the polygon edges (n-gons close back to their first vertex)."""
+    counts = np.asarray(face_counts, dtype=np.int64)
+    idx = np.asarray(face_indices, dtype=np.int64)
+    if counts.size and (counts.min() < 1 or counts.sum() != idx.size):
+        raise InputError("face vertex counts do not match the face vertex indices")
+    if idx.size and (idx.min() < 0 or idx.max() >= vertex_count):
+        raise InputError(f"face vertex index out of range for {vertex_count} points")
+    starts = np.repeat(np.cumsum(counts) - counts, counts)
+    pos = np.arange(idx.size) - starts
+    nxt = np.where(pos + 1 == np.repeat(counts, counts), starts, np.arange(idx.size) + 1)
+    a, b = idx, idx[nxt] if idx.size else idx
+    keep = a != b
+    rows = np.concatenate([a[keep], b[keep]])
+    cols = np.concatenate([b[keep], a[keep]])
+    g = sp.csr_matrix((np.ones(rows.size, np.int8), (rows, cols)), shape=(vertex_count, vertex_count))
+    g.sum_duplicates()
+    return g
+
+
+def spanning_forest(graph: sp.csr_matrix) -> SpanningForest:
+    """Level-synchronous BFS from the lowest vertex of every component, vectorised per level."""
+    n = graph.shape[0]
+    _, labels = connected_components(graph, directed=False)
+    _, roots = np.unique(labels, return_index=True)
+    parent = np.full(n, -1, np.int64)
+    visited = np.zeros(n, bool)
+    visited[roots] = True
+    frontier = np.sort(roots)
+    levels = [frontier]
+    indptr, indices = graph.indptr, graph.indices
+    while frontier.size:
+        deg = indptr[frontier + 1] - indptr[frontier]
+        src = np.repeat(frontier, deg)
+        offs = np.repeat(indptr[frontier] - np.cumsum(deg) + deg, deg) + np.arange(deg.sum())
+        dst = indices[offs].astype(np.int64)
+        fresh = ~visited[dst]
+        src, dst = src[fresh], dst[fresh]
+        dst, first = np.unique(dst, return_index=True)  # lowest-source parent wins: deterministic
+        parent[dst] = src[first]
+        visited[dst] = True
+        frontier = dst
+        if dst.size:
+            levels.append(dst)
+    order = np.concatenate(levels) if levels else np.zeros(0, np.int64)
+    return SpanningForest(order=order, parent=parent, levels=tuple(levels))
+
+
+@register
+@dataclass(frozen=True)
+class TreeDeltaIntra(Codec):
+    """Residual of a vertex = its lattice coordinate minus its parent's; roots minus the previous root."""
+    codec_id = "animz.intra.tree-delta"
+
+    def encode(self, lattice: np.ndarray, forest: SpanningForest) -> np.ndarray:
+        pred = np.zeros_like(lattice)
+        child = forest.parent >= 0
+        pred[child] = lattice[forest.parent[child]]
+        roots = forest.levels[0]
+        pred[roots[1:]] = lattice[roots[:-1]]
+        return lattice - pred
+
+    def decode(self, residual: np.ndarray, forest: SpanningForest) -> np.ndarray:
+        out = np.empty_like(residual)
+        roots = forest.levels[0]
+        out[roots] = np.cumsum(residual[roots], axis=0)
+        for level in forest.levels[1:]:
+            out[level] = out[forest.parent[level]] + residual[level]
+        return out

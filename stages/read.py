@@ -1,0 +1,118 @@
+"""Read stage: stream the time-sampled points of every animated UsdGeom.Mesh, frame by frame.
+
+One track per mesh prim whose ``points`` attribute has time samples. Points are read in the
+prim's own space (transforms stay as authored). Only one frame is held at a time.
+"""
+from __future__ import annotations
+
+import hashlib
+import os
+from dataclasses import dataclass
+from typing import Iterator
+
+import numpy as np
+
+from stages.errors import InputError
+
+USD_SUFFIXES = (".usd", ".usda", ".usdc", ".usdz")
+
+
+@dataclass(frozen=True)
+class Topology:
+    face_counts: np.ndarray   # int32 (F,)
+    face_indices: np.ndarray  # int32 (sum of counts,)
+
+    @property
+    def digest(self) -> str:
+        h = hashlib.blake2b(digest_size=16)
+        h.update(self.face_counts.astype("<i4").tobytes())
+        h.update(b"|")
+        h.update(self.face_indices.astype("<i4").tobytes())
+        return h.hexdigest()
+
+
+@dataclass(frozen=True)
+class TrackInfo:
+    path: str
+    times: tuple
+
+
+@dataclass(frozen=True)
+class Frame:
+    time: float
+    points: np.ndarray  # float32 (V, 3)
+    topology: Topology
+
+
+def open_stage(path: str):
+    """Open a USD stage read-only, turning USD's exceptions into one-line InputErrors."""
+    from pxr import Tf, Usd
+
+    if not os.path.isfile(path):
+        raise InputError(f"{path}: no such file")
+    if not path.lower().endswith(USD_SUFFIXES):
+        raise InputError(f"{path}: not a USD file (expected {', '.join(USD_SUFFIXES)})")
+    if os.path.getsize(path) == 0:
+        raise InputError(f"{path}: empty file")
+    try:
+        stage = Usd.Stage.Open(path, Usd.Stage.LoadAll)
+    except Tf.ErrorException as exc:
+        first = str(exc).strip().splitlines()[-1].strip() if str(exc).strip() else "unreadable"
+        raise InputError(f"{path}: not a readable USD stage ({first[:200]})") from None
+    if stage is None:
+        raise InputError(f"{path}: not a readable USD stage")
+    return stage
+
+
+class UsdMeshReader:
+    """Tracks and frames of one USD stage."""
+
+    def __init__(self, path: str):
+        from pxr import Usd, UsdGeom
+
+        self.path = path
+        self.stage = open_stage(path)
+        self._meshes = {}
+        tracks = []
+        for prim in self.stage.Traverse(Usd.TraverseInstanceProxies(Usd.PrimDefaultPredicate)):
+            if not prim.IsA(UsdGeom.Mesh):
+                continue
+            mesh = UsdGeom.Mesh(prim)
+            times = mesh.GetPointsAttr().GetTimeSamples()
+            if times:
+                key = str(prim.GetPath())
+                self._meshes[key] = mesh
+                tracks.append(TrackInfo(path=key, times=tuple(float(t) for t in times)))
+        self.tracks = tracks
+
+    def frames(self, track: str, start: int = 0, stop: int | None = None) -> Iterator[Frame]:
+        """Frames of ``track`` from sample ``start`` to ``stop`` (exclusive), in time order."""
+        mesh = self._meshes[track]
+        info = next(t for t in self.tracks if t.path == track)
+        points_attr = mesh.GetPointsAttr()
+        counts_attr = mesh.GetFaceVertexCountsAttr()
+        indices_attr = mesh.GetFaceVertexIndicesAttr()
+        animated_topology = counts_attr.GetNumTimeSamples() > 0 or indices_attr.GetNumTimeSamples() > 0
+        topology = None
+        for time in info.times[start:stop]:
+            if topology is None or animated_topology:
+                topology = self._topology(track, counts_attr, indices_attr, time)
+            value = points_attr.Get(time)
+            points = np.asarray(value if value is not None else [], dtype=np.float32).reshape(-1, 3)
+            if topology.face_indices.size and topology.face_indices.max() >= points.shape[0]:
+                raise InputError(f"{self.path}: {track} at time {time:g}: faces use vertex "
+                                 f"{int(topology.face_indices.max())} but there are only "
+                                 f"{points.shape[0]} points")
+            yield Frame(time=time, points=np.ascontiguousarray(points), topology=topology)
+
+    def _topology(self, track, counts_attr, indices_attr, time) -> Topology:
+        counts = np.asarray(counts_attr.Get(time) or [], dtype=np.int64)
+        indices = np.asarray(indices_attr.Get(time) or [], dtype=np.int64)
+        if counts.size and counts.min() < 1:
+            raise InputError(f"{self.path}: {track}: a face has fewer than one vertex")
+        if counts.sum() != indices.size:
+            raise InputError(f"{self.path}: {track} at time {time:g}: faceVertexCounts sum to "
+                             f"{int(counts.sum())} but there are {indices.size} faceVertexIndices")
+        if indices.size and indices.min() < 0:
+            raise InputError(f"{self.path}: {track} at time {time:g}: negative face vertex index")
+        return Topology(face_counts=counts.astype(np.int32), face_indices=indices.astype(np.int32))
