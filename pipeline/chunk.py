@@ -1,10 +1,14 @@
 """One chunk: a keyframe interval of one track, coded and decoded on its own.
 
-Data flow (encode): float32 frames --quantise--> int64 lattice --intra (frame 0) and
-temporal (frames 1..)--> residuals in spanning-forest vertex order --entropy--> bytes.
+Encode: float32 frames --quantise--> int64 lattice --intra (frame 0) / temporal (frames 1..)-->
+residuals --layout--> stream order --entropy--> two zstd frames (keyframe, inter frames).
+The encoder tries every (temporal order, layout) pair with a fast zstd level and keeps the
+smallest; the choice is written in the chunk's metadata, so the decoder needs no guessing.
 """
 from __future__ import annotations
 
+import itertools
+import struct
 from dataclasses import dataclass
 
 import numpy as np
@@ -13,8 +17,12 @@ from stages.codec import codec_from_config
 from stages.entropy import ZstdResidualCodec
 from stages.errors import FormatError, ToleranceError
 from stages.intra import SpanningForest, TreeDeltaIntra
+from stages.layout import AXES, VERTEX_ORDERS, ResidualLayout
 from stages.quantize import Float32BitsQuantizer, UniformQuantizer, step_for_tolerance
 from stages.temporal import TemporalPredictor
+
+_LEN = struct.Struct("<I")
+SEARCH_LEVEL = 3
 
 
 @dataclass
@@ -38,36 +46,60 @@ def choose_quantizer(points: np.ndarray, tolerance: float | None):
     return UniformQuantizer(step=step_for_tolerance(tolerance, float(np.abs(points).max(initial=0.0))))
 
 
-def encode_chunk(points: np.ndarray, forest: SpanningForest, tolerance: float | None,
-                 zstd_level: int, max_order: int = 2) -> EncodedChunk:
-    """``points``: (N, V, 3) float32. ``tolerance`` None means lossless."""
-    quantizer = choose_quantizer(points, tolerance)
-    lattice = quantizer.encode(points)
+def _measure(quantizer, lattice, points, tolerance):
     decoded = quantizer.decode(lattice)
     if tolerance is None:
         if decoded.view(np.uint32).tobytes() != np.ascontiguousarray(points).view(np.uint32).tobytes():
             raise AssertionError("lossless quantiser is not bit exact")  # a bug, never input
-        max_err = sum_sq = 0.0
+        return 0.0, 0.0
+    err = point_errors(decoded, points)
+    max_err = float(err.max(initial=0.0))
+    if max_err > tolerance:
+        raise ToleranceError(f"cannot hold tolerance {tolerance:g}: error {max_err:g} after float32 rounding")
+    return max_err, float(np.square(err).sum())
+
+
+def _best_plan(lattice: np.ndarray, order: np.ndarray):
+    """(temporal, layout, inter residuals) whose stream is smallest at a fast zstd level."""
+    trial = ZstdResidualCodec(SEARCH_LEVEL)
+    orders = (1, 2) if lattice.shape[0] > 2 else (1,)
+    best = None
+    for k in orders:
+        temporal = TemporalPredictor(k)
+        residuals = temporal.encode(lattice)
+        for vertices, axes in itertools.product(VERTEX_ORDERS, AXES):
+            layout = ResidualLayout(vertices, axes)
+            size = len(trial.encode(layout.encode(residuals, order)))
+            if best is None or size < best[0]:
+                best = (size, temporal, layout, residuals)
+    return best[1:]
+
+
+def encode_chunk(points: np.ndarray, forest: SpanningForest, tolerance: float | None,
+                 zstd_level: int) -> EncodedChunk:
+    """``points``: (N, V, 3) float32. ``tolerance`` None means lossless."""
+    quantizer = choose_quantizer(points, tolerance)
+    lattice = quantizer.encode(points)
+    max_err, sum_sq = _measure(quantizer, lattice, points, tolerance)
+    intra, entropy = TreeDeltaIntra(), ZstdResidualCodec(zstd_level)
+    key_residual = intra.encode(lattice[0], forest)[None]
+    if lattice.shape[0] > 1:
+        temporal, layout, residuals = _best_plan(lattice, forest.order)
+        inter = entropy.encode(layout.encode(residuals, forest.order))
     else:
-        err = point_errors(decoded, points)
-        max_err, sum_sq = float(err.max(initial=0.0)), float(np.square(err).sum())
-        if max_err > tolerance:
-            raise ToleranceError(f"cannot hold tolerance {tolerance:g}: error {max_err:g} "
-                                 "after float32 rounding")
-    intra, temporal, entropy = TreeDeltaIntra(), TemporalPredictor(max_order), ZstdResidualCodec(zstd_level)
-    residuals = np.empty_like(lattice)
-    residuals[0] = intra.encode(lattice[0], forest)
-    residuals[1:], orders = temporal.encode(lattice)
-    stream = residuals[:, forest.order, :].transpose(0, 2, 1)  # (frame, axis, vertex)
+        temporal, layout, inter = TemporalPredictor(1), ResidualLayout(), b""
+    key = entropy.encode(layout.encode(key_residual, forest.order))
     meta = {
         "count": int(points.shape[0]),
         "vertices": int(points.shape[1]),
         "quantizer": quantizer.get_config(),
         "intra": intra.get_config(),
-        "temporal": {**temporal.get_config(), "orders": orders},
+        "temporal": temporal.get_config(),
+        "layout": layout.get_config(),
         "entropy": entropy.get_config(),
     }
-    return EncodedChunk(meta=meta, body=entropy.encode(stream), max_error=max_err, sum_sq_error=sum_sq)
+    return EncodedChunk(meta=meta, body=_LEN.pack(len(key)) + key + inter,
+                        max_error=max_err, sum_sq_error=sum_sq)
 
 
 def decode_chunk(meta: dict, body: bytes, forest: SpanningForest) -> np.ndarray:
@@ -75,20 +107,25 @@ def decode_chunk(meta: dict, body: bytes, forest: SpanningForest) -> np.ndarray:
     count, vertices = meta["count"], meta["vertices"]
     if forest.order.size != vertices:
         raise FormatError(f"chunk has {vertices} vertices but its topology has {forest.order.size}")
-    quantizer = codec_from_config(meta["quantizer"])
-    intra = codec_from_config(meta["intra"])
-    temporal_cfg = dict(meta["temporal"])
-    orders = temporal_cfg.pop("orders")
-    temporal = codec_from_config(temporal_cfg)
-    entropy = codec_from_config(meta["entropy"])
-    if len(orders) != count - 1:
-        raise FormatError(f"chunk lists {len(orders)} predictor orders for {count} frames")
-    flat = entropy.decode(body, count * vertices * 3)
-    stream = flat.reshape(count, 3, vertices).transpose(0, 2, 1)
-    residuals = np.empty_like(stream)
-    residuals[:, forest.order, :] = stream
-    key = intra.decode(residuals[0], forest)
-    lattice = temporal.decode(key, residuals[1:], orders)
+    quantizer, intra, temporal, layout, entropy = (
+        codec_from_config(meta[k]) for k in ("quantizer", "intra", "temporal", "layout", "entropy"))
+    if len(body) < _LEN.size:
+        raise FormatError("chunk body is too short")
+    key_len = _LEN.unpack_from(body)[0]
+    if _LEN.size + key_len > len(body):
+        raise FormatError("chunk keyframe stream runs past the body")
+    key_bytes = body[_LEN.size:_LEN.size + key_len]
+    inter_bytes = body[_LEN.size + key_len:]
+    key_res = layout.decode(entropy.decode(key_bytes, vertices * 3), 1, vertices, forest.order)
+    key = intra.decode(key_res[0], forest)
+    if count > 1:
+        flat = entropy.decode(inter_bytes, (count - 1) * vertices * 3)
+        residuals = layout.decode(flat, count - 1, vertices, forest.order)
+    else:
+        if inter_bytes:
+            raise FormatError("single-frame chunk carries inter-frame data")
+        residuals = np.zeros((0, vertices, 3), np.int64)
+    lattice = temporal.decode(key, residuals)
     try:
         return quantizer.decode(lattice)
     except ValueError as exc:

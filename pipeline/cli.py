@@ -28,6 +28,14 @@ class AnimzGroup(click.Group):
         except MemoryError:
             click.echo("animz: error: out of memory", err=True)
             sys.exit(1)
+        except (click.exceptions.Exit, click.exceptions.Abort, click.ClickException, SystemExit):
+            raise
+        except Exception as exc:  # a bug: still one line, the traceback on request
+            if os.environ.get("ANIMZ_DEBUG"):
+                raise
+            click.echo(f"animz: internal error: {type(exc).__name__}: {exc} "
+                       "(set ANIMZ_DEBUG=1 for a traceback, and please report it)", err=True)
+            sys.exit(1)
 
 
 @click.group(cls=AnimzGroup, context_settings={"help_option_names": ["-h", "--help"]})

@@ -1,0 +1,33 @@
+# animz: `make demo` and `make test` do everything on a fresh machine.
+VENV   := .venv
+PY     := $(VENV)/bin/python
+ANIMZ  := $(VENV)/bin/animz
+DEMO   := out/demo
+SAMPLE := samples/walker.usdc
+
+.PHONY: install demo test test-fast sample clean
+
+install: $(VENV)/.installed
+
+$(VENV)/.installed: pyproject.toml requirements.lock scripts/install.sh
+	bash scripts/install.sh
+
+demo: install
+	@mkdir -p $(DEMO)
+	$(ANIMZ) encode $(SAMPLE) -o $(DEMO)/walker.animz --relative-tolerance 1e-3
+	$(ANIMZ) info $(DEMO)/walker.animz
+	$(ANIMZ) frame $(DEMO)/walker.animz 40 --track /World/Character/Body -o $(DEMO)/body-frame40.ply
+	$(ANIMZ) decode $(DEMO)/walker.animz -o $(DEMO)/walker-decoded.usdc
+	$(PY) scripts/demo_check.py $(SAMPLE) $(DEMO)/walker.animz $(DEMO)/walker-decoded.usdc
+
+test: install
+	$(VENV)/bin/pytest -q
+
+test-fast: install
+	$(VENV)/bin/pytest -q -m "not slow"
+
+sample: install
+	$(PY) scripts/make_sample.py $(SAMPLE)
+
+clean:
+	rm -rf out .pytest_cache .hypothesis

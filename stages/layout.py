@@ -1,0 +1,45 @@
+"""Residual layout: the order in which residual integers reach the entropy coder.
+
+An array -> array transform (zarr's "transpose" kind). Vertices go either in their native
+order or in spanning-forest order; axes are arranged frame-major (``fva``: per frame, per axis,
+all vertices), trajectory-major (``avf``: per axis, per vertex, all frames) or ``afv``.
+Which one compresses best depends on the mesh's vertex order and motion, so the encoder tries.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from stages.codec import Codec, register
+
+_AXES = {"fva": (0, 2, 1), "avf": (2, 1, 0), "afv": (2, 0, 1)}
+VERTEX_ORDERS = ("native", "forest")
+AXES = tuple(_AXES)
+
+
+@register
+@dataclass(frozen=True)
+class ResidualLayout(Codec):
+    codec_id = "animz.layout.transpose"
+    vertices: str = "native"
+    axes: str = "fva"
+
+    def __post_init__(self):
+        if self.vertices not in VERTEX_ORDERS or self.axes not in _AXES:
+            raise ValueError(f"layout must be vertices in {VERTEX_ORDERS}, axes in {AXES}")
+
+    def encode(self, residuals: np.ndarray, order: np.ndarray) -> np.ndarray:
+        """(F, V, 3) -> contiguous array in the stream order."""
+        r = residuals[:, order, :] if self.vertices == "forest" else residuals
+        return np.ascontiguousarray(r.transpose(_AXES[self.axes]))
+
+    def decode(self, flat: np.ndarray, frames: int, vertices: int, order: np.ndarray) -> np.ndarray:
+        perm = _AXES[self.axes]
+        shape = tuple((frames, vertices, 3)[i] for i in perm)
+        r = flat.reshape(shape).transpose(np.argsort(perm))
+        if self.vertices == "forest":
+            out = np.empty_like(r)
+            out[:, order, :] = r
+            return out
+        return r

@@ -1,0 +1,132 @@
+"""Encode -> decode round trips: error bound, lossless, random access, USD round trip."""
+import numpy as np
+import pytest
+from pxr import Usd, UsdGeom
+
+import pipeline
+from conftest import SAMPLE
+from helpers import make_clip_stage, make_stage, make_usdz
+from pipeline.encoder import EncodeOptions, encode_file
+from stages.read import UsdMeshReader
+
+
+def max_errors(src, container):
+    reader = pipeline.open(container)
+    out = {}
+    for info in UsdMeshReader(src).tracks:
+        worst = 0.0
+        for frame in UsdMeshReader(src).frames(info.path):
+            dec = reader.frame(frame.time, track=info.path)
+            assert dec.dtype == np.float32 and dec.shape == frame.points.shape
+            worst = max(worst, float(np.linalg.norm(dec.astype(np.float64) - frame.points, axis=1).max()))
+        out[info.path] = worst
+    return out
+
+
+@pytest.mark.parametrize("rel", [1e-2, 1e-3, 1e-4, 1e-5])
+def test_sample_bound_holds(tmp_path, rel):
+    dst = str(tmp_path / "w.animz")
+    summary = encode_file(SAMPLE, dst, EncodeOptions(relative_tolerance=rel))
+    errs = max_errors(SAMPLE, dst)
+    for t in summary.tracks:
+        assert 0 < errs[t.path] <= t.tolerance
+        assert errs[t.path] == pytest.approx(t.max_error)
+
+
+def test_absolute_tolerance_and_small_intervals(stage_path, tmp_path):
+    dst = str(tmp_path / "a.animz")
+    encode_file(stage_path, dst, EncodeOptions(tolerance=0.003, max_interval=7))
+    assert max(max_errors(stage_path, dst).values()) <= 0.003
+    r = pipeline.open(dst)
+    assert [len(c.times) for c in r.chunks(0)] == [7] * 5 + [5]
+
+
+def test_lossless_is_bit_exact(tmp_path):
+    dst = str(tmp_path / "l.animz")
+    encode_file(SAMPLE, dst, EncodeOptions(lossless=True))
+    reader = pipeline.open(dst)
+    for info in UsdMeshReader(SAMPLE).tracks:
+        for frame in UsdMeshReader(SAMPLE).frames(info.path):
+            assert reader.frame(frame.time, info.path).tobytes() == frame.points.tobytes()
+
+
+def test_random_access_equals_sequential_decode(tmp_path):
+    dst = str(tmp_path / "w.animz")
+    encode_file(SAMPLE, dst, EncodeOptions(relative_tolerance=1e-3, max_interval=16))
+    seq = {t: p for t, p in pipeline.open(dst).frames(track="/World/Flag")}
+    times = sorted(seq)
+    picks = {times[0], times[len(times) // 2], times[-1], times[15], times[16], times[31], times[32]}
+    for t in picks:
+        fresh = pipeline.open(dst)  # cold: a new reader decodes just that chunk
+        assert np.array_equal(fresh.frame(t, track="/World/Flag"), seq[t])
+    ranged = list(pipeline.open(dst).frames(times[10], times[40], track="/World/Flag"))
+    assert [t for t, _ in ranged] == times[10:40]
+
+
+def test_usd_round_trip_keeps_everything_but_compresses_points(stage_path, tmp_path):
+    from pipeline.usdio import write_decoded_stage
+    dst = str(tmp_path / "s.animz")
+    encode_file(stage_path, dst, EncodeOptions(tolerance=1e-3))
+    out = str(tmp_path / "decoded.usda")
+    write_decoded_stage(pipeline.open(dst), out)
+    a, b = Usd.Stage.Open(stage_path), Usd.Stage.Open(out)
+    assert [str(p.GetPath()) for p in a.Traverse()] == [str(p.GetPath()) for p in b.Traverse()]
+    for key in ("timeCodesPerSecond", "startTimeCode", "endTimeCode", "upAxis", "defaultPrim"):
+        assert a.GetMetadata(key) == b.GetMetadata(key)
+    for pa in a.Traverse():
+        pb = b.GetPrimAtPath(pa.GetPath())
+        assert pa.GetTypeName() == pb.GetTypeName()
+        for attr in pa.GetAuthoredAttributes():
+            other = pb.GetAttribute(attr.GetName())
+            assert other, f"{attr.GetPath()} missing"
+            assert attr.GetTimeSamples() == other.GetTimeSamples()
+            assert attr.GetMetadata("interpolation") == other.GetMetadata("interpolation")
+            if attr.GetName() == "points" and attr.GetNumTimeSamples():
+                for t in attr.GetTimeSamples():
+                    d = np.asarray(attr.Get(t), np.float64) - np.asarray(other.Get(t), np.float64)
+                    assert np.linalg.norm(d, axis=1).max() <= 1e-3
+            else:
+                for t in attr.GetTimeSamples() or [Usd.TimeCode.Default()]:
+                    assert attr.Get(t) == other.Get(t), attr.GetPath()
+    xf = UsdGeom.Xformable(b.GetPrimAtPath("/Root"))
+    assert xf.GetOrderedXformOps()[0].GetNumTimeSamples() == 40
+
+
+@pytest.mark.parametrize("fmt", ["usda", "usdc", "usd", "usdz"])
+def test_every_usd_flavour_reads(tmp_path, fmt):
+    src = make_stage(str(tmp_path / ("m.usdc" if fmt == "usdz" else f"m.{fmt}")), frames=6, tracks=1)
+    if fmt == "usdz":
+        src = make_usdz(src, str(tmp_path / "m.usdz"))
+    dst = str(tmp_path / "m.animz")
+    encode_file(src, dst, EncodeOptions(tolerance=1e-3))
+    assert pipeline.open(dst).tracks == ["/Root/Mesh0"]
+    assert max(max_errors(src, dst).values()) <= 1e-3
+
+
+def test_value_clips_are_read_through(tmp_path):
+    src = make_clip_stage(str(tmp_path), frames=10)
+    reader = UsdMeshReader(src)
+    assert [t.path for t in reader.tracks] == ["/Model/Mesh"]
+    assert reader.tracks[0].times == tuple(float(f) for f in range(10))
+    dst = str(tmp_path / "c.animz")
+    encode_file(src, dst, EncodeOptions(tolerance=1e-4))
+    assert max(max_errors(src, dst).values()) <= 1e-4
+
+
+def test_encoder_output_is_deterministic(stage_path, tmp_path):
+    a, b = str(tmp_path / "a.animz"), str(tmp_path / "b.animz")
+    encode_file(stage_path, a, EncodeOptions(relative_tolerance=1e-3))
+    encode_file(stage_path, b, EncodeOptions(relative_tolerance=1e-3))
+    assert open(a, "rb").read() == open(b, "rb").read()
+
+
+def test_memory_is_bounded_by_the_interval_not_the_length(tmp_path):
+    import tracemalloc
+    peaks = {}
+    for frames in (40, 400):
+        src = make_stage(str(tmp_path / f"long{frames}.usdc"), frames=frames, tracks=1, nx=60, ny=50)
+        tracemalloc.start()
+        encode_file(src, str(tmp_path / f"long{frames}.animz"), EncodeOptions(tolerance=1e-3, max_interval=20))
+        peaks[frames] = tracemalloc.get_traced_memory()[1]
+        tracemalloc.stop()
+    assert peaks[400] < 1.5 * peaks[40], peaks

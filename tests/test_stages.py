@@ -1,0 +1,133 @@
+"""Unit and property tests of the stages: quantisers, entropy, intra forest, temporal, layout."""
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings, strategies as st
+from hypothesis.extra import numpy as hnp
+
+from helpers import grid
+from stages.codec import codec_from_config
+from stages.entropy import ZstdResidualCodec, unzigzag, zigzag
+from stages.errors import FormatError, ToleranceError
+from stages.intra import TreeDeltaIntra, edge_graph, spanning_forest
+from stages.layout import AXES, VERTEX_ORDERS, ResidualLayout
+from stages.quantize import Float32BitsQuantizer, UniformQuantizer, step_for_tolerance
+from stages.temporal import TemporalPredictor
+
+
+@settings(max_examples=300, deadline=None)
+@given(magnitude=st.floats(1e-6, 1e7), rel=st.floats(1e-7, 1e-1), seed=st.integers(0, 2**32 - 1))
+def test_uniform_quantizer_holds_tolerance_on_float32_output(magnitude, rel, seed):
+    rng = np.random.default_rng(seed)
+    pts = (rng.uniform(-1, 1, (257, 3)) * magnitude).astype(np.float32)
+    tol = rel * magnitude
+    try:
+        q = UniformQuantizer(step_for_tolerance(tol, float(np.abs(pts).max())))
+    except ToleranceError:
+        assert tol / math.sqrt(3) <= float(np.spacing(np.float32(magnitude)))  # refused only near ulp
+        return
+    out = q.decode(q.encode(pts))
+    assert out.dtype == np.float32
+    err = np.linalg.norm(out.astype(np.float64) - pts.astype(np.float64), axis=1)
+    assert err.max() <= tol
+
+
+def test_step_refuses_tolerance_below_float32_resolution():
+    with pytest.raises(ToleranceError, match="float32 resolution"):
+        step_for_tolerance(1e-4, 1e7)
+    for bad in (0.0, -1.0, float("nan"), float("inf")):
+        with pytest.raises(ToleranceError):
+            step_for_tolerance(bad, 1.0)
+
+
+def test_float32_bits_is_a_bijection_including_nan_and_signed_zero():
+    special = np.array([0.0, -0.0, np.inf, -np.inf, np.nan, 1e-45, -1e-45, 3.4e38, -3.4e38], np.float32)
+    bits = np.concatenate([special.view(np.uint32), np.array([0x7FC00001, 0xFFC12345], np.uint32)])
+    pts = np.concatenate([bits, np.random.default_rng(1).integers(0, 2**32, 7, dtype=np.uint32)])
+    pts = pts[: (pts.size // 3) * 3].view(np.float32).reshape(-1, 3)
+    q = Float32BitsQuantizer()
+    back = q.decode(q.encode(pts))
+    assert back.view(np.uint32).tobytes() == pts.view(np.uint32).tobytes()
+    lat = q.encode(np.array([[1.0, 1.0000001, -1.0]], np.float32))
+    assert lat[0, 1] - lat[0, 0] == 1 and lat[0, 2] < 0
+
+
+@given(hnp.arrays(np.int64, st.integers(0, 400), elements=st.integers(-2**62, 2**62)))
+def test_zigzag_round_trip(values):
+    assert np.array_equal(unzigzag(zigzag(values)), values)
+
+
+@settings(max_examples=60, deadline=None)
+@given(hnp.arrays(np.int64, st.integers(0, 600), elements=st.integers(-2**40, 2**40)), st.integers(1, 19))
+def test_entropy_round_trip_any_widths(values, level):
+    codec = ZstdResidualCodec(level)
+    assert np.array_equal(codec.decode(codec.encode(values), values.size), values)
+
+
+def test_entropy_rejects_wrong_count_and_garbage():
+    codec = ZstdResidualCodec(3)
+    data = codec.encode(np.arange(30))
+    with pytest.raises(FormatError):
+        codec.decode(data, 31)
+    with pytest.raises(FormatError):
+        codec.decode(b"not zstd at all", 10)
+
+
+def test_spanning_forest_covers_every_vertex_with_mesh_neighbours_as_parents():
+    pts, counts, idx = grid(7, 5)
+    n = len(pts) + 3  # three unreferenced vertices: components of their own
+    g = edge_graph(counts, idx, n)
+    f = spanning_forest(g)
+    assert sorted(f.order.tolist()) == list(range(n))
+    child = np.flatnonzero(f.parent >= 0)
+    assert all(g[c, f.parent[c]] for c in child)
+    assert len(f.levels[0]) == 2 + 3  # one root per component: grid, n-gon pair, 3 lone vertices
+    depth = {int(v): d for d, lv in enumerate(f.levels) for v in lv}
+    assert all(depth[int(c)] == depth[int(f.parent[c])] + 1 for c in child)
+
+
+def test_edge_graph_rejects_bad_indices():
+    from stages.errors import InputError
+    with pytest.raises(InputError):
+        edge_graph(np.array([3]), np.array([0, 1, 5]), 4)
+    with pytest.raises(InputError):
+        edge_graph(np.array([4]), np.array([0, 1, 2]), 4)
+
+
+@settings(max_examples=40, deadline=None)
+@given(seed=st.integers(0, 10_000))
+def test_intra_and_temporal_round_trip(seed):
+    rng = np.random.default_rng(seed)
+    pts, counts, idx = grid(6, 4)
+    forest = spanning_forest(edge_graph(counts, idx, len(pts)))
+    lattice = rng.integers(-10**6, 10**6, (5, len(pts), 3))
+    intra = TreeDeltaIntra()
+    assert np.array_equal(intra.decode(intra.encode(lattice[0], forest), forest), lattice[0])
+    for order in (1, 2):
+        tp = TemporalPredictor(order)
+        assert np.array_equal(tp.decode(lattice[0], tp.encode(lattice)), lattice)
+    for v in VERTEX_ORDERS:
+        for a in AXES:
+            lay = ResidualLayout(v, a)
+            flat = lay.encode(lattice, forest.order).ravel()
+            assert np.array_equal(lay.decode(flat, 5, len(pts), forest.order), lattice)
+
+
+def test_order2_predicts_constant_velocity_exactly():
+    t = np.arange(6)[:, None, None]
+    lattice = (5 + 3 * t) * np.ones((1, 4, 3), np.int64)
+    res = TemporalPredictor(2).encode(lattice)
+    assert np.all(res[1:] == 0) and np.all(res[0] == 3)
+
+
+def test_configs_round_trip_through_the_registry():
+    for codec in (UniformQuantizer(0.25), Float32BitsQuantizer(), ZstdResidualCodec(7), TreeDeltaIntra(),
+                  TemporalPredictor(2), ResidualLayout("forest", "avf")):
+        assert codec_from_config(codec.get_config()) == codec
+    with pytest.raises(FormatError):
+        codec_from_config({"id": "animz.nope"})
+    with pytest.raises(FormatError):
+        codec_from_config({"id": "animz.entropy.zstd-planes", "level": 99})
+    with pytest.raises(FormatError):
+        codec_from_config({"id": "animz.quantize.uniform", "step": 1.0, "extra": 2})
