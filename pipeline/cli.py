@@ -83,7 +83,7 @@ def encode(input_path, output, tolerance, relative_tolerance, lossless, max_inte
                             lossless=lossless, max_interval=max_interval, zstd_level=zstd_level)
     frames = total_frames(UsdMeshReader(input_path))
     with click.progressbar(length=frames, label="encoding", file=sys.stderr,
-                           hidden=quiet or as_json) as bar:
+                           hidden=quiet or as_json or not sys.stderr.isatty()) as bar:
         summary = encode_file(input_path, output, options, progress=bar.update)
     report = summary.as_dict()
     if as_json:
@@ -129,7 +129,8 @@ def decode(input_path, output, frame_range, quiet):
         total = sum(int(((reader.times(t) >= (start if start is not None else -np.inf)) &
                          (reader.times(t) < (stop if stop is not None else np.inf))).sum())
                     for t in reader.tracks)
-        with click.progressbar(length=total, label="decoding", file=sys.stderr, hidden=quiet) as bar:
+        with click.progressbar(length=total, label="decoding", file=sys.stderr,
+                               hidden=quiet or not sys.stderr.isatty()) as bar:
             n = write_decoded_stage(reader, output, start, stop, progress=bar.update)
     click.echo(f"{output}: {n} frames in {len(reader.tracks)} track(s)")
 

@@ -236,8 +236,8 @@ class ContainerFile:
         while offset < self.size:
             try:
                 ref = self._record_at(offset)
-            except TruncatedError:
-                self.damage.append(f"truncated at byte {offset}")
+            except TruncatedError as exc:
+                self.damage.append(f"truncated at byte {offset} ({exc})")
                 return
             except FormatError as exc:
                 self.damage.append(str(exc))

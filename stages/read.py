@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import hashlib
 import os
+import re
 from dataclasses import dataclass
 from typing import Iterator
 
@@ -44,6 +45,14 @@ class Frame:
     topology: Topology
 
 
+def usd_error_message(exc: Exception) -> str:
+    """The root cause of a USD Tf error, without the C++ function and file names."""
+    text = str(exc)
+    found = re.findall(r"Error in '[^']*' at line \d+ in file [^:]+ : '(.*?)'\s*(?=\n|$)", text, re.S)
+    message = (found[0] if found else text).strip().replace("\n", " ")
+    return message[:240] or "unreadable"
+
+
 def open_stage(path: str):
     """Open a USD stage read-only, turning USD's exceptions into one-line InputErrors."""
     from pxr import Tf, Usd
@@ -57,8 +66,7 @@ def open_stage(path: str):
     try:
         stage = Usd.Stage.Open(path, Usd.Stage.LoadAll)
     except Tf.ErrorException as exc:
-        first = str(exc).strip().splitlines()[-1].strip() if str(exc).strip() else "unreadable"
-        raise InputError(f"{path}: not a readable USD stage ({first[:200]})") from None
+        raise InputError(f"{path}: not a readable USD stage ({usd_error_message(exc)})") from None
     if stage is None:
         raise InputError(f"{path}: not a readable USD stage")
     return stage

@@ -1,0 +1,104 @@
+"""The command line: happy paths, --json, and one-line errors with no output left behind."""
+import json
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from conftest import SAMPLE
+
+ANIMZ = [sys.executable, "-m", "pipeline.cli"]
+
+
+def run(*args, cwd=None):
+    return subprocess.run(ANIMZ + list(args), capture_output=True, text=True, cwd=cwd)
+
+
+@pytest.fixture(scope="module")
+def sample_animz(tmp_path_factory):
+    out = str(tmp_path_factory.mktemp("cli") / "w.animz")
+    r = run("encode", SAMPLE, "-o", out, "--relative-tolerance", "1e-3", "--json")
+    assert r.returncode == 0, r.stderr
+    return out, json.loads(r.stdout)
+
+
+def test_encode_summary_json(sample_animz):
+    out, report = sample_animz
+    assert report["output_bytes"] == os.path.getsize(out)
+    assert report["bits_per_vertex_frame"] > 0
+    assert all(t["max_error_over_tolerance"] <= 1 for t in report["tracks"])
+
+
+def test_info_and_verify(sample_animz):
+    out, _ = sample_animz
+    info = json.loads(run("info", out, "--json").stdout)
+    assert [t["path"] for t in info["tracks"]] == ["/World/Character/Body", "/World/Flag"]
+    assert info["complete"] and all(t["frames"] == 80 for t in info["tracks"])
+    r = run("verify", out)
+    assert r.returncode == 0 and "0 bad" in r.stdout
+
+
+@pytest.mark.parametrize("ext", ["npy", "ply", "obj", "usda"])
+def test_frame_exports(sample_animz, tmp_path, ext):
+    out, _ = sample_animz
+    dst = str(tmp_path / f"f.{ext}")
+    r = run("frame", out, "40", "--track", "/World/Flag", "-o", dst)
+    assert r.returncode == 0, r.stderr
+    if ext == "npy":
+        import pipeline
+        assert np.array_equal(np.load(dst), pipeline.open(out).frame(40, "/World/Flag"))
+    else:
+        assert os.path.getsize(dst) > 1000
+
+
+def test_decode_range(sample_animz, tmp_path):
+    from pxr import Usd
+    out, _ = sample_animz
+    dst = str(tmp_path / "d.usdc")
+    r = run("decode", out, "-o", dst, "--frames", "10:20")
+    assert r.returncode == 0, r.stderr
+    stage = Usd.Stage.Open(dst)
+    assert stage.GetAttributeAtPath("/World/Flag.points").GetTimeSamples() == [float(t) for t in range(10, 20)]
+
+
+@pytest.mark.parametrize("args,needle", [
+    (["encode", "missing.usd", "-o", "{tmp}/o.animz"], "no such file"),
+    (["encode", "{tmp}/junk.usda", "-o", "{tmp}/o.animz"], "not a readable USD stage"),
+    (["encode", "{tmp}/empty.usdc", "-o", "{tmp}/o.animz"], "empty file"),
+    (["encode", "{tmp}/static.usda", "-o", "{tmp}/o.animz"], "no UsdGeom.Mesh with time-sampled points"),
+    (["encode", SAMPLE, "-o", "{tmp}/o.animz", "--tolerance", "-1"], "positive"),
+    (["encode", SAMPLE, "-o", "{tmp}/o.animz", "--tolerance", "nan"], "positive"),
+    (["encode", SAMPLE, "-o", "{tmp}/o.animz", "--tolerance", "1", "--lossless"], "only one"),
+    (["frame", "{tmp}/junk.animz", "3", "-o", "{tmp}/o.npy"], "not an .animz file"),
+    (["frame", "{animz}", "3.5", "--track", "/World/Flag", "-o", "{tmp}/o.npy"], "no frame at time 3.5"),
+    (["frame", "{animz}", "3", "-o", "{tmp}/o.npy"], "name one with --track"),
+    (["frame", "{animz}", "3", "--track", "/Nope", "-o", "{tmp}/o.npy"], "no track"),
+    (["import", "{tmp}/nothing", "-o", "{tmp}/o.usdc"], "no such file"),
+])
+def test_errors_are_one_line_and_leave_nothing(tmp_path, sample_animz, args, needle):
+    (tmp_path / "junk.usda").write_text("this is not usd\n")
+    (tmp_path / "junk.animz").write_bytes(b"garbage" * 10)
+    (tmp_path / "empty.usdc").write_bytes(b"")
+    (tmp_path / "static.usda").write_text('#usda 1.0\ndef Mesh "M"\n{\n    point3f[] points = [(0,0,0)]\n}\n')
+    before = set(os.listdir(tmp_path))
+    argv = [a.format(tmp=tmp_path, animz=sample_animz[0]) for a in args]
+    r = run(*argv)
+    assert r.returncode == 1, (r.stdout, r.stderr)
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("animz: error:") and needle in lines[0], r.stderr
+    assert "Traceback" not in r.stderr
+    assert set(os.listdir(tmp_path)) == before
+
+
+def test_usage_errors_exit_2(tmp_path):
+    r = run("encode", SAMPLE, "-o", str(tmp_path / "o.txt"))
+    assert r.returncode == 2 and "animz" in r.stderr
+    r = run("decode", "x.animz", "-o", str(tmp_path / "o.usdc"), "--frames", "abc")
+    assert r.returncode == 2
+
+
+def test_help_reads_like_a_man_page():
+    r = run("encode", "--help")
+    assert r.returncode == 0 and "--relative-tolerance" in r.stdout and "bounding-box" in r.stdout

@@ -1,0 +1,128 @@
+"""Importers: OBJ sequences (folder, tar.xz, natural order) and glTF baking."""
+import io
+import os
+import tarfile
+
+import numpy as np
+import pytest
+
+from conftest import SHARED
+from pipeline.importers import import_any
+from pipeline.importers.obj import natural_key
+from stages.errors import InputError
+from stages.read import UsdMeshReader
+
+
+def obj_text(points, faces):
+    return "".join(f"v {x} {y} {z}\n" for x, y, z in points) + "".join(
+        "f " + " ".join(str(i + 1) for i in f) + "\n" for f in faces)
+
+
+def write_frames(folder, n=12):
+    base = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0], [2, 0, 0]], float)
+    faces = [[0, 1, 2, 3], [1, 4, 2]]
+    for t in range(n):
+        (folder / f"frame{t}.obj").write_text(obj_text(base + [0, 0, 0.1 * t], faces))
+    return base, faces
+
+
+def test_natural_sort():
+    assert sorted(["f10.obj", "f2.obj", "f1.obj"], key=natural_key) == ["f1.obj", "f2.obj", "f10.obj"]
+
+
+def test_obj_folder_and_tar_xz_agree(tmp_path):
+    src = tmp_path / "seq"
+    src.mkdir()
+    write_frames(src)
+    tar_path = tmp_path / "seq.tar.xz"
+    with tarfile.open(tar_path, "w:xz") as tar:
+        for name in sorted(os.listdir(src), reverse=True):  # archive order must not matter
+            tar.add(src / name, arcname=f"seq/{name}")
+    for source in (str(src), str(tar_path)):
+        out = str(tmp_path / "o.usdc")
+        report = import_any(source, out)
+        assert report == {"tracks": 1, "vertices": 5, "faces": 2, "frames": 12}
+        reader = UsdMeshReader(out)
+        frames = list(reader.frames(reader.tracks[0].path))
+        assert [f.time for f in frames] == [float(t) for t in range(12)]
+        z = [float(f.points[0, 2]) for f in frames]
+        assert z == pytest.approx([0.1 * t for t in range(12)])  # natural, not lexicographic, order
+        assert frames[0].topology.face_counts.tolist() == [4, 3]
+
+
+def test_obj_sequence_with_changing_faces_is_refused(tmp_path):
+    write_frames(tmp_path, 3)
+    (tmp_path / "frame2.obj").write_text(obj_text(np.zeros((5, 3)), [[0, 1, 2]]))
+    with pytest.raises(InputError, match="differ"):
+        import_any(str(tmp_path), str(tmp_path / "o.usdc"))
+
+
+def test_bad_gltf_is_refused(tmp_path):
+    p = tmp_path / "x.glb"
+    p.write_bytes(b"glTF" + b"\0" * 20)
+    with pytest.raises(InputError):
+        import_any(str(p), str(tmp_path / "o.usdc"))
+    assert not (tmp_path / "o.usdc").exists()
+
+
+GLTF_EXPECTED = [  # file, animation, vertices, triangles, frames (../shared/data/README.md)
+    ("gltf-fox/Fox.glb", "Survey", 1728, 576, 103),
+    ("gltf-fox/Fox.glb", "Walk", 1728, 576, 22),
+    ("gltf-fox/Fox.glb", "Run", 1728, 576, 35),
+    ("gltf-sample-models/AnimatedMorphCube.glb", None, 24, 12, 126),
+    ("gltf-sample-models/AnimatedMorphSphere.glb", None, 1876, 960, 216),
+    ("gltf-sample-models/CesiumMan.glb", None, 3273, 4672, 61),
+    ("gltf-sample-models/RiggedFigure.glb", None, 370, 256, 38),
+    ("gltf-sample-models/RiggedSimple.glb", None, 96, 188, 62),
+    ("threejs-morph-animals/Flamingo.glb", None, 337, 542, 42),
+    ("threejs-morph-animals/Horse.glb", None, 796, 984, 46),
+    ("threejs-morph-animals/Parrot.glb", None, 497, 626, 37),
+    ("threejs-morph-animals/Stork.glb", None, 358, 542, 39),
+]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("rel,anim,v,t,f", GLTF_EXPECTED)
+def test_gltf_datasets_match_the_readme(tmp_path, rel, anim, v, t, f):
+    src = os.path.join(SHARED, rel)
+    if not os.path.exists(src):
+        pytest.skip("../shared/data is absent")
+    out = str(tmp_path / "o.usdc")
+    report = import_any(src, out, animation=anim)
+    assert (report["vertices"], report["faces"], report["frames"]) == (v, t, f)
+    reader = UsdMeshReader(out)
+    frames = list(reader.frames(reader.tracks[0].path))
+    assert len(frames) == f and all(np.isfinite(fr.points).all() for fr in frames)
+    assert any(not np.array_equal(frames[0].points, fr.points) for fr in frames)  # really animated
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("rel,max_edge_change", [("gltf-sample-models/CesiumMan.glb", 0.016),
+                                                 ("gltf-fox/Fox.glb", 0.016),
+                                                 ("gltf-sample-models/RiggedFigure.glb", 1e-4)])
+def test_skinning_keeps_the_shape_of_the_rest_pose(tmp_path, rel, max_edge_change):
+    """The README's check of the baking: median relative edge-length change against the rest
+    pose stays small, and the bounding box stays within 1.5x of the rest pose's."""
+    src = os.path.join(SHARED, rel)
+    if not os.path.exists(src):
+        pytest.skip("../shared/data is absent")
+    from pipeline.importers.gltf import Gltf
+    g = Gltf(src)
+    rest = np.concatenate([g.accessor(p.attributes.POSITION) for p in g.doc.meshes[0].primitives])
+    out = str(tmp_path / "o.usdc")
+    import_any(src, out)
+    reader = UsdMeshReader(out)
+    frames = list(reader.frames(reader.tracks[0].path))
+    tri = frames[0].topology.face_indices.reshape(-1, 3)
+    edges = np.concatenate([tri[:, [0, 1]], tri[:, [1, 2]], tri[:, [2, 0]]])
+
+    def lengths(p):
+        return np.linalg.norm(p[edges[:, 0]] - p[edges[:, 1]], axis=1)
+    l0 = lengths(rest)
+    keep = l0 > 0
+    diag0 = np.linalg.norm(np.ptp(rest, axis=0))
+    for fr in frames:
+        change = np.abs(lengths(fr.points)[keep] - l0[keep]) / l0[keep]
+        assert np.median(change) <= max_edge_change
+        ratio = np.linalg.norm(np.ptp(fr.points, axis=0)) / diag0
+        assert 1 / 1.5 <= ratio <= 1.5
