@@ -1,8 +1,8 @@
 """One chunk: a keyframe interval of one track, coded and decoded on its own.
 
-Encode: float32 frames --quantise--> int64 lattice --intra (frame 0) / temporal (frames 1..)-->
-residuals --layout--> stream order --entropy--> two zstd frames (keyframe, inter frames).
-The encoder tries every (temporal order, layout) pair with a fast zstd level and keeps the
+Encode: float32 frames --quantise--> int64 lattice --intra (frame 0) / temporal (frames 1..)
+--spatial--> residuals --layout--> stream order --entropy--> two zstd frames (keyframe, inter).
+The encoder tries the (temporal, spatial, layout) choices with a fast zstd level and keeps the
 smallest; the choice is written in the chunk's metadata, so the decoder needs no guessing.
 """
 from __future__ import annotations
@@ -19,6 +19,7 @@ from stages.errors import FormatError, ToleranceError
 from stages.intra import SpanningForest, TreeDeltaIntra
 from stages.layout import AXES, VERTEX_ORDERS, ResidualLayout
 from stages.quantize import Float32BitsQuantizer, UniformQuantizer, step_for_tolerance
+from stages.spatial import MODES as SPATIAL_MODES, SpatialPredictor
 from stages.temporal import TemporalPredictor
 
 _LEN = struct.Struct("<I")
@@ -59,20 +60,37 @@ def _measure(quantizer, lattice, points, tolerance):
     return max_err, float(np.square(err).sum())
 
 
-def _best_plan(lattice: np.ndarray, order: np.ndarray):
-    """(temporal, layout, inter residuals) whose stream is smallest at a fast zstd level."""
+def _best_plan(lattice: np.ndarray, forest: SpanningForest):
+    """(temporal, spatial, layout, residuals) whose stream is smallest at a fast zstd level.
+
+    Predictors are compared under two layouts, then every layout is tried for the winner:
+    the ranking at level 3 matches level 19's closely (measured on the classic sequences).
+    """
     trial = ZstdResidualCodec(SEARCH_LEVEL)
+
+    def size(residuals, layout):
+        return len(trial.encode(layout.encode(residuals, forest.order)))
     orders = (1, 2) if lattice.shape[0] > 2 else (1,)
+    probes = (ResidualLayout("native", "fva"), ResidualLayout("native", "avf"))
     best = None
     for k in orders:
         temporal = TemporalPredictor(k)
         residuals = temporal.encode(lattice)
-        for vertices, axes in itertools.product(VERTEX_ORDERS, AXES):
-            layout = ResidualLayout(vertices, axes)
-            size = len(trial.encode(layout.encode(residuals, order)))
-            if best is None or size < best[0]:
-                best = (size, temporal, layout, residuals)
-    return best[1:]
+        for mode in SPATIAL_MODES:
+            spatial = SpatialPredictor(mode)
+            coded = spatial.encode(residuals, forest)
+            for layout in probes:
+                n = size(coded, layout)
+                if best is None or n < best[0]:
+                    best = (n, temporal, spatial, layout, coded)
+    n, temporal, spatial, layout, coded = best
+    for vertices, axes in itertools.product(VERTEX_ORDERS, AXES):
+        candidate = ResidualLayout(vertices, axes)
+        if candidate not in probes:
+            m = size(coded, candidate)
+            if m < n:
+                n, layout = m, candidate
+    return temporal, spatial, layout, coded
 
 
 def encode_chunk(points: np.ndarray, forest: SpanningForest, tolerance: float | None,
@@ -84,10 +102,10 @@ def encode_chunk(points: np.ndarray, forest: SpanningForest, tolerance: float | 
     intra, entropy = TreeDeltaIntra(), ZstdResidualCodec(zstd_level)
     key_residual = intra.encode(lattice[0], forest)[None]
     if lattice.shape[0] > 1:
-        temporal, layout, residuals = _best_plan(lattice, forest.order)
+        temporal, spatial, layout, residuals = _best_plan(lattice, forest)
         inter = entropy.encode(layout.encode(residuals, forest.order))
     else:
-        temporal, layout, inter = TemporalPredictor(1), ResidualLayout(), b""
+        temporal, spatial, layout, inter = TemporalPredictor(1), SpatialPredictor("none"), ResidualLayout(), b""
     key = entropy.encode(layout.encode(key_residual, forest.order))
     meta = {
         "count": int(points.shape[0]),
@@ -95,6 +113,7 @@ def encode_chunk(points: np.ndarray, forest: SpanningForest, tolerance: float | 
         "quantizer": quantizer.get_config(),
         "intra": intra.get_config(),
         "temporal": temporal.get_config(),
+        "spatial": spatial.get_config(),
         "layout": layout.get_config(),
         "entropy": entropy.get_config(),
     }
@@ -107,8 +126,8 @@ def decode_chunk(meta: dict, body: bytes, forest: SpanningForest) -> np.ndarray:
     count, vertices = meta["count"], meta["vertices"]
     if forest.order.size != vertices:
         raise FormatError(f"chunk has {vertices} vertices but its topology has {forest.order.size}")
-    quantizer, intra, temporal, layout, entropy = (
-        codec_from_config(meta[k]) for k in ("quantizer", "intra", "temporal", "layout", "entropy"))
+    quantizer, intra, temporal, spatial, layout, entropy = (
+        codec_from_config(meta[k]) for k in ("quantizer", "intra", "temporal", "spatial", "layout", "entropy"))
     if len(body) < _LEN.size:
         raise FormatError("chunk body is too short")
     key_len = _LEN.unpack_from(body)[0]
@@ -120,7 +139,7 @@ def decode_chunk(meta: dict, body: bytes, forest: SpanningForest) -> np.ndarray:
     key = intra.decode(key_res[0], forest)
     if count > 1:
         flat = entropy.decode(inter_bytes, (count - 1) * vertices * 3)
-        residuals = layout.decode(flat, count - 1, vertices, forest.order)
+        residuals = spatial.decode(layout.decode(flat, count - 1, vertices, forest.order), forest)
     else:
         if inter_bytes:
             raise FormatError("single-frame chunk carries inter-frame data")

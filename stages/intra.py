@@ -7,6 +7,7 @@ neighbours adjacent in the bytes zstd sees.
 """
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -17,11 +18,24 @@ from stages.codec import Codec, register
 from stages.errors import InputError
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class SpanningForest:
     order: np.ndarray    # (V,) vertices in breadth-first order, component after component
     parent: np.ndarray   # (V,) parent vertex, -1 for roots
     levels: tuple        # per depth, the vertices at that depth (roots first)
+    graph: sp.csr_matrix  # the edge graph it spans
+
+    @functools.cached_property
+    def earlier_neighbours(self) -> sp.csr_matrix:
+        """Adjacency restricted to neighbours in strictly shallower levels (decoded before)."""
+        n = self.order.size
+        depth = np.empty(n, np.int64)
+        for d, lv in enumerate(self.levels):
+            depth[lv] = d
+        coo = self.graph.tocoo()
+        keep = depth[coo.col] < depth[coo.row]
+        return sp.csr_matrix((np.ones(int(keep.sum()), np.int64), (coo.row[keep], coo.col[keep])),
+                             shape=(n, n))
 
 
 def edge_graph(face_counts: np.ndarray, face_indices: np.ndarray, vertex_count: int) -> sp.csr_matrix:
@@ -69,7 +83,7 @@ def spanning_forest(graph: sp.csr_matrix) -> SpanningForest:
         if dst.size:
             levels.append(dst)
     order = np.concatenate(levels) if levels else np.zeros(0, np.int64)
-    return SpanningForest(order=order, parent=parent, levels=tuple(levels))
+    return SpanningForest(order=order, parent=parent, levels=tuple(levels), graph=graph)
 
 
 @register

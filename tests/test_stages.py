@@ -13,6 +13,7 @@ from stages.errors import FormatError, ToleranceError
 from stages.intra import TreeDeltaIntra, edge_graph, spanning_forest
 from stages.layout import AXES, VERTEX_ORDERS, ResidualLayout
 from stages.quantize import Float32BitsQuantizer, UniformQuantizer, step_for_tolerance
+from stages.spatial import SpatialPredictor
 from stages.temporal import TemporalPredictor
 
 
@@ -107,11 +108,24 @@ def test_intra_and_temporal_round_trip(seed):
     for order in (1, 2):
         tp = TemporalPredictor(order)
         assert np.array_equal(tp.decode(lattice[0], tp.encode(lattice)), lattice)
+    for mode in ("none", "parent", "mean"):
+        sp_ = SpatialPredictor(mode)
+        assert np.array_equal(sp_.decode(sp_.encode(lattice, forest), forest), lattice)
     for v in VERTEX_ORDERS:
         for a in AXES:
             lay = ResidualLayout(v, a)
             flat = lay.encode(lattice, forest.order).ravel()
             assert np.array_equal(lay.decode(flat, 5, len(pts), forest.order), lattice)
+
+
+def test_spatial_prediction_removes_a_shared_motion():
+    pts, counts, idx = grid(6, 4, ngon=False)
+    forest = spanning_forest(edge_graph(counts, idx, len(pts)))
+    motion = np.broadcast_to(np.array([7, -3, 2]), (3, len(pts), 3)).astype(np.int64)
+    for mode in ("parent", "mean"):
+        out = SpatialPredictor(mode).encode(motion, forest)
+        roots = forest.parent < 0
+        assert np.all(out[:, ~roots] == 0) and np.all(out[:, roots] == motion[:, roots])
 
 
 def test_order2_predicts_constant_velocity_exactly():
@@ -123,7 +137,7 @@ def test_order2_predicts_constant_velocity_exactly():
 
 def test_configs_round_trip_through_the_registry():
     for codec in (UniformQuantizer(0.25), Float32BitsQuantizer(), ZstdResidualCodec(7), TreeDeltaIntra(),
-                  TemporalPredictor(2), ResidualLayout("forest", "avf")):
+                  TemporalPredictor(2), SpatialPredictor("mean"), ResidualLayout("forest", "avf")):
         assert codec_from_config(codec.get_config()) == codec
     with pytest.raises(FormatError):
         codec_from_config({"id": "animz.nope"})

@@ -1,0 +1,66 @@
+"""Spatial prediction of motion: a vertex's temporal residual is predicted from the residuals
+of mesh neighbours decoded before it (shallower levels of the spanning forest).
+
+Neighbouring vertices move alike, so what the temporal predictor missed at a vertex is mostly
+what it missed at its neighbours. ``parent`` subtracts the parent's residual; ``mean`` the
+rounded mean of all shallower neighbours' residuals (integer arithmetic, so exact both ways).
+Decoding runs level by level, vectorised over vertices and frames.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from stages.codec import Codec, register
+from stages.intra import SpanningForest
+
+MODES = ("none", "parent", "mean")
+
+
+def _rounded_mean(total: np.ndarray, count: np.ndarray) -> np.ndarray:
+    c = np.maximum(count, 1)[:, None]
+    return np.floor_divide(total + c // 2, c)
+
+
+@register
+@dataclass(frozen=True)
+class SpatialPredictor(Codec):
+    codec_id = "animz.predict.spatial"
+    mode: str = "parent"
+
+    def __post_init__(self):
+        if self.mode not in MODES:
+            raise ValueError(f"mode must be one of {MODES}, got {self.mode!r}")
+
+    def encode(self, residuals: np.ndarray, forest: SpanningForest) -> np.ndarray:
+        """(F, V, 3) temporal residuals -> (F, V, 3) spatial residuals."""
+        if self.mode == "none" or residuals.shape[0] == 0:
+            return residuals
+        frames, vertices, _ = residuals.shape
+        x = residuals.transpose(1, 0, 2).reshape(vertices, -1)
+        if self.mode == "parent":
+            child = forest.parent >= 0
+            out = x.copy()
+            out[child] -= x[forest.parent[child]]
+        else:
+            a = forest.earlier_neighbours
+            out = x - _rounded_mean(a @ x, np.diff(a.indptr))
+        return out.reshape(vertices, frames, 3).transpose(1, 0, 2)
+
+    def decode(self, spatial: np.ndarray, forest: SpanningForest) -> np.ndarray:
+        if self.mode == "none" or spatial.shape[0] == 0:
+            return spatial
+        frames, vertices, _ = spatial.shape
+        s = spatial.transpose(1, 0, 2).reshape(vertices, -1)
+        x = s.copy()
+        if self.mode == "parent":
+            for level in forest.levels[1:]:
+                x[level] += x[forest.parent[level]]
+        else:
+            a = forest.earlier_neighbours
+            count = np.diff(a.indptr)
+            for level in forest.levels[1:]:
+                rows = a[level]
+                x[level] = s[level] + _rounded_mean(rows @ x, count[level])
+        return x.reshape(vertices, frames, 3).transpose(1, 0, 2)
