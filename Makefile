@@ -5,7 +5,7 @@ ANIMZ  := $(VENV)/bin/animz
 DEMO   := out/demo
 SAMPLE := samples/walker.usdc
 
-.PHONY: install demo test test-fast sample clean
+.PHONY: install demo test test-fast sample clean paper
 
 install: $(VENV)/.installed
 
@@ -31,3 +31,6 @@ sample: install
 
 clean:
 	rm -rf out .pytest_cache .hypothesis
+
+paper: install
+	EGL_PLATFORM=surfaceless $(ANIMZ) paper -o out/paper

@@ -216,5 +216,66 @@ def import_(source, output, animation, fps, prim):
                f"{report['faces']} faces, {report['frames']} frames")
 
 
+@main.command()
+@click.option("--data", "data_dir", default=None, type=click.Path(file_okay=False),
+              help="The shared data folder. Default: ../shared/data from the project root.")
+@click.option("-o", "--output", "out_dir", default="out/paper", show_default=True,
+              type=click.Path(file_okay=False), help="Folder for report.md and the figures.")
+@click.option("--no-render", is_flag=True, help="Skip the Open3D pictures.")
+def paper(data_dir, out_dir, no_render):
+    """Reproduce the paper's Table 1 (Chicken Crossing, frames 0-10) and its segmentation figures."""
+    from pipeline.paper import run_report
+
+    if data_dir is None:
+        data_dir = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "..", "shared", "data")
+    click.echo(run_report(data_dir, out_dir, render=not no_render))
+
+
+@main.command()
+@click.argument("source", metavar="SOURCE.usd", type=click.Path(dir_okay=False))
+@click.option("-o", "--output", required=True, type=click.Path(dir_okay=False), help="Output .png.")
+@click.option("--track", help="Prim path of the mesh (default: the first animated mesh).")
+@click.option("--time", "time_code", type=float, help="Time code to draw (default: the first).")
+@click.option("--to", "to_time", type=float,
+              help="Motion segmentation: second keyframe (default: 10 frames later, or the last).")
+@click.option("--segmentation", type=click.Choice(["motion-8-4", "motion-6-4", "spatial", "topology"]),
+              default="motion-8-4", show_default=True)
+@click.option("--parts", type=int, help="Number of segments (spatial clusters; motion: merge down to).")
+@click.option("--error-from", type=click.Path(dir_okay=False),
+              help="An .animz of SOURCE: draw the per-vertex error heat map instead (blue 0, red = tolerance).")
+def render(source, output, track, time_code, to_time, segmentation, parts, error_from):
+    """Draw a segmentation coloured by segment, or an error heat map, as PNG (Open3D, headless)."""
+    from pipeline import render as rd
+    from stages.read import UsdMeshReader
+
+    _output_path(output, (".png",))
+    reader = UsdMeshReader(source)
+    if not reader.tracks:
+        raise AnimzError(f"{source}: no UsdGeom.Mesh with time-sampled points")
+    info = next((t for t in reader.tracks if t.path == track), None) if track else reader.tracks[0]
+    if info is None:
+        raise AnimzError(f"{source}: no animated mesh {track!r}")
+    times = list(info.times)
+    i = times.index(time_code) if time_code in times else 0
+    frames = {f.time: f for f in reader.frames(info.path, i, i + 1)}
+    first = frames[times[i]]
+    if error_from:
+        import pipeline as pl
+        with pl.open(error_from) as r:
+            decoded = r.frame(times[i], track=info.path)
+            chunk = next(c for c in r.chunks(info.path) if times[i] in c.times)
+        step = chunk.ref.meta["quantizer"].get("step")
+        errors = np.linalg.norm(decoded.astype(np.float64) - first.points, axis=1)
+        vmax = step * np.sqrt(3) / 2 if step else max(errors.max(), 1e-30)
+        rd.render_error(first.points, first.topology, errors, vmax, output)
+        click.echo(f"{output}: error heat map at t={times[i]:g}, max {errors.max():.3g}")
+        return
+    j = times.index(to_time) if to_time in times else min(i + 10, len(times) - 1)
+    second = next(reader.frames(info.path, j, j + 1))
+    labels = rd.segment_labels(first.points, second.points, first.topology, segmentation, parts)
+    rd.render_segmentation(first.points, first.topology, labels, output)
+    click.echo(f"{output}: {int(labels.max()) + 1} segments ({segmentation}) at t={times[i]:g}")
+
+
 if __name__ == "__main__":
     main()
