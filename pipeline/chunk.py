@@ -20,6 +20,8 @@ from stages.intra import SpanningForest, TreeDeltaIntra
 from stages.layout import AXES, VERTEX_ORDERS, ResidualLayout
 from stages.quantize import Float32BitsQuantizer, UniformQuantizer, step_for_tolerance
 from stages.spatial import MODES as SPATIAL_MODES, SpatialPredictor
+from stages.affine_predict import AffinePredictor
+from stages.segment import MotionSphereSegmenter
 from stages.temporal import TemporalPredictor
 
 _LEN = struct.Struct("<I")
@@ -60,8 +62,45 @@ def _measure(quantizer, lattice, points, tolerance):
     return max_err, float(np.square(err).sum())
 
 
-def _best_plan(lattice: np.ndarray, forest: SpanningForest):
-    """(temporal, spatial, layout, residuals) whose stream is smallest at a fast zstd level.
+PREDICTORS = ("delta", "velocity", "affine")
+
+
+@dataclass
+class Plan:
+    temporal: object                 # TemporalPredictor or AffinePredictor
+    spatial: SpatialPredictor
+    layout: ResidualLayout
+    residuals: np.ndarray            # after the spatial stage
+    side: dict                       # extra streams: name -> int array to entropy-code
+    meta: dict                       # extra metadata (segmentation)
+    size: int = 0
+
+
+def _segment_for_affine(lattice: np.ndarray, forest: SpanningForest):
+    """Paper section 2.3 on the chunk: motion from its first to its last frame, 8-4 cells."""
+    segmenter = MotionSphereSegmenter("8-4", 1, static_threshold=1.0, min_size=16, max_segments=16)
+    labels = segmenter.segment(lattice[0], lattice[-1], forest.graph)
+    return labels, segmenter
+
+
+def _candidates(lattice: np.ndarray, forest: SpanningForest, predictors):
+    frames = lattice.shape[0]
+    if "delta" in predictors or frames <= 2:
+        yield TemporalPredictor(1), TemporalPredictor(1).encode(lattice), {}, {}
+    if "velocity" in predictors and frames > 2:
+        yield TemporalPredictor(2), TemporalPredictor(2).encode(lattice), {}, {}
+    if "affine" in predictors and frames > 2 and lattice.shape[1] >= 64 and \
+            np.abs(lattice).max(initial=0) < (1 << 29):
+        labels, segmenter = _segment_for_affine(lattice, forest)
+        count = int(labels.max()) + 1
+        affine = AffinePredictor()
+        residuals, deltas = affine.encode(lattice, labels, count)
+        yield affine, residuals, {"labels": labels, "params": deltas}, \
+            {"segments": count, "segmenter": segmenter.get_config()}
+
+
+def _best_plan(lattice: np.ndarray, forest: SpanningForest, predictors=PREDICTORS) -> Plan:
+    """The plan whose streams are smallest at a fast zstd level.
 
     Predictors are compared under two layouts, then every layout is tried for the winner:
     the ranking at level 3 matches level 19's closely (measured on the classic sequences).
@@ -70,31 +109,47 @@ def _best_plan(lattice: np.ndarray, forest: SpanningForest):
 
     def size(residuals, layout):
         return len(trial.encode(layout.encode(residuals, forest.order)))
-    orders = (1, 2) if lattice.shape[0] > 2 else (1,)
     probes = (ResidualLayout("native", "fva"), ResidualLayout("native", "avf"))
     best = None
-    for k in orders:
-        temporal = TemporalPredictor(k)
-        residuals = temporal.encode(lattice)
+    for temporal, residuals, side, extra in _candidates(lattice, forest, predictors):
+        side_bytes = sum(len(trial.encode(v)) for v in side.values())
         for mode in SPATIAL_MODES:
             spatial = SpatialPredictor(mode)
             coded = spatial.encode(residuals, forest)
             for layout in probes:
-                n = size(coded, layout)
-                if best is None or n < best[0]:
-                    best = (n, temporal, spatial, layout, coded)
-    n, temporal, spatial, layout, coded = best
+                n = size(coded, layout) + side_bytes
+                if best is None or n < best.size:
+                    best = Plan(temporal, spatial, layout, coded, side, extra, n)
+    side_bytes = sum(len(trial.encode(v)) for v in best.side.values())
     for vertices, axes in itertools.product(VERTEX_ORDERS, AXES):
         candidate = ResidualLayout(vertices, axes)
         if candidate not in probes:
-            m = size(coded, candidate)
-            if m < n:
-                n, layout = m, candidate
-    return temporal, spatial, layout, coded
+            n = size(best.residuals, candidate) + side_bytes
+            if n < best.size:
+                best.layout, best.size = candidate, n
+    return best
+
+
+def pack_streams(streams: list) -> bytes:
+    return bytes([len(streams)]) + b"".join(_LEN.pack(len(s)) for s in streams) + b"".join(streams)
+
+
+def unpack_streams(body: bytes, count: int) -> list:
+    if len(body) < 1 + _LEN.size * count or body[0] != count:
+        raise FormatError(f"chunk body does not hold the {count} streams its metadata lists")
+    lengths = [_LEN.unpack_from(body, 1 + _LEN.size * i)[0] for i in range(count)]
+    pos = 1 + _LEN.size * count
+    if pos + sum(lengths) != len(body):
+        raise FormatError("chunk stream lengths do not add up to the body")
+    out = []
+    for n in lengths:
+        out.append(body[pos:pos + n])
+        pos += n
+    return out
 
 
 def encode_chunk(points: np.ndarray, forest: SpanningForest, tolerance: float | None,
-                 zstd_level: int) -> EncodedChunk:
+                 zstd_level: int, predictors=PREDICTORS) -> EncodedChunk:
     """``points``: (N, V, 3) float32. ``tolerance`` None means lossless."""
     quantizer = choose_quantizer(points, tolerance)
     lattice = quantizer.encode(points)
@@ -102,22 +157,28 @@ def encode_chunk(points: np.ndarray, forest: SpanningForest, tolerance: float | 
     intra, entropy = TreeDeltaIntra(), ZstdResidualCodec(zstd_level)
     key_residual = intra.encode(lattice[0], forest)[None]
     if lattice.shape[0] > 1:
-        temporal, spatial, layout, residuals = _best_plan(lattice, forest)
-        inter = entropy.encode(layout.encode(residuals, forest.order))
+        plan = _best_plan(lattice, forest, predictors)
     else:
-        temporal, spatial, layout, inter = TemporalPredictor(1), SpatialPredictor("none"), ResidualLayout(), b""
-    key = entropy.encode(layout.encode(key_residual, forest.order))
+        plan = Plan(TemporalPredictor(1), SpatialPredictor("none"), ResidualLayout(),
+                    np.zeros((0,) + lattice.shape[1:], np.int64), {}, {})
+    streams = {"key": entropy.encode(plan.layout.encode(key_residual, forest.order)),
+               "inter": entropy.encode(plan.layout.encode(plan.residuals, forest.order))
+               if plan.residuals.shape[0] else b""}
+    for name, values in plan.side.items():
+        streams[name] = entropy.encode(values)
     meta = {
         "count": int(points.shape[0]),
         "vertices": int(points.shape[1]),
         "quantizer": quantizer.get_config(),
         "intra": intra.get_config(),
-        "temporal": temporal.get_config(),
-        "spatial": spatial.get_config(),
-        "layout": layout.get_config(),
+        "temporal": plan.temporal.get_config(),
+        "spatial": plan.spatial.get_config(),
+        "layout": plan.layout.get_config(),
         "entropy": entropy.get_config(),
+        "streams": list(streams),
+        **plan.meta,
     }
-    return EncodedChunk(meta=meta, body=_LEN.pack(len(key)) + key + inter,
+    return EncodedChunk(meta=meta, body=pack_streams(list(streams.values())),
                         max_error=max_err, sum_sq_error=sum_sq)
 
 
@@ -128,23 +189,31 @@ def decode_chunk(meta: dict, body: bytes, forest: SpanningForest) -> np.ndarray:
         raise FormatError(f"chunk has {vertices} vertices but its topology has {forest.order.size}")
     quantizer, intra, temporal, spatial, layout, entropy = (
         codec_from_config(meta[k]) for k in ("quantizer", "intra", "temporal", "spatial", "layout", "entropy"))
-    if len(body) < _LEN.size:
-        raise FormatError("chunk body is too short")
-    key_len = _LEN.unpack_from(body)[0]
-    if _LEN.size + key_len > len(body):
-        raise FormatError("chunk keyframe stream runs past the body")
-    key_bytes = body[_LEN.size:_LEN.size + key_len]
-    inter_bytes = body[_LEN.size + key_len:]
-    key_res = layout.decode(entropy.decode(key_bytes, vertices * 3), 1, vertices, forest.order)
+    names = meta["streams"]
+    streams = dict(zip(names, unpack_streams(body, len(names))))
+    if {"key", "inter"} - set(streams):
+        raise FormatError("chunk lacks its key or inter stream")
+    key_res = layout.decode(entropy.decode(streams["key"], vertices * 3), 1, vertices, forest.order)
     key = intra.decode(key_res[0], forest)
     if count > 1:
-        flat = entropy.decode(inter_bytes, (count - 1) * vertices * 3)
+        flat = entropy.decode(streams["inter"], (count - 1) * vertices * 3)
         residuals = spatial.decode(layout.decode(flat, count - 1, vertices, forest.order), forest)
     else:
-        if inter_bytes:
+        if streams["inter"]:
             raise FormatError("single-frame chunk carries inter-frame data")
         residuals = np.zeros((0, vertices, 3), np.int64)
-    lattice = temporal.decode(key, residuals)
+    if isinstance(temporal, AffinePredictor):
+        segments = meta.get("segments")
+        if not isinstance(segments, int) or not (1 <= segments <= vertices) or \
+                {"labels", "params"} - set(streams):
+            raise FormatError("affine chunk lacks a valid segment count, labels or parameters")
+        labels = entropy.decode(streams["labels"], vertices)
+        if labels.size and (labels.min() < 0 or labels.max() >= segments):
+            raise FormatError("affine chunk has segment labels out of range")
+        deltas = entropy.decode(streams["params"], (count - 1) * segments * 12).reshape(count - 1, segments, 3, 4)
+        lattice = temporal.decode(key, residuals, labels, deltas)
+    else:
+        lattice = temporal.decode(key, residuals)
     try:
         return quantizer.decode(lattice)
     except ValueError as exc:

@@ -62,13 +62,19 @@ def _output_path(path: str, suffixes: tuple) -> str:
               help="Maximum error per vertex, times the bounding-box diagonal of each track's first "
                    "frame. Default 1e-3 when no other bound is given.")
 @click.option("--lossless", is_flag=True, help="Decoded points are bit-identical to the input.")
-@click.option("--max-interval", default=32, show_default=True, type=int,
-              help="Frames per keyframe interval at most; bounds random-access cost and memory.")
+@click.option("--max-interval", default=64, show_default=True, type=int,
+              help="Frames per keyframe interval at most; bounds random-access cost and memory. "
+                   "Intervals also start at topology changes and where a frame is cheaper coded "
+                   "on its own than from the previous one.")
 @click.option("--zstd-level", default=19, show_default=True, type=click.IntRange(1, 22),
               help="zstandard level of the residual streams.")
+@click.option("--predictor", "predictors", multiple=True, type=click.Choice(["delta", "velocity", "affine"]),
+              help="Allow only these inter-frame predictors (repeatable). Default: all; each chunk "
+                   "uses whichever gives the fewest bytes (affine = the paper's per-segment motion).")
 @click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON.")
 @click.option("-q", "--quiet", is_flag=True, help="No progress bar.")
-def encode(input_path, output, tolerance, relative_tolerance, lossless, max_interval, zstd_level, as_json, quiet):
+def encode(input_path, output, tolerance, relative_tolerance, lossless, max_interval, zstd_level, predictors,
+           as_json, quiet):
     """Compress the animated meshes of a USD stage (.usd, .usda, .usdc, .usdz).
 
     Every vertex of every frame decodes within the tolerance of the original float32 point
@@ -80,7 +86,8 @@ def encode(input_path, output, tolerance, relative_tolerance, lossless, max_inte
 
     _output_path(output, (".animz",))
     options = EncodeOptions(tolerance=tolerance, relative_tolerance=relative_tolerance,
-                            lossless=lossless, max_interval=max_interval, zstd_level=zstd_level)
+                            lossless=lossless, max_interval=max_interval, zstd_level=zstd_level,
+                            **({"predictors": tuple(predictors)} if predictors else {}))
     frames = total_frames(UsdMeshReader(input_path))
     with click.progressbar(length=frames, label="encoding", file=sys.stderr,
                            hidden=quiet or as_json or not sys.stderr.isatty()) as bar:

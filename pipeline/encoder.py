@@ -9,13 +9,16 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from pipeline import __version__
-from pipeline.chunk import encode_chunk
+from pipeline.chunk import PREDICTORS, encode_chunk
 from pipeline.container import KIND_CHUNK, KIND_LAYER, KIND_TOPOLOGY, ContainerWriter
 from pipeline.schema import validate
 from pipeline.topology import forest_for, topology_body
 from pipeline.usdio import strip_animated_points
-from stages.errors import InputError, ToleranceError
-from stages.keyframes import FixedIntervalKeyframes
+from stages.errors import ConfigError, InputError, ToleranceError
+from stages.intra import TreeDeltaIntra
+from stages.keyframes import AdaptiveKeyframes
+from stages.quantize import Float32BitsQuantizer, UniformQuantizer, step_for_tolerance
+from stages.temporal import residual_cost
 from stages.read import UsdMeshReader
 
 
@@ -24,8 +27,9 @@ class EncodeOptions:
     tolerance: float | None = None           # absolute, scene units
     relative_tolerance: float | None = None  # times the first frame's bounding-box diagonal
     lossless: bool = False
-    max_interval: int = 32
+    max_interval: int = 64
     zstd_level: int = 19
+    predictors: tuple = PREDICTORS  # the inter-frame predictors the per-chunk search may pick
 
     def __post_init__(self):
         given = sum(x is not None and x is not False for x in
@@ -36,7 +40,13 @@ class EncodeOptions:
             value = getattr(self, name)
             if value is not None and not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
                 raise ToleranceError(f"{name.replace('_', '-')} must be a positive finite number, got {value!r}")
-        FixedIntervalKeyframes(self.max_interval)  # validates
+        try:
+            AdaptiveKeyframes(self.max_interval)
+        except ValueError as exc:
+            raise ConfigError(str(exc)) from None
+        unknown = set(self.predictors) - set(PREDICTORS)
+        if unknown or not self.predictors:
+            raise ConfigError(f"predictors must be among {', '.join(PREDICTORS)}, got {sorted(unknown)}")
 
     @property
     def mode(self):
@@ -135,11 +145,11 @@ def encode_file(src: str, dst: str, options: EncodeOptions, progress=None) -> En
 
 
 def _encode_into(fh, reader: UsdMeshReader, options: EncodeOptions, summary: EncodeSummary, progress):
-    keyframes = FixedIntervalKeyframes(options.max_interval)
+    keyframes = AdaptiveKeyframes(options.max_interval)
     header = {
         "format": "animz", "format_version": [1, 0], "writer": f"animz {__version__}",
         "mode": options.mode,
-        "pipeline": [keyframes.get_config()],
+        "pipeline": [keyframes.get_config(), {"id": "animz.plan.search", "predictors": list(options.predictors)}],
         "tracks": [{"path": t.path, "frames": len(t.times)} for t in reader.tracks],
     }
     validate(header, "header", "container header")
@@ -165,7 +175,9 @@ def _encode_into(fh, reader: UsdMeshReader, options: EncodeOptions, summary: Enc
             digest = frame.topology.digest
             vertices = frame.points.shape[0]
             changed = digest != state["digest"] or vertices != state["vertices"]
-            if keyframes.starts_interval(len(pending), changed):
+            inter, intra = (0.0, 1.0) if changed or not pending else \
+                _cut_costs(frame.points, pending[-1][2], state["forest"], ts.tolerance)
+            if keyframes.starts_interval(len(pending), changed, inter, intra):
                 flush()
             if changed:
                 if digest != state["digest"]:
@@ -189,10 +201,23 @@ def _encode_into(fh, reader: UsdMeshReader, options: EncodeOptions, summary: Enc
     writer.finish()
 
 
+def _cut_costs(points, previous, forest, tolerance):
+    """Rough bits of coding ``points`` from the previous frame, and on their own."""
+    if tolerance is None:
+        q = Float32BitsQuantizer()
+    else:
+        if not (np.isfinite(points).all() and np.isfinite(previous).all()):
+            return 0.0, 1.0  # the chunk coder reports non-finite points with its frame range
+        q = UniformQuantizer(step_for_tolerance(tolerance, float(max(np.abs(points).max(initial=0),
+                                                                    np.abs(previous).max(initial=0)))))
+    now, before = q.encode(points), q.encode(previous)
+    return residual_cost(now - before), residual_cost(TreeDeltaIntra().encode(now, forest))
+
+
 def _write_chunk(writer, track_id, state, pending, ts: TrackSummary, options: EncodeOptions):
     points = np.stack([p for _, _, p in pending])
     try:
-        chunk = encode_chunk(points, state["forest"], ts.tolerance, options.zstd_level)
+        chunk = encode_chunk(points, state["forest"], ts.tolerance, options.zstd_level, options.predictors)
     except ToleranceError as exc:
         raise ToleranceError(f"{ts.path} frames {pending[0][0]}..{pending[-1][0]}: {exc}") from None
     first = pending[0][0]

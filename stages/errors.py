@@ -9,6 +9,10 @@ class InputError(AnimzError):
     """The source (USD stage, OBJ sequence, glTF file) cannot be read or is not valid."""
 
 
+class ConfigError(AnimzError):
+    """An option or run configuration is invalid."""
+
+
 class ToleranceError(AnimzError):
     """The requested error bound cannot be met or makes no sense."""
 

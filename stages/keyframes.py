@@ -1,7 +1,10 @@
 """Keyframe placement: where a new independently decodable interval starts.
 
-This first policy starts an interval at a topology change, a vertex-count change, or when the
-interval reaches ``max_interval`` frames (which bounds random-access cost and memory).
+An interval starts at a topology or vertex-count change, when it reaches ``max_interval``
+frames (bounding random-access cost and memory), and where the motion model stops predicting
+well: when coding a frame from the previous one would cost more than ``cut_ratio`` times
+coding it on its own (a cut, a teleport, a re-simulated shot). The decision uses only the
+frames seen so far, so it is made while streaming.
 """
 from __future__ import annotations
 
@@ -14,11 +17,24 @@ from stages.codec import Codec, register
 @dataclass(frozen=True)
 class FixedIntervalKeyframes(Codec):
     codec_id = "animz.keyframes.fixed"
-    max_interval: int = 32
+    max_interval: int = 64
 
     def __post_init__(self):
         if not (isinstance(self.max_interval, int) and 1 <= self.max_interval <= 4096):
-            raise ValueError(f"max_interval must be 1..4096, got {self.max_interval!r}")
+            raise ValueError(f"max-interval must be 1..4096, got {self.max_interval!r}")
 
-    def starts_interval(self, frames_in_interval: int, topology_changed: bool) -> bool:
+    def starts_interval(self, frames_in_interval: int, topology_changed: bool,
+                        inter_cost: float = 0.0, intra_cost: float = 1.0) -> bool:
         return frames_in_interval == 0 or topology_changed or frames_in_interval >= self.max_interval
+
+
+@register
+@dataclass(frozen=True)
+class AdaptiveKeyframes(FixedIntervalKeyframes):
+    codec_id = "animz.keyframes.adaptive"
+    cut_ratio: float = 0.9
+
+    def starts_interval(self, frames_in_interval: int, topology_changed: bool,
+                        inter_cost: float = 0.0, intra_cost: float = 1.0) -> bool:
+        return super().starts_interval(frames_in_interval, topology_changed) or \
+            inter_cost > self.cut_ratio * intra_cost

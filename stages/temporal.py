@@ -14,6 +14,11 @@ import numpy as np
 from stages.codec import Codec, register
 
 
+def residual_cost(residual: np.ndarray) -> float:
+    """Rough bit cost of a residual block: log2 of the magnitudes, the shape zstd rewards."""
+    return float(np.log2(1.0 + 2.0 * np.abs(residual.astype(np.float64))).sum())
+
+
 @register
 @dataclass(frozen=True)
 class TemporalPredictor(Codec):

@@ -130,3 +130,37 @@ def test_memory_is_bounded_by_the_interval_not_the_length(tmp_path):
         peaks[frames] = tracemalloc.get_traced_memory()[1]
         tracemalloc.stop()
     assert peaks[400] < 1.5 * peaks[40], peaks
+
+
+def test_adaptive_keyframe_at_a_cut(tmp_path):
+    """A jump (a shot cut) in the middle starts a new interval there, and the bound holds."""
+    from pxr import Usd, UsdGeom, Vt
+    from helpers import grid, wave
+    path = str(tmp_path / "cut.usdc")
+    stage = Usd.Stage.CreateNew(path)
+    base, counts, idx = grid(12, 10)
+    mesh = UsdGeom.Mesh.Define(stage, "/M")
+    mesh.GetFaceVertexCountsAttr().Set(Vt.IntArray.FromNumpy(counts))
+    mesh.GetFaceVertexIndicesAttr().Set(Vt.IntArray.FromNumpy(idx))
+    rng = np.random.default_rng(0)
+    other = (rng.permutation(base) * 3).astype(np.float32)
+    for t in range(20):
+        pts = wave(base, t) if t < 13 else wave(other, t)
+        mesh.GetPointsAttr().Set(Vt.Vec3fArray.FromNumpy(pts), t)
+    stage.GetRootLayer().Save()
+    dst = str(tmp_path / "cut.animz")
+    encode_file(path, dst, EncodeOptions(tolerance=1e-3))
+    starts = [c.first for c in pipeline.open(dst).chunks()]
+    assert starts == [0, 13]
+    assert max(max_errors(path, dst).values()) <= 1e-3
+
+
+@pytest.mark.parametrize("predictors", [("affine",), ("delta",), ("velocity",), ("delta", "velocity", "affine")])
+def test_every_predictor_round_trips_within_the_bound(tmp_path, predictors):
+    dst = str(tmp_path / "p.animz")
+    summary = encode_file(SAMPLE, dst, EncodeOptions(relative_tolerance=1e-3, predictors=predictors))
+    used = {c.ref.meta["temporal"]["id"] for tr in pipeline.open(dst).tracks for c in pipeline.open(dst).chunks(tr)}
+    if predictors == ("affine",):
+        assert used == {"animz.predict.affine"}
+    errs = max_errors(SAMPLE, dst)
+    assert all(errs[t.path] <= t.tolerance for t in summary.tracks)
