@@ -187,6 +187,9 @@ def decode_chunk(meta: dict, body: bytes, forest: SpanningForest) -> np.ndarray:
     count, vertices = meta["count"], meta["vertices"]
     if forest.order.size != vertices:
         raise FormatError(f"chunk has {vertices} vertices but its topology has {forest.order.size}")
+    if meta.get("mode") == "interpolate":
+        from pipeline.interp import decode_interp_chunk
+        return decode_interp_chunk(meta, body, forest, meta["times"])
     quantizer, intra, temporal, spatial, layout, entropy = (
         codec_from_config(meta[k]) for k in ("quantizer", "intra", "temporal", "spatial", "layout", "entropy"))
     names = meta["streams"]

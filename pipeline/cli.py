@@ -71,10 +71,14 @@ def _output_path(path: str, suffixes: tuple) -> str:
 @click.option("--predictor", "predictors", multiple=True, type=click.Choice(["delta", "velocity", "affine"]),
               help="Allow only these inter-frame predictors (repeatable). Default: all; each chunk "
                    "uses whichever gives the fewest bytes (affine = the paper's per-segment motion).")
+@click.option("--mode", type=click.Choice(["bounded", "interpolate"]), default="bounded", show_default=True,
+              help="bounded: every frame within the tolerance. interpolate: the paper's scheme, "
+                   "in-between frames rebuilt from keyframes and per-segment affine motion only "
+                   "(lossy, no error bound; the tolerance applies to keyframes).")
 @click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON.")
 @click.option("-q", "--quiet", is_flag=True, help="No progress bar.")
 def encode(input_path, output, tolerance, relative_tolerance, lossless, max_interval, zstd_level, predictors,
-           as_json, quiet):
+           mode, as_json, quiet):
     """Compress the animated meshes of a USD stage (.usd, .usda, .usdc, .usdz).
 
     Every vertex of every frame decodes within the tolerance of the original float32 point
@@ -87,7 +91,7 @@ def encode(input_path, output, tolerance, relative_tolerance, lossless, max_inte
     _output_path(output, (".animz",))
     options = EncodeOptions(tolerance=tolerance, relative_tolerance=relative_tolerance,
                             lossless=lossless, max_interval=max_interval, zstd_level=zstd_level,
-                            **({"predictors": tuple(predictors)} if predictors else {}))
+                            mode=mode, **({"predictors": tuple(predictors)} if predictors else {}))
     frames = total_frames(UsdMeshReader(input_path))
     with click.progressbar(length=frames, label="encoding", file=sys.stderr,
                            hidden=quiet or as_json or not sys.stderr.isatty()) as bar:
@@ -101,7 +105,8 @@ def encode(input_path, output, tolerance, relative_tolerance, lossless, max_inte
                f"{report['ratio_vs_raw_points']:.1f}x, {report['bits_per_vertex_frame']:.3f} bits per vertex per frame")
     for t in report["tracks"]:
         bound = "lossless (bit exact)" if t["tolerance"] is None else \
-            f"max error {t['max_error']:.3g} <= tolerance {t['tolerance']:.3g} ({t['max_error_over_tolerance']:.3f})"
+            f"max error {t['max_error']:.3g}, RMS {t['rms_error']:.3g} (interpolate mode: no bound)" \
+            if mode == "interpolate" else f"max error {t['max_error']:.3g} <= tolerance {t['tolerance']:.3g} ({t['max_error_over_tolerance']:.3f})"
         click.echo(f"  {t['path']}: {t['frames']} frames x {t['vertices']} vertices, {t['chunks']} chunks, {bound}")
     click.echo(f"  {report['vertex_frames_per_second'] / 1e6:.2f} M vertex-frames/s")
 

@@ -16,7 +16,7 @@ from pipeline.topology import forest_for, topology_body
 from pipeline.usdio import strip_animated_points
 from stages.errors import ConfigError, InputError, ToleranceError
 from stages.intra import TreeDeltaIntra
-from stages.keyframes import AdaptiveKeyframes
+from stages.keyframes import AdaptiveKeyframes, FixedIntervalKeyframes
 from stages.quantize import Float32BitsQuantizer, UniformQuantizer, step_for_tolerance
 from stages.temporal import residual_cost
 from stages.read import UsdMeshReader
@@ -30,6 +30,7 @@ class EncodeOptions:
     max_interval: int = 64
     zstd_level: int = 19
     predictors: tuple = PREDICTORS  # the inter-frame predictors the per-chunk search may pick
+    mode: str = "bounded"           # or "interpolate": the paper's scheme, no error bound
 
     def __post_init__(self):
         given = sum(x is not None and x is not False for x in
@@ -44,12 +45,16 @@ class EncodeOptions:
             AdaptiveKeyframes(self.max_interval)
         except ValueError as exc:
             raise ConfigError(str(exc)) from None
+        if self.mode not in ("bounded", "interpolate"):
+            raise ConfigError(f"mode must be bounded or interpolate, got {self.mode!r}")
+        if self.mode == "interpolate" and self.lossless:
+            raise ConfigError("--mode interpolate has no error bound; it cannot be --lossless")
         unknown = set(self.predictors) - set(PREDICTORS)
         if unknown or not self.predictors:
             raise ConfigError(f"predictors must be among {', '.join(PREDICTORS)}, got {sorted(unknown)}")
 
     @property
-    def mode(self):
+    def bound(self):
         if self.lossless:
             return {"lossless": True}
         if self.tolerance is not None:
@@ -61,7 +66,7 @@ class EncodeOptions:
             return None
         if self.tolerance is not None:
             return float(self.tolerance)
-        rel = self.mode["relative_tolerance"]
+        rel = self.bound["relative_tolerance"]
         if not np.isfinite(first_points).all():
             raise ToleranceError("points contain NaN or infinite values; only --lossless keeps them")
         span = np.ptp(first_points, axis=0) if first_points.size else np.zeros(3)
@@ -145,10 +150,11 @@ def encode_file(src: str, dst: str, options: EncodeOptions, progress=None) -> En
 
 
 def _encode_into(fh, reader: UsdMeshReader, options: EncodeOptions, summary: EncodeSummary, progress):
-    keyframes = AdaptiveKeyframes(options.max_interval)
+    keyframes = FixedIntervalKeyframes(options.max_interval) if options.mode == "interpolate" \
+        else AdaptiveKeyframes(options.max_interval)
     header = {
         "format": "animz", "format_version": [1, 0], "writer": f"animz {__version__}",
-        "mode": options.mode,
+        "mode": {**options.bound, **({"interpolate": True} if options.mode == "interpolate" else {})},
         "pipeline": [keyframes.get_config(), {"id": "animz.plan.search", "predictors": list(options.predictors)}],
         "tracks": [{"path": t.path, "frames": len(t.times)} for t in reader.tracks],
     }
@@ -163,10 +169,10 @@ def _encode_into(fh, reader: UsdMeshReader, options: EncodeOptions, summary: Enc
         state = {"digest": None, "topology": None, "forest": None, "vertices": None}
         pending = []
 
-        def flush():
+        def flush(target=None):
             nonlocal pending
             if pending:
-                _write_chunk(writer, track_id, state, pending, ts, options)
+                _write_chunk(writer, track_id, state, pending, ts, options, target)
                 pending = []
 
         for frame_index, frame in enumerate(reader.frames(info.path)):
@@ -178,7 +184,7 @@ def _encode_into(fh, reader: UsdMeshReader, options: EncodeOptions, summary: Enc
             inter, intra = (0.0, 1.0) if changed or not pending else \
                 _cut_costs(frame.points, pending[-1][2], state["forest"], ts.tolerance)
             if keyframes.starts_interval(len(pending), changed, inter, intra):
-                flush()
+                flush(None if changed else (frame.time, frame.points))
             if changed:
                 if digest != state["digest"]:
                     meta = {"track": track_id, "id": topologies, "digest": digest,
@@ -214,10 +220,16 @@ def _cut_costs(points, previous, forest, tolerance):
     return residual_cost(now - before), residual_cost(TreeDeltaIntra().encode(now, forest))
 
 
-def _write_chunk(writer, track_id, state, pending, ts: TrackSummary, options: EncodeOptions):
+def _write_chunk(writer, track_id, state, pending, ts: TrackSummary, options: EncodeOptions, target=None):
     points = np.stack([p for _, _, p in pending])
     try:
-        chunk = encode_chunk(points, state["forest"], ts.tolerance, options.zstd_level, options.predictors)
+        if options.mode == "interpolate":
+            from pipeline.interp import encode_interp_chunk
+            target_time, target_points = target if target is not None else (pending[-1][1], pending[-1][2])
+            chunk = encode_interp_chunk(points, [t for _, t, _ in pending], target_points.astype(np.float64),
+                                        target_time, state["forest"], ts.tolerance, options.zstd_level)
+        else:
+            chunk = encode_chunk(points, state["forest"], ts.tolerance, options.zstd_level, options.predictors)
     except ToleranceError as exc:
         raise ToleranceError(f"{ts.path} frames {pending[0][0]}..{pending[-1][0]}: {exc}") from None
     first = pending[0][0]

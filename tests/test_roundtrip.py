@@ -164,3 +164,26 @@ def test_every_predictor_round_trips_within_the_bound(tmp_path, predictors):
         assert used == {"animz.predict.affine"}
     errs = max_errors(SAMPLE, dst)
     assert all(errs[t.path] <= t.tolerance for t in summary.tracks)
+
+
+def test_interpolate_mode_rebuilds_in_betweens_from_keyframes_and_affine_motion(tmp_path):
+    from pipeline.interp import paper_segmenter
+    from pipeline.paper import interpolate
+    from stages.affine import fit_affine
+    from stages.intra import edge_graph
+    dst = str(tmp_path / "p.animz")
+    summary = encode_file(SAMPLE, dst, EncodeOptions(relative_tolerance=1e-4, mode="interpolate", max_interval=10))
+    reader = pipeline.open(dst)
+    assert reader.header["mode"]["interpolate"] is True
+    src = {f.time: f for f in UsdMeshReader(SAMPLE).frames("/World/Flag", 0, 11)}
+    times = sorted(src)
+    first = src[times[0]]
+    key = reader.frame(times[0], "/World/Flag").astype(np.float64)
+    assert np.linalg.norm(key - first.points, axis=1).max() <= summary.tracks[1].tolerance  # keyframe bounded
+    graph = edge_graph(first.topology.face_counts, first.topology.face_indices, len(key))
+    labels = paper_segmenter(summary.tracks[1].tolerance).segment(key, src[times[10]].points, graph)
+    params = fit_affine(key, src[times[10]].points, labels).astype(np.float32)
+    expected = interpolate(key, labels, params.astype(np.float64), 10)
+    for t in range(1, 10):
+        assert np.allclose(reader.frame(times[t], "/World/Flag"), expected[t - 1], atol=1e-5)
+    assert summary.tracks[1].max_error > summary.tracks[1].tolerance  # no bound in this mode, and it says so

@@ -1,0 +1,79 @@
+"""Paper mode (``--mode interpolate``): keyframes coded as in bounded mode, in-between frames
+rebuilt only from the keyframe and one affine motion per segment, by linear interpolation
+x(t) = x0 + a (A x0 + b), a = (t - t0) / (t_target - t0). Lossy with no error bound: the
+encoder measures and reports the error it made.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from pipeline.chunk import EncodedChunk, choose_quantizer, pack_streams, point_errors, unpack_streams
+from stages.affine import apply_affine, fit_affine
+from stages.codec import codec_from_config
+from stages.entropy import ZstdResidualCodec
+from stages.errors import FormatError
+from stages.intra import SpanningForest, TreeDeltaIntra
+from stages.layout import ResidualLayout
+from stages.segment import MotionSphereSegmenter
+
+import zstandard
+
+
+def paper_segmenter(tolerance: float | None) -> MotionSphereSegmenter:
+    """Section 4.3: 8-4 subdivision at level 1 (32 cells); barely moving vertices are static."""
+    return MotionSphereSegmenter("8-4", 1, static_threshold=float(tolerance or 0.0), min_size=4)
+
+
+def encode_interp_chunk(points: np.ndarray, times: list, target: np.ndarray, target_time: float,
+                        forest: SpanningForest, tolerance: float | None, zstd_level: int) -> EncodedChunk:
+    quantizer = choose_quantizer(points[:1], tolerance)
+    lattice = quantizer.encode(points[:1])
+    key = quantizer.decode(lattice)[0].astype(np.float64)
+    segmenter = paper_segmenter(tolerance)
+    labels = segmenter.segment(key, target, forest.graph)
+    count = int(labels.max()) + 1
+    params = fit_affine(key, target, labels, count).astype(np.float32)
+    rebuilt = interpolate_frames(key, labels, params, times, target_time)
+    err = point_errors(rebuilt, points)
+    intra, layout, entropy = TreeDeltaIntra(), ResidualLayout(), ZstdResidualCodec(zstd_level)
+    streams = {
+        "key": entropy.encode(layout.encode(intra.encode(lattice[0], forest)[None], forest.order)),
+        "labels": entropy.encode(labels),
+        "params": zstandard.ZstdCompressor(level=zstd_level).compress(params.astype("<f4").tobytes()),
+    }
+    meta = {"mode": "interpolate", "count": len(times), "vertices": int(points.shape[1]),
+            "quantizer": quantizer.get_config(), "intra": intra.get_config(), "layout": layout.get_config(),
+            "entropy": entropy.get_config(), "segmenter": segmenter.get_config(), "segments": count,
+            "target_time": float(target_time), "streams": list(streams)}
+    return EncodedChunk(meta=meta, body=pack_streams(list(streams.values())),
+                        max_error=float(err.max(initial=0.0)), sum_sq_error=float(np.square(err).sum()))
+
+
+def interpolate_frames(key: np.ndarray, labels: np.ndarray, params: np.ndarray, times, target_time) -> np.ndarray:
+    t0 = times[0]
+    span = (target_time - t0) or 1.0
+    return np.stack([apply_affine(key, labels, params.astype(np.float64), (t - t0) / span)
+                     for t in times]).astype(np.float32)
+
+
+def decode_interp_chunk(meta: dict, body: bytes, forest: SpanningForest, times) -> np.ndarray:
+    vertices = meta["vertices"]
+    quantizer, intra, layout, entropy = (codec_from_config(meta[k]) for k in ("quantizer", "intra", "layout", "entropy"))
+    streams = dict(zip(meta["streams"], unpack_streams(body, len(meta["streams"]))))
+    segments = meta.get("segments")
+    if {"key", "labels", "params"} - set(streams) or not isinstance(segments, int) or segments < 1:
+        raise FormatError("interpolation chunk lacks its key, labels, parameters or segment count")
+    key_res = layout.decode(entropy.decode(streams["key"], vertices * 3), 1, vertices, forest.order)
+    key = quantizer.decode(intra.decode(key_res[0], forest)[None])[0].astype(np.float64)
+    labels = entropy.decode(streams["labels"], vertices)
+    if labels.size and (labels.min() < 0 or labels.max() >= segments):
+        raise FormatError("interpolation chunk has segment labels out of range")
+    expected = segments * 12 * 4
+    try:
+        raw = zstandard.ZstdDecompressor().decompress(streams["params"], max_output_size=expected)
+    except zstandard.ZstdError as exc:
+        raise FormatError(f"affine parameters do not decompress ({exc})") from None
+    if len(raw) != expected:
+        raise FormatError("affine parameter stream has the wrong size")
+    params = np.frombuffer(raw, "<f4").reshape(segments, 3, 4)
+    return interpolate_frames(key, labels, params, list(times), meta["target_time"])
