@@ -5,7 +5,7 @@ ANIMZ  := $(VENV)/bin/animz
 DEMO   := out/demo
 SAMPLE := samples/walker.usdc
 
-.PHONY: install demo test test-fast sample clean paper
+.PHONY: install demo test test-fast sample clean paper bench
 
 install: $(VENV)/.installed
 
@@ -34,3 +34,6 @@ clean:
 
 paper: install
 	EGL_PLATFORM=surfaceless $(ANIMZ) paper -o out/paper
+
+bench: install
+	$(ANIMZ) bench -o bench/results

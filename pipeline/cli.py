@@ -289,5 +289,26 @@ def render(source, output, track, time_code, to_time, segmentation, parts, error
     click.echo(f"{output}: {int(labels.max()) + 1} segments ({segmentation}) at t={times[i]:g}")
 
 
+@main.command()
+@click.option("--data", "data_dir", default=None, type=click.Path(file_okay=False),
+              help="The shared data folder. Default: ../shared/data from the project root.")
+@click.option("-o", "--output", "out_dir", default="bench/results", show_default=True,
+              type=click.Path(file_okay=False), help="Folder for results.json, results.md and the plots.")
+@click.option("--quick", is_flag=True, help="Smoke run: the shipped sample only, one timing run.")
+@click.option("--runs", default=3, show_default=True, type=click.IntRange(1, 20),
+              help="Timing runs per measurement (the median is reported).")
+def bench(data_dir, out_dir, quick, runs):
+    """Measure animz and its peers side by side: size, error, speed (JSON, Markdown, PNG)."""
+    from pipeline.bench import run
+
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    if data_dir is None:
+        data_dir = os.path.join(root, "..", "shared", "data")
+    sample = os.path.join(root, "samples", "walker.usdc")
+    _, text = run(data_dir, out_dir, quick=quick, sample=sample, runs=runs,
+                  progress=lambda m: click.echo(m, err=True))
+    click.echo(text)
+
+
 if __name__ == "__main__":
     main()

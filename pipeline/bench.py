@@ -1,0 +1,230 @@
+"""`animz bench`: animz and its peers on the same data in one run: size, error, speed, memory.
+
+Writes bench/results/results.json, results.md and one rate-distortion PNG per sequence.
+Timings are medians of several runs in this process (noisy 2-core machines: compare ratios).
+"""
+from __future__ import annotations
+
+import json
+import os
+import platform
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+
+import numpy as np
+
+from pipeline.metrics import e_dist, kg_error, vertex_errors
+
+CLASSIC = {
+    "chicken": "chicken-crossing/chickenCrossing.tar.xz", "horse": "horse-gallop/horse-gallop.tar.xz",
+    "cow": "cow/pcow.tar.xz", "dance": "dance/pdance.tar.xz", "samba": "samba/samba.tar.xz",
+}
+GLTF = {"cesiumman": ("gltf-sample-models/CesiumMan.glb", None), "fox-run": ("gltf-fox/Fox.glb", "Run"),
+        "brainstem": ("gltf-sample-models/BrainStem.glb", None)}
+TOLERANCES = (1e-2, 1e-3, 1e-4)
+
+
+def _median_time(fn, runs):
+    times = []
+    result = None
+    for _ in range(runs):
+        t = time.perf_counter()
+        result = fn()
+        times.append(time.perf_counter() - t)
+    return statistics.median(times), result
+
+
+def load_frames(usd_path):
+    from stages.read import UsdMeshReader
+    reader = UsdMeshReader(usd_path)
+    track = reader.tracks[0].path
+    frames = list(reader.frames(track))
+    return track, np.stack([f.points for f in frames]), frames[0].topology
+
+
+def distortion(original, decoded, tolerance, edist_frames=12):
+    err = vertex_errors(original, decoded)
+    picks = np.unique(np.linspace(0, len(original) - 1, min(edist_frames, len(original))).astype(int))
+    return {"max_error": float(err.max()), "rms_error": float(np.sqrt(np.mean(err ** 2))),
+            "max_error_over_tolerance": float(err.max() / tolerance) if tolerance else 0.0,
+            "kg_error": kg_error(original, decoded),
+            "e_dist": float(np.mean([e_dist(original[i], decoded[i]) for i in picks]))}
+
+
+def animz_run(usd_path, out_path, tolerance, runs, **options):
+    from pipeline import open as open_animz
+    from pipeline.encoder import EncodeOptions, encode_file
+    opts = EncodeOptions(lossless=True) if tolerance is None else EncodeOptions(tolerance=tolerance, **options)
+    enc_s, summary = _median_time(lambda: encode_file(usd_path, out_path, opts), runs)
+
+    def decode_all():
+        with open_animz(out_path) as r:
+            return np.stack([p for _, p in r.frames()])
+    dec_s, decoded = _median_time(decode_all, runs)
+    return os.path.getsize(out_path), decoded, enc_s, dec_s
+
+
+def random_access(path, runs=5):
+    """Cold: a new process opens the file and decodes the middle frame (timed inside it)."""
+    from pipeline import open as open_animz
+    with open_animz(path) as r:
+        times = r.times()
+    mid = float(times[len(times) // 2])
+    code = ("import time; t=time.perf_counter(); import pipeline; r=pipeline.open(%r); r.frame(%r); "
+            "print(time.perf_counter()-t)") % (path, mid)
+    cold = [float(subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                                 check=True).stdout) for _ in range(runs)]
+    with open_animz(path) as r:
+        r.frame(mid)
+        warm, _ = _median_time(lambda: r.frame(float(times[len(times) // 2 + 1])), runs)
+    return {"cold_open_and_frame_s": statistics.median(cold), "warm_frame_s": warm}
+
+
+def bench_sequence(name, usd_path, tolerance_rel, runs, workdir, peers=True):
+    from pipeline import peers as P
+    track, frames, topology = load_frames(usd_path)
+    f, v, _ = frames.shape
+    vf = f * v
+    lo, hi = frames.reshape(-1, 3).min(axis=0), frames.reshape(-1, 3).max(axis=0)
+    diag = float(np.linalg.norm(hi - lo))
+    faces = topology.face_indices.reshape(-1, 3) if np.all(topology.face_counts == 3) else None
+    rows = []
+
+    def row(peer, tol_rel, nbytes, decoded, tolerance, enc_s=None, dec_s=None, extra=None):
+        r = {"sequence": name, "peer": peer, "tolerance_rel": tol_rel, "tolerance": tolerance,
+             "bytes": int(nbytes), "bpvf": 8 * nbytes / vf, "ratio_vs_usdc": os.path.getsize(usd_path) / nbytes,
+             "encode_vf_per_s": vf / enc_s if enc_s else None, "decode_vf_per_s": vf / dec_s if dec_s else None,
+             **distortion(frames, decoded, tolerance)}
+        r.update(extra or {})
+        rows.append(r)
+        return r
+
+    raw_bytes, _ = P.raw_float32(frames)
+    row("raw float32", None, raw_bytes, frames, None)
+    row("usdc", None, os.path.getsize(usd_path), frames, None)
+    if peers:
+        n, back = P.zstd_raw(frames)
+        row("zstd-19 raw", None, n, back, None)
+    out = os.path.join(workdir, f"{name}.animz")
+    n, back, enc_s, dec_s = animz_run(usd_path, out, None, runs)
+    row("animz lossless", None, n, back, None, enc_s, dec_s)
+    for rel in tolerance_rel:
+        tol = rel * diag  # the data README's convention: the whole sequence's bounding box
+        n, back, enc_s, dec_s = animz_run(usd_path, out, tol, runs)
+        r = row("animz", rel, n, back, tol, enc_s, dec_s)
+        if rel == 1e-3:
+            r.update(random_access(out))
+            r["full_decode_s"] = vf / r["decode_vf_per_s"]
+        if not peers:
+            continue
+        for peer, fn in (("delta+zstd19 (baseline)", lambda: P.delta_zstd(frames, tol)),
+                         ("meshopt+zstd per frame", lambda: P.meshopt_per_frame(frames, tol)),
+                         ("pca+residual", lambda: P.pca_residual(frames, tol))):
+            n, back = fn()
+            row(peer, rel, n, back, tol)
+        if faces is not None:
+            n, back = P.draco_per_frame(frames, tol, faces)
+            row("draco per frame", rel, n, back, tol)
+        n, back, enc_s, dec_s = animz_run(usd_path, out, tol, 1, mode="interpolate", max_interval=10)
+        row("paper interpolate (no bound)", rel, n, back, tol, enc_s, dec_s)
+        n, back, enc_s, dec_s = animz_run(usd_path, out, tol, 1, predictors=("affine",))
+        row("animz affine only", rel, n, back, tol, enc_s, dec_s)
+    return rows
+
+
+def plot(rows, name, path):
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.2))
+    for peer in sorted({r["peer"] for r in rows if r["sequence"] == name and r["tolerance_rel"]}):
+        pts = sorted((r["bpvf"], r["kg_error"], r["max_error"]) for r in rows
+                     if r["sequence"] == name and r["peer"] == peer and r["tolerance_rel"])
+        b, kg, mx = zip(*pts)
+        axes[0].plot(kg, b, "o-", label=peer)
+        axes[1].plot(mx, b, "o-", label=peer)
+    for ax, xl in zip(axes, ("KG error (%)", "max vertex error (scene units)")):
+        ax.set_xscale("log")
+        ax.set_yscale("log")
+        ax.set_xlabel(xl)
+        ax.set_ylabel("bits per vertex per frame")
+        ax.grid(True, which="both", alpha=0.3)
+    axes[0].legend(fontsize=7)
+    fig.suptitle(f"{name}: rate-distortion")
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+
+
+def markdown(rows) -> str:
+    lines = ["| sequence | peer | tol (rel) | bpvf | vs usdc | max err / tol | KG % | enc Mvf/s | dec Mvf/s |",
+             "|---|---|---:|---:|---:|---:|---:|---:|---:|"]
+    for r in rows:
+        tol = f"{r['tolerance_rel']:g}" if r["tolerance_rel"] else ("lossless" if "raw" not in r["peer"] and r["peer"] != "usdc" else "-")
+        fmt = lambda x: f"{x / 1e6:.2f}" if x else ""
+        lines.append(f"| {r['sequence']} | {r['peer']} | {tol} | {r['bpvf']:.3f} | {r['ratio_vs_usdc']:.1f}x | "
+                     f"{r['max_error_over_tolerance']:.3f} | {r['kg_error']:.4f} | {fmt(r['encode_vf_per_s'])} | "
+                     f"{fmt(r['decode_vf_per_s'])} |")
+    return "\n".join(lines)
+
+
+def summary_lines(rows) -> list:
+    """animz bytes / best peer bytes, per sequence and tolerance (the issue's target: <= 0.5)."""
+    out = []
+    for (seq, rel) in sorted({(r["sequence"], r["tolerance_rel"]) for r in rows if r["tolerance_rel"]}):
+        group = [r for r in rows if r["sequence"] == seq and r["tolerance_rel"] == rel]
+        ours = next((r for r in group if r["peer"] == "animz"), None)
+        bounded = [r for r in group if r["peer"] not in ("animz", "animz affine only", "paper interpolate (no bound)")]
+        if ours and bounded:
+            best = min(bounded, key=lambda r: r["bytes"])
+            base = next((r for r in group if r["peer"].startswith("delta+zstd19")), None)
+            out.append(f"{seq} @ {rel:g}: animz/best peer ({best['peer']}) = {ours['bytes'] / best['bytes']:.3f}"
+                       + (f", animz/baseline = {ours['bytes'] / base['bytes']:.3f}" if base else ""))
+    return out
+
+
+def run(data_dir, out_dir, quick=False, sample=None, runs=3, progress=print):
+    from pipeline.importers import import_any
+    os.makedirs(out_dir, exist_ok=True)
+    rows = []
+    with tempfile.TemporaryDirectory(prefix="animz-bench-") as work:
+        sources = []
+        if sample:
+            from pipeline.importers.usdwrite import write_animated_meshes
+            track, frames, topology = load_frames(sample)
+            single = os.path.join(work, "sample.usdc")  # one track, so every peer sees the same data
+            write_animated_meshes(single, [{"path": "/Sample/Body", "face_counts": topology.face_counts,
+                                            "face_indices": topology.face_indices,
+                                            "frames": ((float(t), p) for t, p in enumerate(frames))}], fps=24)
+            sources.append(("sample", single))
+        if not quick and data_dir and os.path.isdir(data_dir):
+            for name, rel in CLASSIC.items():
+                src = os.path.join(data_dir, rel)
+                if os.path.exists(src):
+                    usd = os.path.join(work, f"{name}.usdc")
+                    progress(f"importing {name}")
+                    import_any(src, usd)
+                    sources.append((name, usd))
+            for name, (rel, anim) in GLTF.items():
+                src = os.path.join(data_dir, rel)
+                if os.path.exists(src) and name != "brainstem":
+                    usd = os.path.join(work, f"{name}.usdc")
+                    import_any(src, usd, animation=anim)
+                    sources.append((name, usd))
+        for name, usd in sources:
+            progress(f"benchmarking {name}")
+            rows += bench_sequence(name, usd, TOLERANCES, 1 if quick else runs, work)
+    report = {"machine": {"python": platform.python_version(), "cpus": os.cpu_count(),
+                          "platform": platform.platform()}, "quick": quick, "rows": rows,
+              "summary": summary_lines(rows)}
+    with open(os.path.join(out_dir, "results.json"), "w") as fh:
+        json.dump(report, fh, indent=1)
+    text = markdown(rows) + "\n\n" + "\n".join(f"- {s}" for s in report["summary"]) + "\n"
+    with open(os.path.join(out_dir, "results.md"), "w") as fh:
+        fh.write(text)
+    for name in sorted({r["sequence"] for r in rows}):
+        plot(rows, name, os.path.join(out_dir, f"rd-{name}.png"))
+    return report, text

@@ -1,0 +1,133 @@
+"""The codecs a user would otherwise pick, each at the same error bound where it has one.
+
+Every peer returns (stored bytes, decoded frames) so sizes are counted exactly as stored and
+errors are measured on what a reader would get back. Frames: (F, V, 3) float32.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import zstandard
+
+from stages.quantize import UniformQuantizer, step_for_tolerance
+
+
+def lattice_step(frames: np.ndarray, tolerance: float) -> UniformQuantizer:
+    return UniformQuantizer(step_for_tolerance(tolerance, float(np.abs(frames).max())))
+
+
+def raw_float32(frames, tolerance=None):
+    return frames.nbytes, frames
+
+
+def zstd_raw(frames, tolerance=None, level=19):
+    data = zstandard.ZstdCompressor(level=level).compress(np.ascontiguousarray(frames).tobytes())
+    back = np.frombuffer(zstandard.ZstdDecompressor().decompress(data), np.float32).reshape(frames.shape)
+    return len(data), back
+
+
+def delta_zstd(frames, tolerance, level=19):
+    """The simple baseline: quantise to the bound, subtract the previous frame, zstd level 19."""
+    q = lattice_step(frames, tolerance)
+    lattice = q.encode(frames)
+    deltas = lattice.copy()
+    deltas[1:] = np.diff(lattice, axis=0)
+    data = zstandard.ZstdCompressor(level=level).compress(deltas.astype(np.int32).tobytes())
+    back = np.cumsum(np.frombuffer(zstandard.ZstdDecompressor().decompress(data), np.int32)
+                     .reshape(frames.shape).astype(np.int64), axis=0)
+    return len(data) + 8, q.decode(back)  # + the step
+
+
+def draco_per_frame(frames, tolerance, faces):
+    """Google Draco per frame; quantisation bits: the fewest whose decoded error meets the bound."""
+    import DracoPy
+    extent = float(np.ptp(frames.reshape(-1, 3), axis=0).max())
+    bits = max(1, min(30, math.ceil(math.log2(extent * math.sqrt(3) / (2 * tolerance) + 1))))
+    while True:
+        total, out = 0, []
+        for f in frames:
+            buf = DracoPy.encode(f, faces, quantization_bits=bits, compression_level=10, preserve_order=True)
+            total += len(buf)
+            out.append(np.asarray(DracoPy.decode(buf).points, np.float32).reshape(-1, 3))
+        back = np.stack(out)
+        err = np.linalg.norm(back.astype(np.float64) - frames, axis=2).max()
+        if err <= tolerance or bits >= 30:
+            return total, back
+        bits += 1
+
+
+def _meshopt_lib():
+    """The meshoptimizer package's C library with declared argument types. (The package's
+    own 0.2.30a0 wrapper corrupted the heap here when decoding.)"""
+    import ctypes
+
+    import meshoptimizer.encoder
+    lib = ctypes.CDLL(meshoptimizer.encoder.lib._name)
+    size_t = ctypes.c_size_t
+    lib.meshopt_encodeVertexBufferBound.argtypes = [size_t, size_t]
+    lib.meshopt_encodeVertexBufferBound.restype = size_t
+    lib.meshopt_encodeVertexBuffer.argtypes = [ctypes.c_void_p, size_t, ctypes.c_void_p, size_t, size_t]
+    lib.meshopt_encodeVertexBuffer.restype = size_t
+    lib.meshopt_decodeVertexBuffer.argtypes = [ctypes.c_void_p, size_t, size_t, ctypes.c_void_p, size_t]
+    lib.meshopt_decodeVertexBuffer.restype = ctypes.c_int
+    return lib
+
+
+def meshopt_per_frame(frames, tolerance, level=19):
+    """meshoptimizer's vertex codec per frame on the quantised positions (uint16x4 or
+    uint32x4 lanes relative to the sequence minimum), then zstd."""
+    lib = _meshopt_lib()
+    q = lattice_step(frames, tolerance)
+    lattice = q.encode(frames)
+    lo = lattice.reshape(-1, 3).min(axis=0)
+    rel = lattice - lo
+    dtype = np.uint16 if rel.max() < 65536 else np.uint32
+    size = 4 * np.dtype(dtype).itemsize
+    total, out = 24, []
+    cctx = zstandard.ZstdCompressor(level=level)
+    for f in rel:
+        n = f.shape[0]
+        lanes = np.zeros((n, 4), dtype)
+        lanes[:, :3] = f
+        bound = lib.meshopt_encodeVertexBufferBound(n, size)
+        enc = np.zeros(bound, np.uint8)
+        used = lib.meshopt_encodeVertexBuffer(enc.ctypes.data, bound, lanes.ctypes.data, n, size)
+        buf = cctx.compress(enc[:used].tobytes())
+        total += len(buf)
+        raw = np.frombuffer(zstandard.ZstdDecompressor().decompress(buf), np.uint8)
+        dec = np.zeros((n, 4), dtype)
+        if lib.meshopt_decodeVertexBuffer(dec.ctypes.data, n, size, raw.ctypes.data, raw.size) != 0:
+            raise RuntimeError("meshoptimizer could not decode its own buffer")
+        out.append(dec[:, :3].astype(np.int64) + lo)
+    return total, q.decode(np.stack(out))
+
+
+def pca_residual(frames, tolerance, chunk=64, ranks=(2, 4, 8, 16), level=19):
+    """Alexa & Mueller style: per chunk, an SVD of the trajectories keeps r components
+    (float16 mean, basis and coefficients, zstd); what they miss is quantised to the bound and zstd-coded,
+    so the bound holds. The rank with the fewest bytes is kept per chunk."""
+    q = lattice_step(frames, tolerance)
+    cctx = zstandard.ZstdCompressor(level=level)
+    total, out = 8, []
+    for s in range(0, frames.shape[0], chunk):
+        block = frames[s:s + chunk].astype(np.float64)
+        n, v, _ = block.shape
+        x = block.reshape(n, -1)
+        mean = x.mean(axis=0)
+        u, sig, vt = np.linalg.svd(x - mean, full_matrices=False)
+        best = None
+        for r in ranks:
+            r = min(r, len(sig))
+            mean16, coeff, basis = (a.astype(np.float16) for a in (mean, u[:, :r] * sig[:r], vt[:r]))
+            approx = (mean16.astype(np.float64) + coeff.astype(np.float64) @ basis.astype(np.float64)).reshape(n, v, 3)
+            lattice = q.encode(block)
+            resid = lattice - np.rint(approx / q.step).astype(np.int64)
+            payload = cctx.compress(resid.astype(np.int32).tobytes())
+            model = cctx.compress(mean16.tobytes() + coeff.tobytes() + basis.tobytes())
+            size = len(payload) + len(model)
+            if best is None or size < best[0]:
+                best = (size, lattice)
+        total += best[0]
+        out.append(q.decode(best[1]))
+    return total, np.concatenate(out)

@@ -1,0 +1,43 @@
+"""`animz bench --quick`: the smoke run inside make test; every field present, every bound held."""
+import json
+import subprocess
+import sys
+
+import numpy as np
+
+from pipeline import peers
+from helpers import grid, wave
+
+FIELDS = {"sequence", "peer", "tolerance_rel", "tolerance", "bytes", "bpvf", "ratio_vs_usdc", "encode_vf_per_s",
+          "decode_vf_per_s", "max_error", "rms_error", "max_error_over_tolerance", "kg_error", "e_dist"}
+NO_BOUND = {"paper interpolate (no bound)"}
+
+
+def test_quick_bench_writes_complete_results(tmp_path):
+    out = tmp_path / "results"
+    r = subprocess.run([sys.executable, "-m", "pipeline.cli", "bench", "--quick", "-o", str(out)],
+                       capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    report = json.loads((out / "results.json").read_text())
+    rows = report["rows"]
+    peers_seen = {row["peer"] for row in rows}
+    assert {"raw float32", "usdc", "zstd-19 raw", "animz", "animz lossless", "delta+zstd19 (baseline)",
+            "meshopt+zstd per frame", "pca+residual", "paper interpolate (no bound)"} <= peers_seen
+    for row in rows:
+        assert FIELDS <= set(row), FIELDS - set(row)
+        if row["tolerance"] and row["peer"] not in NO_BOUND:
+            assert row["max_error_over_tolerance"] <= 1.0, row
+    lossless = [row for row in rows if row["tolerance"] is None]
+    assert all(row["max_error"] == 0 for row in lossless)
+    animz_1e3 = next(row for row in rows if row["peer"] == "animz" and row["tolerance_rel"] == 1e-3)
+    assert {"cold_open_and_frame_s", "warm_frame_s", "full_decode_s"} <= set(animz_1e3)
+    assert (out / "results.md").read_text().count("| sample |") == len(rows)
+    assert (out / "rd-sample.png").stat().st_size > 5000
+
+
+def test_bounded_peers_hold_the_bound():
+    pts, counts, idx = grid(9, 7, ngon=False)
+    frames = np.stack([wave(pts, t) for t in range(20)])
+    for fn in (peers.delta_zstd, peers.meshopt_per_frame, peers.pca_residual):
+        n, back = fn(frames, 1e-3)
+        assert n > 0 and np.linalg.norm(back.astype(np.float64) - frames, axis=2).max() <= 1e-3
