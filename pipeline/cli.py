@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import json
 import os
+import signal
 import sys
 
 import click
@@ -16,6 +17,8 @@ class AnimzGroup(click.Group):
     """Turns every animz or OS error into one line on stderr and exit code 1."""
 
     def invoke(self, ctx):
+        if hasattr(signal, "SIGXFSZ"):  # a file-size limit must fail the write, not kill us
+            signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
         try:
             return super().invoke(ctx)
         except AnimzError as exc:

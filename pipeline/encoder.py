@@ -69,7 +69,7 @@ class EncodeOptions:
         rel = self.bound["relative_tolerance"]
         if not np.isfinite(first_points).all():
             raise ToleranceError("points contain NaN or infinite values; only --lossless keeps them")
-        span = np.ptp(first_points, axis=0) if first_points.size else np.zeros(3)
+        span = np.ptp(first_points.astype(np.float64), axis=0) if first_points.size else np.zeros(3)
         diag = float(np.linalg.norm(span))
         if diag == 0:
             raise ToleranceError("relative tolerance needs a first frame with a non-zero bounding box; "
@@ -123,6 +123,27 @@ class EncodeSummary:
         }
 
 
+def remove_stale_temporaries(dst: str) -> None:
+    """Delete ``dst.tmp-PID`` files left by encoders that were killed (their PID is gone)."""
+    folder, name = os.path.split(os.path.abspath(dst))
+    try:
+        entries = os.listdir(folder)
+    except OSError:
+        return
+    for entry in entries:
+        if entry.startswith(name + ".tmp-") and entry[len(name) + 5:].isdigit():
+            pid = int(entry[len(name) + 5:])
+            try:
+                os.kill(pid, 0)
+            except ProcessLookupError:
+                try:
+                    os.unlink(os.path.join(folder, entry))
+                except OSError:
+                    pass
+            except PermissionError:
+                pass
+
+
 def total_frames(reader: UsdMeshReader) -> int:
     return sum(len(t.times) for t in reader.tracks)
 
@@ -134,6 +155,7 @@ def encode_file(src: str, dst: str, options: EncodeOptions, progress=None) -> En
     if not reader.tracks:
         raise InputError(f"{src}: no UsdGeom.Mesh with time-sampled points")
     summary = EncodeSummary(source=src, output=dst, source_bytes=os.path.getsize(src))
+    remove_stale_temporaries(dst)
     tmp = f"{dst}.tmp-{os.getpid()}"
     try:
         with open(tmp, "wb") as fh:
