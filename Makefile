@@ -1,11 +1,12 @@
 # animz: `make demo` and `make test` do everything on a fresh machine.
+SHELL  := /bin/bash
 VENV   := .venv
 PY     := $(VENV)/bin/python
 ANIMZ  := $(VENV)/bin/animz
 DEMO   := out/demo
 SAMPLE := samples/walker.usdc
 
-.PHONY: install demo test test-fast sample clean paper bench
+.PHONY: install demo test test-fast sample clean paper bench fuzz
 
 install: $(VENV)/.installed
 
@@ -37,3 +38,8 @@ paper: install
 
 bench: install
 	$(ANIMZ) bench -o bench/results
+
+FUZZ_SECONDS ?= 120
+fuzz: install
+	$(VENV)/bin/pip install -q atheris
+	mkdir -p out && cd out && ../$(PY) ../scripts/fuzz_container.py $(FUZZ_SECONDS) 2>&1 | grep -E "^(fuzz:|Done|FAILURE|==)" ; test $${PIPESTATUS[0]} -eq 0 && echo "fuzz: 0 failures"
