@@ -6,7 +6,7 @@ ANIMZ  := $(VENV)/bin/animz
 DEMO   := out/demo
 SAMPLE := samples/walker.usdc
 
-.PHONY: install demo test test-fast sample clean paper bench fuzz
+.PHONY: install demo test test-fast sample clean paper bench fuzz archive verify
 
 install: $(VENV)/.installed
 
@@ -43,3 +43,13 @@ FUZZ_SECONDS ?= 120
 fuzz: install
 	$(VENV)/bin/pip install -q atheris
 	mkdir -p out && cd out && ../$(PY) ../scripts/fuzz_container.py $(FUZZ_SECONDS) 2>&1 | grep -E "^(fuzz:|Done|FAILURE|==)" ; test $${PIPESTATUS[0]} -eq 0 && echo "fuzz: 0 failures"
+
+# make archive SRC=tree DST=out [CONFIG=run.json]: a reproducible batch run
+archive: install
+	@test -n "$(SRC)" -a -n "$(DST)" || { echo "usage: make archive SRC=folder DST=folder [CONFIG=run.json]"; exit 2; }
+	$(ANIMZ) batch "$(SRC)" "$(DST)" $(if $(CONFIG),--config "$(CONFIG)")
+
+# make verify DST=out: checksums and decodability of every container in a tree
+verify: install
+	@test -n "$(DST)" || { echo "usage: make verify DST=folder"; exit 2; }
+	@status=0; while IFS= read -r -d '' f; do $(ANIMZ) verify "$$f" || status=1; done < <(find "$(DST)" -name '*.animz' -print0); exit $$status

@@ -109,12 +109,12 @@ def bench_sequence(name, usd_path, tolerance_rel, runs, workdir, peers=True):
         n, back = P.zstd_raw(frames)
         row("zstd-19 raw", None, n, back, None)
     out = os.path.join(workdir, f"{name}.animz")
-    n, back, enc_s, dec_s = animz_run(usd_path, out, None, runs)
-    row("animz lossless", None, n, back, None, enc_s, dec_s)
+    n, back, enc_s, dec_s = animz_run(usd_path, out, None, 1)
+    row("animz lossless", None, n, back, None, enc_s, dec_s, {"timing_runs": 1})
     for rel in tolerance_rel:
         tol = rel * diag  # the data README's convention: the whole sequence's bounding box
-        n, back, enc_s, dec_s = animz_run(usd_path, out, tol, runs)
-        r = row("animz", rel, n, back, tol, enc_s, dec_s)
+        n, back, enc_s, dec_s = animz_run(usd_path, out, tol, runs if rel == 1e-3 else 1)
+        r = row("animz", rel, n, back, tol, enc_s, dec_s, {"timing_runs": runs if rel == 1e-3 else 1})
         if rel == 1e-3:
             r.update(random_access(out))
             r["full_decode_s"] = vf / r["decode_vf_per_s"]

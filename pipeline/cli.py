@@ -313,5 +313,51 @@ def bench(data_dir, out_dir, quick, runs):
     click.echo(text)
 
 
+@main.command()
+@click.argument("src", type=click.Path(exists=False))
+@click.argument("dst", type=click.Path(file_okay=False))
+@click.option("--config", "config_path", type=click.Path(dir_okay=False),
+              help="Run config (JSON or TOML, schemas/run-config.schema.json); options below override it.")
+@click.option("--tolerance", type=float, help="Absolute tolerance (scene units).")
+@click.option("--relative-tolerance", type=float, help="Tolerance times each track's first-frame bbox diagonal.")
+@click.option("--lossless", is_flag=True, default=None, help="Bit-exact.")
+@click.option("--workers", type=click.IntRange(1, 1024), help="Local worker processes (default: all cores).")
+@click.option("--other", type=click.Choice(["copy", "skip"]), help="Files that are not animated USD (default: skip).")
+@click.option("--scheduler", metavar="ADDRESS", help="Send the work to a Dask cluster (tcp://host:8786).")
+@click.option("--json", "as_json", is_flag=True, help="Print this run's manifest records as JSON.")
+def batch(src, dst, config_path, tolerance, relative_tolerance, lossless, workers, other, scheduler, as_json):
+    """Encode every animated USD stage under SRC (a folder, or a text file listing files) into
+    the same relative path under DST with .animz. Writes DST/manifest.jsonl; a rerun skips
+    files whose output is complete and whose source and config are unchanged."""
+    from pipeline.batch import OPTION_KEYS, load_config, run_batch, walk_sources
+
+    config = load_config(config_path)
+    for key, value in (("tolerance", tolerance), ("relative_tolerance", relative_tolerance), ("lossless", lossless)):
+        if value is not None:
+            config = {k: v for k, v in config.items() if k not in ("tolerance", "relative_tolerance", "lossless")}
+            config[key] = value
+    options = {k: (tuple(v) if k == "predictors" else v) for k, v in config.items() if k in OPTION_KEYS}
+    workers = workers or config.get("workers") or os.cpu_count() or 1
+    other = other or config.get("other", "skip")
+    total = len(walk_sources(src))
+    with click.progressbar(length=total, label="files", file=sys.stderr,
+                           hidden=as_json or not sys.stderr.isatty()) as bar:
+        records = run_batch(src, dst, options, workers=workers, other=other, scheduler=scheduler,
+                            progress=bar.update)
+    if as_json:
+        click.echo(json.dumps(records, indent=1))
+        return
+    counts = {}
+    for r in records:
+        counts[r["status"]] = counts.get(r["status"], 0) + 1
+    src_bytes = sum(r["source_bytes"] for r in records if r["status"] == "encoded")
+    out_bytes = sum(r["output_bytes"] or 0 for r in records if r["status"] == "encoded")
+    for r in records:
+        if r["status"] == "failed":
+            click.echo(f"FAILED {r['source']}: {r['error']}", err=True)
+    click.echo(f"{len(records)} files: " + ", ".join(f"{n} {k}" for k, n in sorted(counts.items())) +
+               (f"; encoded {src_bytes:,} -> {out_bytes:,} bytes ({src_bytes / out_bytes:.1f}x)" if out_bytes else ""))
+
+
 if __name__ == "__main__":
     main()

@@ -18,6 +18,7 @@ from stages.errors import ConfigError, InputError, ToleranceError
 from stages.intra import TreeDeltaIntra
 from stages.keyframes import AdaptiveKeyframes, FixedIntervalKeyframes
 from stages.quantize import Float32BitsQuantizer, UniformQuantizer, step_for_tolerance
+from stages.spatial import SpatialPredictor
 from stages.temporal import residual_cost
 from stages.read import UsdMeshReader
 
@@ -239,7 +240,8 @@ def _cut_costs(points, previous, forest, tolerance):
         q = UniformQuantizer(step_for_tolerance(tolerance, float(max(np.abs(points).max(initial=0),
                                                                     np.abs(previous).max(initial=0)))))
     now, before = q.encode(points), q.encode(previous)
-    return residual_cost(now - before), residual_cost(TreeDeltaIntra().encode(now, forest))
+    inter = SpatialPredictor("parent").encode((now - before)[None], forest)[0]
+    return residual_cost(inter), residual_cost(TreeDeltaIntra().encode(now, forest))
 
 
 def _write_chunk(writer, track_id, state, pending, ts: TrackSummary, options: EncodeOptions, target=None):

@@ -2,8 +2,8 @@
 
 An interval starts at a topology or vertex-count change, when it reaches ``max_interval``
 frames (bounding random-access cost and memory), and where the motion model stops predicting
-well: when coding a frame from the previous one would cost more than ``cut_ratio`` times
-coding it on its own (a cut, a teleport, a re-simulated shot). The decision uses only the
+well: when coding a frame from the previous one (temporal and spatial prediction) would cost
+more than ``cut_ratio`` times coding it on its own (a cut, a teleport, a re-simulated shot). The decision uses only the
 frames seen so far, so it is made while streaming.
 """
 from __future__ import annotations
@@ -32,7 +32,7 @@ class FixedIntervalKeyframes(Codec):
 @dataclass(frozen=True)
 class AdaptiveKeyframes(FixedIntervalKeyframes):
     codec_id = "animz.keyframes.adaptive"
-    cut_ratio: float = 0.9
+    cut_ratio: float = 1.0
 
     def starts_interval(self, frames_in_interval: int, topology_changed: bool,
                         inter_cost: float = 0.0, intra_cost: float = 1.0) -> bool:

@@ -1,0 +1,101 @@
+"""animz batch: mixed trees, workers, resume, manifest schema, Dask."""
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+from conftest import SAMPLE
+from helpers import make_stage
+from pipeline.batch import run_batch
+from pipeline.schema import validate
+
+CLI = [sys.executable, "-m", "pipeline.cli"]
+
+
+@pytest.fixture
+def tree(tmp_path):
+    src = tmp_path / "src"
+    (src / "shots" / "a").mkdir(parents=True)
+    (src / "props").mkdir()
+    for i in range(4):
+        make_stage(str(src / "shots" / "a" / f"s{i}.usdc"), frames=10 + i, tracks=1 + i % 2)
+    shutil.copy(SAMPLE, src / "shots" / "walker.usdc")
+    (src / "props" / "static.usda").write_text('#usda 1.0\ndef Mesh "M"\n{\n    point3f[] points = [(0,0,0)]\n}\n')
+    (src / "props" / "broken.usdc").write_bytes(b"PXR-USDC" + b"\0" * 50)
+    (src / "props" / "notes.txt").write_text("not usd")
+    return src
+
+
+def read_manifest(dst):
+    with open(os.path.join(dst, "manifest.jsonl")) as fh:
+        return [json.loads(line) for line in fh]
+
+
+def test_mixed_tree_one_bad_file_does_not_stop_the_batch(tree, tmp_path):
+    dst = tmp_path / "dst"
+    records = run_batch(str(tree), str(dst), {"relative_tolerance": 1e-3}, workers=2, other="copy")
+    by = {r["source"]: r for r in records}
+    assert by["props/broken.usdc"]["status"] == "failed" and "not a readable USD stage" in by["props/broken.usdc"]["error"]
+    assert by["props/static.usda"]["status"] == "copied" and by["props/notes.txt"]["status"] == "copied"
+    assert all(by[f"shots/a/s{i}.usdc"]["status"] == "encoded" for i in range(4))
+    assert (dst / "shots" / "a" / "s0.animz").exists() and (dst / "props" / "notes.txt").exists()
+    for rec in read_manifest(dst):
+        validate(rec, "manifest", "manifest")
+    assert all(r["max_error"] is not None for r in records if r["status"] == "encoded")
+
+
+def test_workers_do_not_change_the_bytes_and_rerun_is_up_to_date(tree, tmp_path):
+    outs = {}
+    for workers in (1, 2):
+        dst = tmp_path / f"dst{workers}"
+        run_batch(str(tree), str(dst), {"tolerance": 1e-3}, workers=workers)
+        outs[workers] = {p: open(os.path.join(dst, p), "rb").read() for p in
+                         ("shots/a/s0.animz", "shots/a/s3.animz", "shots/walker.animz")}
+    assert outs[1] == outs[2]
+    again = run_batch(str(tree), str(tmp_path / "dst1"), {"tolerance": 1e-3}, workers=2)
+    assert {r["status"] for r in again if r["source"].endswith(".usdc") and "broken" not in r["source"]} == {"up-to-date"}
+    changed = run_batch(str(tree), str(tmp_path / "dst1"), {"tolerance": 2e-3}, workers=2)
+    assert {r["status"] for r in changed if r["source"].startswith("shots")} == {"encoded"}  # config changed
+
+
+def test_killed_batch_resumes_without_loss_or_duplicates(tree, tmp_path):
+    dst = tmp_path / "dst"
+    p = subprocess.Popen(CLI + ["batch", str(tree), str(dst), "--workers", "1"], stdout=subprocess.DEVNULL,
+                         stderr=subprocess.DEVNULL)
+    time.sleep(2.5)
+    p.send_signal(signal.SIGKILL)
+    p.wait()
+    r = subprocess.run(CLI + ["batch", str(tree), str(dst), "--workers", "2", "--json"], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    final = {rec["source"]: rec["status"] for rec in json.loads(r.stdout)}
+    assert len(final) == 8 and final["props/broken.usdc"] == "failed"
+    assert all(final[f"shots/a/s{i}.usdc"] in ("encoded", "up-to-date") for i in range(4))
+    leftovers = [f for _, _, fs in os.walk(dst) for f in fs if ".tmp-" in f]
+    assert leftovers == []
+    import pipeline
+    for i in range(4):
+        assert pipeline.open(str(dst / "shots" / "a" / f"s{i}.animz")).complete
+
+
+def test_config_file_is_validated(tree, tmp_path):
+    cfg = tmp_path / "run.json"
+    cfg.write_text(json.dumps({"tolerance": -1}))
+    r = subprocess.run(CLI + ["batch", str(tree), str(tmp_path / "d"), "--config", str(cfg)], capture_output=True, text=True)
+    assert r.returncode == 1 and "animz: error:" in r.stderr
+    cfg.write_text(json.dumps({"relative_tolerance": 1e-3, "max_interval": 8, "workers": 2, "other": "skip"}))
+    r = subprocess.run(CLI + ["batch", str(tree), str(tmp_path / "d"), "--config", str(cfg)], capture_output=True, text=True)
+    assert r.returncode == 0 and "encoded" in r.stdout
+
+
+def test_dask_local_cluster_gives_the_same_bytes(tree, tmp_path):
+    distributed = pytest.importorskip("distributed")
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
+        run_batch(str(tree), str(tmp_path / "dask"), {"tolerance": 1e-3}, scheduler=cluster.scheduler_address)
+    run_batch(str(tree), str(tmp_path / "local"), {"tolerance": 1e-3}, workers=1)
+    for rel in ("shots/a/s1.animz", "shots/walker.animz"):
+        assert open(tmp_path / "dask" / rel, "rb").read() == open(tmp_path / "local" / rel, "rb").read()
