@@ -186,7 +186,88 @@ def summary_lines(rows) -> list:
     return out
 
 
-def run(data_dir, out_dir, quick=False, sample=None, runs=3, progress=print):
+def make_crowd(path: str, frames: int, copies: int = 110):
+    """The large synthetic case: a tiled crowd of the sample's walker, each with its own phase
+    (110 copies x 928 vertices = 102,080 vertices), as one mesh with time-sampled points."""
+    import importlib.util
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    spec = importlib.util.spec_from_file_location("make_sample", os.path.join(root, "scripts", "make_sample.py"))
+    sample = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(sample)
+    parts = sample.build_walker()
+    _, quads = sample.pose_walker(parts, 0)
+    v = len(sample.pose_walker(parts, 0)[0])
+    offsets = np.stack(np.meshgrid(np.arange(11), np.arange(copies // 11 + 1)), -1).reshape(-1, 2)[:copies] * 1.5
+    from pipeline.importers.usdwrite import write_animated_meshes
+
+    def gen():
+        for t in range(frames):
+            pts = [sample.pose_walker(parts, t + 3.7 * k)[0] + [ox, 0, oz] for k, (ox, oz) in enumerate(offsets)]
+            yield float(t), np.concatenate(pts).astype(np.float32)
+    faces = np.concatenate([quads + k * v for k in range(copies)])
+    write_animated_meshes(path, [{"path": "/Crowd/Mesh", "face_counts": np.full(len(faces), 4, np.int32),
+                                  "face_indices": faces.ravel().astype(np.int32), "frames": gen()}], fps=24)
+    return v * copies
+
+
+def peak_rss_mb(argv: list) -> float:
+    """Peak resident set of a command run in its own process (ru_maxrss of the children)."""
+    code = ("import resource, subprocess, sys; subprocess.run(sys.argv[1:], check=True, stdout=subprocess.DEVNULL); "
+            "print(resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss)")
+    out = subprocess.run([sys.executable, "-c", code] + argv, capture_output=True, text=True, check=True)
+    return int(out.stdout.strip()) / 1024.0
+
+
+def bench_large(work: str, runs: int, progress=print) -> dict:
+    """Speed and memory on >= 100,000 vertices: 100 and 500 frames, 1 process and all cores."""
+    from pipeline.batch import run_batch
+    cli = [sys.executable, "-m", "pipeline.cli"]
+    result = {}
+    for frames in (100, 500):
+        progress(f"large case: {frames} frames")
+        usd = os.path.join(work, f"crowd{frames}.usdc")
+        vertices = make_crowd(usd, frames)
+        out = os.path.join(work, f"crowd{frames}.animz")
+        enc = peak_rss_mb(cli + ["encode", usd, "-o", out, "-q", "--relative-tolerance", "1e-3"])
+        dec = peak_rss_mb(cli + ["decode", out, "-o", os.path.join(work, f"crowd{frames}-dec.usdc"), "-q"])
+        code = "import pipeline,sys; r=pipeline.open(sys.argv[1]); [None for _ in r.frames()]"
+        read = peak_rss_mb([sys.executable, "-c", code, out])
+        vf = vertices * frames
+        row = {"vertices": vertices, "frames": frames, "bytes": os.path.getsize(out), "bpvf": 8 * os.path.getsize(out) / vf,
+               "peak_rss_encode_mb": enc, "peak_rss_decode_to_usd_mb": dec, "peak_rss_decode_frames_mb": read}
+        if frames == 500:
+            enc_s, _ = _median_time(lambda: subprocess.run(cli + ["encode", usd, "-o", out, "-q"], check=True), runs)
+            from pipeline import open as open_animz
+
+            def decode_all():
+                with open_animz(out) as r:
+                    for _ in r.frames():
+                        pass
+            dec_s, _ = _median_time(decode_all, runs)
+            row.update(encode_vf_per_s=vf / enc_s, decode_vf_per_s=vf / dec_s, **random_access(out))
+            row["full_decode_s"] = dec_s
+            # all cores: the frame range split in halves as two files encoded by two workers
+            src = os.path.join(work, "cores")
+            os.makedirs(src, exist_ok=True)
+            for k in range(2):
+                os.link(usd, os.path.join(src, f"copy{k}.usdc"))
+            t0 = time.perf_counter()
+            run_batch(src, os.path.join(work, "cores-out1"), {"relative_tolerance": 1e-3}, workers=1)
+            one = time.perf_counter() - t0
+            t0 = time.perf_counter()
+            run_batch(src, os.path.join(work, "cores-out2"), {"relative_tolerance": 1e-3}, workers=2)
+            two = time.perf_counter() - t0
+            row.update(batch_2_files_1_worker_s=one, batch_2_files_2_workers_s=two, batch_speedup=one / two)
+        result[f"frames_{frames}"] = row
+        for f in (usd,):
+            pass
+    result["rss_ratio_500_over_100_encode"] = result["frames_500"]["peak_rss_encode_mb"] / result["frames_100"]["peak_rss_encode_mb"]
+    result["rss_ratio_500_over_100_decode_frames"] = (result["frames_500"]["peak_rss_decode_frames_mb"] /
+                                                      result["frames_100"]["peak_rss_decode_frames_mb"])
+    return result
+
+
+def run(data_dir, out_dir, quick=False, sample=None, runs=3, progress=print, large=True):
     from pipeline.importers import import_any
     os.makedirs(out_dir, exist_ok=True)
     rows = []
@@ -217,12 +298,15 @@ def run(data_dir, out_dir, quick=False, sample=None, runs=3, progress=print):
         for name, usd in sources:
             progress(f"benchmarking {name}")
             rows += bench_sequence(name, usd, TOLERANCES, 1 if quick else runs, work)
+        large_result = bench_large(work, runs, progress) if large and not quick else None
     report = {"machine": {"python": platform.python_version(), "cpus": os.cpu_count(),
-                          "platform": platform.platform()}, "quick": quick, "rows": rows,
+                          "platform": platform.platform()}, "quick": quick, "rows": rows, "large": large_result,
               "summary": summary_lines(rows)}
     with open(os.path.join(out_dir, "results.json"), "w") as fh:
         json.dump(report, fh, indent=1)
     text = markdown(rows) + "\n\n" + "\n".join(f"- {s}" for s in report["summary"]) + "\n"
+    if large_result:
+        text += "\nLarge case (tiled crowd):\n```\n" + json.dumps(large_result, indent=1) + "\n```\n"
     with open(os.path.join(out_dir, "results.md"), "w") as fh:
         fh.write(text)
     for name in sorted({r["sequence"] for r in rows}):

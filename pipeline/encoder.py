@@ -3,6 +3,8 @@ from __future__ import annotations
 
 import math
 import os
+from collections import deque
+from concurrent.futures import ProcessPoolExecutor
 import time as _time
 from dataclasses import dataclass, field
 
@@ -149,7 +151,7 @@ def total_frames(reader: UsdMeshReader) -> int:
     return sum(len(t.times) for t in reader.tracks)
 
 
-def encode_file(src: str, dst: str, options: EncodeOptions, progress=None) -> EncodeSummary:
+def encode_file(src: str, dst: str, options: EncodeOptions, progress=None, workers: int = 1) -> EncodeSummary:
     """Encode ``src`` to ``dst`` atomically: the output name only ever holds a complete file."""
     started = _time.perf_counter()
     reader = UsdMeshReader(src)
@@ -160,7 +162,7 @@ def encode_file(src: str, dst: str, options: EncodeOptions, progress=None) -> En
     tmp = f"{dst}.tmp-{os.getpid()}"
     try:
         with open(tmp, "wb") as fh:
-            _encode_into(fh, reader, options, summary, progress)
+            _encode_into(fh, reader, options, summary, progress, workers)
             fh.flush()
             os.fsync(fh.fileno())
         os.replace(tmp, dst)
@@ -172,7 +174,7 @@ def encode_file(src: str, dst: str, options: EncodeOptions, progress=None) -> En
     return summary
 
 
-def _encode_into(fh, reader: UsdMeshReader, options: EncodeOptions, summary: EncodeSummary, progress):
+def _encode_into(fh, reader: UsdMeshReader, options: EncodeOptions, summary: EncodeSummary, progress, workers=1):
     keyframes = FixedIntervalKeyframes(options.max_interval) if options.mode == "interpolate" \
         else AdaptiveKeyframes(options.max_interval)
     header = {
@@ -185,49 +187,100 @@ def _encode_into(fh, reader: UsdMeshReader, options: EncodeOptions, summary: Enc
     writer = ContainerWriter(fh, header)
     static = strip_animated_points(reader.stage, [t.path for t in reader.tracks])
     writer.append(KIND_LAYER, {"format": "usdc"}, static)
-    topologies = 0
-    for track_id, info in enumerate(reader.tracks):
-        ts = TrackSummary(path=info.path)
-        summary.tracks.append(ts)
-        state = {"digest": None, "topology": None, "forest": None, "vertices": None}
-        pending = []
+    with OrderedSink(writer, workers) as sink:
+        topologies = 0
+        for track_id, info in enumerate(reader.tracks):
+            ts = TrackSummary(path=info.path)
+            summary.tracks.append(ts)
+            state = {"digest": None, "topology": None, "forest": None, "vertices": None}
+            pending = []
 
-        def flush(target=None):
-            nonlocal pending
-            if pending:
-                _write_chunk(writer, track_id, state, pending, ts, options, target)
-                pending = []
+            def flush(target=None):
+                nonlocal pending
+                if pending:
+                    sink.chunk(_chunk_job(track_id, state, pending, ts, options, target), ts)
+                    pending = []
 
-        for frame_index, frame in enumerate(reader.frames(info.path)):
-            if ts.tolerance is None and not options.lossless:
-                ts.tolerance = options.tolerance_for(frame.points)
-            digest = frame.topology.digest
-            vertices = frame.points.shape[0]
-            changed = digest != state["digest"] or vertices != state["vertices"]
-            inter, intra = (0.0, 1.0) if changed or not pending else \
-                _cut_costs(frame.points, pending[-1][2], state["forest"], ts.tolerance)
-            if keyframes.starts_interval(len(pending), changed, inter, intra):
-                flush(None if changed else (frame.time, frame.points))
-            if changed:
-                if digest != state["digest"]:
-                    meta = {"track": track_id, "id": topologies, "digest": digest,
-                            "faces": int(frame.topology.face_counts.size),
-                            "indices": int(frame.topology.face_indices.size)}
-                    writer.append(KIND_TOPOLOGY, meta, topology_body(frame.topology),
-                                  {"track": track_id, "id": topologies})
-                    state["topology"] = topologies
-                    topologies += 1
-                state.update(digest=digest, vertices=vertices,
-                             forest=forest_for(frame.topology, vertices))
-            pending.append((frame_index, frame.time, frame.points))
-            ts.frames += 1
-            ts.vertices = vertices
-            ts.vertex_frames += vertices
-            summary.raw_points_bytes += frame.points.nbytes
-            if progress:
-                progress(1)
-        flush()
+            for frame_index, frame in enumerate(reader.frames(info.path)):
+                if ts.tolerance is None and not options.lossless:
+                    ts.tolerance = options.tolerance_for(frame.points)
+                digest = frame.topology.digest
+                vertices = frame.points.shape[0]
+                changed = digest != state["digest"] or vertices != state["vertices"]
+                inter, intra = (0.0, 1.0) if changed or not pending else \
+                    _cut_costs(frame.points, pending[-1][2], state["forest"], ts.tolerance)
+                if keyframes.starts_interval(len(pending), changed, inter, intra):
+                    flush(None if changed else (frame.time, frame.points))
+                if changed:
+                    if digest != state["digest"]:
+                        meta = {"track": track_id, "id": topologies, "digest": digest,
+                                "faces": int(frame.topology.face_counts.size),
+                                "indices": int(frame.topology.face_indices.size)}
+                        sink.record(KIND_TOPOLOGY, meta, topology_body(frame.topology),
+                                    {"track": track_id, "id": topologies})
+                        state["topology"] = topologies
+                        topologies += 1
+                    state.update(digest=digest, vertices=vertices,
+                                 forest=forest_for(frame.topology, vertices))
+                pending.append((frame_index, frame.time, frame.points))
+                ts.frames += 1
+                ts.vertices = vertices
+                ts.vertex_frames += vertices
+                summary.raw_points_bytes += frame.points.nbytes
+                if progress:
+                    progress(1)
+            flush()
     writer.finish()
+
+
+class OrderedSink:
+    """Writes records in stream order while chunks are coded by a pool of worker processes.
+
+    Chunk coding is a pure function of its frames and options, so the file is byte-identical
+    whatever the number of workers; at most ``workers`` chunks are in flight (bounded memory).
+    """
+
+    def __init__(self, writer: ContainerWriter, workers: int):
+        self.writer = writer
+        self.queue = deque()
+        self.pool = ProcessPoolExecutor(max_workers=workers) if workers > 1 else None
+        self.limit = max(workers, 1)
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, kind, exc, tb):
+        try:
+            if kind is None:
+                self._drain(0)
+        finally:
+            if self.pool:
+                self.pool.shutdown(wait=True, cancel_futures=True)
+        return False
+
+    def record(self, kind, meta, body, entry):
+        self.queue.append(("record", (kind, meta, body, entry), None))
+        self._drain(self.limit)
+
+    def chunk(self, job, ts):
+        result = self.pool.submit(code_chunk, job) if self.pool else code_chunk(job)
+        self.queue.append(("chunk", result, ts))
+        self._drain(self.limit)
+
+    def _drain(self, keep: int):
+        while self.queue:
+            what, item, ts = self.queue[0]
+            if what == "chunk" and self.pool is not None and len(self.queue) <= keep and not item.done():
+                return
+            self.queue.popleft()
+            if what == "record":
+                self.writer.append(*item)
+                continue
+            meta, body, entry, max_error, sum_sq = item.result() if self.pool else item
+            self.writer.append(KIND_CHUNK, meta, body, entry)
+            ts.chunks += 1
+            ts.max_error = max(ts.max_error, max_error)
+            ts.sum_sq_error += sum_sq
 
 
 def _cut_costs(points, previous, forest, tolerance):
@@ -244,26 +297,27 @@ def _cut_costs(points, previous, forest, tolerance):
     return residual_cost(inter), residual_cost(TreeDeltaIntra().encode(now, forest))
 
 
-def _write_chunk(writer, track_id, state, pending, ts: TrackSummary, options: EncodeOptions, target=None):
-    points = np.stack([p for _, _, p in pending])
+def _chunk_job(track_id, state, pending, ts: TrackSummary, options: EncodeOptions, target=None) -> dict:
+    return {"points": np.stack([p for _, _, p in pending]), "times": [float(t) for _, t, _ in pending],
+            "first": pending[0][0], "track": track_id, "topology": state["topology"], "forest": state["forest"],
+            "tolerance": ts.tolerance, "options": options, "target": target, "path": ts.path}
+
+
+def code_chunk(job: dict):
+    """(meta, body, index entry, max error, sum of squared errors) of one chunk: a pure function."""
+    options, points, times = job["options"], job["points"], job["times"]
     try:
         if options.mode == "interpolate":
             from pipeline.interp import encode_interp_chunk
-            target_time, target_points = target if target is not None else (pending[-1][1], pending[-1][2])
-            chunk = encode_interp_chunk(points, [t for _, t, _ in pending], target_points.astype(np.float64),
-                                        target_time, state["forest"], ts.tolerance, options.zstd_level)
+            target_time, target_points = job["target"] if job["target"] is not None else (times[-1], points[-1])
+            chunk = encode_interp_chunk(points, times, np.asarray(target_points, np.float64), target_time,
+                                        job["forest"], job["tolerance"], options.zstd_level)
         else:
-            chunk = encode_chunk(points, state["forest"], ts.tolerance, options.zstd_level, options.predictors)
+            chunk = encode_chunk(points, job["forest"], job["tolerance"], options.zstd_level, options.predictors)
     except ToleranceError as exc:
-        raise ToleranceError(f"{ts.path} frames {pending[0][0]}..{pending[-1][0]}: {exc}") from None
-    first = pending[0][0]
-    times = [float(t) for _, t, _ in pending]
-    meta = {"track": track_id, "topology": state["topology"], "first": first, "times": times,
-            **chunk.meta}
+        last = job["first"] + len(times) - 1
+        raise ToleranceError(f"{job['path']} frames {job['first']}..{last}: {exc}") from None
+    meta = {"track": job["track"], "topology": job["topology"], "first": job["first"], "times": times, **chunk.meta}
     validate(meta, "chunk", "chunk metadata")
-    writer.append(KIND_CHUNK, meta, chunk.body,
-                  {"track": track_id, "first": first, "count": len(pending),
-                   "t0": times[0], "t1": times[-1]})
-    ts.chunks += 1
-    ts.max_error = max(ts.max_error, chunk.max_error)
-    ts.sum_sq_error += chunk.sum_sq_error
+    entry = {"track": job["track"], "first": job["first"], "count": len(times), "t0": times[0], "t1": times[-1]}
+    return meta, chunk.body, entry, chunk.max_error, chunk.sum_sq_error

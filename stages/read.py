@@ -17,6 +17,10 @@ from stages.errors import InputError
 
 USD_SUFFIXES = (".usd", ".usda", ".usdc", ".usdz")
 
+# Crate files are memory-mapped by default, and every page a long stage touches then counts
+# in the resident set; pread keeps memory bounded by what is held (one frame), not the file.
+os.environ.setdefault("USDC_USE_PREAD", "1")
+
 
 @dataclass(frozen=True)
 class Topology:

@@ -155,7 +155,7 @@ def test_interrupted_encode_leaves_no_output(tmp_path, monkeypatch):
 
     def boom(*a, **k):
         raise KeyboardInterrupt
-    monkeypatch.setattr(enc, "_write_chunk", boom)
+    monkeypatch.setattr(enc, "code_chunk", boom)
     with pytest.raises(KeyboardInterrupt):
         encode_file(SAMPLE, dst, EncodeOptions())
     assert os.listdir(tmp_path) == []

@@ -187,3 +187,14 @@ def test_interpolate_mode_rebuilds_in_betweens_from_keyframes_and_affine_motion(
     for t in range(1, 10):
         assert np.allclose(reader.frame(times[t], "/World/Flag"), expected[t - 1], atol=1e-5)
     assert summary.tracks[1].max_error > summary.tracks[1].tolerance  # no bound in this mode, and it says so
+
+
+def test_parallel_chunk_coding_is_byte_identical(tmp_path):
+    src = make_stage(str(tmp_path / "long.usdc"), frames=90, tracks=2, nx=20, ny=15)
+    outs = []
+    for workers in (1, 2, 3):
+        dst = str(tmp_path / f"w{workers}.animz")
+        encode_file(src, dst, EncodeOptions(relative_tolerance=1e-3, max_interval=16), workers=workers)
+        outs.append(open(dst, "rb").read())
+    assert outs[0] == outs[1] == outs[2]
+    assert len(pipeline.open(str(tmp_path / "w2.animz")).chunks(0)) == 6
