@@ -50,16 +50,21 @@ def choose_quantizer(points: np.ndarray, tolerance: float | None):
 
 
 def _measure(quantizer, lattice, points, tolerance):
-    decoded = quantizer.decode(lattice)
+    """Max and summed squared error of the float32 output, frame by frame (bounded memory)."""
     if tolerance is None:
-        if decoded.view(np.uint32).tobytes() != np.ascontiguousarray(points).view(np.uint32).tobytes():
-            raise AssertionError("lossless quantiser is not bit exact")  # a bug, never input
+        for t in range(points.shape[0]):
+            if quantizer.decode(lattice[t]).view(np.uint32).tobytes() != \
+                    np.ascontiguousarray(points[t]).view(np.uint32).tobytes():
+                raise AssertionError("lossless quantiser is not bit exact")  # a bug, never input
         return 0.0, 0.0
-    err = point_errors(decoded, points)
-    max_err = float(err.max(initial=0.0))
+    max_err = sum_sq = 0.0
+    for t in range(points.shape[0]):
+        err = point_errors(quantizer.decode(lattice[t]), points[t])
+        max_err = max(max_err, float(err.max(initial=0.0)))
+        sum_sq += float(np.square(err).sum())
     if max_err > tolerance:
         raise ToleranceError(f"cannot hold tolerance {tolerance:g}: error {max_err:g} after float32 rounding")
-    return max_err, float(np.square(err).sum())
+    return max_err, sum_sq
 
 
 PREDICTORS = ("delta", "velocity", "affine")

@@ -43,7 +43,13 @@ class ZstdResidualCodec(Codec):
             raise ValueError(f"zstd level must be 1..22, got {self.level!r}")
 
     def encode(self, residuals: np.ndarray) -> bytes:
-        codes = zigzag(residuals.ravel())
+        flat = residuals.ravel()
+        lo, hi = (int(flat.min()), int(flat.max())) if flat.size else (0, 0)
+        if -(1 << 31) <= lo and hi < (1 << 31):  # zigzag in 32 bits: half the memory of 64
+            v = flat.astype(np.int32)
+            codes = ((v << 1) ^ (v >> 31)).view(np.uint32)
+        else:
+            codes = zigzag(flat)
         width = narrowest_width(codes)
         planes = codes.astype(_DTYPES[width]).view(np.uint8).reshape(-1, width).T
         payload = bytes([width]) + np.ascontiguousarray(planes).tobytes()

@@ -34,19 +34,22 @@ class SpatialPredictor(Codec):
             raise ValueError(f"mode must be one of {MODES}, got {self.mode!r}")
 
     def encode(self, residuals: np.ndarray, forest: SpanningForest) -> np.ndarray:
-        """(F, V, 3) temporal residuals -> (F, V, 3) spatial residuals."""
+        """(F, V, 3) temporal residuals -> (F, V, 3) spatial residuals (frame by frame: bounded memory)."""
         if self.mode == "none" or residuals.shape[0] == 0:
             return residuals
-        frames, vertices, _ = residuals.shape
-        x = residuals.transpose(1, 0, 2).reshape(vertices, -1)
+        out = np.empty_like(residuals)
         if self.mode == "parent":
-            child = forest.parent >= 0
-            out = x.copy()
-            out[child] -= x[forest.parent[child]]
+            child = np.flatnonzero(forest.parent >= 0)
+            parents = forest.parent[child]
+            for f in range(residuals.shape[0]):
+                out[f] = residuals[f]
+                out[f, child] -= residuals[f, parents]
         else:
             a = forest.earlier_neighbours
-            out = x - _rounded_mean(a @ x, np.diff(a.indptr))
-        return out.reshape(vertices, frames, 3).transpose(1, 0, 2)
+            count = np.diff(a.indptr)
+            for f in range(residuals.shape[0]):
+                out[f] = residuals[f] - _rounded_mean(a @ residuals[f], count)
+        return out
 
     def decode(self, spatial: np.ndarray, forest: SpanningForest) -> np.ndarray:
         if self.mode == "none" or spatial.shape[0] == 0:
