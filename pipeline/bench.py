@@ -219,7 +219,9 @@ def peak_rss_mb(argv: list) -> float:
 
 
 def bench_large(work: str, runs: int, progress=print) -> dict:
-    """Speed and memory on >= 100,000 vertices: 100 and 500 frames, 1 process and all cores."""
+    """Speed and memory on >= 100,000 vertices; streaming (RSS at 100 vs 500 frames); random
+    access on the 500-frame file; batch scaling with 1 and 2 workers on 8 files."""
+    from pipeline import open as open_animz
     from pipeline.batch import run_batch
     cli = [sys.executable, "-m", "pipeline.cli"]
     result = {}
@@ -229,41 +231,44 @@ def bench_large(work: str, runs: int, progress=print) -> dict:
         vertices = make_crowd(usd, frames)
         out = os.path.join(work, f"crowd{frames}.animz")
         enc = peak_rss_mb(cli + ["encode", usd, "-o", out, "-q", "--relative-tolerance", "1e-3"])
-        dec = peak_rss_mb(cli + ["decode", out, "-o", os.path.join(work, f"crowd{frames}-dec.usdc"), "-q"])
         code = "import pipeline,sys; r=pipeline.open(sys.argv[1]); [None for _ in r.frames()]"
-        read = peak_rss_mb([sys.executable, "-c", code, out])
+        dec = peak_rss_mb([sys.executable, "-c", code, out])
         vf = vertices * frames
-        row = {"vertices": vertices, "frames": frames, "bytes": os.path.getsize(out), "bpvf": 8 * os.path.getsize(out) / vf,
-               "peak_rss_encode_mb": enc, "peak_rss_decode_to_usd_mb": dec, "peak_rss_decode_frames_mb": read}
-        if frames == 500:
-            enc_s, _ = _median_time(lambda: subprocess.run(cli + ["encode", usd, "-o", out, "-q"], check=True), runs)
-            from pipeline import open as open_animz
+        row = {"vertices": vertices, "frames": frames, "bytes": os.path.getsize(out),
+               "bpvf": 8 * os.path.getsize(out) / vf, "peak_rss_encode_mb": enc, "peak_rss_decode_mb": dec}
 
-            def decode_all():
-                with open_animz(out) as r:
-                    for _ in r.frames():
-                        pass
+        def decode_all():
+            with open_animz(out) as r:
+                for _ in r.frames():
+                    pass
+        if frames == 100:
+            enc_s, _ = _median_time(lambda: subprocess.run(cli + ["encode", usd, "-o", out, "-q"], check=True), runs)
+            enc2_s, _ = _median_time(lambda: subprocess.run(cli + ["encode", usd, "-o", out, "-q", "--workers", "2"],
+                                                            check=True), runs)
             dec_s, _ = _median_time(decode_all, runs)
-            row.update(encode_vf_per_s=vf / enc_s, decode_vf_per_s=vf / dec_s, **random_access(out))
-            row["full_decode_s"] = dec_s
-            # all cores: the frame range split in halves as two files encoded by two workers
-            src = os.path.join(work, "cores")
-            os.makedirs(src, exist_ok=True)
-            for k in range(2):
-                os.link(usd, os.path.join(src, f"copy{k}.usdc"))
-            t0 = time.perf_counter()
-            run_batch(src, os.path.join(work, "cores-out1"), {"relative_tolerance": 1e-3}, workers=1)
-            one = time.perf_counter() - t0
-            t0 = time.perf_counter()
-            run_batch(src, os.path.join(work, "cores-out2"), {"relative_tolerance": 1e-3}, workers=2)
-            two = time.perf_counter() - t0
-            row.update(batch_2_files_1_worker_s=one, batch_2_files_2_workers_s=two, batch_speedup=one / two)
+            row.update(encode_vf_per_s=vf / enc_s, encode_vf_per_s_2_workers=vf / enc2_s, decode_vf_per_s=vf / dec_s,
+                       timing_runs=runs)
+        else:
+            dec_s, _ = _median_time(decode_all, 1)
+            row.update(random_access(out), full_decode_s=dec_s)
+            row["random_access_cold_over_full_decode"] = row["cold_open_and_frame_s"] / dec_s
         result[f"frames_{frames}"] = row
-        for f in (usd,):
-            pass
+        os.unlink(usd)
+    progress("batch scaling: 8 files, 1 and 2 workers")
+    src = os.path.join(work, "batch-src")
+    os.makedirs(src, exist_ok=True)
+    make_crowd(os.path.join(src, "crowd0.usdc"), 20)
+    for k in range(1, 8):
+        os.link(os.path.join(src, "crowd0.usdc"), os.path.join(src, f"crowd{k}.usdc"))
+    times = {}
+    for workers in (1, 2):
+        t0 = time.perf_counter()
+        run_batch(src, os.path.join(work, f"batch-out{workers}"), {"relative_tolerance": 1e-3}, workers=workers)
+        times[workers] = time.perf_counter() - t0
+    result["batch_8_files_seconds"] = times
+    result["batch_speedup_2_over_1"] = times[1] / times[2]
     result["rss_ratio_500_over_100_encode"] = result["frames_500"]["peak_rss_encode_mb"] / result["frames_100"]["peak_rss_encode_mb"]
-    result["rss_ratio_500_over_100_decode_frames"] = (result["frames_500"]["peak_rss_decode_frames_mb"] /
-                                                      result["frames_100"]["peak_rss_decode_frames_mb"])
+    result["rss_ratio_500_over_100_decode"] = result["frames_500"]["peak_rss_decode_mb"] / result["frames_100"]["peak_rss_decode_mb"]
     return result
 
 

@@ -76,4 +76,7 @@ class ZstdResidualCodec(Codec):
                               f"expected {width * count}")
         planes = np.frombuffer(payload, dtype=np.uint8, offset=1).reshape(width, count)
         codes = np.ascontiguousarray(planes.T).view(_DTYPES[width]).ravel()
+        if width < 4:  # small codes: undo the zigzag in 32 bits, then widen once
+            c = codes.astype(np.int32)
+            return ((c >> 1) ^ -(c & 1)).astype(np.int64)
         return unzigzag(codes)

@@ -37,6 +37,13 @@ class SpanningForest:
         return sp.csr_matrix((np.ones(int(keep.sum()), np.int64), (coo.row[keep], coo.col[keep])),
                              shape=(n, n))
 
+    @functools.cached_property
+    def earlier_by_level(self) -> tuple:
+        """Per level below the roots: (vertices, their rows of ``earlier_neighbours``, row counts)."""
+        a = self.earlier_neighbours
+        count = np.diff(a.indptr)
+        return tuple((lv, a[lv], count[lv]) for lv in self.levels[1:])
+
 
 def edge_graph(face_counts: np.ndarray, face_indices: np.ndarray, vertex_count: int) -> sp.csr_matrix:
     """Symmetric adjacency of the polygon edges (n-gons close back to their first vertex)."""

@@ -53,7 +53,7 @@ class UniformQuantizer(Codec):
         return np.rint(points.astype(np.float64) / self.step).astype(np.int64)
 
     def decode(self, lattice: np.ndarray) -> np.ndarray:
-        return (lattice.astype(np.float64) * self.step).astype(np.float32)
+        return np.multiply(lattice, self.step, dtype=np.float64).astype(np.float32)
 
 
 @register

@@ -61,9 +61,6 @@ class SpatialPredictor(Codec):
             for level in forest.levels[1:]:
                 x[level] += x[forest.parent[level]]
         else:
-            a = forest.earlier_neighbours
-            count = np.diff(a.indptr)
-            for level in forest.levels[1:]:
-                rows = a[level]
-                x[level] = s[level] + _rounded_mean(rows @ x, count[level])
+            for level, rows, count in forest.earlier_by_level:
+                x[level] = s[level] + _rounded_mean(rows @ x, count)
         return x.reshape(vertices, frames, 3).transpose(1, 0, 2)
