@@ -49,7 +49,13 @@ archive: install
 	@test -n "$(SRC)" -a -n "$(DST)" || { echo "usage: make archive SRC=folder DST=folder [CONFIG=run.json]"; exit 2; }
 	$(ANIMZ) batch "$(SRC)" "$(DST)" $(if $(CONFIG),--config "$(CONFIG)")
 
-# make verify DST=out: checksums and decodability of every container in a tree
+# make verify DST=out [SRC=tree]: checksums and decodability of every container in a tree, and
+# with SRC, every frame against its source stage (same relative path, any USD suffix)
 verify: install
-	@test -n "$(DST)" || { echo "usage: make verify DST=folder"; exit 2; }
-	@status=0; while IFS= read -r -d '' f; do $(ANIMZ) verify "$$f" || status=1; done < <(find "$(DST)" -name '*.animz' -print0); exit $$status
+	@test -n "$(DST)" || { echo "usage: make verify DST=folder [SRC=folder]"; exit 2; }
+	@status=0; while IFS= read -r -d '' f; do \
+	  rel="$${f#$(DST)/}"; src=""; \
+	  if [ -n "$(SRC)" ]; then for ext in usdc usd usda usdz; do \
+	    [ -f "$(SRC)/$${rel%.animz}.$$ext" ] && src="$(SRC)/$${rel%.animz}.$$ext" && break; done; fi; \
+	  $(ANIMZ) verify "$$f" $${src:+--source "$$src"} || status=1; \
+	done < <(find "$(DST)" -name '*.animz' -print0); exit $$status

@@ -195,12 +195,19 @@ def info(input_path, as_json):
 
 @main.command()
 @click.argument("input_path", metavar="IN.animz", type=click.Path(dir_okay=False))
+@click.option("--source", type=click.Path(dir_okay=False),
+              help="The USD stage it was made from: also check every frame against it (bound, or bit "
+                   "exactness for lossless files).")
 @click.option("--json", "as_json", is_flag=True, help="Print as JSON.")
-def verify(input_path, as_json):
+def verify(input_path, source, as_json):
     """Check every record's checksum and decode every chunk; list the bad ones. Exit 1 if any."""
-    from pipeline.inspect import verify_file
+    from pipeline.inspect import verify_against_source, verify_file
 
     report = verify_file(input_path)
+    if source:
+        against = verify_against_source(input_path, source)
+        report["against_source"] = against
+        report["bad"] = report["bad"] + against["violations"]
     if as_json:
         click.echo(json.dumps(report, indent=2))
     else:
@@ -208,6 +215,9 @@ def verify(input_path, as_json):
             click.echo(f"BAD {bad}")
         click.echo(f"{input_path}: {report['chunks_ok']} chunks ok, {len(report['bad'])} bad"
                    f"{'' if report['complete'] else ', file incomplete'}")
+        for t in report.get("against_source", {}).get("tracks", []):
+            bound = f" <= tolerance {t['tolerance']:.4g}" if t["tolerance"] else ""
+            click.echo(f"  {t['path']}: max error against the source {t['max_error']:.4g}{bound}")
     if report["bad"] or not report["complete"]:
         sys.exit(1)
 

@@ -49,3 +49,37 @@ def verify_file(path: str) -> dict:
         complete = reader.complete and declared == present
         return {"path": path, "chunks_ok": ok, "bad": bad + reader.damage, "complete": complete,
                 "frames_declared": declared, "frames_present": int(present)}
+
+
+def verify_against_source(path: str, source: str) -> dict:
+    """Decode every frame and compare with the source stage: the error bound of each track."""
+    import numpy as np
+
+    from stages.read import UsdMeshReader
+    src = UsdMeshReader(source)
+    out = {"tracks": [], "violations": []}
+    with pipeline.open(path) as reader:
+        mode = reader.header["mode"]
+        for info in src.tracks:
+            if info.path not in reader.tracks:
+                out["violations"].append(f"{info.path}: missing from {path}")
+                continue
+            worst, tolerance = 0.0, mode.get("tolerance")
+            times = set(float(t) for t in reader.times(info.path))
+            for frame in src.frames(info.path):
+                if tolerance is None and "relative_tolerance" in mode:
+                    span = np.ptp(frame.points.astype(np.float64), axis=0)
+                    tolerance = mode["relative_tolerance"] * float(np.linalg.norm(span))
+                if frame.time not in times:
+                    out["violations"].append(f"{info.path}: frame {frame.time:g} missing")
+                    continue
+                dec = reader.frame(frame.time, info.path)
+                if mode.get("lossless"):
+                    if dec.tobytes() != frame.points.tobytes():
+                        out["violations"].append(f"{info.path}: frame {frame.time:g} not bit exact")
+                    continue
+                worst = max(worst, float(np.linalg.norm(dec.astype(np.float64) - frame.points, axis=1).max()))
+            out["tracks"].append({"path": info.path, "max_error": worst, "tolerance": tolerance})
+            if tolerance is not None and worst > tolerance and not mode.get("interpolate"):
+                out["violations"].append(f"{info.path}: max error {worst:g} > tolerance {tolerance:g}")
+    return out

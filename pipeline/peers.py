@@ -41,22 +41,20 @@ def delta_zstd(frames, tolerance, level=19):
 
 def draco_per_frame(frames, tolerance, faces):
     """Google Draco per frame (connectivity included, as a per-frame .drc would store it);
-    quantisation bits: the fewest whose decoded error meets the bound. Draco reorders (and
-    welds) vertices; the order depends only on the connectivity, so the correspondence found
-    on frame 0 (nearest decoded vertex) holds for every frame."""
+    quantisation bits: the fewest whose decoded error meets the bound. Draco reorders vertices
+    and welds those that quantise together, so each original vertex is matched to its nearest
+    decoded vertex (an optimistic error; Draco's own step/2 rounding bounds it anyway)."""
     import DracoPy
     from scipy.spatial import cKDTree
     extent = float(np.ptp(frames.reshape(-1, 3), axis=0).max())
     bits = max(1, min(30, math.ceil(math.log2(extent * math.sqrt(3) / (2 * tolerance) + 1))))
     while True:
-        total, out, mapping = 0, [], None
+        total, out = 0, []
         for f in frames:
             buf = DracoPy.encode(f, faces, quantization_bits=bits, compression_level=10)
             total += len(buf)
             dec = np.asarray(DracoPy.decode(buf).points, np.float32).reshape(-1, 3)
-            if mapping is None:
-                mapping = cKDTree(dec).query(f)[1]
-            out.append(dec[mapping])
+            out.append(dec[cKDTree(dec).query(f)[1]])
         back = np.stack(out)
         err = np.linalg.norm(back.astype(np.float64) - frames, axis=2).max()
         if err <= tolerance or bits >= 30:

@@ -103,3 +103,16 @@ def test_usage_errors_exit_2(tmp_path):
 def test_help_reads_like_a_man_page():
     r = run("encode", "--help")
     assert r.returncode == 0 and "--relative-tolerance" in r.stdout and "bounding-box" in r.stdout
+
+
+def test_verify_against_the_source(sample_animz, tmp_path):
+    out, _ = sample_animz
+    r = run("verify", out, "--source", SAMPLE, "--json")
+    report = json.loads(r.stdout)
+    assert r.returncode == 0 and report["bad"] == []
+    assert all(t["max_error"] <= t["tolerance"] for t in report["against_source"]["tracks"])
+    other = str(tmp_path / "other.usdc")
+    from helpers import make_stage
+    make_stage(other, frames=5, tracks=1)
+    r = run("verify", out, "--source", other)
+    assert r.returncode == 1 and "missing" in r.stdout

@@ -78,6 +78,7 @@ GLTF_EXPECTED = [  # file, animation, vertices, triangles, frames (../shared/dat
     ("threejs-morph-animals/Horse.glb", None, 796, 984, 46),
     ("threejs-morph-animals/Parrot.glb", None, 497, 626, 37),
     ("threejs-morph-animals/Stork.glb", None, 358, 542, 39),
+    ("gltf-sample-models/BrainStem.glb", None, 34159, 61666, 1047),
 ]
 
 
