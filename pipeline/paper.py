@@ -12,7 +12,7 @@ from pipeline.metrics import e_dist, kg_error
 from stages.affine import apply_affine, fit_affine
 from stages.intra import edge_graph
 from stages.segment import (MotionSphereSegmenter, SpatialClusterSegmenter, TopologySegmenter,
-                            refine_by_motion)
+                            merge_agreeing_segments, refine_by_motion, split_poor_segments)
 
 PAPER_TABLE1 = [0.259724, 0.410400, 0.476859, 0.501918, 0.502291, 0.485860, 0.455056, 0.407002, 0.321586]
 
@@ -40,6 +40,10 @@ def segmentations(frames: np.ndarray, topology) -> dict:
     out["8-4 L1 + motion refinement"] = refine_by_motion(key0, key1, out["motion 8-4 L1 (paper)"], graph)
     out["8-4 L2 + motion refinement"] = refine_by_motion(
         key0, key1, MotionSphereSegmenter("8-4", 2, min_size=1).segment(key0, key1, graph), graph)
+    diag = float(np.linalg.norm(np.ptp(key0, axis=0)))
+    split = split_poor_segments(key0, key1, out["8-4 L1 + motion refinement"], threshold=1e-3 * diag)
+    out["8-4 L1 + refine + split + merge"] = merge_agreeing_segments(
+        key0, key1, refine_by_motion(key0, key1, split, graph), graph, tolerance=2e-4 * diag)
     return out
 
 

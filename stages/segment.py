@@ -156,3 +156,59 @@ def refine_by_motion(x: np.ndarray, y: np.ndarray, labels: np.ndarray, graph: sp
             break
         labels = merge_segments(new, graph, min_size=min_size)
     return labels
+
+
+def _fit_errors(x, y, labels):
+    """Per-segment sum of squared affine-fit errors and vertex counts."""
+    from stages.affine import apply_affine, fit_affine
+    count = int(labels.max()) + 1
+    err = np.sum((apply_affine(x, labels, fit_affine(x, y, labels, count)) - y) ** 2, axis=1)
+    return np.bincount(labels, weights=err, minlength=count), np.bincount(labels, minlength=count)
+
+
+def split_poor_segments(x, y, labels, threshold: float, min_size: int = 8) -> np.ndarray:
+    """Split every segment whose RMS fit error exceeds ``threshold`` in two, by the principal
+    direction of what its affine motion misses (vertices the model errs on alike go together);
+    keep a split only if it removes at least half of that segment's error."""
+    from stages.affine import apply_affine, fit_affine
+    x = np.asarray(x, np.float64)
+    y = np.asarray(y, np.float64)
+    labels = compact_labels(labels)
+    sse, n = _fit_errors(x, y, labels)
+    next_label = int(labels.max()) + 1
+    for s in np.flatnonzero((n >= 2 * min_size) & (sse > threshold ** 2 * np.maximum(n, 1))):
+        members = np.flatnonzero(labels == s)
+        local = np.zeros(members.size, np.int64)
+        miss = y[members] - apply_affine(x[members], local, fit_affine(x[members], y[members], local, 1))
+        centred = miss - miss.mean(axis=0)
+        axis = np.linalg.svd(centred, full_matrices=False)[2][0]
+        proj = centred @ axis
+        trial = labels.copy()
+        trial[members[proj > np.median(proj)]] = next_label
+        t_sse, _ = _fit_errors(x, y, compact_labels(trial))
+        if t_sse.sum() < sse.sum() - 0.5 * sse[s]:
+            labels, next_label = trial, next_label + 1
+    return compact_labels(labels)
+
+
+def merge_agreeing_segments(x, y, labels, graph: sp.csr_matrix, tolerance: float) -> np.ndarray:
+    """Merge neighbouring segments while one affine motion fits their union within
+    ``tolerance`` RMS (fewer parameters for the same motion)."""
+    x = np.asarray(x, np.float64)
+    y = np.asarray(y, np.float64)
+    labels = compact_labels(labels)
+    while True:
+        adj = segment_adjacency(labels, graph).tocoo()
+        pairs = sorted({(min(a, b), max(a, b)) for a, b in zip(adj.row, adj.col)})
+        merged = False
+        for a, b in pairs:
+            members = (labels == a) | (labels == b)
+            union = np.zeros(len(labels), np.int64)
+            union[~members] = 1
+            sse, n = _fit_errors(x[members], y[members], np.zeros(int(members.sum()), np.int64))
+            if sse[0] <= tolerance ** 2 * n[0]:
+                labels = compact_labels(np.where(labels == b, a, labels))
+                merged = True
+                break
+        if not merged:
+            return labels

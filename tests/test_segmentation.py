@@ -126,3 +126,21 @@ def test_refinement_does_not_increase_the_fit_error():
     refined = refine_by_motion(pts, moved, rough, graph, min_size=1)
     err = lambda lab: np.linalg.norm(apply_affine(pts, lab, fit_affine(pts, moved, lab)) - moved)
     assert err(refined) < err(rough) * 0.5
+
+
+def test_split_finds_two_motions_and_merge_joins_agreeing_ones():
+    from stages.segment import merge_agreeing_segments, split_poor_segments
+    pts, moved, graph, left = _two_part_mesh()
+    rot = np.array([[0.9, -0.43589, 0], [0.43589, 0.9, 0], [0, 0, 1]])
+    moved[~left] = pts[~left] @ rot.T  # a second, different motion on the right half
+    one = np.zeros(len(pts), np.int64)
+    split = split_poor_segments(pts, moved, one, threshold=1e-6, min_size=4)
+    assert split.max() >= 1
+    err = lambda lab: np.linalg.norm(apply_affine(pts, lab, fit_affine(pts, moved, lab)) - moved)
+    assert err(split) ** 2 < 0.5 * err(one) ** 2  # the kept split removes at least half the error
+    refined = refine_by_motion(pts, moved, split, graph, min_size=1)
+    assert err(refined) < 1e-3 * err(one)  # and reassignment then finds the true boundary
+    quarters = (pts[:, 0] > 0.25).astype(int) + (pts[:, 0] > 0.5) + (pts[:, 0] > 0.75)
+    merged = merge_agreeing_segments(pts, moved, quarters, graph, tolerance=1e-9)
+    assert merged.max() + 1 == 2  # the two quarters on each side share one motion
+    assert len(np.unique(merged[left])) == 1 and len(np.unique(merged[~left])) == 1
