@@ -120,6 +120,15 @@ class Reader:
     def chunks(self, track=None) -> list:
         return list(self._chunks[self._track_id(track)])
 
+    def shared_topology_tracks(self) -> list:
+        """Tracks whose static topology the stored layer leaves to the topology records."""
+        if self._layer is None:
+            return []
+        shared = self._layer.meta.get("topology_from_records", [])
+        if not isinstance(shared, list) or not all(isinstance(p, str) and p in self.tracks for p in shared):
+            raise FormatError(f"{self.path}: the layer record names unknown tracks")
+        return shared
+
     def static_layer_bytes(self) -> bytes:
         if self._layer is None:
             raise FormatError(f"{self.path}: the stored USD layer is missing")

@@ -185,8 +185,8 @@ def _encode_into(fh, reader: UsdMeshReader, options: EncodeOptions, summary: Enc
     }
     validate(header, "header", "container header")
     writer = ContainerWriter(fh, header)
-    static = strip_animated_points(reader.stage, [t.path for t in reader.tracks])
-    writer.append(KIND_LAYER, {"format": "usdc"}, static)
+    static, shared = strip_animated_points(reader.stage, [t.path for t in reader.tracks])
+    writer.append(KIND_LAYER, {"format": "usdc", "topology_from_records": shared}, static)
     with OrderedSink(writer, workers) as sink:
         topologies = 0
         for track_id, info in enumerate(reader.tracks):

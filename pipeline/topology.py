@@ -1,33 +1,35 @@
-"""Topology records: face counts and indices of one track, stored once per change."""
+"""Topology records: face counts and indices of one track, stored once per change.
+
+Body: one residual stream (the entropy stage) holding the face counts minus 3, then each face
+vertex index minus the one before it: mesh index streams are local, so the deltas are small.
+"""
 from __future__ import annotations
 
 import numpy as np
-import zstandard
 
+from stages.entropy import ZstdResidualCodec
 from stages.errors import FormatError
 from stages.intra import SpanningForest, edge_graph, spanning_forest
 from stages.read import Topology
 
+_CODEC = ZstdResidualCodec(19)
+
 
 def topology_body(topology: Topology) -> bytes:
-    raw = topology.face_counts.astype("<i4").tobytes() + topology.face_indices.astype("<i4").tobytes()
-    return zstandard.ZstdCompressor(level=19).compress(raw)
+    counts = topology.face_counts.astype(np.int64) - 3
+    deltas = np.diff(topology.face_indices.astype(np.int64), prepend=0)
+    return _CODEC.encode(np.concatenate([counts, deltas]))
 
 
 def topology_from_body(meta: dict, body: bytes) -> Topology:
     faces, indices = int(meta["faces"]), int(meta["indices"])
-    expected = 4 * (faces + indices)
-    try:
-        declared = zstandard.frame_content_size(body)
-        if declared > expected:
-            raise FormatError(f"topology declares {declared} bytes, expected {expected}")
-        raw = zstandard.ZstdDecompressor().decompress(body, max_output_size=max(expected, 1))
-    except zstandard.ZstdError as exc:
-        raise FormatError(f"topology record does not decompress ({exc})") from None
-    if len(raw) != expected:
-        raise FormatError(f"topology record holds {len(raw)} bytes, expected {expected}")
-    arr = np.frombuffer(raw, dtype="<i4")
-    return Topology(face_counts=arr[:faces].astype(np.int32), face_indices=arr[faces:].astype(np.int32))
+    values = _CODEC.decode(body, faces + indices)
+    counts = values[:faces] + 3
+    idx = np.cumsum(values[faces:])
+    if (counts.size and counts.min() < 1) or counts.sum() != indices or \
+            (idx.size and (idx.min() < 0 or idx.max() >= 2**31)):
+        raise FormatError("topology record decodes to invalid faces")
+    return Topology(face_counts=counts.astype(np.int32), face_indices=idx.astype(np.int32))
 
 
 def forest_for(topology: Topology, vertex_count: int) -> SpanningForest:

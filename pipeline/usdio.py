@@ -32,8 +32,12 @@ def _copy_metadata(src_items, spec, skip):
             pass
 
 
-def strip_animated_points(stage, track_paths) -> bytes:
-    """The composed stage as usdc bytes, with the time samples of the tracks' points removed."""
+TOPOLOGY_ATTRS = ("faceVertexCounts", "faceVertexIndices")
+
+
+def strip_animated_points(stage, track_paths) -> tuple:
+    """The composed stage as usdc bytes, with the time samples of the tracks' points removed,
+    and the tracks whose static topology was left out too (the topology records hold it)."""
     from pxr import Sdf, Usd
 
     out = Sdf.Layer.CreateAnonymous("animz-static.usdc")
@@ -41,6 +45,13 @@ def strip_animated_points(stage, track_paths) -> bytes:
         if stage.HasAuthoredMetadata(key):
             out.pseudoRoot.SetInfo(key, stage.GetMetadata(key))
     animated = {Sdf.Path(p).AppendProperty("points") for p in track_paths}
+    shared = []  # tracks whose static topology lives in the topology records only
+    for p in track_paths:
+        prim = stage.GetPrimAtPath(p)
+        attrs = [prim.GetAttribute(n) for n in TOPOLOGY_ATTRS]
+        if all(a and a.GetNumTimeSamples() == 0 for a in attrs):
+            shared.append(p)
+    dropped = {Sdf.Path(p).AppendProperty(n) for p in shared for n in TOPOLOGY_ATTRS}
     predicate = Usd.TraverseInstanceProxies(Usd.PrimAllPrimsPredicate)
     for prim in stage.Traverse(predicate):
         spec = Sdf.CreatePrimInLayer(out, prim.GetPath())
@@ -48,7 +59,7 @@ def strip_animated_points(stage, track_paths) -> bytes:
         spec.typeName = prim.GetTypeName()
         _copy_metadata(prim.GetAllAuthoredMetadata(), spec, _PRIM_SKIP)
         for attr in prim.GetAuthoredAttributes():
-            _copy_attribute(out, spec, attr, attr.GetPath() in animated)
+            _copy_attribute(out, spec, attr, attr.GetPath() in animated, attr.GetPath() in dropped)
         for rel in prim.GetAuthoredRelationships():
             rspec = Sdf.RelationshipSpec(spec, rel.GetName(), rel.IsCustom())
             rspec.targetPathList.explicitItems = rel.GetTargets()
@@ -60,17 +71,17 @@ def strip_animated_points(stage, track_paths) -> bytes:
         path = os.path.join(tmp, "static.usdc")
         out.Export(path)
         with open(path, "rb") as fh:
-            return fh.read()
+            return fh.read(), shared
 
 
-def _copy_attribute(layer, prim_spec, attr, drop_samples: bool):
+def _copy_attribute(layer, prim_spec, attr, drop_samples: bool, drop_value: bool = False):
     from pxr import Sdf, Usd
 
     aspec = Sdf.AttributeSpec(prim_spec, attr.GetName(), attr.GetTypeName(),
                               attr.GetVariability(), attr.IsCustom())
     _copy_metadata(attr.GetAllAuthoredMetadata(), aspec, _ATTR_SKIP)
     default = attr.Get(Usd.TimeCode.Default())
-    if default is not None and attr.HasAuthoredValue():
+    if default is not None and attr.HasAuthoredValue() and not drop_value:
         aspec.default = default
     if not drop_samples:
         for t in attr.GetTimeSamples():
@@ -105,6 +116,13 @@ def write_decoded_stage(reader, out_path: str, start=None, stop=None, progress=N
         static = open_static_layer(reader.static_layer_bytes(), tmp)
         out = Sdf.Layer.CreateAnonymous("decoded" + os.path.splitext(out_path)[1])
         out.TransferContent(static)
+        for track in reader.shared_topology_tracks():
+            topology = reader.topology(reader.times(track)[0], track=track)
+            for name, values in zip(TOPOLOGY_ATTRS, (topology.face_counts, topology.face_indices)):
+                spec = out.GetAttributeAtPath(Sdf.Path(track).AppendProperty(name))
+                if spec is None:
+                    spec = Sdf.AttributeSpec(out.GetPrimAtPath(track), name, Sdf.ValueTypeNames.IntArray)
+                spec.default = Vt.IntArray.FromNumpy(np.ascontiguousarray(values, np.int32))
         for track in reader.tracks:
             attr_path = Sdf.Path(track).AppendProperty("points")
             for time, points in reader.frames(start, stop, track=track):
