@@ -48,6 +48,17 @@ def versions() -> dict:
     return out
 
 
+def source_sha256(path: str) -> str:
+    if is_url(path):
+        fs, inner = filesystem(path)
+        h = hashlib.sha256()
+        with fs.open(inner, "rb") as fh:
+            for block in iter(lambda: fh.read(1 << 20), b""):
+                h.update(block)
+        return h.hexdigest()
+    return sha256_file(path)
+
+
 def sha256_file(path: str) -> str:
     h = hashlib.sha256()
     with open(path, "rb") as fh:
@@ -60,8 +71,33 @@ def config_digest(options: dict) -> str:
     return hashlib.sha256(json.dumps({**options, "animz": versions()["animz"]}, sort_keys=True).encode()).hexdigest()
 
 
+def is_url(path: str) -> bool:
+    return "://" in str(path)
+
+
+def filesystem(url: str):
+    """(fsspec filesystem, path inside it) of a URL such as s3://bucket/key or file:///tmp/x."""
+    try:
+        import fsspec
+    except ImportError:
+        raise ConfigError(f"{url}: URLs need fsspec (and its filesystem package, e.g. s3fs)") from None
+    try:
+        return fsspec.core.url_to_fs(url)
+    except (ImportError, ValueError) as exc:
+        raise ConfigError(f"{url}: no filesystem for this URL ({exc})") from None
+
+
+def join(root: str, rel: str) -> str:
+    return root.rstrip("/") + "/" + rel if is_url(root) else os.path.join(root, rel)
+
+
 def walk_sources(src: str) -> list:
     """(absolute path, path relative to the tree) of every file, sorted; a .txt lists files."""
+    if is_url(src):
+        fs, root = filesystem(src)
+        files = sorted(fs.find(root))
+        protocol = src.split("://", 1)[0]
+        return [(f"{protocol}://{f}" if not f.startswith(protocol) else f, f[len(root):].lstrip("/")) for f in files]
     if os.path.isfile(src):
         base = os.path.dirname(os.path.abspath(src))
         with open(src) as fh:
@@ -86,6 +122,8 @@ def process_one(job: dict) -> dict:
     from stages.read import UsdMeshReader
 
     started = time.perf_counter()
+    if is_url(job["source"]) or is_url(job["dst"]):
+        return _process_staged(job, started)
     src, rel, dst_root, options, other = job["source"], job["rel"], job["dst"], job["options"], job["other"]
     record = {"source": rel, "source_bytes": os.path.getsize(src), "source_sha256": sha256_file(src),
               "output": None, "output_bytes": None, "ratio": None, "bits_per_vertex_frame": None,
@@ -115,6 +153,39 @@ def process_one(job: dict) -> dict:
     return record
 
 
+def _process_staged(job: dict, started: float) -> dict:
+    """Object storage: fetch the source to a local temporary folder, code it there, and upload
+    the output (a whole-object PUT, so the final name never holds a partial file)."""
+    import tempfile
+    with tempfile.TemporaryDirectory(prefix="animz-stage-") as tmp:
+        local_src = os.path.join(tmp, "src", job["rel"])
+        os.makedirs(os.path.dirname(local_src), exist_ok=True)
+        try:
+            if is_url(job["source"]):
+                fs, path = filesystem(job["source"])
+                fs.get_file(path, local_src)
+            else:
+                shutil.copyfile(job["source"], local_src)
+        except OSError as exc:
+            return {"source": job["rel"], "source_bytes": 0, "source_sha256": "0" * 64, "output": None,
+                    "status": "failed", "error": f"cannot fetch: {exc}"[:1000], "seconds": time.perf_counter() - started,
+                    "config_sha256": job["config_sha256"], "versions": job["versions"]}
+        local_dst = os.path.join(tmp, "dst")
+        record = process_one({**job, "source": local_src, "dst": local_dst})
+        if record.get("output") and is_url(job["dst"]):
+            fs, root = filesystem(job["dst"])
+            target = root.rstrip("/") + "/" + record["output"]
+            fs.makedirs(target.rsplit("/", 1)[0], exist_ok=True)
+            fs.put_file(os.path.join(local_dst, record["output"]), target)
+        elif record.get("output"):
+            out = os.path.join(job["dst"], record["output"])
+            os.makedirs(os.path.dirname(out), exist_ok=True)
+            shutil.copyfile(os.path.join(local_dst, record["output"]), out + ".tmp-staged")
+            os.replace(out + ".tmp-staged", out)
+    record["seconds"] = time.perf_counter() - started
+    return record
+
+
 def previous_records(manifest: str) -> dict:
     done = {}
     if os.path.exists(manifest):
@@ -134,6 +205,10 @@ def up_to_date(rec: dict | None, sha: str, config_sha: str, dst_root: str) -> bo
         return False
     if rec["status"] == "skipped":
         return True
+    if is_url(dst_root):
+        fs, root = filesystem(dst_root)
+        target = root.rstrip("/") + "/" + rec["output"]
+        return fs.exists(target) and fs.size(target) == rec.get("output_bytes")
     out = os.path.join(dst_root, rec["output"])
     if not os.path.exists(out) or os.path.getsize(out) != rec.get("output_bytes"):
         return False
@@ -155,17 +230,30 @@ def run_batch(src: str, dst: str, options: dict, workers: int = 1, other: str = 
         EncodeOptions(**options)
     except TypeError as exc:
         raise ConfigError(f"bad encode options: {exc}") from None
-    os.makedirs(dst, exist_ok=True)
-    manifest = os.path.join(dst, "manifest.jsonl")
+    remote = is_url(dst)
+    if remote:
+        import tempfile
+        fs, root = filesystem(dst)
+        fs.makedirs(root, exist_ok=True)
+        mirror_dir = tempfile.mkdtemp(prefix="animz-manifest-")
+        manifest = os.path.join(mirror_dir, "manifest.jsonl")
+        remote_manifest = root.rstrip("/") + "/manifest.jsonl"
+        if fs.exists(remote_manifest):
+            fs.get_file(remote_manifest, manifest)
+    else:
+        os.makedirs(dst, exist_ok=True)
+        manifest = os.path.join(dst, "manifest.jsonl")
     before = previous_records(manifest)
     config_sha = config_digest({**options, "other": other})
     vers = versions()
     jobs, records = [], []
     for path, rel in walk_sources(src):
-        if os.path.abspath(path).startswith(os.path.abspath(dst) + os.sep):
+        if not is_url(path) and not remote and os.path.abspath(path).startswith(os.path.abspath(dst) + os.sep):
+            continue
+        if rel == "manifest.jsonl" or rel.endswith(".animz"):
             continue
         rec = before.get(rel)
-        if rec and up_to_date(rec, sha256_file(path), config_sha, dst):
+        if rec and up_to_date(rec, source_sha256(path), config_sha, dst):
             records.append({**rec, "status": "up-to-date", "seconds": 0.0})
             if progress:
                 progress(1)
@@ -177,6 +265,8 @@ def run_batch(src: str, dst: str, options: dict, workers: int = 1, other: str = 
             validate(rec, "manifest", "manifest record")
             out.write(json.dumps(rec, sort_keys=True) + "\n")
             out.flush()
+            if remote:
+                fs.put_file(manifest, remote_manifest)
             records.append(rec)
             if progress:
                 progress(1)

@@ -99,3 +99,18 @@ def test_dask_local_cluster_gives_the_same_bytes(tree, tmp_path):
     run_batch(str(tree), str(tmp_path / "local"), {"tolerance": 1e-3}, workers=1)
     for rel in ("shots/a/s1.animz", "shots/walker.animz"):
         assert open(tmp_path / "dask" / rel, "rb").read() == open(tmp_path / "local" / rel, "rb").read()
+
+
+def test_fsspec_urls_for_sources_and_outputs(tree, tmp_path):
+    pytest.importorskip("fsspec")
+    src_url = "file://" + str(tree)
+    dst_url = "file://" + str(tmp_path / "remote")
+    records = run_batch(src_url, dst_url, {"tolerance": 1e-3}, workers=2, other="copy")
+    by = {r["source"]: r["status"] for r in records}
+    assert by["shots/a/s0.usdc"] == "encoded" and by["props/notes.txt"] == "copied" and by["props/broken.usdc"] == "failed"
+    local = run_batch(str(tree), str(tmp_path / "local"), {"tolerance": 1e-3}, workers=1, other="copy")
+    assert open(tmp_path / "remote" / "shots" / "a" / "s2.animz", "rb").read() == \
+        open(tmp_path / "local" / "shots" / "a" / "s2.animz", "rb").read()
+    again = run_batch(src_url, dst_url, {"tolerance": 1e-3}, workers=1, other="copy")
+    assert {r["status"] for r in again if r["source"].startswith("shots")} == {"up-to-date"}
+    assert len(local) == len(records)
