@@ -59,7 +59,7 @@ def render_mesh(points, triangles, colors, path: str, size=(800, 600), view=(0.0
     lo, hi = np.min(points, axis=0), np.max(points, axis=0)
     center = (lo + hi) / 2
     radius = float(np.linalg.norm(hi - lo)) or 1.0
-    eye = center + radius * 1.3 * np.asarray(view) / np.linalg.norm(view)
+    eye = center + radius * 1.9 * np.asarray(view) / np.linalg.norm(view)
     renderer.setup_camera(40.0, center, eye, [0, 1, 0])
     o3d.io.write_image(path, renderer.render_to_image())
     return path
