@@ -116,6 +116,12 @@ def encode(input_path, output, tolerance, relative_tolerance, lossless, max_inte
     click.echo(f"  {report['vertex_frames_per_second'] / 1e6:.2f} M vertex-frames/s")
 
 
+PROJECT_ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+data_option = click.option(
+    "--data", "data_dir", default=os.path.join(PROJECT_ROOT, "..", "shared", "data"),
+    type=click.Path(file_okay=False), help="The shared data folder. Default: ../shared/data beside the project.")
+
+
 def _parse_range(text):
     if text is None:
         return None, None
@@ -244,8 +250,7 @@ def import_(source, output, animation, fps, prim):
 
 
 @main.command()
-@click.option("--data", "data_dir", default=None, type=click.Path(file_okay=False),
-              help="The shared data folder. Default: ../shared/data from the project root.")
+@data_option
 @click.option("-o", "--output", "out_dir", default="out/paper", show_default=True,
               type=click.Path(file_okay=False), help="Folder for report.md and the figures.")
 @click.option("--no-render", is_flag=True, help="Skip the Open3D pictures.")
@@ -253,8 +258,6 @@ def paper(data_dir, out_dir, no_render):
     """Reproduce the paper's Table 1 (Chicken Crossing, frames 0-10) and its segmentation figures."""
     from pipeline.paper import run_report
 
-    if data_dir is None:
-        data_dir = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "..", "shared", "data")
     click.echo(run_report(data_dir, out_dir, render=not no_render))
 
 
@@ -305,8 +308,7 @@ def render(source, output, track, time_code, to_time, segmentation, parts, error
 
 
 @main.command()
-@click.option("--data", "data_dir", default=None, type=click.Path(file_okay=False),
-              help="The shared data folder. Default: ../shared/data from the project root.")
+@data_option
 @click.option("-o", "--output", "out_dir", default="bench/results", show_default=True,
               type=click.Path(file_okay=False), help="Folder for results.json, results.md and the plots.")
 @click.option("--quick", is_flag=True, help="Smoke run: the shipped sample only, one timing run.")
@@ -316,10 +318,7 @@ def bench(data_dir, out_dir, quick, runs):
     """Measure animz and its peers side by side: size, error, speed (JSON, Markdown, PNG)."""
     from pipeline.bench import run
 
-    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-    if data_dir is None:
-        data_dir = os.path.join(root, "..", "shared", "data")
-    sample = os.path.join(root, "samples", "walker.usdc")
+    sample = os.path.join(PROJECT_ROOT, "samples", "walker.usdc")
     _, text = run(data_dir, out_dir, quick=quick, sample=sample, runs=runs,
                   progress=lambda m: click.echo(m, err=True))
     click.echo(text)

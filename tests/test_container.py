@@ -77,22 +77,15 @@ def test_random_bit_flips_never_give_wrong_frames(encoded, tmp_path):
     dst, data, reference = encoded
     rng = random.Random(11)
     path = str(tmp_path / "flip.animz")
+    from pipeline.fuzzing import check
+    outcomes = set()
     for case in range(150):
         bad = bytearray(data)
         for _ in range(rng.choice([1, 1, 2, 8])):
             bad[rng.randrange(len(bad))] ^= 1 << rng.randrange(8)
         open(path, "wb").write(bytes(bad))
-        try:
-            reader = pipeline.open(path)
-            for track in reader.tracks:
-                for t in reader.times(track):
-                    try:
-                        pts = reader.frame(t, track=track)
-                    except AnimzError:
-                        continue
-                    assert np.array_equal(pts, reference[track][t]), f"case {case}: wrong frame at {t}"
-        except AnimzError:
-            pass
+        outcomes.add(check(path, reference))  # raises AssertionError on a wrong frame
+    assert "error" in outcomes
 
 
 def test_lying_lengths_are_caught_before_allocation(tmp_path):
