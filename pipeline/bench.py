@@ -242,8 +242,8 @@ def bench_large(work: str, runs: int, progress=print) -> dict:
                 for _ in r.frames():
                     pass
         if frames == 100:
-            enc_s, _ = _median_time(lambda: subprocess.run(cli + ["encode", usd, "-o", out, "-q"], check=True), runs)
-            enc2_s, _ = _median_time(lambda: subprocess.run(cli + ["encode", usd, "-o", out, "-q", "--workers", "2"],
+            enc_s, _ = _median_time(lambda: subprocess.run(cli + ["encode", usd, "-o", out, "-q"], check=True, stdout=subprocess.DEVNULL), runs)
+            enc2_s, _ = _median_time(lambda: subprocess.run(cli + ["encode", usd, "-o", out, "-q", "--workers", "2"], stdout=subprocess.DEVNULL,
                                                             check=True), runs)
             dec_s, _ = _median_time(decode_all, runs)
             row.update(encode_vf_per_s=vf / enc_s, encode_vf_per_s_2_workers=vf / enc2_s, decode_vf_per_s=vf / dec_s,
