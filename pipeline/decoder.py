@@ -144,8 +144,8 @@ class Reader:
             self._forests[key] = forest_for(topology, vertices)
         return self._forests[key]
 
-    def decode(self, entry: ChunkEntry) -> np.ndarray:
-        """All frames of one chunk, (N, V, 3) float32; cached."""
+    def decode(self, entry: ChunkEntry, cache: bool = True) -> np.ndarray:
+        """All frames of one chunk, (N, V, 3) float32; kept in a small cache for random access."""
         key = entry.ref.offset
         if key in self._cache:
             self._cache.move_to_end(key)
@@ -159,9 +159,10 @@ class Reader:
                                     f"{entry.first}..{entry.first + len(entry.times) - 1}: {exc}",
                                     track=entry.track, frames=(entry.first, len(entry.times))) from None
         frames.setflags(write=False)
-        self._cache[key] = frames
-        while len(self._cache) > self._cache_size:
-            self._cache.popitem(last=False)
+        if cache:
+            self._cache[key] = frames
+            while len(self._cache) > self._cache_size:
+                self._cache.popitem(last=False)
         return frames
 
     def _locate(self, tid: int, time: float):
@@ -205,7 +206,7 @@ class Reader:
         for entry in self._chunks[tid]:
             if entry.times[-1] < lo or entry.times[0] >= hi:
                 continue
-            decoded = self.decode(entry)
+            decoded = self.decode(entry, cache=False)  # sequential reading holds one chunk at a time
             for j, time in enumerate(entry.times):
                 if lo <= time < hi:
                     yield time, decoded[j].copy()
