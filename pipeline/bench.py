@@ -67,7 +67,7 @@ def animz_run(usd_path, out_path, tolerance, runs, **options):
     return os.path.getsize(out_path), decoded, enc_s, dec_s
 
 
-def random_access(path, runs=5):
+def random_access(path, runs=3):
     """Cold: a new process opens the file and decodes the middle frame (timed inside it)."""
     from pipeline import open as open_animz
     with open_animz(path) as r:
@@ -130,8 +130,9 @@ def bench_sequence(name, usd_path, tolerance_rel, runs, workdir, peers=True):
             row("draco per frame", rel, n, back, tol)
         n, back, enc_s, dec_s = animz_run(usd_path, out, tol, 1, mode="interpolate", max_interval=10)
         row("paper interpolate (no bound)", rel, n, back, tol, enc_s, dec_s)
-        n, back, enc_s, dec_s = animz_run(usd_path, out, tol, 1, predictors=("affine",))
-        row("animz affine only", rel, n, back, tol, enc_s, dec_s)
+        if rel == 1e-3:  # the paper's predictor alone, at the comparison point
+            n, back, enc_s, dec_s = animz_run(usd_path, out, tol, 1, predictors=("affine",))
+            row("animz affine only", rel, n, back, tol, enc_s, dec_s)
     return rows
 
 
@@ -243,8 +244,8 @@ def bench_large(work: str, runs: int, progress=print) -> dict:
                     pass
         if frames == 100:
             enc_s, _ = _median_time(lambda: subprocess.run(cli + ["encode", usd, "-o", out, "-q"], check=True, stdout=subprocess.DEVNULL), runs)
-            enc2_s, _ = _median_time(lambda: subprocess.run(cli + ["encode", usd, "-o", out, "-q", "--workers", "2"], stdout=subprocess.DEVNULL,
-                                                            check=True), runs)
+            enc2_s, _ = _median_time(lambda: subprocess.run(cli + ["encode", usd, "-o", out, "-q", "--workers", "2"],
+                                                            stdout=subprocess.DEVNULL, check=True), max(1, runs - 1))
             dec_s, _ = _median_time(decode_all, runs)
             row.update(encode_vf_per_s=vf / enc_s, encode_vf_per_s_2_workers=vf / enc2_s, decode_vf_per_s=vf / dec_s,
                        timing_runs=runs)
