@@ -2,7 +2,6 @@
 opening and reading it either raises an AnimzError or returns frames equal to the original's."""
 from __future__ import annotations
 
-import json
 import random
 import struct
 import zlib
@@ -34,7 +33,7 @@ def mutate(data: bytes, spans: list, rng: random.Random, kind: str) -> bytes:
         b[pos:pos + rng.randrange(1, 200)] = bytes(min(200, len(b) - pos))
     elif spans:
         i, j = rng.randrange(len(spans)), rng.randrange(len(spans))
-        (s0, e0, kind0, meta0), (s1, e1, _, _) = spans[i], spans[j]
+        (s0, e0, kind0, meta0), (_, e1, _, _) = spans[i], spans[j]
         if kind == "duplicate":
             b[e1:e1] = data[s0:e0]
         elif kind == "swap" and i != j:
@@ -75,7 +74,3 @@ def reference_frames(path: str) -> dict:
     import pipeline
     with pipeline.open(path) as r:
         return {tr: {float(t): p for t, p in r.frames(track=tr)} for tr in r.tracks}
-
-
-def _json_safe(meta):
-    return json.loads(json.dumps(meta))

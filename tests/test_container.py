@@ -127,7 +127,6 @@ def test_duplicated_chunk_is_refused(encoded, tmp_path):
 
 
 def test_growing_file_is_readable_while_written(tmp_path):
-    from pipeline.container import ContainerWriter
     dst = str(tmp_path / "w.animz")
     encode_file(SAMPLE, dst, EncodeOptions(relative_tolerance=1e-3, max_interval=10))
     data = open(dst, "rb").read()

@@ -1,5 +1,4 @@
 """Importers: OBJ sequences (folder, tar.xz, natural order) and glTF baking."""
-import io
 import os
 import tarfile
 
