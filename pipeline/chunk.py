@@ -187,8 +187,9 @@ def encode_chunk(points: np.ndarray, forest: SpanningForest, tolerance: float | 
                         max_error=max_err, sum_sq_error=sum_sq)
 
 
-def decode_chunk(meta: dict, body: bytes, forest: SpanningForest) -> np.ndarray:
-    """(N, V, 3) float32 frames of one chunk."""
+def decode_chunk(meta: dict, body: bytes, forest: SpanningForest, upto: int | None = None) -> np.ndarray:
+    """(N, V, 3) float32 frames of one chunk; with ``upto``, only frames 0..upto (random access
+    to an early frame skips the work for the later ones)."""
     count, vertices = meta["count"], meta["vertices"]
     if forest.order.size != vertices:
         raise FormatError(f"chunk has {vertices} vertices but its topology has {forest.order.size}")
@@ -205,7 +206,10 @@ def decode_chunk(meta: dict, body: bytes, forest: SpanningForest) -> np.ndarray:
     key = intra.decode(key_res[0], forest)
     if count > 1:
         flat = entropy.decode(streams["inter"], (count - 1) * vertices * 3)
-        residuals = spatial.decode(layout.decode(flat, count - 1, vertices, forest.order), forest)
+        residuals = layout.decode(flat, count - 1, vertices, forest.order)
+        if upto is not None:
+            residuals = residuals[:max(0, min(int(upto), count - 1))]
+        residuals = spatial.decode(residuals, forest)
     else:
         if streams["inter"]:
             raise FormatError("single-frame chunk carries inter-frame data")
@@ -219,7 +223,7 @@ def decode_chunk(meta: dict, body: bytes, forest: SpanningForest) -> np.ndarray:
         if labels.size and (labels.min() < 0 or labels.max() >= segments):
             raise FormatError("affine chunk has segment labels out of range")
         deltas = entropy.decode(streams["params"], (count - 1) * segments * 12).reshape(count - 1, segments, 3, 4)
-        lattice = temporal.decode(key, residuals, labels, deltas)
+        lattice = temporal.decode(key, residuals, labels, deltas[:residuals.shape[0]])
     else:
         lattice = temporal.decode(key, residuals)
     try:

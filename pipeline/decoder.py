@@ -144,16 +144,18 @@ class Reader:
             self._forests[key] = forest_for(topology, vertices)
         return self._forests[key]
 
-    def decode(self, entry: ChunkEntry, cache: bool = True) -> np.ndarray:
-        """All frames of one chunk, (N, V, 3) float32; kept in a small cache for random access."""
+    def decode(self, entry: ChunkEntry, cache: bool = True, upto: int | None = None) -> np.ndarray:
+        """Frames of one chunk, (N, V, 3) float32 (with ``upto``, at least frames 0..upto); kept
+        in a small cache for random access."""
         key = entry.ref.offset
-        if key in self._cache:
+        if key in self._cache and (upto is None and len(self._cache[key]) == len(entry.times)
+                                   or upto is not None and len(self._cache[key]) > upto):
             self._cache.move_to_end(key)
             return self._cache[key]
         body = self._file.body(entry.ref)
         meta = entry.ref.meta
         try:
-            frames = decode_chunk(meta, body, self._forest(meta["topology"], meta["vertices"]))
+            frames = decode_chunk(meta, body, self._forest(meta["topology"], meta["vertices"]), upto)
         except FormatError as exc:
             raise CorruptChunkError(f"{self.path}: track {self.tracks[entry.track]} frames "
                                     f"{entry.first}..{entry.first + len(entry.times) - 1}: {exc}",
@@ -185,7 +187,7 @@ class Reader:
             raise FrameNotFoundError(f"{self.path}: track {self.tracks[tid]} has no frame at time "
                                      f"{t:g} (authored times {span})")
         entry, j = hit
-        return self.decode(entry)[j].copy()
+        return self.decode(entry, upto=j)[j].copy()
 
     def topology(self, t: float, track=None):
         """Topology (face counts and indices) of ``track`` at time ``t``."""

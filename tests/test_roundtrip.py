@@ -198,3 +198,12 @@ def test_parallel_chunk_coding_is_byte_identical(tmp_path):
         outs.append(open(dst, "rb").read())
     assert outs[0] == outs[1] == outs[2]
     assert len(pipeline.open(str(tmp_path / "w2.animz")).chunks(0)) == 6
+
+
+def test_partial_decode_for_early_frames_matches_the_full_decode(tmp_path):
+    dst = str(tmp_path / "w.animz")
+    encode_file(SAMPLE, dst, EncodeOptions(relative_tolerance=1e-3))
+    full = {t: p for t, p in pipeline.open(dst).frames(track="/World/Flag")}
+    reader = pipeline.open(dst)
+    for t in sorted(full)[:5] + sorted(full)[30:33] + sorted(full)[-2:]:  # growing, cache reused or extended
+        assert np.array_equal(reader.frame(t, "/World/Flag"), full[t])
