@@ -3,9 +3,9 @@ from __future__ import annotations
 
 import math
 import os
+import time as _time
 from collections import deque
 from concurrent.futures import ProcessPoolExecutor
-import time as _time
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -16,13 +16,14 @@ from pipeline.container import KIND_CHUNK, KIND_LAYER, KIND_TOPOLOGY, ContainerW
 from pipeline.schema import validate
 from pipeline.topology import forest_for, topology_body
 from pipeline.usdio import strip_animated_points
+from stages.entropy import ZstdResidualCodec
 from stages.errors import ConfigError, InputError, ToleranceError
 from stages.intra import TreeDeltaIntra
 from stages.keyframes import AdaptiveKeyframes, FixedIntervalKeyframes
 from stages.quantize import Float32BitsQuantizer, UniformQuantizer, step_for_tolerance
 from stages.spatial import SpatialPredictor
-from stages.temporal import residual_cost
 from stages.read import UsdMeshReader
+from stages.temporal import residual_cost
 
 
 @dataclass(frozen=True)
@@ -46,6 +47,7 @@ class EncodeOptions:
                 raise ToleranceError(f"{name.replace('_', '-')} must be a positive finite number, got {value!r}")
         try:
             AdaptiveKeyframes(self.max_interval)
+            ZstdResidualCodec(self.zstd_level)
         except ValueError as exc:
             raise ConfigError(str(exc)) from None
         if self.mode not in ("bounded", "interpolate"):
