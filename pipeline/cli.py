@@ -80,10 +80,12 @@ def _output_path(path: str, suffixes: tuple) -> str:
                    "(lossy, no error bound; the tolerance applies to keyframes).")
 @click.option("--workers", default=1, show_default=True, type=click.IntRange(1, 256),
               help="Processes coding chunks in parallel; the output is byte-identical for any number.")
+@click.option("--scheduler", metavar="ADDRESS",
+              help="Code the chunks on a Dask cluster (tcp://host:8786); same bytes as locally.")
 @click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON.")
 @click.option("-q", "--quiet", is_flag=True, help="No progress bar.")
 def encode(input_path, output, tolerance, relative_tolerance, lossless, max_interval, zstd_level, predictors,
-           mode, workers, as_json, quiet):
+           mode, workers, scheduler, as_json, quiet):
     """Compress the animated meshes of a USD stage (.usd, .usda, .usdc, .usdz).
 
     Every vertex of every frame decodes within the tolerance of the original float32 point
@@ -100,7 +102,8 @@ def encode(input_path, output, tolerance, relative_tolerance, lossless, max_inte
     frames = total_frames(UsdMeshReader(input_path))
     with click.progressbar(length=frames, label="encoding", file=sys.stderr,
                            hidden=quiet or as_json or not sys.stderr.isatty()) as bar:
-        summary = encode_file(input_path, output, options, progress=bar.update, workers=workers)
+        summary = encode_file(input_path, output, options, progress=bar.update, workers=workers,
+                              scheduler=scheduler)
     report = summary.as_dict()
     if as_json:
         click.echo(json.dumps(report, indent=2))

@@ -153,7 +153,8 @@ def total_frames(reader: UsdMeshReader) -> int:
     return sum(len(t.times) for t in reader.tracks)
 
 
-def encode_file(src: str, dst: str, options: EncodeOptions, progress=None, workers: int = 1) -> EncodeSummary:
+def encode_file(src: str, dst: str, options: EncodeOptions, progress=None, workers: int = 1,
+                scheduler: str | None = None) -> EncodeSummary:
     """Encode ``src`` to ``dst`` atomically: the output name only ever holds a complete file."""
     started = _time.perf_counter()
     reader = UsdMeshReader(src)
@@ -164,7 +165,7 @@ def encode_file(src: str, dst: str, options: EncodeOptions, progress=None, worke
     tmp = f"{dst}.tmp-{os.getpid()}"
     try:
         with open(tmp, "wb") as fh:
-            _encode_into(fh, reader, options, summary, progress, workers)
+            _encode_into(fh, reader, options, summary, progress, workers, scheduler)
             fh.flush()
             os.fsync(fh.fileno())
         os.replace(tmp, dst)
@@ -176,7 +177,8 @@ def encode_file(src: str, dst: str, options: EncodeOptions, progress=None, worke
     return summary
 
 
-def _encode_into(fh, reader: UsdMeshReader, options: EncodeOptions, summary: EncodeSummary, progress, workers=1):
+def _encode_into(fh, reader: UsdMeshReader, options: EncodeOptions, summary: EncodeSummary, progress, workers=1,
+                 scheduler=None):
     keyframes = FixedIntervalKeyframes(options.max_interval) if options.mode == "interpolate" \
         else AdaptiveKeyframes(options.max_interval)
     header = {
@@ -189,7 +191,7 @@ def _encode_into(fh, reader: UsdMeshReader, options: EncodeOptions, summary: Enc
     writer = ContainerWriter(fh, header)
     static, shared = strip_animated_points(reader.stage, [t.path for t in reader.tracks])
     writer.append(KIND_LAYER, {"format": "usdc", "topology_from_records": shared}, static)
-    with OrderedSink(writer, workers) as sink:
+    with OrderedSink(writer, workers, scheduler) as sink:
         topologies = 0
         for track_id, info in enumerate(reader.tracks):
             ts = TrackSummary(path=info.path)
@@ -242,10 +244,20 @@ class OrderedSink:
     whatever the number of workers; at most ``workers`` chunks are in flight (bounded memory).
     """
 
-    def __init__(self, writer: ContainerWriter, workers: int):
+    def __init__(self, writer: ContainerWriter, workers: int, scheduler: str | None = None):
         self.writer = writer
         self.queue = deque()
-        self.pool = ProcessPoolExecutor(max_workers=workers) if workers > 1 else None
+        self.client = None
+        if scheduler:  # a Dask cluster codes the chunks; same futures interface
+            try:
+                from dask.distributed import Client
+            except ImportError:
+                raise ConfigError("--scheduler needs dask.distributed (pip install distributed)") from None
+            self.client = Client(scheduler)
+            workers = max(workers, sum(self.client.nthreads().values()))
+            self.pool = self.client
+        else:
+            self.pool = ProcessPoolExecutor(max_workers=workers) if workers > 1 else None
         self.limit = max(workers, 1)
 
     def __enter__(self):
@@ -256,7 +268,9 @@ class OrderedSink:
             if kind is None:
                 self._drain(0)
         finally:
-            if self.pool:
+            if self.client is not None:
+                self.client.close()
+            elif self.pool:
                 self.pool.shutdown(wait=True, cancel_futures=True)
         return False
 
@@ -265,7 +279,10 @@ class OrderedSink:
         self._drain(self.limit)
 
     def chunk(self, job, ts):
-        result = self.pool.submit(code_chunk, job) if self.pool else code_chunk(job)
+        if self.client is not None:
+            result = self.client.submit(code_chunk, job, pure=False)
+        else:
+            result = self.pool.submit(code_chunk, job) if self.pool else code_chunk(job)
         self.queue.append(("chunk", result, ts))
         self._drain(self.limit)
 

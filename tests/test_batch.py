@@ -114,3 +114,14 @@ def test_fsspec_urls_for_sources_and_outputs(tree, tmp_path):
     again = run_batch(src_url, dst_url, {"tolerance": 1e-3}, workers=1, other="copy")
     assert {r["status"] for r in again if r["source"].startswith("shots")} == {"up-to-date"}
     assert len(local) == len(records)
+
+
+def test_one_long_stage_split_over_a_dask_cluster_is_byte_identical(tmp_path):
+    distributed = pytest.importorskip("distributed")
+    from pipeline.encoder import EncodeOptions, encode_file
+    src = make_stage(str(tmp_path / "long.usdc"), frames=70, tracks=1, nx=16, ny=12)
+    options = EncodeOptions(relative_tolerance=1e-3, max_interval=10)
+    encode_file(src, str(tmp_path / "local.animz"), options)
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
+        encode_file(src, str(tmp_path / "dask.animz"), options, scheduler=cluster.scheduler_address)
+    assert open(tmp_path / "dask.animz", "rb").read() == open(tmp_path / "local.animz", "rb").read()
