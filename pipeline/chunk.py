@@ -1,7 +1,8 @@
 """One chunk: a keyframe interval of one track, coded and decoded on its own.
 
-Encode: float32 frames --quantise--> int64 lattice --intra (frame 0) / temporal (frames 1..)
---spatial--> residuals --layout--> stream order --entropy--> two zstd frames (keyframe, inter).
+Encode: float32 frames --quantise--> int64 lattice --intra (frame 0) / temporal (frames 1..:
+delta, velocity or per-segment affine) --spatial--> residuals --layout--> stream order
+--entropy--> streams (key, inter; labels and params for affine chunks).
 The encoder tries the (temporal, spatial, layout) choices with a fast zstd level and keeps the
 smallest; the choice is written in the chunk's metadata, so the decoder needs no guessing.
 """
@@ -13,15 +14,16 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from pipeline.metrics import vertex_errors
+from stages.affine_predict import AffinePredictor
 from stages.codec import codec_from_config
 from stages.entropy import ZstdResidualCodec
 from stages.errors import FormatError, ToleranceError
 from stages.intra import SpanningForest, TreeDeltaIntra
 from stages.layout import AXES, VERTEX_ORDERS, ResidualLayout
 from stages.quantize import Float32BitsQuantizer, UniformQuantizer, step_for_tolerance
-from stages.spatial import MODES as SPATIAL_MODES, SpatialPredictor
-from stages.affine_predict import AffinePredictor
 from stages.segment import MotionSphereSegmenter
+from stages.spatial import MODES as SPATIAL_MODES, SpatialPredictor
 from stages.temporal import TemporalPredictor
 
 _LEN = struct.Struct("<I")
@@ -34,11 +36,6 @@ class EncodedChunk:
     body: bytes
     max_error: float          # measured on the float32 output, scene units
     sum_sq_error: float
-
-
-def point_errors(decoded: np.ndarray, original: np.ndarray) -> np.ndarray:
-    d = decoded.astype(np.float64) - original.astype(np.float64)
-    return np.sqrt(np.einsum("...i,...i->...", d, d))
 
 
 def choose_quantizer(points: np.ndarray, tolerance: float | None):
@@ -59,7 +56,7 @@ def _measure(quantizer, lattice, points, tolerance):
         return 0.0, 0.0
     max_err = sum_sq = 0.0
     for t in range(points.shape[0]):
-        err = point_errors(quantizer.decode(lattice[t]), points[t])
+        err = vertex_errors(points[t], quantizer.decode(lattice[t]))
         max_err = max(max_err, float(err.max(initial=0.0)))
         sum_sq += float(np.square(err).sum())
     if max_err > tolerance:

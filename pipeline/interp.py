@@ -7,7 +7,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from pipeline.chunk import EncodedChunk, choose_quantizer, pack_streams, point_errors, unpack_streams
+import zstandard
+
+from pipeline.chunk import EncodedChunk, choose_quantizer, pack_streams, unpack_streams
+from pipeline.metrics import vertex_errors
 from stages.affine import apply_affine, fit_affine
 from stages.codec import codec_from_config
 from stages.entropy import ZstdResidualCodec
@@ -15,8 +18,6 @@ from stages.errors import FormatError
 from stages.intra import SpanningForest, TreeDeltaIntra
 from stages.layout import ResidualLayout
 from stages.segment import MotionSphereSegmenter
-
-import zstandard
 
 
 def paper_segmenter(tolerance: float | None) -> MotionSphereSegmenter:
@@ -34,7 +35,7 @@ def encode_interp_chunk(points: np.ndarray, times: list, target: np.ndarray, tar
     count = int(labels.max()) + 1
     params = fit_affine(key, target, labels, count).astype(np.float32)
     rebuilt = interpolate_frames(key, labels, params, times, target_time)
-    err = point_errors(rebuilt, points)
+    err = vertex_errors(points, rebuilt)
     intra, layout, entropy = TreeDeltaIntra(), ResidualLayout(), ZstdResidualCodec(zstd_level)
     streams = {
         "key": entropy.encode(layout.encode(intra.encode(lattice[0], forest)[None], forest.order)),

@@ -2,11 +2,11 @@
 from __future__ import annotations
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 
 def e_dist(a: np.ndarray, b: np.ndarray) -> float:
     """Eq. (7): mean of the two directed mean squared nearest-vertex distances."""
+    from scipy.spatial import cKDTree  # only here: the decoder imports this module too
     da, _ = cKDTree(b).query(a)
     db, _ = cKDTree(a).query(b)
     return 0.5 * (float(np.mean(da ** 2)) + float(np.mean(db ** 2)))
