@@ -71,6 +71,8 @@ class Reader:
                 self._layer = ref
             elif ref.kind == KIND_TOPOLOGY:
                 validate(ref.meta, "topology", f"{self.path}: topology at byte {ref.offset}")
+                if ref.meta["id"] in self._topologies:
+                    raise FormatError(f"{self.path}: topology id {ref.meta['id']} appears twice")
                 self._topologies[ref.meta["id"]] = ref
             elif ref.kind == KIND_CHUNK:
                 validate(ref.meta, "chunk", f"{self.path}: chunk at byte {ref.offset}")
@@ -134,14 +136,29 @@ class Reader:
             raise FormatError(f"{self.path}: the stored USD layer is missing")
         return self._file.body(self._layer)
 
-    def _forest(self, topology_id: int, vertices: int):
-        key = (topology_id, vertices)
+    def _topology_record(self, meta: dict):
+        """The topology record a chunk names, checked to belong to its track and digest."""
+        ref = self._topologies.get(meta["topology"])
+        if ref is None:
+            raise FormatError(f"{self.path}: topology {meta['topology']} is missing")
+        if ref.meta["track"] != meta["track"] or meta.get("topology_digest", ref.meta["digest"]) != ref.meta["digest"]:
+            raise FormatError(f"{self.path}: topology {meta['topology']} does not belong to this chunk")
+        return ref
+
+    def _load_topology(self, ref):
+        topology = topology_from_body(ref.meta, self._file.body(ref))
+        if topology.digest != ref.meta["digest"]:
+            raise FormatError(f"{self.path}: topology {ref.meta['id']} does not match its digest")
+        return topology
+
+    def _forest(self, meta: dict):
+        ref = self._topology_record(meta)
+        key = (meta["topology"], meta["vertices"])
         if key not in self._forests:
-            ref = self._topologies.get(topology_id)
-            if ref is None:
-                raise FormatError(f"{self.path}: topology {topology_id} is missing")
-            topology = topology_from_body(ref.meta, self._file.body(ref))
-            self._forests[key] = forest_for(topology, vertices)
+            topology = self._load_topology(ref)
+            if topology.face_indices.size and topology.face_indices.max() >= meta["vertices"]:
+                raise FormatError(f"{self.path}: topology {meta['topology']} uses more vertices than the chunk has")
+            self._forests[key] = forest_for(topology, meta["vertices"])
         return self._forests[key]
 
     def decode(self, entry: ChunkEntry, cache: bool = True, upto: int | None = None) -> np.ndarray:
@@ -155,7 +172,7 @@ class Reader:
         body = self._file.body(entry.ref)
         meta = entry.ref.meta
         try:
-            frames = decode_chunk(meta, body, self._forest(meta["topology"], meta["vertices"]), upto)
+            frames = decode_chunk(meta, body, self._forest(meta), upto)
         except FormatError as exc:
             raise CorruptChunkError(f"{self.path}: track {self.tracks[entry.track]} frames "
                                     f"{entry.first}..{entry.first + len(entry.times) - 1}: {exc}",
@@ -195,10 +212,7 @@ class Reader:
         hit = self._locate(tid, float(t))
         if hit is None:
             raise FrameNotFoundError(f"{self.path}: track {self.tracks[tid]} has no frame at time {t:g}")
-        ref = self._topologies.get(hit[0].ref.meta["topology"])
-        if ref is None:
-            raise FormatError(f"{self.path}: topology {hit[0].ref.meta['topology']} is missing")
-        return topology_from_body(ref.meta, self._file.body(ref))
+        return self._load_topology(self._topology_record(hit[0].ref.meta))
 
     def frames(self, start=None, stop=None, track=None) -> Iterator[tuple]:
         """(time, points) for authored times ``start <= t < stop`` of ``track``, in order."""

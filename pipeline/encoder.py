@@ -318,7 +318,8 @@ def _cut_costs(points, previous, forest, tolerance):
 
 def _chunk_job(track_id, state, pending, ts: TrackSummary, options: EncodeOptions, target=None) -> dict:
     return {"points": np.stack([p for _, _, p in pending]), "times": [float(t) for _, t, _ in pending],
-            "first": pending[0][0], "track": track_id, "topology": state["topology"], "forest": state["forest"],
+            "first": pending[0][0], "track": track_id, "topology": state["topology"], "digest": state["digest"],
+            "forest": state["forest"],
             "tolerance": ts.tolerance, "options": options, "target": target, "path": ts.path}
 
 
@@ -336,7 +337,8 @@ def code_chunk(job: dict):
     except ToleranceError as exc:
         last = job["first"] + len(times) - 1
         raise ToleranceError(f"{job['path']} frames {job['first']}..{last}: {exc}") from None
-    meta = {"track": job["track"], "topology": job["topology"], "first": job["first"], "times": times, **chunk.meta}
+    meta = {"track": job["track"], "topology": job["topology"], "topology_digest": job["digest"],
+            "first": job["first"], "times": times, **chunk.meta}
     validate(meta, "chunk", "chunk metadata")
     entry = {"track": job["track"], "first": job["first"], "count": len(times), "t0": times[0], "t1": times[-1]}
     return meta, chunk.body, entry, chunk.max_error, chunk.sum_sq_error
