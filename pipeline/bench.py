@@ -221,7 +221,11 @@ def peak_rss_mb(argv: list) -> float:
 
 def bench_large(work: str, runs: int, progress=print) -> dict:
     """Speed and memory on >= 100,000 vertices; streaming (RSS at 100 vs 500 frames); random
-    access on the 500-frame file; batch scaling with 1 and 2 workers on 8 files."""
+    access on the 500-frame file; batch scaling with 1 and 2 workers on 8 files.
+
+    Keyframe intervals of 50 frames here, so that 100 frames are already two full intervals:
+    memory is bounded by the interval, and a partial last interval would make the 100-frame
+    peak look smaller than the steady state."""
     from pipeline import open as open_animz
     from pipeline.batch import run_batch
     cli = [sys.executable, "-m", "pipeline.cli"]
@@ -231,7 +235,7 @@ def bench_large(work: str, runs: int, progress=print) -> dict:
         usd = os.path.join(work, f"crowd{frames}.usdc")
         vertices = make_crowd(usd, frames)
         out = os.path.join(work, f"crowd{frames}.animz")
-        enc = peak_rss_mb(cli + ["encode", usd, "-o", out, "-q", "--relative-tolerance", "1e-3"])
+        enc = peak_rss_mb(cli + ["encode", usd, "-o", out, "-q", "--relative-tolerance", "1e-3", "--max-interval", "50"])
         code = "import pipeline,sys; r=pipeline.open(sys.argv[1]); [None for _ in r.frames()]"
         dec = peak_rss_mb([sys.executable, "-c", code, out])
         vf = vertices * frames
