@@ -19,8 +19,8 @@ def natural_key(name: str):
     return [int(part) if part.isdigit() else part.lower() for part in re.split(r"(\d+)", name)]
 
 
-def parse_obj(data: bytes, name: str):
-    """(points float32 (V,3), face_counts, face_indices) of one OBJ text."""
+def split_obj(data: bytes, name: str):
+    """The 'v' lines and the 'f' lines of one OBJ text."""
     text = data.decode("utf-8", errors="replace")
     vlines, flines = [], []
     for line in text.splitlines():
@@ -28,6 +28,10 @@ def parse_obj(data: bytes, name: str):
             vlines.append(line[2:])
         elif line.startswith("f "):
             flines.append(line[2:])
+    return vlines, flines
+
+
+def parse_points(vlines: list, name: str) -> np.ndarray:
     try:
         coords = np.array(" ".join(vlines).split(), dtype=np.float64)
     except ValueError:
@@ -37,21 +41,32 @@ def parse_obj(data: bytes, name: str):
             coords = coords.reshape(-1, 4)[:, :3].ravel()  # homogeneous w dropped
         else:
             raise InputError(f"{name}: 'v' lines must have three coordinates")
-    points = coords.reshape(-1, 3).astype(np.float32)
-    counts, indices = [], []
-    for f in flines:
-        tok = [t.split("/", 1)[0] for t in f.split()]
-        try:
-            idx = [int(t) for t in tok]
-        except ValueError:
-            raise InputError(f"{name}: face line {f[:40]!r} is not numeric") from None
-        counts.append(len(idx))
-        indices.extend(i - 1 if i > 0 else len(points) + i for i in idx)
-    counts = np.asarray(counts, np.int32)
-    indices = np.asarray(indices, np.int64)
-    if indices.size and (indices.min() < 0 or indices.max() >= len(points)):
-        raise InputError(f"{name}: face index out of range for {len(points)} vertices")
-    return points, counts, indices.astype(np.int32)
+    return coords.reshape(-1, 3).astype(np.float32)
+
+
+def parse_faces(flines: list, vertex_count: int, name: str):
+    """(face counts, 0-based indices); 'v/vt/vn' and negative (relative) indices handled."""
+    tokens = [f.split() for f in flines]
+    counts = np.fromiter((len(t) for t in tokens), np.int32, len(tokens))
+    flat = " ".join(" ".join(t) for t in tokens)
+    if "/" in flat:
+        flat = " ".join(tok.split("/", 1)[0] for tok in flat.split())
+    try:
+        idx = np.array(flat.split(), dtype=np.int64)
+    except ValueError:
+        raise InputError(f"{name}: a face line is not numeric") from None
+    idx = np.where(idx > 0, idx - 1, vertex_count + idx)
+    if idx.size and (idx.min() < 0 or idx.max() >= vertex_count):
+        raise InputError(f"{name}: face index out of range for {vertex_count} vertices")
+    return counts, idx.astype(np.int32)
+
+
+def parse_obj(data: bytes, name: str):
+    """(points float32 (V,3), face_counts, face_indices) of one OBJ text."""
+    vlines, flines = split_obj(data, name)
+    points = parse_points(vlines, name)
+    counts, indices = parse_faces(flines, len(points), name)
+    return points, counts, indices
 
 
 def read_obj_frames(source: str):
@@ -78,13 +93,20 @@ def read_obj_frames(source: str):
 def import_obj_sequence(source: str, output: str, fps: float = 30.0, prim: str = "/Animated/Mesh") -> dict:
     raw = read_obj_frames(source)
     names = sorted(raw, key=natural_key)
-    first_points, counts, indices = parse_obj(raw[names[0]], names[0])
+    vlines, first_faces = split_obj(raw[names[0]], names[0])
+    first_points = parse_points(vlines, names[0])
+    counts, indices = parse_faces(first_faces, len(first_points), names[0])
 
     def frames():
         for t, name in enumerate(names):
-            points, c, i = (first_points, counts, indices) if t == 0 else parse_obj(raw.pop(name), name)
-            if points.shape != first_points.shape or not (np.array_equal(c, counts) and np.array_equal(i, indices)):
-                raise InputError(f"{name}: vertex count or faces differ from {names[0]}")
+            v, f = split_obj(raw.pop(name), name)
+            if f != first_faces:  # same text, same faces: no need to parse them again
+                c, i = parse_faces(f, len(v), name)
+                if not (np.array_equal(c, counts) and np.array_equal(i, indices)):
+                    raise InputError(f"{name}: faces differ from {names[0]}")
+            points = parse_points(v, name)
+            if points.shape != first_points.shape:
+                raise InputError(f"{name}: {len(points)} vertices, {names[0]} has {len(first_points)}")
             yield float(t), points
 
     write_animated_meshes(output, [{"path": prim, "face_counts": counts, "face_indices": indices,
