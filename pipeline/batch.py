@@ -11,6 +11,7 @@ import time
 from concurrent.futures import ProcessPoolExecutor
 from importlib import metadata
 
+from pipeline.atomic import atomic_output
 from pipeline.schema import validate
 from stages.errors import AnimzError, ConfigError
 from stages.read import USD_SUFFIXES
@@ -141,9 +142,8 @@ def process_one(job: dict) -> dict:
         elif other == "copy":
             out = os.path.join(dst_root, rel)
             os.makedirs(os.path.dirname(out), exist_ok=True)
-            tmp = f"{out}.tmp-{os.getpid()}"
-            shutil.copyfile(src, tmp)
-            os.replace(tmp, out)
+            with atomic_output(out) as tmp:
+                shutil.copyfile(src, tmp)
             record.update(status="copied", output=rel, output_bytes=os.path.getsize(out))
         else:
             record.update(status="skipped")
@@ -180,8 +180,8 @@ def _process_staged(job: dict, started: float) -> dict:
         elif record.get("output"):
             out = os.path.join(job["dst"], record["output"])
             os.makedirs(os.path.dirname(out), exist_ok=True)
-            shutil.copyfile(os.path.join(local_dst, record["output"]), out + ".tmp-staged")
-            os.replace(out + ".tmp-staged", out)
+            with atomic_output(out) as tmp:
+                shutil.copyfile(os.path.join(local_dst, record["output"]), tmp)
     record["seconds"] = time.perf_counter() - started
     return record
 

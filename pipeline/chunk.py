@@ -75,7 +75,8 @@ class Plan:
     residuals: np.ndarray            # after the spatial stage
     side: dict                       # extra streams: name -> int array to entropy-code
     meta: dict                       # extra metadata (segmentation)
-    size: int = 0
+    size: int = 0                    # trial bytes of all streams
+    side_size: int = 0               # trial bytes of the extra streams alone
 
 
 def _segment_for_affine(lattice: np.ndarray, forest: SpanningForest):
@@ -121,15 +122,36 @@ def _best_plan(lattice: np.ndarray, forest: SpanningForest, predictors=PREDICTOR
             for layout in probes:
                 n = size(coded, layout) + side_bytes
                 if best is None or n < best.size:
-                    best = Plan(temporal, spatial, layout, coded, side, extra, n)
-    side_bytes = sum(len(trial.encode(v)) for v in best.side.values())
+                    best = Plan(temporal, spatial, layout, coded, side, extra, n, side_bytes)
     for vertices, axes in itertools.product(VERTEX_ORDERS, AXES):
         candidate = ResidualLayout(vertices, axes)
         if candidate not in probes:
-            n = size(best.residuals, candidate) + side_bytes
+            n = size(best.residuals, candidate) + best.side_size
             if n < best.size:
                 best.layout, best.size = candidate, n
     return best
+
+
+def encode_key(lattice0: np.ndarray, forest: SpanningForest, intra, layout, entropy) -> bytes:
+    """The keyframe stream: intra residuals along the forest, in the chunk's layout."""
+    return entropy.encode(layout.encode(intra.encode(lattice0, forest)[None], forest.order))
+
+
+def decode_key(data: bytes, forest: SpanningForest, intra, layout, entropy) -> np.ndarray:
+    """Lattice (V, 3) of the keyframe from its stream."""
+    vertices = forest.order.size
+    residual = layout.decode(entropy.decode(data, vertices * 3), 1, vertices, forest.order)
+    return intra.decode(residual[0], forest)
+
+
+def decode_labels(data: bytes, vertices: int, segments, entropy) -> np.ndarray:
+    """Segment labels of every vertex, checked against the declared segment count."""
+    if not isinstance(segments, int) or not (1 <= segments <= max(vertices, 1)):
+        raise FormatError(f"chunk declares an invalid segment count {segments!r}")
+    labels = entropy.decode(data, vertices)
+    if labels.size and (labels.min() < 0 or labels.max() >= segments):
+        raise FormatError("chunk has segment labels out of range")
+    return labels
 
 
 def pack_streams(streams: list) -> bytes:
@@ -157,13 +179,12 @@ def encode_chunk(points: np.ndarray, forest: SpanningForest, tolerance: float | 
     lattice = quantizer.encode(points)
     max_err, sum_sq = _measure(quantizer, lattice, points, tolerance)
     intra, entropy = TreeDeltaIntra(), ZstdResidualCodec(zstd_level)
-    key_residual = intra.encode(lattice[0], forest)[None]
     if lattice.shape[0] > 1:
         plan = _best_plan(lattice, forest, predictors)
     else:
         plan = Plan(TemporalPredictor(1), SpatialPredictor("none"), ResidualLayout(),
                     np.zeros((0,) + lattice.shape[1:], np.int64), {}, {})
-    streams = {"key": entropy.encode(plan.layout.encode(key_residual, forest.order)),
+    streams = {"key": encode_key(lattice[0], forest, intra, plan.layout, entropy),
                "inter": entropy.encode(plan.layout.encode(plan.residuals, forest.order))
                if plan.residuals.shape[0] else b""}
     for name, values in plan.side.items():
@@ -199,8 +220,7 @@ def decode_chunk(meta: dict, body: bytes, forest: SpanningForest, upto: int | No
     streams = dict(zip(names, unpack_streams(body, len(names))))
     if {"key", "inter"} - set(streams):
         raise FormatError("chunk lacks its key or inter stream")
-    key_res = layout.decode(entropy.decode(streams["key"], vertices * 3), 1, vertices, forest.order)
-    key = intra.decode(key_res[0], forest)
+    key = decode_key(streams["key"], forest, intra, layout, entropy)
     if count > 1:
         flat = entropy.decode(streams["inter"], (count - 1) * vertices * 3)
         residuals = layout.decode(flat, count - 1, vertices, forest.order)
@@ -212,13 +232,10 @@ def decode_chunk(meta: dict, body: bytes, forest: SpanningForest, upto: int | No
             raise FormatError("single-frame chunk carries inter-frame data")
         residuals = np.zeros((0, vertices, 3), np.int64)
     if isinstance(temporal, AffinePredictor):
+        if {"labels", "params"} - set(streams):
+            raise FormatError("affine chunk lacks its labels or parameters")
         segments = meta.get("segments")
-        if not isinstance(segments, int) or not (1 <= segments <= vertices) or \
-                {"labels", "params"} - set(streams):
-            raise FormatError("affine chunk lacks a valid segment count, labels or parameters")
-        labels = entropy.decode(streams["labels"], vertices)
-        if labels.size and (labels.min() < 0 or labels.max() >= segments):
-            raise FormatError("affine chunk has segment labels out of range")
+        labels = decode_labels(streams["labels"], vertices, segments, entropy)
         deltas = entropy.decode(streams["params"], (count - 1) * segments * 12).reshape(count - 1, segments, 3, 4)
         lattice = temporal.decode(key, residuals, labels, deltas[:residuals.shape[0]])
     else:

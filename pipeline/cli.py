@@ -152,9 +152,9 @@ def decode(input_path, output, frame_range, quiet):
     _output_path(output, (".usd", ".usdc", ".usda"))
     start, stop = _parse_range(frame_range)
     with pipeline.open(input_path) as reader:
-        total = sum(int(((reader.times(t) >= (start if start is not None else -np.inf)) &
-                         (reader.times(t) < (stop if stop is not None else np.inf))).sum())
-                    for t in reader.tracks)
+        lo = -np.inf if start is None else start
+        hi = np.inf if stop is None else stop
+        total = sum(int(((times >= lo) & (times < hi)).sum()) for times in map(reader.times, reader.tracks))
         with click.progressbar(length=total, label="decoding", file=sys.stderr,
                                hidden=quiet or not sys.stderr.isatty()) as bar:
             n = write_decoded_stage(reader, output, start, stop, progress=bar.update)

@@ -11,6 +11,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from pipeline import __version__
+from pipeline.atomic import atomic_output
 from pipeline.chunk import PREDICTORS, encode_chunk
 from pipeline.container import KIND_CHUNK, KIND_LAYER, KIND_TOPOLOGY, ContainerWriter
 from pipeline.schema import validate
@@ -162,16 +163,11 @@ def encode_file(src: str, dst: str, options: EncodeOptions, progress=None, worke
         raise InputError(f"{src}: no UsdGeom.Mesh with time-sampled points")
     summary = EncodeSummary(source=src, output=dst, source_bytes=os.path.getsize(src))
     remove_stale_temporaries(dst)
-    tmp = f"{dst}.tmp-{os.getpid()}"
-    try:
+    with atomic_output(dst, keep_suffix=False) as tmp:  # dst.tmp-PID: see remove_stale_temporaries
         with open(tmp, "wb") as fh:
             _encode_into(fh, reader, options, summary, progress, workers, scheduler)
             fh.flush()
             os.fsync(fh.fileno())
-        os.replace(tmp, dst)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
     summary.output_bytes = os.path.getsize(dst)
     summary.seconds = _time.perf_counter() - started
     return summary

@@ -5,16 +5,12 @@ import os
 
 import numpy as np
 
+from pipeline.atomic import atomic_output
+
 
 def _atomic(path: str, write):
-    base, ext = os.path.splitext(path)
-    tmp = f"{base}.tmp-{os.getpid()}{ext}"
-    try:
+    with atomic_output(path) as tmp:
         write(tmp)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
 
 
 def _faces_text(topology, prefix: str, base: int) -> str:

@@ -9,7 +9,8 @@ import numpy as np
 
 import zstandard
 
-from pipeline.chunk import EncodedChunk, choose_quantizer, pack_streams, unpack_streams
+from pipeline.chunk import (EncodedChunk, choose_quantizer, decode_key, decode_labels, encode_key, pack_streams,
+                            unpack_streams)
 from pipeline.metrics import vertex_errors
 from stages.affine import apply_affine, fit_affine
 from stages.codec import codec_from_config
@@ -38,7 +39,7 @@ def encode_interp_chunk(points: np.ndarray, times: list, target: np.ndarray, tar
     err = vertex_errors(points, rebuilt)
     intra, layout, entropy = TreeDeltaIntra(), ResidualLayout(), ZstdResidualCodec(zstd_level)
     streams = {
-        "key": entropy.encode(layout.encode(intra.encode(lattice[0], forest)[None], forest.order)),
+        "key": encode_key(lattice[0], forest, intra, layout, entropy),
         "labels": entropy.encode(labels),
         "params": zstandard.ZstdCompressor(level=zstd_level).compress(params.astype("<f4").tobytes()),
     }
@@ -61,14 +62,11 @@ def decode_interp_chunk(meta: dict, body: bytes, forest: SpanningForest, times) 
     vertices = meta["vertices"]
     quantizer, intra, layout, entropy = (codec_from_config(meta[k]) for k in ("quantizer", "intra", "layout", "entropy"))
     streams = dict(zip(meta["streams"], unpack_streams(body, len(meta["streams"]))))
+    if {"key", "labels", "params"} - set(streams):
+        raise FormatError("interpolation chunk lacks its key, labels or parameters")
+    key = quantizer.decode(decode_key(streams["key"], forest, intra, layout, entropy)[None])[0].astype(np.float64)
     segments = meta.get("segments")
-    if {"key", "labels", "params"} - set(streams) or not isinstance(segments, int) or segments < 1:
-        raise FormatError("interpolation chunk lacks its key, labels, parameters or segment count")
-    key_res = layout.decode(entropy.decode(streams["key"], vertices * 3), 1, vertices, forest.order)
-    key = quantizer.decode(intra.decode(key_res[0], forest)[None])[0].astype(np.float64)
-    labels = entropy.decode(streams["labels"], vertices)
-    if labels.size and (labels.min() < 0 or labels.max() >= segments):
-        raise FormatError("interpolation chunk has segment labels out of range")
+    labels = decode_labels(streams["labels"], vertices, segments, entropy)
     expected = segments * 12 * 4
     try:
         raw = zstandard.ZstdDecompressor().decompress(streams["params"], max_output_size=expected)

@@ -11,6 +11,7 @@ import tempfile
 
 import numpy as np
 
+from pipeline.atomic import atomic_output
 from stages.errors import FormatError
 
 _STAGE_KEYS = ("timeCodesPerSecond", "framesPerSecond", "startTimeCode", "endTimeCode", "upAxis",
@@ -130,13 +131,7 @@ def write_decoded_stage(reader, out_path: str, start=None, stop=None, progress=N
                 written += 1
                 if progress:
                     progress(1)
-        base, ext = os.path.splitext(out_path)
-        tmp_out = f"{base}.tmp-{os.getpid()}{ext}"
-        try:
+        with atomic_output(out_path) as tmp_out:
             if not out.Export(tmp_out):
                 raise OSError(f"USD could not write {out_path}")
-            os.replace(tmp_out, out_path)
-        finally:
-            if os.path.exists(tmp_out):
-                os.unlink(tmp_out)
     return written

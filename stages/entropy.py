@@ -18,11 +18,21 @@ _DTYPES = {1: np.uint8, 2: np.uint16, 4: np.uint32, 8: np.uint64}
 
 
 def zigzag(values: np.ndarray) -> np.ndarray:
-    v = values.astype(np.int64)
+    """Signed -> unsigned codes (0, -1, 1, -2, ... -> 0, 1, 2, 3, ...), in 32 bits when the
+    values fit (half the memory), else 64."""
+    flat = np.asarray(values)
+    if flat.size == 0 or (-(1 << 31) <= int(flat.min()) and int(flat.max()) < (1 << 31)):
+        v = flat.astype(np.int32)
+        return ((v << 1) ^ (v >> 31)).view(np.uint32)
+    v = flat.astype(np.int64)
     return ((v << 1) ^ (v >> 63)).view(np.uint64)
 
 
 def unzigzag(codes: np.ndarray) -> np.ndarray:
+    """Inverse of ``zigzag``, as int64; codes narrower than 32 bits are undone in 32."""
+    if codes.dtype.itemsize < 4:
+        c = codes.astype(np.int32)
+        return ((c >> 1) ^ -(c & 1)).astype(np.int64)
     c = codes.astype(np.uint64)
     return ((c >> np.uint64(1)).view(np.int64)) ^ -((c & np.uint64(1)).view(np.int64))
 
@@ -43,13 +53,7 @@ class ZstdResidualCodec(Codec):
             raise ValueError(f"zstd level must be 1..22, got {self.level!r}")
 
     def encode(self, residuals: np.ndarray) -> bytes:
-        flat = residuals.ravel()
-        lo, hi = (int(flat.min()), int(flat.max())) if flat.size else (0, 0)
-        if -(1 << 31) <= lo and hi < (1 << 31):  # zigzag in 32 bits: half the memory of 64
-            v = flat.astype(np.int32)
-            codes = ((v << 1) ^ (v >> 31)).view(np.uint32)
-        else:
-            codes = zigzag(flat)
+        codes = zigzag(residuals.ravel())
         width = narrowest_width(codes)
         planes = codes.astype(_DTYPES[width]).view(np.uint8).reshape(-1, width).T
         payload = bytes([width]) + np.ascontiguousarray(planes).tobytes()
@@ -76,7 +80,4 @@ class ZstdResidualCodec(Codec):
                               f"expected {width * count}")
         planes = np.frombuffer(payload, dtype=np.uint8, offset=1).reshape(width, count)
         codes = np.ascontiguousarray(planes.T).view(_DTYPES[width]).ravel()
-        if width < 4:  # small codes: undo the zigzag in 32 bits, then widen once
-            c = codes.astype(np.int32)
-            return ((c >> 1) ^ -(c & 1)).astype(np.int64)
         return unzigzag(codes)

@@ -229,16 +229,18 @@ def import_gltf(source: str, output: str, animation=None, fps: float = 30.0) -> 
                     if cn == ni and path == "weights":
                         w = sample(times, values.reshape(len(times) * (3 if interp == "CUBICSPLINE" else 1), -1),
                                    interp, t, path)
+                mats = None
+                if skin is not None:  # joint matrices once per frame, shared by all primitives
+                    mats = np.stack([world(j) for j in skin.joints])
+                    if ibm is not None:
+                        mats = mats @ ibm
                 pts = []
                 for base, idx, targets, joints, weights in prims:
                     p = base.copy()
                     for k, target in enumerate(targets):
                         if k < len(w) and w[k] != 0:
                             p += w[k] * target
-                    if skin is not None and joints is not None:
-                        mats = np.stack([world(j) for j in skin.joints])
-                        if ibm is not None:
-                            mats = mats @ ibm
+                    if mats is not None and joints is not None:
                         blend = np.einsum("vk,vkij->vij", weights, mats[joints])
                         p = np.einsum("vij,vj->vi", blend[:, :3, :3], p) + blend[:, :3, 3]
                     else:

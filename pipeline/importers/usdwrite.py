@@ -1,18 +1,16 @@
 """Write meshes with time-sampled points to a new USD stage, atomically."""
 from __future__ import annotations
 
-import os
-
 import numpy as np
+
+from pipeline.atomic import atomic_output
 
 
 def write_animated_meshes(output: str, meshes: list, fps: float, up_axis: str = "Y") -> None:
     """``meshes``: dicts with path, face_counts, face_indices and frames (iterable of (time, points))."""
     from pxr import Sdf, Usd, UsdGeom, Vt
 
-    base, ext = os.path.splitext(output)
-    tmp = f"{base}.tmp-{os.getpid()}{ext}"
-    try:
+    with atomic_output(output) as tmp:
         stage = Usd.Stage.CreateNew(tmp)
         stage.SetTimeCodesPerSecond(fps)
         stage.SetFramesPerSecond(fps)
@@ -38,8 +36,4 @@ def write_animated_meshes(output: str, meshes: list, fps: float, up_axis: str = 
         root = stage.GetPrimAtPath(Sdf.Path(meshes[0]["path"]).GetPrefixes()[0])
         stage.SetDefaultPrim(root)
         stage.GetRootLayer().Save()
-        del stage
-        os.replace(tmp, output)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
+        del stage  # release the layer before the rename
