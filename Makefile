@@ -6,11 +6,14 @@ ANIMZ  := $(VENV)/bin/animz
 DEMO   := out/demo
 SAMPLE := samples/walker.usdc
 
-.PHONY: install demo test test-fast sample clean paper bench fuzz archive verify
+native:
+	bash scripts/build_native.sh
+
+.PHONY: native install demo test test-fast sample clean paper bench fuzz archive verify
 
 install: $(VENV)/.installed
 
-$(VENV)/.installed: pyproject.toml requirements.lock scripts/install.sh
+$(VENV)/.installed: pyproject.toml requirements.lock scripts/install.sh stages/native.c scripts/build_native.sh
 	bash scripts/install.sh
 
 demo: install

@@ -15,6 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from pipeline.metrics import vertex_errors
+from stages import native
 from stages.affine_predict import AffinePredictor
 from stages.codec import codec_from_config
 from stages.entropy import ZstdResidualCodec
@@ -205,6 +206,22 @@ def encode_chunk(points: np.ndarray, forest: SpanningForest, tolerance: float | 
                         max_error=max_err, sum_sq_error=sum_sq)
 
 
+def _decode_inter_native(meta, inter, forest, key, upto, quantizer, temporal, spatial, layout, entropy):
+    """The fused compiled path of ``decode_chunk`` for delta/velocity chunks (same output)."""
+    count, vertices = meta["count"], meta["vertices"]
+    planes = entropy.decode_planes(inter, (count - 1) * vertices * 3)
+    frames = count - 1 if upto is None else max(0, min(int(upto), count - 1))
+    step = quantizer.step if isinstance(quantizer, UniformQuantizer) else None
+    out = native.decode_inter(planes, count - 1, vertices, layout.axes, layout.vertices == "forest",
+                              forest, spatial.mode, temporal.order, key, frames, step)
+    if step is not None:
+        return out
+    try:
+        return quantizer.decode(out)
+    except ValueError as exc:
+        raise FormatError(f"chunk decodes outside the float32 range ({exc})") from None
+
+
 def decode_chunk(meta: dict, body: bytes, forest: SpanningForest, upto: int | None = None) -> np.ndarray:
     """(N, V, 3) float32 frames of one chunk; with ``upto``, only frames 0..upto (random access
     to an early frame skips the work for the later ones)."""
@@ -221,6 +238,10 @@ def decode_chunk(meta: dict, body: bytes, forest: SpanningForest, upto: int | No
     if {"key", "inter"} - set(streams):
         raise FormatError("chunk lacks its key or inter stream")
     key = decode_key(streams["key"], forest, intra, layout, entropy)
+    if count > 1 and native.available() and isinstance(temporal, TemporalPredictor) \
+            and isinstance(quantizer, (UniformQuantizer, Float32BitsQuantizer)):
+        return _decode_inter_native(meta, streams["inter"], forest, key, upto, quantizer, temporal,
+                                    spatial, layout, entropy)
     if count > 1:
         flat = entropy.decode(streams["inter"], (count - 1) * vertices * 3)
         residuals = layout.decode(flat, count - 1, vertices, forest.order)

@@ -32,5 +32,6 @@ fi
 .venv/bin/python -m pip install -q --no-deps -e .
 .venv/bin/python -c "import numpy, scipy, zstandard, click, jsonschema, pxr.Usd, open3d" \
   || { echo "animz: the installed environment does not import; see the messages above" >&2; exit 1; }
+bash scripts/build_native.sh
 touch .venv/.installed
 echo "animz installed in .venv ($(.venv/bin/animz --version))"

@@ -61,6 +61,13 @@ class ZstdResidualCodec(Codec):
 
     def decode(self, data: bytes, count: int) -> np.ndarray:
         """Decode exactly ``count`` residuals; anything else is a format error."""
+        planes = self.decode_planes(data, count)
+        codes = np.ascontiguousarray(planes.T).view(_DTYPES[planes.shape[0]]).ravel()
+        return unzigzag(codes)
+
+    def decode_planes(self, data: bytes, count: int) -> np.ndarray:
+        """The stream's byte planes, (width, count) uint8, least significant first (zero-copy;
+        what the native kernels read directly)."""
         expected = 1 + 8 * count
         try:
             declared = zstandard.frame_content_size(data)
@@ -78,6 +85,4 @@ class ZstdResidualCodec(Codec):
         if len(payload) != 1 + width * count:
             raise FormatError(f"residual stream holds {len(payload) - 1} bytes, "
                               f"expected {width * count}")
-        planes = np.frombuffer(payload, dtype=np.uint8, offset=1).reshape(width, count)
-        codes = np.ascontiguousarray(planes.T).view(_DTYPES[width]).ravel()
-        return unzigzag(codes)
+        return np.frombuffer(payload, dtype=np.uint8, offset=1).reshape(width, count)

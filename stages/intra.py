@@ -38,6 +38,19 @@ class SpanningForest:
                              shape=(n, n))
 
     @functools.cached_property
+    def native_order_parent(self) -> tuple:
+        """``order`` and ``parent`` as contiguous int64, for the native kernels."""
+        return (np.ascontiguousarray(self.order, dtype=np.int64),
+                np.ascontiguousarray(self.parent, dtype=np.int64))
+
+    @functools.cached_property
+    def native_neighbours(self) -> tuple:
+        """``earlier_neighbours`` as contiguous int64 (indptr, indices), for the native kernels."""
+        a = self.earlier_neighbours
+        return (np.ascontiguousarray(a.indptr, dtype=np.int64),
+                np.ascontiguousarray(a.indices, dtype=np.int64))
+
+    @functools.cached_property
     def earlier_by_level(self) -> tuple:
         """Per level below the roots: (vertices, their rows of ``earlier_neighbours``, row counts)."""
         a = self.earlier_neighbours
