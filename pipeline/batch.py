@@ -16,7 +16,8 @@ from pipeline.schema import validate
 from stages.errors import AnimzError, ConfigError
 from stages.read import USD_SUFFIXES
 
-OPTION_KEYS = ("tolerance", "relative_tolerance", "lossless", "mode", "max_interval", "zstd_level", "predictors")
+OPTION_KEYS = ("tolerance", "relative_tolerance", "lossless", "mode", "max_interval", "zstd_level", "predictors",
+               "effort")
 
 
 def load_config(path: str | None) -> dict:

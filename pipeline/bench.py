@@ -68,19 +68,32 @@ def animz_run(usd_path, out_path, tolerance, runs, **options):
 
 
 def random_access(path, runs=3):
-    """Cold: a new process opens the file and decodes the middle frame (timed inside it)."""
+    """Cold: a new process imports animz, then opens the file and decodes one frame, timed
+    apart (the interpreter and numpy import are the same for any file format). Frames: the
+    middle one, and the costliest one (the last of the longest keyframe interval)."""
     from pipeline import open as open_animz
     with open_animz(path) as r:
         times = r.times()
-    mid = float(times[len(times) // 2])
-    code = ("import time; t=time.perf_counter(); import pipeline; r=pipeline.open(%r); r.frame(%r); "
-            "print(time.perf_counter()-t)") % (path, mid)
-    cold = [float(subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                                 check=True).stdout) for _ in range(runs)]
+        longest = max(r.chunks(), key=lambda e: len(e.times))
+    picks = {"middle": float(times[len(times) // 2]), "worst": float(longest.times[-1])}
+    code = ("import time; t=time.perf_counter(); import pipeline, pipeline.decoder; u=time.perf_counter(); "
+            "r=pipeline.open(%r); r.frame(%r); print(u-t, time.perf_counter()-u)")
+    out = {}
+    for name, t in picks.items():
+        samples = [subprocess.run([sys.executable, "-c", code % (path, t)], capture_output=True, text=True,
+                                  check=True).stdout.split() for _ in range(runs)]
+        out[f"cold_open_and_frame_s_{name}"] = statistics.median(float(b) for _, b in samples)
+        out[f"cold_import_s_{name}"] = statistics.median(float(a) for a, _ in samples)
+        out[f"frame_time_{name}"] = t
+    out["cold_open_and_frame_s"] = out["cold_open_and_frame_s_middle"]
     with open_animz(path) as r:
+        mid = picks["middle"]
         r.frame(mid)
-        warm, _ = _median_time(lambda: r.frame(float(times[len(times) // 2 + 1])), runs)
-    return {"cold_open_and_frame_s": statistics.median(cold), "warm_frame_s": warm}
+        r.frame(mid)  # a second visit to a chunk keeps it decoded (playback)
+        nxt = float(times[min(len(times) - 1, len(times) // 2 + 1)])
+        warm, _ = _median_time(lambda: r.frame(nxt), runs)
+    out["warm_frame_s"] = warm
+    return out
 
 
 def bench_sequence(name, usd_path, tolerance_rel, runs, workdir, peers=True):
@@ -118,6 +131,8 @@ def bench_sequence(name, usd_path, tolerance_rel, runs, workdir, peers=True):
         if rel == 1e-3:
             r.update(random_access(out))
             r["full_decode_s"] = vf / r["decode_vf_per_s"]
+        n, back, enc_s, dec_s = animz_run(usd_path, out, tol, runs if rel == 1e-3 else 1, effort="fast")
+        row("animz --effort fast", rel, n, back, tol, enc_s, dec_s, {"timing_runs": runs if rel == 1e-3 else 1})
         if not peers:
             continue
         for peer, fn in (("delta+zstd19 (baseline)", lambda: P.delta_zstd(frames, tol)),
@@ -178,7 +193,7 @@ def summary_lines(rows) -> list:
     for (seq, rel) in sorted({(r["sequence"], r["tolerance_rel"]) for r in rows if r["tolerance_rel"]}):
         group = [r for r in rows if r["sequence"] == seq and r["tolerance_rel"] == rel]
         ours = next((r for r in group if r["peer"] == "animz"), None)
-        bounded = [r for r in group if r["peer"] not in ("animz", "animz affine only", "paper interpolate (no bound)")]
+        bounded = [r for r in group if not r["peer"].startswith("animz") and r["peer"] != "paper interpolate (no bound)"]
         if ours and bounded:
             best = min(bounded, key=lambda r: r["bytes"])
             base = next((r for r in group if r["peer"].startswith("delta+zstd19")), None)
@@ -242,21 +257,33 @@ def bench_large(work: str, runs: int, progress=print) -> dict:
         row = {"vertices": vertices, "frames": frames, "bytes": os.path.getsize(out),
                "bpvf": 8 * os.path.getsize(out) / vf, "peak_rss_encode_mb": enc, "peak_rss_decode_mb": dec}
 
-        def decode_all():
-            with open_animz(out) as r:
+        def decode_all(path=out):
+            with open_animz(path) as r:
                 for _ in r.frames():
                     pass
+        decode_all()  # page cache warm for the timings, as for the sequences
         if frames == 100:
-            enc_s, _ = _median_time(lambda: subprocess.run(cli + ["encode", usd, "-o", out, "-q"], check=True, stdout=subprocess.DEVNULL), runs)
-            enc2_s, _ = _median_time(lambda: subprocess.run(cli + ["encode", usd, "-o", out, "-q", "--workers", "2"],
-                                                            stdout=subprocess.DEVNULL, check=True), max(1, runs - 1))
+            def encode(*extra, target=out):  # in-process time, as the summary reports it (no interpreter start)
+                done = subprocess.run(cli + ["encode", usd, "-o", target, "-q", "--json", *extra], check=True,
+                                      capture_output=True, text=True)
+                return json.loads(done.stdout)["seconds"]
+            enc_s = statistics.median(encode() for _ in range(runs))
+            enc2_s = statistics.median(encode("--workers", "2") for _ in range(max(1, runs - 1)))
+            fast = os.path.join(work, "crowd100-fast.animz")
+            fast_s = statistics.median(encode("--effort", "fast", target=fast) for _ in range(runs))
+            fast2_s = statistics.median(encode("--effort", "fast", "--workers", "2", target=fast)
+                                        for _ in range(max(1, runs - 1)))
             dec_s, _ = _median_time(decode_all, runs)
+            fast_dec_s, _ = _median_time(lambda: decode_all(fast), runs)
             row.update(encode_vf_per_s=vf / enc_s, encode_vf_per_s_2_workers=vf / enc2_s, decode_vf_per_s=vf / dec_s,
-                       timing_runs=runs)
+                       fast_bytes=os.path.getsize(fast), fast_bpvf=8 * os.path.getsize(fast) / vf,
+                       fast_encode_vf_per_s=vf / fast_s, fast_encode_vf_per_s_2_workers=vf / fast2_s,
+                       fast_decode_vf_per_s=vf / fast_dec_s, timing_runs=runs)
         else:
-            dec_s, _ = _median_time(decode_all, 1)
-            row.update(random_access(out), full_decode_s=dec_s)
+            dec_s, _ = _median_time(decode_all, runs)
+            row.update(random_access(out, runs), full_decode_s=dec_s, decode_vf_per_s=vf / dec_s)
             row["random_access_cold_over_full_decode"] = row["cold_open_and_frame_s"] / dec_s
+            row["random_access_cold_worst_over_full_decode"] = row["cold_open_and_frame_s_worst"] / dec_s
         result[f"frames_{frames}"] = row
         os.unlink(usd)
     progress("batch scaling: 8 files, 1 and 2 workers")

@@ -18,14 +18,13 @@ from pipeline.metrics import vertex_errors
 from stages import native
 from stages.affine_predict import AffinePredictor
 from stages.codec import codec_from_config
-from stages.entropy import ZstdResidualCodec
+from stages.entropy import ZstdResidualCodec, payload as entropy_payload
 from stages.errors import FormatError, ToleranceError
 from stages.intra import SpanningForest, TreeDeltaIntra
 from stages.layout import AXES, VERTEX_ORDERS, ResidualLayout
 from stages.quantize import Float32BitsQuantizer, UniformQuantizer, step_for_tolerance
-from stages.segment import MotionSphereSegmenter
 from stages.spatial import MODES as SPATIAL_MODES, SpatialPredictor
-from stages.temporal import TemporalPredictor
+from stages.temporal import TemporalPredictor, residual_cost
 
 _LEN = struct.Struct("<I")
 SEARCH_LEVEL = 3
@@ -42,9 +41,14 @@ class EncodedChunk:
 def choose_quantizer(points: np.ndarray, tolerance: float | None):
     if tolerance is None:
         return Float32BitsQuantizer()
-    if not np.isfinite(points).all():
+    if native.available() and points.dtype == np.float32:
+        top, finite = native.max_abs(points)
+    else:
+        finite = bool(np.isfinite(points).all())
+        top = float(np.abs(points).max(initial=0.0)) if finite else 0.0
+    if not finite:
         raise ToleranceError("points contain NaN or infinite values; only --lossless keeps them")
-    return UniformQuantizer(step=step_for_tolerance(tolerance, float(np.abs(points).max(initial=0.0))))
+    return UniformQuantizer(step=step_for_tolerance(tolerance, top))
 
 
 def _measure(quantizer, lattice, points, tolerance):
@@ -56,10 +60,13 @@ def _measure(quantizer, lattice, points, tolerance):
                 raise AssertionError("lossless quantiser is not bit exact")  # a bug, never input
         return 0.0, 0.0
     max_err = sum_sq = 0.0
-    for t in range(points.shape[0]):
-        err = vertex_errors(points[t], quantizer.decode(lattice[t]))
-        max_err = max(max_err, float(err.max(initial=0.0)))
-        sum_sq += float(np.square(err).sum())
+    if native.available() and isinstance(quantizer, UniformQuantizer) and points.dtype == np.float32:
+        max_err, sum_sq = native.measure(points, lattice, quantizer.step)
+    else:
+        for t in range(points.shape[0]):
+            err = vertex_errors(points[t], quantizer.decode(lattice[t]))
+            max_err = max(max_err, float(err.max(initial=0.0)))
+            sum_sq += float(np.square(err).sum())
     if max_err > tolerance:
         raise ToleranceError(f"cannot hold tolerance {tolerance:g}: error {max_err:g} after float32 rounding")
     return max_err, sum_sq
@@ -73,26 +80,58 @@ class Plan:
     temporal: object                 # TemporalPredictor or AffinePredictor
     spatial: SpatialPredictor
     layout: ResidualLayout
-    residuals: np.ndarray            # after the spatial stage
+    payload: object                  # the inter stream before zstd (width byte + byte planes)
     side: dict                       # extra streams: name -> int array to entropy-code
     meta: dict                       # extra metadata (segmentation)
     size: int = 0                    # trial bytes of all streams
     side_size: int = 0               # trial bytes of the extra streams alone
+    coder: object = None             # the _InterCoder that made ``payload``
+
+
+class _InterCoder:
+    """Inter-stream payloads of one (temporal, spatial) choice under any layout.
+
+    Delta and velocity chunks go through the native kernel when it is built (one pass, no
+    int64 temporaries); otherwise, and for affine residuals, through the numpy stages.
+    """
+
+    def __init__(self, lattice, forest, temporal, spatial, residuals=None):
+        self.lattice, self.forest, self.temporal, self.spatial = lattice, forest, temporal, spatial
+        self.residuals = residuals    # temporal residuals, when the predictor is not a lattice one
+        self._coded = None
+
+    def payload(self, layout: ResidualLayout):
+        if self.residuals is None and native.available():
+            return native.inter_payload(self.lattice, self.forest, self.temporal.order, self.spatial.mode, layout)
+        if self._coded is None:
+            residuals = self.temporal.encode(self.lattice) if self.residuals is None else self.residuals
+            self._coded = self.spatial.encode(residuals, self.forest)
+        return entropy_payload(layout.encode(self._coded, self.forest.order))
+
+    def cost(self, frames: int) -> int:
+        """Bit cost of the first ``frames`` inter frames (plan choice without zstd)."""
+        if native.available():
+            return native.inter_cost(self.lattice, self.forest, self.temporal.order, self.spatial.mode,
+                                     ResidualLayout(), frames)[1]
+        head = self.lattice[:frames + 1]
+        return residual_cost(self.spatial.encode(self.temporal.encode(head), self.forest))
 
 
 def _segment_for_affine(lattice: np.ndarray, forest: SpanningForest):
     """Paper section 2.3 on the chunk: motion from its first to its last frame, 8-4 cells."""
+    from stages.segment import MotionSphereSegmenter  # scipy: imported only when encoding affine
     segmenter = MotionSphereSegmenter("8-4", 1, static_threshold=1.0, min_size=16, max_segments=16)
     labels = segmenter.segment(lattice[0], lattice[-1], forest.graph)
     return labels, segmenter
 
 
 def _candidates(lattice: np.ndarray, forest: SpanningForest, predictors):
+    """(temporal predictor, temporal residuals or None for lattice predictors, side streams, meta)."""
     frames = lattice.shape[0]
     if "delta" in predictors or frames <= 2:
-        yield TemporalPredictor(1), TemporalPredictor(1).encode(lattice), {}, {}
+        yield TemporalPredictor(1), None, {}, {}
     if "velocity" in predictors and frames > 2:
-        yield TemporalPredictor(2), TemporalPredictor(2).encode(lattice), {}, {}
+        yield TemporalPredictor(2), None, {}, {}
     if "affine" in predictors and frames > 2 and lattice.shape[1] >= 64 and \
             np.abs(lattice).max(initial=0) < (1 << 29):
         labels, segmenter = _segment_for_affine(lattice, forest)
@@ -103,6 +142,15 @@ def _candidates(lattice: np.ndarray, forest: SpanningForest, predictors):
             {"segments": count, "segmenter": segmenter.get_config()}
 
 
+# The rounded-mean spatial mode decodes frame by frame with neighbour gathers (~3x slower
+# than the others, and random access cannot skip frames), so it must win by this much.
+MEAN_MARGIN = 0.02
+
+
+def _ranked(size: int, spatial_mode: str) -> float:
+    return size * (1.0 + MEAN_MARGIN) if spatial_mode == "mean" else float(size)
+
+
 def _best_plan(lattice: np.ndarray, forest: SpanningForest, predictors=PREDICTORS) -> Plan:
     """The plan whose streams are smallest at a fast zstd level.
 
@@ -110,27 +158,47 @@ def _best_plan(lattice: np.ndarray, forest: SpanningForest, predictors=PREDICTOR
     the ranking at level 3 matches level 19's closely (measured on the classic sequences).
     """
     trial = ZstdResidualCodec(SEARCH_LEVEL)
-
-    def size(residuals, layout):
-        return len(trial.encode(layout.encode(residuals, forest.order)))
     probes = (ResidualLayout("native", "fva"), ResidualLayout("native", "avf"))
     best = None
     for temporal, residuals, side, extra in _candidates(lattice, forest, predictors):
         side_bytes = sum(len(trial.encode(v)) for v in side.values())
         for mode in SPATIAL_MODES:
-            spatial = SpatialPredictor(mode)
-            coded = spatial.encode(residuals, forest)
+            coder = _InterCoder(lattice, forest, temporal, SpatialPredictor(mode), residuals)
             for layout in probes:
-                n = size(coded, layout) + side_bytes
-                if best is None or n < best.size:
-                    best = Plan(temporal, spatial, layout, coded, side, extra, n, side_bytes)
+                data = coder.payload(layout)
+                n = len(trial.compress(data)) + side_bytes
+                if best is None or _ranked(n, mode) < _ranked(best.size, best.spatial.mode):
+                    best = Plan(temporal, coder.spatial, layout, data, side, extra, n, side_bytes, coder)
     for vertices, axes in itertools.product(VERTEX_ORDERS, AXES):
         candidate = ResidualLayout(vertices, axes)
         if candidate not in probes:
-            n = size(best.residuals, candidate) + best.side_size
+            data = best.coder.payload(candidate)
+            n = len(trial.compress(data)) + best.side_size
             if n < best.size:
-                best.layout, best.size = candidate, n
+                best.layout, best.payload, best.size = candidate, data, n
     return best
+
+
+FAST_LAYOUTS = tuple(ResidualLayout("native", axes) for axes in AXES)
+FAST_HEAD_FRAMES = 8
+FAST_SPATIAL_MODES = ("none", "parent")  # linear: a frame decodes alone by summing (random access)
+
+
+def _fast_plan(lattice: np.ndarray, forest: SpanningForest, predictors, entropy) -> Plan:
+    """Plan for speed: predictors by the exact bit cost of the first inter frames (no affine,
+    no rounded-mean spatial mode, whose decoding is frame by frame), then the layout by
+    compressing those frames alone under each."""
+    frames = lattice.shape[0]
+    orders = [o for o, name in ((1, "delta"), (2, "velocity")) if name in predictors and (o == 1 or frames > 2)]
+    if not orders:
+        return _best_plan(lattice, forest, predictors)
+    head = min(frames - 1, FAST_HEAD_FRAMES)
+    coders = [_InterCoder(lattice, forest, TemporalPredictor(o), SpatialPredictor(m))
+              for o in orders for m in FAST_SPATIAL_MODES]
+    coder = min(coders, key=lambda c: c.cost(head))  # first of equals: deterministic
+    probe = _InterCoder(lattice[:head + 1], forest, coder.temporal, coder.spatial)
+    layout = min(FAST_LAYOUTS, key=lambda lay: len(entropy.compress(probe.payload(lay))))
+    return Plan(coder.temporal, coder.spatial, layout, coder.payload(layout), {}, {}, coder=coder)
 
 
 def encode_key(lattice0: np.ndarray, forest: SpanningForest, intra, layout, entropy) -> bytes:
@@ -141,6 +209,9 @@ def encode_key(lattice0: np.ndarray, forest: SpanningForest, intra, layout, entr
 def decode_key(data: bytes, forest: SpanningForest, intra, layout, entropy) -> np.ndarray:
     """Lattice (V, 3) of the keyframe from its stream."""
     vertices = forest.order.size
+    if native.available() and isinstance(intra, TreeDeltaIntra) and isinstance(entropy, ZstdResidualCodec):
+        return native.decode_key(entropy.decode_planes(data, vertices * 3), vertices, layout.axes,
+                                 layout.vertices == "forest", forest)
     residual = layout.decode(entropy.decode(data, vertices * 3), 1, vertices, forest.order)
     return intra.decode(residual[0], forest)
 
@@ -174,20 +245,20 @@ def unpack_streams(body: bytes, count: int) -> list:
 
 
 def encode_chunk(points: np.ndarray, forest: SpanningForest, tolerance: float | None,
-                 zstd_level: int, predictors=PREDICTORS) -> EncodedChunk:
-    """``points``: (N, V, 3) float32. ``tolerance`` None means lossless."""
+                 zstd_level: int, predictors=PREDICTORS, effort: str = "default") -> EncodedChunk:
+    """``points``: (N, V, 3) float32. ``tolerance`` None means lossless. ``effort`` "fast"
+    chooses the plan by bit cost instead of zstd trials."""
     quantizer = choose_quantizer(points, tolerance)
     lattice = quantizer.encode(points)
     max_err, sum_sq = _measure(quantizer, lattice, points, tolerance)
-    intra, entropy = TreeDeltaIntra(), ZstdResidualCodec(zstd_level)
+    intra, entropy = TreeDeltaIntra(), ZstdResidualCodec(zstd_level, long_distance=effort == "fast")
     if lattice.shape[0] > 1:
-        plan = _best_plan(lattice, forest, predictors)
+        plan = _fast_plan(lattice, forest, predictors, entropy) if effort == "fast" else \
+            _best_plan(lattice, forest, predictors)
     else:
-        plan = Plan(TemporalPredictor(1), SpatialPredictor("none"), ResidualLayout(),
-                    np.zeros((0,) + lattice.shape[1:], np.int64), {}, {})
+        plan = Plan(TemporalPredictor(1), SpatialPredictor("none"), ResidualLayout(), None, {}, {})
     streams = {"key": encode_key(lattice[0], forest, intra, plan.layout, entropy),
-               "inter": entropy.encode(plan.layout.encode(plan.residuals, forest.order))
-               if plan.residuals.shape[0] else b""}
+               "inter": entropy.compress(plan.payload) if plan.payload is not None else b""}
     for name, values in plan.side.items():
         streams[name] = entropy.encode(values)
     meta = {
@@ -206,14 +277,16 @@ def encode_chunk(points: np.ndarray, forest: SpanningForest, tolerance: float | 
                         max_error=max_err, sum_sq_error=sum_sq)
 
 
-def _decode_inter_native(meta, inter, forest, key, upto, quantizer, temporal, spatial, layout, entropy):
-    """The fused compiled path of ``decode_chunk`` for delta/velocity chunks (same output)."""
+def _decode_inter_native(meta, inter, forest, key, upto, quantizer, temporal, spatial, layout, entropy,
+                         separate=False):
+    """The fused compiled path of ``decode_chunk`` for delta/velocity chunks (same output);
+    ``upto`` = -j: frame j alone."""
     count, vertices = meta["count"], meta["vertices"]
     planes = entropy.decode_planes(inter, (count - 1) * vertices * 3)
-    frames = count - 1 if upto is None else max(0, min(int(upto), count - 1))
+    frames = count - 1 if upto is None else (upto if upto < 0 else min(int(upto), count - 1))
     step = quantizer.step if isinstance(quantizer, UniformQuantizer) else None
     out = native.decode_inter(planes, count - 1, vertices, layout.axes, layout.vertices == "forest",
-                              forest, spatial.mode, temporal.order, key, frames, step)
+                              forest, spatial.mode, temporal.order, key, frames, step, separate)
     if step is not None:
         return out
     try:
@@ -222,26 +295,64 @@ def _decode_inter_native(meta, inter, forest, key, upto, quantizer, temporal, sp
         raise FormatError(f"chunk decodes outside the float32 range ({exc})") from None
 
 
-def decode_chunk(meta: dict, body: bytes, forest: SpanningForest, upto: int | None = None) -> np.ndarray:
-    """(N, V, 3) float32 frames of one chunk; with ``upto``, only frames 0..upto (random access
-    to an early frame skips the work for the later ones)."""
+def _open_chunk(meta: dict, body: bytes, forest: SpanningForest):
+    """Codecs, streams and keyframe lattice of a bounded chunk."""
     count, vertices = meta["count"], meta["vertices"]
     if forest.order.size != vertices:
         raise FormatError(f"chunk has {vertices} vertices but its topology has {forest.order.size}")
-    if meta.get("mode") == "interpolate":
-        from pipeline.interp import decode_interp_chunk
-        return decode_interp_chunk(meta, body, forest, meta["times"])
-    quantizer, intra, temporal, spatial, layout, entropy = (
-        codec_from_config(meta[k]) for k in ("quantizer", "intra", "temporal", "spatial", "layout", "entropy"))
+    codecs = tuple(codec_from_config(meta[k]) for k in ("quantizer", "intra", "temporal", "spatial", "layout", "entropy"))
+    quantizer, intra, temporal, spatial, layout, entropy = codecs
     names = meta["streams"]
     streams = dict(zip(names, unpack_streams(body, len(names))))
     if {"key", "inter"} - set(streams):
         raise FormatError("chunk lacks its key or inter stream")
+    if count == 1 and streams["inter"]:
+        raise FormatError("single-frame chunk carries inter-frame data")
     key = decode_key(streams["key"], forest, intra, layout, entropy)
-    if count > 1 and native.available() and isinstance(temporal, TemporalPredictor) \
-            and isinstance(quantizer, (UniformQuantizer, Float32BitsQuantizer)):
-        return _decode_inter_native(meta, streams["inter"], forest, key, upto, quantizer, temporal,
-                                    spatial, layout, entropy)
+    return codecs, streams, key
+
+
+def _native_ok(count, quantizer, temporal) -> bool:
+    return count > 1 and native.available() and isinstance(temporal, TemporalPredictor) \
+        and isinstance(quantizer, (UniformQuantizer, Float32BitsQuantizer))
+
+
+def decode_chunk_frame(meta: dict, body: bytes, forest: SpanningForest, index: int) -> np.ndarray:
+    """Frame ``index`` of one chunk alone, (V, 3) float32: for delta/velocity chunks the
+    frames before it are summed, not rebuilt (random access costs a read of the residuals)."""
+    if meta.get("mode") == "interpolate" or not (0 < index < meta["count"]):
+        return decode_chunk(meta, body, forest, index)[index]
+    (quantizer, intra, temporal, spatial, layout, entropy), streams, key = _open_chunk(meta, body, forest)
+    if not _native_ok(meta["count"], quantizer, temporal):
+        return decode_chunk(meta, body, forest, index)[index]
+    return _decode_inter_native(meta, streams["inter"], forest, key, -int(index), quantizer, temporal,
+                                spatial, layout, entropy)
+
+
+def decode_chunk_frames(meta: dict, body: bytes, forest: SpanningForest) -> list:
+    """The chunk's frames as separate (V, 3) float32 arrays (sequential reading: no copies)."""
+    count = meta["count"]
+    if meta.get("mode") != "interpolate":
+        (quantizer, intra, temporal, spatial, layout, entropy), streams, key = _open_chunk(meta, body, forest)
+        if _native_ok(count, quantizer, temporal) and isinstance(quantizer, UniformQuantizer):
+            return _decode_inter_native(meta, streams["inter"], forest, key, None, quantizer, temporal,
+                                        spatial, layout, entropy, separate=True)
+    return list(decode_chunk(meta, body, forest))
+
+
+def decode_chunk(meta: dict, body: bytes, forest: SpanningForest, upto: int | None = None) -> np.ndarray:
+    """(N, V, 3) float32 frames of one chunk; with ``upto``, only frames 0..upto (random access
+    to an early frame skips the work for the later ones)."""
+    count, vertices = meta["count"], meta["vertices"]
+    if meta.get("mode") == "interpolate":
+        if forest.order.size != vertices:
+            raise FormatError(f"chunk has {vertices} vertices but its topology has {forest.order.size}")
+        from pipeline.interp import decode_interp_chunk
+        return decode_interp_chunk(meta, body, forest, meta["times"])
+    (quantizer, intra, temporal, spatial, layout, entropy), streams, key = _open_chunk(meta, body, forest)
+    if _native_ok(count, quantizer, temporal):
+        return _decode_inter_native(meta, streams["inter"], forest, key, None if upto is None else max(0, int(upto)),
+                                    quantizer, temporal, spatial, layout, entropy)
     if count > 1:
         flat = entropy.decode(streams["inter"], (count - 1) * vertices * 3)
         residuals = layout.decode(flat, count - 1, vertices, forest.order)
@@ -249,8 +360,6 @@ def decode_chunk(meta: dict, body: bytes, forest: SpanningForest, upto: int | No
             residuals = residuals[:max(0, min(int(upto), count - 1))]
         residuals = spatial.decode(residuals, forest)
     else:
-        if streams["inter"]:
-            raise FormatError("single-frame chunk carries inter-frame data")
         residuals = np.zeros((0, vertices, 3), np.int64)
     if isinstance(temporal, AffinePredictor):
         if {"labels", "params"} - set(streams):

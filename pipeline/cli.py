@@ -69,8 +69,13 @@ def _output_path(path: str, suffixes: tuple) -> str:
               help="Frames per keyframe interval at most; bounds random-access cost and memory. "
                    "Intervals also start at topology changes and where a frame is cheaper coded "
                    "on its own than from the previous one.")
-@click.option("--zstd-level", default=19, show_default=True, type=click.IntRange(1, 22),
-              help="zstandard level of the residual streams.")
+@click.option("--effort", type=click.Choice(["default", "fast"]), default="default", show_default=True,
+              help="default: each chunk's predictors and layout chosen by trial compression, "
+                   "zstd level 19 (smallest files). fast: chosen by an exact bit-cost estimate, "
+                   "no affine search, zstd level 3 (~10-25x faster encoding, larger files; "
+                   "decoding is as fast either way). Both hold the tolerance.")
+@click.option("--zstd-level", type=click.IntRange(1, 22),
+              help="zstandard level of the residual streams  [default: 19, or 3 with --effort fast]")
 @click.option("--predictor", "predictors", multiple=True, type=click.Choice(["delta", "velocity", "affine"]),
               help="Allow only these inter-frame predictors (repeatable). Default: all; each chunk "
                    "uses whichever gives the fewest bytes (affine = the paper's per-segment motion).")
@@ -84,7 +89,7 @@ def _output_path(path: str, suffixes: tuple) -> str:
               help="Code the chunks on a Dask cluster (tcp://host:8786); same bytes as locally.")
 @click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON.")
 @click.option("-q", "--quiet", is_flag=True, help="No progress bar.")
-def encode(input_path, output, tolerance, relative_tolerance, lossless, max_interval, zstd_level, predictors,
+def encode(input_path, output, tolerance, relative_tolerance, lossless, max_interval, effort, zstd_level, predictors,
            mode, workers, scheduler, as_json, quiet):
     """Compress the animated meshes of a USD stage (.usd, .usda, .usdc, .usdz).
 
@@ -98,7 +103,7 @@ def encode(input_path, output, tolerance, relative_tolerance, lossless, max_inte
     _output_path(output, (".animz",))
     options = EncodeOptions(tolerance=tolerance, relative_tolerance=relative_tolerance,
                             lossless=lossless, max_interval=max_interval, zstd_level=zstd_level,
-                            mode=mode, **({"predictors": tuple(predictors)} if predictors else {}))
+                            effort=effort, mode=mode, **({"predictors": tuple(predictors)} if predictors else {}))
     frames = total_frames(UsdMeshReader(input_path))
     with click.progressbar(length=frames, label="encoding", file=sys.stderr,
                            hidden=quiet or as_json or not sys.stderr.isatty()) as bar:

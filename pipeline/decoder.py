@@ -8,7 +8,7 @@ from typing import Iterator
 
 import numpy as np
 
-from pipeline.chunk import decode_chunk
+from pipeline.chunk import decode_chunk, decode_chunk_frame, decode_chunk_frames
 from pipeline.container import KIND_CHUNK, KIND_LAYER, KIND_TOPOLOGY, ContainerFile, RecordRef
 from pipeline.schema import validate
 from pipeline.topology import forest_for, topology_from_body
@@ -36,6 +36,7 @@ class Reader:
             self._file.close()
             raise
         self._cache: OrderedDict = OrderedDict()
+        self._touched: OrderedDict = OrderedDict()  # chunks a single frame was read from
         self._cache_size = cache_chunks
         self._forests: dict = {}
 
@@ -174,9 +175,7 @@ class Reader:
         try:
             frames = decode_chunk(meta, body, self._forest(meta), upto)
         except FormatError as exc:
-            raise CorruptChunkError(f"{self.path}: track {self.tracks[entry.track]} frames "
-                                    f"{entry.first}..{entry.first + len(entry.times) - 1}: {exc}",
-                                    track=entry.track, frames=(entry.first, len(entry.times))) from None
+            raise self._corrupt(entry, exc) from None
         frames.setflags(write=False)
         if cache:
             self._cache[key] = frames
@@ -204,7 +203,36 @@ class Reader:
             raise FrameNotFoundError(f"{self.path}: track {self.tracks[tid]} has no frame at time "
                                      f"{t:g} (authored times {span})")
         entry, j = hit
-        return self.decode(entry, upto=j)[j].copy()
+        key = entry.ref.offset
+        cached = self._cache.get(key)
+        if cached is not None and len(cached) > j:
+            self._cache.move_to_end(key)
+            return cached[j].copy()
+        if key not in self._touched:  # first visit: that frame alone, the cheapest random access
+            self._touched[key] = None
+            while len(self._touched) > 64:
+                self._touched.popitem(last=False)
+            return self._decode_one(entry, j)
+        return self.decode(entry, upto=j)[j].copy()  # a second visit: playback, keep the chunk
+
+    def _corrupt(self, entry: ChunkEntry, exc: Exception) -> CorruptChunkError:
+        return CorruptChunkError(f"{self.path}: track {self.tracks[entry.track]} frames "
+                                 f"{entry.first}..{entry.first + len(entry.times) - 1}: {exc}",
+                                 track=entry.track, frames=(entry.first, len(entry.times)))
+
+    def _decode_frames(self, entry: ChunkEntry) -> list:
+        meta = entry.ref.meta
+        try:
+            return decode_chunk_frames(meta, self._file.body(entry.ref), self._forest(meta))
+        except FormatError as exc:
+            raise self._corrupt(entry, exc) from None
+
+    def _decode_one(self, entry: ChunkEntry, j: int) -> np.ndarray:
+        meta = entry.ref.meta
+        try:
+            return decode_chunk_frame(meta, self._file.body(entry.ref), self._forest(meta), j)
+        except FormatError as exc:
+            raise self._corrupt(entry, exc) from None
 
     def topology(self, t: float, track=None):
         """Topology (face counts and indices) of ``track`` at time ``t``."""
@@ -222,7 +250,12 @@ class Reader:
         for entry in self._chunks[tid]:
             if entry.times[-1] < lo or entry.times[0] >= hi:
                 continue
-            decoded = self.decode(entry, cache=False)  # sequential reading holds one chunk at a time
+            cached = self._cache.get(entry.ref.offset)
+            if cached is not None and len(cached) == len(entry.times):
+                decoded = [f.copy() for f in cached]
+            else:  # sequential reading holds one chunk at a time, each frame its own array
+                decoded = self._decode_frames(entry)
             for j, time in enumerate(entry.times):
                 if lo <= time < hi:
-                    yield time, decoded[j].copy()
+                    yield time, decoded[j]
+                decoded[j] = None  # handed over: the caller owns it now

@@ -19,12 +19,17 @@ from pipeline.topology import forest_for, topology_body
 from pipeline.usdio import strip_animated_points
 from stages.entropy import ZstdResidualCodec
 from stages.errors import ConfigError, InputError, ToleranceError
+from stages import native
 from stages.intra import TreeDeltaIntra
+from stages.layout import ResidualLayout
 from stages.keyframes import AdaptiveKeyframes, FixedIntervalKeyframes
 from stages.quantize import Float32BitsQuantizer, UniformQuantizer, step_for_tolerance
 from stages.spatial import SpatialPredictor
 from stages.read import UsdMeshReader
 from stages.temporal import residual_cost
+
+
+EFFORTS = {"default": 19, "fast": 3}   # effort -> its zstd level
 
 
 @dataclass(frozen=True)
@@ -33,9 +38,10 @@ class EncodeOptions:
     relative_tolerance: float | None = None  # times the first frame's bounding-box diagonal
     lossless: bool = False
     max_interval: int = 64
-    zstd_level: int = 19
+    zstd_level: int | None = None   # None: the effort's level (19 default, 3 fast)
     predictors: tuple = PREDICTORS  # the inter-frame predictors the per-chunk search may pick
     mode: str = "bounded"           # or "interpolate": the paper's scheme, no error bound
+    effort: str = "default"         # "fast": plan by bit cost, no affine search, zstd 3
 
     def __post_init__(self):
         given = sum(x is not None and x is not False for x in
@@ -46,9 +52,11 @@ class EncodeOptions:
             value = getattr(self, name)
             if value is not None and not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
                 raise ToleranceError(f"{name.replace('_', '-')} must be a positive finite number, got {value!r}")
+        if self.effort not in EFFORTS:
+            raise ConfigError(f"effort must be one of {', '.join(EFFORTS)}, got {self.effort!r}")
         try:
             AdaptiveKeyframes(self.max_interval)
-            ZstdResidualCodec(self.zstd_level)
+            ZstdResidualCodec(self.level)
         except ValueError as exc:
             raise ConfigError(str(exc)) from None
         if self.mode not in ("bounded", "interpolate"):
@@ -58,6 +66,11 @@ class EncodeOptions:
         unknown = set(self.predictors) - set(PREDICTORS)
         if unknown or not self.predictors:
             raise ConfigError(f"predictors must be among {', '.join(PREDICTORS)}, got {sorted(unknown)}")
+
+    @property
+    def level(self) -> int:
+        """The zstd level of the stored streams."""
+        return self.zstd_level if self.zstd_level is not None else EFFORTS[self.effort]
 
     @property
     def bound(self):
@@ -180,7 +193,8 @@ def _encode_into(fh, reader: UsdMeshReader, options: EncodeOptions, summary: Enc
     header = {
         "format": "animz", "format_version": [1, 0], "writer": f"animz {__version__}",
         "mode": {**options.bound, **({"interpolate": True} if options.mode == "interpolate" else {})},
-        "pipeline": [keyframes.get_config(), {"id": "animz.plan.search", "predictors": list(options.predictors)}],
+        "pipeline": [keyframes.get_config(), {"id": "animz.plan.search", "predictors": list(options.predictors),
+                                                "effort": options.effort, "zstd_level": options.level}],
         "tracks": [{"path": t.path, "frames": len(t.times)} for t in reader.tracks],
     }
     validate(header, "header", "container header")
@@ -298,18 +312,40 @@ class OrderedSink:
             ts.sum_sq_error += sum_sq
 
 
+CUT_SAMPLE_VERTICES = 16384  # the keyframe decision looks at about this many vertices a frame
+
+
 def _cut_costs(points, previous, forest, tolerance):
-    """Rough bits of coding ``points`` from the previous frame, and on their own."""
+    """Bits of coding ``points`` from the previous frame, and on their own (exact integers),
+    over every stride-th vertex and all roots (a cut or a teleport shows on any sample)."""
+    stride = max(1, points.shape[0] // CUT_SAMPLE_VERTICES)
     if tolerance is None:
         q = Float32BitsQuantizer()
+        now, before = q.encode(points), q.encode(previous)
     else:
-        if not (np.isfinite(points).all() and np.isfinite(previous).all()):
+        fast = native.available() and points.dtype == previous.dtype == np.float32
+        if fast:
+            (top_now, finite_now), (top_before, finite_before) = native.max_abs(points), native.max_abs(previous)
+            finite, top = finite_now and finite_before, max(top_now, top_before)
+        else:
+            finite = bool(np.isfinite(points).all() and np.isfinite(previous).all())
+            top = float(max(np.abs(points).max(initial=0), np.abs(previous).max(initial=0))) if finite else 0.0
+        if not finite:
             return 0.0, 1.0  # the chunk coder reports non-finite points with its frame range
-        q = UniformQuantizer(step_for_tolerance(tolerance, float(max(np.abs(points).max(initial=0),
-                                                                    np.abs(previous).max(initial=0)))))
-    now, before = q.encode(points), q.encode(previous)
-    inter = SpatialPredictor("parent").encode((now - before)[None], forest)[0]
-    return residual_cost(inter), residual_cost(TreeDeltaIntra().encode(now, forest))
+        inverse = 1.0 / step_for_tolerance(tolerance, top)
+        if fast:
+            return native.cut_costs(points, previous, inverse, forest, stride)
+        now = np.rint(points.astype(np.float64) * inverse).astype(np.int64)
+        before = np.rint(previous.astype(np.float64) * inverse).astype(np.int64)
+    sample = np.arange(0, points.shape[0], stride)
+    parent = forest.parent[sample]
+    child, ref = sample[parent >= 0], parent[parent >= 0]
+    delta = now - before
+    inter = np.concatenate([delta[sample[parent < 0]], delta[child] - delta[ref]])
+    roots = forest.levels[0]
+    intra = np.concatenate([now[child] - now[ref], now[roots] - np.vstack([np.zeros((1, 3), np.int64),
+                                                                           now[roots[:-1]]])])
+    return residual_cost(inter), residual_cost(intra)
 
 
 def _chunk_job(track_id, state, pending, ts: TrackSummary, options: EncodeOptions, target=None) -> dict:
@@ -327,9 +363,10 @@ def code_chunk(job: dict):
             from pipeline.interp import encode_interp_chunk
             target_time, target_points = job["target"] if job["target"] is not None else (times[-1], points[-1])
             chunk = encode_interp_chunk(points, times, np.asarray(target_points, np.float64), target_time,
-                                        job["forest"], job["tolerance"], options.zstd_level)
+                                        job["forest"], job["tolerance"], options.level)
         else:
-            chunk = encode_chunk(points, job["forest"], job["tolerance"], options.zstd_level, options.predictors)
+            chunk = encode_chunk(points, job["forest"], job["tolerance"], options.level, options.predictors,
+                                 options.effort)
     except ToleranceError as exc:
         last = job["first"] + len(times) - 1
         raise ToleranceError(f"{job['path']} frames {job['first']}..{last}: {exc}") from None

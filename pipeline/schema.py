@@ -15,7 +15,8 @@ def _validator(name: str):
     text = resources.files("schemas").joinpath(f"{name}.schema.json").read_text()
     schema = json.loads(text)
     cls = jsonschema.validators.validator_for(schema)
-    cls.check_schema(schema)
+    # The schemas themselves are checked against their metaschema by the test suite
+    # (test_schemas_are_valid); checking them again here would cost every cold open ~10 ms.
     return cls(schema)
 
 

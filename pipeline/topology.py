@@ -9,7 +9,7 @@ import numpy as np
 
 from stages.entropy import ZstdResidualCodec
 from stages.errors import FormatError
-from stages.intra import SpanningForest, edge_graph, spanning_forest
+from stages.intra import SpanningForest, forest_from_faces
 from stages.read import Topology
 
 _CODEC = ZstdResidualCodec(19)
@@ -33,4 +33,4 @@ def topology_from_body(meta: dict, body: bytes) -> Topology:
 
 
 def forest_for(topology: Topology, vertex_count: int) -> SpanningForest:
-    return spanning_forest(edge_graph(topology.face_counts, topology.face_indices, vertex_count))
+    return forest_from_faces(topology.face_counts, topology.face_indices, vertex_count)

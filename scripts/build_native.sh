@@ -9,6 +9,10 @@ if ! command -v "$CC" >/dev/null 2>&1; then
   echo "animz: no C compiler ($CC); native kernels not built, numpy path only" >&2
   exit 0
 fi
-"$CC" -O3 -std=c99 -Wall -Wextra -fwrapv -fPIC -shared -o stages/_native.so.tmp stages/native.c -lm
+# -std=c99 keeps floating-point contraction off (no FMA): every float result is the IEEE one
+# numpy computes, whatever -march allows; the library is built where it runs, so native.
+FLAGS="-O3 -std=c99 -Wall -Wextra -fwrapv -fPIC -shared"
+"$CC" $FLAGS -march=native -o stages/_native.so.tmp stages/native.c -lm 2>/dev/null \
+  || "$CC" $FLAGS -o stages/_native.so.tmp stages/native.c -lm
 mv stages/_native.so.tmp stages/_native.so
 echo "native kernels built: stages/_native.so"

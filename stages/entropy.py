@@ -42,21 +42,35 @@ def narrowest_width(codes: np.ndarray) -> int:
     return next(w for w in _WIDTHS if top < (1 << (8 * w)))
 
 
+def payload(residuals: np.ndarray) -> bytes:
+    """Width byte, then the zigzag codes' byte planes, least significant plane first."""
+    codes = zigzag(residuals.ravel())
+    width = narrowest_width(codes)
+    planes = codes.astype(_DTYPES[width]).view(np.uint8).reshape(-1, width).T
+    return bytes([width]) + np.ascontiguousarray(planes).tobytes()
+
+
 @register
 @dataclass(frozen=True)
 class ZstdResidualCodec(Codec):
     codec_id = "animz.entropy.zstd-planes"
     level: int = 19
+    long_distance: bool = False  # zstd long-distance matching, 128 MiB window: repeats far apart
 
     def __post_init__(self):
         if not (isinstance(self.level, int) and 1 <= self.level <= 22):
             raise ValueError(f"zstd level must be 1..22, got {self.level!r}")
+        if not isinstance(self.long_distance, bool):
+            raise ValueError(f"long_distance must be true or false, got {self.long_distance!r}")
 
     def encode(self, residuals: np.ndarray) -> bytes:
-        codes = zigzag(residuals.ravel())
-        width = narrowest_width(codes)
-        planes = codes.astype(_DTYPES[width]).view(np.uint8).reshape(-1, width).T
-        payload = bytes([width]) + np.ascontiguousarray(planes).tobytes()
+        return self.compress(payload(residuals))
+
+    def compress(self, payload) -> bytes:
+        """zstd of a payload made by ``payload`` (or by the native kernels, byte for byte)."""
+        if self.long_distance:
+            params = zstandard.ZstdCompressionParameters.from_level(self.level, window_log=27, enable_ldm=True)
+            return zstandard.ZstdCompressor(compression_params=params).compress(payload)
         return zstandard.ZstdCompressor(level=self.level).compress(payload)
 
     def decode(self, data: bytes, count: int) -> np.ndarray:

@@ -11,9 +11,8 @@ import functools
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.sparse as sp
-from scipy.sparse.csgraph import connected_components
 
+from stages import native
 from stages.codec import Codec, register
 from stages.errors import InputError
 
@@ -23,17 +22,31 @@ class SpanningForest:
     order: np.ndarray    # (V,) vertices in breadth-first order, component after component
     parent: np.ndarray   # (V,) parent vertex, -1 for roots
     levels: tuple        # per depth, the vertices at that depth (roots first)
-    graph: sp.csr_matrix  # the edge graph it spans
+    edge_matrix: object = None  # the scipy edge graph it spans, when built that way
+    faces: tuple = None         # (face_counts, face_indices), to build ``graph`` when asked
+    csr: tuple = None           # (indptr, indices) int64 of the edge graph, from the native builder
 
     @functools.cached_property
-    def earlier_neighbours(self) -> sp.csr_matrix:
-        """Adjacency restricted to neighbours in strictly shallower levels (decoded before)."""
-        n = self.order.size
-        depth = np.empty(n, np.int64)
+    def graph(self):
+        """The edge graph (scipy CSR); built on first use (decoding never needs scipy)."""
+        if self.edge_matrix is not None:
+            return self.edge_matrix
+        return edge_graph(self.faces[0], self.faces[1], self.order.size)
+
+    @functools.cached_property
+    def depth(self) -> np.ndarray:
+        depth = np.empty(self.order.size, np.int64)
         for d, lv in enumerate(self.levels):
             depth[lv] = d
+        return depth
+
+    @functools.cached_property
+    def earlier_neighbours(self):
+        """Adjacency restricted to neighbours in strictly shallower levels (decoded before)."""
+        import scipy.sparse as sp
+        n = self.order.size
         coo = self.graph.tocoo()
-        keep = depth[coo.col] < depth[coo.row]
+        keep = self.depth[coo.col] < self.depth[coo.row]
         return sp.csr_matrix((np.ones(int(keep.sum()), np.int64), (coo.row[keep], coo.col[keep])),
                              shape=(n, n))
 
@@ -46,9 +59,16 @@ class SpanningForest:
     @functools.cached_property
     def native_neighbours(self) -> tuple:
         """``earlier_neighbours`` as contiguous int64 (indptr, indices), for the native kernels."""
-        a = self.earlier_neighbours
-        return (np.ascontiguousarray(a.indptr, dtype=np.int64),
-                np.ascontiguousarray(a.indices, dtype=np.int64))
+        if self.csr is None:
+            a = self.earlier_neighbours
+            return (np.ascontiguousarray(a.indptr, dtype=np.int64),
+                    np.ascontiguousarray(a.indices, dtype=np.int64))
+        indptr, indices = self.csr
+        rows = np.repeat(np.arange(self.order.size), np.diff(indptr))
+        keep = self.depth[indices] < self.depth[rows]
+        counts = np.bincount(rows[keep], minlength=self.order.size)
+        return (np.concatenate([[0], np.cumsum(counts)]).astype(np.int64),
+                np.ascontiguousarray(indices[keep], dtype=np.int64))
 
     @functools.cached_property
     def earlier_by_level(self) -> tuple:
@@ -58,14 +78,31 @@ class SpanningForest:
         return tuple((lv, a[lv], count[lv]) for lv in self.levels[1:])
 
 
-def edge_graph(face_counts: np.ndarray, face_indices: np.ndarray, vertex_count: int) -> sp.csr_matrix:
-    """Symmetric adjacency of the polygon edges (n-gons close back to their first vertex)."""
+def _checked_faces(face_counts, face_indices, vertex_count):
     counts = np.asarray(face_counts, dtype=np.int64)
     idx = np.asarray(face_indices, dtype=np.int64)
     if counts.size and (counts.min() < 1 or counts.sum() != idx.size):
         raise InputError("face vertex counts do not match the face vertex indices")
     if idx.size and (idx.min() < 0 or idx.max() >= vertex_count):
         raise InputError(f"face vertex index out of range for {vertex_count} points")
+    return counts, idx
+
+
+def forest_from_faces(face_counts: np.ndarray, face_indices: np.ndarray, vertex_count: int) -> SpanningForest:
+    """``spanning_forest(edge_graph(...))``, by the native builder when it is there (no scipy:
+    opening a file for one frame stays quick); the same forest either way."""
+    counts, idx = _checked_faces(face_counts, face_indices, vertex_count)
+    if not native.available():
+        return spanning_forest(edge_graph(counts, idx, vertex_count))
+    indptr, indices, order, parent, ends = native.spanning_forest(counts, idx, vertex_count)
+    levels = tuple(order[a:b] for a, b in zip(np.concatenate([[0], ends[:-1]]), ends))
+    return SpanningForest(order=order, parent=parent, levels=levels, faces=(counts, idx), csr=(indptr, indices))
+
+
+def edge_graph(face_counts: np.ndarray, face_indices: np.ndarray, vertex_count: int):
+    """Symmetric adjacency of the polygon edges (n-gons close back to their first vertex)."""
+    import scipy.sparse as sp
+    counts, idx = _checked_faces(face_counts, face_indices, vertex_count)
     starts = np.repeat(np.cumsum(counts) - counts, counts)
     pos = np.arange(idx.size) - starts
     nxt = np.where(pos + 1 == np.repeat(counts, counts), starts, np.arange(idx.size) + 1)
@@ -78,8 +115,9 @@ def edge_graph(face_counts: np.ndarray, face_indices: np.ndarray, vertex_count: 
     return g
 
 
-def spanning_forest(graph: sp.csr_matrix) -> SpanningForest:
+def spanning_forest(graph) -> SpanningForest:
     """Level-synchronous BFS from the lowest vertex of every component, vectorised per level."""
+    from scipy.sparse.csgraph import connected_components
     n = graph.shape[0]
     _, labels = connected_components(graph, directed=False)
     _, roots = np.unique(labels, return_index=True)
@@ -103,7 +141,7 @@ def spanning_forest(graph: sp.csr_matrix) -> SpanningForest:
         if dst.size:
             levels.append(dst)
     order = np.concatenate(levels) if levels else np.zeros(0, np.int64)
-    return SpanningForest(order=order, parent=parent, levels=tuple(levels), graph=graph)
+    return SpanningForest(order=order, parent=parent, levels=tuple(levels), edge_matrix=graph)
 
 
 @register

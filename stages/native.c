@@ -5,16 +5,38 @@
  * multiply then a round to float32), so files decode to the same bytes with or without it;
  * tests/test_native.py checks that on random inputs.
  */
+#include <math.h>
 #include <stdint.h>
 #include <stdlib.h>
 #include <string.h>
+
+#define DECODE_GROUP 8  /* inter frames whose residuals are unpacked together */
+#define BLOCK 256  /* vertices per tile: a tile's frames stay in cache between axes */
 
 enum { AXES_FVA = 0, AXES_AVF = 1, AXES_AFV = 2 };
 enum { SPATIAL_NONE = 0, SPATIAL_PARENT = 1, SPATIAL_MEAN = 2 };
 
 static inline int64_t unzigzag(uint64_t c) { return (int64_t)(c >> 1) ^ -(int64_t)(c & 1); }
 
+static const double RECIPROCAL[64] = {
+    0, 1.0/1, 1.0/2, 1.0/3, 1.0/4, 1.0/5, 1.0/6, 1.0/7, 1.0/8, 1.0/9, 1.0/10, 1.0/11, 1.0/12, 1.0/13,
+    1.0/14, 1.0/15, 1.0/16, 1.0/17, 1.0/18, 1.0/19, 1.0/20, 1.0/21, 1.0/22, 1.0/23, 1.0/24, 1.0/25,
+    1.0/26, 1.0/27, 1.0/28, 1.0/29, 1.0/30, 1.0/31, 1.0/32, 1.0/33, 1.0/34, 1.0/35, 1.0/36, 1.0/37,
+    1.0/38, 1.0/39, 1.0/40, 1.0/41, 1.0/42, 1.0/43, 1.0/44, 1.0/45, 1.0/46, 1.0/47, 1.0/48, 1.0/49,
+    1.0/50, 1.0/51, 1.0/52, 1.0/53, 1.0/54, 1.0/55, 1.0/56, 1.0/57, 1.0/58, 1.0/59, 1.0/60, 1.0/61,
+    1.0/62, 1.0/63};
+
+#define FAST_DIV_LIMIT (INT64_C(1) << 40)
+
 static inline int64_t floor_div(int64_t n, int64_t d) {  /* d > 0, as numpy's floor_divide */
+    if (n > -FAST_DIV_LIMIT && n < FAST_DIV_LIMIT) {
+        /* a float64 quotient (by a reciprocal) is within one of the floor here, and much faster
+         * than idiv; the two checks make it exact */
+        int64_t q = (int64_t)floor((double)n * (d < 64 ? RECIPROCAL[d] : 1.0 / (double)d));
+        if (q * d > n) q--;
+        else if ((q + 1) * d <= n) q++;
+        return q;
+    }
     int64_t q = n / d;
     return (n % d != 0 && n < 0) ? q - 1 : q;
 }
@@ -33,13 +55,12 @@ static inline uint64_t read_code(const uint8_t *planes, int64_t width, int64_t c
     return c;
 }
 
-#define BLOCK 256  /* stream vertices per tile: a tile's frames stay in cache between axes */
 
 /* Byte planes (width x count, count = frames*vertices*3, stream order of the layout) ->
- * residuals[f][v][a] (int64, vertex order of the mesh) for frames 0..upto-1, tile by tile. */
+ * residuals[f - f0][v][a] (int64, vertex order of the mesh) for frames f0..f1-1, tile by tile. */
 static void planes_to_residuals(const uint8_t *planes, int64_t width, int64_t frames,
                                 int64_t vertices, int axes, int forest_order,
-                                const int64_t *order, int64_t upto, int64_t *out) {
+                                const int64_t *order, int64_t f0, int64_t f1, int64_t *out) {
     int64_t count = frames * vertices * 3, s_f, s_v, s_a;
     layout_strides(axes, frames, vertices, &s_f, &s_v, &s_a);
     for (int64_t p0 = 0; p0 < vertices; p0 += BLOCK) {
@@ -48,8 +69,8 @@ static void planes_to_residuals(const uint8_t *planes, int64_t width, int64_t fr
             for (int64_t p = p0; p < p1; p++) {
                 int64_t v = forest_order ? order[p] : p, base = a * s_a + p * s_v;
                 int64_t *dst = out + v * 3 + a;
-                for (int64_t f = 0; f < upto; f++)
-                    dst[f * vertices * 3] = unzigzag(read_code(planes, width, count, base + f * s_f));
+                for (int64_t f = f0; f < f1; f++)
+                    dst[(f - f0) * vertices * 3] = unzigzag(read_code(planes, width, count, base + f * s_f));
             }
     }
 }
@@ -59,7 +80,7 @@ static void planes_to_residuals(const uint8_t *planes, int64_t width, int64_t fr
 static void decode_independent(const uint8_t *planes, int64_t width, int64_t frames,
                                int64_t vertices, int axes, int forest_order, const int64_t *order,
                                int temporal_order, const int64_t *key, int64_t upto,
-                               double step, float *out_points, int64_t *out_lattice) {
+                               double step, float *const *out_rows, int64_t *out_lattice) {
     int64_t count = frames * vertices * 3, n = vertices * 3, s_f, s_v, s_a;
     layout_strides(axes, frames, vertices, &s_f, &s_v, &s_a);
     for (int64_t p0 = 0; p0 < vertices; p0 += BLOCK) {
@@ -68,13 +89,12 @@ static void decode_independent(const uint8_t *planes, int64_t width, int64_t fra
             for (int64_t p = p0; p < p1; p++) {
                 int64_t v = forest_order ? order[p] : p, base = a * s_a + p * s_v, j = v * 3 + a;
                 int64_t pos = key[j], vel = 0;
-                if (out_points) {
-                    float *o = out_points + j;
-                    o[0] = (float)((double)pos * step);
+                if (out_rows) {
+                    out_rows[0][j] = (float)((double)pos * step);
                     for (int64_t f = 0; f < upto; f++) {
                         int64_t r = unzigzag(read_code(planes, width, count, base + f * s_f));
                         if (temporal_order == 2) { vel += r; pos += vel; } else pos += r;
-                        o[(f + 1) * n] = (float)((double)pos * step);
+                        out_rows[f + 1][j] = (float)((double)pos * step);
                     }
                 } else {
                     int64_t *o = out_lattice + j;
@@ -115,45 +135,483 @@ static void undo_spatial(int64_t *x, int64_t vertices, int spatial, const int64_
 }
 
 /* Inter frames of a chunk: byte planes -> frames 0..upto (frame 0 is the keyframe `key`).
- * Output either float32 points (step > 0: lattice * step, rounded to float32) into out_points,
- * or lattice values into out_lattice; both (upto + 1) x vertices x 3.
+ * Output either float32 points (lattice * step, rounded to float32) into out_rows (upto + 1
+ * pointers, one V x 3 frame each: frames may be separate arrays), or lattice values into
+ * out_lattice ((upto + 1) x V x 3).
  * Returns 0, or -1 when memory runs out. */
+static int decode_frames(const uint8_t *planes, int64_t width, int64_t frames, int64_t vertices,
+                         int32_t axes, int32_t forest_order, const int64_t *order,
+                         int32_t spatial, const int64_t *parent, const int64_t *nb_ptr,
+                         const int64_t *nb_idx, int32_t temporal_order, const int64_t *key,
+                         int64_t upto, double step, float *const *out_rows, int64_t *out_lattice,
+                         int last_only);
+
 int animz_decode_inter(const uint8_t *planes, int64_t width, int64_t frames, int64_t vertices,
                        int32_t axes, int32_t forest_order, const int64_t *order,
                        int32_t spatial, const int64_t *parent, const int64_t *nb_ptr,
                        const int64_t *nb_idx, int32_t temporal_order, const int64_t *key,
-                       int64_t upto, double step, float *out_points, int64_t *out_lattice) {
+                       int64_t upto, double step, float *const *out_rows, int64_t *out_lattice) {
+    return decode_frames(planes, width, frames, vertices, axes, forest_order, order, spatial, parent,
+                         nb_ptr, nb_idx, temporal_order, key, upto, step, out_rows, out_lattice, 0);
+}
+
+/* Residuals of frames f0..f0+g_count-1 as x[v][g][a]: a group's frames of one vertex are
+ * contiguous, so the spatial undo walks each neighbour list once for the whole group. */
+static void planes_to_group(const uint8_t *planes, int64_t width, int64_t frames, int64_t vertices,
+                            int axes, int forest_order, const int64_t *order, int64_t f0,
+                            int64_t g_count, int64_t *x) {
+    int64_t count = frames * vertices * 3, s_f, s_v, s_a;
+    layout_strides(axes, frames, vertices, &s_f, &s_v, &s_a);
+    for (int64_t a = 0; a < 3; a++)
+        for (int64_t p = 0; p < vertices; p++) {
+            int64_t v = forest_order ? order[p] : p, base = a * s_a + p * s_v + f0 * s_f;
+            int64_t *dst = x + v * g_count * 3 + a;
+            for (int64_t g = 0; g < g_count; g++)
+                dst[3 * g] = unzigzag(read_code(planes, width, count, base + g * s_f));
+        }
+}
+
+/* undo_spatial for a group: m = 3 * g_count values per vertex. */
+static void undo_spatial_group(int64_t *x, int64_t m, int64_t vertices, int spatial,
+                               const int64_t *order, const int64_t *parent,
+                               const int64_t *nb_ptr, const int64_t *nb_idx, int64_t *total) {
+    for (int64_t p = 0; p < vertices; p++) {
+        int64_t v = order[p];
+        int64_t *xv = x + v * m;
+        if (spatial == SPATIAL_PARENT) {
+            int64_t u = parent[v];
+            if (u < 0) continue;
+            const int64_t *xu = x + u * m;
+            for (int64_t k = 0; k < m; k++) xv[k] += xu[k];
+        } else {
+            int64_t lo = nb_ptr[v], hi = nb_ptr[v + 1], c = hi - lo;
+            if (c == 0) continue;
+            for (int64_t k = 0; k < m; k++) total[k] = 0;
+            for (int64_t i = lo; i < hi; i++) {
+                const int64_t *xu = x + nb_idx[i] * m;
+                for (int64_t k = 0; k < m; k++) total[k] += xu[k];
+            }
+            int fits = 1;  /* then one float64 multiply by the reciprocal is within one of the
+                              floor, and the two branch-free corrections make it exact */
+            for (int64_t k = 0; k < m; k++) fits &= total[k] > -FAST_DIV_LIMIT && total[k] < FAST_DIV_LIMIT;
+            if (fits && c < 64) {
+                double r = RECIPROCAL[c];
+                for (int64_t k = 0; k < m; k++) {
+                    int64_t t = total[k] + c / 2, q = (int64_t)floor((double)t * r);
+                    q -= q * c > t;
+                    q += (q + 1) * c <= t;
+                    xv[k] += q;
+                }
+            } else {
+                for (int64_t k = 0; k < m; k++) xv[k] += floor_div(total[k] + c / 2, c);
+            }
+        }
+    }
+}
+
+/* Frames 0..upto into out (or, with last_only, frame upto alone into a one-frame out). */
+static int decode_frames(const uint8_t *planes, int64_t width, int64_t frames, int64_t vertices,
+                         int32_t axes, int32_t forest_order, const int64_t *order,
+                         int32_t spatial, const int64_t *parent, const int64_t *nb_ptr,
+                         const int64_t *nb_idx, int32_t temporal_order, const int64_t *key,
+                         int64_t upto, double step, float *const *out_rows, int64_t *out_lattice,
+                         int last_only) {
     int64_t n = vertices * 3;
-    if (spatial == SPATIAL_NONE) {
+    if (spatial == SPATIAL_NONE && !last_only) {
         decode_independent(planes, width, frames, vertices, axes, forest_order, order,
-                           temporal_order, key, upto, step, out_points, out_lattice);
+                           temporal_order, key, upto, step, out_rows, out_lattice);
         return 0;
     }
-    int64_t *res = malloc(sizeof(int64_t) * (size_t)(upto > 0 ? upto * n : 1));
+    int64_t group = DECODE_GROUP < upto ? DECODE_GROUP : (upto > 0 ? upto : 1);
+    int64_t *x = malloc(sizeof(int64_t) * (size_t)(n > 0 ? group * n : 1));
     int64_t *pos = malloc(sizeof(int64_t) * (size_t)(n > 0 ? n : 1));
     int64_t *vel = calloc((size_t)(n > 0 ? n : 1), sizeof(int64_t));
-    if (!res || !pos || !vel) { free(res); free(pos); free(vel); return -1; }
-    planes_to_residuals(planes, width, frames, vertices, axes, forest_order, order, upto, res);
+    int64_t total[3 * DECODE_GROUP];
+    if (!x || !pos || !vel) { free(x); free(pos); free(vel); return -1; }
     memcpy(pos, key, sizeof(int64_t) * (size_t)n);
-    for (int64_t f = 0; f <= upto; f++) {
-        if (f > 0) {
-            int64_t *x = res + (f - 1) * n;
-            undo_spatial(x, vertices, spatial, order, parent, nb_ptr, nb_idx);
-            if (temporal_order == 2)
-                for (int64_t j = 0; j < n; j++) { vel[j] += x[j]; pos[j] += vel[j]; }
-            else
-                for (int64_t j = 0; j < n; j++) pos[j] += x[j];
-        }
-        if (out_points) {
-            float *o = out_points + f * n;
-            for (int64_t j = 0; j < n; j++) o[j] = (float)((double)pos[j] * step);
-        } else {
-            memcpy(out_lattice + f * n, pos, sizeof(int64_t) * (size_t)n);
+    if (!last_only || upto == 0) {
+        if (out_rows) for (int64_t j = 0; j < n; j++) out_rows[0][j] = (float)((double)pos[j] * step);
+        else memcpy(out_lattice, pos, sizeof(int64_t) * (size_t)n);
+    }
+    for (int64_t f0 = 0; f0 < upto; f0 += group) {
+        int64_t g_count = f0 + group < upto ? group : upto - f0, m = 3 * g_count;
+        planes_to_group(planes, width, frames, vertices, axes, forest_order, order, f0, g_count, x);
+        if (spatial != SPATIAL_NONE)
+            undo_spatial_group(x, m, vertices, spatial, order, parent, nb_ptr, nb_idx, total);
+        for (int64_t v = 0; v < vertices; v++) {
+            const int64_t *xv = x + v * m;
+            for (int64_t g = 0; g < g_count; g++) {
+                int64_t f = f0 + g + 1;  /* output frame */
+                int write = !last_only || f == upto;
+                int64_t at = (last_only ? 0 : f * n) + 3 * v;
+                float *row = out_rows ? out_rows[last_only ? 0 : f] + 3 * v : NULL;
+                for (int a = 0; a < 3; a++) {
+                    int64_t j = 3 * v + a;
+                    if (temporal_order == 2) { vel[j] += xv[3 * g + a]; pos[j] += vel[j]; }
+                    else pos[j] += xv[3 * g + a];
+                    if (write) {
+                        if (row) row[a] = (float)((double)pos[j] * step);
+                        else out_lattice[at + a] = pos[j];
+                    }
+                }
+            }
         }
     }
-    free(res); free(pos); free(vel);
+    free(x); free(pos); free(vel);
     return 0;
 }
 
+/* The keyframe: its stream's byte planes (one frame in the chunk's layout) -> lattice (V x 3):
+ * TreeDeltaIntra undone (roots summed in order, then each vertex = parent + residual, in
+ * forest order). Returns -1 when memory runs out. */
+int animz_decode_key(const uint8_t *planes, int64_t width, int64_t vertices, int32_t axes,
+                     int32_t forest_order, const int64_t *order, const int64_t *parent,
+                     int64_t root_count, int64_t *out) {
+    int64_t *res = malloc(sizeof(int64_t) * (size_t)(vertices > 0 ? 3 * vertices : 1));
+    if (!res) return -1;
+    planes_to_residuals(planes, width, 1, vertices, axes, forest_order, order, 0, 1, res);
+    int64_t s0 = 0, s1 = 0, s2 = 0;
+    for (int64_t k = 0; k < root_count; k++) {  /* order starts with the roots */
+        int64_t v = order[k];
+        s0 += res[3 * v]; s1 += res[3 * v + 1]; s2 += res[3 * v + 2];
+        out[3 * v] = s0; out[3 * v + 1] = s1; out[3 * v + 2] = s2;
+    }
+    for (int64_t p = root_count; p < vertices; p++) {
+        int64_t v = order[p], u = parent[v];
+        for (int a = 0; a < 3; a++) out[3 * v + a] = out[3 * u + a] + res[3 * v + a];
+    }
+    free(res);
+    return 0;
+}
+
+/* One frame of a chunk, `target` (1..frames), without the frames before it. For spatial modes
+ * none and parent the spatial undo is linear (a sum along the forest), and so is the temporal
+ * sum: frame j = key + undo(sum over inter frames f < j of w_f * residual_f), w_f = 1 for
+ * order 1 and j - f for order 2 (integer arithmetic modulo 2^64, so exact). The mean mode
+ * rounds, so it runs frame by frame and keeps only the last. Output as animz_decode_inter,
+ * one frame. Returns 0, or -1 when memory runs out. */
+int animz_decode_frame(const uint8_t *planes, int64_t width, int64_t frames, int64_t vertices,
+                       int32_t axes, int32_t forest_order, const int64_t *order,
+                       int32_t spatial, const int64_t *parent, const int64_t *nb_ptr,
+                       const int64_t *nb_idx, int32_t temporal_order, const int64_t *key,
+                       int64_t target, double step, float *out_points, int64_t *out_lattice) {
+    int64_t n = vertices * 3, count = frames * n, s_f, s_v, s_a;
+    if (spatial == SPATIAL_MEAN)  /* rounding is not linear: frame by frame, keep the last */
+        return decode_frames(planes, width, frames, vertices, axes, forest_order, order, spatial, parent,
+                             nb_ptr, nb_idx, temporal_order, key, target, step,
+                             out_points ? &out_points : NULL, out_lattice, 1);
+    int64_t *sum = calloc((size_t)(n > 0 ? n : 1), sizeof(int64_t));
+    if (!sum) return -1;
+    layout_strides(axes, frames, vertices, &s_f, &s_v, &s_a);
+    for (int64_t p0 = 0; p0 < vertices; p0 += BLOCK) {
+        int64_t p1 = p0 + BLOCK < vertices ? p0 + BLOCK : vertices;
+        for (int64_t a = 0; a < 3; a++)
+            for (int64_t p = p0; p < p1; p++) {
+                int64_t v = forest_order ? order[p] : p, base = a * s_a + p * s_v, acc = 0;
+                if (temporal_order == 2)
+                    for (int64_t f = 0; f < target; f++)
+                        acc += (target - f) * unzigzag(read_code(planes, width, count, base + f * s_f));
+                else if (width == 1 && s_f == 1) {  /* the common case, a run of bytes: vectorises */
+                    const uint8_t *run = planes + base;
+                    for (int64_t f = 0; f < target; f++) acc += (int64_t)(run[f] >> 1) ^ -(int64_t)(run[f] & 1);
+                } else
+                    for (int64_t f = 0; f < target; f++)
+                        acc += unzigzag(read_code(planes, width, count, base + f * s_f));
+                sum[3 * v + a] = acc;
+            }
+    }
+    undo_spatial(sum, vertices, spatial, order, parent, nb_ptr, nb_idx);
+    for (int64_t j = 0; j < n; j++) {
+        int64_t pos = key[j] + sum[j];
+        if (out_points) out_points[j] = (float)((double)pos * step);
+        else out_lattice[j] = pos;
+    }
+    free(sum);
+    return 0;
+}
+
+/* ---- encoding ---------------------------------------------------------------------------- */
+
+static inline uint64_t zigzag(int64_t v) { return ((uint64_t)v << 1) ^ (uint64_t)(v >> 63); }
+
+static inline int64_t bit_length(uint64_t c) { return c ? 64 - __builtin_clzll(c) : 0; }
+
+/* Lattice coordinates: rint(points / step) in float64, as UniformQuantizer.encode. */
+void animz_quantize(const float *points, int64_t n, double step, int64_t *out) {
+    for (int64_t j = 0; j < n; j++) out[j] = (int64_t)rint((double)points[j] / step);
+}
+
+/* Max Euclidean error of the float32 decoding of `lattice` against `points` (`rows` x 3
+ * each) and the sum of squared errors, in float64 (the max of square roots is the square
+ * root of the max: sqrt is monotonic and correctly rounded). */
+void animz_measure(const float *points, const int64_t *lattice, int64_t rows, double step,
+                   double *max_error, double *sum_sq) {
+    double mx = 0.0, total = 0.0, e2[BLOCK];
+    for (int64_t v0 = 0; v0 < rows; v0 += BLOCK) {
+        int64_t m = rows - v0 < BLOCK ? rows - v0 : BLOCK;
+        const int64_t *l = lattice + 3 * v0;
+        const float *q = points + 3 * v0;
+        for (int64_t i = 0; i < m; i++) {  /* no reduction here: this loop vectorises */
+            double d0 = (double)(float)((double)l[3 * i] * step) - (double)q[3 * i];
+            double d1 = (double)(float)((double)l[3 * i + 1] * step) - (double)q[3 * i + 1];
+            double d2 = (double)(float)((double)l[3 * i + 2] * step) - (double)q[3 * i + 2];
+            e2[i] = d0 * d0 + d1 * d1 + d2 * d2;
+        }
+        for (int64_t i = 0; i < m; i++) { mx = e2[i] > mx ? e2[i] : mx; total += e2[i]; }
+    }
+    *max_error = sqrt(mx);
+    *sum_sq = total;
+}
+
+/* Largest |x| of n floats; *finite 0 when any is NaN or infinite. On the bit patterns with
+ * the sign cleared, unsigned order is float order, and inf/NaN are the patterns >= 0x7f800000. */
+double animz_max_abs(const float *x, int64_t n, int32_t *finite) {
+    const uint32_t *bits = (const uint32_t *)x;
+    uint32_t top = 0;
+    for (int64_t j = 0; j < n; j++) {
+        uint32_t b = bits[j] & 0x7fffffffu;
+        top = b > top ? b : top;
+    }
+    *finite = top < 0x7f800000u;
+    float value;
+    memcpy(&value, &top, sizeof value);
+    return (double)value;
+}
+
+/* Spatial residuals of one frame's temporal residual row t (V x 3) into codes (V x 3 zigzag). */
+static void spatial_codes(const int64_t *t, int64_t vertices, int spatial, const int64_t *parent,
+                          const int64_t *nb_ptr, const int64_t *nb_idx, uint64_t *codes) {
+    if (spatial == SPATIAL_NONE) {
+        for (int64_t j = 0; j < 3 * vertices; j++) codes[j] = zigzag(t[j]);
+    } else if (spatial == SPATIAL_PARENT) {
+        for (int64_t v = 0; v < vertices; v++) {
+            int64_t u = parent[v];
+            for (int a = 0; a < 3; a++)
+                codes[3 * v + a] = zigzag(t[3 * v + a] - (u >= 0 ? t[3 * u + a] : 0));
+        }
+    } else {
+        for (int64_t v = 0; v < vertices; v++) {
+            int64_t lo = nb_ptr[v], hi = nb_ptr[v + 1], c = hi - lo;
+            int64_t s0 = 0, s1 = 0, s2 = 0;
+            for (int64_t k = lo; k < hi; k++) {
+                const int64_t *q = t + 3 * nb_idx[k];
+                s0 += q[0]; s1 += q[1]; s2 += q[2];
+            }
+            int64_t d = c > 0 ? c : 1;
+            codes[3 * v] = zigzag(t[3 * v] - floor_div(s0 + c / 2, d));
+            codes[3 * v + 1] = zigzag(t[3 * v + 1] - floor_div(s1 + c / 2, d));
+            codes[3 * v + 2] = zigzag(t[3 * v + 2] - floor_div(s2 + c / 2, d));
+        }
+    }
+}
+
+#define GROUP 16  /* frames per transposition group of the trajectory-major layout */
+
+/* The inter stream of a chunk of `frames`+1 lattice frames, frame by frame: temporal row, spatial codes, then the low `width`
+ * bytes of every code into the planes (the trajectory-major layout through a group buffer,
+ * so that its writes are runs of GROUP bytes). Returns the largest code and the cost; when
+ * the largest code needs more than `width` bytes the planes are incomplete and the caller
+ * runs again wider. With `planes` NULL only the largest code and the cost (sum of code bit
+ * lengths, the plan search's estimate). Returns -1 when memory runs out. */
+int animz_encode_inter_rows(const int64_t *lattice, int64_t frames, int64_t vertices,
+                            int32_t temporal_order, int32_t spatial, const int64_t *order,
+                            const int64_t *parent, const int64_t *nb_ptr, const int64_t *nb_idx,
+                            int32_t axes, int32_t forest_order, int64_t width, uint8_t *planes,
+                            uint64_t *max_code, int64_t *cost) {
+    int64_t n = vertices * 3, count = frames * n, s_f, s_v, s_a, bits = 0;
+    uint64_t top = 0;
+    layout_strides(axes, frames, vertices, &s_f, &s_v, &s_a);
+    int64_t group = axes == AXES_AVF ? GROUP : 1;
+    int64_t *t = malloc(sizeof(int64_t) * (size_t)(n > 0 ? n : 1));
+    uint64_t *codes = malloc(sizeof(uint64_t) * (size_t)(n > 0 ? n * group : 1));
+    if (!t || !codes) { free(t); free(codes); return -1; }
+    for (int64_t f0 = 0; f0 < frames; f0 += group) {
+        int64_t g_end = f0 + group < frames ? f0 + group : frames;
+        for (int64_t f = f0; f < g_end; f++) {
+            const int64_t *next = lattice + (f + 1) * n, *cur = lattice + f * n;
+            if (temporal_order == 2 && f > 0) {
+                const int64_t *prev = lattice + (f - 1) * n;
+                for (int64_t j = 0; j < n; j++) t[j] = next[j] - 2 * cur[j] + prev[j];
+            } else {
+                for (int64_t j = 0; j < n; j++) t[j] = next[j] - cur[j];
+            }
+            uint64_t *row = codes + (f - f0) * n;
+            spatial_codes(t, vertices, spatial, parent, nb_ptr, nb_idx, row);
+            for (int64_t j = 0; j < n; j++) { if (row[j] > top) top = row[j]; bits += bit_length(row[j]); }
+            if (group == 1 && planes)
+                for (int64_t a = 0; a < 3; a++)
+                    for (int64_t b = 0; b < width; b++) {
+                        uint8_t *dst = planes + b * count + f * s_f + a * s_a;
+                        for (int64_t p = 0; p < vertices; p++) {
+                            int64_t v = forest_order ? order[p] : p;
+                            dst[p] = (uint8_t)(row[3 * v + a] >> (8 * b));
+                        }
+                    }
+        }
+        if (group > 1 && planes)
+            for (int64_t a = 0; a < 3; a++)
+                for (int64_t p = 0; p < vertices; p++) {
+                    int64_t v = forest_order ? order[p] : p;
+                    for (int64_t b = 0; b < width; b++) {
+                        uint8_t *dst = planes + b * count + a * s_a + p * s_v;
+                        for (int64_t f = f0; f < g_end; f++)
+                            dst[f] = (uint8_t)(codes[(f - f0) * n + 3 * v + a] >> (8 * b));
+                    }
+                }
+    }
+    free(t); free(codes);
+    *max_code = top;
+    *cost = bits;
+    return 0;
+}
+
+/* Bit cost of a keyframe coded on its own (TreeDeltaIntra residuals: each vertex minus its
+ * parent, each root minus the previous root). */
+int64_t animz_intra_cost(const int64_t *lattice, int64_t vertices, const int64_t *parent,
+                         const int64_t *roots, int64_t root_count) {
+    int64_t bits = 0;
+    for (int64_t v = 0; v < vertices; v++) {
+        int64_t u = parent[v];
+        if (u < 0) continue;
+        for (int a = 0; a < 3; a++) bits += bit_length(zigzag(lattice[3 * v + a] - lattice[3 * u + a]));
+    }
+    for (int64_t k = 0; k < root_count; k++)
+        for (int a = 0; a < 3; a++)
+            bits += bit_length(zigzag(lattice[3 * roots[k] + a] - (k ? lattice[3 * roots[k - 1] + a] : 0)));
+    return bits;
+}
+
+/* Keyframe decision costs of a frame `now` after `prev` (float32, V x 3), both put on the
+ * lattice as rint(x * inverse_step) on the fly (a multiply, not the exact quantiser's divide:
+ * an estimate needs no more, and numpy computes the same): the inter cost (delta, then parent
+ * spatial prediction) and the intra cost (TreeDeltaIntra), over every `stride`-th vertex
+ * (and all roots): a cut shows on any sample. */
+void animz_cut_costs(const float *now, const float *prev, int64_t vertices, int64_t stride,
+                     double inverse_step, const int64_t *parent, const int64_t *roots,
+                     int64_t root_count, int64_t *inter_cost, int64_t *intra_cost) {
+    /* no buffers: a parent's lattice values are recomputed (it is near in memory), which
+     * moves a third of the bytes a buffered pass would */
+    int64_t inter = 0, intra = 0;
+    for (int64_t v = 0; v < vertices; v += stride) {
+        int64_t u = parent[v];
+        for (int a = 0; a < 3; a++) {
+            int64_t qv = (int64_t)rint((double)now[3 * v + a] * inverse_step);
+            int64_t tv = qv - (int64_t)rint((double)prev[3 * v + a] * inverse_step);
+            if (u >= 0) {
+                int64_t qu = (int64_t)rint((double)now[3 * u + a] * inverse_step);
+                int64_t tu = qu - (int64_t)rint((double)prev[3 * u + a] * inverse_step);
+                inter += bit_length(zigzag(tv - tu));
+                intra += bit_length(zigzag(qv - qu));
+            } else {
+                inter += bit_length(zigzag(tv));
+            }
+        }
+    }
+    for (int64_t k = 0; k < root_count; k++)
+        for (int a = 0; a < 3; a++) {
+            int64_t q = (int64_t)rint((double)now[3 * roots[k] + a] * inverse_step);
+            int64_t before = k ? (int64_t)rint((double)now[3 * roots[k - 1] + a] * inverse_step) : 0;
+            intra += bit_length(zigzag(q - before));
+        }
+    *inter_cost = inter;
+    *intra_cost = intra;
+}
+
+/* ---- topology ------------------------------------------------------------------------------ */
+
+/* The polygon edge graph as CSR with sorted, distinct neighbours (what edge_graph's scipy
+ * matrix holds): every face edge, closing back to the face's first vertex, both ways, self
+ * loops dropped. `indices` needs room for 2 * (number of face vertices). Returns the number
+ * of stored neighbours, or -1 when memory runs out. Inputs are checked by the caller. */
+int64_t animz_edge_csr(const int64_t *face_counts, int64_t faces, const int64_t *face_indices,
+                       int64_t vertices, int64_t *indptr, int64_t *indices) {
+    int64_t *fill = calloc((size_t)(vertices + 1), sizeof(int64_t));
+    if (!fill) return -1;
+    memset(indptr, 0, sizeof(int64_t) * (size_t)(vertices + 1));
+    for (int pass = 0; pass < 2; pass++) {
+        int64_t start = 0;
+        for (int64_t f = 0; f < faces; f++) {
+            int64_t c = face_counts[f];
+            for (int64_t k = 0; k < c; k++) {
+                int64_t a = face_indices[start + k], b = face_indices[start + (k + 1 == c ? 0 : k + 1)];
+                if (a == b) continue;
+                if (pass == 0) { indptr[a + 1]++; indptr[b + 1]++; }
+                else { indices[fill[a]++] = b; indices[fill[b]++] = a; }
+            }
+            start += c;
+        }
+        if (pass == 0) {
+            for (int64_t v = 0; v < vertices; v++) indptr[v + 1] += indptr[v];
+            for (int64_t v = 0; v < vertices; v++) fill[v] = indptr[v];
+        }
+    }
+    int64_t out = 0;  /* sort each row (short: insertion sort), drop repeats, compact */
+    for (int64_t v = 0; v < vertices; v++) {
+        int64_t lo = indptr[v], hi = indptr[v + 1];
+        for (int64_t i = lo + 1; i < hi; i++) {
+            int64_t x = indices[i], j = i - 1;
+            while (j >= lo && indices[j] > x) { indices[j + 1] = indices[j]; j--; }
+            indices[j + 1] = x;
+        }
+        indptr[v] = out;
+        for (int64_t i = lo; i < hi; i++)
+            if (i == lo || indices[i] != indices[i - 1]) indices[out++] = indices[i];
+    }
+    indptr[vertices] = out;
+    free(fill);
+    return out;
+}
+
+static int compare_int64(const void *x, const void *y) {
+    int64_t a = *(const int64_t *)x, b = *(const int64_t *)y;
+    return (a > b) - (a < b);
+}
+
+/* spanning_forest's breadth-first forest: roots are the lowest vertex of every component, all
+ * grown together level by level; a vertex's parent is its lowest neighbour on the level
+ * above; each level in ascending order. Fills parent (V), order (V, level after level) and
+ * level_ends (end offset of each level in order); returns the number of levels, -1 when
+ * memory runs out. */
+int64_t animz_spanning_forest(const int64_t *indptr, const int64_t *indices, int64_t vertices,
+                              int64_t *parent, int64_t *order, int64_t *level_ends) {
+    uint8_t *seen = calloc((size_t)(vertices > 0 ? vertices : 1), 1);
+    int64_t *stack = malloc(sizeof(int64_t) * (size_t)(vertices > 0 ? vertices : 1));
+    if (!seen || !stack) { free(seen); free(stack); return -1; }
+    int64_t roots = 0;
+    for (int64_t r = 0; r < vertices; r++) {  /* components, lowest vertex first */
+        if (seen[r]) continue;
+        order[roots++] = r;
+        int64_t top = 0;
+        seen[r] = 1;
+        stack[top++] = r;
+        while (top) {
+            int64_t u = stack[--top];
+            for (int64_t k = indptr[u]; k < indptr[u + 1]; k++)
+                if (!seen[indices[k]]) { seen[indices[k]] = 1; stack[top++] = indices[k]; }
+        }
+    }
+    memset(seen, 0, (size_t)vertices);
+    for (int64_t v = 0; v < vertices; v++) parent[v] = -1;
+    for (int64_t i = 0; i < roots; i++) seen[order[i]] = 1;
+    int64_t levels = 0, begin = 0, end = roots;
+    if (roots) level_ends[levels++] = roots;
+    while (begin < end) {
+        int64_t next = end;
+        for (int64_t i = begin; i < end; i++) {  /* ascending frontier: the lowest parent wins */
+            int64_t u = order[i];
+            for (int64_t k = indptr[u]; k < indptr[u + 1]; k++) {
+                int64_t w = indices[k];
+                if (!seen[w]) { seen[w] = 1; parent[w] = u; order[next++] = w; }
+            }
+        }
+        qsort(order + end, (size_t)(next - end), sizeof(int64_t), compare_int64);
+        if (next > end) level_ends[levels++] = next;
+        begin = end;
+        end = next;
+    }
+    free(seen); free(stack);
+    return levels;
+}
+
 /* Bumped whenever a kernel's signature or meaning changes; the loader refuses a stale build. */
-int animz_native_version(void) { return 1; }
+int animz_native_version(void) { return 8; }

@@ -12,7 +12,7 @@ import os
 
 import numpy as np
 
-VERSION = 1
+VERSION = 8
 _LIB_PATH = os.path.join(os.path.dirname(os.path.abspath(__file__)), "_native.so")
 _AXES = {"fva": 0, "avf": 1, "afv": 2}
 _SPATIAL = {"none": 0, "parent": 1, "mean": 2}
@@ -32,6 +32,26 @@ def _load():
     lib.animz_decode_inter.restype = ctypes.c_int
     lib.animz_decode_inter.argtypes = [ptr, i64, i64, i64, i32, i32, ptr, i32, ptr, ptr, ptr, i32, ptr,
                                        i64, ctypes.c_double, ptr, ptr]
+    lib.animz_decode_frame.restype = ctypes.c_int
+    lib.animz_decode_frame.argtypes = lib.animz_decode_inter.argtypes
+    lib.animz_quantize.restype = None
+    lib.animz_quantize.argtypes = [ptr, i64, ctypes.c_double, ptr]
+    lib.animz_measure.restype = None
+    lib.animz_measure.argtypes = [ptr, ptr, i64, ctypes.c_double, ptr, ptr]
+    lib.animz_encode_inter_rows.restype = ctypes.c_int
+    lib.animz_encode_inter_rows.argtypes = [ptr, i64, i64, i32, i32, ptr, ptr, ptr, ptr, i32, i32, i64, ptr, ptr, ptr]
+    lib.animz_max_abs.restype = ctypes.c_double
+    lib.animz_max_abs.argtypes = [ptr, i64, ptr]
+    lib.animz_cut_costs.restype = None
+    lib.animz_cut_costs.argtypes = [ptr, ptr, i64, i64, ctypes.c_double, ptr, ptr, i64, ptr, ptr]
+    lib.animz_edge_csr.restype = i64
+    lib.animz_edge_csr.argtypes = [ptr, i64, ptr, i64, ptr, ptr]
+    lib.animz_spanning_forest.restype = i64
+    lib.animz_spanning_forest.argtypes = [ptr, ptr, i64, ptr, ptr, ptr]
+    lib.animz_decode_key.restype = ctypes.c_int
+    lib.animz_decode_key.argtypes = [ptr, i64, i64, i32, i32, ptr, ptr, i64, ptr]
+    lib.animz_intra_cost.restype = i64
+    lib.animz_intra_cost.argtypes = [ptr, i64, ptr, ptr, i64]
     return lib
 
 
@@ -48,23 +68,148 @@ def _ptr(a: np.ndarray):
 
 def decode_inter(planes: np.ndarray, frames: int, vertices: int, axes: str, forest_order: bool,
                  forest, spatial: str, temporal_order: int, key: np.ndarray, upto: int,
-                 step: float | None) -> np.ndarray:
+                 step: float | None, separate: bool = False):
     """Frames 0..upto of a delta/velocity chunk from the inter stream's byte planes
-    (``planes``: (width, frames*vertices*3) uint8). ``step`` given: float32 points
-    (upto+1, V, 3); None: the int64 lattice."""
+    (``planes``: (width, frames*vertices*3) uint8); ``upto`` = -j: frame j alone, (V, 3).
+    ``step`` given: float32 points, (upto+1, V, 3), or with ``separate`` a list of (V, 3)
+    arrays (fresh frame-sized allocations reuse freed memory; one big array would be new
+    pages each chunk); None: the int64 lattice."""
     width = planes.shape[0]
     planes = np.ascontiguousarray(planes, dtype=np.uint8)
     key = np.ascontiguousarray(key, dtype=np.int64)
     order, parent = forest.native_order_parent
     nb_ptr, nb_idx = forest.native_neighbours if spatial == "mean" else (order, order)  # unread
-    shape = (upto + 1, vertices, 3)
-    points = np.empty(shape, np.float32) if step is not None else None
-    lattice = None if step is not None else np.empty(shape, np.int64)
-    rc = _lib.animz_decode_inter(
+    single = upto < 0  # -target: that frame alone
+    points = lattice = None
+    if step is None:
+        lattice = np.empty((vertices, 3) if single else (upto + 1, vertices, 3), np.int64)
+    elif single:
+        points = np.empty((vertices, 3), np.float32)
+    elif separate:
+        points = [np.empty((vertices, 3), np.float32) for _ in range(upto + 1)]
+    else:
+        points = np.empty((upto + 1, vertices, 3), np.float32)
+    if step is not None and not single:
+        rows = (ctypes.c_void_p * (upto + 1))(*[p.ctypes.data for p in points])
+    rc = (_lib.animz_decode_frame if single else _lib.animz_decode_inter)(
         _ptr(planes), width, frames, vertices, _AXES[axes], int(forest_order), _ptr(order),
         _SPATIAL[spatial], _ptr(parent), _ptr(nb_ptr), _ptr(nb_idx), temporal_order, _ptr(key),
-        upto, float(step) if step is not None else 0.0,
-        _ptr(points) if points is not None else None, _ptr(lattice) if lattice is not None else None)
+        -upto if single else upto, float(step) if step is not None else 0.0,
+        None if points is None else (_ptr(points) if single else rows),
+        _ptr(lattice) if lattice is not None else None)
     if rc != 0:
         raise MemoryError("animz native decode: out of memory")
     return points if points is not None else lattice
+
+
+def quantize(points: np.ndarray, step: float) -> np.ndarray:
+    """``UniformQuantizer.encode`` of float32 points."""
+    points = np.ascontiguousarray(points, dtype=np.float32)
+    out = np.empty(points.shape, np.int64)
+    _lib.animz_quantize(_ptr(points), points.size, float(step), _ptr(out))
+    return out
+
+
+def max_abs(points: np.ndarray) -> tuple:
+    """(largest |coordinate|, all finite) of float32 points, in one pass."""
+    points = np.ascontiguousarray(points, dtype=np.float32)
+    finite = ctypes.c_int32()
+    value = _lib.animz_max_abs(_ptr(points), points.size, ctypes.byref(finite))
+    return value, bool(finite.value)
+
+
+def measure(points: np.ndarray, lattice: np.ndarray, step: float) -> tuple:
+    """(max, summed square) Euclidean error of the float32 decoding of ``lattice``."""
+    points = np.ascontiguousarray(points, dtype=np.float32)
+    lattice = np.ascontiguousarray(lattice, dtype=np.int64)
+    mx, total = ctypes.c_double(), ctypes.c_double()
+    _lib.animz_measure(_ptr(points), _ptr(lattice), points.size // 3, float(step), ctypes.byref(mx),
+                       ctypes.byref(total))
+    return mx.value, total.value
+
+
+def _inter_args(lattice, forest, temporal_order, spatial, layout):
+    lattice = np.ascontiguousarray(lattice, dtype=np.int64)
+    order, parent = forest.native_order_parent
+    nb_ptr, nb_idx = forest.native_neighbours if spatial == "mean" else (order, order)  # unread
+    frames, vertices = lattice.shape[0] - 1, lattice.shape[1]
+    return lattice, (_ptr(lattice), frames, vertices, temporal_order, _SPATIAL[spatial], _ptr(order), _ptr(parent),
+                     _ptr(nb_ptr), _ptr(nb_idx), _AXES[layout.axes], int(layout.vertices == "forest"))
+
+
+def inter_cost(lattice, forest, temporal_order: int, spatial: str, layout, frames: int | None = None) -> tuple:
+    """(largest zigzag code, bit cost) of the inter stream of ``lattice`` (of its first
+    ``frames`` inter frames only, if given)."""
+    if frames is not None:
+        lattice = lattice[:int(frames) + 1]
+    keep, args = _inter_args(lattice, forest, temporal_order, spatial, layout)
+    top, bits = ctypes.c_uint64(), ctypes.c_int64()
+    if _lib.animz_encode_inter_rows(*args, 0, None, ctypes.byref(top), ctypes.byref(bits)) != 0:
+        raise MemoryError("animz native encode: out of memory")
+    return top.value, bits.value
+
+
+def inter_payload(lattice, forest, temporal_order: int, spatial: str, layout, guess: int = 2) -> np.ndarray:
+    """The entropy stage's payload (width byte, then byte planes) of the inter stream: one
+    pass writing ``guess`` planes, a second only when the codes turn out wider."""
+    keep, args = _inter_args(lattice, forest, temporal_order, spatial, layout)
+    count = args[1] * args[2] * 3
+    top, bits = ctypes.c_uint64(), ctypes.c_int64()
+    width = guess
+    while True:
+        buffer = np.empty(1 + width * count, np.uint8)
+        if _lib.animz_encode_inter_rows(*args, width, ctypes.c_void_p(buffer.ctypes.data + 1),
+                                        ctypes.byref(top), ctypes.byref(bits)) != 0:
+            raise MemoryError("animz native encode: out of memory")
+        need = next(w for w in (1, 2, 4, 8) if top.value < (1 << (8 * w)))
+        if need <= width:
+            buffer[0] = need
+            return buffer[:1 + need * count]  # the first planes are the narrower payload
+        width = need
+
+
+def intra_cost(lattice0: np.ndarray, forest) -> int:
+    """``residual_cost`` of the keyframe's TreeDeltaIntra residuals."""
+    lattice0 = np.ascontiguousarray(lattice0, dtype=np.int64)
+    order, parent = forest.native_order_parent
+    roots = np.ascontiguousarray(forest.levels[0], dtype=np.int64)
+    return int(_lib.animz_intra_cost(_ptr(lattice0), lattice0.shape[0], _ptr(parent), _ptr(roots), roots.size))
+
+
+def cut_costs(now: np.ndarray, previous: np.ndarray, inverse_step: float, forest, stride: int) -> tuple:
+    """(inter, intra) bit costs of ``now`` after ``previous`` for the keyframe decision, over
+    every ``stride``-th vertex."""
+    now = np.ascontiguousarray(now, dtype=np.float32)
+    previous = np.ascontiguousarray(previous, dtype=np.float32)
+    order, parent = forest.native_order_parent
+    roots = np.ascontiguousarray(forest.levels[0], dtype=np.int64)
+    inter, intra = ctypes.c_int64(), ctypes.c_int64()
+    _lib.animz_cut_costs(_ptr(now), _ptr(previous), now.shape[0], int(stride), float(inverse_step), _ptr(parent), _ptr(roots),
+                         roots.size, ctypes.byref(inter), ctypes.byref(intra))
+    return inter.value, intra.value
+
+
+def spanning_forest(face_counts: np.ndarray, face_indices: np.ndarray, vertices: int) -> tuple:
+    """(indptr, indices, order, parent, level ends) of the edge graph's breadth-first forest;
+    faces already checked (counts >= 1 summing to the indices, indices in range)."""
+    counts = np.ascontiguousarray(face_counts, dtype=np.int64)
+    idx = np.ascontiguousarray(face_indices, dtype=np.int64)
+    indptr = np.empty(vertices + 1, np.int64)
+    indices = np.empty(max(2 * idx.size, 1), np.int64)
+    nnz = _lib.animz_edge_csr(_ptr(counts), counts.size, _ptr(idx), vertices, _ptr(indptr), _ptr(indices))
+    order, parent, ends = np.empty(vertices, np.int64), np.empty(vertices, np.int64), np.empty(vertices + 1, np.int64)
+    levels = _lib.animz_spanning_forest(_ptr(indptr), _ptr(indices), vertices, _ptr(parent), _ptr(order), _ptr(ends))
+    if nnz < 0 or levels < 0:
+        raise MemoryError("animz native forest: out of memory")
+    return indptr, indices[:nnz].copy(), order, parent, ends[:levels].copy()
+
+
+def decode_key(planes: np.ndarray, vertices: int, axes: str, forest_order: bool, forest) -> np.ndarray:
+    """Keyframe lattice (V, 3) from its stream's byte planes ((width, V*3) uint8)."""
+    planes = np.ascontiguousarray(planes, dtype=np.uint8)
+    order, parent = forest.native_order_parent
+    out = np.empty((vertices, 3), np.int64)
+    if _lib.animz_decode_key(_ptr(planes), planes.shape[0], vertices, _AXES[axes], int(forest_order), _ptr(order),
+                             _ptr(parent), len(forest.levels[0]) if forest.levels else 0, _ptr(out)) != 0:
+        raise MemoryError("animz native decode: out of memory")
+    return out

@@ -12,6 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from stages import native  # compiled kernels: same values, faster; numpy when not built
 from stages.codec import Codec, register
 from stages.errors import ToleranceError
 
@@ -50,6 +51,8 @@ class UniformQuantizer(Codec):
             raise ValueError(f"step must be positive and finite, got {self.step!r}")
 
     def encode(self, points: np.ndarray) -> np.ndarray:
+        if native.available() and points.dtype == np.float32:
+            return native.quantize(points, self.step)
         return np.rint(points.astype(np.float64) / self.step).astype(np.int64)
 
     def decode(self, lattice: np.ndarray) -> np.ndarray:

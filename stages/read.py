@@ -5,6 +5,7 @@ prim's own space (transforms stay as authored). Only one frame is held at a time
 """
 from __future__ import annotations
 
+import functools
 import hashlib
 import os
 import re
@@ -27,7 +28,7 @@ class Topology:
     face_counts: np.ndarray   # int32 (F,)
     face_indices: np.ndarray  # int32 (sum of counts,)
 
-    @property
+    @functools.cached_property  # topology objects are shared by the frames of a track: hash once
     def digest(self) -> str:
         h = hashlib.blake2b(digest_size=16)
         h.update(self.face_counts.astype("<i4").tobytes())

@@ -14,9 +14,14 @@ import numpy as np
 from stages.codec import Codec, register
 
 
-def residual_cost(residual: np.ndarray) -> float:
-    """Rough bit cost of a residual block: log2 of the magnitudes, the shape zstd rewards."""
-    return float(np.log2(1.0 + 2.0 * np.abs(residual.astype(np.float64))).sum())
+def residual_cost(residual: np.ndarray) -> int:
+    """Bit cost of a residual block: the bit lengths of its zigzag codes, the shape zstd
+    rewards. Integer and exact, so the compiled kernels compute the very same number."""
+    v = np.asarray(residual, dtype=np.int64).ravel()
+    codes = ((v << 1) ^ (v >> 63)).view(np.uint64)
+    high, low = codes >> np.uint64(32), codes & np.uint64(0xFFFFFFFF)  # < 2**32: exact in float64
+    bits = np.where(high > 0, 32 + np.frexp(high.astype(np.float64))[1], np.frexp(low.astype(np.float64))[1])
+    return int(bits.sum())
 
 
 @register

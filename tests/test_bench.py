@@ -21,7 +21,7 @@ def test_quick_bench_writes_complete_results(tmp_path):
     report = json.loads((out / "results.json").read_text())
     rows = report["rows"]
     peers_seen = {row["peer"] for row in rows}
-    assert {"raw float32", "usdc", "zstd-19 raw", "animz", "animz lossless", "delta+zstd19 (baseline)",
+    assert {"raw float32", "usdc", "zstd-19 raw", "animz", "animz --effort fast", "animz lossless", "delta+zstd19 (baseline)",
             "meshopt+zstd per frame", "pca+residual", "paper interpolate (no bound)"} <= peers_seen
     for row in rows:
         assert FIELDS <= set(row), FIELDS - set(row)
@@ -30,7 +30,8 @@ def test_quick_bench_writes_complete_results(tmp_path):
     lossless = [row for row in rows if row["tolerance"] is None]
     assert all(row["max_error"] == 0 for row in lossless)
     animz_1e3 = next(row for row in rows if row["peer"] == "animz" and row["tolerance_rel"] == 1e-3)
-    assert {"cold_open_and_frame_s", "warm_frame_s", "full_decode_s"} <= set(animz_1e3)
+    assert {"cold_open_and_frame_s", "cold_open_and_frame_s_worst", "cold_import_s_middle", "warm_frame_s",
+            "full_decode_s"} <= set(animz_1e3)
     assert (out / "results.md").read_text().count("| sample |") == len(rows)
     assert (out / "rd-sample.png").stat().st_size > 5000
 

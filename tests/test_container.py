@@ -151,3 +151,16 @@ def test_interrupted_encode_leaves_no_output(tmp_path, monkeypatch):
     with pytest.raises(KeyboardInterrupt):
         encode_file(SAMPLE, dst, EncodeOptions())
     assert os.listdir(tmp_path) == []
+
+
+def test_schemas_are_valid():
+    """Every schema under schemas/ is a valid JSON Schema (the runtime skips this check)."""
+    import glob
+    import json
+    import jsonschema
+    paths = sorted(glob.glob(os.path.join(os.path.dirname(__file__), "..", "schemas", "*.schema.json")))
+    assert len(paths) >= 6
+    for path in paths:
+        with open(path) as fh:
+            schema = json.load(fh)
+        jsonschema.validators.validator_for(schema).check_schema(schema)

@@ -93,3 +93,101 @@ def test_native_path_is_taken(monkeypatch):
     meta, body = coded_chunk(lattice, forest, UniformQuantizer(step=0.5), 1, "parent", ResidualLayout())
     out = decode_chunk(meta, body, forest)
     assert calls and np.array_equal(out, (lattice * 0.5).astype(np.float32))
+
+
+@settings(max_examples=30, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), stride=st.integers(1, 5), jump=st.booleans())
+def test_native_cut_costs_match_numpy(seed, stride, jump):
+    from pipeline import encoder
+    rng = np.random.default_rng(seed)
+    forest, n = grid_forest(6, 5, extra_components=2)
+    before = rng.normal(size=(n, 3)).astype(np.float32)
+    now = (before + (rng.normal(size=(n, 3)) * (5 if jump else 0.01))).astype(np.float32)
+    saved_sample = encoder.CUT_SAMPLE_VERTICES
+    encoder.CUT_SAMPLE_VERTICES = max(1, n // stride)
+    try:
+        fast = encoder._cut_costs(now, before, forest, 1e-3)
+        saved, native._lib = native._lib, None
+        try:
+            slow = encoder._cut_costs(now, before, forest, 1e-3)
+        finally:
+            native._lib = saved
+    finally:
+        encoder.CUT_SAMPLE_VERTICES = saved_sample
+    assert fast == slow and fast[0] > 0
+
+
+@settings(max_examples=40, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), frames=st.integers(2, 20), order=st.sampled_from([1, 2]),
+       mode=st.sampled_from(MODES), vertices=st.sampled_from(VERTEX_ORDERS), axes=st.sampled_from(AXES),
+       magnitude=st.sampled_from([1, 100, 40000, 2**30]))
+def test_native_inter_payload_matches_numpy(seed, frames, order, mode, vertices, axes, magnitude):
+    from pipeline.chunk import _InterCoder
+    rng = np.random.default_rng(seed)
+    forest, n = grid_forest(7, 6, extra_components=1)
+    lattice = np.cumsum(rng.integers(-magnitude, magnitude + 1, size=(frames, n, 3)), axis=0)
+    coder = _InterCoder(lattice, forest, TemporalPredictor(order), SpatialPredictor(mode))
+    layout = ResidualLayout(vertices, axes)
+    fast = bytes(coder.payload(layout))
+    head = min(frames - 1, 3)
+    fast_cost = coder.cost(head)
+    saved, native._lib = native._lib, None
+    try:
+        slow = bytes(_InterCoder(lattice, forest, TemporalPredictor(order), SpatialPredictor(mode)).payload(layout))
+        slow_cost = coder.cost(head)
+    finally:
+        native._lib = saved
+    assert fast == slow
+    assert fast_cost == slow_cost
+
+
+def test_native_quantize_and_measure_match_numpy():
+    rng = np.random.default_rng(7)
+    points = (rng.normal(size=(5000, 3)) * 100).astype(np.float32)
+    q = UniformQuantizer(step=0.0123)
+    lattice = q.encode(points)
+    assert np.array_equal(lattice, np.rint(points.astype(np.float64) / q.step).astype(np.int64))
+    mx, total = native.measure(points, lattice, q.step)
+    err = np.linalg.norm(q.decode(lattice).astype(np.float64) - points, axis=1)
+    assert mx == err.max() and total == pytest.approx(np.square(err).sum(), rel=1e-12)
+    top, finite = native.max_abs(points)
+    assert top == np.abs(points).max() and finite
+    points[17, 1] = np.nan
+    assert not native.max_abs(points)[1]
+
+
+@settings(max_examples=60, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), frames=st.integers(2, 12), order=st.sampled_from([1, 2]),
+       mode=st.sampled_from(MODES), axes=st.sampled_from(AXES), lossless=st.booleans(), data=st.data())
+def test_single_frame_decode_equals_the_full_decode(seed, frames, order, mode, axes, lossless, data):
+    """Random access sums the residuals before the frame instead of rebuilding every frame."""
+    from pipeline.chunk import decode_chunk_frame
+    rng = np.random.default_rng(seed)
+    forest, n = grid_forest(6, 4, extra_components=2)
+    points = np.cumsum(rng.normal(size=(frames, n, 3)), axis=0).astype(np.float32)
+    q = Float32BitsQuantizer() if lossless else UniformQuantizer(step=0.01)
+    meta, body = coded_chunk(q.encode(points), forest, q, order, mode, ResidualLayout("forest", axes))
+    full = decode_chunk(meta, body, forest)
+    j = data.draw(st.integers(0, frames - 1))
+    one = decode_chunk_frame(meta, body, forest, j)
+    assert one.shape == (n, 3) and one.view(np.uint32).tobytes() == full[j].view(np.uint32).tobytes()
+
+
+@settings(max_examples=80, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), vertices=st.integers(1, 60), faces=st.integers(0, 40))
+def test_native_forest_equals_the_scipy_forest(seed, vertices, faces):
+    """Random polygon soups: n-gons, repeated and degenerate edges, isolated vertices."""
+    from stages.intra import forest_from_faces
+    rng = np.random.default_rng(seed)
+    counts = rng.integers(1, 6, size=faces)
+    idx = rng.integers(0, vertices, size=int(counts.sum()))
+    fast = forest_from_faces(counts, idx, vertices)
+    slow = spanning_forest(edge_graph(counts, idx, vertices))
+    assert np.array_equal(fast.order, slow.order) and np.array_equal(fast.parent, slow.parent)
+    assert len(fast.levels) == len(slow.levels) and all(np.array_equal(a, b) for a, b in zip(fast.levels, slow.levels))
+    a = slow.earlier_neighbours
+    ptr, ind = fast.native_neighbours
+    rows = np.repeat(np.arange(vertices), np.diff(ptr))
+    assert np.array_equal(ptr, a.indptr)
+    assert np.array_equal(ind[np.lexsort((ind, rows))], a.indices[np.lexsort((a.indices, rows))])
+    assert (fast.graph != slow.graph).nnz == 0

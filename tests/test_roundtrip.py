@@ -207,3 +207,38 @@ def test_partial_decode_for_early_frames_matches_the_full_decode(tmp_path):
     reader = pipeline.open(dst)
     for t in sorted(full)[:5] + sorted(full)[30:33] + sorted(full)[-2:]:  # growing, cache reused or extended
         assert np.array_equal(reader.frame(t, "/World/Flag"), full[t])
+
+
+@pytest.mark.parametrize("bound", [{"relative_tolerance": 1e-3}, {"tolerance": 1e-4}, {"lossless": True}])
+def test_fast_effort_holds_the_bound_and_says_so(tmp_path, bound):
+    dst = str(tmp_path / "f.animz")
+    summary = encode_file(SAMPLE, dst, EncodeOptions(effort="fast", **bound))
+    reader = pipeline.open(dst)
+    plan = next(p for p in reader.header["pipeline"] if p["id"] == "animz.plan.search")
+    assert plan["effort"] == "fast" and plan["zstd_level"] == 3
+    chunks = [c for tr in reader.tracks for c in reader.chunks(tr)]
+    assert all(c.ref.meta["entropy"] == {"id": "animz.entropy.zstd-planes", "level": 3, "long_distance": True}
+               for c in chunks)
+    assert all(c.ref.meta["temporal"]["id"] == "animz.predict.temporal" for c in chunks)  # no affine search
+    if bound.get("lossless"):
+        for info in UsdMeshReader(SAMPLE).tracks:
+            for frame in UsdMeshReader(SAMPLE).frames(info.path):
+                assert reader.frame(frame.time, info.path).tobytes() == frame.points.tobytes()
+    else:
+        errs = max_errors(SAMPLE, dst)
+        assert all(0 < errs[t.path] <= t.tolerance for t in summary.tracks)
+
+
+def test_output_is_the_same_with_and_without_native_kernels(tmp_path, monkeypatch):
+    """The compiled kernels are an accelerator only: same bytes, both efforts."""
+    from stages import native
+    if not native.available():
+        pytest.skip("native kernels not built")
+    for effort in ("default", "fast"):
+        a, b = str(tmp_path / f"a-{effort}.animz"), str(tmp_path / f"b-{effort}.animz")
+        opts = EncodeOptions(relative_tolerance=1e-3, effort=effort, max_interval=24)
+        encode_file(SAMPLE, a, opts)
+        with monkeypatch.context() as m:
+            m.setattr(native, "_lib", None)
+            encode_file(SAMPLE, b, opts)
+        assert open(a, "rb").read() == open(b, "rb").read(), effort
