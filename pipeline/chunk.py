@@ -320,9 +320,14 @@ def _native_ok(count, quantizer, temporal) -> bool:
 def decode_chunk_frame(meta: dict, body: bytes, forest: SpanningForest, index: int) -> np.ndarray:
     """Frame ``index`` of one chunk alone, (V, 3) float32: for delta/velocity chunks the
     frames before it are summed, not rebuilt (random access costs a read of the residuals)."""
-    if meta.get("mode") == "interpolate" or not (0 < index < meta["count"]):
+    if meta.get("mode") == "interpolate" or not (0 <= index < meta["count"]):
         return decode_chunk(meta, body, forest, index)[index]
     (quantizer, intra, temporal, spatial, layout, entropy), streams, key = _open_chunk(meta, body, forest)
+    if index == 0:  # the keyframe: its stream alone
+        try:
+            return quantizer.decode(key)
+        except ValueError as exc:
+            raise FormatError(f"chunk decodes outside the float32 range ({exc})") from None
     if not _native_ok(meta["count"], quantizer, temporal):
         return decode_chunk(meta, body, forest, index)[index]
     return _decode_inter_native(meta, streams["inter"], forest, key, -int(index), quantizer, temporal,
