@@ -332,12 +332,18 @@ def run(data_dir, out_dir, quick=False, sample=None, runs=3, progress=print, lar
                     usd = os.path.join(work, f"{name}.usdc")
                     import_any(src, usd, animation=anim)
                     sources.append((name, usd))
+        phases = {}
         for name, usd in sources:
             progress(f"benchmarking {name}")
+            t0 = time.perf_counter()
             rows += bench_sequence(name, usd, TOLERANCES, 1 if quick else runs, work)
+            phases[name] = time.perf_counter() - t0
+        t0 = time.perf_counter()
         large_result = bench_large(work, runs, progress) if large and not quick else None
+        phases["large"] = time.perf_counter() - t0
     report = {"machine": {"python": platform.python_version(), "cpus": os.cpu_count(),
                           "platform": platform.platform()}, "quick": quick, "rows": rows, "large": large_result,
+              "phase_seconds": phases,
               "summary": summary_lines(rows)}
     with open(os.path.join(out_dir, "results.json"), "w") as fh:
         json.dump(report, fh, indent=1)

@@ -1,0 +1,66 @@
+"""Print the README's benchmark tables from bench/results/results.json (so they are never typed by hand).
+
+    .venv/bin/python scripts/readme_tables.py [bench/results/results.json]
+"""
+import json
+import sys
+
+COLUMNS = ("usdc", "zstd-19 raw", "draco per frame", "meshopt+zstd per frame", "pca+residual",
+           "delta+zstd19 (baseline)", "animz affine only", "animz --effort fast", "animz")
+PEERS = ("draco per frame", "meshopt+zstd per frame", "pca+residual", "delta+zstd19 (baseline)")
+
+
+def bpvf_table(rows, rel):
+    seqs = [s for s in dict.fromkeys(r["sequence"] for r in rows) if s != "sample"]
+    out = [f"Bits per vertex per frame at a bound of {rel:g} x the sequence's bounding-box diagonal "
+           "(usdc and zstd-19: lossless):", "",
+           "| sequence | " + " | ".join(COLUMNS) + " | animz / baseline | animz / best peer |",
+           "|---|" + "---:|" * (len(COLUMNS) + 2)]
+    for seq in seqs:
+        def find(peer):
+            return next((r for r in rows if r["sequence"] == seq and r["peer"] == peer
+                         and (r["tolerance_rel"] in (rel, None))), None)
+        cells = [f"{find(c)['bpvf']:.2f}" if find(c) else "-" for c in COLUMNS]
+        ours, base = find("animz"), find("delta+zstd19 (baseline)")
+        best = min((find(p) for p in PEERS if find(p)), key=lambda r: r["bytes"])
+        out.append(f"| {seq} | " + " | ".join(cells) +
+                   f" | {ours['bytes'] / base['bytes']:.2f} | {ours['bytes'] / best['bytes']:.2f} |")
+    return "\n".join(out)
+
+
+def speed_table(rows):
+    out = ["Throughput at 1e-3, M vertex-frames/s (median of 3, one process):", "",
+           "| sequence | animz encode | animz decode | fast encode | fast decode | fast / default bytes |",
+           "|---|---:|---:|---:|---:|---:|"]
+    for seq in [s for s in dict.fromkeys(r["sequence"] for r in rows) if s != "sample"]:
+        d = next(r for r in rows if r["sequence"] == seq and r["peer"] == "animz" and r["tolerance_rel"] == 1e-3)
+        f = next(r for r in rows if r["sequence"] == seq and r["peer"] == "animz --effort fast"
+                 and r["tolerance_rel"] == 1e-3)
+        out.append(f"| {seq} | {d['encode_vf_per_s'] / 1e6:.2f} | {d['decode_vf_per_s'] / 1e6:.1f} | "
+                   f"{f['encode_vf_per_s'] / 1e6:.2f} | {f['decode_vf_per_s'] / 1e6:.1f} | {f['bytes'] / d['bytes']:.2f} |")
+    return "\n".join(out)
+
+
+def lossless_line(rows):
+    parts = []
+    for seq in [s for s in dict.fromkeys(r["sequence"] for r in rows) if s != "sample"]:
+        ours = next(r for r in rows if r["sequence"] == seq and r["peer"] == "animz lossless")
+        z = next(r for r in rows if r["sequence"] == seq and r["peer"] == "zstd-19 raw")
+        parts.append(f"{seq} {ours['bytes'] / z['bytes']:.2f}")
+    return "Lossless, animz / zstd-19 on the raw float32: " + ", ".join(parts) + "."
+
+
+def main(path="bench/results/results.json"):
+    with open(path) as fh:
+        report = json.load(fh)
+    rows = report["rows"]
+    print(bpvf_table(rows, 1e-3), end="\n\n")
+    print(bpvf_table(rows, 1e-4), end="\n\n")
+    print(lossless_line(rows), end="\n\n")
+    print(speed_table(rows))
+    if report.get("large"):
+        print("\nLarge case:\n" + json.dumps(report["large"], indent=1))
+
+
+if __name__ == "__main__":
+    main(*sys.argv[1:])
