@@ -226,19 +226,21 @@ def make_crowd(path: str, frames: int, copies: int = 110):
     return v * copies
 
 
-def peak_rss_mb(argv: list) -> float:
-    """Peak resident set of a command run in its own process (ru_maxrss of the children)."""
-    code = ("import resource, subprocess, sys; subprocess.run(sys.argv[1:], check=True, stdout=subprocess.DEVNULL); "
-            "print(resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss)")
+def peak_rss_mb(argv: list) -> tuple:
+    """(peak resident set in MB, standard output) of a command run in its own process."""
+    code = ("import resource, subprocess, sys; p = subprocess.run(sys.argv[1:], check=True, capture_output=True, "
+            "text=True); print(resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss); print(p.stdout)")
     out = subprocess.run([sys.executable, "-c", code] + argv, capture_output=True, text=True, check=True)
-    return int(out.stdout.strip()) / 1024.0
+    first, _, rest = out.stdout.partition("\n")
+    return int(first.strip()) / 1024.0, rest
 
 
 def bench_large(work: str, runs: int, progress=print) -> dict:
     """Speed and memory on >= 100,000 vertices; streaming (RSS at 100 vs 500 frames); random
     access on the 500-frame file; batch scaling with 1 and 2 workers on 8 files.
 
-    Keyframe intervals of 50 frames here, so that 100 frames are already two full intervals:
+    Keyframe intervals of 50 frames for every encode here, so that 100 frames are already two
+    full intervals:
     memory is bounded by the interval, and a partial last interval would make the 100-frame
     peak look smaller than the steady state."""
     from pipeline import open as open_animz
@@ -250,9 +252,11 @@ def bench_large(work: str, runs: int, progress=print) -> dict:
         usd = os.path.join(work, f"crowd{frames}.usdc")
         vertices = make_crowd(usd, frames)
         out = os.path.join(work, f"crowd{frames}.animz")
-        enc = peak_rss_mb(cli + ["encode", usd, "-o", out, "-q", "--relative-tolerance", "1e-3", "--max-interval", "50"])
+        options = ["-q", "--json", "--relative-tolerance", "1e-3", "--max-interval", "50"]
+        enc, printed = peak_rss_mb(cli + ["encode", usd, "-o", out, *options])
+        first_run_s = json.loads(printed)["seconds"]
         code = "import pipeline,sys; r=pipeline.open(sys.argv[1]); [None for _ in r.frames()]"
-        dec = peak_rss_mb([sys.executable, "-c", code, out])
+        dec, _ = peak_rss_mb([sys.executable, "-c", code, out])
         vf = vertices * frames
         row = {"vertices": vertices, "frames": frames, "bytes": os.path.getsize(out),
                "bpvf": 8 * os.path.getsize(out) / vf, "peak_rss_encode_mb": enc, "peak_rss_decode_mb": dec}
@@ -264,10 +268,10 @@ def bench_large(work: str, runs: int, progress=print) -> dict:
         decode_all()  # page cache warm for the timings, as for the sequences
         if frames == 100:
             def encode(*extra, target=out):  # in-process time, as the summary reports it (no interpreter start)
-                done = subprocess.run(cli + ["encode", usd, "-o", target, "-q", "--json", *extra], check=True,
+                done = subprocess.run(cli + ["encode", usd, "-o", target, *options, *extra], check=True,
                                       capture_output=True, text=True)
                 return json.loads(done.stdout)["seconds"]
-            enc_s = statistics.median(encode() for _ in range(runs))
+            enc_s = statistics.median([first_run_s] + [encode() for _ in range(runs - 1)])
             enc2_s = statistics.median(encode("--workers", "2") for _ in range(max(1, runs - 1)))
             fast = os.path.join(work, "crowd100-fast.animz")
             fast_s = statistics.median(encode("--effort", "fast", target=fast) for _ in range(runs))
@@ -289,7 +293,7 @@ def bench_large(work: str, runs: int, progress=print) -> dict:
     progress("batch scaling: 8 files, 1 and 2 workers")
     src = os.path.join(work, "batch-src")
     os.makedirs(src, exist_ok=True)
-    make_crowd(os.path.join(src, "crowd0.usdc"), 20)
+    make_crowd(os.path.join(src, "crowd0.usdc"), 12)
     for k in range(1, 8):
         os.link(os.path.join(src, "crowd0.usdc"), os.path.join(src, f"crowd{k}.usdc"))
     times = {}
