@@ -96,7 +96,7 @@ def random_access(path, runs=3):
     return out
 
 
-def bench_sequence(name, usd_path, tolerance_rel, runs, workdir, peers=True):
+def bench_sequence(name, usd_path, tolerance_rel, runs, workdir, peers=True, lossless=True):
     from pipeline import peers as P
     track, frames, topology = load_frames(usd_path)
     f, v, _ = frames.shape
@@ -118,12 +118,13 @@ def bench_sequence(name, usd_path, tolerance_rel, runs, workdir, peers=True):
     raw_bytes, _ = P.raw_float32(frames)
     row("raw float32", None, raw_bytes, frames, None)
     row("usdc", None, os.path.getsize(usd_path), frames, None)
-    if peers:
+    if peers and lossless:
         n, back = P.zstd_raw(frames)
         row("zstd-19 raw", None, n, back, None)
     out = os.path.join(workdir, f"{name}.animz")
-    n, back, enc_s, dec_s = animz_run(usd_path, out, None, 1)
-    row("animz lossless", None, n, back, None, enc_s, dec_s, {"timing_runs": 1})
+    if lossless:
+        n, back, enc_s, dec_s = animz_run(usd_path, out, None, 1)
+        row("animz lossless", None, n, back, None, enc_s, dec_s, {"timing_runs": 1})
     for rel in tolerance_rel:
         tol = rel * diag  # the data README's convention: the whole sequence's bounding box
         n, back, enc_s, dec_s = animz_run(usd_path, out, tol, runs if rel == 1e-3 else 1)
@@ -308,13 +309,17 @@ def bench_large(work: str, runs: int, progress=print) -> dict:
     return result
 
 
-def run(data_dir, out_dir, quick=False, sample=None, runs=3, progress=print, large=True):
+LONG_TOLERANCES = (1e-3,)
+
+
+def run(data_dir, out_dir, quick=False, sample=None, runs=3, progress=print, large=True, only=frozenset(),
+        long_case=False):
     from pipeline.importers import import_any
     os.makedirs(out_dir, exist_ok=True)
     rows = []
     with tempfile.TemporaryDirectory(prefix="animz-bench-") as work:
         sources = []
-        if sample:
+        if sample and (not only or "sample" in only):
             from pipeline.importers.usdwrite import write_animated_meshes
             track, frames, topology = load_frames(sample)
             single = os.path.join(work, "sample.usdc")  # one track, so every peer sees the same data
@@ -325,14 +330,15 @@ def run(data_dir, out_dir, quick=False, sample=None, runs=3, progress=print, lar
         if not quick and data_dir and os.path.isdir(data_dir):
             for name, rel in CLASSIC.items():
                 src = os.path.join(data_dir, rel)
-                if os.path.exists(src):
+                if os.path.exists(src) and (not only or name in only):
                     usd = os.path.join(work, f"{name}.usdc")
                     progress(f"importing {name}")
                     import_any(src, usd)
                     sources.append((name, usd))
             for name, (rel, anim) in GLTF.items():
                 src = os.path.join(data_dir, rel)
-                if os.path.exists(src) and name != "brainstem":
+                wanted = name != "brainstem" or long_case or "brainstem" in only
+                if os.path.exists(src) and wanted and (not only or name in only):
                     usd = os.path.join(work, f"{name}.usdc")
                     import_any(src, usd, animation=anim)
                     sources.append((name, usd))
@@ -340,10 +346,12 @@ def run(data_dir, out_dir, quick=False, sample=None, runs=3, progress=print, lar
         for name, usd in sources:
             progress(f"benchmarking {name}")
             t0 = time.perf_counter()
-            rows += bench_sequence(name, usd, TOLERANCES, 1 if quick else runs, work)
+            long_one = name == "brainstem"  # 35 M vertex-frames: one tolerance, one timing run
+            rows += bench_sequence(name, usd, LONG_TOLERANCES if long_one else TOLERANCES,
+                                   1 if quick or long_one else runs, work, lossless=not long_one)
             phases[name] = time.perf_counter() - t0
         t0 = time.perf_counter()
-        large_result = bench_large(work, runs, progress) if large and not quick else None
+        large_result = bench_large(work, runs, progress) if large and not quick and not only else None
         phases["large"] = time.perf_counter() - t0
     report = {"machine": {"python": platform.python_version(), "cpus": os.cpu_count(),
                           "platform": platform.platform()}, "quick": quick, "rows": rows, "large": large_result,

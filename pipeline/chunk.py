@@ -91,8 +91,8 @@ class Plan:
 class _InterCoder:
     """Inter-stream payloads of one (temporal, spatial) choice under any layout.
 
-    Delta and velocity chunks go through the native kernel when it is built (one pass, no
-    int64 temporaries); otherwise, and for affine residuals, through the numpy stages.
+    Through the native kernel when it is built (one pass, no int64 temporaries; affine
+    residuals are handed over as they are), otherwise through the numpy stages.
     """
 
     def __init__(self, lattice, forest, temporal, spatial, residuals=None):
@@ -101,8 +101,10 @@ class _InterCoder:
         self._coded = None
 
     def payload(self, layout: ResidualLayout):
-        if self.residuals is None and native.available():
-            return native.inter_payload(self.lattice, self.forest, self.temporal.order, self.spatial.mode, layout)
+        if native.available():
+            if self.residuals is None:
+                return native.inter_payload(self.lattice, self.forest, self.temporal.order, self.spatial.mode, layout)
+            return native.inter_payload(self.residuals, self.forest, 0, self.spatial.mode, layout)
         if self._coded is None:
             residuals = self.temporal.encode(self.lattice) if self.residuals is None else self.residuals
             self._coded = self.spatial.encode(residuals, self.forest)

@@ -322,13 +322,22 @@ def render(source, output, track, time_code, to_time, segmentation, parts, error
 @click.option("--quick", is_flag=True, help="Smoke run: the shipped sample only, one timing run.")
 @click.option("--runs", default=3, show_default=True, type=click.IntRange(1, 20),
               help="Timing runs per measurement (the median is reported).")
-def bench(data_dir, out_dir, quick, runs):
-    """Measure animz and its peers side by side: size, error, speed (JSON, Markdown, PNG)."""
+@click.option("--only", "only", multiple=True, metavar="NAME",
+              help="Benchmark only these sequences (repeatable: sample, chicken, horse, cow, dance, samba, "
+                   "cesiumman, fox-run, brainstem); the large synthetic case is then skipped.")
+@click.option("--long", "long_case", is_flag=True,
+              help="Add BrainStem (1047 frames x 34k vertices; about 10 minutes more) at 1e-3 only.")
+def bench(data_dir, out_dir, quick, runs, only, long_case):
+    """Measure animz and its peers side by side: size, error, speed (JSON, Markdown, PNG).
+
+    The full run (no options) takes about 15 minutes on 2 cores; --quick is the smoke run
+    that make test uses.
+    """
     from pipeline.bench import run
 
     sample = os.path.join(PROJECT_ROOT, "samples", "walker.usdc")
     _, text = run(data_dir, out_dir, quick=quick, sample=sample, runs=runs,
-                  progress=lambda m: click.echo(m, err=True))
+                  progress=lambda m: click.echo(m, err=True), only=set(only), long_case=long_case)
     click.echo(text)
 
 
@@ -340,11 +349,12 @@ def bench(data_dir, out_dir, quick, runs):
 @click.option("--tolerance", type=float, help="Absolute tolerance (scene units).")
 @click.option("--relative-tolerance", type=float, help="Tolerance times each track's first-frame bbox diagonal.")
 @click.option("--lossless", is_flag=True, default=None, help="Bit-exact.")
+@click.option("--effort", type=click.Choice(["default", "fast"]), help="Encoding effort (see animz encode).")
 @click.option("--workers", type=click.IntRange(1, 1024), help="Local worker processes (default: all cores).")
 @click.option("--other", type=click.Choice(["copy", "skip"]), help="Files that are not animated USD (default: skip).")
 @click.option("--scheduler", metavar="ADDRESS", help="Send the work to a Dask cluster (tcp://host:8786).")
 @click.option("--json", "as_json", is_flag=True, help="Print this run's manifest records as JSON.")
-def batch(src, dst, config_path, tolerance, relative_tolerance, lossless, workers, other, scheduler, as_json):
+def batch(src, dst, config_path, tolerance, relative_tolerance, lossless, effort, workers, other, scheduler, as_json):
     """Encode every animated USD stage under SRC (a folder, or a text file listing files) into
     the same relative path under DST with .animz. Writes DST/manifest.jsonl; a rerun skips
     files whose output is complete and whose source and config are unchanged."""
@@ -355,6 +365,8 @@ def batch(src, dst, config_path, tolerance, relative_tolerance, lossless, worker
         if value is not None:
             config = {k: v for k, v in config.items() if k not in ("tolerance", "relative_tolerance", "lossless")}
             config[key] = value
+    if effort is not None:
+        config["effort"] = effort
     options = {k: (tuple(v) if k == "predictors" else v) for k, v in config.items() if k in OPTION_KEYS}
     workers = workers or config.get("workers") or os.cpu_count() or 1
     other = other or config.get("other", "skip")

@@ -111,9 +111,10 @@ def meshopt_per_frame(frames, tolerance, level=19):
 def pca_residual(frames, tolerance, chunk=64, ranks=(2, 4, 8, 16), level=19):
     """Alexa & Mueller style: per chunk, an SVD of the trajectories keeps r components
     (float16 mean, basis and coefficients, zstd); what they miss is quantised to the bound and zstd-coded,
-    so the bound holds. The rank with the fewest bytes is kept per chunk."""
+    so the bound holds. The two ranks with the fewest bytes at zstd level 3 are stored at
+    ``level`` and the smaller kept, per chunk (a search like animz's own)."""
     q = lattice_step(frames, tolerance)
-    cctx = zstandard.ZstdCompressor(level=level)
+    trial, cctx = zstandard.ZstdCompressor(level=3), zstandard.ZstdCompressor(level=level)
     total, out = 8, []
     for s in range(0, frames.shape[0], chunk):
         block = frames[s:s + chunk].astype(np.float64)
@@ -121,18 +122,15 @@ def pca_residual(frames, tolerance, chunk=64, ranks=(2, 4, 8, 16), level=19):
         x = block.reshape(n, -1)
         mean = x.mean(axis=0)
         u, sig, vt = np.linalg.svd(x - mean, full_matrices=False)
-        best = None
-        for r in ranks:
-            r = min(r, len(sig))
+        lattice = q.encode(block)
+        tried = []
+        for r in dict.fromkeys(min(r, len(sig)) for r in ranks):
             mean16, coeff, basis = (a.astype(np.float16) for a in (mean, u[:, :r] * sig[:r], vt[:r]))
             approx = (mean16.astype(np.float64) + coeff.astype(np.float64) @ basis.astype(np.float64)).reshape(n, v, 3)
-            lattice = q.encode(block)
-            resid = lattice - np.rint(approx / q.step).astype(np.int64)
-            payload = cctx.compress(resid.astype(np.int32).tobytes())
-            model = cctx.compress(mean16.tobytes() + coeff.tobytes() + basis.tobytes())
-            size = len(payload) + len(model)
-            if best is None or size < best[0]:
-                best = (size, lattice)
-        total += best[0]
-        out.append(q.decode(best[1]))
+            resid = (lattice - np.rint(approx / q.step).astype(np.int64)).astype(np.int32).tobytes()
+            model = mean16.tobytes() + coeff.tobytes() + basis.tobytes()
+            tried.append((len(trial.compress(resid)) + len(trial.compress(model)), resid, model))
+        tried.sort(key=lambda t: t[0])
+        total += min(len(cctx.compress(resid)) + len(cctx.compress(model)) for _, resid, model in tried[:2])
+        out.append(q.decode(lattice))
     return total, np.concatenate(out)

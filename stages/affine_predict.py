@@ -19,8 +19,13 @@ from stages.errors import FormatError
 
 
 def integer_centroids(lattice: np.ndarray, labels: np.ndarray, count: int) -> np.ndarray:
-    sums = np.zeros((count, 3), np.int64)
-    np.add.at(sums, labels, lattice)
+    if lattice.size and float(np.abs(lattice).max()) * lattice.shape[0] < 2.0 ** 52:
+        # float64 sums of these integers are exact, and bincount is ~10x faster than add.at
+        sums = np.stack([np.bincount(labels, weights=lattice[:, a].astype(np.float64), minlength=count)
+                         for a in range(3)], axis=1).astype(np.int64)
+    else:
+        sums = np.zeros((count, 3), np.int64)
+        np.add.at(sums, labels, lattice)
     n = np.maximum(np.bincount(labels, minlength=count), 1)[:, None]
     return np.floor_divide(sums, n)
 

@@ -407,7 +407,8 @@ static void spatial_codes(const int64_t *t, int64_t vertices, int spatial, const
 
 #define GROUP 16  /* frames per transposition group of the trajectory-major layout */
 
-/* The inter stream of a chunk of `frames`+1 lattice frames, frame by frame: temporal row, spatial codes, then the low `width`
+/* The inter stream of a chunk of `frames`+1 lattice frames (temporal_order 0: of `frames`
+ * rows of temporal residuals), frame by frame: temporal row, spatial codes, then the low `width`
  * bytes of every code into the planes (the trajectory-major layout through a group buffer,
  * so that its writes are runs of GROUP bytes). Returns the largest code and the cost; when
  * the largest code needs more than `width` bytes the planes are incomplete and the caller
@@ -429,7 +430,9 @@ int animz_encode_inter_rows(const int64_t *lattice, int64_t frames, int64_t vert
         int64_t g_end = f0 + group < frames ? f0 + group : frames;
         for (int64_t f = f0; f < g_end; f++) {
             const int64_t *next = lattice + (f + 1) * n, *cur = lattice + f * n;
-            if (temporal_order == 2 && f > 0) {
+            if (temporal_order == 0) {  /* the rows are temporal residuals already (affine) */
+                memcpy(t, cur, sizeof(int64_t) * (size_t)n);
+            } else if (temporal_order == 2 && f > 0) {
                 const int64_t *prev = lattice + (f - 1) * n;
                 for (int64_t j = 0; j < n; j++) t[j] = next[j] - 2 * cur[j] + prev[j];
             } else {
@@ -614,4 +617,4 @@ int64_t animz_spanning_forest(const int64_t *indptr, const int64_t *indices, int
 }
 
 /* Bumped whenever a kernel's signature or meaning changes; the loader refuses a stale build. */
-int animz_native_version(void) { return 8; }
+int animz_native_version(void) { return 9; }

@@ -12,7 +12,7 @@ import os
 
 import numpy as np
 
-VERSION = 8
+VERSION = 9
 _LIB_PATH = os.path.join(os.path.dirname(os.path.abspath(__file__)), "_native.so")
 _AXES = {"fva": 0, "avf": 1, "afv": 2}
 _SPATIAL = {"none": 0, "parent": 1, "mean": 2}
@@ -129,10 +129,11 @@ def measure(points: np.ndarray, lattice: np.ndarray, step: float) -> tuple:
 
 
 def _inter_args(lattice, forest, temporal_order, spatial, layout):
+    """temporal_order 0: ``lattice`` holds temporal residual rows already (one per inter frame)."""
     lattice = np.ascontiguousarray(lattice, dtype=np.int64)
     order, parent = forest.native_order_parent
     nb_ptr, nb_idx = forest.native_neighbours if spatial == "mean" else (order, order)  # unread
-    frames, vertices = lattice.shape[0] - 1, lattice.shape[1]
+    frames, vertices = lattice.shape[0] - (temporal_order != 0), lattice.shape[1]
     return lattice, (_ptr(lattice), frames, vertices, temporal_order, _SPATIAL[spatial], _ptr(order), _ptr(parent),
                      _ptr(nb_ptr), _ptr(nb_idx), _AXES[layout.axes], int(layout.vertices == "forest"))
 

@@ -191,3 +191,24 @@ def test_native_forest_equals_the_scipy_forest(seed, vertices, faces):
     assert np.array_equal(ptr, a.indptr)
     assert np.array_equal(ind[np.lexsort((ind, rows))], a.indices[np.lexsort((a.indices, rows))])
     assert (fast.graph != slow.graph).nnz == 0
+
+
+@settings(max_examples=30, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), frames=st.integers(1, 10), mode=st.sampled_from(MODES),
+       axes=st.sampled_from(AXES), vertices=st.sampled_from(VERTEX_ORDERS))
+def test_native_payload_of_given_residuals_matches_numpy(seed, frames, mode, axes, vertices):
+    """Affine chunks hand their temporal residuals over as they are."""
+    from pipeline.chunk import _InterCoder
+    from stages.affine_predict import AffinePredictor
+    rng = np.random.default_rng(seed)
+    forest, n = grid_forest(5, 5, extra_components=1)
+    residuals = rng.integers(-3000, 3000, size=(frames, n, 3))
+    lattice = np.zeros((frames + 1, n, 3), np.int64)  # unread when residuals are given
+    layout = ResidualLayout(vertices, axes)
+    fast = bytes(_InterCoder(lattice, forest, AffinePredictor(), SpatialPredictor(mode), residuals).payload(layout))
+    saved, native._lib = native._lib, None
+    try:
+        slow = bytes(_InterCoder(lattice, forest, AffinePredictor(), SpatialPredictor(mode), residuals).payload(layout))
+    finally:
+        native._lib = saved
+    assert fast == slow
