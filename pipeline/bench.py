@@ -67,6 +67,14 @@ def animz_run(usd_path, out_path, tolerance, runs, **options):
     return os.path.getsize(out_path), decoded, enc_s, dec_s
 
 
+def points_bytes(path) -> int:
+    """Bytes of an .animz file's chunk records: the coded points alone, without the stored USD
+    layer, the topology records, the header and the index (what the point-only peers store)."""
+    from pipeline import open as open_animz
+    with open_animz(path) as r:
+        return sum(e.ref.end - e.ref.offset for track in range(len(r.tracks)) for e in r.chunks(track))
+
+
 def random_access(path, runs=3):
     """Cold: a new process imports animz, then opens the file and decodes one frame, timed
     apart (the interpreter and numpy import are the same for any file format). Frames: the
@@ -128,7 +136,8 @@ def bench_sequence(name, usd_path, tolerance_rel, runs, workdir, peers=True, los
     for rel in tolerance_rel:
         tol = rel * diag  # the data README's convention: the whole sequence's bounding box
         n, back, enc_s, dec_s = animz_run(usd_path, out, tol, runs if rel == 1e-3 else 1)
-        r = row("animz", rel, n, back, tol, enc_s, dec_s, {"timing_runs": runs if rel == 1e-3 else 1})
+        r = row("animz", rel, n, back, tol, enc_s, dec_s, {"timing_runs": runs if rel == 1e-3 else 1,
+                                                          "points_bytes": points_bytes(out)})
         if rel == 1e-3:
             r.update(random_access(out))
             r["full_decode_s"] = vf / r["decode_vf_per_s"]
@@ -198,8 +207,10 @@ def summary_lines(rows) -> list:
         if ours and bounded:
             best = min(bounded, key=lambda r: r["bytes"])
             base = next((r for r in group if r["peer"].startswith("delta+zstd19")), None)
+            pts = ours.get("points_bytes", ours["bytes"])
             out.append(f"{seq} @ {rel:g}: animz/best peer ({best['peer']}) = {ours['bytes'] / best['bytes']:.3f}"
-                       + (f", animz/baseline = {ours['bytes'] / base['bytes']:.3f}" if base else ""))
+                       + (f", animz/baseline = {ours['bytes'] / base['bytes']:.3f}" if base else "")
+                       + f"; points only: animz/best peer = {pts / best['bytes']:.3f}")
     return out
 
 

@@ -14,8 +14,9 @@ def bpvf_table(rows, rel):
     seqs = [s for s in dict.fromkeys(r["sequence"] for r in rows) if s != "sample"]
     out = [f"Bits per vertex per frame at a bound of {rel:g} x the sequence's bounding-box diagonal "
            "(usdc and zstd-19: lossless):", "",
-           "| sequence | " + " | ".join(COLUMNS) + " | animz / baseline | animz / best peer |",
-           "|---|" + "---:|" * (len(COLUMNS) + 2)]
+           "| sequence | " + " | ".join(COLUMNS) + " | animz / baseline | animz / best peer "
+           "| points only: animz / best peer |",
+           "|---|" + "---:|" * (len(COLUMNS) + 3)]
     for seq in seqs:
         def find(peer):
             return next((r for r in rows if r["sequence"] == seq and r["peer"] == peer
@@ -23,8 +24,10 @@ def bpvf_table(rows, rel):
         cells = [f"{find(c)['bpvf']:.2f}" if find(c) else "-" for c in COLUMNS]
         ours, base = find("animz"), find("delta+zstd19 (baseline)")
         best = min((find(p) for p in PEERS if find(p)), key=lambda r: r["bytes"])
+        pts = ours.get("points_bytes")
         out.append(f"| {seq} | " + " | ".join(cells) +
-                   f" | {ours['bytes'] / base['bytes']:.2f} | {ours['bytes'] / best['bytes']:.2f} |")
+                   f" | {ours['bytes'] / base['bytes']:.2f} | {ours['bytes'] / best['bytes']:.2f} | "
+                   + (f"{pts / best['bytes']:.2f} |" if pts else "- |"))
     return "\n".join(out)
 
 
