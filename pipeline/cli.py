@@ -326,7 +326,8 @@ def render(source, output, track, time_code, to_time, segmentation, parts, error
               help="Benchmark only these sequences (repeatable: sample, chicken, horse, cow, dance, samba, "
                    "cesiumman, fox-run, brainstem); the large synthetic case is then skipped.")
 @click.option("--long", "long_case", is_flag=True,
-              help="Add BrainStem (1047 frames x 34k vertices; about 10 minutes more) at 1e-3 only.")
+              help="Add BrainStem (1047 frames x 34k vertices) at 1e-3 only, no lossless rows: about "
+                   "20 minutes more on 2 cores (zstd 19 over 0.4 GB, for the peers too).")
 def bench(data_dir, out_dir, quick, runs, only, long_case):
     """Measure animz and its peers side by side: size, error, speed (JSON, Markdown, PNG).
 
