@@ -468,22 +468,6 @@ int animz_encode_inter_rows(const int64_t *lattice, int64_t frames, int64_t vert
     return 0;
 }
 
-/* Bit cost of a keyframe coded on its own (TreeDeltaIntra residuals: each vertex minus its
- * parent, each root minus the previous root). */
-int64_t animz_intra_cost(const int64_t *lattice, int64_t vertices, const int64_t *parent,
-                         const int64_t *roots, int64_t root_count) {
-    int64_t bits = 0;
-    for (int64_t v = 0; v < vertices; v++) {
-        int64_t u = parent[v];
-        if (u < 0) continue;
-        for (int a = 0; a < 3; a++) bits += bit_length(zigzag(lattice[3 * v + a] - lattice[3 * u + a]));
-    }
-    for (int64_t k = 0; k < root_count; k++)
-        for (int a = 0; a < 3; a++)
-            bits += bit_length(zigzag(lattice[3 * roots[k] + a] - (k ? lattice[3 * roots[k - 1] + a] : 0)));
-    return bits;
-}
-
 /* Keyframe decision costs of a frame `now` after `prev` (float32, V x 3), both put on the
  * lattice as rint(x * inverse_step) on the fly (a multiply, not the exact quantiser's divide:
  * an estimate needs no more, and numpy computes the same): the inter cost (delta, then parent
@@ -617,4 +601,4 @@ int64_t animz_spanning_forest(const int64_t *indptr, const int64_t *indices, int
 }
 
 /* Bumped whenever a kernel's signature or meaning changes; the loader refuses a stale build. */
-int animz_native_version(void) { return 9; }
+int animz_native_version(void) { return 10; }

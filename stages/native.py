@@ -12,7 +12,7 @@ import os
 
 import numpy as np
 
-VERSION = 9
+VERSION = 10
 _LIB_PATH = os.path.join(os.path.dirname(os.path.abspath(__file__)), "_native.so")
 _AXES = {"fva": 0, "avf": 1, "afv": 2}
 _SPATIAL = {"none": 0, "parent": 1, "mean": 2}
@@ -50,8 +50,6 @@ def _load():
     lib.animz_spanning_forest.argtypes = [ptr, ptr, i64, ptr, ptr, ptr]
     lib.animz_decode_key.restype = ctypes.c_int
     lib.animz_decode_key.argtypes = [ptr, i64, i64, i32, i32, ptr, ptr, i64, ptr]
-    lib.animz_intra_cost.restype = i64
-    lib.animz_intra_cost.argtypes = [ptr, i64, ptr, ptr, i64]
     return lib
 
 
@@ -167,14 +165,6 @@ def inter_payload(lattice, forest, temporal_order: int, spatial: str, layout, gu
             buffer[0] = need
             return buffer[:1 + need * count]  # the first planes are the narrower payload
         width = need
-
-
-def intra_cost(lattice0: np.ndarray, forest) -> int:
-    """``residual_cost`` of the keyframe's TreeDeltaIntra residuals."""
-    lattice0 = np.ascontiguousarray(lattice0, dtype=np.int64)
-    order, parent = forest.native_order_parent
-    roots = np.ascontiguousarray(forest.levels[0], dtype=np.int64)
-    return int(_lib.animz_intra_cost(_ptr(lattice0), lattice0.shape[0], _ptr(parent), _ptr(roots), roots.size))
 
 
 def cut_costs(now: np.ndarray, previous: np.ndarray, inverse_step: float, forest, stride: int) -> tuple:
