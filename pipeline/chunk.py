@@ -279,22 +279,24 @@ def encode_chunk(points: np.ndarray, forest: SpanningForest, tolerance: float | 
                         max_error=max_err, sum_sq_error=sum_sq)
 
 
-def _decode_inter_native(meta, inter, forest, key, upto, quantizer, temporal, spatial, layout, entropy,
-                         separate=False):
-    """The fused compiled path of ``decode_chunk`` for delta/velocity chunks (same output);
-    ``upto`` = -j: frame j alone."""
+def _to_points(quantizer, lattice: np.ndarray) -> np.ndarray:
+    try:
+        return quantizer.decode(lattice)
+    except ValueError as exc:
+        raise FormatError(f"chunk decodes outside the float32 range ({exc})") from None
+
+
+def _decode_inter_native(meta, opened, forest, upto, separate=False):
+    """The fused compiled path for delta/velocity chunks (the numpy path's output);
+    ``upto`` = -j: frame j alone; ``separate``: a list of frames (uniform lattices only)."""
+    (quantizer, intra, temporal, spatial, layout, entropy), streams, key = opened
     count, vertices = meta["count"], meta["vertices"]
-    planes = entropy.decode_planes(inter, (count - 1) * vertices * 3)
+    planes = entropy.decode_planes(streams["inter"], (count - 1) * vertices * 3)
     frames = count - 1 if upto is None else (upto if upto < 0 else min(int(upto), count - 1))
     step = quantizer.step if isinstance(quantizer, UniformQuantizer) else None
     out = native.decode_inter(planes, count - 1, vertices, layout.axes, layout.vertices == "forest",
                               forest, spatial.mode, temporal.order, key, frames, step, separate)
-    if step is not None:
-        return out
-    try:
-        return quantizer.decode(out)
-    except ValueError as exc:
-        raise FormatError(f"chunk decodes outside the float32 range ({exc})") from None
+    return out if step is not None else _to_points(quantizer, out)
 
 
 def _open_chunk(meta: dict, body: bytes, forest: SpanningForest):
@@ -314,8 +316,9 @@ def _open_chunk(meta: dict, body: bytes, forest: SpanningForest):
     return codecs, streams, key
 
 
-def _native_ok(count, quantizer, temporal) -> bool:
-    return count > 1 and native.available() and isinstance(temporal, TemporalPredictor) \
+def _native_ok(meta, opened) -> bool:
+    quantizer, temporal = opened[0][0], opened[0][2]
+    return meta["count"] > 1 and native.available() and isinstance(temporal, TemporalPredictor) \
         and isinstance(quantizer, (UniformQuantizer, Float32BitsQuantizer))
 
 
@@ -324,47 +327,46 @@ def decode_chunk_frame(meta: dict, body: bytes, forest: SpanningForest, index: i
     frames before it are summed, not rebuilt (random access costs a read of the residuals)."""
     if meta.get("mode") == "interpolate" or not (0 <= index < meta["count"]):
         return decode_chunk(meta, body, forest, index)[index]
-    (quantizer, intra, temporal, spatial, layout, entropy), streams, key = _open_chunk(meta, body, forest)
+    opened = _open_chunk(meta, body, forest)
     if index == 0:  # the keyframe: its stream alone
-        try:
-            return quantizer.decode(key)
-        except ValueError as exc:
-            raise FormatError(f"chunk decodes outside the float32 range ({exc})") from None
-    if not _native_ok(meta["count"], quantizer, temporal):
-        return decode_chunk(meta, body, forest, index)[index]
-    return _decode_inter_native(meta, streams["inter"], forest, key, -int(index), quantizer, temporal,
-                                spatial, layout, entropy)
+        return _to_points(opened[0][0], opened[2])
+    if _native_ok(meta, opened):
+        return _decode_inter_native(meta, opened, forest, -int(index))
+    return _decode_bounded(meta, forest, opened, index)[index]
 
 
 def decode_chunk_frames(meta: dict, body: bytes, forest: SpanningForest) -> list:
     """The chunk's frames as separate (V, 3) float32 arrays (sequential reading: no copies)."""
-    count = meta["count"]
-    if meta.get("mode") != "interpolate":
-        (quantizer, intra, temporal, spatial, layout, entropy), streams, key = _open_chunk(meta, body, forest)
-        if _native_ok(count, quantizer, temporal) and isinstance(quantizer, UniformQuantizer):
-            return _decode_inter_native(meta, streams["inter"], forest, key, None, quantizer, temporal,
-                                        spatial, layout, entropy, separate=True)
-    return list(decode_chunk(meta, body, forest))
+    if meta.get("mode") == "interpolate":
+        return list(decode_chunk(meta, body, forest))
+    opened = _open_chunk(meta, body, forest)
+    if _native_ok(meta, opened) and isinstance(opened[0][0], UniformQuantizer):
+        return _decode_inter_native(meta, opened, forest, None, separate=True)
+    return list(_decode_bounded(meta, forest, opened, None))
 
 
 def decode_chunk(meta: dict, body: bytes, forest: SpanningForest, upto: int | None = None) -> np.ndarray:
     """(N, V, 3) float32 frames of one chunk; with ``upto``, only frames 0..upto (random access
     to an early frame skips the work for the later ones)."""
-    count, vertices = meta["count"], meta["vertices"]
     if meta.get("mode") == "interpolate":
-        if forest.order.size != vertices:
-            raise FormatError(f"chunk has {vertices} vertices but its topology has {forest.order.size}")
+        if forest.order.size != meta["vertices"]:
+            raise FormatError(f"chunk has {meta['vertices']} vertices but its topology has {forest.order.size}")
         from pipeline.interp import decode_interp_chunk
         return decode_interp_chunk(meta, body, forest, meta["times"])
-    (quantizer, intra, temporal, spatial, layout, entropy), streams, key = _open_chunk(meta, body, forest)
-    if _native_ok(count, quantizer, temporal):
-        return _decode_inter_native(meta, streams["inter"], forest, key, None if upto is None else max(0, int(upto)),
-                                    quantizer, temporal, spatial, layout, entropy)
+    return _decode_bounded(meta, forest, _open_chunk(meta, body, forest), upto)
+
+
+def _decode_bounded(meta: dict, forest: SpanningForest, opened, upto) -> np.ndarray:
+    upto = None if upto is None else max(0, int(upto))
+    if _native_ok(meta, opened):
+        return _decode_inter_native(meta, opened, forest, upto)
+    (quantizer, intra, temporal, spatial, layout, entropy), streams, key = opened
+    count, vertices = meta["count"], meta["vertices"]
     if count > 1:
         flat = entropy.decode(streams["inter"], (count - 1) * vertices * 3)
         residuals = layout.decode(flat, count - 1, vertices, forest.order)
         if upto is not None:
-            residuals = residuals[:max(0, min(int(upto), count - 1))]
+            residuals = residuals[:min(upto, count - 1)]
         residuals = spatial.decode(residuals, forest)
     else:
         residuals = np.zeros((0, vertices, 3), np.int64)
@@ -377,7 +379,4 @@ def decode_chunk(meta: dict, body: bytes, forest: SpanningForest, upto: int | No
         lattice = temporal.decode(key, residuals, labels, deltas[:residuals.shape[0]])
     else:
         lattice = temporal.decode(key, residuals)
-    try:
-        return quantizer.decode(lattice)
-    except ValueError as exc:
-        raise FormatError(f"chunk decodes outside the float32 range ({exc})") from None
+    return _to_points(quantizer, lattice)
