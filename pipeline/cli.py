@@ -334,8 +334,13 @@ def bench(data_dir, out_dir, quick, runs, only, long_case):
     The full run (no options) takes about 15 minutes on 2 cores; --quick is the smoke run
     that make test uses.
     """
-    from pipeline.bench import run
+    from pipeline.bench import CLASSIC, GLTF, run
 
+    known = {"sample", *CLASSIC, *GLTF}
+    unknown = sorted(set(only) - known)
+    if unknown:
+        raise click.BadParameter(f"unknown sequence {', '.join(unknown)} (known: {', '.join(sorted(known))})",
+                                 param_hint="--only")
     sample = os.path.join(PROJECT_ROOT, "samples", "walker.usdc")
     _, text = run(data_dir, out_dir, quick=quick, sample=sample, runs=runs,
                   progress=lambda m: click.echo(m, err=True), only=set(only), long_case=long_case)

@@ -116,3 +116,21 @@ def test_verify_against_the_source(sample_animz, tmp_path):
     make_stage(other, frames=5, tracks=1)
     r = run("verify", out, "--source", other)
     assert r.returncode == 1 and "missing" in r.stdout
+
+
+def test_new_options_refuse_bad_values(tmp_path):
+    r = run("bench", "--only", "nosuch", "-o", str(tmp_path / "b"))
+    assert r.returncode == 2 and "unknown sequence nosuch" in r.stderr and not (tmp_path / "b").exists()
+    r = run("encode", SAMPLE, "-o", str(tmp_path / "e.animz"), "--effort", "turbo")
+    assert r.returncode == 2 and "--effort" in r.stderr and not (tmp_path / "e.animz").exists()
+
+
+def test_fast_effort_from_the_command_line(tmp_path):
+    out = str(tmp_path / "f.animz")
+    r = run("encode", SAMPLE, "-o", out, "--effort", "fast", "--json")
+    assert r.returncode == 0, r.stderr
+    report = json.loads(r.stdout)
+    assert all(t["max_error_over_tolerance"] <= 1.0 for t in report["tracks"])
+    info = json.loads(run("info", out, "--json").stdout)
+    plan = next(p for p in info["pipeline"] if p["id"] == "animz.plan.search")
+    assert plan["effort"] == "fast" and plan["zstd_level"] == 3
