@@ -22,7 +22,7 @@ from stages.entropy import ZstdResidualCodec, payload as entropy_payload
 from stages.errors import FormatError, ToleranceError
 from stages.intra import SpanningForest, TreeDeltaIntra
 from stages.layout import AXES, VERTEX_ORDERS, ResidualLayout
-from stages.quantize import Float32BitsQuantizer, UniformQuantizer, step_for_tolerance
+from stages.quantize import Float32BitsQuantizer, UniformQuantizer, max_abs_finite, step_for_tolerance
 from stages.spatial import MODES as SPATIAL_MODES, SpatialPredictor
 from stages.temporal import TemporalPredictor, residual_cost
 
@@ -41,11 +41,7 @@ class EncodedChunk:
 def choose_quantizer(points: np.ndarray, tolerance: float | None):
     if tolerance is None:
         return Float32BitsQuantizer()
-    if native.available() and points.dtype == np.float32:
-        top, finite = native.max_abs(points)
-    else:
-        finite = bool(np.isfinite(points).all())
-        top = float(np.abs(points).max(initial=0.0)) if finite else 0.0
+    top, finite = max_abs_finite(points)
     if not finite:
         raise ToleranceError("points contain NaN or infinite values; only --lossless keeps them")
     return UniformQuantizer(step=step_for_tolerance(tolerance, top))
@@ -113,8 +109,7 @@ class _InterCoder:
     def cost(self, frames: int) -> int:
         """Bit cost of the first ``frames`` inter frames (plan choice without zstd)."""
         if native.available():
-            return native.inter_cost(self.lattice, self.forest, self.temporal.order, self.spatial.mode,
-                                     ResidualLayout(), frames)[1]
+            return native.inter_cost(self.lattice, self.forest, self.temporal.order, self.spatial.mode, frames)
         head = self.lattice[:frames + 1]
         return residual_cost(self.spatial.encode(self.temporal.encode(head), self.forest))
 

@@ -21,9 +21,8 @@ from stages.entropy import ZstdResidualCodec
 from stages.errors import ConfigError, InputError, ToleranceError
 from stages import native
 from stages.intra import TreeDeltaIntra
-from stages.layout import ResidualLayout
 from stages.keyframes import AdaptiveKeyframes, FixedIntervalKeyframes
-from stages.quantize import Float32BitsQuantizer, UniformQuantizer, step_for_tolerance
+from stages.quantize import Float32BitsQuantizer, max_abs_finite, step_for_tolerance
 from stages.spatial import SpatialPredictor
 from stages.read import UsdMeshReader
 from stages.temporal import residual_cost
@@ -323,29 +322,19 @@ def _cut_costs(points, previous, forest, tolerance):
         q = Float32BitsQuantizer()
         now, before = q.encode(points), q.encode(previous)
     else:
-        fast = native.available() and points.dtype == previous.dtype == np.float32
-        if fast:
-            (top_now, finite_now), (top_before, finite_before) = native.max_abs(points), native.max_abs(previous)
-            finite, top = finite_now and finite_before, max(top_now, top_before)
-        else:
-            finite = bool(np.isfinite(points).all() and np.isfinite(previous).all())
-            top = float(max(np.abs(points).max(initial=0), np.abs(previous).max(initial=0))) if finite else 0.0
-        if not finite:
+        (top_now, finite_now), (top_before, finite_before) = max_abs_finite(points), max_abs_finite(previous)
+        if not (finite_now and finite_before):
             return 0.0, 1.0  # the chunk coder reports non-finite points with its frame range
-        inverse = 1.0 / step_for_tolerance(tolerance, top)
-        if fast:
+        inverse = 1.0 / step_for_tolerance(tolerance, max(top_now, top_before))
+        if native.available() and points.dtype == previous.dtype == np.float32:
             return native.cut_costs(points, previous, inverse, forest, stride)
         now = np.rint(points.astype(np.float64) * inverse).astype(np.int64)
         before = np.rint(previous.astype(np.float64) * inverse).astype(np.int64)
     sample = np.arange(0, points.shape[0], stride)
-    parent = forest.parent[sample]
-    child, ref = sample[parent >= 0], parent[parent >= 0]
-    delta = now - before
-    inter = np.concatenate([delta[sample[parent < 0]], delta[child] - delta[ref]])
-    roots = forest.levels[0]
-    intra = np.concatenate([now[child] - now[ref], now[roots] - np.vstack([np.zeros((1, 3), np.int64),
-                                                                           now[roots[:-1]]])])
-    return residual_cost(inter), residual_cost(intra)
+    inter = SpatialPredictor("parent").encode((now - before)[None], forest)[0]
+    intra = TreeDeltaIntra().encode(now, forest)
+    return (residual_cost(inter[sample]),
+            residual_cost(intra[sample[forest.parent[sample] >= 0]]) + residual_cost(intra[forest.levels[0]]))
 
 
 def _chunk_job(track_id, state, pending, ts: TrackSummary, options: EncodeOptions, target=None) -> dict:

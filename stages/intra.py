@@ -57,6 +57,11 @@ class SpanningForest:
                 np.ascontiguousarray(self.parent, dtype=np.int64))
 
     @functools.cached_property
+    def native_roots(self) -> np.ndarray:
+        """The roots (first level) as contiguous int64, for the native kernels."""
+        return np.ascontiguousarray(self.levels[0] if self.levels else np.zeros(0), dtype=np.int64)
+
+    @functools.cached_property
     def native_neighbours(self) -> tuple:
         """``earlier_neighbours`` as contiguous int64 (indptr, indices), for the native kernels."""
         if self.csr is None:

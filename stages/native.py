@@ -18,6 +18,13 @@ _AXES = {"fva": 0, "avf": 1, "afv": 2}
 _SPATIAL = {"none": 0, "parent": 1, "mean": 2}
 
 
+class _AnyLayout:  # for costs, which no layout changes
+    axes, vertices = "fva", "native"
+
+
+_ANY_LAYOUT = _AnyLayout()
+
+
 def _load():
     if os.environ.get("ANIMZ_NATIVE", "1") == "0" or not os.path.exists(_LIB_PATH):
         return None
@@ -75,8 +82,7 @@ def decode_inter(planes: np.ndarray, frames: int, vertices: int, axes: str, fore
     width = planes.shape[0]
     planes = np.ascontiguousarray(planes, dtype=np.uint8)
     key = np.ascontiguousarray(key, dtype=np.int64)
-    order, parent = forest.native_order_parent
-    nb_ptr, nb_idx = forest.native_neighbours if spatial == "mean" else (order, order)  # unread
+    order, parent, nb_ptr, nb_idx = _forest_args(forest, spatial)
     single = upto < 0  # -target: that frame alone
     points = lattice = None
     if step is None:
@@ -126,26 +132,32 @@ def measure(points: np.ndarray, lattice: np.ndarray, step: float) -> tuple:
     return mx.value, total.value
 
 
+def _forest_args(forest, spatial: str) -> tuple:
+    """order, parent and (for the mean mode; otherwise unread) the earlier-neighbour CSR."""
+    order, parent = forest.native_order_parent
+    nb_ptr, nb_idx = forest.native_neighbours if spatial == "mean" else (order, order)
+    return order, parent, nb_ptr, nb_idx
+
+
 def _inter_args(lattice, forest, temporal_order, spatial, layout):
     """temporal_order 0: ``lattice`` holds temporal residual rows already (one per inter frame)."""
     lattice = np.ascontiguousarray(lattice, dtype=np.int64)
-    order, parent = forest.native_order_parent
-    nb_ptr, nb_idx = forest.native_neighbours if spatial == "mean" else (order, order)  # unread
+    order, parent, nb_ptr, nb_idx = _forest_args(forest, spatial)
     frames, vertices = lattice.shape[0] - (temporal_order != 0), lattice.shape[1]
     return lattice, (_ptr(lattice), frames, vertices, temporal_order, _SPATIAL[spatial], _ptr(order), _ptr(parent),
                      _ptr(nb_ptr), _ptr(nb_idx), _AXES[layout.axes], int(layout.vertices == "forest"))
 
 
-def inter_cost(lattice, forest, temporal_order: int, spatial: str, layout, frames: int | None = None) -> tuple:
-    """(largest zigzag code, bit cost) of the inter stream of ``lattice`` (of its first
-    ``frames`` inter frames only, if given)."""
+def inter_cost(lattice, forest, temporal_order: int, spatial: str, frames: int | None = None) -> int:
+    """Bit cost (sum of zigzag code bit lengths) of the inter stream of ``lattice``, of its
+    first ``frames`` inter frames only if given (the layout does not change it)."""
     if frames is not None:
         lattice = lattice[:int(frames) + 1]
-    keep, args = _inter_args(lattice, forest, temporal_order, spatial, layout)
+    keep, args = _inter_args(lattice, forest, temporal_order, spatial, _ANY_LAYOUT)
     top, bits = ctypes.c_uint64(), ctypes.c_int64()
     if _lib.animz_encode_inter_rows(*args, 0, None, ctypes.byref(top), ctypes.byref(bits)) != 0:
         raise MemoryError("animz native encode: out of memory")
-    return top.value, bits.value
+    return bits.value
 
 
 def inter_payload(lattice, forest, temporal_order: int, spatial: str, layout, guess: int = 2) -> np.ndarray:
@@ -173,7 +185,7 @@ def cut_costs(now: np.ndarray, previous: np.ndarray, inverse_step: float, forest
     now = np.ascontiguousarray(now, dtype=np.float32)
     previous = np.ascontiguousarray(previous, dtype=np.float32)
     order, parent = forest.native_order_parent
-    roots = np.ascontiguousarray(forest.levels[0], dtype=np.int64)
+    roots = forest.native_roots
     inter, intra = ctypes.c_int64(), ctypes.c_int64()
     _lib.animz_cut_costs(_ptr(now), _ptr(previous), now.shape[0], int(stride), float(inverse_step), _ptr(parent), _ptr(roots),
                          roots.size, ctypes.byref(inter), ctypes.byref(intra))
@@ -188,9 +200,11 @@ def spanning_forest(face_counts: np.ndarray, face_indices: np.ndarray, vertices:
     indptr = np.empty(vertices + 1, np.int64)
     indices = np.empty(max(2 * idx.size, 1), np.int64)
     nnz = _lib.animz_edge_csr(_ptr(counts), counts.size, _ptr(idx), vertices, _ptr(indptr), _ptr(indices))
+    if nnz < 0:
+        raise MemoryError("animz native forest: out of memory")
     order, parent, ends = np.empty(vertices, np.int64), np.empty(vertices, np.int64), np.empty(vertices + 1, np.int64)
     levels = _lib.animz_spanning_forest(_ptr(indptr), _ptr(indices), vertices, _ptr(parent), _ptr(order), _ptr(ends))
-    if nnz < 0 or levels < 0:
+    if levels < 0:
         raise MemoryError("animz native forest: out of memory")
     return indptr, indices[:nnz].copy(), order, parent, ends[:levels].copy()
 
@@ -201,6 +215,6 @@ def decode_key(planes: np.ndarray, vertices: int, axes: str, forest_order: bool,
     order, parent = forest.native_order_parent
     out = np.empty((vertices, 3), np.int64)
     if _lib.animz_decode_key(_ptr(planes), planes.shape[0], vertices, _AXES[axes], int(forest_order), _ptr(order),
-                             _ptr(parent), len(forest.levels[0]) if forest.levels else 0, _ptr(out)) != 0:
+                             _ptr(parent), forest.native_roots.size, _ptr(out)) != 0:
         raise MemoryError("animz native decode: out of memory")
     return out

@@ -40,6 +40,15 @@ def step_for_tolerance(tolerance: float, max_abs: float) -> float:
     return step
 
 
+def max_abs_finite(points: np.ndarray) -> tuple:
+    """(largest |coordinate|, whether every coordinate is finite); 0.0 when not finite."""
+    if native.available() and points.dtype == np.float32:
+        top, finite = native.max_abs(points)
+        return (top if finite else 0.0), finite
+    finite = bool(np.isfinite(points).all())
+    return (float(np.abs(points).max(initial=0.0)) if finite else 0.0), finite
+
+
 @register
 @dataclass(frozen=True)
 class UniformQuantizer(Codec):
