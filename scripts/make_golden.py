@@ -1,0 +1,156 @@
+"""Write the golden files: small .animz files, one per chain kind, and their decoded frames' hashes.
+
+    python scripts/make_golden.py tests/golden/v1.0
+
+Run once per format version, by the release that introduces it; never rerun over committed
+files (tests/test_golden.py decodes them bit-exactly forever). The plan search normally picks
+one chain per chunk; here each file forces one (temporal predictor x spatial mode x layout) by
+replacing the search, so every decode path the format has is covered by a committed file.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import sys
+import tempfile
+
+import numpy as np
+
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "tests"))
+
+import pipeline  # noqa: E402
+from pipeline import chunk as chunk_mod  # noqa: E402
+from pipeline.encoder import EncodeOptions, encode_file  # noqa: E402
+from stages.layout import ResidualLayout  # noqa: E402
+from stages.spatial import SpatialPredictor  # noqa: E402
+
+
+def digest(*arrays) -> str:
+    h = hashlib.blake2b(digest_size=16)
+    for a in arrays:
+        h.update(np.ascontiguousarray(a).tobytes())
+    return h.hexdigest()
+
+
+def frame_hashes(path: str) -> dict:
+    """Per track: authored times and the blake2b of each decoded frame's float32 bytes."""
+    with pipeline.open(path) as reader:
+        return {track: [[float(t), digest(np.asarray(p, "<f4"))] for t, p in reader.frames(track=track)]
+                for track in reader.tracks}
+
+
+def topology_hashes(path: str) -> dict:
+    """Per track and authored time: the blake2b of the face counts and indices (int32)."""
+    with pipeline.open(path) as reader:
+        out = {}
+        for track in reader.tracks:
+            out[track] = []
+            for t in reader.times(track):
+                topo = reader.topology(t, track=track)
+                out[track].append(digest(np.asarray(topo.face_counts, "<i4"), np.asarray(topo.face_indices, "<i4")))
+        return out
+
+
+def forced_plan(predictor: str, mode: str, layout: ResidualLayout):
+    """A stand-in for the plan search that always picks one chain (when the chunk allows it)."""
+    def plan(lattice, forest, predictors=None, *rest):
+        for temporal, residuals, side, extra in chunk_mod._candidates(lattice, forest, (predictor,)):
+            coder = chunk_mod._InterCoder(lattice, forest, temporal, SpatialPredictor(mode), residuals)
+            return chunk_mod.Plan(temporal, coder.spatial, layout, coder.payload(layout), side, extra, coder=coder)
+        raise RuntimeError(f"predictor {predictor} does not apply to this chunk")
+    return plan
+
+
+def topology_change_stage(path: str) -> None:
+    """One track whose vertex count and faces change after frame 5."""
+    from pxr import Usd, UsdGeom, Vt
+    from helpers import grid, wave
+
+    stage = Usd.Stage.CreateNew(path)
+    UsdGeom.Xform.Define(stage, "/Root")
+    mesh = UsdGeom.Mesh.Define(stage, "/Root/Morph")
+    for f in range(10):
+        base, counts, idx = grid(6, 5) if f < 5 else grid(7, 5)
+        t = 1.0 + f
+        mesh.GetFaceVertexCountsAttr().Set(Vt.IntArray.FromNumpy(counts), t)
+        mesh.GetFaceVertexIndicesAttr().Set(Vt.IntArray.FromNumpy(idx), t)
+        mesh.GetPointsAttr().Set(Vt.Vec3fArray.FromNumpy(wave(base, t)), t)
+    stage.GetRootLayer().Save()
+
+
+def lossless_stage(path: str) -> None:
+    """Points with NaN payloads, infinities and signed zeros: lossless keeps their bits."""
+    from pxr import Usd, UsdGeom, Vt
+    from helpers import grid, wave
+
+    stage = Usd.Stage.CreateNew(path)
+    base, counts, idx = grid(5, 4)
+    UsdGeom.Xform.Define(stage, "/Root")
+    mesh = UsdGeom.Mesh.Define(stage, "/Root/Odd")
+    mesh.GetFaceVertexCountsAttr().Set(Vt.IntArray.FromNumpy(counts))
+    mesh.GetFaceVertexIndicesAttr().Set(Vt.IntArray.FromNumpy(idx))
+    for f in range(6):
+        p = wave(base, 1.0 + f)
+        p[0] = [np.float32(-0.0), np.inf, -np.inf]
+        p[1, 0] = np.frombuffer(np.uint32(0x7FC01234).tobytes(), np.float32)[0]
+        mesh.GetPointsAttr().Set(Vt.Vec3fArray.FromNumpy(p), 1.0 + f)
+    stage.GetRootLayer().Save()
+
+
+def cases(work: str):
+    """(name, source stage, options, forced plan or None)."""
+    from helpers import make_stage
+
+    walk = make_stage(os.path.join(work, "wave.usdc"), frames=12, tracks=1, nx=10, ny=8)
+    two = make_stage(os.path.join(work, "two.usdc"), frames=9, tracks=2)
+    morph = os.path.join(work, "morph.usdc")
+    topology_change_stage(morph)
+    odd = os.path.join(work, "odd.usdc")
+    lossless_stage(odd)
+    rel = EncodeOptions(relative_tolerance=1e-3, max_interval=8)
+    yield "default", walk, rel, None
+    for predictor in ("delta", "velocity", "affine"):
+        for mode in ("none", "parent", "mean"):
+            yield f"{predictor}-{mode}", walk, rel, forced_plan(predictor, mode, ResidualLayout())
+    for vertices in ("native", "forest"):
+        for axes in ("fva", "avf", "afv"):
+            yield f"layout-{vertices}-{axes}", walk, rel, forced_plan("delta", "parent", ResidualLayout(vertices, axes))
+    yield "lossless", odd, EncodeOptions(lossless=True), None
+    yield "lossless-wave", walk, EncodeOptions(lossless=True, max_interval=8), None
+    yield "tolerance", walk, EncodeOptions(tolerance=0.01), None
+    yield "fast", walk, EncodeOptions(relative_tolerance=1e-3, effort="fast", max_interval=8), None
+    yield "interpolate", walk, EncodeOptions(relative_tolerance=1e-3, mode="interpolate", max_interval=6), None
+    yield "tracks", two, EncodeOptions(relative_tolerance=1e-4), None
+    yield "topology-change", morph, EncodeOptions(relative_tolerance=1e-3), None
+
+
+def main(out_dir: str) -> None:
+    os.makedirs(out_dir, exist_ok=True)
+    expected = {}
+    with tempfile.TemporaryDirectory() as work:
+        for name, src, options, plan in cases(work):
+            dst = os.path.join(out_dir, f"{name}.animz")
+            if os.path.exists(dst):
+                raise SystemExit(f"{dst} exists: golden files are never rewritten")
+            saved = chunk_mod._best_plan
+            if plan is not None:
+                chunk_mod._best_plan = plan
+            try:
+                encode_file(src, dst, options)
+            finally:
+                chunk_mod._best_plan = saved
+            with pipeline.open(dst) as reader:
+                chains = sorted({json.dumps({k: e.ref.meta.get(k) for k in ("temporal", "spatial", "layout")},
+                                            sort_keys=True) for t in reader.tracks for e in reader.chunks(t)})
+            expected[name] = {"file": os.path.basename(dst), "frames": frame_hashes(dst),
+                              "topology": topology_hashes(dst), "sha256": hashlib.sha256(open(dst, "rb").read()).hexdigest(),
+                              "chains": [json.loads(c) for c in chains]}
+            print(f"{name}: {os.path.getsize(dst)} bytes")
+    with open(os.path.join(out_dir, "expected.json"), "w") as fh:
+        json.dump(expected, fh, indent=1, sort_keys=True)
+        fh.write("\n")
+
+
+if __name__ == "__main__":
+    main(sys.argv[1] if len(sys.argv) > 1 else os.path.join("tests", "golden", "v1.0"))

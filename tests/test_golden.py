@@ -1,0 +1,93 @@
+"""Golden files: .animz files written by earlier releases decode bit-identically, forever.
+
+Each folder ``tests/golden/vX.Y`` was written once by ``scripts/make_golden.py`` with the
+release that introduced format X.Y, one file per chain kind, with the hashes of its decoded
+frames and topologies in ``expected.json``. A change made symmetrically to the encoder and
+the decoder (zigzag, plane order, the forest's tie-break) passes every round-trip test but
+fails here. Never rewrite these files: a format change adds a new folder beside them.
+"""
+from __future__ import annotations
+
+import glob
+import hashlib
+import json
+import os
+import sys
+
+import numpy as np
+import pytest
+
+sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "scripts"))
+
+import pipeline  # noqa: E402
+from pipeline.inspect import verify_file  # noqa: E402
+from stages import native  # noqa: E402
+from make_golden import digest, frame_hashes, topology_hashes  # noqa: E402
+
+GOLDEN = os.path.join(os.path.dirname(__file__), "golden")
+CASES = [(os.path.basename(folder), name, case)
+         for folder in sorted(glob.glob(os.path.join(GOLDEN, "v*")))
+         for name, case in sorted(json.load(open(os.path.join(folder, "expected.json"))).items())]
+
+
+def _path(version, case):
+    return os.path.join(GOLDEN, version, case["file"])
+
+
+def test_golden_corpus_covers_every_chain_kind():
+    kinds = {(c["temporal"] or {}).get("id", "interpolate") + "/" + str((c["temporal"] or {}).get("order", ""))
+             for _, _, case in CASES for c in case["chains"]}
+    modes = {(c["spatial"] or {}).get("mode") for _, _, case in CASES for c in case["chains"]}
+    layouts = {(c["layout"]["vertices"], c["layout"]["axes"]) for _, _, case in CASES for c in case["chains"]}
+    assert {"animz.predict.temporal/1", "animz.predict.temporal/2", "animz.predict.affine/", "interpolate/"} <= kinds
+    assert {"none", "parent", "mean"} <= modes
+    assert len(layouts) == 6
+    assert {"lossless", "fast", "interpolate", "tracks", "topology-change"} <= {n for _, n, _ in CASES}
+
+
+@pytest.mark.parametrize("version,name,case", CASES, ids=[f"{v}-{n}" for v, n, _ in CASES])
+def test_golden_file_decodes_bit_identically(version, name, case):
+    path = _path(version, case)
+    with open(path, "rb") as fh:
+        assert hashlib.sha256(fh.read()).hexdigest() == case["sha256"], "a golden file was rewritten"
+    assert frame_hashes(path) == case["frames"]
+    assert topology_hashes(path) == case["topology"]
+    report = verify_file(path)
+    assert report["bad"] == [] and report["complete"]
+
+
+@pytest.mark.parametrize("version,name,case", CASES, ids=[f"{v}-{n}" for v, n, _ in CASES])
+def test_golden_file_random_access(version, name, case):
+    """Every frame alone (first visit: the single-frame path) and again (playback path)."""
+    with pipeline.open(_path(version, case)) as reader:
+        for track, frames in case["frames"].items():
+            for visit in range(2):
+                got = [digest(np.asarray(reader.frame(t, track=track), "<f4")) for t, _ in reversed(frames)]
+                assert got == [h for _, h in reversed(frames)], f"visit {visit}"
+
+
+@pytest.mark.skipif(not native.available(), reason="native kernels not built: the numpy path is the only one")
+@pytest.mark.parametrize("version,name,case", CASES, ids=[f"{v}-{n}" for v, n, _ in CASES])
+def test_golden_file_numpy_path(version, name, case):
+    saved, native._lib = native._lib, None
+    try:
+        assert frame_hashes(_path(version, case)) == case["frames"]
+    finally:
+        native._lib = saved
+
+
+def test_golden_check_can_fail(tmp_path):
+    """One flipped bit in a chunk body is caught (by its CRC) and a changed frame by the hashes."""
+    version, name, case = next(c for c in CASES if c[1] == "delta-parent")
+    data = bytearray(open(_path(version, case), "rb").read())
+    with pipeline.open(_path(version, case)) as reader:
+        entry = reader.chunks(reader.tracks[0])[0]
+        middle = entry.ref.body_offset + entry.ref.body_length // 2
+    data[middle] ^= 0x10
+    bad = tmp_path / "bad.animz"
+    bad.write_bytes(bytes(data))
+    assert verify_file(str(bad))["bad"]
+    hashes = case["frames"]
+    first_track = next(iter(hashes))
+    changed = {**hashes, first_track: [[t, "0" * 32] for t, _ in hashes[first_track]]}
+    assert frame_hashes(_path(version, case)) != changed
