@@ -1,7 +1,10 @@
-"""The codec protocol every stage follows (numcodecs style) and the id -> class registry.
+"""The config protocol every stage follows (numcodecs style) and the id -> class registry.
 
-A stage is a frozen dataclass; its config is its fields plus an ``id``. Files record the
-configs, so a decoder rebuilds every stage from the file alone.
+A stage is a frozen dataclass; its config is its fields plus an ``id``. ``Component`` is the
+protocol alone: keyframe policies and segmenters record their config in the header, but no
+file is decoded with them. ``Codec`` adds registry membership: chunks record the configs of
+their codecs, so a decoder rebuilds every codec from the file alone, and the registry holds
+codecs only.
 """
 from __future__ import annotations
 
@@ -14,15 +17,23 @@ _REGISTRY: dict[str, type] = {}
 
 
 def register(cls):
-    """Class decorator: make ``cls`` constructible from its config id."""
+    """Class decorator: make the codec ``cls`` constructible from its config id."""
+    if not issubclass(cls, Codec):
+        raise TypeError(f"{cls.__name__} is not a Codec: only codecs are registered")
     if cls.codec_id in _REGISTRY and _REGISTRY[cls.codec_id] is not cls:
         raise ValueError(f"duplicate codec id {cls.codec_id}")
     _REGISTRY[cls.codec_id] = cls
     return cls
 
 
-class Codec:
-    codec_id: ClassVar[str] = ""
+def registered_codecs() -> dict[str, type]:
+    """Codec id -> class, for every registered codec (the contract tests walk it)."""
+    return dict(_REGISTRY)
+
+
+class Component:
+    """A stage with a JSON config: ``get_config`` and ``from_config`` (config = identity)."""
+    codec_id: ClassVar[str] = ""   # the config's ``id``
 
     def get_config(self) -> dict[str, Any]:
         return {"id": self.codec_id, **dataclasses.asdict(self)}
@@ -38,6 +49,10 @@ class Codec:
             return cls(**kwargs)
         except (TypeError, ValueError) as exc:
             raise FormatError(f"codec {cls.codec_id}: bad parameters ({exc})") from None
+
+
+class Codec(Component):
+    """A component a file is decoded with: registered, rebuilt from its stored config."""
 
 
 def codec_from_config(config: Any) -> Codec:

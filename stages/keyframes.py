@@ -10,12 +10,11 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from stages.codec import Codec, register
+from stages.codec import Component
 
 
-@register
 @dataclass(frozen=True)
-class FixedIntervalKeyframes(Codec):
+class FixedIntervalKeyframes(Component):
     codec_id = "animz.keyframes.fixed"
     max_interval: int = 64
 
@@ -28,7 +27,6 @@ class FixedIntervalKeyframes(Codec):
         return frames_in_interval == 0 or topology_changed or frames_in_interval >= self.max_interval
 
 
-@register
 @dataclass(frozen=True)
 class AdaptiveKeyframes(FixedIntervalKeyframes):
     codec_id = "animz.keyframes.adaptive"

@@ -16,7 +16,7 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
 
-from stages.codec import Codec, register
+from stages.codec import Component
 from stages.sphere import direction_cells
 
 
@@ -63,9 +63,8 @@ def merge_segments(labels: np.ndarray, graph: sp.csr_matrix, min_size: int = 1,
     return compact_labels(labels)
 
 
-@register
 @dataclass(frozen=True)
-class MotionSphereSegmenter(Codec):
+class MotionSphereSegmenter(Component):
     codec_id = "animz.segment.motion-sphere"
     scheme: str = "8-4"
     level: int = 1
@@ -90,9 +89,8 @@ class MotionSphereSegmenter(Codec):
         return merge_segments(labels, graph, self.min_size, self.max_segments, frozen)
 
 
-@register
 @dataclass(frozen=True)
-class SpatialClusterSegmenter(Codec):
+class SpatialClusterSegmenter(Component):
     """k-means of triangle centroids, seeded by farthest-point sampling from triangle 0."""
     codec_id = "animz.segment.spatial"
     clusters: int = 4
@@ -122,9 +120,8 @@ class SpatialClusterSegmenter(Codec):
         return compact_labels(np.argmin(d2, axis=1))
 
 
-@register
 @dataclass(frozen=True)
-class TopologySegmenter(Codec):
+class TopologySegmenter(Component):
     codec_id = "animz.segment.topology"
 
     def segment(self, graph: sp.csr_matrix) -> np.ndarray:
@@ -203,8 +200,6 @@ def merge_agreeing_segments(x, y, labels, graph: sp.csr_matrix, tolerance: float
         merged = False
         for a, b in pairs:
             members = (labels == a) | (labels == b)
-            union = np.zeros(len(labels), np.int64)
-            union[~members] = 1
             sse, n = _fit_errors(x[members], y[members], np.zeros(int(members.sum()), np.int64))
             if sse[0] <= tolerance ** 2 * n[0]:
                 labels = compact_labels(np.where(labels == b, a, labels))
