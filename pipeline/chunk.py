@@ -14,6 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from pipeline.choices import PREDICTORS
 from pipeline.metrics import vertex_errors
 from stages import native
 from stages.affine_predict import AffinePredictor
@@ -68,7 +69,6 @@ def _measure(quantizer, lattice, points, tolerance):
     return max_err, sum_sq
 
 
-PREDICTORS = ("delta", "velocity", "affine")
 
 
 @dataclass
@@ -108,6 +108,8 @@ class _InterCoder:
 
     def cost(self, frames: int) -> int:
         """Bit cost of the first ``frames`` inter frames (plan choice without zstd)."""
+        if self.residuals is not None:  # a predictor that is not a lattice one: its own residuals
+            return residual_cost(self.spatial.encode(self.residuals[:frames], self.forest))
         if native.available():
             return native.inter_cost(self.lattice, self.forest, self.temporal.order, self.spatial.mode, frames)
         head = self.lattice[:frames + 1]
@@ -320,8 +322,10 @@ def _native_ok(meta, opened) -> bool:
 def decode_chunk_frame(meta: dict, body: bytes, forest: SpanningForest, index: int) -> np.ndarray:
     """Frame ``index`` of one chunk alone, (V, 3) float32: for delta/velocity chunks the
     frames before it are summed, not rebuilt (random access costs a read of the residuals)."""
-    if meta.get("mode") == "interpolate" or not (0 <= index < meta["count"]):
-        return decode_chunk(meta, body, forest, index)[index]
+    if not (0 <= index < meta["count"]):
+        raise IndexError(f"frame {index} is outside the chunk's {meta['count']} frames")
+    if meta.get("mode") == "interpolate":
+        return decode_chunk(meta, body, forest)[index]
     opened = _open_chunk(meta, body, forest)
     if index == 0:  # the keyframe: its stream alone
         return _to_points(opened[0][0], opened[2])

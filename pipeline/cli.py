@@ -10,6 +10,7 @@ import click
 import numpy as np
 
 from pipeline import __version__
+from pipeline.choices import EFFORTS, MODES, PREDICTORS
 from stages.errors import AnimzError
 
 
@@ -69,17 +70,17 @@ def _output_path(path: str, suffixes: tuple) -> str:
               help="Frames per keyframe interval at most; bounds random-access cost and memory. "
                    "Intervals also start at topology changes and where a frame is cheaper coded "
                    "on its own than from the previous one.")
-@click.option("--effort", type=click.Choice(["default", "fast"]), default="default", show_default=True,
+@click.option("--effort", type=click.Choice(list(EFFORTS)), default="default", show_default=True,
               help="default: each chunk's predictors and layout chosen by trial compression, "
                    "zstd level 19 (smallest files). fast: chosen by an exact bit-cost estimate, "
                    "no affine search, zstd level 3 (~10-25x faster encoding, larger files; "
                    "decoding is as fast either way). Both hold the tolerance.")
 @click.option("--zstd-level", type=click.IntRange(1, 22),
               help="zstandard level of the residual streams  [default: 19, or 3 with --effort fast]")
-@click.option("--predictor", "predictors", multiple=True, type=click.Choice(["delta", "velocity", "affine"]),
+@click.option("--predictor", "predictors", multiple=True, type=click.Choice(list(PREDICTORS)),
               help="Allow only these inter-frame predictors (repeatable). Default: all; each chunk "
                    "uses whichever gives the fewest bytes (affine = the paper's per-segment motion).")
-@click.option("--mode", type=click.Choice(["bounded", "interpolate"]), default="bounded", show_default=True,
+@click.option("--mode", type=click.Choice(list(MODES)), default="bounded", show_default=True,
               help="bounded: every frame within the tolerance. interpolate: the paper's scheme, "
                    "in-between frames rebuilt from keyframes and per-segment affine motion only "
                    "(lossy, no error bound; the tolerance applies to keyframes).")
@@ -355,7 +356,7 @@ def bench(data_dir, out_dir, quick, runs, only, long_case):
 @click.option("--tolerance", type=float, help="Absolute tolerance (scene units).")
 @click.option("--relative-tolerance", type=float, help="Tolerance times each track's first-frame bbox diagonal.")
 @click.option("--lossless", is_flag=True, default=None, help="Bit-exact.")
-@click.option("--effort", type=click.Choice(["default", "fast"]), help="Encoding effort (see animz encode).")
+@click.option("--effort", type=click.Choice(list(EFFORTS)), help="Encoding effort (see animz encode).")
 @click.option("--workers", type=click.IntRange(1, 1024), help="Local worker processes (default: all cores).")
 @click.option("--other", type=click.Choice(["copy", "skip"]), help="Files that are not animated USD (default: skip).")
 @click.option("--scheduler", metavar="ADDRESS", help="Send the work to a Dask cluster (tcp://host:8786).")

@@ -12,7 +12,8 @@ import numpy as np
 
 from pipeline import __version__
 from pipeline.atomic import atomic_output
-from pipeline.chunk import PREDICTORS, encode_chunk
+from pipeline.choices import EFFORTS, MODES, PREDICTORS
+from pipeline.chunk import encode_chunk
 from pipeline.container import KIND_CHUNK, KIND_LAYER, KIND_TOPOLOGY, ContainerWriter
 from pipeline.schema import validate
 from pipeline.topology import forest_for, topology_body
@@ -28,7 +29,6 @@ from stages.read import UsdMeshReader
 from stages.temporal import residual_cost
 
 
-EFFORTS = {"default": 19, "fast": 3}   # effort -> its zstd level
 
 
 @dataclass(frozen=True)
@@ -58,8 +58,8 @@ class EncodeOptions:
             ZstdResidualCodec(self.level)
         except ValueError as exc:
             raise ConfigError(str(exc)) from None
-        if self.mode not in ("bounded", "interpolate"):
-            raise ConfigError(f"mode must be bounded or interpolate, got {self.mode!r}")
+        if self.mode not in MODES:
+            raise ConfigError(f"mode must be one of {', '.join(MODES)}, got {self.mode!r}")
         if self.mode == "interpolate" and self.lossless:
             raise ConfigError("--mode interpolate has no error bound; it cannot be --lossless")
         unknown = set(self.predictors) - set(PREDICTORS)

@@ -186,7 +186,10 @@ def test_interpolate_mode_rebuilds_in_betweens_from_keyframes_and_affine_motion(
     expected = interpolate(key, labels, params.astype(np.float64), 10)
     for t in range(1, 10):
         assert np.allclose(reader.frame(times[t], "/World/Flag"), expected[t - 1], atol=1e-5)
-    assert summary.tracks[1].max_error > summary.tracks[1].tolerance  # no bound in this mode, and it says so
+    # no bound in this mode: the summary reports the error the frames really have
+    measured = max(float(np.linalg.norm(reader.frame(f.time, "/World/Flag").astype(np.float64) - f.points, axis=1).max())
+                   for f in UsdMeshReader(SAMPLE).frames("/World/Flag"))
+    assert summary.tracks[1].max_error == pytest.approx(measured, rel=1e-6)
 
 
 def test_parallel_chunk_coding_is_byte_identical(tmp_path):
@@ -242,3 +245,31 @@ def test_output_is_the_same_with_and_without_native_kernels(tmp_path, monkeypatc
             m.setattr(native, "_lib", None)
             encode_file(SAMPLE, b, opts)
         assert open(a, "rb").read() == open(b, "rb").read(), effort
+
+
+def test_out_of_range_chunk_frame_is_refused_before_decoding(tmp_path, monkeypatch):
+    from pipeline import chunk as chunk_mod
+    dst = str(tmp_path / "w.animz")
+    encode_file(SAMPLE, dst, EncodeOptions(relative_tolerance=1e-3, max_interval=8))
+    with pipeline.open(dst) as reader:
+        entry = reader.chunks(reader.tracks[0])[0]
+        meta, body, forest = entry.ref.meta, reader._file.body(entry.ref), reader._forest(entry.ref.meta)
+    monkeypatch.setattr(chunk_mod, "_open_chunk", lambda *a: pytest.fail("decoded an out-of-range frame"))
+    for index in (-1, meta["count"]):
+        with pytest.raises(IndexError):
+            chunk_mod.decode_chunk_frame(meta, body, forest, index)
+
+
+def test_inter_cost_counts_a_predictors_own_residuals():
+    """A non-lattice predictor (affine) is costed on its residuals, not on the lattice's deltas."""
+    from pipeline.chunk import _InterCoder
+    from stages.intra import forest_from_faces
+    from stages.spatial import SpatialPredictor
+    from stages.temporal import TemporalPredictor
+    tris = np.array([[i, i + 1, i + 2] for i in range(8)], np.int32)
+    forest = forest_from_faces(np.full(8, 3, np.int32), tris.ravel(), 10)
+    lattice = np.cumsum(np.full((4, 10, 3), 50, np.int64), axis=0)
+    zero = np.zeros((3, 10, 3), np.int64)
+    own = _InterCoder(lattice, forest, TemporalPredictor(1), SpatialPredictor("none"), zero)
+    plain = _InterCoder(lattice, forest, TemporalPredictor(1), SpatialPredictor("none"))
+    assert own.cost(3) < plain.cost(3)
