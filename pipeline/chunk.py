@@ -14,11 +14,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from pipeline.chain import ALL, SEPARATE, ChainContext, decode_stream, encode_stream, frame, through
 from pipeline.choices import PREDICTORS
 from pipeline.metrics import vertex_errors
+from pipeline.streams import chunk_descriptors
 from stages import native
 from stages.affine_predict import AffinePredictor
-from stages.codec import codec_from_config
 from stages.entropy import ZstdResidualCodec, payload as entropy_payload
 from stages.errors import FormatError, ToleranceError
 from stages.intra import SpanningForest, TreeDeltaIntra
@@ -94,6 +95,7 @@ class _InterCoder:
     def __init__(self, lattice, forest, temporal, spatial, residuals=None):
         self.lattice, self.forest, self.temporal, self.spatial = lattice, forest, temporal, spatial
         self.residuals = residuals    # temporal residuals, when the predictor is not a lattice one
+        self.ctx = ChainContext(forest)
         self._coded = None
 
     def payload(self, layout: ResidualLayout):
@@ -102,18 +104,18 @@ class _InterCoder:
                 return native.inter_payload(self.lattice, self.forest, self.temporal.order, self.spatial.mode, layout)
             return native.inter_payload(self.residuals, self.forest, 0, self.spatial.mode, layout)
         if self._coded is None:
-            residuals = self.temporal.encode(self.lattice) if self.residuals is None else self.residuals
-            self._coded = self.spatial.encode(residuals, self.forest)
-        return entropy_payload(layout.encode(self._coded, self.forest.order))
+            residuals = self.temporal.encode(self.lattice, self.ctx) if self.residuals is None else self.residuals
+            self._coded = self.spatial.encode(residuals, self.ctx)
+        return entropy_payload(layout.encode(self._coded, self.ctx))
 
     def cost(self, frames: int) -> int:
         """Bit cost of the first ``frames`` inter frames (plan choice without zstd)."""
         if self.residuals is not None:  # a predictor that is not a lattice one: its own residuals
-            return residual_cost(self.spatial.encode(self.residuals[:frames], self.forest))
+            return residual_cost(self.spatial.encode(self.residuals[:frames], self.ctx))
         if native.available():
             return native.inter_cost(self.lattice, self.forest, self.temporal.order, self.spatial.mode, frames)
         head = self.lattice[:frames + 1]
-        return residual_cost(self.spatial.encode(self.temporal.encode(head), self.forest))
+        return residual_cost(self.spatial.encode(self.temporal.encode(head, self.ctx), self.ctx))
 
 
 def _segment_for_affine(lattice: np.ndarray, forest: SpanningForest):
@@ -135,9 +137,9 @@ def _candidates(lattice: np.ndarray, forest: SpanningForest, predictors):
             np.abs(lattice).max(initial=0) < (1 << 29):
         labels, segmenter = _segment_for_affine(lattice, forest)
         count = int(labels.max()) + 1
-        affine = AffinePredictor()
-        residuals, deltas = affine.encode(lattice, labels, count)
-        yield affine, residuals, {"labels": labels, "params": deltas}, \
+        affine, side = AffinePredictor(), ChainContext(forest, arrays={"labels": labels})
+        residuals = affine.encode(lattice, side)
+        yield affine, residuals, {"labels": labels, "params": side.stream("params")}, \
             {"segments": count, "segmenter": segmenter.get_config()}
 
 
@@ -200,31 +202,6 @@ def _fast_plan(lattice: np.ndarray, forest: SpanningForest, predictors, entropy)
     return Plan(coder.temporal, coder.spatial, layout, coder.payload(layout), {}, {}, coder=coder)
 
 
-def encode_key(lattice0: np.ndarray, forest: SpanningForest, intra, layout, entropy) -> bytes:
-    """The keyframe stream: intra residuals along the forest, in the chunk's layout."""
-    return entropy.encode(layout.encode(intra.encode(lattice0, forest)[None], forest.order))
-
-
-def decode_key(data: bytes, forest: SpanningForest, intra, layout, entropy) -> np.ndarray:
-    """Lattice (V, 3) of the keyframe from its stream."""
-    vertices = forest.order.size
-    if native.available() and isinstance(intra, TreeDeltaIntra) and isinstance(entropy, ZstdResidualCodec):
-        return native.decode_key(entropy.decode_planes(data, vertices * 3), vertices, layout.axes,
-                                 layout.vertices == "forest", forest)
-    residual = layout.decode(entropy.decode(data, vertices * 3), 1, vertices, forest.order)
-    return intra.decode(residual[0], forest)
-
-
-def decode_labels(data: bytes, vertices: int, segments, entropy) -> np.ndarray:
-    """Segment labels of every vertex, checked against the declared segment count."""
-    if not isinstance(segments, int) or not (1 <= segments <= max(vertices, 1)):
-        raise FormatError(f"chunk declares an invalid segment count {segments!r}")
-    labels = entropy.decode(data, vertices)
-    if labels.size and (labels.min() < 0 or labels.max() >= segments):
-        raise FormatError("chunk has segment labels out of range")
-    return labels
-
-
 def pack_streams(streams: list) -> bytes:
     return bytes([len(streams)]) + b"".join(_LEN.pack(len(s)) for s in streams) + b"".join(streams)
 
@@ -243,6 +220,19 @@ def unpack_streams(body: bytes, count: int) -> list:
     return out
 
 
+def inter_descriptors(count: int, vertices: int, quantizer, temporal, spatial, layout, entropy, segments=None) -> list:
+    """The streams of a bounded chunk: its points (inter), the keyframe, and for a predictor
+    with side data (affine) its labels and parameters."""
+    out = [{"name": "inter", "shape": [count, vertices, 3],
+            "codecs": [c.get_config() for c in (quantizer, temporal, spatial, layout, entropy)]},
+           {"name": "key", "shape": [1, vertices, 3],
+            "codecs": [c.get_config() for c in (TreeDeltaIntra(), layout, entropy)]}]
+    if segments is not None:
+        out += [{"name": "labels", "shape": [vertices], "codecs": [entropy.get_config()]},
+                {"name": "params", "shape": [count - 1, segments, 3, 4], "codecs": [entropy.get_config()]}]
+    return out
+
+
 def encode_chunk(points: np.ndarray, forest: SpanningForest, tolerance: float | None,
                  zstd_level: int, predictors=PREDICTORS, effort: str = "default") -> EncodedChunk:
     """``points``: (N, V, 3) float32. ``tolerance`` None means lossless. ``effort`` "fast"
@@ -250,132 +240,54 @@ def encode_chunk(points: np.ndarray, forest: SpanningForest, tolerance: float | 
     quantizer = choose_quantizer(points, tolerance)
     lattice = quantizer.encode(points)
     max_err, sum_sq = _measure(quantizer, lattice, points, tolerance)
-    intra, entropy = TreeDeltaIntra(), ZstdResidualCodec(zstd_level, long_distance=effort == "fast")
+    entropy = ZstdResidualCodec(zstd_level, long_distance=effort == "fast")
     if lattice.shape[0] > 1:
         plan = _fast_plan(lattice, forest, predictors, entropy) if effort == "fast" else \
             _best_plan(lattice, forest, predictors)
     else:
         plan = Plan(TemporalPredictor(1), SpatialPredictor("none"), ResidualLayout(), None, {}, {})
-    streams = {"key": encode_key(lattice[0], forest, intra, plan.layout, entropy),
-               "inter": entropy.compress(plan.payload) if plan.payload is not None else b""}
-    for name, values in plan.side.items():
-        streams[name] = entropy.encode(values)
-    meta = {
-        "count": int(points.shape[0]),
-        "vertices": int(points.shape[1]),
-        "quantizer": quantizer.get_config(),
-        "intra": intra.get_config(),
-        "temporal": plan.temporal.get_config(),
-        "spatial": plan.spatial.get_config(),
-        "layout": plan.layout.get_config(),
-        "entropy": entropy.get_config(),
-        "streams": list(streams),
-        **plan.meta,
-    }
-    return EncodedChunk(meta=meta, body=pack_streams(list(streams.values())),
-                        max_error=max_err, sum_sq_error=sum_sq)
+    count, vertices = int(points.shape[0]), int(points.shape[1])
+    descriptors = inter_descriptors(count, vertices, quantizer, plan.temporal, plan.spatial, plan.layout, entropy,
+                                    plan.meta.get("segments"))
+    # the inter stream is the plan's payload (what the chain's encode gives, tests/test_chain.py);
+    # the others are the side data its predictor wrote, each through its own chain
+    ctx = ChainContext(forest, arrays={"key": lattice[:1], **plan.side})
+    data = [entropy.compress(plan.payload) if plan.payload is not None else b""]
+    data += [encode_stream(d["codecs"], ctx.stream(d["name"]), ctx) for d in descriptors[1:]]
+    meta = {"count": count, "vertices": vertices, "streams": descriptors, **plan.meta}
+    return EncodedChunk(meta=meta, body=pack_streams(data), max_error=max_err, sum_sq_error=sum_sq)
 
 
-def _to_points(quantizer, lattice: np.ndarray) -> np.ndarray:
-    try:
-        return quantizer.decode(lattice)
-    except ValueError as exc:
-        raise FormatError(f"chunk decodes outside the float32 range ({exc})") from None
-
-
-def _decode_inter_native(meta, opened, forest, upto, separate=False):
-    """The fused compiled path for delta/velocity chunks (the numpy path's output);
-    ``upto`` = -j: frame j alone; ``separate``: a list of frames (uniform lattices only)."""
-    (quantizer, intra, temporal, spatial, layout, entropy), streams, key = opened
-    count, vertices = meta["count"], meta["vertices"]
-    planes = entropy.decode_planes(streams["inter"], (count - 1) * vertices * 3)
-    frames = count - 1 if upto is None else (upto if upto < 0 else min(int(upto), count - 1))
-    step = quantizer.step if isinstance(quantizer, UniformQuantizer) else None
-    out = native.decode_inter(planes, count - 1, vertices, layout.axes, layout.vertices == "forest",
-                              forest, spatial.mode, temporal.order, key, frames, step, separate)
-    return out if step is not None else _to_points(quantizer, out)
-
-
-def _open_chunk(meta: dict, body: bytes, forest: SpanningForest):
-    """Codecs, streams and keyframe lattice of a bounded chunk."""
+def _open(meta: dict, body: bytes, forest: SpanningForest):
+    """(the points' stream descriptor, its bytes, the chain context holding the others)."""
     count, vertices = meta["count"], meta["vertices"]
     if forest.order.size != vertices:
         raise FormatError(f"chunk has {vertices} vertices but its topology has {forest.order.size}")
-    codecs = tuple(codec_from_config(meta[k]) for k in ("quantizer", "intra", "temporal", "spatial", "layout", "entropy"))
-    quantizer, intra, temporal, spatial, layout, entropy = codecs
-    names = meta["streams"]
-    streams = dict(zip(names, unpack_streams(body, len(names))))
-    if {"key", "inter"} - set(streams):
-        raise FormatError("chunk lacks its key or inter stream")
-    if count == 1 and streams["inter"]:
-        raise FormatError("single-frame chunk carries inter-frame data")
-    key = decode_key(streams["key"], forest, intra, layout, entropy)
-    return codecs, streams, key
-
-
-def _native_ok(meta, opened) -> bool:
-    quantizer, temporal = opened[0][0], opened[0][2]
-    return meta["count"] > 1 and native.available() and isinstance(temporal, TemporalPredictor) \
-        and isinstance(quantizer, (UniformQuantizer, Float32BitsQuantizer))
+    descriptors, names = chunk_descriptors(meta)
+    if len(set(names)) != len(names) or set(names) != {d.get("name") for d in descriptors}:
+        raise FormatError("chunk stream names do not match its stream descriptors")
+    if descriptors[0].get("shape") != [count, vertices, 3]:
+        raise FormatError(f"chunk's first stream has shape {descriptors[0].get('shape')}, "
+                          f"expected [{count}, {vertices}, 3]")
+    data = dict(zip(names, unpack_streams(body, len(names))))
+    ctx = ChainContext(forest, meta.get("times"), descriptors, data)
+    return descriptors[0], data[descriptors[0]["name"]], ctx
 
 
 def decode_chunk_frame(meta: dict, body: bytes, forest: SpanningForest, index: int) -> np.ndarray:
-    """Frame ``index`` of one chunk alone, (V, 3) float32: for delta/velocity chunks the
-    frames before it are summed, not rebuilt (random access costs a read of the residuals)."""
+    """Frame ``index`` of one chunk alone, (V, 3) float32 (through the fused kernel, delta and
+    velocity chunks sum the residuals before it instead of rebuilding those frames)."""
     if not (0 <= index < meta["count"]):
         raise IndexError(f"frame {index} is outside the chunk's {meta['count']} frames")
-    if meta.get("mode") == "interpolate":
-        return decode_chunk(meta, body, forest)[index]
-    opened = _open_chunk(meta, body, forest)
-    if index == 0:  # the keyframe: its stream alone
-        return _to_points(opened[0][0], opened[2])
-    if _native_ok(meta, opened):
-        return _decode_inter_native(meta, opened, forest, -int(index))
-    return _decode_bounded(meta, forest, opened, index)[index]
+    return decode_stream(*_open(meta, body, forest), frame(index))
 
 
 def decode_chunk_frames(meta: dict, body: bytes, forest: SpanningForest) -> list:
     """The chunk's frames as separate (V, 3) float32 arrays (sequential reading: no copies)."""
-    if meta.get("mode") == "interpolate":
-        return list(decode_chunk(meta, body, forest))
-    opened = _open_chunk(meta, body, forest)
-    if _native_ok(meta, opened) and isinstance(opened[0][0], UniformQuantizer):
-        return _decode_inter_native(meta, opened, forest, None, separate=True)
-    return list(_decode_bounded(meta, forest, opened, None))
+    return decode_stream(*_open(meta, body, forest), SEPARATE)
 
 
 def decode_chunk(meta: dict, body: bytes, forest: SpanningForest, upto: int | None = None) -> np.ndarray:
     """(N, V, 3) float32 frames of one chunk; with ``upto``, only frames 0..upto (random access
     to an early frame skips the work for the later ones)."""
-    if meta.get("mode") == "interpolate":
-        if forest.order.size != meta["vertices"]:
-            raise FormatError(f"chunk has {meta['vertices']} vertices but its topology has {forest.order.size}")
-        from pipeline.interp import decode_interp_chunk
-        return decode_interp_chunk(meta, body, forest, meta["times"])
-    return _decode_bounded(meta, forest, _open_chunk(meta, body, forest), upto)
-
-
-def _decode_bounded(meta: dict, forest: SpanningForest, opened, upto) -> np.ndarray:
-    upto = None if upto is None else max(0, int(upto))
-    if _native_ok(meta, opened):
-        return _decode_inter_native(meta, opened, forest, upto)
-    (quantizer, intra, temporal, spatial, layout, entropy), streams, key = opened
-    count, vertices = meta["count"], meta["vertices"]
-    if count > 1:
-        flat = entropy.decode(streams["inter"], (count - 1) * vertices * 3)
-        residuals = layout.decode(flat, count - 1, vertices, forest.order)
-        if upto is not None:
-            residuals = residuals[:min(upto, count - 1)]
-        residuals = spatial.decode(residuals, forest)
-    else:
-        residuals = np.zeros((0, vertices, 3), np.int64)
-    if isinstance(temporal, AffinePredictor):
-        if {"labels", "params"} - set(streams):
-            raise FormatError("affine chunk lacks its labels or parameters")
-        segments = meta.get("segments")
-        labels = decode_labels(streams["labels"], vertices, segments, entropy)
-        deltas = entropy.decode(streams["params"], (count - 1) * segments * 12).reshape(count - 1, segments, 3, 4)
-        lattice = temporal.decode(key, residuals, labels, deltas[:residuals.shape[0]])
-    else:
-        lattice = temporal.decode(key, residuals)
-    return _to_points(quantizer, lattice)
+    return decode_stream(*_open(meta, body, forest), ALL if upto is None else through(upto))

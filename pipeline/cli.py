@@ -11,6 +11,7 @@ import numpy as np
 
 from pipeline import __version__
 from pipeline.choices import EFFORTS, MODES, PREDICTORS
+from pipeline.streams import QUANTIZERS, find_codec
 from stages.errors import AnimzError
 
 
@@ -303,7 +304,7 @@ def render(source, output, track, time_code, to_time, segmentation, parts, error
         with pl.open(error_from) as r:
             decoded = r.frame(times[i], track=info.path)
             chunk = next(c for c in r.chunks(info.path) if times[i] in c.times)
-        step = chunk.ref.meta["quantizer"].get("step")
+        step = (find_codec(chunk.ref.meta, QUANTIZERS) or {}).get("step")
         errors = np.linalg.norm(decoded.astype(np.float64) - first.points, axis=1)
         vmax = step * np.sqrt(3) / 2 if step else max(errors.max(), 1e-30)
         rd.render_error(first.points, first.topology, errors, vmax, output)

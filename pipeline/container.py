@@ -22,7 +22,8 @@ from typing import BinaryIO, Iterator
 from stages.errors import CorruptChunkError, FormatError, TruncatedError
 
 MAGIC = b"\x89ANIMZ\r\n"
-FORMAT_MAJOR, FORMAT_MINOR = 1, 0
+FORMAT_MAJOR, FORMAT_MINOR = 1, 1  # 1.1: chunks list their streams' codec chains
+FORMAT_VERSION = (FORMAT_MAJOR, FORMAT_MINOR)
 RECORD_MAGIC = b"AZRC"
 TRAILER_MAGIC = b"AZEND\x00\x00\x01"
 

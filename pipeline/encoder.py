@@ -13,8 +13,9 @@ import numpy as np
 from pipeline import __version__
 from pipeline.atomic import atomic_output
 from pipeline.choices import EFFORTS, MODES, PREDICTORS
+from pipeline.chain import ChainContext
 from pipeline.chunk import encode_chunk
-from pipeline.container import KIND_CHUNK, KIND_LAYER, KIND_TOPOLOGY, ContainerWriter
+from pipeline.container import FORMAT_VERSION, KIND_CHUNK, KIND_LAYER, KIND_TOPOLOGY, ContainerWriter
 from pipeline.schema import validate
 from pipeline.topology import forest_for, topology_body
 from pipeline.usdio import strip_animated_points
@@ -190,7 +191,7 @@ def _encode_into(fh, reader: UsdMeshReader, options: EncodeOptions, summary: Enc
     keyframes = FixedIntervalKeyframes(options.max_interval) if options.mode == "interpolate" \
         else AdaptiveKeyframes(options.max_interval)
     header = {
-        "format": "animz", "format_version": [1, 0], "writer": f"animz {__version__}",
+        "format": "animz", "format_version": list(FORMAT_VERSION), "writer": f"animz {__version__}",
         "mode": {**options.bound, **({"interpolate": True} if options.mode == "interpolate" else {})},
         "pipeline": [keyframes.get_config(), {"id": "animz.plan.search", "predictors": list(options.predictors),
                                                 "effort": options.effort, "zstd_level": options.level}],
@@ -331,8 +332,9 @@ def _cut_costs(points, previous, forest, tolerance):
         now = np.rint(points.astype(np.float64) * inverse).astype(np.int64)
         before = np.rint(previous.astype(np.float64) * inverse).astype(np.int64)
     sample = np.arange(0, points.shape[0], stride)
-    inter = SpatialPredictor("parent").encode((now - before)[None], forest)[0]
-    intra = TreeDeltaIntra().encode(now, forest)
+    ctx = ChainContext(forest)
+    inter = SpatialPredictor("parent").encode((now - before)[None], ctx)[0]
+    intra = TreeDeltaIntra().encode(now[None], ctx)[0]
     return (residual_cost(inter[sample]),
             residual_cost(intra[sample[forest.parent[sample] >= 0]]) + residual_cost(intra[forest.levels[0]]))
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 import os
 
 import pipeline
+from pipeline.streams import QUANTIZERS, find_codec
 from stages.errors import CorruptChunkError, FormatError
 
 
@@ -22,7 +23,7 @@ def describe(path: str) -> dict:
                 "t1": float(times[-1]) if times.size else 0.0,
                 "vertices": vertices, "chunks": len(chunks), "bytes": nbytes,
                 "bits_per_vertex_frame": 8 * nbytes / vf if vf else 0.0,
-                "quantizer": chunks[0].ref.meta["quantizer"] if chunks else None,
+                "quantizer": find_codec(chunks[0].ref.meta, QUANTIZERS) if chunks else None,
             })
         header = reader.header
         return {"path": path, "bytes": os.path.getsize(path), "format_version": header["format_version"],

@@ -23,7 +23,7 @@ def topology_body(topology: Topology) -> bytes:
 
 def topology_from_body(meta: dict, body: bytes) -> Topology:
     faces, indices = int(meta["faces"]), int(meta["indices"])
-    values = _CODEC.decode(body, faces + indices)
+    values = _CODEC.decode(body, None, (faces + indices,))
     counts = values[:faces] + 3
     idx = np.cumsum(values[faces:])
     if (counts.size and counts.min() < 1) or counts.sum() != indices or \

@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from stages.errors import FormatError
+
 
 def _segment_sums(labels, values, count):
     """Per-segment sums; bincount adds in input order, exactly as np.add.at would, ~10x faster."""
@@ -59,3 +61,14 @@ def apply_affine(x: np.ndarray, labels: np.ndarray, params: np.ndarray, alpha: f
     p = params[labels]
     motion = np.einsum("vij,vj->vi", p[:, :, :3], x) + p[:, :, 3]
     return x + alpha * motion
+
+
+def checked_labels(labels: np.ndarray, vertices: int, segments: int) -> np.ndarray:
+    """A decoded ``labels`` stream: one segment 0..S-1 per vertex, 1 <= S <= V."""
+    if not (1 <= segments <= max(vertices, 1)):
+        raise FormatError(f"chunk declares an invalid segment count {segments!r}")
+    if labels.shape != (vertices,):
+        raise FormatError(f"labels stream holds {list(labels.shape)}, expected [{vertices}]")
+    if labels.size and (labels.min() < 0 or labels.max() >= segments):
+        raise FormatError("chunk has segment labels out of range")
+    return labels

@@ -13,9 +13,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from stages.affine import fit_affine
+from stages.affine import checked_labels, fit_affine
 from stages.codec import Codec, register
 from stages.errors import FormatError
+from stages.temporal import frames_wanted, inter_shape, key_frame
 
 
 def integer_centroids(lattice: np.ndarray, labels: np.ndarray, count: int) -> np.ndarray:
@@ -34,6 +35,7 @@ def integer_centroids(lattice: np.ndarray, labels: np.ndarray, count: int) -> np
 @dataclass(frozen=True)
 class AffinePredictor(Codec):
     codec_id = "animz.predict.affine"
+    needs = ("key", "labels", "params")
     a_bits: int = 16
     b_bits: int = 4
 
@@ -49,8 +51,14 @@ class AffinePredictor(Codec):
         half = np.int64(1) << (self.a_bits - 1) if self.a_bits else 0
         return ref + ((motion + half) >> self.a_bits)
 
-    def encode(self, lattice: np.ndarray, labels: np.ndarray, count: int):
-        """(residuals (N-1, V, 3), parameter deltas (N-1, count, 3, 4)) for frames 1.."""
+    def encoded_shape(self, shape):
+        return inter_shape(shape)
+
+    def encode(self, lattice: np.ndarray, ctx) -> np.ndarray:
+        """Residuals (N-1, V, 3) of frames 1.. given the ``labels`` stream; writes the ``key``
+        stream (frame 0) and the ``params`` stream (parameter deltas, (N-1, S, 3, 4))."""
+        labels = ctx.stream("labels")
+        count = int(labels.max()) + 1
         frames = lattice.shape[0]
         residuals = np.empty((frames - 1,) + lattice.shape[1:], np.int64)
         params = np.zeros((frames - 1, count, 3, 4), np.int64)
@@ -64,12 +72,19 @@ class AffinePredictor(Codec):
             q = np.clip(q, -(1 << 30), 1 << 30)
             params[t - 1] = q
             residuals[t - 1] = lattice[t] - self._predict(ref, labels, q)
-        deltas = np.diff(params, axis=0, prepend=np.zeros_like(params[:1]))
-        return residuals, deltas
+        ctx.put("key", lattice[:1])
+        ctx.put("params", np.diff(params, axis=0, prepend=np.zeros_like(params[:1])))
+        return residuals
 
-    def decode(self, key: np.ndarray, residuals: np.ndarray, labels: np.ndarray, deltas: np.ndarray):
-        if deltas.shape[0] != residuals.shape[0]:
-            raise FormatError("affine parameters and residuals cover different frame counts")
+    def decode(self, residuals: np.ndarray, ctx, shape) -> np.ndarray:
+        key = key_frame(ctx, shape)
+        deltas = ctx.stream("params")
+        if deltas.ndim != 4 or deltas.shape[0] != residuals.shape[0] or deltas.shape[2:] != (3, 4):
+            raise FormatError(f"affine parameters of shape {list(deltas.shape)} do not fit "
+                              f"{residuals.shape[0]} inter frames")
+        labels = checked_labels(ctx.stream("labels"), key.shape[0], deltas.shape[1])
+        wanted = frames_wanted(ctx, shape[0]) - 1
+        residuals, deltas = residuals[:wanted], deltas[:wanted]
         params = np.cumsum(deltas, axis=0)
         if params.size and np.abs(params).max() > (1 << 30):
             raise FormatError("affine parameters out of range")

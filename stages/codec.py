@@ -1,5 +1,11 @@
 """The config protocol every stage follows (numcodecs style) and the id -> class registry.
 
+Every codec has the same two verbs, ``encode(value, ctx)`` and ``decode(data, ctx, shape)``
+(``shape``: what the decoded value must be), and one of zarr v3's three kinds: array->array
+(with ``encoded_shape``), array->bytes (with ``max_encoded_size``) or bytes->bytes. ``ctx`` is the
+chain context of ``pipeline/chain.py`` (the forest, the chunk's times, the other streams of the
+chunk by name, the frames wanted); a codec that reads another stream names it in ``needs``.
+
 A stage is a frozen dataclass; its config is its fields plus an ``id``. ``Component`` is the
 protocol alone: keyframe policies and segmenters record their config in the header, but no
 file is decoded with them. ``Codec`` adds registry membership: chunks record the configs of
@@ -51,8 +57,17 @@ class Component:
             raise FormatError(f"codec {cls.codec_id}: bad parameters ({exc})") from None
 
 
+ARRAY_ARRAY, ARRAY_BYTES, BYTES_BYTES = "array->array", "array->bytes", "bytes->bytes"
+
+
 class Codec(Component):
     """A component a file is decoded with: registered, rebuilt from its stored config."""
+    kind: ClassVar[str] = ARRAY_ARRAY
+    needs: ClassVar[tuple] = ()    # names of the chunk's other streams its decoding reads
+
+    def encoded_shape(self, shape: tuple) -> tuple:
+        """Shape of ``encode``'s output for an input of ``shape`` (array->array codecs)."""
+        return tuple(shape)
 
 
 def codec_from_config(config: Any) -> Codec:

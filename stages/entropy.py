@@ -10,7 +10,7 @@ from dataclasses import dataclass
 import numpy as np
 import zstandard
 
-from stages.codec import Codec, register
+from stages.codec import ARRAY_BYTES, BYTES_BYTES, Codec, register
 from stages.errors import FormatError
 
 _WIDTHS = (1, 2, 4, 8)
@@ -50,49 +50,73 @@ def payload(residuals: np.ndarray) -> bytes:
     return bytes([width]) + np.ascontiguousarray(planes).tobytes()
 
 
+def zstd_compress(data, level: int, long_distance: bool = False) -> bytes:
+    if long_distance:  # 128 MiB window: repeats far apart; a decoder needs nothing more
+        params = zstandard.ZstdCompressionParameters.from_level(level, window_log=27, enable_ldm=True)
+        return zstandard.ZstdCompressor(compression_params=params).compress(data)
+    return zstandard.ZstdCompressor(level=level).compress(data)
+
+
+def zstd_decompress(data: bytes, bound: int, what: str) -> bytes:
+    """One zstd frame holding at most ``bound`` bytes (a lying header must not make us allocate)."""
+    try:
+        declared = zstandard.frame_content_size(data)
+    except zstandard.ZstdError as exc:
+        raise FormatError(f"{what} is not a zstd frame ({exc})") from None
+    if declared > bound:
+        raise FormatError(f"{what} declares {declared} bytes, at most {bound} allowed")
+    try:
+        return zstandard.ZstdDecompressor().decompress(data, max_output_size=bound)
+    except zstandard.ZstdError as exc:
+        raise FormatError(f"{what} does not decompress ({exc})") from None
+
+
+def _check_level(level):
+    if not (isinstance(level, int) and not isinstance(level, bool) and 1 <= level <= 22):
+        raise ValueError(f"zstd level must be 1..22, got {level!r}")
+
+
+def _count(shape) -> int:
+    return int(np.prod(shape, dtype=np.int64)) if isinstance(shape, (tuple, list)) else int(shape)
+
+
 @register
 @dataclass(frozen=True)
 class ZstdResidualCodec(Codec):
+    """array -> bytes: integers as one zstd frame of a width byte and zigzag byte planes."""
     codec_id = "animz.entropy.zstd-planes"
+    kind = ARRAY_BYTES
     level: int = 19
     long_distance: bool = False  # zstd long-distance matching, 128 MiB window: repeats far apart
 
     def __post_init__(self):
-        if not (isinstance(self.level, int) and 1 <= self.level <= 22):
-            raise ValueError(f"zstd level must be 1..22, got {self.level!r}")
+        _check_level(self.level)
         if not isinstance(self.long_distance, bool):
             raise ValueError(f"long_distance must be true or false, got {self.long_distance!r}")
 
-    def encode(self, residuals: np.ndarray) -> bytes:
+    def max_encoded_size(self, shape) -> int:
+        """Largest payload (before zstd) of ``shape`` integers: the width byte and 8 planes."""
+        return 1 + 8 * _count(shape)
+
+    def encode(self, residuals: np.ndarray, ctx=None) -> bytes:
         return self.compress(payload(residuals))
 
     def compress(self, payload) -> bytes:
         """zstd of a payload made by ``payload`` (or by the native kernels, byte for byte)."""
-        if self.long_distance:
-            params = zstandard.ZstdCompressionParameters.from_level(self.level, window_log=27, enable_ldm=True)
-            return zstandard.ZstdCompressor(compression_params=params).compress(payload)
-        return zstandard.ZstdCompressor(level=self.level).compress(payload)
+        return zstd_compress(payload, self.level, self.long_distance)
 
-    def decode(self, data: bytes, count: int) -> np.ndarray:
-        """Decode exactly ``count`` residuals; anything else is a format error."""
-        planes = self.decode_planes(data, count)
+    def decode(self, data: bytes, ctx=None, shape=None) -> np.ndarray:
+        """Exactly the integers of ``shape`` (a shape, or a count), int64; anything else is a
+        format error."""
+        planes = self.decode_planes(data, _count(shape))
         codes = np.ascontiguousarray(planes.T).view(_DTYPES[planes.shape[0]]).ravel()
-        return unzigzag(codes)
+        values = unzigzag(codes)
+        return values.reshape(shape) if isinstance(shape, (tuple, list)) else values
 
     def decode_planes(self, data: bytes, count: int) -> np.ndarray:
         """The stream's byte planes, (width, count) uint8, least significant first (zero-copy;
         what the native kernels read directly)."""
-        expected = 1 + 8 * count
-        try:
-            declared = zstandard.frame_content_size(data)
-        except zstandard.ZstdError as exc:
-            raise FormatError(f"residual stream is not a zstd frame ({exc})") from None
-        if declared > expected:  # a lying header must not make us allocate
-            raise FormatError(f"residual stream declares {declared} bytes, at most {expected} allowed")
-        try:
-            payload = zstandard.ZstdDecompressor().decompress(data, max_output_size=expected)
-        except zstandard.ZstdError as exc:
-            raise FormatError(f"residual stream does not decompress ({exc})") from None
+        payload = zstd_decompress(data, self.max_encoded_size(count), "residual stream")
         if not payload or payload[0] not in _WIDTHS:
             raise FormatError("residual stream has no valid width byte")
         width = payload[0]
@@ -100,3 +124,22 @@ class ZstdResidualCodec(Codec):
             raise FormatError(f"residual stream holds {len(payload) - 1} bytes, "
                               f"expected {width * count}")
         return np.frombuffer(payload, dtype=np.uint8, offset=1).reshape(width, count)
+
+
+@register
+@dataclass(frozen=True)
+class ZstdCompressor(Codec):
+    """bytes -> bytes: one zstd frame."""
+    codec_id = "animz.compress.zstd"
+    kind = BYTES_BYTES
+    level: int = 19
+
+    def __post_init__(self):
+        _check_level(self.level)
+
+    def encode(self, data: bytes, ctx=None) -> bytes:
+        return zstd_compress(data, self.level)
+
+    def decode(self, data: bytes, ctx=None, shape=None) -> bytes:
+        """``shape``: (n,), the most bytes the frame may hold."""
+        return zstd_decompress(data, _count(shape), "zstd stream")

@@ -14,7 +14,7 @@ import numpy as np
 
 from stages import native
 from stages.codec import Codec, register
-from stages.errors import InputError
+from stages.errors import FormatError, InputError
 
 
 @dataclass(frozen=True, eq=False)
@@ -81,6 +81,16 @@ class SpanningForest:
         a = self.earlier_neighbours
         count = np.diff(a.indptr)
         return tuple((lv, a[lv], count[lv]) for lv in self.levels[1:])
+
+
+def forest_of(ctx, shape) -> "SpanningForest":
+    """The chain context's forest, checked to span the ``shape[1]`` vertices of (F, V, 3) data."""
+    forest = getattr(ctx, "forest", None)
+    if forest is None:
+        raise FormatError("this codec needs the mesh's spanning forest")
+    if len(shape) != 3 or forest.order.size != shape[1]:
+        raise FormatError(f"data of shape {list(shape)} does not fit a forest of {forest.order.size} vertices")
+    return forest
 
 
 def _checked_faces(face_counts, face_indices, vertex_count):
@@ -155,18 +165,23 @@ class TreeDeltaIntra(Codec):
     """Residual of a vertex = its lattice coordinate minus its parent's; roots minus the previous root."""
     codec_id = "animz.intra.tree-delta"
 
-    def encode(self, lattice: np.ndarray, forest: SpanningForest) -> np.ndarray:
-        pred = np.zeros_like(lattice)
+    def encode(self, lattice: np.ndarray, ctx) -> np.ndarray:
+        """(F, V, 3) lattice (F = 1 for a keyframe) -> residuals of the same shape."""
+        forest = forest_of(ctx, lattice.shape)
+        x = lattice.swapaxes(0, 1)  # vertices first: the forest indexes them
+        pred = np.zeros_like(x)
         child = forest.parent >= 0
-        pred[child] = lattice[forest.parent[child]]
+        pred[child] = x[forest.parent[child]]
         roots = forest.levels[0]
-        pred[roots[1:]] = lattice[roots[:-1]]
-        return lattice - pred
+        pred[roots[1:]] = x[roots[:-1]]
+        return np.ascontiguousarray((x - pred).swapaxes(0, 1))
 
-    def decode(self, residual: np.ndarray, forest: SpanningForest) -> np.ndarray:
-        out = np.empty_like(residual)
+    def decode(self, residual: np.ndarray, ctx, shape=None) -> np.ndarray:
+        forest = forest_of(ctx, residual.shape)
+        r = residual.swapaxes(0, 1)
+        out = np.empty_like(r)
         roots = forest.levels[0]
-        out[roots] = np.cumsum(residual[roots], axis=0)
+        out[roots] = np.cumsum(r[roots], axis=0)
         for level in forest.levels[1:]:
-            out[level] = out[forest.parent[level]] + residual[level]
-        return out
+            out[level] = out[forest.parent[level]] + r[level]
+        return np.ascontiguousarray(out.swapaxes(0, 1))

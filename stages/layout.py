@@ -12,6 +12,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from stages.codec import Codec, register
+from stages.errors import FormatError
+from stages.intra import forest_of
 
 _AXES = {"fva": (0, 2, 1), "avf": (2, 1, 0), "afv": (2, 0, 1)}
 VERTEX_ORDERS = ("native", "forest")
@@ -29,17 +31,22 @@ class ResidualLayout(Codec):
         if self.vertices not in VERTEX_ORDERS or self.axes not in _AXES:
             raise ValueError(f"layout must be vertices in {VERTEX_ORDERS}, axes in {AXES}")
 
-    def encode(self, residuals: np.ndarray, order: np.ndarray) -> np.ndarray:
+    def encoded_shape(self, shape):
+        if len(shape) != 3 or shape[2] != 3:
+            raise FormatError(f"layout transposes (F, V, 3) arrays, not {list(shape)}")
+        return tuple(shape[i] for i in _AXES[self.axes])
+
+    def encode(self, residuals: np.ndarray, ctx) -> np.ndarray:
         """(F, V, 3) -> contiguous array in the stream order."""
-        r = residuals[:, order, :] if self.vertices == "forest" else residuals
+        r = residuals[:, forest_of(ctx, residuals.shape).order, :] if self.vertices == "forest" else residuals
         return np.ascontiguousarray(r.transpose(_AXES[self.axes]))
 
-    def decode(self, flat: np.ndarray, frames: int, vertices: int, order: np.ndarray) -> np.ndarray:
+    def decode(self, flat: np.ndarray, ctx, shape) -> np.ndarray:
+        """Stream-order array (``encoded_shape(shape)``, or flat) -> (F, V, 3)."""
         perm = _AXES[self.axes]
-        shape = tuple((frames, vertices, 3)[i] for i in perm)
-        r = flat.reshape(shape).transpose(np.argsort(perm))
+        r = flat.reshape(self.encoded_shape(shape)).transpose(np.argsort(perm))
         if self.vertices == "forest":
             out = np.empty_like(r)
-            out[:, order, :] = r
+            out[:, forest_of(ctx, shape).order, :] = r
             return out
         return r

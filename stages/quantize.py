@@ -59,12 +59,12 @@ class UniformQuantizer(Codec):
         if not (isinstance(self.step, (int, float)) and math.isfinite(self.step) and self.step > 0):
             raise ValueError(f"step must be positive and finite, got {self.step!r}")
 
-    def encode(self, points: np.ndarray) -> np.ndarray:
+    def encode(self, points: np.ndarray, ctx=None) -> np.ndarray:
         if native.available() and points.dtype == np.float32:
             return native.quantize(points, self.step)
         return np.rint(points.astype(np.float64) / self.step).astype(np.int64)
 
-    def decode(self, lattice: np.ndarray) -> np.ndarray:
+    def decode(self, lattice: np.ndarray, ctx=None, shape=None) -> np.ndarray:
         return np.multiply(lattice, self.step, dtype=np.float64).astype(np.float32)
 
 
@@ -78,12 +78,12 @@ class Float32BitsQuantizer(Codec):
     """
     codec_id = "animz.quantize.float32-bits"
 
-    def encode(self, points: np.ndarray) -> np.ndarray:
+    def encode(self, points: np.ndarray, ctx=None) -> np.ndarray:
         bits = np.ascontiguousarray(points, dtype=np.float32).view(np.uint32).astype(np.int64)
         magnitude = bits & 0x7FFFFFFF
         return np.where(bits >> 31 == 1, -magnitude - 1, magnitude)
 
-    def decode(self, lattice: np.ndarray) -> np.ndarray:
+    def decode(self, lattice: np.ndarray, ctx=None, shape=None) -> np.ndarray:
         negative = lattice < 0
         magnitude = np.where(negative, -lattice - 1, lattice)
         if magnitude.size and (magnitude.min() < 0 or magnitude.max() > 0x7FFFFFFF):

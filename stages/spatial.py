@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from stages.codec import Codec, register
-from stages.intra import SpanningForest
+from stages.intra import forest_of
 
 MODES = ("none", "parent", "mean")
 
@@ -33,10 +33,11 @@ class SpatialPredictor(Codec):
         if self.mode not in MODES:
             raise ValueError(f"mode must be one of {MODES}, got {self.mode!r}")
 
-    def encode(self, residuals: np.ndarray, forest: SpanningForest) -> np.ndarray:
+    def encode(self, residuals: np.ndarray, ctx) -> np.ndarray:
         """(F, V, 3) temporal residuals -> (F, V, 3) spatial residuals (frame by frame: bounded memory)."""
         if self.mode == "none" or residuals.shape[0] == 0:
             return residuals
+        forest = forest_of(ctx, residuals.shape)
         out = np.empty_like(residuals)
         if self.mode == "parent":
             child = np.flatnonzero(forest.parent >= 0)
@@ -51,9 +52,10 @@ class SpatialPredictor(Codec):
                 out[f] = residuals[f] - _rounded_mean(a @ residuals[f], count)
         return out
 
-    def decode(self, spatial: np.ndarray, forest: SpanningForest) -> np.ndarray:
+    def decode(self, spatial: np.ndarray, ctx, shape=None) -> np.ndarray:
         if self.mode == "none" or spatial.shape[0] == 0:
             return spatial
+        forest = forest_of(ctx, spatial.shape)
         frames, vertices, _ = spatial.shape
         s = spatial.transpose(1, 0, 2).reshape(vertices, -1)
         x = s.copy()

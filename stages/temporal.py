@@ -12,6 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from stages.codec import Codec, register
+from stages.errors import FormatError
 
 
 def residual_cost(residual: np.ndarray) -> int:
@@ -24,24 +25,54 @@ def residual_cost(residual: np.ndarray) -> int:
     return int(bits.sum())
 
 
+def inter_shape(shape) -> tuple:
+    """(N, V, 3) frames -> (N-1, V, 3) residuals: frame 0 is the ``key`` stream."""
+    if len(shape) != 3 or shape[0] < 1 or shape[2] != 3:
+        raise FormatError(f"an inter-frame predictor codes (N >= 1, V, 3) frames, not {list(shape)}")
+    return (shape[0] - 1,) + tuple(shape[1:])
+
+
+def key_frame(ctx, shape) -> np.ndarray:
+    """Frame 0 of a chunk, (V, 3) lattice, from the chunk's ``key`` stream."""
+    key = ctx.stream("key")
+    if tuple(key.shape) != (1,) + tuple(shape[1:]):
+        raise FormatError(f"key stream holds {list(key.shape)}, the inter frames need [1, {shape[1]}, 3]")
+    return key[0]
+
+
+def frames_wanted(ctx, count: int) -> int:
+    """How many leading frames the reader asked for (all when ``ctx.limit`` is None)."""
+    limit = getattr(ctx, "limit", None)
+    return count if limit is None else max(1, min(int(limit), count))
+
+
 @register
 @dataclass(frozen=True)
 class TemporalPredictor(Codec):
     codec_id = "animz.predict.temporal"
+    needs = ("key",)
     order: int = 1
 
     def __post_init__(self):
         if self.order not in (1, 2):
             raise ValueError(f"order must be 1 or 2, got {self.order!r}")
 
-    def encode(self, frames: np.ndarray) -> np.ndarray:
-        """Residuals of frames 1.. of a chunk ((N-1, V, 3) int64) given frame 0 as reference."""
+    def encoded_shape(self, shape):
+        return inter_shape(shape)
+
+    def encode(self, frames: np.ndarray, ctx=None) -> np.ndarray:
+        """Residuals of frames 1.. of a chunk ((N-1, V, 3) int64); frame 0 goes to the ``key`` stream."""
+        if ctx is not None:
+            ctx.put("key", frames[:1])
         residuals = np.diff(frames, axis=0)
         if self.order == 2 and frames.shape[0] > 2:
             residuals[1:] = frames[2:] - 2 * frames[1:-1] + frames[:-2]
         return residuals
 
-    def decode(self, key: np.ndarray, residuals: np.ndarray) -> np.ndarray:
+    def decode(self, residuals: np.ndarray, ctx, shape) -> np.ndarray:
+        """Lattice frames 0.. (as many as ``ctx.limit`` asks) from frame 0 and the residuals."""
+        key = key_frame(ctx, shape)
+        residuals = residuals[:frames_wanted(ctx, shape[0]) - 1]
         steps = np.cumsum(residuals, axis=0) if self.order == 2 else residuals
         frames = np.empty((residuals.shape[0] + 1,) + key.shape, dtype=np.int64)
         frames[0] = key

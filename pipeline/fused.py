@@ -1,0 +1,70 @@
+"""Fused C kernels for whole chains (or chain tails), looked up once per stream by the runner.
+
+``FUSED`` maps a chain's codec ids, in encode order, to a kernel computing exactly what the
+numpy codecs compute (tests/test_native.py compares them bit for bit). A chain without an
+entry, or without the compiled library, runs on the numpy codecs. A kernel is called as
+``kernel(codecs, data, ctx, shape, select)`` with the codecs of the signature it was found
+under and the shape their decoding must give; when it covers only a chain's tail it gets
+``select`` = all and the runner decodes the codecs before it. Adding a kernel is one entry.
+"""
+from __future__ import annotations
+
+from stages import native
+from stages.errors import FormatError
+
+UNIFORM, FLOAT_BITS = "animz.quantize.uniform", "animz.quantize.float32-bits"
+TEMPORAL, SPATIAL = "animz.predict.temporal", "animz.predict.spatial"
+TREE_DELTA, TRANSPOSE, PLANES = "animz.intra.tree-delta", "animz.layout.transpose", "animz.entropy.zstd-planes"
+
+
+def _decode_key(codecs, data, ctx, shape, select):
+    """tree-delta, layout, zstd-planes -> (1, V, 3) lattice of a keyframe."""
+    intra, layout, entropy = codecs
+    forest = ctx.forest
+    if len(shape) != 3 or shape[0] != 1 or forest is None or forest.order.size != shape[1]:
+        raise FormatError(f"keyframe stream of shape {list(shape)} does not fit its mesh")
+    planes = entropy.decode_planes(data, shape[1] * 3)
+    return native.decode_key(planes, shape[1], layout.axes, layout.vertices == "forest", forest)[None]
+
+
+def _decode_inter(codecs, data, ctx, shape, select):
+    """quantizer, temporal, spatial, layout, zstd-planes -> float32 frames, all or selected:
+    one pass over the byte planes; a frame alone by summing the residuals before it."""
+    quantizer, temporal, spatial, layout, entropy = codecs
+    count, vertices = shape[0], shape[1]
+    key = ctx.stream("key")
+    if tuple(key.shape) != (1, vertices, 3) or ctx.forest is None or ctx.forest.order.size != vertices:
+        raise FormatError(f"inter frames of shape {list(shape)} do not fit their key or mesh")
+    last = count - 1 if select.upto is None else min(select.upto, count - 1)
+    step = quantizer.step if quantizer.codec_id == UNIFORM else None
+    if last == 0:  # the keyframe: its stream alone
+        frames = quantizer.decode(key)
+    else:
+        planes = entropy.decode_planes(data, (count - 1) * vertices * 3)
+        frames = native.decode_inter(planes, count - 1, vertices, layout.axes, layout.vertices == "forest",
+                                     ctx.forest, spatial.mode, temporal.order, key[0],
+                                     -last if select.single else last, step,
+                                     separate=select.separate and step is not None)
+        if step is None:
+            frames = quantizer.decode(frames)
+    if select.single:
+        return frames[0] if last == 0 else frames
+    return list(frames) if select.separate and not isinstance(frames, list) else frames
+
+
+FUSED = {
+    (UNIFORM, TEMPORAL, SPATIAL, TRANSPOSE, PLANES): _decode_inter,
+    (FLOAT_BITS, TEMPORAL, SPATIAL, TRANSPOSE, PLANES): _decode_inter,
+    (TREE_DELTA, TRANSPOSE, PLANES): _decode_key,
+}
+
+
+def kernel_for(signature: tuple):
+    """(kernel, index of the first codec it covers) for the longest fused tail of the chain,
+    or (None, len) when the numpy codecs decode it all."""
+    if native.available():
+        for start in range(len(signature)):
+            kernel = FUSED.get(signature[start:])
+            if kernel is not None:
+                return kernel, start
+    return None, len(signature)
