@@ -5,10 +5,11 @@ import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
 
-from pipeline.chunk import decode_chunk, encode_key, pack_streams
+from pipeline.chain import ChainContext, encode_stream
+from pipeline.chunk import decode_chunk, inter_descriptors, pack_streams
 from stages import native
 from stages.entropy import ZstdResidualCodec
-from stages.intra import TreeDeltaIntra, edge_graph, spanning_forest
+from stages.intra import edge_graph, spanning_forest
 from stages.layout import AXES, VERTEX_ORDERS, ResidualLayout
 from stages.quantize import Float32BitsQuantizer, UniformQuantizer
 from stages.spatial import MODES, SpatialPredictor
@@ -32,14 +33,13 @@ def grid_forest(rows, cols, extra_components=0):
 
 
 def coded_chunk(lattice, forest, quantizer, order, mode, layout):
-    entropy, intra = ZstdResidualCodec(3), TreeDeltaIntra()
-    temporal, spatial = TemporalPredictor(order), SpatialPredictor(mode)
-    residuals = spatial.encode(temporal.encode(lattice), forest)
-    streams = [encode_key(lattice[0], forest, intra, layout, entropy),
-               entropy.encode(layout.encode(residuals, forest.order))]
-    meta = {"count": lattice.shape[0], "vertices": lattice.shape[1], "quantizer": quantizer.get_config(),
-            "intra": intra.get_config(), "temporal": temporal.get_config(), "spatial": spatial.get_config(),
-            "layout": layout.get_config(), "entropy": entropy.get_config(), "streams": ["key", "inter"]}
+    """A chunk of format 1.1 from a lattice, through the runner's numpy encode."""
+    descriptors = inter_descriptors(lattice.shape[0], lattice.shape[1], quantizer, TemporalPredictor(order),
+                                    SpatialPredictor(mode), layout, ZstdResidualCodec(3))
+    ctx = ChainContext(forest)
+    streams = [encode_stream(descriptors[0]["codecs"][1:], lattice, ctx)]  # from the lattice: no quantizer
+    streams.append(encode_stream(descriptors[1]["codecs"], ctx.stream("key"), ctx))
+    meta = {"count": lattice.shape[0], "vertices": lattice.shape[1], "streams": descriptors}
     return meta, pack_streams(streams)
 
 

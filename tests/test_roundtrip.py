@@ -7,7 +7,10 @@ import pipeline
 from conftest import SAMPLE
 from helpers import make_clip_stage, make_stage, make_usdz
 from pipeline.encoder import EncodeOptions, encode_file
+from pipeline.streams import find_codec
 from stages.read import UsdMeshReader
+
+PREDICTOR_IDS = ("animz.predict.temporal", "animz.predict.affine")
 
 
 def max_errors(src, container):
@@ -159,7 +162,8 @@ def test_adaptive_keyframe_at_a_cut(tmp_path):
 def test_every_predictor_round_trips_within_the_bound(tmp_path, predictors):
     dst = str(tmp_path / "p.animz")
     summary = encode_file(SAMPLE, dst, EncodeOptions(relative_tolerance=1e-3, predictors=predictors))
-    used = {c.ref.meta["temporal"]["id"] for tr in pipeline.open(dst).tracks for c in pipeline.open(dst).chunks(tr)}
+    used = {find_codec(c.ref.meta, PREDICTOR_IDS)["id"] for tr in pipeline.open(dst).tracks
+            for c in pipeline.open(dst).chunks(tr)}
     if predictors == ("affine",):
         assert used == {"animz.predict.affine"}
     errs = max_errors(SAMPLE, dst)
@@ -220,9 +224,9 @@ def test_fast_effort_holds_the_bound_and_says_so(tmp_path, bound):
     plan = next(p for p in reader.header["pipeline"] if p["id"] == "animz.plan.search")
     assert plan["effort"] == "fast" and plan["zstd_level"] == 3
     chunks = [c for tr in reader.tracks for c in reader.chunks(tr)]
-    assert all(c.ref.meta["entropy"] == {"id": "animz.entropy.zstd-planes", "level": 3, "long_distance": True}
-               for c in chunks)
-    assert all(c.ref.meta["temporal"]["id"] == "animz.predict.temporal" for c in chunks)  # no affine search
+    assert all(find_codec(c.ref.meta, ("animz.entropy.zstd-planes",)) ==
+               {"id": "animz.entropy.zstd-planes", "level": 3, "long_distance": True} for c in chunks)
+    assert all(find_codec(c.ref.meta, PREDICTOR_IDS)["id"] == "animz.predict.temporal" for c in chunks)  # no affine
     if bound.get("lossless"):
         for info in UsdMeshReader(SAMPLE).tracks:
             for frame in UsdMeshReader(SAMPLE).frames(info.path):
@@ -254,7 +258,7 @@ def test_out_of_range_chunk_frame_is_refused_before_decoding(tmp_path, monkeypat
     with pipeline.open(dst) as reader:
         entry = reader.chunks(reader.tracks[0])[0]
         meta, body, forest = entry.ref.meta, reader._file.body(entry.ref), reader._forest(entry.ref.meta)
-    monkeypatch.setattr(chunk_mod, "_open_chunk", lambda *a: pytest.fail("decoded an out-of-range frame"))
+    monkeypatch.setattr(chunk_mod, "_open", lambda *a: pytest.fail("decoded an out-of-range frame"))
     for index in (-1, meta["count"]):
         with pytest.raises(IndexError):
             chunk_mod.decode_chunk_frame(meta, body, forest, index)

@@ -7,6 +7,7 @@ from hypothesis import given, settings, strategies as st
 from hypothesis.extra import numpy as hnp
 
 from helpers import grid
+from pipeline.chain import ChainContext
 from stages.codec import codec_from_config
 from stages.entropy import ZstdResidualCodec, unzigzag, zigzag
 from stages.errors import FormatError, ToleranceError
@@ -63,16 +64,16 @@ def test_zigzag_round_trip(values):
 @given(hnp.arrays(np.int64, st.integers(0, 600), elements=st.integers(-2**40, 2**40)), st.integers(1, 19))
 def test_entropy_round_trip_any_widths(values, level):
     codec = ZstdResidualCodec(level)
-    assert np.array_equal(codec.decode(codec.encode(values), values.size), values)
+    assert np.array_equal(codec.decode(codec.encode(values), None, values.shape), values)
 
 
 def test_entropy_rejects_wrong_count_and_garbage():
     codec = ZstdResidualCodec(3)
     data = codec.encode(np.arange(30))
     with pytest.raises(FormatError):
-        codec.decode(data, 31)
+        codec.decode(data, None, (31,))
     with pytest.raises(FormatError):
-        codec.decode(b"not zstd at all", 10)
+        codec.decode(b"not zstd at all", None, (10,))
 
 
 def test_spanning_forest_covers_every_vertex_with_mesh_neighbours_as_parents():
@@ -103,19 +104,20 @@ def test_intra_and_temporal_round_trip(seed):
     pts, counts, idx = grid(6, 4)
     forest = spanning_forest(edge_graph(counts, idx, len(pts)))
     lattice = rng.integers(-10**6, 10**6, (5, len(pts), 3))
-    intra = TreeDeltaIntra()
-    assert np.array_equal(intra.decode(intra.encode(lattice[0], forest), forest), lattice[0])
+    intra, ctx = TreeDeltaIntra(), ChainContext(forest)
+    assert np.array_equal(intra.decode(intra.encode(lattice[:1], ctx), ctx), lattice[:1])
     for order in (1, 2):
         tp = TemporalPredictor(order)
-        assert np.array_equal(tp.decode(lattice[0], tp.encode(lattice)), lattice)
+        residuals = tp.encode(lattice, ctx)  # writes the key stream (frame 0) into ctx
+        assert np.array_equal(tp.decode(residuals, ctx, lattice.shape), lattice)
     for mode in ("none", "parent", "mean"):
         sp_ = SpatialPredictor(mode)
-        assert np.array_equal(sp_.decode(sp_.encode(lattice, forest), forest), lattice)
+        assert np.array_equal(sp_.decode(sp_.encode(lattice, ctx), ctx, lattice.shape), lattice)
     for v in VERTEX_ORDERS:
         for a in AXES:
             lay = ResidualLayout(v, a)
-            flat = lay.encode(lattice, forest.order).ravel()
-            assert np.array_equal(lay.decode(flat, 5, len(pts), forest.order), lattice)
+            flat = lay.encode(lattice, ctx).ravel()
+            assert np.array_equal(lay.decode(flat, ctx, lattice.shape), lattice)
 
 
 def test_spatial_prediction_removes_a_shared_motion():
@@ -123,7 +125,7 @@ def test_spatial_prediction_removes_a_shared_motion():
     forest = spanning_forest(edge_graph(counts, idx, len(pts)))
     motion = np.broadcast_to(np.array([7, -3, 2]), (3, len(pts), 3)).astype(np.int64)
     for mode in ("parent", "mean"):
-        out = SpatialPredictor(mode).encode(motion, forest)
+        out = SpatialPredictor(mode).encode(motion, ChainContext(forest))
         roots = forest.parent < 0
         assert np.all(out[:, ~roots] == 0) and np.all(out[:, roots] == motion[:, roots])
 
