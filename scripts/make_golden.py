@@ -1,6 +1,7 @@
 """Write the golden files: small .animz files, one per chain kind, and their decoded frames' hashes.
 
-    python scripts/make_golden.py tests/golden/v1.0
+    python scripts/make_golden.py tests/golden/v1.0    # written by animz 0.1 (format 1.0)
+    python scripts/make_golden.py tests/golden/v1.1    # written by animz 0.2 (format 1.1)
 
 Run once per format version, by the release that introduces it; never rerun over committed
 files (tests/test_golden.py decodes them bit-exactly forever). The plan search normally picks
@@ -22,6 +23,7 @@ sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."
 import pipeline  # noqa: E402
 from pipeline import chunk as chunk_mod  # noqa: E402
 from pipeline.encoder import EncodeOptions, encode_file  # noqa: E402
+from pipeline.streams import find_codec  # noqa: E402
 from stages.layout import ResidualLayout  # noqa: E402
 from stages.spatial import SpatialPredictor  # noqa: E402
 
@@ -50,6 +52,13 @@ def topology_hashes(path: str) -> dict:
                 topo = reader.topology(t, track=track)
                 out[track].append(digest(np.asarray(topo.face_counts, "<i4"), np.asarray(topo.face_indices, "<i4")))
         return out
+
+
+def chain_summary(meta: dict) -> dict:
+    """The temporal predictor, spatial mode and layout of a chunk's points chain (any format)."""
+    return {"temporal": find_codec(meta, ("animz.predict.temporal", "animz.predict.affine")),
+            "spatial": find_codec(meta, ("animz.predict.spatial",)),
+            "layout": find_codec(meta, ("animz.layout.transpose",))}
 
 
 def forced_plan(predictor: str, mode: str, layout: ResidualLayout):
@@ -141,8 +150,8 @@ def main(out_dir: str) -> None:
             finally:
                 chunk_mod._best_plan = saved
             with pipeline.open(dst) as reader:
-                chains = sorted({json.dumps({k: e.ref.meta.get(k) for k in ("temporal", "spatial", "layout")},
-                                            sort_keys=True) for t in reader.tracks for e in reader.chunks(t)})
+                chains = sorted({json.dumps(chain_summary(e.ref.meta), sort_keys=True)
+                                 for t in reader.tracks for e in reader.chunks(t)})
             expected[name] = {"file": os.path.basename(dst), "frames": frame_hashes(dst),
                               "topology": topology_hashes(dst), "sha256": hashlib.sha256(open(dst, "rb").read()).hexdigest(),
                               "chains": [json.loads(c) for c in chains]}
