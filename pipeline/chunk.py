@@ -2,9 +2,10 @@
 
 Encode: float32 frames --quantise--> int64 lattice --intra (frame 0) / temporal (frames 1..:
 delta, velocity or per-segment affine) --spatial--> residuals --layout--> stream order
---entropy--> streams (key, inter; labels and params for affine chunks).
-The encoder tries the (temporal, spatial, layout) choices with a fast zstd level and keeps the
-smallest; the choice is written in the chunk's metadata, so the decoder needs no guessing.
+--entropy--> streams (inter, key; labels and params for affine chunks), each described in the
+metadata by its codec chain. The encoder tries the (temporal, spatial, layout) choices with a
+fast zstd level and keeps the smallest. Decoding is the runner's (``pipeline/chain.py``) on the
+chunk's first stream, whatever the chains are, for files of format 1.0 and 1.1 alike.
 """
 from __future__ import annotations
 
@@ -279,15 +280,22 @@ def decode_chunk_frame(meta: dict, body: bytes, forest: SpanningForest, index: i
     velocity chunks sum the residuals before it instead of rebuilding those frames)."""
     if not (0 <= index < meta["count"]):
         raise IndexError(f"frame {index} is outside the chunk's {meta['count']} frames")
-    return decode_stream(*_open(meta, body, forest), frame(index))
+    return _points(decode_stream(*_open(meta, body, forest), frame(index)))
 
 
 def decode_chunk_frames(meta: dict, body: bytes, forest: SpanningForest) -> list:
     """The chunk's frames as separate (V, 3) float32 arrays (sequential reading: no copies)."""
-    return decode_stream(*_open(meta, body, forest), SEPARATE)
+    return _points(decode_stream(*_open(meta, body, forest), SEPARATE))
 
 
 def decode_chunk(meta: dict, body: bytes, forest: SpanningForest, upto: int | None = None) -> np.ndarray:
     """(N, V, 3) float32 frames of one chunk; with ``upto``, only frames 0..upto (random access
     to an early frame skips the work for the later ones)."""
-    return decode_stream(*_open(meta, body, forest), ALL if upto is None else through(upto))
+    return _points(decode_stream(*_open(meta, body, forest), ALL if upto is None else through(upto)))
+
+
+def _points(value):
+    """The chunk's points are float32, whatever chain made them."""
+    if any(np.asarray(v).dtype != np.float32 for v in (value[:1] if isinstance(value, list) else [value])):
+        raise FormatError("chunk's first stream does not decode to float32 points")
+    return value

@@ -9,6 +9,8 @@ under and the shape their decoding must give; when it covers only a chain's tail
 """
 from __future__ import annotations
 
+import functools
+
 from stages import native
 from stages.errors import FormatError
 
@@ -27,16 +29,17 @@ def _decode_key(codecs, data, ctx, shape, select):
     return native.decode_key(planes, shape[1], layout.axes, layout.vertices == "forest", forest)[None]
 
 
-def _decode_inter(codecs, data, ctx, shape, select):
+def _decode_inter(codecs, data, ctx, shape, select, uniform: bool):
     """quantizer, temporal, spatial, layout, zstd-planes -> float32 frames, all or selected:
-    one pass over the byte planes; a frame alone by summing the residuals before it."""
+    one pass over the byte planes; a frame alone by summing the residuals before it. With a
+    ``uniform`` quantizer the kernel dequantises too; otherwise it gives the lattice."""
     quantizer, temporal, spatial, layout, entropy = codecs
     count, vertices = shape[0], shape[1]
     key = ctx.stream("key")
     if tuple(key.shape) != (1, vertices, 3) or ctx.forest is None or ctx.forest.order.size != vertices:
         raise FormatError(f"inter frames of shape {list(shape)} do not fit their key or mesh")
     last = count - 1 if select.upto is None else min(select.upto, count - 1)
-    step = quantizer.step if quantizer.codec_id == UNIFORM else None
+    step = quantizer.step if uniform else None
     if last == 0:  # the keyframe: its stream alone
         frames = quantizer.decode(key)
     else:
@@ -53,8 +56,8 @@ def _decode_inter(codecs, data, ctx, shape, select):
 
 
 FUSED = {
-    (UNIFORM, TEMPORAL, SPATIAL, TRANSPOSE, PLANES): _decode_inter,
-    (FLOAT_BITS, TEMPORAL, SPATIAL, TRANSPOSE, PLANES): _decode_inter,
+    (UNIFORM, TEMPORAL, SPATIAL, TRANSPOSE, PLANES): functools.partial(_decode_inter, uniform=True),
+    (FLOAT_BITS, TEMPORAL, SPATIAL, TRANSPOSE, PLANES): functools.partial(_decode_inter, uniform=False),
     (TREE_DELTA, TRANSPOSE, PLANES): _decode_key,
 }
 

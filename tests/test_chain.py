@@ -146,3 +146,22 @@ def test_runner_refuses_data_in_an_empty_stream_and_missing_or_circular_streams(
     bad["streams"][0]["shape"] = [2, forest.order.size, 3]
     with pytest.raises(FormatError, match="first stream"):
         decode_chunk(bad, chunk.body, forest)
+
+
+def test_a_new_chain_decodes_with_no_decoder_code_and_must_give_float32_points():
+    """Points stored raw (float32, zstd): described by the metadata alone, decoded by the runner."""
+    from pipeline.chunk import decode_chunk_frame, decode_chunk_frames, pack_streams
+    points, forest = _mesh(3)
+    shape = list(points.shape)
+    raw = [{"id": "animz.bytes.raw", "dtype": "<f4"}, {"id": "animz.compress.zstd", "level": 3}]
+    meta = {"count": 3, "vertices": shape[1], "times": [0.0, 1.0, 2.0],
+            "streams": [{"name": "points", "shape": shape, "codecs": raw}]}
+    body = pack_streams([encode_stream(raw, points, ChainContext())])
+    assert decode_chunk(meta, body, forest).tobytes() == points.tobytes()
+    assert decode_chunk_frame(meta, body, forest, 2).tobytes() == points[2].tobytes()
+    assert [f.tobytes() for f in decode_chunk_frames(meta, body, forest)] == [p.tobytes() for p in points]
+    planes = [PLANES]
+    ints = {**meta, "streams": [{"name": "points", "shape": shape, "codecs": planes}]}
+    body = pack_streams([encode_stream(planes, np.zeros(shape, np.int64), ChainContext())])
+    with pytest.raises(FormatError, match="float32"):
+        decode_chunk(ints, body, forest)
