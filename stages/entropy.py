@@ -37,9 +37,13 @@ def unzigzag(codes: np.ndarray) -> np.ndarray:
     return ((c >> np.uint64(1)).view(np.int64)) ^ -((c & np.uint64(1)).view(np.int64))
 
 
+def width_for(top: int) -> int:
+    """The narrowest byte width (1, 2, 4 or 8) holding codes up to ``top`` (the native kernels too)."""
+    return next(w for w in _WIDTHS if int(top) < (1 << (8 * w)))
+
+
 def narrowest_width(codes: np.ndarray) -> int:
-    top = int(codes.max()) if codes.size else 0
-    return next(w for w in _WIDTHS if top < (1 << (8 * w)))
+    return width_for(codes.max() if codes.size else 0)
 
 
 def payload(residuals: np.ndarray) -> bytes:

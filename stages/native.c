@@ -13,6 +13,8 @@
 #define DECODE_GROUP 8  /* inter frames whose residuals are unpacked together */
 #define BLOCK 256  /* vertices per tile: a tile's frames stay in cache between axes */
 
+/* Codes passed by stages/native.py: the index of the name in stages/layout.py AXES and in
+ * stages/spatial.py MODES (defined there once). */
 enum { AXES_FVA = 0, AXES_AVF = 1, AXES_AFV = 2 };
 enum { SPATIAL_NONE = 0, SPATIAL_PARENT = 1, SPATIAL_MEAN = 2 };
 

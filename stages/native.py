@@ -12,10 +12,30 @@ import os
 
 import numpy as np
 
+from stages.entropy import width_for
+
 VERSION = 10
 _LIB_PATH = os.path.join(os.path.dirname(os.path.abspath(__file__)), "_native.so")
-_AXES = {"fva": 0, "avf": 1, "afv": 2}
-_SPATIAL = {"none": 0, "parent": 1, "mean": 2}
+
+
+class _Codes(dict):
+    """name -> code of the C kernels' layout and spatial-mode enums: the name's index in the
+    codec's own tuple (stages/layout.py AXES, stages/spatial.py MODES), read on first use
+    (those modules import this one)."""
+
+    def __init__(self, module: str, table: str):
+        super().__init__()
+        self._source = (module, table)
+
+    def __missing__(self, name):
+        import importlib
+        module, table = self._source
+        self.update({n: i for i, n in enumerate(getattr(importlib.import_module(module), table))})
+        return dict.__getitem__(self, name)
+
+
+_AXES = _Codes("stages.layout", "AXES")
+_SPATIAL = _Codes("stages.spatial", "MODES")
 
 
 class _AnyLayout:  # for costs, which no layout changes
@@ -172,7 +192,7 @@ def inter_payload(lattice, forest, temporal_order: int, spatial: str, layout, gu
         if _lib.animz_encode_inter_rows(*args, width, ctypes.c_void_p(buffer.ctypes.data + 1),
                                         ctypes.byref(top), ctypes.byref(bits)) != 0:
             raise MemoryError("animz native encode: out of memory")
-        need = next(w for w in (1, 2, 4, 8) if top.value < (1 << (8 * w)))
+        need = width_for(top.value)
         if need <= width:
             buffer[0] = need
             return buffer[:1 + need * count]  # the first planes are the narrower payload

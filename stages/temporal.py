@@ -12,14 +12,14 @@ from dataclasses import dataclass
 import numpy as np
 
 from stages.codec import Codec, register
+from stages.entropy import zigzag
 from stages.errors import FormatError
 
 
 def residual_cost(residual: np.ndarray) -> int:
     """Bit cost of a residual block: the bit lengths of its zigzag codes, the shape zstd
     rewards. Integer and exact, so the compiled kernels compute the very same number."""
-    v = np.asarray(residual, dtype=np.int64).ravel()
-    codes = ((v << 1) ^ (v >> 63)).view(np.uint64)
+    codes = zigzag(np.asarray(residual, dtype=np.int64).ravel()).astype(np.uint64)
     high, low = codes >> np.uint64(32), codes & np.uint64(0xFFFFFFFF)  # < 2**32: exact in float64
     bits = np.where(high > 0, 32 + np.frexp(high.astype(np.float64))[1], np.frexp(low.astype(np.float64))[1])
     return int(bits.sum())
