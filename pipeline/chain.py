@@ -12,6 +12,8 @@ through the numpy codecs (the reference) is decided here, once per stream (``pip
 from __future__ import annotations
 
 import copy
+import functools
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -68,6 +70,8 @@ class ChainContext:
         self._opening: set = set()
 
     def with_limit(self, limit):
+        if limit == self.limit:
+            return self
         other = copy.copy(self)  # shares the streams and their memo
         other.limit = limit
         return other
@@ -96,6 +100,20 @@ def build_chain(configs) -> tuple:
     """The codecs of a chain, checked: array->array*, one array->bytes, bytes->bytes*."""
     if not isinstance(configs, (list, tuple)) or not configs:
         raise FormatError("a stream needs a non-empty list of codecs")
+    try:  # codecs are frozen: a chain seen before (every chunk of a file, mostly) is reused
+        key = tuple(c if isinstance(c, Codec) else tuple(sorted(c.items())) for c in configs)
+        hash(key)
+    except (AttributeError, TypeError):
+        return _build_chain(configs)
+    return _cached_chain(key)
+
+
+@functools.lru_cache(maxsize=256)
+def _cached_chain(key: tuple) -> tuple:
+    return _build_chain([c if isinstance(c, Codec) else dict(c) for c in key])
+
+
+def _build_chain(configs) -> tuple:
     codecs = tuple(c if isinstance(c, Codec) else codec_from_config(c) for c in configs)
     kinds = [c.kind for c in codecs]
     head = next((i for i, k in enumerate(kinds) if k != ARRAY_ARRAY), len(kinds))
@@ -113,7 +131,7 @@ def _checked_shape(shape) -> tuple:
     if not isinstance(shape, (list, tuple)) or not all(isinstance(n, int) and not isinstance(n, bool) and n >= 0
                                                        for n in shape):
         raise FormatError(f"stream shape must be a list of non-negative integers, got {shape!r:.80}")
-    if int(np.prod(shape, dtype=np.float64)) > MAX_ELEMENTS:
+    if math.prod(shape) > MAX_ELEMENTS:
         raise FormatError(f"stream shape {list(shape)} is too large")
     return tuple(shape)
 
@@ -148,7 +166,7 @@ def decode_stream(descriptor: dict, data: bytes, ctx: ChainContext, select: Sele
     codecs = build_chain(descriptor.get("codecs"))
     shapes = chain_shapes(codecs, descriptor.get("shape"))
     top = _boundary(codecs)
-    empty = int(np.prod(shapes[top], dtype=np.int64)) == 0
+    empty = math.prod(shapes[top]) == 0
     if empty and data:
         raise FormatError(f"stream {name!r} holds no value but carries {len(data)} bytes")
     kernel, start = (None, top + 1) if empty else fused.kernel_for(tuple(c.codec_id for c in codecs))

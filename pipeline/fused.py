@@ -5,7 +5,8 @@ numpy codecs compute (tests/test_native.py compares them bit for bit). A chain w
 entry, or without the compiled library, runs on the numpy codecs. A kernel is called as
 ``kernel(codecs, data, ctx, shape, select)`` with the codecs of the signature it was found
 under and the shape their decoding must give; when it covers only a chain's tail it gets
-``select`` = all and the runner decodes the codecs before it. Adding a kernel is one entry.
+``select`` = all and the runner decodes the codecs before it. Adding a kernel is one entry
+(read once per signature, at first use).
 """
 from __future__ import annotations
 
@@ -65,7 +66,12 @@ FUSED = {
 def kernel_for(signature: tuple):
     """(kernel, index of the first codec it covers) for the longest fused tail of the chain,
     or (None, len) when the numpy codecs decode it all."""
-    if native.available():
+    return _longest_tail(signature, native.available())
+
+
+@functools.lru_cache(maxsize=256)
+def _longest_tail(signature: tuple, available: bool):
+    if available:
         for start in range(len(signature)):
             kernel = FUSED.get(signature[start:])
             if kernel is not None:
