@@ -165,3 +165,54 @@ def test_a_new_chain_decodes_with_no_decoder_code_and_must_give_float32_points()
     body = pack_streams([encode_stream(planes, np.zeros(shape, np.int64), ChainContext())])
     with pytest.raises(FormatError, match="float32"):
         decode_chunk(ints, body, forest)
+
+
+_HOSTILE = [0, 1, -1, 3, 10**12, 2**31, "x", None, [], {}, [0, 80, 3], {"id": "animz.nope"}, 1.5, True,
+            {"id": "animz.layout.transpose", "vertices": "native", "axes": "fva"},
+            {"id": "animz.bytes.raw", "dtype": "<f4"}, {"id": "animz.predict.temporal", "order": 2},
+            {"id": "animz.predict.interpolate", "target_time": 3.0}]
+
+
+def _paths(value, prefix):
+    yield prefix
+    items = value.items() if isinstance(value, dict) else enumerate(value) if isinstance(value, list) else ()
+    for k, v in items:
+        yield from _paths(v, prefix + (k,))
+
+
+def test_mutated_descriptors_raise_format_errors_only():
+    """Schema-valid metadata with nested descriptor values replaced, inserted or dropped:
+    every read either decodes or raises an AnimzError (never a KeyError, IndexError, ...)."""
+    import random
+    from pipeline.chunk import decode_chunk_frame, decode_chunk_frames
+    from stages.errors import AnimzError
+    points, forest = _mesh(5)
+    times = [0.0, 1.0, 2.0, 3.0, 4.0]
+    chunks = [encode_chunk(points, forest, tol, 3, p) for tol, p in ((1e-3, ("velocity",)), (1e-3, ("affine",)),
+                                                                     (None, ("delta",)))]
+    chunks.append(encode_interp_chunk(points, times, points[-1].astype(np.float64), 4.0, forest, 1e-3, 3))
+    rng, checked = random.Random(5), 0
+    for _ in range(600):
+        chunk = rng.choice(chunks)
+        meta = copy.deepcopy(_chunk_meta(chunk, times))
+        path = rng.choice([p for p in _paths(meta["streams"], ()) if p])
+        parent = meta["streams"]
+        for k in path[:-1]:
+            parent = parent[k]
+        if rng.random() < 0.7:
+            parent[path[-1]] = copy.deepcopy(rng.choice(_HOSTILE))
+        else:
+            del parent[path[-1]]
+        try:
+            validate(meta, "chunk", "mutated")
+        except AnimzError:
+            continue
+        checked += 1
+        for read in (lambda: decode_chunk(meta, chunk.body, forest), lambda: decode_chunk(meta, chunk.body, forest, 1),
+                     lambda: decode_chunk_frame(meta, chunk.body, forest, 4),
+                     lambda: decode_chunk_frames(meta, chunk.body, forest)):
+            try:
+                read()
+            except AnimzError:
+                pass
+    assert checked > 100
