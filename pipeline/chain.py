@@ -128,9 +128,9 @@ def _boundary(codecs) -> int:
 
 
 def _checked_shape(shape) -> tuple:
-    if not isinstance(shape, (list, tuple)) or not all(isinstance(n, int) and not isinstance(n, bool) and n >= 0
-                                                       for n in shape):
-        raise FormatError(f"stream shape must be a list of non-negative integers, got {shape!r:.80}")
+    if not isinstance(shape, (list, tuple)) or not shape or \
+            not all(isinstance(n, int) and not isinstance(n, bool) and n >= 0 for n in shape):
+        raise FormatError(f"stream shape must be a non-empty list of non-negative integers, got {shape!r:.80}")
     if math.prod(shape) > MAX_ELEMENTS:
         raise FormatError(f"stream shape {list(shape)} is too large")
     return tuple(shape)
@@ -169,10 +169,15 @@ def decode_stream(descriptor: dict, data: bytes, ctx: ChainContext, select: Sele
     empty = math.prod(shapes[top]) == 0
     if empty and data:
         raise FormatError(f"stream {name!r} holds no value but carries {len(data)} bytes")
-    kernel, start = (None, top + 1) if empty else fused.kernel_for(tuple(c.codec_id for c in codecs))
+    inner, whole_frames = ctx.with_limit(select.limit), ctx.with_limit(None)
+    frames_kept = [all(s[0] == shapes[0][0] for s in shapes[:i + 1]) for i in range(top)]
+    head = _head(codecs[:top], shapes, inner, frames_kept) if select.limit is not None else None
+    kernel, start = (None, top + 1) if empty or head else fused.kernel_for(tuple(c.codec_id for c in codecs))
     whole = kernel is not None and start == 0
     try:
-        if kernel is not None:
+        if head:
+            value, start = head
+        elif kernel is not None:
             value = kernel(codecs[start:], data, ctx, shapes[start], select if whole else ALL)
         elif empty:
             value, start = np.zeros(shapes[top], np.int64), top
@@ -183,14 +188,24 @@ def decode_stream(descriptor: dict, data: bytes, ctx: ChainContext, select: Sele
             value, start = codecs[top].decode(data, ctx, shapes[top]), top
         if whole:
             return value
-        inner = ctx.with_limit(select.limit)
-        for i in reversed(range(start)):
-            value = codecs[i].decode(value, inner, shapes[i])
+        for i in reversed(range(start)):  # the frame limit means something while frames are the stream's
+            value = codecs[i].decode(value, inner if frames_kept[i] else whole_frames, shapes[i])
     except FormatError:
         raise
     except ValueError as exc:  # e.g. a lattice value outside the float32 range
         raise FormatError(f"stream {name!r} does not decode ({exc})") from None
     return _selected(value, shapes[0], select, name)
+
+
+def _head(codecs, shapes, ctx, frames_kept):
+    """(value, index) when codec ``index`` gives the wanted frames without its input."""
+    for i, codec in enumerate(codecs):
+        if not frames_kept[i]:
+            return None
+        value = codec.decode_head(ctx, shapes[i])
+        if value is not None:
+            return value, i
+    return None
 
 
 def _selected(value: np.ndarray, shape: tuple, select: Select, name: str):

@@ -16,7 +16,7 @@ import numpy as np
 from stages.affine import checked_labels, fit_affine
 from stages.codec import Codec, register
 from stages.errors import FormatError
-from stages.temporal import frames_wanted, inter_shape, key_frame
+from stages.temporal import frames_wanted, inter_shape, key_alone, key_frame
 
 
 def integer_centroids(lattice: np.ndarray, labels: np.ndarray, count: int) -> np.ndarray:
@@ -53,6 +53,9 @@ class AffinePredictor(Codec):
 
     def encoded_shape(self, shape):
         return inter_shape(shape)
+
+    def decode_head(self, ctx, shape):
+        return key_alone(ctx, shape)
 
     def encode(self, lattice: np.ndarray, ctx) -> np.ndarray:
         """Residuals (N-1, V, 3) of frames 1.. given the ``labels`` stream; writes the ``key``

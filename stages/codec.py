@@ -69,6 +69,12 @@ class Codec(Component):
         """Shape of ``encode``'s output for an input of ``shape`` (array->array codecs)."""
         return tuple(shape)
 
+    def decode_head(self, ctx, shape):
+        """The ``ctx.limit`` leading frames of the decoded value when they need none of the
+        encoded input (a predictor's frame 0 is another stream), else None: the runner then
+        skips decoding this stream's bytes."""
+        return None
+
 
 def codec_from_config(config: Any) -> Codec:
     """Rebuild a stage from the dict ``get_config`` produced."""

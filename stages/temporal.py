@@ -46,6 +46,11 @@ def frames_wanted(ctx, count: int) -> int:
     return count if limit is None else max(1, min(int(limit), count))
 
 
+def key_alone(ctx, shape):
+    """Frame 0 alone, (1, V, 3), when that is all the reader wants: the key stream is it."""
+    return key_frame(ctx, shape)[None] if frames_wanted(ctx, shape[0]) == 1 else None
+
+
 @register
 @dataclass(frozen=True)
 class TemporalPredictor(Codec):
@@ -59,6 +64,9 @@ class TemporalPredictor(Codec):
 
     def encoded_shape(self, shape):
         return inter_shape(shape)
+
+    def decode_head(self, ctx, shape):
+        return key_alone(ctx, shape)
 
     def encode(self, frames: np.ndarray, ctx=None) -> np.ndarray:
         """Residuals of frames 1.. of a chunk ((N-1, V, 3) int64); frame 0 goes to the ``key`` stream."""

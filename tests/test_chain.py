@@ -216,3 +216,23 @@ def test_mutated_descriptors_raise_format_errors_only():
             except AnimzError:
                 pass
     assert checked > 100
+
+
+@pytest.mark.parametrize("predictors", [("delta",), ("affine",)])
+@pytest.mark.parametrize("kernels", [True, False])
+def test_the_keyframe_alone_reads_only_the_key_stream(predictors, kernels, monkeypatch):
+    """Frame 0 of a chunk is its key stream: the inter stream is not even decompressed."""
+    from pipeline.chunk import decode_chunk_frame, pack_streams
+    from stages import native
+    if not kernels:
+        monkeypatch.setattr(native, "_lib", None)
+    points, forest = _mesh(6)
+    chunk = encode_chunk(points, forest, 1e-3, 3, predictors)
+    meta = _chunk_meta(chunk, [float(t) for t in range(6)])
+    descriptors, stored = _streams(meta, chunk.body)
+    garbage = pack_streams([b"not zstd" if d["name"] == "inter" else stored[d["name"]] for d in descriptors])
+    first = decode_chunk_frame(meta, garbage, forest, 0)
+    assert first.tobytes() == decode_chunk(meta, chunk.body, forest)[0].tobytes()
+    assert decode_chunk(meta, garbage, forest, 0).shape == (1,) + points.shape[1:]
+    with pytest.raises(FormatError):
+        decode_chunk_frame(meta, garbage, forest, 1)
