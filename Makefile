@@ -13,7 +13,7 @@ native:
 
 install: $(VENV)/.installed
 
-$(VENV)/.installed: pyproject.toml requirements.lock scripts/install.sh stages/native.c scripts/build_native.sh
+$(VENV)/.installed: pyproject.toml requirements.lock scripts/install.sh stages/native.c stages/native.h scripts/build_native.sh
 	bash scripts/install.sh
 
 demo: install

@@ -10,6 +10,8 @@
 #include <stdlib.h>
 #include <string.h>
 
+#include "native.h"  /* the contract of every export */
+
 #define DECODE_GROUP 8  /* inter frames whose residuals are unpacked together */
 #define BLOCK 256  /* vertices per tile: a tile's frames stay in cache between axes */
 

@@ -1,0 +1,105 @@
+/* animz native kernels: the contract of every export (meshoptimizer.h is the model).
+ *
+ * Conventions, for every function below:
+ * - Arrays are flat, C-contiguous, little-endian, with the element counts the comment gives;
+ *   the caller (stages/native.py, the only module that loads this library) allocates every
+ *   output and checks every input (face indices in range, forests well formed, sizes
+ *   consistent), so no kernel validates or allocates what it returns.
+ * - A V x 3 array holds vertex v's axes at [3v, 3v+3). "Byte planes" are a zstd-planes
+ *   payload without its width byte: `width` planes of `count` bytes, least significant first,
+ *   codes zigzag((r << 1) ^ (r >> 63)) in the stream order of the layout.
+ * - Codes passed as int32: `axes` 0 fva, 1 avf, 2 afv and `spatial` 0 none, 1 parent, 2 mean,
+ *   the indices of stages/layout.py AXES and stages/spatial.py MODES (defined there once);
+ *   `forest_order` 1 when the stream's vertices are in forest order.
+ * - Results are exactly those of the numpy codecs (same integers, one IEEE double multiply
+ *   then a round to float32; built with -std=c99 -fwrapv), so a file is byte-identical with
+ *   or without this library (tests/test_native.py).
+ * - Functions returning int return ANIMZ_OK or a negative ANIMZ_E_* code; the only failure is
+ *   running out of memory for a scratch buffer (then no output is meaningful).
+ *
+ * Known sentinel arguments, kept for now (ABI version 10) and to be split into separate
+ * exports: animz_decode_inter/animz_decode_frame take `out_rows`/`out_points` NULL (and
+ * `step` unread) to mean "lattice output"; animz_encode_inter_rows takes `planes` NULL for
+ * "cost only" and `temporal_order` 0 for "rows are temporal residuals already".
+ */
+#ifndef ANIMZ_NATIVE_H
+#define ANIMZ_NATIVE_H
+
+#include <stdint.h>
+
+enum { ANIMZ_OK = 0, ANIMZ_E_NOMEM = -1 };
+
+/* The ABI version; stages/native.py refuses a library whose version differs from its own. */
+int animz_native_version(void);
+
+/* Frames 0..upto (0 <= upto <= frames) of a delta/velocity chunk: `planes` (width x count,
+ * count = frames * vertices * 3) of its inter stream; `key` (V x 3) the lattice of frame 0;
+ * `order`, `parent` (V) the spanning forest; `nb_ptr` (V + 1), `nb_idx` the CSR of
+ * neighbours in shallower levels (read only when spatial is mean); `temporal_order` 1 or 2.
+ * Writes float32 points round(lattice * step) into out_rows[0..upto] (upto + 1 pointers to
+ * V x 3 frames), or with out_rows NULL the lattice into out_lattice ((upto + 1) x V x 3). */
+int animz_decode_inter(const uint8_t *planes, int64_t width, int64_t frames, int64_t vertices,
+                       int32_t axes, int32_t forest_order, const int64_t *order,
+                       int32_t spatial, const int64_t *parent, const int64_t *nb_ptr,
+                       const int64_t *nb_idx, int32_t temporal_order, const int64_t *key,
+                       int64_t upto, double step, float *const *out_rows, int64_t *out_lattice);
+
+/* Frame `target` (1 <= target <= frames) alone, arguments as animz_decode_inter: float32
+ * points into out_points (V x 3), or with out_points NULL the lattice into out_lattice. The
+ * residuals before it are summed (none and parent modes are linear), not rebuilt. */
+int animz_decode_frame(const uint8_t *planes, int64_t width, int64_t frames, int64_t vertices,
+                       int32_t axes, int32_t forest_order, const int64_t *order,
+                       int32_t spatial, const int64_t *parent, const int64_t *nb_ptr,
+                       const int64_t *nb_idx, int32_t temporal_order, const int64_t *key,
+                       int64_t target, double step, float *out_points, int64_t *out_lattice);
+
+/* The keyframe lattice (out: V x 3) from its stream's planes (width x V*3, one frame in the
+ * layout): tree-delta undone along the forest (`order`, `parent`; the first `root_count`
+ * entries of order are the roots). */
+int animz_decode_key(const uint8_t *planes, int64_t width, int64_t vertices, int32_t axes,
+                     int32_t forest_order, const int64_t *order, const int64_t *parent,
+                     int64_t root_count, int64_t *out);
+
+/* out[j] = rint(points[j] / step) in float64, j < n: UniformQuantizer.encode. */
+void animz_quantize(const float *points, int64_t n, double step, int64_t *out);
+
+/* Max Euclidean error and sum of squared errors (float64) of the float32 decoding of
+ * `lattice` (rows x 3) with `step` against `points` (rows x 3). */
+void animz_measure(const float *points, const int64_t *lattice, int64_t rows, double step,
+                   double *max_error, double *sum_sq);
+
+/* The largest |x[j]|, j < n; *finite = 0 when any is NaN or infinite (the value is then
+ * meaningless). */
+double animz_max_abs(const float *x, int64_t n, int32_t *finite);
+
+/* The inter stream of `frames` + 1 lattice frames (V x 3 each; temporal_order 0: `frames`
+ * rows of temporal residuals), arguments as animz_decode_inter: the low `width` bytes of
+ * every code into `planes` (width x frames*V*3), *max_code the largest code (when it needs
+ * more than `width` bytes the planes are incomplete: call again wider) and *cost the sum of
+ * the codes' bit lengths; with planes NULL only *max_code and *cost. */
+int animz_encode_inter_rows(const int64_t *lattice, int64_t frames, int64_t vertices,
+                            int32_t temporal_order, int32_t spatial, const int64_t *order,
+                            const int64_t *parent, const int64_t *nb_ptr, const int64_t *nb_idx,
+                            int32_t axes, int32_t forest_order, int64_t width, uint8_t *planes,
+                            uint64_t *max_code, int64_t *cost);
+
+/* Keyframe-decision bit costs of `now` after `prev` (V x 3 float32, put on the lattice as
+ * rint(x * inverse_step)) over every `stride`-th vertex and the `root_count` roots: delta then
+ * parent-spatial (*inter_cost) and tree-delta (*intra_cost). */
+void animz_cut_costs(const float *now, const float *prev, int64_t vertices, int64_t stride,
+                     double inverse_step, const int64_t *parent, const int64_t *roots,
+                     int64_t root_count, int64_t *inter_cost, int64_t *intra_cost);
+
+/* The polygon edge graph as CSR with sorted, distinct neighbours: `indptr` (V + 1),
+ * `indices` (room for 2 x the number of face vertices). Returns the number of neighbours
+ * stored, or ANIMZ_E_NOMEM. */
+int64_t animz_edge_csr(const int64_t *face_counts, int64_t faces, const int64_t *face_indices,
+                       int64_t vertices, int64_t *indptr, int64_t *indices);
+
+/* The breadth-first spanning forest of a CSR graph (FORMAT.md, "Spanning forest"): `parent`
+ * (V, -1 for roots), `order` (V, level after level, each ascending), `level_ends` (room for
+ * V + 1 offsets). Returns the number of levels, or ANIMZ_E_NOMEM. */
+int64_t animz_spanning_forest(const int64_t *indptr, const int64_t *indices, int64_t vertices,
+                              int64_t *parent, int64_t *order, int64_t *level_ends);
+
+#endif
