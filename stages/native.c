@@ -150,13 +150,22 @@ static int decode_frames(const uint8_t *planes, int64_t width, int64_t frames, i
                          int64_t upto, double step, float *const *out_rows, int64_t *out_lattice,
                          int last_only);
 
-int animz_decode_inter(const uint8_t *planes, int64_t width, int64_t frames, int64_t vertices,
-                       int32_t axes, int32_t forest_order, const int64_t *order,
-                       int32_t spatial, const int64_t *parent, const int64_t *nb_ptr,
-                       const int64_t *nb_idx, int32_t temporal_order, const int64_t *key,
-                       int64_t upto, double step, float *const *out_rows, int64_t *out_lattice) {
+int animz_decode_inter_points(const uint8_t *planes, int64_t width, int64_t frames, int64_t vertices,
+                              int32_t axes, int32_t forest_order, const int64_t *order,
+                              int32_t spatial, const int64_t *parent, const int64_t *nb_ptr,
+                              const int64_t *nb_idx, int32_t temporal_order, const int64_t *key,
+                              int64_t upto, double step, float *const *out_rows) {
     return decode_frames(planes, width, frames, vertices, axes, forest_order, order, spatial, parent,
-                         nb_ptr, nb_idx, temporal_order, key, upto, step, out_rows, out_lattice, 0);
+                         nb_ptr, nb_idx, temporal_order, key, upto, step, out_rows, NULL, 0);
+}
+
+int animz_decode_inter_lattice(const uint8_t *planes, int64_t width, int64_t frames, int64_t vertices,
+                               int32_t axes, int32_t forest_order, const int64_t *order,
+                               int32_t spatial, const int64_t *parent, const int64_t *nb_ptr,
+                               const int64_t *nb_idx, int32_t temporal_order, const int64_t *key,
+                               int64_t upto, int64_t *out_lattice) {
+    return decode_frames(planes, width, frames, vertices, axes, forest_order, order, spatial, parent,
+                         nb_ptr, nb_idx, temporal_order, key, upto, 0.0, NULL, out_lattice, 0);
 }
 
 /* Residuals of frames f0..f0+g_count-1 as x[v][g][a]: a group's frames of one vertex are
@@ -235,7 +244,7 @@ static int decode_frames(const uint8_t *planes, int64_t width, int64_t frames, i
     memcpy(pos, key, sizeof(int64_t) * (size_t)n);
     if (!last_only || upto == 0) {
         if (out_rows) for (int64_t j = 0; j < n; j++) out_rows[0][j] = (float)((double)pos[j] * step);
-        else memcpy(out_lattice, pos, sizeof(int64_t) * (size_t)n);
+        else if (out_lattice) memcpy(out_lattice, pos, sizeof(int64_t) * (size_t)n);
     }
     for (int64_t f0 = 0; f0 < upto; f0 += group) {
         int64_t g_count = f0 + group < upto ? group : upto - f0, m = 3 * g_count;
@@ -294,11 +303,11 @@ int animz_decode_key(const uint8_t *planes, int64_t width, int64_t vertices, int
  * order 1 and j - f for order 2 (integer arithmetic modulo 2^64, so exact). The mean mode
  * rounds, so it runs frame by frame and keeps only the last. Output as animz_decode_inter,
  * one frame. Returns 0, or -1 when memory runs out. */
-int animz_decode_frame(const uint8_t *planes, int64_t width, int64_t frames, int64_t vertices,
-                       int32_t axes, int32_t forest_order, const int64_t *order,
-                       int32_t spatial, const int64_t *parent, const int64_t *nb_ptr,
-                       const int64_t *nb_idx, int32_t temporal_order, const int64_t *key,
-                       int64_t target, double step, float *out_points, int64_t *out_lattice) {
+static int decode_frame(const uint8_t *planes, int64_t width, int64_t frames, int64_t vertices,
+                        int32_t axes, int32_t forest_order, const int64_t *order,
+                        int32_t spatial, const int64_t *parent, const int64_t *nb_ptr,
+                        const int64_t *nb_idx, int32_t temporal_order, const int64_t *key,
+                        int64_t target, double step, float *out_points, int64_t *out_lattice) {
     int64_t n = vertices * 3, count = frames * n, s_f, s_v, s_a;
     if (spatial == SPATIAL_MEAN)  /* rounding is not linear: frame by frame, keep the last */
         return decode_frames(planes, width, frames, vertices, axes, forest_order, order, spatial, parent,
@@ -332,6 +341,24 @@ int animz_decode_frame(const uint8_t *planes, int64_t width, int64_t frames, int
     }
     free(sum);
     return 0;
+}
+
+int animz_decode_frame_points(const uint8_t *planes, int64_t width, int64_t frames, int64_t vertices,
+                              int32_t axes, int32_t forest_order, const int64_t *order,
+                              int32_t spatial, const int64_t *parent, const int64_t *nb_ptr,
+                              const int64_t *nb_idx, int32_t temporal_order, const int64_t *key,
+                              int64_t target, double step, float *out_points) {
+    return decode_frame(planes, width, frames, vertices, axes, forest_order, order, spatial, parent,
+                        nb_ptr, nb_idx, temporal_order, key, target, step, out_points, NULL);
+}
+
+int animz_decode_frame_lattice(const uint8_t *planes, int64_t width, int64_t frames, int64_t vertices,
+                               int32_t axes, int32_t forest_order, const int64_t *order,
+                               int32_t spatial, const int64_t *parent, const int64_t *nb_ptr,
+                               const int64_t *nb_idx, int32_t temporal_order, const int64_t *key,
+                               int64_t target, int64_t *out_lattice) {
+    return decode_frame(planes, width, frames, vertices, axes, forest_order, order, spatial, parent,
+                        nb_ptr, nb_idx, temporal_order, key, target, 0.0, NULL, out_lattice);
 }
 
 /* ---- encoding ---------------------------------------------------------------------------- */
@@ -418,11 +445,11 @@ static void spatial_codes(const int64_t *t, int64_t vertices, int spatial, const
  * the largest code needs more than `width` bytes the planes are incomplete and the caller
  * runs again wider. With `planes` NULL only the largest code and the cost (sum of code bit
  * lengths, the plan search's estimate). Returns -1 when memory runs out. */
-int animz_encode_inter_rows(const int64_t *lattice, int64_t frames, int64_t vertices,
-                            int32_t temporal_order, int32_t spatial, const int64_t *order,
-                            const int64_t *parent, const int64_t *nb_ptr, const int64_t *nb_idx,
-                            int32_t axes, int32_t forest_order, int64_t width, uint8_t *planes,
-                            uint64_t *max_code, int64_t *cost) {
+static int encode_inter_rows(const int64_t *lattice, int64_t frames, int64_t vertices,
+                             int32_t temporal_order, int32_t spatial, const int64_t *order,
+                             const int64_t *parent, const int64_t *nb_ptr, const int64_t *nb_idx,
+                             int32_t axes, int32_t forest_order, int64_t width, uint8_t *planes,
+                             uint64_t *max_code, int64_t *cost) {
     int64_t n = vertices * 3, count = frames * n, s_f, s_v, s_a, bits = 0;
     uint64_t top = 0;
     layout_strides(axes, frames, vertices, &s_f, &s_v, &s_a);
@@ -470,6 +497,22 @@ int animz_encode_inter_rows(const int64_t *lattice, int64_t frames, int64_t vert
     *max_code = top;
     *cost = bits;
     return 0;
+}
+
+int animz_encode_inter_planes(const int64_t *lattice, int64_t frames, int64_t vertices,
+                              int32_t temporal_order, int32_t spatial, const int64_t *order,
+                              const int64_t *parent, const int64_t *nb_ptr, const int64_t *nb_idx,
+                              int32_t axes, int32_t forest_order, int64_t width, uint8_t *planes,
+                              uint64_t *max_code, int64_t *cost) {
+    return encode_inter_rows(lattice, frames, vertices, temporal_order, spatial, order, parent, nb_ptr,
+                             nb_idx, axes, forest_order, width, planes, max_code, cost);
+}
+
+int animz_inter_cost(const int64_t *lattice, int64_t frames, int64_t vertices, int32_t temporal_order,
+                     int32_t spatial, const int64_t *order, const int64_t *parent, const int64_t *nb_ptr,
+                     const int64_t *nb_idx, uint64_t *max_code, int64_t *cost) {
+    return encode_inter_rows(lattice, frames, vertices, temporal_order, spatial, order, parent, nb_ptr,
+                             nb_idx, AXES_FVA, 0, 0, NULL, max_code, cost);
 }
 
 /* Keyframe decision costs of a frame `now` after `prev` (float32, V x 3), both put on the
@@ -605,4 +648,4 @@ int64_t animz_spanning_forest(const int64_t *indptr, const int64_t *indices, int
 }
 
 /* Bumped whenever a kernel's signature or meaning changes; the loader refuses a stale build. */
-int animz_native_version(void) { return 10; }
+int animz_native_version(void) { return 11; }

@@ -17,10 +17,8 @@
  * - Functions returning int return ANIMZ_OK or a negative ANIMZ_E_* code; the only failure is
  *   running out of memory for a scratch buffer (then no output is meaningful).
  *
- * Known sentinel arguments, kept for now (ABI version 10) and to be split into separate
- * exports: animz_decode_inter/animz_decode_frame take `out_rows`/`out_points` NULL (and
- * `step` unread) to mean "lattice output"; animz_encode_inter_rows takes `planes` NULL for
- * "cost only" and `temporal_order` 0 for "rows are temporal residuals already".
+ * - No sentinel arguments: what a NULL output or a zero width meant before ABI version 11
+ *   is a separate export (points or lattice output; planes or cost only).
  */
 #ifndef ANIMZ_NATIVE_H
 #define ANIMZ_NATIVE_H
@@ -32,26 +30,40 @@ enum { ANIMZ_OK = 0, ANIMZ_E_NOMEM = -1 };
 /* The ABI version; stages/native.py refuses a library whose version differs from its own. */
 int animz_native_version(void);
 
-/* Frames 0..upto (0 <= upto <= frames) of a delta/velocity chunk: `planes` (width x count,
- * count = frames * vertices * 3) of its inter stream; `key` (V x 3) the lattice of frame 0;
- * `order`, `parent` (V) the spanning forest; `nb_ptr` (V + 1), `nb_idx` the CSR of
- * neighbours in shallower levels (read only when spatial is mean); `temporal_order` 1 or 2.
- * Writes float32 points round(lattice * step) into out_rows[0..upto] (upto + 1 pointers to
- * V x 3 frames), or with out_rows NULL the lattice into out_lattice ((upto + 1) x V x 3). */
-int animz_decode_inter(const uint8_t *planes, int64_t width, int64_t frames, int64_t vertices,
-                       int32_t axes, int32_t forest_order, const int64_t *order,
-                       int32_t spatial, const int64_t *parent, const int64_t *nb_ptr,
-                       const int64_t *nb_idx, int32_t temporal_order, const int64_t *key,
-                       int64_t upto, double step, float *const *out_rows, int64_t *out_lattice);
+/* Frames 0..upto (0 <= upto <= frames) of a delta/velocity chunk as float32 points
+ * round(lattice * step), into out_rows[0..upto] (upto + 1 pointers to V x 3 frames, which
+ * may be separate arrays). `planes` (width x count, count = frames * vertices * 3) hold its
+ * inter stream; `key` (V x 3) is the lattice of frame 0; `order`, `parent` (V) the spanning
+ * forest; `nb_ptr` (V + 1), `nb_idx` the CSR of neighbours in shallower levels (read only
+ * when spatial is mean); `temporal_order` 1 or 2. */
+int animz_decode_inter_points(const uint8_t *planes, int64_t width, int64_t frames, int64_t vertices,
+                              int32_t axes, int32_t forest_order, const int64_t *order,
+                              int32_t spatial, const int64_t *parent, const int64_t *nb_ptr,
+                              const int64_t *nb_idx, int32_t temporal_order, const int64_t *key,
+                              int64_t upto, double step, float *const *out_rows);
 
-/* Frame `target` (1 <= target <= frames) alone, arguments as animz_decode_inter: float32
- * points into out_points (V x 3), or with out_points NULL the lattice into out_lattice. The
- * residuals before it are summed (none and parent modes are linear), not rebuilt. */
-int animz_decode_frame(const uint8_t *planes, int64_t width, int64_t frames, int64_t vertices,
-                       int32_t axes, int32_t forest_order, const int64_t *order,
-                       int32_t spatial, const int64_t *parent, const int64_t *nb_ptr,
-                       const int64_t *nb_idx, int32_t temporal_order, const int64_t *key,
-                       int64_t target, double step, float *out_points, int64_t *out_lattice);
+/* As animz_decode_inter_points, the lattice into out_lattice ((upto + 1) x V x 3). */
+int animz_decode_inter_lattice(const uint8_t *planes, int64_t width, int64_t frames, int64_t vertices,
+                               int32_t axes, int32_t forest_order, const int64_t *order,
+                               int32_t spatial, const int64_t *parent, const int64_t *nb_ptr,
+                               const int64_t *nb_idx, int32_t temporal_order, const int64_t *key,
+                               int64_t upto, int64_t *out_lattice);
+
+/* Frame `target` (1 <= target <= frames) alone as float32 points (out_points, V x 3),
+ * arguments as animz_decode_inter_points: the residuals before it are summed (none and
+ * parent modes are linear), not rebuilt; the mean mode runs frame by frame. */
+int animz_decode_frame_points(const uint8_t *planes, int64_t width, int64_t frames, int64_t vertices,
+                              int32_t axes, int32_t forest_order, const int64_t *order,
+                              int32_t spatial, const int64_t *parent, const int64_t *nb_ptr,
+                              const int64_t *nb_idx, int32_t temporal_order, const int64_t *key,
+                              int64_t target, double step, float *out_points);
+
+/* As animz_decode_frame_points, the lattice into out_lattice (V x 3). */
+int animz_decode_frame_lattice(const uint8_t *planes, int64_t width, int64_t frames, int64_t vertices,
+                               int32_t axes, int32_t forest_order, const int64_t *order,
+                               int32_t spatial, const int64_t *parent, const int64_t *nb_ptr,
+                               const int64_t *nb_idx, int32_t temporal_order, const int64_t *key,
+                               int64_t target, int64_t *out_lattice);
 
 /* The keyframe lattice (out: V x 3) from its stream's planes (width x V*3, one frame in the
  * layout): tree-delta undone along the forest (`order`, `parent`; the first `root_count`
@@ -72,16 +84,23 @@ void animz_measure(const float *points, const int64_t *lattice, int64_t rows, do
  * meaningless). */
 double animz_max_abs(const float *x, int64_t n, int32_t *finite);
 
-/* The inter stream of `frames` + 1 lattice frames (V x 3 each; temporal_order 0: `frames`
- * rows of temporal residuals), arguments as animz_decode_inter: the low `width` bytes of
- * every code into `planes` (width x frames*V*3), *max_code the largest code (when it needs
- * more than `width` bytes the planes are incomplete: call again wider) and *cost the sum of
- * the codes' bit lengths; with planes NULL only *max_code and *cost. */
-int animz_encode_inter_rows(const int64_t *lattice, int64_t frames, int64_t vertices,
-                            int32_t temporal_order, int32_t spatial, const int64_t *order,
-                            const int64_t *parent, const int64_t *nb_ptr, const int64_t *nb_idx,
-                            int32_t axes, int32_t forest_order, int64_t width, uint8_t *planes,
-                            uint64_t *max_code, int64_t *cost);
+/* The inter stream of `frames` + 1 lattice frames (V x 3 each), arguments as
+ * animz_decode_inter_points (`temporal_order` 0: `lattice` holds `frames` rows of temporal
+ * residuals already, as the affine predictor gives them): the low `width` bytes of every
+ * code into `planes` (width x frames*V*3), *max_code the largest code (when it needs more
+ * than `width` bytes the planes are incomplete: call again wider) and *cost the sum of the
+ * codes' bit lengths. */
+int animz_encode_inter_planes(const int64_t *lattice, int64_t frames, int64_t vertices,
+                              int32_t temporal_order, int32_t spatial, const int64_t *order,
+                              const int64_t *parent, const int64_t *nb_ptr, const int64_t *nb_idx,
+                              int32_t axes, int32_t forest_order, int64_t width, uint8_t *planes,
+                              uint64_t *max_code, int64_t *cost);
+
+/* *max_code and *cost of animz_encode_inter_planes without writing planes (no layout
+ * changes them): the plan search's estimate. */
+int animz_inter_cost(const int64_t *lattice, int64_t frames, int64_t vertices, int32_t temporal_order,
+                     int32_t spatial, const int64_t *order, const int64_t *parent, const int64_t *nb_ptr,
+                     const int64_t *nb_idx, uint64_t *max_code, int64_t *cost);
 
 /* Keyframe-decision bit costs of `now` after `prev` (V x 3 float32, put on the lattice as
  * rint(x * inverse_step)) over every `stride`-th vertex and the `root_count` roots: delta then

@@ -14,7 +14,7 @@ import numpy as np
 
 from stages.entropy import width_for
 
-VERSION = 10
+VERSION = 11
 _LIB_PATH = os.path.join(os.path.dirname(os.path.abspath(__file__)), "_native.so")
 
 
@@ -38,12 +38,6 @@ _AXES = _Codes("stages.layout", "AXES")
 _SPATIAL = _Codes("stages.spatial", "MODES")
 
 
-class _AnyLayout:  # for costs, which no layout changes
-    axes, vertices = "fva", "native"
-
-
-_ANY_LAYOUT = _AnyLayout()
-
 
 def _load():
     if os.environ.get("ANIMZ_NATIVE", "1") == "0" or not os.path.exists(_LIB_PATH):
@@ -56,17 +50,20 @@ def _load():
     except OSError:
         return None
     i64, i32, ptr = ctypes.c_int64, ctypes.c_int32, ctypes.c_void_p
-    lib.animz_decode_inter.restype = ctypes.c_int
-    lib.animz_decode_inter.argtypes = [ptr, i64, i64, i64, i32, i32, ptr, i32, ptr, ptr, ptr, i32, ptr,
-                                       i64, ctypes.c_double, ptr, ptr]
-    lib.animz_decode_frame.restype = ctypes.c_int
-    lib.animz_decode_frame.argtypes = lib.animz_decode_inter.argtypes
+    decode = [ptr, i64, i64, i64, i32, i32, ptr, i32, ptr, ptr, ptr, i32, ptr, i64]
+    for name in ("inter", "frame"):
+        getattr(lib, f"animz_decode_{name}_points").argtypes = decode + [ctypes.c_double, ptr]
+        getattr(lib, f"animz_decode_{name}_lattice").argtypes = decode + [ptr]
+        for output in ("points", "lattice"):
+            getattr(lib, f"animz_decode_{name}_{output}").restype = ctypes.c_int
     lib.animz_quantize.restype = None
     lib.animz_quantize.argtypes = [ptr, i64, ctypes.c_double, ptr]
     lib.animz_measure.restype = None
     lib.animz_measure.argtypes = [ptr, ptr, i64, ctypes.c_double, ptr, ptr]
-    lib.animz_encode_inter_rows.restype = ctypes.c_int
-    lib.animz_encode_inter_rows.argtypes = [ptr, i64, i64, i32, i32, ptr, ptr, ptr, ptr, i32, i32, i64, ptr, ptr, ptr]
+    lib.animz_encode_inter_planes.restype = ctypes.c_int
+    lib.animz_encode_inter_planes.argtypes = [ptr, i64, i64, i32, i32, ptr, ptr, ptr, ptr, i32, i32, i64, ptr, ptr, ptr]
+    lib.animz_inter_cost.restype = ctypes.c_int
+    lib.animz_inter_cost.argtypes = [ptr, i64, i64, i32, i32, ptr, ptr, ptr, ptr, ptr, ptr]
     lib.animz_max_abs.restype = ctypes.c_double
     lib.animz_max_abs.argtypes = [ptr, i64, ptr]
     lib.animz_cut_costs.restype = None
@@ -113,14 +110,16 @@ def decode_inter(planes: np.ndarray, frames: int, vertices: int, axes: str, fore
         points = [np.empty((vertices, 3), np.float32) for _ in range(upto + 1)]
     else:
         points = np.empty((upto + 1, vertices, 3), np.float32)
-    if step is not None and not single:
+    args = (_ptr(planes), width, frames, vertices, _AXES[axes], int(forest_order), _ptr(order),
+            _SPATIAL[spatial], _ptr(parent), _ptr(nb_ptr), _ptr(nb_idx), temporal_order, _ptr(key),
+            -upto if single else upto)
+    if lattice is not None:
+        rc = (_lib.animz_decode_frame_lattice if single else _lib.animz_decode_inter_lattice)(*args, _ptr(lattice))
+    elif single:
+        rc = _lib.animz_decode_frame_points(*args, float(step), _ptr(points))
+    else:
         rows = (ctypes.c_void_p * (upto + 1))(*[p.ctypes.data for p in points])
-    rc = (_lib.animz_decode_frame if single else _lib.animz_decode_inter)(
-        _ptr(planes), width, frames, vertices, _AXES[axes], int(forest_order), _ptr(order),
-        _SPATIAL[spatial], _ptr(parent), _ptr(nb_ptr), _ptr(nb_idx), temporal_order, _ptr(key),
-        -upto if single else upto, float(step) if step is not None else 0.0,
-        None if points is None else (_ptr(points) if single else rows),
-        _ptr(lattice) if lattice is not None else None)
+        rc = _lib.animz_decode_inter_points(*args, float(step), rows)
     if rc != 0:
         raise MemoryError("animz native decode: out of memory")
     return points if points is not None else lattice
@@ -159,13 +158,13 @@ def _forest_args(forest, spatial: str) -> tuple:
     return order, parent, nb_ptr, nb_idx
 
 
-def _inter_args(lattice, forest, temporal_order, spatial, layout):
+def _inter_args(lattice, forest, temporal_order, spatial):
     """temporal_order 0: ``lattice`` holds temporal residual rows already (one per inter frame)."""
     lattice = np.ascontiguousarray(lattice, dtype=np.int64)
     order, parent, nb_ptr, nb_idx = _forest_args(forest, spatial)
     frames, vertices = lattice.shape[0] - (temporal_order != 0), lattice.shape[1]
     return lattice, (_ptr(lattice), frames, vertices, temporal_order, _SPATIAL[spatial], _ptr(order), _ptr(parent),
-                     _ptr(nb_ptr), _ptr(nb_idx), _AXES[layout.axes], int(layout.vertices == "forest"))
+                     _ptr(nb_ptr), _ptr(nb_idx))
 
 
 def inter_cost(lattice, forest, temporal_order: int, spatial: str, frames: int | None = None) -> int:
@@ -173,9 +172,9 @@ def inter_cost(lattice, forest, temporal_order: int, spatial: str, frames: int |
     first ``frames`` inter frames only if given (the layout does not change it)."""
     if frames is not None:
         lattice = lattice[:int(frames) + 1]
-    keep, args = _inter_args(lattice, forest, temporal_order, spatial, _ANY_LAYOUT)
+    keep, args = _inter_args(lattice, forest, temporal_order, spatial)
     top, bits = ctypes.c_uint64(), ctypes.c_int64()
-    if _lib.animz_encode_inter_rows(*args, 0, None, ctypes.byref(top), ctypes.byref(bits)) != 0:
+    if _lib.animz_inter_cost(*args, ctypes.byref(top), ctypes.byref(bits)) != 0:
         raise MemoryError("animz native encode: out of memory")
     return bits.value
 
@@ -183,13 +182,14 @@ def inter_cost(lattice, forest, temporal_order: int, spatial: str, frames: int |
 def inter_payload(lattice, forest, temporal_order: int, spatial: str, layout, guess: int = 2) -> np.ndarray:
     """The entropy stage's payload (width byte, then byte planes) of the inter stream: one
     pass writing ``guess`` planes, a second only when the codes turn out wider."""
-    keep, args = _inter_args(lattice, forest, temporal_order, spatial, layout)
+    keep, args = _inter_args(lattice, forest, temporal_order, spatial)
+    args += (_AXES[layout.axes], int(layout.vertices == "forest"))
     count = args[1] * args[2] * 3
     top, bits = ctypes.c_uint64(), ctypes.c_int64()
     width = guess
     while True:
         buffer = np.empty(1 + width * count, np.uint8)
-        if _lib.animz_encode_inter_rows(*args, width, ctypes.c_void_p(buffer.ctypes.data + 1),
+        if _lib.animz_encode_inter_planes(*args, width, ctypes.c_void_p(buffer.ctypes.data + 1),
                                         ctypes.byref(top), ctypes.byref(bits)) != 0:
             raise MemoryError("animz native encode: out of memory")
         need = width_for(top.value)
