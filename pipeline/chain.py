@@ -169,9 +169,8 @@ def decode_stream(descriptor: dict, data: bytes, ctx: ChainContext, select: Sele
     empty = math.prod(shapes[top]) == 0
     if empty and data:
         raise FormatError(f"stream {name!r} holds no value but carries {len(data)} bytes")
-    inner, whole_frames = ctx.with_limit(select.limit), ctx.with_limit(None)
-    frames_kept = [all(s[0] == shapes[0][0] for s in shapes[:i + 1]) for i in range(top)]
-    head = _head(codecs[:top], shapes, inner, frames_kept) if select.limit is not None else None
+    scoped = [ctx.with_limit(limit) for limit in _limits(codecs[:top], shapes, select.limit)]
+    head = _head(codecs[:top], shapes, scoped) if select.limit is not None else None
     kernel, start = (None, top + 1) if empty or head else fused.kernel_for(tuple(c.codec_id for c in codecs))
     whole = kernel is not None and start == 0
     try:
@@ -188,8 +187,8 @@ def decode_stream(descriptor: dict, data: bytes, ctx: ChainContext, select: Sele
             value, start = codecs[top].decode(data, ctx, shapes[top]), top
         if whole:
             return value
-        for i in reversed(range(start)):  # the frame limit means something while frames are the stream's
-            value = codecs[i].decode(value, inner if frames_kept[i] else whole_frames, shapes[i])
+        for i in reversed(range(start)):
+            value = codecs[i].decode(value, scoped[i], shapes[i])
     except FormatError:
         raise
     except ValueError as exc:  # e.g. a lattice value outside the float32 range
@@ -197,12 +196,22 @@ def decode_stream(descriptor: dict, data: bytes, ctx: ChainContext, select: Sele
     return _selected(value, shapes[0], select, name)
 
 
-def _head(codecs, shapes, ctx, frames_kept):
+def _limits(codecs, shapes, limit) -> list:
+    """Per array codec, how many leading frames of its decoded output are wanted (None: all):
+    the reader's limit, passed down through each codec's ``input_frames``."""
+    out = []
+    for codec, shape in zip(codecs, shapes):
+        out.append(limit)
+        limit = None if limit is None else codec.input_frames(limit, shape)
+    return out
+
+
+def _head(codecs, shapes, scoped):
     """(value, index) when codec ``index`` gives the wanted frames without its input."""
     for i, codec in enumerate(codecs):
-        if not frames_kept[i]:
+        if scoped[i].limit is None:
             return None
-        value = codec.decode_head(ctx, shapes[i])
+        value = codec.decode_head(scoped[i], shapes[i])
         if value is not None:
             return value, i
     return None

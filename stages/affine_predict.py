@@ -54,6 +54,9 @@ class AffinePredictor(Codec):
     def encoded_shape(self, shape):
         return inter_shape(shape)
 
+    def input_frames(self, frames, shape):
+        return max(0, frames - 1)
+
     def decode_head(self, ctx, shape):
         return key_alone(ctx, shape)
 
@@ -82,9 +85,9 @@ class AffinePredictor(Codec):
     def decode(self, residuals: np.ndarray, ctx, shape) -> np.ndarray:
         key = key_frame(ctx, shape)
         deltas = ctx.stream("params")
-        if deltas.ndim != 4 or deltas.shape[0] != residuals.shape[0] or deltas.shape[2:] != (3, 4):
+        if deltas.ndim != 4 or deltas.shape[0] != shape[0] - 1 or deltas.shape[2:] != (3, 4):
             raise FormatError(f"affine parameters of shape {list(deltas.shape)} do not fit "
-                              f"{residuals.shape[0]} inter frames")
+                              f"{shape[0] - 1} inter frames")
         labels = checked_labels(ctx.stream("labels"), key.shape[0], deltas.shape[1])
         wanted = frames_wanted(ctx, shape[0]) - 1
         residuals, deltas = residuals[:wanted], deltas[:wanted]

@@ -69,6 +69,12 @@ class Codec(Component):
         """Shape of ``encode``'s output for an input of ``shape`` (array->array codecs)."""
         return tuple(shape)
 
+    def input_frames(self, frames: int, shape: tuple):
+        """How many leading frames of the encoded input decode the first ``frames`` frames of
+        an output of ``shape`` (None: all of them). Frame-wise codecs keep the count."""
+        encoded = self.encoded_shape(shape)
+        return frames if len(encoded) and encoded[0] == shape[0] else None
+
     def decode_head(self, ctx, shape):
         """The ``ctx.limit`` leading frames of the decoded value when they need none of the
         encoded input (a predictor's frame 0 is another stream), else None: the runner then

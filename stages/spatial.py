@@ -53,6 +53,9 @@ class SpatialPredictor(Codec):
         return out
 
     def decode(self, spatial: np.ndarray, ctx, shape=None) -> np.ndarray:
+        """Frame by frame, so only the ``ctx.limit`` leading frames a reader wants."""
+        if getattr(ctx, "limit", None) is not None:
+            spatial = spatial[:ctx.limit]
         if self.mode == "none" or spatial.shape[0] == 0:
             return spatial
         forest = forest_of(ctx, spatial.shape)

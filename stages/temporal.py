@@ -65,6 +65,9 @@ class TemporalPredictor(Codec):
     def encoded_shape(self, shape):
         return inter_shape(shape)
 
+    def input_frames(self, frames, shape):
+        return max(0, frames - 1)
+
     def decode_head(self, ctx, shape):
         return key_alone(ctx, shape)
 
