@@ -36,6 +36,9 @@ class ResidualLayout(Codec):
             raise FormatError(f"layout transposes (F, V, 3) arrays, not {list(shape)}")
         return tuple(shape[i] for i in _AXES[self.axes])
 
+    def input_frames(self, frames, shape):
+        return None  # the stream order interleaves frames: all of it is read
+
     def encode(self, residuals: np.ndarray, ctx) -> np.ndarray:
         """(F, V, 3) -> contiguous array in the stream order."""
         r = residuals[:, forest_of(ctx, residuals.shape).order, :] if self.vertices == "forest" else residuals
