@@ -145,21 +145,31 @@ def _parse_range(text):
 @main.command()
 @click.argument("input_path", metavar="IN.animz", type=click.Path(dir_okay=False))
 @click.option("-o", "--output", required=True, type=click.Path(dir_okay=False),
-              help="Output stage: .usd, .usdc or .usda.")
+              help="Output stage: .usd, .usdc, .usda, or .usdz (a package with the files the "
+                   "source's packages carried, such as textures).")
 @click.option("--frames", "frame_range", metavar="START:END",
-              help="Only time codes START <= t < END (as authored; either side may be empty).")
+              help="Only time codes START <= t < END (as authored; either side may be empty): every "
+                   "time-sampled attribute is cut to the frames in it, and the stage's start and end "
+                   "time codes set to them.")
 @click.option("-q", "--quiet", is_flag=True, help="No progress bar.")
 def decode(input_path, output, frame_range, quiet):
     """Decode an .animz file back to a USD stage with time-sampled points."""
     import pipeline
     from pipeline.usdio import write_decoded_stage
 
-    _output_path(output, (".usd", ".usdc", ".usda"))
+    _output_path(output, (".usd", ".usdc", ".usda", ".usdz"))
     start, stop = _parse_range(frame_range)
+    if start is not None and stop is not None and start >= stop:
+        raise click.BadParameter(f"{frame_range}: empty range (START must be below END)", param_hint="--frames")
     with pipeline.open(input_path) as reader:
         lo = -np.inf if start is None else start
         hi = np.inf if stop is None else stop
-        total = sum(int(((times >= lo) & (times < hi)).sum()) for times in map(reader.times, reader.tracks))
+        all_times = [reader.times(t) for t in reader.tracks]
+        total = sum(int(((times >= lo) & (times < hi)).sum()) for times in all_times)
+        if frame_range is not None and not total:
+            spans = [f"{t[0]:g}..{t[-1]:g}" for t in all_times if t.size]
+            raise click.BadParameter(f"{frame_range}: no frame in this range (authored times "
+                                     f"{', '.join(spans) or 'none'})", param_hint="--frames")
         with click.progressbar(length=total, label="decoding", file=sys.stderr,
                                hidden=quiet or not sys.stderr.isatty()) as bar:
             n = write_decoded_stage(reader, output, start, stop, progress=bar.update)
@@ -170,16 +180,20 @@ def decode(input_path, output, frame_range, quiet):
 @click.argument("input_path", metavar="IN.animz", type=click.Path(dir_okay=False))
 @click.argument("time", type=float)
 @click.option("--track", help="Prim path of the mesh (needed when the file has several).")
+@click.option("--exact", is_flag=True,
+              help="Only authored time codes (default: between them, interpolate linearly as USD does; "
+                   "before the first and after the last, hold).")
 @click.option("-o", "--output", required=True, type=click.Path(dir_okay=False),
-              help="Output: .npy (float32 V x 3), .ply, .obj or .usda.")
-def frame(input_path, time, track, output):
-    """Decode the frame at USD time code TIME (as authored) by random access."""
+              help="Output: .npy (float32 V x 3), .ply, .obj or .usda (the mesh at its own prim path, "
+                   "with the stage's up axis and units).")
+def frame(input_path, time, track, exact, output):
+    """Decode the frame at USD time code TIME by random access."""
     import pipeline
     from pipeline.export import write_frame
 
     _output_path(output, (".npy", ".ply", ".obj", ".usda"))
     with pipeline.open(input_path) as reader:
-        points = reader.frame(time, track=track)
+        points = reader.frame(time, track=track, exact=exact)
         write_frame(reader, track, time, points, output)
     click.echo(f"{output}: {points.shape[0]} points at time {time:g}")
 

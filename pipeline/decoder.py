@@ -9,7 +9,7 @@ from typing import Iterator
 import numpy as np
 
 from pipeline.chunk import decode_chunk, decode_chunk_frame, decode_chunk_frames
-from pipeline.container import KIND_CHUNK, KIND_LAYER, KIND_TOPOLOGY, ContainerFile, RecordRef
+from pipeline.container import KIND_ASSET, KIND_CHUNK, KIND_LAYER, KIND_TOPOLOGY, ContainerFile, RecordRef
 from pipeline.schema import validate
 from pipeline.topology import forest_for, topology_from_body
 from stages.errors import CorruptChunkError, FormatError, FrameNotFoundError
@@ -65,11 +65,14 @@ class Reader:
     def _build(self):
         self.tracks = [t["path"] for t in self.header["tracks"]]
         self._layer = None
+        self._assets: list[RecordRef] = []
         self._topologies: dict[int, RecordRef] = {}
         chunks: dict[int, list] = {i: [] for i in range(len(self.tracks))}
         for ref in self._file.records:
             if ref.kind == KIND_LAYER and self._layer is None:
                 self._layer = ref
+            elif ref.kind == KIND_ASSET:
+                self._assets.append(ref)
             elif ref.kind == KIND_TOPOLOGY:
                 validate(ref.meta, "topology", f"{self.path}: topology at byte {ref.offset}")
                 if ref.meta["id"] in self._topologies:
@@ -137,6 +140,17 @@ class Reader:
             raise FormatError(f"{self.path}: the stored USD layer is missing")
         return self._file.body(self._layer)
 
+    def packaged_files(self) -> list:
+        """(metadata, bytes) of the files the source's usdz packages carried (textures...)."""
+        from pipeline.packaging import check_asset
+
+        out = []
+        for ref in self._assets:
+            body = self._file.body(ref)
+            check_asset(ref.meta, body, f"{self.path}: asset record at byte {ref.offset}")
+            out.append((ref.meta, body))
+        return out
+
     def _topology_record(self, meta: dict):
         """The topology record a chunk names, checked to belong to its track and digest."""
         ref = self._topologies.get(meta["topology"])
@@ -193,15 +207,20 @@ class Reader:
                 return entry, j
         return None
 
-    def frame(self, t: float, track=None) -> np.ndarray:
-        """Points (V, 3) float32 of ``track`` at the authored time code ``t``."""
+    def frame(self, t: float, track=None, exact: bool = False) -> np.ndarray:
+        """Points (V, 3) float32 of ``track`` at time code ``t``. Between authored times the
+        points are interpolated linearly, as ``UsdAttribute.Get(t)`` does (held before the
+        first and after the last frame, and where the vertex count changes); ``exact``: only
+        authored times, anything else is an error."""
         tid = self._track_id(track)
         hit = self._locate(tid, float(t))
         if hit is None:
             times = self.times(tid)
-            span = f"{times[0]:g}..{times[-1]:g}" if times.size else "none"
-            raise FrameNotFoundError(f"{self.path}: track {self.tracks[tid]} has no frame at time "
-                                     f"{t:g} (authored times {span})")
+            if exact or not times.size:
+                span = f"{times[0]:g}..{times[-1]:g}" if times.size else "none"
+                raise FrameNotFoundError(f"{self.path}: track {self.tracks[tid]} has no frame at time "
+                                         f"{t:g} (authored times {span})")
+            return self._interpolated(tid, float(t), times)
         entry, j = hit
         key = entry.ref.offset
         cached = self._cache.get(key)
@@ -214,6 +233,17 @@ class Reader:
                 self._touched.popitem(last=False)
             return self._decode_one(entry, j)
         return self.decode(entry, upto=j)[j].copy()  # a second visit: playback, keep the chunk
+
+    def _interpolated(self, tid: int, t: float, times: np.ndarray) -> np.ndarray:
+        i = int(np.searchsorted(times, t))
+        if i == 0 or i == times.size:
+            return self.frame(times[min(i, times.size - 1)], tid)
+        t0, t1 = float(times[i - 1]), float(times[i])
+        lower, upper = self.frame(t0, tid), self.frame(t1, tid)
+        if lower.shape != upper.shape:
+            return lower
+        alpha = (t - t0) / (t1 - t0)  # USD's GfLerp: (1 - a) lower + a upper
+        return ((1.0 - alpha) * lower.astype(np.float64) + alpha * upper.astype(np.float64)).astype(np.float32)
 
     def _corrupt(self, entry: ChunkEntry, exc: Exception) -> CorruptChunkError:
         return CorruptChunkError(f"{self.path}: track {self.tracks[entry.track]} frames "
@@ -235,11 +265,14 @@ class Reader:
             raise self._corrupt(entry, exc) from None
 
     def topology(self, t: float, track=None):
-        """Topology (face counts and indices) of ``track`` at time ``t``."""
+        """Topology (face counts and indices) of ``track`` at time ``t`` (between authored
+        times, the earlier one's, as USD holds integer arrays)."""
         tid = self._track_id(track)
-        hit = self._locate(tid, float(t))
-        if hit is None:
-            raise FrameNotFoundError(f"{self.path}: track {self.tracks[tid]} has no frame at time {t:g}")
+        times = self.times(tid)
+        if not times.size:
+            raise FrameNotFoundError(f"{self.path}: track {self.tracks[tid]} has no frames")
+        held = float(times[max(int(np.searchsorted(times, float(t), side="right")) - 1, 0)])
+        hit = self._locate(tid, held)
         return self._load_topology(self._topology_record(hit[0].ref.meta))
 
     def frames(self, start=None, stop=None, track=None) -> Iterator[tuple]:

@@ -13,10 +13,11 @@ import numpy as np
 from pipeline import __version__
 from pipeline.atomic import atomic_output
 from pipeline.chunk import PREDICTORS, encode_chunk
-from pipeline.container import KIND_CHUNK, KIND_LAYER, KIND_TOPOLOGY, ContainerWriter
+from pipeline.container import KIND_ASSET, KIND_CHUNK, KIND_LAYER, KIND_TOPOLOGY, ContainerWriter
 from pipeline.schema import validate
 from pipeline.topology import forest_for, topology_body
-from pipeline.usdio import strip_animated_points
+from pipeline.packaging import packaged_files
+from pipeline.usdio import shared_topology_tracks, strip_animated
 from stages.entropy import ZstdResidualCodec
 from stages.errors import ConfigError, InputError, ToleranceError
 from stages import native
@@ -198,8 +199,12 @@ def _encode_into(fh, reader: UsdMeshReader, options: EncodeOptions, summary: Enc
     }
     validate(header, "header", "container header")
     writer = ContainerWriter(fh, header)
-    static, shared = strip_animated_points(reader.stage, [t.path for t in reader.tracks])
+    shared = shared_topology_tracks(reader.stage, [t.path for t in reader.tracks])
+    points = {f"{t.path}.points": t.blocked for t in reader.tracks}
+    static = strip_animated(reader.stage, set(points), shared, blocked=points)
     writer.append(KIND_LAYER, {"format": "usdc", "topology_from_records": shared}, static)
+    for meta, body in packaged_files(reader.stage):
+        writer.append(KIND_ASSET, meta, body, {"name": meta["name"]})
     with OrderedSink(writer, workers, scheduler) as sink:
         topologies = 0
         for track_id, info in enumerate(reader.tracks):

@@ -45,12 +45,19 @@ def write_frame(reader, track, time, points: np.ndarray, path: str) -> None:
     elif ext == ".usda":
         def write(p):
             from pxr import Usd, UsdGeom, Vt
+
+            from pipeline.usdio import frame_stage_context
+            ancestors, units = frame_stage_context(reader, track or reader.tracks[0])
             stage = Usd.Stage.CreateNew(p)
-            mesh = UsdGeom.Mesh.Define(stage, "/Frame")
+            for path, type_name in ancestors:  # parents typed as in the source (Xform, typeless)
+                stage.DefinePrim(path, type_name)
+            mesh = UsdGeom.Mesh.Define(stage, track or reader.tracks[0])
             mesh.GetPointsAttr().Set(Vt.Vec3fArray.FromNumpy(np.ascontiguousarray(points)))
             mesh.GetFaceVertexCountsAttr().Set(Vt.IntArray.FromNumpy(topology.face_counts))
             mesh.GetFaceVertexIndicesAttr().Set(Vt.IntArray.FromNumpy(topology.face_indices))
-            stage.SetDefaultPrim(mesh.GetPrim())
+            for key, value in units.items():
+                stage.SetMetadata(key, value)
+            stage.SetDefaultPrim(stage.GetPrimAtPath(ancestors[0][0]) if ancestors else mesh.GetPrim())
             stage.GetRootLayer().Save()
     else:
         raise ValueError(f"unsupported frame format {ext}")

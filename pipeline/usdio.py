@@ -12,84 +12,125 @@ import tempfile
 import numpy as np
 
 from pipeline.atomic import atomic_output
-from stages.errors import FormatError
-
-_STAGE_KEYS = ("timeCodesPerSecond", "framesPerSecond", "startTimeCode", "endTimeCode", "upAxis",
-               "metersPerUnit", "kilogramsPerUnit", "defaultPrim", "documentation",
-               "customLayerData")
-_PRIM_SKIP = {"specifier", "typeName", "references", "payload", "inheritPaths", "specializes",
-              "variantSets", "variantSetNames", "variantSelection", "clips", "clipSets",
-              "instanceable", "primOrder", "propertyOrder"}
-_ATTR_SKIP = {"typeName", "variability", "custom", "default", "timeSamples", "connectionPaths"}
-
-
-def _copy_metadata(src_items, spec, skip):
-    for key, value in src_items.items():
-        if key in skip:
-            continue
-        try:
-            spec.SetInfo(key, value)
-        except Exception:  # metadata USD refuses on a flattened spec is dropped, not fatal
-            pass
-
+from stages.errors import FormatError, FrameNotFoundError
+from stages.read import blocked_times
 
 TOPOLOGY_ATTRS = ("faceVertexCounts", "faceVertexIndices")
+PROTOTYPE_PREFIX = "Flattened_Prototype_"  # root prims Usd.Stage.Flatten makes for instance prototypes
 
 
-def strip_animated_points(stage, track_paths) -> tuple:
-    """The composed stage as usdc bytes, with the time samples of the tracks' points removed,
-    and the tracks whose static topology was left out too (the topology records hold it)."""
-    from pxr import Sdf, Usd
-
-    out = Sdf.Layer.CreateAnonymous("animz-static.usdc")
-    for key in _STAGE_KEYS:
-        if stage.HasAuthoredMetadata(key):
-            out.pseudoRoot.SetInfo(key, stage.GetMetadata(key))
-    animated = {Sdf.Path(p).AppendProperty("points") for p in track_paths}
-    shared = []  # tracks whose static topology lives in the topology records only
+def shared_topology_tracks(stage, track_paths) -> list:
+    """Tracks whose topology is not time-sampled: the topology records hold it, the layer not."""
+    shared = []
     for p in track_paths:
         prim = stage.GetPrimAtPath(p)
         attrs = [prim.GetAttribute(n) for n in TOPOLOGY_ATTRS]
         if all(a and a.GetNumTimeSamples() == 0 for a in attrs):
             shared.append(p)
-    dropped = {Sdf.Path(p).AppendProperty(n) for p in shared for n in TOPOLOGY_ATTRS}
-    predicate = Usd.TraverseInstanceProxies(Usd.PrimAllPrimsPredicate)
-    for prim in stage.Traverse(predicate):
-        spec = Sdf.CreatePrimInLayer(out, prim.GetPath())
-        spec.specifier = prim.GetSpecifier()
-        spec.typeName = prim.GetTypeName()
-        _copy_metadata(prim.GetAllAuthoredMetadata(), spec, _PRIM_SKIP)
-        for attr in prim.GetAuthoredAttributes():
-            _copy_attribute(out, spec, attr, attr.GetPath() in animated, attr.GetPath() in dropped)
-        for rel in prim.GetAuthoredRelationships():
-            rspec = Sdf.RelationshipSpec(spec, rel.GetName(), rel.IsCustom())
-            rspec.targetPathList.explicitItems = rel.GetTargets()
-    for path in animated:
-        if not out.GetAttributeAtPath(path):
-            Sdf.AttributeSpec(out.GetPrimAtPath(path.GetPrimPath()), "points",
-                              Sdf.ValueTypeNames.Point3fArray)
-    with tempfile.TemporaryDirectory(prefix="animz-") as tmp:
-        path = os.path.join(tmp, "static.usdc")
-        out.Export(path)
-        with open(path, "rb") as fh:
-            return fh.read(), shared
+    return shared
 
 
-def _copy_attribute(layer, prim_spec, attr, drop_samples: bool, drop_value: bool = False):
+def strip_animated(stage, attr_paths: set, shared_topology_tracks=(), blocked: dict | None = None) -> bytes:
+    """The composed stage flattened as ``Usd.Stage.Flatten`` does (every specifier, type and
+    metadata field kept, asset paths anchored to absolute paths, composition and value clips
+    baked), with instances baked too (every instance proxy a prim of its own, so tracks keep
+    their paths), as usdc bytes. The attributes of ``attr_paths`` (whose samples are stored
+    elsewhere) keep only their default and their value blocks (``blocked``: path -> blocked
+    times, read from the stage when absent); the topology of ``shared_topology_tracks`` is
+    left out (the topology records hold it)."""
     from pxr import Sdf, Usd
 
-    aspec = Sdf.AttributeSpec(prim_spec, attr.GetName(), attr.GetTypeName(),
-                              attr.GetVariability(), attr.IsCustom())
-    _copy_metadata(attr.GetAllAuthoredMetadata(), aspec, _ATTR_SKIP)
+    attr_paths = sorted(attr_paths)
+    if blocked is None:
+        blocked = {p: blocked_times(stage.GetAttributeAtPath(p)) for p in attr_paths}
+    flat = _flatten_without(stage, attr_paths)
+    _bake_instances(flat)
+    for p in attr_paths:
+        _keep_default_and_blocks(flat, stage.GetAttributeAtPath(p), blocked.get(p, ()))
+    for track in shared_topology_tracks:
+        for name in TOPOLOGY_ATTRS:
+            spec = flat.GetAttributeAtPath(Sdf.Path(track).AppendProperty(name))
+            if spec is not None:
+                spec.ClearDefaultValue()
+    with tempfile.TemporaryDirectory(prefix="animz-") as tmp:
+        path = os.path.join(tmp, "static.usdc")
+        flat.Export(path)
+        with open(path, "rb") as fh:
+            return fh.read()
+
+
+def strip_animated_points(stage, track_paths) -> tuple:
+    """(stored layer bytes, shared-topology tracks) with the points of ``track_paths`` stripped."""
+    from pxr import Sdf
+
+    shared = shared_topology_tracks(stage, track_paths)
+    attrs = {str(Sdf.Path(p).AppendProperty("points")) for p in track_paths}
+    return strip_animated(stage, attrs, shared), shared
+
+
+def _flatten_without(stage, attr_paths):
+    """``stage.Flatten()`` of a view of the stage in which the listed attributes are blocked by
+    a session layer, so their samples are never copied (memory: not the whole shot's arrays).
+    Attributes under instances cannot be blocked that way; they are stripped afterwards."""
+    from pxr import Sdf, Usd
+
+    session = Sdf.Layer.CreateAnonymous("animz-mask.usda")
+    view = Usd.Stage.Open(stage.GetRootLayer(), session, stage.GetPathResolverContext(), Usd.Stage.LoadAll)
+    for p in attr_paths:
+        attr = view.GetAttributeAtPath(p)
+        if not attr or attr.GetPrim().IsInstanceProxy() or attr.GetPrim().IsInPrototype():
+            continue
+        prim_spec = Sdf.CreatePrimInLayer(session, attr.GetPrim().GetPath())
+        spec = Sdf.AttributeSpec(prim_spec, attr.GetName(), attr.GetTypeName(), attr.GetVariability())
+        spec.default = Sdf.ValueBlock()
+    return view.Flatten(addSourceFileComment=False)
+
+
+def _bake_instances(layer):
+    """Replace every instance's reference to a flattened prototype by a copy of it."""
+    from pxr import Sdf
+
+    prototypes = {str(p.path) for p in layer.rootPrims if p.name.startswith(PROTOTYPE_PREFIX)}
+    if not prototypes:
+        return
+    stack = [p for p in layer.rootPrims if str(p.path) not in prototypes]
+    while stack:
+        spec = stack.pop()
+        refs = [r for r in spec.referenceList.GetAddedOrExplicitItems()
+                if not r.assetPath and str(r.primPath) in prototypes]
+        if refs:
+            prototype = layer.GetPrimAtPath(refs[0].primPath)
+            for child in prototype.nameChildren:
+                Sdf.CopySpec(layer, child.path, layer, spec.path.AppendChild(child.name))
+            spec.referenceList.ClearEdits()
+            spec.ClearInfo("instanceable")
+        stack.extend(spec.nameChildren)
+    edit = Sdf.BatchNamespaceEdit()
+    for path in sorted(prototypes):
+        edit.Add(Sdf.Path(path), Sdf.Path.emptyPath)
+    layer.Apply(edit)
+
+
+def _keep_default_and_blocks(layer, attr, blocked):
+    """On the flattened attribute of ``attr``: its own default (or default block) and the
+    blocked samples; every other sample is stored elsewhere."""
+    from pxr import Sdf, Usd
+
+    spec = layer.GetAttributeAtPath(attr.GetPath())
+    if spec is None:
+        prim = layer.GetPrimAtPath(attr.GetPrim().GetPath()) or Sdf.CreatePrimInLayer(layer, attr.GetPrim().GetPath())
+        spec = Sdf.AttributeSpec(prim, attr.GetName(), attr.GetTypeName(), attr.GetVariability())
+    spec.ClearDefaultValue()
+    for t in layer.ListTimeSamplesForPath(spec.path):
+        layer.EraseTimeSample(spec.path, t)
+    info = attr.GetResolveInfo(Usd.TimeCode.Default())
     default = attr.Get(Usd.TimeCode.Default())
-    if default is not None and attr.HasAuthoredValue() and not drop_value:
-        aspec.default = default
-    if not drop_samples:
-        for t in attr.GetTimeSamples():
-            layer.SetTimeSample(aspec.path, t, attr.Get(t))
-    connections = attr.GetConnections()
-    if connections:
-        aspec.connectionPathList.explicitItems = connections
+    if info.ValueIsBlocked():
+        spec.default = Sdf.ValueBlock()
+    elif default is not None:
+        spec.default = default
+    for t in blocked:
+        layer.SetTimeSample(spec.path, t, Sdf.ValueBlock())
 
 
 def open_static_layer(data: bytes, workdir: str):
@@ -109,14 +150,20 @@ def open_static_layer(data: bytes, workdir: str):
 
 
 def write_decoded_stage(reader, out_path: str, start=None, stop=None, progress=None) -> int:
-    """Write the decoded stage to ``out_path`` (format from its suffix); returns frames written."""
+    """Write the decoded stage to ``out_path`` (format from its suffix; ``.usdz`` writes a
+    package with the files the source's packages carried); returns frames written. With
+    ``start``/``stop`` every time-sampled attribute is cut to the frames in the slice."""
     from pxr import Sdf, Vt
 
     written = 0
+    package = out_path.lower().endswith(".usdz")
     with tempfile.TemporaryDirectory(prefix="animz-") as tmp:
         static = open_static_layer(reader.static_layer_bytes(), tmp)
-        out = Sdf.Layer.CreateAnonymous("decoded" + os.path.splitext(out_path)[1])
+        out = Sdf.Layer.CreateAnonymous("decoded" + (".usdc" if package else os.path.splitext(out_path)[1]))
         out.TransferContent(static)
+        if start is not None or stop is not None:
+            slice_time_samples(out, *frame_window(reader, start, stop),
+                               {Sdf.Path(t).AppendProperty("points") for t in reader.tracks})
         for track in reader.shared_topology_tracks():
             topology = reader.topology(reader.times(track)[0], track=track)
             for name, values in zip(TOPOLOGY_ATTRS, (topology.face_counts, topology.face_indices)):
@@ -124,7 +171,7 @@ def write_decoded_stage(reader, out_path: str, start=None, stop=None, progress=N
                 if spec is None:
                     spec = Sdf.AttributeSpec(out.GetPrimAtPath(track), name, Sdf.ValueTypeNames.IntArray)
                 spec.default = Vt.IntArray.FromNumpy(np.ascontiguousarray(values, np.int32))
-        for track in reader.tracks:
+        for track in reader.tracks:  # frames at their times; the layer keeps the blocked samples
             attr_path = Sdf.Path(track).AppendProperty("points")
             for time, points in reader.frames(start, stop, track=track):
                 out.SetTimeSample(attr_path, time, Vt.Vec3fArray.FromNumpy(np.ascontiguousarray(points)))
@@ -132,6 +179,82 @@ def write_decoded_stage(reader, out_path: str, start=None, stop=None, progress=N
                 if progress:
                     progress(1)
         with atomic_output(out_path) as tmp_out:
-            if not out.Export(tmp_out):
+            if package:
+                from pipeline.packaging import write_package
+                write_package(out, tmp_out, reader.packaged_files(),
+                              os.path.splitext(os.path.basename(out_path))[0] + ".usdc")
+            elif not out.Export(tmp_out):
                 raise OSError(f"USD could not write {out_path}")
     return written
+
+
+def frame_window(reader, start=None, stop=None) -> tuple:
+    """(first, last) authored frame time of any track in ``start <= t < stop``."""
+    lo = -np.inf if start is None else float(start)
+    hi = np.inf if stop is None else float(stop)
+    inside = [t for track in reader.tracks for t in reader.times(track) if lo <= t < hi]
+    if not inside:
+        raise FrameNotFoundError(f"{reader.path}: no frame in {start if start is not None else ''}:"
+                                 f"{stop if stop is not None else ''}")
+    return float(min(inside)), float(max(inside))
+
+
+def slice_time_samples(layer, first: float, last: float, frames_elsewhere=frozenset()) -> None:
+    """Keep the time samples in [first, last] of every attribute of ``layer``, and set the
+    stage's start and end time codes to them. An attribute with samples outside gets a sample
+    at the bound it crosses with the value USD gives there (interpolated or held), so the
+    slice shows the same values as the whole stage over [first, last]; attributes whose
+    frames are added afterwards (``frames_elsewhere``, Sdf paths) get no such sample."""
+    from pxr import Sdf, Usd
+
+    edits = []
+    composed = Usd.Stage.Open(layer)
+    for path in _sampled_attributes(layer):
+        times = layer.ListTimeSamplesForPath(path)
+        outside = [t for t in times if not first <= t <= last]
+        if not outside:
+            continue
+        attr = composed.GetAttributeAtPath(path)
+        edges = {}
+        if path not in frames_elsewhere:
+            for bound, crosses in ((first, min(times) < first), (last, max(times) > last)):
+                if crosses and bound not in times:
+                    value = attr.Get(bound)
+                    edges[bound] = Sdf.ValueBlock() if value is None else value
+        edits.append((path, outside, edges))
+    del composed
+    for path, outside, edges in edits:
+        for t in outside:
+            layer.EraseTimeSample(path, t)
+        for t, value in edges.items():
+            layer.SetTimeSample(path, t, value)
+    layer.startTimeCode, layer.endTimeCode = first, last
+
+
+def _sampled_attributes(layer) -> list:
+    from pxr import Sdf
+
+    found = []
+
+    def visit(path):
+        if path.IsPropertyPath() and layer.GetAttributeAtPath(path) is not None \
+                and layer.GetNumTimeSamplesForPath(path):
+            found.append(path)
+    layer.Traverse(Sdf.Path.absoluteRootPath, visit)
+    return sorted(found)
+
+
+def frame_stage_context(reader, track: str) -> tuple:
+    """([(ancestor path, type name)], {upAxis, metersPerUnit}) of ``track`` in the stored layer,
+    for writing one frame as a stage of its own."""
+    from pxr import Sdf
+
+    with tempfile.TemporaryDirectory(prefix="animz-") as tmp:
+        layer = open_static_layer(reader.static_layer_bytes(), tmp)
+        ancestors = []
+        for path in Sdf.Path(track).GetPrefixes()[:-1]:
+            spec = layer.GetPrimAtPath(path)
+            ancestors.append((str(path), spec.typeName if spec else ""))
+        root = layer.pseudoRoot
+        units = {k: root.GetInfo(k) for k in ("upAxis", "metersPerUnit") if root.HasInfo(k)}
+    return ancestors, units

@@ -40,7 +40,8 @@ class Topology:
 @dataclass(frozen=True)
 class TrackInfo:
     path: str
-    times: tuple
+    times: tuple          # authored times with a value (the frames)
+    blocked: tuple = ()   # authored times whose sample is a value block (no frame)
 
 
 @dataclass(frozen=True)
@@ -77,6 +78,12 @@ def open_stage(path: str):
     return stage
 
 
+def blocked_times(attr) -> tuple:
+    """The time samples of ``attr`` that are value blocks (``attr.Set(Sdf.ValueBlock(), t)``).
+    Reads each sample once (USD has no cheaper query for blocks through composition)."""
+    return tuple(float(t) for t in attr.GetTimeSamples() if attr.Get(t) is None)
+
+
 class UsdMeshReader:
     """Tracks and frames of one USD stage."""
 
@@ -91,11 +98,13 @@ class UsdMeshReader:
             if not prim.IsA(UsdGeom.Mesh):
                 continue
             mesh = UsdGeom.Mesh(prim)
-            times = mesh.GetPointsAttr().GetTimeSamples()
+            attr = mesh.GetPointsAttr()
+            blocked = blocked_times(attr)
+            times = tuple(float(t) for t in attr.GetTimeSamples() if float(t) not in blocked)
             if times:
                 key = str(prim.GetPath())
                 self._meshes[key] = mesh
-                tracks.append(TrackInfo(path=key, times=tuple(float(t) for t in times)))
+                tracks.append(TrackInfo(path=key, times=times, blocked=blocked))
         self.tracks = tracks
 
     def frames(self, track: str, start: int = 0, stop: int | None = None) -> Iterator[Frame]:

@@ -73,7 +73,7 @@ def test_decode_range(sample_animz, tmp_path):
     (["encode", SAMPLE, "-o", "{tmp}/o.animz", "--tolerance", "1", "--lossless"], "only one"),
     (["encode", SAMPLE, "-o", "{tmp}/o.animz", "--max-interval", "0"], "max-interval must be"),
     (["frame", "{tmp}/junk.animz", "3", "-o", "{tmp}/o.npy"], "not an .animz file"),
-    (["frame", "{animz}", "3.5", "--track", "/World/Flag", "-o", "{tmp}/o.npy"], "no frame at time 3.5"),
+    (["frame", "{animz}", "3.5", "--exact", "--track", "/World/Flag", "-o", "{tmp}/o.npy"], "no frame at time 3.5"),
     (["frame", "{animz}", "3", "-o", "{tmp}/o.npy"], "name one with --track"),
     (["frame", "{animz}", "3", "--track", "/Nope", "-o", "{tmp}/o.npy"], "no track"),
     (["import", "{tmp}/nothing", "-o", "{tmp}/o.usdc"], "no such file"),
