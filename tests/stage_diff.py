@@ -1,0 +1,107 @@
+"""Differences between two USD stages, as their composed contents: each is flattened
+(``Usd.Stage.Flatten``) and every spec is compared: prims (all specifiers, abstract classes
+and overs included, child order), attributes (type, variability, every metadata field,
+default, every time sample, value blocks), relationships (targets and metadata), and the
+layer's metadata. Attributes named in ``tolerances`` may differ by at most that Euclidean
+distance per element (point arrays); asset paths that differ in text are the same if they
+resolve to files with the same bytes (a texture anchored in the source package and in the
+decoded one).
+"""
+from __future__ import annotations
+
+import numpy as np
+from pxr import Ar, Sdf, Usd
+
+VALUE_KEYS = ("default",)
+
+
+def _flat(stage_or_path):
+    stage = Usd.Stage.Open(stage_or_path) if isinstance(stage_or_path, str) else stage_or_path
+    return stage.Flatten(addSourceFileComment=False)
+
+
+def _specs(layer) -> dict:
+    found = {}
+
+    def visit(path):
+        if path.IsPrimPath() or path.IsPrimPropertyPath() or path == Sdf.Path.absoluteRootPath:
+            found[path] = layer.GetObjectAtPath(path)
+    layer.Traverse(Sdf.Path.absoluteRootPath, visit)
+    return found
+
+
+def _asset_bytes(path: str):
+    resolver = Ar.GetResolver()
+    resolved = resolver.Resolve(path)
+    if not resolved:
+        return None
+    asset = resolver.OpenAsset(resolved)
+    return bytes(memoryview(asset.GetBuffer())) if asset else None
+
+
+def _same(a, b, tolerance=None) -> bool:
+    if isinstance(a, Sdf.ValueBlock) or isinstance(b, Sdf.ValueBlock):
+        return isinstance(a, Sdf.ValueBlock) and isinstance(b, Sdf.ValueBlock)
+    if isinstance(a, Sdf.AssetPath) and isinstance(b, Sdf.AssetPath):
+        return a.path == b.path or (_asset_bytes(a.path) is not None and _asset_bytes(a.path) == _asset_bytes(b.path))
+    if isinstance(a, Sdf.AssetPathArray) and isinstance(b, Sdf.AssetPathArray):
+        return len(a) == len(b) and all(_same(x, y) for x, y in zip(a, b))
+    if tolerance is not None:
+        x, y = np.asarray(a, np.float64), np.asarray(b, np.float64)
+        if x.shape != y.shape:
+            return False
+        return x.size == 0 or float(np.linalg.norm((x - y).reshape(len(x), -1), axis=1).max()) <= tolerance
+    if type(a) is not type(b):
+        return False
+    try:
+        return bool(a == b)
+    except (TypeError, ValueError):
+        return np.array_equal(np.asarray(a), np.asarray(b))
+
+
+def _info(spec) -> dict:
+    return {key: spec.GetInfo(key) for key in spec.ListInfoKeys() if key not in ("timeSamples",)}
+
+
+def _diff_spec(path, sa, sb, la, lb, tolerances, out):
+    if type(sa) is not type(sb):
+        out.append(f"{path}: spec kind {type(sa).__name__} vs {type(sb).__name__}")
+        return
+    tolerance = tolerances.get(path.name) if path.IsPropertyPath() else None
+    ia, ib = _info(sa), _info(sb)
+    for key in sorted(set(ia) | set(ib)):
+        if key not in ia or key not in ib:
+            out.append(f"{path}: metadata {key} only in {'first' if key in ia else 'second'}")
+        elif not _same(ia[key], ib[key], tolerance if key == "default" else None):
+            out.append(f"{path}: metadata {key}: {str(ia[key])[:80]} vs {str(ib[key])[:80]}")
+    if isinstance(sa, Sdf.PrimSpec) or path == Sdf.Path.absoluteRootPath:
+        names_a, names_b = [c.name for c in sa.nameChildren], [c.name for c in sb.nameChildren]
+        if names_a != names_b:
+            out.append(f"{path}: children {names_a} vs {names_b}")
+    if isinstance(sa, Sdf.AttributeSpec):
+        ta, tb = la.ListTimeSamplesForPath(path), lb.ListTimeSamplesForPath(path)
+        if list(ta) != list(tb):
+            out.append(f"{path}: time samples at {list(ta)[:8]} vs {list(tb)[:8]}")
+        for t in sorted(set(ta) & set(tb)):
+            if not _same(la.QueryTimeSample(path, t), lb.QueryTimeSample(path, t), tolerance):
+                out.append(f"{path}: time sample {t:g} differs")
+    if isinstance(sa, Sdf.RelationshipSpec):
+        ta, tb = list(sa.targetPathList.GetAddedOrExplicitItems()), list(sb.targetPathList.GetAddedOrExplicitItems())
+        if ta != tb:
+            out.append(f"{path}: targets {ta} vs {tb}")
+
+
+def diff_stages(a, b, tolerances: dict | None = None) -> list:
+    """Every difference between the composed stages ``a`` and ``b`` (paths or Usd.Stages), as
+    lines; empty when they are the same but for the attributes of ``tolerances`` (name ->
+    max Euclidean error per element) within their bounds."""
+    tolerances = tolerances or {}
+    la, lb = _flat(a), _flat(b)
+    specs_a, specs_b = _specs(la), _specs(lb)
+    out = []
+    for path in sorted(set(specs_a) | set(specs_b)):
+        if path not in specs_a or path not in specs_b:
+            out.append(f"{path}: only in {'first' if path in specs_a else 'second'}")
+            continue
+        _diff_spec(path, specs_a[path], specs_b[path], la, lb, tolerances, out)
+    return out
