@@ -118,12 +118,49 @@ def walk_sources(src: str) -> list:
     return out
 
 
+def failure_message(exc: BaseException) -> str:
+    """One line for a manifest: the message of animz and OS errors, type and message of
+    anything else (a plain string: USD's exceptions do not pickle across processes)."""
+    from pxr import Tf
+
+    from stages.read import usd_error_message
+    if isinstance(exc, (AnimzError, OSError)):
+        text = str(exc)
+    elif isinstance(exc, Tf.ErrorException):
+        text = f"USD error: {usd_error_message(exc)}"
+    else:
+        text = f"internal error: {type(exc).__name__}: {exc}"
+    return " ".join(text.split())[:1000] or type(exc).__name__
+
+
+def failed_record(job: dict, message: str, started: float | None = None) -> dict:
+    """A manifest row for a file that failed before (or instead of) a worker's own record."""
+    source = job["source"]
+    try:
+        size, sha = (os.path.getsize(source), sha256_file(source)) if not is_url(source) else (0, "0" * 64)
+    except OSError:
+        size, sha = 0, "0" * 64
+    return {"source": job["rel"], "source_bytes": size, "source_sha256": sha, "output": None,
+            "output_bytes": None, "ratio": None, "bits_per_vertex_frame": None, "max_error": None,
+            "status": "failed", "error": message[:1000],
+            "seconds": time.perf_counter() - started if started is not None else 0.0,
+            "config_sha256": job["config_sha256"], "versions": job["versions"]}
+
+
 def process_one(job: dict) -> dict:
-    """Encode (or copy, or skip) one file; never raises: failures become manifest records."""
+    """Encode (or copy, or skip) one file; never raises: any failure (USD's, ours, a bug)
+    becomes a manifest record whose error is a plain string."""
+    started = time.perf_counter()
+    try:
+        return _process_one(job, started)
+    except Exception as exc:  # noqa: BLE001 - one bad file must never stop the batch
+        return failed_record(job, failure_message(exc), started)
+
+
+def _process_one(job: dict, started: float) -> dict:
     from pipeline.encoder import EncodeOptions, encode_file
     from stages.read import UsdMeshReader
 
-    started = time.perf_counter()
     if is_url(job["source"]) or is_url(job["dst"]):
         return _process_staged(job, started)
     src, rel, dst_root, options, other = job["source"], job["rel"], job["dst"], job["options"], job["other"]
@@ -148,8 +185,8 @@ def process_one(job: dict) -> dict:
             record.update(status="copied", output=rel, output_bytes=os.path.getsize(out))
         else:
             record.update(status="skipped")
-    except (AnimzError, OSError) as exc:
-        record.update(status="failed", error=str(exc)[:1000])
+    except Exception as exc:  # noqa: BLE001 - see process_one
+        record.update(status="failed", error=failure_message(exc))
     record["seconds"] = time.perf_counter() - started
     return record
 
@@ -172,7 +209,7 @@ def _process_staged(job: dict, started: float) -> dict:
                     "status": "failed", "error": f"cannot fetch: {exc}"[:1000], "seconds": time.perf_counter() - started,
                     "config_sha256": job["config_sha256"], "versions": job["versions"]}
         local_dst = os.path.join(tmp, "dst")
-        record = process_one({**job, "source": local_src, "dst": local_dst})
+        record = _process_one({**job, "source": local_src, "dst": local_dst}, started)
         if record.get("output") and is_url(job["dst"]):
             fs, root = filesystem(job["dst"])
             target = root.rstrip("/") + "/" + record["output"]
@@ -254,7 +291,11 @@ def run_batch(src: str, dst: str, options: dict, workers: int = 1, other: str = 
         if rel == "manifest.jsonl" or rel.endswith(".animz"):
             continue
         rec = before.get(rel)
-        if rec and up_to_date(rec, source_sha256(path), config_sha, dst):
+        try:
+            fresh = bool(rec) and up_to_date(rec, source_sha256(path), config_sha, dst)
+        except (OSError, AnimzError):  # unreadable now: the worker reports it as a failed row
+            fresh = False
+        if fresh:
             records.append({**rec, "status": "up-to-date", "seconds": 0.0})
             if progress:
                 progress(1)
@@ -262,8 +303,11 @@ def run_batch(src: str, dst: str, options: dict, workers: int = 1, other: str = 
         jobs.append({"source": path, "rel": rel, "dst": dst, "options": options, "other": other,
                      "config_sha256": config_sha, "versions": vers})
     with open(manifest, "a") as out:
-        def write(rec):
-            validate(rec, "manifest", "manifest record")
+        def write(rec, job):
+            try:
+                validate(rec, "manifest", "manifest record")
+            except AnimzError as exc:  # a row that does not fit the schema is still a row
+                rec = failed_record(job, f"internal error: bad manifest record ({exc})")
             out.write(json.dumps(rec, sort_keys=True) + "\n")
             out.flush()
             if remote:
@@ -272,18 +316,79 @@ def run_batch(src: str, dst: str, options: dict, workers: int = 1, other: str = 
             if progress:
                 progress(1)
         if scheduler:
-            try:
-                from dask.distributed import Client, as_completed
-            except ImportError:
-                raise ConfigError("--scheduler needs dask.distributed (pip install distributed)") from None
-            with Client(scheduler) as client:
-                for future in as_completed(client.map(process_one, jobs, pure=False)):
-                    write(future.result())
-        elif workers > 1 and len(jobs) > 1:
-            with ProcessPoolExecutor(max_workers=workers) as pool:
-                for rec in pool.map(process_one, jobs):
-                    write(rec)
+            _run_dask(jobs, scheduler, write)
         else:
-            for job in jobs:
-                write(process_one(job))
+            run_local(jobs, workers, write)
     return records
+
+
+def _run_dask(jobs: list, scheduler: str, write) -> None:
+    try:
+        from dask.distributed import Client, as_completed
+    except ImportError:
+        raise ConfigError("--scheduler needs dask.distributed (pip install distributed)") from None
+    with Client(scheduler) as client:
+        futures = client.map(process_one, jobs, pure=False)
+        job_of = {f.key: job for f, job in zip(futures, jobs)}
+        for future in as_completed(futures):
+            job = job_of[future.key]
+            try:
+                rec = future.result()
+            except Exception as exc:  # noqa: BLE001 - a lost worker fails its file only
+                rec = failed_record(job, f"worker failed: {failure_message(exc)}")
+            write(rec, job)
+
+
+CRASHED = "the worker process died while coding this file (crash, or killed by the system)"
+
+
+def run_local(jobs: list, workers: int, write) -> None:
+    """Run ``jobs`` in worker processes (also for one worker, so a crash cannot take the batch
+    down) and ``write(record, job)`` each in job order. When a worker dies the pool breaks
+    and every file in flight fails with it: those files are run again one at a time in a
+    fresh process, the one that crashes alone gets a failed row, and the rest go on."""
+    from collections import deque
+    from concurrent.futures import FIRST_COMPLETED, wait
+    from concurrent.futures.process import BrokenProcessPool
+
+    queue = deque(enumerate(jobs))
+    done: dict = {}
+    next_row = 0
+    suspects: list = []
+    while queue or suspects:
+        alone = bool(suspects)
+        batch = deque([suspects.pop(0)]) if alone else queue
+        pool = ProcessPoolExecutor(max_workers=1 if alone else workers)
+        in_flight: dict = {}
+        try:
+            while batch or in_flight:
+                while batch and len(in_flight) < (1 if alone else workers):
+                    i, job = batch.popleft()
+                    in_flight[pool.submit(process_one, job)] = (i, job)
+                finished, _ = wait(in_flight, return_when=FIRST_COMPLETED)
+                broken = False
+                for future in finished:
+                    i, job = in_flight.pop(future)
+                    try:
+                        done[i] = future.result()
+                    except BrokenProcessPool:
+                        broken = True
+                        if alone:
+                            done[i] = failed_record(job, CRASHED)
+                        else:
+                            suspects.append((i, job))
+                    except Exception as exc:  # noqa: BLE001 - e.g. a result that does not unpickle
+                        done[i] = failed_record(job, failure_message(exc))
+                if broken:
+                    suspects.extend(in_flight.values())  # they died with the pool: not their fault yet
+                    in_flight.clear()
+                    break
+        finally:
+            pool.shutdown(wait=True, cancel_futures=True)
+        suspects.sort(key=lambda item: item[0])
+        while next_row in done:
+            write(done.pop(next_row), jobs[next_row])
+            next_row += 1
+    while next_row in done:
+        write(done.pop(next_row), jobs[next_row])
+        next_row += 1

@@ -125,3 +125,47 @@ def test_one_long_stage_split_over_a_dask_cluster_is_byte_identical(tmp_path):
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
         encode_file(src, str(tmp_path / "dask.animz"), options, scheduler=cluster.scheduler_address)
     assert open(tmp_path / "dask.animz", "rb").read() == open(tmp_path / "local.animz", "rb").read()
+
+
+def _hostile_encode(real):
+    """encode_file that crashes its process on files named crash*, and raises an exception
+    that does not pickle (USD's own) on files named tferror*."""
+    def encode(src, dst, *args, **kwargs):
+        name = os.path.basename(src)
+        if name.startswith("crash"):
+            os._exit(7)
+        if name.startswith("tferror"):
+            from pxr import Tf
+            Tf.RaiseRuntimeError("boom from USD")
+        if name.startswith("bug"):
+            raise KeyError("an internal error")
+        return real(src, dst, *args, **kwargs)
+    return encode
+
+
+@pytest.mark.parametrize("workers", [1, 2])
+def test_crashes_internal_and_unpicklable_errors_are_failed_rows_and_the_batch_goes_on(tmp_path, monkeypatch,
+                                                                                        workers):
+    import pipeline.encoder
+    src = tmp_path / "src"
+    src.mkdir()
+    names = ["a_ok.usdc", "bug.usdc", "crash.usdc", "m_ok.usdc", "tferror.usdc", "z_ok.usdc"]
+    for i, name in enumerate(names):
+        make_stage(str(src / name), frames=4 + i, tracks=1)
+    (src / "bad.usdc").write_bytes(b"PXR-USDC" + b"\0" * 50)
+    monkeypatch.setattr(pipeline.encoder, "encode_file", _hostile_encode(pipeline.encoder.encode_file))
+    dst = tmp_path / "dst"
+    records = run_batch(str(src), str(dst), {"tolerance": 1e-3}, workers=workers)
+    by = {r["source"]: r for r in records}
+    assert [r["source"] for r in records] == sorted(["bad.usdc", *names])  # job order, every file once
+    assert {n: by[n]["status"] for n in ("a_ok.usdc", "m_ok.usdc", "z_ok.usdc")} == dict.fromkeys(
+        ("a_ok.usdc", "m_ok.usdc", "z_ok.usdc"), "encoded")
+    assert "not a readable USD stage" in by["bad.usdc"]["error"]
+    assert "worker process died" in by["crash.usdc"]["error"]
+    assert by["tferror.usdc"]["error"].startswith("USD error:") and "boom from USD" in by["tferror.usdc"]["error"]
+    assert "internal error: KeyError" in by["bug.usdc"]["error"]
+    assert all(by[n]["status"] == "failed" for n in ("bad.usdc", "bug.usdc", "crash.usdc", "tferror.usdc"))
+    written = read_manifest(dst)
+    assert [r["source"] for r in written] == [r["source"] for r in records]
+    for rec in written:
+        validate(rec, "manifest", "manifest")
