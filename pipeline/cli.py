@@ -98,6 +98,7 @@ def encode(input_path, output, tolerance, relative_tolerance, lossless, max_inte
     stored as a USD layer inside the container and comes back unchanged on decode.
     """
     from pipeline.encoder import EncodeOptions, encode_file, total_frames
+    from pipeline.summary import vertices_text
     from stages.read import UsdMeshReader
 
     _output_path(output, (".animz",))
@@ -113,15 +114,27 @@ def encode(input_path, output, tolerance, relative_tolerance, lossless, max_inte
     if as_json:
         click.echo(json.dumps(report, indent=2))
         return
-    click.echo(f"{input_path}: {report['source_bytes']:,} bytes -> {output}: {report['output_bytes']:,} bytes")
-    click.echo(f"  raw float32 points {report['raw_points_bytes']:,} bytes, ratio "
-               f"{report['ratio_vs_raw_points']:.1f}x, {report['bits_per_vertex_frame']:.3f} bits per vertex per frame")
+    click.echo(f"{input_path}: {report['source_bytes']:,} bytes (all layers of the composed stage) -> "
+               f"{output}: {report['output_bytes']:,} bytes ({_times(report['ratio_vs_source'])})")
+    click.echo(f"  stored USD layer {report['layer_bytes']:,} bytes"
+               + (f", packaged files {report['asset_bytes']:,} bytes" if report["asset_bytes"] else "")
+               + f"; raw float32 points {report['raw_points_bytes']:,} bytes")
     for t in report["tracks"]:
         bound = "lossless (bit exact)" if t["tolerance"] is None else \
             f"max error {t['max_error']:.3g}, RMS {t['rms_error']:.3g} (interpolate mode: no bound)" \
             if mode == "interpolate" else f"max error {t['max_error']:.3g} <= tolerance {t['tolerance']:.3g} ({t['max_error_over_tolerance']:.3f})"
-        click.echo(f"  {t['path']}: {t['frames']} frames x {t['vertices']} vertices, {t['chunks']} chunks, {bound}")
-    click.echo(f"  {report['vertex_frames_per_second'] / 1e6:.2f} M vertex-frames/s")
+        click.echo(f"  {t['path']}: {t['frames']} frames, {vertices_text(t['vertex_runs'])}, {t['chunks']} chunks, "
+                   f"{t['bytes']:,} bytes ({_bits(t['bits_per_vertex_frame'])}), {bound}")
+    if report["vertex_frames_per_second"]:
+        click.echo(f"  {report['vertex_frames_per_second'] / 1e6:.2f} M vertex-frames/s")
+
+
+def _times(value) -> str:
+    return f"{value:.1f}x" if value else "ratio n/a"
+
+
+def _bits(value) -> str:
+    return f"{value:.3f} bits per vertex per frame" if value else "no vertex frames"
 
 
 PROJECT_ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -204,6 +217,7 @@ def frame(input_path, time, track, exact, output):
 def info(input_path, as_json):
     """Describe an .animz file: tracks, frames, chunks, sizes, coding parameters."""
     from pipeline.inspect import describe
+    from pipeline.summary import vertices_text
 
     report = describe(input_path)
     if as_json:
@@ -213,10 +227,12 @@ def info(input_path, as_json):
                f"written by {report['writer']}, {report['bytes']:,} bytes"
                f"{'' if report['complete'] else ' (INCOMPLETE: no valid index; read by scanning)'}")
     click.echo(f"  mode: {json.dumps(report['mode'])}")
+    click.echo(f"  stored USD layer: {report['layer_bytes']:,} bytes"
+               + (f"; packaged files: {', '.join(a['name'] for a in report['assets'])}" if report["assets"] else ""))
     for t in report["tracks"]:
         click.echo(f"  {t['path']}: {t['frames']} frames (times {t['t0']:g}..{t['t1']:g}), "
-                   f"{t['vertices']} vertices, {t['chunks']} chunks, {t['bytes']:,} bytes, "
-                   f"{t['bits_per_vertex_frame']:.3f} bpvf")
+                   f"{vertices_text(t['vertex_runs'])}, {t['chunks']} chunks, {t['bytes']:,} bytes, "
+                   f"{_bits(t['bits_per_vertex_frame'])}")
     for d in report["damage"]:
         click.echo(f"  damage: {d}")
 

@@ -59,6 +59,11 @@ class Reader:
         return self._file.complete
 
     @property
+    def records(self) -> list:
+        """Every record of the file (RecordRef: kind, offset, metadata, end), in file order."""
+        return list(self._file.records)
+
+    @property
     def damage(self) -> list:
         return list(self._file.damage)
 

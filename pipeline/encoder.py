@@ -15,6 +15,7 @@ from pipeline.atomic import atomic_output
 from pipeline.chunk import PREDICTORS, encode_chunk
 from pipeline.container import KIND_ASSET, KIND_CHUNK, KIND_LAYER, KIND_TOPOLOGY, ContainerWriter
 from pipeline.schema import validate
+from pipeline.summary import add_vertex_run, ratio, stage_source_bytes
 from pipeline.topology import forest_for, topology_body
 from pipeline.packaging import packaged_files
 from pipeline.usdio import shared_topology_tracks, strip_animated
@@ -106,6 +107,8 @@ class TrackSummary:
     max_error: float = 0.0
     sum_sq_error: float = 0.0
     vertex_frames: int = 0
+    bytes: int = 0                                   # its chunk and topology records
+    vertex_runs: list = field(default_factory=list)  # [{t0, t1, vertices, frames}]
 
 
 @dataclass
@@ -117,6 +120,8 @@ class EncodeSummary:
     raw_points_bytes: int = 0
     seconds: float = 0.0
     tracks: list = field(default_factory=list)
+    layer_bytes: int = 0   # the stored USD layer record
+    asset_bytes: int = 0   # packaged files (usdz textures) carried
 
     @property
     def vertex_frames(self) -> int:
@@ -128,13 +133,18 @@ class EncodeSummary:
             "source": self.source, "output": self.output,
             "source_bytes": self.source_bytes, "output_bytes": self.output_bytes,
             "raw_points_bytes": self.raw_points_bytes,
-            "ratio_vs_raw_points": self.raw_points_bytes / self.output_bytes if self.output_bytes else None,
-            "ratio_vs_source": self.source_bytes / self.output_bytes if self.output_bytes else None,
-            "bits_per_vertex_frame": 8 * self.output_bytes / vf if vf else None,
+            "layer_bytes": self.layer_bytes, "asset_bytes": self.asset_bytes,
+            "ratio_vs_raw_points": ratio(self.raw_points_bytes, self.output_bytes),
+            "ratio_vs_source": ratio(self.source_bytes, self.output_bytes),
+            "bits_per_vertex_frame": ratio(8 * self.output_bytes, vf),
             "vertex_frames": vf, "seconds": self.seconds,
-            "vertex_frames_per_second": vf / self.seconds if self.seconds else None,
+            "vertex_frames_per_second": ratio(vf, self.seconds),
             "tracks": [{
                 "path": t.path, "frames": t.frames, "vertices": t.vertices, "chunks": t.chunks,
+                "vertex_runs": t.vertex_runs,
+                "vertices_min": min((r["vertices"] for r in t.vertex_runs), default=0),
+                "vertices_max": max((r["vertices"] for r in t.vertex_runs), default=0),
+                "bytes": t.bytes, "bits_per_vertex_frame": ratio(8 * t.bytes, t.vertex_frames),
                 "tolerance": t.tolerance, "max_error": t.max_error,
                 "rms_error": math.sqrt(t.sum_sq_error / t.vertex_frames) if t.vertex_frames else 0.0,
                 "max_error_over_tolerance": (t.max_error / t.tolerance) if t.tolerance else 0.0,
@@ -174,7 +184,7 @@ def encode_file(src: str, dst: str, options: EncodeOptions, progress=None, worke
     reader = UsdMeshReader(src)
     if not reader.tracks:
         raise InputError(f"{src}: no UsdGeom.Mesh with time-sampled points")
-    summary = EncodeSummary(source=src, output=dst, source_bytes=os.path.getsize(src))
+    summary = EncodeSummary(source=src, output=dst, source_bytes=stage_source_bytes(reader.stage, src))
     remove_stale_temporaries(dst)
     with atomic_output(dst, keep_suffix=False) as tmp:  # dst.tmp-PID: see remove_stale_temporaries
         with open(tmp, "wb") as fh:
@@ -202,9 +212,13 @@ def _encode_into(fh, reader: UsdMeshReader, options: EncodeOptions, summary: Enc
     shared = shared_topology_tracks(reader.stage, [t.path for t in reader.tracks])
     points = {f"{t.path}.points": t.blocked for t in reader.tracks}
     static = strip_animated(reader.stage, set(points), shared, blocked=points)
+    start = writer.offset
     writer.append(KIND_LAYER, {"format": "usdc", "topology_from_records": shared}, static)
+    summary.layer_bytes = writer.offset - start
     for meta, body in packaged_files(reader.stage):
+        start = writer.offset
         writer.append(KIND_ASSET, meta, body, {"name": meta["name"]})
+        summary.asset_bytes += writer.offset - start
     with OrderedSink(writer, workers, scheduler) as sink:
         topologies = 0
         for track_id, info in enumerate(reader.tracks):
@@ -235,7 +249,7 @@ def _encode_into(fh, reader: UsdMeshReader, options: EncodeOptions, summary: Enc
                                 "faces": int(frame.topology.face_counts.size),
                                 "indices": int(frame.topology.face_indices.size)}
                         sink.record(KIND_TOPOLOGY, meta, topology_body(frame.topology),
-                                    {"track": track_id, "id": topologies})
+                                    {"track": track_id, "id": topologies}, ts)
                         state["topology"] = topologies
                         topologies += 1
                     state.update(digest=digest, vertices=vertices,
@@ -243,6 +257,7 @@ def _encode_into(fh, reader: UsdMeshReader, options: EncodeOptions, summary: Enc
                 pending.append((frame_index, frame.time, frame.points))
                 ts.frames += 1
                 ts.vertices = vertices
+                add_vertex_run(ts.vertex_runs, frame.time, vertices)
                 ts.vertex_frames += vertices
                 summary.raw_points_bytes += frame.points.nbytes
                 if progress:
@@ -288,8 +303,8 @@ class OrderedSink:
                 self.pool.shutdown(wait=True, cancel_futures=True)
         return False
 
-    def record(self, kind, meta, body, entry):
-        self.queue.append(("record", (kind, meta, body, entry), None))
+    def record(self, kind, meta, body, entry, ts=None):
+        self.queue.append(("record", (kind, meta, body, entry), ts))
         self._drain(self.limit)
 
     def chunk(self, job, ts):
@@ -306,11 +321,15 @@ class OrderedSink:
             if what == "chunk" and self.pool is not None and len(self.queue) <= keep and not item.done():
                 return
             self.queue.popleft()
+            start = self.writer.offset
             if what == "record":
                 self.writer.append(*item)
+                if ts is not None:
+                    ts.bytes += self.writer.offset - start
                 continue
             meta, body, entry, max_error, sum_sq = item.result() if self.pool else item
             self.writer.append(KIND_CHUNK, meta, body, entry)
+            ts.bytes += self.writer.offset - start
             ts.chunks += 1
             ts.max_error = max(ts.max_error, max_error)
             ts.sum_sq_error += sum_sq

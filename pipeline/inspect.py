@@ -4,29 +4,45 @@ from __future__ import annotations
 import os
 
 import pipeline
+from pipeline.container import KIND_ASSET, KIND_LAYER, KIND_TOPOLOGY
+from pipeline.summary import add_vertex_run, ratio
 from stages.errors import CorruptChunkError, FormatError
 
 
 def describe(path: str) -> dict:
+    """Tracks (frames, vertex counts over time, bytes of their chunk and topology records,
+    bits per vertex per frame), the stored layer and packaged files, coding parameters."""
     with pipeline.open(path) as reader:
         tracks = []
+        records = reader.records
         for tid, name in enumerate(reader.tracks):
             chunks = reader.chunks(tid)
             times = reader.times(tid)
-            vertices = chunks[-1].ref.meta["vertices"] if chunks else 0
-            nbytes = sum(c.ref.end - c.ref.offset for c in chunks)
+            runs = []
+            for c in chunks:
+                add_vertex_run(runs, c.times[0], c.ref.meta["vertices"], len(c.times), c.times[-1])
+            topology_bytes = sum(r.end - r.offset for r in records
+                                 if r.kind == KIND_TOPOLOGY and r.meta.get("track") == tid)
+            nbytes = sum(c.ref.end - c.ref.offset for c in chunks) + topology_bytes
             vf = sum(c.ref.meta["vertices"] * c.ref.meta["count"] for c in chunks)
             tracks.append({
                 "path": name, "frames": int(times.size),
                 "t0": float(times[0]) if times.size else 0.0,
                 "t1": float(times[-1]) if times.size else 0.0,
-                "vertices": vertices, "chunks": len(chunks), "bytes": nbytes,
-                "bits_per_vertex_frame": 8 * nbytes / vf if vf else 0.0,
+                "vertices": chunks[-1].ref.meta["vertices"] if chunks else 0,
+                "vertex_runs": runs,
+                "vertices_min": min((r["vertices"] for r in runs), default=0),
+                "vertices_max": max((r["vertices"] for r in runs), default=0),
+                "chunks": len(chunks), "bytes": nbytes, "topology_bytes": topology_bytes,
+                "bits_per_vertex_frame": ratio(8 * nbytes, vf),
                 "quantizer": chunks[0].ref.meta["quantizer"] if chunks else None,
             })
         header = reader.header
         return {"path": path, "bytes": os.path.getsize(path), "format_version": header["format_version"],
                 "writer": header["writer"], "mode": header["mode"], "pipeline": header["pipeline"],
+                "layer_bytes": sum(r.end - r.offset for r in records if r.kind == KIND_LAYER),
+                "assets": [{"name": r.meta.get("name"), "bytes": r.meta.get("bytes")}
+                           for r in records if r.kind == KIND_ASSET],
                 "complete": reader.complete, "damage": reader.damage, "tracks": tracks}
 
 

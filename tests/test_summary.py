@@ -1,0 +1,42 @@
+"""Summaries that are true: vertex counts over time, the composed stage's source bytes,
+per-track bytes, and no made-up ratios where there is nothing to divide."""
+import json
+import os
+import subprocess
+import sys
+
+from pipeline.encoder import EncodeOptions, EncodeSummary, encode_file
+from pipeline.inspect import describe
+from pipeline.summary import vertices_text
+from production import make_production_stage
+
+CLI = [sys.executable, "-m", "pipeline.cli"]
+
+
+def test_vertex_counts_over_time_source_bytes_and_track_bytes(tmp_path):
+    src = make_production_stage(str(tmp_path / "src" / "shot.usda"))
+    dst = str(tmp_path / "s.animz")
+    report = encode_file(src, dst, EncodeOptions(tolerance=1e-3)).as_dict()
+    layers = [src, tmp_path / "src" / "layers" / "lights.usda", tmp_path / "src" / "assets" / "prop" / "prop.usda"]
+    assert report["source_bytes"] == sum(os.path.getsize(p) for p in layers) > os.path.getsize(src)
+    grow = next(t for t in report["tracks"] if t["path"] == "/Root/Geo/Grow")
+    assert [(r["vertices"], r["frames"]) for r in grow["vertex_runs"]] == [(30, 6), (12, 6)]
+    assert (grow["vertices_min"], grow["vertices_max"]) == (12, 30)
+    assert vertices_text(grow["vertex_runs"]) == "12-30 vertices (30 at 1..2.25, 12 at 2.5..3.75)"
+    info = describe(dst)
+    by_path = {t["path"]: t for t in info["tracks"]}
+    for t in report["tracks"]:
+        assert by_path[t["path"]]["bytes"] == t["bytes"] > 0
+        assert by_path[t["path"]]["vertex_runs"] == t["vertex_runs"]
+    stored = info["layer_bytes"] + sum(t["bytes"] for t in report["tracks"])
+    assert stored == report["layer_bytes"] + sum(t["bytes"] for t in report["tracks"])
+    assert stored < info["bytes"] < stored + 2048  # the rest: header, index, trailer
+    r = subprocess.run(CLI + ["info", dst], capture_output=True, text=True)
+    assert "12-30 vertices" in r.stdout and "stored USD layer" in r.stdout
+
+
+def test_no_vertex_frames_gives_no_ratio_rather_than_a_wrong_one():
+    report = EncodeSummary(source="a.usd", output="a.animz", source_bytes=1000, output_bytes=500).as_dict()
+    assert report["bits_per_vertex_frame"] is None and report["ratio_vs_raw_points"] is None
+    assert report["ratio_vs_source"] == 2.0
+    json.dumps(report, allow_nan=False)
