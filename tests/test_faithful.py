@@ -217,3 +217,16 @@ def test_frame_as_usda_keeps_the_prim_path_and_units(production, tmp_path):
     mesh = UsdGeom.Mesh(stage.GetPrimAtPath(MESH))
     with pipeline.open(dst) as reader:
         assert np.array_equal(np.asarray(mesh.GetPointsAttr().Get(), np.float32), reader.frame(1.1, MESH))
+
+
+def test_a_reader_without_asset_records_still_decodes_every_chunk(tmp_path, monkeypatch):
+    import pipeline.container as container
+    src = make_production_usdz(str(tmp_path))
+    dst = str(tmp_path / "z.animz")
+    encode_file(src, dst, EncodeOptions(tolerance=TOL))
+    expected = pipeline.open(dst).frame(TIMES[0], MESH)
+    old = {k: v for k, v in container.KIND_NAMES.items() if k != container.KIND_ASSET}
+    monkeypatch.setattr(container, "KIND_NAMES", old)  # a 1.0 reader that predates kind 5
+    with pipeline.open(dst) as reader:
+        assert any("unknown kind 5" in d for d in reader.damage)
+        assert np.array_equal(reader.frame(TIMES[0], MESH), expected)
