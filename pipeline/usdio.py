@@ -99,9 +99,14 @@ def _bake_instances(layer):
         refs = [r for r in spec.referenceList.GetAddedOrExplicitItems()
                 if not r.assetPath and str(r.primPath) in prototypes]
         if refs:
-            prototype = layer.GetPrimAtPath(refs[0].primPath)
-            for child in prototype.nameChildren:
-                Sdf.CopySpec(layer, child.path, layer, spec.path.AppendChild(child.name))
+            # Through a scratch copy of the whole prototype at the instance's path, so that
+            # targets and connections inside the prototype point inside the instance.
+            scratch = Sdf.Layer.CreateAnonymous("animz-instance.usda")
+            if spec.path.GetParentPath() != Sdf.Path.absoluteRootPath:
+                Sdf.CreatePrimInLayer(scratch, spec.path.GetParentPath())
+            Sdf.CopySpec(layer, refs[0].primPath, scratch, spec.path)
+            for child in scratch.GetPrimAtPath(spec.path).nameChildren:
+                Sdf.CopySpec(scratch, child.path, layer, child.path)
             spec.referenceList.ClearEdits()
             spec.ClearInfo("instanceable")
         stack.extend(spec.nameChildren)

@@ -111,6 +111,8 @@ def test_instance_proxies_become_prims_of_their_own(tmp_path):
     body.GetFaceVertexIndicesAttr().Set([0, 1, 2])
     for t in range(4):
         body.GetPointsAttr().Set(Vt.Vec3fArray([Gf.Vec3f(t, 0, 0), Gf.Vec3f(0, t, 0), Gf.Vec3f(0, 0, 1)]), t)
+    stage.DefinePrim("/Proto/Look", "Material")
+    body.GetPrim().CreateRelationship("user:look").SetTargets(["/Proto/Look"])
     for i in range(2):
         prim = stage.DefinePrim(f"/Crowd/A{i}", "Xform")
         prim.GetReferences().AddInternalReference("/Proto")
@@ -123,6 +125,7 @@ def test_instance_proxies_become_prims_of_their_own(tmp_path):
     for track in ("/Crowd/A0/Body", "/Crowd/A1/Body"):
         attr = decoded.GetAttributeAtPath(track + ".points")
         assert attr.GetTimeSamples() == [0.0, 1.0, 2.0, 3.0]
+        assert decoded.GetRelationshipAtPath(track + ".user:look").GetTargets() == [track.replace("Body", "Look")]
         assert np.abs(np.asarray(attr.Get(2)) - [[2, 0, 0], [0, 2, 0], [0, 0, 1]]).max() <= TOL
 
 
