@@ -157,6 +157,48 @@ def animated_xform(stage, folder):
         op.Set(Gf.Vec3d(0.1 * t, 0, 0), t)
 
 
+def offset_reference(stage, folder):
+    """A reference with a layer offset to a layer with its own animation (times shift)."""
+    path = os.path.join(folder, "assets", "spin.usda")
+    os.makedirs(os.path.dirname(path), exist_ok=True)
+    ref = Usd.Stage.CreateNew(path)
+    spin = UsdGeom.Xform.Define(ref, "/Spin")
+    op = spin.AddRotateZOp()
+    for t in range(4):
+        op.Set(30.0 * t, float(t))
+    ref.SetDefaultPrim(spin.GetPrim())
+    ref.GetRootLayer().Save()
+    prim = stage.DefinePrim("/Root/Spinner", "Xform")
+    prim.GetReferences().AddReference("./assets/spin.usda", Sdf.LayerOffset(offset=1.0, scale=0.5))
+
+
+def value_clips(stage, folder):
+    """A mesh whose points come from two value-clip layers (a cache split in files)."""
+    base, counts, idx = grid(5, 4, ngon=False)
+    half = len(TIMES) // 2
+    assets = []
+    for c, times in enumerate((TIMES[:half], TIMES[half:])):
+        clip_path = os.path.join(folder, "clips", f"cache{c}.usdc")
+        os.makedirs(os.path.dirname(clip_path), exist_ok=True)
+        clip = Usd.Stage.CreateNew(clip_path)
+        mesh = UsdGeom.Mesh.Define(clip, "/Cache/Mesh")
+        for t in times:
+            mesh.GetPointsAttr().Set(Vt.Vec3fArray.FromNumpy(wave(base, 2 * t) - np.float32(2)), t)
+        clip.GetRootLayer().Save()
+        assets.append(f"./clips/cache{c}.usdc")
+    UsdGeom.Xform.Define(stage, "/Root/Cache")
+    mesh = UsdGeom.Mesh.Define(stage, "/Root/Cache/Mesh")
+    mesh.GetFaceVertexCountsAttr().Set(Vt.IntArray.FromNumpy(counts))
+    mesh.GetFaceVertexIndicesAttr().Set(Vt.IntArray.FromNumpy(idx))
+    mesh.CreatePointsAttr()
+    clips = Usd.ClipsAPI(stage.GetPrimAtPath("/Root/Cache"))
+    clips.SetClipAssetPaths(Sdf.AssetPathArray(assets))
+    clips.SetClipPrimPath("/Cache")
+    clips.SetClipActive([(TIMES[0], 0), (TIMES[half], 1)])
+    clips.SetClipTimes([(t, t) for t in TIMES])
+    clips.SetClipManifestAssetPath(Sdf.AssetPath(assets[0]))
+
+
 FEATURES = {
     "stage_metadata": stage_metadata,
     "deforming_mesh": deforming_mesh,
@@ -166,6 +208,8 @@ FEATURES = {
     "composition": composition,
     "vertex_count_change": vertex_count_change,
     "animated_xform": animated_xform,
+    "offset_reference": offset_reference,
+    "value_clips": value_clips,
 }
 
 

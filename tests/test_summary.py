@@ -17,7 +17,8 @@ def test_vertex_counts_over_time_source_bytes_and_track_bytes(tmp_path):
     src = make_production_stage(str(tmp_path / "src" / "shot.usda"))
     dst = str(tmp_path / "s.animz")
     report = encode_file(src, dst, EncodeOptions(tolerance=1e-3)).as_dict()
-    layers = [src, tmp_path / "src" / "layers" / "lights.usda", tmp_path / "src" / "assets" / "prop" / "prop.usda"]
+    layers = [os.path.join(d, f) for d, _, fs in os.walk(tmp_path / "src") for f in fs if f.endswith((".usda", ".usdc"))]
+    assert len(layers) == 6  # root, sublayer, two references, two value clips
     assert report["source_bytes"] == sum(os.path.getsize(p) for p in layers) > os.path.getsize(src)
     grow = next(t for t in report["tracks"] if t["path"] == "/Root/Geo/Grow")
     assert [(r["vertices"], r["frames"]) for r in grow["vertex_runs"]] == [(30, 6), (12, 6)]
