@@ -212,11 +212,16 @@ class Reader:
                 return entry, j
         return None
 
+    def blocked_times(self, track=None) -> tuple:
+        """Times at which the source's points were a value block (no frame, no value)."""
+        return tuple(self.header["tracks"][self._track_id(track)].get("blocked", ()))
+
     def frame(self, t: float, track=None, exact: bool = False) -> np.ndarray:
         """Points (V, 3) float32 of ``track`` at time code ``t``. Between authored times the
-        points are interpolated linearly, as ``UsdAttribute.Get(t)`` does (held before the
-        first and after the last frame, and where the vertex count changes); ``exact``: only
-        authored times, anything else is an error."""
+        points are what ``UsdAttribute.Get(t)`` gives: interpolated linearly, held before the
+        first and after the last frame, where the vertex count changes and before a value
+        block; at or after a block until the next frame there is no value (an error).
+        ``exact``: only authored times, anything else is an error."""
         tid = self._track_id(track)
         hit = self._locate(tid, float(t))
         if hit is None:
@@ -240,15 +245,27 @@ class Reader:
         return self.decode(entry, upto=j)[j].copy()  # a second visit: playback, keep the chunk
 
     def _interpolated(self, tid: int, t: float, times: np.ndarray) -> np.ndarray:
-        i = int(np.searchsorted(times, t))
-        if i == 0 or i == times.size:
-            return self.frame(times[min(i, times.size - 1)], tid)
-        t0, t1 = float(times[i - 1]), float(times[i])
-        lower, upper = self.frame(t0, tid), self.frame(t1, tid)
-        if lower.shape != upper.shape:
-            return lower
-        alpha = (t - t0) / (t1 - t0)  # USD's GfLerp: (1 - a) lower + a upper
-        return ((1.0 - alpha) * lower.astype(np.float64) + alpha * upper.astype(np.float64)).astype(np.float32)
+        blocked = self.blocked_times(tid)
+        samples = sorted({*times.tolist(), *blocked})
+        i = bisect.bisect_right(samples, t)
+        lower = samples[i - 1] if i else None
+        upper = samples[i] if i < len(samples) else None
+        if lower is None or upper is None:
+            held = samples[0] if lower is None else lower
+            if held in blocked:
+                raise FrameNotFoundError(f"{self.path}: track {self.tracks[tid]} is blocked at time {t:g}")
+            return self.frame(held, tid)
+        if lower in blocked:
+            raise FrameNotFoundError(f"{self.path}: track {self.tracks[tid]} is blocked at time {t:g} "
+                                     f"(a value block at {lower:g})")
+        a = self.frame(lower, tid)
+        if upper in blocked:
+            return a
+        b = self.frame(upper, tid)
+        if a.shape != b.shape:
+            return a
+        alpha = (t - lower) / (upper - lower)  # USD's GfLerp: (1 - a) lower + a upper
+        return ((1.0 - alpha) * a.astype(np.float64) + alpha * b.astype(np.float64)).astype(np.float32)
 
     def _corrupt(self, entry: ChunkEntry, exc: Exception) -> CorruptChunkError:
         return CorruptChunkError(f"{self.path}: track {self.tracks[entry.track]} frames "

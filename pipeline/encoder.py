@@ -205,7 +205,8 @@ def _encode_into(fh, reader: UsdMeshReader, options: EncodeOptions, summary: Enc
         "mode": {**options.bound, **({"interpolate": True} if options.mode == "interpolate" else {})},
         "pipeline": [keyframes.get_config(), {"id": "animz.plan.search", "predictors": list(options.predictors),
                                                 "effort": options.effort, "zstd_level": options.level}],
-        "tracks": [{"path": t.path, "frames": len(t.times)} for t in reader.tracks],
+        "tracks": [{"path": t.path, "frames": len(t.times), **({"blocked": list(t.blocked)} if t.blocked else {})}
+                   for t in reader.tracks],
     }
     validate(header, "header", "container header")
     writer = ContainerWriter(fh, header)

@@ -207,6 +207,13 @@ def test_frame_between_samples_interpolates_like_usd(production):
         assert np.array_equal(reader.frame(99, MESH), reader.frame(TIMES[-1], MESH))
         with pytest.raises(FrameNotFoundError):
             reader.frame(1.1, MESH, exact=True)
+        assert reader.blocked_times(MESH) == (BLOCKED_TIME,)
+        before = BLOCKED_TIME - 0.1  # before a block USD holds the previous sample; at and after it, no value
+        assert np.array_equal(reader.frame(before, MESH), reader.frame(BLOCKED_TIME - 0.25, MESH))
+        assert source.Get(BLOCKED_TIME + 0.1) is None
+        for t in (BLOCKED_TIME, BLOCKED_TIME + 0.1):
+            with pytest.raises(FrameNotFoundError, match="blocked"):
+                reader.frame(t, MESH)
 
 
 def test_frame_as_usda_keeps_the_prim_path_and_units(production, tmp_path):
