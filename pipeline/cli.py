@@ -180,7 +180,7 @@ def decode(input_path, output, frame_range, quiet):
         all_times = [reader.times(t) for t in reader.tracks]
         total = sum(int(((times >= lo) & (times < hi)).sum()) for times in all_times)
         if frame_range is not None and not total:
-            spans = [f"{t[0]:g}..{t[-1]:g}" for t in all_times if t.size]
+            spans = sorted({f"{t[0]:g}..{t[-1]:g}" for t in all_times if t.size})
             raise click.BadParameter(f"{frame_range}: no frame in this range (authored times "
                                      f"{', '.join(spans) or 'none'})", param_hint="--frames")
         with click.progressbar(length=total, label="decoding", file=sys.stderr,
