@@ -44,7 +44,7 @@ def strip_animated(stage, attr_paths: set, shared_topology_tracks=(), blocked: d
     if blocked is None:
         blocked = {p: blocked_times(stage.GetAttributeAtPath(p)) for p in attr_paths}
     flat = _flatten_without(stage, attr_paths)
-    _bake_instances(flat)
+    _bake_instances(flat, [Sdf.Path(p) for p in attr_paths])
     for p in attr_paths:
         _keep_default_and_blocks(flat, stage.GetAttributeAtPath(p), blocked.get(p, ()))
     for track in shared_topology_tracks:
@@ -86,8 +86,10 @@ def _flatten_without(stage, attr_paths):
     return view.Flatten(addSourceFileComment=False)
 
 
-def _bake_instances(layer):
-    """Replace every instance's reference to a flattened prototype by a copy of it."""
+def _bake_instances(layer, stripped=()):
+    """Replace every instance's reference to a flattened prototype by a copy of it, without
+    the samples of the ``stripped`` attributes (Sdf paths: stored elsewhere), so that a crowd
+    of instances never holds more than one prototype's samples at a time."""
     from pxr import Sdf
 
     prototypes = {str(p.path) for p in layer.rootPrims if p.name.startswith(PROTOTYPE_PREFIX)}
@@ -105,6 +107,7 @@ def _bake_instances(layer):
             if spec.path.GetParentPath() != Sdf.Path.absoluteRootPath:
                 Sdf.CreatePrimInLayer(scratch, spec.path.GetParentPath())
             Sdf.CopySpec(layer, refs[0].primPath, scratch, spec.path)
+            _erase_samples(scratch, [p for p in stripped if p.HasPrefix(spec.path)])  # one prototype copy at a time
             for child in scratch.GetPrimAtPath(spec.path).nameChildren:
                 Sdf.CopySpec(scratch, child.path, layer, child.path)
             spec.referenceList.ClearEdits()
@@ -114,6 +117,12 @@ def _bake_instances(layer):
     for path in sorted(prototypes):
         edit.Add(Sdf.Path(path), Sdf.Path.emptyPath)
     layer.Apply(edit)
+
+
+def _erase_samples(layer, paths):
+    for path in paths:
+        for t in layer.ListTimeSamplesForPath(path):
+            layer.EraseTimeSample(path, t)
 
 
 def _keep_default_and_blocks(layer, attr, blocked):
@@ -126,8 +135,7 @@ def _keep_default_and_blocks(layer, attr, blocked):
         prim = layer.GetPrimAtPath(attr.GetPrim().GetPath()) or Sdf.CreatePrimInLayer(layer, attr.GetPrim().GetPath())
         spec = Sdf.AttributeSpec(prim, attr.GetName(), attr.GetTypeName(), attr.GetVariability())
     spec.ClearDefaultValue()
-    for t in layer.ListTimeSamplesForPath(spec.path):
-        layer.EraseTimeSample(spec.path, t)
+    _erase_samples(layer, [spec.path])
     info = attr.GetResolveInfo(Usd.TimeCode.Default())
     default = attr.Get(Usd.TimeCode.Default())
     if info.ValueIsBlocked():
