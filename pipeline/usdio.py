@@ -1,8 +1,11 @@
-"""USD side of the container: the stage without its animated points, and the decoded stage.
+"""USD side of the container: the stored stage without its compressed samples, and the
+decoded stage.
 
-The stored stage is a flattened copy of the composed stage (same prim paths, attributes,
-metadata, relationships and time samples) in which the animated ``points`` carry no samples.
-Composition arcs are baked, so the copy opens in any USD tool without the original assets.
+The stored stage is the composed stage as ``Usd.Stage.Flatten`` writes it (every prim of
+every specifier, every metadata field, value blocks, asset paths anchored), instances baked
+so every track keeps its path, and the compressed attributes left with their default and
+their value blocks only. Composition arcs are baked, so the copy opens in any USD tool
+without the original assets.
 """
 from __future__ import annotations
 
@@ -38,13 +41,14 @@ def strip_animated(stage, attr_paths: set, shared_topology_tracks=(), blocked: d
     elsewhere) keep only their default and their value blocks (``blocked``: path -> blocked
     times, read from the stage when absent); the topology of ``shared_topology_tracks`` is
     left out (the topology records hold it)."""
-    from pxr import Sdf, Usd
+    from pxr import Sdf
 
     attr_paths = sorted(attr_paths)
     if blocked is None:
         blocked = {p: blocked_times(stage.GetAttributeAtPath(p)) for p in attr_paths}
     flat = _flatten_without(stage, attr_paths)
     _bake_instances(flat, [Sdf.Path(p) for p in attr_paths])
+    _add_inactive_prims(flat, stage)
     for p in attr_paths:
         _keep_default_and_blocks(flat, stage.GetAttributeAtPath(p), blocked.get(p, ()))
     for track in shared_topology_tracks:
@@ -117,6 +121,41 @@ def _bake_instances(layer, stripped=()):
     for path in sorted(prototypes):
         edit.Add(Sdf.Path(path), Sdf.Path.emptyPath)
     layer.Apply(edit)
+
+
+def _add_inactive_prims(layer, stage):
+    """Flatten drops inactive prims; put them back (``active = false``, no children, as USD
+    composes them) at their place among their siblings."""
+    from pxr import Sdf, Usd
+
+    from pipeline.usdcopy import copy_prim
+
+    inactive = [p for p in stage.Traverse(Usd.TraverseInstanceProxies(Usd.PrimAllPrimsPredicate))
+                if not p.IsActive() and not layer.GetPrimAtPath(p.GetPath())]
+    for prim in inactive:
+        copy_prim(layer, prim)
+    for parent in sorted({p.GetParent().GetPath() for p in inactive}):
+        _order_children(layer, parent, [c.GetName() for c in stage.GetPrimAtPath(parent).GetAllChildren()])
+
+
+def _order_children(layer, parent, names):
+    """Give the children of ``parent`` the order of ``names`` (a spec moved away and back goes
+    last: Sdf has no insert-at for an existing child)."""
+    from pxr import Sdf
+
+    spec = layer.GetPrimAtPath(parent) or layer.pseudoRoot
+    present = [c.name for c in spec.nameChildren]
+    wanted = [n for n in names if n in present]
+    if present == wanted:
+        return
+    for name in wanted:
+        path = parent.AppendChild(name)
+        parking = parent.AppendChild(f"__animz_parking_{name}")
+        for src, dst in ((path, parking), (parking, path)):
+            edit = Sdf.BatchNamespaceEdit()
+            edit.Add(src, dst)
+            if not layer.Apply(edit):
+                raise RuntimeError(f"cannot reorder {path} in the stored layer")
 
 
 def _erase_samples(layer, paths):

@@ -75,6 +75,17 @@ def class_and_over(stage, folder):
     over.SetMetadata("kind", "component")
 
 
+def inactive_prim(stage, folder):
+    """A deactivated prim with metadata and an attribute, between two active siblings."""
+    stage.DefinePrim("/Root/Geo/Before", "Xform")
+    off = stage.DefinePrim("/Root/Geo/Off", "Xform")
+    off.CreateAttribute("user:why", Sdf.ValueTypeNames.String).Set("disabled in layout")
+    stage.DefinePrim("/Root/Geo/Off/Child", "Xform")
+    off.SetMetadata("kind", "subcomponent")
+    off.SetActive(False)
+    stage.DefinePrim("/Root/Geo/After", "Xform")
+
+
 def _write(path, data: bytes):
     os.makedirs(os.path.dirname(path), exist_ok=True)
     with open(path, "wb") as fh:
@@ -204,6 +215,7 @@ FEATURES = {
     "deforming_mesh": deforming_mesh,
     "value_blocks": value_blocks,
     "class_and_over": class_and_over,
+    "inactive_prim": inactive_prim,
     "material_binding": material_binding,
     "composition": composition,
     "vertex_count_change": vertex_count_change,

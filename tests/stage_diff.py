@@ -1,5 +1,6 @@
-"""Differences between two USD stages, as their composed contents: each is flattened
-(``Usd.Stage.Flatten``) and every spec is compared: prims (all specifiers, abstract classes
+"""Differences between two USD stages, as their composed contents: the composed prims
+(every specifier, inactive prims with their metadata and properties, instance proxies), then
+each stage flattened (``Usd.Stage.Flatten``) and every spec compared: prims (all specifiers, abstract classes
 and overs included, child order), attributes (type, variability, every metadata field,
 default, every time sample, value blocks), relationships (targets and metadata), and the
 layer's metadata. Attributes named in ``tolerances`` may differ by at most that Euclidean
@@ -15,8 +16,7 @@ from pxr import Ar, Sdf, Usd
 VALUE_KEYS = ("default",)
 
 
-def _flat(stage_or_path):
-    stage = Usd.Stage.Open(stage_or_path) if isinstance(stage_or_path, str) else stage_or_path
+def _flat(stage):
     return stage.Flatten(addSourceFileComment=False)
 
 
@@ -91,14 +91,39 @@ def _diff_spec(path, sa, sb, la, lb, tolerances, out):
             out.append(f"{path}: targets {ta} vs {tb}")
 
 
+def _composed_prims(stage) -> list:
+    """(path, specifier, type, active) of every composed prim, inactive ones and instance
+    proxies included (Flatten leaves inactive prims out, and writes instances as prototypes)."""
+    predicate = Usd.TraverseInstanceProxies(Usd.PrimAllPrimsPredicate)
+    return [(str(p.GetPath()), str(p.GetSpecifier()), str(p.GetTypeName()), p.IsActive(),
+             _inactive_contents(p) if not p.IsActive() else None) for p in stage.Traverse(predicate)]
+
+
+def _inactive_contents(prim) -> tuple:
+    """Metadata and properties of an inactive prim (Flatten writes none of them)."""
+    meta = tuple(sorted((k, str(v)) for k, v in prim.GetAllAuthoredMetadata().items()))
+    attrs = tuple((a.GetName(), str(a.GetTypeName()), str(a.Get()), tuple(a.GetTimeSamples()))
+                  for a in prim.GetAuthoredAttributes())
+    rels = tuple((r.GetName(), tuple(map(str, r.GetTargets()))) for r in prim.GetAuthoredRelationships())
+    return meta, attrs, rels
+
+
+def _open(stage_or_path):
+    return Usd.Stage.Open(stage_or_path) if isinstance(stage_or_path, str) else stage_or_path
+
+
 def diff_stages(a, b, tolerances: dict | None = None) -> list:
     """Every difference between the composed stages ``a`` and ``b`` (paths or Usd.Stages), as
     lines; empty when they are the same but for the attributes of ``tolerances`` (name ->
     max Euclidean error per element) within their bounds."""
     tolerances = tolerances or {}
-    la, lb = _flat(a), _flat(b)
+    sa, sb = _open(a), _open(b)
+    pa, pb = _composed_prims(sa), _composed_prims(sb)
+    out = [f"composed prim {x} vs {y}" for x, y in zip(pa, pb) if x != y][:20]
+    if len(pa) != len(pb):
+        out.append(f"{len(pa)} composed prims vs {len(pb)}")
+    la, lb = _flat(sa), _flat(sb)
     specs_a, specs_b = _specs(la), _specs(lb)
-    out = []
     for path in sorted(set(specs_a) | set(specs_b)):
         if path not in specs_a or path not in specs_b:
             out.append(f"{path}: only in {'first' if path in specs_a else 'second'}")

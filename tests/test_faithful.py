@@ -62,6 +62,10 @@ def test_blocks_typeless_class_and_over_prims_survive(production):
     assert stage.GetPrimAtPath("/Root").GetTypeName() == "" and stage.GetPrimAtPath("/Root/Geo").GetTypeName() == ""
     assert stage.GetPrimAtPath("/_BaseLook").IsAbstract()
     assert stage.GetPrimAtPath("/Overlay").GetSpecifier() == Sdf.SpecifierOver
+    off = stage.GetPrimAtPath("/Root/Geo/Off")
+    assert not off.IsActive() and off.GetAttribute("user:why").Get() == "disabled in layout"
+    assert [c.GetName() for c in stage.GetPrimAtPath("/Root/Geo").GetAllChildren()][:5] == \
+        ["M", "Prop", "Before", "Off", "After"]
     rel = stage.GetPrimAtPath(MESH).GetRelationship("material:binding")
     assert rel.GetMetadata("bindMaterialAs") == "strongerThanDescendants"
     for key, value in (("comment", "written by tests/production.py"), ("colorManagementSystem", "OpenColorIO"),
@@ -140,6 +144,8 @@ def test_instance_proxies_become_prims_of_their_own(tmp_path):
         Vt.Vec3fArray.FromNumpy(np.asarray(s.GetAttributeAtPath(MESH + ".points").Get(1.0), np.float32) + 0.01), 1.0),
      "points: time sample 1 differs"),
     (lambda s: s.GetPrimAtPath("/Overlay").SetSpecifier(Sdf.SpecifierDef), "specifier"),
+    (lambda s: s.GetPrimAtPath("/Root/Geo/Off").SetActive(True), "composed prim"),
+    (lambda s: s.GetPrimAtPath("/Root/Geo/Off").GetAttribute("user:why").Set("changed"), "composed prim"),
 ])
 def test_the_differ_sees_every_kind_of_change(production, tmp_path, mutate, needle):
     src, _, out = production
