@@ -63,15 +63,6 @@ def strip_animated(stage, attr_paths: set, shared_topology_tracks=(), blocked: d
             return fh.read()
 
 
-def strip_animated_points(stage, track_paths) -> tuple:
-    """(stored layer bytes, shared-topology tracks) with the points of ``track_paths`` stripped."""
-    from pxr import Sdf
-
-    shared = shared_topology_tracks(stage, track_paths)
-    attrs = {str(Sdf.Path(p).AppendProperty("points")) for p in track_paths}
-    return strip_animated(stage, attrs, shared), shared
-
-
 def _flatten_without(stage, attr_paths):
     """``stage.Flatten()`` of a view of the stage in which the listed attributes are blocked by
     a session layer, so their samples are never copied (memory: not the whole shot's arrays).
