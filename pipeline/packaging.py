@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import hashlib
 import os
+import struct
 import zipfile
 
 from pipeline.schema import validate
@@ -63,7 +64,7 @@ def write_package(layer, out_path: str, assets: list, root_name: str) -> None:
     packaged file rewritten package-relative."""
     import tempfile
 
-    from pxr import Sdf, UsdUtils
+    from pxr import UsdUtils
 
     names = {meta["source"]: meta["name"] for meta, _ in assets}
     UsdUtils.ModifyAssetPaths(layer, lambda path: names.get(path, path))
@@ -71,12 +72,23 @@ def write_package(layer, out_path: str, assets: list, root_name: str) -> None:
         root = os.path.join(tmp, root_name)
         if not layer.Export(root):
             raise OSError(f"USD could not write {out_path}")
-        writer = Sdf.ZipFileWriter.CreateNew(out_path)
-        writer.AddFile(root, root_name)  # a usdz's first file is its root layer
-        for meta, body in assets:
-            path = os.path.join(tmp, "files", meta["name"])
-            os.makedirs(os.path.dirname(path), exist_ok=True)
-            with open(path, "wb") as fh:
-                fh.write(body)
-            writer.AddFile(path, meta["name"])
-        writer.Save()
+        with open(root, "rb") as fh:
+            files = [(root_name, fh.read())]  # a usdz's first file is its root layer
+    write_usdz(out_path, files + [(meta["name"], body) for meta, body in assets])
+
+
+USDZ_ALIGNMENT = 64  # usdz: every file's data starts at a multiple of 64 bytes, stored uncompressed
+PADDING_FIELD = 0x1986  # the extra-field id USD's own writer pads with
+
+
+def write_usdz(path: str, files: list) -> None:
+    """A usdz package of ``files`` [(name, bytes)], in that order: stored, aligned, with fixed
+    timestamps, so the same files give the same bytes."""
+    with zipfile.ZipFile(path, "w", zipfile.ZIP_STORED) as zf:
+        for name, data in files:
+            info = zipfile.ZipInfo(name, date_time=(1980, 1, 1, 0, 0, 0))
+            info.compress_type = zipfile.ZIP_STORED
+            data_start = zf.fp.tell() + 30 + len(name.encode("utf-8")) + 4  # local header + pad field head
+            pad = -data_start % USDZ_ALIGNMENT
+            info.extra = struct.pack("<HH", PADDING_FIELD, pad) + b"\0" * pad
+            zf.writestr(info, data)

@@ -99,6 +99,15 @@ def test_usdz_texture_is_carried_and_written_back_in_a_package(tmp_path):
     asset = decoded.GetAttributeAtPath("/Root/Looks/Mat/Tex.inputs:file").Get()
     assert asset.path == "tex/checker.png" and asset.resolvedPath.endswith("decoded.usdz[tex/checker.png]")
     assert diff_stages(src, out, {"points": TOL}) == []
+    package = Sdf.ZipFile.Open(out)  # what USD's own reader checks: stored and 64-byte aligned
+    for name in package.GetFileNames():
+        info = package.GetFileInfo(name)
+        assert info.dataOffset % 64 == 0 and info.compressionMethod == 0, name
+    again = os.path.join(str(tmp_path), "again", "decoded.usdz")
+    os.makedirs(os.path.dirname(again))
+    with pipeline.open(dst) as reader:
+        write_decoded_stage(reader, again)
+    assert open(again, "rb").read() == open(out, "rb").read()  # deterministic (no timestamps)
 
 
 def test_value_clips_and_sublayers_bake_without_difference(tmp_path):
