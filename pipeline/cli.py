@@ -31,6 +31,11 @@ class AnimzGroup(click.Group):
         except MemoryError:
             click.echo("animz: error: out of memory", err=True)
             sys.exit(1)
+        except click.UsageError as exc:  # one line too, exit 2 as click's own
+            name = exc.ctx.command_path if exc.ctx is not None else "animz"
+            message = " ".join(exc.format_message().split())
+            click.echo(f"animz: error: {message} (see {name} --help)", err=True)
+            sys.exit(exc.exit_code)
         except (click.exceptions.Exit, click.exceptions.Abort, click.ClickException, SystemExit):
             raise
         except Exception as exc:  # a bug: still one line, the traceback on request

@@ -98,6 +98,7 @@ def test_usage_errors_exit_2(tmp_path):
     assert r.returncode == 2 and "animz" in r.stderr
     r = run("decode", "x.animz", "-o", str(tmp_path / "o.usdc"), "--frames", "abc")
     assert r.returncode == 2
+    assert r.stderr.count("\n") == 1 and r.stderr.startswith("animz: error: ") and "--help" in r.stderr
 
 
 def test_help_reads_like_a_man_page():

@@ -201,7 +201,7 @@ def test_empty_or_out_of_range_slice_is_a_usage_error(production, tmp_path, fram
     out = tmp_path / "x.usda"
     r = run("decode", dst, "-o", out, "--frames", frames)
     assert r.returncode == 2 and "--frames" in r.stderr and not out.exists()
-    assert r.stderr.strip().splitlines()[-1].startswith("Error: Invalid value for --frames")
+    assert len(r.stderr.strip().splitlines()) == 1 and r.stderr.startswith("animz: error: Invalid value for --frames")
 
 
 def test_frame_between_samples_interpolates_like_usd(production):
