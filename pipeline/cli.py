@@ -33,6 +33,11 @@ class AnimzGroup(click.Group):
         except MemoryError:
             click.echo("animz: error: out of memory", err=True)
             sys.exit(1)
+        except click.UsageError as exc:  # one line too, exit 2 as click's own
+            name = exc.ctx.command_path if exc.ctx is not None else "animz"
+            message = " ".join(exc.format_message().split())
+            click.echo(f"animz: error: {message} (see {name} --help)", err=True)
+            sys.exit(exc.exit_code)
         except (click.exceptions.Exit, click.exceptions.Abort, click.ClickException, SystemExit):
             raise
         except Exception as exc:  # a bug: still one line, the traceback on request
@@ -100,6 +105,7 @@ def encode(input_path, output, tolerance, relative_tolerance, lossless, max_inte
     stored as a USD layer inside the container and comes back unchanged on decode.
     """
     from pipeline.encoder import EncodeOptions, encode_file, total_frames
+    from pipeline.summary import vertices_text
     from stages.read import UsdMeshReader
 
     _output_path(output, (".animz",))
@@ -115,15 +121,27 @@ def encode(input_path, output, tolerance, relative_tolerance, lossless, max_inte
     if as_json:
         click.echo(json.dumps(report, indent=2))
         return
-    click.echo(f"{input_path}: {report['source_bytes']:,} bytes -> {output}: {report['output_bytes']:,} bytes")
-    click.echo(f"  raw float32 points {report['raw_points_bytes']:,} bytes, ratio "
-               f"{report['ratio_vs_raw_points']:.1f}x, {report['bits_per_vertex_frame']:.3f} bits per vertex per frame")
+    click.echo(f"{input_path}: {report['source_bytes']:,} bytes (all layers of the composed stage) -> "
+               f"{output}: {report['output_bytes']:,} bytes ({_times(report['ratio_vs_source'])})")
+    click.echo(f"  stored USD layer {report['layer_bytes']:,} bytes"
+               + (f", packaged files {report['asset_bytes']:,} bytes" if report["asset_bytes"] else "")
+               + f"; raw float32 points {report['raw_points_bytes']:,} bytes")
     for t in report["tracks"]:
         bound = "lossless (bit exact)" if t["tolerance"] is None else \
             f"max error {t['max_error']:.3g}, RMS {t['rms_error']:.3g} (interpolate mode: no bound)" \
             if mode == "interpolate" else f"max error {t['max_error']:.3g} <= tolerance {t['tolerance']:.3g} ({t['max_error_over_tolerance']:.3f})"
-        click.echo(f"  {t['path']}: {t['frames']} frames x {t['vertices']} vertices, {t['chunks']} chunks, {bound}")
-    click.echo(f"  {report['vertex_frames_per_second'] / 1e6:.2f} M vertex-frames/s")
+        click.echo(f"  {t['path']}: {t['frames']} frames, {vertices_text(t['vertex_runs'])}, {t['chunks']} chunks, "
+                   f"{t['bytes']:,} bytes ({_bits(t['bits_per_vertex_frame'])}), {bound}")
+    if report["vertex_frames_per_second"]:
+        click.echo(f"  {report['vertex_frames_per_second'] / 1e6:.2f} M vertex-frames/s")
+
+
+def _times(value) -> str:
+    return f"{value:.1f}x" if value else "ratio n/a"
+
+
+def _bits(value) -> str:
+    return f"{value:.3f} bits per vertex per frame" if value else "no vertex frames"
 
 
 PROJECT_ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -147,21 +165,31 @@ def _parse_range(text):
 @main.command()
 @click.argument("input_path", metavar="IN.animz", type=click.Path(dir_okay=False))
 @click.option("-o", "--output", required=True, type=click.Path(dir_okay=False),
-              help="Output stage: .usd, .usdc or .usda.")
+              help="Output stage: .usd, .usdc, .usda, or .usdz (a package with the files the "
+                   "source's packages carried, such as textures).")
 @click.option("--frames", "frame_range", metavar="START:END",
-              help="Only time codes START <= t < END (as authored; either side may be empty).")
+              help="Only time codes START <= t < END (as authored; either side may be empty): every "
+                   "time-sampled attribute is cut to the frames in it, and the stage's start and end "
+                   "time codes set to them.")
 @click.option("-q", "--quiet", is_flag=True, help="No progress bar.")
 def decode(input_path, output, frame_range, quiet):
     """Decode an .animz file back to a USD stage with time-sampled points."""
     import pipeline
     from pipeline.usdio import write_decoded_stage
 
-    _output_path(output, (".usd", ".usdc", ".usda"))
+    _output_path(output, (".usd", ".usdc", ".usda", ".usdz"))
     start, stop = _parse_range(frame_range)
+    if start is not None and stop is not None and start >= stop:
+        raise click.BadParameter(f"{frame_range}: empty range (START must be below END)", param_hint="--frames")
     with pipeline.open(input_path) as reader:
         lo = -np.inf if start is None else start
         hi = np.inf if stop is None else stop
-        total = sum(int(((times >= lo) & (times < hi)).sum()) for times in map(reader.times, reader.tracks))
+        all_times = [reader.times(t) for t in reader.tracks]
+        total = sum(int(((times >= lo) & (times < hi)).sum()) for times in all_times)
+        if frame_range is not None and not total:
+            spans = sorted({f"{t[0]:g}..{t[-1]:g}" for t in all_times if t.size})
+            raise click.BadParameter(f"{frame_range}: no frame in this range (authored times "
+                                     f"{', '.join(spans) or 'none'})", param_hint="--frames")
         with click.progressbar(length=total, label="decoding", file=sys.stderr,
                                hidden=quiet or not sys.stderr.isatty()) as bar:
             n = write_decoded_stage(reader, output, start, stop, progress=bar.update)
@@ -172,16 +200,20 @@ def decode(input_path, output, frame_range, quiet):
 @click.argument("input_path", metavar="IN.animz", type=click.Path(dir_okay=False))
 @click.argument("time", type=float)
 @click.option("--track", help="Prim path of the mesh (needed when the file has several).")
+@click.option("--exact", is_flag=True,
+              help="Only authored time codes (default: between them, interpolate linearly as USD does; "
+                   "before the first and after the last, hold).")
 @click.option("-o", "--output", required=True, type=click.Path(dir_okay=False),
-              help="Output: .npy (float32 V x 3), .ply, .obj or .usda.")
-def frame(input_path, time, track, output):
-    """Decode the frame at USD time code TIME (as authored) by random access."""
+              help="Output: .npy (float32 V x 3), .ply, .obj or .usda (the mesh at its own prim path, "
+                   "with the stage's up axis and units).")
+def frame(input_path, time, track, exact, output):
+    """Decode the frame at USD time code TIME by random access."""
     import pipeline
     from pipeline.export import write_frame
 
     _output_path(output, (".npy", ".ply", ".obj", ".usda"))
     with pipeline.open(input_path) as reader:
-        points = reader.frame(time, track=track)
+        points = reader.frame(time, track=track, exact=exact)
         write_frame(reader, track, time, points, output)
     click.echo(f"{output}: {points.shape[0]} points at time {time:g}")
 
@@ -192,6 +224,7 @@ def frame(input_path, time, track, output):
 def info(input_path, as_json):
     """Describe an .animz file: tracks, frames, chunks, sizes, coding parameters."""
     from pipeline.inspect import describe
+    from pipeline.summary import vertices_text
 
     report = describe(input_path)
     if as_json:
@@ -201,10 +234,12 @@ def info(input_path, as_json):
                f"written by {report['writer']}, {report['bytes']:,} bytes"
                f"{'' if report['complete'] else ' (INCOMPLETE: no valid index; read by scanning)'}")
     click.echo(f"  mode: {json.dumps(report['mode'])}")
+    click.echo(f"  stored USD layer: {report['layer_bytes']:,} bytes"
+               + (f"; packaged files: {', '.join(a['name'] for a in report['assets'])}" if report["assets"] else ""))
     for t in report["tracks"]:
         click.echo(f"  {t['path']}: {t['frames']} frames (times {t['t0']:g}..{t['t1']:g}), "
-                   f"{t['vertices']} vertices, {t['chunks']} chunks, {t['bytes']:,} bytes, "
-                   f"{t['bits_per_vertex_frame']:.3f} bpvf")
+                   f"{vertices_text(t['vertex_runs'])}, {t['chunks']} chunks, {t['bytes']:,} bytes, "
+                   f"{_bits(t['bits_per_vertex_frame'])}")
     for d in report["damage"]:
         click.echo(f"  damage: {d}")
 

@@ -1,0 +1,94 @@
+"""Files packaged with a source stage (usdz textures and the like): read for asset records,
+written back into a usdz package on decode.
+
+Flattening anchors an asset inside a package as ``/abs/shot.usdz[tex/checker.png]``; the
+asset record keeps that string (``source``) and the file's path inside the package (``name``),
+so a decoded package can point at its own copy again (``tex/checker.png``).
+"""
+from __future__ import annotations
+
+import hashlib
+import os
+import struct
+import zipfile
+
+from pipeline.schema import validate
+from stages.errors import FormatError
+
+LAYER_SUFFIXES = (".usd", ".usda", ".usdc")  # flattened into the stored layer, not carried
+
+
+def _packages(stage) -> list:
+    """Paths of the usdz packages the stage's layers come from, the root's first."""
+    from pxr import Ar
+
+    found = []
+    for layer in [stage.GetRootLayer(), *stage.GetUsedLayers()]:
+        outer = Ar.SplitPackageRelativePathOuter(layer.identifier)[0] if layer.identifier else ""
+        if outer.lower().endswith(".usdz") and os.path.isfile(outer) and outer not in found:
+            found.append(outer)
+    return found
+
+
+def packaged_files(stage) -> list:
+    """(asset record metadata, bytes) of every non-layer file in the stage's packages, in a
+    fixed order; files of packages other than the root's go under a folder named after them."""
+    out, names = [], set()
+    for k, package in enumerate(_packages(stage)):
+        prefix = "" if k == 0 else os.path.splitext(os.path.basename(package))[0] + f"_{k}/"
+        with zipfile.ZipFile(package) as zf:
+            for inner in sorted(zf.namelist()):
+                if inner.endswith("/") or inner.lower().endswith(LAYER_SUFFIXES):
+                    continue
+                body = zf.read(inner)
+                name = prefix + inner
+                if name in names:
+                    continue
+                names.add(name)
+                meta = {"name": name, "source": f"{package}[{inner}]", "bytes": len(body),
+                        "sha256": hashlib.sha256(body).hexdigest()}
+                validate(meta, "asset", f"{package}: packaged file {inner!r}")
+                out.append((meta, body))
+    return out
+
+
+def check_asset(meta: dict, body: bytes, what: str) -> None:
+    validate(meta, "asset", what)
+    if len(body) != meta["bytes"] or hashlib.sha256(body).hexdigest() != meta["sha256"]:
+        raise FormatError(f"{what}: packaged file {meta['name']!r} does not match its digest")
+
+
+def write_package(layer, out_path: str, assets: list, root_name: str) -> None:
+    """Write ``layer`` and the ``assets`` [(meta, bytes)] as a usdz at ``out_path`` (the caller
+    makes it atomic), its root layer named ``root_name`` (a .usdc), asset paths that named a
+    packaged file rewritten package-relative."""
+    import tempfile
+
+    from pxr import UsdUtils
+
+    names = {meta["source"]: meta["name"] for meta, _ in assets}
+    UsdUtils.ModifyAssetPaths(layer, lambda path: names.get(path, path))
+    with tempfile.TemporaryDirectory(prefix="animz-usdz-") as tmp:
+        root = os.path.join(tmp, root_name)
+        if not layer.Export(root):
+            raise OSError(f"USD could not write {out_path}")
+        with open(root, "rb") as fh:
+            files = [(root_name, fh.read())]  # a usdz's first file is its root layer
+    write_usdz(out_path, files + [(meta["name"], body) for meta, body in assets])
+
+
+USDZ_ALIGNMENT = 64  # usdz: every file's data starts at a multiple of 64 bytes, stored uncompressed
+PADDING_FIELD = 0x1986  # the extra-field id USD's own writer pads with
+
+
+def write_usdz(path: str, files: list) -> None:
+    """A usdz package of ``files`` [(name, bytes)], in that order: stored, aligned, with fixed
+    timestamps, so the same files give the same bytes."""
+    with zipfile.ZipFile(path, "w", zipfile.ZIP_STORED) as zf:
+        for name, data in files:
+            info = zipfile.ZipInfo(name, date_time=(1980, 1, 1, 0, 0, 0))
+            info.compress_type = zipfile.ZIP_STORED
+            data_start = zf.fp.tell() + 30 + len(name.encode("utf-8")) + 4  # local header + pad field head
+            pad = -data_start % USDZ_ALIGNMENT
+            info.extra = struct.pack("<HH", PADDING_FIELD, pad) + b"\0" * pad
+            zf.writestr(info, data)
