@@ -268,12 +268,20 @@ def run_batch(src: str, dst: str, options: dict, workers: int = 1, other: str = 
         EncodeOptions(**options)
     except TypeError as exc:
         raise ConfigError(f"bad encode options: {exc}") from None
-    remote = is_url(dst)
+    if not is_url(dst):
+        return _run_batch(src, dst, options, workers, other, scheduler, progress, None)
+    import tempfile
+    with tempfile.TemporaryDirectory(prefix="animz-manifest-") as mirror_dir:  # removed however the run ends
+        return _run_batch(src, dst, options, workers, other, scheduler, progress, mirror_dir)
+
+
+def _run_batch(src, dst, options, workers, other, scheduler, progress, mirror_dir) -> list:
+    """``run_batch`` once its options are checked; ``mirror_dir``: the local copy of a remote
+    manifest (None when DST is a local folder)."""
+    remote = mirror_dir is not None
     if remote:
-        import tempfile
         fs, root = filesystem(dst)
         fs.makedirs(root, exist_ok=True)
-        mirror_dir = tempfile.mkdtemp(prefix="animz-manifest-")
         manifest = os.path.join(mirror_dir, "manifest.jsonl")
         remote_manifest = root.rstrip("/") + "/manifest.jsonl"
         if fs.exists(remote_manifest):
@@ -379,6 +387,9 @@ def run_local(jobs: list, workers: int, write) -> None:
                             suspects.append((i, job))
                     except Exception as exc:  # noqa: BLE001 - e.g. a result that does not unpickle
                         done[i] = failed_record(job, failure_message(exc))
+                while next_row in done:  # rows as soon as they are in order: a killed batch keeps them
+                    write(done.pop(next_row), jobs[next_row])
+                    next_row += 1
                 if broken:
                     suspects.extend(in_flight.values())  # they died with the pool: not their fault yet
                     in_flight.clear()
@@ -386,9 +397,6 @@ def run_local(jobs: list, workers: int, write) -> None:
         finally:
             pool.shutdown(wait=True, cancel_futures=True)
         suspects.sort(key=lambda item: item[0])
-        while next_row in done:
-            write(done.pop(next_row), jobs[next_row])
-            next_row += 1
     while next_row in done:
         write(done.pop(next_row), jobs[next_row])
         next_row += 1

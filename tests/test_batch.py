@@ -65,16 +65,25 @@ def test_workers_do_not_change_the_bytes_and_rerun_is_up_to_date(tree, tmp_path)
 
 def test_killed_batch_resumes_without_loss_or_duplicates(tree, tmp_path):
     dst = tmp_path / "dst"
+    make_stage(str(tree / "shots" / "z-long.usdc"), frames=300, tracks=1, nx=60, ny=60)  # coded last, for seconds
     p = subprocess.Popen(CLI + ["batch", str(tree), str(dst), "--workers", "1"], stdout=subprocess.DEVNULL,
-                         stderr=subprocess.DEVNULL)
-    time.sleep(2.5)
-    p.send_signal(signal.SIGKILL)
+                         stderr=subprocess.DEVNULL, start_new_session=True)
+    manifest, deadline = dst / "manifest.jsonl", time.monotonic() + 120
+    while time.monotonic() < deadline and p.poll() is None:  # kill once one file is done, not after a guess
+        if manifest.exists() and '"status": "encoded"' in manifest.read_text():
+            break
+        time.sleep(0.02)
+    os.killpg(p.pid, signal.SIGKILL)  # the batch and its worker processes
     p.wait()
+    done = [json.loads(line) for line in manifest.read_text().splitlines() if line.strip()]
+    assert any(rec["status"] == "encoded" for rec in done) and len(done) < 9, "the kill came too late to test a resume"
     r = subprocess.run(CLI + ["batch", str(tree), str(dst), "--workers", "2", "--json"], capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
     final = {rec["source"]: rec["status"] for rec in json.loads(r.stdout)}
-    assert len(final) == 8 and final["props/broken.usdc"] == "failed"
+    assert "up-to-date" in final.values() and "encoded" in final.values()  # resumed, not redone
+    assert len(final) == 9 and final["props/broken.usdc"] == "failed"
     assert all(final[f"shots/a/s{i}.usdc"] in ("encoded", "up-to-date") for i in range(4))
+    assert final["shots/z-long.usdc"] == "encoded"
     leftovers = [f for _, _, fs in os.walk(dst) for f in fs if ".tmp-" in f]
     assert leftovers == []
     import pipeline
