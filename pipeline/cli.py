@@ -396,5 +396,37 @@ def batch(src, dst, config_path, tolerance, relative_tolerance, lossless, effort
                (f"; encoded {src_bytes:,} -> {out_bytes:,} bytes ({src_bytes / out_bytes:.1f}x)" if out_bytes else ""))
 
 
+@main.command()
+@click.argument("input_path", metavar="FILE.animz", type=click.Path(dir_okay=False))
+@click.option("--source", type=click.Path(dir_okay=False),
+              help="The USD stage it was made from: enables the per-vertex error heat map.")
+@click.option("--host", default="127.0.0.1", show_default=True, help="Address to listen on.")
+@click.option("--port", default=8642, show_default=True, type=click.IntRange(0, 65535),
+              help="Port to listen on (0: any free port).")
+@click.option("--cache-mb", default=512, show_default=True, type=click.IntRange(1, 1 << 20),
+              help="Memory for decoded chunks (at least the last one is always kept).")
+def view(input_path, source, host, port, cache_mb):
+    """Play and scrub an .animz file in the browser: a local server, one WebGL page.
+
+    Frames are decoded on demand by time code, one chunk at a time; the page plays at the
+    stage's timeCodesPerSecond and colours by segment or, with --source, by error.
+    """
+    from pipeline.viewer import ArchiveView, ViewerServer
+
+    archive = ArchiveView(input_path, source=source, cache_mb=cache_mb)
+    try:
+        server = ViewerServer(archive, host, port)
+        click.echo(f"animz view: {input_path} at {server.url}  (Ctrl-C to stop)")
+        sys.stdout.flush()  # the URL must reach a pipe before the server blocks
+        try:
+            server.serve_forever()
+        except KeyboardInterrupt:
+            pass
+        finally:
+            server.server_close()
+    finally:
+        archive.close()
+
+
 if __name__ == "__main__":
     main()

@@ -8,10 +8,11 @@ from typing import Iterator
 
 import numpy as np
 
-from pipeline.chunk import decode_chunk, decode_chunk_frame, decode_chunk_frames
+from pipeline.chunk import decode_chunk, decode_chunk_frame, decode_chunk_frames, decode_labels, unpack_streams
 from pipeline.container import KIND_CHUNK, KIND_LAYER, KIND_TOPOLOGY, ContainerFile, RecordRef
 from pipeline.schema import validate
 from pipeline.topology import forest_for, topology_from_body
+from stages.codec import codec_from_config
 from stages.errors import CorruptChunkError, FormatError, FrameNotFoundError
 
 
@@ -231,6 +232,19 @@ class Reader:
         meta = entry.ref.meta
         try:
             return decode_chunk_frame(meta, self._file.body(entry.ref), self._forest(meta), j)
+        except FormatError as exc:
+            raise self._corrupt(entry, exc) from None
+
+    def segment_labels(self, entry: ChunkEntry):
+        """Segment label per vertex of a chunk that stores them (affine and interpolation
+        chunks: the encoder's segmentation of that interval), else None."""
+        meta = entry.ref.meta
+        if "labels" not in meta.get("streams", ()):
+            return None
+        try:
+            streams = dict(zip(meta["streams"], unpack_streams(self._file.body(entry.ref), len(meta["streams"]))))
+            return decode_labels(streams["labels"], meta["vertices"], meta.get("segments"),
+                                 codec_from_config(meta["entropy"]))
         except FormatError as exc:
             raise self._corrupt(entry, exc) from None
 
