@@ -201,12 +201,68 @@ class ArchiveView:
                            "vertices": chunks[-1].ref.meta["vertices"], "tolerance": tolerance,
                            "error_available": name in self._source_times,
                            "chunks": [self._chunk_info(e) for e in chunks]})
+        statics = self._static_meshes()
+        t0 = min((t["times"][0] for t in tracks), default=0.0)
+        for mesh in statics:
+            m = np.array(self.matrix(mesh["path"], t0)).reshape(4, 4)
+            world = np.asarray(UsdGeom.Mesh(self.stage.GetPrimAtPath(mesh["path"])).GetPointsAttr().Get(),
+                               np.float64) @ m[:3, :3] + m[3, :3]
+            lo, hi = np.minimum(lo, world.min(0)), np.maximum(hi, world.max(0))
         if not np.isfinite(lo).all():
             lo, hi = np.zeros(3), np.ones(3)
         return {"file": os.path.basename(self.path), "bytes": os.path.getsize(self.path), "mode": mode,
+                "static_meshes": statics,
                 "fps": float(self.stage.GetTimeCodesPerSecond()), "up_axis": str(UsdGeom.GetStageUpAxis(self.stage)),
                 "bounds": {"min": lo.tolist(), "max": hi.tolist()}, "source": self.source is not None,
                 "tracks": tracks}
+
+    def _static_meshes(self) -> list:
+        """The stage's other meshes (points not animated: stored in the USD layer itself)."""
+        from pxr import Usd, UsdGeom
+        meshes = []
+        for prim in self.stage.Traverse(Usd.TraverseInstanceProxies(Usd.PrimDefaultPredicate)):
+            path = str(prim.GetPath())
+            if prim.IsA(UsdGeom.Mesh) and path not in self.reader.tracks:
+                points = UsdGeom.Mesh(prim).GetPointsAttr().Get()
+                if points:
+                    varies = any(UsdGeom.Xformable(p).TransformMightBeTimeVarying()
+                                 for p in _ancestors(prim) if p.IsA(UsdGeom.Xformable))
+                    meshes.append({"path": path, "vertices": len(points), "animated_transform": varies})
+        return meshes
+
+    def static_mesh(self, query: dict) -> tuple:
+        """Points (float32) or fan triangles (uint32) of a mesh that is not a track."""
+        from pxr import UsdGeom
+
+        from pipeline.render import triangulate
+        path, part = _one(query, "path"), _one(query, "part")
+        if path not in {m["path"] for m in self.info["static_meshes"]}:
+            raise HTTPError(404, f"no static mesh {path!r}")
+        with self.lock:
+            mesh = UsdGeom.Mesh(self.stage.GetPrimAtPath(path))
+            if part == "points":
+                data = np.asarray(mesh.GetPointsAttr().Get(), "<f4")
+            elif part == "triangles":
+                counts = np.asarray(mesh.GetFaceVertexCountsAttr().Get() or [], np.int64)
+                indices = np.asarray(mesh.GetFaceVertexIndicesAttr().Get() or [], np.int64)
+                data = np.ascontiguousarray(triangulate(counts, indices), "<u4")
+            else:
+                raise HTTPError(400, f"part={part!r}: expected points or triangles")
+        return memoryview(np.ascontiguousarray(data)).cast("B"), BINARY, {}
+
+    def transform(self, query: dict) -> tuple:
+        """Local-to-world matrix of any prim at ``t`` (JSON: 16 numbers, three.js element order)."""
+        path, text = _one(query, "path"), _one(query, "t")
+        try:
+            t = float(text)
+        except ValueError:
+            raise HTTPError(400, f"t={text!r} is not a number") from None
+        from pxr import Sdf
+        with self.lock:
+            if not (Sdf.Path.IsValidPathString(path) and Sdf.Path(path).IsAbsolutePath()
+                    and self.stage.GetPrimAtPath(path)):
+                raise HTTPError(404, f"no prim {path!r}")
+        return _json({"path": path, "t": t, "matrix": self.matrix(path, t)})
 
     @staticmethod
     def _chunk_info(entry) -> dict:
@@ -299,6 +355,12 @@ class ArchiveView:
                       "frames_served": self.frames_served, "bytes_served": self.bytes_served})
 
 
+def _ancestors(prim):
+    while prim and not prim.IsPseudoRoot():
+        yield prim
+        prim = prim.GetParent()
+
+
 def _one(query: dict, name: str) -> str:
     values = query.get(name)
     if not values or len(values) != 1:
@@ -317,6 +379,8 @@ ROUTES = {
     "/api/segments": ArchiveView.segments,
     "/api/error": ArchiveView.error,
     "/api/stats": ArchiveView.stats,
+    "/api/static-mesh": ArchiveView.static_mesh,
+    "/api/transform": ArchiveView.transform,
 }
 
 

@@ -141,6 +141,25 @@ def test_error_against_the_source(walker):
     assert status == 404 and "--source" in json.loads(body)["error"]
 
 
+def test_the_other_meshes_of_the_stage_with_their_transforms(walker):
+    from pxr import Usd, UsdGeom
+    stage = Usd.Stage.Open(SAMPLE)
+    ground = UsdGeom.Mesh(stage.GetPrimAtPath("/World/Ground"))
+    with serving(walker) as server:
+        info = json.loads(get(server, "/api/info")[2])
+        points = get(server, "/api/static-mesh?path=/World/Ground&part=points")[2]
+        triangles = np.frombuffer(get(server, "/api/static-mesh?path=/World/Ground&part=triangles")[2], "<u4")
+        moved = json.loads(get(server, "/api/transform?path=/World/Character&t=40")[2])["matrix"]
+        assert get(server, "/api/static-mesh?path=/World/Ground&part=uv")[0] == 400
+        assert get(server, "/api/static-mesh?path=/World/Flag&part=points")[0] == 404  # a track, not static
+        assert get(server, "/api/transform?path=not//a/path&t=1")[0] == 404
+    assert [m["path"] for m in info["static_meshes"]] == ["/World/Ground"]
+    assert points == np.asarray(ground.GetPointsAttr().Get(), "<f4").tobytes()
+    assert len(triangles) == 3 * int(np.maximum(np.asarray(ground.GetFaceVertexCountsAttr().Get()) - 2, 0).sum())
+    m = UsdGeom.Xformable(stage.GetPrimAtPath("/World/Character")).ComputeLocalToWorldTransform(40)
+    assert moved == [m[i][j] for i in range(4) for j in range(4)]
+
+
 @pytest.mark.parametrize("path, status", [
     ("/api/frame?track=/World/Nope&t=3", 404),            # unknown track
     ("/api/frame?track=/World/Flag&t=500", 404),          # time outside the range

@@ -38,8 +38,8 @@ function frameCamera() {
   box.applyMatrix4(root.matrixWorld);
   const centre = box.getCenter(new THREE.Vector3());
   const radius = Math.max(box.getSize(new THREE.Vector3()).length() / 2, 1e-6);
-  const dist = radius / Math.sin(THREE.MathUtils.degToRad(camera.fov / 2));
-  camera.position.copy(centre).add(new THREE.Vector3(0.45, 0.35, 1).normalize().multiplyScalar(dist * 1.05));
+  const dist = (0.8 * radius) / Math.tan(THREE.MathUtils.degToRad(camera.fov / 2));  // a box fills less than its sphere
+  camera.position.copy(centre).add(new THREE.Vector3(0.45, 0.35, 1).normalize().multiplyScalar(dist));
   camera.near = dist / 100;
   camera.far = dist * 10;
   camera.updateProjectionMatrix();
@@ -79,11 +79,41 @@ const tracks = info.tracks.map((t, i) => {
            topologies: new Map(), labels: new Map(), errors: new Map() };
 });
 
+// The stage's other meshes (not animated points): drawn grey, with their transforms, with all tracks.
+const statics = info.static_meshes.map((m) => {
+  const mesh = new THREE.Mesh(new THREE.BufferGeometry(), new THREE.MeshStandardMaterial({
+    color: 0x7d828c, flatShading: true, side: THREE.DoubleSide, roughness: 0.9 }));
+  mesh.matrixAutoUpdate = false;
+  mesh.frustumCulled = false;
+  root.add(mesh);
+  return { ...m, mesh, placedAt: null };
+});
+
+async function loadStatics() {
+  await Promise.all(statics.map(async (s) => {
+    const url = (part) => `/api/static-mesh?path=${encodeURIComponent(s.path)}&part=${part}`;
+    const [points, triangles] = await Promise.all([fetchBinary(url('points')), fetchBinary(url('triangles'))]);
+    s.mesh.geometry.setAttribute('position', new THREE.BufferAttribute(new Float32Array(points.buffer), 3));
+    s.mesh.geometry.setIndex(new THREE.BufferAttribute(new Uint32Array(triangles.buffer), 1));
+  }));
+}
+
+async function placeStatics(time) {
+  const todo = statics.filter((s) => s.placedAt === null || (s.animated_transform && s.placedAt !== time));
+  await Promise.all(todo.map(async (s) => {
+    const answer = await (await fetch(`/api/transform?path=${encodeURIComponent(s.path)}&t=${time}`)).json();
+    s.mesh.matrix.fromArray(answer.matrix);
+    s.mesh.matrixWorldNeedsUpdate = true;
+    s.placedAt = time;
+  }));
+}
+
 let visible = tracks;
 let timeline = [];
 function selectTracks(value) {
   visible = value === 'all' ? tracks : tracks.filter((t) => t.path === value);
   for (const t of tracks) t.mesh.visible = false;
+  for (const m of statics) m.mesh.visible = value === 'all';
   timeline = [...new Set(visible.flatMap((t) => t.times))].sort((a, b) => a - b);
   $('scrub').max = String(Math.max(timeline.length - 1, 0));
   drawStrip();
@@ -224,7 +254,7 @@ async function show(i, play = false) {
   const frames = await Promise.all(present.map((t) => requestFrame(t, time, play)));
   if (wanted !== i && !play) return false;
   const t1 = performance.now();
-  await Promise.all(present.map((t, k) => apply(t, frames[k])));
+  await Promise.all([...present.map((t, k) => apply(t, frames[k])), placeStatics(time)]);
   stats.fetchMs = t1 - t0;
   stats.applyMs = performance.now() - t1;
   for (const t of visible) if (!t.at.has(time)) t.mesh.visible = false;
@@ -393,6 +423,6 @@ if (!info.source) $('colour').querySelector('option[value=error]').disabled = tr
 selectTracks('all');
 frameCamera();
 resize();
-try { await show(0); } catch (e) { showMessage(e.message); }
+try { await loadStatics(); await show(0); } catch (e) { showMessage(e.message); }
 window.animzReady = true;
 requestAnimationFrame(tick);
