@@ -128,14 +128,18 @@ class ArchiveView:
         self._jobs: list = []          # read-ahead futures
         self._ahead = ThreadPoolExecutor(1, thread_name_prefix="animz-read-ahead")
         self._tmp = tempfile.TemporaryDirectory(prefix="animz-view-")
-        self.stage = Usd.Stage.Open(open_static_layer(self.reader.static_layer_bytes(), self._tmp.name))
-        self.source = UsdMeshReader(source) if source else None
-        self._source_times = {t.path: {time: i for i, time in enumerate(t.times)}
-                              for t in (self.source.tracks if self.source else [])}
-        self._where = [{t: (entry, j) for entry in self.reader.chunks(tid) for j, t in enumerate(entry.times)}
-                       for tid in range(len(self.reader.tracks))]
-        self._triangles: dict = {}
-        self.info = self._describe()
+        try:
+            self.stage = Usd.Stage.Open(open_static_layer(self.reader.static_layer_bytes(), self._tmp.name))
+            self.source = UsdMeshReader(source) if source else None
+            self._source_times = {t.path: {time: i for i, time in enumerate(t.times)}
+                                  for t in (self.source.tracks if self.source else [])}
+            self._where = [{t: (e, j) for e in self.reader.chunks(tid) for j, t in enumerate(e.times)}
+                           for tid in range(len(self.reader.tracks))]
+            self._triangles: dict = {}
+            self.info = self._describe()
+        except BaseException:
+            self.close()
+            raise
 
     def close(self):
         self._ahead.shutdown(wait=True)
@@ -150,14 +154,7 @@ class ArchiveView:
         return self.reader.tracks.index(name)
 
     def _frame_at(self, query: dict) -> tuple:
-        tid = self._track(query)
-        text = _one(query, "t")
-        try:
-            t = float(text)
-        except ValueError:
-            raise HTTPError(400, f"t={text!r} is not a number") from None
-        if not math.isfinite(t):
-            raise HTTPError(400, f"t={text!r} is not a finite number")
+        tid, t = self._track(query), _time(query)
         hit = self._where[tid].get(t)
         if hit is None:
             times = self.reader.times(tid)
@@ -252,12 +249,8 @@ class ArchiveView:
 
     def transform(self, query: dict) -> tuple:
         """Local-to-world matrix of any prim at ``t`` (JSON: 16 numbers, three.js element order)."""
-        path, text = _one(query, "path"), _one(query, "t")
-        try:
-            t = float(text)
-        except ValueError:
-            raise HTTPError(400, f"t={text!r} is not a number") from None
         from pxr import Sdf
+        path, t = _one(query, "path"), _time(query)
         with self.lock:
             if not (Sdf.Path.IsValidPathString(path) and Sdf.Path(path).IsAbsolutePath()
                     and self.stage.GetPrimAtPath(path)):
@@ -366,6 +359,17 @@ def _one(query: dict, name: str) -> str:
     if not values or len(values) != 1:
         raise HTTPError(400, f"give exactly one {name}= parameter")
     return values[0]
+
+
+def _time(query: dict) -> float:
+    text = _one(query, "t")
+    try:
+        t = float(text)
+    except ValueError:
+        raise HTTPError(400, f"t={text!r} is not a number") from None
+    if not math.isfinite(t):
+        raise HTTPError(400, f"t={text!r} is not a finite number")
+    return t
 
 
 def _json(obj) -> tuple:

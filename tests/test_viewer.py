@@ -279,3 +279,25 @@ def test_page_draws_scrubs_and_receives_exact_frames(walker):
         expected = sorted({e.first for e in reader.chunks(track) if shown & set(e.times)})
         decoded = sorted(first for name, first in stats["decoded_chunks"] if name == track)
         assert decoded == expected, track
+
+
+@needs_browser
+def test_page_respects_z_up_and_animated_transforms(stage_path, tmp_path):
+    """helpers.make_stage: Z-up, meshes under an animated Xform, n-gons, a static mesh."""
+    from pxr import Usd, UsdGeom
+    out = str(tmp_path / "z.animz")
+    r = subprocess.run(ANIMZ + ["encode", stage_path, "-o", out, "-q"], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    stage = Usd.Stage.Open(stage_path)
+    z_up = np.array([[1, 0, 0, 0], [0, 0, 1, 0], [0, -1, 0, 0], [0, 0, 0, 1]], float)  # -90 degrees about x
+    with serving(out) as server, page_at(server.url) as page:
+        assert server.view.info["up_axis"] == "Z"
+        timeline = page.evaluate("animzTimeline()")
+        for i in (0, 25):
+            page.evaluate("(i) => animzSeek(i)", i)
+            for path in ("/Root/Mesh0", "/Root/Static"):
+                usd = UsdGeom.Xformable(stage.GetPrimAtPath(path)).ComputeLocalToWorldTransform(timeline[i])
+                expected = z_up @ np.array(usd).T          # USD row vectors -> column vectors
+                world = np.array(page.evaluate("(p) => animzWorldMatrix(p)", path)).reshape(4, 4).T
+                np.testing.assert_allclose(world, expected, atol=1e-6)
+        assert page.errors == []

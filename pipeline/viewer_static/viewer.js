@@ -278,6 +278,13 @@ window.animzSeek = async (i) => {
   return { t: timeline[i], decodeMs: last.decodeMs, fetchMs: stats.fetchMs, applyMs: stats.applyMs };
 };
 window.animzTimeline = () => timeline;
+window.animzWorldMatrix = (path) => [...(tracks.find((t) => t.path === path)
+  || statics.find((m) => m.path === path)).mesh.matrixWorld.elements];
+// SHA-256 (hex) of the bytes of the last frame drawn for a track: checked against the reader.
+window.animzDigest = async (path) => {
+  const digest = await crypto.subtle.digest('SHA-256', window.animzFrames[path].data);
+  return [...new Uint8Array(digest)].map((b) => b.toString(16).padStart(2, '0')).join('');
+};
 
 function drawOverlay() {
   const time = timeline[index];
