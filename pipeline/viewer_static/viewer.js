@@ -10,7 +10,7 @@ const PREDICTOR_COLOURS = { delta: '#5b8def', velocity: '#58c48a', affine: '#f0a
 
 const info = await (await fetch('/api/info')).json();
 const stats = { bytes: 0, shown: 0, requests: 0, log: [] };  // log: [clock ms, frame index] per frame shown in playback
-window.animzInfo = info;
+window.animzInfo = info;  // also animzSeek, animzPlay, animzFrames, animzDigest below: for tests and scripts
 window.animzStats = stats;
 window.animzFrames = {};      // track path -> {t, data: Float32Array} last drawn
 window.animzLastFrame = null; // Float32Array of the last drawn frame of the first visible track
@@ -19,6 +19,14 @@ window.animzLastFrame = null; // Float32Array of the last drawn frame of the fir
 const renderer = new THREE.WebGLRenderer({ antialias: false, preserveDrawingBuffer: false });
 renderer.setPixelRatio(1);
 $('view').appendChild(renderer.domElement);
+// A software rasterizer (no GPU: SwiftShader, llvmpipe) is fill-bound on large meshes: there,
+// playback draws at half resolution by default ("draft while playing"); paused frames are full.
+const glInfo = (() => {
+  const gl = renderer.getContext(), ext = gl.getExtension('WEBGL_debug_renderer_info');
+  return String(ext ? gl.getParameter(ext.UNMASKED_RENDERER_WEBGL) : gl.getParameter(gl.RENDERER));
+})();
+const software = /swiftshader|llvmpipe|software/i.test(glInfo);
+$('draft').checked = software;
 const scene = new THREE.Scene();
 scene.background = new THREE.Color(0x2a2d33);
 scene.add(new THREE.HemisphereLight(0xffffff, 0x404050, 1.6));
@@ -65,8 +73,7 @@ function render() {
 
 // --- tracks --------------------------------------------------------------------------------
 const tracks = info.tracks.map((t, i) => {
-  const material = new THREE.MeshStandardMaterial({ vertexColors: true, flatShading: true,
-    side: THREE.DoubleSide, roughness: 0.8, metalness: 0.0 });
+  const material = new THREE.MeshLambertMaterial({ vertexColors: true, flatShading: true, side: THREE.DoubleSide });
   const mesh = new THREE.Mesh(new THREE.BufferGeometry(), material);
   mesh.matrixAutoUpdate = false;
   mesh.frustumCulled = false;
@@ -81,8 +88,8 @@ const tracks = info.tracks.map((t, i) => {
 
 // The stage's other meshes (not animated points): drawn grey, with their transforms, with all tracks.
 const statics = info.static_meshes.map((m) => {
-  const mesh = new THREE.Mesh(new THREE.BufferGeometry(), new THREE.MeshStandardMaterial({
-    color: 0x7d828c, flatShading: true, side: THREE.DoubleSide, roughness: 0.9 }));
+  const mesh = new THREE.Mesh(new THREE.BufferGeometry(), new THREE.MeshLambertMaterial({
+    color: 0x7d828c, flatShading: true, side: THREE.DoubleSide }));
   mesh.matrixAutoUpdate = false;
   mesh.frustumCulled = false;
   root.add(mesh);
@@ -289,12 +296,12 @@ window.animzDigest = async (path) => {
 function drawOverlay() {
   const time = timeline[index];
   const lines = [
-    `${info.file}  ${info.fps} fps  up ${info.up_axis}`,
+    `${info.file}  ${info.fps} fps  up ${info.up_axis}  ${software ? 'software GL' : 'GPU'}`,
     `time code ${time}  (frame ${index + 1} / ${timeline.length})`,
     `decode ${last.decodeMs.toFixed(1)} ms   this frame ${(last.bytes / 1e6).toFixed(2)} MB`,
     `fetched ${(stats.bytes / 1e6).toFixed(1)} MB in ${stats.requests} frame requests`,
   ];
-  if (playing) lines.push(`playing: ${measuredFps.toFixed(1)} frames shown / s`);
+  if (playing) lines.push(`playing: ${measuredFps.toFixed(1)} frames shown / s${renderer.getPixelRatio() < 1 ? ' (draft)' : ''}`);
   $('overlay').textContent = lines.join('\n');
 }
 
@@ -363,6 +370,8 @@ const ready = (i) => visible.every((t) => !t.at.has(timeline[i]) || t.frames.has
 
 function setPlaying(on) {
   playing = on && timeline.length > 1;
+  const ratio = playing && $('draft').checked ? 0.5 : 1;
+  if (renderer.getPixelRatio() !== ratio) { renderer.setPixelRatio(ratio); resize(); }
   $('play').textContent = playing ? 'pause' : 'play';
   startClock = performance.now();
   startIndex = index;
@@ -395,7 +404,11 @@ function tick(now) {
   if (renderPending) render();
   requestAnimationFrame(tick);
 }
-window.animzPlay = (on, speed) => { if (speed !== undefined) $('speed').value = String(speed); setPlaying(on); };
+window.animzPlay = (on, speed, draft) => {
+  if (speed !== undefined) $('speed').value = String(speed);
+  if (draft !== undefined) $('draft').checked = draft;
+  setPlaying(on);
+};
 
 // --- controls ------------------------------------------------------------------------------
 const step = (d) => { setPlaying(false); show(Math.min(Math.max(index + d, 0), timeline.length - 1)).catch((e) => showMessage(e.message)); };
@@ -404,6 +417,7 @@ $('back').onclick = () => step(-1);
 $('forward').onclick = () => step(1);
 $('scrub').oninput = () => { setPlaying(false); show(Number($('scrub').value)).catch((e) => showMessage(e.message)); };
 $('speed').onchange = () => setPlaying(playing);
+$('draft').onchange = () => setPlaying(playing);
 $('colour').onchange = () => {
   showMessage('');
   drawLegend();
