@@ -301,3 +301,21 @@ def test_page_respects_z_up_and_animated_transforms(stage_path, tmp_path):
                 world = np.array(page.evaluate("(p) => animzWorldMatrix(p)", path)).reshape(4, 4).T
                 np.testing.assert_allclose(world, expected, atol=1e-6)
         assert page.errors == []
+
+
+@needs_browser
+def test_page_colours_by_segment_and_by_error(walker_affine):
+    with serving(walker_affine, source=SAMPLE) as server, page_at(server.url) as page, \
+            pipeline.open(walker_affine) as reader:
+        entry = next(e for e in reader.chunks(BODY) if e.ref.meta.get("segments"))
+        i = page.evaluate("animzTimeline()").index(entry.times[2])
+        page.select_option("#colour", "segments")
+        page.evaluate("(i) => animzSeek(i)", i)
+        painted = page.evaluate("(p) => animzPainted(p)", BODY)
+        assert painted["mode"] == "segments" and painted["labels"] == reader.segment_labels(entry).tolist()
+        page.select_option("#colour", "error")
+        page.evaluate("(i) => animzSeek(i)", i)
+        painted = page.evaluate("(p) => animzPainted(p)", BODY)
+        errors = np.frombuffer(get(server, f"/api/error?track={BODY}&t={entry.times[2]:g}")[2], "<f4")
+        assert painted["mode"] == "error" and np.array(painted["errors"], np.float32).tobytes() == errors.tobytes()
+        assert page.is_visible("#legend") and page.errors == []

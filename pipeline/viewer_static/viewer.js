@@ -285,6 +285,11 @@ window.animzSeek = async (i) => {
   return { t: timeline[i], decodeMs: last.decodeMs, fetchMs: stats.fetchMs, applyMs: stats.applyMs };
 };
 window.animzTimeline = () => timeline;
+window.animzPainted = (path) => {   // how a track is coloured now: mode and the labels or errors it used
+  const p = tracks.find((t) => t.path === path).painted || {};
+  return { mode: p.mode, labels: p.labels instanceof Int32Array ? [...p.labels] : null,
+           errors: p.errors ? [...p.errors] : null };
+};
 window.animzWorldMatrix = (path) => [...(tracks.find((t) => t.path === path)
   || statics.find((m) => m.path === path)).mesh.matrixWorld.elements];
 // SHA-256 (hex) of the bytes of the last frame drawn for a track: checked against the reader.
