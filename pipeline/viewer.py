@@ -121,7 +121,9 @@ class ArchiveView:
         self.path = path
         self.reader = Reader(path, cache_chunks=0)
         self.lock = threading.Lock()  # the reader and the USD stages are not thread-safe
-        self.cache = ChunkCache(self.reader, self.lock, cache_mb << 20)
+        # whole chunks are decoded with a reader of their own: a background decode does not hold
+        # up the next seek's single frame
+        self.cache = ChunkCache(Reader(path, cache_chunks=0), threading.Lock(), cache_mb << 20)
         self.frames_served = self.bytes_served = 0
         self.decoded_alone: list = []  # (track, first) of each single frame decoded from a cold chunk
         self._latest: dict = {}        # track -> offset of the chunk of the last frame asked for
@@ -144,6 +146,7 @@ class ArchiveView:
     def close(self):
         self._ahead.shutdown(wait=True)
         self.reader.close()
+        self.cache.reader.close()
         self._tmp.cleanup()
 
     # -- request arguments ------------------------------------------------------------------

@@ -8,7 +8,11 @@ import threading
 
 CHROMIUM = "/usr/bin/chromium"
 CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
-                 "--use-gl=swiftshader", "--enable-unsafe-swiftshader"]
+                 "--use-gl=swiftshader", "--enable-unsafe-swiftshader"]  # WebGL on SwiftShader
+# WebGL on Mesa's llvmpipe through ANGLE's GL backend (EGL_PLATFORM=surfaceless): also software,
+# ~1.5x faster than SwiftShader on large meshes here
+LLVMPIPE_ARGS = ["--headless", "--no-sandbox", "--disable-background-networking", "--use-gl=angle",
+                 "--use-angle=gl-egl", "--ignore-gpu-blocklist"]
 
 
 def browser_missing() -> str | None:
@@ -39,11 +43,11 @@ def serving(path: str, source: str | None = None, cache_mb: int = 512):
 
 
 @contextlib.contextmanager
-def page_at(url: str, size=(960, 600)):
+def page_at(url: str, size=(960, 600), args=CHROMIUM_ARGS):
     """A headless Chromium page showing ``url``, once the viewer has drawn its first frame."""
     from playwright.sync_api import sync_playwright
     with sync_playwright() as pw:
-        browser = pw.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
+        browser = pw.chromium.launch(executable_path=CHROMIUM, args=args)
         try:
             page = browser.new_page(viewport={"width": size[0], "height": size[1]})
             errors = []

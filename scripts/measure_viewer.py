@@ -24,7 +24,9 @@ import time
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 from pipeline.bench import make_crowd  # noqa: E402
-from pipeline.viewer_browser import browser_missing, page_at, serving  # noqa: E402
+from pipeline.viewer_browser import CHROMIUM_ARGS, LLVMPIPE_ARGS, browser_missing, page_at, serving  # noqa: E402
+
+GL = {"swiftshader": CHROMIUM_ARGS, "llvmpipe": LLVMPIPE_ARGS}
 
 
 def crowd_archive(work: str, frames: int, max_interval: int) -> str:
@@ -37,8 +39,8 @@ def crowd_archive(work: str, frames: int, max_interval: int) -> str:
     return out
 
 
-def scrub(path: str, seeks: int, seed: int) -> dict:
-    with serving(path) as server, page_at(server.url) as page:
+def scrub(path: str, seeks: int, seed: int, args) -> dict:
+    with serving(path) as server, page_at(server.url, args=args) as page:
         n = page.evaluate("animzTimeline().length")
         chunks = [(c["first"], c["first"] + c["count"]) for c in server.view.info["tracks"][0]["chunks"]]
         seen = {server.view.info["tracks"][0]["chunks"][0]["first"]}  # the page drew frame 0 on load
@@ -60,10 +62,10 @@ def scrub(path: str, seeks: int, seed: int) -> dict:
             "cold_chunk_worst_ms": max(cold) if cold else None, "chunks_decoded": decoded}
 
 
-def playback(path: str, seconds: float, speed: int, draft: bool | None = None) -> dict:
+def playback(path: str, seconds: float, speed: int, args, draft: bool | None = None) -> dict:
     """Frames shown per second; ``draft`` None: the page's default (half resolution while playing
     on a software rasterizer)."""
-    with serving(path) as server, page_at(server.url) as page:
+    with serving(path) as server, page_at(server.url, args=args) as page:
         fps = page.evaluate("animzInfo.fps")
         page.evaluate("([speed, draft]) => animzPlay(true, speed, draft ?? undefined)", [speed, draft])
         drafted = page.evaluate("document.getElementById('draft').checked")
@@ -92,10 +94,10 @@ DATA_PATH = """async () => {
 }"""
 
 
-def data_path(path: str) -> dict:
+def data_path(path: str, args) -> dict:
     """Every frame fetched into the page in order (4 requests in flight, as the page plays),
     nothing drawn: what the server, the archive and the transfer sustain without the rasterizer."""
-    with serving(path) as server, page_at(server.url) as page:
+    with serving(path) as server, page_at(server.url, args=args) as page:
         received, seconds = page.evaluate(DATA_PATH)
     return {"frames": received, "seconds": seconds, "frames_per_second": received / seconds}
 
@@ -108,16 +110,21 @@ def main():
     ap.add_argument("--seeks", type=int, default=50)
     ap.add_argument("--seconds", type=float, default=10.0)
     ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--gl", choices=sorted(GL), default="swiftshader",
+                    help="WebGL backend: SwiftShader (as the tests) or Mesa llvmpipe (both software)")
     args = ap.parse_args()
+    if args.gl == "llvmpipe":
+        os.environ.setdefault("EGL_PLATFORM", "surfaceless")
     missing = browser_missing()
     if missing:
         sys.exit(f"measure_viewer: {missing}")
     os.makedirs(args.work, exist_ok=True)
     path = crowd_archive(args.work, args.frames, args.max_interval)
-    report = {"file": path, "scrub": scrub(path, args.seeks, args.seed),
-              "playback": playback(path, args.seconds, 1), "playback_full_resolution": playback(path, args.seconds, 1, False),
-              "playback_max": playback(path, args.seconds, 0),
-              "data_path": data_path(path)}
+    gl = GL[args.gl]
+    report = {"file": path, "gl": args.gl, "scrub": scrub(path, args.seeks, args.seed, gl),
+              "playback": playback(path, args.seconds, 1, gl),
+              "playback_full_resolution": playback(path, args.seconds, 1, gl, draft=False),
+              "playback_max": playback(path, args.seconds, 0, gl), "data_path": data_path(path, gl)}
     print(json.dumps(report, indent=2))
 
 
