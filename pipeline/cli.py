@@ -416,9 +416,9 @@ def view(input_path, source, host, port, cache_mb):
     archive = ArchiveView(input_path, source=source, cache_mb=cache_mb)
     try:
         server = ViewerServer(archive, host, port)
-        click.echo(f"animz view: {input_path} at {server.url}  (Ctrl-C to stop)")
-        sys.stdout.flush()  # the URL must reach a pipe before the server blocks
         try:
+            click.echo(f"animz view: {input_path} at {server.url}  (Ctrl-C to stop)")
+            sys.stdout.flush()  # the URL must reach a pipe before the server blocks
             server.serve_forever()
         except KeyboardInterrupt:
             pass

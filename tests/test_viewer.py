@@ -2,6 +2,7 @@
 import base64
 import io
 import json
+import signal
 import socket
 import subprocess
 import sys
@@ -217,8 +218,11 @@ def test_playback_reads_the_next_chunk_ahead(walker):
     assert [first for _, first in stats["decoded_chunks"]] == [chunks[0].first, chunks[1].first]
 
 
-def test_view_command_prints_the_url_and_serves(walker):
-    proc = subprocess.Popen(ANIMZ + ["view", walker, "--port", "0"], stdout=subprocess.PIPE,
+def test_view_command_prints_the_url_serves_and_stops_on_ctrl_c(walker):
+    # Python ignores SIGINT in a child of a shell that ran it in the background: restore it
+    cli = "import signal; signal.signal(signal.SIGINT, signal.default_int_handler); " \
+          "from pipeline.cli import main; main()"
+    proc = subprocess.Popen([sys.executable, "-c", cli, "view", walker, "--port", "0"], stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
     try:
         line = proc.stdout.readline()
@@ -226,9 +230,13 @@ def test_view_command_prints_the_url_and_serves(walker):
         assert url.startswith("http://127.0.0.1:")
         with urllib.request.urlopen(url + "api/info", timeout=30) as r:
             assert json.loads(r.read())["tracks"][0]["path"] == BODY
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=30)
+        assert proc.returncode == 0 and err == ""
     finally:
-        proc.terminate()
-        proc.wait(timeout=30)
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(timeout=30)
 
 
 def test_view_command_errors_are_one_line(walker, tmp_path):
