@@ -187,7 +187,7 @@ class ArchiveView:
             chunks = self.reader.chunks(tid)
             if not chunks:
                 continue
-            first = self.reader.frame(times[0], tid)
+            first = self.reader.decode(chunks[0], cache=False, upto=0)[0]  # the keyframe alone
             if self.source and name in self._source_times:
                 first_src = next(self.source.frames(name, 0, 1)).points
             else:
@@ -241,14 +241,14 @@ class ArchiveView:
         with self.lock:
             mesh = UsdGeom.Mesh(self.stage.GetPrimAtPath(path))
             if part == "points":
-                data = np.asarray(mesh.GetPointsAttr().Get(), "<f4")
+                data = np.asarray(mesh.GetPointsAttr().Get(), "<f4").reshape(-1, 3)
             elif part == "triangles":
                 counts = np.asarray(mesh.GetFaceVertexCountsAttr().Get() or [], np.int64)
                 indices = np.asarray(mesh.GetFaceVertexIndicesAttr().Get() or [], np.int64)
-                data = np.ascontiguousarray(triangulate(counts, indices), "<u4")
+                data = triangulate(counts, indices).astype("<u4")
             else:
                 raise HTTPError(400, f"part={part!r}: expected points or triangles")
-        return memoryview(np.ascontiguousarray(data)).cast("B"), BINARY, {}
+        return _binary(data)
 
     def transform(self, query: dict) -> tuple:
         """Local-to-world matrix of any prim at ``t`` (JSON: 16 numbers, three.js element order)."""
@@ -284,12 +284,12 @@ class ArchiveView:
             ms = (time.perf_counter() - start) * 1e3
             self.decoded_alone.append((tid, entry.first))
             self._read_ahead(tid, entry)
-        data = memoryview(np.ascontiguousarray(points, "<f4")).cast("B")
         self.frames_served += 1
-        self.bytes_served += data.nbytes
-        return data, BINARY, {"X-Animz-Time": repr(t), "X-Animz-Decode-Ms": f"{ms:.2f}",
-                              "X-Animz-Chunk": str(entry.first), "X-Animz-Vertices": str(len(points)),
-                              "X-Animz-Matrix": ",".join(map(repr, self.matrix(self.reader.tracks[tid], t)))}
+        self.bytes_served += points.size * 4
+        return _binary(points.astype("<f4", copy=False), {
+            "X-Animz-Time": repr(t), "X-Animz-Decode-Ms": f"{ms:.2f}", "X-Animz-Chunk": str(entry.first),
+            "X-Animz-Vertices": str(len(points)),
+            "X-Animz-Matrix": ",".join(map(repr, self.matrix(self.reader.tracks[tid], t)))})
 
     def _next_chunk(self, tid: int, entry):
         chunks = self.reader.chunks(tid)
@@ -313,8 +313,8 @@ class ArchiveView:
         if key not in self._triangles:
             with self.lock:
                 topology = self.reader.topology(t, tid)
-            self._triangles[key] = np.ascontiguousarray(triangulate(topology.face_counts, topology.face_indices), "<u4")
-        return memoryview(self._triangles[key]).cast("B"), BINARY, {"X-Animz-Topology": str(key)}
+            self._triangles[key] = triangulate(topology.face_counts, topology.face_indices).astype("<u4")
+        return _binary(self._triangles[key], {"X-Animz-Topology": str(key)})
 
     def segments(self, query: dict) -> tuple:
         tid, t, entry, _ = self._frame_at(query)
@@ -324,8 +324,7 @@ class ArchiveView:
             return _json({"segments": None, "message": f"this chunk (frames {entry.first}.."
                           f"{entry.first + len(entry.times) - 1}, {predictor_name(entry.ref.meta)} predictor) "
                           "stores no segments"})
-        data = np.ascontiguousarray(labels, "<i4")
-        return memoryview(data).cast("B"), BINARY, {"X-Animz-Segments": str(int(data.max(initial=-1)) + 1)}
+        return _binary(labels.astype("<i4"), {"X-Animz-Segments": str(int(labels.max(initial=-1)) + 1)})
 
     def error(self, query: dict) -> tuple:
         tid, t, entry, j = self._frame_at(query)
@@ -341,7 +340,7 @@ class ArchiveView:
         if original.shape != frames[j].shape:
             raise HTTPError(409, f"the source has {len(original)} points at {t:g}, the archive {frames.shape[1]}")
         errors = np.linalg.norm(frames[j].astype(np.float64) - original, axis=1).astype("<f4")
-        return memoryview(errors).cast("B"), BINARY, {"X-Animz-Max-Error": repr(float(errors.max(initial=0)))}
+        return _binary(errors, {"X-Animz-Max-Error": repr(float(errors.max(initial=0)))})
 
     def stats(self, query: dict) -> tuple:
         name = self.reader.tracks
@@ -373,6 +372,13 @@ def _time(query: dict) -> float:
     if not math.isfinite(t):
         raise HTTPError(400, f"t={text!r} is not a finite number")
     return t
+
+
+def _binary(array: np.ndarray, headers: dict | None = None) -> tuple:
+    """An array's bytes as a response body, without a copy when it is contiguous."""
+    array = np.ascontiguousarray(array)
+    body = memoryview(array).cast("B") if array.size else b""
+    return body, BINARY, headers or {}
 
 
 def _json(obj) -> tuple:
@@ -414,6 +420,9 @@ class Handler(BaseHTTPRequestHandler):
             self._send(500, _json({"error": str(exc)})[0], "application/json", {})
         except (BrokenPipeError, ConnectionResetError):
             pass
+        except Exception as exc:  # a bug: one line to the page, the server keeps serving
+            self._send(500, _json({"error": f"internal error: {type(exc).__name__}: {exc}"})[0],
+                       "application/json", {})
 
     def _static(self, path: str) -> tuple:
         name = "index.html" if path == "/" else path[len("/static/"):] if path.startswith("/static/") else None

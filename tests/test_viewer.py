@@ -327,3 +327,18 @@ def test_page_colours_by_segment_and_by_error(walker_affine):
         errors = np.frombuffer(get(server, f"/api/error?track={BODY}&t={entry.times[2]:g}")[2], "<f4")
         assert painted["mode"] == "error" and np.array(painted["errors"], np.float32).tobytes() == errors.tobytes()
         assert page.is_visible("#legend") and page.errors == []
+
+
+def test_a_damaged_chunk_is_a_500_and_the_others_still_play(walker, tmp_path):
+    damaged = tmp_path / "damaged.animz"
+    data = bytearray(open(walker, "rb").read())
+    with pipeline.open(walker) as reader:
+        bad = reader.chunks(BODY)[2]
+        good = reader.chunks(BODY)[3]
+    data[(bad.ref.offset + bad.ref.end) // 2] ^= 0xFF
+    damaged.write_bytes(bytes(data))
+    with serving(str(damaged)) as server:
+        for extra in ("", "&play=1"):
+            status, _, body = get(server, frame_url(BODY, bad.times[1], extra))
+            assert status == 500 and "frames" in json.loads(body)["error"]
+        assert get(server, frame_url(BODY, good.times[1]))[0] == 200
