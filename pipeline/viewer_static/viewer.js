@@ -159,36 +159,32 @@ function requestFrame(track, time, play = false) {
   return promise;
 }
 
-async function topologyFor(track, chunk, time) {
-  if (!track.topologies.has(chunk.topology)) {
-    track.topologies.set(chunk.topology, fetchBinary(`/api/topology?${q(track, time)}`)
-      .then(({ buffer }) => new Uint32Array(buffer)));
+// A per-track memo of fetched things (a failed fetch is forgotten, so it is tried again).
+function remember(map, key, fetcher, keep = Infinity) {
+  if (!map.has(key)) {
+    map.set(key, fetcher().catch((e) => { map.delete(key); throw e; }));
+    while (map.size > keep) map.delete(map.keys().next().value);
   }
-  return track.topologies.get(chunk.topology);
+  return map.get(key);
 }
+
+const topologyFor = (track, chunk, time) => remember(track.topologies, chunk.topology,
+  () => fetchBinary(`/api/topology?${q(track, time)}`).then(({ buffer }) => new Uint32Array(buffer)));
 
 async function coloursFor(track, chunk, time) {
   const mode = $('colour').value;
-  if (mode === 'segments') {
-    if (!track.labels.has(chunk.first)) {
-      track.labels.set(chunk.first, fetchBinary(`/api/segments?${q(track, time)}`)
-        .then((r) => (r.json ? r.json : new Int32Array(r.buffer))));
-    }
-    return { mode, labels: await track.labels.get(chunk.first) };
+  if (mode === 'segments') {   // labels, or {segments: null, message} for a chunk without them
+    return { mode, labels: await remember(track.labels, chunk.first, () => fetchBinary(`/api/segments?${q(track, time)}`)
+      .then((r) => (r.json ? r.json : new Int32Array(r.buffer)))) };
   }
   if (mode === 'error' && track.error_available) {
-    if (!track.errors.has(time)) {
-      track.errors.set(time, fetchBinary(`/api/error?${q(track, time)}`).then((r) => new Float32Array(r.buffer)));
-      while (track.errors.size > KEEP) track.errors.delete(track.errors.keys().next().value);
-    }
-    return { mode, errors: await track.errors.get(time) };
+    return { mode, errors: await remember(track.errors, time, () => fetchBinary(`/api/error?${q(track, time)}`)
+      .then((r) => new Float32Array(r.buffer)), KEEP) };
   }
   return { mode: 'plain' };
 }
 
-function palette(k) {
-  return new THREE.Color().setHSL((k * 0.618034) % 1, 0.65, 0.55);
-}
+const palette = (k) => new THREE.Color().setHSL((k * 0.618034) % 1, 0.65, 0.55);  // golden-ratio hues
 
 const LOW = new THREE.Color(0.15, 0.3, 0.9), HIGH = new THREE.Color(0.95, 0.15, 0.1), OVER = new THREE.Color(1, 0, 1);
 function paint(track, colours, count) {
@@ -201,8 +197,9 @@ function paint(track, colours, count) {
   const a = attr.array, c = new THREE.Color();
   const tol = track.tolerance || 0;
   const labels = colours.labels instanceof Int32Array ? colours.labels : null;
+  const hues = labels ? Array.from({ length: labels.reduce((m, l) => Math.max(m, l), 0) + 1 }, (_, k) => palette(k)) : [];
   for (let v = 0; v < count; v++) {
-    if (labels) c.copy(palette(labels[v]));
+    if (labels) c.copy(hues[labels[v]]);
     else if (colours.errors) {
       const u = tol > 0 ? colours.errors[v] / tol : (colours.errors[v] > 0 ? 2 : 0);
       if (u > 1) c.copy(OVER); else c.copy(LOW).lerp(HIGH, u);
@@ -236,7 +233,6 @@ async function apply(track, frame) {
   if (!p || p.mode !== colours.mode || p.labels !== colours.labels || p.errors !== colours.errors) {
     paint(track, colours, vertices);
   }
-  if (colours.labels && !(colours.labels instanceof Int32Array)) showMessage(colours.labels.message);
   track.mesh.matrix.fromArray(frame.matrix);
   track.mesh.matrixWorldNeedsUpdate = true;
   track.mesh.visible = true;
@@ -265,6 +261,10 @@ async function show(i, play = false) {
   stats.fetchMs = t1 - t0;
   stats.applyMs = performance.now() - t1;
   for (const t of visible) if (!t.at.has(time)) t.mesh.visible = false;
+  if ($('colour').value === 'segments') {   // say so when a chunk shown stores no segments
+    const without = present.map((t) => t.painted.labels).find((l) => l && !(l instanceof Int32Array));
+    showMessage(without ? without.message : '');
+  }
   index = i;
   last = { decodeMs: Math.max(...frames.map((f) => f.decodeMs)), bytes: frames.reduce((s, f) => s + f.bytes, 0),
            chunk: frames.length ? frames[0].chunk : null };
