@@ -270,12 +270,17 @@ async function show(i, play = false) {
            chunk: frames.length ? frames[0].chunk : null };
   window.animzLastFrame = frames.length ? frames[0].data : null;
   window.animzLastTime = time;
-  $('scrub').value = String(i);
-  drawOverlay();
-  markStrip();
   render();
+  const now = performance.now();
+  if (!play || now - lastDecor > 200) {   // the page around the canvas: at most 5 times a second while playing
+    lastDecor = now;
+    $('scrub').value = String(i);
+    drawOverlay();
+    markStrip();
+  }
   return true;
 }
+let lastDecor = 0;
 
 // Seek and resolve once drawn (tests and scripts/measure_viewer.py time this).
 window.animzSeek = async (i) => {
@@ -381,7 +386,9 @@ function setPlaying(on) {
   startClock = performance.now();
   startIndex = index;
   shownTimes.length = 0;
+  $('scrub').value = String(index);
   drawOverlay();
+  markStrip();
 }
 
 function tick(now) {
