@@ -342,3 +342,16 @@ def test_a_damaged_chunk_is_a_500_and_the_others_still_play(walker, tmp_path):
             status, _, body = get(server, frame_url(BODY, bad.times[1], extra))
             assert status == 500 and "frames" in json.loads(body)["error"]
         assert get(server, frame_url(BODY, good.times[1]))[0] == 200
+
+
+@needs_browser
+def test_page_plays_in_order_reading_ahead(walker):
+    with serving(walker) as server, page_at(server.url) as page:
+        page.evaluate("animzPlay(true, 0)")               # as fast as frames arrive, none dropped
+        page.wait_for_function("animzStats.log.length >= 40", timeout=30000)
+        page.evaluate("animzPlay(false)")
+        shown = [i for _, i in page.evaluate("animzStats.log")]
+        stats = wait_idle(server)
+        assert shown[:40] == list(range(1, 41)) and page.errors == []
+        body = [first for track, first in stats["decoded_chunks"] if track == BODY]
+    assert body[:3] == [0, 16, 32]                         # each chunk once, in order
