@@ -110,13 +110,22 @@ def test_topology_is_a_fan_triangulation(walker):
     assert set(triangles.ravel().tolist()) == set(indices.tolist())
 
 
+def stored_labels(reader, entry):
+    """The chunk's `labels` stream, unpacked by hand (FORMAT.md: u8 n, n u32 lengths, streams)."""
+    from pipeline.chunk import decode_labels, unpack_streams
+    from stages.codec import codec_from_config
+    meta = entry.ref.meta
+    streams = dict(zip(meta["streams"], unpack_streams(reader._file.body(entry.ref), len(meta["streams"]))))
+    return decode_labels(streams["labels"], meta["vertices"], meta["segments"], codec_from_config(meta["entropy"]))
+
+
 def test_segments_of_affine_chunks_and_a_clear_answer_otherwise(walker, walker_affine):
     with serving(walker_affine) as server, pipeline.open(walker_affine) as reader:
         entry = next(e for e in reader.chunks(BODY) if e.ref.meta.get("segments"))
         status, headers, body = get(server, f"/api/segments?track={BODY}&t={entry.times[3]:g}")
         assert status == 200 and headers["Content-Type"] == "application/octet-stream"
         labels = np.frombuffer(body, "<i4")
-        assert labels.tolist() == reader.segment_labels(entry).tolist()
+        assert labels.tolist() == reader.segment_labels(entry).tolist() == stored_labels(reader, entry).tolist()
         assert int(headers["X-Animz-Segments"]) == entry.ref.meta["segments"] == labels.max() + 1
     with serving(walker) as server:
         status, headers, body = get(server, f"/api/segments?track={BODY}&t=3")
