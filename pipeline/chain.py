@@ -91,6 +91,9 @@ class ChainContext:
                 self._opening.discard(name)
         return self._arrays[name]
 
+    def has(self, name: str) -> bool:
+        return name in self._arrays or name in self._descriptors
+
     def put(self, name: str, array: np.ndarray) -> None:
         """Side data a codec writes at encode time (Draco's EncodePredictionData)."""
         self._arrays[name] = array

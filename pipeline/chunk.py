@@ -275,6 +275,12 @@ def _open(meta: dict, body: bytes, forest: SpanningForest):
     return descriptors[0], data[descriptors[0]["name"]], ctx
 
 
+def decode_chunk_stream(meta: dict, body: bytes, forest: SpanningForest, name: str):
+    """The decoded array of one of the chunk's side streams (e.g. ``labels``), None if it has none."""
+    _, _, ctx = _open(meta, body, forest)
+    return ctx.stream(name) if ctx.has(name) else None
+
+
 def decode_chunk_frame(meta: dict, body: bytes, forest: SpanningForest, index: int) -> np.ndarray:
     """Frame ``index`` of one chunk alone, (V, 3) float32 (through the fused kernel, delta and
     velocity chunks sum the residuals before it instead of rebuilding those frames)."""

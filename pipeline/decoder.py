@@ -8,7 +8,7 @@ from typing import Iterator
 
 import numpy as np
 
-from pipeline.chunk import decode_chunk, decode_chunk_frame, decode_chunk_frames
+from pipeline.chunk import decode_chunk, decode_chunk_frame, decode_chunk_frames, decode_chunk_stream
 from pipeline.container import KIND_ASSET, KIND_CHUNK, KIND_LAYER, KIND_TOPOLOGY, ContainerFile, RecordRef
 from pipeline.schema import validate
 from pipeline.topology import forest_for, topology_from_body
@@ -283,6 +283,15 @@ class Reader:
         meta = entry.ref.meta
         try:
             return decode_chunk_frame(meta, self._file.body(entry.ref), self._forest(meta), j)
+        except FormatError as exc:
+            raise self._corrupt(entry, exc) from None
+
+    def segment_labels(self, entry: ChunkEntry):
+        """Segment label per vertex of a chunk that stores them (affine and interpolation
+        chunks: the encoder's segmentation of that interval), else None."""
+        meta = entry.ref.meta
+        try:
+            return decode_chunk_stream(meta, self._file.body(entry.ref), self._forest(meta), "labels")
         except FormatError as exc:
             raise self._corrupt(entry, exc) from None
 
