@@ -18,7 +18,7 @@ import numpy as np
 from pipeline.chain import ALL, SEPARATE, ChainContext, decode_stream, encode_stream, frame, through
 from pipeline.choices import PREDICTORS
 from pipeline.metrics import vertex_errors
-from pipeline.plancost import sampled_layout_size, sampled_size
+from pipeline.plancost import sampled_size
 from pipeline.streams import chunk_descriptors
 from stages import native
 from stages.affine_predict import AffinePredictor
@@ -82,7 +82,7 @@ class Plan:
     payload: object                  # the inter stream before zstd (width byte + byte planes)
     side: dict                       # extra streams: name -> int array to entropy-code
     meta: dict                       # extra metadata (segmentation)
-    size: int = 0                    # trial bytes of all streams (under the ranking layout)
+    size: int = 0                    # trial bytes of all streams
     side_size: int = 0               # trial bytes of the extra streams alone
     coder: object = None             # the _InterCoder that made ``payload``
 
@@ -185,10 +185,9 @@ def _best_plan(lattice: np.ndarray, forest: SpanningForest, predictors=PREDICTOR
     """The plan whose streams are smallest at a fast zstd level, found with few whole trials.
 
     Every (temporal, spatial) choice is ranked under the ``fva`` layout by a trial of every few
-    of its frames, the best ``SEARCH_TRIALS`` are compressed whole, then the winner's layout is
-    the smallest of the six by a trial of every few vertex blocks (``pipeline/plancost.py``);
-    affine is fitted only where its bit cost may win. Measured on the classic sequences, the
-    stored files are within 1.3% of those of the search that compressed every plan whole.
+    of its frames (``pipeline/plancost.py``), the best ``SEARCH_TRIALS`` are compressed whole,
+    then the winner under each of the six layouts; affine is fitted only where its bit cost
+    may win.
     """
     trial = ZstdResidualCodec(SEARCH_LEVEL)
     inter = lattice.shape[0] - 1
@@ -200,20 +199,20 @@ def _best_plan(lattice: np.ndarray, forest: SpanningForest, predictors=PREDICTOR
             data = coder.payload(SEARCH_LAYOUT)
             plans.append(Plan(temporal, coder.spatial, SEARCH_LAYOUT, data, side, extra,
                               sampled_size(data, inter, side_bytes, trial), side_bytes, coder))
-    plans.sort(key=lambda p: _ranked(p.size, p.spatial.mode))  # stable: first of equals
+            plans.sort(key=lambda p: _ranked(p.size, p.spatial.mode))  # stable: first of equals
+            del plans[SEARCH_TRIALS:]  # only the payloads still in the running are kept
     best = None
-    for plan in plans[:SEARCH_TRIALS]:
+    for plan in plans:
         plan.size = len(trial.compress(plan.payload)) + plan.side_size
         if best is None or _ranked(plan.size, plan.spatial.mode) < _ranked(best.size, best.spatial.mode):
             best = plan
-    shape = (inter,) + lattice.shape[1:]
-    sizes = {}
     for vertices, axes in itertools.product(VERTEX_ORDERS, AXES):
         layout = ResidualLayout(vertices, axes)
-        data = best.payload if layout == SEARCH_LAYOUT else best.coder.payload(layout)
-        sizes[layout] = (sampled_layout_size(data, shape, layout, trial), data)
-    best.layout = min(sizes, key=lambda lay: sizes[lay][0])  # first of equals: deterministic
-    best.payload = sizes[best.layout][1]
+        if layout != SEARCH_LAYOUT:  # whole trials: a sample of vertices hides repeats far apart (crowds)
+            data = best.coder.payload(layout)
+            n = len(trial.compress(data)) + best.side_size
+            if n < best.size:
+                best.layout, best.payload, best.size = layout, data, n
     return best
 
 

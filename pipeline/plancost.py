@@ -23,20 +23,3 @@ def sampled_size(payload, frames: int, side_bytes: int, trial, stride: int = SAM
     planes = data[1:].reshape(int(data[0]), frames, -1)[:, ::stride]
     return len(trial.compress(np.ascontiguousarray(planes))) + side_bytes * planes.shape[1] // frames
 
-
-SAMPLE_BLOCK = 256  # the layout trial compresses every 4th run of this many vertices
-
-
-def sampled_layout_size(payload, shape, layout, trial, stride: int = SAMPLE_STRIDE) -> int:
-    """Trial bytes of every ``stride``-th block of ``SAMPLE_BLOCK`` vertices of a payload in
-    ``layout`` (``shape``: the (F, V, 3) residuals), whichever axis order it has: the layouts'
-    own ordering of frames and axes is kept, so their trials rank like whole ones."""
-    frames, vertices = int(shape[0]), int(shape[1])
-    if stride <= 1 or vertices <= stride * SAMPLE_BLOCK:
-        return len(trial.compress(payload))
-    data = np.frombuffer(payload, np.uint8)
-    dims = layout.encoded_shape((2, 5, 3))  # where the vertex axis goes (sizes told apart)
-    planes = data[1:].reshape((int(data[0]),) + layout.encoded_shape((frames, vertices, 3)))
-    axis = 1 + dims.index(5)
-    keep = np.arange(vertices) // SAMPLE_BLOCK % stride == 0
-    return len(trial.compress(np.ascontiguousarray(np.compress(keep, planes, axis=axis))))
