@@ -1,10 +1,16 @@
-"""The plan search's sampled trial compresses exactly the sampled frames."""
+"""The plan search's cheap stand-ins: the sampled trial compresses exactly the sampled frames;
+the affine gate lets affine through where it predicts and keeps it out where it cannot."""
 from __future__ import annotations
 
 import numpy as np
+
+from helpers import grid
+from pipeline.chunk import _affine_worth
 from pipeline.plancost import SAMPLE_STRIDE, sampled_size
 from stages.entropy import ZstdResidualCodec, payload
+from stages.intra import forest_from_faces
 from stages.layout import ResidualLayout
+from stages.temporal import TemporalPredictor
 
 
 def _residuals(frames=9, vertices=1000):
@@ -20,3 +26,26 @@ def test_sampled_size_compresses_every_stride_th_frame():
     assert sampled_size(whole, r.shape[0], 40, trial) == len(trial.compress(expected)) + 40 * 3 // 9
     assert sampled_size(whole, r.shape[0], 40, trial, stride=1) == len(trial.compress(whole)) + 40
 
+
+
+def _lattices(frames=10):
+    base, counts, idx = grid(12, 12)
+    forest = forest_from_faces(counts, idx, len(base))
+    centred = base.astype(np.float64) - 0.5
+    turns = []
+    for t in range(frames):  # a rigid turn speeding up: neither delta nor velocity predicts it
+        a = 0.02 * t * t
+        rot = np.array([[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1]])
+        turns.append(centred @ rot.T)
+    rigid = np.rint(np.stack(turns) * 4000).astype(np.int64)
+    jitter = np.rint(np.random.default_rng(1).normal(0, 30, rigid.shape)).astype(np.int64) + rigid[:1]
+    return rigid, jitter, forest
+
+
+def test_affine_is_fitted_only_where_its_bit_cost_may_win():
+    rigid, jitter, forest = _lattices()
+    labels = np.zeros(rigid.shape[1], np.int64)
+    rivals = [TemporalPredictor(1), TemporalPredictor(2)]
+    assert _affine_worth(rigid, forest, labels, rivals)
+    assert not _affine_worth(jitter, forest, labels, rivals)
+    assert _affine_worth(jitter, forest, labels, [])  # affine alone asked for: always tried
