@@ -3,8 +3,8 @@
 Encode: float32 frames --quantise--> int64 lattice --intra (frame 0) / temporal (frames 1..:
 delta, velocity or per-segment affine) --spatial--> residuals --layout--> stream order
 --entropy--> streams (inter, key; labels and params for affine chunks), each described in the
-metadata by its codec chain. The encoder tries the (temporal, spatial, layout) choices with a
-fast zstd level and keeps the smallest. Decoding is the runner's (``pipeline/chain.py``) on the
+metadata by its codec chain. The encoder ranks the (temporal, spatial, layout) choices by
+trials at a fast zstd level (sampled ones first) and keeps the smallest. Decoding is the runner's (``pipeline/chain.py``) on the
 chunk's first stream, whatever the chains are, for files of format 1.0 and 1.1 alike.
 """
 from __future__ import annotations
