@@ -25,6 +25,7 @@ CLASSIC = {
 GLTF = {"cesiumman": ("gltf-sample-models/CesiumMan.glb", None), "fox-run": ("gltf-fox/Fox.glb", "Run"),
         "brainstem": ("gltf-sample-models/BrainStem.glb", None)}
 TOLERANCES = (1e-2, 1e-3, 1e-4)
+LOSSLESS_PEERS = {"zstd-19 raw": "zstd_raw", "fpzip lossless": "fpzip_lossless", "pcodec lossless": "pcodec_lossless"}
 
 
 def _median_time(fn, runs):
@@ -127,8 +128,9 @@ def bench_sequence(name, usd_path, tolerance_rel, runs, workdir, peers=True, los
     row("raw float32", None, raw_bytes, frames, None)
     row("usdc", None, os.path.getsize(usd_path), frames, None)
     if peers and lossless:
-        n, back = P.zstd_raw(frames)
-        row("zstd-19 raw", None, n, back, None)
+        for peer, function in LOSSLESS_PEERS.items():
+            n, back = getattr(P, function)(frames)
+            row(peer, None, n, back, None)
     out = os.path.join(workdir, f"{name}.animz")
     if lossless:
         n, back, enc_s, dec_s = animz_run(usd_path, out, None, 1)
@@ -147,7 +149,9 @@ def bench_sequence(name, usd_path, tolerance_rel, runs, workdir, peers=True, los
             continue
         for peer, fn in (("delta+zstd19 (baseline)", lambda: P.delta_zstd(frames, tol)),
                          ("meshopt+zstd per frame", lambda: P.meshopt_per_frame(frames, tol)),
-                         ("pca+residual", lambda: P.pca_residual(frames, tol))):
+                         ("pca+residual", lambda: P.pca_residual(frames, tol)),
+                         ("sz3 per axis", lambda: P.sz3_per_axis(frames, tol)),
+                         ("zfp per axis", lambda: P.zfp_per_axis(frames, tol))):
             n, back = fn()
             row(peer, rel, n, back, tol)
         if faces is not None:
@@ -211,6 +215,12 @@ def summary_lines(rows) -> list:
             out.append(f"{seq} @ {rel:g}: animz/best peer ({best['peer']}) = {ours['bytes'] / best['bytes']:.3f}"
                        + (f", animz/baseline = {ours['bytes'] / base['bytes']:.3f}" if base else "")
                        + f"; points only: animz/best peer = {pts / best['bytes']:.3f}")
+    for seq in sorted({r["sequence"] for r in rows}):
+        ours = next((r for r in rows if r["sequence"] == seq and r["peer"] == "animz lossless"), None)
+        others = [r for r in rows if r["sequence"] == seq and r["peer"] in LOSSLESS_PEERS]
+        if ours and others:
+            out.append(f"{seq} lossless: animz / " + ", ".join(f"{r['peer']} = {ours['bytes'] / r['bytes']:.3f}"
+                                                                for r in others))
     return out
 
 

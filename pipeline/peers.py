@@ -134,3 +134,60 @@ def pca_residual(frames, tolerance, chunk=64, ranks=(2, 4, 8, 16), level=19):
         total += min(len(cctx.compress(resid)) + len(cctx.compress(model)) for _, resid, model in tried[:2])
         out.append(q.decode(lattice))
     return total, np.concatenate(out)
+
+
+# Error-bounded compressors of scientific computing: each axis as a (frames x vertices) array
+# with the per-axis bound tolerance / sqrt(3), so the Euclidean error stays within the tolerance.
+def _per_axis(frames) -> list:
+    return [np.ascontiguousarray(frames[:, :, a]) for a in range(3)]
+
+
+def sz3_per_axis(frames, tolerance):
+    """SZ3 (pysz), absolute error mode, one (F, V) float32 array per axis."""
+    from pysz import sz, szConfig, szErrorBoundMode
+    total, out = 0, []
+    for axis in _per_axis(frames):
+        config = szConfig()
+        config.errorBoundMode = szErrorBoundMode.ABS
+        config.absErrorBound = tolerance / math.sqrt(3)
+        data, _ = sz.compress(axis, config)
+        total += data.size
+        out.append(sz.decompress(data, np.float32, axis.shape)[0])
+    return total, np.stack(out, axis=-1)
+
+
+def zfp_per_axis(frames, tolerance):
+    """zfp (zfpy), fixed-accuracy mode with accuracy tolerance / sqrt(3), one (F, V) array per
+    axis. zfp's accuracy is a target, not a promise; should the Euclidean error exceed the
+    tolerance, the accuracy is halved until it holds (never observed on the test data)."""
+    import zfpy
+    accuracy = tolerance / math.sqrt(3)
+    while True:
+        total, out = 0, []
+        for axis in _per_axis(frames):
+            data = zfpy.compress_numpy(axis, tolerance=accuracy)
+            total += len(data)
+            out.append(zfpy.decompress_numpy(data))
+        back = np.stack(out, axis=-1)
+        if np.linalg.norm(back.astype(np.float64) - frames, axis=2).max() <= tolerance:
+            return total, back
+        accuracy /= 2
+
+
+def fpzip_lossless(frames, tolerance=None):
+    """fpzip, lossless (precision 0), the three axes as one (3, F, V) float32 array."""
+    import fpzip
+    axes = np.ascontiguousarray(frames.transpose(2, 0, 1))
+    data = fpzip.compress(axes, precision=0)
+    back = fpzip.decompress(data).reshape(axes.shape).transpose(1, 2, 0)
+    return len(data), np.ascontiguousarray(back)
+
+
+def pcodec_lossless(frames, tolerance=None):
+    """pcodec (standalone format, default level), lossless, the floats in trajectory order
+    (per axis, per vertex, all frames: the order that compressed best on the sample)."""
+    from pcodec import ChunkConfig, standalone
+    trajectories = np.ascontiguousarray(frames.transpose(2, 1, 0)).ravel()
+    data = standalone.simple_compress(trajectories, ChunkConfig())
+    back = standalone.simple_decompress(data).reshape(frames.shape[2], frames.shape[1], frames.shape[0])
+    return len(data), np.ascontiguousarray(back.transpose(2, 1, 0))

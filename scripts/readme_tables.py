@@ -6,8 +6,10 @@ import json
 import sys
 
 COLUMNS = ("usdc", "zstd-19 raw", "draco per frame", "meshopt+zstd per frame", "pca+residual",
-           "delta+zstd19 (baseline)", "animz affine only", "animz --effort fast", "animz")
-PEERS = ("draco per frame", "meshopt+zstd per frame", "pca+residual", "delta+zstd19 (baseline)")
+           "sz3 per axis", "zfp per axis", "delta+zstd19 (baseline)", "animz affine only", "animz --effort fast", "animz")
+PEERS = ("draco per frame", "meshopt+zstd per frame", "pca+residual", "sz3 per axis", "zfp per axis",
+         "delta+zstd19 (baseline)")
+LOSSLESS = ("zstd-19 raw", "fpzip lossless", "pcodec lossless")
 
 
 def bpvf_table(rows, rel):
@@ -48,15 +50,17 @@ def lossless_line(rows):
     parts = []
     for seq in [s for s in dict.fromkeys(r["sequence"] for r in rows) if s != "sample"]:
         ours = next(r for r in rows if r["sequence"] == seq and r["peer"] == "animz lossless")
-        z = next(r for r in rows if r["sequence"] == seq and r["peer"] == "zstd-19 raw")
-        parts.append(f"{seq} {ours['bytes'] / z['bytes']:.2f}")
-    return "Lossless, animz / zstd-19 on the raw float32: " + ", ".join(parts) + "."
+        ratios = [f"{ours['bytes'] / r['bytes']:.2f}" for peer in LOSSLESS for r in rows
+                  if r["sequence"] == seq and r["peer"] == peer]
+        parts.append(f"{seq} {' / '.join(ratios)}")
+    return ("Lossless, animz / zstd-19 on the raw float32 / fpzip / pcodec: " + ", ".join(parts) + ".")
 
 
 def main(path="bench/results/results.json"):
     with open(path) as fh:
         report = json.load(fh)
     rows = report["rows"]
+    print(bpvf_table(rows, 1e-2), end="\n\n")
     print(bpvf_table(rows, 1e-3), end="\n\n")
     print(bpvf_table(rows, 1e-4), end="\n\n")
     print(lossless_line(rows), end="\n\n")

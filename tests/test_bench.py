@@ -22,7 +22,8 @@ def test_quick_bench_writes_complete_results(tmp_path):
     rows = report["rows"]
     peers_seen = {row["peer"] for row in rows}
     assert {"raw float32", "usdc", "zstd-19 raw", "animz", "animz --effort fast", "animz lossless", "delta+zstd19 (baseline)",
-            "meshopt+zstd per frame", "pca+residual", "paper interpolate (no bound)"} <= peers_seen
+            "meshopt+zstd per frame", "pca+residual", "paper interpolate (no bound)",
+            "sz3 per axis", "zfp per axis", "fpzip lossless", "pcodec lossless"} <= peers_seen
     for row in rows:
         assert FIELDS <= set(row), FIELDS - set(row)
         if row["tolerance"] and row["peer"] not in NO_BOUND:
@@ -39,6 +40,17 @@ def test_quick_bench_writes_complete_results(tmp_path):
 def test_bounded_peers_hold_the_bound():
     pts, counts, idx = grid(9, 7, ngon=False)
     frames = np.stack([wave(pts, t) for t in range(20)])
-    for fn in (peers.delta_zstd, peers.meshopt_per_frame, peers.pca_residual):
+    for fn in (peers.delta_zstd, peers.meshopt_per_frame, peers.pca_residual, peers.sz3_per_axis,
+               peers.zfp_per_axis):
         n, back = fn(frames, 1e-3)
         assert n > 0 and np.linalg.norm(back.astype(np.float64) - frames, axis=2).max() <= 1e-3
+
+
+def test_lossless_peers_are_bit_exact():
+    pts, counts, idx = grid(9, 7, ngon=False)
+    frames = np.stack([wave(pts, t) for t in range(20)])
+    frames[3, 5, 1] = -0.0
+    for fn in (peers.zstd_raw, peers.fpzip_lossless, peers.pcodec_lossless):
+        n, back = fn(frames)
+        assert 0 < n < frames.nbytes and back.shape == frames.shape
+        assert back.view(np.uint32).tobytes() == frames.view(np.uint32).tobytes()
