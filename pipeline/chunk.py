@@ -20,7 +20,7 @@ from stages.affine_predict import AffinePredictor
 from stages.codec import codec_from_config
 from stages.entropy import ZstdResidualCodec, payload as entropy_payload
 from stages.errors import FormatError, ToleranceError
-from stages.intra import SpanningForest, TreeDeltaIntra
+from stages.intra import RawIntra, SpanningForest, TreeDeltaIntra
 from stages.layout import AXES, VERTEX_ORDERS, ResidualLayout
 from stages.quantize import Float32BitsQuantizer, UniformQuantizer, max_abs_finite, step_for_tolerance
 from stages.spatial import MODES as SPATIAL_MODES, SpatialPredictor
@@ -203,6 +203,38 @@ def encode_key(lattice0: np.ndarray, forest: SpanningForest, intra, layout, entr
     return entropy.encode(layout.encode(intra.encode(lattice0, forest)[None], forest.order))
 
 
+KEY_CODINGS = (TreeDeltaIntra(), RawIntra())  # first of equals wins: deterministic
+
+
+def _smallest_key(lattice0: np.ndarray, forest: SpanningForest, layout, entropy):
+    """(intra codec, key stream): tree-delta or the raw lattice (the baseline's keyframe),
+    whichever is smaller."""
+    coded = [(intra, encode_key(lattice0, forest, intra, layout, entropy)) for intra in KEY_CODINGS]
+    return min(coded, key=lambda c: len(c[1]))
+
+
+# Bytes a chunk costs beyond its streams: record framing (28), metadata JSON without its
+# times (~520, measured on files of this version) and its index entry (~90).
+CHUNK_OVERHEAD = 640
+
+
+def trial_bytes(points: np.ndarray, forest: SpanningForest, tolerance: float | None, predictors=PREDICTORS) -> int:
+    """What coding ``points`` as one chunk costs, for the keyframe decision: the streams of the
+    fast plan (exact bit cost, then layout by trial) at the search level, the smaller key, and
+    the per-chunk overhead. The ranking of split against unsplit at this level follows the
+    stored level's (they differ by the same context the coder loses either way)."""
+    lattice = choose_quantizer(points, tolerance).encode(points)
+    trial = ZstdResidualCodec(SEARCH_LEVEL)
+    size = CHUNK_OVERHEAD + 8 * points.shape[0]  # the times list, ~8 JSON bytes a frame
+    if lattice.shape[0] > 1:
+        plan = _fast_plan(lattice, forest, predictors, trial)
+        size += len(trial.compress(plan.payload)) + plan.side_size
+        layout = plan.layout
+    else:
+        layout = ResidualLayout()
+    return size + len(_smallest_key(lattice[0], forest, layout, trial)[1])
+
+
 def decode_key(data: bytes, forest: SpanningForest, intra, layout, entropy) -> np.ndarray:
     """Lattice (V, 3) of the keyframe from its stream."""
     vertices = forest.order.size
@@ -248,14 +280,14 @@ def encode_chunk(points: np.ndarray, forest: SpanningForest, tolerance: float | 
     quantizer = choose_quantizer(points, tolerance)
     lattice = quantizer.encode(points)
     max_err, sum_sq = _measure(quantizer, lattice, points, tolerance)
-    intra, entropy = TreeDeltaIntra(), ZstdResidualCodec(zstd_level, long_distance=effort == "fast")
+    entropy = ZstdResidualCodec(zstd_level, long_distance=effort == "fast")
     if lattice.shape[0] > 1:
         plan = _fast_plan(lattice, forest, predictors, entropy) if effort == "fast" else \
             _best_plan(lattice, forest, predictors)
     else:
         plan = Plan(TemporalPredictor(1), SpatialPredictor("none"), ResidualLayout(), None, {}, {})
-    streams = {"key": encode_key(lattice[0], forest, intra, plan.layout, entropy),
-               "inter": entropy.compress(plan.payload) if plan.payload is not None else b""}
+    intra, key = _smallest_key(lattice[0], forest, plan.layout, entropy)
+    streams = {"key": key, "inter": entropy.compress(plan.payload) if plan.payload is not None else b""}
     for name, values in plan.side.items():
         streams[name] = entropy.encode(values)
     meta = {

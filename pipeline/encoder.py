@@ -12,7 +12,7 @@ import numpy as np
 
 from pipeline import __version__
 from pipeline.atomic import atomic_output
-from pipeline.chunk import PREDICTORS, encode_chunk
+from pipeline.chunk import PREDICTORS, encode_chunk, trial_bytes
 from pipeline.container import KIND_CHUNK, KIND_LAYER, KIND_TOPOLOGY, ContainerWriter
 from pipeline.schema import validate
 from pipeline.topology import forest_for, topology_body
@@ -21,7 +21,7 @@ from stages.entropy import ZstdResidualCodec
 from stages.errors import ConfigError, InputError, ToleranceError
 from stages import native
 from stages.intra import TreeDeltaIntra
-from stages.keyframes import AdaptiveKeyframes, FixedIntervalKeyframes
+from stages.keyframes import CostKeyframes, FixedIntervalKeyframes
 from stages.quantize import Float32BitsQuantizer, max_abs_finite, step_for_tolerance
 from stages.spatial import SpatialPredictor
 from stages.read import UsdMeshReader
@@ -54,7 +54,7 @@ class EncodeOptions:
         if self.effort not in EFFORTS:
             raise ConfigError(f"effort must be one of {', '.join(EFFORTS)}, got {self.effort!r}")
         try:
-            AdaptiveKeyframes(self.max_interval)
+            CostKeyframes(self.max_interval)
             ZstdResidualCodec(self.level)
         except ValueError as exc:
             raise ConfigError(str(exc)) from None
@@ -188,7 +188,7 @@ def encode_file(src: str, dst: str, options: EncodeOptions, progress=None, worke
 def _encode_into(fh, reader: UsdMeshReader, options: EncodeOptions, summary: EncodeSummary, progress, workers=1,
                  scheduler=None):
     keyframes = FixedIntervalKeyframes(options.max_interval) if options.mode == "interpolate" \
-        else AdaptiveKeyframes(options.max_interval)
+        else CostKeyframes(options.max_interval)
     header = {
         "format": "animz", "format_version": [1, 0], "writer": f"animz {__version__}",
         "mode": {**options.bound, **({"interpolate": True} if options.mode == "interpolate" else {})},
@@ -206,13 +206,23 @@ def _encode_into(fh, reader: UsdMeshReader, options: EncodeOptions, summary: Enc
             ts = TrackSummary(path=info.path)
             summary.tracks.append(ts)
             state = {"digest": None, "topology": None, "forest": None, "vertices": None}
-            pending = []
+            pending = []  # (frame index, time, points, cut-candidate strength): at most max_interval
 
-            def flush(target=None):
-                nonlocal pending
-                if pending:
-                    sink.chunk(_chunk_job(track_id, state, pending, ts, options, target), ts)
-                    pending = []
+            def flush(count, target):
+                sink.chunk(_chunk_job(track_id, state, pending[:count], ts, options, target), ts)
+                del pending[:count]
+
+            def settle(target=None, everything=False):
+                """Code the buffered frames up to the cut that saves the most bytes, if one
+                does (then, unless ``everything``, keep the rest buffered); else all of them."""
+                while pending:
+                    cut = _saving_cut(pending, keyframes, state["forest"], ts.tolerance, options)
+                    if cut is None:
+                        flush(len(pending), target)
+                        return
+                    flush(cut, (pending[cut][1], pending[cut][2]))
+                    if not everything:
+                        return
 
             for frame_index, frame in enumerate(reader.frames(info.path)):
                 if ts.tolerance is None and not options.lossless:
@@ -220,10 +230,14 @@ def _encode_into(fh, reader: UsdMeshReader, options: EncodeOptions, summary: Enc
                 digest = frame.topology.digest
                 vertices = frame.points.shape[0]
                 changed = digest != state["digest"] or vertices != state["vertices"]
-                inter, intra = (0.0, 1.0) if changed or not pending else \
-                    _cut_costs(frame.points, pending[-1][2], state["forest"], ts.tolerance)
-                if keyframes.starts_interval(len(pending), changed, inter, intra):
-                    flush(None if changed else (frame.time, frame.points))
+                strength = 0.0
+                if changed:
+                    settle(everything=True)
+                elif isinstance(keyframes, CostKeyframes):
+                    strength = keyframes.candidate_strength(
+                        *_cut_costs(frame.points, pending[-1][2], state["forest"], ts.tolerance))
+                if len(pending) >= options.max_interval:
+                    settle((frame.time, frame.points))
                 if changed:
                     if digest != state["digest"]:
                         meta = {"track": track_id, "id": topologies, "digest": digest,
@@ -235,14 +249,14 @@ def _encode_into(fh, reader: UsdMeshReader, options: EncodeOptions, summary: Enc
                         topologies += 1
                     state.update(digest=digest, vertices=vertices,
                                  forest=forest_for(frame.topology, vertices))
-                pending.append((frame_index, frame.time, frame.points))
+                pending.append((frame_index, frame.time, frame.points, strength))
                 ts.frames += 1
                 ts.vertices = vertices
                 ts.vertex_frames += vertices
                 summary.raw_points_bytes += frame.points.nbytes
                 if progress:
                     progress(1)
-            flush()
+            settle(everything=True)
     writer.finish()
 
 
@@ -337,8 +351,28 @@ def _cut_costs(points, previous, forest, tolerance):
             residual_cost(intra[sample[forest.parent[sample] >= 0]]) + residual_cost(intra[forest.levels[0]]))
 
 
+def _saving_cut(pending, keyframes, forest, tolerance, options: EncodeOptions):
+    """Index of the candidate cut in the buffered frames that saves the most bytes by trial
+    compression (the strongest ``keyframes.trials`` candidates are tried), or None."""
+    candidates = sorted(((s, i) for i, (_, _, _, s) in enumerate(pending) if s > 0 and i > 0), reverse=True)
+    if not candidates:
+        return None
+    points = np.stack([p for _, _, p, _ in pending])
+    try:
+        whole = trial_bytes(points, forest, tolerance, options.predictors)
+        best, saving = None, 0
+        for _, i in sorted(candidates[:keyframes.trials], key=lambda c: c[1]):  # earliest of equals
+            split = trial_bytes(points[:i], forest, tolerance, options.predictors) + \
+                trial_bytes(points[i:], forest, tolerance, options.predictors)
+            if whole - split > saving:
+                best, saving = i, whole - split
+    except ToleranceError:
+        return None  # the chunk coder reports it, naming the frames
+    return best
+
+
 def _chunk_job(track_id, state, pending, ts: TrackSummary, options: EncodeOptions, target=None) -> dict:
-    return {"points": np.stack([p for _, _, p in pending]), "times": [float(t) for _, t, _ in pending],
+    return {"points": np.stack([p for _, _, p, _ in pending]), "times": [float(t) for _, t, _, _ in pending],
             "first": pending[0][0], "track": track_id, "topology": state["topology"], "digest": state["digest"],
             "forest": state["forest"],
             "tolerance": ts.tolerance, "options": options, "target": target, "path": ts.path}

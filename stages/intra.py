@@ -170,3 +170,17 @@ class TreeDeltaIntra(Codec):
         for level in forest.levels[1:]:
             out[level] = out[forest.parent[level]] + residual[level]
         return out
+
+
+@register
+@dataclass(frozen=True)
+class RawIntra(Codec):
+    """No intra prediction: the residual is the lattice coordinate itself (the simple
+    baseline's keyframe; smaller than tree-delta on meshes whose neighbours are far apart)."""
+    codec_id = "animz.intra.none"
+
+    def encode(self, lattice: np.ndarray, forest: SpanningForest) -> np.ndarray:
+        return lattice
+
+    def decode(self, residual: np.ndarray, forest: SpanningForest) -> np.ndarray:
+        return residual
