@@ -14,6 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from pipeline.chunkmeta import stage_bytes
 from pipeline.metrics import vertex_errors
 from stages import native
 from stages.affine_predict import AffinePredictor
@@ -80,7 +81,7 @@ class Plan:
     side: dict                       # extra streams: name -> int array to entropy-code
     meta: dict                       # extra metadata (segmentation)
     size: int = 0                    # trial bytes of all streams
-    side_size: int = 0               # trial bytes of the extra streams alone
+    side_size: int = 0               # trial bytes of the extra streams and of the non-default stage configs
     coder: object = None             # the _InterCoder that made ``payload``
 
 
@@ -161,16 +162,17 @@ def _best_plan(lattice: np.ndarray, forest: SpanningForest, predictors=PREDICTOR
         side_bytes = sum(len(trial.encode(v)) for v in side.values())
         for mode in SPATIAL_MODES:
             coder = _InterCoder(lattice, forest, temporal, SpatialPredictor(mode), residuals)
+            fixed = side_bytes + stage_bytes(temporal=temporal.get_config(), spatial=coder.spatial.get_config())
             for layout in probes:
                 data = coder.payload(layout)
-                n = len(trial.compress(data)) + side_bytes
+                n = len(trial.compress(data)) + fixed + stage_bytes(layout=layout.get_config())
                 if best is None or _ranked(n, mode) < _ranked(best.size, best.spatial.mode):
-                    best = Plan(temporal, coder.spatial, layout, data, side, extra, n, side_bytes, coder)
+                    best = Plan(temporal, coder.spatial, layout, data, side, extra, n, fixed, coder)
     for vertices, axes in itertools.product(VERTEX_ORDERS, AXES):
         candidate = ResidualLayout(vertices, axes)
         if candidate not in probes:
             data = best.coder.payload(candidate)
-            n = len(trial.compress(data)) + best.side_size
+            n = len(trial.compress(data)) + best.side_size + stage_bytes(layout=candidate.get_config())
             if n < best.size:
                 best.layout, best.payload, best.size = candidate, data, n
     return best
@@ -194,7 +196,8 @@ def _fast_plan(lattice: np.ndarray, forest: SpanningForest, predictors, entropy)
               for o in orders for m in FAST_SPATIAL_MODES]
     coder = min(coders, key=lambda c: c.cost(head))  # first of equals: deterministic
     probe = _InterCoder(lattice[:head + 1], forest, coder.temporal, coder.spatial)
-    layout = min(FAST_LAYOUTS, key=lambda lay: len(entropy.compress(probe.payload(lay))))
+    layout = min(FAST_LAYOUTS, key=lambda lay: len(entropy.compress(probe.payload(lay))) +
+                 stage_bytes(layout=lay.get_config()))
     return Plan(coder.temporal, coder.spatial, layout, coder.payload(layout), {}, {}, coder=coder)
 
 
@@ -213,9 +216,9 @@ def _smallest_key(lattice0: np.ndarray, forest: SpanningForest, layout, entropy)
     return min(coded, key=lambda c: len(c[1]))
 
 
-# Bytes a chunk costs beyond its streams: record framing (28), metadata JSON without its
-# times (~520, measured on files of this version) and its index entry (~90).
-CHUNK_OVERHEAD = 640
+# Bytes a chunk costs beyond its streams: record framing (28), compact metadata JSON (~200-350,
+# measured on files of this version) and its index entry (~90).
+CHUNK_OVERHEAD = 400
 
 
 def trial_bytes(points: np.ndarray, forest: SpanningForest, tolerance: float | None, predictors=PREDICTORS) -> int:
@@ -225,7 +228,7 @@ def trial_bytes(points: np.ndarray, forest: SpanningForest, tolerance: float | N
     stored level's (they differ by the same context the coder loses either way)."""
     lattice = choose_quantizer(points, tolerance).encode(points)
     trial = ZstdResidualCodec(SEARCH_LEVEL)
-    size = CHUNK_OVERHEAD + 8 * points.shape[0]  # the times list, ~8 JSON bytes a frame
+    size = CHUNK_OVERHEAD
     if lattice.shape[0] > 1:
         plan = _fast_plan(lattice, forest, predictors, trial)
         size += len(trial.compress(plan.payload)) + plan.side_size

@@ -19,10 +19,11 @@ import zlib
 from dataclasses import dataclass
 from typing import BinaryIO, Iterator
 
+from pipeline.chunkmeta import expand as expand_chunk_meta
 from stages.errors import CorruptChunkError, FormatError, TruncatedError
 
 MAGIC = b"\x89ANIMZ\r\n"
-FORMAT_MAJOR, FORMAT_MINOR = 1, 0
+FORMAT_MAJOR, FORMAT_MINOR = 1, 1  # 1.1: compact chunk metadata (pipeline/chunkmeta.py)
 RECORD_MAGIC = b"AZRC"
 TRAILER_MAGIC = b"AZEND\x00\x00\x01"
 
@@ -179,6 +180,8 @@ class ContainerFile:
         meta = _parse_json(meta_raw, f"{self.path}: record at byte {offset}")
         if not isinstance(meta, dict):
             raise FormatError(f"{self.path}: record at byte {offset}: metadata is not an object")
+        if kind == KIND_CHUNK:
+            meta = expand_chunk_meta(meta)
         return RecordRef(kind=kind, offset=offset, meta=meta, body_offset=offset + hs + meta_len,
                          body_length=body_len, end=end)
 

@@ -13,7 +13,8 @@ import numpy as np
 from pipeline import __version__
 from pipeline.atomic import atomic_output
 from pipeline.chunk import PREDICTORS, encode_chunk, trial_bytes
-from pipeline.container import KIND_CHUNK, KIND_LAYER, KIND_TOPOLOGY, ContainerWriter
+from pipeline import chunkmeta
+from pipeline.container import FORMAT_MAJOR, FORMAT_MINOR, KIND_CHUNK, KIND_LAYER, KIND_TOPOLOGY, ContainerWriter
 from pipeline.schema import validate
 from pipeline.topology import forest_for, topology_body
 from pipeline.usdio import strip_animated_points
@@ -190,7 +191,7 @@ def _encode_into(fh, reader: UsdMeshReader, options: EncodeOptions, summary: Enc
     keyframes = FixedIntervalKeyframes(options.max_interval) if options.mode == "interpolate" \
         else CostKeyframes(options.max_interval)
     header = {
-        "format": "animz", "format_version": [1, 0], "writer": f"animz {__version__}",
+        "format": "animz", "format_version": [FORMAT_MAJOR, FORMAT_MINOR], "writer": f"animz {__version__}",
         "mode": {**options.bound, **({"interpolate": True} if options.mode == "interpolate" else {})},
         "pipeline": [keyframes.get_config(), {"id": "animz.plan.search", "predictors": list(options.predictors),
                                                 "effort": options.effort, "zstd_level": options.level}],
@@ -396,5 +397,7 @@ def code_chunk(job: dict):
     meta = {"track": job["track"], "topology": job["topology"], "topology_digest": job["digest"],
             "first": job["first"], "times": times, **chunk.meta}
     validate(meta, "chunk", "chunk metadata")
+    if options.mode != "interpolate":
+        meta = chunkmeta.compact(meta)
     entry = {"track": job["track"], "first": job["first"], "count": len(times), "t0": times[0], "t1": times[-1]}
     return meta, chunk.body, entry, chunk.max_error, chunk.sum_sq_error

@@ -1,0 +1,106 @@
+"""Never larger than the simple baseline (quantise to the bound, previous-frame delta, one zstd-19
+stream, + 8 bytes; `pipeline.peers.delta_zstd`), on adversarial motion.
+
+The comparison, per file: bytes on disk <= 1.01 x the baseline summed over the tracks + what
+the baseline does not store + a fixed allowance:
+- not stored by the baseline, measured in the file itself: the file header, the stored USD
+  layer record and the topology records (every .animz has them, whatever its points);
+- ``FILE_ALLOWANCE``: the index record's own framing and the trailer;
+- ``TRACK_ALLOWANCE`` per track: one chunk's record framing, JSON metadata and index entry.
+Sequences are at most ``max_interval`` frames here, so the baseline's single stream and animz's
+one interval per track see the same frames; for longer ones see
+``test_long_sequence_against_the_windowed_baseline``.
+"""
+import os
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings, strategies as st
+
+import pipeline
+from motion import GENERATORS, grid_mesh
+from pipeline import peers
+from pipeline.container import KIND_CHUNK, ContainerFile
+from pipeline.encoder import EncodeOptions, encode_file
+from pipeline.importers.usdwrite import write_animated_meshes
+
+SLACK = 1.01
+FILE_ALLOWANCE = 100
+TRACK_ALLOWANCE = 450
+
+
+def encode_tracks(tmp, tracks, tolerance_rel, **options):
+    """Write ``tracks`` (list of (frames, counts, indices)) to USD and encode them; returns
+    (file bytes, baseline bytes summed over tracks, bytes the baseline does not store, chunks);
+    ``encode_tracks.tolerances`` holds the tracks' tolerances."""
+    usd, out = os.path.join(tmp, "floor.usdc"), os.path.join(tmp, "floor.animz")
+    write_animated_meshes(usd, [{"path": f"/Floor/T{k}", "face_counts": c, "face_indices": i,
+                                 "frames": ((float(t), p) for t, p in enumerate(frames))}
+                                for k, (frames, c, i) in enumerate(tracks)], fps=24)
+    summary = encode_file(usd, out, EncodeOptions(relative_tolerance=tolerance_rel, **options))
+    encode_tracks.tolerances = [ts.tolerance for ts in summary.tracks]
+    baseline = sum(peers.delta_zstd(frames, ts.tolerance)[0] for (frames, _, _), ts in zip(tracks, summary.tracks))
+    with ContainerFile(out) as f:
+        structure = f.records[0].offset + sum(r.end - r.offset for r in f.records if r.kind != KIND_CHUNK)
+        chunks = sum(r.kind == KIND_CHUNK for r in f.records)
+    with pipeline.open(out) as r:  # decodes within the bound (the encoder measured it; check it here)
+        for k, (frames, _, _) in enumerate(tracks):
+            back = np.stack([p for _, p in r.frames(track=r.tracks[k])])
+            err = np.linalg.norm(back.astype(np.float64) - frames, axis=2).max()
+            assert err <= summary.tracks[k].tolerance
+    return os.path.getsize(out), baseline, structure, chunks
+
+
+def allowed(baseline, structure, tracks):
+    return SLACK * baseline + structure + FILE_ALLOWANCE + TRACK_ALLOWANCE * tracks
+
+
+def make_track(kind, vertices, frames, motion, tolerance_rel, seed):
+    base, counts, idx = grid_mesh(vertices)
+    return GENERATORS[kind](base, frames, motion, tolerance_rel, seed), counts, idx
+
+
+shots = st.tuples(st.sampled_from(sorted(GENERATORS)), st.sampled_from([3, 40, 600, 2500]),
+                  st.sampled_from([1, 2, 5, 17, 40, 64]), st.floats(25, 100), st.integers(0, 2 ** 16))
+
+
+@settings(max_examples=14, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow])
+@given(shot=shots, tolerance_rel=st.sampled_from([1e-2, 1e-3, 1e-4]), tracks=st.integers(1, 3))
+def test_never_larger_than_the_baseline(tmp_path_factory, shot, tolerance_rel, tracks):
+    kind, vertices, frames, motion, seed = shot
+    shot_tracks = [make_track(kind, vertices, frames, motion, tolerance_rel, seed + k) for k in range(tracks)]
+    size, baseline, structure, _ = encode_tracks(str(tmp_path_factory.mktemp("floor")), shot_tracks, tolerance_rel)
+    assert size <= allowed(baseline, structure, tracks), (size, baseline, structure)
+
+
+def test_many_tiny_tracks(tmp_path):
+    tracks = [make_track("walk", 3 + 6 * (k % 3), 12, 40, 1e-3, k) for k in range(12)]
+    size, baseline, structure, chunks = encode_tracks(str(tmp_path), tracks, 1e-3)
+    assert chunks == 12 and size <= allowed(baseline, structure, 12), (size, baseline, structure)
+
+
+@pytest.mark.parametrize("tolerance_rel, motion", [(1e-3, 25), (1e-4, 25)])
+def test_large_motion_walk_is_one_interval_and_below_the_baseline(tmp_path, tolerance_rel, motion):
+    """The issue's case: a walk cycle moving ~25 tolerances a frame was cut into 5 intervals by
+    the old rule; a cut must now pay for itself, and the file stays under the baseline."""
+    tracks = [make_track("walk", 2500, 28, motion, tolerance_rel, 1)]
+    size, baseline, structure, chunks = encode_tracks(str(tmp_path), tracks, tolerance_rel)
+    assert chunks == 1
+    assert size - structure <= baseline, (size, baseline, structure)
+
+
+def test_a_cut_that_pays_is_still_made(tmp_path):
+    """A shot cut to another pose of a large mesh costs far more than a keyframe: it is cut."""
+    tracks = [make_track("teleports", 2500, 40, 1, 1e-3, 3)]
+    _, _, _, chunks = encode_tracks(str(tmp_path), tracks, 1e-3)
+    assert chunks >= 2
+
+
+def test_long_sequence_against_the_windowed_baseline(tmp_path):
+    """Longer than ``max_interval``: animz must start a keyframe every interval (random access),
+    the single-stream baseline never does; compared with the baseline coded per interval window."""
+    frames, counts, idx = make_track("walk", 600, 100, 25, 1e-2, 5)
+    size, _, structure, chunks = encode_tracks(str(tmp_path), [(frames, counts, idx)], 1e-2, max_interval=32)
+    tolerance = encode_tracks.tolerances[0]
+    windowed = sum(peers.delta_zstd(frames[s:s + 32], tolerance)[0] for s in range(0, 100, 32))
+    assert chunks == 4 and size <= SLACK * windowed + structure + FILE_ALLOWANCE + TRACK_ALLOWANCE * chunks
