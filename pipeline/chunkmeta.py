@@ -41,6 +41,7 @@ def expand(meta: dict) -> dict:
     if "times" not in out and isinstance(rng, list) and len(rng) == 2 and isinstance(count, int) \
             and 0 < count <= MAX_COUNT and all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in rng):
         t0, step = float(rng[0]), float(rng[1])
+        del out["time_range"]
         out["times"] = [t0 + k * step for k in range(count)]
     return out
 

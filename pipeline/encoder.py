@@ -237,7 +237,7 @@ def _encode_into(fh, reader: UsdMeshReader, options: EncodeOptions, summary: Enc
                 elif isinstance(keyframes, CostKeyframes):
                     strength = keyframes.candidate_strength(
                         *_cut_costs(frame.points, pending[-1][2], state["forest"], ts.tolerance))
-                if len(pending) >= options.max_interval:
+                if len(pending) >= keyframes.max_interval:
                     settle((frame.time, frame.points))
                 if changed:
                     if digest != state["digest"]:
