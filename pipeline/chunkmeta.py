@@ -8,6 +8,8 @@ At coarse bounds and for small tracks this metadata is a large part of a chunk.
 """
 from __future__ import annotations
 
+import json
+
 DEFAULTS = {
     "intra": {"id": "animz.intra.tree-delta"},
     "temporal": {"id": "animz.predict.temporal", "order": 1},
@@ -49,5 +51,4 @@ def expand(meta: dict) -> dict:
 def stage_bytes(**configs) -> int:
     """Bytes the given stage configs add to compact metadata (0 for a default), so the plan
     search can weigh a choice's metadata against the stream bytes it saves (small chunks)."""
-    import json
     return sum(len(json.dumps({k: v}, separators=(",", ":"))) for k, v in configs.items() if DEFAULTS.get(k) != v)
