@@ -17,13 +17,14 @@ import numpy as np
 
 from pipeline.chain import ALL, SEPARATE, ChainContext, decode_stream, encode_stream, frame, through
 from pipeline.choices import PREDICTORS
+from pipeline.chunkmeta import config_bytes
 from pipeline.metrics import vertex_errors
 from pipeline.streams import chunk_descriptors
 from stages import native
 from stages.affine_predict import AffinePredictor
 from stages.entropy import ZstdResidualCodec, payload as entropy_payload
 from stages.errors import FormatError, ToleranceError
-from stages.intra import SpanningForest, TreeDeltaIntra
+from stages.intra import RawIntra, SpanningForest, TreeDeltaIntra
 from stages.layout import AXES, VERTEX_ORDERS, ResidualLayout
 from stages.quantize import Float32BitsQuantizer, UniformQuantizer, max_abs_finite, step_for_tolerance
 from stages.spatial import MODES as SPATIAL_MODES, SpatialPredictor
@@ -82,7 +83,7 @@ class Plan:
     side: dict                       # extra streams: name -> int array to entropy-code
     meta: dict                       # extra metadata (segmentation)
     size: int = 0                    # trial bytes of all streams
-    side_size: int = 0               # trial bytes of the extra streams alone
+    side_size: int = 0               # trial bytes of the extra streams and of the non-default stage configs
     coder: object = None             # the _InterCoder that made ``payload``
 
 
@@ -153,6 +154,11 @@ def _ranked(size: int, spatial_mode: str) -> float:
     return size * (1.0 + MEAN_MARGIN) if spatial_mode == "mean" else float(size)
 
 
+def _layout_bytes(layout: ResidualLayout) -> int:
+    """Metadata bytes of a layout choice: it is listed in the inter and the key chains."""
+    return 2 * config_bytes([layout.get_config()])
+
+
 def _best_plan(lattice: np.ndarray, forest: SpanningForest, predictors=PREDICTORS) -> Plan:
     """The plan whose streams are smallest at a fast zstd level.
 
@@ -166,16 +172,17 @@ def _best_plan(lattice: np.ndarray, forest: SpanningForest, predictors=PREDICTOR
         side_bytes = sum(len(trial.encode(v)) for v in side.values())
         for mode in SPATIAL_MODES:
             coder = _InterCoder(lattice, forest, temporal, SpatialPredictor(mode), residuals)
+            fixed = side_bytes + config_bytes([temporal.get_config(), coder.spatial.get_config()])
             for layout in probes:
                 data = coder.payload(layout)
-                n = len(trial.compress(data)) + side_bytes
+                n = len(trial.compress(data)) + fixed + _layout_bytes(layout)
                 if best is None or _ranked(n, mode) < _ranked(best.size, best.spatial.mode):
-                    best = Plan(temporal, coder.spatial, layout, data, side, extra, n, side_bytes, coder)
+                    best = Plan(temporal, coder.spatial, layout, data, side, extra, n, fixed, coder)
     for vertices, axes in itertools.product(VERTEX_ORDERS, AXES):
         candidate = ResidualLayout(vertices, axes)
         if candidate not in probes:
             data = best.coder.payload(candidate)
-            n = len(trial.compress(data)) + best.side_size
+            n = len(trial.compress(data)) + best.side_size + _layout_bytes(candidate)
             if n < best.size:
                 best.layout, best.payload, best.size = candidate, data, n
     return best
@@ -199,8 +206,48 @@ def _fast_plan(lattice: np.ndarray, forest: SpanningForest, predictors, entropy)
               for o in orders for m in FAST_SPATIAL_MODES]
     coder = min(coders, key=lambda c: c.cost(head))  # first of equals: deterministic
     probe = _InterCoder(lattice[:head + 1], forest, coder.temporal, coder.spatial)
-    layout = min(FAST_LAYOUTS, key=lambda lay: len(entropy.compress(probe.payload(lay))))
+    layout = min(FAST_LAYOUTS, key=lambda lay: len(entropy.compress(probe.payload(lay))) + _layout_bytes(lay))
     return Plan(coder.temporal, coder.spatial, layout, coder.payload(layout), {}, {}, coder=coder)
+
+
+def encode_key(lattice0: np.ndarray, ctx: ChainContext, intra, layout, entropy) -> tuple:
+    """(key stream descriptor codecs, bytes) of the keyframe under ``intra``."""
+    codecs = [c.get_config() for c in (intra, layout, entropy)]
+    return codecs, encode_stream(codecs, lattice0[None], ctx)
+
+
+KEY_CODINGS = (TreeDeltaIntra(), RawIntra())  # first of equals wins: deterministic
+
+
+def _smallest_key(lattice0: np.ndarray, forest: SpanningForest, layout, entropy) -> tuple:
+    """(key chain, key stream): tree-delta or the raw lattice (the baseline's keyframe),
+    whichever costs fewer bytes, its chain's metadata included."""
+    ctx = ChainContext(forest)
+    coded = [encode_key(lattice0, ctx, intra, layout, entropy) for intra in KEY_CODINGS]
+    return min(coded, key=lambda c: len(c[1]) + config_bytes(c[0]))
+
+
+# Bytes a chunk costs beyond its streams: record framing (28), compact chunk metadata JSON
+# (230-330 B for one-track bounded chunks, measured on files of this version: FORMAT.md) and
+# its index entry (~90).
+CHUNK_OVERHEAD = 420
+
+
+def trial_bytes(points: np.ndarray, forest: SpanningForest, tolerance: float | None, predictors=PREDICTORS) -> int:
+    """What coding ``points`` as one chunk costs, for the keyframe decision: the streams of the
+    fast plan (exact bit cost, then layout by trial) at the search level, the smaller key, and
+    the per-chunk overhead. The ranking of split against unsplit at this level follows the
+    stored level's (they differ by the same context the coder loses either way)."""
+    lattice = choose_quantizer(points, tolerance).encode(points)
+    trial = ZstdResidualCodec(SEARCH_LEVEL)
+    size = CHUNK_OVERHEAD
+    if lattice.shape[0] > 1:
+        plan = _fast_plan(lattice, forest, predictors, trial)
+        size += len(trial.compress(plan.payload)) + plan.side_size
+        layout = plan.layout
+    else:
+        layout = ResidualLayout()
+    return size + len(_smallest_key(lattice[0], forest, layout, trial)[1])
 
 
 def pack_streams(streams: list) -> bytes:
@@ -221,13 +268,15 @@ def unpack_streams(body: bytes, count: int) -> list:
     return out
 
 
-def inter_descriptors(count: int, vertices: int, quantizer, temporal, spatial, layout, entropy, segments=None) -> list:
-    """The streams of a bounded chunk: its points (inter), the keyframe, and for a predictor
-    with side data (affine) its labels and parameters."""
+def inter_descriptors(count: int, vertices: int, quantizer, temporal, spatial, layout, entropy, segments=None,
+                      key_chain=None) -> list:
+    """The streams of a bounded chunk: its points (inter), the keyframe (``key_chain``: its
+    codec configs, tree-delta by default), and for a predictor with side data (affine) its
+    labels and parameters."""
     out = [{"name": "inter", "shape": [count, vertices, 3],
             "codecs": [c.get_config() for c in (quantizer, temporal, spatial, layout, entropy)]},
            {"name": "key", "shape": [1, vertices, 3],
-            "codecs": [c.get_config() for c in (TreeDeltaIntra(), layout, entropy)]}]
+            "codecs": key_chain or [c.get_config() for c in (TreeDeltaIntra(), layout, entropy)]}]
     if segments is not None:
         out += [{"name": "labels", "shape": [vertices], "codecs": [entropy.get_config()]},
                 {"name": "params", "shape": [count - 1, segments, 3, 4], "codecs": [entropy.get_config()]}]
@@ -248,13 +297,15 @@ def encode_chunk(points: np.ndarray, forest: SpanningForest, tolerance: float | 
     else:
         plan = Plan(TemporalPredictor(1), SpatialPredictor("none"), ResidualLayout(), None, {}, {})
     count, vertices = int(points.shape[0]), int(points.shape[1])
+    key_chain, key = _smallest_key(lattice[0], forest, plan.layout, entropy)
     descriptors = inter_descriptors(count, vertices, quantizer, plan.temporal, plan.spatial, plan.layout, entropy,
-                                    plan.meta.get("segments"))
-    # the inter stream is the plan's payload (what the chain's encode gives, tests/test_chain.py);
-    # the others are the side data its predictor wrote, each through its own chain
-    ctx = ChainContext(forest, arrays={"key": lattice[:1], **plan.side})
-    data = [entropy.compress(plan.payload) if plan.payload is not None else b""]
-    data += [encode_stream(d["codecs"], ctx.stream(d["name"]), ctx) for d in descriptors[1:]]
+                                    plan.meta.get("segments"), key_chain)
+    # the inter stream is the plan's payload (what the chain's encode gives, tests/test_chain.py),
+    # the key the smaller of its codings; the others are the side data its predictor wrote,
+    # each through its own chain
+    ctx = ChainContext(forest, arrays=plan.side)
+    data = [entropy.compress(plan.payload) if plan.payload is not None else b"", key]
+    data += [encode_stream(d["codecs"], ctx.stream(d["name"]), ctx) for d in descriptors[2:]]
     meta = {"count": count, "vertices": vertices, "streams": descriptors, **plan.meta}
     return EncodedChunk(meta=meta, body=pack_streams(data), max_error=max_err, sum_sq_error=sum_sq)
 

@@ -185,3 +185,17 @@ class TreeDeltaIntra(Codec):
         for level in forest.levels[1:]:
             out[level] = out[forest.parent[level]] + r[level]
         return np.ascontiguousarray(out.swapaxes(0, 1))
+
+
+@register
+@dataclass(frozen=True)
+class RawIntra(Codec):
+    """No intra prediction: the residual is the lattice coordinate itself (the simple
+    baseline's keyframe; smaller than tree-delta on meshes whose neighbours are far apart)."""
+    codec_id = "animz.intra.none"
+
+    def encode(self, lattice: np.ndarray, ctx) -> np.ndarray:
+        return lattice
+
+    def decode(self, residual: np.ndarray, ctx, shape=None) -> np.ndarray:
+        return residual

@@ -7,6 +7,7 @@ within the codec's bound).
 """
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import numpy as np
@@ -18,7 +19,8 @@ from stages.codec import ARRAY_ARRAY, ARRAY_BYTES, BYTES_BYTES, Component, codec
 from stages.entropy import ZstdCompressor, ZstdResidualCodec
 from stages.errors import FormatError
 from stages.interpolate import InterpolateCodec, interpolate_frames
-from stages.intra import TreeDeltaIntra, forest_from_faces
+from pipeline.chunkmeta import compact_config, full_config
+from stages.intra import RawIntra, TreeDeltaIntra, forest_from_faces
 from stages.keyframes import AdaptiveKeyframes
 from stages.layout import ResidualLayout
 from stages.quantize import Float32BitsQuantizer, UniformQuantizer
@@ -135,6 +137,7 @@ CONTRACTS = {
     "animz.compress.zstd": ([ZstdCompressor(3), ZstdCompressor(19)], [{"level": 0}, {"level": "3"}], _zstd),
     "animz.bytes.raw": ([RawBytes("<f4"), RawBytes("<i8")], [{"dtype": "float32"}, {"dtype": ">f4"}], _raw),
     "animz.intra.tree-delta": ([TreeDeltaIntra()], [{"order": 1}], _intra),
+    "animz.intra.none": ([RawIntra()], [{"order": 1}], _intra),
     "animz.predict.temporal": ([TemporalPredictor(1), TemporalPredictor(2)], [{"order": 3}, {"order": "1"}],
                                _temporal),
     "animz.predict.spatial": ([SpatialPredictor(m) for m in ("none", "parent", "mean")],
@@ -199,3 +202,24 @@ def test_codec_round_trip(codec_id, seed):
     examples, _, round_trip = CONTRACTS[codec_id]
     for codec in examples:
         round_trip(codec, np.random.default_rng(seed))
+
+
+@pytest.mark.parametrize("codec_id", sorted(CONTRACTS))
+def test_compact_config_is_the_same_codec(codec_id):
+    """Format 1.1 writes configs without their default parameters: the reader's codec is the same."""
+    cls = registered_codecs()[codec_id]
+    examples, _, _ = CONTRACTS[codec_id]
+    for codec in examples + ([cls()] if all(f.default is not dataclasses.MISSING for f in dataclasses.fields(cls)) else []):
+        full = codec.get_config()
+        small = compact_config(full)
+        assert small["id"] == codec_id and set(small) <= set(full)
+        assert codec_from_config(json.loads(json.dumps(small))) == codec_from_config(full) == codec
+        assert full_config(small) == full
+        defaults = {f.name: f.default for f in dataclasses.fields(cls)}
+        assert all(json.dumps(full[k]) == json.dumps(defaults[k]) for k in set(full) - set(small))
+
+
+def test_compact_config_keeps_values_that_only_compare_equal():
+    """-0.0 == 0.0 and True == 1 in Python, but they are not the default in the file."""
+    assert compact_config(InterpolateCodec(-0.0).get_config()) == {"id": "animz.predict.interpolate", "target_time": -0.0}
+    assert compact_config(InterpolateCodec(0.0).get_config()) == {"id": "animz.predict.interpolate"}
