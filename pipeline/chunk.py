@@ -83,7 +83,7 @@ class Plan:
     side: dict                       # extra streams: name -> int array to entropy-code
     meta: dict                       # extra metadata (segmentation)
     size: int = 0                    # trial bytes of all streams
-    side_size: int = 0               # trial bytes of the extra streams and of the non-default stage configs
+    side_size: int = 0               # trial bytes of the extra streams and of the predictor's configs
     coder: object = None             # the _InterCoder that made ``payload``
 
 
@@ -227,10 +227,10 @@ def _smallest_key(lattice0: np.ndarray, forest: SpanningForest, layout, entropy)
     return min(coded, key=lambda c: len(c[1]) + config_bytes(c[0]))
 
 
-# Bytes a chunk costs beyond its streams: record framing (28), compact chunk metadata JSON
-# (230-330 B for one-track bounded chunks, measured on files of this version: FORMAT.md) and
-# its index entry (~90).
-CHUNK_OVERHEAD = 420
+# Bytes a chunk costs beyond its streams: record framing (28), its stream descriptors and the
+# rest of its metadata (490-530 B for bounded chunks of small meshes, measured on files of this
+# version) and its index entry (~85).
+CHUNK_OVERHEAD = 630
 
 
 def trial_bytes(points: np.ndarray, forest: SpanningForest, tolerance: float | None, predictors=PREDICTORS) -> int:
@@ -298,6 +298,10 @@ def encode_chunk(points: np.ndarray, forest: SpanningForest, tolerance: float | 
         plan = Plan(TemporalPredictor(1), SpatialPredictor("none"), ResidualLayout(), None, {}, {})
     count, vertices = int(points.shape[0]), int(points.shape[1])
     key_chain, key = _smallest_key(lattice[0], forest, plan.layout, entropy)
+    if count == 1:  # a keyframe alone: one stream, its points through the key's chain
+        meta = {"count": 1, "vertices": vertices,
+                "streams": [{"name": "key", "shape": [1, vertices, 3], "codecs": [quantizer.get_config(), *key_chain]}]}
+        return EncodedChunk(meta=meta, body=pack_streams([key]), max_error=max_err, sum_sq_error=sum_sq)
     descriptors = inter_descriptors(count, vertices, quantizer, plan.temporal, plan.spatial, plan.layout, entropy,
                                     plan.meta.get("segments"), key_chain)
     # the inter stream is the plan's payload (what the chain's encode gives, tests/test_chain.py),

@@ -2,6 +2,8 @@
 
 - A codec config in a stream descriptor may omit any parameter equal to its dataclass
   default (``from_config`` fills it in: the config is the same codec either way).
+- A codec id may leave out the ``animz.`` prefix every animz codec id has
+  (``"entropy.zstd-planes"`` is ``"animz.entropy.zstd-planes"``).
 - ``times`` may be given as ``time_range`` [t0, step], the times being ``t0 + k * step`` in
   float64 for k < ``count``; written only when that gives every time exactly.
 
@@ -20,6 +22,7 @@ from stages.codec import codec_from_config, registered_codecs
 from stages.errors import FormatError
 
 MAX_COUNT = 4096  # the schema's bound on a chunk's frame count
+PREFIX = "animz."
 
 
 def _json(value) -> str:
@@ -35,13 +38,20 @@ def _defaults(codec_id: str) -> dict:
 
 def compact_config(config: dict) -> dict:
     """``config`` without the parameters equal to their defaults (compared as JSON: 1 is not
-    True, -0.0 is not 0.0)."""
-    defaults = _defaults(config.get("id"))
-    return {k: v for k, v in config.items() if k == "id" or k not in defaults or _json(v) != _json(defaults[k])}
+    True, -0.0 is not 0.0) and without the id's ``animz.`` prefix."""
+    codec_id = config.get("id")
+    defaults = _defaults(codec_id)
+    out = {k: v for k, v in config.items() if k != "id" and (k not in defaults or _json(v) != _json(defaults[k]))}
+    short = codec_id[len(PREFIX):] if isinstance(codec_id, str) and codec_id.startswith(PREFIX) else codec_id
+    return {"id": short, **out}
 
 
 def full_config(config):
-    """The codec's full config (every parameter); anything malformed is left for the runner."""
+    """The codec's full config (its full id, every parameter); anything malformed is left for
+    the runner, which names it."""
+    codec_id = config.get("id")
+    if isinstance(codec_id, str) and not codec_id.startswith(PREFIX) and PREFIX + codec_id in registered_codecs():
+        config = {**config, "id": PREFIX + codec_id}
     try:
         return codec_from_config(config).get_config()
     except FormatError:

@@ -107,8 +107,20 @@ def lossless_stage(path: str) -> None:
     stage.GetRootLayer().Save()
 
 
-def cases(work: str):
-    """(name, source stage, options, forced plan or None)."""
+def noise_stage(path: str, frames: int) -> None:
+    """Random points about the origin on a grid mesh: a keyframe coded raw is smaller than
+    along the forest (format 1.1: ``animz.intra.none``); with one frame, a single-stream chunk."""
+    from motion import grid_mesh
+    from pipeline.importers.usdwrite import write_animated_meshes
+
+    base, counts, idx = grid_mesh(40)
+    points = np.random.default_rng(7).uniform(-1, 1, (frames,) + base.shape).astype(np.float32)
+    write_animated_meshes(path, [{"path": "/Root/Noise", "face_counts": counts, "face_indices": idx,
+                                  "frames": ((1.0 + t, p) for t, p in enumerate(points))}], fps=24)
+
+
+def cases(work: str, out_dir: str):
+    """(name, source stage, options, forced plan or None) of the golden files of ``out_dir``'s version."""
     from helpers import make_stage
 
     walk = make_stage(os.path.join(work, "wave.usdc"), frames=12, tracks=1, nx=10, ny=8)
@@ -132,13 +144,19 @@ def cases(work: str):
     yield "interpolate", walk, EncodeOptions(relative_tolerance=1e-3, mode="interpolate", max_interval=6), None
     yield "tracks", two, EncodeOptions(relative_tolerance=1e-4), None
     yield "topology-change", morph, EncodeOptions(relative_tolerance=1e-3), None
+    if os.path.basename(os.path.normpath(out_dir)) >= "v1.1":
+        noise, single = os.path.join(work, "noise.usdc"), os.path.join(work, "single.usdc")
+        noise_stage(noise, 6)
+        noise_stage(single, 1)
+        yield "raw-key", noise, rel, None
+        yield "one-frame", single, rel, None
 
 
 def main(out_dir: str) -> None:
     os.makedirs(out_dir, exist_ok=True)
     expected = {}
     with tempfile.TemporaryDirectory() as work:
-        for name, src, options, plan in cases(work):
+        for name, src, options, plan in cases(work, out_dir):
             dst = os.path.join(out_dir, f"{name}.animz")
             if os.path.exists(dst):
                 raise SystemExit(f"{dst} exists: golden files are never rewritten")

@@ -28,8 +28,8 @@ FULL = {"track": 0, "topology": 0, "topology_digest": "0" * 32, "first": 0, "cou
 def test_compact_then_expand_gives_the_full_metadata_back(times):
     full = {**FULL, "count": len(times), "times": times}
     small = chunkmeta.compact(full)
-    assert small["streams"][1]["codecs"][1:] == [{"id": "animz.layout.transpose"}, {"id": "animz.entropy.zstd-planes"}]
-    assert small["streams"][0]["codecs"][2] == {"id": "animz.predict.spatial", "mode": "none"}  # not the default
+    assert small["streams"][1]["codecs"][1:] == [{"id": "layout.transpose"}, {"id": "entropy.zstd-planes"}]
+    assert small["streams"][0]["codecs"][2] == {"id": "predict.spatial", "mode": "none"}  # not the default
     assert len(json.dumps(small)) < len(json.dumps(full))
     validate(small, "chunk", "chunk")
     back = chunkmeta.expand(json.loads(json.dumps(small)))
@@ -73,8 +73,20 @@ def test_files_store_small_chunks_and_read_full_ones(tmp_path, stage_path):
         chunks = [r for r in f.records if r.kind == KIND_CHUNK]
         stored = [json.loads(raw[r.offset + 24:r.body_offset]) for r in chunks]
         assert all("time_range" in s and "times" not in s for s in stored)
-        assert all({"id": "animz.entropy.zstd-planes"} in s["streams"][0]["codecs"] for s in stored)
+        assert all({"id": "entropy.zstd-planes"} in s["streams"][0]["codecs"] for s in stored)
         assert all(len(r.meta["times"]) == r.meta["count"] for r in chunks)
         assert all(r.meta["streams"][0]["codecs"][-1] == ENTROPY for r in chunks)
     with pipeline.open(dst) as r:
         assert np.array_equal(r.times(r.tracks[0]), np.arange(1.0, 41.0))
+
+
+def test_full_descriptors_are_read_as_they_are(tmp_path, stage_path):
+    """What animz 0.2 wrote before descriptors were made small (every parameter, full ids,
+    listed times) is what the reader expands small chunks to: it reads unchanged."""
+    dst = str(tmp_path / "c.animz")
+    encode_file(stage_path, dst, EncodeOptions(relative_tolerance=1e-2))
+    with ContainerFile(dst) as f:
+        for r in f.records:
+            if r.kind == KIND_CHUNK:
+                assert chunkmeta.expand(r.meta) == r.meta
+                assert all(c["id"].startswith("animz.") for s in r.meta["streams"] for c in s["codecs"])

@@ -212,8 +212,9 @@ def test_compact_config_is_the_same_codec(codec_id):
     for codec in examples + ([cls()] if all(f.default is not dataclasses.MISSING for f in dataclasses.fields(cls)) else []):
         full = codec.get_config()
         small = compact_config(full)
-        assert small["id"] == codec_id and set(small) <= set(full)
-        assert codec_from_config(json.loads(json.dumps(small))) == codec_from_config(full) == codec
+        assert "animz." + small["id"] == codec_id and set(small) <= set(full)
+        assert codec_from_config(full_config(json.loads(json.dumps(small)))) == codec_from_config(full) == codec
+        assert codec_from_config({**small, "id": codec_id}) == codec  # from_config fills the defaults
         assert full_config(small) == full
         defaults = {f.name: f.default for f in dataclasses.fields(cls)}
         assert all(json.dumps(full[k]) == json.dumps(defaults[k]) for k in set(full) - set(small))
@@ -221,5 +222,5 @@ def test_compact_config_is_the_same_codec(codec_id):
 
 def test_compact_config_keeps_values_that_only_compare_equal():
     """-0.0 == 0.0 and True == 1 in Python, but they are not the default in the file."""
-    assert compact_config(InterpolateCodec(-0.0).get_config()) == {"id": "animz.predict.interpolate", "target_time": -0.0}
-    assert compact_config(InterpolateCodec(0.0).get_config()) == {"id": "animz.predict.interpolate"}
+    assert compact_config(InterpolateCodec(-0.0).get_config()) == {"id": "predict.interpolate", "target_time": -0.0}
+    assert compact_config(InterpolateCodec(0.0).get_config()) == {"id": "predict.interpolate"}

@@ -6,7 +6,8 @@ the baseline does not store + a fixed allowance:
 - not stored by the baseline, measured in the file itself: the file header, the stored USD
   layer record and the topology records (every .animz has them, whatever its points);
 - ``FILE_ALLOWANCE``: the index record's own framing and the trailer;
-- ``TRACK_ALLOWANCE`` per track: one chunk's record framing, JSON metadata and index entry.
+- ``TRACK_ALLOWANCE`` per track: one chunk's record framing, JSON metadata (its stream
+  descriptors) and index entry.
 Sequences are at most ``max_interval`` frames here, so the baseline's single stream and animz's
 one interval per track see the same frames; for longer ones see
 ``test_long_sequence_against_the_windowed_baseline``.
@@ -26,7 +27,11 @@ from pipeline.importers.usdwrite import write_animated_meshes
 
 SLACK = 1.01
 FILE_ALLOWANCE = 100
-TRACK_ALLOWANCE = 450
+# 650, not the 450 of role-slot metadata: a chunk lists its streams' codec chains (format 1.1
+# descriptors, ~490-530 B stored for a multi-frame bounded chunk even with default parameters
+# and id prefixes left out, against 210-350 B for compact role slots); measured worst case here
+# 612 B per track (3 tracks of 3-vertex noise at 1e-2), + 28 B framing and ~85 B index entry.
+TRACK_ALLOWANCE = 650
 
 
 def encode_tracks(tmp, tracks, tolerance_rel, **options):

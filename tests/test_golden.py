@@ -43,6 +43,7 @@ def test_golden_corpus_covers_every_chain_kind():
     assert {"none", "parent", "mean"} <= modes
     assert len(layouts) == 6
     assert {"lossless", "fast", "interpolate", "tracks", "topology-change"} <= {n for _, n, _ in CASES}
+    assert {"raw-key", "one-frame"} <= {n for v, n, _ in CASES if v == "v1.1"}  # animz.intra.none, one stream
 
 
 @pytest.mark.parametrize("version,name,case", CASES, ids=[f"{v}-{n}" for v, n, _ in CASES])
