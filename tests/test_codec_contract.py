@@ -21,7 +21,7 @@ from stages.errors import FormatError
 from stages.interpolate import InterpolateCodec, interpolate_frames
 from pipeline.chunkmeta import compact_config, full_config
 from stages.intra import RawIntra, TreeDeltaIntra, forest_from_faces
-from stages.keyframes import AdaptiveKeyframes
+from stages.keyframes import AdaptiveKeyframes, CostKeyframes
 from stages.layout import ResidualLayout
 from stages.quantize import Float32BitsQuantizer, UniformQuantizer
 from stages.raw import RawBytes
@@ -167,7 +167,7 @@ def test_codec_declares_its_kind_and_needs(codec_id):
 
 def test_only_codecs_are_registered():
     """Keyframe policies and segmenters have configs but decode nothing: not in the registry."""
-    for component in (AdaptiveKeyframes(16), MotionSphereSegmenter()):
+    for component in (AdaptiveKeyframes(16), CostKeyframes(16), MotionSphereSegmenter()):
         assert isinstance(component, Component)
         assert component.codec_id not in registered_codecs()
         with pytest.raises(TypeError):
