@@ -1,7 +1,5 @@
-"""Pictures with Open3D's headless renderer: segmentations coloured by segment, error heat maps."""
+"""Pictures of meshes: segmentations coloured by segment, error heat maps (pipeline.raster)."""
 from __future__ import annotations
-
-import os
 
 import numpy as np
 
@@ -30,38 +28,15 @@ def triangulate(face_counts: np.ndarray, face_indices: np.ndarray) -> np.ndarray
     return np.stack([idx[s], idx[s + k + 1], idx[s + k + 2]], axis=1)
 
 
-_RENDERERS: dict = {}
-
-
-def _renderer(size):
-    """One OffscreenRenderer per size for the whole process: Open3D hangs when several are made."""
-    import open3d as o3d
-    if size not in _RENDERERS:
-        _RENDERERS[size] = o3d.visualization.rendering.OffscreenRenderer(*size)
-    renderer = _RENDERERS[size]
-    renderer.scene.clear_geometry()
-    return renderer
-
-
 def render_mesh(points, triangles, colors, path: str, size=(800, 600), view=(0.0, 0.3, 1.0)) -> str:
-    os.environ.setdefault("EGL_PLATFORM", "surfaceless")
-    import open3d as o3d
+    """Write a PNG of the mesh coloured per vertex (software rasteriser: seconds, no GPU)."""
+    from pipeline.atomic import atomic_output
+    from pipeline.raster import draw, png_bytes
 
-    mesh = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(np.asarray(points, np.float64)),
-                                     o3d.utility.Vector3iVector(np.asarray(triangles, np.int32)))
-    mesh.vertex_colors = o3d.utility.Vector3dVector(np.asarray(colors, np.float64))
-    mesh.compute_vertex_normals()
-    renderer = _renderer(tuple(size))
-    material = o3d.visualization.rendering.MaterialRecord()
-    material.shader = "defaultLit"
-    renderer.scene.set_background([1, 1, 1, 1])
-    renderer.scene.add_geometry("mesh", mesh, material)
-    lo, hi = np.min(points, axis=0), np.max(points, axis=0)
-    center = (lo + hi) / 2
-    radius = float(np.linalg.norm(hi - lo)) or 1.0
-    eye = center + radius * 1.9 * np.asarray(view) / np.linalg.norm(view)
-    renderer.setup_camera(40.0, center, eye, [0, 1, 0])
-    o3d.io.write_image(path, renderer.render_to_image())
+    data = png_bytes(draw(points, triangles, colors, size=size, view=view))
+    with atomic_output(path) as tmp:
+        with open(tmp, "wb") as fh:
+            fh.write(data)
     return path
 
 
