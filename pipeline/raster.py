@@ -62,18 +62,19 @@ def rasterize(xy: np.ndarray, depth: np.ndarray, tris: np.ndarray, width: int, h
     best = np.full(width * height, -np.inf)
     bary = np.zeros((width * height, 3))
     x0, y0, w, h = _candidates(xy, tris, width, height)
+    txy, tz = xy[tris], inv_z[tris]  # per triangle corner, gathered once
     area = w * h
     ends = np.cumsum(area)
     first = 0
     while first < len(tris):
         last = int(np.searchsorted(ends, (ends[first - 1] if first else 0) + _BATCH, side="right"))
         last = max(last, first + 1)
-        _paint(xy, inv_z, tris, x0, y0, w, area, first, last, width, owner, best, bary)
+        _paint(txy, tz, x0, y0, w, area, first, last, width, owner, best, bary)
         first = last
     return owner, bary
 
 
-def _paint(xy, inv_z, tris, x0, y0, w, area, first, last, width, owner, best, bary):
+def _paint(txy, tz, x0, y0, w, area, first, last, width, owner, best, bary):
     counts = area[first:last]
     tri = np.repeat(np.arange(first, last), counts)
     if tri.size == 0:
@@ -81,17 +82,19 @@ def _paint(xy, inv_z, tris, x0, y0, w, area, first, last, width, owner, best, ba
     local = np.arange(tri.size) - np.repeat(np.cumsum(counts) - counts, counts)
     px = x0[tri] + local % w[tri]
     py = y0[tri] + local // w[tri]
-    a, b, c = (xy[tris[tri, k]] for k in range(3))
+    corners = txy[tri]
+    a, b, c = corners[:, 0], corners[:, 1], corners[:, 2]
     cx, cy = px + 0.5, py + 0.5
     signed = (b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (b[:, 1] - a[:, 1]) * (c[:, 0] - a[:, 0])
     with np.errstate(divide="ignore", invalid="ignore"):
         wa = ((b[:, 0] - cx) * (c[:, 1] - cy) - (b[:, 1] - cy) * (c[:, 0] - cx)) / signed
         wb = ((c[:, 0] - cx) * (a[:, 1] - cy) - (c[:, 1] - cy) * (a[:, 0] - cx)) / signed
-    wc = 1.0 - wa - wb
+        wc = 1.0 - wa - wb
     inside = (signed != 0) & (wa >= 0) & (wb >= 0) & (wc >= 0)
     tri, wa, wb, wc = tri[inside], wa[inside], wb[inside], wc[inside]
     pix = (py * width + px)[inside]
-    z = wa * inv_z[tris[tri, 0]] + wb * inv_z[tris[tri, 1]] + wc * inv_z[tris[tri, 2]]
+    zc = tz[tri]
+    z = wa * zc[:, 0] + wb * zc[:, 1] + wc * zc[:, 2]
     np.maximum.at(best, pix, z)
     won = z >= best[pix]
     # Candidates are in triangle order: the first winner of a pixel is its lowest triangle.
@@ -110,9 +113,10 @@ def face_shade(cam: np.ndarray, tris: np.ndarray, ambient: float = 0.3) -> np.nd
     return ambient + (1 - ambient) * lam
 
 
-def draw(points, triangles, colors, size=(800, 600), view=(0.0, 0.3, 1.0), per_face: bool = False,
+def draw(points, triangles, colors, size=(800, 600), view=(0.0, 0.3, 1.0), colors_of: str = "vertex",
          supersample: int = 2, background=(1.0, 1.0, 1.0)) -> np.ndarray:
-    """(H, W, 3) uint8 picture of the mesh; ``colors`` per vertex (interpolated) or per face."""
+    """(H, W, 3) uint8 picture of the mesh. ``colors_of``: "vertex" (interpolated, for heat
+    maps), "nearest-vertex" (crisp boundaries, for labels) or "face"."""
     points = np.asarray(points, np.float64)
     tris = np.asarray(triangles, np.int64).reshape(-1, 3)
     colors = np.asarray(colors, np.float64)
@@ -122,10 +126,14 @@ def draw(points, triangles, colors, size=(800, 600), view=(0.0, 0.3, 1.0), per_f
     owner, bary = rasterize(xy, cam[:, 2], tris, width, height)
     hit = owner >= 0
     t = owner[hit]
-    if per_face:
+    if colors_of == "face":
         rgb = colors[t]
-    else:
+    elif colors_of == "nearest-vertex":
+        rgb = colors[tris[t, np.argmax(bary[hit], axis=1)]]
+    elif colors_of == "vertex":
         rgb = np.einsum("pk,pkc->pc", bary[hit], colors[tris[t]])
+    else:
+        raise ValueError(f"unknown colors_of {colors_of!r}")
     image = np.empty((width * height, 3))
     image[:] = background
     image[hit] = np.clip(rgb * face_shade(cam, tris)[t, None], 0, 1)

@@ -28,12 +28,13 @@ def triangulate(face_counts: np.ndarray, face_indices: np.ndarray) -> np.ndarray
     return np.stack([idx[s], idx[s + k + 1], idx[s + k + 2]], axis=1)
 
 
-def render_mesh(points, triangles, colors, path: str, size=(800, 600), view=(0.0, 0.3, 1.0)) -> str:
-    """Write a PNG of the mesh coloured per vertex (software rasteriser: seconds, no GPU)."""
+def render_mesh(points, triangles, colors, path: str, size=(800, 600), view=(0.0, 0.3, 1.0),
+                colors_of: str = "vertex") -> str:
+    """Write a PNG of the mesh (software rasteriser: seconds, no GPU); see raster.draw."""
     from pipeline.atomic import atomic_output
     from pipeline.raster import draw, png_bytes
 
-    data = png_bytes(draw(points, triangles, colors, size=size, view=view))
+    data = png_bytes(draw(points, triangles, colors, size=size, view=view, colors_of=colors_of))
     with atomic_output(path) as tmp:
         with open(tmp, "wb") as fh:
             fh.write(data)
@@ -58,7 +59,8 @@ def segment_labels(points0, points1, topology, method: str, parts: int | None):
 
 def render_segmentation(points, topology, labels, path: str) -> str:
     colors = palette(int(labels.max()) + 1)[labels]
-    return render_mesh(points, triangulate(topology.face_counts, topology.face_indices), colors, path)
+    return render_mesh(points, triangulate(topology.face_counts, topology.face_indices), colors, path,
+                       colors_of="nearest-vertex")
 
 
 def render_error(points, topology, errors, vmax, path: str) -> str:

@@ -1,34 +1,99 @@
-"""animz render: segmentation pictures and error heat maps with Open3D's headless renderer."""
-import os
+"""Pictures: the numpy rasteriser (pipeline.raster) and `animz render` (segmentations, heat maps)."""
+import io
 import subprocess
 import sys
+import time
 
 import numpy as np
+from PIL import Image
 
 from conftest import SAMPLE
+from pipeline.raster import draw, png_bytes
+from pipeline.render import palette
 
 CLI = [sys.executable, "-m", "pipeline.cli"]
 
 
-def colours(path):
-    import open3d as o3d
-    img = np.asarray(o3d.io.read_image(path))
-    return img.shape, len(np.unique(img.reshape(-1, img.shape[-1]), axis=0))
+def read_png(path_or_bytes):
+    data = path_or_bytes if isinstance(path_or_bytes, bytes) else open(path_or_bytes, "rb").read()
+    return np.asarray(Image.open(io.BytesIO(data)).convert("RGB"))
+
+
+def chroma(rgb):
+    """Colour with the shading divided out (Lambert scales all channels alike)."""
+    rgb = np.asarray(rgb, float).reshape(-1, 3)
+    return rgb / np.maximum(rgb.max(axis=1, keepdims=True), 1e-9)
+
+
+def quad(z, x0, x1, y0, y1):
+    """Two triangles facing the camera (+z) at depth z."""
+    pts = np.array([[x0, y0, z], [x1, y0, z], [x1, y1, z], [x0, y1, z]], float)
+    return pts, np.array([[0, 1, 2], [0, 2, 3]])
+
+
+def test_nearer_triangle_wins_in_either_order():
+    far, far_t = quad(0.0, -1, 1, -1, 1)
+    near, near_t = quad(0.5, -0.3, 0.3, -0.3, 0.3)
+    red, blue = np.array([1.0, 0, 0]), np.array([0, 0, 1.0])
+    for order in (0, 1):
+        parts = [(far, far_t, red), (near, near_t, blue)][::1 if order == 0 else -1]
+        pts = np.concatenate([p for p, _, _ in parts])
+        tris = np.concatenate([t + 4 * i for i, (_, t, _) in enumerate(parts)])
+        cols = np.concatenate([np.tile(c, (4, 1)) for _, _, c in parts])
+        img = draw(pts, tris, cols, size=(80, 60), view=(0, 0, 1))
+        centre, corner = img[30, 40], img[4, 40]
+        assert centre[2] > 100 and centre[0] == 0, (order, centre)  # blue quad in front
+        assert corner[0] > 100 and corner[2] == 0, (order, corner)  # red quad behind it
+        assert tuple(img[0, 0]) == (255, 255, 255)  # the framing margin is background
+
+
+def test_png_round_trip_and_determinism():
+    img = (np.arange(7 * 5 * 3) * 11 % 256).astype(np.uint8).reshape(5, 7, 3)
+    assert np.array_equal(read_png(png_bytes(img)), img)
+    pts, tris = quad(0.0, -1, 1, -1, 1)
+    cols = np.eye(3)[[0, 1, 2, 0]]
+    assert png_bytes(draw(pts, tris, cols)) == png_bytes(draw(pts, tris, cols))
+
+
+def test_twenty_thousand_triangles_in_seconds():
+    n = 100
+    th, ph = np.meshgrid(np.linspace(0, np.pi, n), np.linspace(0, 2 * np.pi, n, endpoint=False), indexing="ij")
+    pts = np.stack([np.sin(th) * np.cos(ph), np.cos(th), np.sin(th) * np.sin(ph)], -1).reshape(-1, 3)
+    i, j = np.meshgrid(np.arange(n - 1), np.arange(n), indexing="ij")
+    a, b = i * n + j, i * n + (j + 1) % n
+    tris = np.concatenate([np.stack([a, b, a + n], -1).reshape(-1, 3), np.stack([b, b + n, a + n], -1).reshape(-1, 3)])
+    labels = (pts[:, 0] > 0).astype(int) + 2 * (pts[:, 1] > 0)
+    start = time.perf_counter()
+    img = draw(pts, tris, palette(4)[labels], colors_of="nearest-vertex")
+    elapsed = time.perf_counter() - start
+    assert len(tris) == 19800 and elapsed < 10, elapsed  # ~0.5 s alone; loose for loaded machines
+    covered = np.any(img != 255, axis=2).mean()
+    assert 0.2 < covered < 0.9, covered  # a sphere framed in the picture
 
 
 def test_segmentation_and_heat_map_pictures(tmp_path):
-    env = {**os.environ, "EGL_PLATFORM": "surfaceless"}
     seg = str(tmp_path / "seg.png")
     r = subprocess.run(CLI + ["render", SAMPLE, "-o", seg, "--segmentation", "spatial", "--parts", "4"],
-                       capture_output=True, text=True, env=env)
+                       capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
     assert "4 segments" in r.stdout
-    shape, n = colours(seg)
-    assert shape[:2] == (600, 800) and n > 20  # a shaded, coloured mesh, not a blank image
+    img = read_png(seg)
+    assert img.shape == (600, 800, 3)
+    drawn = img[np.any(img < 250, axis=2)]
+    assert len(drawn) > 0.05 * 600 * 800  # not a blank picture
+    # Every segment's colour is in the picture, shading aside.
+    found = chroma(drawn)
+    for colour in chroma(palette(4)):
+        assert np.sum(np.abs(found - colour).max(axis=1) < 0.04) > 200, colour
+    again = str(tmp_path / "again.png")
+    subprocess.run(CLI + ["render", SAMPLE, "-o", again, "--segmentation", "spatial", "--parts", "4"], check=True,
+                   capture_output=True)
+    assert open(seg, "rb").read() == open(again, "rb").read()
     enc = str(tmp_path / "w.animz")
     subprocess.run(CLI + ["encode", SAMPLE, "-o", enc, "-q", "--relative-tolerance", "1e-2"], check=True)
     heat = str(tmp_path / "heat.png")
     r = subprocess.run(CLI + ["render", SAMPLE, "-o", heat, "--error-from", enc, "--time", "40"],
-                       capture_output=True, text=True, env=env)
+                       capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
-    assert "error heat map" in r.stdout and colours(heat)[1] > 20
+    assert "error heat map" in r.stdout
+    assert len(np.unique(read_png(heat).reshape(-1, 3), axis=0)) > 20
