@@ -37,7 +37,7 @@ clean:
 	rm -rf out .pytest_cache .hypothesis
 
 paper: install
-	EGL_PLATFORM=surfaceless $(ANIMZ) paper -o out/paper
+	$(ANIMZ) paper -o out/paper
 
 bench: install
 	$(ANIMZ) bench -o bench/results

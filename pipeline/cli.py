@@ -261,7 +261,7 @@ def import_(source, output, animation, fps, prim):
 @data_option
 @click.option("-o", "--output", "out_dir", default="out/paper", show_default=True,
               type=click.Path(file_okay=False), help="Folder for report.md and the figures.")
-@click.option("--no-render", is_flag=True, help="Skip the Open3D pictures.")
+@click.option("--no-render", is_flag=True, help="Skip the pictures.")
 def paper(data_dir, out_dir, no_render):
     """Reproduce the paper's Table 1 (Chicken Crossing, frames 0-10) and its segmentation figures."""
     from pipeline.paper import run_report
@@ -282,7 +282,7 @@ def paper(data_dir, out_dir, no_render):
 @click.option("--error-from", type=click.Path(dir_okay=False),
               help="An .animz of SOURCE: draw the per-vertex error heat map instead (blue 0, red = tolerance).")
 def render(source, output, track, time_code, to_time, segmentation, parts, error_from):
-    """Draw a segmentation coloured by segment, or an error heat map, as PNG (Open3D, headless)."""
+    """Draw a segmentation coloured by segment, or an error heat map, as PNG (software rasteriser, no GPU)."""
     from pipeline import render as rd
     from stages.read import UsdMeshReader
 
