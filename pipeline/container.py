@@ -215,8 +215,8 @@ class ContainerFile:
             if index.kind != KIND_INDEX or index.end != self.size - _TRAILER.size:
                 return None
             self.verify(index)
-            from pipeline.schema import validate
-            validate(index.meta, "index", f"{self.path}: index")
+            from pipeline.schema import check
+            check(index.meta, "index", f"{self.path}: index")
             refs = []
             for entry in index.meta.get("records", []):
                 ref = self._record_at(int(entry["offset"]))

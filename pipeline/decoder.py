@@ -10,7 +10,7 @@ import numpy as np
 
 from pipeline.chunk import decode_chunk, decode_chunk_frame, decode_chunk_frames
 from pipeline.container import KIND_CHUNK, KIND_LAYER, KIND_TOPOLOGY, ContainerFile, RecordRef
-from pipeline.schema import validate
+from pipeline.schema import check
 from pipeline.topology import forest_for, topology_from_body
 from stages.errors import CorruptChunkError, FormatError, FrameNotFoundError
 
@@ -30,7 +30,7 @@ class Reader:
         self.path = path
         self._file = ContainerFile(path)
         try:
-            validate(self._file.header, "header", f"{path}: header")
+            check(self._file.header, "header", f"{path}: header")
             self._build()
         except BaseException:
             self._file.close()
@@ -71,12 +71,12 @@ class Reader:
             if ref.kind == KIND_LAYER and self._layer is None:
                 self._layer = ref
             elif ref.kind == KIND_TOPOLOGY:
-                validate(ref.meta, "topology", f"{self.path}: topology at byte {ref.offset}")
+                check(ref.meta, "topology", f"{self.path}: topology at byte {ref.offset}")
                 if ref.meta["id"] in self._topologies:
                     raise FormatError(f"{self.path}: topology id {ref.meta['id']} appears twice")
                 self._topologies[ref.meta["id"]] = ref
             elif ref.kind == KIND_CHUNK:
-                validate(ref.meta, "chunk", f"{self.path}: chunk at byte {ref.offset}")
+                check(ref.meta, "chunk", f"{self.path}: chunk at byte {ref.offset}")
                 track = ref.meta["track"]
                 if track >= len(self.tracks):
                     raise FormatError(f"{self.path}: chunk at byte {ref.offset} names track {track}, "

@@ -1,0 +1,102 @@
+"""The reader's schema check (pipeline.schema.check, no jsonschema) gives jsonschema's verdicts."""
+import copy
+import json
+import subprocess
+import sys
+
+import pytest
+from hypothesis import HealthCheck, given, settings, strategies as st
+
+from conftest import SAMPLE
+from pipeline.encoder import EncodeOptions, encode_file
+from pipeline.schema import check, validate
+from stages.errors import FormatError
+
+JSON = st.recursive(st.none() | st.booleans() | st.integers(-3, 5000) | st.floats(-2.0, 1e3) |
+                    st.sampled_from(["", "/a", "animz", "x" * 40, "0123456789abcdef" * 2, "forest", "mean",
+                                     "animz.predict.affine", "inter", "key"]),
+                    lambda inner: st.lists(inner, max_size=4) | st.dictionaries(st.sampled_from(
+                        ["id", "step", "order", "a_bits", "mode", "lossless", "tolerance", "path", "frames"]),
+                        inner, max_size=3), max_leaves=6)
+
+
+@pytest.fixture(scope="module")
+def metadata(tmp_path_factory):
+    """Real metadata of every kind the reader checks, from an encoded file."""
+    import pipeline
+    from pipeline.container import KIND_CHUNK, KIND_TOPOLOGY
+    path = str(tmp_path_factory.mktemp("sc") / "w.animz")
+    encode_file(SAMPLE, path, EncodeOptions(relative_tolerance=1e-3, max_interval=16))
+    with pipeline.open(path) as r:
+        f = r._file
+        out = [("header", f.header), ("index", f.index_meta)]
+        out += [("chunk", ref.meta) for ref in f.records if ref.kind == KIND_CHUNK][:3]
+        out += [("topology", ref.meta) for ref in f.records if ref.kind == KIND_TOPOLOGY][:1]
+    return path, out
+
+
+def verdict(fn, instance, name):
+    try:
+        fn(instance, name, "m")
+        return True
+    except FormatError:
+        return False
+
+
+def paths(value, at=()):
+    """Every location inside a JSON value."""
+    yield at
+    if isinstance(value, dict):
+        for k, v in value.items():
+            yield from paths(v, at + (k,))
+    elif isinstance(value, list):
+        for i, v in enumerate(value[:6]):
+            yield from paths(v, at + (i,))
+
+
+def test_real_metadata_passes_both(metadata):
+    _, items = metadata
+    assert {name for name, _ in items} == {"header", "index", "chunk", "topology"}
+    for name, meta in items:
+        assert verdict(check, meta, name) and verdict(validate, meta, name), name
+
+
+@settings(max_examples=600, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(data=st.data(), action=st.sampled_from(["replace", "delete", "add"]), value=JSON)
+def test_mutated_metadata_same_verdict(metadata, data, action, value):
+    _, items = metadata
+    name, meta = data.draw(st.sampled_from(items))
+    meta = copy.deepcopy(meta)
+    where = data.draw(st.sampled_from(list(paths(meta))))
+    parent = meta
+    for step in where[:-1]:
+        parent = parent[step]
+    if not where:
+        meta = value
+    elif action == "replace":
+        parent[where[-1]] = value
+    elif action == "delete":
+        del parent[where[-1]]
+    elif isinstance(parent[where[-1]], dict):
+        parent[where[-1]][data.draw(st.sampled_from(["id", "mode", "extra", "step"]))] = value
+    else:
+        parent[where[-1]] = [value, value] if data.draw(st.booleans()) else value
+    assert verdict(check, meta, name) == verdict(validate, meta, name), json.dumps(meta)[:300]
+
+
+def test_check_names_the_violation(metadata):
+    chunk = copy.deepcopy(next(meta for name, meta in metadata[1] if name == "chunk"))
+    chunk["quantizer"] = {"id": "animz.quantize.uniform", "step": -1.0}
+    with pytest.raises(FormatError, match="chunk: quantizer: matches 0 of the 2 allowed forms"):
+        check(chunk, "chunk", "chunk")
+    with pytest.raises(FormatError, match="header: tracks/0/path"):
+        check({"format": "animz", "format_version": [1, 0], "writer": "w", "mode": {"lossless": True},
+               "pipeline": [], "tracks": [{"path": "no-slash", "frames": 1}]}, "header", "header")
+
+
+def test_reading_does_not_import_jsonschema(metadata):
+    path, _ = metadata
+    code = ("import sys, pipeline; r = pipeline.open(%r); r.frame(r.times(r.tracks[0])[-1], r.tracks[0]); "
+            "print('jsonschema' in sys.modules, 'scipy' in sys.modules)" % path)
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.split() == ["False", "False"], out
