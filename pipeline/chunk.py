@@ -281,14 +281,30 @@ def _to_points(quantizer, lattice: np.ndarray) -> np.ndarray:
         raise FormatError(f"chunk decodes outside the float32 range ({exc})") from None
 
 
+def _affine_side(meta, streams, entropy, frames: int):
+    """Segment labels and the coded parameter differences of the first ``frames`` inter frames."""
+    if {"labels", "params"} - set(streams):
+        raise FormatError("affine chunk lacks its labels or parameters")
+    count, segments = meta["count"], meta.get("segments")
+    labels = decode_labels(streams["labels"], meta["vertices"], segments, entropy)
+    deltas = entropy.decode(streams["params"], (count - 1) * segments * 12).reshape(count - 1, segments, 3, 4)
+    return labels, deltas[:frames]
+
+
 def _decode_inter_native(meta, opened, forest, upto, separate=False):
-    """The fused compiled path for delta/velocity chunks (the numpy path's output);
-    ``upto`` = -j: frame j alone; ``separate``: a list of frames (uniform lattices only)."""
+    """The fused compiled path (the numpy path's output); ``upto`` = -j: frame j alone;
+    ``separate``: a list of frames (uniform lattices only)."""
     (quantizer, intra, temporal, spatial, layout, entropy), streams, key = opened
     count, vertices = meta["count"], meta["vertices"]
     planes = entropy.decode_planes(streams["inter"], (count - 1) * vertices * 3)
     frames = count - 1 if upto is None else (upto if upto < 0 else min(int(upto), count - 1))
     step = quantizer.step if isinstance(quantizer, UniformQuantizer) else None
+    if isinstance(temporal, AffinePredictor):
+        labels, deltas = _affine_side(meta, streams, entropy, abs(frames))
+        out = native.decode_affine(planes, count - 1, vertices, layout.axes, layout.vertices == "forest", forest,
+                                   spatial.mode, key, labels, temporal.parameters(deltas), temporal.a_bits,
+                                   temporal.b_bits, frames, step, separate)
+        return out if step is not None else _to_points(quantizer, out)
     out = native.decode_inter(planes, count - 1, vertices, layout.axes, layout.vertices == "forest",
                               forest, spatial.mode, temporal.order, key, frames, step, separate)
     return out if step is not None else _to_points(quantizer, out)
@@ -313,7 +329,7 @@ def _open_chunk(meta: dict, body: bytes, forest: SpanningForest):
 
 def _native_ok(meta, opened) -> bool:
     quantizer, temporal = opened[0][0], opened[0][2]
-    return meta["count"] > 1 and native.available() and isinstance(temporal, TemporalPredictor) \
+    return meta["count"] > 1 and native.available() and isinstance(temporal, (TemporalPredictor, AffinePredictor)) \
         and isinstance(quantizer, (UniformQuantizer, Float32BitsQuantizer))
 
 
@@ -366,12 +382,8 @@ def _decode_bounded(meta: dict, forest: SpanningForest, opened, upto) -> np.ndar
     else:
         residuals = np.zeros((0, vertices, 3), np.int64)
     if isinstance(temporal, AffinePredictor):
-        if {"labels", "params"} - set(streams):
-            raise FormatError("affine chunk lacks its labels or parameters")
-        segments = meta.get("segments")
-        labels = decode_labels(streams["labels"], vertices, segments, entropy)
-        deltas = entropy.decode(streams["params"], (count - 1) * segments * 12).reshape(count - 1, segments, 3, 4)
-        lattice = temporal.decode(key, residuals, labels, deltas[:residuals.shape[0]])
+        labels, deltas = _affine_side(meta, streams, entropy, residuals.shape[0])
+        lattice = temporal.decode(key, residuals, labels, deltas)
     else:
         lattice = temporal.decode(key, residuals)
     return _to_points(quantizer, lattice)

@@ -70,11 +70,18 @@ class AffinePredictor(Codec):
     def decode(self, key: np.ndarray, residuals: np.ndarray, labels: np.ndarray, deltas: np.ndarray):
         if deltas.shape[0] != residuals.shape[0]:
             raise FormatError("affine parameters and residuals cover different frame counts")
-        params = np.cumsum(deltas, axis=0)
-        if params.size and np.abs(params).max() > (1 << 30):
-            raise FormatError("affine parameters out of range")
+        params = self.parameters(deltas)
         frames = np.empty((residuals.shape[0] + 1,) + key.shape, np.int64)
         frames[0] = key
         for t in range(1, frames.shape[0]):
             frames[t] = self._predict(frames[t - 1], labels, params[t - 1]) + residuals[t - 1]
         return frames
+
+    @staticmethod
+    def parameters(deltas: np.ndarray) -> np.ndarray:
+        """Per-frame parameters from their coded differences, range-checked (also what the
+        native decoder is given)."""
+        params = np.cumsum(deltas, axis=0)
+        if params.size and np.abs(params).max() > (1 << 30):
+            raise FormatError("affine parameters out of range")
+        return params

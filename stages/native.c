@@ -330,6 +330,74 @@ int animz_decode_frame(const uint8_t *planes, int64_t width, int64_t frames, int
     return 0;
 }
 
+/* An affine-predicted chunk (stages/affine_predict.py), frames 0..upto: frame t from the decoded
+ * frame t-1 as x + ((A (x - c) + (b << (a_bits - b_bits)) + half) >> a_bits) + residual, with c
+ * the floor of its segment's mean in frame t-1. `params`: (frames, segments, 3, 4) fixed-point
+ * rows (A | b), already summed over time. Every frame depends on the previous one through the
+ * centroids, so a single frame (last_only) rebuilds those before it. Output as
+ * animz_decode_inter (last_only: frame upto alone). Returns 0, or -1 when memory runs out. */
+int animz_decode_affine(const uint8_t *planes, int64_t width, int64_t frames, int64_t vertices,
+                        int32_t axes, int32_t forest_order, const int64_t *order,
+                        int32_t spatial, const int64_t *parent, const int64_t *nb_ptr,
+                        const int64_t *nb_idx, const int64_t *key, const int64_t *labels,
+                        int64_t segments, const int64_t *params, int32_t a_bits, int32_t b_bits,
+                        int64_t upto, int32_t last_only, double step, float *const *out_rows,
+                        int64_t *out_lattice) {
+    int64_t n = vertices * 3;
+    int64_t group = DECODE_GROUP < upto ? DECODE_GROUP : (upto > 0 ? upto : 1);
+    int64_t *x = malloc(sizeof(int64_t) * (size_t)(n > 0 ? group * n : 1));
+    int64_t *pos = malloc(sizeof(int64_t) * (size_t)(n > 0 ? n : 1));
+    int64_t *cen = malloc(sizeof(int64_t) * (size_t)(3 * segments + 1));
+    int64_t *members = calloc((size_t)(segments + 1), sizeof(int64_t));
+    int64_t total[3 * DECODE_GROUP];
+    if (!x || !pos || !cen || !members) { free(x); free(pos); free(cen); free(members); return -1; }
+    int64_t shift = a_bits - b_bits, half = a_bits ? INT64_C(1) << (a_bits - 1) : 0;
+    for (int64_t v = 0; v < vertices; v++) members[labels[v]]++;
+    memcpy(pos, key, sizeof(int64_t) * (size_t)n);
+    if (!last_only || upto == 0) {
+        if (out_rows) for (int64_t j = 0; j < n; j++) out_rows[0][j] = (float)((double)pos[j] * step);
+        else memcpy(out_lattice, pos, sizeof(int64_t) * (size_t)n);
+    }
+    for (int64_t f0 = 0; f0 < upto; f0 += group) {
+        int64_t g_count = f0 + group < upto ? group : upto - f0, m = 3 * g_count;
+        planes_to_group(planes, width, frames, vertices, axes, forest_order, order, f0, g_count, x);
+        if (spatial != SPATIAL_NONE)
+            undo_spatial_group(x, m, vertices, spatial, order, parent, nb_ptr, nb_idx, total);
+        for (int64_t g = 0; g < g_count; g++) {
+            int64_t f = f0 + g + 1;  /* output frame */
+            int write = !last_only || f == upto;
+            float *row = out_rows ? out_rows[last_only ? 0 : f] : NULL;
+            int64_t *lat = out_lattice ? out_lattice + (last_only ? 0 : f * n) : NULL;
+            const int64_t *frame_params = params + (f - 1) * segments * 12;
+            memset(cen, 0, sizeof(int64_t) * (size_t)(3 * segments));
+            for (int64_t v = 0; v < vertices; v++)  /* wraps modulo 2^64 as numpy's sums */
+                for (int a = 0; a < 3; a++) cen[3 * labels[v] + a] += pos[3 * v + a];
+            for (int64_t s = 0; s < segments; s++)
+                for (int a = 0; a < 3; a++) cen[3 * s + a] = floor_div(cen[3 * s + a], members[s] ? members[s] : 1);
+            for (int64_t v = 0; v < vertices; v++) {
+                int64_t s = labels[v], *p = pos + 3 * v;
+                const int64_t *c = cen + 3 * s, *q = frame_params + 12 * s, *r = x + v * m + 3 * g;
+                int64_t d0 = p[0] - c[0], d1 = p[1] - c[1], d2 = p[2] - c[2], next[3];
+                for (int a = 0; a < 3; a++) {
+                    const int64_t *row_a = q + 4 * a;
+                    int64_t motion = row_a[0] * d0 + row_a[1] * d1 + row_a[2] * d2 +
+                                     (int64_t)((uint64_t)row_a[3] << shift);
+                    next[a] = p[a] + ((motion + half) >> a_bits) + r[a];
+                }
+                for (int a = 0; a < 3; a++) {
+                    p[a] = next[a];
+                    if (write) {
+                        if (row) row[3 * v + a] = (float)((double)next[a] * step);
+                        else lat[3 * v + a] = next[a];
+                    }
+                }
+            }
+        }
+    }
+    free(x); free(pos); free(cen); free(members);
+    return 0;
+}
+
 /* ---- encoding ---------------------------------------------------------------------------- */
 
 static inline uint64_t zigzag(int64_t v) { return ((uint64_t)v << 1) ^ (uint64_t)(v >> 63); }
@@ -601,4 +669,4 @@ int64_t animz_spanning_forest(const int64_t *indptr, const int64_t *indices, int
 }
 
 /* Bumped whenever a kernel's signature or meaning changes; the loader refuses a stale build. */
-int animz_native_version(void) { return 10; }
+int animz_native_version(void) { return 11; }

@@ -12,7 +12,7 @@ import os
 
 import numpy as np
 
-VERSION = 10
+VERSION = 11
 _LIB_PATH = os.path.join(os.path.dirname(os.path.abspath(__file__)), "_native.so")
 _AXES = {"fva": 0, "avf": 1, "afv": 2}
 _SPATIAL = {"none": 0, "parent": 1, "mean": 2}
@@ -41,6 +41,9 @@ def _load():
                                        i64, ctypes.c_double, ptr, ptr]
     lib.animz_decode_frame.restype = ctypes.c_int
     lib.animz_decode_frame.argtypes = lib.animz_decode_inter.argtypes
+    lib.animz_decode_affine.restype = ctypes.c_int
+    lib.animz_decode_affine.argtypes = [ptr, i64, i64, i64, i32, i32, ptr, i32, ptr, ptr, ptr, ptr, ptr, i64, ptr,
+                                        i32, i32, i64, i32, ctypes.c_double, ptr, ptr]
     lib.animz_quantize.restype = None
     lib.animz_quantize.argtypes = [ptr, i64, ctypes.c_double, ptr]
     lib.animz_measure.restype = None
@@ -101,6 +104,37 @@ def decode_inter(planes: np.ndarray, frames: int, vertices: int, axes: str, fore
         -upto if single else upto, float(step) if step is not None else 0.0,
         None if points is None else (_ptr(points) if single else rows),
         _ptr(lattice) if lattice is not None else None)
+    if rc != 0:
+        raise MemoryError("animz native decode: out of memory")
+    return points if points is not None else lattice
+
+
+def decode_affine(planes: np.ndarray, frames: int, vertices: int, axes: str, forest_order: bool, forest,
+                  spatial: str, key: np.ndarray, labels: np.ndarray, params: np.ndarray, a_bits: int, b_bits: int,
+                  upto: int, step: float | None, separate: bool = False):
+    """``decode_inter`` for an affine-predicted chunk: ``labels`` (V,) in 0..S-1, ``params``
+    (at least ``upto``, S, 3, 4) int64, summed over time (``AffinePredictor.decode``'s)."""
+    planes = np.ascontiguousarray(planes, dtype=np.uint8)
+    key = np.ascontiguousarray(key, dtype=np.int64)
+    labels = np.ascontiguousarray(labels, dtype=np.int64)
+    params = np.ascontiguousarray(params, dtype=np.int64)
+    order, parent, nb_ptr, nb_idx = _forest_args(forest, spatial)
+    single = upto < 0
+    upto = -upto if single else upto
+    shape = (vertices, 3) if single else (upto + 1, vertices, 3)
+    points = lattice = None
+    if step is None:
+        lattice = np.empty(shape, np.int64)
+    else:
+        points = [np.empty((vertices, 3), np.float32) for _ in range(upto + 1)] if separate and not single \
+            else np.empty(shape, np.float32)
+        rows = (ctypes.c_void_p * (1 if single else upto + 1))(
+            *([points.ctypes.data] if single else [p.ctypes.data for p in points]))
+    rc = _lib.animz_decode_affine(
+        _ptr(planes), planes.shape[0], frames, vertices, _AXES[axes], int(forest_order), _ptr(order),
+        _SPATIAL[spatial], _ptr(parent), _ptr(nb_ptr), _ptr(nb_idx), _ptr(key), _ptr(labels), params.shape[1],
+        _ptr(params), int(a_bits), int(b_bits), upto, int(single), float(step) if step is not None else 0.0,
+        rows if points is not None else None, _ptr(lattice) if lattice is not None else None)
     if rc != 0:
         raise MemoryError("animz native decode: out of memory")
     return points if points is not None else lattice

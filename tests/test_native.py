@@ -212,3 +212,67 @@ def test_native_payload_of_given_residuals_matches_numpy(seed, frames, mode, axe
     finally:
         native._lib = saved
     assert fast == slow
+
+
+def affine_chunk(rng, forest, n, frames, segments, mode, layout, a_bits, b_bits, magnitude, spread, quantizer):
+    """An affine-predicted chunk with random labels (some segments empty), parameters and residuals."""
+    from stages.affine_predict import AffinePredictor
+    entropy, intra = ZstdResidualCodec(3), TreeDeltaIntra()
+    temporal, spatial = AffinePredictor(a_bits, b_bits), SpatialPredictor(mode)
+    key = rng.integers(-magnitude, magnitude + 1, size=(n, 3))
+    labels = rng.integers(0, segments, size=n)
+    deltas = rng.integers(-spread, spread + 1, size=(frames - 1, segments, 3, 4))
+    residuals = rng.integers(-magnitude, magnitude + 1, size=(frames - 1, n, 3))
+    streams = [encode_key(key, forest, intra, layout, entropy),
+               entropy.encode(layout.encode(spatial.encode(residuals, forest), forest.order)),
+               entropy.encode(labels), entropy.encode(deltas)]
+    meta = {"count": frames, "vertices": n, "quantizer": quantizer.get_config(), "intra": intra.get_config(),
+            "temporal": temporal.get_config(), "spatial": spatial.get_config(), "layout": layout.get_config(),
+            "entropy": entropy.get_config(), "streams": ["key", "inter", "labels", "params"], "segments": segments}
+    return meta, pack_streams(streams)
+
+
+def outcome(fn, *args):
+    from stages.errors import FormatError
+    try:
+        out = fn(*args)
+        return out.dtype, out.shape, out.view(np.uint32).tobytes()
+    except FormatError as exc:
+        return "FormatError", str(exc)
+
+
+@settings(max_examples=80, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), frames=st.integers(2, 11), segments=st.integers(1, 6),
+       mode=st.sampled_from(MODES), vertices=st.sampled_from(VERTEX_ORDERS), axes=st.sampled_from(AXES),
+       bits=st.sampled_from([(16, 4), (0, 0), (24, 24), (8, 1)]), magnitude=st.sampled_from([3, 1000, 2**20, 2**40]),
+       spread=st.sampled_from([0, 40, 2**27]), lossless=st.booleans(), data=st.data())
+def test_native_affine_decode_matches_numpy(seed, frames, segments, mode, vertices, axes, bits, magnitude,
+                                            spread, lossless, data):
+    """Whole chunk, frames 0..upto, one frame, separate frames: the C kernel gives the numpy
+    reference's values (or the same error), bit for bit, wrapped int64 arithmetic included."""
+    from pipeline.chunk import decode_chunk_frame, decode_chunk_frames
+
+    def paths():
+        return [outcome(decode_chunk, meta, body, forest, upto), outcome(decode_chunk_frame, meta, body, forest, j),
+                outcome(lambda *a: np.stack(decode_chunk_frames(*a)), meta, body, forest)]
+    rng = np.random.default_rng(seed)
+    forest, n = grid_forest(5, 6, extra_components=2)
+    q = Float32BitsQuantizer() if lossless else UniformQuantizer(step=0.00137)
+    meta, body = affine_chunk(rng, forest, n, frames, segments, mode, ResidualLayout(vertices, axes), *bits,
+                              magnitude, spread, q)
+    upto = data.draw(st.one_of(st.none(), st.integers(0, frames)))
+    j = data.draw(st.integers(1, frames - 1))
+    calls = []
+    real = native.decode_affine
+    native.decode_affine = lambda *a, **k: calls.append(1) or real(*a, **k)
+    try:
+        fast = paths()
+    finally:
+        native.decode_affine = real
+    saved, native._lib = native._lib, None
+    try:
+        slow = paths()
+    finally:
+        native._lib = saved
+    assert len(calls) == 3  # the kernel ran every time
+    assert fast == slow
