@@ -284,6 +284,31 @@ int animz_decode_key(const uint8_t *planes, int64_t width, int64_t vertices, int
     return 0;
 }
 
+/* sum[v][a] = sum over inter frames f < target of w_f * residual_f[v][a] (w_f = 1, or
+ * target - f for order 2) for layouts whose vertices are consecutive (fva, afv): one row of
+ * `vertices` codes per (frame, axis), added into a per-axis accumulator. Modulo 2^64, so in
+ * any order the same as the per-vertex sums. Returns -1 when memory runs out. */
+static int sum_rows(const uint8_t *planes, int64_t width, int64_t count, int64_t vertices,
+                    int64_t s_f, int64_t s_a, int forest_order, const int64_t *order,
+                    int temporal_order, int64_t target, int64_t *sum) {
+    int64_t *acc = calloc((size_t)(vertices > 0 ? vertices : 1), sizeof(int64_t));
+    if (!acc) return -1;
+    for (int64_t a = 0; a < 3; a++) {
+        memset(acc, 0, sizeof(int64_t) * (size_t)vertices);
+        for (int64_t f = 0; f < target; f++) {
+            int64_t base = a * s_a + f * s_f, w = temporal_order == 2 ? target - f : 1;
+            if (width == 1 && w == 1) {
+                const uint8_t *row = planes + base;
+                for (int64_t p = 0; p < vertices; p++) acc[p] += (int64_t)(row[p] >> 1) ^ -(int64_t)(row[p] & 1);
+            } else
+                for (int64_t p = 0; p < vertices; p++) acc[p] += w * unzigzag(read_code(planes, width, count, base + p));
+        }
+        for (int64_t p = 0; p < vertices; p++) sum[3 * (forest_order ? order[p] : p) + a] = acc[p];
+    }
+    free(acc);
+    return 0;
+}
+
 /* One frame of a chunk, `target` (1..frames), without the frames before it. For spatial modes
  * none and parent the spatial undo is linear (a sum along the forest), and so is the temporal
  * sum: frame j = key + undo(sum over inter frames f < j of w_f * residual_f), w_f = 1 for
@@ -303,7 +328,12 @@ int animz_decode_frame(const uint8_t *planes, int64_t width, int64_t frames, int
     int64_t *sum = calloc((size_t)(n > 0 ? n : 1), sizeof(int64_t));
     if (!sum) return -1;
     layout_strides(axes, frames, vertices, &s_f, &s_v, &s_a);
-    for (int64_t p0 = 0; p0 < vertices; p0 += BLOCK) {
+    if (s_v == 1) {  /* frames are rows of consecutive vertices: sum row by row, vectorised */
+        if (sum_rows(planes, width, count, vertices, s_f, s_a, forest_order, order, temporal_order, target, sum)) {
+            free(sum);
+            return -1;
+        }
+    } else for (int64_t p0 = 0; p0 < vertices; p0 += BLOCK) {
         int64_t p1 = p0 + BLOCK < vertices ? p0 + BLOCK : vertices;
         for (int64_t a = 0; a < 3; a++)
             for (int64_t p = p0; p < p1; p++) {
