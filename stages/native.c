@@ -166,8 +166,14 @@ static void planes_to_group(const uint8_t *planes, int64_t width, int64_t frames
         for (int64_t p = 0; p < vertices; p++) {
             int64_t v = forest_order ? order[p] : p, base = a * s_a + p * s_v + f0 * s_f;
             int64_t *dst = x + v * g_count * 3 + a;
-            for (int64_t g = 0; g < g_count; g++)
-                dst[3 * g] = unzigzag(read_code(planes, width, count, base + g * s_f));
+            if (width == 1)  /* the common case: one byte per code */
+                for (int64_t g = 0; g < g_count; g++) {
+                    uint8_t c = planes[base + g * s_f];
+                    dst[3 * g] = (int64_t)(c >> 1) ^ -(int64_t)(c & 1);
+                }
+            else
+                for (int64_t g = 0; g < g_count; g++)
+                    dst[3 * g] = unzigzag(read_code(planes, width, count, base + g * s_f));
         }
 }
 
