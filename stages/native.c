@@ -11,6 +11,7 @@
 #include <string.h>
 
 #define DECODE_GROUP 8  /* inter frames whose residuals are unpacked together */
+#define AFFINE_GROUP 4  /* the same for affine chunks, whose frames are made one after another */
 #define BLOCK 256  /* vertices per tile: a tile's frames stay in cache between axes */
 
 enum { AXES_FVA = 0, AXES_AVF = 1, AXES_AFV = 2 };
@@ -375,21 +376,28 @@ int animz_decode_frame(const uint8_t *planes, int64_t width, int64_t frames, int
 int animz_decode_affine(const uint8_t *planes, int64_t width, int64_t frames, int64_t vertices,
                         int32_t axes, int32_t forest_order, const int64_t *order,
                         int32_t spatial, const int64_t *parent, const int64_t *nb_ptr,
-                        const int64_t *nb_idx, const int64_t *key, const int64_t *labels,
+                        const int64_t *nb_idx, const int64_t *key, const int32_t *labels,
                         int64_t segments, const int64_t *params, int32_t a_bits, int32_t b_bits,
                         int64_t upto, int32_t last_only, double step, float *const *out_rows,
                         int64_t *out_lattice) {
     int64_t n = vertices * 3;
-    int64_t group = DECODE_GROUP < upto ? DECODE_GROUP : (upto > 0 ? upto : 1);
+    int64_t group = AFFINE_GROUP < upto ? AFFINE_GROUP : (upto > 0 ? upto : 1);
     int64_t *x = malloc(sizeof(int64_t) * (size_t)(n > 0 ? group * n : 1));
     int64_t *pos = malloc(sizeof(int64_t) * (size_t)(n > 0 ? n : 1));
     int64_t *cen = malloc(sizeof(int64_t) * (size_t)(3 * segments + 1));
+    int64_t *sums = calloc((size_t)(3 * segments + 1), sizeof(int64_t));  /* of the frame in pos */
     int64_t *members = calloc((size_t)(segments + 1), sizeof(int64_t));
     int64_t total[3 * DECODE_GROUP];
-    if (!x || !pos || !cen || !members) { free(x); free(pos); free(cen); free(members); return -1; }
+    if (!x || !pos || !cen || !sums || !members) {
+        free(x); free(pos); free(cen); free(sums); free(members);
+        return -1;
+    }
     int64_t shift = a_bits - b_bits, half = a_bits ? INT64_C(1) << (a_bits - 1) : 0;
-    for (int64_t v = 0; v < vertices; v++) members[labels[v]]++;
     memcpy(pos, key, sizeof(int64_t) * (size_t)n);
+    for (int64_t v = 0; v < vertices; v++) {  /* sums wrap modulo 2^64 as numpy's */
+        members[labels[v]]++;
+        for (int a = 0; a < 3; a++) sums[3 * labels[v] + a] += pos[3 * v + a];
+    }
     if (!last_only || upto == 0) {
         if (out_rows) for (int64_t j = 0; j < n; j++) out_rows[0][j] = (float)((double)pos[j] * step);
         else memcpy(out_lattice, pos, sizeof(int64_t) * (size_t)n);
@@ -405,11 +413,9 @@ int animz_decode_affine(const uint8_t *planes, int64_t width, int64_t frames, in
             float *row = out_rows ? out_rows[last_only ? 0 : f] : NULL;
             int64_t *lat = out_lattice ? out_lattice + (last_only ? 0 : f * n) : NULL;
             const int64_t *frame_params = params + (f - 1) * segments * 12;
-            memset(cen, 0, sizeof(int64_t) * (size_t)(3 * segments));
-            for (int64_t v = 0; v < vertices; v++)  /* wraps modulo 2^64 as numpy's sums */
-                for (int a = 0; a < 3; a++) cen[3 * labels[v] + a] += pos[3 * v + a];
             for (int64_t s = 0; s < segments; s++)
-                for (int a = 0; a < 3; a++) cen[3 * s + a] = floor_div(cen[3 * s + a], members[s] ? members[s] : 1);
+                for (int a = 0; a < 3; a++) cen[3 * s + a] = floor_div(sums[3 * s + a], members[s] ? members[s] : 1);
+            memset(sums, 0, sizeof(int64_t) * (size_t)(3 * segments));  /* now of frame f, as it is made */
             for (int64_t v = 0; v < vertices; v++) {
                 int64_t s = labels[v], *p = pos + 3 * v;
                 const int64_t *c = cen + 3 * s, *q = frame_params + 12 * s, *r = x + v * m + 3 * g;
@@ -422,6 +428,7 @@ int animz_decode_affine(const uint8_t *planes, int64_t width, int64_t frames, in
                 }
                 for (int a = 0; a < 3; a++) {
                     p[a] = next[a];
+                    sums[3 * s + a] += next[a];
                     if (write) {
                         if (row) row[3 * v + a] = (float)((double)next[a] * step);
                         else lat[3 * v + a] = next[a];
@@ -430,7 +437,7 @@ int animz_decode_affine(const uint8_t *planes, int64_t width, int64_t frames, in
             }
         }
     }
-    free(x); free(pos); free(cen); free(members);
+    free(x); free(pos); free(cen); free(sums); free(members);
     return 0;
 }
 

@@ -116,7 +116,7 @@ def decode_affine(planes: np.ndarray, frames: int, vertices: int, axes: str, for
     (at least ``upto``, S, 3, 4) int64, summed over time (``AffinePredictor.decode``'s)."""
     planes = np.ascontiguousarray(planes, dtype=np.uint8)
     key = np.ascontiguousarray(key, dtype=np.int64)
-    labels = np.ascontiguousarray(labels, dtype=np.int64)
+    labels = np.ascontiguousarray(labels, dtype=np.int32)  # checked to be in 0..S-1
     params = np.ascontiguousarray(params, dtype=np.int64)
     order, parent, nb_ptr, nb_idx = _forest_args(forest, spatial)
     single = upto < 0
