@@ -223,6 +223,21 @@ def up_to_date(rec: dict | None, sha: str, config_sha: str, dst_root: str) -> bo
     return True
 
 
+def longest_first(jobs: list) -> list:
+    """Jobs by source size, largest first (ties in walk order): a long shot started last would
+    keep one worker busy while the others wait; started first, the short ones fill around it."""
+    def size(job):
+        source = job["source"]
+        try:
+            if is_url(source):
+                fs, path = filesystem(source)
+                return fs.size(path)
+            return os.path.getsize(source)
+        except OSError:
+            return 0  # process_one reports it
+    return sorted(jobs, key=size, reverse=True)
+
+
 def run_batch(src: str, dst: str, options: dict, workers: int = 1, other: str = "skip",
               scheduler: str | None = None, progress=None) -> list:
     """Process the tree; appends to DST/manifest.jsonl; returns this run's records."""
@@ -277,11 +292,11 @@ def run_batch(src: str, dst: str, options: dict, workers: int = 1, other: str = 
             except ImportError:
                 raise ConfigError("--scheduler needs dask.distributed (pip install distributed)") from None
             with Client(scheduler) as client:
-                for future in as_completed(client.map(process_one, jobs, pure=False)):
+                for future in as_completed(client.map(process_one, longest_first(jobs), pure=False)):
                     write(future.result())
         elif workers > 1 and len(jobs) > 1:
             with ProcessPoolExecutor(max_workers=workers) as pool:
-                for rec in pool.map(process_one, jobs):
+                for rec in pool.map(process_one, longest_first(jobs)):
                     write(rec)
         else:
             for job in jobs:

@@ -125,3 +125,15 @@ def test_one_long_stage_split_over_a_dask_cluster_is_byte_identical(tmp_path):
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
         encode_file(src, str(tmp_path / "dask.animz"), options, scheduler=cluster.scheduler_address)
     assert open(tmp_path / "dask.animz", "rb").read() == open(tmp_path / "local.animz", "rb").read()
+
+
+def test_longest_first_schedules_the_largest_sources_first(tmp_path):
+    from pipeline.batch import longest_first
+    sizes = {"a.usdc": 10, "b.usdc": 300, "c.usdc": 10, "d.usdc": 50, "missing.usdc": None}
+    jobs = []
+    for name, size in sizes.items():
+        if size is not None:
+            (tmp_path / name).write_bytes(b"x" * size)
+        jobs.append({"source": str(tmp_path / name)})
+    order = [os.path.basename(j["source"]) for j in longest_first(jobs)]
+    assert order == ["b.usdc", "d.usdc", "a.usdc", "c.usdc", "missing.usdc"]  # ties keep walk order
