@@ -204,7 +204,12 @@ static void undo_spatial_group(int64_t *x, int64_t m, int64_t vertices, int spat
             if (fits && c < 64) {
                 double r = RECIPROCAL[c];
                 for (int64_t k = 0; k < m; k++) {
-                    int64_t t = total[k] + c / 2, q = (int64_t)floor((double)t * r);
+                    /* floor as truncation then a step down for negative fractions: the same
+                     * value as floor(), and unlike floor() (under -std=c99) it vectorises */
+                    int64_t t = total[k] + c / 2;
+                    double quotient = (double)t * r;
+                    int64_t q = (int64_t)quotient;
+                    q -= (double)q > quotient;
                     q -= q * c > t;
                     q += (q + 1) * c <= t;
                     xv[k] += q;
