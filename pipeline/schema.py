@@ -123,6 +123,10 @@ def _array_keyword(key, rule, v, root, at):
     if key == "uniqueItems":
         dup = rule and any(_equal(a, b) for i, a in enumerate(v) for b in v[i + 1:])
         return (at, "has non-unique items") if dup else None
+    if rule.keys() == {"type"}:  # long arrays of plain values (a chunk's times): one loop
+        test = _TYPES[rule["type"]]
+        bad = next((i for i, item in enumerate(v) if not test(item)), None)
+        return None if bad is None else _keyword("type", rule["type"], v[bad], rule, root, at + (bad,))
     for i, item in enumerate(v):
         problem = _violation(item, rule, root, at + (i,))
         if problem is not None:
