@@ -121,6 +121,11 @@ def draw(points, triangles, colors, size=(800, 600), view=(0.0, 0.3, 1.0), color
     tris = np.asarray(triangles, np.int64).reshape(-1, 3)
     colors = np.asarray(colors, np.float64)
     width, height = int(size[0]) * supersample, int(size[1]) * supersample
+    finite = np.isfinite(points).all(axis=1)
+    if not finite.all():  # lossless caches may hold NaN or infinite points: leave their faces out
+        keep = finite[tris].all(axis=1)
+        tris, colors = tris[keep], (colors[keep] if colors_of == "face" else colors)
+        points = np.where(finite[:, None], points, points[finite].mean(axis=0) if finite.any() else 0.0)
     cam = look_at(points, view)
     xy = project(cam, width, height)
     owner, bary = rasterize(xy, cam[:, 2], tris, width, height)

@@ -392,7 +392,7 @@ int animz_decode_affine(const uint8_t *planes, int64_t width, int64_t frames, in
     int64_t *cen = malloc(sizeof(int64_t) * (size_t)(3 * segments + 1));
     int64_t *sums = calloc((size_t)(3 * segments + 1), sizeof(int64_t));  /* of the frame in pos */
     int64_t *members = calloc((size_t)(segments + 1), sizeof(int64_t));
-    int64_t total[3 * DECODE_GROUP];
+    int64_t total[3 * AFFINE_GROUP];
     if (!x || !pos || !cen || !sums || !members) {
         free(x); free(pos); free(cen); free(sums); free(members);
         return -1;

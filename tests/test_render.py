@@ -47,6 +47,14 @@ def test_nearer_triangle_wins_in_either_order():
         assert tuple(img[0, 0]) == (255, 255, 255)  # the framing margin is background
 
 
+def test_non_finite_points_leave_their_faces_out():
+    pts, tris = quad(0.0, -1, 1, -1, 1)
+    pts = np.concatenate([pts, [[np.nan, 0, 0]]])
+    tris = np.concatenate([tris, [[0, 1, 4]]])
+    img = draw(pts, tris, np.tile([0.0, 0.0, 1.0], (5, 1)), size=(40, 30), view=(0, 0, 1))
+    assert img[15, 20, 2] > 100 and img[15, 20, 0] == 0  # the finite quad is drawn
+
+
 def test_png_round_trip_and_determinism():
     img = (np.arange(7 * 5 * 3) * 11 % 256).astype(np.uint8).reshape(5, 7, 3)
     assert np.array_equal(read_png(png_bytes(img)), img)
