@@ -12,7 +12,7 @@ import zlib
 
 import numpy as np
 
-_BATCH = 1 << 22  # candidate pixels per batch: bounds memory at ~200 MB for any mesh
+_BATCH = 1 << 20  # candidate pixels per batch: about 150 MB of temporary arrays at most
 _LIGHT = np.array([-0.35, 0.55, 1.0]) / np.linalg.norm([-0.35, 0.55, 1.0])  # camera space
 
 
