@@ -84,18 +84,26 @@ class AffinePredictor(Codec):
 
     def decode(self, residuals: np.ndarray, ctx, shape) -> np.ndarray:
         key = key_frame(ctx, shape)
-        deltas = ctx.stream("params")
-        if deltas.ndim != 4 or deltas.shape[0] != shape[0] - 1 or deltas.shape[2:] != (3, 4):
-            raise FormatError(f"affine parameters of shape {list(deltas.shape)} do not fit "
-                              f"{shape[0] - 1} inter frames")
-        labels = checked_labels(ctx.stream("labels"), key.shape[0], deltas.shape[1])
         wanted = frames_wanted(ctx, shape[0]) - 1
-        residuals, deltas = residuals[:wanted], deltas[:wanted]
-        params = np.cumsum(deltas, axis=0)
-        if params.size and np.abs(params).max() > (1 << 30):
-            raise FormatError("affine parameters out of range")
+        labels, params = self.side(ctx, shape, wanted)
+        residuals = residuals[:wanted]
         frames = np.empty((residuals.shape[0] + 1,) + key.shape, np.int64)
         frames[0] = key
         for t in range(1, frames.shape[0]):
             frames[t] = self._predict(frames[t - 1], labels, params[t - 1]) + residuals[t - 1]
         return frames
+
+    @staticmethod
+    def side(ctx, shape, wanted: int) -> tuple:
+        """(labels, per-frame parameters of the first ``wanted`` inter frames) from the chain
+        context's ``labels`` and ``params`` streams, checked against ``shape``; also what the
+        fused kernel (pipeline/fused.py) is given."""
+        deltas = ctx.stream("params")
+        if deltas.ndim != 4 or deltas.shape[0] != shape[0] - 1 or deltas.shape[2:] != (3, 4):
+            raise FormatError(f"affine parameters of shape {list(deltas.shape)} do not fit "
+                              f"{shape[0] - 1} inter frames")
+        labels = checked_labels(ctx.stream("labels"), shape[1], deltas.shape[1])
+        params = np.cumsum(deltas[:wanted], axis=0)
+        if params.size and np.abs(params).max() > (1 << 30):
+            raise FormatError("affine parameters out of range")
+        return labels, params

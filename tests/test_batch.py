@@ -166,7 +166,10 @@ def test_crashes_internal_and_unpicklable_errors_are_failed_rows_and_the_batch_g
     dst = tmp_path / "dst"
     records = run_batch(str(src), str(dst), {"tolerance": 1e-3}, workers=workers)
     by = {r["source"]: r for r in records}
-    assert [r["source"] for r in records] == sorted(["bad.usdc", *names])  # job order, every file once
+    walk = sorted(["bad.usdc", *names])
+    if workers > 1:  # a pool is fed the largest sources first (stable: ties keep walk order)
+        walk.sort(key=lambda n: -os.path.getsize(src / n))
+    assert [r["source"] for r in records] == walk  # scheduling order, every file once
     assert {n: by[n]["status"] for n in ("a_ok.usdc", "m_ok.usdc", "z_ok.usdc")} == dict.fromkeys(
         ("a_ok.usdc", "m_ok.usdc", "z_ok.usdc"), "encoded")
     assert "not a readable USD stage" in by["bad.usdc"]["error"]
@@ -178,3 +181,15 @@ def test_crashes_internal_and_unpicklable_errors_are_failed_rows_and_the_batch_g
     assert [r["source"] for r in written] == [r["source"] for r in records]
     for rec in written:
         validate(rec, "manifest", "manifest")
+
+
+def test_longest_first_schedules_the_largest_sources_first(tmp_path):
+    from pipeline.batch import longest_first
+    sizes = {"a.usdc": 10, "b.usdc": 300, "c.usdc": 10, "d.usdc": 50, "missing.usdc": None}
+    jobs = []
+    for name, size in sizes.items():
+        if size is not None:
+            (tmp_path / name).write_bytes(b"x" * size)
+        jobs.append({"source": str(tmp_path / name)})
+    order = [os.path.basename(j["source"]) for j in longest_first(jobs)]
+    assert order == ["b.usdc", "d.usdc", "a.usdc", "c.usdc", "missing.usdc"]  # ties keep walk order
