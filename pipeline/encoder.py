@@ -162,16 +162,29 @@ def remove_stale_temporaries(dst: str) -> None:
         return
     for entry in entries:
         if entry.startswith(name + ".tmp-") and entry[len(name) + 5:].isdigit():
-            pid = int(entry[len(name) + 5:])
-            try:
-                os.kill(pid, 0)
-            except ProcessLookupError:
+            if not _running(int(entry[len(name) + 5:])):
                 try:
                     os.unlink(os.path.join(folder, entry))
                 except OSError:
                     pass
-            except PermissionError:
-                pass
+
+
+def _running(pid: int) -> bool:
+    """Whether process ``pid`` may still write: it exists and is not a zombie (a killed
+    worker stays one until something reaps it, which can take a while in a container)."""
+    try:
+        with open(f"/proc/{pid}/stat") as fh:
+            if fh.read().rsplit(")", 1)[-1].split()[0] == "Z":
+                return False
+    except (OSError, IndexError):
+        pass  # no /proc (not Linux), or the process is gone: os.kill decides
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        pass
+    return True
 
 
 def total_frames(reader: UsdMeshReader) -> int:

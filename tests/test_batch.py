@@ -91,6 +91,29 @@ def test_killed_batch_resumes_without_loss_or_duplicates(tree, tmp_path):
         assert pipeline.open(str(dst / "shots" / "a" / f"s{i}.animz")).complete
 
 
+@pytest.mark.skipif(not os.path.exists("/proc/self/stat"), reason="zombies are told apart through /proc")
+def test_a_killed_unreaped_worker_does_not_keep_its_temporary(tmp_path):
+    """A killed worker is a zombie until reaped: its dst.tmp-PID is stale all the same."""
+    from pipeline.encoder import _running, remove_stale_temporaries
+    child = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
+    try:
+        dst = tmp_path / "x.animz"
+        (tmp_path / f"x.animz.tmp-{child.pid}").write_bytes(b"partial")
+        assert _running(child.pid)
+        remove_stale_temporaries(str(dst))
+        assert (tmp_path / f"x.animz.tmp-{child.pid}").exists()  # alive: left alone
+        os.kill(child.pid, signal.SIGKILL)
+        deadline = time.monotonic() + 10
+        while _running(child.pid) and time.monotonic() < deadline:  # not waited on: a zombie
+            time.sleep(0.01)
+        assert not _running(child.pid)
+        remove_stale_temporaries(str(dst))
+        assert not (tmp_path / f"x.animz.tmp-{child.pid}").exists()
+    finally:
+        child.kill()
+        child.wait()
+
+
 def test_config_file_is_validated(tree, tmp_path):
     cfg = tmp_path / "run.json"
     cfg.write_text(json.dumps({"tolerance": -1}))
