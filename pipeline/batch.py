@@ -260,6 +260,21 @@ def up_to_date(rec: dict | None, sha: str, config_sha: str, dst_root: str) -> bo
     return True
 
 
+def longest_first(jobs: list) -> list:
+    """Jobs by source size, largest first (ties in walk order): a long shot started last would
+    keep one worker busy while the others wait; started first, the short ones fill around it."""
+    def size(job):
+        source = job["source"]
+        try:
+            if is_url(source):
+                fs, path = filesystem(source)
+                return fs.size(path)
+            return os.path.getsize(source)
+        except OSError:
+            return 0  # process_one reports it
+    return sorted(jobs, key=size, reverse=True)
+
+
 def run_batch(src: str, dst: str, options: dict, workers: int = 1, other: str = "skip",
               scheduler: str | None = None, progress=None) -> list:
     """Process the tree; appends to DST/manifest.jsonl; returns this run's records."""
@@ -324,9 +339,9 @@ def _run_batch(src, dst, options, workers, other, scheduler, progress, mirror_di
             if progress:
                 progress(1)
         if scheduler:
-            _run_dask(jobs, scheduler, write)
-        else:
-            run_local(jobs, workers, write)
+            _run_dask(longest_first(jobs), scheduler, write)
+        else:  # one worker: the order cannot shorten the run, so rows stay in walk order
+            run_local(longest_first(jobs) if workers > 1 else jobs, workers, write)
     return records
 
 

@@ -16,7 +16,7 @@ from stages import native
 from stages.errors import FormatError
 
 UNIFORM, FLOAT_BITS = "animz.quantize.uniform", "animz.quantize.float32-bits"
-TEMPORAL, SPATIAL = "animz.predict.temporal", "animz.predict.spatial"
+TEMPORAL, AFFINE, SPATIAL = "animz.predict.temporal", "animz.predict.affine", "animz.predict.spatial"
 TREE_DELTA, TRANSPOSE, PLANES = "animz.intra.tree-delta", "animz.layout.transpose", "animz.entropy.zstd-planes"
 
 
@@ -30,10 +30,12 @@ def _decode_key(codecs, data, ctx, shape, select):
     return native.decode_key(planes, shape[1], layout.axes, layout.vertices == "forest", forest)[None]
 
 
-def _decode_inter(codecs, data, ctx, shape, select, uniform: bool):
-    """quantizer, temporal, spatial, layout, zstd-planes -> float32 frames, all or selected:
-    one pass over the byte planes; a frame alone by summing the residuals before it. With a
-    ``uniform`` quantizer the kernel dequantises too; otherwise it gives the lattice."""
+def _decode_inter(codecs, data, ctx, shape, select, uniform: bool, predictor):
+    """quantizer, predictor, spatial, layout, zstd-planes -> float32 frames, all or selected:
+    one pass over the byte planes; a frame alone by summing the residuals before it (or, for
+    a predictor whose frames depend on the previous one, by rebuilding those). With a
+    ``uniform`` quantizer the kernel dequantises too; otherwise it gives the lattice.
+    ``predictor`` runs the kernel of the temporal codec (the chain's second)."""
     quantizer, temporal, spatial, layout, entropy = codecs
     count, vertices = shape[0], shape[1]
     key = ctx.stream("key")
@@ -45,10 +47,9 @@ def _decode_inter(codecs, data, ctx, shape, select, uniform: bool):
         frames = quantizer.decode(key)
     else:
         planes = entropy.decode_planes(data, (count - 1) * vertices * 3)
-        frames = native.decode_inter(planes, count - 1, vertices, layout.axes, layout.vertices == "forest",
-                                     ctx.forest, spatial.mode, temporal.order, key[0],
-                                     -last if select.single else last, step,
-                                     separate=select.separate and step is not None)
+        common = (planes, count - 1, vertices, layout.axes, layout.vertices == "forest", ctx.forest, spatial.mode)
+        frames = predictor(temporal, common, key[0], ctx, shape, last, -last if select.single else last, step,
+                           select.separate and step is not None)
         if step is None:
             frames = quantizer.decode(frames)
     if select.single:
@@ -56,9 +57,24 @@ def _decode_inter(codecs, data, ctx, shape, select, uniform: bool):
     return list(frames) if select.separate and not isinstance(frames, list) else frames
 
 
+def _temporal(temporal, common, key, ctx, shape, last, upto, step, separate):
+    return native.decode_inter(*common, temporal.order, key, upto, step, separate=separate)
+
+
+def _affine(affine, common, key, ctx, shape, last, upto, step, separate):
+    """The ``labels`` and ``params`` streams read through the chain context, as the codec does."""
+    labels, params = affine.side(ctx, shape, last)
+    return native.decode_affine(*common, key, labels, params, affine.a_bits, affine.b_bits, upto, step,
+                                separate=separate)
+
+
 FUSED = {
-    (UNIFORM, TEMPORAL, SPATIAL, TRANSPOSE, PLANES): functools.partial(_decode_inter, uniform=True),
-    (FLOAT_BITS, TEMPORAL, SPATIAL, TRANSPOSE, PLANES): functools.partial(_decode_inter, uniform=False),
+    (UNIFORM, TEMPORAL, SPATIAL, TRANSPOSE, PLANES): functools.partial(_decode_inter, uniform=True, predictor=_temporal),
+    (FLOAT_BITS, TEMPORAL, SPATIAL, TRANSPOSE, PLANES): functools.partial(_decode_inter, uniform=False,
+                                                                          predictor=_temporal),
+    (UNIFORM, AFFINE, SPATIAL, TRANSPOSE, PLANES): functools.partial(_decode_inter, uniform=True, predictor=_affine),
+    (FLOAT_BITS, AFFINE, SPATIAL, TRANSPOSE, PLANES): functools.partial(_decode_inter, uniform=False,
+                                                                        predictor=_affine),
     (TREE_DELTA, TRANSPOSE, PLANES): _decode_key,
 }
 

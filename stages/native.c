@@ -13,6 +13,7 @@
 #include "native.h"  /* the contract of every export */
 
 #define DECODE_GROUP 8  /* inter frames whose residuals are unpacked together */
+#define AFFINE_GROUP 4  /* the same for affine chunks, whose frames are made one after another */
 #define BLOCK 256  /* vertices per tile: a tile's frames stay in cache between axes */
 
 /* Codes passed by stages/native.py: the index of the name in stages/layout.py AXES and in
@@ -179,8 +180,14 @@ static void planes_to_group(const uint8_t *planes, int64_t width, int64_t frames
         for (int64_t p = 0; p < vertices; p++) {
             int64_t v = forest_order ? order[p] : p, base = a * s_a + p * s_v + f0 * s_f;
             int64_t *dst = x + v * g_count * 3 + a;
-            for (int64_t g = 0; g < g_count; g++)
-                dst[3 * g] = unzigzag(read_code(planes, width, count, base + g * s_f));
+            if (width == 1)  /* the common case: one byte per code */
+                for (int64_t g = 0; g < g_count; g++) {
+                    uint8_t c = planes[base + g * s_f];
+                    dst[3 * g] = (int64_t)(c >> 1) ^ -(int64_t)(c & 1);
+                }
+            else
+                for (int64_t g = 0; g < g_count; g++)
+                    dst[3 * g] = unzigzag(read_code(planes, width, count, base + g * s_f));
         }
 }
 
@@ -210,7 +217,12 @@ static void undo_spatial_group(int64_t *x, int64_t m, int64_t vertices, int spat
             if (fits && c < 64) {
                 double r = RECIPROCAL[c];
                 for (int64_t k = 0; k < m; k++) {
-                    int64_t t = total[k] + c / 2, q = (int64_t)floor((double)t * r);
+                    /* floor as truncation then a step down for negative fractions: the same
+                     * value as floor(), and unlike floor() (under -std=c99) it vectorises */
+                    int64_t t = total[k] + c / 2;
+                    double quotient = (double)t * r;
+                    int64_t q = (int64_t)quotient;
+                    q -= (double)q > quotient;
                     q -= q * c > t;
                     q += (q + 1) * c <= t;
                     xv[k] += q;
@@ -297,6 +309,31 @@ int animz_decode_key(const uint8_t *planes, int64_t width, int64_t vertices, int
     return 0;
 }
 
+/* sum[v][a] = sum over inter frames f < target of w_f * residual_f[v][a] (w_f = 1, or
+ * target - f for order 2) for layouts whose vertices are consecutive (fva, afv): one row of
+ * `vertices` codes per (frame, axis), added into a per-axis accumulator. Modulo 2^64, so in
+ * any order the same as the per-vertex sums. Returns -1 when memory runs out. */
+static int sum_rows(const uint8_t *planes, int64_t width, int64_t count, int64_t vertices,
+                    int64_t s_f, int64_t s_a, int forest_order, const int64_t *order,
+                    int temporal_order, int64_t target, int64_t *sum) {
+    int64_t *acc = calloc((size_t)(vertices > 0 ? vertices : 1), sizeof(int64_t));
+    if (!acc) return -1;
+    for (int64_t a = 0; a < 3; a++) {
+        memset(acc, 0, sizeof(int64_t) * (size_t)vertices);
+        for (int64_t f = 0; f < target; f++) {
+            int64_t base = a * s_a + f * s_f, w = temporal_order == 2 ? target - f : 1;
+            if (width == 1 && w == 1) {
+                const uint8_t *row = planes + base;
+                for (int64_t p = 0; p < vertices; p++) acc[p] += (int64_t)(row[p] >> 1) ^ -(int64_t)(row[p] & 1);
+            } else
+                for (int64_t p = 0; p < vertices; p++) acc[p] += w * unzigzag(read_code(planes, width, count, base + p));
+        }
+        for (int64_t p = 0; p < vertices; p++) sum[3 * (forest_order ? order[p] : p) + a] = acc[p];
+    }
+    free(acc);
+    return 0;
+}
+
 /* One frame of a chunk, `target` (1..frames), without the frames before it. For spatial modes
  * none and parent the spatial undo is linear (a sum along the forest), and so is the temporal
  * sum: frame j = key + undo(sum over inter frames f < j of w_f * residual_f), w_f = 1 for
@@ -316,7 +353,12 @@ static int decode_frame(const uint8_t *planes, int64_t width, int64_t frames, in
     int64_t *sum = calloc((size_t)(n > 0 ? n : 1), sizeof(int64_t));
     if (!sum) return -1;
     layout_strides(axes, frames, vertices, &s_f, &s_v, &s_a);
-    for (int64_t p0 = 0; p0 < vertices; p0 += BLOCK) {
+    if (s_v == 1) {  /* frames are rows of consecutive vertices: sum row by row, vectorised */
+        if (sum_rows(planes, width, count, vertices, s_f, s_a, forest_order, order, temporal_order, target, sum)) {
+            free(sum);
+            return -1;
+        }
+    } else for (int64_t p0 = 0; p0 < vertices; p0 += BLOCK) {
         int64_t p1 = p0 + BLOCK < vertices ? p0 + BLOCK : vertices;
         for (int64_t a = 0; a < 3; a++)
             for (int64_t p = p0; p < p1; p++) {
@@ -359,6 +401,120 @@ int animz_decode_frame_lattice(const uint8_t *planes, int64_t width, int64_t fra
                                int64_t target, int64_t *out_lattice) {
     return decode_frame(planes, width, frames, vertices, axes, forest_order, order, spatial, parent,
                         nb_ptr, nb_idx, temporal_order, key, target, 0.0, NULL, out_lattice);
+}
+
+/* An affine-predicted chunk (stages/affine_predict.py), frames 0..upto: frame t from the decoded
+ * frame t-1 as x + ((A (x - c) + (b << (a_bits - b_bits)) + half) >> a_bits) + residual, with c
+ * the floor of its segment's mean in frame t-1. Every frame depends on the previous one through
+ * the centroids, so a single frame (last_only) rebuilds those before it. Output into out_rows
+ * (points) or out_lattice, one of them non-NULL (last_only: frame upto alone, in row 0).
+ * Returns 0, or -1 when memory runs out. */
+static int decode_affine(const uint8_t *planes, int64_t width, int64_t frames, int64_t vertices,
+                         int32_t axes, int32_t forest_order, const int64_t *order,
+                         int32_t spatial, const int64_t *parent, const int64_t *nb_ptr,
+                         const int64_t *nb_idx, const int64_t *key, const int32_t *labels,
+                         int64_t segments, const int64_t *params, int32_t a_bits, int32_t b_bits,
+                         int64_t upto, int32_t last_only, double step, float *const *out_rows,
+                         int64_t *out_lattice) {
+    int64_t n = vertices * 3;
+    int64_t group = AFFINE_GROUP < upto ? AFFINE_GROUP : (upto > 0 ? upto : 1);
+    int64_t *x = malloc(sizeof(int64_t) * (size_t)(n > 0 ? group * n : 1));
+    int64_t *pos = malloc(sizeof(int64_t) * (size_t)(n > 0 ? n : 1));
+    int64_t *cen = malloc(sizeof(int64_t) * (size_t)(3 * segments + 1));
+    int64_t *sums = calloc((size_t)(3 * segments + 1), sizeof(int64_t));  /* of the frame in pos */
+    int64_t *members = calloc((size_t)(segments + 1), sizeof(int64_t));
+    int64_t total[3 * AFFINE_GROUP];
+    if (!x || !pos || !cen || !sums || !members) {
+        free(x); free(pos); free(cen); free(sums); free(members);
+        return -1;
+    }
+    int64_t shift = a_bits - b_bits, half = a_bits ? INT64_C(1) << (a_bits - 1) : 0;
+    memcpy(pos, key, sizeof(int64_t) * (size_t)n);
+    for (int64_t v = 0; v < vertices; v++) {  /* sums wrap modulo 2^64 as numpy's */
+        members[labels[v]]++;
+        for (int a = 0; a < 3; a++) sums[3 * labels[v] + a] += pos[3 * v + a];
+    }
+    if (!last_only || upto == 0) {
+        if (out_rows) for (int64_t j = 0; j < n; j++) out_rows[0][j] = (float)((double)pos[j] * step);
+        else memcpy(out_lattice, pos, sizeof(int64_t) * (size_t)n);
+    }
+    for (int64_t f0 = 0; f0 < upto; f0 += group) {
+        int64_t g_count = f0 + group < upto ? group : upto - f0, m = 3 * g_count;
+        planes_to_group(planes, width, frames, vertices, axes, forest_order, order, f0, g_count, x);
+        if (spatial != SPATIAL_NONE)
+            undo_spatial_group(x, m, vertices, spatial, order, parent, nb_ptr, nb_idx, total);
+        for (int64_t g = 0; g < g_count; g++) {
+            int64_t f = f0 + g + 1;  /* output frame */
+            int write = !last_only || f == upto;
+            float *row = out_rows ? out_rows[last_only ? 0 : f] : NULL;
+            int64_t *lat = out_lattice ? out_lattice + (last_only ? 0 : f * n) : NULL;
+            const int64_t *frame_params = params + (f - 1) * segments * 12;
+            for (int64_t s = 0; s < segments; s++)
+                for (int a = 0; a < 3; a++) cen[3 * s + a] = floor_div(sums[3 * s + a], members[s] ? members[s] : 1);
+            memset(sums, 0, sizeof(int64_t) * (size_t)(3 * segments));  /* now of frame f, as it is made */
+            for (int64_t v = 0; v < vertices; v++) {
+                int64_t s = labels[v], *p = pos + 3 * v;
+                const int64_t *c = cen + 3 * s, *q = frame_params + 12 * s, *r = x + v * m + 3 * g;
+                int64_t d0 = p[0] - c[0], d1 = p[1] - c[1], d2 = p[2] - c[2], next[3];
+                for (int a = 0; a < 3; a++) {
+                    const int64_t *row_a = q + 4 * a;
+                    int64_t motion = row_a[0] * d0 + row_a[1] * d1 + row_a[2] * d2 +
+                                     (int64_t)((uint64_t)row_a[3] << shift);
+                    next[a] = p[a] + ((motion + half) >> a_bits) + r[a];
+                }
+                for (int a = 0; a < 3; a++) {
+                    p[a] = next[a];
+                    sums[3 * s + a] += next[a];
+                    if (write) {
+                        if (row) row[3 * v + a] = (float)((double)next[a] * step);
+                        else lat[3 * v + a] = next[a];
+                    }
+                }
+            }
+        }
+    }
+    free(x); free(pos); free(cen); free(sums); free(members);
+    return 0;
+}
+
+int animz_decode_affine_points(const uint8_t *planes, int64_t width, int64_t frames, int64_t vertices,
+                               int32_t axes, int32_t forest_order, const int64_t *order,
+                               int32_t spatial, const int64_t *parent, const int64_t *nb_ptr,
+                               const int64_t *nb_idx, const int64_t *key, const int32_t *labels,
+                               int64_t segments, const int64_t *params, int32_t a_bits, int32_t b_bits,
+                               int64_t upto, double step, float *const *out_rows) {
+    return decode_affine(planes, width, frames, vertices, axes, forest_order, order, spatial, parent, nb_ptr,
+                         nb_idx, key, labels, segments, params, a_bits, b_bits, upto, 0, step, out_rows, NULL);
+}
+
+int animz_decode_affine_lattice(const uint8_t *planes, int64_t width, int64_t frames, int64_t vertices,
+                                int32_t axes, int32_t forest_order, const int64_t *order,
+                                int32_t spatial, const int64_t *parent, const int64_t *nb_ptr,
+                                const int64_t *nb_idx, const int64_t *key, const int32_t *labels,
+                                int64_t segments, const int64_t *params, int32_t a_bits, int32_t b_bits,
+                                int64_t upto, int64_t *out_lattice) {
+    return decode_affine(planes, width, frames, vertices, axes, forest_order, order, spatial, parent, nb_ptr,
+                         nb_idx, key, labels, segments, params, a_bits, b_bits, upto, 0, 0.0, NULL, out_lattice);
+}
+
+int animz_decode_affine_frame_points(const uint8_t *planes, int64_t width, int64_t frames, int64_t vertices,
+                                     int32_t axes, int32_t forest_order, const int64_t *order,
+                                     int32_t spatial, const int64_t *parent, const int64_t *nb_ptr,
+                                     const int64_t *nb_idx, const int64_t *key, const int32_t *labels,
+                                     int64_t segments, const int64_t *params, int32_t a_bits, int32_t b_bits,
+                                     int64_t target, double step, float *out_points) {
+    return decode_affine(planes, width, frames, vertices, axes, forest_order, order, spatial, parent, nb_ptr,
+                         nb_idx, key, labels, segments, params, a_bits, b_bits, target, 1, step, &out_points, NULL);
+}
+
+int animz_decode_affine_frame_lattice(const uint8_t *planes, int64_t width, int64_t frames, int64_t vertices,
+                                      int32_t axes, int32_t forest_order, const int64_t *order,
+                                      int32_t spatial, const int64_t *parent, const int64_t *nb_ptr,
+                                      const int64_t *nb_idx, const int64_t *key, const int32_t *labels,
+                                      int64_t segments, const int64_t *params, int32_t a_bits, int32_t b_bits,
+                                      int64_t target, int64_t *out_lattice) {
+    return decode_affine(planes, width, frames, vertices, axes, forest_order, order, spatial, parent, nb_ptr,
+                         nb_idx, key, labels, segments, params, a_bits, b_bits, target, 1, 0.0, NULL, out_lattice);
 }
 
 /* ---- encoding ---------------------------------------------------------------------------- */
@@ -648,4 +804,4 @@ int64_t animz_spanning_forest(const int64_t *indptr, const int64_t *indices, int
 }
 
 /* Bumped whenever a kernel's signature or meaning changes; the loader refuses a stale build. */
-int animz_native_version(void) { return 11; }
+int animz_native_version(void) { return 12; }

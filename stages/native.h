@@ -27,7 +27,8 @@
 
 enum { ANIMZ_OK = 0, ANIMZ_E_NOMEM = -1 };
 
-/* The ABI version; stages/native.py refuses a library whose version differs from its own. */
+/* The ABI version (12: the affine exports added), stages/native.py refuses a library whose
+ * version differs from its own. */
 int animz_native_version(void);
 
 /* Frames 0..upto (0 <= upto <= frames) of a delta/velocity chunk as float32 points
@@ -64,6 +65,45 @@ int animz_decode_frame_lattice(const uint8_t *planes, int64_t width, int64_t fra
                                int32_t spatial, const int64_t *parent, const int64_t *nb_ptr,
                                const int64_t *nb_idx, int32_t temporal_order, const int64_t *key,
                                int64_t target, int64_t *out_lattice);
+
+/* Frames 0..upto (0 <= upto <= frames) of an affine-predicted chunk (stages/affine_predict.py)
+ * as float32 points into out_rows[0..upto], the other arguments as animz_decode_inter_points
+ * (no temporal_order): frame t = x + ((A (x - c) + (b << (a_bits - b_bits)) + half) >> a_bits)
+ * + residual, x frame t-1, c the floor of the mean of x over the vertex's segment. `labels`
+ * (V, each in 0..segments-1), `segments` >= 1, `params` (upto x segments x 3 x 4: rows A | b in
+ * fixed point, already summed over time, |value| <= 2^30), 0 <= b_bits <= a_bits <= 24. */
+int animz_decode_affine_points(const uint8_t *planes, int64_t width, int64_t frames, int64_t vertices,
+                               int32_t axes, int32_t forest_order, const int64_t *order,
+                               int32_t spatial, const int64_t *parent, const int64_t *nb_ptr,
+                               const int64_t *nb_idx, const int64_t *key, const int32_t *labels,
+                               int64_t segments, const int64_t *params, int32_t a_bits, int32_t b_bits,
+                               int64_t upto, double step, float *const *out_rows);
+
+/* As animz_decode_affine_points, the lattice into out_lattice ((upto + 1) x V x 3). */
+int animz_decode_affine_lattice(const uint8_t *planes, int64_t width, int64_t frames, int64_t vertices,
+                                int32_t axes, int32_t forest_order, const int64_t *order,
+                                int32_t spatial, const int64_t *parent, const int64_t *nb_ptr,
+                                const int64_t *nb_idx, const int64_t *key, const int32_t *labels,
+                                int64_t segments, const int64_t *params, int32_t a_bits, int32_t b_bits,
+                                int64_t upto, int64_t *out_lattice);
+
+/* Frame `target` (1 <= target <= frames) of an affine chunk alone as float32 points
+ * (out_points, V x 3; `params` holds at least `target` frames): each frame's centroids depend
+ * on the one before, so the frames before it are rebuilt (not stored). */
+int animz_decode_affine_frame_points(const uint8_t *planes, int64_t width, int64_t frames, int64_t vertices,
+                                     int32_t axes, int32_t forest_order, const int64_t *order,
+                                     int32_t spatial, const int64_t *parent, const int64_t *nb_ptr,
+                                     const int64_t *nb_idx, const int64_t *key, const int32_t *labels,
+                                     int64_t segments, const int64_t *params, int32_t a_bits, int32_t b_bits,
+                                     int64_t target, double step, float *out_points);
+
+/* As animz_decode_affine_frame_points, the lattice into out_lattice (V x 3). */
+int animz_decode_affine_frame_lattice(const uint8_t *planes, int64_t width, int64_t frames, int64_t vertices,
+                                      int32_t axes, int32_t forest_order, const int64_t *order,
+                                      int32_t spatial, const int64_t *parent, const int64_t *nb_ptr,
+                                      const int64_t *nb_idx, const int64_t *key, const int32_t *labels,
+                                      int64_t segments, const int64_t *params, int32_t a_bits, int32_t b_bits,
+                                      int64_t target, int64_t *out_lattice);
 
 /* The keyframe lattice (out: V x 3) from its stream's planes (width x V*3, one frame in the
  * layout): tree-delta undone along the forest (`order`, `parent`; the first `root_count`
