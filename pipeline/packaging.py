@@ -12,7 +12,7 @@ import os
 import struct
 import zipfile
 
-from pipeline.schema import validate
+from pipeline.schema import check, validate
 from stages.errors import FormatError
 
 LAYER_SUFFIXES = (".usd", ".usda", ".usdc")  # flattened into the stored layer, not carried
@@ -53,7 +53,7 @@ def packaged_files(stage) -> list:
 
 
 def check_asset(meta: dict, body: bytes, what: str) -> None:
-    validate(meta, "asset", what)
+    check(meta, "asset", what)  # the reader's check: no jsonschema import
     if len(body) != meta["bytes"] or hashlib.sha256(body).hexdigest() != meta["sha256"]:
         raise FormatError(f"{what}: packaged file {meta['name']!r} does not match its digest")
 
