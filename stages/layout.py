@@ -30,13 +30,14 @@ class ResidualLayout(Codec):
             raise ValueError(f"layout must be vertices in {VERTEX_ORDERS}, axes in {AXES}")
 
     def encode(self, residuals: np.ndarray, order: np.ndarray) -> np.ndarray:
-        """(F, V, 3) -> contiguous array in the stream order."""
+        """(F, V, C) -> contiguous array in the stream order (C = 3 for points)."""
         r = residuals[:, order, :] if self.vertices == "forest" else residuals
         return np.ascontiguousarray(r.transpose(_AXES[self.axes]))
 
-    def decode(self, flat: np.ndarray, frames: int, vertices: int, order: np.ndarray) -> np.ndarray:
+    def decode(self, flat: np.ndarray, frames: int, vertices: int, order: np.ndarray,
+               components: int = 3) -> np.ndarray:
         perm = _AXES[self.axes]
-        shape = tuple((frames, vertices, 3)[i] for i in perm)
+        shape = tuple((frames, vertices, components)[i] for i in perm)
         r = flat.reshape(shape).transpose(np.argsort(perm))
         if self.vertices == "forest":
             out = np.empty_like(r)

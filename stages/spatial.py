@@ -54,7 +54,7 @@ class SpatialPredictor(Codec):
     def decode(self, spatial: np.ndarray, forest: SpanningForest) -> np.ndarray:
         if self.mode == "none" or spatial.shape[0] == 0:
             return spatial
-        frames, vertices, _ = spatial.shape
+        frames, vertices, components = spatial.shape
         s = spatial.transpose(1, 0, 2).reshape(vertices, -1)
         x = s.copy()
         if self.mode == "parent":
@@ -63,4 +63,4 @@ class SpatialPredictor(Codec):
         else:
             for level, rows, count in forest.earlier_by_level:
                 x[level] = s[level] + _rounded_mean(rows @ x, count)
-        return x.reshape(vertices, frames, 3).transpose(1, 0, 2)
+        return x.reshape(vertices, frames, components).transpose(1, 0, 2)

@@ -1,0 +1,201 @@
+"""One attribute chunk: a keyframe interval of one attribute track, coded and decoded on its own.
+
+Euclidean 3-vectors stored as float32 (curve and particle points, instancer positions,
+velocities) are coded exactly like mesh points (``pipeline.chunk``), along the track's
+neighbour forest. Every other kind goes: values --quantise by kind (octahedral unit vectors,
+smallest-three quaternions, per-component uniform steps, float bits, integers)--> int64
+lattice (N, V, C) --intra along the forest (frame 0) / temporal (previous frame or constant
+velocity) --spatial (parent)--> residuals --layout--> zstd; the (temporal, spatial, layout)
+choice is made by trial compression, as for points.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from pipeline.chunk import (SEARCH_LEVEL, decode_chunk, encode_chunk, pack_streams, unpack_streams)
+from stages.codec import codec_from_config
+from stages.components import ComponentQuantizer, FloatBitsQuantizer, IntegerQuantizer, step_for_absolute
+from stages.entropy import ZstdResidualCodec
+from stages.errors import FormatError, ToleranceError
+from stages.intra import SpanningForest, TreeDeltaIntra
+from stages.layout import ResidualLayout
+from stages.octahedral import MAX_BITS, OctahedralQuantizer, angle_between, bits_for_angle, is_unit
+from stages.quantize import Float32BitsQuantizer, UniformQuantizer
+from stages.quaternion import QuaternionQuantizer, bits_for_rotation, rotation_angle
+from stages.spatial import SpatialPredictor
+from stages.temporal import TemporalPredictor
+
+POINT_LIKE = ("position", "vector")
+POINT_QUANTIZERS = (UniformQuantizer, Float32BitsQuantizer)
+SEARCH_LAYOUTS = (ResidualLayout("native", "fva"), ResidualLayout("native", "avf"))
+
+
+def _as_3d(values: np.ndarray) -> np.ndarray:
+    return values[..., None] if values.ndim == 2 else values
+
+
+def lattice_width(quantizer, components: int) -> int:
+    if isinstance(quantizer, OctahedralQuantizer):
+        return 2
+    return 4 if isinstance(quantizer, QuaternionQuantizer) else max(components, 1)
+
+
+def measure(kind: str, quantizer, original: np.ndarray, decoded: np.ndarray) -> float:
+    """Largest error of the decoded values in the kind's own terms (degrees for directions
+    and rotations, Euclidean for point-like vectors, per component otherwise; 0 = exact)."""
+    a, b = _as_3d(original), _as_3d(decoded)
+    if a.size == 0:
+        return 0.0
+    if isinstance(quantizer, (IntegerQuantizer, FloatBitsQuantizer, Float32BitsQuantizer)):
+        if a.dtype.kind == "f":
+            same = np.ascontiguousarray(a).view(f"u{a.dtype.itemsize}") == np.ascontiguousarray(b).view(f"u{b.dtype.itemsize}")
+        else:
+            same = a == b
+        if not same.all():
+            raise AssertionError("lossless quantiser is not exact")  # a bug, never input
+        return 0.0
+    if isinstance(quantizer, OctahedralQuantizer):
+        return math.degrees(float(angle_between(a.reshape(-1, 3), b.reshape(-1, 3)).max()))
+    if isinstance(quantizer, QuaternionQuantizer):
+        return math.degrees(float(rotation_angle(a.reshape(-1, 4), b.reshape(-1, 4)).max()))
+    diff = a.astype(np.float64) - b.astype(np.float64)
+    if kind in POINT_LIKE:
+        return float(np.linalg.norm(diff, axis=-1).max())
+    return float(np.abs(diff).max())
+
+
+def _lossless(dtype: str):
+    if dtype.startswith(("int", "uint")) or dtype == "bool":
+        return IntegerQuantizer(dtype)
+    return Float32BitsQuantizer() if dtype == "float32" else FloatBitsQuantizer(dtype)
+
+
+def _by_bits(cls, bits: int, dtype: str, values, kind, limit_deg):
+    """The fewest-bits quantiser from ``bits`` up whose measured error is within the bound."""
+    for b in range(bits, MAX_BITS + 1):
+        q = cls(bits=b, dtype=dtype)
+        error = measure(kind, q, values, q.decode(q.encode(values)))
+        if error <= limit_deg:
+            return q, error
+    return None, None
+
+
+def choose_quantizer(kind: str, bound: dict, values: np.ndarray):
+    """(quantiser, measured error) for one chunk's values under the track's bound. Values a
+    kind's coding cannot hold within the bound (non-unit normals, non-finite or sub-resolution
+    values) are kept exactly instead: the bound always holds."""
+    dtype = values.dtype.name
+    lossless = _lossless(dtype)
+    if bound.get("lossless") or isinstance(lossless, IntegerQuantizer):
+        return lossless, 0.0
+    if not np.isfinite(values).all():
+        return lossless, 0.0
+    if kind in ("unit_vector", "rotation") and values.ndim == 3 and values.shape[-1] == (3 if kind == "unit_vector" else 4):
+        angle = float(bound["angle_deg"])
+        rows = values.reshape(-1, values.shape[-1])
+        if is_unit(rows):
+            if kind == "unit_vector":
+                q, error = _by_bits(OctahedralQuantizer, bits_for_angle(math.radians(angle)), dtype, values, kind, angle)
+            else:
+                q, error = _by_bits(QuaternionQuantizer, bits_for_rotation(math.radians(angle)), dtype, values, kind, angle)
+            if q is not None:
+                return q, error
+        return lossless, 0.0
+    limit = float(bound.get("tolerance", bound.get("absolute", 0.0)))
+    per_component = limit / math.sqrt(max(values.shape[-1], 1)) if kind in POINT_LIKE and values.ndim == 3 else limit
+    top = float(np.abs(values).max(initial=0.0))
+    try:
+        step = step_for_absolute(per_component, top, dtype)
+    except ToleranceError:
+        return lossless, 0.0
+    components = values.shape[-1] if values.ndim == 3 else 1
+    q = ComponentQuantizer(steps=(step,) * components, dtype=dtype)
+    error = measure(kind, q, values, q.decode(q.encode(_as_3d(values))).reshape(values.shape))
+    if error > limit:
+        return lossless, 0.0
+    return q, error
+
+
+def _plans(lattice: np.ndarray):
+    frames = lattice.shape[0]
+    for order in ((1, 2) if frames > 2 else (1,)):
+        for mode in ("none", "parent"):
+            for layout in SEARCH_LAYOUTS:
+                yield TemporalPredictor(order), SpatialPredictor(mode), layout
+
+
+def encode_attribute_chunk(values: np.ndarray, forest: SpanningForest, kind: str, bound: dict,
+                           zstd_level: int, effort: str = "default") -> tuple:
+    """(meta, body, max error in the kind's terms) of ``values``: (N, V, C) or (N, V) arrays."""
+    count, vertices = values.shape[0], values.shape[1]
+    components = values.shape[2] if values.ndim == 3 else 0
+    base = {"count": int(count), "vertices": int(vertices), "components": int(components),
+            "dtype": values.dtype.name}
+    if vertices == 0:
+        return {**base, "streams": []}, pack_streams([]), 0.0
+    if kind in POINT_LIKE and values.dtype == np.float32 and components == 3 and np.isfinite(values).all():
+        tolerance = None if bound.get("lossless") else float(bound["tolerance"])
+        chunk = encode_chunk(values, forest, tolerance, zstd_level, ("delta", "velocity"), effort)
+        return {**chunk.meta, **base}, chunk.body, chunk.max_error
+    quantizer, error = choose_quantizer(kind, bound, values)
+    lattice = quantizer.encode(_as_3d(values) if not isinstance(quantizer, (OctahedralQuantizer, QuaternionQuantizer))
+                               else values)
+    intra, entropy = TreeDeltaIntra(), ZstdResidualCodec(zstd_level, long_distance=effort == "fast")
+    best = None
+    if count > 1:
+        trial = ZstdResidualCodec(SEARCH_LEVEL)
+        for temporal, spatial, layout in _plans(lattice):
+            data = layout.encode(spatial.encode(temporal.encode(lattice), forest), forest.order)
+            size = len(trial.encode(data))
+            if best is None or size < best[0]:
+                best = (size, temporal, spatial, layout, data)
+        _, temporal, spatial, layout, data = best
+        inter = entropy.encode(data)
+    else:
+        temporal, spatial, layout, inter = TemporalPredictor(1), SpatialPredictor("none"), ResidualLayout(), b""
+    key = entropy.encode(layout.encode(intra.encode(lattice[0], forest)[None], forest.order))
+    meta = {**base, "quantizer": quantizer.get_config(), "intra": intra.get_config(),
+            "temporal": temporal.get_config(), "spatial": spatial.get_config(), "layout": layout.get_config(),
+            "entropy": entropy.get_config(), "streams": ["key", "inter"]}
+    return meta, pack_streams([key, inter]), error
+
+
+def decode_attribute_chunk(meta: dict, body: bytes, forest: SpanningForest) -> np.ndarray:
+    """(N, V, C) or (N, V) values of one attribute chunk, in the attribute's dtype."""
+    count, vertices, components = meta["count"], meta["vertices"], meta["components"]
+    shape = (count, vertices) + ((components,) if components else ())
+    if vertices == 0:
+        return np.zeros(shape, meta["dtype"])
+    if forest.order.size != vertices:
+        raise FormatError(f"attribute chunk has {vertices} values but its neighbour structure {forest.order.size}")
+    quantizer = codec_from_config(meta["quantizer"])
+    if isinstance(quantizer, POINT_QUANTIZERS) and meta["intra"]["id"] == TreeDeltaIntra.codec_id \
+            and components == 3 and meta["dtype"] == "float32":
+        return decode_chunk(meta, body, forest)
+    intra, temporal, spatial, layout, entropy = (codec_from_config(meta[k]) for k in
+                                                 ("intra", "temporal", "spatial", "layout", "entropy"))
+    if not isinstance(temporal, TemporalPredictor):
+        raise FormatError("attribute chunks use the temporal predictor only")
+    width = lattice_width(quantizer, components)
+    streams = dict(zip(meta["streams"], unpack_streams(body, len(meta["streams"]))))
+    if {"key", "inter"} - set(streams):
+        raise FormatError("attribute chunk lacks its key or inter stream")
+    key = layout.decode(entropy.decode(streams["key"], vertices * width), 1, vertices, forest.order, width)[0]
+    key = intra.decode(np.ascontiguousarray(key), forest)
+    if count > 1:
+        flat = entropy.decode(streams["inter"], (count - 1) * vertices * width)
+        residuals = spatial.decode(layout.decode(flat, count - 1, vertices, forest.order, width), forest)
+    else:
+        if streams["inter"]:
+            raise FormatError("single-frame chunk carries inter-frame data")
+        residuals = np.zeros((0, vertices, width), np.int64)
+    lattice = temporal.decode(key, residuals)
+    try:
+        values = quantizer.decode(lattice)
+    except ValueError as exc:
+        raise FormatError(f"attribute chunk decodes outside its value range ({exc})") from None
+    if values.dtype.name != meta["dtype"]:
+        raise FormatError(f"attribute chunk decodes to {values.dtype.name}, its metadata says {meta['dtype']}")
+    return values.reshape(shape)

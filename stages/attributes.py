@@ -1,0 +1,361 @@
+"""Read stage for attribute tracks: every time-sampled numeric array on geometry (normals,
+velocities, widths, colours, primvars, ids, the points of curves and particles, instancer
+positions and orientations) except mesh points, which are the point tracks of ``stages.read``.
+
+Each track has a *kind* (how its values are coded and what its bound means), a bound in its
+own terms, and a neighbour structure: a face list whose polygon sides are the edges the
+spanning forest follows (mesh faces for per-vertex values, faces lifted onto face corners for
+faceVarying ones, 2-gons along each curve, none for particles). Frames are read one at a time.
+"""
+from __future__ import annotations
+
+import math
+import re
+from dataclasses import dataclass, field
+from typing import Iterator
+
+import numpy as np
+
+from stages.errors import ConfigError
+from stages.read import Topology
+
+# kind -> (what its bound means, the bound keys it accepts)
+KINDS = {
+    "position": "Euclidean distance per element, scene units",
+    "vector": "Euclidean distance per element (velocities: units per second)",
+    "unit_vector": "angle between decoded and original direction, degrees",
+    "rotation": "angle of the rotation between decoded and original, degrees",
+    "generic": "absolute error per component",
+    "integer": "lossless",
+}
+POINT_VECTOR_NAMES = {"velocities": 1, "accelerations": 2}   # power of timeCodesPerSecond in the default
+DEFAULT_ANGLE_DEG = 0.5
+DEFAULT_COLOUR = 1.0 / 1024
+DEFAULT_GENERIC_RELATIVE = 1e-4
+COLOUR_NAMES = {"primvars:displayColor", "primvars:displayOpacity"}
+SKIP = {"faceVertexCounts", "faceVertexIndices"}  # mesh topology: the point tracks' topology records
+
+
+@dataclass(frozen=True)
+class Bound:
+    """One track's bound: ``angle_deg``, ``tolerance`` (Euclidean), ``absolute`` (per component),
+    ``relative`` (times the first frame's range, resolved to ``absolute``) or ``lossless``."""
+    key: str
+    value: float | None = None
+
+    def as_dict(self) -> dict:
+        return {"lossless": True} if self.key == "lossless" else {self.key: self.value}
+
+
+_BOUND_TEXT = re.compile(r"^\s*([^=]+?)\s*=\s*(\S+)\s*$")
+_NUMBER = re.compile(r"^([0-9.eE+-]+)(deg|rel)?$")
+
+
+def parse_bound(text: str) -> tuple:
+    """``"normals=0.25deg"`` -> ("normals", Bound); ``lossless``, ``0.01``, ``1e-4rel``, ``0.5deg``."""
+    m = _BOUND_TEXT.match(text or "")
+    if not m:
+        raise ConfigError(f"--bound {text!r}: expected NAME=VALUE (e.g. normals=0.5deg, velocities=0.01, "
+                          f"displayColor=lossless)")
+    name, value = m.groups()
+    if value.lower() == "lossless":
+        return name, Bound("lossless")
+    n = _NUMBER.match(value)
+    try:
+        number = float(n.group(1)) if n else math.nan
+    except ValueError:
+        number = math.nan
+    if not (math.isfinite(number) and number > 0):
+        raise ConfigError(f"--bound {text!r}: the value must be a positive number (optionally with deg or rel), "
+                          f"or lossless")
+    unit = n.group(2)
+    return name, Bound("angle_deg" if unit == "deg" else "relative" if unit == "rel" else "absolute", number)
+
+
+@dataclass
+class AttributeTrack:
+    path: str            # "/Root/M.normals"
+    prim: str
+    attribute: str
+    type_name: str       # "normal3f[]"
+    dtype: str
+    components: int      # per element; 0 for scalar arrays (shape (V,))
+    kind: str
+    interpolation: str
+    neighbours: str      # "mesh", "corners", "curves", "chain", "none"
+    times: tuple
+    bound: Bound = None
+    defaults_from: dict = field(default_factory=dict)
+
+    def header_entry(self) -> dict:
+        return {"path": self.path, "prim": self.prim, "attribute": self.attribute, "kind": self.kind,
+                "type": self.type_name, "interpolation": self.interpolation, "neighbours": self.neighbours,
+                "bound": self.bound.as_dict(), "frames": len(self.times)}
+
+
+def _numeric_dtype(type_name) -> tuple:
+    """(numpy dtype name, components) of a numeric array type, or None."""
+    if not type_name.isArray:
+        return None
+    cls = type_name.type.pythonClass
+    if cls is None or not hasattr(cls, "FromNumpy"):
+        return None
+    try:
+        empty = np.asarray(cls())
+    except Exception:
+        return None
+    if empty.dtype.kind not in "fiub" or empty.ndim > 2:
+        return None
+    return empty.dtype.name, (empty.shape[1] if empty.ndim == 2 else 0)
+
+
+def _kind(prim, name: str, type_name, dtype: str, components: int) -> str:
+    from pxr import UsdGeom
+    if dtype == "bool" or dtype.startswith(("int", "uint")):
+        return "integer"
+    if str(type_name.scalarType).startswith("quat"):
+        return "rotation"
+    if name == "points" and prim.IsA(UsdGeom.PointBased) or name == "positions" and prim.IsA(UsdGeom.PointInstancer):
+        return "position" if components == 3 else "generic"
+    if components == 3 and (name in ("normals", "primvars:normals") or str(type_name.role) == "Normal"):
+        return "unit_vector"
+    if components == 3 and (name in POINT_VECTOR_NAMES or name == "angularVelocities"):
+        return "vector"
+    return "generic"
+
+
+def _interpolation(prim, attr) -> str:
+    from pxr import UsdGeom
+    primvar = UsdGeom.Primvar(attr)
+    if primvar and UsdGeom.Primvar.IsPrimvar(attr):
+        return str(primvar.GetInterpolation())
+    if attr.GetName() == "normals" and prim.IsA(UsdGeom.PointBased):
+        return str(UsdGeom.PointBased(prim).GetNormalsInterpolation())
+    return "vertex" if attr.GetName() in ("points", "positions", "velocities", "accelerations",
+                                          "orientations", "scales", "angularVelocities", "ids",
+                                          "protoIndices", "widths", "invisibleIds") else "none"
+
+
+def _neighbours(prim, attr, interpolation: str) -> str:
+    from pxr import UsdGeom
+    indexed = UsdGeom.Primvar.IsPrimvar(attr) and UsdGeom.Primvar(attr).IsIndexed()
+    if indexed or attr.GetName() in ("extent", "invisibleIds"):
+        return "chain"
+    if prim.IsA(UsdGeom.Mesh):
+        return {"vertex": "mesh", "varying": "mesh", "faceVarying": "corners"}.get(interpolation, "chain")
+    if prim.IsA(UsdGeom.Curves):
+        return "curves" if interpolation in ("vertex", "none") else "chain"
+    if prim.IsA(UsdGeom.Points) or prim.IsA(UsdGeom.PointInstancer):
+        return "none"
+    return "chain"
+
+
+def discover(stage, point_tracks) -> list:
+    """Every time-sampled numeric array attribute on a boundable prim, except the point tracks' points."""
+    from pxr import Usd, UsdGeom
+    mesh_points = {f"{p}.points" for p in point_tracks}
+    found = []
+    for prim in stage.Traverse(Usd.TraverseInstanceProxies(Usd.PrimDefaultPredicate)):
+        if not prim.IsA(UsdGeom.Boundable):
+            continue
+        for attr in prim.GetAuthoredAttributes():
+            name = attr.GetName()
+            path = str(attr.GetPath())
+            if path in mesh_points or name in SKIP or attr.GetNumTimeSamples() == 0:
+                continue
+            numeric = _numeric_dtype(attr.GetTypeName())
+            if numeric is None:
+                continue
+            dtype, components = numeric
+            kind = _kind(prim, name, attr.GetTypeName(), dtype, components)
+            interpolation = _interpolation(prim, attr)
+            found.append(AttributeTrack(
+                path=path, prim=str(prim.GetPath()), attribute=name, type_name=str(attr.GetTypeName()),
+                dtype=dtype, components=components, kind=kind, interpolation=interpolation,
+                neighbours=_neighbours(prim, attr, interpolation),
+                times=tuple(float(t) for t in attr.GetTimeSamples())))
+    return found
+
+
+def _matches(track: AttributeTrack, name: str) -> bool:
+    short = track.attribute[len("primvars:"):] if track.attribute.startswith("primvars:") else track.attribute
+    return name in (track.path, track.attribute, short, track.kind)
+
+
+def resolve_bounds(stage, tracks, overrides, position_tolerance, lossless: bool) -> None:
+    """Set every track's bound: an override naming it (path, attribute name with or without
+    ``primvars:``, or kind; the last given wins), else the default of its kind.
+
+    ``position_tolerance(prim_path, first_values or None)`` gives the Euclidean position
+    bound of a prim in scene units (None when lossless)."""
+    tcps = float(stage.GetTimeCodesPerSecond() or 24.0)
+    for track in tracks:
+        chosen = None
+        for name, bound in overrides:
+            if _matches(track, name):
+                chosen = bound
+        bound = chosen or _default_bound(stage, track, position_tolerance, tcps, lossless)
+        bound = _checked(track, bound)
+        if bound.key == "relative":
+            bound = Bound("absolute", bound.value * _first_range(stage, track))
+        track.bound = bound
+
+
+def _checked(track: AttributeTrack, bound: Bound) -> Bound:
+    if bound.key == "lossless":
+        return bound
+    if track.kind == "integer":
+        raise ConfigError(f"--bound for {track.path}: integer arrays are always lossless")
+    angle = track.kind in ("unit_vector", "rotation")
+    if angle != (bound.key == "angle_deg"):
+        need = "an angle such as 0.5deg" if angle else "a number in the attribute's units (no deg)"
+        raise ConfigError(f"--bound for {track.path} ({track.kind}): needs {need}, or lossless")
+    if bound.key == "relative" and track.kind in ("position", "vector"):
+        raise ConfigError(f"--bound for {track.path} ({track.kind}): give an absolute tolerance, not rel")
+    if bound.key == "absolute" and track.kind in ("position", "vector"):
+        return Bound("tolerance", bound.value)
+    if angle and bound.value >= 180.0:
+        raise ConfigError(f"--bound for {track.path}: an angle bound must be below 180deg")
+    return bound
+
+
+def _first_values(stage, path: str, time: float):
+    from pxr import Sdf
+    attr = stage.GetAttributeAtPath(Sdf.Path(path))
+    value = attr.Get(time) if attr else None
+    return None if value is None else np.asarray(value)
+
+
+def _first_range(stage, track: AttributeTrack) -> float:
+    v = _first_values(stage, track.path, track.times[0])
+    v = np.asarray(v if v is not None else [], np.float64)
+    v = v[np.isfinite(v)]
+    if v.size == 0:
+        return 1.0
+    span = float(v.max() - v.min())
+    return span if span > 0 else max(float(np.abs(v).max()), 1.0)
+
+
+def _default_bound(stage, track, position_tolerance, tcps, lossless) -> Bound:
+    if lossless or track.kind == "integer":
+        return Bound("lossless")
+    if track.kind in ("unit_vector", "rotation"):
+        return Bound("angle_deg", DEFAULT_ANGLE_DEG)
+    if track.kind == "position":
+        return _tolerance(position_tolerance(track.prim, _first_values(stage, track.path, track.times[0])))
+    position = position_tolerance(track.prim, None)
+    if track.kind == "vector" and track.attribute == "angularVelocities":
+        return Bound("tolerance", DEFAULT_ANGLE_DEG * tcps)  # degrees per second
+    if track.kind == "vector":
+        return _tolerance(None if position is None else position * tcps ** POINT_VECTOR_NAMES[track.attribute])
+    if track.attribute in COLOUR_NAMES or "Color" in track.type_name and track.type_name.startswith("color"):
+        return Bound("absolute", DEFAULT_COLOUR)
+    if track.type_name.startswith("color"):
+        return Bound("absolute", DEFAULT_COLOUR)
+    if track.attribute in ("widths", "extent") and position is not None:
+        return Bound("absolute", position)
+    return Bound("relative", DEFAULT_GENERIC_RELATIVE)
+
+
+def _tolerance(value) -> Bound:
+    return Bound("lossless") if value is None else Bound("tolerance", float(value))
+
+
+# ---- neighbour structures -------------------------------------------------------------------
+
+def _chain(vertices: int) -> Topology:
+    """2-gons (i-1, i): each element's forest parent is the one before it."""
+    if vertices < 2:
+        return Topology(np.zeros(0, np.int32), np.zeros(0, np.int32))
+    pairs = np.stack([np.arange(vertices - 1), np.arange(1, vertices)], 1).ravel()
+    return Topology(np.full(vertices - 1, 2, np.int32), pairs.astype(np.int32))
+
+
+def _curves(counts: np.ndarray, vertices: int) -> Topology:
+    counts = np.asarray(counts, np.int64)
+    if counts.sum() != vertices or (counts.size and counts.min() < 1):
+        return _chain(vertices)
+    ends = np.cumsum(counts)
+    first_of_curve = np.zeros(vertices, bool)
+    first_of_curve[ends[:-1]] = True
+    i = np.flatnonzero(~first_of_curve[1:]) + 1  # vertices continuing a curve
+    pairs = np.stack([i - 1, i], 1).ravel()
+    return Topology(np.full(i.size, 2, np.int32), pairs.astype(np.int32))
+
+
+def _corners(counts: np.ndarray, indices: np.ndarray, points: int, vertices: int) -> Topology:
+    """Faces lifted onto face corners: each vertex's first corner stands for it in the mesh
+    faces; its other corners hang off it by 2-gons (smooth normals repeat there exactly)."""
+    indices = np.asarray(indices, np.int64)
+    if indices.size != vertices or (indices.size and indices.max() >= points):
+        return _chain(vertices)
+    first = np.full(points, -1, np.int64)
+    corner = np.arange(indices.size)
+    order = np.argsort(indices, kind="stable")
+    sorted_idx = indices[order]
+    starts = np.r_[True, sorted_idx[1:] != sorted_idx[:-1]] if sorted_idx.size else np.zeros(0, bool)
+    first[sorted_idx[starts]] = order[starts]
+    lifted = first[indices]
+    others = corner[lifted != corner]
+    pairs = np.stack([lifted[others], others], 1).ravel()
+    face_counts = np.concatenate([np.asarray(counts, np.int64), np.full(others.size, 2)])
+    return Topology(face_counts.astype(np.int32), np.concatenate([lifted, pairs]).astype(np.int32))
+
+
+class AttributeReader:
+    """Frames (time, values, neighbour topology) of attribute tracks, one frame at a time."""
+
+    def __init__(self, stage, path: str):
+        self.stage = stage
+        self.path = path
+
+    def frames(self, track: AttributeTrack) -> Iterator[tuple]:
+        from pxr import Sdf, UsdGeom
+        attr = self.stage.GetAttributeAtPath(Sdf.Path(track.path))
+        prim = attr.GetPrim()
+        sources = self._structure_attrs(prim, track.neighbours)
+        animated = any(a.GetNumTimeSamples() > 0 for a in sources)
+        points_attr = UsdGeom.PointBased(prim).GetPointsAttr() if prim.IsA(UsdGeom.PointBased) else None
+        structure, key = None, None
+        for time in track.times:
+            value = attr.Get(time)
+            if value is None:
+                yield time, None, None
+                continue
+            values = np.asarray(value)
+            if track.components == 0:
+                values = values.reshape(-1)
+            else:
+                values = values.reshape(-1, track.components)
+            vertices = values.shape[0]
+            if structure is None or animated or key != vertices:
+                points = len(points_attr.Get(time) or []) if points_attr else 0
+                structure = self._structure(track.neighbours, sources, time, vertices, points)
+                key = vertices
+            yield time, np.ascontiguousarray(values), structure
+
+    @staticmethod
+    def _structure_attrs(prim, neighbours):
+        from pxr import UsdGeom
+        if neighbours in ("mesh", "corners"):
+            mesh = UsdGeom.Mesh(prim)
+            return [mesh.GetFaceVertexCountsAttr(), mesh.GetFaceVertexIndicesAttr()]
+        if neighbours == "curves":
+            return [UsdGeom.Curves(prim).GetCurveVertexCountsAttr()]
+        return []
+
+    @staticmethod
+    def _structure(neighbours, sources, time, vertices, points) -> Topology:
+        if neighbours == "none":
+            return Topology(np.zeros(0, np.int32), np.zeros(0, np.int32))
+        if neighbours == "curves":
+            return _curves(np.asarray(sources[0].Get(time) or [], np.int64), vertices)
+        if neighbours in ("mesh", "corners"):
+            counts = np.asarray(sources[0].Get(time) or [], np.int64)
+            indices = np.asarray(sources[1].Get(time) or [], np.int64)
+            ok = counts.size and counts.min() >= 1 and counts.sum() == indices.size
+            if neighbours == "mesh" and ok and points == vertices and (not indices.size or indices.max() < vertices):
+                return Topology(counts.astype(np.int32), indices.astype(np.int32))
+            if neighbours == "corners" and ok:
+                return _corners(counts, indices, points, vertices)
+        return _chain(vertices)

@@ -1,0 +1,94 @@
+"""Unit vectors <-> a 2D integer lattice by the octahedral map (Draco's octahedral transform,
+meshoptimizer's ``meshopt_encodeFilterOct``), with an angular error bound.
+
+A unit vector n is projected onto the octahedron |x|+|y|+|z| = 1; the lower half (z < 0) is
+folded over the upper one, so the whole sphere fills the square [-1, 1]^2, which is rounded
+to ``bits``-bit signed integers per axis. ``bits_for_angle`` picks the fewest bits whose
+worst-case angular error is within a bound; encoders still measure every chunk.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from stages.codec import Codec, register
+
+MAX_BITS = 24
+ANGLE_PER_STEP = 2.2
+_DTYPES = {"float16": np.float16, "float32": np.float32, "float64": np.float64}
+UNIT_SLACK = 1e-3  # |length - 1| beyond this: not a unit vector (the caller codes it generically)
+
+
+def angle_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Angles in radians between the rows of ``a`` and ``b`` (stable near 0 and pi)."""
+    a = np.asarray(a, np.float64).reshape(-1, a.shape[-1])
+    b = np.asarray(b, np.float64).reshape(-1, b.shape[-1])
+    cross = np.linalg.norm(np.cross(a, b), axis=1) if a.shape[1] == 3 else None
+    return np.arctan2(cross, np.einsum("ij,ij->i", a, b))
+
+
+def is_unit(values: np.ndarray) -> bool:
+    """Every row finite with length within ``UNIT_SLACK`` of 1."""
+    v = np.asarray(values, np.float64)
+    if not np.isfinite(v).all():
+        return False
+    return bool(np.all(np.abs(np.linalg.norm(v.reshape(-1, v.shape[-1]), axis=1) - 1.0) <= UNIT_SLACK))
+
+
+def _sign(x: np.ndarray) -> np.ndarray:
+    return np.where(x < 0, -1.0, 1.0)  # sign(0) = +1: the fold is well defined on the axes
+
+
+def bits_for_angle(angle_rad: float) -> int:
+    """Fewest bits per axis whose octahedral rounding stays within ``angle_rad``.
+
+    Rounding moves a point of the square by at most half a step per axis; the worst angle
+    measured is 2.10 steps (step = 1/(2^(b-1)-1), approaching 3/sqrt(2) = 2.12 at the folds'
+    corners), so 2.2 steps is the budget; the encoder measures every chunk on top.
+    """
+    if not (math.isfinite(angle_rad) and angle_rad > 0):
+        raise ValueError(f"angle bound must be positive, got {angle_rad!r}")
+    for bits in range(2, MAX_BITS + 1):
+        if ANGLE_PER_STEP / ((1 << (bits - 1)) - 1) <= angle_rad:
+            return bits
+    return MAX_BITS
+
+
+@register
+@dataclass(frozen=True)
+class OctahedralQuantizer(Codec):
+    """(..., 3) unit vectors <-> (..., 2) int64 lattice; decoded as ``dtype``, renormalised."""
+    codec_id = "animz.quantize.octahedral"
+    bits: int = 12
+    dtype: str = "float32"
+
+    def __post_init__(self):
+        if not (isinstance(self.bits, int) and 2 <= self.bits <= MAX_BITS):
+            raise ValueError(f"bits must be 2..{MAX_BITS}, got {self.bits!r}")
+        if self.dtype not in _DTYPES:
+            raise ValueError(f"dtype must be one of {sorted(_DTYPES)}, got {self.dtype!r}")
+
+    @property
+    def scale(self) -> int:
+        return (1 << (self.bits - 1)) - 1
+
+    def encode(self, vectors: np.ndarray) -> np.ndarray:
+        v = np.asarray(vectors, np.float64)
+        norm1 = np.abs(v).sum(axis=-1, keepdims=True)
+        p = v[..., :2] / np.where(norm1 > 0, norm1, 1.0)
+        folded = (1.0 - np.abs(p[..., ::-1])) * _sign(p)
+        p = np.where(v[..., 2:3] < 0, folded, p)
+        return np.rint(np.clip(p, -1.0, 1.0) * self.scale).astype(np.int64)
+
+    def decode(self, lattice: np.ndarray) -> np.ndarray:
+        p = np.asarray(lattice, np.float64) / self.scale
+        if p.size and np.abs(p).max() > 1.0:
+            raise ValueError("octahedral lattice value outside the square")
+        z = 1.0 - np.abs(p[..., 0]) - np.abs(p[..., 1])
+        folded = (1.0 - np.abs(p[..., ::-1])) * _sign(p)
+        xy = np.where((z < 0)[..., None], folded, p)
+        v = np.concatenate([xy, z[..., None]], axis=-1)
+        v /= np.linalg.norm(v, axis=-1, keepdims=True)
+        return v.astype(_DTYPES[self.dtype])
