@@ -26,8 +26,9 @@ FORMAT_MAJOR, FORMAT_MINOR = 1, 0
 RECORD_MAGIC = b"AZRC"
 TRAILER_MAGIC = b"AZEND\x00\x00\x01"
 
-KIND_LAYER, KIND_TOPOLOGY, KIND_CHUNK, KIND_INDEX = 1, 2, 3, 4
-KIND_NAMES = {KIND_LAYER: "layer", KIND_TOPOLOGY: "topology", KIND_CHUNK: "chunk", KIND_INDEX: "index"}
+KIND_LAYER, KIND_TOPOLOGY, KIND_CHUNK, KIND_INDEX, KIND_ATTRIBUTE = 1, 2, 3, 4, 5
+KIND_NAMES = {KIND_LAYER: "layer", KIND_TOPOLOGY: "topology", KIND_CHUNK: "chunk", KIND_INDEX: "index",
+              KIND_ATTRIBUTE: "attribute"}
 
 _FILE_HEAD = struct.Struct("<8sHHI")
 _RECORD_HEAD = struct.Struct("<4sB3xIQ")
@@ -67,7 +68,8 @@ def encode_record(kind: int, meta: dict, body: bytes) -> bytes:
 
 def encode_file_header(header: dict) -> bytes:
     meta = _json_bytes(header)
-    head = _FILE_HEAD.pack(MAGIC, FORMAT_MAJOR, FORMAT_MINOR, len(meta)) + meta
+    minor = header.get("format_version", [FORMAT_MAJOR, FORMAT_MINOR])[1]  # 1.1: files with attribute tracks
+    head = _FILE_HEAD.pack(MAGIC, FORMAT_MAJOR, minor, len(meta)) + meta
     return head + _CRC.pack(zlib.crc32(head))
 
 
@@ -189,7 +191,7 @@ class ContainerFile:
         if zlib.crc32(raw[:-4]) != _CRC.unpack(raw[-4:])[0]:
             meta = ref.meta
             where = ""
-            if ref.kind == KIND_CHUNK:
+            if ref.kind in (KIND_CHUNK, KIND_ATTRIBUTE):
                 first = meta.get("first")
                 count = meta.get("count")
                 where = f" (track {meta.get('track')}, frames {first}..{first + count - 1})" \

@@ -9,7 +9,8 @@ from typing import Iterator
 import numpy as np
 
 from pipeline.chunk import decode_chunk, decode_chunk_frame, decode_chunk_frames
-from pipeline.container import KIND_CHUNK, KIND_LAYER, KIND_TOPOLOGY, ContainerFile, RecordRef
+from pipeline.attrchunk import decode_attribute_chunk
+from pipeline.container import KIND_ATTRIBUTE, KIND_CHUNK, KIND_LAYER, KIND_TOPOLOGY, ContainerFile, RecordRef
 from pipeline.schema import validate
 from pipeline.topology import forest_for, topology_from_body
 from stages.errors import CorruptChunkError, FormatError, FrameNotFoundError
@@ -24,7 +25,11 @@ class ChunkEntry:
 
 
 class Reader:
-    """``tracks``, ``times(track)``, ``frame(t, track)``, ``frames(start, stop, track)``."""
+    """``tracks``, ``times(track)``, ``frame(t, track)``, ``frames(start, stop, track)``: the
+    point tracks (mesh points), as in format 1.0. Attribute tracks (format 1.1) have their
+    own calls: ``attributes`` (their "/Prim.attr" paths), ``attribute_info(path)`` (the header
+    entry: kind, bound, type, interpolation), ``attribute_times(path)``,
+    ``attribute_frame(t, path)`` and ``attribute_frames(path, start, stop)``."""
 
     def __init__(self, path: str, cache_chunks: int = 2):
         self.path = path
@@ -63,7 +68,14 @@ class Reader:
         return list(self._file.damage)
 
     def _build(self):
-        self.tracks = [t["path"] for t in self.header["tracks"]]
+        entries = self.header["tracks"]
+        points = [e for e in entries if "kind" not in e]
+        if entries[:len(points)] != points:
+            raise FormatError(f"{self.path}: the header lists attribute tracks before point tracks")
+        self.tracks = [t["path"] for t in points]
+        self.attributes = [e["path"] for e in entries[len(points):]]
+        self._attribute_ids = {path: len(points) + i for i, path in enumerate(self.attributes)}
+        attribute_chunks: dict[int, list] = {i: [] for i in self._attribute_ids.values()}
         self._layer = None
         self._topologies: dict[int, RecordRef] = {}
         chunks: dict[int, list] = {i: [] for i in range(len(self.tracks))}
@@ -85,14 +97,21 @@ class Reader:
                     raise FormatError(f"{self.path}: chunk at byte {ref.offset} lists "
                                       f"{len(ref.meta['times'])} times for {ref.meta['count']} frames")
                 chunks[track].append(ChunkEntry(ref, track, ref.meta["first"], tuple(ref.meta["times"])))
+            elif ref.kind == KIND_ATTRIBUTE:
+                validate(ref.meta, "attribute", f"{self.path}: attribute chunk at byte {ref.offset}")
+                if ref.meta["track"] not in attribute_chunks or len(ref.meta["times"]) != ref.meta["count"]:
+                    raise FormatError(f"{self.path}: attribute chunk at byte {ref.offset} names no attribute "
+                                      f"track or lists {len(ref.meta['times'])} times for {ref.meta['count']} frames")
+                attribute_chunks[ref.meta["track"]].append(
+                    ChunkEntry(ref, ref.meta["track"], ref.meta["first"], tuple(ref.meta["times"])))
         self._chunks = {}
         self._starts = {}
-        for track, entries in chunks.items():
+        for track, entries in {**chunks, **attribute_chunks}.items():
             entries.sort(key=lambda e: e.first)
             kept, next_first = [], 0
             for e in entries:
                 if e.first < next_first or (kept and e.times[0] <= kept[-1].times[-1]):
-                    raise FormatError(f"{self.path}: track {self.tracks[track]} has overlapping or "
+                    raise FormatError(f"{self.path}: track {entries[0].track} has overlapping or "
                                       f"duplicated chunks at frame {e.first}")
                 if any(b <= a for a, b in zip(e.times, e.times[1:])):
                     raise FormatError(f"{self.path}: chunk at byte {e.ref.offset} has times out of order")
@@ -216,7 +235,7 @@ class Reader:
         return self.decode(entry, upto=j)[j].copy()  # a second visit: playback, keep the chunk
 
     def _corrupt(self, entry: ChunkEntry, exc: Exception) -> CorruptChunkError:
-        return CorruptChunkError(f"{self.path}: track {self.tracks[entry.track]} frames "
+        return CorruptChunkError(f"{self.path}: track {self.header['tracks'][entry.track]['path']} frames "
                                  f"{entry.first}..{entry.first + len(entry.times) - 1}: {exc}",
                                  track=entry.track, frames=(entry.first, len(entry.times)))
 
@@ -259,3 +278,70 @@ class Reader:
                 if lo <= time < hi:
                     yield time, decoded[j]
                 decoded[j] = None  # handed over: the caller owns it now
+
+    # ---- attribute tracks (format 1.1) ----------------------------------------------------
+
+    def _attribute_id(self, path: str) -> int:
+        if path not in self._attribute_ids:
+            raise FrameNotFoundError(f"{self.path}: no attribute track {path!r} "
+                                     f"(attribute tracks: {', '.join(self.attributes[:5]) or 'none'})")
+        return self._attribute_ids[path]
+
+    def attribute_info(self, path: str) -> dict:
+        """The header entry of an attribute track: kind, bound, type, interpolation, neighbours."""
+        return dict(self.header["tracks"][self._attribute_id(path)])
+
+    def attribute_times(self, path: str) -> np.ndarray:
+        return np.array([t for e in self._chunks[self._attribute_id(path)] for t in e.times], dtype=np.float64)
+
+    def attribute_chunks(self, path: str) -> list:
+        return list(self._chunks[self._attribute_id(path)])
+
+    def decode_attribute(self, entry: ChunkEntry):
+        """Values of one attribute chunk, (N, V[, C]) in the attribute's dtype; None for a block."""
+        meta = entry.ref.meta
+        body = self._file.body(entry.ref)
+        if meta.get("blocked"):
+            return None
+        try:
+            forest = self._attribute_forest(meta) if meta["vertices"] else None
+            values = decode_attribute_chunk(meta, body, forest)
+        except FormatError as exc:
+            raise self._corrupt(entry, exc) from None
+        values.setflags(write=False)
+        return values
+
+    def _attribute_forest(self, meta: dict):
+        ref = self._topologies.get(meta["topology"])
+        if ref is None or ref.meta["digest"] != meta["topology_digest"]:
+            raise FormatError(f"{self.path}: topology {meta['topology']} is missing or does not match")
+        key = (meta["topology"], meta["vertices"])
+        if key not in self._forests:
+            topology = self._load_topology(ref)
+            if topology.face_indices.size and topology.face_indices.max() >= meta["vertices"]:
+                raise FormatError(f"{self.path}: topology {meta['topology']} uses more values than the chunk has")
+            self._forests[key] = forest_for(topology, meta["vertices"])
+        return self._forests[key]
+
+    def attribute_frame(self, t: float, path: str):
+        """Values of attribute ``path`` at the authored time ``t`` (None: a value block)."""
+        tid = self._attribute_id(path)
+        hit = self._locate(tid, float(t))
+        if hit is None:
+            raise FrameNotFoundError(f"{self.path}: attribute {path} has no sample at time {t:g}")
+        entry, j = hit
+        values = self.decode_attribute(entry)
+        return None if values is None else values[j].copy()
+
+    def attribute_frames(self, path: str, start=None, stop=None) -> Iterator[tuple]:
+        """(time, values or None) for authored times ``start <= t < stop``, one chunk in memory."""
+        tid = self._attribute_id(path)
+        lo = -np.inf if start is None else float(start)
+        hi = np.inf if stop is None else float(stop)
+        for entry in self._chunks[tid]:
+            if entry.times[-1] < lo or entry.times[0] >= hi:
+                continue
+            values = self.decode_attribute(entry)
+            for j, time in enumerate(entry.times):
+                if lo <= time < hi:
+                    yield time, None if values is None else values[j]

@@ -13,7 +13,7 @@ import numpy as np
 from pipeline import __version__
 from pipeline.atomic import atomic_output
 from pipeline.chunk import PREDICTORS, encode_chunk
-from pipeline.container import KIND_CHUNK, KIND_LAYER, KIND_TOPOLOGY, ContainerWriter
+from pipeline.container import KIND_ATTRIBUTE, KIND_CHUNK, KIND_LAYER, KIND_TOPOLOGY, ContainerWriter
 from pipeline.schema import validate
 from pipeline.topology import forest_for, topology_body
 from pipeline.usdio import strip_animated_points
@@ -41,6 +41,7 @@ class EncodeOptions:
     predictors: tuple = PREDICTORS  # the inter-frame predictors the per-chunk search may pick
     mode: str = "bounded"           # or "interpolate": the paper's scheme, no error bound
     effort: str = "default"         # "fast": plan by bit cost, no affine search, zstd 3
+    bounds: tuple = ()              # attribute bounds, "NAME=VALUE" (or a dict NAME -> VALUE); last wins
 
     def __post_init__(self):
         given = sum(x is not None and x is not False for x in
@@ -62,6 +63,10 @@ class EncodeOptions:
             raise ConfigError(f"mode must be bounded or interpolate, got {self.mode!r}")
         if self.mode == "interpolate" and self.lossless:
             raise ConfigError("--mode interpolate has no error bound; it cannot be --lossless")
+        if isinstance(self.bounds, dict):
+            object.__setattr__(self, "bounds", tuple(f"{k}={v}" for k, v in self.bounds.items()))
+        object.__setattr__(self, "bounds", tuple(self.bounds))
+        self.attribute_bounds  # noqa: B018 - parse now: a bad bound fails before any work
         unknown = set(self.predictors) - set(PREDICTORS)
         if unknown or not self.predictors:
             raise ConfigError(f"predictors must be among {', '.join(PREDICTORS)}, got {sorted(unknown)}")
@@ -70,6 +75,11 @@ class EncodeOptions:
     def level(self) -> int:
         """The zstd level of the stored streams."""
         return self.zstd_level if self.zstd_level is not None else EFFORTS[self.effort]
+
+    @property
+    def attribute_bounds(self) -> list:
+        from stages.attributes import parse_bound
+        return [parse_bound(text) for text in self.bounds]
 
     @property
     def bound(self):
@@ -116,6 +126,8 @@ class EncodeSummary:
     raw_points_bytes: int = 0
     seconds: float = 0.0
     tracks: list = field(default_factory=list)
+    attributes: list = field(default_factory=list)
+    raw_attribute_bytes: int = 0
 
     @property
     def vertex_frames(self) -> int:
@@ -138,6 +150,10 @@ class EncodeSummary:
                 "rms_error": math.sqrt(t.sum_sq_error / t.vertex_frames) if t.vertex_frames else 0.0,
                 "max_error_over_tolerance": (t.max_error / t.tolerance) if t.tolerance else 0.0,
             } for t in self.tracks],
+            "raw_attribute_bytes": self.raw_attribute_bytes,
+            "attributes": [{"path": a.path, "kind": a.kind, "bound": a.bound, "frames": a.frames,
+                            "values": a.vertices, "chunks": a.chunks, "bytes": a.bytes, "raw_bytes": a.raw_bytes,
+                            "max_error": a.max_error} for a in self.attributes],
         }
 
 
@@ -162,6 +178,21 @@ def remove_stale_temporaries(dst: str) -> None:
                 pass
 
 
+@dataclass
+class AttributeSummary(TrackSummary):
+    kind: str = ""
+    bound: dict = field(default_factory=dict)
+    bytes: int = 0        # of its chunk records' bodies
+    raw_bytes: int = 0    # of its values as read
+
+
+def has_animated_geometry(src: str) -> bool:
+    """Whether the stage has a point track or any attribute track (what encode accepts)."""
+    from stages.attributes import discover
+    reader = UsdMeshReader(src)
+    return bool(reader.tracks) or bool(discover(reader.stage, []))
+
+
 def total_frames(reader: UsdMeshReader) -> int:
     return sum(len(t.times) for t in reader.tracks)
 
@@ -171,13 +202,14 @@ def encode_file(src: str, dst: str, options: EncodeOptions, progress=None, worke
     """Encode ``src`` to ``dst`` atomically: the output name only ever holds a complete file."""
     started = _time.perf_counter()
     reader = UsdMeshReader(src)
-    if not reader.tracks:
-        raise InputError(f"{src}: no UsdGeom.Mesh with time-sampled points")
+    attributes = attribute_tracks(reader, options)
+    if not reader.tracks and not attributes:
+        raise InputError(f"{src}: no time-sampled geometry (mesh points or numeric arrays on geometry prims)")
     summary = EncodeSummary(source=src, output=dst, source_bytes=os.path.getsize(src))
     remove_stale_temporaries(dst)
     with atomic_output(dst, keep_suffix=False) as tmp:  # dst.tmp-PID: see remove_stale_temporaries
         with open(tmp, "wb") as fh:
-            _encode_into(fh, reader, options, summary, progress, workers, scheduler)
+            _encode_into(fh, reader, options, summary, progress, workers, scheduler, attributes)
             fh.flush()
             os.fsync(fh.fileno())
     summary.output_bytes = os.path.getsize(dst)
@@ -185,8 +217,35 @@ def encode_file(src: str, dst: str, options: EncodeOptions, progress=None, worke
     return summary
 
 
+def attribute_tracks(reader: UsdMeshReader, options: EncodeOptions) -> list:
+    """The stage's attribute tracks, each with its bound resolved (overrides, else defaults)."""
+    from stages.attributes import discover, resolve_bounds
+    tracks = discover(reader.stage, [t.path for t in reader.tracks])
+    resolve_bounds(reader.stage, tracks, options.attribute_bounds,
+                   lambda prim, first: _position_tolerance(reader.stage, options, prim, first), options.lossless)
+    return tracks
+
+
+def _position_tolerance(stage, options: EncodeOptions, prim_path: str, first):
+    """The Euclidean position bound of a prim: the points rule applied to its first positions."""
+    if options.lossless or options.tolerance is not None:
+        return options.tolerance_for(np.zeros((0, 3), np.float32))
+    if first is None:
+        prim = stage.GetPrimAtPath(prim_path)
+        attr = prim.GetAttribute("points") or prim.GetAttribute("positions")
+        times = attr.GetTimeSamples() if attr else []
+        value = attr.Get(times[0]) if times else (attr.Get() if attr else None)
+        if value is None:
+            return None
+        first = value
+    first = np.asarray(first, np.float64).reshape(-1, 3)
+    if not first.size or not np.ptp(first, axis=0).any():
+        return None  # nothing to be relative to: lossless
+    return options.tolerance_for(first)
+
+
 def _encode_into(fh, reader: UsdMeshReader, options: EncodeOptions, summary: EncodeSummary, progress, workers=1,
-                 scheduler=None):
+                 scheduler=None, attributes=()):
     keyframes = FixedIntervalKeyframes(options.max_interval) if options.mode == "interpolate" \
         else AdaptiveKeyframes(options.max_interval)
     header = {
@@ -194,14 +253,19 @@ def _encode_into(fh, reader: UsdMeshReader, options: EncodeOptions, summary: Enc
         "mode": {**options.bound, **({"interpolate": True} if options.mode == "interpolate" else {})},
         "pipeline": [keyframes.get_config(), {"id": "animz.plan.search", "predictors": list(options.predictors),
                                                 "effort": options.effort, "zstd_level": options.level}],
-        "tracks": [{"path": t.path, "frames": len(t.times)} for t in reader.tracks],
+        "tracks": [{"path": t.path, "frames": len(t.times)} for t in reader.tracks] +
+                  [a.header_entry() for a in attributes],
     }
+    if attributes:
+        header["format_version"] = [1, 1]
     validate(header, "header", "container header")
     writer = ContainerWriter(fh, header)
-    static, shared = strip_animated_points(reader.stage, [t.path for t in reader.tracks])
+    static, shared = strip_animated_points(reader.stage, [t.path for t in reader.tracks],
+                                           {a.path for a in attributes})
     writer.append(KIND_LAYER, {"format": "usdc", "topology_from_records": shared}, static)
     with OrderedSink(writer, workers, scheduler) as sink:
         topologies = 0
+        known = {}  # topology digest -> record id, for attribute tracks sharing a structure
         for track_id, info in enumerate(reader.tracks):
             ts = TrackSummary(path=info.path)
             summary.tracks.append(ts)
@@ -232,6 +296,7 @@ def _encode_into(fh, reader: UsdMeshReader, options: EncodeOptions, summary: Enc
                         sink.record(KIND_TOPOLOGY, meta, topology_body(frame.topology),
                                     {"track": track_id, "id": topologies})
                         state["topology"] = topologies
+                        known[digest] = topologies
                         topologies += 1
                     state.update(digest=digest, vertices=vertices,
                                  forest=forest_for(frame.topology, vertices))
@@ -243,6 +308,10 @@ def _encode_into(fh, reader: UsdMeshReader, options: EncodeOptions, summary: Enc
                 if progress:
                     progress(1)
             flush()
+        if attributes:
+            from pipeline.attrencode import encode_attribute_tracks
+            encode_attribute_tracks(sink, reader, attributes, len(reader.tracks), options, summary,
+                                    keyframes, known, topologies)
     writer.finish()
 
 
@@ -284,20 +353,20 @@ class OrderedSink:
         return False
 
     def record(self, kind, meta, body, entry):
-        self.queue.append(("record", (kind, meta, body, entry), None))
+        self.queue.append(("record", (kind, meta, body, entry), (None, None)))
         self._drain(self.limit)
 
-    def chunk(self, job, ts):
+    def chunk(self, job, ts, kind=KIND_CHUNK):
         if self.client is not None:
             result = self.client.submit(code_chunk, job, pure=False)
         else:
             result = self.pool.submit(code_chunk, job) if self.pool else code_chunk(job)
-        self.queue.append(("chunk", result, ts))
+        self.queue.append(("chunk", result, (ts, kind)))
         self._drain(self.limit)
 
     def _drain(self, keep: int):
         while self.queue:
-            what, item, ts = self.queue[0]
+            what, item, (ts, kind) = self.queue[0]
             if what == "chunk" and self.pool is not None and len(self.queue) <= keep and not item.done():
                 return
             self.queue.popleft()
@@ -305,7 +374,9 @@ class OrderedSink:
                 self.writer.append(*item)
                 continue
             meta, body, entry, max_error, sum_sq = item.result() if self.pool else item
-            self.writer.append(KIND_CHUNK, meta, body, entry)
+            self.writer.append(kind, meta, body, entry)
+            if kind == KIND_ATTRIBUTE:
+                ts.bytes += len(body)
             ts.chunks += 1
             ts.max_error = max(ts.max_error, max_error)
             ts.sum_sq_error += sum_sq
@@ -346,6 +417,9 @@ def _chunk_job(track_id, state, pending, ts: TrackSummary, options: EncodeOption
 
 def code_chunk(job: dict):
     """(meta, body, index entry, max error, sum of squared errors) of one chunk: a pure function."""
+    if "kind" in job:
+        from pipeline.attrencode import code_attribute_chunk
+        return code_attribute_chunk(job)
     options, points, times = job["options"], job["points"], job["times"]
     try:
         if options.mode == "interpolate":

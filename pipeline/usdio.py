@@ -36,16 +36,18 @@ def _copy_metadata(src_items, spec, skip):
 TOPOLOGY_ATTRS = ("faceVertexCounts", "faceVertexIndices")
 
 
-def strip_animated_points(stage, track_paths) -> tuple:
-    """The composed stage as usdc bytes, with the time samples of the tracks' points removed,
-    and the tracks whose static topology was left out too (the topology records hold it)."""
+def strip_animated_points(stage, track_paths, attribute_paths=frozenset()) -> tuple:
+    """The composed stage as usdc bytes, with the time samples of the tracks' points and of the
+    attribute tracks (``"/Prim.attr"`` paths) removed, and the tracks whose static topology was
+    left out too (the topology records hold it)."""
     from pxr import Sdf, Usd
 
     out = Sdf.Layer.CreateAnonymous("animz-static.usdc")
     for key in _STAGE_KEYS:
         if stage.HasAuthoredMetadata(key):
             out.pseudoRoot.SetInfo(key, stage.GetMetadata(key))
-    animated = {Sdf.Path(p).AppendProperty("points") for p in track_paths}
+    points = {Sdf.Path(p).AppendProperty("points") for p in track_paths}
+    animated = points | {Sdf.Path(p) for p in attribute_paths}
     shared = []  # tracks whose static topology lives in the topology records only
     for p in track_paths:
         prim = stage.GetPrimAtPath(p)
@@ -64,7 +66,7 @@ def strip_animated_points(stage, track_paths) -> tuple:
         for rel in prim.GetAuthoredRelationships():
             rspec = Sdf.RelationshipSpec(spec, rel.GetName(), rel.IsCustom())
             rspec.targetPathList.explicitItems = rel.GetTargets()
-    for path in animated:
+    for path in points:
         if not out.GetAttributeAtPath(path):
             Sdf.AttributeSpec(out.GetPrimAtPath(path.GetPrimPath()), "points",
                               Sdf.ValueTypeNames.Point3fArray)
@@ -131,7 +133,24 @@ def write_decoded_stage(reader, out_path: str, start=None, stop=None, progress=N
                 written += 1
                 if progress:
                     progress(1)
+        for path in reader.attributes:
+            _write_attribute_samples(out, reader, path, start, stop)
         with atomic_output(out_path) as tmp_out:
             if not out.Export(tmp_out):
                 raise OSError(f"USD could not write {out_path}")
     return written
+
+
+def _write_attribute_samples(layer, reader, path: str, start, stop) -> None:
+    """An attribute track's decoded samples, as its own value type (the layer kept its spec)."""
+    from pxr import Sdf
+    info = reader.attribute_info(path)
+    attr_path = Sdf.Path(path)
+    spec = layer.GetAttributeAtPath(attr_path)
+    if spec is None:
+        prim = layer.GetPrimAtPath(attr_path.GetPrimPath()) or Sdf.CreatePrimInLayer(layer, attr_path.GetPrimPath())
+        spec = Sdf.AttributeSpec(prim, attr_path.name, Sdf.ValueTypeNames.Find(info["type"]))
+    array_type = spec.typeName.type.pythonClass
+    for time, values in reader.attribute_frames(path, start, stop):
+        value = Sdf.ValueBlock() if values is None else array_type.FromNumpy(np.ascontiguousarray(values))
+        layer.SetTimeSample(attr_path, time, value)

@@ -1,0 +1,87 @@
+"""The encoder's loop over attribute tracks: one interval of one track in memory at a time,
+cut at a value-count or neighbour-structure change and at ``max_interval`` frames, coded by
+the same ordered sink (worker pool, stream order) as the point tracks."""
+from __future__ import annotations
+
+import numpy as np
+
+from pipeline.attrchunk import encode_attribute_chunk
+from pipeline.container import KIND_ATTRIBUTE, KIND_TOPOLOGY
+from pipeline.schema import validate
+from pipeline.topology import forest_for, topology_body
+from stages.attributes import AttributeReader
+from stages.errors import ToleranceError
+
+
+def encode_attribute_tracks(sink, reader, tracks, first_id: int, options, summary, keyframes, known: dict,
+                            topologies: int) -> None:
+    """Append every attribute track's topology and attribute records to ``sink``.
+    ``known`` maps topology digests already written to their record ids (shared structures)."""
+    from pipeline.encoder import AttributeSummary
+    source = AttributeReader(reader.stage, reader.path)
+    for k, track in enumerate(tracks):
+        tid = first_id + k
+        ts = AttributeSummary(path=track.path, kind=track.kind, bound=track.bound.as_dict())
+        summary.attributes.append(ts)
+        state = {"digest": None, "vertices": None, "forest": None, "topology": None}
+        pending = []
+
+        def flush():
+            nonlocal pending
+            if pending:
+                sink.chunk(_job(tid, track, state, pending, options), ts, KIND_ATTRIBUTE)
+                pending = []
+
+        for index, (time, values, structure) in enumerate(source.frames(track)):
+            ts.frames += 1
+            if values is None:  # a value block: its own record, no streams
+                flush()
+                meta = {"track": tid, "first": index, "times": [time], "count": 1, "vertices": 0,
+                        "components": track.components, "dtype": track.dtype, "blocked": True, "streams": []}
+                sink.record(KIND_ATTRIBUTE, meta, b"\x00", _entry(tid, index, [time]))
+                state["vertices"] = None
+                continue
+            changed = values.shape[0] != state["vertices"] or structure.digest != state["digest"]
+            if keyframes.starts_interval(len(pending), changed):
+                flush()
+            if changed:
+                if structure.digest not in known:
+                    meta = {"track": tid, "id": topologies, "digest": structure.digest,
+                            "faces": int(structure.face_counts.size), "indices": int(structure.face_indices.size)}
+                    sink.record(KIND_TOPOLOGY, meta, topology_body(structure), {"track": tid, "id": topologies})
+                    known[structure.digest] = topologies
+                    topologies += 1
+                state.update(digest=structure.digest, vertices=values.shape[0], topology=known[structure.digest],
+                             forest=forest_for(structure, values.shape[0]))
+            pending.append((index, time, values))
+            ts.vertices = values.shape[0]
+            ts.vertex_frames += values.shape[0]
+            ts.raw_bytes += values.nbytes
+            summary.raw_attribute_bytes += values.nbytes
+        flush()
+
+
+def _entry(tid, first, times) -> dict:
+    return {"track": tid, "first": first, "count": len(times), "t0": times[0], "t1": times[-1]}
+
+
+def _job(tid, track, state, pending, options) -> dict:
+    return {"values": np.stack([v for _, _, v in pending]), "times": [float(t) for _, t, _ in pending],
+            "first": pending[0][0], "track": tid, "topology": state["topology"], "digest": state["digest"],
+            "forest": state["forest"], "kind": track.kind, "bound": track.bound.as_dict(), "path": track.path,
+            "level": options.level, "effort": options.effort}
+
+
+def code_attribute_chunk(job: dict):
+    """(meta, body, index entry, max error, 0.0) of one attribute chunk: a pure function."""
+    times = job["times"]
+    try:
+        chunk_meta, body, error = encode_attribute_chunk(job["values"], job["forest"], job["kind"], job["bound"],
+                                                         job["level"], job["effort"])
+    except ToleranceError as exc:
+        last = job["first"] + len(times) - 1
+        raise ToleranceError(f"{job['path']} frames {job['first']}..{last}: {exc}") from None
+    meta = {"track": job["track"], "topology": job["topology"], "topology_digest": job["digest"],
+            "first": job["first"], "times": times, **chunk_meta}
+    validate(meta, "attribute", "attribute chunk metadata")
+    return meta, body, _entry(job["track"], job["first"], times), error, 0.0
