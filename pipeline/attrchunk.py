@@ -29,6 +29,8 @@ from stages.temporal import TemporalPredictor
 
 POINT_LIKE = ("position", "vector")
 POINT_QUANTIZERS = (UniformQuantizer, Float32BitsQuantizer)
+_VECTOR_QUANTIZERS = (OctahedralQuantizer, QuaternionQuantizer)
+SMALL_LATTICE = 1 << 27  # residuals of order-2 temporal + parent spatial prediction stay within int32
 SEARCH_LAYOUTS = (ResidualLayout("native", "fva"), ResidualLayout("native", "avf"))
 
 
@@ -40,6 +42,16 @@ def lattice_width(quantizer, components: int) -> int:
     if isinstance(quantizer, OctahedralQuantizer):
         return 2
     return 4 if isinstance(quantizer, QuaternionQuantizer) else max(components, 1)
+
+
+def measure_frames(kind: str, quantizer, values: np.ndarray) -> float:
+    """``measure`` of a whole chunk's round trip, one frame at a time (bounded memory)."""
+    worst = 0.0
+    for f in range(values.shape[0]):
+        frame = values[f:f + 1]
+        lattice = quantizer.encode(frame if isinstance(quantizer, _VECTOR_QUANTIZERS) else _as_3d(frame))
+        worst = max(worst, measure(kind, quantizer, frame, quantizer.decode(lattice).reshape(frame.shape)))
+    return worst
 
 
 def measure(kind: str, quantizer, original: np.ndarray, decoded: np.ndarray) -> float:
@@ -66,6 +78,27 @@ def measure(kind: str, quantizer, original: np.ndarray, decoded: np.ndarray) -> 
     return float(np.abs(diff).max())
 
 
+def quantize_frames(quantizer, values: np.ndarray) -> np.ndarray:
+    """(N, V, W) lattice, frame by frame (the kind transforms' float64 temporaries stay one
+    frame big); int32 when every value and residual fits (half the memory of int64)."""
+    lattice = None
+    for f in range(values.shape[0]):
+        frame = quantizer.encode(_as_3d(values[f:f + 1]) if not isinstance(quantizer, _VECTOR_QUANTIZERS)
+                                 else values[f:f + 1])
+        if lattice is None:
+            lattice = np.empty((values.shape[0],) + frame.shape[1:], np.int64)
+        lattice[f] = frame[0]
+    top = int(np.abs(lattice).max(initial=0))
+    return lattice.astype(np.int32) if top < SMALL_LATTICE else lattice
+
+
+def dequantize_frames(quantizer, lattice: np.ndarray, shape: tuple, dtype: str) -> np.ndarray:
+    out = np.empty(shape, dtype)
+    for f in range(lattice.shape[0]):
+        out[f] = quantizer.decode(lattice[f:f + 1]).reshape(shape[1:])
+    return out
+
+
 def _lossless(dtype: str):
     if dtype.startswith(("int", "uint")) or dtype == "bool":
         return IntegerQuantizer(dtype)
@@ -76,7 +109,7 @@ def _by_bits(cls, bits: int, dtype: str, values, kind, limit_deg):
     """The fewest-bits quantiser from ``bits`` up whose measured error is within the bound."""
     for b in range(bits, MAX_BITS + 1):
         q = cls(bits=b, dtype=dtype)
-        error = measure(kind, q, values, q.decode(q.encode(values)))
+        error = measure_frames(kind, q, values)
         if error <= limit_deg:
             return q, error
     return None, None
@@ -112,18 +145,30 @@ def choose_quantizer(kind: str, bound: dict, values: np.ndarray):
         return lossless, 0.0
     components = values.shape[-1] if values.ndim == 3 else 1
     q = ComponentQuantizer(steps=(step,) * components, dtype=dtype)
-    error = measure(kind, q, values, q.decode(q.encode(_as_3d(values))).reshape(values.shape))
+    error = measure_frames(kind, q, values)
     if error > limit:
         return lossless, 0.0
     return q, error
 
 
-def _plans(lattice: np.ndarray):
-    frames = lattice.shape[0]
-    for order in ((1, 2) if frames > 2 else (1,)):
+def _best_plan(lattice: np.ndarray, forest: SpanningForest) -> tuple:
+    """(temporal, spatial, layout) whose inter stream is smallest at a fast zstd level; each
+    intermediate is computed once and dropped when done (a few lattices in memory at most)."""
+    trial = ZstdResidualCodec(SEARCH_LEVEL)
+    best = None
+    for order in ((1, 2) if lattice.shape[0] > 2 else (1,)):
+        temporal = TemporalPredictor(order)
+        residuals = temporal.encode(lattice)
         for mode in ("none", "parent"):
+            spatial = SpatialPredictor(mode)
+            coded = spatial.encode(residuals, forest)
             for layout in SEARCH_LAYOUTS:
-                yield TemporalPredictor(order), SpatialPredictor(mode), layout
+                size = len(trial.encode(layout.encode(coded, forest.order)))
+                if best is None or size < best[0]:
+                    best = (size, temporal, spatial, layout)
+            del coded
+        del residuals
+    return best[1:]
 
 
 def encode_attribute_chunk(values: np.ndarray, forest: SpanningForest, kind: str, bound: dict,
@@ -140,19 +185,11 @@ def encode_attribute_chunk(values: np.ndarray, forest: SpanningForest, kind: str
         chunk = encode_chunk(values, forest, tolerance, zstd_level, ("delta", "velocity"), effort)
         return {**chunk.meta, **base}, chunk.body, chunk.max_error
     quantizer, error = choose_quantizer(kind, bound, values)
-    lattice = quantizer.encode(_as_3d(values) if not isinstance(quantizer, (OctahedralQuantizer, QuaternionQuantizer))
-                               else values)
+    lattice = quantize_frames(quantizer, values)
     intra, entropy = TreeDeltaIntra(), ZstdResidualCodec(zstd_level, long_distance=effort == "fast")
-    best = None
     if count > 1:
-        trial = ZstdResidualCodec(SEARCH_LEVEL)
-        for temporal, spatial, layout in _plans(lattice):
-            data = layout.encode(spatial.encode(temporal.encode(lattice), forest), forest.order)
-            size = len(trial.encode(data))
-            if best is None or size < best[0]:
-                best = (size, temporal, spatial, layout, data)
-        _, temporal, spatial, layout, data = best
-        inter = entropy.encode(data)
+        temporal, spatial, layout = _best_plan(lattice, forest)
+        inter = entropy.encode(layout.encode(spatial.encode(temporal.encode(lattice), forest), forest.order))
     else:
         temporal, spatial, layout, inter = TemporalPredictor(1), SpatialPredictor("none"), ResidualLayout(), b""
     key = entropy.encode(layout.encode(intra.encode(lattice[0], forest)[None], forest.order))
@@ -192,10 +229,40 @@ def decode_attribute_chunk(meta: dict, body: bytes, forest: SpanningForest) -> n
             raise FormatError("single-frame chunk carries inter-frame data")
         residuals = np.zeros((0, vertices, width), np.int64)
     lattice = temporal.decode(key, residuals)
+    del residuals
+    if getattr(quantizer, "dtype", "float32") != meta["dtype"]:
+        raise FormatError(f"attribute chunk's quantiser decodes to {getattr(quantizer, 'dtype', 'float32')}, "
+                          f"its metadata says {meta['dtype']}")
     try:
-        values = quantizer.decode(lattice)
+        return dequantize_frames(quantizer, lattice, shape, meta["dtype"])
     except ValueError as exc:
         raise FormatError(f"attribute chunk decodes outside its value range ({exc})") from None
-    if values.dtype.name != meta["dtype"]:
-        raise FormatError(f"attribute chunk decodes to {values.dtype.name}, its metadata says {meta['dtype']}")
-    return values.reshape(shape)
+
+
+def error_in_own_terms(kind: str, original, decoded) -> float:
+    """Largest error of decoded values against the source's in the kind's terms (as ``measure``);
+    elements that are bit-identical count 0 (non-finite values kept exactly); inf on a mismatch
+    of shape or of a value block."""
+    if original is None or decoded is None:
+        return 0.0 if original is None and decoded is None else math.inf
+    a, b = np.asarray(original), np.asarray(decoded)   # one frame: (V,) or (V, C)
+    if a.shape != b.shape or a.dtype != b.dtype:
+        return math.inf
+    if a.size == 0:
+        return 0.0
+    rows_a, rows_b = a.reshape(a.shape[0], -1), b.reshape(b.shape[0], -1)
+    bits = f"u{a.dtype.itemsize}" if a.dtype.kind == "f" else None
+    same = (rows_a.view(bits) == rows_b.view(bits)) if bits else (rows_a == rows_b)
+    differ = ~same.all(axis=1)
+    if not differ.any():
+        return 0.0
+    if kind == "integer" or a.dtype.kind != "f":
+        return math.inf
+    x, y = rows_a[differ], rows_b[differ]
+    if kind == "unit_vector" and x.shape[1] == 3:
+        return math.degrees(float(angle_between(x, y).max()))
+    if kind == "rotation" and x.shape[1] == 4:
+        return math.degrees(float(rotation_angle(x, y).max()))
+    diff = x.astype(np.float64) - y.astype(np.float64)
+    error = np.linalg.norm(diff, axis=1) if kind in POINT_LIKE else np.abs(diff).max(axis=1)
+    return float(np.nan_to_num(error, nan=math.inf).max())

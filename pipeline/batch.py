@@ -17,7 +17,7 @@ from stages.errors import AnimzError, ConfigError
 from stages.read import USD_SUFFIXES
 
 OPTION_KEYS = ("tolerance", "relative_tolerance", "lossless", "mode", "max_interval", "zstd_level", "predictors",
-               "effort")
+               "effort", "bounds")
 
 
 def load_config(path: str | None) -> dict:
@@ -120,8 +120,7 @@ def walk_sources(src: str) -> list:
 
 def process_one(job: dict) -> dict:
     """Encode (or copy, or skip) one file; never raises: failures become manifest records."""
-    from pipeline.encoder import EncodeOptions, encode_file
-    from stages.read import UsdMeshReader
+    from pipeline.encoder import EncodeOptions, encode_file, has_animated_geometry
 
     started = time.perf_counter()
     if is_url(job["source"]) or is_url(job["dst"]):
@@ -132,7 +131,7 @@ def process_one(job: dict) -> dict:
               "max_error": None, "error": None, "config_sha256": job["config_sha256"], "versions": job["versions"]}
     is_usd = src.lower().endswith(USD_SUFFIXES)
     try:
-        if is_usd and UsdMeshReader(src).tracks:
+        if is_usd and has_animated_geometry(src):
             out_rel = os.path.splitext(rel)[0] + ".animz"
             out = os.path.join(dst_root, out_rel)
             os.makedirs(os.path.dirname(out), exist_ok=True)

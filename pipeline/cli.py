@@ -51,6 +51,17 @@ def main():
     """
 
 
+def _bounds(ctx, param, values):
+    """--bound NAME=VALUE, checked now: a bad one is a usage error (exit 2)."""
+    from stages.attributes import parse_bound
+    for text in values:
+        try:
+            parse_bound(text)
+        except AnimzError as exc:
+            raise click.BadParameter(str(exc).removeprefix(f"--bound {text!r}: "), param_hint="--bound") from None
+    return tuple(values)
+
+
 def _output_path(path: str, suffixes: tuple) -> str:
     if not path.lower().endswith(suffixes):
         raise click.BadParameter(f"{path}: expected a name ending in {', '.join(suffixes)}", param_hint="-o")
@@ -83,6 +94,14 @@ def _output_path(path: str, suffixes: tuple) -> str:
               help="bounded: every frame within the tolerance. interpolate: the paper's scheme, "
                    "in-between frames rebuilt from keyframes and per-segment affine motion only "
                    "(lossy, no error bound; the tolerance applies to keyframes).")
+@click.option("--bound", "bounds", multiple=True, metavar="NAME=VALUE", callback=_bounds,
+              help="Bound of the attribute tracks NAME names (attribute name with or without primvars:, "
+                   "its path /Prim.attr, or a kind: unit_vector, rotation, vector, position, generic); "
+                   "VALUE: an angle (0.5deg) for normals and rotations, a number in the attribute's "
+                   "units (velocities: per second), 1e-4rel (times the first frame's range) or lossless. "
+                   "Repeatable, the last one naming a track wins. Defaults: normals and rotations "
+                   "0.5deg, velocities the position tolerance x timeCodesPerSecond, colours 1/1024, "
+                   "widths and extent the position tolerance, other floats 1e-4rel, integers lossless.")
 @click.option("--workers", default=1, show_default=True, type=click.IntRange(1, 256),
               help="Processes coding chunks in parallel; the output is byte-identical for any number.")
 @click.option("--scheduler", metavar="ADDRESS",
@@ -90,7 +109,7 @@ def _output_path(path: str, suffixes: tuple) -> str:
 @click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON.")
 @click.option("-q", "--quiet", is_flag=True, help="No progress bar.")
 def encode(input_path, output, tolerance, relative_tolerance, lossless, max_interval, effort, zstd_level, predictors,
-           mode, workers, scheduler, as_json, quiet):
+           mode, bounds, workers, scheduler, as_json, quiet):
     """Compress the animated meshes of a USD stage (.usd, .usda, .usdc, .usdz).
 
     Every vertex of every frame decodes within the tolerance of the original float32 point
@@ -103,7 +122,8 @@ def encode(input_path, output, tolerance, relative_tolerance, lossless, max_inte
     _output_path(output, (".animz",))
     options = EncodeOptions(tolerance=tolerance, relative_tolerance=relative_tolerance,
                             lossless=lossless, max_interval=max_interval, zstd_level=zstd_level,
-                            effort=effort, mode=mode, **({"predictors": tuple(predictors)} if predictors else {}))
+                            effort=effort, mode=mode, bounds=bounds,
+                            **({"predictors": tuple(predictors)} if predictors else {}))
     frames = total_frames(UsdMeshReader(input_path))
     with click.progressbar(length=frames, label="encoding", file=sys.stderr,
                            hidden=quiet or as_json or not sys.stderr.isatty()) as bar:
@@ -114,14 +134,21 @@ def encode(input_path, output, tolerance, relative_tolerance, lossless, max_inte
         click.echo(json.dumps(report, indent=2))
         return
     click.echo(f"{input_path}: {report['source_bytes']:,} bytes -> {output}: {report['output_bytes']:,} bytes")
-    click.echo(f"  raw float32 points {report['raw_points_bytes']:,} bytes, ratio "
-               f"{report['ratio_vs_raw_points']:.1f}x, {report['bits_per_vertex_frame']:.3f} bits per vertex per frame")
+    if report["vertex_frames"]:
+        click.echo(f"  raw float32 points {report['raw_points_bytes']:,} bytes, ratio "
+                   f"{report['ratio_vs_raw_points']:.1f}x, {report['bits_per_vertex_frame']:.3f} bits per vertex per frame")
     for t in report["tracks"]:
         bound = "lossless (bit exact)" if t["tolerance"] is None else \
             f"max error {t['max_error']:.3g}, RMS {t['rms_error']:.3g} (interpolate mode: no bound)" \
             if mode == "interpolate" else f"max error {t['max_error']:.3g} <= tolerance {t['tolerance']:.3g} ({t['max_error_over_tolerance']:.3f})"
         click.echo(f"  {t['path']}: {t['frames']} frames x {t['vertices']} vertices, {t['chunks']} chunks, {bound}")
-    click.echo(f"  {report['vertex_frames_per_second'] / 1e6:.2f} M vertex-frames/s")
+    for a in report["attributes"]:
+        key, limit = next(iter(a["bound"].items()))
+        bound = "lossless" if key == "lossless" else f"max error {a['max_error']:.3g} <= {key} {limit:.3g}"
+        click.echo(f"  {a['path']} ({a['kind']}): {a['frames']} samples, {a['bytes']:,} of {a['raw_bytes']:,} "
+                   f"raw bytes, {bound}")
+    if report["vertex_frames"]:
+        click.echo(f"  {report['vertex_frames_per_second'] / 1e6:.2f} M vertex-frames/s")
 
 
 PROJECT_ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -232,6 +259,10 @@ def verify(input_path, source, as_json):
         for t in report.get("against_source", {}).get("tracks", []):
             bound = f" <= tolerance {t['tolerance']:.4g}" if t["tolerance"] else ""
             click.echo(f"  {t['path']}: max error against the source {t['max_error']:.4g}{bound}")
+        for a in report.get("against_source", {}).get("attributes", []):
+            key, limit = next(iter(a["bound"].items()))
+            bound = "lossless" if key == "lossless" else f"{key} {limit:.4g}"
+            click.echo(f"  {a['path']} ({a['kind']}): max error against the source {a['max_error']:.4g} ({bound})")
     if report["bad"] or not report["complete"]:
         sys.exit(1)
 

@@ -82,4 +82,33 @@ def verify_against_source(path: str, source: str) -> dict:
             out["tracks"].append({"path": info.path, "max_error": worst, "tolerance": tolerance})
             if tolerance is not None and worst > tolerance and not mode.get("interpolate"):
                 out["violations"].append(f"{info.path}: max error {worst:g} > tolerance {tolerance:g}")
+        out["attributes"] = _verify_attributes(reader, src, out["violations"])
     return out
+
+
+def _verify_attributes(reader, src, violations: list) -> list:
+    """Every attribute track of the source against the file, in its kind's own terms."""
+    from pipeline.attrchunk import error_in_own_terms
+    from stages.attributes import AttributeReader, discover
+
+    rows = []
+    source = AttributeReader(src.stage, src.path)
+    for track in discover(src.stage, [t.path for t in src.tracks]):
+        if track.path not in reader.attributes:
+            violations.append(f"{track.path}: time-sampled in the source, missing from {reader.path}")
+            continue
+        info = reader.attribute_info(track.path)
+        key, limit = next(iter(info["bound"].items()))
+        decoded = reader.attribute_frames(track.path)  # both in time order: one chunk in memory
+        worst = 0.0
+        for time, values, _ in source.frames(track):
+            got_time, got = next(decoded, (None, None))
+            if got_time != time:
+                violations.append(f"{track.path}: sample {time:g} missing")
+                break
+            worst = max(worst, error_in_own_terms(info["kind"], values, got))
+        limit = 0.0 if key == "lossless" else float(limit)
+        rows.append({"path": track.path, "kind": info["kind"], "bound": info["bound"], "max_error": worst})
+        if worst > limit:
+            violations.append(f"{track.path}: max error {worst:g} > bound {key} {limit:g}")
+    return rows
