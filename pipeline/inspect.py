@@ -44,8 +44,16 @@ def verify_file(path: str) -> dict:
                     ok += 1
                 except (CorruptChunkError, FormatError) as exc:
                     bad.append(str(exc))
+        for path in reader.attributes:
+            for entry in reader.attribute_chunks(path):
+                try:
+                    reader.decode_attribute(entry)
+                    ok += 1
+                except (CorruptChunkError, FormatError) as exc:
+                    bad.append(str(exc))
         declared = sum(t["frames"] for t in reader.header["tracks"])
-        present = sum(reader.times(t).size for t in range(len(reader.tracks)))
+        present = sum(reader.times(t).size for t in range(len(reader.tracks))) + \
+            sum(reader.attribute_times(p).size for p in reader.attributes)
         complete = reader.complete and declared == present
         return {"path": path, "chunks_ok": ok, "bad": bad + reader.damage, "complete": complete,
                 "frames_declared": declared, "frames_present": int(present)}

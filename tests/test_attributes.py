@@ -1,0 +1,313 @@
+"""Attribute tracks (issue 11 parts 1-2): kind codecs, attribute chunks, end to end, CLI bounds."""
+from __future__ import annotations
+
+import json
+import math
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from hypothesis import given, settings, strategies as st
+from hypothesis.extra.numpy import arrays
+
+from pipeline.attrchunk import decode_attribute_chunk, encode_attribute_chunk, error_in_own_terms
+from stages.attributes import _chain, _corners, _curves, parse_bound
+from stages.codec import codec_from_config
+from stages.components import ComponentQuantizer, FloatBitsQuantizer, IntegerQuantizer
+from stages.errors import ConfigError, FormatError
+from stages.intra import forest_from_faces
+from stages.octahedral import OctahedralQuantizer, angle_between, bits_for_angle
+from stages.quaternion import QuaternionQuantizer, bits_for_rotation, rotation_angle
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, os.path.dirname(__file__))
+from production_attrs import write_attrs_stage, write_points_only  # noqa: E402
+
+finite = st.floats(-1.0, 1.0, allow_nan=False, width=32)
+EDGE_VECTORS = np.array([[0, 0, 1], [0, 0, -1], [1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0],
+                         [-0.0, -0.0, -1.0], [1, 1, 0], [1, -1, 0], [-1, 1, 0], [0.5, 0.5, -0.0], [1, 1, -1e-9]],
+                        np.float64)
+
+
+def _unit(v):
+    v = np.asarray(v, np.float64)
+    return (v / np.linalg.norm(v, axis=-1, keepdims=True)).astype(np.float32)
+
+
+# ---- octahedral --------------------------------------------------------------------------
+
+@settings(max_examples=60, deadline=None)
+@given(arrays(np.float32, (32, 3), elements=finite), st.floats(0.05, 10.0))
+def test_octahedral_within_angle(raw, angle_deg):
+    raw = np.where(np.abs(raw).sum(1, keepdims=True) < 1e-3, np.float32([0, 0, 1]), raw)
+    vectors = _unit(np.concatenate([raw, EDGE_VECTORS]))
+    q = OctahedralQuantizer(bits=bits_for_angle(math.radians(angle_deg)))
+    decoded = q.decode(q.encode(vectors))
+    assert np.degrees(angle_between(vectors, decoded)).max() <= angle_deg
+
+
+def test_octahedral_folds_and_poles_exact_on_lattice():
+    q = OctahedralQuantizer(bits=10)
+    vectors = _unit(EDGE_VECTORS[:6])
+    assert np.degrees(angle_between(vectors, q.decode(q.encode(vectors)))).max() < 1e-4
+    assert (q.encode(np.float32([[0, 0, -1]])) == q.encode(np.float32([[-0.0, -0.0, -1]]))).all()
+
+
+def test_octahedral_config_and_bad_configs():
+    q = OctahedralQuantizer(bits=11, dtype="float16")
+    assert codec_from_config(q.get_config()) == q
+    for bad in ({"bits": 1}, {"bits": 25}, {"bits": "9"}, {"dtype": "int8"}):
+        with pytest.raises(FormatError):
+            codec_from_config({"id": OctahedralQuantizer.codec_id, **bad})
+    with pytest.raises(ValueError):
+        q.decode(np.array([[2000, 0]]))
+
+
+# ---- quaternion --------------------------------------------------------------------------
+
+@settings(max_examples=60, deadline=None)
+@given(arrays(np.float32, (32, 4), elements=finite), st.floats(0.05, 10.0))
+def test_quaternion_within_angle_and_sign_free(raw, angle_deg):
+    raw = np.where(np.abs(raw).sum(1, keepdims=True) < 1e-3, np.float32([0, 0, 0, 1]), raw)
+    quats = _unit(raw)
+    q = QuaternionQuantizer(bits=bits_for_rotation(math.radians(angle_deg)))
+    decoded = q.decode(q.encode(quats))
+    assert np.degrees(rotation_angle(quats, decoded)).max() <= angle_deg
+    assert (q.encode(quats) == q.encode(-quats)).all()   # q and -q: the same rotation, the same code
+
+
+def test_quaternion_edge_cases():
+    edge = _unit([[0, 0, 0, 1], [0, 0, 0, -1], [1, 0, 0, 0], [0.5, 0.5, 0.5, 0.5], [-0.5, 0.5, -0.5, 0.5],
+                  [0.7071, 0.7071, 0, 0], [0, -0.0, 0, 1]])
+    q = QuaternionQuantizer(bits=12)
+    assert np.degrees(rotation_angle(edge, q.decode(q.encode(edge)))).max() <= 0.1
+    assert codec_from_config(q.get_config()) == q
+    with pytest.raises(ValueError):
+        q.decode(np.array([[0, 0, 0, 4]]))
+
+
+# ---- generic quantisers ------------------------------------------------------------------
+
+@pytest.mark.parametrize("dtype", ["float16", "float64"])
+def test_float_bits_lossless(dtype):
+    v = np.array([0.0, -0.0, 1.5, -2.25, np.inf, -np.inf, np.nan, 1e-7], dtype)
+    q = FloatBitsQuantizer(dtype)
+    bits = f"u{v.dtype.itemsize}"
+    assert (q.decode(q.encode(v)).view(bits) == v.view(bits)).all()
+
+
+def test_integer_and_component_configs():
+    for q in (IntegerQuantizer("uint64"), IntegerQuantizer("bool"), ComponentQuantizer((0.5, 0.25), "float64")):
+        assert codec_from_config(q.get_config()) == q
+    with pytest.raises(FormatError):
+        codec_from_config({"id": ComponentQuantizer.codec_id, "steps": [0.0], "dtype": "float32"})
+    with pytest.raises(ValueError):
+        IntegerQuantizer("int8").decode(np.array([300]))
+
+
+# ---- neighbour structures ----------------------------------------------------------------
+
+def test_chain_curves_and_corner_forests():
+    f = forest_from_faces(*_parts(_curves(np.array([3, 4]), 7)), 7)
+    assert list(f.parent) == [-1, 0, 1, -1, 3, 4, 5]        # each vertex's parent: the one before it
+    f = forest_from_faces(*_parts(_chain(4)), 4)
+    assert list(f.parent) == [-1, 0, 1, 2]
+    counts, idx = np.array([4, 4]), np.array([0, 1, 4, 3, 1, 2, 5, 4])
+    corners = _corners(counts, idx, 6, idx.size)
+    f = forest_from_faces(*_parts(corners), idx.size)
+    assert f.parent[4] == 1 and f.parent[7] == 2            # a shared vertex's later corner hangs off its first
+
+
+def _parts(t):
+    return t.face_counts, t.face_indices
+
+
+# ---- attribute chunks --------------------------------------------------------------------
+
+def _forest(v):
+    return forest_from_faces(*_parts(_chain(v)), v)
+
+
+@pytest.mark.parametrize("kind,bound,make", [
+    ("unit_vector", {"angle_deg": 0.5}, lambda r: _unit(r.normal(size=(6, 50, 3)))),
+    ("rotation", {"angle_deg": 0.3}, lambda r: _unit(r.normal(size=(6, 50, 4))).astype(np.float16)),
+    ("generic", {"absolute": 1e-3}, lambda r: r.random((6, 50, 2)).astype(np.float32)),
+    ("generic", {"absolute": 1e-2}, lambda r: r.random((6, 50)).astype(np.float64)),
+    ("vector", {"tolerance": 1e-3}, lambda r: r.random((6, 50, 3)).astype(np.float32)),
+    ("integer", {"lossless": True}, lambda r: r.integers(-5, 5, (6, 50)).astype(np.int64)),
+    ("generic", {"lossless": True}, lambda r: r.random((6, 50, 3)).astype(np.float16)),
+])
+def test_attribute_chunk_round_trip_within_bound(kind, bound, make):
+    values = make(np.random.default_rng(5))
+    forest = _forest(values.shape[1])
+    meta, body, error = encode_attribute_chunk(values, forest, kind, bound, 19)
+    decoded = decode_attribute_chunk(meta, body, forest)
+    assert decoded.shape == values.shape and decoded.dtype == values.dtype
+    limit = 0.0 if "lossless" in bound else next(iter(bound.values()))
+    worst = max(error_in_own_terms(kind, values[f], decoded[f]) for f in range(values.shape[0]))
+    assert worst <= limit and abs(worst - error) <= 1e-6 * max(limit, 1)
+    if limit == 0.0:
+        assert decoded.tobytes() == values.tobytes()
+
+
+def test_non_unit_normals_are_kept_exactly():
+    values = np.random.default_rng(1).normal(size=(3, 20, 3)).astype(np.float32) * 2
+    forest = _forest(20)
+    meta, body, _ = encode_attribute_chunk(values, forest, "unit_vector", {"angle_deg": 0.5}, 19)
+    assert meta["quantizer"]["id"] == "animz.quantize.float32-bits"
+    assert decode_attribute_chunk(meta, body, forest).tobytes() == values.tobytes()
+
+
+def test_error_in_own_terms_notices_damage():
+    a = _unit(np.random.default_rng(2).normal(size=(10, 3)))
+    b = a.copy()
+    b[3] = _unit([[1, 0, 0]])[0]
+    assert error_in_own_terms("unit_vector", a, b) > 1.0
+    assert error_in_own_terms("integer", np.arange(3), np.array([0, 1, 3])) == math.inf
+    assert error_in_own_terms("generic", None, a) == math.inf
+
+
+# ---- --bound parsing ---------------------------------------------------------------------
+
+def test_parse_bound():
+    assert parse_bound("normals=0.25deg")[1].as_dict() == {"angle_deg": 0.25}
+    assert parse_bound("velocities=0.01")[1].as_dict() == {"absolute": 0.01}
+    assert parse_bound("displayColor=lossless")[1].as_dict() == {"lossless": True}
+    assert parse_bound("primvars:heat = 1e-3rel")[1].key == "relative"
+    for bad in ("normals", "normals=", "normals=-1", "normals=abc", "=1", "a=1e999", "a=0"):
+        with pytest.raises(ConfigError):
+            parse_bound(bad)
+
+
+# ---- end to end --------------------------------------------------------------------------
+
+def _animz(*args, check=True):
+    env = {**os.environ, "PYTHONPATH": ROOT}
+    done = subprocess.run([sys.executable, "-m", "pipeline.cli", *args], capture_output=True, text=True, env=env)
+    if check and done.returncode:
+        raise AssertionError(done.stderr)
+    return done
+
+
+@pytest.fixture(scope="module")
+def encoded(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("attrs")
+    src = write_attrs_stage(str(folder / "cache.usdc"))
+    out = str(folder / "cache.animz")
+    report = json.loads(_animz("encode", src, "-o", out, "--json", "--bound", "heat=lossless").stdout)
+    return src, out, report, folder
+
+
+def test_every_attribute_is_a_track(encoded):
+    src, out, report, _ = encoded
+    kinds = {a["path"]: a["kind"] for a in report["attributes"]}
+    assert kinds["/Root/Cloth.normals"] == "unit_vector" and kinds["/Root/Rocks.orientations"] == "rotation"
+    assert kinds["/Root/Spray.points"] == "position" and kinds["/Root/Hair.points"] == "position"
+    assert kinds["/Root/Spray.ids"] == "integer" and kinds["/Root/Cloth.velocities"] == "vector"
+    assert {"/Root/Cloth.primvars:displayColor", "/Root/Cloth.extent", "/Root/Panel.primvars:wobble",
+            "/Root/Panel.primvars:normals", "/Root/Rocks.protoIndices", "/Root/Hair.widths"} <= set(kinds)
+    bounds = {a["path"]: a["bound"] for a in report["attributes"]}
+    assert bounds["/Root/Cloth.normals"] == {"angle_deg": 0.5}
+    assert bounds["/Root/Cloth.primvars:displayColor"] == {"absolute": 1 / 1024}
+    assert bounds["/Root/Panel.primvars:heat"] == {"lossless": True}
+    assert bounds["/Root/Cloth.velocities"]["tolerance"] == pytest.approx(report["tracks"][0]["tolerance"] * 24)
+    spray = next(a for a in report["attributes"] if a["path"] == "/Root/Spray.points")
+    assert spray["chunks"] == 2    # the particle count changes half way: a new interval
+
+
+def test_verify_against_source_in_own_terms(encoded):
+    src, out, _, _ = encoded
+    done = _animz("verify", out, "--source", src, "--json")
+    report = json.loads(done.stdout)
+    assert report["bad"] == []
+    rows = {a["path"]: a for a in report["against_source"]["attributes"]}
+    assert rows["/Root/Panel.primvars:heat"]["max_error"] == 0.0
+    assert 0 < rows["/Root/Cloth.normals"]["max_error"] <= 0.5
+
+
+def test_decoded_stage_keeps_types_interpolation_and_values(encoded):
+    from pxr import Usd, UsdGeom
+    src, out, _, folder = encoded
+    back = str(folder / "back.usdc")
+    _animz("decode", out, "-o", back)
+    a, b = Usd.Stage.Open(src), Usd.Stage.Open(back)
+    for path in ("/Root/Cloth.normals", "/Root/Cloth.primvars:displayColor", "/Root/Rocks.orientations",
+                 "/Root/Spray.ids", "/Root/Panel.primvars:heat", "/Root/Hair.widths", "/Root/Panel.primvars:normals"):
+        x, y = a.GetAttributeAtPath(path), b.GetAttributeAtPath(path)
+        assert y.GetTypeName() == x.GetTypeName(), path
+        assert y.GetTimeSamples() == x.GetTimeSamples(), path
+        assert y.GetMetadata("interpolation") == x.GetMetadata("interpolation"), path
+    assert UsdGeom.Mesh(b.GetPrimAtPath("/Root/Cloth")).GetNormalsInterpolation() == "faceVarying"
+    for t in (1.0, 7.0):
+        assert list(b.GetAttributeAtPath("/Root/Spray.ids").Get(t)) == list(a.GetAttributeAtPath("/Root/Spray.ids").Get(t))
+        heat_a = np.asarray(a.GetAttributeAtPath("/Root/Panel.primvars:heat").Get(t))
+        assert np.asarray(b.GetAttributeAtPath("/Root/Panel.primvars:heat").Get(t)).tobytes() == heat_a.tobytes()
+    indices = b.GetAttributeAtPath("/Root/Panel.primvars:normals:indices").Get()
+    assert list(indices) == list(a.GetAttributeAtPath("/Root/Panel.primvars:normals:indices").Get())
+
+
+def test_reader_api_and_header(encoded):
+    import pipeline
+    _, out, _, _ = encoded
+    with pipeline.open(out) as r:
+        assert r.tracks == ["/Root/Cloth"]
+        assert r.header["format_version"] == [1, 1]
+        info = r.attribute_info("/Root/Cloth.normals")
+        assert info["kind"] == "unit_vector" and info["type"] == "normal3f[]" and info["neighbours"] == "corners"
+        values = r.attribute_frame(3.0, "/Root/Cloth.normals")
+        assert values.dtype == np.float32 and values.shape[1] == 3
+        assert r.attribute_times("/Root/Spray.points").size == 12
+
+
+def test_old_reader_refuses_attribute_records_cleanly(encoded, monkeypatch):
+    """A 1.0 reader knows record kinds 1-4 only: kind 5 is an error naming it, not a misread."""
+    from pipeline import container
+    _, out, _, _ = encoded
+    monkeypatch.setattr(container, "KIND_NAMES", {k: v for k, v in container.KIND_NAMES.items() if k != 5})
+    with pytest.raises(FormatError):
+        f = container.ContainerFile(out)
+        if not f.damage:
+            raise AssertionError("no error")
+        raise FormatError(f.damage[0])
+
+
+def test_points_only_stage_is_accepted(tmp_path):
+    src = write_points_only(str(tmp_path / "p.usdc"))
+    out = str(tmp_path / "p.animz")
+    report = json.loads(_animz("encode", src, "-o", out, "--json").stdout)
+    assert [a["kind"] for a in report["attributes"]] == ["position"]
+    done = _animz("verify", out, "--source", src)
+    assert done.returncode == 0
+    _animz("decode", out, "-o", str(tmp_path / "back.usda"))
+
+
+def test_bad_bounds_exit_2_or_1(tmp_path, encoded):
+    src = encoded[0]
+    done = _animz("encode", src, "-o", str(tmp_path / "x.animz"), "--bound", "normals", check=False)
+    assert done.returncode == 2 and "--bound" in done.stderr
+    done = _animz("encode", src, "-o", str(tmp_path / "x.animz"), "--bound", "normals=0.25", check=False)
+    assert done.returncode == 1 and done.stderr.startswith("animz: error:") and "angle" in done.stderr
+    assert not os.path.exists(tmp_path / "x.animz")
+
+
+def test_deterministic(tmp_path, encoded):
+    src, out, _, _ = encoded
+    again = str(tmp_path / "again.animz")
+    _animz("encode", src, "-o", again, "--bound", "heat=lossless")
+    assert open(again, "rb").read() == open(out, "rb").read()
+
+
+def test_run_config_bounds(tmp_path, encoded):
+    from pipeline.batch import load_config
+    from pipeline.encoder import EncodeOptions
+    cfg = tmp_path / "run.json"
+    cfg.write_text(json.dumps({"bounds": {"normals": "0.25deg", "displayColor": "lossless"}}))
+    options = EncodeOptions(bounds=load_config(str(cfg))["bounds"])
+    assert options.bounds == ("normals=0.25deg", "displayColor=lossless")
+    cfg.write_text(json.dumps({"bounds": {"normals": 5}}))
+    with pytest.raises(ConfigError):
+        load_config(str(cfg))
+    with pytest.raises(ConfigError):
+        EncodeOptions(bounds=("normals=xyz",))
