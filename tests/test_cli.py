@@ -67,7 +67,7 @@ def test_decode_range(sample_animz, tmp_path):
     (["encode", "missing.usd", "-o", "{tmp}/o.animz"], "no such file"),
     (["encode", "{tmp}/junk.usda", "-o", "{tmp}/o.animz"], "not a readable USD stage"),
     (["encode", "{tmp}/empty.usdc", "-o", "{tmp}/o.animz"], "empty file"),
-    (["encode", "{tmp}/static.usda", "-o", "{tmp}/o.animz"], "no UsdGeom.Mesh with time-sampled points"),
+    (["encode", "{tmp}/static.usda", "-o", "{tmp}/o.animz"], "no time-sampled geometry"),
     (["encode", SAMPLE, "-o", "{tmp}/o.animz", "--tolerance", "-1"], "positive"),
     (["encode", SAMPLE, "-o", "{tmp}/o.animz", "--tolerance", "nan"], "positive"),
     (["encode", SAMPLE, "-o", "{tmp}/o.animz", "--tolerance", "1", "--lossless"], "only one"),
