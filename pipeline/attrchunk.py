@@ -22,7 +22,7 @@ from stages.errors import FormatError, ToleranceError
 from stages.intra import SpanningForest, TreeDeltaIntra
 from stages.layout import ResidualLayout
 from stages.octahedral import MAX_BITS, OctahedralQuantizer, angle_between, bits_for_angle, is_unit
-from stages.quantize import Float32BitsQuantizer, UniformQuantizer
+from stages.quantize import Float32BitsQuantizer, UniformQuantizer, max_abs_finite
 from stages.quaternion import QuaternionQuantizer, bits_for_rotation, rotation_angle
 from stages.spatial import SpatialPredictor
 from stages.temporal import TemporalPredictor
@@ -30,6 +30,7 @@ from stages.temporal import TemporalPredictor
 POINT_LIKE = ("position", "vector")
 POINT_QUANTIZERS = (UniformQuantizer, Float32BitsQuantizer)
 _VECTOR_QUANTIZERS = (OctahedralQuantizer, QuaternionQuantizer)
+SEARCH_FRAMES = 16
 SMALL_LATTICE = 1 << 27  # residuals of order-2 temporal + parent spatial prediction stay within int32
 SEARCH_LAYOUTS = (ResidualLayout("native", "fva"), ResidualLayout("native", "avf"))
 
@@ -81,15 +82,15 @@ def measure(kind: str, quantizer, original: np.ndarray, decoded: np.ndarray) -> 
 def quantize_frames(quantizer, values: np.ndarray) -> np.ndarray:
     """(N, V, W) lattice, frame by frame (the kind transforms' float64 temporaries stay one
     frame big); int32 when every value and residual fits (half the memory of int64)."""
-    lattice = None
+    width = lattice_width(quantizer, values.shape[2] if values.ndim == 3 else 0)
+    small = isinstance(quantizer, _VECTOR_QUANTIZERS) or isinstance(quantizer, ComponentQuantizer) and \
+        _max_abs_finite(values)[0] / min(quantizer.steps) < SMALL_LATTICE - 1 or \
+        isinstance(quantizer, IntegerQuantizer) and values.dtype.itemsize <= 2
+    lattice = np.empty(values.shape[:2] + (width,), np.int32 if small else np.int64)
     for f in range(values.shape[0]):
-        frame = quantizer.encode(_as_3d(values[f:f + 1]) if not isinstance(quantizer, _VECTOR_QUANTIZERS)
-                                 else values[f:f + 1])
-        if lattice is None:
-            lattice = np.empty((values.shape[0],) + frame.shape[1:], np.int64)
-        lattice[f] = frame[0]
-    top = int(np.abs(lattice).max(initial=0))
-    return lattice.astype(np.int32) if top < SMALL_LATTICE else lattice
+        frame = values[f:f + 1]
+        lattice[f] = quantizer.encode(frame if isinstance(quantizer, _VECTOR_QUANTIZERS) else _as_3d(frame))[0]
+    return lattice
 
 
 def dequantize_frames(quantizer, lattice: np.ndarray, shape: tuple, dtype: str) -> np.ndarray:
@@ -97,6 +98,15 @@ def dequantize_frames(quantizer, lattice: np.ndarray, shape: tuple, dtype: str) 
     for f in range(lattice.shape[0]):
         out[f] = quantizer.decode(lattice[f:f + 1]).reshape(shape[1:])
     return out
+
+
+def _max_abs_finite(values: np.ndarray) -> tuple:
+    """(largest magnitude, all finite), frame by frame (no chunk-sized temporaries)."""
+    top, finite = 0.0, True
+    for f in range(values.shape[0]):
+        t, ok = max_abs_finite(values[f])
+        top, finite = max(top, t), finite and ok
+    return top, finite
 
 
 def _lossless(dtype: str):
@@ -123,7 +133,8 @@ def choose_quantizer(kind: str, bound: dict, values: np.ndarray):
     lossless = _lossless(dtype)
     if bound.get("lossless") or isinstance(lossless, IntegerQuantizer):
         return lossless, 0.0
-    if not np.isfinite(values).all():
+    top, finite = _max_abs_finite(values)
+    if not finite:
         return lossless, 0.0
     if kind in ("unit_vector", "rotation") and values.ndim == 3 and values.shape[-1] == (3 if kind == "unit_vector" else 4):
         angle = float(bound["angle_deg"])
@@ -138,7 +149,6 @@ def choose_quantizer(kind: str, bound: dict, values: np.ndarray):
         return lossless, 0.0
     limit = float(bound.get("tolerance", bound.get("absolute", 0.0)))
     per_component = limit / math.sqrt(max(values.shape[-1], 1)) if kind in POINT_LIKE and values.ndim == 3 else limit
-    top = float(np.abs(values).max(initial=0.0))
     try:
         step = step_for_absolute(per_component, top, dtype)
     except ToleranceError:
@@ -152,10 +162,12 @@ def choose_quantizer(kind: str, bound: dict, values: np.ndarray):
 
 
 def _best_plan(lattice: np.ndarray, forest: SpanningForest) -> tuple:
-    """(temporal, spatial, layout) whose inter stream is smallest at a fast zstd level; each
-    intermediate is computed once and dropped when done (a few lattices in memory at most)."""
+    """(temporal, spatial, layout) whose inter stream is smallest at a fast zstd level, over
+    the chunk's first ``SEARCH_FRAMES`` inter frames (time and memory stay a fraction of the
+    chunk's; attribute motion is as steady as the points' within an interval)."""
     trial = ZstdResidualCodec(SEARCH_LEVEL)
     best = None
+    lattice = lattice[:SEARCH_FRAMES + 1]
     for order in ((1, 2) if lattice.shape[0] > 2 else (1,)):
         temporal = TemporalPredictor(order)
         residuals = temporal.encode(lattice)

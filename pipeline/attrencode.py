@@ -24,13 +24,14 @@ def encode_attribute_tracks(sink, reader, tracks, first_id: int, options, summar
         ts = AttributeSummary(path=track.path, kind=track.kind, bound=track.bound.as_dict())
         summary.attributes.append(ts)
         state = {"digest": None, "vertices": None, "forest": None, "topology": None}
-        pending = []
+        pending, buffer = [], None   # (index, time) of the interval's frames; their values
 
         def flush():
-            nonlocal pending
+            nonlocal pending, buffer
             if pending:
-                sink.chunk(_job(tid, track, state, pending, options), ts, KIND_ATTRIBUTE)
-                pending = []
+                job = _job(tid, track, state, pending, buffer[:len(pending)], options)
+                pending, buffer = [], None  # the values live on in the job only
+                sink.chunk(job, ts, KIND_ATTRIBUTE)
 
         for index, (time, values, structure) in enumerate(source.frames(track)):
             ts.frames += 1
@@ -53,7 +54,10 @@ def encode_attribute_tracks(sink, reader, tracks, first_id: int, options, summar
                     topologies += 1
                 state.update(digest=structure.digest, vertices=values.shape[0], topology=known[structure.digest],
                              forest=forest_for(structure, values.shape[0]))
-            pending.append((index, time, values))
+            if buffer is None:  # one interval's values, filled in place (no stacking copy)
+                buffer = np.empty((options.max_interval,) + values.shape, values.dtype)
+            buffer[len(pending)] = values
+            pending.append((index, time))
             ts.vertices = values.shape[0]
             ts.vertex_frames += values.shape[0]
             ts.raw_bytes += values.nbytes
@@ -65,8 +69,8 @@ def _entry(tid, first, times) -> dict:
     return {"track": tid, "first": first, "count": len(times), "t0": times[0], "t1": times[-1]}
 
 
-def _job(tid, track, state, pending, options) -> dict:
-    return {"values": np.stack([v for _, _, v in pending]), "times": [float(t) for _, t, _ in pending],
+def _job(tid, track, state, pending, values, options) -> dict:
+    return {"values": values, "times": [float(t) for _, t in pending],
             "first": pending[0][0], "track": tid, "topology": state["topology"], "digest": state["digest"],
             "forest": state["forest"], "kind": track.kind, "bound": track.bound.as_dict(), "path": track.path,
             "level": options.level, "effort": options.effort}

@@ -29,12 +29,16 @@ def angle_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.arctan2(cross, np.einsum("ij,ij->i", a, b))
 
 
-def is_unit(values: np.ndarray) -> bool:
-    """Every row finite with length within ``UNIT_SLACK`` of 1."""
-    v = np.asarray(values, np.float64)
-    if not np.isfinite(v).all():
-        return False
-    return bool(np.all(np.abs(np.linalg.norm(v.reshape(-1, v.shape[-1]), axis=1) - 1.0) <= UNIT_SLACK))
+def is_unit(values: np.ndarray, block: int = 1 << 16) -> bool:
+    """Every row finite with length within ``UNIT_SLACK`` of 1 (in blocks: float64 temporaries
+    of a block only)."""
+    rows = np.asarray(values).reshape(-1, values.shape[-1])
+    for start in range(0, rows.shape[0], block):
+        v = rows[start:start + block].astype(np.float64)
+        length = np.sqrt(np.einsum("ij,ij->i", v, v))
+        if not (np.abs(length - 1.0) <= UNIT_SLACK).all():  # NaN fails too
+            return False
+    return True
 
 
 def _sign(x: np.ndarray) -> np.ndarray:
