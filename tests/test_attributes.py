@@ -311,3 +311,33 @@ def test_run_config_bounds(tmp_path, encoded):
         load_config(str(cfg))
     with pytest.raises(ConfigError):
         EncodeOptions(bounds=("normals=xyz",))
+
+
+def test_value_block_and_frame_slice(tmp_path):
+    from pxr import Sdf, Usd
+    src = write_attrs_stage(str(tmp_path / "b.usdc"), n=9, frames=8, particles=10, curves=2, instances=3)
+    stage = Usd.Stage.Open(src)
+    widths = stage.GetAttributeAtPath("/Root/Hair.widths")
+    widths.Set(Sdf.ValueBlock(), 4.0)
+    stage.GetRootLayer().Save()
+    times, count = widths.GetTimeSamples(), len(widths.Get(5.0))
+    out = str(tmp_path / "b.animz")
+    _animz("encode", src, "-o", out)
+    assert _animz("verify", out, "--source", src).returncode == 0
+    back = str(tmp_path / "back.usda")
+    _animz("decode", out, "-o", back)
+    decoded_stage = Usd.Stage.Open(back)
+    decoded = decoded_stage.GetAttributeAtPath("/Root/Hair.widths")
+    assert decoded.GetTimeSamples() == times and decoded.Get(4.0) is None and len(decoded.Get(5.0)) == count
+    part = str(tmp_path / "part.usda")
+    _animz("decode", out, "-o", part, "--frames", "3:6")
+    sliced = Usd.Stage.Open(part)
+    assert sliced.GetAttributeAtPath("/Root/Cloth.normals").GetTimeSamples() == [3.0, 4.0, 5.0]
+    assert sliced.GetAttributeAtPath("/Root/Rocks.orientations").GetTimeSamples() == [3.0, 4.0, 5.0]
+
+
+def test_workers_give_the_same_bytes(tmp_path, encoded):
+    src, out, _, _ = encoded
+    parallel = str(tmp_path / "parallel.animz")
+    _animz("encode", src, "-o", parallel, "--bound", "heat=lossless", "--workers", "2")
+    assert open(parallel, "rb").read() == open(out, "rb").read()
