@@ -230,6 +230,10 @@ def info(input_path, as_json):
         click.echo(f"  {t['path']}: {t['frames']} frames (times {t['t0']:g}..{t['t1']:g}), "
                    f"{t['vertices']} vertices, {t['chunks']} chunks, {t['bytes']:,} bytes, "
                    f"{t['bits_per_vertex_frame']:.3f} bpvf")
+    for a in report["attributes"]:
+        click.echo(f"  {a['path']} ({a['kind']}, {a['type']}, bound {json.dumps(a['bound'])}): {a['frames']} samples, "
+                   f"{a['values']} values, {a['chunks']} chunks, {a['bytes']:,} bytes, "
+                   f"{a['bits_per_value_frame']:.3f} bits per value per sample")
     for d in report["damage"]:
         click.echo(f"  damage: {d}")
 

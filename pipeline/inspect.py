@@ -27,7 +27,22 @@ def describe(path: str) -> dict:
         header = reader.header
         return {"path": path, "bytes": os.path.getsize(path), "format_version": header["format_version"],
                 "writer": header["writer"], "mode": header["mode"], "pipeline": header["pipeline"],
-                "complete": reader.complete, "damage": reader.damage, "tracks": tracks}
+                "complete": reader.complete, "damage": reader.damage, "tracks": tracks,
+                "attributes": _describe_attributes(reader)}
+
+
+def _describe_attributes(reader) -> list:
+    """Attribute tracks: kind, bound, samples, values per sample, chunks and bytes."""
+    rows = []
+    for path in reader.attributes:
+        info, chunks = reader.attribute_info(path), reader.attribute_chunks(path)
+        values = sum(c.ref.meta["vertices"] * c.ref.meta["count"] for c in chunks)
+        nbytes = sum(c.ref.end - c.ref.offset for c in chunks)
+        rows.append({"path": path, "kind": info["kind"], "type": info["type"], "bound": info["bound"],
+                     "frames": sum(len(c.times) for c in chunks), "chunks": len(chunks), "bytes": nbytes,
+                     "values": chunks[-1].ref.meta["vertices"] if chunks else 0,
+                     "bits_per_value_frame": 8 * nbytes / values if values else 0.0})
+    return rows
 
 
 def verify_file(path: str) -> dict:

@@ -44,12 +44,14 @@ def main():
     ap.add_argument("--n", type=int, default=141)
     ap.add_argument("--frames", type=int, default=100)
     ap.add_argument("--extras", action="store_true", help="add particles, hair, instancer, primvars")
+    ap.add_argument("--exported", action="store_true",
+                    help="normals and velocities computed from the float32 points, as an exporter writes them")
     args = ap.parse_args()
     sys.path[:0] = [ROOT, os.path.join(ROOT, "tests")]
     from production_attrs import write_attrs_stage
     with tempfile.TemporaryDirectory(prefix="animz-measure-") as tmp:
         src, dst, back = (os.path.join(tmp, n) for n in ("cache.usdc", "cache.animz", "back.usdc"))
-        write_attrs_stage(src, n=args.n, frames=args.frames, extras=args.extras)
+        write_attrs_stage(src, n=args.n, frames=args.frames, extras=args.extras, exported=args.exported)
         enc = _child("encode", src, dst)
         dec = _child("decode", dst, back)
         usdc, animz = os.path.getsize(src), os.path.getsize(dst)
@@ -65,7 +67,8 @@ def main():
             limit = "" if bound[0] == "lossless" else f" / {bound[0]} {bound[1]:.4g}"
             print(f"  {a['path']} ({a['kind']}): {a['bytes']:,} bytes of {a['raw_bytes']:,} raw, "
                   f"max error {a['max_error']:.4g}{limit}")
-        print(f"  point chunk bytes: {animz - sum(a['bytes'] for a in enc['attributes']):,} (incl. layer, index)")
+        print(f"  everything else (point chunks, layer, topology records, index): "
+              f"{animz - sum(a['bytes'] for a in enc['attributes']):,} bytes")
         print(f"encode peak RSS {enc['peak_rss_bytes'] / 2**20:.0f} MB, decode peak RSS "
               f"{dec['peak_rss_bytes'] / 2**20:.0f} MB; raw arrays of one 64-frame interval "
               f"{interval_raw / 2**20:.0f} MB (target encode <= 3x that + 200 MB = "

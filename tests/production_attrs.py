@@ -33,13 +33,29 @@ def _surface(base: np.ndarray, t: float):
     return points, normals, velocity
 
 
+def _exported(points: np.ndarray, counts, idx, previous, fps: float):
+    """What a DCC exporter writes: vertex normals from the float32 faces (area weighted),
+    velocities from the float32 points by finite difference."""
+    p = points.astype(np.float32).astype(np.float64)
+    quads = idx.reshape(-1, 4)
+    face = np.cross(p[quads[:, 2]] - p[quads[:, 0]], p[quads[:, 3]] - p[quads[:, 1]])
+    normals = np.zeros_like(p)
+    for k in range(4):
+        np.add.at(normals, quads[:, k], face)
+    normals /= np.linalg.norm(normals, axis=1, keepdims=True)
+    velocity = (p - previous.astype(np.float32).astype(np.float64)) * fps if previous is not None else np.zeros_like(p)
+    return normals, velocity / 24.0
+
+
 def _f32(a):
     return np.ascontiguousarray(a, np.float32)
 
 
 def write_attrs_stage(path: str, n: int = 17, frames: int = 12, particles: int = 40, curves: int = 6,
-                      instances: int = 10, extras: bool = True) -> str:
-    """The stage; ``extras`` False writes the deforming mesh alone (the headline measurement)."""
+                      instances: int = 10, extras: bool = True, exported: bool = False) -> str:
+    """The stage; ``extras`` False writes the deforming mesh alone (the headline measurement);
+    ``exported``: normals and velocities computed from the float32 points as an exporter does
+    (float noise included), instead of the surface's exact ones."""
     stage = Usd.Stage.CreateNew(path)
     stage.SetTimeCodesPerSecond(24)
     stage.SetStartTimeCode(1)
@@ -54,9 +70,13 @@ def write_attrs_stage(path: str, n: int = 17, frames: int = 12, particles: int =
     mesh.SetNormalsInterpolation(UsdGeom.Tokens.faceVarying)
     colour = UsdGeom.PrimvarsAPI(mesh).CreatePrimvar("displayColor", Sdf.ValueTypeNames.Color3fArray,
                                                      UsdGeom.Tokens.vertex)
+    previous = None
     for f in range(frames):
         t = 1.0 + f
         points, normals, velocity = _surface(base, t)
+        if exported:
+            normals, velocity = _exported(points, counts, idx, previous, 24.0)
+            previous = points
         mesh.GetPointsAttr().Set(Vt.Vec3fArray.FromNumpy(_f32(points)), t)
         mesh.GetNormalsAttr().Set(Vt.Vec3fArray.FromNumpy(_f32(normals[idx])), t)
         mesh.GetVelocitiesAttr().Set(Vt.Vec3fArray.FromNumpy(_f32(velocity * 24.0)), t)

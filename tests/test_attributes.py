@@ -341,3 +341,12 @@ def test_workers_give_the_same_bytes(tmp_path, encoded):
     parallel = str(tmp_path / "parallel.animz")
     _animz("encode", src, "-o", parallel, "--bound", "heat=lossless", "--workers", "2")
     assert open(parallel, "rb").read() == open(out, "rb").read()
+
+
+def test_info_lists_attribute_tracks(encoded):
+    _, out, report, _ = encoded
+    info = json.loads(_animz("info", out, "--json").stdout)
+    rows = {a["path"]: a for a in info["attributes"]}
+    assert set(rows) == {a["path"] for a in report["attributes"]}
+    assert rows["/Root/Cloth.normals"]["type"] == "normal3f[]" and rows["/Root/Cloth.normals"]["bytes"] > 0
+    assert "/Root/Cloth.normals (unit_vector" in _animz("info", out).stdout
