@@ -222,26 +222,26 @@ def attribute_tracks(reader: UsdMeshReader, options: EncodeOptions) -> list:
     from stages.attributes import discover, resolve_bounds
     tracks = discover(reader.stage, [t.path for t in reader.tracks])
     resolve_bounds(reader.stage, tracks, options.attribute_bounds,
-                   lambda prim, first: _position_tolerance(reader.stage, options, prim, first), options.lossless)
+                   lambda prim: _position_tolerance(reader.stage, options, prim), options.lossless)
     return tracks
 
 
-def _position_tolerance(stage, options: EncodeOptions, prim_path: str, first):
-    """The Euclidean position bound of a prim: the points rule applied to its first positions."""
+def _position_tolerance(stage, options: EncodeOptions, prim_path: str):
+    """The Euclidean position bound of a prim (None: lossless): the points rule applied to its
+    first positions with a non-zero bounding box (particles often start empty or at a single
+    emitter point; the frames are read one at a time until one has extent)."""
     if options.lossless or options.tolerance is not None:
         return options.tolerance_for(np.zeros((0, 3), np.float32))
-    if first is None:
-        prim = stage.GetPrimAtPath(prim_path)
-        attr = prim.GetAttribute("points") or prim.GetAttribute("positions")
-        times = attr.GetTimeSamples() if attr else []
-        value = attr.Get(times[0]) if times else (attr.Get() if attr else None)
-        if value is None:
-            return None
-        first = value
-    first = np.asarray(first, np.float64).reshape(-1, 3)
-    if not first.size or not np.ptp(first, axis=0).any():
-        return None  # nothing to be relative to: lossless
-    return options.tolerance_for(first)
+    prim = stage.GetPrimAtPath(prim_path)
+    attr = prim.GetAttribute("points") or prim.GetAttribute("positions")
+    if not attr:
+        return None
+    times = attr.GetTimeSamples()
+    for value in (attr.Get(t) for t in times) if times else [attr.Get()]:
+        first = np.asarray(value if value is not None else [], np.float64).reshape(-1, 3)
+        if first.size and np.isfinite(first).all() and np.ptp(first, axis=0).any():
+            return options.tolerance_for(first)
+    return None  # never any extent: nothing to be relative to, kept exactly
 
 
 def _encode_into(fh, reader: UsdMeshReader, options: EncodeOptions, summary: EncodeSummary, progress, workers=1,

@@ -186,8 +186,8 @@ def resolve_bounds(stage, tracks, overrides, position_tolerance, lossless: bool)
     """Set every track's bound: an override naming it (path, attribute name with or without
     ``primvars:``, or kind; the last given wins), else the default of its kind.
 
-    ``position_tolerance(prim_path, first_values or None)`` gives the Euclidean position
-    bound of a prim in scene units (None when lossless)."""
+    ``position_tolerance(prim_path)`` gives the Euclidean position bound of a prim in scene
+    units (None when lossless)."""
     tcps = float(stage.GetTimeCodesPerSecond() or 24.0)
     for track in tracks:
         chosen = None
@@ -241,16 +241,14 @@ def _default_bound(stage, track, position_tolerance, tcps, lossless) -> Bound:
         return Bound("lossless")
     if track.kind in ("unit_vector", "rotation"):
         return Bound("angle_deg", DEFAULT_ANGLE_DEG)
+    position = position_tolerance(track.prim)
     if track.kind == "position":
-        return _tolerance(position_tolerance(track.prim, _first_values(stage, track.path, track.times[0])))
-    position = position_tolerance(track.prim, None)
+        return _tolerance(position)
     if track.kind == "vector" and track.attribute == "angularVelocities":
         return Bound("tolerance", DEFAULT_ANGLE_DEG * tcps)  # degrees per second
     if track.kind == "vector":
         return _tolerance(None if position is None else position * tcps ** POINT_VECTOR_NAMES[track.attribute])
-    if track.attribute in COLOUR_NAMES or "Color" in track.type_name and track.type_name.startswith("color"):
-        return Bound("absolute", DEFAULT_COLOUR)
-    if track.type_name.startswith("color"):
+    if track.attribute in COLOUR_NAMES or track.type_name.startswith("color"):
         return Bound("absolute", DEFAULT_COLOUR)
     if track.attribute in ("widths", "extent") and position is not None:
         return Bound("absolute", position)

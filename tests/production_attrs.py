@@ -143,14 +143,16 @@ def _extras(stage, base, counts, idx, frames, particles, curves, instances):
         inst.GetIdsAttr().Set(Vt.Int64Array.FromNumpy(np.arange(instances, dtype=np.int64)), t)
 
 
-def write_points_only(path: str, frames: int = 8, count: int = 30) -> str:
-    """A stage with particles only (no mesh)."""
+def write_points_only(path: str, frames: int = 8, count: int = 30, emitted: bool = False) -> str:
+    """A stage with particles only (no mesh); ``emitted``: none at the first frame, then a
+    growing number (a count change every frame)."""
     stage = Usd.Stage.CreateNew(path)
     stage.SetTimeCodesPerSecond(24)
     pts = UsdGeom.Points.Define(stage, "/Particles")
     rng = np.random.default_rng(3)
     start = rng.normal(size=(count, 3))
     for f in range(frames):
-        pts.GetPointsAttr().Set(Vt.Vec3fArray.FromNumpy(_f32(start + 0.1 * f)), float(f))
+        live = count * f // max(frames - 1, 1) if emitted else count
+        pts.GetPointsAttr().Set(Vt.Vec3fArray.FromNumpy(_f32(start[:live] + 0.1 * f)), float(f))
     stage.GetRootLayer().Save()
     return path

@@ -350,3 +350,12 @@ def test_info_lists_attribute_tracks(encoded):
     assert set(rows) == {a["path"] for a in report["attributes"]}
     assert rows["/Root/Cloth.normals"]["type"] == "normal3f[]" and rows["/Root/Cloth.normals"]["bytes"] > 0
     assert "/Root/Cloth.normals (unit_vector" in _animz("info", out).stdout
+
+
+def test_emitted_particles_get_a_tolerance_and_new_intervals(tmp_path):
+    src = write_points_only(str(tmp_path / "e.usdc"), frames=6, count=20, emitted=True)
+    out = str(tmp_path / "e.animz")
+    report = json.loads(_animz("encode", src, "-o", out, "--json").stdout)
+    (track,) = report["attributes"]
+    assert "tolerance" in track["bound"] and track["chunks"] == 6   # the count changes every frame
+    assert _animz("verify", out, "--source", src).returncode == 0
