@@ -234,8 +234,8 @@ def decode_attribute_chunk(meta: dict, body: bytes, forest: SpanningForest) -> n
     key = layout.decode(entropy.decode(streams["key"], vertices * width), 1, vertices, forest.order, width)[0]
     key = intra.decode(np.ascontiguousarray(key), forest)
     if count > 1:
-        flat = entropy.decode(streams["inter"], (count - 1) * vertices * width)
-        residuals = spatial.decode(layout.decode(flat, count - 1, vertices, forest.order, width), forest)
+        residuals = spatial.decode(layout.decode(entropy.decode(streams["inter"], (count - 1) * vertices * width),
+                                                 count - 1, vertices, forest.order, width), forest)
     else:
         if streams["inter"]:
             raise FormatError("single-frame chunk carries inter-frame data")

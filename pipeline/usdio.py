@@ -111,14 +111,23 @@ def open_static_layer(data: bytes, workdir: str):
 
 
 def write_decoded_stage(reader, out_path: str, start=None, stop=None, progress=None) -> int:
-    """Write the decoded stage to ``out_path`` (format from its suffix); returns frames written."""
+    """Write the decoded stage to ``out_path`` (format from its suffix); returns frames written.
+
+    Crate outputs (.usdc, .usd) are written in place and saved every ``SAVE_EVERY`` bytes of
+    samples: saved crate values live in the file, not in memory, so memory stays bounded by
+    a chunk or two whatever the shot's length. Text (.usda) layers are held whole, then exported."""
     from pxr import Sdf, Vt
 
     written = 0
-    with tempfile.TemporaryDirectory(prefix="animz-") as tmp:
+    crate = os.path.splitext(out_path)[1].lower() in (".usdc", ".usd")
+    with tempfile.TemporaryDirectory(prefix="animz-") as tmp, atomic_output(out_path) as tmp_out:
         static = open_static_layer(reader.static_layer_bytes(), tmp)
-        out = Sdf.Layer.CreateAnonymous("decoded" + os.path.splitext(out_path)[1])
+        out = Sdf.Layer.CreateNew(tmp_out) if crate else \
+            Sdf.Layer.CreateAnonymous("decoded" + os.path.splitext(out_path)[1])
+        if out is None:
+            raise OSError(f"USD could not write {out_path}")
         out.TransferContent(static)
+        saver = _Saver(out if crate else None)
         for track in reader.shared_topology_tracks():
             topology = reader.topology(reader.times(track)[0], track=track)
             for name, values in zip(TOPOLOGY_ATTRS, (topology.face_counts, topology.face_indices)):
@@ -130,18 +139,36 @@ def write_decoded_stage(reader, out_path: str, start=None, stop=None, progress=N
             attr_path = Sdf.Path(track).AppendProperty("points")
             for time, points in reader.frames(start, stop, track=track):
                 out.SetTimeSample(attr_path, time, Vt.Vec3fArray.FromNumpy(np.ascontiguousarray(points)))
+                saver.wrote(points.nbytes)
                 written += 1
                 if progress:
                     progress(1)
         for path in reader.attributes:
-            _write_attribute_samples(out, reader, path, start, stop)
-        with atomic_output(out_path) as tmp_out:
-            if not out.Export(tmp_out):
-                raise OSError(f"USD could not write {out_path}")
+            _write_attribute_samples(out, reader, path, start, stop, saver)
+        if not (out.Save() if crate else out.Export(tmp_out)):
+            raise OSError(f"USD could not write {out_path}")
+        del out  # release the layer before the rename (and the registry's hold on its name)
     return written
 
 
-def _write_attribute_samples(layer, reader, path: str, start, stop) -> None:
+SAVE_EVERY = 64 << 20
+
+
+class _Saver:
+    """Saves a crate layer after every ``SAVE_EVERY`` bytes of samples set (None: never)."""
+
+    def __init__(self, layer):
+        self.layer, self.pending = layer, 0
+
+    def wrote(self, nbytes: int) -> None:
+        self.pending += nbytes
+        if self.layer is not None and self.pending >= SAVE_EVERY:
+            if not self.layer.Save():
+                raise OSError(f"USD could not write {self.layer.realPath}")
+            self.pending = 0
+
+
+def _write_attribute_samples(layer, reader, path: str, start, stop, saver) -> None:
     """An attribute track's decoded samples, as its own value type (the layer kept its spec)."""
     from pxr import Sdf
     info = reader.attribute_info(path)
@@ -154,3 +181,4 @@ def _write_attribute_samples(layer, reader, path: str, start, stop) -> None:
     for time, values in reader.attribute_frames(path, start, stop):
         value = Sdf.ValueBlock() if values is None else array_type.FromNumpy(np.ascontiguousarray(values))
         layer.SetTimeSample(attr_path, time, value)
+        saver.wrote(0 if values is None else values.nbytes)

@@ -56,7 +56,8 @@ class SpatialPredictor(Codec):
             return spatial
         frames, vertices, components = spatial.shape
         s = spatial.transpose(1, 0, 2).reshape(vertices, -1)
-        x = s.copy()
+        # the reshape copies unless frames == 1; ``mean`` reads s while writing x
+        x = s.copy() if self.mode == "mean" or np.shares_memory(s, spatial) else s
         if self.mode == "parent":
             for level in forest.levels[1:]:
                 x[level] += x[forest.parent[level]]
