@@ -221,8 +221,10 @@ def attribute_tracks(reader: UsdMeshReader, options: EncodeOptions) -> list:
     """The stage's attribute tracks, each with its bound resolved (overrides, else defaults)."""
     from stages.attributes import discover, resolve_bounds
     tracks = discover(reader.stage, [t.path for t in reader.tracks])
+    cache = {}  # prim -> its position bound (a prim's attributes share it)
     resolve_bounds(reader.stage, tracks, options.attribute_bounds,
-                   lambda prim: _position_tolerance(reader.stage, options, prim), options.lossless)
+                   lambda prim: cache[prim] if prim in cache else
+                   cache.setdefault(prim, _position_tolerance(reader.stage, options, prim)), options.lossless)
     return tracks
 
 

@@ -151,7 +151,7 @@ def write_decoded_stage(reader, out_path: str, start=None, stop=None, progress=N
     return written
 
 
-SAVE_EVERY = 64 << 20
+SAVE_EVERY = 32 << 20
 
 
 class _Saver:

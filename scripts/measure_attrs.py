@@ -16,15 +16,22 @@ import tempfile
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
+# Every step runs in its own process, and this one never imports USD: Linux carries the
+# parent's resident set at fork into the child's ru_maxrss, so a fat parent would inflate it.
 _CHILD = """
 import json, resource, sys
-from pipeline.encoder import EncodeOptions, encode_file
-from pipeline.usdio import write_decoded_stage
-import pipeline
 what, src, dst = sys.argv[1:4]
-if what == "encode":
+if what == "write":
+    from production_attrs import write_attrs_stage
+    n, frames, extras, exported = json.loads(dst)
+    write_attrs_stage(src, n=n, frames=frames, extras=extras, exported=exported)
+    out = {}
+elif what == "encode":
+    from pipeline.encoder import EncodeOptions, encode_file
     out = encode_file(src, dst, EncodeOptions()).as_dict()
 else:
+    import pipeline
+    from pipeline.usdio import write_decoded_stage
     with pipeline.open(src) as r:
         write_decoded_stage(r, dst)
     out = {}
@@ -47,11 +54,9 @@ def main():
     ap.add_argument("--exported", action="store_true",
                     help="normals and velocities computed from the float32 points, as an exporter writes them")
     args = ap.parse_args()
-    sys.path[:0] = [ROOT, os.path.join(ROOT, "tests")]
-    from production_attrs import write_attrs_stage
     with tempfile.TemporaryDirectory(prefix="animz-measure-") as tmp:
         src, dst, back = (os.path.join(tmp, n) for n in ("cache.usdc", "cache.animz", "back.usdc"))
-        write_attrs_stage(src, n=args.n, frames=args.frames, extras=args.extras, exported=args.exported)
+        _child("write", src, json.dumps([args.n, args.frames, args.extras, args.exported]))
         enc = _child("encode", src, dst)
         dec = _child("decode", dst, back)
         usdc, animz = os.path.getsize(src), os.path.getsize(dst)

@@ -19,15 +19,8 @@ import numpy as np
 from stages.errors import ConfigError
 from stages.read import Topology
 
-# kind -> (what its bound means, the bound keys it accepts)
-KINDS = {
-    "position": "Euclidean distance per element, scene units",
-    "vector": "Euclidean distance per element (velocities: units per second)",
-    "unit_vector": "angle between decoded and original direction, degrees",
-    "rotation": "angle of the rotation between decoded and original, degrees",
-    "generic": "absolute error per component",
-    "integer": "lossless",
-}
+# Kinds (what a bound means): position and vector, Euclidean per element (vector: per second);
+# unit_vector and rotation, an angle in degrees; generic, absolute per component; integer, lossless.
 POINT_VECTOR_NAMES = {"velocities": 1, "accelerations": 2}   # power of timeCodesPerSecond in the default
 DEFAULT_ANGLE_DEG = 0.5
 DEFAULT_COLOUR = 1.0 / 1024
