@@ -330,7 +330,13 @@ class Reader:
         if hit is None:
             raise FrameNotFoundError(f"{self.path}: attribute {path} has no sample at time {t:g}")
         entry, j = hit
-        values = self.decode_attribute(entry)
+        key = ("attribute", entry.ref.offset)   # playback: the chunk stays decoded, as for points
+        if key not in self._cache:
+            self._cache[key] = self.decode_attribute(entry)
+            while len(self._cache) > self._cache_size:
+                self._cache.popitem(last=False)
+        self._cache.move_to_end(key)
+        values = self._cache[key]
         return None if values is None else values[j].copy()
 
     def attribute_frames(self, path: str, start=None, stop=None) -> Iterator[tuple]:
