@@ -359,3 +359,16 @@ def test_emitted_particles_get_a_tolerance_and_new_intervals(tmp_path):
     (track,) = report["attributes"]
     assert "tolerance" in track["bound"] and track["chunks"] == 6   # the count changes every frame
     assert _animz("verify", out, "--source", src).returncode == 0
+
+
+def test_batch_encodes_points_only_stages_with_config_bounds(tmp_path):
+    import pipeline
+    from pipeline.batch import run_batch
+    src = tmp_path / "src"
+    src.mkdir()
+    write_points_only(str(src / "p.usdc"))
+    write_attrs_stage(str(src / "a.usdc"), n=7, frames=4, particles=6, curves=2, instances=2)
+    records = run_batch(str(src), str(tmp_path / "dst"), {"bounds": {"normals": "0.25deg"}}, workers=1)
+    assert sorted(r["status"] for r in records) == ["encoded", "encoded"]
+    with pipeline.open(str(tmp_path / "dst" / "a.animz")) as r:
+        assert r.attribute_info("/Root/Cloth.normals")["bound"] == {"angle_deg": 0.25}
