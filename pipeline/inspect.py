@@ -66,7 +66,7 @@ def verify_file(path: str) -> dict:
                     ok += 1
                 except (CorruptChunkError, FormatError) as exc:
                     bad.append(str(exc))
-        declared = sum(t["frames"] for t in reader.header["tracks"])
+        declared = sum(t["frames"] if "frames" in t else t["samples"] for t in reader.header["tracks"])
         present = sum(reader.times(t).size for t in range(len(reader.tracks))) + \
             sum(reader.attribute_times(p).size for p in reader.attributes)
         complete = reader.complete and declared == present

@@ -83,7 +83,7 @@ class AttributeTrack:
     def header_entry(self) -> dict:
         return {"path": self.path, "prim": self.prim, "attribute": self.attribute, "kind": self.kind,
                 "type": self.type_name, "interpolation": self.interpolation, "neighbours": self.neighbours,
-                "bound": self.bound.as_dict(), "frames": len(self.times)}
+                "bound": self.bound.as_dict(), "samples": len(self.times)}
 
 
 def _numeric_dtype(type_name) -> tuple:

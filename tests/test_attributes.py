@@ -261,16 +261,24 @@ def test_reader_api_and_header(encoded):
         assert r.attribute_times("/Root/Spray.points").size == 12
 
 
-def test_old_reader_refuses_attribute_records_cleanly(encoded, monkeypatch):
-    """A 1.0 reader knows record kinds 1-4 only: kind 5 is an error naming it, not a misread."""
-    from pipeline import container
+def test_old_reader_refuses_a_1_1_header_cleanly(encoded):
+    """A 1.0 reader validates the header first, with every track requiring ``frames``;
+    attribute tracks have ``samples`` instead, so it refuses with one error rather than
+    decoding the points and skipping the attribute records (kind 5) as damage."""
+    import jsonschema
+    from importlib import resources
+    from pipeline.container import ContainerFile
     _, out, _, _ = encoded
-    monkeypatch.setattr(container, "KIND_NAMES", {k: v for k, v in container.KIND_NAMES.items() if k != 5})
-    with pytest.raises(FormatError):
-        f = container.ContainerFile(out)
-        if not f.damage:
-            raise AssertionError("no error")
-        raise FormatError(f.damage[0])
+    schema = json.loads(resources.files("schemas").joinpath("header.schema.json").read_text())
+    item = schema["properties"]["tracks"]["items"]
+    for key in ("if", "then", "else"):
+        item.pop(key)
+    item["required"] = ["path", "frames"]          # the 1.0 rule
+    with ContainerFile(out) as f:
+        header = f.header
+    errors = list(jsonschema.Draft202012Validator(schema).iter_errors(header))
+    assert errors and all("'frames' is a required property" in e.message for e in errors)
+    assert len(errors) == len([t for t in header["tracks"] if "kind" in t])
 
 
 def test_points_only_stage_is_accepted(tmp_path):
