@@ -46,37 +46,14 @@ def lattice_width(quantizer, components: int) -> int:
 
 
 def measure_frames(kind: str, quantizer, values: np.ndarray) -> float:
-    """``measure`` of a whole chunk's round trip, one frame at a time (bounded memory)."""
+    """Largest error of a chunk's round trip through ``quantizer`` in the kind's own terms
+    (``error_in_own_terms``), one frame at a time (bounded memory)."""
     worst = 0.0
     for f in range(values.shape[0]):
         frame = values[f:f + 1]
         lattice = quantizer.encode(frame if isinstance(quantizer, _VECTOR_QUANTIZERS) else _as_3d(frame))
-        worst = max(worst, measure(kind, quantizer, frame, quantizer.decode(lattice).reshape(frame.shape)))
+        worst = max(worst, error_in_own_terms(kind, frame[0], quantizer.decode(lattice).reshape(frame.shape)[0]))
     return worst
-
-
-def measure(kind: str, quantizer, original: np.ndarray, decoded: np.ndarray) -> float:
-    """Largest error of the decoded values in the kind's own terms (degrees for directions
-    and rotations, Euclidean for point-like vectors, per component otherwise; 0 = exact)."""
-    a, b = _as_3d(original), _as_3d(decoded)
-    if a.size == 0:
-        return 0.0
-    if isinstance(quantizer, (IntegerQuantizer, FloatBitsQuantizer, Float32BitsQuantizer)):
-        if a.dtype.kind == "f":
-            same = np.ascontiguousarray(a).view(f"u{a.dtype.itemsize}") == np.ascontiguousarray(b).view(f"u{b.dtype.itemsize}")
-        else:
-            same = a == b
-        if not same.all():
-            raise AssertionError("lossless quantiser is not exact")  # a bug, never input
-        return 0.0
-    if isinstance(quantizer, OctahedralQuantizer):
-        return math.degrees(float(angle_between(a.reshape(-1, 3), b.reshape(-1, 3)).max()))
-    if isinstance(quantizer, QuaternionQuantizer):
-        return math.degrees(float(rotation_angle(a.reshape(-1, 4), b.reshape(-1, 4)).max()))
-    diff = a.astype(np.float64) - b.astype(np.float64)
-    if kind in POINT_LIKE:
-        return float(np.linalg.norm(diff, axis=-1).max())
-    return float(np.abs(diff).max())
 
 
 def quantize_frames(quantizer, values: np.ndarray) -> np.ndarray:

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import math
 import re
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Iterator
 
 import numpy as np
@@ -78,7 +78,6 @@ class AttributeTrack:
     neighbours: str      # "mesh", "corners", "curves", "chain", "none"
     times: tuple
     bound: Bound = None
-    defaults_from: dict = field(default_factory=dict)
 
     def header_entry(self) -> dict:
         return {"path": self.path, "prim": self.prim, "attribute": self.attribute, "kind": self.kind,
