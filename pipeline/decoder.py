@@ -300,10 +300,10 @@ class Reader:
     def decode_attribute(self, entry: ChunkEntry):
         """Values of one attribute chunk, (N, V[, C]) in the attribute's dtype; None for a block."""
         meta = entry.ref.meta
-        body = self._file.body(entry.ref)
-        if meta.get("blocked"):
-            return None
         try:
+            body = self._file.body(entry.ref)
+            if meta.get("blocked"):
+                return None
             forest = self._attribute_forest(meta) if meta["vertices"] else None
             values = decode_attribute_chunk(meta, body, forest)
         except FormatError as exc:

@@ -380,3 +380,30 @@ def test_batch_encodes_points_only_stages_with_config_bounds(tmp_path):
     assert sorted(r["status"] for r in records) == ["encoded", "encoded"]
     with pipeline.open(str(tmp_path / "dst" / "a.animz")) as r:
         assert r.attribute_info("/Root/Cloth.normals")["bound"] == {"angle_deg": 0.25}
+
+
+def test_damaged_attribute_chunks_are_format_errors():
+    values = _unit(np.random.default_rng(4).normal(size=(4, 30, 3)))
+    forest = _forest(30)
+    meta, body, _ = encode_attribute_chunk(values, forest, "unit_vector", {"angle_deg": 1.0}, 19)
+    for bad_meta, bad_body in (({**meta, "vertices": 31}, body), ({**meta, "dtype": "float64"}, body),
+                               (meta, body[:-3]), ({**meta, "quantizer": {**meta["quantizer"], "bits": 3}}, body)):
+        with pytest.raises(FormatError):
+            decode_attribute_chunk(bad_meta, bad_body, forest if bad_meta["vertices"] == 30 else _forest(31))
+
+
+def test_flipped_byte_in_an_attribute_chunk_is_reported(tmp_path, encoded):
+    import pipeline
+    from pipeline.inspect import verify_file
+    _, out, _, _ = encoded
+    with pipeline.open(out) as r:
+        entry = r.attribute_chunks("/Root/Cloth.normals")[0]
+        at = entry.ref.body_offset + entry.ref.body_length // 2
+    data = bytearray(open(out, "rb").read())
+    data[at] ^= 0xFF
+    broken = tmp_path / "broken.animz"
+    broken.write_bytes(bytes(data))
+    report = verify_file(str(broken))
+    assert any("/Root/Cloth.normals" in b and "checksum" in b for b in report["bad"])
+    with pipeline.open(str(broken)) as r:   # the other tracks still decode
+        assert r.attribute_frame(2.0, "/Root/Cloth.velocities").shape[1] == 3
