@@ -23,8 +23,8 @@ import json, resource, sys
 what, src, dst = sys.argv[1:4]
 if what == "write":
     from production_attrs import write_attrs_stage
-    n, frames, extras, exported = json.loads(dst)
-    write_attrs_stage(src, n=n, frames=frames, extras=extras, exported=exported)
+    n, frames, extras, exported, jitter = json.loads(dst)
+    write_attrs_stage(src, n=n, frames=frames, extras=extras, exported=exported, jitter=jitter)
     out = {}
 elif what == "encode":
     from pipeline.encoder import EncodeOptions, encode_file
@@ -53,10 +53,11 @@ def main():
     ap.add_argument("--extras", action="store_true", help="add particles, hair, instancer, primvars")
     ap.add_argument("--exported", action="store_true",
                     help="normals and velocities computed from the float32 points, as an exporter writes them")
+    ap.add_argument("--jitter", action="store_true", help="simulation-like noise on points, normals, velocities")
     args = ap.parse_args()
     with tempfile.TemporaryDirectory(prefix="animz-measure-") as tmp:
         src, dst, back = (os.path.join(tmp, n) for n in ("cache.usdc", "cache.animz", "back.usdc"))
-        _child("write", src, json.dumps([args.n, args.frames, args.extras, args.exported]))
+        _child("write", src, json.dumps([args.n, args.frames, args.extras, args.exported, args.jitter]))
         enc = _child("encode", src, dst)
         dec = _child("decode", dst, back)
         usdc, animz = os.path.getsize(src), os.path.getsize(dst)

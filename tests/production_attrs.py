@@ -52,10 +52,11 @@ def _f32(a):
 
 
 def write_attrs_stage(path: str, n: int = 17, frames: int = 12, particles: int = 40, curves: int = 6,
-                      instances: int = 10, extras: bool = True, exported: bool = False) -> str:
+                      instances: int = 10, extras: bool = True, exported: bool = False, jitter: bool = False) -> str:
     """The stage; ``extras`` False writes the deforming mesh alone (the headline measurement);
     ``exported``: normals and velocities computed from the float32 points as an exporter does
-    (float noise included), instead of the surface's exact ones."""
+    (float noise included), instead of the surface's exact ones; ``jitter``: simulation-like
+    noise on every frame (points 5e-4, normals ~0.6 degree, velocities 1e-3 per time code)."""
     stage = Usd.Stage.CreateNew(path)
     stage.SetTimeCodesPerSecond(24)
     stage.SetStartTimeCode(1)
@@ -70,10 +71,15 @@ def write_attrs_stage(path: str, n: int = 17, frames: int = 12, particles: int =
     mesh.SetNormalsInterpolation(UsdGeom.Tokens.faceVarying)
     colour = UsdGeom.PrimvarsAPI(mesh).CreatePrimvar("displayColor", Sdf.ValueTypeNames.Color3fArray,
                                                      UsdGeom.Tokens.vertex)
-    previous = None
+    previous, rng = None, np.random.default_rng(11)
     for f in range(frames):
         t = 1.0 + f
         points, normals, velocity = _surface(base, t)
+        if jitter:
+            points = points + rng.normal(scale=5e-4, size=points.shape)
+            normals = normals + rng.normal(scale=0.01, size=normals.shape)
+            normals /= np.linalg.norm(normals, axis=1, keepdims=True)
+            velocity = velocity + rng.normal(scale=1e-3, size=velocity.shape)
         if exported:
             normals, velocity = _exported(points, counts, idx, previous, 24.0)
             previous = points
