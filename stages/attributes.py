@@ -17,7 +17,7 @@ from typing import Iterator
 import numpy as np
 
 from stages.errors import ConfigError
-from stages.read import Topology
+from stages.neighbours import neighbour_structure
 
 # Kinds (what a bound means): position and vector, Euclidean per element (vector: per second);
 # unit_vector and rotation, an angle in degrees; generic, absolute per component; integer, lossless.
@@ -251,47 +251,6 @@ def _tolerance(value) -> Bound:
     return Bound("lossless") if value is None else Bound("tolerance", float(value))
 
 
-# ---- neighbour structures -------------------------------------------------------------------
-
-def _chain(vertices: int) -> Topology:
-    """2-gons (i-1, i): each element's forest parent is the one before it."""
-    if vertices < 2:
-        return Topology(np.zeros(0, np.int32), np.zeros(0, np.int32))
-    pairs = np.stack([np.arange(vertices - 1), np.arange(1, vertices)], 1).ravel()
-    return Topology(np.full(vertices - 1, 2, np.int32), pairs.astype(np.int32))
-
-
-def _curves(counts: np.ndarray, vertices: int) -> Topology:
-    counts = np.asarray(counts, np.int64)
-    if counts.sum() != vertices or (counts.size and counts.min() < 1):
-        return _chain(vertices)
-    ends = np.cumsum(counts)
-    first_of_curve = np.zeros(vertices, bool)
-    first_of_curve[ends[:-1]] = True
-    i = np.flatnonzero(~first_of_curve[1:]) + 1  # vertices continuing a curve
-    pairs = np.stack([i - 1, i], 1).ravel()
-    return Topology(np.full(i.size, 2, np.int32), pairs.astype(np.int32))
-
-
-def _corners(counts: np.ndarray, indices: np.ndarray, points: int, vertices: int) -> Topology:
-    """Faces lifted onto face corners: each vertex's first corner stands for it in the mesh
-    faces; its other corners hang off it by 2-gons (smooth normals repeat there exactly)."""
-    indices = np.asarray(indices, np.int64)
-    if indices.size != vertices or (indices.size and indices.max() >= points):
-        return _chain(vertices)
-    first = np.full(points, -1, np.int64)
-    corner = np.arange(indices.size)
-    order = np.argsort(indices, kind="stable")
-    sorted_idx = indices[order]
-    starts = np.r_[True, sorted_idx[1:] != sorted_idx[:-1]] if sorted_idx.size else np.zeros(0, bool)
-    first[sorted_idx[starts]] = order[starts]
-    lifted = first[indices]
-    others = corner[lifted != corner]
-    pairs = np.stack([lifted[others], others], 1).ravel()
-    face_counts = np.concatenate([np.asarray(counts, np.int64), np.full(others.size, 2)])
-    return Topology(face_counts.astype(np.int32), np.concatenate([lifted, pairs]).astype(np.int32))
-
-
 class AttributeReader:
     """Frames (time, values, neighbour topology) of attribute tracks, one frame at a time."""
 
@@ -320,7 +279,7 @@ class AttributeReader:
             vertices = values.shape[0]
             if structure is None or animated or key != vertices:
                 points = len(points_attr.Get(time) or []) if points_attr else 0
-                structure = self._structure(track.neighbours, sources, time, vertices, points)
+                structure = neighbour_structure(track.neighbours, sources, time, vertices, points)
                 key = vertices
             yield time, np.ascontiguousarray(values), structure
 
@@ -333,19 +292,3 @@ class AttributeReader:
         if neighbours == "curves":
             return [UsdGeom.Curves(prim).GetCurveVertexCountsAttr()]
         return []
-
-    @staticmethod
-    def _structure(neighbours, sources, time, vertices, points) -> Topology:
-        if neighbours == "none":
-            return Topology(np.zeros(0, np.int32), np.zeros(0, np.int32))
-        if neighbours == "curves":
-            return _curves(np.asarray(sources[0].Get(time) or [], np.int64), vertices)
-        if neighbours in ("mesh", "corners"):
-            counts = np.asarray(sources[0].Get(time) or [], np.int64)
-            indices = np.asarray(sources[1].Get(time) or [], np.int64)
-            ok = counts.size and counts.min() >= 1 and counts.sum() == indices.size
-            if neighbours == "mesh" and ok and points == vertices and (not indices.size or indices.max() < vertices):
-                return Topology(counts.astype(np.int32), indices.astype(np.int32))
-            if neighbours == "corners" and ok:
-                return _corners(counts, indices, points, vertices)
-        return _chain(vertices)

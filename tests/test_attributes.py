@@ -13,7 +13,8 @@ from hypothesis import given, settings, strategies as st
 from hypothesis.extra.numpy import arrays
 
 from pipeline.attrchunk import decode_attribute_chunk, encode_attribute_chunk, error_in_own_terms
-from stages.attributes import _chain, _corners, _curves, parse_bound
+from stages.attributes import parse_bound
+from stages.neighbours import chain, corners, curves
 from stages.codec import codec_from_config
 from stages.components import ComponentQuantizer, FloatBitsQuantizer, IntegerQuantizer
 from stages.errors import ConfigError, FormatError
@@ -110,13 +111,13 @@ def test_integer_and_component_configs():
 # ---- neighbour structures ----------------------------------------------------------------
 
 def test_chain_curves_and_corner_forests():
-    f = forest_from_faces(*_parts(_curves(np.array([3, 4]), 7)), 7)
+    f = forest_from_faces(*_parts(curves(np.array([3, 4]), 7)), 7)
     assert list(f.parent) == [-1, 0, 1, -1, 3, 4, 5]        # each vertex's parent: the one before it
-    f = forest_from_faces(*_parts(_chain(4)), 4)
+    f = forest_from_faces(*_parts(chain(4)), 4)
     assert list(f.parent) == [-1, 0, 1, 2]
     counts, idx = np.array([4, 4]), np.array([0, 1, 4, 3, 1, 2, 5, 4])
-    corners = _corners(counts, idx, 6, idx.size)
-    f = forest_from_faces(*_parts(corners), idx.size)
+    lifted = corners(counts, idx, 6, idx.size)
+    f = forest_from_faces(*_parts(lifted), idx.size)
     assert f.parent[4] == 1 and f.parent[7] == 2            # a shared vertex's later corner hangs off its first
 
 
@@ -127,7 +128,7 @@ def _parts(t):
 # ---- attribute chunks --------------------------------------------------------------------
 
 def _forest(v):
-    return forest_from_faces(*_parts(_chain(v)), v)
+    return forest_from_faces(*_parts(chain(v)), v)
 
 
 @pytest.mark.parametrize("kind,bound,make", [
