@@ -116,14 +116,17 @@ def write_decoded_stage(reader, out_path: str, start=None, stop=None, progress=N
     Crate outputs (.usdc, .usd) are written in place and saved every ``SAVE_EVERY`` bytes of
     samples: saved crate values live in the file, not in memory, so memory stays bounded by
     a chunk or two whatever the shot's length. Text (.usda) layers are held whole, then exported."""
-    from pxr import Sdf, Vt
+    from pxr import Sdf, Tf, Vt
 
     written = 0
     crate = os.path.splitext(out_path)[1].lower() in (".usdc", ".usd")
     with tempfile.TemporaryDirectory(prefix="animz-") as tmp, atomic_output(out_path) as tmp_out:
         static = open_static_layer(reader.static_layer_bytes(), tmp)
-        out = Sdf.Layer.CreateNew(tmp_out) if crate else \
-            Sdf.Layer.CreateAnonymous("decoded" + os.path.splitext(out_path)[1])
+        try:
+            out = Sdf.Layer.CreateNew(tmp_out) if crate else \
+                Sdf.Layer.CreateAnonymous("decoded" + os.path.splitext(out_path)[1])
+        except Tf.ErrorException:
+            out = None
         if out is None:
             raise OSError(f"USD could not write {out_path}")
         out.TransferContent(static)
