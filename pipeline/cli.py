@@ -142,6 +142,10 @@ def encode(input_path, output, tolerance, relative_tolerance, lossless, max_inte
             f"max error {t['max_error']:.3g}, RMS {t['rms_error']:.3g} (interpolate mode: no bound)" \
             if mode == "interpolate" else f"max error {t['max_error']:.3g} <= tolerance {t['tolerance']:.3g} ({t['max_error_over_tolerance']:.3f})"
         click.echo(f"  {t['path']}: {t['frames']} frames x {t['vertices']} vertices, {t['chunks']} chunks, {bound}")
+    if report["attributes"]:
+        coded = sum(a["bytes"] for a in report["attributes"])
+        click.echo(f"  {len(report['attributes'])} attribute tracks: raw {report['raw_attribute_bytes']:,} bytes -> "
+                   f"{coded:,} bytes ({report['raw_attribute_bytes'] / max(coded, 1):.1f}x)")
     for a in report["attributes"]:
         key, limit = next(iter(a["bound"].items()))
         bound = "lossless" if key == "lossless" else f"max error {a['max_error']:.3g} <= {key} {limit:.3g}"
