@@ -27,9 +27,9 @@ FORMAT_VERSION = (FORMAT_MAJOR, FORMAT_MINOR)
 RECORD_MAGIC = b"AZRC"
 TRAILER_MAGIC = b"AZEND\x00\x00\x01"
 
-KIND_LAYER, KIND_TOPOLOGY, KIND_CHUNK, KIND_INDEX, KIND_ASSET = 1, 2, 3, 4, 5
+KIND_LAYER, KIND_TOPOLOGY, KIND_CHUNK, KIND_INDEX, KIND_ASSET, KIND_ATTRIBUTE = 1, 2, 3, 4, 5, 6
 KIND_NAMES = {KIND_LAYER: "layer", KIND_TOPOLOGY: "topology", KIND_CHUNK: "chunk", KIND_INDEX: "index",
-              KIND_ASSET: "asset"}
+              KIND_ASSET: "asset", KIND_ATTRIBUTE: "attribute"}
 
 _FILE_HEAD = struct.Struct("<8sHHI")
 _RECORD_HEAD = struct.Struct("<4sB3xIQ")
@@ -191,7 +191,7 @@ class ContainerFile:
         if zlib.crc32(raw[:-4]) != _CRC.unpack(raw[-4:])[0]:
             meta = ref.meta
             where = ""
-            if ref.kind == KIND_CHUNK:
+            if ref.kind in (KIND_CHUNK, KIND_ATTRIBUTE):
                 first = meta.get("first")
                 count = meta.get("count")
                 where = f" (track {meta.get('track')}, frames {first}..{first + count - 1})" \

@@ -52,7 +52,7 @@ class AffinePredictor(Codec):
         return ref + ((motion + half) >> self.a_bits)
 
     def encoded_shape(self, shape):
-        return inter_shape(shape)
+        return inter_shape(shape, 3)
 
     def input_frames(self, frames, shape):
         return max(0, frames - 1)

@@ -258,7 +258,7 @@ def test_out_of_range_chunk_frame_is_refused_before_decoding(tmp_path, monkeypat
     with pipeline.open(dst) as reader:
         entry = reader.chunks(reader.tracks[0])[0]
         meta, body, forest = entry.ref.meta, reader._file.body(entry.ref), reader._forest(entry.ref.meta)
-    monkeypatch.setattr(chunk_mod, "_open", lambda *a: pytest.fail("decoded an out-of-range frame"))
+    monkeypatch.setattr(chunk_mod, "open_chunk", lambda *a: pytest.fail("decoded an out-of-range frame"))
     for index in (-1, meta["count"]):
         with pytest.raises(IndexError):
             chunk_mod.decode_chunk_frame(meta, body, forest, index)
