@@ -19,10 +19,13 @@ from dataclasses import dataclass
 import numpy as np
 
 import stages.affine_predict  # noqa: F401  (each import registers its codecs)
+import stages.components  # noqa: F401
 import stages.entropy  # noqa: F401
 import stages.interpolate  # noqa: F401
 import stages.layout  # noqa: F401
+import stages.octahedral  # noqa: F401
 import stages.quantize  # noqa: F401
+import stages.quaternion  # noqa: F401
 import stages.raw  # noqa: F401
 import stages.spatial  # noqa: F401
 import stages.temporal  # noqa: F401

@@ -14,6 +14,7 @@ import pytest
 
 from pipeline.chain import ChainContext  # noqa: F401  (imports every codec module: all registered)
 from stages.affine_predict import AffinePredictor
+from stages.components import ComponentQuantizer, FloatBitsQuantizer, IntegerQuantizer
 from stages.codec import ARRAY_ARRAY, ARRAY_BYTES, BYTES_BYTES, Component, codec_from_config, register, registered_codecs
 from stages.entropy import ZstdCompressor, ZstdResidualCodec
 from stages.errors import FormatError
@@ -21,7 +22,9 @@ from stages.interpolate import InterpolateCodec, interpolate_frames
 from stages.intra import TreeDeltaIntra, forest_from_faces
 from stages.keyframes import AdaptiveKeyframes
 from stages.layout import ResidualLayout
+from stages.octahedral import OctahedralQuantizer, angle_between
 from stages.quantize import Float32BitsQuantizer, UniformQuantizer
+from stages.quaternion import QuaternionQuantizer, rotation_angle
 from stages.raw import RawBytes
 from stages.segment import MotionSphereSegmenter
 from stages.spatial import SpatialPredictor
@@ -34,9 +37,12 @@ def _strip(n=40):
     return forest_from_faces(np.full(len(tris), 3, np.int32), tris.ravel(), n)
 
 
-def _lattice(rng, frames=5, vertices=40, spread=1000):
-    base = rng.integers(-spread, spread, (1, vertices, 3))
-    return base + np.cumsum(rng.integers(-20, 21, (frames, vertices, 3)), axis=0)
+def _lattice(rng, frames=5, vertices=40, spread=1000, width=3):
+    base = rng.integers(-spread, spread, (1, vertices, width))
+    return base + np.cumsum(rng.integers(-20, 21, (frames, vertices, width)), axis=0)
+
+
+WIDTHS = (3, 1, 2, 4)  # points; attribute lattices (scalars, octahedral, quaternions)
 
 
 def _round_trip(codec, value, ctx):
@@ -87,23 +93,81 @@ def _raw(codec, rng):
 
 
 def _intra(codec, rng):
-    ctx, lat = ChainContext(_strip()), _lattice(rng)[:1]
-    assert np.array_equal(_round_trip(codec, lat, ctx), lat)
+    for width in WIDTHS:
+        ctx, lat = ChainContext(_strip()), _lattice(rng, width=width)[:1]
+        assert np.array_equal(_round_trip(codec, lat, ctx), lat)
 
 
 def _temporal(codec, rng):
-    lat = _lattice(rng)
-    assert np.array_equal(_round_trip(codec, lat, ChainContext()), lat)  # frame 0 through the key stream
+    for width in WIDTHS:
+        lat = _lattice(rng, width=width)
+        assert np.array_equal(_round_trip(codec, lat, ChainContext()), lat)  # frame 0 through the key stream
 
 
 def _spatial(codec, rng):
-    res = _lattice(rng)
-    assert np.array_equal(_round_trip(codec, res, ChainContext(_strip())), res)
+    for width in WIDTHS:
+        res = _lattice(rng, width=width)
+        assert np.array_equal(_round_trip(codec, res, ChainContext(_strip())), res)
 
 
 def _layout(codec, rng):
-    res = _lattice(rng)
-    assert np.array_equal(_round_trip(codec, res, ChainContext(_strip())), res)
+    for width in WIDTHS:
+        res = _lattice(rng, width=width)
+        assert np.array_equal(_round_trip(codec, res, ChainContext(_strip())), res)
+
+
+def _unit_rows(rng, shape):
+    v = rng.normal(size=shape)
+    return v / np.linalg.norm(v, axis=-1, keepdims=True)
+
+
+def _octahedral(codec, rng):
+    vectors = _unit_rows(rng, (3, 20, 3)).astype(codec.dtype)
+    back = _round_trip(codec, vectors, None)
+    assert back.dtype == vectors.dtype
+    step = 1.0 / ((1 << (codec.bits - 1)) - 1)
+    assert np.degrees(angle_between(vectors.reshape(-1, 3), back.reshape(-1, 3))).max() <= np.degrees(2.2 * step)
+    with pytest.raises(FormatError):
+        codec.encoded_shape((3, 20, 4))
+
+
+def _quaternion(codec, rng):
+    quats = _unit_rows(rng, (3, 20, 4)).astype(codec.dtype)
+    back = _round_trip(codec, quats, None)
+    step = (2 ** -0.5) / ((1 << (codec.bits - 1)) - 1)
+    assert back.dtype == quats.dtype
+    assert rotation_angle(quats.reshape(-1, 4), back.reshape(-1, 4)).max() <= 4 * step + 1e-3
+    with pytest.raises(FormatError):
+        codec.encoded_shape((3, 20, 3))
+
+
+def _components(codec, rng):
+    c = len(codec.steps)
+    values = rng.normal(0, 3, (3, 10) + ((c,) if c > 1 else ())).astype(codec.dtype)
+    back = _round_trip(codec, values, None)
+    assert back.shape == values.shape and back.dtype == values.dtype
+    error = np.abs(back.astype(np.float64) - values.astype(np.float64)).reshape(3, 10, c)
+    assert (error <= np.asarray(codec.steps) / 2 + np.spacing(np.abs(values).max().astype(codec.dtype))).all()
+    with pytest.raises(FormatError):
+        codec.encoded_shape((3, 10, c + 1))
+
+
+def _float_bits_any(codec, rng):
+    values = rng.normal(0, 3, (2, 7, 2)).astype(codec.dtype)
+    values[0, 0] = [-0.0, np.nan]
+    for v in (values, values[..., 0]):  # (N, V, C) and scalar (N, V) arrays
+        back = _round_trip(codec, v, None)
+        assert back.shape == v.shape and back.tobytes() == v.tobytes()
+
+
+def _integer(codec, rng):
+    info = np.iinfo(np.uint8 if codec.dtype == "bool" else codec.dtype)
+    values = rng.integers(max(info.min, -1000), min(info.max, 1000) + 1, (3, 9)).astype(codec.dtype)
+    back = _round_trip(codec, values, None)
+    assert back.dtype == values.dtype and np.array_equal(back, values)
+    if info.bits < 64:
+        with pytest.raises(ValueError):  # outside the dtype: never wrapped around
+            codec.decode(np.full((1, 2, 1), int(info.max) + 1, np.int64), None, (1, 2))
 
 
 def _affine(codec, rng):
@@ -145,6 +209,20 @@ CONTRACTS = {
                                                                            {"a_bits": 30}], _affine),
     "animz.predict.interpolate": ([InterpolateCodec(4.0), InterpolateCodec(6.5)],
                                   [{"target_time": "x"}, {"target_time": float("inf")}], _interpolate),
+    "animz.quantize.octahedral": ([OctahedralQuantizer(12), OctahedralQuantizer(9, "float16"),
+                                   OctahedralQuantizer(20, "float64")],
+                                  [{"bits": 1}, {"bits": 25}, {"bits": "9"}, {"dtype": "int8"}], _octahedral),
+    "animz.quantize.quaternion": ([QuaternionQuantizer(12), QuaternionQuantizer(10, "float16")],
+                                  [{"bits": 0}, {"bits": 30}, {"dtype": "float128"}], _quaternion),
+    "animz.quantize.components": ([ComponentQuantizer((0.01,)), ComponentQuantizer((0.5, 0.25, 0.125), "float64"),
+                                   ComponentQuantizer((0.01, 0.02), "float16")],
+                                  [{"steps": []}, {"steps": [0.0]}, {"steps": [-1.0]}, {"dtype": "int32"}],
+                                  _components),
+    "animz.quantize.float-bits": ([FloatBitsQuantizer("float16"), FloatBitsQuantizer("float32"),
+                                   FloatBitsQuantizer("float64")], [{"dtype": "int16"}, {"dtype": 3}],
+                                  _float_bits_any),
+    "animz.quantize.integer": ([IntegerQuantizer(d) for d in ("bool", "uint8", "int32", "int64")],
+                               [{"dtype": "float32"}, {"dtype": "int128"}], _integer),
 }
 
 
