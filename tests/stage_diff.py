@@ -3,8 +3,10 @@
 each stage flattened (``Usd.Stage.Flatten``) and every spec compared: prims (all specifiers, abstract classes
 and overs included, child order), attributes (type, variability, every metadata field,
 default, every time sample, value blocks), relationships (targets and metadata), and the
-layer's metadata. Attributes named in ``tolerances`` may differ by at most that Euclidean
-distance per element (point arrays); asset paths that differ in text are the same if they
+layer's metadata. Attributes named in ``tolerances`` (by name or by ``/Prim.attr`` path) may
+differ within a bound per element: a number is a Euclidean distance (point arrays), a
+``Bound`` a distance in an attribute kind's own terms (normals by angle, orientations by
+rotation angle, colours per component); asset paths that differ in text are the same if they
 resolve to files with the same bytes (a texture anchored in the source package and in the
 decoded one).
 """
@@ -14,6 +16,41 @@ import numpy as np
 from pxr import Ar, Sdf, Usd
 
 VALUE_KEYS = ("default",)
+
+
+class Bound:
+    """A per-element bound in an attribute kind's own terms: ``angle`` (degrees between unit
+    vectors), ``rotation`` (degrees of the rotation between quaternions, q and -q alike),
+    ``component`` (largest per-component difference) or ``euclidean``."""
+
+    def __init__(self, measure: str, limit: float):
+        if measure not in ("angle", "rotation", "component", "euclidean"):
+            raise ValueError(f"unknown measure {measure!r}")
+        self.measure, self.limit = measure, float(limit)
+
+    def error(self, x: np.ndarray, y: np.ndarray) -> float:
+        """Largest error over the rows of ``x`` and ``y`` (float64, (n, C))."""
+        if self.measure in ("angle", "rotation"):
+            x = x / np.linalg.norm(x, axis=1, keepdims=True)
+            y = y / np.linalg.norm(y, axis=1, keepdims=True)
+            dot = np.clip(np.abs(np.einsum("ij,ij->i", x, y)) if self.measure == "rotation"
+                          else np.einsum("ij,ij->i", x, y), -1.0, 1.0)
+            gap = np.minimum(np.linalg.norm(x - y, axis=1), np.linalg.norm(x + y, axis=1)) \
+                if self.measure == "rotation" else np.linalg.norm(x - y, axis=1)
+            angle = 2.0 * np.arcsin(np.minimum(gap / 2.0, 1.0))  # exact near 0, unlike acos(dot)
+            angle = np.where(dot < 0.9, np.arccos(dot), angle)
+            return float(np.degrees(angle * (2.0 if self.measure == "rotation" else 1.0)).max())
+        if self.measure == "component":
+            return float(np.abs(x - y).max())
+        return float(np.linalg.norm(x - y, axis=1).max())
+
+    def holds(self, x: np.ndarray, y: np.ndarray) -> bool:
+        same = (x == y) | (np.isnan(x) & np.isnan(y))   # identical rows (non-finite values too) count 0
+        differ = ~same.all(axis=1)
+        if not differ.any():
+            return True
+        error = self.error(x[differ], y[differ])
+        return bool(np.isfinite(error) and error <= self.limit)
 
 
 def _flat(stage):
@@ -47,10 +84,13 @@ def _same(a, b, tolerance=None) -> bool:
     if isinstance(a, Sdf.AssetPathArray) and isinstance(b, Sdf.AssetPathArray):
         return len(a) == len(b) and all(_same(x, y) for x, y in zip(a, b))
     if tolerance is not None:
+        if type(a) is not type(b):
+            return False
         x, y = np.asarray(a, np.float64), np.asarray(b, np.float64)
         if x.shape != y.shape:
             return False
-        return x.size == 0 or float(np.linalg.norm((x - y).reshape(len(x), -1), axis=1).max()) <= tolerance
+        bound = tolerance if isinstance(tolerance, Bound) else Bound("euclidean", tolerance)
+        return x.size == 0 or bound.holds(x.reshape(len(x), -1), y.reshape(len(y), -1))
     if type(a) is not type(b):
         return False
     try:
@@ -67,7 +107,7 @@ def _diff_spec(path, sa, sb, la, lb, tolerances, out):
     if type(sa) is not type(sb):
         out.append(f"{path}: spec kind {type(sa).__name__} vs {type(sb).__name__}")
         return
-    tolerance = tolerances.get(path.name) if path.IsPropertyPath() else None
+    tolerance = tolerances.get(str(path), tolerances.get(path.name)) if path.IsPropertyPath() else None
     ia, ib = _info(sa), _info(sb)
     for key in sorted(set(ia) | set(ib)):
         if key not in ia or key not in ib:
@@ -114,8 +154,8 @@ def _open(stage_or_path):
 
 def diff_stages(a, b, tolerances: dict | None = None) -> list:
     """Every difference between the composed stages ``a`` and ``b`` (paths or Usd.Stages), as
-    lines; empty when they are the same but for the attributes of ``tolerances`` (name ->
-    max Euclidean error per element) within their bounds."""
+    lines; empty when they are the same but for the attributes of ``tolerances`` (name or
+    path -> max Euclidean error per element, or a ``Bound``) within their bounds."""
     tolerances = tolerances or {}
     sa, sb = _open(a), _open(b)
     pa, pb = _composed_prims(sa), _composed_prims(sb)

@@ -4,6 +4,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import shutil
 import subprocess
 import sys
 
@@ -416,3 +417,63 @@ def test_flipped_byte_in_an_attribute_chunk_is_reported(tmp_path, encoded):
     assert any("/Root/Cloth.normals" in b and "checksum" in b for b in report["bad"])
     with pipeline.open(str(broken)) as r:   # the other tracks still decode
         assert r.attribute_frame(2.0, "/Root/Cloth.velocities").shape[1] == 3
+
+
+# ---- the decoded stage against the source, spec by spec ----------------------------------
+
+MEASURES = {"unit_vector": "angle", "rotation": "rotation", "generic": "component",
+            "position": "euclidean", "vector": "euclidean"}
+
+
+def _decoded_diff(src, folder, tolerance=1e-3):
+    """diff_stages of ``src`` and its round trip, each attribute track within its header bound
+    measured in its kind's terms by tests/stage_diff.py (integers and lossless tracks exact)."""
+    import pipeline
+    from pipeline.encoder import EncodeOptions, encode_file
+    from pipeline.usdio import write_decoded_stage
+    from stage_diff import Bound, diff_stages
+    dst, out = os.path.join(folder, "x.animz"), os.path.join(folder, "decoded.usdc")
+    encode_file(src, dst, EncodeOptions(tolerance=tolerance))
+    with pipeline.open(dst) as reader:
+        write_decoded_stage(reader, out)
+        infos = [reader.attribute_info(p) for p in reader.attributes]
+    bounds = {i["path"]: Bound(MEASURES[i["kind"]], next(iter(i["bound"].values())))
+              for i in infos if "lossless" not in i["bound"]}
+    return infos, diff_stages(src, out, {"points": tolerance, **bounds})
+
+
+def test_production_attrs_stage_decodes_with_no_difference_beyond_bounds(tmp_path):
+    src = write_attrs_stage(str(tmp_path / "a.usdc"), n=9, frames=6, particles=12, curves=3, instances=4)
+    infos, diff = _decoded_diff(src, str(tmp_path))
+    assert diff == []
+    kinds = {i["kind"] for i in infos}
+    assert {"unit_vector", "rotation", "generic", "position", "vector", "integer"} <= kinds
+    by_path = {i["path"]: i["bound"] for i in infos}
+    assert by_path["/Root/Cloth.normals"] == {"angle_deg": 0.5}
+    assert by_path["/Root/Rocks.orientations"] == {"angle_deg": 0.5}
+
+
+def test_production_stage_decodes_with_no_difference_beyond_bounds(tmp_path):
+    from production import make_production_stage
+    src = make_production_stage(str(tmp_path / "src" / "shot.usdc"))
+    _, diff = _decoded_diff(src, str(tmp_path))
+    assert diff == []
+
+
+def test_stage_diff_sees_an_attribute_beyond_its_bound(tmp_path):
+    """The differ is not blind: a normal turned by 1 degree fails a 0.5-degree bound, passes 2."""
+    from pxr import Usd, Vt
+    from stage_diff import Bound, diff_stages
+    src = write_attrs_stage(str(tmp_path / "a.usdc"), n=5, frames=2, extras=False)
+    other = str(tmp_path / "b.usdc")
+    shutil.copyfile(src, other)
+    stage = Usd.Stage.Open(other)
+    attr = stage.GetAttributeAtPath("/Root/Cloth.normals")
+    normals = np.asarray(attr.Get(2.0), np.float64)
+    a = math.radians(1.0)
+    x, z = normals[0, 0], normals[0, 2]
+    normals[0, 0], normals[0, 2] = x * math.cos(a) - z * math.sin(a), x * math.sin(a) + z * math.cos(a)
+    attr.Set(Vt.Vec3fArray.FromNumpy(normals.astype(np.float32)), 2.0)
+    stage.GetRootLayer().Save()
+    assert any("normals: time sample 2" in line for line in diff_stages(src, other, {"normals": Bound("angle", 0.5)}))
+    assert diff_stages(src, other, {"normals": Bound("angle", 2.0)}) == []
