@@ -1,4 +1,5 @@
-"""Write the golden files: small .animz files, one per chain kind, and their decoded frames' hashes.
+"""Write the golden files: small .animz files, one per chain kind, and their decoded frames' hashes
+(points, and the samples of attribute tracks).
 
     python scripts/make_golden.py tests/golden/v1.0    # written by animz 0.1 (format 1.0)
     python scripts/make_golden.py tests/golden/v1.1    # written by animz 0.2 (format 1.1)
@@ -40,6 +41,31 @@ def frame_hashes(path: str) -> dict:
     with pipeline.open(path) as reader:
         return {track: [[float(t), digest(np.asarray(p, "<f4"))] for t, p in reader.frames(track=track)]
                 for track in reader.tracks}
+
+
+def attribute_hashes(path: str) -> dict:
+    """Per attribute track: its dtype, and the stored times with the blake2b of each decoded
+    sample's little-endian bytes (files without attribute tracks: empty)."""
+    with pipeline.open(path) as reader:
+        out = {}
+        for attr in reader.attributes:
+            rows = [[float(t), digest(np.asarray(v, np.asarray(v).dtype.newbyteorder("<")))]
+                    for t, v in reader.attribute_frames(attr)]
+            dtypes = {c.ref.meta["dtype"] for c in reader.attribute_chunks(attr)}
+            out[attr] = {"dtype": sorted(dtypes), "samples": rows}
+        return out
+
+
+def attribute_chains(path: str) -> list:
+    """The quantiser of every attribute chunk's values chain, by attribute kind."""
+    with pipeline.open(path) as reader:
+        found = set()
+        for attr in reader.attributes:
+            kind = reader.attribute_info(attr)["kind"]
+            for e in reader.attribute_chunks(attr):
+                if e.ref.meta["streams"]:
+                    found.add((kind, e.ref.meta["streams"][0]["codecs"][0]["id"]))
+        return [list(x) for x in sorted(found)]
 
 
 def topology_hashes(path: str) -> dict:
@@ -107,9 +133,24 @@ def lossless_stage(path: str) -> None:
     stage.GetRootLayer().Save()
 
 
+def attributes_stage(path: str) -> None:
+    """Every kind of attribute track: faceVarying normals, velocities, colours and extent on a
+    mesh; indexed uniform primvar normals, float2 and double primvars; a Points prim whose
+    count changes (positions, widths, velocities, int64 ids); curves (points, widths, with a
+    value block); a point instancer (half quaternions, scales, protoIndices, ids)."""
+    from pxr import Sdf, Usd
+    from production_attrs import write_attrs_stage
+
+    write_attrs_stage(path, n=6, frames=6, particles=8, curves=2, instances=3)
+    stage = Usd.Stage.Open(path)
+    stage.GetAttributeAtPath("/Root/Hair.widths").Set(Sdf.ValueBlock(), 3.0)
+    stage.GetRootLayer().Save()
+
+
 def cases(work: str):
     """(name, source stage, options, forced plan or None)."""
     from helpers import make_stage
+    from production_attrs import write_points_only
 
     walk = make_stage(os.path.join(work, "wave.usdc"), frames=12, tracks=1, nx=10, ny=8)
     two = make_stage(os.path.join(work, "two.usdc"), frames=9, tracks=2)
@@ -132,6 +173,12 @@ def cases(work: str):
     yield "interpolate", walk, EncodeOptions(relative_tolerance=1e-3, mode="interpolate", max_interval=6), None
     yield "tracks", two, EncodeOptions(relative_tolerance=1e-4), None
     yield "topology-change", morph, EncodeOptions(relative_tolerance=1e-3), None
+    attrs = os.path.join(work, "attrs.usdc")
+    attributes_stage(attrs)
+    yield "attributes", attrs, EncodeOptions(tolerance=1e-3), None
+    yield "attributes-lossless", attrs, EncodeOptions(lossless=True), None
+    particles = write_points_only(os.path.join(work, "particles.usdc"), frames=6, count=12, emitted=True)
+    yield "attributes-particles", particles, EncodeOptions(tolerance=1e-3), None
 
 
 def main(out_dir: str) -> None:
@@ -154,7 +201,8 @@ def main(out_dir: str) -> None:
                                  for t in reader.tracks for e in reader.chunks(t)})
             expected[name] = {"file": os.path.basename(dst), "frames": frame_hashes(dst),
                               "topology": topology_hashes(dst), "sha256": hashlib.sha256(open(dst, "rb").read()).hexdigest(),
-                              "chains": [json.loads(c) for c in chains]}
+                              "chains": [json.loads(c) for c in chains],
+                              "attributes": attribute_hashes(dst), "attribute_chains": attribute_chains(dst)}
             print(f"{name}: {os.path.getsize(dst)} bytes")
     with open(os.path.join(out_dir, "expected.json"), "w") as fh:
         json.dump(expected, fh, indent=1, sort_keys=True)

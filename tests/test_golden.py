@@ -2,7 +2,7 @@
 
 Each folder ``tests/golden/vX.Y`` was written once by ``scripts/make_golden.py`` with the
 release that introduced format X.Y, one file per chain kind, with the hashes of its decoded
-frames and topologies in ``expected.json``. A change made symmetrically to the encoder and
+frames, topologies and attribute samples in ``expected.json``. A change made symmetrically to the encoder and
 the decoder (zigzag, plane order, the forest's tie-break) passes every round-trip test but
 fails here. Never rewrite these files: a format change adds a new folder beside them.
 """
@@ -22,7 +22,7 @@ sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "scripts"))
 import pipeline  # noqa: E402
 from pipeline.inspect import verify_file  # noqa: E402
 from stages import native  # noqa: E402
-from make_golden import digest, frame_hashes, topology_hashes  # noqa: E402
+from make_golden import attribute_hashes, digest, frame_hashes, topology_hashes  # noqa: E402
 
 GOLDEN = os.path.join(os.path.dirname(__file__), "golden")
 CASES = [(os.path.basename(folder), name, case)
@@ -45,6 +45,17 @@ def test_golden_corpus_covers_every_chain_kind():
     assert {"lossless", "fast", "interpolate", "tracks", "topology-change"} <= {n for _, n, _ in CASES}
 
 
+def test_golden_corpus_covers_every_attribute_kind_and_quantiser():
+    chains = {tuple(c) for version, _, case in CASES if version == "v1.1" for c in case["attribute_chains"]}
+    assert {"animz.quantize.octahedral", "animz.quantize.quaternion", "animz.quantize.components",
+            "animz.quantize.float-bits", "animz.quantize.integer", "animz.quantize.uniform",
+            "animz.quantize.float32-bits"} <= {q for _, q in chains}
+    assert {"unit_vector", "rotation", "generic", "integer", "position", "vector"} <= {k for k, _ in chains}
+    paths = {p for version, _, case in CASES if version == "v1.1" for p in case["attributes"]}
+    assert {"/Root/Cloth.normals", "/Root/Rocks.orientations", "/Root/Spray.ids", "/Root/Spray.points",
+            "/Root/Hair.points", "/Particles.points"} <= paths
+
+
 @pytest.mark.parametrize("version,name,case", CASES, ids=[f"{v}-{n}" for v, n, _ in CASES])
 def test_golden_file_decodes_bit_identically(version, name, case):
     path = _path(version, case)
@@ -52,6 +63,7 @@ def test_golden_file_decodes_bit_identically(version, name, case):
         assert hashlib.sha256(fh.read()).hexdigest() == case["sha256"], "a golden file was rewritten"
     assert frame_hashes(path) == case["frames"]
     assert topology_hashes(path) == case["topology"]
+    assert attribute_hashes(path) == case.get("attributes", {})
     report = verify_file(path)
     assert report["bad"] == [] and report["complete"]
 
@@ -64,6 +76,12 @@ def test_golden_file_random_access(version, name, case):
             for visit in range(2):
                 got = [digest(np.asarray(reader.frame(t, track=track), "<f4")) for t, _ in reversed(frames)]
                 assert got == [h for _, h in reversed(frames)], f"visit {visit}"
+        for path, expected in case.get("attributes", {}).items():
+            samples = expected["samples"]
+            for visit in range(2):
+                got = [digest(np.asarray(v, v.dtype.newbyteorder("<")))
+                       for v in (reader.attribute_frame(t, path) for t, _ in reversed(samples))]
+                assert got == [h for _, h in reversed(samples)], f"{path} visit {visit}"
 
 
 @pytest.mark.skipif(not native.available(), reason="native kernels not built: the numpy path is the only one")
@@ -72,6 +90,7 @@ def test_golden_file_numpy_path(version, name, case):
     saved, native._lib = native._lib, None
     try:
         assert frame_hashes(_path(version, case)) == case["frames"]
+        assert attribute_hashes(_path(version, case)) == case.get("attributes", {})
     finally:
         native._lib = saved
 
