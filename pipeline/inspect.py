@@ -139,6 +139,9 @@ def _verify_attributes(reader, src, violations: list) -> list:
             continue
         info = reader.attribute_info(track.path)
         key, limit = next(iter(info["bound"].items()))
+        if tuple(info.get("blocked", ())) != tuple(track.blocked):
+            violations.append(f"{track.path}: value blocks at {list(track.blocked)} in the source, "
+                              f"{info.get('blocked', [])} in {reader.path}")
         decoded = reader.attribute_frames(track.path)  # both in time order: one chunk in memory
         worst = 0.0
         for time, values, _ in source.frames(track):
