@@ -15,8 +15,7 @@ from pipeline.atomic import atomic_output
 from pipeline.choices import EFFORTS, MODES, PREDICTORS
 from pipeline.chain import ChainContext
 from pipeline.chunk import encode_chunk
-from pipeline.container import (FORMAT_VERSION, KIND_ASSET, KIND_ATTRIBUTE, KIND_CHUNK, KIND_LAYER, KIND_TOPOLOGY,
-                                ContainerWriter)
+from pipeline.container import FORMAT_VERSION, KIND_ASSET, KIND_CHUNK, KIND_LAYER, KIND_TOPOLOGY, ContainerWriter
 from pipeline.schema import validate
 from pipeline.summary import add_vertex_run, ratio, stage_source_bytes
 from pipeline.topology import forest_for, topology_body
