@@ -477,3 +477,50 @@ def test_stage_diff_sees_an_attribute_beyond_its_bound(tmp_path):
     stage.GetRootLayer().Save()
     assert any("normals: time sample 2" in line for line in diff_stages(src, other, {"normals": Bound("angle", 0.5)}))
     assert diff_stages(src, other, {"normals": Bound("angle", 2.0)}) == []
+
+
+def test_attribute_chunks_are_stream_chains_decoded_by_the_runner():
+    """An attribute chunk's metadata lists descriptors like a point chunk's; the chain runner
+    alone (no attribute-specific decoding) gives its values."""
+    from pipeline.chain import decode_stream
+    from pipeline.chunk import open_chunk
+    values = _unit(np.random.default_rng(5).normal(size=(5, 30, 3)))
+    forest = _forest(30)
+    meta, body, _ = encode_attribute_chunk(values, forest, "unit_vector", {"angle_deg": 1.0}, 19)
+    inter, key = meta["streams"]
+    assert inter["name"] == "inter" and inter["shape"] == [5, 30, 3] and key["shape"] == [1, 30, 2]
+    assert [c["id"] for c in inter["codecs"]][::4] == ["animz.quantize.octahedral", "animz.entropy.zstd-planes"]
+    assert [c["id"] for c in key["codecs"]] == ["animz.intra.tree-delta", "animz.layout.transpose",
+                                                "animz.entropy.zstd-planes"]
+    direct = decode_stream(*open_chunk(meta, body, forest, [5, 30, 3]))
+    assert direct.tobytes() == decode_attribute_chunk(meta, body, forest).tobytes()
+    assert np.degrees(angle_between(values.reshape(-1, 3), direct.reshape(-1, 3))).max() <= 1.0
+
+
+@pytest.mark.parametrize("suffix,saves", [(".usdc", True), (".usda", False)])
+def test_decoded_crate_is_saved_as_it_goes_and_slices(tmp_path, monkeypatch, suffix, saves):
+    """Crate outputs are saved every SAVE_EVERY bytes of samples (bounded memory), text
+    outputs once; either way --frames cuts every attribute track to the slice."""
+    import pipeline
+    from pipeline import usdio
+    from pipeline.encoder import EncodeOptions, encode_file
+    from pxr import Usd
+    src = write_attrs_stage(str(tmp_path / "a.usdc"), n=7, frames=6, particles=6, curves=2, instances=2)
+    dst = str(tmp_path / "a.animz")
+    encode_file(src, dst, EncodeOptions(tolerance=1e-3))
+    done = []
+
+    class Counting(usdio._Saver):
+        def wrote(self, nbytes):
+            super().wrote(nbytes)
+            if self.layer is not None and self.pending == 0:
+                done.append(nbytes)
+    monkeypatch.setattr(usdio, "_Saver", Counting)
+    monkeypatch.setattr(usdio, "SAVE_EVERY", 2000)
+    out = str(tmp_path / f"part{suffix}")
+    with pipeline.open(dst) as reader:
+        usdio.write_decoded_stage(reader, out, start=2, stop=5)
+    assert (len(done) > 3) == saves
+    stage = Usd.Stage.Open(out)
+    for path in ("/Root/Cloth.normals", "/Root/Rocks.orientations", "/Root/Spray.ids", "/Root/Cloth.points"):
+        assert stage.GetAttributeAtPath(path).GetTimeSamples() == [2.0, 3.0, 4.0], path
