@@ -259,17 +259,18 @@ def encode_chunk(points: np.ndarray, forest: SpanningForest, tolerance: float | 
     return EncodedChunk(meta=meta, body=pack_streams(data), max_error=max_err, sum_sq_error=sum_sq)
 
 
-def _open(meta: dict, body: bytes, forest: SpanningForest):
-    """(the points' stream descriptor, its bytes, the chain context holding the others)."""
+def open_chunk(meta: dict, body: bytes, forest: SpanningForest, shape=None):
+    """(the first stream's descriptor, its bytes, the chain context holding the others);
+    ``shape``: what the first stream must decode to (default: the (N, V, 3) points)."""
     count, vertices = meta["count"], meta["vertices"]
+    shape = [count, vertices, 3] if shape is None else list(shape)
     if forest.order.size != vertices:
         raise FormatError(f"chunk has {vertices} vertices but its topology has {forest.order.size}")
     descriptors, names = chunk_descriptors(meta)
     if len(set(names)) != len(names) or set(names) != {d.get("name") for d in descriptors}:
         raise FormatError("chunk stream names do not match its stream descriptors")
-    if descriptors[0].get("shape") != [count, vertices, 3]:
-        raise FormatError(f"chunk's first stream has shape {descriptors[0].get('shape')}, "
-                          f"expected [{count}, {vertices}, 3]")
+    if descriptors[0].get("shape") != shape:
+        raise FormatError(f"chunk's first stream has shape {descriptors[0].get('shape')}, expected {shape}")
     data = dict(zip(names, unpack_streams(body, len(names))))
     ctx = ChainContext(forest, meta.get("times"), descriptors, data)
     return descriptors[0], data[descriptors[0]["name"]], ctx
@@ -277,7 +278,7 @@ def _open(meta: dict, body: bytes, forest: SpanningForest):
 
 def decode_chunk_stream(meta: dict, body: bytes, forest: SpanningForest, name: str):
     """The decoded array of one of the chunk's side streams (e.g. ``labels``), None if it has none."""
-    _, _, ctx = _open(meta, body, forest)
+    _, _, ctx = open_chunk(meta, body, forest)
     return ctx.stream(name) if ctx.has(name) else None
 
 
@@ -286,18 +287,18 @@ def decode_chunk_frame(meta: dict, body: bytes, forest: SpanningForest, index: i
     velocity chunks sum the residuals before it instead of rebuilding those frames)."""
     if not (0 <= index < meta["count"]):
         raise IndexError(f"frame {index} is outside the chunk's {meta['count']} frames")
-    return _points(decode_stream(*_open(meta, body, forest), frame(index)))
+    return _points(decode_stream(*open_chunk(meta, body, forest), frame(index)))
 
 
 def decode_chunk_frames(meta: dict, body: bytes, forest: SpanningForest) -> list:
     """The chunk's frames as separate (V, 3) float32 arrays (sequential reading: no copies)."""
-    return _points(decode_stream(*_open(meta, body, forest), SEPARATE))
+    return _points(decode_stream(*open_chunk(meta, body, forest), SEPARATE))
 
 
 def decode_chunk(meta: dict, body: bytes, forest: SpanningForest, upto: int | None = None) -> np.ndarray:
     """(N, V, 3) float32 frames of one chunk; with ``upto``, only frames 0..upto (random access
     to an early frame skips the work for the later ones)."""
-    return _points(decode_stream(*_open(meta, body, forest), ALL if upto is None else through(upto)))
+    return _points(decode_stream(*open_chunk(meta, body, forest), ALL if upto is None else through(upto)))
 
 
 def _points(value):

@@ -59,13 +59,14 @@ class SpatialPredictor(Codec):
         if self.mode == "none" or spatial.shape[0] == 0:
             return spatial
         forest = forest_of(ctx, spatial.shape)
-        frames, vertices, _ = spatial.shape
+        frames, vertices, components = spatial.shape
         s = spatial.transpose(1, 0, 2).reshape(vertices, -1)
-        x = s.copy()
+        # the reshape copies unless frames == 1; ``mean`` reads s while writing x
+        x = s.copy() if self.mode == "mean" or np.shares_memory(s, spatial) else s
         if self.mode == "parent":
             for level in forest.levels[1:]:
                 x[level] += x[forest.parent[level]]
         else:
             for level, rows, count in forest.earlier_by_level:
                 x[level] = s[level] + _rounded_mean(rows @ x, count)
-        return x.reshape(vertices, frames, 3).transpose(1, 0, 2)
+        return x.reshape(vertices, frames, components).transpose(1, 0, 2)
