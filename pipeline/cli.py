@@ -12,6 +12,7 @@ import numpy as np
 from pipeline import __version__
 from pipeline.choices import EFFORTS, MODES, PREDICTORS
 from pipeline.streams import QUANTIZERS, find_codec
+from pipeline.summary import ratio
 from stages.errors import AnimzError
 
 
@@ -58,6 +59,17 @@ def main():
     """
 
 
+def _bounds(ctx, param, values):
+    """--bound NAME=VALUE, checked now: a bad one is a usage error (exit 2)."""
+    from stages.attributes import parse_bound
+    for text in values:
+        try:
+            parse_bound(text)
+        except AnimzError as exc:
+            raise click.BadParameter(str(exc).removeprefix(f"--bound {text!r}: "), param_hint="--bound") from None
+    return tuple(values)
+
+
 def _output_path(path: str, suffixes: tuple) -> str:
     if not path.lower().endswith(suffixes):
         raise click.BadParameter(f"{path}: expected a name ending in {', '.join(suffixes)}", param_hint="-o")
@@ -90,6 +102,14 @@ def _output_path(path: str, suffixes: tuple) -> str:
               help="bounded: every frame within the tolerance. interpolate: the paper's scheme, "
                    "in-between frames rebuilt from keyframes and per-segment affine motion only "
                    "(lossy, no error bound; the tolerance applies to keyframes).")
+@click.option("--bound", "bounds", multiple=True, metavar="NAME=VALUE", callback=_bounds,
+              help="Bound of the attribute tracks NAME names (attribute name with or without primvars:, "
+                   "its path /Prim.attr, or a kind: unit_vector, rotation, vector, position, generic); "
+                   "VALUE: an angle (0.5deg) for normals and rotations, a number in the attribute's "
+                   "units (velocities: per second), 1e-4rel (times the first frame's range) or lossless. "
+                   "Repeatable, the last one naming a track wins. Defaults: normals and rotations "
+                   "0.5deg, velocities the position tolerance x timeCodesPerSecond, colours 1/1024, "
+                   "widths and extent the position tolerance, other floats 1e-4rel, integers lossless.")
 @click.option("--workers", default=1, show_default=True, type=click.IntRange(1, 256),
               help="Processes coding chunks in parallel; the output is byte-identical for any number.")
 @click.option("--scheduler", metavar="ADDRESS",
@@ -97,7 +117,7 @@ def _output_path(path: str, suffixes: tuple) -> str:
 @click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON.")
 @click.option("-q", "--quiet", is_flag=True, help="No progress bar.")
 def encode(input_path, output, tolerance, relative_tolerance, lossless, max_interval, effort, zstd_level, predictors,
-           mode, workers, scheduler, as_json, quiet):
+           mode, bounds, workers, scheduler, as_json, quiet):
     """Compress the animated meshes of a USD stage (.usd, .usda, .usdc, .usdz).
 
     Every vertex of every frame decodes within the tolerance of the original float32 point
@@ -111,7 +131,8 @@ def encode(input_path, output, tolerance, relative_tolerance, lossless, max_inte
     _output_path(output, (".animz",))
     options = EncodeOptions(tolerance=tolerance, relative_tolerance=relative_tolerance,
                             lossless=lossless, max_interval=max_interval, zstd_level=zstd_level,
-                            effort=effort, mode=mode, **({"predictors": tuple(predictors)} if predictors else {}))
+                            effort=effort, mode=mode, bounds=bounds,
+                            **({"predictors": tuple(predictors)} if predictors else {}))
     frames = total_frames(UsdMeshReader(input_path))
     with click.progressbar(length=frames, label="encoding", file=sys.stderr,
                            hidden=quiet or as_json or not sys.stderr.isatty()) as bar:
@@ -132,6 +153,15 @@ def encode(input_path, output, tolerance, relative_tolerance, lossless, max_inte
             if mode == "interpolate" else f"max error {t['max_error']:.3g} <= tolerance {t['tolerance']:.3g} ({t['max_error_over_tolerance']:.3f})"
         click.echo(f"  {t['path']}: {t['frames']} frames, {vertices_text(t['vertex_runs'])}, {t['chunks']} chunks, "
                    f"{t['bytes']:,} bytes ({_bits(t['bits_per_vertex_frame'])}), {bound}")
+    if report["attributes"]:
+        coded = sum(a["bytes"] for a in report["attributes"])
+        click.echo(f"  {len(report['attributes'])} attribute tracks: raw {report['raw_attribute_bytes']:,} bytes -> "
+                   f"{coded:,} bytes ({_times(ratio(report['raw_attribute_bytes'], coded))})")
+    for a in report["attributes"]:
+        key, limit = next(iter(a["bound"].items()))
+        bound = "lossless" if key == "lossless" else f"max error {a['max_error']:.3g} <= {key} {limit:.3g}"
+        click.echo(f"  {a['path']} ({a['kind']}): {a['frames']} samples, {a['bytes']:,} of {a['raw_bytes']:,} "
+                   f"raw bytes, {bound}")
     if report["vertex_frames_per_second"]:
         click.echo(f"  {report['vertex_frames_per_second'] / 1e6:.2f} M vertex-frames/s")
 
@@ -240,6 +270,10 @@ def info(input_path, as_json):
         click.echo(f"  {t['path']}: {t['frames']} frames (times {t['t0']:g}..{t['t1']:g}), "
                    f"{vertices_text(t['vertex_runs'])}, {t['chunks']} chunks, {t['bytes']:,} bytes, "
                    f"{_bits(t['bits_per_vertex_frame'])}")
+    for a in report["attributes"]:
+        click.echo(f"  {a['path']} ({a['kind']}, {a['type']}, bound {json.dumps(a['bound'])}): {a['frames']} samples, "
+                   f"{a['values']} values, {a['chunks']} chunks, {a['bytes']:,} bytes, "
+                   f"{a['bits_per_value_frame']:.3f} bits per value per sample")
     for d in report["damage"]:
         click.echo(f"  damage: {d}")
 
@@ -269,6 +303,10 @@ def verify(input_path, source, as_json):
         for t in report.get("against_source", {}).get("tracks", []):
             bound = f" <= tolerance {t['tolerance']:.4g}" if t["tolerance"] else ""
             click.echo(f"  {t['path']}: max error against the source {t['max_error']:.4g}{bound}")
+        for a in report.get("against_source", {}).get("attributes", []):
+            key, limit = next(iter(a["bound"].items()))
+            bound = "lossless" if key == "lossless" else f"{key} {limit:.4g}"
+            click.echo(f"  {a['path']} ({a['kind']}): max error against the source {a['max_error']:.4g} ({bound})")
     if report["bad"] or not report["complete"]:
         sys.exit(1)
 

@@ -44,7 +44,22 @@ def describe(path: str) -> dict:
                 "layer_bytes": sum(r.end - r.offset for r in records if r.kind == KIND_LAYER),
                 "assets": [{"name": r.meta.get("name"), "bytes": r.meta.get("bytes")}
                            for r in records if r.kind == KIND_ASSET],
-                "complete": reader.complete, "damage": reader.damage, "tracks": tracks}
+                "complete": reader.complete, "damage": reader.damage, "tracks": tracks,
+                "attributes": _describe_attributes(reader)}
+
+
+def _describe_attributes(reader) -> list:
+    """Attribute tracks: kind, bound, samples, values per sample, chunks and bytes."""
+    rows = []
+    for path in reader.attributes:
+        info, chunks = reader.attribute_info(path), reader.attribute_chunks(path)
+        values = sum(c.ref.meta["vertices"] * c.ref.meta["count"] for c in chunks)
+        nbytes = sum(c.ref.end - c.ref.offset for c in chunks)
+        rows.append({"path": path, "kind": info["kind"], "type": info["type"], "bound": info["bound"],
+                     "frames": sum(len(c.times) for c in chunks), "chunks": len(chunks), "bytes": nbytes,
+                     "values": chunks[-1].ref.meta["vertices"] if chunks else 0,
+                     "bits_per_value_frame": 8 * nbytes / values if values else 0.0})
+    return rows
 
 
 def verify_file(path: str) -> dict:
@@ -61,8 +76,16 @@ def verify_file(path: str) -> dict:
                     ok += 1
                 except (CorruptChunkError, FormatError) as exc:
                     bad.append(str(exc))
-        declared = sum(t["frames"] for t in reader.header["tracks"])
-        present = sum(reader.times(t).size for t in range(len(reader.tracks)))
+        for path in reader.attributes:
+            for entry in reader.attribute_chunks(path):
+                try:
+                    reader.decode_attribute(entry)
+                    ok += 1
+                except (CorruptChunkError, FormatError) as exc:
+                    bad.append(str(exc))
+        declared = sum(t["frames"] if "frames" in t else t["samples"] for t in reader.header["tracks"])
+        present = sum(reader.times(t).size for t in range(len(reader.tracks))) + \
+            sum(reader.attribute_times(p).size for p in reader.attributes)
         complete = reader.complete and declared == present
         return {"path": path, "chunks_ok": ok, "bad": bad + reader.damage, "complete": complete,
                 "frames_declared": declared, "frames_present": int(present)}
@@ -99,4 +122,36 @@ def verify_against_source(path: str, source: str) -> dict:
             out["tracks"].append({"path": info.path, "max_error": worst, "tolerance": tolerance})
             if tolerance is not None and worst > tolerance and not mode.get("interpolate"):
                 out["violations"].append(f"{info.path}: max error {worst:g} > tolerance {tolerance:g}")
+        out["attributes"] = _verify_attributes(reader, src, out["violations"])
     return out
+
+
+def _verify_attributes(reader, src, violations: list) -> list:
+    """Every attribute track of the source against the file, in its kind's own terms."""
+    from pipeline.attrchunk import error_in_own_terms
+    from stages.attributes import AttributeReader, discover
+
+    rows = []
+    source = AttributeReader(src.stage, src.path)
+    for track in discover(src.stage, [t.path for t in src.tracks]):
+        if track.path not in reader.attributes:
+            violations.append(f"{track.path}: time-sampled in the source, missing from {reader.path}")
+            continue
+        info = reader.attribute_info(track.path)
+        key, limit = next(iter(info["bound"].items()))
+        if tuple(info.get("blocked", ())) != tuple(track.blocked):
+            violations.append(f"{track.path}: value blocks at {list(track.blocked)} in the source, "
+                              f"{info.get('blocked', [])} in {reader.path}")
+        decoded = reader.attribute_frames(track.path)  # both in time order: one chunk in memory
+        worst = 0.0
+        for time, values, _ in source.frames(track):
+            got_time, got = next(decoded, (None, None))
+            if got_time != time:
+                violations.append(f"{track.path}: sample {time:g} missing")
+                break
+            worst = max(worst, error_in_own_terms(info["kind"], values, got))
+        limit = 0.0 if key == "lossless" else float(limit)
+        rows.append({"path": track.path, "kind": info["kind"], "bound": info["bound"], "max_error": worst})
+        if worst > limit:
+            violations.append(f"{track.path}: max error {worst:g} > bound {key} {limit:g}")
+    return rows

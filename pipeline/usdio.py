@@ -195,18 +195,31 @@ def open_static_layer(data: bytes, workdir: str):
 def write_decoded_stage(reader, out_path: str, start=None, stop=None, progress=None) -> int:
     """Write the decoded stage to ``out_path`` (format from its suffix; ``.usdz`` writes a
     package with the files the source's packages carried); returns frames written. With
-    ``start``/``stop`` every time-sampled attribute is cut to the frames in the slice."""
-    from pxr import Sdf, Vt
+    ``start``/``stop`` every time-sampled attribute is cut to the frames in the slice.
+
+    Crate outputs (.usdc, .usd) are written in place and saved every ``SAVE_EVERY`` bytes of
+    samples: saved crate values live in the file, not in memory, so memory stays bounded by
+    a chunk or two whatever the shot's length. Text (.usda) layers and packages are held
+    whole, then exported."""
+    from pxr import Sdf, Tf, Vt
 
     written = 0
     package = out_path.lower().endswith(".usdz")
-    with tempfile.TemporaryDirectory(prefix="animz-") as tmp:
+    crate = not package and os.path.splitext(out_path)[1].lower() in (".usdc", ".usd")
+    with tempfile.TemporaryDirectory(prefix="animz-") as tmp, atomic_output(out_path) as tmp_out:
         static = open_static_layer(reader.static_layer_bytes(), tmp)
-        out = Sdf.Layer.CreateAnonymous("decoded" + (".usdc" if package else os.path.splitext(out_path)[1]))
+        try:
+            out = Sdf.Layer.CreateNew(tmp_out) if crate else \
+                Sdf.Layer.CreateAnonymous("decoded" + (".usdc" if package else os.path.splitext(out_path)[1]))
+        except Tf.ErrorException:
+            out = None
+        if out is None:
+            raise OSError(f"USD could not write {out_path}")
         out.TransferContent(static)
         if start is not None or stop is not None:
-            slice_time_samples(out, *frame_window(reader, start, stop),
-                               {Sdf.Path(t).AppendProperty("points") for t in reader.tracks})
+            stored = {Sdf.Path(t).AppendProperty("points") for t in reader.tracks}
+            slice_time_samples(out, *frame_window(reader, start, stop), stored | {Sdf.Path(a) for a in reader.attributes})
+        saver = _Saver(out if crate else None)
         for track in reader.shared_topology_tracks():
             topology = reader.topology(reader.times(track)[0], track=track)
             for name, values in zip(TOPOLOGY_ATTRS, (topology.face_counts, topology.face_indices)):
@@ -218,24 +231,61 @@ def write_decoded_stage(reader, out_path: str, start=None, stop=None, progress=N
             attr_path = Sdf.Path(track).AppendProperty("points")
             for time, points in reader.frames(start, stop, track=track):
                 out.SetTimeSample(attr_path, time, Vt.Vec3fArray.FromNumpy(np.ascontiguousarray(points)))
+                saver.wrote(points.nbytes)
                 written += 1
                 if progress:
                     progress(1)
-        with atomic_output(out_path) as tmp_out:
-            if package:
-                from pipeline.packaging import write_package
-                write_package(out, tmp_out, reader.packaged_files(),
-                              os.path.splitext(os.path.basename(out_path))[0] + ".usdc")
-            elif not out.Export(tmp_out):
-                raise OSError(f"USD could not write {out_path}")
+        for path in reader.attributes:
+            _write_attribute_samples(out, reader, path, start, stop, saver)
+        if package:
+            from pipeline.packaging import write_package
+            write_package(out, tmp_out, reader.packaged_files(),
+                          os.path.splitext(os.path.basename(out_path))[0] + ".usdc")
+        elif not (out.Save() if crate else out.Export(tmp_out)):
+            raise OSError(f"USD could not write {out_path}")
+        del out  # release the layer before the rename (and the registry's hold on its name)
     return written
 
 
+SAVE_EVERY = 32 << 20
+
+
+class _Saver:
+    """Saves a crate layer after every ``SAVE_EVERY`` bytes of samples set (None: never)."""
+
+    def __init__(self, layer):
+        self.layer, self.pending = layer, 0
+
+    def wrote(self, nbytes: int) -> None:
+        self.pending += nbytes
+        if self.layer is not None and self.pending >= SAVE_EVERY:
+            if not self.layer.Save():
+                raise OSError(f"USD could not write {self.layer.realPath}")
+            self.pending = 0
+
+
+def _write_attribute_samples(layer, reader, path: str, start, stop, saver) -> None:
+    """An attribute track's decoded samples, as its own value type (the layer kept its spec
+    and its value blocks)."""
+    from pxr import Sdf
+    info = reader.attribute_info(path)
+    attr_path = Sdf.Path(path)
+    spec = layer.GetAttributeAtPath(attr_path)
+    if spec is None:
+        prim = layer.GetPrimAtPath(attr_path.GetPrimPath()) or Sdf.CreatePrimInLayer(layer, attr_path.GetPrimPath())
+        spec = Sdf.AttributeSpec(prim, attr_path.name, Sdf.ValueTypeNames.Find(info["type"]))
+    array_type = spec.typeName.type.pythonClass
+    for time, values in reader.attribute_frames(path, start, stop):
+        layer.SetTimeSample(attr_path, time, array_type.FromNumpy(np.ascontiguousarray(values)))
+        saver.wrote(values.nbytes)
+
+
 def frame_window(reader, start=None, stop=None) -> tuple:
-    """(first, last) authored frame time of any track in ``start <= t < stop``."""
+    """(first, last) authored frame time of any track (points or attribute) in ``start <= t < stop``."""
     lo = -np.inf if start is None else float(start)
     hi = np.inf if stop is None else float(stop)
     inside = [t for track in reader.tracks for t in reader.times(track) if lo <= t < hi]
+    inside += [t for path in reader.attributes for t in reader.attribute_times(path) if lo <= t < hi]
     if not inside:
         raise FrameNotFoundError(f"{reader.path}: no frame in {start if start is not None else ''}:"
                                  f"{stop if stop is not None else ''}")

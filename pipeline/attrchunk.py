@@ -1,0 +1,225 @@
+"""One attribute chunk: a keyframe interval of one attribute track, coded and decoded on its own.
+
+Euclidean 3-vectors stored as float32 (curve and particle points, instancer positions,
+velocities) are coded exactly like mesh points (``pipeline.chunk``), along the track's
+neighbour forest. Every other kind has one chain, as point chunks have (``pipeline/chain.py``):
+values --quantise by kind (octahedral unit vectors, smallest-three quaternions, per-component
+uniform steps, float bits, integers)--> int64 lattice (N, V, W) --temporal (previous frame or
+constant velocity; frame 0 is the ``key`` stream: tree-delta along the forest)--> --spatial
+(parent)--> --layout--> zstd planes; the (temporal, spatial, layout) choice is made by trial
+compression, as for points. Decoding is the runner's, whatever the chains are.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from pipeline.chain import ChainContext, decode_stream, encode_stream
+from pipeline.chunk import SEARCH_LEVEL, encode_chunk, open_chunk, pack_streams
+from stages.components import ComponentQuantizer, FloatBitsQuantizer, IntegerQuantizer, step_for_absolute
+from stages.entropy import ZstdResidualCodec
+from stages.errors import FormatError, ToleranceError
+from stages.intra import SpanningForest, TreeDeltaIntra
+from stages.layout import ResidualLayout
+from stages.octahedral import MAX_BITS, OctahedralQuantizer, angle_between, bits_for_angle, is_unit
+from stages.quantize import max_abs_finite
+from stages.quaternion import QuaternionQuantizer, bits_for_rotation, rotation_angle
+from stages.spatial import SpatialPredictor
+from stages.temporal import TemporalPredictor
+
+POINT_LIKE = ("position", "vector")
+_VECTOR_QUANTIZERS = (OctahedralQuantizer, QuaternionQuantizer)
+SEARCH_FRAMES = 16
+SMALL_LATTICE = 1 << 27  # residuals of order-2 temporal + parent spatial prediction stay within int32
+SEARCH_LAYOUTS = (ResidualLayout("native", "fva"), ResidualLayout("native", "avf"))
+
+
+def measure_frames(kind: str, quantizer, values: np.ndarray) -> float:
+    """Largest error of a chunk's round trip through ``quantizer`` in the kind's own terms
+    (``error_in_own_terms``), one frame at a time (bounded memory)."""
+    worst = 0.0
+    for f in range(values.shape[0]):
+        frame = values[f:f + 1]
+        decoded = quantizer.decode(quantizer.encode(frame), None, frame.shape)
+        worst = max(worst, error_in_own_terms(kind, frame[0], decoded[0]))
+    return worst
+
+
+def quantize_frames(quantizer, values: np.ndarray) -> np.ndarray:
+    """(N, V, W) lattice, frame by frame (the kind transforms' float64 temporaries stay one
+    frame big); int32 when every value and residual fits (half the memory of int64)."""
+    width = quantizer.encoded_shape(values.shape)[2]
+    small = isinstance(quantizer, _VECTOR_QUANTIZERS) or isinstance(quantizer, ComponentQuantizer) and \
+        _max_abs_finite(values)[0] / min(quantizer.steps) < SMALL_LATTICE - 1 or \
+        isinstance(quantizer, IntegerQuantizer) and values.dtype.itemsize <= 2
+    lattice = np.empty(values.shape[:2] + (width,), np.int32 if small else np.int64)
+    for f in range(values.shape[0]):
+        lattice[f] = quantizer.encode(values[f:f + 1])[0]
+    return lattice
+
+
+def _max_abs_finite(values: np.ndarray) -> tuple:
+    """(largest magnitude, all finite), frame by frame (no chunk-sized temporaries)."""
+    top, finite = 0.0, True
+    for f in range(values.shape[0]):
+        t, ok = max_abs_finite(values[f])
+        top, finite = max(top, t), finite and ok
+    return top, finite
+
+
+def _lossless(dtype: str):
+    if dtype.startswith(("int", "uint")) or dtype == "bool":
+        return IntegerQuantizer(dtype)
+    return FloatBitsQuantizer(dtype)
+
+
+def _by_bits(cls, bits: int, dtype: str, values, kind, limit_deg):
+    """The fewest-bits quantiser from ``bits`` up whose measured error is within the bound."""
+    for b in range(bits, MAX_BITS + 1):
+        q = cls(bits=b, dtype=dtype)
+        error = measure_frames(kind, q, values)
+        if error <= limit_deg:
+            return q, error
+    return None, None
+
+
+def choose_quantizer(kind: str, bound: dict, values: np.ndarray):
+    """(quantiser, measured error) for one chunk's values under the track's bound. Values a
+    kind's coding cannot hold within the bound (non-unit normals, non-finite or sub-resolution
+    values) are kept exactly instead: the bound always holds."""
+    dtype = values.dtype.name
+    lossless = _lossless(dtype)
+    if bound.get("lossless") or isinstance(lossless, IntegerQuantizer):
+        return lossless, 0.0
+    top, finite = _max_abs_finite(values)
+    if not finite:
+        return lossless, 0.0
+    if kind in ("unit_vector", "rotation") and values.ndim == 3 and values.shape[-1] == (3 if kind == "unit_vector" else 4):
+        angle = float(bound["angle_deg"])
+        rows = values.reshape(-1, values.shape[-1])
+        if is_unit(rows):
+            if kind == "unit_vector":
+                q, error = _by_bits(OctahedralQuantizer, bits_for_angle(math.radians(angle)), dtype, values, kind, angle)
+            else:
+                q, error = _by_bits(QuaternionQuantizer, bits_for_rotation(math.radians(angle)), dtype, values, kind, angle)
+            if q is not None:
+                return q, error
+        return lossless, 0.0
+    limit = float(bound.get("tolerance", bound.get("absolute", 0.0)))
+    per_component = limit / math.sqrt(max(values.shape[-1], 1)) if kind in POINT_LIKE and values.ndim == 3 else limit
+    try:
+        step = step_for_absolute(per_component, top, dtype)
+    except ToleranceError:
+        return lossless, 0.0
+    components = values.shape[-1] if values.ndim == 3 else 1
+    q = ComponentQuantizer(steps=(step,) * components, dtype=dtype)
+    error = measure_frames(kind, q, values)
+    if error > limit:
+        return lossless, 0.0
+    return q, error
+
+
+def _best_plan(lattice: np.ndarray, forest: SpanningForest) -> tuple:
+    """(temporal, spatial, layout) whose inter stream is smallest at a fast zstd level, over
+    the chunk's first ``SEARCH_FRAMES`` inter frames (time and memory stay a fraction of the
+    chunk's; attribute motion is as steady as the points' within an interval)."""
+    trial = ZstdResidualCodec(SEARCH_LEVEL)
+    ctx = ChainContext(forest)
+    best = None
+    lattice = lattice[:SEARCH_FRAMES + 1]
+    for order in ((1, 2) if lattice.shape[0] > 2 else (1,)):
+        temporal = TemporalPredictor(order)
+        residuals = temporal.encode(lattice)
+        for mode in ("none", "parent"):
+            spatial = SpatialPredictor(mode)
+            coded = spatial.encode(residuals, ctx)
+            for layout in SEARCH_LAYOUTS:
+                size = len(trial.encode(layout.encode(coded, ctx)))
+                if best is None or size < best[0]:
+                    best = (size, temporal, spatial, layout)
+            del coded
+        del residuals
+    return best[1:]
+
+
+def attribute_descriptors(shape, quantizer, temporal, spatial, layout, entropy) -> list:
+    """An attribute chunk's streams: its values (inter: the whole chain from values to bytes)
+    and the lattice of its first frame (key), as point chunks have them."""
+    width = quantizer.encoded_shape(tuple(shape))[2]
+    return [{"name": "inter", "shape": [int(n) for n in shape],
+             "codecs": [c.get_config() for c in (quantizer, temporal, spatial, layout, entropy)]},
+            {"name": "key", "shape": [1, int(shape[1]), int(width)],
+             "codecs": [c.get_config() for c in (TreeDeltaIntra(), layout, entropy)]}]
+
+
+def encode_attribute_chunk(values: np.ndarray, forest: SpanningForest, kind: str, bound: dict,
+                           zstd_level: int, effort: str = "default") -> tuple:
+    """(meta, body, max error in the kind's terms) of ``values``: (N, V, C) or (N, V) arrays."""
+    count, vertices = values.shape[0], values.shape[1]
+    components = values.shape[2] if values.ndim == 3 else 0
+    base = {"count": int(count), "vertices": int(vertices), "components": int(components),
+            "dtype": values.dtype.name}
+    if vertices == 0:
+        return {**base, "streams": []}, pack_streams([]), 0.0
+    if kind in POINT_LIKE and values.dtype == np.float32 and components == 3 and np.isfinite(values).all():
+        tolerance = None if bound.get("lossless") else float(bound["tolerance"])
+        chunk = encode_chunk(values, forest, tolerance, zstd_level, ("delta", "velocity"), effort)
+        return {**chunk.meta, **base}, chunk.body, chunk.max_error
+    quantizer, error = choose_quantizer(kind, bound, values)
+    lattice = quantize_frames(quantizer, values)
+    entropy = ZstdResidualCodec(zstd_level, long_distance=effort == "fast")
+    if count > 1:
+        temporal, spatial, layout = _best_plan(lattice, forest)
+    else:
+        temporal, spatial, layout = TemporalPredictor(1), SpatialPredictor("none"), ResidualLayout()
+    descriptors = attribute_descriptors(values.shape, quantizer, temporal, spatial, layout, entropy)
+    ctx = ChainContext(forest)
+    # the quantiser ran frame by frame above (bounded memory); the rest of the chain from here
+    inter = encode_stream(descriptors[0]["codecs"][1:], lattice, ctx)
+    del lattice
+    key = encode_stream(descriptors[1]["codecs"], ctx.stream("key"), ctx)
+    return {**base, "streams": descriptors}, pack_streams([inter, key]), error
+
+
+def decode_attribute_chunk(meta: dict, body: bytes, forest: SpanningForest) -> np.ndarray:
+    """(N, V, C) or (N, V) values of one attribute chunk, in the attribute's dtype."""
+    count, vertices, components = meta["count"], meta["vertices"], meta["components"]
+    shape = [count, vertices] + ([components] if components else [])
+    if vertices == 0:
+        if meta["streams"]:
+            raise FormatError("an attribute chunk without values lists streams")
+        return np.zeros(shape, meta["dtype"])
+    values = decode_stream(*open_chunk(meta, body, forest, shape))
+    if values.dtype.name != meta["dtype"]:
+        raise FormatError(f"attribute chunk decodes to {values.dtype.name}, its metadata says {meta['dtype']}")
+    return values
+
+
+def error_in_own_terms(kind: str, original, decoded) -> float:
+    """Largest error of decoded values against the source's in the kind's terms (as ``measure``);
+    elements that are bit-identical count 0 (non-finite values kept exactly); inf on a mismatch
+    of shape or of a value block."""
+    if original is None or decoded is None:
+        return 0.0 if original is None and decoded is None else math.inf
+    a, b = np.asarray(original), np.asarray(decoded)   # one frame: (V,) or (V, C)
+    if a.shape != b.shape or a.dtype != b.dtype:
+        return math.inf
+    if a.size == 0:
+        return 0.0
+    rows_a, rows_b = a.reshape(a.shape[0], -1), b.reshape(b.shape[0], -1)
+    bits = f"u{a.dtype.itemsize}" if a.dtype.kind == "f" else None
+    same = (rows_a.view(bits) == rows_b.view(bits)) if bits else (rows_a == rows_b)
+    differ = ~same.all(axis=1)
+    if not differ.any():
+        return 0.0
+    if kind == "integer" or a.dtype.kind != "f":
+        return math.inf
+    x, y = rows_a[differ], rows_b[differ]
+    if kind == "unit_vector" and x.shape[1] == 3:
+        return math.degrees(float(angle_between(x, y).max()))
+    if kind == "rotation" and x.shape[1] == 4:
+        return math.degrees(float(rotation_angle(x, y).max()))
+    diff = x.astype(np.float64) - y.astype(np.float64)
+    error = np.linalg.norm(diff, axis=1) if kind in POINT_LIKE else np.abs(diff).max(axis=1)
+    return float(np.nan_to_num(error, nan=math.inf).max())
