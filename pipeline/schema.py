@@ -103,6 +103,11 @@ def _keyword(key, rule, v, s, root, at):  # noqa: C901 - one branch per JSON Sch
         ok = {"minLength": lambda: len(v) >= rule, "maxLength": lambda: len(v) <= rule,
               "pattern": lambda: re.search(rule, v) is not None}[key]()
         return None if ok else (at, f"{v!r:.60} violates {key} {rule!r}")
+    if key in ("minProperties", "maxProperties"):
+        if not isinstance(v, dict):
+            return None
+        ok = len(v) >= rule if key == "minProperties" else len(v) <= rule
+        return None if ok else (at, f"has {'fewer' if key == 'minProperties' else 'more'} than {rule} properties")
     if key in ("required", "properties", "additionalProperties"):
         return _object_keyword(key, rule, v, s, root, at) if isinstance(v, dict) else None
     if key in ("oneOf", "anyOf"):

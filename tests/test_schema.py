@@ -121,3 +121,28 @@ def test_reading_does_not_import_jsonschema(metadata):
             "print('jsonschema' in sys.modules, 'scipy' in sys.modules)" % path)
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.split() == ["False", "False"], out
+
+
+def test_attribute_metadata_gives_jsonschemas_verdicts(tmp_path):
+    """Attribute tracks' header entries (a bound has exactly one key: min/maxProperties) and
+    attribute chunks: the reader's checker and jsonschema agree, both ways."""
+    import pipeline
+    from pipeline.container import KIND_ATTRIBUTE
+    from production_attrs import write_attrs_stage
+    src, dst = str(tmp_path / "a.usdc"), str(tmp_path / "a.animz")
+    write_attrs_stage(src, n=6, frames=4)
+    encode_file(src, dst, EncodeOptions(relative_tolerance=1e-3))
+    with pipeline.open(dst) as r:
+        header = r._file.header
+        chunk = next(ref.meta for ref in r._file.records if ref.kind == KIND_ATTRIBUTE)
+    entry = next(i for i, t in enumerate(header["tracks"]) if "kind" in t)
+
+    def with_bound(bound):
+        tracks = [dict(t) for t in header["tracks"]]
+        tracks[entry]["bound"] = bound
+        return {**header, "tracks": tracks}
+    cases = [("header", header, True), ("header", with_bound({}), False),
+             ("header", with_bound({"lossless": True, "tolerance": 1.0}), False),
+             ("attribute", chunk, True), ("attribute", {**chunk, "count": "4"}, False)]
+    for name, meta, ok in cases:
+        assert verdict(check, meta, name) == verdict(validate, meta, name) == ok, (name, meta)
