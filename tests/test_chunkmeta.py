@@ -90,3 +90,20 @@ def test_full_descriptors_are_read_as_they_are(tmp_path, stage_path):
             if r.kind == KIND_CHUNK:
                 assert chunkmeta.expand(r.meta) == r.meta
                 assert all(c["id"].startswith("animz.") for s in r.meta["streams"] for c in s["codecs"])
+
+
+def test_attribute_chunks_are_stored_small_too(tmp_path):
+    from pipeline.container import KIND_ATTRIBUTE
+    from production_attrs import write_points_only
+    src = write_points_only(str(tmp_path / "p.usdc"), frames=6, count=12, emitted=True)
+    dst = str(tmp_path / "p.animz")
+    encode_file(src, dst, EncodeOptions(tolerance=1e-3))
+    raw = open(dst, "rb").read()
+    with ContainerFile(dst) as f:
+        records = [r for r in f.records if r.kind == KIND_ATTRIBUTE and r.meta["streams"]]
+        assert records
+        for r in records:
+            stored = json.loads(raw[r.offset + 24:r.body_offset])
+            assert not any(c["id"].startswith("animz.") for s in stored["streams"] for c in s["codecs"])
+            assert all(c["id"].startswith("animz.") for s in r.meta["streams"] for c in s["codecs"])
+            assert len(r.meta["times"]) == r.meta["count"]
