@@ -374,8 +374,13 @@ def run(data_dir, out_dir, quick=False, sample=None, runs=3, progress=print, lar
         t0 = time.perf_counter()
         large_result = bench_large(work, runs, progress) if large and not quick and not only else None
         phases["large"] = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        from pipeline.bench_production import bench_production, markdown as production_markdown
+        production = bench_production(work, progress) if large and not quick and not only else None
+        phases["production"] = time.perf_counter() - t0
     report = {"machine": {"python": platform.python_version(), "cpus": os.cpu_count(),
                           "platform": platform.platform()}, "quick": quick, "rows": rows, "large": large_result,
+              "production": production,
               "phase_seconds": phases,
               "summary": summary_lines(rows)}
     with open(os.path.join(out_dir, "results.json"), "w") as fh:
@@ -383,6 +388,9 @@ def run(data_dir, out_dir, quick=False, sample=None, runs=3, progress=print, lar
     text = markdown(rows) + "\n\n" + "\n".join(f"- {s}" for s in report["summary"]) + "\n"
     if large_result:
         text += "\nLarge case (tiled crowd):\n```\n" + json.dumps(large_result, indent=1) + "\n```\n"
+    if production:
+        text += "\nProduction-like caches (every animated attribute, default bounds):\n\n" + \
+            production_markdown(production) + "\n"
     with open(os.path.join(out_dir, "results.md"), "w") as fh:
         fh.write(text)
     for name in sorted({r["sequence"] for r in rows}):
