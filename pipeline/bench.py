@@ -378,9 +378,11 @@ def run(data_dir, out_dir, quick=False, sample=None, runs=3, progress=print, lar
         from pipeline.bench_production import bench_production, markdown as production_markdown
         production = bench_production(work, progress) if large and not quick and not only else None
         phases["production"] = time.perf_counter() - t0
+        from pipeline.bench_targets import markdown as targets_markdown, time_paper
+        paper_s = time_paper(data_dir) if large and not quick and not only else None
     report = {"machine": {"python": platform.python_version(), "cpus": os.cpu_count(),
                           "platform": platform.platform()}, "quick": quick, "rows": rows, "large": large_result,
-              "production": production,
+              "production": production, "paper_seconds": paper_s,
               "phase_seconds": phases,
               "summary": summary_lines(rows)}
     with open(os.path.join(out_dir, "results.json"), "w") as fh:
@@ -388,6 +390,9 @@ def run(data_dir, out_dir, quick=False, sample=None, runs=3, progress=print, lar
     text = markdown(rows) + "\n\n" + "\n".join(f"- {s}" for s in report["summary"]) + "\n"
     if large_result:
         text += "\nLarge case (tiled crowd):\n```\n" + json.dumps(large_result, indent=1) + "\n```\n"
+    targets = targets_markdown(report)
+    if targets:
+        text += "\nSpeed and memory targets, this run:\n\n" + targets + "\n"
     if production:
         text += "\nProduction-like caches (every animated attribute, default bounds):\n\n" + \
             production_markdown(production) + "\n"

@@ -54,3 +54,15 @@ def test_lossless_peers_are_bit_exact():
         n, back = fn(frames)
         assert 0 < n < frames.nbytes and back.shape == frames.shape
         assert back.view(np.uint32).tobytes() == frames.view(np.uint32).tobytes()
+
+
+def test_target_table_says_met_or_not_from_the_figures():
+    from pipeline.bench_targets import target_table
+    rows = [{"peer": "animz", "tolerance_rel": 1e-3, "sequence": s, "encode_vf_per_s": v, "decode_vf_per_s": 2e8}
+            for s, v in (("chicken", 6e6), ("horse", 4e6))]
+    report = {"rows": rows, "large": {"batch_speedup_2_over_1": 1.9}, "paper_seconds": 130.0}
+    table = {t: (v, m) for t, v, m in target_table(report)}
+    assert table["default effort encode >= 5 M vertex-frames/s (classic, 1e-3, slowest)"] == ("4.00 M/s", "not met")
+    assert table["batch, 2 workers vs 1 >= 1.8x"] == ("1.90x", "met")
+    assert table["make paper < 2 minutes (Table 1 and every figure)"][1] == "not met"
+    assert table["decode >= 50 M vf/s on 3k-10k-vertex meshes (classic, 1e-3, slowest)"] == ("200 M/s", "met")
