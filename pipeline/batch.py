@@ -17,7 +17,7 @@ from stages.errors import AnimzError, ConfigError
 from stages.read import USD_SUFFIXES
 
 OPTION_KEYS = ("tolerance", "relative_tolerance", "lossless", "mode", "max_interval", "zstd_level", "predictors",
-               "effort")
+               "effort", "bounds")
 
 
 def load_config(path: str | None) -> dict:
@@ -158,8 +158,7 @@ def process_one(job: dict) -> dict:
 
 
 def _process_one(job: dict, started: float) -> dict:
-    from pipeline.encoder import EncodeOptions, encode_file
-    from stages.read import UsdMeshReader
+    from pipeline.encoder import EncodeOptions, encode_file, has_animated_geometry
 
     if is_url(job["source"]) or is_url(job["dst"]):
         return _process_staged(job, started)
@@ -169,7 +168,7 @@ def _process_one(job: dict, started: float) -> dict:
               "max_error": None, "error": None, "config_sha256": job["config_sha256"], "versions": job["versions"]}
     is_usd = src.lower().endswith(USD_SUFFIXES)
     try:
-        if is_usd and UsdMeshReader(src).tracks:
+        if is_usd and has_animated_geometry(src):
             out_rel = os.path.splitext(rel)[0] + ".animz"
             out = os.path.join(dst_root, out_rel)
             os.makedirs(os.path.dirname(out), exist_ok=True)
@@ -260,6 +259,21 @@ def up_to_date(rec: dict | None, sha: str, config_sha: str, dst_root: str) -> bo
     return True
 
 
+def longest_first(jobs: list) -> list:
+    """Jobs by source size, largest first (ties in walk order): a long shot started last would
+    keep one worker busy while the others wait; started first, the short ones fill around it."""
+    def size(job):
+        source = job["source"]
+        try:
+            if is_url(source):
+                fs, path = filesystem(source)
+                return fs.size(path)
+            return os.path.getsize(source)
+        except OSError:
+            return 0  # process_one reports it
+    return sorted(jobs, key=size, reverse=True)
+
+
 def run_batch(src: str, dst: str, options: dict, workers: int = 1, other: str = "skip",
               scheduler: str | None = None, progress=None) -> list:
     """Process the tree; appends to DST/manifest.jsonl; returns this run's records."""
@@ -324,9 +338,9 @@ def _run_batch(src, dst, options, workers, other, scheduler, progress, mirror_di
             if progress:
                 progress(1)
         if scheduler:
-            _run_dask(jobs, scheduler, write)
-        else:
-            run_local(jobs, workers, write)
+            _run_dask(longest_first(jobs), scheduler, write)
+        else:  # one worker: the order cannot shorten the run, so rows stay in walk order
+            run_local(longest_first(jobs) if workers > 1 else jobs, workers, write)
     return records
 
 

@@ -25,6 +25,7 @@ CLASSIC = {
 GLTF = {"cesiumman": ("gltf-sample-models/CesiumMan.glb", None), "fox-run": ("gltf-fox/Fox.glb", "Run"),
         "brainstem": ("gltf-sample-models/BrainStem.glb", None)}
 TOLERANCES = (1e-2, 1e-3, 1e-4)
+LOSSLESS_PEERS = {"zstd-19 raw": "zstd_raw", "fpzip lossless": "fpzip_lossless", "pcodec lossless": "pcodec_lossless"}
 
 
 def _median_time(fn, runs):
@@ -127,8 +128,9 @@ def bench_sequence(name, usd_path, tolerance_rel, runs, workdir, peers=True, los
     row("raw float32", None, raw_bytes, frames, None)
     row("usdc", None, os.path.getsize(usd_path), frames, None)
     if peers and lossless:
-        n, back = P.zstd_raw(frames)
-        row("zstd-19 raw", None, n, back, None)
+        for peer, function in LOSSLESS_PEERS.items():
+            n, back = getattr(P, function)(frames)
+            row(peer, None, n, back, None)
     out = os.path.join(workdir, f"{name}.animz")
     if lossless:
         n, back, enc_s, dec_s = animz_run(usd_path, out, None, 1)
@@ -147,7 +149,9 @@ def bench_sequence(name, usd_path, tolerance_rel, runs, workdir, peers=True, los
             continue
         for peer, fn in (("delta+zstd19 (baseline)", lambda: P.delta_zstd(frames, tol)),
                          ("meshopt+zstd per frame", lambda: P.meshopt_per_frame(frames, tol)),
-                         ("pca+residual", lambda: P.pca_residual(frames, tol))):
+                         ("pca+residual", lambda: P.pca_residual(frames, tol)),
+                         ("sz3 per axis", lambda: P.sz3_per_axis(frames, tol)),
+                         ("zfp per axis", lambda: P.zfp_per_axis(frames, tol))):
             n, back = fn()
             row(peer, rel, n, back, tol)
         if faces is not None:
@@ -211,6 +215,12 @@ def summary_lines(rows) -> list:
             out.append(f"{seq} @ {rel:g}: animz/best peer ({best['peer']}) = {ours['bytes'] / best['bytes']:.3f}"
                        + (f", animz/baseline = {ours['bytes'] / base['bytes']:.3f}" if base else "")
                        + f"; points only: animz/best peer = {pts / best['bytes']:.3f}")
+    for seq in sorted({r["sequence"] for r in rows}):
+        ours = next((r for r in rows if r["sequence"] == seq and r["peer"] == "animz lossless"), None)
+        others = [r for r in rows if r["sequence"] == seq and r["peer"] in LOSSLESS_PEERS]
+        if ours and others:
+            out.append(f"{seq} lossless: animz / " + ", ".join(f"{r['peer']} = {ours['bytes'] / r['bytes']:.3f}"
+                                                                for r in others))
     return out
 
 
@@ -364,8 +374,15 @@ def run(data_dir, out_dir, quick=False, sample=None, runs=3, progress=print, lar
         t0 = time.perf_counter()
         large_result = bench_large(work, runs, progress) if large and not quick and not only else None
         phases["large"] = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        from pipeline.bench_production import bench_production, markdown as production_markdown
+        production = bench_production(work, progress) if large and not quick and not only else None
+        phases["production"] = time.perf_counter() - t0
+        from pipeline.bench_targets import markdown as targets_markdown, time_paper
+        paper_s = time_paper(data_dir) if large and not quick and not only else None
     report = {"machine": {"python": platform.python_version(), "cpus": os.cpu_count(),
                           "platform": platform.platform()}, "quick": quick, "rows": rows, "large": large_result,
+              "production": production, "paper_seconds": paper_s,
               "phase_seconds": phases,
               "summary": summary_lines(rows)}
     with open(os.path.join(out_dir, "results.json"), "w") as fh:
@@ -373,6 +390,12 @@ def run(data_dir, out_dir, quick=False, sample=None, runs=3, progress=print, lar
     text = markdown(rows) + "\n\n" + "\n".join(f"- {s}" for s in report["summary"]) + "\n"
     if large_result:
         text += "\nLarge case (tiled crowd):\n```\n" + json.dumps(large_result, indent=1) + "\n```\n"
+    targets = targets_markdown(report)
+    if targets:
+        text += "\nSpeed and memory targets, this run:\n\n" + targets + "\n"
+    if production:
+        text += "\nProduction-like caches (every animated attribute, default bounds):\n\n" + \
+            production_markdown(production) + "\n"
     with open(os.path.join(out_dir, "results.md"), "w") as fh:
         fh.write(text)
     for name in sorted({r["sequence"] for r in rows}):

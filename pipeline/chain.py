@@ -19,10 +19,13 @@ from dataclasses import dataclass
 import numpy as np
 
 import stages.affine_predict  # noqa: F401  (each import registers its codecs)
+import stages.components  # noqa: F401
 import stages.entropy  # noqa: F401
 import stages.interpolate  # noqa: F401
 import stages.layout  # noqa: F401
+import stages.octahedral  # noqa: F401
 import stages.quantize  # noqa: F401
+import stages.quaternion  # noqa: F401
 import stages.raw  # noqa: F401
 import stages.spatial  # noqa: F401
 import stages.temporal  # noqa: F401
@@ -175,6 +178,8 @@ def decode_stream(descriptor: dict, data: bytes, ctx: ChainContext, select: Sele
     scoped = [ctx.with_limit(limit) for limit in _limits(codecs[:top], shapes, select.limit)]
     head = _head(codecs[:top], shapes, scoped) if select.limit is not None else None
     kernel, start = (None, top + 1) if empty or head else fused.kernel_for(tuple(c.codec_id for c in codecs))
+    if kernel is not None and shapes[start][2:] != (3,):
+        kernel = None  # the kernels are written for (..., V, 3) point lattices; attribute lattices have 1 to 4
     whole = kernel is not None and start == 0
     try:
         if head:

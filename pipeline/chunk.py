@@ -17,6 +17,7 @@ import numpy as np
 
 from pipeline.chain import ALL, SEPARATE, ChainContext, decode_stream, encode_stream, frame, through
 from pipeline.choices import PREDICTORS
+from pipeline.chunkmeta import config_bytes
 from pipeline.metrics import vertex_errors
 from pipeline.plancost import sampled_size
 from pipeline.streams import chunk_descriptors
@@ -24,7 +25,7 @@ from stages import native
 from stages.affine_predict import AffinePredictor
 from stages.entropy import ZstdResidualCodec, payload as entropy_payload
 from stages.errors import FormatError, ToleranceError
-from stages.intra import SpanningForest, TreeDeltaIntra
+from stages.intra import RawIntra, SpanningForest, TreeDeltaIntra
 from stages.layout import AXES, VERTEX_ORDERS, ResidualLayout
 from stages.quantize import Float32BitsQuantizer, UniformQuantizer, max_abs_finite, step_for_tolerance
 from stages.spatial import MODES as SPATIAL_MODES, SpatialPredictor
@@ -83,7 +84,7 @@ class Plan:
     side: dict                       # extra streams: name -> int array to entropy-code
     meta: dict                       # extra metadata (segmentation)
     size: int = 0                    # trial bytes of all streams
-    side_size: int = 0               # trial bytes of the extra streams alone
+    side_size: int = 0               # trial bytes of the extra streams and of the predictor's configs
     coder: object = None             # the _InterCoder that made ``payload``
 
 
@@ -177,6 +178,11 @@ def _ranked(size: int, spatial_mode: str) -> float:
     return size * (1.0 + MEAN_MARGIN) if spatial_mode == "mean" else float(size)
 
 
+def _layout_bytes(layout: ResidualLayout) -> int:
+    """Metadata bytes of a layout choice: it is listed in the inter and the key chains."""
+    return 2 * config_bytes([layout.get_config()])
+
+
 SEARCH_TRIALS = 2                               # plans compressed whole, the best by sampled trial
 SEARCH_LAYOUT = ResidualLayout("native", "fva")  # the layout the plans are ranked under
 
@@ -196,21 +202,22 @@ def _best_plan(lattice: np.ndarray, forest: SpanningForest, predictors=PREDICTOR
         side_bytes = sum(len(trial.encode(v)) for v in side.values())
         for mode in SPATIAL_MODES:
             coder = _InterCoder(lattice, forest, temporal, SpatialPredictor(mode), residuals)
+            fixed = side_bytes + config_bytes([temporal.get_config(), coder.spatial.get_config()])
             data = coder.payload(SEARCH_LAYOUT)
             plans.append(Plan(temporal, coder.spatial, SEARCH_LAYOUT, data, side, extra,
-                              sampled_size(data, inter, side_bytes, trial), side_bytes, coder))
+                              sampled_size(data, inter, fixed + _layout_bytes(SEARCH_LAYOUT), trial), fixed, coder))
             plans.sort(key=lambda p: _ranked(p.size, p.spatial.mode))  # stable: first of equals
             del plans[SEARCH_TRIALS:]  # only the payloads still in the running are kept
     best = None
     for plan in plans:
-        plan.size = len(trial.compress(plan.payload)) + plan.side_size
+        plan.size = len(trial.compress(plan.payload)) + plan.side_size + _layout_bytes(SEARCH_LAYOUT)
         if best is None or _ranked(plan.size, plan.spatial.mode) < _ranked(best.size, best.spatial.mode):
             best = plan
     for vertices, axes in itertools.product(VERTEX_ORDERS, AXES):
         layout = ResidualLayout(vertices, axes)
         if layout != SEARCH_LAYOUT:  # whole trials: a sample of vertices hides repeats far apart (crowds)
             data = best.coder.payload(layout)
-            n = len(trial.compress(data)) + best.side_size
+            n = len(trial.compress(data)) + best.side_size + _layout_bytes(layout)
             if n < best.size:
                 best.layout, best.payload, best.size = layout, data, n
     return best
@@ -234,8 +241,48 @@ def _fast_plan(lattice: np.ndarray, forest: SpanningForest, predictors, entropy)
               for o in orders for m in FAST_SPATIAL_MODES]
     coder = min(coders, key=lambda c: c.cost(head))  # first of equals: deterministic
     probe = _InterCoder(lattice[:head + 1], forest, coder.temporal, coder.spatial)
-    layout = min(FAST_LAYOUTS, key=lambda lay: len(entropy.compress(probe.payload(lay))))
+    layout = min(FAST_LAYOUTS, key=lambda lay: len(entropy.compress(probe.payload(lay))) + _layout_bytes(lay))
     return Plan(coder.temporal, coder.spatial, layout, coder.payload(layout), {}, {}, coder=coder)
+
+
+def encode_key(lattice0: np.ndarray, ctx: ChainContext, intra, layout, entropy) -> tuple:
+    """(key stream descriptor codecs, bytes) of the keyframe under ``intra``."""
+    codecs = [c.get_config() for c in (intra, layout, entropy)]
+    return codecs, encode_stream(codecs, lattice0[None], ctx)
+
+
+KEY_CODINGS = (TreeDeltaIntra(), RawIntra())  # first of equals wins: deterministic
+
+
+def _smallest_key(lattice0: np.ndarray, forest: SpanningForest, layout, entropy) -> tuple:
+    """(key chain, key stream): tree-delta or the raw lattice (the baseline's keyframe),
+    whichever costs fewer bytes, its chain's metadata included."""
+    ctx = ChainContext(forest)
+    coded = [encode_key(lattice0, ctx, intra, layout, entropy) for intra in KEY_CODINGS]
+    return min(coded, key=lambda c: len(c[1]) + config_bytes(c[0]))
+
+
+# Bytes a chunk costs beyond its streams: record framing (28), its stream descriptors and the
+# rest of its metadata (490-530 B for bounded chunks of small meshes, measured on files of this
+# version) and its index entry (~85).
+CHUNK_OVERHEAD = 630
+
+
+def trial_bytes(points: np.ndarray, forest: SpanningForest, tolerance: float | None, predictors=PREDICTORS) -> int:
+    """What coding ``points`` as one chunk costs, for the keyframe decision: the streams of the
+    fast plan (exact bit cost, then layout by trial) at the search level, the smaller key, and
+    the per-chunk overhead. The ranking of split against unsplit at this level follows the
+    stored level's (they differ by the same context the coder loses either way)."""
+    lattice = choose_quantizer(points, tolerance).encode(points)
+    trial = ZstdResidualCodec(SEARCH_LEVEL)
+    size = CHUNK_OVERHEAD
+    if lattice.shape[0] > 1:
+        plan = _fast_plan(lattice, forest, predictors, trial)
+        size += len(trial.compress(plan.payload)) + plan.side_size
+        layout = plan.layout
+    else:
+        layout = ResidualLayout()
+    return size + len(_smallest_key(lattice[0], forest, layout, trial)[1])
 
 
 def pack_streams(streams: list) -> bytes:
@@ -256,13 +303,15 @@ def unpack_streams(body: bytes, count: int) -> list:
     return out
 
 
-def inter_descriptors(count: int, vertices: int, quantizer, temporal, spatial, layout, entropy, segments=None) -> list:
-    """The streams of a bounded chunk: its points (inter), the keyframe, and for a predictor
-    with side data (affine) its labels and parameters."""
+def inter_descriptors(count: int, vertices: int, quantizer, temporal, spatial, layout, entropy, segments=None,
+                      key_chain=None) -> list:
+    """The streams of a bounded chunk: its points (inter), the keyframe (``key_chain``: its
+    codec configs, tree-delta by default), and for a predictor with side data (affine) its
+    labels and parameters."""
     out = [{"name": "inter", "shape": [count, vertices, 3],
             "codecs": [c.get_config() for c in (quantizer, temporal, spatial, layout, entropy)]},
            {"name": "key", "shape": [1, vertices, 3],
-            "codecs": [c.get_config() for c in (TreeDeltaIntra(), layout, entropy)]}]
+            "codecs": key_chain or [c.get_config() for c in (TreeDeltaIntra(), layout, entropy)]}]
     if segments is not None:
         out += [{"name": "labels", "shape": [vertices], "codecs": [entropy.get_config()]},
                 {"name": "params", "shape": [count - 1, segments, 3, 4], "codecs": [entropy.get_config()]}]
@@ -283,28 +332,35 @@ def encode_chunk(points: np.ndarray, forest: SpanningForest, tolerance: float | 
     else:
         plan = Plan(TemporalPredictor(1), SpatialPredictor("none"), ResidualLayout(), None, {}, {})
     count, vertices = int(points.shape[0]), int(points.shape[1])
+    key_chain, key = _smallest_key(lattice[0], forest, plan.layout, entropy)
+    if count == 1:  # a keyframe alone: one stream, its points through the key's chain
+        meta = {"count": 1, "vertices": vertices,
+                "streams": [{"name": "key", "shape": [1, vertices, 3], "codecs": [quantizer.get_config(), *key_chain]}]}
+        return EncodedChunk(meta=meta, body=pack_streams([key]), max_error=max_err, sum_sq_error=sum_sq)
     descriptors = inter_descriptors(count, vertices, quantizer, plan.temporal, plan.spatial, plan.layout, entropy,
-                                    plan.meta.get("segments"))
-    # the inter stream is the plan's payload (what the chain's encode gives, tests/test_chain.py);
-    # the others are the side data its predictor wrote, each through its own chain
-    ctx = ChainContext(forest, arrays={"key": lattice[:1], **plan.side})
-    data = [entropy.compress(plan.payload) if plan.payload is not None else b""]
-    data += [encode_stream(d["codecs"], ctx.stream(d["name"]), ctx) for d in descriptors[1:]]
+                                    plan.meta.get("segments"), key_chain)
+    # the inter stream is the plan's payload (what the chain's encode gives, tests/test_chain.py),
+    # the key the smaller of its codings; the others are the side data its predictor wrote,
+    # each through its own chain
+    ctx = ChainContext(forest, arrays=plan.side)
+    data = [entropy.compress(plan.payload) if plan.payload is not None else b"", key]
+    data += [encode_stream(d["codecs"], ctx.stream(d["name"]), ctx) for d in descriptors[2:]]
     meta = {"count": count, "vertices": vertices, "streams": descriptors, **plan.meta}
     return EncodedChunk(meta=meta, body=pack_streams(data), max_error=max_err, sum_sq_error=sum_sq)
 
 
-def _open(meta: dict, body: bytes, forest: SpanningForest):
-    """(the points' stream descriptor, its bytes, the chain context holding the others)."""
+def open_chunk(meta: dict, body: bytes, forest: SpanningForest, shape=None):
+    """(the first stream's descriptor, its bytes, the chain context holding the others);
+    ``shape``: what the first stream must decode to (default: the (N, V, 3) points)."""
     count, vertices = meta["count"], meta["vertices"]
+    shape = [count, vertices, 3] if shape is None else list(shape)
     if forest.order.size != vertices:
         raise FormatError(f"chunk has {vertices} vertices but its topology has {forest.order.size}")
     descriptors, names = chunk_descriptors(meta)
     if len(set(names)) != len(names) or set(names) != {d.get("name") for d in descriptors}:
         raise FormatError("chunk stream names do not match its stream descriptors")
-    if descriptors[0].get("shape") != [count, vertices, 3]:
-        raise FormatError(f"chunk's first stream has shape {descriptors[0].get('shape')}, "
-                          f"expected [{count}, {vertices}, 3]")
+    if descriptors[0].get("shape") != shape:
+        raise FormatError(f"chunk's first stream has shape {descriptors[0].get('shape')}, expected {shape}")
     data = dict(zip(names, unpack_streams(body, len(names))))
     ctx = ChainContext(forest, meta.get("times"), descriptors, data)
     return descriptors[0], data[descriptors[0]["name"]], ctx
@@ -312,7 +368,7 @@ def _open(meta: dict, body: bytes, forest: SpanningForest):
 
 def decode_chunk_stream(meta: dict, body: bytes, forest: SpanningForest, name: str):
     """The decoded array of one of the chunk's side streams (e.g. ``labels``), None if it has none."""
-    _, _, ctx = _open(meta, body, forest)
+    _, _, ctx = open_chunk(meta, body, forest)
     return ctx.stream(name) if ctx.has(name) else None
 
 
@@ -321,18 +377,18 @@ def decode_chunk_frame(meta: dict, body: bytes, forest: SpanningForest, index: i
     velocity chunks sum the residuals before it instead of rebuilding those frames)."""
     if not (0 <= index < meta["count"]):
         raise IndexError(f"frame {index} is outside the chunk's {meta['count']} frames")
-    return _points(decode_stream(*_open(meta, body, forest), frame(index)))
+    return _points(decode_stream(*open_chunk(meta, body, forest), frame(index)))
 
 
 def decode_chunk_frames(meta: dict, body: bytes, forest: SpanningForest) -> list:
     """The chunk's frames as separate (V, 3) float32 arrays (sequential reading: no copies)."""
-    return _points(decode_stream(*_open(meta, body, forest), SEPARATE))
+    return _points(decode_stream(*open_chunk(meta, body, forest), SEPARATE))
 
 
 def decode_chunk(meta: dict, body: bytes, forest: SpanningForest, upto: int | None = None) -> np.ndarray:
     """(N, V, 3) float32 frames of one chunk; with ``upto``, only frames 0..upto (random access
     to an early frame skips the work for the later ones)."""
-    return _points(decode_stream(*_open(meta, body, forest), ALL if upto is None else through(upto)))
+    return _points(decode_stream(*open_chunk(meta, body, forest), ALL if upto is None else through(upto)))
 
 
 def _points(value):

@@ -19,6 +19,7 @@ import zlib
 from dataclasses import dataclass
 from typing import BinaryIO, Iterator
 
+from pipeline.chunkmeta import expand as expand_chunk_meta
 from stages.errors import CorruptChunkError, FormatError, TruncatedError
 
 MAGIC = b"\x89ANIMZ\r\n"
@@ -27,9 +28,9 @@ FORMAT_VERSION = (FORMAT_MAJOR, FORMAT_MINOR)
 RECORD_MAGIC = b"AZRC"
 TRAILER_MAGIC = b"AZEND\x00\x00\x01"
 
-KIND_LAYER, KIND_TOPOLOGY, KIND_CHUNK, KIND_INDEX, KIND_ASSET = 1, 2, 3, 4, 5
+KIND_LAYER, KIND_TOPOLOGY, KIND_CHUNK, KIND_INDEX, KIND_ASSET, KIND_ATTRIBUTE = 1, 2, 3, 4, 5, 6
 KIND_NAMES = {KIND_LAYER: "layer", KIND_TOPOLOGY: "topology", KIND_CHUNK: "chunk", KIND_INDEX: "index",
-              KIND_ASSET: "asset"}
+              KIND_ASSET: "asset", KIND_ATTRIBUTE: "attribute"}
 
 _FILE_HEAD = struct.Struct("<8sHHI")
 _RECORD_HEAD = struct.Struct("<4sB3xIQ")
@@ -181,6 +182,8 @@ class ContainerFile:
         meta = _parse_json(meta_raw, f"{self.path}: record at byte {offset}")
         if not isinstance(meta, dict):
             raise FormatError(f"{self.path}: record at byte {offset}: metadata is not an object")
+        if kind in (KIND_CHUNK, KIND_ATTRIBUTE):
+            meta = expand_chunk_meta(meta)
         return RecordRef(kind=kind, offset=offset, meta=meta, body_offset=offset + hs + meta_len,
                          body_length=body_len, end=end)
 
@@ -191,7 +194,7 @@ class ContainerFile:
         if zlib.crc32(raw[:-4]) != _CRC.unpack(raw[-4:])[0]:
             meta = ref.meta
             where = ""
-            if ref.kind == KIND_CHUNK:
+            if ref.kind in (KIND_CHUNK, KIND_ATTRIBUTE):
                 first = meta.get("first")
                 count = meta.get("count")
                 where = f" (track {meta.get('track')}, frames {first}..{first + count - 1})" \
@@ -217,8 +220,8 @@ class ContainerFile:
             if index.kind != KIND_INDEX or index.end != self.size - _TRAILER.size:
                 return None
             self.verify(index)
-            from pipeline.schema import validate
-            validate(index.meta, "index", f"{self.path}: index")
+            from pipeline.schema import check
+            check(index.meta, "index", f"{self.path}: index")
             refs = []
             for entry in index.meta.get("records", []):
                 ref = self._record_at(int(entry["offset"]))

@@ -12,9 +12,10 @@ import numpy as np
 
 from pipeline import __version__
 from pipeline.atomic import atomic_output
+from pipeline import chunkmeta
 from pipeline.choices import EFFORTS, MODES, PREDICTORS
 from pipeline.chain import ChainContext
-from pipeline.chunk import encode_chunk
+from pipeline.chunk import encode_chunk, trial_bytes
 from pipeline.container import FORMAT_VERSION, KIND_ASSET, KIND_CHUNK, KIND_LAYER, KIND_TOPOLOGY, ContainerWriter
 from pipeline.schema import validate
 from pipeline.summary import add_vertex_run, ratio, stage_source_bytes
@@ -25,7 +26,7 @@ from stages.entropy import ZstdResidualCodec
 from stages.errors import ConfigError, InputError, ToleranceError
 from stages import native
 from stages.intra import TreeDeltaIntra
-from stages.keyframes import AdaptiveKeyframes, FixedIntervalKeyframes
+from stages.keyframes import CostKeyframes, FixedIntervalKeyframes
 from stages.quantize import Float32BitsQuantizer, max_abs_finite, step_for_tolerance
 from stages.spatial import SpatialPredictor
 from stages.read import UsdMeshReader
@@ -44,6 +45,7 @@ class EncodeOptions:
     predictors: tuple = PREDICTORS  # the inter-frame predictors the per-chunk search may pick
     mode: str = "bounded"           # or "interpolate": the paper's scheme, no error bound
     effort: str = "default"         # "fast": plan by bit cost, no affine search, zstd 3
+    bounds: tuple = ()              # attribute bounds, "NAME=VALUE" (or a dict NAME -> VALUE); last wins
 
     def __post_init__(self):
         given = sum(x is not None and x is not False for x in
@@ -57,7 +59,7 @@ class EncodeOptions:
         if self.effort not in EFFORTS:
             raise ConfigError(f"effort must be one of {', '.join(EFFORTS)}, got {self.effort!r}")
         try:
-            AdaptiveKeyframes(self.max_interval)
+            CostKeyframes(self.max_interval)
             ZstdResidualCodec(self.level)
         except ValueError as exc:
             raise ConfigError(str(exc)) from None
@@ -65,6 +67,10 @@ class EncodeOptions:
             raise ConfigError(f"mode must be one of {', '.join(MODES)}, got {self.mode!r}")
         if self.mode == "interpolate" and self.lossless:
             raise ConfigError("--mode interpolate has no error bound; it cannot be --lossless")
+        if isinstance(self.bounds, dict):
+            object.__setattr__(self, "bounds", tuple(f"{k}={v}" for k, v in self.bounds.items()))
+        object.__setattr__(self, "bounds", tuple(self.bounds))
+        self.attribute_bounds  # noqa: B018 - parse now: a bad bound fails before any work
         unknown = set(self.predictors) - set(PREDICTORS)
         if unknown or not self.predictors:
             raise ConfigError(f"predictors must be among {', '.join(PREDICTORS)}, got {sorted(unknown)}")
@@ -73,6 +79,11 @@ class EncodeOptions:
     def level(self) -> int:
         """The zstd level of the stored streams."""
         return self.zstd_level if self.zstd_level is not None else EFFORTS[self.effort]
+
+    @property
+    def attribute_bounds(self) -> list:
+        from stages.attributes import parse_bound
+        return [parse_bound(text) for text in self.bounds]
 
     @property
     def bound(self):
@@ -123,6 +134,8 @@ class EncodeSummary:
     tracks: list = field(default_factory=list)
     layer_bytes: int = 0   # the stored USD layer record
     asset_bytes: int = 0   # packaged files (usdz textures) carried
+    attributes: list = field(default_factory=list)
+    raw_attribute_bytes: int = 0
 
     @property
     def vertex_frames(self) -> int:
@@ -150,6 +163,10 @@ class EncodeSummary:
                 "rms_error": math.sqrt(t.sum_sq_error / t.vertex_frames) if t.vertex_frames else 0.0,
                 "max_error_over_tolerance": (t.max_error / t.tolerance) if t.tolerance else 0.0,
             } for t in self.tracks],
+            "raw_attribute_bytes": self.raw_attribute_bytes,
+            "attributes": [{"path": a.path, "kind": a.kind, "bound": a.bound, "frames": a.frames,
+                            "values": a.vertices, "chunks": a.chunks, "bytes": a.bytes, "raw_bytes": a.raw_bytes,
+                            "max_error": a.max_error} for a in self.attributes],
         }
 
 
@@ -162,16 +179,43 @@ def remove_stale_temporaries(dst: str) -> None:
         return
     for entry in entries:
         if entry.startswith(name + ".tmp-") and entry[len(name) + 5:].isdigit():
-            pid = int(entry[len(name) + 5:])
-            try:
-                os.kill(pid, 0)
-            except ProcessLookupError:
+            if not _running(int(entry[len(name) + 5:])):
                 try:
                     os.unlink(os.path.join(folder, entry))
                 except OSError:
                     pass
-            except PermissionError:
-                pass
+
+
+def _running(pid: int) -> bool:
+    """Whether process ``pid`` may still write: it exists and is not a zombie (a killed
+    worker stays one until something reaps it, which can take a while in a container)."""
+    try:
+        with open(f"/proc/{pid}/stat") as fh:
+            if fh.read().rsplit(")", 1)[-1].split()[0] == "Z":
+                return False
+    except (OSError, IndexError):
+        pass  # no /proc (not Linux), or the process is gone: os.kill decides
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        pass
+    return True
+
+
+@dataclass
+class AttributeSummary(TrackSummary):
+    kind: str = ""
+    bound: dict = field(default_factory=dict)
+    raw_bytes: int = 0    # of its values as read
+
+
+def has_animated_geometry(src: str) -> bool:
+    """Whether the stage has a point track or any attribute track (what encode accepts)."""
+    from stages.attributes import discover
+    reader = UsdMeshReader(src)
+    return bool(reader.tracks) or bool(discover(reader.stage, []))
 
 
 def total_frames(reader: UsdMeshReader) -> int:
@@ -183,13 +227,14 @@ def encode_file(src: str, dst: str, options: EncodeOptions, progress=None, worke
     """Encode ``src`` to ``dst`` atomically: the output name only ever holds a complete file."""
     started = _time.perf_counter()
     reader = UsdMeshReader(src)
-    if not reader.tracks:
-        raise InputError(f"{src}: no UsdGeom.Mesh with time-sampled points")
+    attributes = attribute_tracks(reader, options)
+    if not reader.tracks and not attributes:
+        raise InputError(f"{src}: no time-sampled geometry (mesh points or numeric arrays on geometry prims)")
     summary = EncodeSummary(source=src, output=dst, source_bytes=stage_source_bytes(reader.stage, src))
     remove_stale_temporaries(dst)
     with atomic_output(dst, keep_suffix=False) as tmp:  # dst.tmp-PID: see remove_stale_temporaries
         with open(tmp, "wb") as fh:
-            _encode_into(fh, reader, options, summary, progress, workers, scheduler)
+            _encode_into(fh, reader, options, summary, progress, workers, scheduler, attributes)
             fh.flush()
             os.fsync(fh.fileno())
     summary.output_bytes = os.path.getsize(dst)
@@ -197,23 +242,53 @@ def encode_file(src: str, dst: str, options: EncodeOptions, progress=None, worke
     return summary
 
 
+def attribute_tracks(reader: UsdMeshReader, options: EncodeOptions) -> list:
+    """The stage's attribute tracks, each with its bound resolved (overrides, else defaults)."""
+    from stages.attributes import discover, resolve_bounds
+    tracks = discover(reader.stage, [t.path for t in reader.tracks])
+    cache = {}  # prim -> its position bound (a prim's attributes share it)
+    resolve_bounds(reader.stage, tracks, options.attribute_bounds,
+                   lambda prim: cache[prim] if prim in cache else
+                   cache.setdefault(prim, _position_tolerance(reader.stage, options, prim)), options.lossless)
+    return tracks
+
+
+def _position_tolerance(stage, options: EncodeOptions, prim_path: str):
+    """The Euclidean position bound of a prim (None: lossless): the points rule applied to its
+    first positions with a non-zero bounding box (particles often start empty or at a single
+    emitter point; the frames are read one at a time until one has extent)."""
+    if options.lossless or options.tolerance is not None:
+        return options.tolerance_for(np.zeros((0, 3), np.float32))
+    prim = stage.GetPrimAtPath(prim_path)
+    attr = prim.GetAttribute("points") or prim.GetAttribute("positions")
+    if not attr:
+        return None
+    times = attr.GetTimeSamples()
+    for value in (attr.Get(t) for t in times) if times else [attr.Get()]:
+        first = np.asarray(value if value is not None else [], np.float64).reshape(-1, 3)
+        if first.size and np.isfinite(first).all() and np.ptp(first, axis=0).any():
+            return options.tolerance_for(first)
+    return None  # never any extent: nothing to be relative to, kept exactly
+
+
 def _encode_into(fh, reader: UsdMeshReader, options: EncodeOptions, summary: EncodeSummary, progress, workers=1,
-                 scheduler=None):
+                 scheduler=None, attributes=()):
     keyframes = FixedIntervalKeyframes(options.max_interval) if options.mode == "interpolate" \
-        else AdaptiveKeyframes(options.max_interval)
+        else CostKeyframes(options.max_interval)
     header = {
         "format": "animz", "format_version": list(FORMAT_VERSION), "writer": f"animz {__version__}",
         "mode": {**options.bound, **({"interpolate": True} if options.mode == "interpolate" else {})},
         "pipeline": [keyframes.get_config(), {"id": "animz.plan.search", "predictors": list(options.predictors),
                                                 "effort": options.effort, "zstd_level": options.level}],
         "tracks": [{"path": t.path, "frames": len(t.times), **({"blocked": list(t.blocked)} if t.blocked else {})}
-                   for t in reader.tracks],
+                   for t in reader.tracks] + [a.header_entry() for a in attributes],
     }
     validate(header, "header", "container header")
     writer = ContainerWriter(fh, header)
     shared = shared_topology_tracks(reader.stage, [t.path for t in reader.tracks])
-    points = {f"{t.path}.points": t.blocked for t in reader.tracks}
-    static = strip_animated(reader.stage, set(points), shared, blocked=points)
+    stored = {f"{t.path}.points": t.blocked for t in reader.tracks}
+    stored.update({a.path: a.blocked for a in attributes})
+    static = strip_animated(reader.stage, set(stored), shared, blocked=stored)
     start = writer.offset
     writer.append(KIND_LAYER, {"format": "usdc", "topology_from_records": shared}, static)
     summary.layer_bytes = writer.offset - start
@@ -223,17 +298,28 @@ def _encode_into(fh, reader: UsdMeshReader, options: EncodeOptions, summary: Enc
         summary.asset_bytes += writer.offset - start
     with OrderedSink(writer, workers, scheduler) as sink:
         topologies = 0
+        known = {}  # topology digest -> record id, for attribute tracks sharing a structure
         for track_id, info in enumerate(reader.tracks):
             ts = TrackSummary(path=info.path)
             summary.tracks.append(ts)
             state = {"digest": None, "topology": None, "forest": None, "vertices": None}
-            pending = []
+            pending = []  # (frame index, time, points, cut-candidate strength): at most max_interval
 
-            def flush(target=None):
-                nonlocal pending
-                if pending:
-                    sink.chunk(_chunk_job(track_id, state, pending, ts, options, target), ts)
-                    pending = []
+            def flush(count, target):
+                sink.chunk(_chunk_job(track_id, state, pending[:count], ts, options, target), ts)
+                del pending[:count]
+
+            def settle(target=None, everything=False):
+                """Code the buffered frames up to the cut that saves the most bytes, if one
+                does (then, unless ``everything``, keep the rest buffered); else all of them."""
+                while pending:
+                    cut = _saving_cut(pending, keyframes, state["forest"], ts.tolerance, options)
+                    if cut is None:
+                        flush(len(pending), target)
+                        return
+                    flush(cut, (pending[cut][1], pending[cut][2]))
+                    if not everything:
+                        return
 
             for frame_index, frame in enumerate(reader.frames(info.path)):
                 if ts.tolerance is None and not options.lossless:
@@ -241,10 +327,14 @@ def _encode_into(fh, reader: UsdMeshReader, options: EncodeOptions, summary: Enc
                 digest = frame.topology.digest
                 vertices = frame.points.shape[0]
                 changed = digest != state["digest"] or vertices != state["vertices"]
-                inter, intra = (0.0, 1.0) if changed or not pending else \
-                    _cut_costs(frame.points, pending[-1][2], state["forest"], ts.tolerance)
-                if keyframes.starts_interval(len(pending), changed, inter, intra):
-                    flush(None if changed else (frame.time, frame.points))
+                strength = 0.0
+                if changed:
+                    settle(everything=True)
+                elif isinstance(keyframes, CostKeyframes):
+                    strength = keyframes.candidate_strength(
+                        *_cut_costs(frame.points, pending[-1][2], state["forest"], ts.tolerance))
+                if len(pending) >= keyframes.max_interval:
+                    settle((frame.time, frame.points))
                 if changed:
                     if digest != state["digest"]:
                         meta = {"track": track_id, "id": topologies, "digest": digest,
@@ -253,10 +343,11 @@ def _encode_into(fh, reader: UsdMeshReader, options: EncodeOptions, summary: Enc
                         sink.record(KIND_TOPOLOGY, meta, topology_body(frame.topology),
                                     {"track": track_id, "id": topologies}, ts)
                         state["topology"] = topologies
+                        known[digest] = topologies
                         topologies += 1
                     state.update(digest=digest, vertices=vertices,
                                  forest=forest_for(frame.topology, vertices))
-                pending.append((frame_index, frame.time, frame.points))
+                pending.append((frame_index, frame.time, frame.points, strength))
                 ts.frames += 1
                 ts.vertices = vertices
                 add_vertex_run(ts.vertex_runs, frame.time, vertices)
@@ -264,7 +355,11 @@ def _encode_into(fh, reader: UsdMeshReader, options: EncodeOptions, summary: Enc
                 summary.raw_points_bytes += frame.points.nbytes
                 if progress:
                     progress(1)
-            flush()
+            settle(everything=True)
+        if attributes:
+            from pipeline.attrencode import encode_attribute_tracks
+            encode_attribute_tracks(sink, reader, attributes, len(reader.tracks), options, summary,
+                                    keyframes, known, topologies)
     writer.finish()
 
 
@@ -306,20 +401,20 @@ class OrderedSink:
         return False
 
     def record(self, kind, meta, body, entry, ts=None):
-        self.queue.append(("record", (kind, meta, body, entry), ts))
+        self.queue.append(("record", (kind, meta, body, entry), (ts, kind)))
         self._drain(self.limit)
 
-    def chunk(self, job, ts):
+    def chunk(self, job, ts, kind=KIND_CHUNK):
         if self.client is not None:
             result = self.client.submit(code_chunk, job, pure=False)
         else:
             result = self.pool.submit(code_chunk, job) if self.pool else code_chunk(job)
-        self.queue.append(("chunk", result, ts))
+        self.queue.append(("chunk", result, (ts, kind)))
         self._drain(self.limit)
 
     def _drain(self, keep: int):
         while self.queue:
-            what, item, ts = self.queue[0]
+            what, item, (ts, kind) = self.queue[0]
             if what == "chunk" and self.pool is not None and len(self.queue) <= keep and not item.done():
                 return
             self.queue.popleft()
@@ -330,7 +425,7 @@ class OrderedSink:
                     ts.bytes += self.writer.offset - start
                 continue
             meta, body, entry, max_error, sum_sq = item.result() if self.pool else item
-            self.writer.append(KIND_CHUNK, meta, body, entry)
+            self.writer.append(kind, meta, body, entry)
             ts.bytes += self.writer.offset - start
             ts.chunks += 1
             ts.max_error = max(ts.max_error, max_error)
@@ -364,8 +459,28 @@ def _cut_costs(points, previous, forest, tolerance):
             residual_cost(intra[sample[forest.parent[sample] >= 0]]) + residual_cost(intra[forest.levels[0]]))
 
 
+def _saving_cut(pending, keyframes, forest, tolerance, options: EncodeOptions):
+    """Index of the candidate cut in the buffered frames that saves the most bytes by trial
+    compression (the strongest ``keyframes.trials`` candidates are tried), or None."""
+    candidates = sorted(((s, i) for i, (_, _, _, s) in enumerate(pending) if s > 0 and i > 0), reverse=True)
+    if not candidates:
+        return None
+    points = np.stack([p for _, _, p, _ in pending])
+    try:
+        whole = trial_bytes(points, forest, tolerance, options.predictors)
+        best, saving = None, 0
+        for _, i in sorted(candidates[:keyframes.trials], key=lambda c: c[1]):  # earliest of equals
+            split = trial_bytes(points[:i], forest, tolerance, options.predictors) + \
+                trial_bytes(points[i:], forest, tolerance, options.predictors)
+            if whole - split > saving:
+                best, saving = i, whole - split
+    except ToleranceError:
+        return None  # the chunk coder reports it, naming the frames
+    return best
+
+
 def _chunk_job(track_id, state, pending, ts: TrackSummary, options: EncodeOptions, target=None) -> dict:
-    return {"points": np.stack([p for _, _, p in pending]), "times": [float(t) for _, t, _ in pending],
+    return {"points": np.stack([p for _, _, p, _ in pending]), "times": [float(t) for _, t, _, _ in pending],
             "first": pending[0][0], "track": track_id, "topology": state["topology"], "digest": state["digest"],
             "forest": state["forest"],
             "tolerance": ts.tolerance, "options": options, "target": target, "path": ts.path}
@@ -373,6 +488,9 @@ def _chunk_job(track_id, state, pending, ts: TrackSummary, options: EncodeOption
 
 def code_chunk(job: dict):
     """(meta, body, index entry, max error, sum of squared errors) of one chunk: a pure function."""
+    if "kind" in job:
+        from pipeline.attrencode import code_attribute_chunk
+        return code_attribute_chunk(job)
     options, points, times = job["options"], job["points"], job["times"]
     try:
         if options.mode == "interpolate":
@@ -389,5 +507,6 @@ def code_chunk(job: dict):
     meta = {"track": job["track"], "topology": job["topology"], "topology_digest": job["digest"],
             "first": job["first"], "times": times, **chunk.meta}
     validate(meta, "chunk", "chunk metadata")
+    meta = chunkmeta.compact(meta)
     entry = {"track": job["track"], "first": job["first"], "count": len(times), "t0": times[0], "t1": times[-1]}
     return meta, chunk.body, entry, chunk.max_error, chunk.sum_sq_error

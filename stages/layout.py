@@ -32,20 +32,20 @@ class ResidualLayout(Codec):
             raise ValueError(f"layout must be vertices in {VERTEX_ORDERS}, axes in {AXES}")
 
     def encoded_shape(self, shape):
-        if len(shape) != 3 or shape[2] != 3:
-            raise FormatError(f"layout transposes (F, V, 3) arrays, not {list(shape)}")
+        if len(shape) != 3:
+            raise FormatError(f"layout transposes (F, V, W) arrays, not {list(shape)}")
         return tuple(shape[i] for i in _AXES[self.axes])
 
     def input_frames(self, frames, shape):
         return None  # the stream order interleaves frames: all of it is read
 
     def encode(self, residuals: np.ndarray, ctx) -> np.ndarray:
-        """(F, V, 3) -> contiguous array in the stream order."""
+        """(F, V, W) -> contiguous array in the stream order (W = 3 for points)."""
         r = residuals[:, forest_of(ctx, residuals.shape).order, :] if self.vertices == "forest" else residuals
         return np.ascontiguousarray(r.transpose(_AXES[self.axes]))
 
     def decode(self, flat: np.ndarray, ctx, shape) -> np.ndarray:
-        """Stream-order array (``encoded_shape(shape)``, or flat) -> (F, V, 3)."""
+        """Stream-order array (``encoded_shape(shape)``, or flat) -> (F, V, W)."""
         perm = _AXES[self.axes]
         r = flat.reshape(self.encoded_shape(shape)).transpose(np.argsort(perm))
         if self.vertices == "forest":

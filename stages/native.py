@@ -14,7 +14,7 @@ import numpy as np
 
 from stages.entropy import width_for
 
-VERSION = 11
+VERSION = 12
 _LIB_PATH = os.path.join(os.path.dirname(os.path.abspath(__file__)), "_native.so")
 
 
@@ -51,9 +51,10 @@ def _load():
         return None
     i64, i32, ptr = ctypes.c_int64, ctypes.c_int32, ctypes.c_void_p
     decode = [ptr, i64, i64, i64, i32, i32, ptr, i32, ptr, ptr, ptr, i32, ptr, i64]
-    for name in ("inter", "frame"):
-        getattr(lib, f"animz_decode_{name}_points").argtypes = decode + [ctypes.c_double, ptr]
-        getattr(lib, f"animz_decode_{name}_lattice").argtypes = decode + [ptr]
+    affine = decode[:11] + [ptr, ptr, i64, ptr, i32, i32, i64]
+    for name, args in (("inter", decode), ("frame", decode), ("affine", affine), ("affine_frame", affine)):
+        getattr(lib, f"animz_decode_{name}_points").argtypes = args + [ctypes.c_double, ptr]
+        getattr(lib, f"animz_decode_{name}_lattice").argtypes = args + [ptr]
         for output in ("points", "lattice"):
             getattr(lib, f"animz_decode_{name}_{output}").restype = ctypes.c_int
     lib.animz_quantize.restype = None
@@ -96,30 +97,51 @@ def decode_inter(planes: np.ndarray, frames: int, vertices: int, axes: str, fore
     ``step`` given: float32 points, (upto+1, V, 3), or with ``separate`` a list of (V, 3)
     arrays (fresh frame-sized allocations reuse freed memory; one big array would be new
     pages each chunk); None: the int64 lattice."""
-    width = planes.shape[0]
     planes = np.ascontiguousarray(planes, dtype=np.uint8)
     key = np.ascontiguousarray(key, dtype=np.int64)
     order, parent, nb_ptr, nb_idx = _forest_args(forest, spatial)
+    args = (_ptr(planes), planes.shape[0], frames, vertices, _AXES[axes], int(forest_order), _ptr(order),
+            _SPATIAL[spatial], _ptr(parent), _ptr(nb_ptr), _ptr(nb_idx), temporal_order, _ptr(key))
+    return _decode("inter", "frame", args, vertices, upto, step, separate)
+
+
+def decode_affine(planes: np.ndarray, frames: int, vertices: int, axes: str, forest_order: bool, forest,
+                  spatial: str, key: np.ndarray, labels: np.ndarray, params: np.ndarray, a_bits: int, b_bits: int,
+                  upto: int, step: float | None, separate: bool = False):
+    """``decode_inter`` for an affine-predicted chunk: ``labels`` (V,) checked to be in
+    0..S-1, ``params`` (at least |upto|, S, 3, 4) int64, summed over time and range-checked
+    (``AffinePredictor.side``)."""
+    planes = np.ascontiguousarray(planes, dtype=np.uint8)
+    key = np.ascontiguousarray(key, dtype=np.int64)
+    labels = np.ascontiguousarray(labels, dtype=np.int32)
+    params = np.ascontiguousarray(params, dtype=np.int64)
+    if params.ndim != 4 or params.shape[0] < abs(upto) or params.shape[2:] != (3, 4):
+        raise ValueError(f"affine parameters of shape {list(params.shape)} for {abs(upto)} frames")
+    order, parent, nb_ptr, nb_idx = _forest_args(forest, spatial)
+    args = (_ptr(planes), planes.shape[0], frames, vertices, _AXES[axes], int(forest_order), _ptr(order),
+            _SPATIAL[spatial], _ptr(parent), _ptr(nb_ptr), _ptr(nb_idx), _ptr(key), _ptr(labels), params.shape[1],
+            _ptr(params), int(a_bits), int(b_bits))
+    return _decode("affine", "affine_frame", args, vertices, upto, step, separate)
+
+
+def _decode(frames_kernel: str, frame_kernel: str, args: tuple, vertices: int, upto: int, step, separate: bool):
+    """Allocate the output ``decode_inter`` describes and run the export that fills it:
+    animz_decode_{frames_kernel or, for upto = -j, frame_kernel}_{points or lattice}."""
     single = upto < 0  # -target: that frame alone
+    frames = -upto if single else upto
+    name = frame_kernel if single else frames_kernel
     points = lattice = None
     if step is None:
-        lattice = np.empty((vertices, 3) if single else (upto + 1, vertices, 3), np.int64)
+        lattice = np.empty((vertices, 3) if single else (frames + 1, vertices, 3), np.int64)
+        rc = getattr(_lib, f"animz_decode_{name}_lattice")(*args, frames, _ptr(lattice))
     elif single:
         points = np.empty((vertices, 3), np.float32)
-    elif separate:
-        points = [np.empty((vertices, 3), np.float32) for _ in range(upto + 1)]
+        rc = getattr(_lib, f"animz_decode_{name}_points")(*args, frames, float(step), _ptr(points))
     else:
-        points = np.empty((upto + 1, vertices, 3), np.float32)
-    args = (_ptr(planes), width, frames, vertices, _AXES[axes], int(forest_order), _ptr(order),
-            _SPATIAL[spatial], _ptr(parent), _ptr(nb_ptr), _ptr(nb_idx), temporal_order, _ptr(key),
-            -upto if single else upto)
-    if lattice is not None:
-        rc = (_lib.animz_decode_frame_lattice if single else _lib.animz_decode_inter_lattice)(*args, _ptr(lattice))
-    elif single:
-        rc = _lib.animz_decode_frame_points(*args, float(step), _ptr(points))
-    else:
-        rows = (ctypes.c_void_p * (upto + 1))(*[p.ctypes.data for p in points])
-        rc = _lib.animz_decode_inter_points(*args, float(step), rows)
+        points = [np.empty((vertices, 3), np.float32) for _ in range(frames + 1)] if separate \
+            else np.empty((frames + 1, vertices, 3), np.float32)
+        rows = (ctypes.c_void_p * (frames + 1))(*[p.ctypes.data for p in points])
+        rc = getattr(_lib, f"animz_decode_{name}_points")(*args, frames, float(step), rows)
     if rc != 0:
         raise MemoryError("animz native decode: out of memory")
     return points if points is not None else lattice

@@ -25,18 +25,20 @@ def residual_cost(residual: np.ndarray) -> int:
     return int(bits.sum())
 
 
-def inter_shape(shape) -> tuple:
-    """(N, V, 3) frames -> (N-1, V, 3) residuals: frame 0 is the ``key`` stream."""
-    if len(shape) != 3 or shape[0] < 1 or shape[2] != 3:
-        raise FormatError(f"an inter-frame predictor codes (N >= 1, V, 3) frames, not {list(shape)}")
+def inter_shape(shape, components=None) -> tuple:
+    """(N, V, W) frames -> (N-1, V, W) residuals: frame 0 is the ``key`` stream (W = 3 for
+    points; attribute lattices have 1 to 4 components; ``components``: the one W allowed)."""
+    if len(shape) != 3 or shape[0] < 1 or shape[2] < 1 or components is not None and shape[2] != components:
+        raise FormatError(f"an inter-frame predictor codes (N >= 1, V, {components or 'W'}) frames, "
+                          f"not {list(shape)}")
     return (shape[0] - 1,) + tuple(shape[1:])
 
 
 def key_frame(ctx, shape) -> np.ndarray:
-    """Frame 0 of a chunk, (V, 3) lattice, from the chunk's ``key`` stream."""
+    """Frame 0 of a chunk, (V, W) lattice, from the chunk's ``key`` stream."""
     key = ctx.stream("key")
     if tuple(key.shape) != (1,) + tuple(shape[1:]):
-        raise FormatError(f"key stream holds {list(key.shape)}, the inter frames need [1, {shape[1]}, 3]")
+        raise FormatError(f"key stream holds {list(key.shape)}, the inter frames need [1, {shape[1]}, {shape[2]}]")
     return key[0]
 
 
@@ -47,7 +49,7 @@ def frames_wanted(ctx, count: int) -> int:
 
 
 def key_alone(ctx, shape):
-    """Frame 0 alone, (1, V, 3), when that is all the reader wants: the key stream is it."""
+    """Frame 0 alone, (1, V, W), when that is all the reader wants: the key stream is it."""
     return key_frame(ctx, shape)[None] if frames_wanted(ctx, shape[0]) == 1 else None
 
 
@@ -72,7 +74,7 @@ class TemporalPredictor(Codec):
         return key_alone(ctx, shape)
 
     def encode(self, frames: np.ndarray, ctx=None) -> np.ndarray:
-        """Residuals of frames 1.. of a chunk ((N-1, V, 3) int64); frame 0 goes to the ``key`` stream."""
+        """Residuals of frames 1.. of a chunk ((N-1, V, W) int64); frame 0 goes to the ``key`` stream."""
         if ctx is not None:
             ctx.put("key", frames[:1])
         residuals = np.diff(frames, axis=0)

@@ -91,6 +91,29 @@ def test_killed_batch_resumes_without_loss_or_duplicates(tree, tmp_path):
         assert pipeline.open(str(dst / "shots" / "a" / f"s{i}.animz")).complete
 
 
+@pytest.mark.skipif(not os.path.exists("/proc/self/stat"), reason="zombies are told apart through /proc")
+def test_a_killed_unreaped_worker_does_not_keep_its_temporary(tmp_path):
+    """A killed worker is a zombie until reaped: its dst.tmp-PID is stale all the same."""
+    from pipeline.encoder import _running, remove_stale_temporaries
+    child = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
+    try:
+        dst = tmp_path / "x.animz"
+        (tmp_path / f"x.animz.tmp-{child.pid}").write_bytes(b"partial")
+        assert _running(child.pid)
+        remove_stale_temporaries(str(dst))
+        assert (tmp_path / f"x.animz.tmp-{child.pid}").exists()  # alive: left alone
+        os.kill(child.pid, signal.SIGKILL)
+        deadline = time.monotonic() + 10
+        while _running(child.pid) and time.monotonic() < deadline:  # not waited on: a zombie
+            time.sleep(0.01)
+        assert not _running(child.pid)
+        remove_stale_temporaries(str(dst))
+        assert not (tmp_path / f"x.animz.tmp-{child.pid}").exists()
+    finally:
+        child.kill()
+        child.wait()
+
+
 def test_config_file_is_validated(tree, tmp_path):
     cfg = tmp_path / "run.json"
     cfg.write_text(json.dumps({"tolerance": -1}))
@@ -166,7 +189,10 @@ def test_crashes_internal_and_unpicklable_errors_are_failed_rows_and_the_batch_g
     dst = tmp_path / "dst"
     records = run_batch(str(src), str(dst), {"tolerance": 1e-3}, workers=workers)
     by = {r["source"]: r for r in records}
-    assert [r["source"] for r in records] == sorted(["bad.usdc", *names])  # job order, every file once
+    walk = sorted(["bad.usdc", *names])
+    if workers > 1:  # a pool is fed the largest sources first (stable: ties keep walk order)
+        walk.sort(key=lambda n: -os.path.getsize(src / n))
+    assert [r["source"] for r in records] == walk  # scheduling order, every file once
     assert {n: by[n]["status"] for n in ("a_ok.usdc", "m_ok.usdc", "z_ok.usdc")} == dict.fromkeys(
         ("a_ok.usdc", "m_ok.usdc", "z_ok.usdc"), "encoded")
     assert "not a readable USD stage" in by["bad.usdc"]["error"]
@@ -178,3 +204,15 @@ def test_crashes_internal_and_unpicklable_errors_are_failed_rows_and_the_batch_g
     assert [r["source"] for r in written] == [r["source"] for r in records]
     for rec in written:
         validate(rec, "manifest", "manifest")
+
+
+def test_longest_first_schedules_the_largest_sources_first(tmp_path):
+    from pipeline.batch import longest_first
+    sizes = {"a.usdc": 10, "b.usdc": 300, "c.usdc": 10, "d.usdc": 50, "missing.usdc": None}
+    jobs = []
+    for name, size in sizes.items():
+        if size is not None:
+            (tmp_path / name).write_bytes(b"x" * size)
+        jobs.append({"source": str(tmp_path / name)})
+    order = [os.path.basename(j["source"]) for j in longest_first(jobs)]
+    assert order == ["b.usdc", "d.usdc", "a.usdc", "c.usdc", "missing.usdc"]  # ties keep walk order

@@ -22,7 +22,8 @@ def test_quick_bench_writes_complete_results(tmp_path):
     rows = report["rows"]
     peers_seen = {row["peer"] for row in rows}
     assert {"raw float32", "usdc", "zstd-19 raw", "animz", "animz --effort fast", "animz lossless", "delta+zstd19 (baseline)",
-            "meshopt+zstd per frame", "pca+residual", "paper interpolate (no bound)"} <= peers_seen
+            "meshopt+zstd per frame", "pca+residual", "paper interpolate (no bound)",
+            "sz3 per axis", "zfp per axis", "fpzip lossless", "pcodec lossless"} <= peers_seen
     for row in rows:
         assert FIELDS <= set(row), FIELDS - set(row)
         if row["tolerance"] and row["peer"] not in NO_BOUND:
@@ -39,6 +40,29 @@ def test_quick_bench_writes_complete_results(tmp_path):
 def test_bounded_peers_hold_the_bound():
     pts, counts, idx = grid(9, 7, ngon=False)
     frames = np.stack([wave(pts, t) for t in range(20)])
-    for fn in (peers.delta_zstd, peers.meshopt_per_frame, peers.pca_residual):
+    for fn in (peers.delta_zstd, peers.meshopt_per_frame, peers.pca_residual, peers.sz3_per_axis,
+               peers.zfp_per_axis):
         n, back = fn(frames, 1e-3)
         assert n > 0 and np.linalg.norm(back.astype(np.float64) - frames, axis=2).max() <= 1e-3
+
+
+def test_lossless_peers_are_bit_exact():
+    pts, counts, idx = grid(9, 7, ngon=False)
+    frames = np.stack([wave(pts, t) for t in range(20)])
+    frames[3, 5, 1] = -0.0
+    for fn in (peers.zstd_raw, peers.fpzip_lossless, peers.pcodec_lossless):
+        n, back = fn(frames)
+        assert 0 < n < frames.nbytes and back.shape == frames.shape
+        assert back.view(np.uint32).tobytes() == frames.view(np.uint32).tobytes()
+
+
+def test_target_table_says_met_or_not_from_the_figures():
+    from pipeline.bench_targets import target_table
+    rows = [{"peer": "animz", "tolerance_rel": 1e-3, "sequence": s, "encode_vf_per_s": v, "decode_vf_per_s": 2e8}
+            for s, v in (("chicken", 6e6), ("horse", 4e6))]
+    report = {"rows": rows, "large": {"batch_speedup_2_over_1": 1.9}, "paper_seconds": 130.0}
+    table = {t: (v, m) for t, v, m in target_table(report)}
+    assert table["default effort encode >= 5 M vertex-frames/s (classic, 1e-3, slowest)"] == ("4.00 M/s", "not met")
+    assert table["batch, 2 workers vs 1 >= 1.8x"] == ("1.90x", "met")
+    assert table["make paper < 2 minutes (Table 1 and every figure)"][1] == "not met"
+    assert table["decode >= 50 M vf/s on 3k-10k-vertex meshes (classic, 1e-3, slowest)"] == ("200 M/s", "met")
