@@ -86,15 +86,16 @@ def _output_path(path: str, suffixes: tuple) -> str:
 @click.option("--lossless", is_flag=True, help="Decoded points are bit-identical to the input.")
 @click.option("--max-interval", default=64, show_default=True, type=int,
               help="Frames per keyframe interval at most; bounds random-access cost and memory. "
-                   "Intervals also start at topology changes and where a frame is cheaper coded "
-                   "on its own than from the previous one.")
+                   "Intervals also start at topology changes, and where a cut saves bytes (a frame "
+                   "the motion predicts badly, judged by trial compression).")
 @click.option("--effort", type=click.Choice(list(EFFORTS)), default="default", show_default=True,
               help="default: each chunk's predictors and layout chosen by trial compression, "
-                   "zstd level 19 (smallest files). fast: chosen by an exact bit-cost estimate, "
-                   "no affine search, zstd level 3 (~10-25x faster encoding, larger files; "
+                   f"zstd level {EFFORTS['default']} (smallest files). fast: chosen by an exact bit-cost estimate, "
+                   f"no affine search, zstd level {EFFORTS['fast']} (~5-10x faster encoding, larger files; "
                    "decoding is as fast either way). Both hold the tolerance.")
 @click.option("--zstd-level", type=click.IntRange(1, 22),
-              help="zstandard level of the residual streams  [default: 19, or 3 with --effort fast]")
+              help="zstandard level of the residual streams  "
+                   f"[default: {EFFORTS['default']}, or {EFFORTS['fast']} with --effort fast]")
 @click.option("--predictor", "predictors", multiple=True, type=click.Choice(list(PREDICTORS)),
               help="Allow only these inter-frame predictors (repeatable). Default: all; each chunk "
                    "uses whichever gives the fewest bytes (affine = the paper's per-segment motion).")

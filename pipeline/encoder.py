@@ -41,7 +41,7 @@ class EncodeOptions:
     relative_tolerance: float | None = None  # times the first frame's bounding-box diagonal
     lossless: bool = False
     max_interval: int = 64
-    zstd_level: int | None = None   # None: the effort's level (19 default, 3 fast)
+    zstd_level: int | None = None   # None: the effort's level (choices.EFFORTS)
     predictors: tuple = PREDICTORS  # the inter-frame predictors the per-chunk search may pick
     mode: str = "bounded"           # or "interpolate": the paper's scheme, no error bound
     effort: str = "default"         # "fast": plan by bit cost, no affine search, zstd 3
