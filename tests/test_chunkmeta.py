@@ -7,6 +7,7 @@ import pytest
 
 import pipeline
 from pipeline import chunkmeta
+from pipeline.choices import EFFORTS
 from pipeline.container import KIND_CHUNK, ContainerFile
 from pipeline.encoder import EncodeOptions, encode_file
 from pipeline.schema import validate
@@ -73,9 +74,11 @@ def test_files_store_small_chunks_and_read_full_ones(tmp_path, stage_path):
         chunks = [r for r in f.records if r.kind == KIND_CHUNK]
         stored = [json.loads(raw[r.offset + 24:r.body_offset]) for r in chunks]
         assert all("time_range" in s and "times" not in s for s in stored)
-        assert all({"id": "entropy.zstd-planes"} in s["streams"][0]["codecs"] for s in stored)
+        # the entropy codec stored small: short id, long_distance (false, its default) left out
+        level = {"id": "entropy.zstd-planes", **({} if EFFORTS["default"] == 19 else {"level": EFFORTS["default"]})}
+        assert all(level in s["streams"][0]["codecs"] for s in stored)
         assert all(len(r.meta["times"]) == r.meta["count"] for r in chunks)
-        assert all(r.meta["streams"][0]["codecs"][-1] == ENTROPY for r in chunks)
+        assert all(r.meta["streams"][0]["codecs"][-1] == {**ENTROPY, "level": EFFORTS["default"]} for r in chunks)
     with pipeline.open(dst) as r:
         assert np.array_equal(r.times(r.tracks[0]), np.arange(1.0, 41.0))
 
