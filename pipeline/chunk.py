@@ -184,16 +184,17 @@ def _layout_bytes(layout: ResidualLayout) -> int:
 
 
 SEARCH_TRIALS = 2                               # plans compressed whole, the best by sampled trial
-SEARCH_LAYOUT = ResidualLayout("native", "fva")  # the layout the plans are ranked under
+SEARCH_LAYOUTS = (ResidualLayout("native", "fva"), ResidualLayout("native", "avf"))  # plans ranked under both:
+# frame-major suits smooth meshes, trajectory-major soups and repeats (fox: 2.2x smaller)
 
 
 def _best_plan(lattice: np.ndarray, forest: SpanningForest, predictors=PREDICTORS) -> Plan:
     """The plan whose streams are smallest at a fast zstd level, found with few whole trials.
 
-    Every (temporal, spatial) choice is ranked under the ``fva`` layout by a trial of every few
-    of its frames (``pipeline/plancost.py``), the best ``SEARCH_TRIALS`` are compressed whole,
-    then the winner under each of the six layouts; affine is fitted only where its bit cost
-    may win.
+    Every (temporal, spatial) choice is ranked under the ``fva`` and ``avf`` layouts by a trial
+    of every few of its frames (``pipeline/plancost.py``), the best ``SEARCH_TRIALS`` are
+    compressed whole, then the winner under each of the six layouts; affine is fitted only where
+    its bit cost may win.
     """
     trial = ZstdResidualCodec(SEARCH_LEVEL)
     inter = lattice.shape[0] - 1
@@ -203,19 +204,22 @@ def _best_plan(lattice: np.ndarray, forest: SpanningForest, predictors=PREDICTOR
         for mode in SPATIAL_MODES:
             coder = _InterCoder(lattice, forest, temporal, SpatialPredictor(mode), residuals)
             fixed = side_bytes + config_bytes([temporal.get_config(), coder.spatial.get_config()])
-            data = coder.payload(SEARCH_LAYOUT)
-            plans.append(Plan(temporal, coder.spatial, SEARCH_LAYOUT, data, side, extra,
-                              sampled_size(data, inter, fixed + _layout_bytes(SEARCH_LAYOUT), trial), fixed, coder))
-            plans.sort(key=lambda p: _ranked(p.size, p.spatial.mode))  # stable: first of equals
-            del plans[SEARCH_TRIALS:]  # only the payloads still in the running are kept
+            for layout in SEARCH_LAYOUTS:
+                data = coder.payload(layout)
+                plans.append(Plan(temporal, coder.spatial, layout, data, side, extra,
+                                  sampled_size(data, inter, layout, fixed + _layout_bytes(layout), trial), fixed,
+                                  coder))
+                plans.sort(key=lambda p: _ranked(p.size, p.spatial.mode))  # stable: first of equals
+                del plans[SEARCH_TRIALS:]  # only the payloads still in the running are kept
     best = None
     for plan in plans:
-        plan.size = len(trial.compress(plan.payload)) + plan.side_size + _layout_bytes(SEARCH_LAYOUT)
+        plan.size = len(trial.compress(plan.payload)) + plan.side_size + _layout_bytes(plan.layout)
         if best is None or _ranked(plan.size, plan.spatial.mode) < _ranked(best.size, best.spatial.mode):
             best = plan
+    tried = best.layout
     for vertices, axes in itertools.product(VERTEX_ORDERS, AXES):
         layout = ResidualLayout(vertices, axes)
-        if layout != SEARCH_LAYOUT:  # whole trials: a sample of vertices hides repeats far apart (crowds)
+        if layout != tried:  # whole trials: a sample of vertices hides repeats far apart (crowds)
             data = best.coder.payload(layout)
             n = len(trial.compress(data)) + best.side_size + _layout_bytes(layout)
             if n < best.size:

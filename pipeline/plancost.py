@@ -13,13 +13,22 @@ import numpy as np
 SAMPLE_STRIDE = 4   # the sampled trial compresses every 4th inter frame
 
 
-def sampled_size(payload, frames: int, side_bytes: int, trial, stride: int = SAMPLE_STRIDE) -> int:
-    """Trial bytes of every ``stride``-th inter frame of a frames-outermost (``fva``) payload
-    (the width byte, then byte planes each holding ``frames`` frames one after the other), plus
-    that share of the side streams' ``side_bytes``."""
+def sampled_size(payload, frames: int, layout, side_bytes: int, trial, stride: int = SAMPLE_STRIDE) -> int:
+    """Trial bytes of every ``stride``-th inter frame of a payload in ``layout`` (the width
+    byte, then byte planes each holding the (frames, vertices, components) residuals permuted
+    by the layout's axes), plus that share of the side streams' ``side_bytes``. Frames are
+    sampled on the frame axis wherever the layout puts it, so trajectory-major layouts keep
+    their vertex runs."""
     if stride <= 1 or frames <= stride:
         return len(trial.compress(payload)) + side_bytes
     data = np.frombuffer(payload, np.uint8)
-    planes = data[1:].reshape(int(data[0]), frames, -1)[:, ::stride]
-    return len(trial.compress(np.ascontiguousarray(planes))) + side_bytes * planes.shape[1] // frames
-
+    width = int(data[0])
+    perm = layout.permutation
+    per_frame = (data.size - 1) // (width * frames)
+    shape = [frames, per_frame // 3, 3]  # (frames, vertices, components) as the layout permutes them
+    planes = data[1:].reshape((width,) + tuple(shape[i] for i in perm))
+    index = [slice(None)] * planes.ndim
+    index[1 + perm.index(0)] = slice(None, None, stride)
+    picked = planes[tuple(index)]
+    kept = -(-frames // stride)
+    return len(trial.compress(np.ascontiguousarray(picked))) + side_bytes * kept // frames

@@ -31,6 +31,11 @@ class ResidualLayout(Codec):
         if self.vertices not in VERTEX_ORDERS or self.axes not in _AXES:
             raise ValueError(f"layout must be vertices in {VERTEX_ORDERS}, axes in {AXES}")
 
+    @property
+    def permutation(self) -> tuple:
+        """Where each of (frames, vertices, components) goes in the stream order."""
+        return _AXES[self.axes]
+
     def encoded_shape(self, shape):
         if len(shape) != 3:
             raise FormatError(f"layout transposes (F, V, W) arrays, not {list(shape)}")

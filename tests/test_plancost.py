@@ -19,13 +19,14 @@ def _residuals(frames=9, vertices=1000):
 
 
 def test_sampled_size_compresses_every_stride_th_frame():
+    """Under every layout: the sample is exactly the layout's stream of the strided frames."""
     r, trial = _residuals(), ZstdResidualCodec(3)
-    lay = ResidualLayout("native", "fva")
-    whole = payload(lay.encode(r, None))
-    expected = payload(lay.encode(r[::SAMPLE_STRIDE], None))[1:]
-    assert sampled_size(whole, r.shape[0], 40, trial) == len(trial.compress(expected)) + 40 * 3 // 9
-    assert sampled_size(whole, r.shape[0], 40, trial, stride=1) == len(trial.compress(whole)) + 40
-
+    for axes in ("fva", "avf", "afv"):
+        lay = ResidualLayout("native", axes)
+        whole = payload(lay.encode(r, None))
+        expected = payload(lay.encode(r[::SAMPLE_STRIDE], None))[1:]
+        assert sampled_size(whole, r.shape[0], lay, 40, trial) == len(trial.compress(expected)) + 40 * 3 // 9, axes
+        assert sampled_size(whole, r.shape[0], lay, 40, trial, stride=1) == len(trial.compress(whole)) + 40
 
 
 def _lattices(frames=10):
