@@ -4,8 +4,8 @@ of one interval, and the faithful round trip (differences found by tests/stage_d
 
 The stages come from the repository's own generators (tests/production.py, production_attrs.py);
 an installed package without the tests/ folder skips this part. Every step runs in its own
-process that never imported USD before: Linux carries a parent's resident set at fork into the
-child's ``ru_maxrss``, so measuring from a large parent would inflate it.
+process started from a small launcher: Linux carries a parent's resident set at fork into the
+child's ``ru_maxrss``, so measuring from the large benchmark process would inflate it.
 """
 from __future__ import annotations
 
@@ -59,15 +59,24 @@ else:  # faithful: encode + decode + spec-by-spec comparison of a production sta
     diff = diff_stages(src, back, {"points": 1e-3, **bounds})
     out = {"differences": len(diff), "first": diff[:3], "attribute_tracks": len(infos),
            "source_bytes": os.path.getsize(src), "animz_bytes": os.path.getsize(packed)}
-out["peak_rss_bytes"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+print(json.dumps(out))
+"""
+
+# A small launcher runs each step and reports its peak RSS (RUSAGE_CHILDREN): the step is
+# forked from the launcher's small process, not from the benchmark's large one.
+_LAUNCH = """
+import json, resource, subprocess, sys
+done = subprocess.run(sys.argv[1:], check=True, capture_output=True, text=True)
+out = json.loads(done.stdout.strip().splitlines()[-1])
+out["peak_rss_bytes"] = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss * 1024
 print(json.dumps(out))
 """
 
 
 def _child(*args) -> dict:
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([ROOT, TESTS])}
-    done = subprocess.run([sys.executable, "-c", _CHILD, *args], env=env, check=True, capture_output=True,
-                          text=True)
+    done = subprocess.run([sys.executable, "-c", _LAUNCH, sys.executable, "-c", _CHILD, *args], env=env,
+                          check=True, capture_output=True, text=True)
     return json.loads(done.stdout.strip().splitlines()[-1])
 
 
