@@ -1,6 +1,6 @@
 """The named choices of the encoder, defined once for the encoder, the CLI and run configs
 (a light module: the CLI imports it without the encoder's dependencies)."""
 
-EFFORTS = {"default": 17, "fast": 3}          # effort -> its zstd level
+EFFORTS = {"default": 19, "fast": 3}          # effort -> its zstd level (17 is 1.2-1.9x faster, up to 7% larger at 1e-2)
 PREDICTORS = ("delta", "velocity", "affine")  # inter-frame predictors the plan search may pick
 MODES = ("bounded", "interpolate")            # bounded: every frame within the tolerance

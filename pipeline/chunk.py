@@ -183,7 +183,7 @@ def _layout_bytes(layout: ResidualLayout) -> int:
     return 2 * config_bytes([layout.get_config()])
 
 
-SEARCH_TRIALS = 2                               # plans compressed whole, the best by sampled trial
+SEARCH_TRIALS = 4                               # plans compressed whole, the best by sampled trial
 SEARCH_LAYOUTS = (ResidualLayout("native", "fva"), ResidualLayout("native", "avf"))  # plans ranked under both:
 # frame-major suits smooth meshes, trajectory-major soups and repeats (fox: 2.2x smaller)
 
