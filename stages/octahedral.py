@@ -65,12 +65,26 @@ def bits_for_angle(angle_rad: float) -> int:
     measured is 2.10 steps (step = 1/(2^(b-1)-1), approaching 3/sqrt(2) = 2.12 at the folds'
     corners), so 2.2 steps is the budget; the encoder measures every chunk on top.
     """
+    return fewest_bits(ANGLE_PER_STEP, angle_rad)
+
+
+def fewest_bits(error_per_step: float, angle_rad: float) -> int:
+    """The fewest bits b whose error (``error_per_step`` / (2^(b-1) - 1) radians) is within
+    ``angle_rad`` (MAX_BITS if none is)."""
     if not (math.isfinite(angle_rad) and angle_rad > 0):
         raise ValueError(f"angle bound must be positive, got {angle_rad!r}")
     for bits in range(2, MAX_BITS + 1):
-        if ANGLE_PER_STEP / ((1 << (bits - 1)) - 1) <= angle_rad:
+        if error_per_step / ((1 << (bits - 1)) - 1) <= angle_rad:
             return bits
     return MAX_BITS
+
+
+def check_bits_and_dtype(bits, dtype) -> None:
+    """The config rule shared by the angle quantisers."""
+    if not (isinstance(bits, int) and 2 <= bits <= MAX_BITS):
+        raise ValueError(f"bits must be 2..{MAX_BITS}, got {bits!r}")
+    if dtype not in _DTYPES:
+        raise ValueError(f"dtype must be one of {sorted(_DTYPES)}, got {dtype!r}")
 
 
 @register
@@ -82,10 +96,7 @@ class OctahedralQuantizer(Codec):
     dtype: str = "float32"
 
     def __post_init__(self):
-        if not (isinstance(self.bits, int) and 2 <= self.bits <= MAX_BITS):
-            raise ValueError(f"bits must be 2..{MAX_BITS}, got {self.bits!r}")
-        if self.dtype not in _DTYPES:
-            raise ValueError(f"dtype must be one of {sorted(_DTYPES)}, got {self.dtype!r}")
+        check_bits_and_dtype(self.bits, self.dtype)
 
     @property
     def scale(self) -> int:

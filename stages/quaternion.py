@@ -15,7 +15,7 @@ import numpy as np
 
 from stages.codec import Codec, register
 from stages.errors import FormatError
-from stages.octahedral import MAX_BITS, _DTYPES, per_frame
+from stages.octahedral import _DTYPES, check_bits_and_dtype, fewest_bits, per_frame
 
 _RANGE = 1.0 / math.sqrt(2.0)
 
@@ -37,12 +37,7 @@ def bits_for_rotation(angle_rad: float) -> int:
     step (step = (1/sqrt 2) / (2^(b-1)-1)) move the unit quaternion by at most sqrt(3)/2 steps
     before the dropped one is rebuilt, which at most doubles it; the rotation angle is twice
     the quaternion's angle: budget 4 steps."""
-    if not (math.isfinite(angle_rad) and angle_rad > 0):
-        raise ValueError(f"angle bound must be positive, got {angle_rad!r}")
-    for bits in range(2, MAX_BITS + 1):
-        if 4.0 * _RANGE / ((1 << (bits - 1)) - 1) <= angle_rad:
-            return bits
-    return MAX_BITS
+    return fewest_bits(4.0 * _RANGE, angle_rad)
 
 
 @register
@@ -54,10 +49,7 @@ class QuaternionQuantizer(Codec):
     dtype: str = "float32"
 
     def __post_init__(self):
-        if not (isinstance(self.bits, int) and 2 <= self.bits <= MAX_BITS):
-            raise ValueError(f"bits must be 2..{MAX_BITS}, got {self.bits!r}")
-        if self.dtype not in _DTYPES:
-            raise ValueError(f"dtype must be one of {sorted(_DTYPES)}, got {self.dtype!r}")
+        check_bits_and_dtype(self.bits, self.dtype)
 
     @property
     def scale(self) -> float:
