@@ -252,7 +252,7 @@ static int decode_frames(const uint8_t *planes, int64_t width, int64_t frames, i
     int64_t *pos = malloc(sizeof(int64_t) * (size_t)(n > 0 ? n : 1));
     int64_t *vel = calloc((size_t)(n > 0 ? n : 1), sizeof(int64_t));
     int64_t total[3 * DECODE_GROUP];
-    if (!x || !pos || !vel) { free(x); free(pos); free(vel); return -1; }
+    if (!x || !pos || !vel) { free(x); free(pos); free(vel); return ANIMZ_E_NOMEM; }
     memcpy(pos, key, sizeof(int64_t) * (size_t)n);
     if (!last_only || upto == 0) {
         if (out_rows) for (int64_t j = 0; j < n; j++) out_rows[0][j] = (float)((double)pos[j] * step);
@@ -293,7 +293,7 @@ int animz_decode_key(const uint8_t *planes, int64_t width, int64_t vertices, int
                      int32_t forest_order, const int64_t *order, const int64_t *parent,
                      int64_t root_count, int64_t *out) {
     int64_t *res = malloc(sizeof(int64_t) * (size_t)(vertices > 0 ? 3 * vertices : 1));
-    if (!res) return -1;
+    if (!res) return ANIMZ_E_NOMEM;
     planes_to_residuals(planes, width, 1, vertices, axes, forest_order, order, 0, 1, res);
     int64_t s0 = 0, s1 = 0, s2 = 0;
     for (int64_t k = 0; k < root_count; k++) {  /* order starts with the roots */
@@ -317,7 +317,7 @@ static int sum_rows(const uint8_t *planes, int64_t width, int64_t count, int64_t
                     int64_t s_f, int64_t s_a, int forest_order, const int64_t *order,
                     int temporal_order, int64_t target, int64_t *sum) {
     int64_t *acc = calloc((size_t)(vertices > 0 ? vertices : 1), sizeof(int64_t));
-    if (!acc) return -1;
+    if (!acc) return ANIMZ_E_NOMEM;
     for (int64_t a = 0; a < 3; a++) {
         memset(acc, 0, sizeof(int64_t) * (size_t)vertices);
         for (int64_t f = 0; f < target; f++) {
@@ -351,12 +351,12 @@ static int decode_frame(const uint8_t *planes, int64_t width, int64_t frames, in
                              nb_ptr, nb_idx, temporal_order, key, target, step,
                              out_points ? &out_points : NULL, out_lattice, 1);
     int64_t *sum = calloc((size_t)(n > 0 ? n : 1), sizeof(int64_t));
-    if (!sum) return -1;
+    if (!sum) return ANIMZ_E_NOMEM;
     layout_strides(axes, frames, vertices, &s_f, &s_v, &s_a);
     if (s_v == 1) {  /* frames are rows of consecutive vertices: sum row by row, vectorised */
         if (sum_rows(planes, width, count, vertices, s_f, s_a, forest_order, order, temporal_order, target, sum)) {
             free(sum);
-            return -1;
+            return ANIMZ_E_NOMEM;
         }
     } else for (int64_t p0 = 0; p0 < vertices; p0 += BLOCK) {
         int64_t p1 = p0 + BLOCK < vertices ? p0 + BLOCK : vertices;
@@ -426,7 +426,7 @@ static int decode_affine(const uint8_t *planes, int64_t width, int64_t frames, i
     int64_t total[3 * AFFINE_GROUP];
     if (!x || !pos || !cen || !sums || !members) {
         free(x); free(pos); free(cen); free(sums); free(members);
-        return -1;
+        return ANIMZ_E_NOMEM;
     }
     int64_t shift = a_bits - b_bits, half = a_bits ? INT64_C(1) << (a_bits - 1) : 0;
     memcpy(pos, key, sizeof(int64_t) * (size_t)n);
@@ -612,7 +612,7 @@ static int encode_inter_rows(const int64_t *lattice, int64_t frames, int64_t ver
     int64_t group = axes == AXES_AVF ? GROUP : 1;
     int64_t *t = malloc(sizeof(int64_t) * (size_t)(n > 0 ? n : 1));
     uint64_t *codes = malloc(sizeof(uint64_t) * (size_t)(n > 0 ? n * group : 1));
-    if (!t || !codes) { free(t); free(codes); return -1; }
+    if (!t || !codes) { free(t); free(codes); return ANIMZ_E_NOMEM; }
     for (int64_t f0 = 0; f0 < frames; f0 += group) {
         int64_t g_end = f0 + group < frames ? f0 + group : frames;
         for (int64_t f = f0; f < g_end; f++) {
@@ -716,7 +716,7 @@ void animz_cut_costs(const float *now, const float *prev, int64_t vertices, int6
 int64_t animz_edge_csr(const int64_t *face_counts, int64_t faces, const int64_t *face_indices,
                        int64_t vertices, int64_t *indptr, int64_t *indices) {
     int64_t *fill = calloc((size_t)(vertices + 1), sizeof(int64_t));
-    if (!fill) return -1;
+    if (!fill) return ANIMZ_E_NOMEM;
     memset(indptr, 0, sizeof(int64_t) * (size_t)(vertices + 1));
     for (int pass = 0; pass < 2; pass++) {
         int64_t start = 0;
@@ -766,7 +766,7 @@ int64_t animz_spanning_forest(const int64_t *indptr, const int64_t *indices, int
                               int64_t *parent, int64_t *order, int64_t *level_ends) {
     uint8_t *seen = calloc((size_t)(vertices > 0 ? vertices : 1), 1);
     int64_t *stack = malloc(sizeof(int64_t) * (size_t)(vertices > 0 ? vertices : 1));
-    if (!seen || !stack) { free(seen); free(stack); return -1; }
+    if (!seen || !stack) { free(seen); free(stack); return ANIMZ_E_NOMEM; }
     int64_t roots = 0;
     for (int64_t r = 0; r < vertices; r++) {  /* components, lowest vertex first */
         if (seen[r]) continue;
