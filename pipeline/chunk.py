@@ -205,17 +205,19 @@ def _best_plan(lattice: np.ndarray, forest: SpanningForest, predictors=PREDICTOR
             coder = _InterCoder(lattice, forest, temporal, SpatialPredictor(mode), residuals)
             fixed = side_bytes + config_bytes([temporal.get_config(), coder.spatial.get_config()])
             for layout in SEARCH_LAYOUTS:
-                data = coder.payload(layout)
-                plans.append(Plan(temporal, coder.spatial, layout, data, side, extra,
-                                  sampled_size(data, inter, layout, fixed + _layout_bytes(layout), trial), fixed,
-                                  coder))
+                size = sampled_size(coder.payload(layout), inter, layout, fixed + _layout_bytes(layout), trial)
+                plans.append(Plan(temporal, coder.spatial, layout, None, side, extra, size, fixed, coder))
                 plans.sort(key=lambda p: _ranked(p.size, p.spatial.mode))  # stable: first of equals
-                del plans[SEARCH_TRIALS:]  # only the payloads still in the running are kept
+                del plans[SEARCH_TRIALS:]
     best = None
-    for plan in plans:
-        plan.size = len(trial.compress(plan.payload)) + plan.side_size + _layout_bytes(plan.layout)
+    for plan in plans:  # payloads rebuilt, and only the best one kept: bounded memory on large meshes
+        data = plan.coder.payload(plan.layout)
+        plan.size = len(trial.compress(data)) + plan.side_size + _layout_bytes(plan.layout)
         if best is None or _ranked(plan.size, plan.spatial.mode) < _ranked(best.size, best.spatial.mode):
-            best = plan
+            if best is not None:
+                best.payload = None
+            best, best.payload = plan, data
+        del data
     tried = best.layout
     for vertices, axes in itertools.product(VERTEX_ORDERS, AXES):
         layout = ResidualLayout(vertices, axes)

@@ -306,8 +306,9 @@ def _encode_into(fh, reader: UsdMeshReader, options: EncodeOptions, summary: Enc
             pending = []  # (frame index, time, points, cut-candidate strength): at most max_interval
 
             def flush(count, target):
-                sink.chunk(_chunk_job(track_id, state, pending[:count], ts, options, target), ts)
-                del pending[:count]
+                job = _chunk_job(track_id, state, pending[:count], ts, options, target)
+                del pending[:count]  # the job holds the frames now: not twice in memory while it is coded
+                sink.chunk(job, ts)
 
             def settle(target=None, everything=False):
                 """Code the buffered frames up to the cut that saves the most bytes, if one
