@@ -191,12 +191,15 @@ class Reader:
         return topology
 
     def _forest(self, meta: dict):
-        ref = self._topology_record(meta)
+        return self._forest_of(self._topology_record(meta), meta, "vertices")
+
+    def _forest_of(self, ref, meta: dict, what: str):
+        """The spanning forest of topology record ``ref`` over the chunk's values (memoised)."""
         key = (meta["topology"], meta["vertices"])
         if key not in self._forests:
             topology = self._load_topology(ref)
             if topology.face_indices.size and topology.face_indices.max() >= meta["vertices"]:
-                raise FormatError(f"{self.path}: topology {meta['topology']} uses more vertices than the chunk has")
+                raise FormatError(f"{self.path}: topology {meta['topology']} uses more {what} than the chunk has")
             self._forests[key] = forest_for(topology, meta["vertices"])
         return self._forests[key]
 
@@ -377,13 +380,7 @@ class Reader:
         ref = self._topologies.get(meta["topology"])
         if ref is None or ref.meta["digest"] != meta["topology_digest"]:
             raise FormatError(f"{self.path}: topology {meta['topology']} is missing or does not match")
-        key = (meta["topology"], meta["vertices"])
-        if key not in self._forests:
-            topology = self._load_topology(ref)
-            if topology.face_indices.size and topology.face_indices.max() >= meta["vertices"]:
-                raise FormatError(f"{self.path}: topology {meta['topology']} uses more values than the chunk has")
-            self._forests[key] = forest_for(topology, meta["vertices"])
-        return self._forests[key]
+        return self._forest_of(ref, meta, "values")
 
     def attribute_frame(self, t: float, path: str):
         """Values of attribute ``path`` at the authored time ``t`` (None: a value block, which

@@ -69,20 +69,14 @@ def verify_file(path: str) -> dict:
             reader.static_layer_bytes()
         except FormatError as exc:
             bad.append(str(exc))
-        for tid in range(len(reader.tracks)):
-            for entry in reader.chunks(tid):
-                try:
-                    reader.decode(entry)
-                    ok += 1
-                except (CorruptChunkError, FormatError) as exc:
-                    bad.append(str(exc))
-        for path in reader.attributes:
-            for entry in reader.attribute_chunks(path):
-                try:
-                    reader.decode_attribute(entry)
-                    ok += 1
-                except (CorruptChunkError, FormatError) as exc:
-                    bad.append(str(exc))
+        chunks = [(reader.decode, e) for tid in range(len(reader.tracks)) for e in reader.chunks(tid)]
+        chunks += [(reader.decode_attribute, e) for a in reader.attributes for e in reader.attribute_chunks(a)]
+        for decode, entry in chunks:
+            try:
+                decode(entry)
+                ok += 1
+            except (CorruptChunkError, FormatError) as exc:
+                bad.append(str(exc))
         declared = sum(t["frames"] if "frames" in t else t["samples"] for t in reader.header["tracks"])
         present = sum(reader.times(t).size for t in range(len(reader.tracks))) + \
             sum(reader.attribute_times(p).size for p in reader.attributes)

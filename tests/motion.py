@@ -8,20 +8,16 @@ from __future__ import annotations
 
 import numpy as np
 
+from helpers import grid
+
 
 def grid_mesh(vertices: int):
     """A (side x side) grid of quads with at least ``vertices`` points (3: one triangle)."""
     if vertices <= 3:
         return np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0]], np.float64), np.array([3]), np.array([0, 1, 2])
     side = int(np.ceil(np.sqrt(vertices)))
-    counts, idx = [], []
-    for i in range(side - 1):
-        for j in range(side - 1):
-            a = i * side + j
-            counts.append(4)
-            idx += [a, a + 1, a + side + 1, a + side]
-    xy = np.stack(np.meshgrid(np.arange(side), np.arange(side)), -1).reshape(-1, 2) / side
-    return np.c_[xy, np.zeros(len(xy))], np.array(counts), np.array(idx)
+    points, counts, idx = grid(side, side, ngon=False)
+    return points.astype(np.float64), counts, idx
 
 
 def _amplitude(base, motion, tolerance_rel):

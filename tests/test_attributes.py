@@ -524,3 +524,13 @@ def test_decoded_crate_is_saved_as_it_goes_and_slices(tmp_path, monkeypatch, suf
     stage = Usd.Stage.Open(out)
     for path in ("/Root/Cloth.normals", "/Root/Rocks.orientations", "/Root/Spray.ids", "/Root/Cloth.points"):
         assert stage.GetAttributeAtPath(path).GetTimeSamples() == [2.0, 3.0, 4.0], path
+
+
+def test_verify_reports_the_file_it_checked(tmp_path):
+    """A file with attribute tracks: the report names the file, not the last attribute."""
+    from pipeline.encoder import EncodeOptions, encode_file
+    from pipeline.inspect import verify_file
+    src, dst = write_attrs_stage(str(tmp_path / "a.usdc"), n=6, frames=4), str(tmp_path / "a.animz")
+    encode_file(src, dst, EncodeOptions(relative_tolerance=1e-3))
+    report = verify_file(dst)
+    assert report["path"] == dst and report["bad"] == [] and report["complete"]
