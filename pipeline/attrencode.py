@@ -10,7 +10,7 @@ from pipeline import chunkmeta
 from pipeline.attrchunk import encode_attribute_chunk
 from pipeline.container import KIND_ATTRIBUTE, KIND_TOPOLOGY
 from pipeline.schema import validate
-from pipeline.topology import forest_for, topology_body
+from pipeline.topology import chunk_entry, forest_for, topology_record
 from stages.attributes import AttributeReader
 from stages.errors import ToleranceError
 
@@ -42,9 +42,7 @@ def encode_attribute_tracks(sink, reader, tracks, first_id: int, options, summar
                 flush()
             if changed:
                 if structure.digest not in known:
-                    meta = {"track": tid, "id": topologies, "digest": structure.digest,
-                            "faces": int(structure.face_counts.size), "indices": int(structure.face_indices.size)}
-                    sink.record(KIND_TOPOLOGY, meta, topology_body(structure), {"track": tid, "id": topologies})
+                    sink.record(KIND_TOPOLOGY, *topology_record(tid, topologies, structure), ts)
                     known[structure.digest] = topologies
                     topologies += 1
                 state.update(digest=structure.digest, vertices=values.shape[0], topology=known[structure.digest],
@@ -58,10 +56,6 @@ def encode_attribute_tracks(sink, reader, tracks, first_id: int, options, summar
             ts.raw_bytes += values.nbytes
             summary.raw_attribute_bytes += values.nbytes
         flush()
-
-
-def _entry(tid, first, times) -> dict:
-    return {"track": tid, "first": first, "count": len(times), "t0": times[0], "t1": times[-1]}
 
 
 def _job(tid, track, state, pending, values, options) -> dict:
@@ -84,4 +78,4 @@ def code_attribute_chunk(job: dict):
             "first": job["first"], "times": times, **chunk_meta}
     validate(meta, "attribute", "attribute chunk metadata")
     meta = chunkmeta.compact(meta)
-    return meta, body, _entry(job["track"], job["first"], times), error, 0.0
+    return meta, body, chunk_entry(job["track"], job["first"], times), error, 0.0

@@ -204,9 +204,7 @@ def _process_staged(job: dict, started: float) -> dict:
             else:
                 shutil.copyfile(job["source"], local_src)
         except OSError as exc:
-            return {"source": job["rel"], "source_bytes": 0, "source_sha256": "0" * 64, "output": None,
-                    "status": "failed", "error": f"cannot fetch: {exc}"[:1000], "seconds": time.perf_counter() - started,
-                    "config_sha256": job["config_sha256"], "versions": job["versions"]}
+            return failed_record(job, f"cannot fetch: {exc}", started)
         local_dst = os.path.join(tmp, "dst")
         record = _process_one({**job, "source": local_src, "dst": local_dst}, started)
         if record.get("output") and is_url(job["dst"]):

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import copy
 import functools
+import json
 import math
 from dataclasses import dataclass
 
@@ -107,7 +108,8 @@ def build_chain(configs) -> tuple:
     if not isinstance(configs, (list, tuple)) or not configs:
         raise FormatError("a stream needs a non-empty list of codecs")
     try:  # codecs are frozen: a chain seen before (every chunk of a file, mostly) is reused
-        key = tuple(c if isinstance(c, Codec) else tuple(sorted(c.items())) for c in configs)
+        # JSON text as the key: 1, 1.0 and True are different configs (a dict key would merge them)
+        key = tuple(c if isinstance(c, Codec) else json.dumps(c, sort_keys=True) for c in configs)
         hash(key)
     except (AttributeError, TypeError):
         return _build_chain(configs)
@@ -116,7 +118,7 @@ def build_chain(configs) -> tuple:
 
 @functools.lru_cache(maxsize=256)
 def _cached_chain(key: tuple) -> tuple:
-    return _build_chain([c if isinstance(c, Codec) else dict(c) for c in key])
+    return _build_chain([c if isinstance(c, Codec) else json.loads(c) for c in key])
 
 
 def _build_chain(configs) -> tuple:

@@ -19,7 +19,7 @@ from pipeline.chunk import encode_chunk, trial_bytes
 from pipeline.container import FORMAT_VERSION, KIND_ASSET, KIND_CHUNK, KIND_LAYER, KIND_TOPOLOGY, ContainerWriter
 from pipeline.schema import validate
 from pipeline.summary import add_vertex_run, ratio, stage_source_bytes
-from pipeline.topology import forest_for, topology_body
+from pipeline.topology import chunk_entry, forest_for, topology_record
 from pipeline.packaging import packaged_files
 from pipeline.usdio import shared_topology_tracks, strip_animated
 from stages.entropy import ZstdResidualCodec
@@ -338,11 +338,7 @@ def _encode_into(fh, reader: UsdMeshReader, options: EncodeOptions, summary: Enc
                     settle((frame.time, frame.points))
                 if changed:
                     if digest != state["digest"]:
-                        meta = {"track": track_id, "id": topologies, "digest": digest,
-                                "faces": int(frame.topology.face_counts.size),
-                                "indices": int(frame.topology.face_indices.size)}
-                        sink.record(KIND_TOPOLOGY, meta, topology_body(frame.topology),
-                                    {"track": track_id, "id": topologies}, ts)
+                        sink.record(KIND_TOPOLOGY, *topology_record(track_id, topologies, frame.topology), ts)
                         state["topology"] = topologies
                         known[digest] = topologies
                         topologies += 1
@@ -509,5 +505,5 @@ def code_chunk(job: dict):
             "first": job["first"], "times": times, **chunk.meta}
     validate(meta, "chunk", "chunk metadata")
     meta = chunkmeta.compact(meta)
-    entry = {"track": job["track"], "first": job["first"], "count": len(times), "t0": times[0], "t1": times[-1]}
+    entry = chunk_entry(job["track"], job["first"], times)
     return meta, chunk.body, entry, chunk.max_error, chunk.sum_sq_error

@@ -34,3 +34,15 @@ def topology_from_body(meta: dict, body: bytes) -> Topology:
 
 def forest_for(topology: Topology, vertex_count: int) -> SpanningForest:
     return forest_from_faces(topology.face_counts, topology.face_indices, vertex_count)
+
+
+def topology_record(track: int, record_id: int, topology: Topology) -> tuple:
+    """(metadata, body, index entry) of the topology record ``record_id`` of ``track``."""
+    meta = {"track": track, "id": record_id, "digest": topology.digest,
+            "faces": int(topology.face_counts.size), "indices": int(topology.face_indices.size)}
+    return meta, topology_body(topology), {"track": track, "id": record_id}
+
+
+def chunk_entry(track: int, first: int, times) -> dict:
+    """The index entry of a chunk (point or attribute) of ``track``."""
+    return {"track": track, "first": first, "count": len(times), "t0": times[0], "t1": times[-1]}

@@ -16,7 +16,7 @@ from typing import Iterator
 
 import numpy as np
 
-from stages.errors import ConfigError
+from stages.errors import ConfigError, InputError
 from stages.neighbours import neighbour_structure
 from stages.read import blocked_times
 
@@ -273,7 +273,7 @@ class AttributeReader:
         for time in track.times:
             value = attr.Get(time)
             if value is None:
-                raise ValueError(f"{track.path} has no value at {time:g}")  # blocks are not in ``times``
+                raise InputError(f"{track.path} has no value at {time:g}")  # blocks are not in ``times``
             values = np.asarray(value)
             if track.components == 0:
                 values = values.reshape(-1)

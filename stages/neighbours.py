@@ -33,7 +33,7 @@ def corners(counts: np.ndarray, indices: np.ndarray, points: int, vertices: int)
     """Faces lifted onto face corners: each vertex's first corner stands for it in the mesh
     faces; its other corners hang off it by 2-gons (smooth normals repeat there exactly)."""
     indices = np.asarray(indices, np.int64)
-    if indices.size != vertices or (indices.size and indices.max() >= points):
+    if indices.size != vertices or (indices.size and (indices.max() >= points or indices.min() < 0)):
         return chain(vertices)
     first = np.full(points, -1, np.int64)
     corner = np.arange(indices.size)
@@ -60,7 +60,7 @@ def neighbour_structure(neighbours: str, sources, time, vertices: int, points: i
         counts = np.asarray(sources[0].Get(time) or [], np.int64)
         indices = np.asarray(sources[1].Get(time) or [], np.int64)
         ok = counts.size and counts.min() >= 1 and counts.sum() == indices.size
-        if neighbours == "mesh" and ok and points == vertices and (not indices.size or indices.max() < vertices):
+        if neighbours == "mesh" and ok and points == vertices and (not indices.size or (indices.max() < vertices and indices.min() >= 0)):
             return Topology(counts.astype(np.int32), indices.astype(np.int32))
         if neighbours == "corners" and ok:
             return corners(counts, indices, points, vertices)

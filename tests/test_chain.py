@@ -236,3 +236,12 @@ def test_the_keyframe_alone_reads_only_the_key_stream(predictors, kernels, monke
     assert decode_chunk(meta, garbage, forest, 0).shape == (1,) + points.shape[1:]
     with pytest.raises(FormatError):
         decode_chunk_frame(meta, garbage, forest, 1)
+
+
+def test_chain_cache_tells_true_from_one():
+    """A chain built once is reused, but 1 is not True: a bad config stays refused afterwards."""
+    from pipeline.chain import build_chain
+    good = {"id": "animz.entropy.zstd-planes", "long_distance": True}
+    assert build_chain([good])[0].long_distance is True
+    with pytest.raises(FormatError):
+        build_chain([{**good, "long_distance": 1}])
