@@ -13,7 +13,7 @@ from pipeline import __version__
 from pipeline.choices import EFFORTS, MODES, PREDICTORS
 from pipeline.streams import QUANTIZERS, find_codec
 from pipeline.summary import ratio
-from stages.errors import AnimzError
+from stages.errors import AnimzError, FrameNotFoundError
 
 
 class AnimzGroup(click.Group):
@@ -231,22 +231,44 @@ def decode(input_path, output, frame_range, quiet):
 @click.argument("input_path", metavar="IN.animz", type=click.Path(dir_okay=False))
 @click.argument("time", type=float)
 @click.option("--track", help="Prim path of the mesh (needed when the file has several).")
+@click.option("--attribute", "attribute",
+              help="An attribute track instead of the points: /Prim.attr, or its name (with or without "
+                   "primvars:) on the --track prim or unique in the file (animz info lists them).")
 @click.option("--exact", is_flag=True,
-              help="Only authored time codes (default: between them, interpolate linearly as USD does; "
-                   "before the first and after the last, hold).")
-@click.option("-o", "--output", required=True, type=click.Path(dir_okay=False),
-              help="Output: .npy (float32 V x 3), .ply, .obj or .usda (the mesh at its own prim path, "
-                   "with the stage's up axis and units).")
-def frame(input_path, time, track, exact, output):
+              help="Only authored time codes (default: between them, interpolate as USD does: linear, "
+                   "quaternions slerped, integer arrays held; before the first and after the last, hold).")
+@click.option("-o", "--output", type=click.Path(dir_okay=False),
+              help="Output: .npy (points float32 V x 3; an attribute in its own dtype), .ply, .obj (points "
+                   "only) or .usda (the prim at its own path, with the stage's up axis and units; an "
+                   "attribute with the prim's points when it is a mesh track).")
+@click.option("--json", "as_json", is_flag=True, help="Print the values as JSON instead of writing a file.")
+def frame(input_path, time, track, attribute, exact, output, as_json):
     """Decode the frame at USD time code TIME by random access."""
     import pipeline
-    from pipeline.export import write_frame
+    from pipeline.export import frame_json, write_attribute_frame, write_frame
 
-    _output_path(output, (".npy", ".ply", ".obj", ".usda"))
+    if (output is None) == (not as_json):
+        raise click.UsageError("give one of -o FILE and --json")
+    if output is not None:
+        _output_path(output, (".npy", ".usda") if attribute else (".npy", ".ply", ".obj", ".usda"))
     with pipeline.open(input_path) as reader:
-        points = reader.frame(time, track=track, exact=exact)
-        write_frame(reader, track, time, points, output)
-    click.echo(f"{output}: {points.shape[0]} points at time {time:g}")
+        if attribute is None:
+            name = track or reader.tracks[0] if reader.tracks else track
+            values, what = reader.frame(time, track=track, exact=exact), "points"
+            if output:
+                write_frame(reader, track, time, values, output)
+        else:
+            name = path = reader.attribute_path(attribute, track)
+            values, what = reader.attribute_frame(time, path, exact=exact), "values"
+            if values is None:
+                raise FrameNotFoundError(f"{input_path}: attribute {path} has no value at time {time:g} "
+                                         f"(a value block)")
+            if output:
+                write_attribute_frame(reader, path, time, values, output)
+    if as_json:
+        click.echo(json.dumps(frame_json(name, time, values)))
+    else:
+        click.echo(f"{output}: {values.shape[0]} {what} at time {time:g}")
 
 
 @main.command()

@@ -12,6 +12,7 @@ from pipeline.chunk import decode_chunk, decode_chunk_frame, decode_chunk_frames
 from pipeline.attrchunk import decode_attribute_chunk
 from pipeline.container import KIND_ASSET, KIND_ATTRIBUTE, KIND_CHUNK, KIND_LAYER, KIND_TOPOLOGY, ContainerFile, RecordRef
 from pipeline.schema import check
+from pipeline.timesamples import bracket, interpolate
 from pipeline.topology import forest_for, topology_from_body
 from stages.errors import CorruptChunkError, FormatError, FrameNotFoundError
 
@@ -29,7 +30,7 @@ class Reader:
     point tracks (mesh points), as in format 1.0. Attribute tracks (format 1.1) have their
     own calls: ``attributes`` (their "/Prim.attr" paths), ``attribute_info(path)`` (the header
     entry: kind, bound, type, interpolation), ``attribute_times(path)``,
-    ``attribute_frame(t, path)`` and ``attribute_frames(path, start, stop)``."""
+    ``attribute_frame(t, path, exact=False)`` (interpolated as USD does) and ``attribute_frames(path, start, stop)``."""
 
     def __init__(self, path: str, cache_chunks: int = 2):
         self.path = path
@@ -267,27 +268,12 @@ class Reader:
         return self.decode(entry, upto=j)[j].copy()  # a second visit: playback, keep the chunk
 
     def _interpolated(self, tid: int, t: float, times: np.ndarray) -> np.ndarray:
-        blocked = self.blocked_times(tid)
-        samples = sorted({*times.tolist(), *blocked})
-        i = bisect.bisect_right(samples, t)
-        lower = samples[i - 1] if i else None
-        upper = samples[i] if i < len(samples) else None
-        if lower is None or upper is None:
-            held = samples[0] if lower is None else lower
-            if held in blocked:
-                raise FrameNotFoundError(f"{self.path}: track {self.tracks[tid]} is blocked at time {t:g}")
-            return self.frame(held, tid)
-        if lower in blocked:
+        lower, upper, alpha = bracket(t, times, self.blocked_times(tid))
+        if lower is None:
             raise FrameNotFoundError(f"{self.path}: track {self.tracks[tid]} is blocked at time {t:g} "
-                                     f"(a value block at {lower:g})")
+                                     f"(a value block at or before it)")
         a = self.frame(lower, tid)
-        if upper in blocked:
-            return a
-        b = self.frame(upper, tid)
-        if a.shape != b.shape:
-            return a
-        alpha = (t - lower) / (upper - lower)  # USD's GfLerp: (1 - a) lower + a upper
-        return ((1.0 - alpha) * a.astype(np.float64) + alpha * b.astype(np.float64)).astype(np.float32)
+        return a if upper is None else interpolate(a, self.frame(upper, tid), alpha)
 
     def _corrupt(self, entry: ChunkEntry, exc: Exception) -> CorruptChunkError:
         return CorruptChunkError(f"{self.path}: track {self.header['tracks'][entry.track]['path']} frames "
@@ -354,6 +340,21 @@ class Reader:
                                      f"(attribute tracks: {', '.join(self.attributes[:5]) or 'none'})")
         return self._attribute_ids[path]
 
+    def attribute_path(self, name: str, prim: str | None = None) -> str:
+        """The attribute track ``name`` names: a "/Prim.attr" path, or an attribute name (with
+        or without ``primvars:``) on ``prim``, or unique in the file."""
+        if name in self._attribute_ids and prim in (None, self.header["tracks"][self._attribute_ids[name]]["prim"]):
+            return name
+        short = name[len("primvars:"):] if name.startswith("primvars:") else name
+        found = [e["path"] for e in self.header["tracks"][len(self.tracks):]
+                 if prim in (None, e["prim"]) and e["attribute"] in (short, "primvars:" + short)]
+        if len(found) != 1:
+            where = f" on {prim}" if prim else ""
+            raise FrameNotFoundError(
+                f"{self.path}: {len(found) or 'no'} attribute tracks named {name!r}{where} "
+                f"({', '.join(found[:5] or self.attributes[:5]) or 'none'}; give /Prim.attr)")
+        return found[0]
+
     def attribute_info(self, path: str) -> dict:
         """The header entry of an attribute track: kind, bound, type, interpolation, neighbours."""
         return dict(self.header["tracks"][self._attribute_id(path)])
@@ -382,15 +383,33 @@ class Reader:
             raise FormatError(f"{self.path}: topology {meta['topology']} is missing or does not match")
         return self._forest_of(ref, meta, "values")
 
-    def attribute_frame(self, t: float, path: str):
-        """Values of attribute ``path`` at the authored time ``t`` (None: a value block, which
-        the stored layer holds; no chunk stores it)."""
+    def attribute_frame(self, t: float, path: str, exact: bool = False):
+        """Values of attribute ``path`` at time code ``t``, in the attribute's dtype, as
+        ``UsdAttribute.Get(t)`` gives them (``pipeline.timesamples``): between samples lerped
+        (vectors, colours, normals not renormalised) or slerped (quaternions), held for
+        integer arrays, across a length change and before a value block, clamped before the
+        first and after the last sample; None at a value block and after one until the next
+        sample (the stored layer holds blocks; no chunk stores them). ``exact``: only stored
+        times, anything else is an error."""
         tid = self._attribute_id(path)
-        if float(t) in self.header["tracks"][tid].get("blocked", ()):
+        t = float(t)
+        blocked = self.header["tracks"][tid].get("blocked", ())
+        if t in blocked:
             return None
-        hit = self._locate(tid, float(t))
+        hit = self._locate(tid, t)
         if hit is None:
-            raise FrameNotFoundError(f"{self.path}: attribute {path} has no sample at time {t:g}")
+            times = self.attribute_times(path)
+            if exact or not (times.size or blocked):
+                span = f"{times[0]:g}..{times[-1]:g}" if times.size else "none"
+                raise FrameNotFoundError(f"{self.path}: attribute {path} has no sample at time {t:g} "
+                                         f"(stored times {span})")
+            lower, upper, alpha = bracket(t, times, blocked)
+            if lower is None:
+                return None
+            a = self.attribute_frame(lower, path)
+            if upper is None:
+                return a
+            return interpolate(a, self.attribute_frame(upper, path), alpha, self.header["tracks"][tid]["type"])
         entry, j = hit
         key = ("attribute", entry.ref.offset)   # playback: the chunk stays decoded, as for points
         if key not in self._cache:

@@ -25,7 +25,8 @@ def write_frame(reader, track, time, points: np.ndarray, path: str) -> None:
     if ext == ".npy":
         _atomic(path, lambda p: np.save(p, points))
         return
-    topology = reader.topology(time, track=track)
+    if ext in (".obj", ".ply"):
+        topology = reader.topology(time, track=track)
     if ext == ".obj":
         def write(p):
             with open(p, "w") as fh:
@@ -43,22 +44,85 @@ def write_frame(reader, track, time, points: np.ndarray, path: str) -> None:
                 parts = np.split(topology.face_indices, np.cumsum(counts)[:-1]) if counts.size else []
                 fh.write("".join(f"{len(f)} {' '.join(map(str, f))}\n" for f in parts))
     elif ext == ".usda":
-        def write(p):
-            from pxr import Usd, UsdGeom, Vt
+        track = track or reader.tracks[0]
 
-            from pipeline.usdio import frame_stage_context
-            ancestors, units = frame_stage_context(reader, track or reader.tracks[0])
-            stage = Usd.Stage.CreateNew(p)
-            for path, type_name in ancestors:  # parents typed as in the source (Xform, typeless)
-                stage.DefinePrim(path, type_name)
-            mesh = UsdGeom.Mesh.Define(stage, track or reader.tracks[0])
-            mesh.GetPointsAttr().Set(Vt.Vec3fArray.FromNumpy(np.ascontiguousarray(points)))
-            mesh.GetFaceVertexCountsAttr().Set(Vt.IntArray.FromNumpy(topology.face_counts))
-            mesh.GetFaceVertexIndicesAttr().Set(Vt.IntArray.FromNumpy(topology.face_indices))
-            for key, value in units.items():
-                stage.SetMetadata(key, value)
-            stage.SetDefaultPrim(stage.GetPrimAtPath(ancestors[0][0]) if ancestors else mesh.GetPrim())
-            stage.GetRootLayer().Save()
+        def write(p):
+            _write_stage(p, reader, track, lambda stage, _: _define_mesh(stage, reader, track, time, points))
     else:
         raise ValueError(f"unsupported frame format {ext}")
     _atomic(path, write)
+
+
+def _define_mesh(stage, reader, track: str, time: float, points: np.ndarray):
+    from pxr import UsdGeom, Vt
+
+    topology = reader.topology(time, track=track)
+    mesh = UsdGeom.Mesh.Define(stage, track)
+    mesh.GetPointsAttr().Set(Vt.Vec3fArray.FromNumpy(np.ascontiguousarray(points)))
+    mesh.GetFaceVertexCountsAttr().Set(Vt.IntArray.FromNumpy(topology.face_counts))
+    mesh.GetFaceVertexIndicesAttr().Set(Vt.IntArray.FromNumpy(topology.face_indices))
+    return mesh.GetPrim()
+
+
+def _write_stage(p: str, reader, prim_path: str, define) -> None:
+    """A stage of its own at ``p``: ``prim_path``'s parents typed as in the source, the prim
+    ``define(stage, its source type)`` makes, the stored layer's upAxis and metersPerUnit."""
+    from pxr import Usd
+
+    from pipeline.usdio import frame_stage_context
+    ancestors, units = frame_stage_context(reader, prim_path, own=True)
+    (_, own_type), ancestors = ancestors[-1], ancestors[:-1]
+    stage = Usd.Stage.CreateNew(p)
+    for path, type_name in ancestors:  # parents typed as in the source (Xform, typeless)
+        stage.DefinePrim(path, type_name)
+    prim = define(stage, own_type)
+    for key, value in units.items():
+        stage.SetMetadata(key, value)
+    stage.SetDefaultPrim(stage.GetPrimAtPath(ancestors[0][0]) if ancestors else prim)
+    stage.GetRootLayer().Save()
+
+
+def write_attribute_frame(reader, path: str, time: float, values: np.ndarray, out: str) -> None:
+    """One attribute track's values at ``time`` as .npy (its dtype) or .usda: the attribute on
+    its prim at its own path (with its type and interpolation; the points and topology too when
+    the prim is a mesh track; an indexed primvar's indices when they are a track)."""
+    ext = os.path.splitext(out)[1].lower()
+    if ext == ".npy":
+        _atomic(out, lambda p: np.save(p, values))
+        return
+    if ext != ".usda":
+        raise ValueError(f"unsupported attribute frame format {ext}")
+    info = reader.attribute_info(path)
+    prim_path = info["prim"]
+    indices = f"{path}:indices" if f"{path}:indices" in reader.attributes else None
+
+    def define(stage, own_type):
+        if prim_path in reader.tracks:
+            prim = _define_mesh(stage, reader, prim_path, time, reader.frame(time, prim_path))
+        else:
+            prim = stage.DefinePrim(prim_path, own_type)
+        _set_array(prim, info["attribute"], info["type"], values)
+        if info["interpolation"] != "none" and (info["attribute"].startswith("primvars:")
+                                                or info["attribute"] == "normals"):
+            prim.GetAttribute(info["attribute"]).SetMetadata("interpolation", info["interpolation"])
+        held = reader.attribute_frame(time, indices) if indices else None
+        if held is not None:
+            index_info = reader.attribute_info(indices)
+            _set_array(prim, index_info["attribute"], index_info["type"], held)
+        return prim
+
+    _atomic(out, lambda p: _write_stage(p, reader, prim_path, define))
+
+
+def _set_array(prim, name: str, type_text: str, values: np.ndarray) -> None:
+    from pxr import Sdf
+
+    type_name = Sdf.ValueTypeNames.Find(type_text)
+    prim.CreateAttribute(name, type_name).Set(type_name.type.pythonClass.FromNumpy(np.ascontiguousarray(values)))
+
+
+def frame_json(path: str, time: float, values: np.ndarray) -> dict:
+    """A frame as JSON: the track or attribute path, the time, the values as nested lists
+    (floats as Python floats: every float16/float32 value is exactly representable)."""
+    return {"path": path, "time": float(time), "dtype": values.dtype.name, "shape": list(values.shape),
+            "values": values.tolist()}

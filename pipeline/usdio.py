@@ -337,15 +337,15 @@ def _sampled_attributes(layer) -> list:
     return sorted(found)
 
 
-def frame_stage_context(reader, track: str) -> tuple:
+def frame_stage_context(reader, track: str, own: bool = False) -> tuple:
     """([(ancestor path, type name)], {upAxis, metersPerUnit}) of ``track`` in the stored layer,
-    for writing one frame as a stage of its own."""
+    for writing one frame as a stage of its own (``own``: the prim itself last in the list)."""
     from pxr import Sdf
 
     with tempfile.TemporaryDirectory(prefix="animz-") as tmp:
         layer = open_static_layer(reader.static_layer_bytes(), tmp)
         ancestors = []
-        for path in Sdf.Path(track).GetPrefixes()[:-1]:
+        for path in Sdf.Path(track).GetPrefixes()[:None if own else -1]:
             spec = layer.GetPrimAtPath(path)
             ancestors.append((str(path), spec.typeName if spec else ""))
         root = layer.pseudoRoot

@@ -216,8 +216,10 @@ def test_frame_between_samples_interpolates_like_usd(production):
             lo = max(x for x in TIMES if x < t and x != BLOCKED_TIME)
             hi = min(x for x in TIMES if x > t and x != BLOCKED_TIME)
             a = (t - lo) / (hi - lo)
-            lerp = (1 - a) * reader.frame(lo, MESH).astype(np.float64) + a * reader.frame(hi, MESH).astype(np.float64)
-            assert np.array_equal(got, lerp.astype(np.float32))
+            # GfVec3f *= double rounds each product to float, then the sum is a float sum
+            lerp = ((1 - a) * reader.frame(lo, MESH).astype(np.float64)).astype(np.float32) + \
+                (a * reader.frame(hi, MESH).astype(np.float64)).astype(np.float32)
+            assert np.array_equal(got, lerp)
         assert np.array_equal(reader.frame(-5, MESH), reader.frame(TIMES[0], MESH))
         assert np.array_equal(reader.frame(99, MESH), reader.frame(TIMES[-1], MESH))
         with pytest.raises(FrameNotFoundError):
