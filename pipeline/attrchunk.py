@@ -22,6 +22,7 @@ from stages.entropy import ZstdResidualCodec
 from stages.errors import FormatError, ToleranceError
 from stages.intra import SpanningForest, TreeDeltaIntra
 from stages.layout import ResidualLayout
+from stages.normal_length import OctahedralLengthQuantizer, length_error
 from stages.octahedral import MAX_BITS, OctahedralQuantizer, angle_between, bits_for_angle, is_unit
 from stages.quantize import max_abs_finite
 from stages.quaternion import QuaternionQuantizer, bits_for_rotation, rotation_angle
@@ -52,6 +53,8 @@ def quantize_frames(quantizer, values: np.ndarray) -> np.ndarray:
     width = quantizer.encoded_shape(values.shape)[2]
     small = isinstance(quantizer, _VECTOR_QUANTIZERS) or isinstance(quantizer, ComponentQuantizer) and \
         _max_abs_finite(values)[0] / min(quantizer.steps) < SMALL_LATTICE - 1 or \
+        isinstance(quantizer, OctahedralLengthQuantizer) and \
+        2.0 * _max_abs_finite(values)[0] / quantizer.length_step < SMALL_LATTICE - 1 or \
         isinstance(quantizer, IntegerQuantizer) and values.dtype.itemsize <= 2
     lattice = np.empty(values.shape[:2] + (width,), np.int32 if small else np.int64)
     for f in range(values.shape[0]):
@@ -84,10 +87,43 @@ def _by_bits(cls, bits: int, dtype: str, values, kind, limit_deg):
     return None, None
 
 
-def choose_quantizer(kind: str, bound: dict, values: np.ndarray):
+def _with_length(values: np.ndarray, angle: float, length: float, top: float):
+    """(octahedral-length quantiser, measured angle) with the fewest direction bits whose
+    measured errors are within ``angle`` degrees and ``length``, or (None, None). The length
+    step leaves half an output ulp per component; where the vector's rounding takes more, a
+    step half as large is tried."""
+    try:
+        step = step_for_absolute(length, math.sqrt(3.0) * top, values.dtype.name)
+    except ToleranceError:
+        return None, None
+    for s in (step, step / 2):
+        for bits in range(bits_for_angle(math.radians(angle)), MAX_BITS + 1):
+            q = OctahedralLengthQuantizer(bits, s, values.dtype.name)
+            angle_error, length_error = measure_with_length(q, values)
+            if length_error > length:
+                break   # more direction bits do not shorten the length's error
+            if angle_error <= angle:
+                return q, angle_error
+    return None, None
+
+
+def measure_with_length(quantizer, values: np.ndarray) -> tuple:
+    """(largest angle in degrees, largest length error) of a round trip, frame by frame."""
+    worst_angle = worst_length = 0.0
+    for f in range(values.shape[0]):
+        frame = values[f:f + 1]
+        decoded = quantizer.decode(quantizer.encode(frame), None, frame.shape)
+        worst_angle = max(worst_angle, error_in_own_terms("unit_vector", frame[0], decoded[0]))
+        worst_length = max(worst_length, length_error(frame[0], decoded[0]))
+    return worst_angle, worst_length
+
+
+def choose_quantizer(kind: str, bound: dict, values: np.ndarray, length: float | None = None):
     """(quantiser, measured error) for one chunk's values under the track's bound. Values a
-    kind's coding cannot hold within the bound (non-unit normals, non-finite or sub-resolution
-    values) are kept exactly instead: the bound always holds."""
+    kind's coding cannot hold within the bound (non-finite or sub-resolution values, normals
+    that are not unit length when ``length``, their length bound, is None) are kept exactly
+    instead: the bound always holds. With ``length``, such normals are a direction within the
+    angle and a length within ``length``."""
     dtype = values.dtype.name
     lossless = _lossless(dtype)
     if bound.get("lossless") or isinstance(lossless, IntegerQuantizer):
@@ -103,9 +139,11 @@ def choose_quantizer(kind: str, bound: dict, values: np.ndarray):
                 q, error = _by_bits(OctahedralQuantizer, bits_for_angle(math.radians(angle)), dtype, values, kind, angle)
             else:
                 q, error = _by_bits(QuaternionQuantizer, bits_for_rotation(math.radians(angle)), dtype, values, kind, angle)
-            if q is not None:
-                return q, error
-        return lossless, 0.0
+        elif kind == "unit_vector" and length is not None:
+            q, error = _with_length(values, angle, length, top)
+        else:
+            q = None
+        return (q, error) if q is not None else (lossless, 0.0)
     limit = float(bound.get("tolerance", bound.get("absolute", 0.0)))
     per_component = limit / math.sqrt(max(values.shape[-1], 1)) if kind in POINT_LIKE and values.ndim == 3 else limit
     try:
@@ -154,8 +192,9 @@ def attribute_descriptors(shape, quantizer, temporal, spatial, layout, entropy) 
 
 
 def encode_attribute_chunk(values: np.ndarray, forest: SpanningForest, kind: str, bound: dict,
-                           zstd_level: int, effort: str = "default") -> tuple:
-    """(meta, body, max error in the kind's terms) of ``values``: (N, V, C) or (N, V) arrays."""
+                           zstd_level: int, effort: str = "default", length: float | None = None) -> tuple:
+    """(meta, body, max error in the kind's terms) of ``values``: (N, V, C) or (N, V) arrays
+    (``length``: the length bound of normals that are not unit length; None: kept exactly)."""
     count, vertices = values.shape[0], values.shape[1]
     components = values.shape[2] if values.ndim == 3 else 0
     base = {"count": int(count), "vertices": int(vertices), "components": int(components),
@@ -166,7 +205,7 @@ def encode_attribute_chunk(values: np.ndarray, forest: SpanningForest, kind: str
         tolerance = None if bound.get("lossless") else float(bound["tolerance"])
         chunk = encode_chunk(values, forest, tolerance, zstd_level, ("delta", "velocity"), effort)
         return {**chunk.meta, **base}, chunk.body, chunk.max_error
-    quantizer, error = choose_quantizer(kind, bound, values)
+    quantizer, error = choose_quantizer(kind, bound, values, length)
     lattice = quantize_frames(quantizer, values)
     entropy = ZstdResidualCodec(zstd_level, long_distance=effort == "fast")
     if count > 1:
@@ -217,6 +256,8 @@ def error_in_own_terms(kind: str, original, decoded) -> float:
         return math.inf
     x, y = rows_a[differ], rows_b[differ]
     if kind == "unit_vector" and x.shape[1] == 3:
+        if (x.any(axis=1) != y.any(axis=1)).any():
+            return math.inf   # a zero vector against a non-zero one: no direction to compare
         return math.degrees(float(angle_between(x, y).max()))
     if kind == "rotation" and x.shape[1] == 4:
         return math.degrees(float(rotation_angle(x, y).max()))

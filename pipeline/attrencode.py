@@ -62,7 +62,7 @@ def _job(tid, track, state, pending, values, options) -> dict:
     return {"values": values, "times": [float(t) for _, t in pending],
             "first": pending[0][0], "track": tid, "topology": state["topology"], "digest": state["digest"],
             "forest": state["forest"], "kind": track.kind, "bound": track.bound.as_dict(), "path": track.path,
-            "level": options.level, "effort": options.effort}
+            "level": options.level, "effort": options.effort, "length": track.length_limit()}
 
 
 def code_attribute_chunk(job: dict):
@@ -70,7 +70,7 @@ def code_attribute_chunk(job: dict):
     times = job["times"]
     try:
         chunk_meta, body, error = encode_attribute_chunk(job["values"], job["forest"], job["kind"], job["bound"],
-                                                         job["level"], job["effort"])
+                                                         job["level"], job["effort"], job.get("length"))
     except ToleranceError as exc:
         last = job["first"] + len(times) - 1
         raise ToleranceError(f"{job['path']} frames {job['first']}..{last}: {exc}") from None

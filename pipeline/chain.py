@@ -24,6 +24,7 @@ import stages.components  # noqa: F401
 import stages.entropy  # noqa: F401
 import stages.interpolate  # noqa: F401
 import stages.layout  # noqa: F401
+import stages.normal_length  # noqa: F401
 import stages.octahedral  # noqa: F401
 import stages.quantize  # noqa: F401
 import stages.quaternion  # noqa: F401

@@ -110,7 +110,10 @@ def _output_path(path: str, suffixes: tuple) -> str:
                    "units (velocities: per second), 1e-4rel (times the first frame's range) or lossless. "
                    "Repeatable, the last one naming a track wins. Defaults: normals and rotations "
                    "0.5deg, velocities the position tolerance x timeCodesPerSecond, colours 1/1024, "
-                   "widths and extent the position tolerance, other floats 1e-4rel, integers lossless.")
+                   "widths and extent the position tolerance, other floats 1e-4rel, integers lossless. "
+                   "NAME.length (normals.length=1e-3): the length bound of normals that are not unit "
+                   "length, a number, rel (times the first frame's longest normal; default 1e-4rel) or "
+                   "lossless (stored exactly, as before format 1.2).")
 @click.option("--workers", default=1, show_default=True, type=click.IntRange(1, 256),
               help="Processes coding chunks in parallel; the output is byte-identical for any number.")
 @click.option("--scheduler", metavar="ADDRESS",

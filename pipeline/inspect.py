@@ -120,6 +120,13 @@ def verify_against_source(path: str, source: str) -> dict:
     return out
 
 
+def _length_error(original, decoded) -> float:
+    from stages.normal_length import length_error
+    if original.shape != decoded.shape:
+        return float("inf")
+    return length_error(original, decoded)
+
+
 def _verify_attributes(reader, src, violations: list) -> list:
     """Every attribute track of the source against the file, in its kind's own terms."""
     from pipeline.attrchunk import error_in_own_terms
@@ -137,15 +144,25 @@ def _verify_attributes(reader, src, violations: list) -> list:
             violations.append(f"{track.path}: value blocks at {list(track.blocked)} in the source, "
                               f"{info.get('blocked', [])} in {reader.path}")
         decoded = reader.attribute_frames(track.path)  # both in time order: one chunk in memory
-        worst = 0.0
+        worst = worst_length = 0.0
+        lengths = "length_bound" in info   # format 1.2: normals' lengths have a bound of their own
         for time, values, _ in source.frames(track):
             got_time, got = next(decoded, (None, None))
             if got_time != time:
                 violations.append(f"{track.path}: sample {time:g} missing")
                 break
             worst = max(worst, error_in_own_terms(info["kind"], values, got))
+            if lengths:
+                worst_length = max(worst_length, _length_error(values, got))
         limit = 0.0 if key == "lossless" else float(limit)
-        rows.append({"path": track.path, "kind": info["kind"], "bound": info["bound"], "max_error": worst})
+        row = {"path": track.path, "kind": info["kind"], "bound": info["bound"], "max_error": worst}
+        rows.append(row)
         if worst > limit:
             violations.append(f"{track.path}: max error {worst:g} > bound {key} {limit:g}")
+        if lengths:
+            length_key, length_limit = next(iter(info["length_bound"].items()))
+            length_limit = 0.0 if length_key == "lossless" else float(length_limit)
+            row.update(length_bound=info["length_bound"], max_length_error=worst_length)
+            if worst_length > length_limit:
+                violations.append(f"{track.path}: max length error {worst_length:g} > length bound {length_limit:g}")
     return rows

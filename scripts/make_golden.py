@@ -197,6 +197,10 @@ def cases(work: str, out_dir: str):
         noise_stage(single, 1)
         yield "raw-key", noise, rel, None
         yield "one-frame", single, rel, None
+    if os.path.basename(os.path.normpath(out_dir)) >= "v1.2":
+        from production_attrs import scale_normals, write_attrs_stage
+        scaled = scale_normals(write_attrs_stage(os.path.join(work, "scaled.usdc"), n=6, frames=6, extras=False))
+        yield "attributes-normal-length", scaled, EncodeOptions(tolerance=1e-3), None   # octahedral-length
 
 
 def main(out_dir: str) -> None:

@@ -4,6 +4,7 @@ bytes, the ratio, per-attribute bytes and max error / bound, and the peak RSS of
 decoding (each in its own process, ``resource.getrusage``).
 
     PYTHONPATH=$PWD:$PWD/tests python scripts/measure_attrs.py [--n 141] [--frames 100] [--extras]
+        [--scaled-normals] [--bound normals.length=lossless ...]
 """
 from __future__ import annotations
 
@@ -22,13 +23,15 @@ _CHILD = """
 import json, resource, sys
 what, src, dst = sys.argv[1:4]
 if what == "write":
-    from production_attrs import write_attrs_stage
-    n, frames, extras, exported, jitter = json.loads(dst)
+    from production_attrs import scale_normals, write_attrs_stage
+    n, frames, extras, exported, jitter, scaled = json.loads(dst)
     write_attrs_stage(src, n=n, frames=frames, extras=extras, exported=exported, jitter=jitter)
+    if scaled:
+        scale_normals(src)
     out = {}
 elif what == "encode":
     from pipeline.encoder import EncodeOptions, encode_file
-    out = encode_file(src, dst, EncodeOptions()).as_dict()
+    out = encode_file(src, dst, EncodeOptions(bounds=tuple(json.loads(sys.argv[4])))).as_dict()
 else:
     import pipeline
     from pipeline.usdio import write_decoded_stage
@@ -54,11 +57,15 @@ def main():
     ap.add_argument("--exported", action="store_true",
                     help="normals and velocities computed from the float32 points, as an exporter writes them")
     ap.add_argument("--jitter", action="store_true", help="simulation-like noise on points, normals, velocities")
+    ap.add_argument("--scaled-normals", action="store_true",
+                    help="normals scaled by a smooth per-vertex factor (0.5..1.5), three zero per sample")
+    ap.add_argument("--bound", action="append", default=[], help="as animz encode --bound (repeatable)")
     args = ap.parse_args()
     with tempfile.TemporaryDirectory(prefix="animz-measure-") as tmp:
         src, dst, back = (os.path.join(tmp, n) for n in ("cache.usdc", "cache.animz", "back.usdc"))
-        _child("write", src, json.dumps([args.n, args.frames, args.extras, args.exported, args.jitter]))
-        enc = _child("encode", src, dst)
+        _child("write", src, json.dumps([args.n, args.frames, args.extras, args.exported, args.jitter,
+                                         args.scaled_normals]))
+        enc = _child("encode", src, dst, json.dumps(args.bound))
         dec = _child("decode", dst, back)
         usdc, animz = os.path.getsize(src), os.path.getsize(dst)
         vertices = args.n * args.n

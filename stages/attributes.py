@@ -26,6 +26,7 @@ POINT_VECTOR_NAMES = {"velocities": 1, "accelerations": 2}   # power of timeCode
 DEFAULT_ANGLE_DEG = 0.5
 DEFAULT_COLOUR = 1.0 / 1024
 DEFAULT_GENERIC_RELATIVE = 1e-4
+LENGTH_SUFFIX = ".length"   # --bound normals.length=...: the length bound of non-unit normals
 COLOUR_NAMES = {"primvars:displayColor", "primvars:displayOpacity"}
 SKIP = {"faceVertexCounts", "faceVertexIndices"}  # mesh topology: the point tracks' topology records
 
@@ -80,12 +81,18 @@ class AttributeTrack:
     times: tuple         # the sampled times, value blocks excluded
     bound: Bound = None
     blocked: tuple = ()  # the times whose sample is a value block (kept in the stored layer)
+    length_bound: Bound = None   # unit_vector tracks: the bound on lengths of normals not unit length
 
     def header_entry(self) -> dict:
         return {"path": self.path, "prim": self.prim, "attribute": self.attribute, "kind": self.kind,
                 "type": self.type_name, "interpolation": self.interpolation, "neighbours": self.neighbours,
                 "bound": self.bound.as_dict(), "samples": len(self.times),
-                **({"blocked": list(self.blocked)} if self.blocked else {})}
+                **({"blocked": list(self.blocked)} if self.blocked else {}),
+                **({"length_bound": self.length_bound.as_dict()} if self.length_bound else {})}
+
+    def length_limit(self) -> float | None:
+        """The absolute length bound of normals that are not unit length (None: kept exactly)."""
+        return self.length_bound.value if self.length_bound and self.length_bound.key == "absolute" else None
 
 
 def _numeric_dtype(type_name) -> tuple:
@@ -186,15 +193,35 @@ def resolve_bounds(stage, tracks, overrides, position_tolerance, lossless: bool)
     units (None when lossless)."""
     tcps = float(stage.GetTimeCodesPerSecond() or 24.0)
     for track in tracks:
-        chosen = None
+        chosen = length = None
         for name, bound in overrides:
             if _matches(track, name):
                 chosen = bound
+            elif track.kind == "unit_vector" and name.endswith(LENGTH_SUFFIX) and \
+                    _matches(track, name[:-len(LENGTH_SUFFIX)]):
+                length = bound
         bound = chosen or _default_bound(stage, track, position_tolerance, tcps, lossless)
         bound = _checked(track, bound)
         if bound.key == "relative":
             bound = Bound("absolute", bound.value * _first_range(stage, track))
         track.bound = bound
+        if track.kind == "unit_vector" and bound.key != "lossless":
+            track.length_bound = _length_bound(stage, track, length or Bound("relative", DEFAULT_GENERIC_RELATIVE))
+
+
+def _length_bound(stage, track: AttributeTrack, bound: Bound) -> Bound:
+    """Absolute (or lossless) length bound: ``rel`` is times the first frame's longest normal."""
+    if bound.key == "angle_deg":
+        raise ConfigError(f"--bound for {track.path}{LENGTH_SUFFIX}: a length, not an angle (e.g. 1e-4 or 1e-4rel), "
+                          f"or lossless")
+    if bound.key != "relative":
+        return bound
+    v = _first_values(stage, track.path, track.times[0])
+    v = np.asarray(v if v is not None else np.zeros((0, 3)), np.float64).reshape(-1, 3)
+    longest = np.sqrt((v * v).sum(axis=1)) if v.size else np.zeros(0)
+    longest = longest[np.isfinite(longest)]
+    scale = float(longest.max()) if longest.size and longest.max() > 0 else 1.0
+    return Bound("absolute", bound.value * scale)
 
 
 def _checked(track: AttributeTrack, bound: Bound) -> Bound:

@@ -122,6 +122,10 @@ class OctahedralQuantizer(Codec):
         return np.rint(np.clip(p, -1.0, 1.0) * self.scale).astype(np.int64)
 
     def _decode(self, lattice: np.ndarray) -> np.ndarray:
+        return self.directions(lattice).astype(_DTYPES[self.dtype])
+
+    def directions(self, lattice: np.ndarray) -> np.ndarray:
+        """Unit float64 vectors of a (..., 2) lattice."""
         p = np.asarray(lattice, np.float64) / self.scale
         if p.size and np.abs(p).max() > 1.0:
             raise ValueError("octahedral lattice value outside the square")
@@ -130,4 +134,4 @@ class OctahedralQuantizer(Codec):
         xy = np.where((z < 0)[..., None], folded, p)
         v = np.concatenate([xy, z[..., None]], axis=-1)
         v /= np.linalg.norm(v, axis=-1, keepdims=True)
-        return v.astype(_DTYPES[self.dtype])
+        return v

@@ -149,6 +149,24 @@ def _extras(stage, base, counts, idx, frames, particles, curves, instances):
         inst.GetIdsAttr().Set(Vt.Int64Array.FromNumpy(np.arange(instances, dtype=np.int64)), t)
 
 
+def scale_normals(path: str, prim: str = "/Root/Cloth", zeros: int = 3) -> str:
+    """Make a written stage's mesh normals non-unit: each scaled by a smooth factor of its
+    point (0.5..1.5, moving over time), the first ``zeros`` of every sample zero length."""
+    stage = Usd.Stage.Open(path)
+    normals = stage.GetAttributeAtPath(f"{prim}.normals")
+    points = stage.GetAttributeAtPath(f"{prim}.points")
+    idx = np.asarray(stage.GetAttributeAtPath(f"{prim}.faceVertexIndices").Get())
+    for t in normals.GetTimeSamples():
+        n = np.asarray(normals.Get(t), np.float64)
+        p = np.asarray(points.Get(t), np.float64)
+        p = p[idx] if len(n) == len(idx) else p   # faceVarying: each corner's point
+        n = n * (1.0 + 0.5 * np.sin(2 * p[:, 0] + 0.1 * t) * np.cos(p[:, 1]))[:, None]
+        n[:zeros] = 0.0
+        normals.Set(Vt.Vec3fArray.FromNumpy(_f32(n)), t)
+    stage.GetRootLayer().Save()
+    return path
+
+
 def write_points_only(path: str, frames: int = 8, count: int = 30, emitted: bool = False) -> str:
     """A stage with particles only (no mesh); ``emitted``: none at the first frame, then a
     growing number (a count change every frame)."""

@@ -24,6 +24,7 @@ from pipeline.chunkmeta import compact_config, full_config
 from stages.intra import RawIntra, TreeDeltaIntra, forest_from_faces
 from stages.keyframes import AdaptiveKeyframes, CostKeyframes
 from stages.layout import ResidualLayout
+from stages.normal_length import OctahedralLengthQuantizer, lengths
 from stages.octahedral import OctahedralQuantizer, angle_between
 from stages.quantize import Float32BitsQuantizer, UniformQuantizer
 from stages.quaternion import QuaternionQuantizer, rotation_angle
@@ -133,6 +134,24 @@ def _octahedral(codec, rng):
         codec.encoded_shape((3, 20, 4))
 
 
+def _octahedral_length(codec, rng):
+    vectors = _unit_rows(rng, (3, 20, 3)) * rng.uniform(0, 3, (3, 20, 1))
+    vectors[0, :2] = 0.0                                  # zero normals: exactly zero again
+    vectors = vectors.astype(codec.dtype)
+    back = _round_trip(codec, vectors, None)
+    assert back.dtype == vectors.dtype and not back[0, :2].any()
+    step = 1.0 / ((1 << (codec.bits - 1)) - 1)
+    live = lengths(vectors).reshape(-1) > 0
+    angles = angle_between(vectors.reshape(-1, 3)[live], back.reshape(-1, 3)[live])
+    assert np.degrees(angles).max() <= np.degrees(2.2 * step) + 0.05 * (codec.dtype == "float16")
+    slack = 4 * float(np.spacing(np.asarray(3.0 * np.sqrt(3), codec.dtype)))
+    assert np.abs(lengths(back) - lengths(vectors)).max() <= codec.length_step / 2 + slack
+    with pytest.raises(FormatError):
+        codec.encoded_shape((3, 20, 2))
+    with pytest.raises(ValueError):
+        codec.decode(np.array([[[0, 0, -1]]]))              # a negative length index
+
+
 def _quaternion(codec, rng):
     quats = _unit_rows(rng, (3, 20, 4)).astype(codec.dtype)
     back = _round_trip(codec, quats, None)
@@ -215,6 +234,11 @@ CONTRACTS = {
     "animz.quantize.octahedral": ([OctahedralQuantizer(12), OctahedralQuantizer(9, "float16"),
                                    OctahedralQuantizer(20, "float64")],
                                   [{"bits": 1}, {"bits": 25}, {"bits": "9"}, {"dtype": "int8"}], _octahedral),
+    "animz.quantize.octahedral-length": ([OctahedralLengthQuantizer(12, 1e-3), OctahedralLengthQuantizer(9, 0.01, "float16"),
+                                          OctahedralLengthQuantizer(20, 1e-6, "float64")],
+                                         [{"bits": 1}, {"length_step": 0}, {"length_step": -1e-3}, {"length_step": "x"},
+                                          {"length_step": float("inf")}, {"length_step": True}, {"dtype": "int8"}],
+                                         _octahedral_length),
     "animz.quantize.quaternion": ([QuaternionQuantizer(12), QuaternionQuantizer(10, "float16")],
                                   [{"bits": 0}, {"bits": 30}, {"dtype": "float128"}], _quaternion),
     "animz.quantize.components": ([ComponentQuantizer((0.01,)), ComponentQuantizer((0.5, 0.25, 0.125), "float64"),
