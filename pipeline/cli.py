@@ -297,7 +297,9 @@ def info(input_path, as_json):
                    f"{vertices_text(t['vertex_runs'])}, {t['chunks']} chunks, {t['bytes']:,} bytes, "
                    f"{_bits(t['bits_per_vertex_frame'])}")
     for a in report["attributes"]:
-        click.echo(f"  {a['path']} ({a['kind']}, {a['type']}, bound {json.dumps(a['bound'])}): {a['frames']} samples, "
+        lengths = f", length bound {json.dumps(a['length_bound'])}" if "length_bound" in a else ""
+        click.echo(f"  {a['path']} ({a['kind']}, {a['type']}, bound {json.dumps(a['bound'])}{lengths}): "
+                   f"{a['frames']} samples, "
                    f"{a['values']} values, {a['chunks']} chunks, {a['bytes']:,} bytes, "
                    f"{a['bits_per_value_frame']:.3f} bits per value per sample")
     for d in report["damage"]:

@@ -58,7 +58,8 @@ def _describe_attributes(reader) -> list:
         rows.append({"path": path, "kind": info["kind"], "type": info["type"], "bound": info["bound"],
                      "frames": sum(len(c.times) for c in chunks), "chunks": len(chunks), "bytes": nbytes,
                      "values": chunks[-1].ref.meta["vertices"] if chunks else 0,
-                     "bits_per_value_frame": 8 * nbytes / values if values else 0.0})
+                     "bits_per_value_frame": 8 * nbytes / values if values else 0.0,
+                     **({"length_bound": info["length_bound"]} if "length_bound" in info else {})})
     return rows
 
 
