@@ -99,11 +99,11 @@ def _with_length(values: np.ndarray, angle: float, length: float, top: float):
     for s in (step, step / 2):
         for bits in range(bits_for_angle(math.radians(angle)), MAX_BITS + 1):
             q = OctahedralLengthQuantizer(bits, s, values.dtype.name)
-            angle_error, length_error = measure_with_length(q, values)
-            if length_error > length:
+            angle_off, length_off = measure_with_length(q, values)
+            if length_off > length:
                 break   # more direction bits do not shorten the length's error
-            if angle_error <= angle:
-                return q, angle_error
+            if angle_off <= angle:
+                return q, angle_off
     return None, None
 
 

@@ -256,8 +256,8 @@ def frame(input_path, time, track, attribute, exact, output, as_json):
         _output_path(output, (".npy", ".usda") if attribute else (".npy", ".ply", ".obj", ".usda"))
     with pipeline.open(input_path) as reader:
         if attribute is None:
-            name = track or reader.tracks[0] if reader.tracks else track
             values, what = reader.frame(time, track=track, exact=exact), "points"
+            name = track or reader.tracks[0]   # frame() has refused a missing track
             if output:
                 write_frame(reader, track, time, values, output)
         else:

@@ -18,6 +18,7 @@ import numpy as np
 
 from stages.errors import ConfigError, InputError
 from stages.neighbours import neighbour_structure
+from stages.normal_length import lengths
 from stages.read import blocked_times
 
 # Kinds (what a bound means): position and vector, Euclidean per element (vector: per second);
@@ -217,8 +218,7 @@ def _length_bound(stage, track: AttributeTrack, bound: Bound) -> Bound:
     if bound.key != "relative":
         return bound
     v = _first_values(stage, track.path, track.times[0])
-    v = np.asarray(v if v is not None else np.zeros((0, 3)), np.float64).reshape(-1, 3)
-    longest = np.sqrt((v * v).sum(axis=1)) if v.size else np.zeros(0)
+    longest = lengths(np.asarray(v if v is not None else [], np.float64).reshape(-1, 3))
     longest = longest[np.isfinite(longest)]
     scale = float(longest.max()) if longest.size and longest.max() > 0 else 1.0
     return Bound("absolute", bound.value * scale)
