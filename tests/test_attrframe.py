@@ -17,7 +17,6 @@ import pipeline
 from pipeline.encoder import EncodeOptions, encode_file
 from pipeline.timesamples import bracket, interpolate
 from stages.errors import FrameNotFoundError
-from stages.octahedral import angle_between
 from stages.quaternion import rotation_angle
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
