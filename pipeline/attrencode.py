@@ -16,14 +16,15 @@ from stages.errors import ToleranceError
 
 
 def encode_attribute_tracks(sink, reader, tracks, first_id: int, options, summary, keyframes, known: dict,
-                            topologies: int) -> None:
-    """Append every attribute track's topology and attribute records to ``sink``.
-    ``known`` maps topology digests already written to their record ids (shared structures)."""
+                            topologies: int, prefix: str = "") -> int:
+    """Append every attribute track's topology and attribute records to ``sink``; returns the
+    count of topology records written so far. ``known`` maps topology digests already written
+    to their record ids (shared structures); ``prefix`` goes before summary names."""
     from pipeline.encoder import AttributeSummary
     source = AttributeReader(reader.stage, reader.path)
     for k, track in enumerate(tracks):
         tid = first_id + k
-        ts = AttributeSummary(path=track.path, kind=track.kind, bound=track.bound.as_dict())
+        ts = AttributeSummary(path=prefix + track.path, kind=track.kind, bound=track.bound.as_dict())
         summary.attributes.append(ts)
         state = {"digest": None, "vertices": None, "forest": None, "topology": None}
         pending, buffer = [], None   # (index, time) of the interval's frames; their values
@@ -56,6 +57,7 @@ def encode_attribute_tracks(sink, reader, tracks, first_id: int, options, summar
             ts.raw_bytes += values.nbytes
             summary.raw_attribute_bytes += values.nbytes
         flush()
+    return topologies
 
 
 def _job(tid, track, state, pending, values, options) -> dict:

@@ -29,8 +29,9 @@ RECORD_MAGIC = b"AZRC"
 TRAILER_MAGIC = b"AZEND\x00\x00\x01"
 
 KIND_LAYER, KIND_TOPOLOGY, KIND_CHUNK, KIND_INDEX, KIND_ASSET, KIND_ATTRIBUTE = 1, 2, 3, 4, 5, 6
+KIND_TREE_LAYER = 7  # format 1.2: one layer of a --keep-layers file (a 1.1 reader skips it as damage)
 KIND_NAMES = {KIND_LAYER: "layer", KIND_TOPOLOGY: "topology", KIND_CHUNK: "chunk", KIND_INDEX: "index",
-              KIND_ASSET: "asset", KIND_ATTRIBUTE: "attribute"}
+              KIND_ASSET: "asset", KIND_ATTRIBUTE: "attribute", KIND_TREE_LAYER: "tree_layer"}
 
 _FILE_HEAD = struct.Struct("<8sHHI")
 _RECORD_HEAD = struct.Struct("<4sB3xIQ")

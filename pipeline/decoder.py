@@ -10,7 +10,8 @@ import numpy as np
 
 from pipeline.chunk import decode_chunk, decode_chunk_frame, decode_chunk_frames, decode_chunk_stream
 from pipeline.attrchunk import decode_attribute_chunk
-from pipeline.container import KIND_ASSET, KIND_ATTRIBUTE, KIND_CHUNK, KIND_LAYER, KIND_TOPOLOGY, ContainerFile, RecordRef
+from pipeline.container import (KIND_ASSET, KIND_ATTRIBUTE, KIND_CHUNK, KIND_LAYER, KIND_TOPOLOGY, KIND_TREE_LAYER,
+                                ContainerFile, RecordRef)
 from pipeline.schema import check
 from pipeline.topology import forest_for, topology_from_body
 from stages.errors import CorruptChunkError, FormatError, FrameNotFoundError
@@ -77,11 +78,15 @@ class Reader:
         points = [e for e in entries if "kind" not in e]
         if entries[:len(points)] != points:
             raise FormatError(f"{self.path}: the header lists attribute tracks before point tracks")
-        self.tracks = [t["path"] for t in points]
-        self.attributes = [e["path"] for e in entries[len(points):]]
+        self.keep_layers = self.header.get("keep_layers")  # format 1.2: tracks named LAYER:PATH
+        if self.keep_layers is not None and not all("layer" in e for e in entries):
+            raise FormatError(f"{self.path}: a keep-layers header lists a track without its layer")
+        self.tracks = [self._qualified(t) for t in points]
+        self.attributes = [self._qualified(e) for e in entries[len(points):]]
         self._attribute_ids = {path: len(points) + i for i, path in enumerate(self.attributes)}
         attribute_chunks: dict[int, list] = {i: [] for i in self._attribute_ids.values()}
         self._layer = None
+        self.tree_layers: list[RecordRef] = []
         self._assets: list[RecordRef] = []
         self._topologies: dict[int, RecordRef] = {}
         chunks: dict[int, list] = {i: [] for i in range(len(self.tracks))}
@@ -90,6 +95,8 @@ class Reader:
                 self._layer = ref
             elif ref.kind == KIND_ASSET:
                 self._assets.append(ref)
+            elif ref.kind == KIND_TREE_LAYER:
+                self.tree_layers.append(ref)
             elif ref.kind == KIND_TOPOLOGY:
                 check(ref.meta, "topology", f"{self.path}: topology at byte {ref.offset}")
                 if ref.meta["id"] in self._topologies:
@@ -128,6 +135,9 @@ class Reader:
             self._chunks[track] = kept
             self._starts[track] = [e.times[0] for e in kept]
 
+    def _qualified(self, entry: dict) -> str:
+        return f"{entry['layer']}:{entry['path']}" if self.keep_layers is not None else entry["path"]
+
     def _track_id(self, track) -> int:
         if track is None:
             if len(self.tracks) != 1:
@@ -159,7 +169,24 @@ class Reader:
             raise FormatError(f"{self.path}: the layer record names unknown tracks")
         return shared
 
-    def static_layer_bytes(self) -> bytes:
+    def split(self, name: str) -> tuple:
+        """(layer name or None, prim or attribute path) of a track or attribute name."""
+        if self.keep_layers is None:
+            return None, name
+        layer, _, path = name.rpartition(":/")
+        return layer, "/" + path
+
+    def tree_layer_bytes(self, name: str) -> bytes:
+        """The stored copy of layer ``name`` of a keep-layers file, without its compressed samples."""
+        ref = next((r for r in self.tree_layers if r.meta.get("name") == name), None)
+        if ref is None:
+            raise FormatError(f"{self.path}: the stored layer {name!r} is missing")
+        return self._file.body(ref)
+
+    def static_layer_bytes(self, track=None) -> bytes:
+        """The stored USD layer (of a keep-layers file: the layer of ``track``, else the root's)."""
+        if self.keep_layers is not None:
+            return self.tree_layer_bytes(self.split(track)[0] if track else self.keep_layers["root"])
         if self._layer is None:
             raise FormatError(f"{self.path}: the stored USD layer is missing")
         return self._file.body(self._layer)

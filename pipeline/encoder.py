@@ -46,6 +46,7 @@ class EncodeOptions:
     mode: str = "bounded"           # or "interpolate": the paper's scheme, no error bound
     effort: str = "default"         # "fast": plan by bit cost, no affine search, zstd 3
     bounds: tuple = ()              # attribute bounds, "NAME=VALUE" (or a dict NAME -> VALUE); last wins
+    keep_layers: bool = False       # store every layer as its own record, not one flattened layer
 
     def __post_init__(self):
         given = sum(x is not None and x is not False for x in
@@ -226,15 +227,25 @@ def encode_file(src: str, dst: str, options: EncodeOptions, progress=None, worke
                 scheduler: str | None = None) -> EncodeSummary:
     """Encode ``src`` to ``dst`` atomically: the output name only ever holds a complete file."""
     started = _time.perf_counter()
-    reader = UsdMeshReader(src)
-    attributes = attribute_tracks(reader, options)
-    if not reader.tracks and not attributes:
-        raise InputError(f"{src}: no time-sampled geometry (mesh points or numeric arrays on geometry prims)")
-    summary = EncodeSummary(source=src, output=dst, source_bytes=stage_source_bytes(reader.stage, src))
+    if options.keep_layers:
+        from pipeline.layerencode import encode_layers_into
+        summary = EncodeSummary(source=src, output=dst, source_bytes=0)
+
+        def write(fh):
+            encode_layers_into(fh, src, options, summary, progress, workers, scheduler)
+    else:
+        reader = UsdMeshReader(src)
+        attributes = attribute_tracks(reader, options)
+        if not reader.tracks and not attributes:
+            raise InputError(f"{src}: no time-sampled geometry (mesh points or numeric arrays on geometry prims)")
+        summary = EncodeSummary(source=src, output=dst, source_bytes=stage_source_bytes(reader.stage, src))
+
+        def write(fh):
+            _encode_into(fh, reader, options, summary, progress, workers, scheduler, attributes)
     remove_stale_temporaries(dst)
     with atomic_output(dst, keep_suffix=False) as tmp:  # dst.tmp-PID: see remove_stale_temporaries
         with open(tmp, "wb") as fh:
-            _encode_into(fh, reader, options, summary, progress, workers, scheduler, attributes)
+            write(fh)
             fh.flush()
             os.fsync(fh.fileno())
     summary.output_bytes = os.path.getsize(dst)
@@ -271,19 +282,34 @@ def _position_tolerance(stage, options: EncodeOptions, prim_path: str):
     return None  # never any extent: nothing to be relative to, kept exactly
 
 
-def _encode_into(fh, reader: UsdMeshReader, options: EncodeOptions, summary: EncodeSummary, progress, workers=1,
-                 scheduler=None, attributes=()):
-    keyframes = FixedIntervalKeyframes(options.max_interval) if options.mode == "interpolate" \
+def keyframe_placer(options: EncodeOptions):
+    return FixedIntervalKeyframes(options.max_interval) if options.mode == "interpolate" \
         else CostKeyframes(options.max_interval)
+
+
+def file_header(options: EncodeOptions, keyframes, tracks: list, extra: dict | None = None) -> dict:
+    """The container header: the coding mode, the pipeline's configs and the ``tracks`` entries
+    (point tracks first, then attribute tracks), validated."""
     header = {
         "format": "animz", "format_version": list(FORMAT_VERSION), "writer": f"animz {__version__}",
         "mode": {**options.bound, **({"interpolate": True} if options.mode == "interpolate" else {})},
         "pipeline": [keyframes.get_config(), {"id": "animz.plan.search", "predictors": list(options.predictors),
                                                 "effort": options.effort, "zstd_level": options.level}],
-        "tracks": [{"path": t.path, "frames": len(t.times), **({"blocked": list(t.blocked)} if t.blocked else {})}
-                   for t in reader.tracks] + [a.header_entry() for a in attributes],
+        "tracks": tracks, **(extra or {}),
     }
     validate(header, "header", "container header")
+    return header
+
+
+def point_entries(reader: UsdMeshReader, extra: dict | None = None) -> list:
+    return [{"path": t.path, "frames": len(t.times), **({"blocked": list(t.blocked)} if t.blocked else {}),
+             **(extra or {})} for t in reader.tracks]
+
+
+def _encode_into(fh, reader: UsdMeshReader, options: EncodeOptions, summary: EncodeSummary, progress, workers=1,
+                 scheduler=None, attributes=()):
+    keyframes = keyframe_placer(options)
+    header = file_header(options, keyframes, point_entries(reader) + [a.header_entry() for a in attributes])
     writer = ContainerWriter(fh, header)
     shared = shared_topology_tracks(reader.stage, [t.path for t in reader.tracks])
     stored = {f"{t.path}.points": t.blocked for t in reader.tracks}
@@ -297,67 +323,83 @@ def _encode_into(fh, reader: UsdMeshReader, options: EncodeOptions, summary: Enc
         writer.append(KIND_ASSET, meta, body, {"name": meta["name"]})
         summary.asset_bytes += writer.offset - start
     with OrderedSink(writer, workers, scheduler) as sink:
-        topologies = 0
-        known = {}  # topology digest -> record id, for attribute tracks sharing a structure
-        for track_id, info in enumerate(reader.tracks):
-            ts = TrackSummary(path=info.path)
-            summary.tracks.append(ts)
-            state = {"digest": None, "topology": None, "forest": None, "vertices": None}
-            pending = []  # (frame index, time, points, cut-candidate strength): at most max_interval
-
-            def flush(count, target):
-                job = _chunk_job(track_id, state, pending[:count], ts, options, target)
-                del pending[:count]  # the job holds the frames now: not twice in memory while it is coded
-                sink.chunk(job, ts)
-
-            def settle(target=None, everything=False):
-                """Code the buffered frames up to the cut that saves the most bytes, if one
-                does (then, unless ``everything``, keep the rest buffered); else all of them."""
-                while pending:
-                    cut = _saving_cut(pending, keyframes, state["forest"], ts.tolerance, options)
-                    if cut is None:
-                        flush(len(pending), target)
-                        return
-                    flush(cut, (pending[cut][1], pending[cut][2]))
-                    if not everything:
-                        return
-
-            for frame_index, frame in enumerate(reader.frames(info.path)):
-                if ts.tolerance is None and not options.lossless:
-                    ts.tolerance = options.tolerance_for(frame.points)
-                digest = frame.topology.digest
-                vertices = frame.points.shape[0]
-                changed = digest != state["digest"] or vertices != state["vertices"]
-                strength = 0.0
-                if changed:
-                    settle(everything=True)
-                elif isinstance(keyframes, CostKeyframes):
-                    strength = keyframes.candidate_strength(
-                        *_cut_costs(frame.points, pending[-1][2], state["forest"], ts.tolerance))
-                if len(pending) >= keyframes.max_interval:
-                    settle((frame.time, frame.points))
-                if changed:
-                    if digest != state["digest"]:
-                        sink.record(KIND_TOPOLOGY, *topology_record(track_id, topologies, frame.topology), ts)
-                        state["topology"] = topologies
-                        known[digest] = topologies
-                        topologies += 1
-                    state.update(digest=digest, vertices=vertices,
-                                 forest=forest_for(frame.topology, vertices))
-                pending.append((frame_index, frame.time, frame.points, strength))
-                ts.frames += 1
-                ts.vertices = vertices
-                add_vertex_run(ts.vertex_runs, frame.time, vertices)
-                ts.vertex_frames += vertices
-                summary.raw_points_bytes += frame.points.nbytes
-                if progress:
-                    progress(1)
-            settle(everything=True)
-        if attributes:
-            from pipeline.attrencode import encode_attribute_tracks
-            encode_attribute_tracks(sink, reader, attributes, len(reader.tracks), options, summary,
-                                    keyframes, known, topologies)
+        encode_tracks(sink, reader, attributes, options, summary, progress, keyframes, TrackIds(0, len(reader.tracks)))
     writer.finish()
+
+
+@dataclass
+class TrackIds:
+    """Where one stage's tracks go in the file: the header index of its first point track and of
+    its first attribute track, the topology records written so far, their digests."""
+    point: int
+    attribute: int
+    topologies: int = 0
+    known: dict = field(default_factory=dict)  # topology digest -> record id (attribute tracks share them)
+    prefix: str = ""                           # before the summary's track names
+
+
+def encode_tracks(sink, reader: UsdMeshReader, attributes, options: EncodeOptions, summary: EncodeSummary,
+                  progress, keyframes, ids: TrackIds) -> None:
+    """Append the point tracks and attribute tracks of ``reader``'s stage to ``sink``."""
+    for k, info in enumerate(reader.tracks):
+        track_id = ids.point + k
+        ts = TrackSummary(path=ids.prefix + info.path)
+        summary.tracks.append(ts)
+        state = {"digest": None, "topology": None, "forest": None, "vertices": None}
+        pending = []  # (frame index, time, points, cut-candidate strength): at most max_interval
+
+        def flush(count, target):
+            job = _chunk_job(track_id, state, pending[:count], ts, options, target)
+            del pending[:count]  # the job holds the frames now: not twice in memory while it is coded
+            sink.chunk(job, ts)
+
+        def settle(target=None, everything=False):
+            """Code the buffered frames up to the cut that saves the most bytes, if one
+            does (then, unless ``everything``, keep the rest buffered); else all of them."""
+            while pending:
+                cut = _saving_cut(pending, keyframes, state["forest"], ts.tolerance, options)
+                if cut is None:
+                    flush(len(pending), target)
+                    return
+                flush(cut, (pending[cut][1], pending[cut][2]))
+                if not everything:
+                    return
+
+        for frame_index, frame in enumerate(reader.frames(info.path)):
+            if ts.tolerance is None and not options.lossless:
+                ts.tolerance = options.tolerance_for(frame.points)
+            digest = frame.topology.digest
+            vertices = frame.points.shape[0]
+            changed = digest != state["digest"] or vertices != state["vertices"]
+            strength = 0.0
+            if changed:
+                settle(everything=True)
+            elif isinstance(keyframes, CostKeyframes):
+                strength = keyframes.candidate_strength(
+                    *_cut_costs(frame.points, pending[-1][2], state["forest"], ts.tolerance))
+            if len(pending) >= keyframes.max_interval:
+                settle((frame.time, frame.points))
+            if changed:
+                if digest != state["digest"]:
+                    sink.record(KIND_TOPOLOGY, *topology_record(track_id, ids.topologies, frame.topology), ts)
+                    state["topology"] = ids.topologies
+                    ids.known[digest] = ids.topologies
+                    ids.topologies += 1
+                state.update(digest=digest, vertices=vertices,
+                             forest=forest_for(frame.topology, vertices))
+            pending.append((frame_index, frame.time, frame.points, strength))
+            ts.frames += 1
+            ts.vertices = vertices
+            add_vertex_run(ts.vertex_runs, frame.time, vertices)
+            ts.vertex_frames += vertices
+            summary.raw_points_bytes += frame.points.nbytes
+            if progress:
+                progress(1)
+        settle(everything=True)
+    if attributes:
+        from pipeline.attrencode import encode_attribute_tracks
+        ids.topologies = encode_attribute_tracks(sink, reader, attributes, ids.attribute, options, summary,
+                                                 keyframes, ids.known, ids.topologies, ids.prefix)
 
 
 class OrderedSink:

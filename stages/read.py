@@ -87,11 +87,13 @@ def blocked_times(attr) -> tuple:
 class UsdMeshReader:
     """Tracks and frames of one USD stage."""
 
-    def __init__(self, path: str):
+    def __init__(self, path: str, stage=None):
+        """``stage``: an open stage to read instead of opening ``path`` (which then only names
+        it in messages)."""
         from pxr import Usd, UsdGeom
 
         self.path = path
-        self.stage = open_stage(path)
+        self.stage = open_stage(path) if stage is None else stage
         self._meshes = {}
         tracks = []
         for prim in self.stage.Traverse(Usd.TraverseInstanceProxies(Usd.PrimDefaultPredicate)):

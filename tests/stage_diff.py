@@ -61,7 +61,8 @@ def _specs(layer) -> dict:
     found = {}
 
     def visit(path):
-        if path.IsPrimPath() or path.IsPrimPropertyPath() or path == Sdf.Path.absoluteRootPath:
+        if path.IsPrimPath() or path.IsPrimPropertyPath() or path.IsPrimVariantSelectionPath() \
+                or path == Sdf.Path.absoluteRootPath:
             found[path] = layer.GetObjectAtPath(path)
     layer.Traverse(Sdf.Path.absoluteRootPath, visit)
     return found
@@ -100,7 +101,10 @@ def _same(a, b, tolerance=None) -> bool:
 
 
 def _info(spec) -> dict:
-    return {key: spec.GetInfo(key) for key in spec.ListInfoKeys() if key not in ("timeSamples",)}
+    info = {key: spec.GetInfo(key) for key in spec.ListInfoKeys() if key not in ("timeSamples", "subLayerOffsets")}
+    if "subLayerOffsets" in spec.ListInfoKeys():  # no Python converter for the field itself
+        info["subLayerOffsets"] = [(o.offset, o.scale) for o in spec.layer.subLayerOffsets]
+    return info
 
 
 def _diff_spec(path, sa, sb, la, lb, tolerances, out):
@@ -162,7 +166,11 @@ def diff_stages(a, b, tolerances: dict | None = None) -> list:
     out = [f"composed prim {x} vs {y}" for x, y in zip(pa, pb) if x != y][:20]
     if len(pa) != len(pb):
         out.append(f"{len(pa)} composed prims vs {len(pb)}")
-    la, lb = _flat(sa), _flat(sb)
+    return out + _diff_layers(_flat(sa), _flat(sb), tolerances)
+
+
+def _diff_layers(la, lb, tolerances) -> list:
+    out = []
     specs_a, specs_b = _specs(la), _specs(lb)
     for path in sorted(set(specs_a) | set(specs_b)):
         if path not in specs_a or path not in specs_b:
@@ -170,3 +178,26 @@ def diff_stages(a, b, tolerances: dict | None = None) -> list:
             continue
         _diff_spec(path, specs_a[path], specs_b[path], la, lb, tolerances, out)
     return out
+
+
+LAYER_SUFFIXES = (".usd", ".usda", ".usdc", ".usdz")
+
+
+def _anchored_copy(layer):
+    """``layer`` with every asset path that names a file other than a layer anchored to the
+    layer's folder (arcs to layers stay as written: they name layers of the same tree)."""
+    from pxr import UsdUtils
+
+    copy = Sdf.Layer.CreateAnonymous("anchored.usda")
+    copy.TransferContent(layer)
+    UsdUtils.ModifyAssetPaths(copy, lambda p: p if not p or "#" in p or p.lower().endswith(LAYER_SUFFIXES)
+                              else layer.ComputeAbsolutePath(p))
+    return copy
+
+
+def diff_layers(a, b, tolerances: dict | None = None) -> list:
+    """Every difference between two layers (paths or Sdf.Layers), spec by spec as ``diff_stages``
+    compares flattened stages, variant contents included; asset paths of files that are not
+    layers are compared by what they name, each anchored to its own layer."""
+    la, lb = (_anchored_copy(Sdf.Layer.FindOrOpen(x) if isinstance(x, str) else x) for x in (a, b))
+    return _diff_layers(la, lb, tolerances or {})

@@ -1,0 +1,162 @@
+"""``--keep-layers``, the source side: the layers a stage is made of (root, sublayers,
+references, payloads, variant arcs, value clips and their manifests), each with its name in
+the decoded tree, a read-only view of it alone for the track readers, and its stored copy.
+
+Names are relative to the root layer's folder ("refs/char.usdc"); a layer outside that folder
+goes under ``_external/<8 hex digits of its folder>/<file name>``, and every arc to it is
+rewritten relative to the layer that authors it, as is every absolute path to a stored layer.
+Asset paths to other files (textures, colour configs) are anchored to absolute paths, as
+``Usd.Stage.Flatten`` anchors them (such files are not stored). Anonymous and session layers
+are not part of the structure and are not stored.
+"""
+from __future__ import annotations
+
+import hashlib
+import os
+import tempfile
+from dataclasses import dataclass
+
+from pipeline.usdio import TOPOLOGY_ATTRS
+from stages.errors import InputError
+from stages.read import USD_SUFFIXES
+
+EXTERNAL = "_external"
+ARC_FIELDS = ("references", "payload", "inheritPaths", "specializes", "variantSetNames", "variantSelection",
+              "clips", "clipSets", "instanceable", "active")
+
+
+@dataclass
+class SourceLayer:
+    name: str     # in the decoded tree, "/"-separated, relative to the root's folder
+    layer: object  # Sdf.Layer
+
+
+def source_layers(src: str) -> list:
+    """The root layer first, then every other layer it depends on, by name."""
+    from pxr import Sdf, Tf, UsdUtils
+
+    if src.lower().endswith(".usdz"):
+        raise InputError(f"{src}: --keep-layers reads loose layers; a .usdz package is stored flattened "
+                         f"(encode without --keep-layers)")
+    try:
+        layers, _, unresolved = UsdUtils.ComputeAllDependencies(Sdf.AssetPath(src))
+    except Tf.ErrorException as exc:
+        raise InputError(f"{src}: the layer structure cannot be read ({str(exc).strip().splitlines()[-1][:200]})") \
+            from None
+    missing = sorted(p for p in unresolved if p.lower().endswith(USD_SUFFIXES))
+    if missing:
+        raise InputError(f"{src}: --keep-layers: layer {missing[0]} cannot be resolved"
+                         + (f" (and {len(missing) - 1} more)" if len(missing) > 1 else ""))
+    root = Sdf.Layer.FindOrOpen(src)
+    folder = os.path.dirname(os.path.realpath(root.realPath))
+    found, names = [], {}
+    for layer in [root] + [l for l in layers if l.realPath and l.realPath != root.realPath]:
+        real = os.path.realpath(layer.realPath)
+        if real in names or layer.anonymous:
+            continue
+        if "[" in layer.identifier:
+            raise InputError(f"{src}: --keep-layers: layer {layer.identifier} lies inside a package")
+        names[real] = _name(real, folder)
+        found.append(SourceLayer(names[real], layer))
+    return [found[0]] + sorted(found[1:], key=lambda s: s.name)
+
+
+def _name(real: str, folder: str) -> str:
+    rel = os.path.relpath(real, folder)
+    if rel == os.pardir or rel.startswith(os.pardir + os.sep) or os.path.isabs(rel):
+        outside = hashlib.blake2b(os.path.dirname(real).encode(), digest_size=4).hexdigest()
+        return f"{EXTERNAL}/{outside}/{os.path.basename(real)}"
+    return rel.replace(os.sep, "/")
+
+
+def composed_types(stage) -> dict:
+    """(layer identifier, spec path) -> the composed type of the prim that spec opinions on: a
+    layer's ``over`` gives no type of its own, the view of it alone needs one."""
+    from pxr import Usd
+
+    types = {}
+    for prim in stage.Traverse(Usd.TraverseInstanceProxies(Usd.PrimAllPrimsPredicate)):
+        if prim.GetTypeName():
+            for spec in prim.GetPrimStack():
+                types.setdefault((spec.layer.identifier, str(spec.path)), str(prim.GetTypeName()))
+    return types
+
+
+def layer_view(source: SourceLayer, types: dict):
+    """A stage of ``source``'s layer alone: composition arcs, variant sets, clips, activation
+    and instancing cleared, every prim a typed ``def`` (its composed type when the layer has
+    none), so the track readers find every time-sampled array the layer authors, in its own
+    time. Arrays inside variants stay in the stored layer as authored."""
+    from pxr import Sdf, Usd
+
+    view = Sdf.Layer.CreateAnonymous("animz-view.usda")
+    view.TransferContent(source.layer)
+    view.subLayerPaths.clear()
+    stack = list(view.rootPrims)
+    while stack:
+        spec = stack.pop()
+        for key in ARC_FIELDS:
+            spec.ClearInfo(key)
+        for name in list(spec.variantSets.keys()):
+            del spec.variantSets[name]
+        spec.specifier = Sdf.SpecifierDef
+        composed = types.get((source.layer.identifier, str(spec.path)))
+        if not spec.typeName and composed:
+            spec.typeName = composed
+        stack.extend(spec.nameChildren)
+    return Usd.Stage.Open(view, Usd.Stage.LoadAll)
+
+
+def stored_layer(source: SourceLayer, by_real: dict, compressed: dict, shared: list) -> bytes:
+    """``source``'s layer as usdc bytes, arcs to the stored layers as the tree needs them, other
+    asset paths anchored, and the samples of ``compressed`` (spec path -> blocked times) left
+    out but for their value blocks; the topology of ``shared`` meshes is left to the topology
+    records."""
+    from pxr import Sdf, UsdUtils
+
+    copy = Sdf.Layer.CreateAnonymous("animz-stored.usdc")
+    copy.TransferContent(source.layer)
+    UsdUtils.ModifyAssetPaths(copy, lambda path: _asset_path(source, path, by_real))
+    for path, blocked in compressed.items():
+        spec_path = Sdf.Path(path)
+        for t in copy.ListTimeSamplesForPath(spec_path):
+            if t not in blocked:
+                copy.EraseTimeSample(spec_path, t)
+    for track in shared:
+        for name in TOPOLOGY_ATTRS:
+            copy.GetAttributeAtPath(Sdf.Path(track).AppendProperty(name)).ClearDefaultValue()
+    with tempfile.TemporaryDirectory(prefix="animz-") as tmp:
+        out = os.path.join(tmp, "layer.usdc")
+        if not copy.Export(out):
+            raise OSError(f"USD could not write the stored copy of {source.name}")
+        with open(out, "rb") as fh:
+            return fh.read()
+
+
+def _asset_path(source: SourceLayer, path: str, by_real: dict) -> str:
+    """The asset path ``source`` authors, as the decoded tree needs it (see the module doc)."""
+    if not path or "#" in path or "<" in path or "[" in path:
+        return path  # clip templates, UDIM tiles, package paths: as authored
+    target = os.path.realpath(source.layer.ComputeAbsolutePath(path))
+    name = by_real.get(target)
+    if name is None:
+        return path if path.lower().endswith(USD_SUFFIXES) else source.layer.ComputeAbsolutePath(path)
+    moved = name.startswith(EXTERNAL + "/") or source.name.startswith(EXTERNAL + "/")
+    if not moved and not os.path.isabs(path):
+        return path
+    rel = os.path.relpath(name, os.path.dirname(source.name) or ".").replace(os.sep, "/")
+    return rel if rel.startswith("../") else "./" + rel
+
+
+def shared_topology(source: SourceLayer, stage, track_paths) -> list:
+    """Meshes of ``track_paths`` whose static topology this layer itself authors (a layer that
+    only overrides points has none to leave to the records)."""
+    from pxr import Sdf
+
+    from pipeline.usdio import shared_topology_tracks
+    out = []
+    for track in shared_topology_tracks(stage, track_paths):
+        specs = [source.layer.GetAttributeAtPath(Sdf.Path(track).AppendProperty(n)) for n in TOPOLOGY_ATTRS]
+        if all(s is not None and s.HasDefaultValue() for s in specs):
+            out.append(track)
+    return out

@@ -1,0 +1,108 @@
+"""Decoding a ``--keep-layers`` file: every stored layer written back under its name beside the
+root layer (``out/shot.usda``, ``out/refs/char.usdc``, ``out/clips/cache.0001.usdc``), each by
+the flattened decoder (``usdio.write_decoded_stage``) through a view of the file restricted to
+that layer's tracks; or all of them in one usdz package."""
+from __future__ import annotations
+
+import os
+import tempfile
+
+from pipeline.atomic import atomic_output
+from stages.errors import FormatError
+
+
+class LayerView:
+    """One stored layer of a keep-layers file, with the part of the ``Reader`` interface that
+    ``write_decoded_stage`` reads; tracks and attributes by their paths in that layer."""
+
+    def __init__(self, reader, name: str):
+        self.reader, self.name, self.path = reader, name, f"{reader.path} (layer {name})"
+        prefix = f"{name}:"
+        self._points = {n[len(prefix):]: n for n in reader.tracks if n.startswith(prefix)}
+        self._attrs = {n[len(prefix):]: n for n in reader.attributes if n.startswith(prefix)}
+        self.tracks, self.attributes = list(self._points), list(self._attrs)
+        ref = next(r for r in reader.tree_layers if r.meta.get("name") == name)
+        self._shared = ref.meta.get("topology_from_records", [])
+        if not isinstance(self._shared, list) or not set(self._shared) <= set(self._points):
+            raise FormatError(f"{reader.path}: the stored layer {name!r} names unknown tracks")
+
+    def static_layer_bytes(self) -> bytes:
+        return self.reader.tree_layer_bytes(self.name)
+
+    def shared_topology_tracks(self) -> list:
+        return list(self._shared)
+
+    def packaged_files(self) -> list:
+        return []
+
+    def times(self, track):
+        return self.reader.times(self._points[track])
+
+    def topology(self, t, track):
+        return self.reader.topology(t, track=self._points[track])
+
+    def frames(self, start=None, stop=None, track=None):
+        return self.reader.frames(start, stop, track=self._points[track])
+
+    def attribute_info(self, path):
+        return self.reader.attribute_info(self._attrs[path])
+
+    def attribute_times(self, path):
+        return self.reader.attribute_times(self._attrs[path])
+
+    def attribute_frames(self, path, start=None, stop=None):
+        return self.reader.attribute_frames(self._attrs[path], start, stop)
+
+
+def _checked_name(reader, name) -> str:
+    if not isinstance(name, str) or not name or name.startswith("/") or "\\" in name \
+            or any(part in ("", ".", "..") for part in name.split("/")):
+        raise FormatError(f"{reader.path}: a stored layer has an unsafe name {name!r}")
+    return name
+
+
+def layer_names(reader) -> list:
+    """The stored layers' names, the root's first."""
+    root = reader.keep_layers.get("root")
+    names = [_checked_name(reader, r.meta.get("name")) for r in reader.tree_layers]
+    if root not in names or len(set(names)) != len(names):
+        raise FormatError(f"{reader.path}: the stored layers do not include the root {root!r} exactly once")
+    return [root] + [n for n in names if n != root]
+
+
+def write_layer_tree(reader, out_path: str, progress=None) -> int:
+    """Write every stored layer (the root as ``out_path``, the others at their names beside it;
+    ``.usdz``: one package holding them all); returns frames written. Nothing appears under
+    the output names until every layer is written; the root is moved in last."""
+    from pipeline.packaging import write_usdz
+    from pipeline.usdio import write_decoded_stage
+
+    names = layer_names(reader)
+    folder = os.path.dirname(os.path.abspath(out_path))
+    package = out_path.lower().endswith(".usdz")
+    root_name = names[0] if package else os.path.basename(out_path)
+    written = 0
+    with tempfile.TemporaryDirectory(dir=folder, prefix=".animz-tree-") as tmp:
+        files = []
+        for name in names:
+            rel = root_name if name == names[0] else name
+            target = os.path.join(tmp, *rel.split("/"))
+            os.makedirs(os.path.dirname(target), exist_ok=True)
+            written += write_decoded_stage(LayerView(reader, name), target, progress=progress)
+            files.append((rel, target))
+        if package:
+            with atomic_output(out_path) as tmp_out:
+                write_usdz(tmp_out, [(rel, _read(target)) for rel, target in files])
+            return written
+        for rel, target in files[1:] + files[:1]:  # the root last: once it is there, so is the tree
+            dest = os.path.join(folder, *rel.split("/"))
+            os.makedirs(os.path.dirname(dest), exist_ok=True)
+            if os.path.isdir(dest):
+                raise OSError(f"{dest}: a folder is in the way of a decoded layer")
+            os.replace(target, dest)  # the temporary folder is beside the output: same file system
+    return written
+
+
+def _read(path: str) -> bytes:
+    with open(path, "rb") as fh:
+        return fh.read()
