@@ -111,6 +111,10 @@ def _output_path(path: str, suffixes: tuple) -> str:
                    "Repeatable, the last one naming a track wins. Defaults: normals and rotations "
                    "0.5deg, velocities the position tolerance x timeCodesPerSecond, colours 1/1024, "
                    "widths and extent the position tolerance, other floats 1e-4rel, integers lossless.")
+@click.option("--keep-layers", is_flag=True,
+              help="Store every layer of the stage (sublayers, references, payloads, value clips) as "
+                   "its own record, its time-sampled arrays compressed in the layer's own time; decode "
+                   "writes the layer tree back. Default: one flattened, self-contained layer.")
 @click.option("--workers", default=1, show_default=True, type=click.IntRange(1, 256),
               help="Processes coding chunks in parallel; the output is byte-identical for any number.")
 @click.option("--scheduler", metavar="ADDRESS",
@@ -118,7 +122,7 @@ def _output_path(path: str, suffixes: tuple) -> str:
 @click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON.")
 @click.option("-q", "--quiet", is_flag=True, help="No progress bar.")
 def encode(input_path, output, tolerance, relative_tolerance, lossless, max_interval, effort, zstd_level, predictors,
-           mode, bounds, workers, scheduler, as_json, quiet):
+           mode, bounds, keep_layers, workers, scheduler, as_json, quiet):
     """Compress the animated meshes of a USD stage (.usd, .usda, .usdc, .usdz).
 
     Every vertex of every frame decodes within the tolerance of the original float32 point
@@ -132,7 +136,7 @@ def encode(input_path, output, tolerance, relative_tolerance, lossless, max_inte
     _output_path(output, (".animz",))
     options = EncodeOptions(tolerance=tolerance, relative_tolerance=relative_tolerance,
                             lossless=lossless, max_interval=max_interval, zstd_level=zstd_level,
-                            effort=effort, mode=mode, bounds=bounds,
+                            effort=effort, mode=mode, bounds=bounds, keep_layers=keep_layers,
                             **({"predictors": tuple(predictors)} if predictors else {}))
     frames = total_frames(UsdMeshReader(input_path))
     with click.progressbar(length=frames, label="encoding", file=sys.stderr,
@@ -145,7 +149,7 @@ def encode(input_path, output, tolerance, relative_tolerance, lossless, max_inte
         return
     click.echo(f"{input_path}: {report['source_bytes']:,} bytes (all layers of the composed stage) -> "
                f"{output}: {report['output_bytes']:,} bytes ({_times(report['ratio_vs_source'])})")
-    click.echo(f"  stored USD layer {report['layer_bytes']:,} bytes"
+    click.echo(f"  stored USD layer{'s' if keep_layers else ''} {report['layer_bytes']:,} bytes"
                + (f", packaged files {report['asset_bytes']:,} bytes" if report["asset_bytes"] else "")
                + f"; raw float32 points {report['raw_points_bytes']:,} bytes")
     for t in report["tracks"]:
@@ -213,6 +217,8 @@ def decode(input_path, output, frame_range, quiet):
     if start is not None and stop is not None and start >= stop:
         raise click.BadParameter(f"{frame_range}: empty range (START must be below END)", param_hint="--frames")
     with pipeline.open(input_path) as reader:
+        if reader.keep_layers is not None:
+            return _decode_tree(reader, output, frame_range, quiet)
         lo = -np.inf if start is None else start
         hi = np.inf if stop is None else stop
         all_times = [reader.times(t) for t in reader.tracks]
@@ -225,6 +231,21 @@ def decode(input_path, output, frame_range, quiet):
                                hidden=quiet or not sys.stderr.isatty()) as bar:
             n = write_decoded_stage(reader, output, start, stop, progress=bar.update)
     click.echo(f"{output}: {n} frames in {len(reader.tracks)} track(s)")
+
+
+def _decode_tree(reader, output, frame_range, quiet):
+    """A keep-layers file: every stored layer written back beside the root (or into one usdz)."""
+    from pipeline.layertree import layer_names, write_layer_tree
+
+    if frame_range is not None:
+        raise click.BadParameter("a --keep-layers file holds each layer's samples in that layer's own time "
+                                 "(layer offsets and value clips map them to the stage's), so a stage time "
+                                 "range does not say which samples to cut; decode it whole", param_hint="--frames")
+    total = sum(reader.times(t).size for t in reader.tracks)
+    with click.progressbar(length=total, label="decoding", file=sys.stderr,
+                           hidden=quiet or not sys.stderr.isatty()) as bar:
+        n = write_layer_tree(reader, output, progress=bar.update)
+    click.echo(f"{output}: {n} frames in {len(reader.tracks)} track(s), {len(layer_names(reader))} layers")
 
 
 @main.command()
@@ -265,7 +286,9 @@ def info(input_path, as_json):
                f"written by {report['writer']}, {report['bytes']:,} bytes"
                f"{'' if report['complete'] else ' (INCOMPLETE: no valid index; read by scanning)'}")
     click.echo(f"  mode: {json.dumps(report['mode'])}")
-    click.echo(f"  stored USD layer: {report['layer_bytes']:,} bytes"
+    click.echo((f"  stored USD layers ({len(report['layers'])}, kept as layers: {', '.join(report['layers'][:6])}"
+                f"{', ...' if len(report['layers']) > 6 else ''}): " if "layers" in report else "  stored USD layer: ")
+               + f"{report['layer_bytes']:,} bytes"
                + (f"; packaged files: {', '.join(a['name'] for a in report['assets'])}" if report["assets"] else ""))
     for t in report["tracks"]:
         click.echo(f"  {t['path']}: {t['frames']} frames (times {t['t0']:g}..{t['t1']:g}), "

@@ -47,11 +47,12 @@ def write_frame(reader, track, time, points: np.ndarray, path: str) -> None:
             from pxr import Usd, UsdGeom, Vt
 
             from pipeline.usdio import frame_stage_context
-            ancestors, units = frame_stage_context(reader, track or reader.tracks[0])
+            name = track or reader.tracks[0]
+            ancestors, units = frame_stage_context(reader, name)
             stage = Usd.Stage.CreateNew(p)
             for path, type_name in ancestors:  # parents typed as in the source (Xform, typeless)
                 stage.DefinePrim(path, type_name)
-            mesh = UsdGeom.Mesh.Define(stage, track or reader.tracks[0])
+            mesh = UsdGeom.Mesh.Define(stage, reader.split(name)[1])
             mesh.GetPointsAttr().Set(Vt.Vec3fArray.FromNumpy(np.ascontiguousarray(points)))
             mesh.GetFaceVertexCountsAttr().Set(Vt.IntArray.FromNumpy(topology.face_counts))
             mesh.GetFaceVertexIndicesAttr().Set(Vt.IntArray.FromNumpy(topology.face_indices))

@@ -4,7 +4,7 @@ from __future__ import annotations
 import os
 
 import pipeline
-from pipeline.container import KIND_ASSET, KIND_LAYER, KIND_TOPOLOGY
+from pipeline.container import KIND_ASSET, KIND_LAYER, KIND_TOPOLOGY, KIND_TREE_LAYER
 from pipeline.streams import QUANTIZERS, find_codec
 from pipeline.summary import add_vertex_run, ratio
 from stages.errors import CorruptChunkError, FormatError
@@ -41,7 +41,9 @@ def describe(path: str) -> dict:
         header = reader.header
         return {"path": path, "bytes": os.path.getsize(path), "format_version": header["format_version"],
                 "writer": header["writer"], "mode": header["mode"], "pipeline": header["pipeline"],
-                "layer_bytes": sum(r.end - r.offset for r in records if r.kind == KIND_LAYER),
+                "layer_bytes": sum(r.end - r.offset for r in records if r.kind in (KIND_LAYER, KIND_TREE_LAYER)),
+                **({"layers": [r.meta.get("name") for r in records if r.kind == KIND_TREE_LAYER]}
+                   if reader.keep_layers is not None else {}),
                 "assets": [{"name": r.meta.get("name"), "bytes": r.meta.get("bytes")}
                            for r in records if r.kind == KIND_ASSET],
                 "complete": reader.complete, "damage": reader.damage, "tracks": tracks,
@@ -65,10 +67,11 @@ def _describe_attributes(reader) -> list:
 def verify_file(path: str) -> dict:
     bad, ok = [], 0
     with pipeline.open(path) as reader:
-        try:
-            reader.static_layer_bytes()
-        except FormatError as exc:
-            bad.append(str(exc))
+        for name in ([r.meta.get("name") for r in reader.tree_layers] if reader.keep_layers is not None else [None]):
+            try:
+                reader.static_layer_bytes() if name is None else reader.tree_layer_bytes(name)
+            except FormatError as exc:
+                bad.append(str(exc))
         chunks = [(reader.decode, e) for tid in range(len(reader.tracks)) for e in reader.chunks(tid)]
         chunks += [(reader.decode_attribute, e) for a in reader.attributes for e in reader.attribute_chunks(a)]
         for decode, entry in chunks:
@@ -85,42 +88,59 @@ def verify_file(path: str) -> dict:
                 "frames_declared": declared, "frames_present": int(present)}
 
 
+def _source_readers(reader, source: str) -> list:
+    """(name prefix, UsdMeshReader) of what the file was made from: the composed stage, or for a
+    keep-layers file each layer alone, its tracks named LAYER:PATH."""
+    from stages.read import UsdMeshReader
+    if reader.keep_layers is None:
+        return [("", UsdMeshReader(source))]
+    from pipeline.layerset import composed_types, layer_view, source_layers
+    from stages.read import open_stage
+    types = composed_types(open_stage(source))
+    return [(f"{s.name}:", UsdMeshReader(f"{source} (layer {s.name})", stage=layer_view(s, types)))
+            for s in source_layers(source)]
+
+
 def verify_against_source(path: str, source: str) -> dict:
     """Decode every frame and compare with the source stage: the error bound of each track."""
-    import numpy as np
-
-    from stages.read import UsdMeshReader
-    src = UsdMeshReader(source)
-    out = {"tracks": [], "violations": []}
+    out = {"tracks": [], "violations": [], "attributes": []}
     with pipeline.open(path) as reader:
-        mode = reader.header["mode"]
-        for info in src.tracks:
-            if info.path not in reader.tracks:
-                out["violations"].append(f"{info.path}: missing from {path}")
-                continue
-            worst, tolerance = 0.0, mode.get("tolerance")
-            times = set(float(t) for t in reader.times(info.path))
-            for frame in src.frames(info.path):
-                if tolerance is None and "relative_tolerance" in mode:
-                    span = np.ptp(frame.points.astype(np.float64), axis=0)
-                    tolerance = mode["relative_tolerance"] * float(np.linalg.norm(span))
-                if frame.time not in times:
-                    out["violations"].append(f"{info.path}: frame {frame.time:g} missing")
-                    continue
-                dec = reader.frame(frame.time, info.path)
-                if mode.get("lossless"):
-                    if dec.tobytes() != frame.points.tobytes():
-                        out["violations"].append(f"{info.path}: frame {frame.time:g} not bit exact")
-                    continue
-                worst = max(worst, float(np.linalg.norm(dec.astype(np.float64) - frame.points, axis=1).max()))
-            out["tracks"].append({"path": info.path, "max_error": worst, "tolerance": tolerance})
-            if tolerance is not None and worst > tolerance and not mode.get("interpolate"):
-                out["violations"].append(f"{info.path}: max error {worst:g} > tolerance {tolerance:g}")
-        out["attributes"] = _verify_attributes(reader, src, out["violations"])
+        for prefix, src in _source_readers(reader, source):
+            _verify_points(reader, src, prefix, out)
+            out["attributes"] += _verify_attributes(reader, src, out["violations"], prefix)
     return out
 
 
-def _verify_attributes(reader, src, violations: list) -> list:
+def _verify_points(reader, src, prefix: str, out: dict) -> None:
+    import numpy as np
+
+    path, mode = reader.path, reader.header["mode"]
+    for info in src.tracks:
+        name = prefix + info.path
+        if name not in reader.tracks:
+            out["violations"].append(f"{name}: missing from {path}")
+            continue
+        worst, tolerance = 0.0, mode.get("tolerance")
+        times = set(float(t) for t in reader.times(name))
+        for frame in src.frames(info.path):
+            if tolerance is None and "relative_tolerance" in mode:
+                span = np.ptp(frame.points.astype(np.float64), axis=0)
+                tolerance = mode["relative_tolerance"] * float(np.linalg.norm(span))
+            if frame.time not in times:
+                out["violations"].append(f"{name}: frame {frame.time:g} missing")
+                continue
+            dec = reader.frame(frame.time, name)
+            if mode.get("lossless"):
+                if dec.tobytes() != frame.points.tobytes():
+                    out["violations"].append(f"{name}: frame {frame.time:g} not bit exact")
+                continue
+            worst = max(worst, float(np.linalg.norm(dec.astype(np.float64) - frame.points, axis=1).max()))
+        out["tracks"].append({"path": name, "max_error": worst, "tolerance": tolerance})
+        if tolerance is not None and worst > tolerance and not mode.get("interpolate"):
+            out["violations"].append(f"{name}: max error {worst:g} > tolerance {tolerance:g}")
+
+
+def _verify_attributes(reader, src, violations: list, prefix: str = "") -> list:
     """Every attribute track of the source against the file, in its kind's own terms."""
     from pipeline.attrchunk import error_in_own_terms
     from stages.attributes import AttributeReader, discover
@@ -128,24 +148,25 @@ def _verify_attributes(reader, src, violations: list) -> list:
     rows = []
     source = AttributeReader(src.stage, src.path)
     for track in discover(src.stage, [t.path for t in src.tracks]):
-        if track.path not in reader.attributes:
-            violations.append(f"{track.path}: time-sampled in the source, missing from {reader.path}")
+        name = prefix + track.path
+        if name not in reader.attributes:
+            violations.append(f"{name}: time-sampled in the source, missing from {reader.path}")
             continue
-        info = reader.attribute_info(track.path)
+        info = reader.attribute_info(name)
         key, limit = next(iter(info["bound"].items()))
         if tuple(info.get("blocked", ())) != tuple(track.blocked):
-            violations.append(f"{track.path}: value blocks at {list(track.blocked)} in the source, "
+            violations.append(f"{name}: value blocks at {list(track.blocked)} in the source, "
                               f"{info.get('blocked', [])} in {reader.path}")
-        decoded = reader.attribute_frames(track.path)  # both in time order: one chunk in memory
+        decoded = reader.attribute_frames(name)  # both in time order: one chunk in memory
         worst = 0.0
         for time, values, _ in source.frames(track):
             got_time, got = next(decoded, (None, None))
             if got_time != time:
-                violations.append(f"{track.path}: sample {time:g} missing")
+                violations.append(f"{name}: sample {time:g} missing")
                 break
             worst = max(worst, error_in_own_terms(info["kind"], values, got))
         limit = 0.0 if key == "lossless" else float(limit)
-        rows.append({"path": track.path, "kind": info["kind"], "bound": info["bound"], "max_error": worst})
+        rows.append({"path": name, "kind": info["kind"], "bound": info["bound"], "max_error": worst})
         if worst > limit:
-            violations.append(f"{track.path}: max error {worst:g} > bound {key} {limit:g}")
+            violations.append(f"{name}: max error {worst:g} > bound {key} {limit:g}")
     return rows

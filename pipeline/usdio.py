@@ -338,14 +338,14 @@ def _sampled_attributes(layer) -> list:
 
 
 def frame_stage_context(reader, track: str) -> tuple:
-    """([(ancestor path, type name)], {upAxis, metersPerUnit}) of ``track`` in the stored layer,
-    for writing one frame as a stage of its own."""
+    """([(ancestor path, type name)], {upAxis, metersPerUnit}) of ``track`` in the stored layer
+    (of a keep-layers file: the track's own layer), for writing one frame as a stage of its own."""
     from pxr import Sdf
 
     with tempfile.TemporaryDirectory(prefix="animz-") as tmp:
-        layer = open_static_layer(reader.static_layer_bytes(), tmp)
+        layer = open_static_layer(reader.static_layer_bytes(track), tmp)
         ancestors = []
-        for path in Sdf.Path(track).GetPrefixes()[:-1]:
+        for path in Sdf.Path(reader.split(track)[1]).GetPrefixes()[:-1]:
             spec = layer.GetPrimAtPath(path)
             ancestors.append((str(path), spec.typeName if spec else ""))
         root = layer.pseudoRoot
