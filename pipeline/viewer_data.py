@@ -131,7 +131,7 @@ class ArchiveView:
         self._ahead = ThreadPoolExecutor(1, thread_name_prefix="animz-read-ahead")
         self._tmp = tempfile.TemporaryDirectory(prefix="animz-view-")
         try:
-            self.stage = Usd.Stage.Open(open_static_layer(self.reader.static_layer_bytes(), self._tmp.name))
+            self.stage = self._open_stage()
             self.source = UsdMeshReader(source) if source else None
             self._source_times = {t.path: {time: i for i, time in enumerate(t.times)}
                                   for t in (self.source.tracks if self.source else [])}
@@ -142,6 +142,18 @@ class ArchiveView:
         except BaseException:
             self.close()
             raise
+
+    def _open_stage(self):
+        """The stored stage, for transforms, static meshes, frame rate and up axis; a keep-layers
+        file's layers are decoded into the temporary folder first, so that they compose."""
+        from pxr import Usd
+        if self.reader.keep_layers is None:
+            return Usd.Stage.Open(open_static_layer(self.reader.static_layer_bytes(), self._tmp.name))
+        from pipeline.layertree import write_layer_tree
+        root = os.path.join(self._tmp.name, "tree", os.path.basename(self.reader.keep_layers["root"]))
+        os.makedirs(os.path.dirname(root))
+        write_layer_tree(self.reader, root)
+        return Usd.Stage.Open(root)
 
     def close(self):
         self._ahead.shutdown(wait=True)
@@ -171,7 +183,7 @@ class ArchiveView:
         which is three.js's column-major element order)."""
         from pxr import Usd, UsdGeom
         with self.lock:
-            prim = self.stage.GetPrimAtPath(track)
+            prim = self.stage.GetPrimAtPath(self.reader.split(track)[1])  # keep-layers: in the root layer
             if not prim or not prim.IsA(UsdGeom.Xformable):
                 return [float(v) for v in np.eye(4).ravel()]
             m = UsdGeom.Xformable(prim).ComputeLocalToWorldTransform(Usd.TimeCode(t))
