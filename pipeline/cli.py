@@ -138,6 +138,9 @@ def encode(input_path, output, tolerance, relative_tolerance, lossless, max_inte
                             lossless=lossless, max_interval=max_interval, zstd_level=zstd_level,
                             effort=effort, mode=mode, bounds=bounds, keep_layers=keep_layers,
                             **({"predictors": tuple(predictors)} if predictors else {}))
+    if keep_layers:  # a layer that cannot be resolved fails here, before USD warns while composing
+        from pipeline.layerset import source_layers
+        source_layers(input_path)
     frames = total_frames(UsdMeshReader(input_path))
     with click.progressbar(length=frames, label="encoding", file=sys.stderr,
                            hidden=quiet or as_json or not sys.stderr.isatty()) as bar:

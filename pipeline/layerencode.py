@@ -17,8 +17,8 @@ def encode_layers_into(fh, src: str, options, summary, progress=None, workers: i
     from pipeline.encoder import (OrderedSink, TrackIds, attribute_tracks, encode_tracks, file_header,
                                   keyframe_placer, point_entries)
 
-    composed = open_stage(src)
     sources = source_layers(src)
+    composed = open_stage(src)
     summary.source_bytes = sum(os.path.getsize(s.layer.realPath) for s in sources)
     types = composed_types(composed)
     views = []

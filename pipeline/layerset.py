@@ -13,7 +13,9 @@ from __future__ import annotations
 
 import hashlib
 import os
+import sys
 import tempfile
+from contextlib import contextmanager
 from dataclasses import dataclass
 
 from pipeline.usdio import TOPOLOGY_ATTRS
@@ -39,7 +41,8 @@ def source_layers(src: str) -> list:
         raise InputError(f"{src}: --keep-layers reads loose layers; a .usdz package is stored flattened "
                          f"(encode without --keep-layers)")
     try:
-        layers, _, unresolved = UsdUtils.ComputeAllDependencies(Sdf.AssetPath(src))
+        with _usd_warnings_muted():  # what does not resolve is reported below, in one line
+            layers, _, unresolved = UsdUtils.ComputeAllDependencies(Sdf.AssetPath(src))
     except Tf.ErrorException as exc:
         raise InputError(f"{src}: the layer structure cannot be read ({str(exc).strip().splitlines()[-1][:200]})") \
             from None
@@ -59,6 +62,20 @@ def source_layers(src: str) -> list:
         names[real] = _name(real, folder)
         found.append(SourceLayer(names[real], layer))
     return [found[0]] + sorted(found[1:], key=lambda s: s.name)
+
+
+@contextmanager
+def _usd_warnings_muted():
+    """USD prints its warnings on file descriptor 2 from C++; hold them back for a moment."""
+    sys.stderr.flush()
+    saved = os.dup(2)
+    try:
+        with open(os.devnull, "w") as null:
+            os.dup2(null.fileno(), 2)
+            yield
+    finally:
+        os.dup2(saved, 2)
+        os.close(saved)
 
 
 def _name(real: str, folder: str) -> str:

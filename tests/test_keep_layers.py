@@ -1,0 +1,228 @@
+"""``--keep-layers``: every layer of a production-like stage stored as its own record and written
+back as a tree that composes to the same stage, each layer the same spec by spec but for the
+compressed values within their bounds."""
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from pxr import Sdf, Usd, UsdGeom, Vt
+
+import pipeline
+from helpers import grid, wave
+from pipeline.encoder import EncodeOptions, encode_file
+from pipeline.layertree import layer_names, write_layer_tree
+from production import make_production_stage
+from production_attrs import write_attrs_stage
+from stage_diff import Bound, diff_layers, diff_stages
+
+TOL = 1e-3
+CLI = [sys.executable, "-m", "pipeline.cli"]
+MEASURES = {"unit_vector": "angle", "rotation": "rotation", "generic": "component", "position": "euclidean",
+            "vector": "euclidean"}
+
+
+def run(*args):
+    return subprocess.run(CLI + [str(a) for a in args], capture_output=True, text=True)
+
+
+def make_tree(folder) -> str:
+    """The production stage, plus a referenced layer of every attribute kind (once with a layer
+    offset, once instanceable) and a referenced layer outside the root's folder."""
+    src = make_production_stage(os.path.join(folder, "src", "shot.usda"))
+    write_attrs_stage(os.path.join(folder, "src", "fx", "cloth.usdc"), n=33, frames=16, particles=40, curves=6,
+                      instances=4)
+    ext = Usd.Stage.CreateNew(os.path.join(folder, "lib", "ext.usda"))
+    base, counts, idx = grid(6, 4)
+    mesh = UsdGeom.Mesh.Define(ext, "/Ext/Body")
+    mesh.GetFaceVertexCountsAttr().Set(Vt.IntArray.FromNumpy(counts))
+    mesh.GetFaceVertexIndicesAttr().Set(Vt.IntArray.FromNumpy(idx))
+    for t in range(6):
+        mesh.GetPointsAttr().Set(Vt.Vec3fArray.FromNumpy(wave(base, t)), float(t))
+    ext.SetDefaultPrim(ext.GetPrimAtPath("/Ext"))
+    ext.GetRootLayer().Save()
+    stage = Usd.Stage.Open(src)
+    stage.DefinePrim("/Root/FX").GetReferences().AddReference("./fx/cloth.usdc", Sdf.LayerOffset(2.0, 1.0))
+    crowd = stage.DefinePrim("/Root/FXCopy")
+    crowd.GetReferences().AddReference("./fx/cloth.usdc")
+    crowd.SetInstanceable(True)
+    stage.DefinePrim("/Root/Ext").GetReferences().AddReference("../lib/ext.usda")
+    stage.GetRootLayer().Save()
+    return src
+
+
+def bounds_of(reader) -> dict:
+    """Bounds by attribute name (the largest of the tracks of that name) for the differ."""
+    out = {"points": Bound("euclidean", TOL)}
+    for path in reader.attributes:
+        info = reader.attribute_info(path)
+        if "lossless" not in info["bound"]:
+            bound = Bound(MEASURES[info["kind"]], next(iter(info["bound"].values())))
+            if info["attribute"] not in out or out[info["attribute"]].limit < bound.limit:
+                out[info["attribute"]] = bound
+    return out
+
+
+@pytest.fixture(scope="module")
+def tree(tmp_path_factory):
+    folder = str(tmp_path_factory.mktemp("tree"))
+    src = make_tree(folder)
+    dst = os.path.join(folder, "shot.animz")
+    summary = encode_file(src, dst, EncodeOptions(tolerance=TOL, keep_layers=True))
+    out = os.path.join(folder, "out", "shot.usda")
+    os.makedirs(os.path.dirname(out))
+    with pipeline.open(dst) as reader:
+        write_layer_tree(reader, out)
+        tolerances = bounds_of(reader)
+        names = layer_names(reader)
+    return {"folder": folder, "src": src, "dst": dst, "out": out, "summary": summary, "tolerances": tolerances,
+            "names": names}
+
+
+def test_the_tree_composes_to_the_same_stage(tree):
+    assert diff_stages(tree["src"], tree["out"], tree["tolerances"]) == []
+    assert diff_stages(tree["src"], tree["out"], {}) != []  # the points did change, within the bound
+
+
+def test_every_layer_is_stored_and_written_back_under_its_name(tree):
+    external = [n for n in tree["names"] if n.startswith("_external/")]
+    assert len(external) == 1 and external[0].endswith("/ext.usda")
+    assert set(tree["names"]) - set(external) == {
+        "shot.usda", "fx/cloth.usdc", "layers/lights.usda", "assets/prop/prop.usda", "assets/spin.usda",
+        "clips/cache0.usdc", "clips/cache1.usdc"}
+    out_folder = os.path.dirname(tree["out"])
+    written = {os.path.relpath(os.path.join(d, f), out_folder).replace(os.sep, "/")
+               for d, _, files in os.walk(out_folder) for f in files}
+    assert written == set(tree["names"])
+    root = Sdf.Layer.FindOrOpen(tree["out"])
+    assert list(root.subLayerPaths) == ["./layers/lights.usda"]  # arcs inside the tree: as authored
+    refs = root.GetPrimAtPath("/Root/Ext").referenceList.GetAddedOrExplicitItems()
+    assert [r.assetPath for r in refs] == ["./" + external[0]]   # outside: rewritten into the tree
+
+
+def test_each_layer_equals_its_source_spec_by_spec(tree):
+    src_folder = os.path.dirname(tree["src"])
+    out_folder = os.path.dirname(tree["out"])
+    for name in tree["names"]:
+        source = source_of(tree, name)
+        decoded = os.path.join(out_folder, name)
+        diff = diff_layers(source, decoded, tree["tolerances"])
+        if name.startswith("_external/"):  # the one arc from the root: none in this layer
+            assert diff == [], name
+        elif name == "shot.usda":
+            assert [d for d in diff if not d.startswith("/Root/Ext: metadata references")] == []
+        else:
+            assert diff == [], name
+    animated = ("shot.usda", "fx/cloth.usdc", "clips/cache0.usdc")
+    for name in animated:  # and the differ sees the compressed values move without the bounds
+        assert diff_layers(os.path.join(src_folder, name), os.path.join(out_folder, name)) != []
+
+
+def source_of(tree, name: str) -> str:
+    return os.path.join(tree["folder"], "lib", "ext.usda") if name.startswith("_external/") \
+        else os.path.join(os.path.dirname(tree["src"]), name)
+
+
+def test_arrays_are_compressed_in_each_layers_own_time(tree):
+    with pipeline.open(tree["dst"]) as reader:
+        assert "fx/cloth.usdc:/Root/Cloth" in reader.tracks
+        assert {"fx/cloth.usdc:/Root/Cloth.normals", "fx/cloth.usdc:/Root/Cloth.velocities"} <= set(reader.attributes)
+        times = reader.times("fx/cloth.usdc:/Root/Cloth")
+        source = Usd.Stage.Open(os.path.join(os.path.dirname(tree["src"]), "fx", "cloth.usdc"))
+        attr = source.GetAttributeAtPath("/Root/Cloth.points")
+        assert times.tolist() == attr.GetTimeSamples()  # 1..8, not shifted by the reference's offset of 2
+        got = reader.frame(times[3], "fx/cloth.usdc:/Root/Cloth")
+        assert np.linalg.norm(got - np.asarray(attr.Get(times[3])), axis=1).max() <= TOL
+        clip = reader.times("clips/cache1.usdc:/Cache/Mesh")
+        assert len(clip) == 6
+        stored = tmp_layer(reader.tree_layer_bytes("fx/cloth.usdc"))
+        for attr in ("points", "normals", "velocities"):  # their samples live in the chunks only
+            assert stored.ListTimeSamplesForPath(f"/Root/Cloth.{attr}") == []
+        assert stored.GetAttributeAtPath("/Root/Cloth.faceVertexIndices") is not None
+
+
+def tmp_layer(data: bytes):
+    import tempfile
+    folder = tempfile.mkdtemp(prefix="animz-test-")
+    path = os.path.join(folder, "stored.usdc")
+    with open(path, "wb") as fh:
+        fh.write(data)
+    return Sdf.Layer.FindOrOpen(path)
+
+
+def test_much_smaller_than_the_source_layers_and_deterministic(tree, tmp_path):
+    source_bytes = sum(os.path.getsize(source_of(tree, name)) for name in tree["names"])
+    assert tree["summary"].source_bytes == source_bytes
+    assert os.path.getsize(tree["dst"]) * 4 < source_bytes
+    again = str(tmp_path / "again.animz")
+    encode_file(tree["src"], again, EncodeOptions(tolerance=TOL, keep_layers=True), workers=2)
+    with open(again, "rb") as a, open(tree["dst"], "rb") as b:
+        assert a.read() == b.read()
+
+
+def test_the_flattened_mode_stays_the_default(tree, tmp_path):
+    flat = str(tmp_path / "flat.animz")
+    encode_file(tree["src"], flat, EncodeOptions(tolerance=TOL))
+    with pipeline.open(flat) as reader, pipeline.open(tree["dst"]) as kept:
+        assert reader.keep_layers is None and "/Root/FX/Cloth" in reader.tracks
+        assert kept.keep_layers == {"root": "shot.usda", "position_bound": kept.header["keep_layers"]["position_bound"]}
+
+
+def test_a_usdz_holds_every_layer_and_composes_the_same(tree, tmp_path):
+    out = str(tmp_path / "pkg.usdz")
+    with pipeline.open(tree["dst"]) as reader:
+        write_layer_tree(reader, out)
+    import zipfile
+    with zipfile.ZipFile(out) as zf:
+        assert zf.namelist()[0] == "shot.usda" and set(zf.namelist()) == set(tree["names"])
+    assert diff_stages(tree["src"], out, tree["tolerances"]) == []
+
+
+def test_cli_decode_verify_info_and_frame(tree, tmp_path):
+    out = tmp_path / "cli" / "back.usdc"
+    out.parent.mkdir()
+    done = run("decode", tree["dst"], "-o", out)
+    assert done.returncode == 0, done.stderr
+    assert (out.parent / "clips" / "cache0.usdc").is_file()
+    assert diff_stages(tree["src"], str(out), tree["tolerances"]) == []
+    sliced = run("decode", tree["dst"], "-o", tmp_path / "s.usda", "--frames", "1:2")
+    assert sliced.returncode == 2 and "own time" in sliced.stderr and len(sliced.stderr.strip().splitlines()) == 1
+    verified = run("verify", tree["dst"], "--source", tree["src"])
+    assert verified.returncode == 0, verified.stdout + verified.stderr
+    assert "clips/cache1.usdc:/Cache/Mesh: max error" in verified.stdout
+    info = run("info", tree["dst"])
+    assert "kept as layers" in info.stdout and "fx/cloth.usdc:/Root/Cloth.normals" in info.stdout
+    frame = run("frame", tree["dst"], "3", "--track", "shot.usda:/Root/Geo/M", "-o", tmp_path / "f.usda")
+    assert frame.returncode == 0, frame.stderr
+    assert Usd.Stage.Open(str(tmp_path / "f.usda")).GetPrimAtPath("/Root/Geo/M").IsA(UsdGeom.Mesh)
+
+
+def test_an_unresolvable_layer_is_a_one_line_error(tmp_path):
+    src = make_production_stage(str(tmp_path / "shot.usda"), features=("deforming_mesh",))
+    stage = Usd.Stage.Open(src)
+    stage.DefinePrim("/Root/Missing").GetReferences().AddReference("./nowhere/gone.usda")
+    stage.GetRootLayer().Save()
+    dst = tmp_path / "x.animz"
+    done = run("encode", src, "-o", dst, "--keep-layers", "-q")
+    assert done.returncode == 1 and not dst.exists()
+    assert done.stderr.startswith("animz: error:") and "gone.usda cannot be resolved" in done.stderr
+    assert len(done.stderr.strip().splitlines()) == 1
+    assert run("encode", src, "-o", dst, "-q").returncode == 0  # flattened, the missing reference is ignored
+
+
+def test_a_failed_decode_leaves_no_part_of_the_tree(tree, tmp_path, monkeypatch):
+    import pipeline.usdio
+    real, calls = pipeline.usdio.write_decoded_stage, []
+
+    def failing(view, target, **kw):
+        calls.append(view.name)
+        if len(calls) == 3:
+            raise OSError("disk full")
+        return real(view, target, **kw)
+    monkeypatch.setattr(pipeline.usdio, "write_decoded_stage", failing)
+    out = tmp_path / "t" / "shot.usda"
+    out.parent.mkdir()
+    with pipeline.open(tree["dst"]) as reader, pytest.raises(OSError):
+        write_layer_tree(reader, str(out))
+    assert len(calls) == 3 and os.listdir(out.parent) == []
