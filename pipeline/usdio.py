@@ -15,7 +15,7 @@ import tempfile
 import numpy as np
 
 from pipeline.atomic import atomic_output
-from stages.errors import FormatError, FrameNotFoundError
+from stages.errors import ConfigError, FormatError, FrameNotFoundError
 from stages.read import blocked_times
 
 TOPOLOGY_ATTRS = ("faceVertexCounts", "faceVertexIndices")

@@ -159,6 +159,21 @@ def attributes_stage(path: str) -> None:
     stage.GetRootLayer().Save()
 
 
+def layer_tree_stage(folder: str) -> str:
+    """Format 1.2's tree layers: a root layer whose mesh takes its points from two value-clip
+    layers, and a reference (with a layer offset) to a layer of attribute tracks."""
+    from pxr import Sdf, Usd
+    from helpers import make_clip_stage
+
+    os.makedirs(os.path.join(folder, "fx"))
+    root = make_clip_stage(folder, frames=6)
+    attributes_stage(os.path.join(folder, "fx", "attrs.usdc"))
+    stage = Usd.Stage.Open(root)
+    stage.DefinePrim("/Fx").GetReferences().AddReference("./fx/attrs.usdc", Sdf.LayerOffset(1.0, 1.0))
+    stage.GetRootLayer().Save()
+    return root
+
+
 def cases(work: str, out_dir: str):
     """(name, source stage, options, forced plan or None) of the golden files of ``out_dir``'s version."""
     from helpers import make_stage
@@ -197,6 +212,9 @@ def cases(work: str, out_dir: str):
         noise_stage(single, 1)
         yield "raw-key", noise, rel, None
         yield "one-frame", single, rel, None
+    if os.path.basename(os.path.normpath(out_dir)) >= "v1.2":
+        yield "keep-layers", layer_tree_stage(os.path.join(work, "tree")), \
+            EncodeOptions(tolerance=1e-3, keep_layers=True), None
 
 
 def main(out_dir: str) -> None:

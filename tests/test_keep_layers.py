@@ -170,9 +170,10 @@ def test_the_flattened_mode_stays_the_default(tree, tmp_path):
 
 
 def test_a_usdz_holds_every_layer_and_composes_the_same(tree, tmp_path):
+    from pipeline.usdio import write_decoded_stage
     out = str(tmp_path / "pkg.usdz")
     with pipeline.open(tree["dst"]) as reader:
-        write_layer_tree(reader, out)
+        write_decoded_stage(reader, out)  # the flattened decoder's entry point writes the tree too
     import zipfile
     with zipfile.ZipFile(out) as zf:
         assert zf.namelist()[0] == "shot.usda" and set(zf.namelist()) == set(tree["names"])
