@@ -200,9 +200,16 @@ def write_decoded_stage(reader, out_path: str, start=None, stop=None, progress=N
     Crate outputs (.usdc, .usd) are written in place and saved every ``SAVE_EVERY`` bytes of
     samples: saved crate values live in the file, not in memory, so memory stays bounded by
     a chunk or two whatever the shot's length. Text (.usda) layers and packages are held
-    whole, then exported."""
+    whole, then exported. A ``--keep-layers`` file (format 1.2) writes its tree of layers
+    (``pipeline.layertree``), and cannot be sliced."""
     from pxr import Sdf, Tf, Vt
 
+    if getattr(reader, "keep_layers", None) is not None:
+        from pipeline.layertree import write_layer_tree
+        if start is not None or stop is not None:
+            raise ConfigError(f"{reader.path}: a --keep-layers file holds each layer's samples in that layer's "
+                              f"own time; it is decoded whole")
+        return write_layer_tree(reader, out_path, progress)
     written = 0
     package = out_path.lower().endswith(".usdz")
     crate = not package and os.path.splitext(out_path)[1].lower() in (".usdc", ".usd")

@@ -227,3 +227,14 @@ def test_a_failed_decode_leaves_no_part_of_the_tree(tree, tmp_path, monkeypatch)
     with pipeline.open(tree["dst"]) as reader, pytest.raises(OSError):
         write_layer_tree(reader, str(out))
     assert len(calls) == 3 and os.listdir(out.parent) == []
+
+
+def test_run_configs_carry_keep_layers(tmp_path):
+    from pipeline.batch import OPTION_KEYS, load_config
+    config = tmp_path / "run.json"
+    config.write_text('{"keep_layers": true, "tolerance": 0.001}')
+    options = {k: v for k, v in load_config(str(config)).items() if k in OPTION_KEYS}
+    assert EncodeOptions(**options).keep_layers is True
+    config.write_text('{"keep_layers": "yes"}')
+    with pytest.raises(Exception, match="keep_layers"):
+        load_config(str(config))
