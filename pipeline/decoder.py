@@ -171,7 +171,7 @@ class Reader:
 
     def split(self, name: str) -> tuple:
         """(layer name or None, prim or attribute path) of a track or attribute name."""
-        if self.keep_layers is None:
+        if self.keep_layers is None or ":/" not in name:
             return None, name
         layer, _, path = name.rpartition(":/")
         return layer, "/" + path

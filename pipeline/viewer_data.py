@@ -111,9 +111,6 @@ class ArchiveView:
     """What the page asks for, computed from one .animz file (and its source stage, if given)."""
 
     def __init__(self, path: str, source: str | None = None, cache_mb: int = 512):
-        from pxr import Usd
-
-        from pipeline.usdio import open_static_layer
         from stages.read import UsdMeshReader
 
         if not os.path.isfile(path):
@@ -147,6 +144,8 @@ class ArchiveView:
         """The stored stage, for transforms, static meshes, frame rate and up axis; a keep-layers
         file's layers are decoded into the temporary folder first, so that they compose."""
         from pxr import Usd
+
+        from pipeline.usdio import open_static_layer
         if self.reader.keep_layers is None:
             return Usd.Stage.Open(open_static_layer(self.reader.static_layer_bytes(), self._tmp.name))
         from pipeline.layertree import write_layer_tree

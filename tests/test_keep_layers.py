@@ -238,3 +238,16 @@ def test_run_configs_carry_keep_layers(tmp_path):
     config.write_text('{"keep_layers": "yes"}')
     with pytest.raises(Exception, match="keep_layers"):
         load_config(str(config))
+
+
+def test_the_viewer_serves_the_layer_tracks(tree):
+    from pipeline.viewer_data import ArchiveView
+    view = ArchiveView(tree["dst"])
+    try:
+        names = [t["path"] for t in view.info["tracks"]]
+        assert "clips/cache1.usdc:/Cache/Mesh" in names and view.info["up_axis"] == "Z"
+        body = view.frame({"track": ["shot.usda:/Root/Geo/M"], "t": ["1"]})[0]
+        with pipeline.open(tree["dst"]) as reader:
+            assert bytes(body) == reader.frame(1.0, "shot.usda:/Root/Geo/M").astype("<f4").tobytes()
+    finally:
+        view.close()
