@@ -13,40 +13,53 @@ from stages.read import UsdMeshReader, open_stage
 POSITION_BOUND = "each track's own, as a flattened file: from its first frame in its layer's time"
 
 
+def _layer_reader(src: str, source, types) -> UsdMeshReader:
+    return UsdMeshReader(f"{src} (layer {source.name})", stage=layer_view(source, types))
+
+
 def encode_layers_into(fh, src: str, options, summary, progress=None, workers: int = 1, scheduler=None) -> None:
+    """Header, one tree layer record per layer, then each layer's tracks. A layer's view is
+    built twice (to list its tracks, then to code them), so one layer's copy is in memory at a
+    time rather than all of them."""
     from pipeline.encoder import (OrderedSink, TrackIds, attribute_tracks, encode_tracks, file_header,
                                   keyframe_placer, point_entries)
 
     sources = source_layers(src)
-    composed = open_stage(src)
     summary.source_bytes = sum(os.path.getsize(s.layer.realPath) for s in sources)
-    types = composed_types(composed)
-    views = []
+    types = composed_types(open_stage(src))
+    plans = []  # (source, point entries, attribute tracks, compressed spec paths, shared topology tracks)
     for source in sources:
-        reader = UsdMeshReader(f"{src} (layer {source.name})", stage=layer_view(source, types))
-        views.append((source, reader, attribute_tracks(reader, options)))
-    if not any(r.tracks or a for _, r, a in views):
-        raise InputError(f"{src}: no time-sampled geometry in any of its {len(views)} layers")
-    points = [e for source, r, _ in views for e in point_entries(r, {"layer": source.name})]
-    attrs = [{**a.header_entry(), "layer": source.name} for source, _, attributes in views for a in attributes]
+        reader = _layer_reader(src, source, types)
+        attributes = attribute_tracks(reader, options)
+        compressed = {f"{t.path}.points": t.blocked for t in reader.tracks}
+        compressed.update({a.path: a.blocked for a in attributes})
+        plans.append((source, point_entries(reader, {"layer": source.name}), attributes, compressed,
+                      shared_topology(source, reader.stage, [t.path for t in reader.tracks])))
+        del reader
+    if not any(points or attributes for _, points, attributes, _, _ in plans):
+        raise InputError(f"{src}: no time-sampled geometry in any of its {len(plans)} layers")
+    points = [e for _, entries, _, _, _ in plans for e in entries]
+    attrs = [{**a.header_entry(), "layer": source.name} for source, _, attributes, _, _ in plans for a in attributes]
     keyframes = keyframe_placer(options)
     header = file_header(options, keyframes, points + attrs,
                          {"keep_layers": {"root": sources[0].name, "position_bound": POSITION_BOUND}})
     writer = ContainerWriter(fh, header)
     by_real = {os.path.realpath(s.layer.realPath): s.name for s in sources}
-    for source, reader, attributes in views:
-        compressed = {f"{t.path}.points": t.blocked for t in reader.tracks}
-        compressed.update({a.path: a.blocked for a in attributes})
-        shared = shared_topology(source, reader.stage, [t.path for t in reader.tracks])
+    for source, _, _, compressed, shared in plans:
         start = writer.offset
         writer.append(KIND_TREE_LAYER, {"name": source.name, "format": "usdc", "topology_from_records": shared},
                       stored_layer(source, by_real, compressed, shared), {"name": source.name})
         summary.layer_bytes += writer.offset - start
     ids = TrackIds(0, len(points))
     with OrderedSink(writer, workers, scheduler) as sink:
-        for source, reader, attributes in views:
+        for source, entries, attributes, _, _ in plans:
+            if not entries and not attributes:
+                continue
+            reader = _layer_reader(src, source, types)
+            if [t.path for t in reader.tracks] != [e["path"] for e in entries]:
+                raise InputError(f"{src}: layer {source.name} changed while it was encoded")
             ids.prefix = f"{source.name}:"
             encode_tracks(sink, reader, attributes, options, summary, progress, keyframes, ids)
-            ids.point += len(reader.tracks)
+            ids.point += len(entries)
             ids.attribute += len(attributes)
     writer.finish()
