@@ -27,9 +27,32 @@ def run(*args):
     return subprocess.run(CLI + [str(a) for a in args], capture_output=True, text=True)
 
 
+def animated_mesh_layer(path: str, prim: str, topology: bool = True, specifier=Sdf.SpecifierDef) -> None:
+    """A layer with a mesh at ``prim`` whose points are time-sampled (``topology`` False and an
+    ``over``: an override layer that animates a mesh defined elsewhere)."""
+    layer = Sdf.Layer.CreateNew(path)
+    spec = Sdf.CreatePrimInLayer(layer, prim)
+    spec.specifier = specifier
+    if specifier == Sdf.SpecifierDef:
+        spec.typeName = "Mesh"
+    base, counts, idx = grid(5, 4)
+    if topology:
+        for name, values in (("faceVertexCounts", counts), ("faceVertexIndices", idx)):
+            Sdf.AttributeSpec(spec, name, Sdf.ValueTypeNames.IntArray).default = Vt.IntArray.FromNumpy(values)
+    points = Sdf.AttributeSpec(spec, "points", Sdf.ValueTypeNames.Point3fArray)
+    for t in range(5):
+        layer.SetTimeSample(points.path, float(t), Vt.Vec3fArray.FromNumpy(wave(base, t)))
+    for p in Sdf.Path(prim).GetPrefixes()[:-1]:
+        layer.GetPrimAtPath(p).specifier = specifier
+    layer.defaultPrim = Sdf.Path(prim).GetPrefixes()[0].name
+    layer.Save()
+
+
 def make_tree(folder) -> str:
     """The production stage, plus a referenced layer of every attribute kind (once with a layer
-    offset, once instanceable) and a referenced layer outside the root's folder."""
+    offset, once instanceable), a referenced layer outside the root's folder, a payload, a
+    variant set whose variants reference layers of their own, and a sublayer of ``over``s that
+    animates a mesh the root defines (topology only)."""
     src = make_production_stage(os.path.join(folder, "src", "shot.usda"))
     write_attrs_stage(os.path.join(folder, "src", "fx", "cloth.usdc"), n=33, frames=16, particles=40, curves=6,
                       instances=4)
@@ -48,6 +71,27 @@ def make_tree(folder) -> str:
     crowd.GetReferences().AddReference("./fx/cloth.usdc")
     crowd.SetInstanceable(True)
     stage.DefinePrim("/Root/Ext").GetReferences().AddReference("../lib/ext.usda")
+    src_folder = os.path.dirname(src)
+    os.makedirs(os.path.join(src_folder, "variants"))
+    os.makedirs(os.path.join(src_folder, "payloads"))
+    animated_mesh_layer(os.path.join(src_folder, "payloads", "rock.usda"), "/Rock/Body")
+    stage.DefinePrim("/Root/Rock").GetPayloads().AddPayload("./payloads/rock.usda")
+    looks = stage.DefinePrim("/Root/Look")
+    vset = looks.GetVariantSets().AddVariantSet("look")
+    for name in ("a", "b"):
+        animated_mesh_layer(os.path.join(src_folder, "variants", f"{name}.usda"), "/Look/Body")
+        vset.AddVariant(name)
+        vset.SetVariantSelection(name)
+        with vset.GetVariantEditContext():
+            looks.GetReferences().AddReference(f"./variants/{name}.usda")
+    vset.SetVariantSelection("a")
+    base, counts, idx = grid(5, 4)
+    shell = UsdGeom.Mesh.Define(stage, "/Root/Geo/Shell")
+    shell.GetFaceVertexCountsAttr().Set(Vt.IntArray.FromNumpy(counts))
+    shell.GetFaceVertexIndicesAttr().Set(Vt.IntArray.FromNumpy(idx))
+    animated_mesh_layer(os.path.join(src_folder, "layers", "shell_anim.usda"), "/Root/Geo/Shell", topology=False,
+                        specifier=Sdf.SpecifierOver)
+    stage.GetRootLayer().subLayerPaths.append("./layers/shell_anim.usda")
     stage.GetRootLayer().Save()
     return src
 
@@ -90,13 +134,14 @@ def test_every_layer_is_stored_and_written_back_under_its_name(tree):
     assert len(external) == 1 and external[0].endswith("/ext.usda")
     assert set(tree["names"]) - set(external) == {
         "shot.usda", "fx/cloth.usdc", "layers/lights.usda", "assets/prop/prop.usda", "assets/spin.usda",
-        "clips/cache0.usdc", "clips/cache1.usdc"}
+        "clips/cache0.usdc", "clips/cache1.usdc", "payloads/rock.usda", "variants/a.usda", "variants/b.usda",
+        "layers/shell_anim.usda"}
     out_folder = os.path.dirname(tree["out"])
     written = {os.path.relpath(os.path.join(d, f), out_folder).replace(os.sep, "/")
                for d, _, files in os.walk(out_folder) for f in files}
     assert written == set(tree["names"])
     root = Sdf.Layer.FindOrOpen(tree["out"])
-    assert list(root.subLayerPaths) == ["./layers/lights.usda"]  # arcs inside the tree: as authored
+    assert list(root.subLayerPaths) == ["./layers/lights.usda", "./layers/shell_anim.usda"]  # as authored
     refs = root.GetPrimAtPath("/Root/Ext").referenceList.GetAddedOrExplicitItems()
     assert [r.assetPath for r in refs] == ["./" + external[0]]   # outside: rewritten into the tree
 
@@ -136,6 +181,10 @@ def test_arrays_are_compressed_in_each_layers_own_time(tree):
         assert np.linalg.norm(got - np.asarray(attr.Get(times[3])), axis=1).max() <= TOL
         clip = reader.times("clips/cache1.usdc:/Cache/Mesh")
         assert len(clip) == 6
+        # an override layer's points (its prim an untyped over: typed by the composed stage),
+        # a payload's, and those of the variant not selected are tracks of their layers too
+        assert {"layers/shell_anim.usda:/Root/Geo/Shell", "payloads/rock.usda:/Rock/Body",
+                "variants/b.usda:/Look/Body"} <= set(reader.tracks)
         stored = tmp_layer(reader.tree_layer_bytes("fx/cloth.usdc"))
         for attr in ("points", "normals", "velocities"):  # their samples live in the chunks only
             assert stored.ListTimeSamplesForPath(f"/Root/Cloth.{attr}") == []
