@@ -150,7 +150,8 @@ def encode(input_path, output, tolerance, relative_tolerance, lossless, max_inte
     if as_json:
         click.echo(json.dumps(report, indent=2))
         return
-    click.echo(f"{input_path}: {report['source_bytes']:,} bytes (all layers of the composed stage) -> "
+    click.echo(f"{input_path}: {report['source_bytes']:,} bytes "
+               f"({'every layer it depends on' if keep_layers else 'all layers of the composed stage'}) -> "
                f"{output}: {report['output_bytes']:,} bytes ({_times(report['ratio_vs_source'])})")
     click.echo(f"  stored USD layer{'s' if keep_layers else ''} {report['layer_bytes']:,} bytes"
                + (f", packaged files {report['asset_bytes']:,} bytes" if report["asset_bytes"] else "")

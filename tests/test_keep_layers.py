@@ -300,3 +300,15 @@ def test_the_viewer_serves_the_layer_tracks(tree):
             assert bytes(body) == reader.frame(1.0, "shot.usda:/Root/Geo/M").astype("<f4").tobytes()
     finally:
         view.close()
+
+
+def test_lossless_layers_come_back_bit_identical(tree, tmp_path):
+    dst, out = str(tmp_path / "l.animz"), tmp_path / "l" / "shot.usda"
+    out.parent.mkdir()
+    encode_file(tree["src"], dst, EncodeOptions(lossless=True, keep_layers=True))
+    with pipeline.open(dst) as reader:
+        write_layer_tree(reader, str(out))
+    for name in tree["names"]:
+        diff = diff_layers(source_of(tree, name), str(out.parent / name))
+        assert diff == [] or name == "shot.usda" and all(d.startswith("/Root/Ext: metadata references") for d in diff)
+    assert diff_stages(tree["src"], str(out)) == []
