@@ -96,6 +96,7 @@ class Reader:
             elif ref.kind == KIND_ASSET:
                 self._assets.append(ref)
             elif ref.kind == KIND_TREE_LAYER:
+                check(ref.meta, "tree-layer", f"{self.path}: tree layer at byte {ref.offset}")
                 self.tree_layers.append(ref)
             elif ref.kind == KIND_TOPOLOGY:
                 check(ref.meta, "topology", f"{self.path}: topology at byte {ref.offset}")

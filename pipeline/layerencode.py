@@ -7,6 +7,7 @@ import os
 
 from pipeline.container import KIND_TREE_LAYER, ContainerWriter
 from pipeline.layerset import composed_types, layer_view, shared_topology, source_layers, stored_layer
+from pipeline.schema import validate
 from stages.errors import InputError
 from stages.read import UsdMeshReader, open_stage
 
@@ -47,8 +48,9 @@ def encode_layers_into(fh, src: str, options, summary, progress=None, workers: i
     by_real = {os.path.realpath(s.layer.realPath): s.name for s in sources}
     for source, _, _, compressed, shared in plans:
         start = writer.offset
-        writer.append(KIND_TREE_LAYER, {"name": source.name, "format": "usdc", "topology_from_records": shared},
-                      stored_layer(source, by_real, compressed, shared), {"name": source.name})
+        meta = {"name": source.name, "format": "usdc", "topology_from_records": shared}
+        validate(meta, "tree-layer", f"{src}: layer {source.name}")
+        writer.append(KIND_TREE_LAYER, meta, stored_layer(source, by_real, compressed, shared), {"name": source.name})
         summary.layer_bytes += writer.offset - start
     ids = TrackIds(0, len(points))
     with OrderedSink(writer, workers, scheduler) as sink:

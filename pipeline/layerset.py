@@ -60,6 +60,9 @@ def source_layers(src: str) -> list:
         if "[" in layer.identifier:
             raise InputError(f"{src}: --keep-layers: layer {layer.identifier} lies inside a package")
         names[real] = _name(real, folder)
+        if not names[real].lower().endswith((".usd", ".usda", ".usdc")):
+            raise InputError(f"{src}: --keep-layers stores USD layers (.usd, .usda, .usdc); {layer.identifier} "
+                             f"is of another format (encode without --keep-layers)")
         found.append(SourceLayer(names[real], layer))
     return [found[0]] + sorted(found[1:], key=lambda s: s.name)
 

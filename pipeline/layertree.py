@@ -54,17 +54,10 @@ class LayerView:
         return self.reader.attribute_frames(self._attrs[path], start, stop)
 
 
-def _checked_name(reader, name) -> str:
-    if not isinstance(name, str) or not name or name.startswith("/") or "\\" in name \
-            or any(part in ("", ".", "..") for part in name.split("/")):
-        raise FormatError(f"{reader.path}: a stored layer has an unsafe name {name!r}")
-    return name
-
-
 def layer_names(reader) -> list:
     """The stored layers' names, the root's first."""
     root = reader.keep_layers.get("root")
-    names = [_checked_name(reader, r.meta.get("name")) for r in reader.tree_layers]
+    names = [r.meta["name"] for r in reader.tree_layers]  # safe names: the reader checked them (tree-layer schema)
     if root not in names or len(set(names)) != len(names):
         raise FormatError(f"{reader.path}: the stored layers do not include the root {root!r} exactly once")
     return [root] + [n for n in names if n != root]

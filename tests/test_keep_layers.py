@@ -312,3 +312,21 @@ def test_lossless_layers_come_back_bit_identical(tree, tmp_path):
         diff = diff_layers(source_of(tree, name), str(out.parent / name))
         assert diff == [] or name == "shot.usda" and all(d.startswith("/Root/Ext: metadata references") for d in diff)
     assert diff_stages(tree["src"], str(out)) == []
+
+
+@pytest.mark.parametrize("name,ok", [("shot.usda", True), ("refs/char.usdc", True), ("_external/0a1b2c3d/x.usd", True),
+                                     ("../x.usda", False), ("/abs/x.usda", False), ("a//b.usda", False),
+                                     ("./a.usda", False), ("a/../b.usda", False), ("tex/a.png", False),
+                                     ("pkg.usdz[a.usda]", False)])
+def test_tree_layer_names_are_checked_alike_by_both_validators(name, ok):
+    from pipeline.schema import check, validate
+    from stages.errors import FormatError
+    meta = {"name": name, "format": "usdc", "topology_from_records": []}
+    verdicts = []
+    for run_check in (check, validate):
+        try:
+            run_check(meta, "tree-layer", "tree layer")
+            verdicts.append(True)
+        except FormatError:
+            verdicts.append(False)
+    assert verdicts == [ok, ok]
