@@ -57,7 +57,7 @@ def _define_mesh(stage, reader, track: str, time: float, points: np.ndarray):
     from pxr import UsdGeom, Vt
 
     topology = reader.topology(time, track=track)
-    mesh = UsdGeom.Mesh.Define(stage, track)
+    mesh = UsdGeom.Mesh.Define(stage, reader.split(track)[1])
     mesh.GetPointsAttr().Set(Vt.Vec3fArray.FromNumpy(np.ascontiguousarray(points)))
     mesh.GetFaceVertexCountsAttr().Set(Vt.IntArray.FromNumpy(topology.face_counts))
     mesh.GetFaceVertexIndicesAttr().Set(Vt.IntArray.FromNumpy(topology.face_indices))
@@ -65,7 +65,7 @@ def _define_mesh(stage, reader, track: str, time: float, points: np.ndarray):
 
 
 def _write_stage(p: str, reader, prim_path: str, define) -> None:
-    """A stage of its own at ``p``: ``prim_path``'s parents typed as in the source, the prim
+    """A stage of its own at ``p``: ``prim_path``'s (a track name) parents typed as in the source, the prim
     ``define(stage, its source type)`` makes, the stored layer's upAxis and metersPerUnit."""
     from pxr import Usd
 
@@ -93,14 +93,15 @@ def write_attribute_frame(reader, path: str, time: float, values: np.ndarray, ou
     if ext != ".usda":
         raise ValueError(f"unsupported attribute frame format {ext}")
     info = reader.attribute_info(path)
-    prim_path = info["prim"]
+    layer = reader.split(path)[0]
+    prim_path = f"{layer}:{info['prim']}" if layer else info["prim"]  # a keep-layers file: LAYER:PATH
     indices = f"{path}:indices" if f"{path}:indices" in reader.attributes else None
 
     def define(stage, own_type):
         if prim_path in reader.tracks:
             prim = _define_mesh(stage, reader, prim_path, time, reader.frame(time, prim_path))
         else:
-            prim = stage.DefinePrim(prim_path, own_type)
+            prim = stage.DefinePrim(reader.split(prim_path)[1], own_type)
         _set_array(prim, info["attribute"], info["type"], values)
         if info["interpolation"] != "none" and (info["attribute"].startswith("primvars:")
                                                 or info["attribute"] == "normals"):

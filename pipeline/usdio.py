@@ -15,7 +15,7 @@ import tempfile
 import numpy as np
 
 from pipeline.atomic import atomic_output
-from stages.errors import FormatError, FrameNotFoundError
+from stages.errors import ConfigError, FormatError, FrameNotFoundError
 from stages.read import blocked_times
 
 TOPOLOGY_ATTRS = ("faceVertexCounts", "faceVertexIndices")
@@ -200,9 +200,16 @@ def write_decoded_stage(reader, out_path: str, start=None, stop=None, progress=N
     Crate outputs (.usdc, .usd) are written in place and saved every ``SAVE_EVERY`` bytes of
     samples: saved crate values live in the file, not in memory, so memory stays bounded by
     a chunk or two whatever the shot's length. Text (.usda) layers and packages are held
-    whole, then exported."""
+    whole, then exported. A ``--keep-layers`` file (format 1.2) writes its tree of layers
+    (``pipeline.layertree``), and cannot be sliced."""
     from pxr import Sdf, Tf, Vt
 
+    if getattr(reader, "keep_layers", None) is not None:
+        from pipeline.layertree import write_layer_tree
+        if start is not None or stop is not None:
+            raise ConfigError(f"{reader.path}: a --keep-layers file holds each layer's samples in that layer's "
+                              f"own time; it is decoded whole")
+        return write_layer_tree(reader, out_path, progress)
     written = 0
     package = out_path.lower().endswith(".usdz")
     crate = not package and os.path.splitext(out_path)[1].lower() in (".usdc", ".usd")
@@ -338,14 +345,15 @@ def _sampled_attributes(layer) -> list:
 
 
 def frame_stage_context(reader, track: str, own: bool = False) -> tuple:
-    """([(ancestor path, type name)], {upAxis, metersPerUnit}) of ``track`` in the stored layer,
-    for writing one frame as a stage of its own (``own``: the prim itself last in the list)."""
+    """([(ancestor path, type name)], {upAxis, metersPerUnit}) of ``track`` in the stored layer
+    (of a keep-layers file: the track's own layer), for writing one frame as a stage of its own
+    (``own``: the prim itself last in the list)."""
     from pxr import Sdf
 
     with tempfile.TemporaryDirectory(prefix="animz-") as tmp:
-        layer = open_static_layer(reader.static_layer_bytes(), tmp)
+        layer = open_static_layer(reader.static_layer_bytes(track), tmp)
         ancestors = []
-        for path in Sdf.Path(track).GetPrefixes()[:None if own else -1]:
+        for path in Sdf.Path(reader.split(track)[1]).GetPrefixes()[:None if own else -1]:
             spec = layer.GetPrimAtPath(path)
             ancestors.append((str(path), spec.typeName if spec else ""))
         root = layer.pseudoRoot
