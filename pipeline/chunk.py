@@ -44,12 +44,36 @@ class EncodedChunk:
 
 
 def choose_quantizer(points: np.ndarray, tolerance: float | None):
+    return _quantizer_and_top(points, tolerance)[0]
+
+
+def _quantizer_and_top(points: np.ndarray, tolerance: float | None) -> tuple:
     if tolerance is None:
-        return Float32BitsQuantizer()
+        return Float32BitsQuantizer(), None
     top, finite = max_abs_finite(points)
     if not finite:
         raise ToleranceError("points contain NaN or infinite values; only --lossless keeps them")
-    return UniformQuantizer(step=step_for_tolerance(tolerance, top))
+    return UniformQuantizer(step=step_for_tolerance(tolerance, top)), top
+
+
+INT32_REACH = float(2**31 - 2)  # |top / step| below this: every rint(point / step) fits int32
+
+
+def quantize_points(points: np.ndarray, tolerance: float | None, narrow: bool = True) -> tuple:
+    """(quantiser, lattice) of a chunk's float32 points. The lattice is int32 when the native
+    kernels read it and every value fits (half the memory of int64; they widen each value
+    before any arithmetic, so the streams are the same bytes), else int64: the exact fallback
+    (large coordinates over a fine step, lossless, or numpy alone)."""
+    quantizer, top = _quantizer_and_top(points, tolerance)
+    if narrow and top is not None and native.available() and points.dtype == np.float32 and \
+            top / quantizer.step < INT32_REACH:
+        return quantizer, native.quantize(points, quantizer.step, np.int32)
+    return quantizer, quantizer.encode(points)
+
+
+def _wide(lattice: np.ndarray) -> np.ndarray:
+    """The lattice as int64, for the numpy stages (no copy when it is int64 already)."""
+    return lattice.astype(np.int64, copy=False)
 
 
 def _measure(quantizer, lattice, points, tolerance):
@@ -114,6 +138,8 @@ class _InterCoder:
     def cost(self, frames: int) -> int:
         """Bit cost of the first ``frames`` inter frames (plan choice without zstd)."""
         if self.residuals is not None:  # a predictor that is not a lattice one: its own residuals
+            if native.available():  # the same sum of code bit lengths, without numpy temporaries
+                return native.inter_cost(self.residuals[:frames], self.forest, 0, self.spatial.mode)
             return residual_cost(self.spatial.encode(self.residuals[:frames], self.ctx))
         if native.available():
             return native.inter_cost(self.lattice, self.forest, self.temporal.order, self.spatial.mode, frames)
@@ -125,7 +151,7 @@ def _segment_for_affine(lattice: np.ndarray, forest: SpanningForest):
     """Paper section 2.3 on the chunk: motion from its first to its last frame, 8-4 cells."""
     from stages.segment import MotionSphereSegmenter  # scipy: imported only when encoding affine
     segmenter = MotionSphereSegmenter("8-4", 1, static_threshold=1.0, min_size=16, max_segments=16)
-    labels = segmenter.segment(lattice[0], lattice[-1], forest.graph)
+    labels = segmenter.segment(_wide(lattice[0]), _wide(lattice[-1]), forest.graph)
     return labels, segmenter
 
 
@@ -139,7 +165,7 @@ def _affine_worth(lattice, forest, labels, rivals) -> bool:
     if not rivals:
         return True
     head = min(lattice.shape[0] - 1, AFFINE_HEAD_FRAMES)
-    residuals = AffinePredictor().encode(lattice[:head + 1], ChainContext(forest, arrays={"labels": labels}))
+    residuals = AffinePredictor().encode(_wide(lattice[:head + 1]), ChainContext(forest, arrays={"labels": labels}))
     parent = SpatialPredictor("parent")
     mine = _InterCoder(lattice, forest, None, parent, residuals).cost(head)
     best = min(_InterCoder(lattice, forest, t, parent).cost(head) for t in rivals)
@@ -158,13 +184,13 @@ def _candidates(lattice: np.ndarray, forest: SpanningForest, predictors, gate: b
         rivals.append(TemporalPredictor(2))
         yield rivals[-1], None, {}, {}
     if "affine" in predictors and frames > 2 and lattice.shape[1] >= 64 and \
-            np.abs(lattice).max(initial=0) < (1 << 29):
+            max(-int(lattice.min(initial=0)), int(lattice.max(initial=0))) < (1 << 29):  # no |lattice| copy
         labels, segmenter = _segment_for_affine(lattice, forest)
         if gate and not _affine_worth(lattice, forest, labels, rivals):
             return
         count = int(labels.max()) + 1
         affine, side = AffinePredictor(), ChainContext(forest, arrays={"labels": labels})
-        residuals = affine.encode(lattice, side)
+        residuals = affine.encode(_wide(lattice), side)
         yield affine, residuals, {"labels": labels, "params": side.stream("params")}, \
             {"segments": count, "segmenter": segmenter.get_config()}
 
@@ -226,6 +252,7 @@ def _best_plan(lattice: np.ndarray, forest: SpanningForest, predictors=PREDICTOR
             n = len(trial.compress(data)) + best.side_size + _layout_bytes(layout)
             if n < best.size:
                 best.layout, best.payload, best.size = layout, data, n
+            del data  # not alive while the next layout's payload is built
     return best
 
 
@@ -279,7 +306,7 @@ def trial_bytes(points: np.ndarray, forest: SpanningForest, tolerance: float | N
     fast plan (exact bit cost, then layout by trial) at the search level, the smaller key, and
     the per-chunk overhead. The ranking of split against unsplit at this level follows the
     stored level's (they differ by the same context the coder loses either way)."""
-    lattice = choose_quantizer(points, tolerance).encode(points)
+    lattice = quantize_points(points, tolerance)[1]
     trial = ZstdResidualCodec(SEARCH_LEVEL)
     size = CHUNK_OVERHEAD
     if lattice.shape[0] > 1:
@@ -288,7 +315,7 @@ def trial_bytes(points: np.ndarray, forest: SpanningForest, tolerance: float | N
         layout = plan.layout
     else:
         layout = ResidualLayout()
-    return size + len(_smallest_key(lattice[0], forest, layout, trial)[1])
+    return size + len(_smallest_key(_wide(lattice[0]), forest, layout, trial)[1])
 
 
 def pack_streams(streams: list) -> bytes:
@@ -325,20 +352,27 @@ def inter_descriptors(count: int, vertices: int, quantizer, temporal, spatial, l
 
 
 def encode_chunk(points: np.ndarray, forest: SpanningForest, tolerance: float | None,
-                 zstd_level: int, predictors=PREDICTORS, effort: str = "default") -> EncodedChunk:
+                 zstd_level: int, predictors=PREDICTORS, effort: str = "default", narrow: bool = True) -> EncodedChunk:
     """``points``: (N, V, 3) float32. ``tolerance`` None means lossless. ``effort`` "fast"
-    chooses the plan by bit cost instead of zstd trials."""
-    quantizer = choose_quantizer(points, tolerance)
-    lattice = quantizer.encode(points)
+    chooses the plan by bit cost instead of zstd trials. ``narrow`` False: an int64 lattice
+    whatever the range (the same bytes; tests compare the two).
+
+    Peak memory is the lattice and a few payloads while planning, then the payload and the
+    zstd context: the points are dropped once quantised (pass them as the only reference to
+    release them) and the lattice before the final compression."""
+    quantizer, lattice = quantize_points(points, tolerance, narrow)
     max_err, sum_sq = _measure(quantizer, lattice, points, tolerance)
+    count, vertices = int(points.shape[0]), int(points.shape[1])
+    del points
     entropy = ZstdResidualCodec(zstd_level, long_distance=effort == "fast")
     if lattice.shape[0] > 1:
         plan = _fast_plan(lattice, forest, predictors, entropy) if effort == "fast" else \
             _best_plan(lattice, forest, predictors)
     else:
         plan = Plan(TemporalPredictor(1), SpatialPredictor("none"), ResidualLayout(), None, {}, {})
-    count, vertices = int(points.shape[0]), int(points.shape[1])
-    key_chain, key = _smallest_key(lattice[0], forest, plan.layout, entropy)
+    key_chain, key = _smallest_key(_wide(lattice[0]), forest, plan.layout, entropy)
+    del lattice
+    plan.coder = None  # it holds the lattice (and an affine plan's residuals)
     if count == 1:  # a keyframe alone: one stream, its points through the key's chain
         meta = {"count": 1, "vertices": vertices,
                 "streams": [{"name": "key", "shape": [1, vertices, 3], "codecs": [quantizer.get_config(), *key_chain]}]}
@@ -349,7 +383,9 @@ def encode_chunk(points: np.ndarray, forest: SpanningForest, tolerance: float | 
     # the key the smaller of its codings; the others are the side data its predictor wrote,
     # each through its own chain
     ctx = ChainContext(forest, arrays=plan.side)
-    data = [entropy.compress(plan.payload) if plan.payload is not None else b"", key]
+    payload, plan.payload = plan.payload, None
+    data = [entropy.compress(payload) if payload is not None else b"", key]
+    del payload
     data += [encode_stream(d["codecs"], ctx.stream(d["name"]), ctx) for d in descriptors[2:]]
     meta = {"count": count, "vertices": vertices, "streams": descriptors, **plan.meta}
     return EncodedChunk(meta=meta, body=pack_streams(data), max_error=max_err, sum_sq_error=sum_sq)

@@ -484,7 +484,8 @@ def _chunk_job(track_id, state, pending, ts: TrackSummary, options: EncodeOption
 
 
 def code_chunk(job: dict):
-    """(meta, body, index entry, max error, sum of squared errors) of one chunk: a pure function."""
+    """(meta, body, index entry, max error, sum of squared errors) of one chunk: a pure function
+    of the job (which it consumes: a bounded chunk's points are released once quantised)."""
     if "kind" in job:
         from pipeline.attrencode import code_attribute_chunk
         return code_attribute_chunk(job)
@@ -496,8 +497,10 @@ def code_chunk(job: dict):
             chunk = encode_interp_chunk(points, times, np.asarray(target_points, np.float64), target_time,
                                         job["forest"], job["tolerance"], options.level)
         else:
-            chunk = encode_chunk(points, job["forest"], job["tolerance"], options.level, options.predictors,
-                                 options.effort)
+            del points  # the chunk coder is handed the job's frames as their only reference: it
+            # releases them once they are quantised
+            chunk = encode_chunk(job.pop("points"), job["forest"], job["tolerance"], options.level,
+                                 options.predictors, options.effort)
     except ToleranceError as exc:
         last = job["first"] + len(times) - 1
         raise ToleranceError(f"{job['path']} frames {job['first']}..{last}: {exc}") from None

@@ -528,26 +528,47 @@ void animz_quantize(const float *points, int64_t n, double step, int64_t *out) {
     for (int64_t j = 0; j < n; j++) out[j] = (int64_t)rint((double)points[j] / step);
 }
 
+/* As animz_quantize into int32 (half the memory): the caller has checked every value fits. */
+void animz_quantize32(const float *points, int64_t n, double step, int32_t *out) {
+    for (int64_t j = 0; j < n; j++) out[j] = (int32_t)rint((double)points[j] / step);
+}
+
 /* Max Euclidean error of the float32 decoding of `lattice` against `points` (`rows` x 3
  * each) and the sum of squared errors, in float64 (the max of square roots is the square
  * root of the max: sqrt is monotonic and correctly rounded). */
-void animz_measure(const float *points, const int64_t *lattice, int64_t rows, double step,
-                   double *max_error, double *sum_sq) {
+/* A lattice is int64, or int32 (`narrow`: what the encoder keeps when the values fit, half the
+ * memory); the kernels read either, widening each value to int64 before any arithmetic, so
+ * they compute the same integers from both. The branch is loop-invariant (unswitched). */
+static inline int64_t lattice_at(const void *lattice, int32_t narrow, int64_t j) {
+    return narrow ? (int64_t)((const int32_t *)lattice)[j] : ((const int64_t *)lattice)[j];
+}
+
+static void measure(const float *points, const void *lattice, int32_t narrow, int64_t rows, double step,
+                    double *max_error, double *sum_sq) {
     double mx = 0.0, total = 0.0, e2[BLOCK];
     for (int64_t v0 = 0; v0 < rows; v0 += BLOCK) {
-        int64_t m = rows - v0 < BLOCK ? rows - v0 : BLOCK;
-        const int64_t *l = lattice + 3 * v0;
+        int64_t m = rows - v0 < BLOCK ? rows - v0 : BLOCK, l = 3 * v0;
         const float *q = points + 3 * v0;
         for (int64_t i = 0; i < m; i++) {  /* no reduction here: this loop vectorises */
-            double d0 = (double)(float)((double)l[3 * i] * step) - (double)q[3 * i];
-            double d1 = (double)(float)((double)l[3 * i + 1] * step) - (double)q[3 * i + 1];
-            double d2 = (double)(float)((double)l[3 * i + 2] * step) - (double)q[3 * i + 2];
+            double d0 = (double)(float)((double)lattice_at(lattice, narrow, l + 3 * i) * step) - (double)q[3 * i];
+            double d1 = (double)(float)((double)lattice_at(lattice, narrow, l + 3 * i + 1) * step) - (double)q[3 * i + 1];
+            double d2 = (double)(float)((double)lattice_at(lattice, narrow, l + 3 * i + 2) * step) - (double)q[3 * i + 2];
             e2[i] = d0 * d0 + d1 * d1 + d2 * d2;
         }
         for (int64_t i = 0; i < m; i++) { mx = e2[i] > mx ? e2[i] : mx; total += e2[i]; }
     }
     *max_error = sqrt(mx);
     *sum_sq = total;
+}
+
+void animz_measure(const float *points, const int64_t *lattice, int64_t rows, double step,
+                   double *max_error, double *sum_sq) {
+    measure(points, lattice, 0, rows, step, max_error, sum_sq);
+}
+
+void animz_measure32(const float *points, const int32_t *lattice, int64_t rows, double step,
+                     double *max_error, double *sum_sq) {
+    measure(points, lattice, 1, rows, step, max_error, sum_sq);
 }
 
 /* Largest |x| of n floats; *finite 0 when any is NaN or infinite. On the bit patterns with
@@ -601,7 +622,7 @@ static void spatial_codes(const int64_t *t, int64_t vertices, int spatial, const
  * the largest code needs more than `width` bytes the planes are incomplete and the caller
  * runs again wider. With `planes` NULL only the largest code and the cost (sum of code bit
  * lengths, the plan search's estimate). Returns -1 when memory runs out. */
-static int encode_inter_rows(const int64_t *lattice, int64_t frames, int64_t vertices,
+static int encode_inter_rows(const void *lattice, int32_t narrow, int64_t frames, int64_t vertices,
                              int32_t temporal_order, int32_t spatial, const int64_t *order,
                              const int64_t *parent, const int64_t *nb_ptr, const int64_t *nb_idx,
                              int32_t axes, int32_t forest_order, int64_t width, uint8_t *planes,
@@ -616,14 +637,16 @@ static int encode_inter_rows(const int64_t *lattice, int64_t frames, int64_t ver
     for (int64_t f0 = 0; f0 < frames; f0 += group) {
         int64_t g_end = f0 + group < frames ? f0 + group : frames;
         for (int64_t f = f0; f < g_end; f++) {
-            const int64_t *next = lattice + (f + 1) * n, *cur = lattice + f * n;
+            int64_t next = (f + 1) * n, cur = f * n, prev = (f - 1) * n;
             if (temporal_order == 0) {  /* the rows are temporal residuals already (affine) */
-                memcpy(t, cur, sizeof(int64_t) * (size_t)n);
+                for (int64_t j = 0; j < n; j++) t[j] = lattice_at(lattice, narrow, cur + j);
             } else if (temporal_order == 2 && f > 0) {
-                const int64_t *prev = lattice + (f - 1) * n;
-                for (int64_t j = 0; j < n; j++) t[j] = next[j] - 2 * cur[j] + prev[j];
+                for (int64_t j = 0; j < n; j++)
+                    t[j] = lattice_at(lattice, narrow, next + j) - 2 * lattice_at(lattice, narrow, cur + j)
+                           + lattice_at(lattice, narrow, prev + j);
             } else {
-                for (int64_t j = 0; j < n; j++) t[j] = next[j] - cur[j];
+                for (int64_t j = 0; j < n; j++)
+                    t[j] = lattice_at(lattice, narrow, next + j) - lattice_at(lattice, narrow, cur + j);
             }
             uint64_t *row = codes + (f - f0) * n;
             spatial_codes(t, vertices, spatial, parent, nb_ptr, nb_idx, row);
@@ -660,14 +683,30 @@ int animz_encode_inter_planes(const int64_t *lattice, int64_t frames, int64_t ve
                               const int64_t *parent, const int64_t *nb_ptr, const int64_t *nb_idx,
                               int32_t axes, int32_t forest_order, int64_t width, uint8_t *planes,
                               uint64_t *max_code, int64_t *cost) {
-    return encode_inter_rows(lattice, frames, vertices, temporal_order, spatial, order, parent, nb_ptr,
+    return encode_inter_rows(lattice, 0, frames, vertices, temporal_order, spatial, order, parent, nb_ptr,
+                             nb_idx, axes, forest_order, width, planes, max_code, cost);
+}
+
+int animz_encode_inter_planes32(const int32_t *lattice, int64_t frames, int64_t vertices,
+                                int32_t temporal_order, int32_t spatial, const int64_t *order,
+                                const int64_t *parent, const int64_t *nb_ptr, const int64_t *nb_idx,
+                                int32_t axes, int32_t forest_order, int64_t width, uint8_t *planes,
+                                uint64_t *max_code, int64_t *cost) {
+    return encode_inter_rows(lattice, 1, frames, vertices, temporal_order, spatial, order, parent, nb_ptr,
                              nb_idx, axes, forest_order, width, planes, max_code, cost);
 }
 
 int animz_inter_cost(const int64_t *lattice, int64_t frames, int64_t vertices, int32_t temporal_order,
                      int32_t spatial, const int64_t *order, const int64_t *parent, const int64_t *nb_ptr,
                      const int64_t *nb_idx, uint64_t *max_code, int64_t *cost) {
-    return encode_inter_rows(lattice, frames, vertices, temporal_order, spatial, order, parent, nb_ptr,
+    return encode_inter_rows(lattice, 0, frames, vertices, temporal_order, spatial, order, parent, nb_ptr,
+                             nb_idx, AXES_FVA, 0, 0, NULL, max_code, cost);
+}
+
+int animz_inter_cost32(const int32_t *lattice, int64_t frames, int64_t vertices, int32_t temporal_order,
+                       int32_t spatial, const int64_t *order, const int64_t *parent, const int64_t *nb_ptr,
+                       const int64_t *nb_idx, uint64_t *max_code, int64_t *cost) {
+    return encode_inter_rows(lattice, 1, frames, vertices, temporal_order, spatial, order, parent, nb_ptr,
                              nb_idx, AXES_FVA, 0, 0, NULL, max_code, cost);
 }
 
@@ -804,4 +843,4 @@ int64_t animz_spanning_forest(const int64_t *indptr, const int64_t *indices, int
 }
 
 /* Bumped whenever a kernel's signature or meaning changes; the loader refuses a stale build. */
-int animz_native_version(void) { return 12; }
+int animz_native_version(void) { return 13; }

@@ -27,8 +27,8 @@
 
 enum { ANIMZ_OK = 0, ANIMZ_E_NOMEM = -1 };
 
-/* The ABI version (12: the affine exports added), stages/native.py refuses a library whose
- * version differs from its own. */
+/* The ABI version (13: the int32-lattice `...32` encode exports added; 12: the affine exports),
+ * stages/native.py refuses a library whose version differs from its own. */
 int animz_native_version(void);
 
 /* Frames 0..upto (0 <= upto <= frames) of a delta/velocity chunk as float32 points
@@ -115,10 +115,16 @@ int animz_decode_key(const uint8_t *planes, int64_t width, int64_t vertices, int
 /* out[j] = rint(points[j] / step) in float64, j < n: UniformQuantizer.encode. */
 void animz_quantize(const float *points, int64_t n, double step, int64_t *out);
 
+/* The `...32` variants below take (or give) an int32 lattice: the same values when they fit
+ * (the caller checks), widened to int64 before any arithmetic, so the outputs are the same. */
+void animz_quantize32(const float *points, int64_t n, double step, int32_t *out);
+
 /* Max Euclidean error and sum of squared errors (float64) of the float32 decoding of
  * `lattice` (rows x 3) with `step` against `points` (rows x 3). */
 void animz_measure(const float *points, const int64_t *lattice, int64_t rows, double step,
                    double *max_error, double *sum_sq);
+void animz_measure32(const float *points, const int32_t *lattice, int64_t rows, double step,
+                     double *max_error, double *sum_sq);
 
 /* The largest |x[j]|, j < n; *finite = 0 when any is NaN or infinite (the value is then
  * meaningless). */
@@ -135,12 +141,20 @@ int animz_encode_inter_planes(const int64_t *lattice, int64_t frames, int64_t ve
                               const int64_t *parent, const int64_t *nb_ptr, const int64_t *nb_idx,
                               int32_t axes, int32_t forest_order, int64_t width, uint8_t *planes,
                               uint64_t *max_code, int64_t *cost);
+int animz_encode_inter_planes32(const int32_t *lattice, int64_t frames, int64_t vertices,
+                                int32_t temporal_order, int32_t spatial, const int64_t *order,
+                                const int64_t *parent, const int64_t *nb_ptr, const int64_t *nb_idx,
+                                int32_t axes, int32_t forest_order, int64_t width, uint8_t *planes,
+                                uint64_t *max_code, int64_t *cost);
 
 /* *max_code and *cost of animz_encode_inter_planes without writing planes (no layout
  * changes them): the plan search's estimate. */
 int animz_inter_cost(const int64_t *lattice, int64_t frames, int64_t vertices, int32_t temporal_order,
                      int32_t spatial, const int64_t *order, const int64_t *parent, const int64_t *nb_ptr,
                      const int64_t *nb_idx, uint64_t *max_code, int64_t *cost);
+int animz_inter_cost32(const int32_t *lattice, int64_t frames, int64_t vertices, int32_t temporal_order,
+                       int32_t spatial, const int64_t *order, const int64_t *parent, const int64_t *nb_ptr,
+                       const int64_t *nb_idx, uint64_t *max_code, int64_t *cost);
 
 /* Keyframe-decision bit costs of `now` after `prev` (V x 3 float32, put on the lattice as
  * rint(x * inverse_step)) over every `stride`-th vertex and the `root_count` roots: delta then

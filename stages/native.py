@@ -14,7 +14,7 @@ import numpy as np
 
 from stages.entropy import width_for
 
-VERSION = 12
+VERSION = 13
 _LIB_PATH = os.path.join(os.path.dirname(os.path.abspath(__file__)), "_native.so")
 
 
@@ -57,14 +57,16 @@ def _load():
         getattr(lib, f"animz_decode_{name}_lattice").argtypes = args + [ptr]
         for output in ("points", "lattice"):
             getattr(lib, f"animz_decode_{name}_{output}").restype = ctypes.c_int
-    lib.animz_quantize.restype = None
-    lib.animz_quantize.argtypes = [ptr, i64, ctypes.c_double, ptr]
-    lib.animz_measure.restype = None
-    lib.animz_measure.argtypes = [ptr, ptr, i64, ctypes.c_double, ptr, ptr]
-    lib.animz_encode_inter_planes.restype = ctypes.c_int
-    lib.animz_encode_inter_planes.argtypes = [ptr, i64, i64, i32, i32, ptr, ptr, ptr, ptr, i32, i32, i64, ptr, ptr, ptr]
-    lib.animz_inter_cost.restype = ctypes.c_int
-    lib.animz_inter_cost.argtypes = [ptr, i64, i64, i32, i32, ptr, ptr, ptr, ptr, ptr, ptr]
+    for suffix in ("", "32"):  # int64 and int32 lattices
+        getattr(lib, f"animz_quantize{suffix}").restype = None
+        getattr(lib, f"animz_quantize{suffix}").argtypes = [ptr, i64, ctypes.c_double, ptr]
+        getattr(lib, f"animz_measure{suffix}").restype = None
+        getattr(lib, f"animz_measure{suffix}").argtypes = [ptr, ptr, i64, ctypes.c_double, ptr, ptr]
+        getattr(lib, f"animz_encode_inter_planes{suffix}").restype = ctypes.c_int
+        getattr(lib, f"animz_encode_inter_planes{suffix}").argtypes = \
+            [ptr, i64, i64, i32, i32, ptr, ptr, ptr, ptr, i32, i32, i64, ptr, ptr, ptr]
+        getattr(lib, f"animz_inter_cost{suffix}").restype = ctypes.c_int
+        getattr(lib, f"animz_inter_cost{suffix}").argtypes = [ptr, i64, i64, i32, i32, ptr, ptr, ptr, ptr, ptr, ptr]
     lib.animz_max_abs.restype = ctypes.c_double
     lib.animz_max_abs.argtypes = [ptr, i64, ptr]
     lib.animz_cut_costs.restype = None
@@ -147,12 +149,22 @@ def _decode(frames_kernel: str, frame_kernel: str, args: tuple, vertices: int, u
     return points if points is not None else lattice
 
 
-def quantize(points: np.ndarray, step: float) -> np.ndarray:
-    """``UniformQuantizer.encode`` of float32 points."""
+def quantize(points: np.ndarray, step: float, dtype=np.int64) -> np.ndarray:
+    """``UniformQuantizer.encode`` of float32 points; ``dtype`` int32 only when the caller has
+    checked the values fit (``stages.quantize.lattice_dtype``)."""
     points = np.ascontiguousarray(points, dtype=np.float32)
-    out = np.empty(points.shape, np.int64)
-    _lib.animz_quantize(_ptr(points), points.size, float(step), _ptr(out))
+    out = np.empty(points.shape, dtype)
+    kernel = _lib.animz_quantize32 if out.dtype == np.int32 else _lib.animz_quantize
+    kernel(_ptr(points), points.size, float(step), _ptr(out))
     return out
+
+
+def _lattice(lattice) -> tuple:
+    """(the lattice as the kernels read it: int32 kept as it is, else int64; its ``...32``
+    kernel-name suffix)."""
+    if isinstance(lattice, np.ndarray) and lattice.dtype == np.int32:
+        return np.ascontiguousarray(lattice), "32"
+    return np.ascontiguousarray(lattice, dtype=np.int64), ""
 
 
 def max_abs(points: np.ndarray) -> tuple:
@@ -166,9 +178,9 @@ def max_abs(points: np.ndarray) -> tuple:
 def measure(points: np.ndarray, lattice: np.ndarray, step: float) -> tuple:
     """(max, summed square) Euclidean error of the float32 decoding of ``lattice``."""
     points = np.ascontiguousarray(points, dtype=np.float32)
-    lattice = np.ascontiguousarray(lattice, dtype=np.int64)
+    lattice, suffix = _lattice(lattice)
     mx, total = ctypes.c_double(), ctypes.c_double()
-    _lib.animz_measure(_ptr(points), _ptr(lattice), points.size // 3, float(step), ctypes.byref(mx),
+    getattr(_lib, f"animz_measure{suffix}")(_ptr(points), _ptr(lattice), points.size // 3, float(step), ctypes.byref(mx),
                        ctypes.byref(total))
     return mx.value, total.value
 
@@ -181,11 +193,12 @@ def _forest_args(forest, spatial: str) -> tuple:
 
 
 def _inter_args(lattice, forest, temporal_order, spatial):
-    """temporal_order 0: ``lattice`` holds temporal residual rows already (one per inter frame)."""
-    lattice = np.ascontiguousarray(lattice, dtype=np.int64)
+    """(the lattice kept alive, its kernel suffix, the arguments); temporal_order 0:
+    ``lattice`` holds temporal residual rows already (one per inter frame)."""
+    lattice, suffix = _lattice(lattice)
     order, parent, nb_ptr, nb_idx = _forest_args(forest, spatial)
     frames, vertices = lattice.shape[0] - (temporal_order != 0), lattice.shape[1]
-    return lattice, (_ptr(lattice), frames, vertices, temporal_order, _SPATIAL[spatial], _ptr(order), _ptr(parent),
+    return lattice, suffix, (_ptr(lattice), frames, vertices, temporal_order, _SPATIAL[spatial], _ptr(order), _ptr(parent),
                      _ptr(nb_ptr), _ptr(nb_idx))
 
 
@@ -194,9 +207,9 @@ def inter_cost(lattice, forest, temporal_order: int, spatial: str, frames: int |
     first ``frames`` inter frames only if given (the layout does not change it)."""
     if frames is not None:
         lattice = lattice[:int(frames) + 1]
-    keep, args = _inter_args(lattice, forest, temporal_order, spatial)
+    keep, suffix, args = _inter_args(lattice, forest, temporal_order, spatial)
     top, bits = ctypes.c_uint64(), ctypes.c_int64()
-    if _lib.animz_inter_cost(*args, ctypes.byref(top), ctypes.byref(bits)) != 0:
+    if getattr(_lib, f"animz_inter_cost{suffix}")(*args, ctypes.byref(top), ctypes.byref(bits)) != 0:
         raise MemoryError("animz native encode: out of memory")
     return bits.value
 
@@ -204,14 +217,15 @@ def inter_cost(lattice, forest, temporal_order: int, spatial: str, frames: int |
 def inter_payload(lattice, forest, temporal_order: int, spatial: str, layout, guess: int = 2) -> np.ndarray:
     """The entropy stage's payload (width byte, then byte planes) of the inter stream: one
     pass writing ``guess`` planes, a second only when the codes turn out wider."""
-    keep, args = _inter_args(lattice, forest, temporal_order, spatial)
+    keep, suffix, args = _inter_args(lattice, forest, temporal_order, spatial)
+    kernel = getattr(_lib, f"animz_encode_inter_planes{suffix}")
     args += (_AXES[layout.axes], int(layout.vertices == "forest"))
     count = args[1] * args[2] * 3
     top, bits = ctypes.c_uint64(), ctypes.c_int64()
     width = guess
     while True:
         buffer = np.empty(1 + width * count, np.uint8)
-        if _lib.animz_encode_inter_planes(*args, width, ctypes.c_void_p(buffer.ctypes.data + 1),
+        if kernel(*args, width, ctypes.c_void_p(buffer.ctypes.data + 1),
                                         ctypes.byref(top), ctypes.byref(bits)) != 0:
             raise MemoryError("animz native encode: out of memory")
         need = width_for(top.value)
