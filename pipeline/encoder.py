@@ -13,9 +13,10 @@ import numpy as np
 from pipeline import __version__
 from pipeline.atomic import atomic_output
 from pipeline import chunkmeta
-from pipeline.choices import EFFORTS, MODES, PREDICTORS
+from pipeline.choices import EFFORTS, MODES, PREDICTORS, TOPOLOGY_LEVELS
 from pipeline.chain import ChainContext
 from pipeline.chunk import encode_chunk, trial_bytes
+from pipeline.heap import map_large_blocks
 from pipeline.container import FORMAT_VERSION, KIND_ASSET, KIND_CHUNK, KIND_LAYER, KIND_TOPOLOGY, ContainerWriter
 from pipeline.schema import validate
 from pipeline.summary import add_vertex_run, ratio, stage_source_bytes
@@ -79,6 +80,11 @@ class EncodeOptions:
     def level(self) -> int:
         """The zstd level of the stored streams."""
         return self.zstd_level if self.zstd_level is not None else EFFORTS[self.effort]
+
+    @property
+    def topology_level(self) -> int:
+        """The zstd level of the topology records (the effort's; not --zstd-level)."""
+        return TOPOLOGY_LEVELS[self.effort]
 
     @property
     def attribute_bounds(self) -> list:
@@ -226,6 +232,7 @@ def encode_file(src: str, dst: str, options: EncodeOptions, progress=None, worke
                 scheduler: str | None = None) -> EncodeSummary:
     """Encode ``src`` to ``dst`` atomically: the output name only ever holds a complete file."""
     started = _time.perf_counter()
+    map_large_blocks()  # memory bounded by what is held, not by what was freed (pipeline/heap.py)
     reader = UsdMeshReader(src)
     attributes = attribute_tracks(reader, options)
     if not reader.tracks and not attributes:
@@ -338,7 +345,8 @@ def _encode_into(fh, reader: UsdMeshReader, options: EncodeOptions, summary: Enc
                     settle((frame.time, frame.points))
                 if changed:
                     if digest != state["digest"]:
-                        sink.record(KIND_TOPOLOGY, *topology_record(track_id, topologies, frame.topology), ts)
+                        sink.record(KIND_TOPOLOGY, *topology_record(track_id, topologies, frame.topology,
+                                                                   options.topology_level), ts)
                         state["topology"] = topologies
                         known[digest] = topologies
                         topologies += 1

@@ -12,13 +12,13 @@ from stages.errors import FormatError
 from stages.intra import SpanningForest, forest_from_faces
 from stages.read import Topology
 
-_CODEC = ZstdResidualCodec(19)
+_CODEC = ZstdResidualCodec(19)  # decoding reads any level
 
 
-def topology_body(topology: Topology) -> bytes:
+def topology_body(topology: Topology, level: int = 19) -> bytes:
     counts = topology.face_counts.astype(np.int64) - 3
     deltas = np.diff(topology.face_indices.astype(np.int64), prepend=0)
-    return _CODEC.encode(np.concatenate([counts, deltas]))
+    return ZstdResidualCodec(level).encode(np.concatenate([counts, deltas]))
 
 
 def topology_from_body(meta: dict, body: bytes) -> Topology:
@@ -36,11 +36,12 @@ def forest_for(topology: Topology, vertex_count: int) -> SpanningForest:
     return forest_from_faces(topology.face_counts, topology.face_indices, vertex_count)
 
 
-def topology_record(track: int, record_id: int, topology: Topology) -> tuple:
-    """(metadata, body, index entry) of the topology record ``record_id`` of ``track``."""
+def topology_record(track: int, record_id: int, topology: Topology, level: int = 19) -> tuple:
+    """(metadata, body, index entry) of the topology record ``record_id`` of ``track``, its
+    body at zstd ``level``."""
     meta = {"track": track, "id": record_id, "digest": topology.digest,
             "faces": int(topology.face_counts.size), "indices": int(topology.face_indices.size)}
-    return meta, topology_body(topology), {"track": track, "id": record_id}
+    return meta, topology_body(topology, level), {"track": track, "id": record_id}
 
 
 def chunk_entry(track: int, first: int, times) -> dict:

@@ -224,6 +224,7 @@ def inter_payload(lattice, forest, temporal_order: int, spatial: str, layout, gu
     top, bits = ctypes.c_uint64(), ctypes.c_int64()
     width = guess
     while True:
+        buffer = None  # a too-narrow pass's buffer is freed before the wider one is allocated
         buffer = np.empty(1 + width * count, np.uint8)
         if kernel(*args, width, ctypes.c_void_p(buffer.ctypes.data + 1),
                                         ctypes.byref(top), ctypes.byref(bits)) != 0:

@@ -1,0 +1,29 @@
+"""Keep the encoder's resident set at what it holds: large blocks straight from the OS.
+
+glibc serves blocks under its mmap threshold from the heap, and raises that threshold (up to
+32 MiB) each time a large mapped block is freed. An interval's frames (a megabyte each on a
+100k-vertex mesh) then land in the heap between longer-lived small objects, and once freed
+they stay resident: the next interval's peak starts ~100 MB higher. A fixed threshold maps
+every block of at least ``THRESHOLD`` bytes and unmaps it when freed.
+"""
+from __future__ import annotations
+
+import ctypes
+import functools
+import sys
+
+THRESHOLD = 1 << 20
+_M_MMAP_THRESHOLD = -3  # glibc's mallopt parameter
+
+
+@functools.lru_cache(maxsize=None)  # once a process: encodes in a loop pay nothing
+def map_large_blocks(threshold: int = THRESHOLD) -> bool:
+    """Fix the allocator's mmap threshold (glibc only; elsewhere nothing to do). Whether set."""
+    if not sys.platform.startswith("linux"):
+        return False
+    try:
+        mallopt = ctypes.CDLL("libc.so.6").mallopt
+    except (OSError, AttributeError):  # musl and others: no mallopt, and no such threshold
+        return False
+    mallopt.argtypes, mallopt.restype = [ctypes.c_int, ctypes.c_int], ctypes.c_int
+    return mallopt(_M_MMAP_THRESHOLD, int(threshold)) == 1
