@@ -16,7 +16,7 @@ from pipeline import chunkmeta
 from pipeline.choices import EFFORTS, MODES, PREDICTORS, TOPOLOGY_LEVELS
 from pipeline.chain import ChainContext
 from pipeline.chunk import encode_chunk, trial_bytes
-from pipeline.heap import map_large_blocks
+from pipeline.heap import THRESHOLD as FRAME_BLOCK, map_large_blocks
 from pipeline.container import FORMAT_VERSION, KIND_ASSET, KIND_CHUNK, KIND_LAYER, KIND_TOPOLOGY, ContainerWriter
 from pipeline.schema import validate
 from pipeline.summary import add_vertex_run, ratio, stage_source_bytes
@@ -232,7 +232,6 @@ def encode_file(src: str, dst: str, options: EncodeOptions, progress=None, worke
                 scheduler: str | None = None) -> EncodeSummary:
     """Encode ``src`` to ``dst`` atomically: the output name only ever holds a complete file."""
     started = _time.perf_counter()
-    map_large_blocks()  # memory bounded by what is held, not by what was freed (pipeline/heap.py)
     reader = UsdMeshReader(src)
     attributes = attribute_tracks(reader, options)
     if not reader.tracks and not attributes:
@@ -330,6 +329,8 @@ def _encode_into(fh, reader: UsdMeshReader, options: EncodeOptions, summary: Enc
                         return
 
             for frame_index, frame in enumerate(reader.frames(info.path)):
+                if frame_index == 0 and frame.points.nbytes >= FRAME_BLOCK:
+                    map_large_blocks()  # memory bounded by what is held, not by what was freed
                 if ts.tolerance is None and not options.lossless:
                     ts.tolerance = options.tolerance_for(frame.points)
                 digest = frame.topology.digest

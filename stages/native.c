@@ -521,7 +521,9 @@ int animz_decode_affine_frame_lattice(const uint8_t *planes, int64_t width, int6
 
 static inline uint64_t zigzag(int64_t v) { return ((uint64_t)v << 1) ^ (uint64_t)(v >> 63); }
 
-static inline int64_t bit_length(uint64_t c) { return c ? 64 - __builtin_clzll(c) : 0; }
+/* Branch-free (the zero test mispredicts on residuals, 3x slower): c | 1 has c's bit length
+ * for c >= 1, and 1 for c = 0, which the comparison takes back to 0. */
+static inline int64_t bit_length(uint64_t c) { return 64 - __builtin_clzll(c | 1) - (c == 0); }
 
 /* Lattice coordinates: rint(points / step) in float64, as UniformQuantizer.encode. */
 void animz_quantize(const float *points, int64_t n, double step, int64_t *out) {
@@ -718,9 +720,30 @@ int animz_inter_cost32(const int32_t *lattice, int64_t frames, int64_t vertices,
 void animz_cut_costs(const float *now, const float *prev, int64_t vertices, int64_t stride,
                      double inverse_step, const int64_t *parent, const int64_t *roots,
                      int64_t root_count, int64_t *inter_cost, int64_t *intra_cost) {
-    /* no buffers: a parent's lattice values are recomputed (it is near in memory), which
-     * moves a third of the bytes a buffered pass would */
     int64_t inter = 0, intra = 0;
+    int64_t *q = stride == 1 ? malloc(sizeof(int64_t) * (size_t)(6 * vertices + 1)) : NULL;
+    if (q) {  /* every vertex: each value put on the lattice once (a vectorised pass), then the
+               * parents read from the buffers; the same integers as the loop below */
+        int64_t *t = q + 3 * vertices;
+        for (int64_t j = 0; j < 3 * vertices; j++) {
+            q[j] = (int64_t)rint((double)now[j] * inverse_step);
+            t[j] = q[j] - (int64_t)rint((double)prev[j] * inverse_step);
+        }
+        for (int64_t v = 0; v < vertices; v++) {
+            int64_t u = parent[v];
+            if (u >= 0)
+                for (int a = 0; a < 3; a++) {
+                    inter += bit_length(zigzag(t[3 * v + a] - t[3 * u + a]));
+                    intra += bit_length(zigzag(q[3 * v + a] - q[3 * u + a]));
+                }
+            else
+                for (int a = 0; a < 3; a++) inter += bit_length(zigzag(t[3 * v + a]));
+        }
+        free(q);
+        vertices = 0;  /* the sampled loop below has nothing left to do */
+    }
+    /* sampled (or no memory): no buffers, a parent's lattice values are recomputed (it is near
+     * in memory), which moves a third of the bytes a buffered pass would */
     for (int64_t v = 0; v < vertices; v += stride) {
         int64_t u = parent[v];
         for (int a = 0; a < 3; a++) {
