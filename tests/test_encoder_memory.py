@@ -1,0 +1,142 @@
+"""The encoder's memory and speed paths give the bytes of the plain ones: the int32 lattice
+(native kernels) against int64, its exact fallback, points and lattices released early, the
+fast effort's topology level, the allocator setting."""
+import gc
+import math
+import shutil
+import sys
+import weakref
+
+import numpy as np
+import pytest
+
+from helpers import grid, wave
+from pipeline import chunk as chunk_module
+from pipeline.chunk import INT32_REACH, _InterCoder, decode_chunk, encode_chunk, quantize_points
+from pipeline.heap import map_large_blocks
+from pipeline.topology import topology_body, topology_from_body
+from stages import native
+from stages.intra import forest_from_faces
+from stages.layout import AXES, VERTEX_ORDERS, ResidualLayout
+from stages.read import Topology
+from stages.spatial import MODES, SpatialPredictor
+from stages.temporal import TemporalPredictor, residual_cost
+
+needs_native = pytest.mark.skipif(not native.available() and shutil.which("cc") is None,
+                                  reason="no C compiler here, so no native kernels")
+
+
+def animated(frames=9, nx=12, ny=9, scale=1.0):
+    base, counts, idx = grid(nx, ny)
+    points = np.stack([wave(base, t, scale) for t in range(frames)])
+    return points, forest_from_faces(counts, idx, base.shape[0])
+
+
+@needs_native
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_int32_kernels_give_the_int64_kernels_bytes(seed):
+    rng = np.random.default_rng(seed)
+    _, forest = animated()
+    n = forest.order.size
+    wide = np.cumsum(rng.integers(-40000, 40001, size=(7, n, 3)), axis=0)
+    wide[3, 5] = [2**31 - 1, -2**31, 0]  # the ends of the int32 range: widened before arithmetic
+    narrow = wide.astype(np.int32)
+    for order in (1, 2):
+        for mode in MODES:
+            assert native.inter_cost(narrow, forest, order, mode, 4) == native.inter_cost(wide, forest, order, mode, 4)
+            for vertices in VERTEX_ORDERS:
+                for axes in AXES:
+                    layout = ResidualLayout(vertices, axes)
+                    assert bytes(native.inter_payload(narrow, forest, order, mode, layout)) == \
+                        bytes(native.inter_payload(wide, forest, order, mode, layout))
+    points = rng.normal(size=(n, 3)).astype(np.float32)
+    assert np.array_equal(native.quantize(points, 1e-3, np.int32), native.quantize(points, 1e-3))
+    lattice = native.quantize(points, 1e-3)
+    assert native.measure(points, lattice.astype(np.int32), 1e-3) == native.measure(points, lattice, 1e-3)
+
+
+@needs_native
+@pytest.mark.parametrize("effort", ["default", "fast"])
+@pytest.mark.parametrize("predictors", [("delta", "velocity", "affine"), ("affine",), ("velocity",)])
+def test_int32_lattice_chunk_is_byte_identical_to_int64(effort, predictors):
+    points, forest = animated()
+    tolerance = 1e-3
+    assert quantize_points(points, tolerance)[1].dtype == np.int32
+    assert quantize_points(points, tolerance, narrow=False)[1].dtype == np.int64
+    narrow = encode_chunk(points.copy(), forest, tolerance, 19, predictors, effort)
+    wide = encode_chunk(points.copy(), forest, tolerance, 19, predictors, effort, narrow=False)
+    assert narrow.body == wide.body and narrow.meta == wide.meta
+    assert (narrow.max_error, narrow.sum_sq_error) == (wide.max_error, wide.sum_sq_error)
+
+
+def _tolerance_for_step(top: float, per_axis: float) -> float:
+    """The tolerance whose lattice step (stages.quantize.step_for_tolerance) is ~2 * per_axis."""
+    ulp = float(np.spacing(np.float32(top)))
+    return math.sqrt(3.0) * (per_axis + 0.5 * ulp + 8.0 * np.finfo(np.float64).eps * top)
+
+
+@needs_native
+def test_a_range_past_int32_takes_the_exact_int64_fallback():
+    points, forest = animated(frames=4)
+    points = (points + 0.5).astype(np.float32)  # coordinates around 1: float32 spacing ~1.2e-7
+    top = float(np.abs(points).max())
+    tolerance = _tolerance_for_step(top, 2e-10)  # a step of ~4e-10: |lattice| up to ~4e9 > 2**31
+    quantizer, lattice = quantize_points(points, tolerance)
+    assert top / quantizer.step >= INT32_REACH and lattice.dtype == np.int64
+    assert np.abs(lattice).max() > 2**31  # would have wrapped in int32
+    coded = encode_chunk(points.copy(), forest, tolerance, 3, effort="fast")
+    assert coded.body == encode_chunk(points.copy(), forest, tolerance, 3, effort="fast", narrow=False).body
+    decoded = decode_chunk(coded.meta, coded.body, forest)
+    assert np.linalg.norm(decoded.astype(np.float64) - points, axis=-1).max() <= tolerance
+    # and just inside the range, int32 and the same values
+    inside = _tolerance_for_step(top, top / (2 * INT32_REACH) * 1.01)
+    quantizer, lattice = quantize_points(points, inside)
+    assert lattice.dtype == np.int32
+    assert np.array_equal(lattice, quantizer.encode(points))
+
+
+@needs_native
+def test_affine_cost_by_the_kernel_equals_the_numpy_cost():
+    rng = np.random.default_rng(4)
+    _, forest = animated()
+    residuals = rng.integers(-3000, 3001, size=(6, forest.order.size, 3))
+    for mode in MODES:
+        coder = _InterCoder(None, forest, None, SpatialPredictor(mode), residuals)
+        expected = residual_cost(coder.spatial.encode(residuals[:4], coder.ctx))
+        assert coder.cost(4) == expected
+
+
+@needs_native
+def test_the_chunk_coder_releases_the_points_once_quantised(monkeypatch):
+    points, forest = animated()
+    refs, seen = [], []
+    planner = chunk_module._best_plan
+
+    def spy(lattice, *args):
+        gc.collect()
+        seen.append(refs[0]() is None)
+        return planner(lattice, *args)
+
+    monkeypatch.setattr(chunk_module, "_best_plan", spy)
+    job = {"points": points.copy()}
+    refs.append(weakref.ref(job["points"]))
+    coded = encode_chunk(job.pop("points"), forest, 1e-3, 3)  # its only reference, as code_chunk does
+    assert seen == [True] and coded.body
+
+
+def test_fast_topology_level_decodes_to_the_same_faces():
+    _, counts, idx = grid(40, 30)
+    topology = Topology(face_counts=counts, face_indices=idx)
+    meta = {"faces": counts.size, "indices": idx.size}
+    for level in (3, 9, 19):
+        back = topology_from_body(meta, topology_body(topology, level))
+        assert np.array_equal(back.face_counts, counts) and np.array_equal(back.face_indices, idx)
+    assert topology_body(topology, 9) != topology_body(topology, 19)  # the level is used
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="glibc's mallopt")
+def test_large_blocks_are_mapped_on_glibc():
+    import platform
+    if platform.libc_ver()[0] != "glibc":
+        pytest.skip("not glibc")
+    assert map_large_blocks() is True
