@@ -36,6 +36,11 @@ class Topology:
         h.update(self.face_indices.astype("<i4").tobytes())
         return h.hexdigest()
 
+    @functools.cached_property  # checked against every frame's point count: once a topology
+    def vertices_used(self) -> int:
+        """One more than the largest face vertex index (0 without faces)."""
+        return int(self.face_indices.max()) + 1 if self.face_indices.size else 0
+
 
 @dataclass(frozen=True)
 class TrackInfo:
@@ -121,9 +126,9 @@ class UsdMeshReader:
                 topology = self._topology(track, counts_attr, indices_attr, time)
             value = points_attr.Get(time)
             points = np.asarray(value if value is not None else [], dtype=np.float32).reshape(-1, 3)
-            if topology.face_indices.size and topology.face_indices.max() >= points.shape[0]:
+            if topology.vertices_used > points.shape[0]:
                 raise InputError(f"{self.path}: {track} at time {time:g}: faces use vertex "
-                                 f"{int(topology.face_indices.max())} but there are only "
+                                 f"{topology.vertices_used - 1} but there are only "
                                  f"{points.shape[0]} points")
             yield Frame(time=time, points=np.ascontiguousarray(points), topology=topology)
 
