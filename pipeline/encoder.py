@@ -18,7 +18,7 @@ from pipeline.chain import ChainContext
 from pipeline.chunk import encode_chunk, trial_bytes
 from pipeline.heap import THRESHOLD as FRAME_BLOCK, map_large_blocks
 from pipeline.container import FORMAT_VERSION, KIND_ASSET, KIND_CHUNK, KIND_LAYER, KIND_TOPOLOGY, ContainerWriter
-from pipeline.schema import validate
+from pipeline.schema import check  # jsonschema's verdicts (tests/test_schema.py) at a sixth of its cost
 from pipeline.summary import add_vertex_run, ratio, stage_source_bytes
 from pipeline.topology import chunk_entry, forest_for, topology_record
 from pipeline.packaging import packaged_files
@@ -289,7 +289,7 @@ def _encode_into(fh, reader: UsdMeshReader, options: EncodeOptions, summary: Enc
         "tracks": [{"path": t.path, "frames": len(t.times), **({"blocked": list(t.blocked)} if t.blocked else {})}
                    for t in reader.tracks] + [a.header_entry() for a in attributes],
     }
-    validate(header, "header", "container header")
+    check(header, "header", "container header")
     writer = ContainerWriter(fh, header)
     shared = shared_topology_tracks(reader.stage, [t.path for t in reader.tracks])
     stored = {f"{t.path}.points": t.blocked for t in reader.tracks}
@@ -515,7 +515,7 @@ def code_chunk(job: dict):
         raise ToleranceError(f"{job['path']} frames {job['first']}..{last}: {exc}") from None
     meta = {"track": job["track"], "topology": job["topology"], "topology_digest": job["digest"],
             "first": job["first"], "times": times, **chunk.meta}
-    validate(meta, "chunk", "chunk metadata")
+    check(meta, "chunk", "chunk metadata")
     meta = chunkmeta.compact(meta)
     entry = chunk_entry(job["track"], job["first"], times)
     return meta, chunk.body, entry, chunk.max_error, chunk.sum_sq_error

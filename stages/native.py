@@ -87,8 +87,10 @@ def available() -> bool:
     return _lib is not None
 
 
-def _ptr(a: np.ndarray):
-    return a.ctypes.data_as(ctypes.c_void_p)
+def _ptr(a: np.ndarray) -> int:
+    """The address of ``a``'s data (half the cost of ``data_as``, which small meshes pay per
+    frame); it holds no reference: every caller keeps ``a`` in a name across the call."""
+    return a.ctypes.data
 
 
 def decode_inter(planes: np.ndarray, frames: int, vertices: int, axes: str, forest_order: bool,
