@@ -506,8 +506,7 @@ def code_chunk(job: dict):
             chunk = encode_interp_chunk(points, times, np.asarray(target_points, np.float64), target_time,
                                         job["forest"], job["tolerance"], options.level)
         else:
-            del points  # the chunk coder is handed the job's frames as their only reference: it
-            # releases them once they are quantised
+            del points  # handed over as their only reference: released once quantised
             chunk = encode_chunk(job.pop("points"), job["forest"], job["tolerance"], options.level,
                                  options.predictors, options.effort)
     except ToleranceError as exc:

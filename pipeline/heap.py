@@ -3,7 +3,7 @@
 glibc serves blocks under its mmap threshold from the heap, and raises that threshold (up to
 32 MiB) each time a large mapped block is freed. An interval's frames (a megabyte each on a
 100k-vertex mesh) then land in the heap between longer-lived small objects, and once freed
-they stay resident: the next interval's peak starts ~100 MB higher. A fixed threshold maps
+they stay resident (55 MB of the 100k-vertex crowd's peak, 384 -> 329 MB). A fixed threshold maps
 every block of at least ``THRESHOLD`` bytes and unmaps it when freed. The encoder sets it
 only for tracks whose frames are that large: below, the heap's reuse is faster (no page
 faults) and the fragmentation small.
