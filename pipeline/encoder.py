@@ -13,11 +13,12 @@ import numpy as np
 from pipeline import __version__
 from pipeline.atomic import atomic_output
 from pipeline import chunkmeta
-from pipeline.choices import EFFORTS, MODES, PREDICTORS
+from pipeline.choices import EFFORTS, MODES, PREDICTORS, TOPOLOGY_LEVELS
 from pipeline.chain import ChainContext
 from pipeline.chunk import encode_chunk, trial_bytes
+from pipeline.heap import THRESHOLD as FRAME_BLOCK, map_large_blocks
 from pipeline.container import FORMAT_VERSION, KIND_ASSET, KIND_CHUNK, KIND_LAYER, KIND_TOPOLOGY, ContainerWriter
-from pipeline.schema import validate
+from pipeline.schema import check  # jsonschema's verdicts (tests/test_schema.py) at a sixth of its cost
 from pipeline.summary import add_vertex_run, ratio, stage_source_bytes
 from pipeline.topology import chunk_entry, forest_for, topology_record
 from pipeline.packaging import packaged_files
@@ -80,6 +81,11 @@ class EncodeOptions:
     def level(self) -> int:
         """The zstd level of the stored streams."""
         return self.zstd_level if self.zstd_level is not None else EFFORTS[self.effort]
+
+    @property
+    def topology_level(self) -> int:
+        """The zstd level of the topology records (the effort's; not --zstd-level)."""
+        return TOPOLOGY_LEVELS[self.effort]
 
     @property
     def attribute_bounds(self) -> list:
@@ -297,7 +303,7 @@ def file_header(options: EncodeOptions, keyframes, tracks: list, extra: dict | N
                                                 "effort": options.effort, "zstd_level": options.level}],
         "tracks": tracks, **(extra or {}),
     }
-    validate(header, "header", "container header")
+    check(header, "header", "container header")
     return header
 
 
@@ -366,6 +372,8 @@ def encode_tracks(sink, reader: UsdMeshReader, attributes, options: EncodeOption
                     return
 
         for frame_index, frame in enumerate(reader.frames(info.path)):
+            if frame_index == 0 and frame.points.nbytes >= FRAME_BLOCK:
+                map_large_blocks()  # memory bounded by what is held, not by what was freed
             if ts.tolerance is None and not options.lossless:
                 ts.tolerance = options.tolerance_for(frame.points)
             digest = frame.topology.digest
@@ -381,7 +389,8 @@ def encode_tracks(sink, reader: UsdMeshReader, attributes, options: EncodeOption
                 settle((frame.time, frame.points))
             if changed:
                 if digest != state["digest"]:
-                    sink.record(KIND_TOPOLOGY, *topology_record(track_id, ids.topologies, frame.topology), ts)
+                    sink.record(KIND_TOPOLOGY, *topology_record(track_id, ids.topologies, frame.topology,
+                                                               options.topology_level), ts)
                     state["topology"] = ids.topologies
                     ids.known[digest] = ids.topologies
                     ids.topologies += 1
@@ -526,7 +535,8 @@ def _chunk_job(track_id, state, pending, ts: TrackSummary, options: EncodeOption
 
 
 def code_chunk(job: dict):
-    """(meta, body, index entry, max error, sum of squared errors) of one chunk: a pure function."""
+    """(meta, body, index entry, max error, sum of squared errors) of one chunk: a pure function
+    of the job (which it consumes: a bounded chunk's points are released once quantised)."""
     if "kind" in job:
         from pipeline.attrencode import code_attribute_chunk
         return code_attribute_chunk(job)
@@ -538,14 +548,15 @@ def code_chunk(job: dict):
             chunk = encode_interp_chunk(points, times, np.asarray(target_points, np.float64), target_time,
                                         job["forest"], job["tolerance"], options.level)
         else:
-            chunk = encode_chunk(points, job["forest"], job["tolerance"], options.level, options.predictors,
-                                 options.effort)
+            del points  # handed over as their only reference: released once quantised
+            chunk = encode_chunk(job.pop("points"), job["forest"], job["tolerance"], options.level,
+                                 options.predictors, options.effort)
     except ToleranceError as exc:
         last = job["first"] + len(times) - 1
         raise ToleranceError(f"{job['path']} frames {job['first']}..{last}: {exc}") from None
     meta = {"track": job["track"], "topology": job["topology"], "topology_digest": job["digest"],
             "first": job["first"], "times": times, **chunk.meta}
-    validate(meta, "chunk", "chunk metadata")
+    check(meta, "chunk", "chunk metadata")
     meta = chunkmeta.compact(meta)
     entry = chunk_entry(job["track"], job["first"], times)
     return meta, chunk.body, entry, chunk.max_error, chunk.sum_sq_error
