@@ -12,7 +12,7 @@ from pipeline.chunk import decode_chunk, decode_chunk_frame, decode_chunk_frames
 from pipeline.attrchunk import decode_attribute_chunk
 from pipeline.container import KIND_ASSET, KIND_ATTRIBUTE, KIND_CHUNK, KIND_LAYER, KIND_TOPOLOGY, ContainerFile, RecordRef
 from pipeline.schema import check
-from pipeline.topology import forest_for, topology_from_body
+from pipeline.topology import forest_for, stored_forest, topology_from_body
 from stages.errors import CorruptChunkError, FormatError, FrameNotFoundError
 
 
@@ -190,13 +190,20 @@ class Reader:
             raise FormatError(f"{self.path}: topology {ref.meta['id']} does not match its digest")
         return topology
 
+    def _faces(self, ref) -> tuple:
+        topology = self._load_topology(ref)
+        return topology.face_counts, topology.face_indices
+
     def _forest(self, meta: dict):
         return self._forest_of(self._topology_record(meta), meta, "vertices")
 
     def _forest_of(self, ref, meta: dict, what: str):
         """The spanning forest of topology record ``ref`` over the chunk's values (memoised)."""
         key = (meta["topology"], meta["vertices"])
-        if key not in self._forests:
+        if key not in self._forests and "forest" in ref.meta:  # stored (format 1.2): no faces decoded
+            self._forests[key] = stored_forest(ref.meta, self._file.body(ref), meta["vertices"],
+                                               lambda: self._faces(ref))
+        if self._forests.get(key) is None:
             topology = self._load_topology(ref)
             if topology.face_indices.size and topology.face_indices.max() >= meta["vertices"]:
                 raise FormatError(f"{self.path}: topology {meta['topology']} uses more {what} than the chunk has")

@@ -337,13 +337,13 @@ def _encode_into(fh, reader: UsdMeshReader, options: EncodeOptions, summary: Enc
                 if len(pending) >= keyframes.max_interval:
                     settle((frame.time, frame.points))
                 if changed:
+                    forest = forest_for(frame.topology, vertices)
                     if digest != state["digest"]:
-                        sink.record(KIND_TOPOLOGY, *topology_record(track_id, topologies, frame.topology), ts)
+                        sink.record(KIND_TOPOLOGY, *topology_record(track_id, topologies, frame.topology, forest), ts)
                         state["topology"] = topologies
                         known[digest] = topologies
                         topologies += 1
-                    state.update(digest=digest, vertices=vertices,
-                                 forest=forest_for(frame.topology, vertices))
+                    state.update(digest=digest, vertices=vertices, forest=forest)
                 pending.append((frame_index, frame.time, frame.points, strength))
                 ts.frames += 1
                 ts.vertices = vertices

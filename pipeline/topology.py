@@ -2,6 +2,9 @@
 
 Body: one residual stream (the entropy stage) holding the face counts minus 3, then each face
 vertex index minus the one before it: mesh index streams are local, so the deltas are small.
+Large meshes (format 1.2) append a second residual stream, the spanning forest the chunks
+use (metadata key ``forest``), so that opening a file for one frame neither decodes the
+faces nor rebuilds the forest.
 """
 from __future__ import annotations
 
@@ -21,9 +24,24 @@ def topology_body(topology: Topology) -> bytes:
     return _CODEC.encode(np.concatenate([counts, deltas]))
 
 
+STORED_FOREST_VERTICES = 50_000  # from here on rebuilding the forest costs a cold open > 3 ms;
+# below, its bytes (0.4-5 % of the classic files) would cost more than the milliseconds saved
+
+
+def _parts(meta: dict, body: bytes) -> tuple:
+    """(the faces' stream, the stored forest's stream or None) of a topology record's body."""
+    forest = meta.get("forest")
+    if forest is None:
+        return body, None
+    size = forest["bytes"]
+    if size > len(body):
+        raise FormatError("topology record is shorter than its stored forest")
+    return body[:len(body) - size], body[len(body) - size:]
+
+
 def topology_from_body(meta: dict, body: bytes) -> Topology:
     faces, indices = int(meta["faces"]), int(meta["indices"])
-    values = _CODEC.decode(body, None, (faces + indices,))
+    values = _CODEC.decode(_parts(meta, body)[0], None, (faces + indices,))
     counts = values[:faces] + 3
     idx = np.cumsum(values[faces:])
     if (counts.size and counts.min() < 1) or counts.sum() != indices or \
@@ -36,11 +54,61 @@ def forest_for(topology: Topology, vertex_count: int) -> SpanningForest:
     return forest_from_faces(topology.face_counts, topology.face_indices, vertex_count)
 
 
-def topology_record(track: int, record_id: int, topology: Topology) -> tuple:
-    """(metadata, body, index entry) of the topology record ``record_id`` of ``track``."""
+def forest_body(forest: SpanningForest) -> bytes:
+    """One residual stream: the level sizes, then the order's deltas, then the deltas of each
+    vertex's parent's position in the order (-1 for roots), vertex after vertex in order."""
+    order = forest.order.astype(np.int64)
+    position = np.empty(order.size, np.int64)
+    position[order] = np.arange(order.size)
+    parent = forest.parent[order]
+    parent_position = np.where(parent >= 0, position[np.maximum(parent, 0)], -1)
+    sizes = np.array([lv.size for lv in forest.levels], np.int64)
+    return _CODEC.encode(np.concatenate([sizes, np.diff(order, prepend=0), np.diff(parent_position, prepend=0)]))
+
+
+def forest_from_body(meta: dict, data: bytes, faces_loader) -> SpanningForest:
+    """The stored forest, checked to be one the kernels can run on: the order a permutation,
+    every vertex's parent on the level before its own (roots: none)."""
+    vertices, levels = int(meta["vertices"]), int(meta["levels"])
+    values = _CODEC.decode(data, None, (levels + 2 * vertices,))
+    sizes = values[:levels]
+    order = np.cumsum(values[levels:levels + vertices])
+    parent_position = np.cumsum(values[levels + vertices:])
+    ends = np.cumsum(sizes)
+    if (levels and (sizes.min() < 1 or ends[-1] != vertices)) or (not levels and vertices):
+        raise FormatError("stored forest's levels do not cover its vertices")
+    if vertices and (order.min() < 0 or order.max() >= vertices or
+                     np.bincount(order, minlength=vertices).max() != 1):
+        raise FormatError("stored forest's order is not a permutation of its vertices")
+    starts = ends - sizes
+    lowest = np.repeat(np.concatenate([[-1], starts[:-1]]), sizes)  # the level before's span;
+    if np.any((parent_position < lowest) | (parent_position >= np.repeat(starts, sizes))):  # roots: -1
+        raise FormatError("stored forest has a parent outside the level before its vertex")
+    parent = np.empty(vertices, np.int64)
+    parent[order] = np.where(parent_position >= 0, order[np.maximum(parent_position, 0)], -1)
+    return SpanningForest(order=order, parent=parent, levels=tuple(order[a:b] for a, b in zip(starts, ends)),
+                          faces_loader=faces_loader)
+
+
+def stored_forest(meta: dict, body: bytes, vertices: int, faces_loader):
+    """The forest a topology record stores for ``vertices`` values, else None (rebuild it)."""
+    info = meta.get("forest")
+    if info is None or info["vertices"] != vertices:
+        return None
+    return forest_from_body(info, _parts(meta, body)[1], faces_loader)
+
+
+def topology_record(track: int, record_id: int, topology: Topology, forest: SpanningForest | None = None) -> tuple:
+    """(metadata, body, index entry) of the topology record ``record_id`` of ``track``; with
+    ``forest`` (the chunks' forest, on meshes of ``STORED_FOREST_VERTICES`` or more), that too."""
     meta = {"track": track, "id": record_id, "digest": topology.digest,
             "faces": int(topology.face_counts.size), "indices": int(topology.face_indices.size)}
-    return meta, topology_body(topology), {"track": track, "id": record_id}
+    body = topology_body(topology)
+    if forest is not None and forest.order.size >= STORED_FOREST_VERTICES:
+        stream = forest_body(forest)
+        meta["forest"] = {"vertices": int(forest.order.size), "levels": len(forest.levels), "bytes": len(stream)}
+        body += stream
+    return meta, body, {"track": track, "id": record_id}
 
 
 def chunk_entry(track: int, first: int, times) -> dict:

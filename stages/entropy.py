@@ -113,8 +113,11 @@ class ZstdResidualCodec(Codec):
         """Exactly the integers of ``shape`` (a shape, or a count), int64; anything else is a
         format error."""
         planes = self.decode_planes(data, _count(shape))
-        codes = np.ascontiguousarray(planes.T).view(_DTYPES[planes.shape[0]]).ravel()
-        values = unzigzag(codes)
+        from stages import native  # it imports this module
+        if native.available():
+            values = native.unzigzag_planes(planes)
+        else:
+            values = unzigzag(np.ascontiguousarray(planes.T).view(_DTYPES[planes.shape[0]]).ravel())
         return values.reshape(shape) if isinstance(shape, (tuple, list)) else values
 
     def decode_planes(self, data: bytes, count: int) -> np.ndarray:

@@ -25,13 +25,21 @@ class SpanningForest:
     edge_matrix: object = None  # the scipy edge graph it spans, when built that way
     faces: tuple = None         # (face_counts, face_indices), to build ``graph`` when asked
     csr: tuple = None           # (indptr, indices) int64 of the edge graph, from the native builder
+    faces_loader: object = None  # () -> (face_counts, face_indices), for a forest read from a file
+
+    @functools.cached_property
+    def face_arrays(self) -> tuple:
+        """(face_counts, face_indices) int64, checked; loaded on first use for a stored forest."""
+        if self.faces is not None:
+            return self.faces
+        return _checked_faces(*self.faces_loader(), self.order.size)
 
     @functools.cached_property
     def graph(self):
         """The edge graph (scipy CSR); built on first use (decoding never needs scipy)."""
         if self.edge_matrix is not None:
             return self.edge_matrix
-        return edge_graph(self.faces[0], self.faces[1], self.order.size)
+        return edge_graph(*self.face_arrays, self.order.size)
 
     @functools.cached_property
     def depth(self) -> np.ndarray:
@@ -64,16 +72,14 @@ class SpanningForest:
     @functools.cached_property
     def native_neighbours(self) -> tuple:
         """``earlier_neighbours`` as contiguous int64 (indptr, indices), for the native kernels."""
-        if self.csr is None:
+        csr = self.csr
+        if csr is None and self.edge_matrix is None and native.available():  # a stored forest: no scipy
+            csr = native.edge_csr(*self.face_arrays, self.order.size)
+        if csr is None:
             a = self.earlier_neighbours
             return (np.ascontiguousarray(a.indptr, dtype=np.int64),
                     np.ascontiguousarray(a.indices, dtype=np.int64))
-        indptr, indices = self.csr
-        rows = np.repeat(np.arange(self.order.size), np.diff(indptr))
-        keep = self.depth[indices] < self.depth[rows]
-        counts = np.bincount(rows[keep], minlength=self.order.size)
-        return (np.concatenate([[0], np.cumsum(counts)]).astype(np.int64),
-                np.ascontiguousarray(indices[keep], dtype=np.int64))
+        return native.earlier_neighbours(*csr, self.depth)
 
     @functools.cached_property
     def earlier_by_level(self) -> tuple:

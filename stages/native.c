@@ -176,9 +176,10 @@ static void planes_to_group(const uint8_t *planes, int64_t width, int64_t frames
                             int64_t g_count, int64_t *x) {
     int64_t count = frames * vertices * 3, s_f, s_v, s_a;
     layout_strides(axes, frames, vertices, &s_f, &s_v, &s_a);
-    for (int64_t a = 0; a < 3; a++)
-        for (int64_t p = 0; p < vertices; p++) {
-            int64_t v = forest_order ? order[p] : p, base = a * s_a + p * s_v + f0 * s_f;
+    for (int64_t p = 0; p < vertices; p++) {  /* a vertex's group is written whole, once */
+        int64_t v = forest_order ? order[p] : p;
+        for (int64_t a = 0; a < 3; a++) {
+            int64_t base = a * s_a + p * s_v + f0 * s_f;
             int64_t *dst = x + v * g_count * 3 + a;
             if (width == 1)  /* the common case: one byte per code */
                 for (int64_t g = 0; g < g_count; g++) {
@@ -189,6 +190,7 @@ static void planes_to_group(const uint8_t *planes, int64_t width, int64_t frames
                 for (int64_t g = 0; g < g_count; g++)
                     dst[3 * g] = unzigzag(read_code(planes, width, count, base + g * s_f));
         }
+    }
 }
 
 /* undo_spatial for a group: m = 3 * g_count values per vertex. */
@@ -263,6 +265,29 @@ static int decode_frames(const uint8_t *planes, int64_t width, int64_t frames, i
         planes_to_group(planes, width, frames, vertices, axes, forest_order, order, f0, g_count, x);
         if (spatial != SPATIAL_NONE)
             undo_spatial_group(x, m, vertices, spatial, order, parent, nb_ptr, nb_idx, total);
+        if (!last_only && out_rows) {  /* every frame to points: the sums stay in registers */
+            float *rows[DECODE_GROUP];
+            for (int64_t g = 0; g < g_count; g++) rows[g] = out_rows[f0 + g + 1];
+            for (int64_t v = 0; v < vertices; v++) {
+                const int64_t *xv = x + v * m;
+                int64_t *pv = pos + 3 * v, *vv = vel + 3 * v;
+                int64_t p0 = pv[0], p1 = pv[1], p2 = pv[2], w0 = vv[0], w1 = vv[1], w2 = vv[2];
+                for (int64_t g = 0; g < g_count; g++) {
+                    if (temporal_order == 2) {
+                        w0 += xv[3 * g]; w1 += xv[3 * g + 1]; w2 += xv[3 * g + 2];
+                        p0 += w0; p1 += w1; p2 += w2;
+                    } else {
+                        p0 += xv[3 * g]; p1 += xv[3 * g + 1]; p2 += xv[3 * g + 2];
+                    }
+                    float *row = rows[g] + 3 * v;
+                    row[0] = (float)((double)p0 * step);
+                    row[1] = (float)((double)p1 * step);
+                    row[2] = (float)((double)p2 * step);
+                }
+                pv[0] = p0; pv[1] = p1; pv[2] = p2; vv[0] = w0; vv[1] = w1; vv[2] = w2;
+            }
+            continue;
+        }
         for (int64_t v = 0; v < vertices; v++) {
             const int64_t *xv = x + v * m;
             for (int64_t g = 0; g < g_count; g++) {
@@ -735,26 +760,48 @@ int64_t animz_edge_csr(const int64_t *face_counts, int64_t faces, const int64_t 
             for (int64_t v = 0; v < vertices; v++) fill[v] = indptr[v];
         }
     }
-    int64_t out = 0;  /* sort each row (short: insertion sort), drop repeats, compact */
+    /* drop repeats (an edge of two faces is listed twice; `fill` now marks the row that last
+     * kept a neighbour, stored as row + 1), compact, then sort each short row (insertion) */
+    int64_t out = 0;
+    memset(fill, 0, sizeof(int64_t) * (size_t)(vertices + 1));
     for (int64_t v = 0; v < vertices; v++) {
-        int64_t lo = indptr[v], hi = indptr[v + 1];
-        for (int64_t i = lo + 1; i < hi; i++) {
+        int64_t lo = indptr[v], hi = indptr[v + 1], begin = out;
+        indptr[v] = out;
+        for (int64_t i = lo; i < hi; i++) {
+            int64_t w = indices[i];
+            if (fill[w] != v + 1) { fill[w] = v + 1; indices[out++] = w; }
+        }
+        for (int64_t i = begin + 1; i < out; i++) {
             int64_t x = indices[i], j = i - 1;
-            while (j >= lo && indices[j] > x) { indices[j + 1] = indices[j]; j--; }
+            while (j >= begin && indices[j] > x) { indices[j + 1] = indices[j]; j--; }
             indices[j + 1] = x;
         }
-        indptr[v] = out;
-        for (int64_t i = lo; i < hi; i++)
-            if (i == lo || indices[i] != indices[i - 1]) indices[out++] = indices[i];
     }
     indptr[vertices] = out;
     free(fill);
     return out;
 }
 
-static int compare_int64(const void *x, const void *y) {
-    int64_t a = *(const int64_t *)x, b = *(const int64_t *)y;
-    return (a > b) - (a < b);
+/* Ascending sort of distinct int64 (a level's vertices): quicksort, median of three, short
+ * runs by insertion; recursion on the smaller side only (depth at most log2 n). */
+static void sort_int64(int64_t *a, int64_t n) {
+    while (n > 16) {
+        int64_t m = n / 2, x = a[0], y = a[m], z = a[n - 1];
+        int64_t pivot = x < y ? (y < z ? y : (x < z ? z : x)) : (x < z ? x : (y < z ? z : y));
+        int64_t i = 0, j = n - 1;
+        while (i <= j) {
+            while (a[i] < pivot) i++;
+            while (a[j] > pivot) j--;
+            if (i <= j) { int64_t t = a[i]; a[i] = a[j]; a[j] = t; i++; j--; }
+        }
+        if (j + 1 < n - i) { sort_int64(a, j + 1); a += i; n -= i; }
+        else { sort_int64(a + i, n - i); n = j + 1; }
+    }
+    for (int64_t i = 1; i < n; i++) {
+        int64_t x = a[i], j = i - 1;
+        while (j >= 0 && a[j] > x) { a[j + 1] = a[j]; j--; }
+        a[j + 1] = x;
+    }
 }
 
 /* spanning_forest's breadth-first forest: roots are the lowest vertex of every component, all
@@ -794,7 +841,7 @@ int64_t animz_spanning_forest(const int64_t *indptr, const int64_t *indices, int
                 if (!seen[w]) { seen[w] = 1; parent[w] = u; order[next++] = w; }
             }
         }
-        qsort(order + end, (size_t)(next - end), sizeof(int64_t), compare_int64);
+        sort_int64(order + end, next - end);
         if (next > end) level_ends[levels++] = next;
         begin = end;
         end = next;
@@ -803,5 +850,32 @@ int64_t animz_spanning_forest(const int64_t *indptr, const int64_t *indices, int
     return levels;
 }
 
+/* The neighbours of each vertex on shallower levels (depth[w] < depth[v]), as CSR: rows of
+ * the edge graph's CSR filtered, in their order. `out_ptr` (V + 1), `out_idx` (room for
+ * indptr[V]). Returns the number kept. */
+int64_t animz_earlier_neighbours(const int64_t *indptr, const int64_t *indices, int64_t vertices,
+                                 const int64_t *depth, int64_t *out_ptr, int64_t *out_idx) {
+    int64_t out = 0;
+    for (int64_t v = 0; v < vertices; v++) {
+        out_ptr[v] = out;
+        for (int64_t k = indptr[v]; k < indptr[v + 1]; k++)
+            if (depth[indices[k]] < depth[v]) out_idx[out++] = indices[k];
+    }
+    out_ptr[vertices] = out;
+    return out;
+}
+
+/* The integers of a zstd-planes payload (width x count planes): codes assembled plane by
+ * plane, then unzigzagged (ZstdResidualCodec.decode). */
+void animz_unzigzag_planes(const uint8_t *planes, int64_t width, int64_t count, int64_t *out) {
+    uint64_t *codes = (uint64_t *)out;
+    for (int64_t i = 0; i < count; i++) codes[i] = planes[i];
+    for (int64_t b = 1; b < width; b++) {
+        const uint8_t *plane = planes + b * count;
+        for (int64_t i = 0; i < count; i++) codes[i] |= (uint64_t)plane[i] << (8 * b);
+    }
+    for (int64_t i = 0; i < count; i++) out[i] = unzigzag(codes[i]);
+}
+
 /* Bumped whenever a kernel's signature or meaning changes; the loader refuses a stale build. */
-int animz_native_version(void) { return 12; }
+int animz_native_version(void) { return 13; }

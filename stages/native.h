@@ -27,8 +27,8 @@
 
 enum { ANIMZ_OK = 0, ANIMZ_E_NOMEM = -1 };
 
-/* The ABI version (12: the affine exports added), stages/native.py refuses a library whose
- * version differs from its own. */
+/* The ABI version (13: earlier neighbours and planes to integers added; 12: the affine
+ * exports), stages/native.py refuses a library whose version differs from its own. */
 int animz_native_version(void);
 
 /* Frames 0..upto (0 <= upto <= frames) of a delta/velocity chunk as float32 points
@@ -154,6 +154,16 @@ void animz_cut_costs(const float *now, const float *prev, int64_t vertices, int6
  * stored, or ANIMZ_E_NOMEM. */
 int64_t animz_edge_csr(const int64_t *face_counts, int64_t faces, const int64_t *face_indices,
                        int64_t vertices, int64_t *indptr, int64_t *indices);
+
+/* The CSR rows of `indptr`/`indices` (V + 1, the edge graph) kept where depth[w] < depth[v]
+ * (`depth`: V, the forest level of each vertex): the neighbours the mean spatial mode reads.
+ * `out_ptr` (V + 1), `out_idx` (room for indptr[V]). Returns the number kept. */
+int64_t animz_earlier_neighbours(const int64_t *indptr, const int64_t *indices, int64_t vertices,
+                                 const int64_t *depth, int64_t *out_ptr, int64_t *out_idx);
+
+/* The `count` integers of a zstd-planes payload (`width` planes of `count` bytes, least
+ * significant first), unzigzagged into out (count): ZstdResidualCodec.decode. */
+void animz_unzigzag_planes(const uint8_t *planes, int64_t width, int64_t count, int64_t *out);
 
 /* The breadth-first spanning forest of a CSR graph (FORMAT.md, "Spanning forest"): `parent`
  * (V, -1 for roots), `order` (V, level after level, each ascending), `level_ends` (room for

@@ -14,7 +14,7 @@ import numpy as np
 
 from stages.entropy import width_for
 
-VERSION = 12
+VERSION = 13
 _LIB_PATH = os.path.join(os.path.dirname(os.path.abspath(__file__)), "_native.so")
 
 
@@ -73,6 +73,10 @@ def _load():
     lib.animz_edge_csr.argtypes = [ptr, i64, ptr, i64, ptr, ptr]
     lib.animz_spanning_forest.restype = i64
     lib.animz_spanning_forest.argtypes = [ptr, ptr, i64, ptr, ptr, ptr]
+    lib.animz_earlier_neighbours.restype = i64
+    lib.animz_earlier_neighbours.argtypes = [ptr, ptr, i64, ptr, ptr, ptr]
+    lib.animz_unzigzag_planes.restype = None
+    lib.animz_unzigzag_planes.argtypes = [ptr, i64, i64, ptr]
     lib.animz_decode_key.restype = ctypes.c_int
     lib.animz_decode_key.argtypes = [ptr, i64, i64, i32, i32, ptr, ptr, i64, ptr]
     return lib
@@ -234,9 +238,9 @@ def cut_costs(now: np.ndarray, previous: np.ndarray, inverse_step: float, forest
     return inter.value, intra.value
 
 
-def spanning_forest(face_counts: np.ndarray, face_indices: np.ndarray, vertices: int) -> tuple:
-    """(indptr, indices, order, parent, level ends) of the edge graph's breadth-first forest;
-    faces already checked (counts >= 1 summing to the indices, indices in range)."""
+def edge_csr(face_counts: np.ndarray, face_indices: np.ndarray, vertices: int) -> tuple:
+    """(indptr, indices) int64 of the polygon edge graph (sorted, distinct neighbours); faces
+    already checked (counts >= 1 summing to the indices, indices in range)."""
     counts = np.ascontiguousarray(face_counts, dtype=np.int64)
     idx = np.ascontiguousarray(face_indices, dtype=np.int64)
     indptr = np.empty(vertices + 1, np.int64)
@@ -244,11 +248,40 @@ def spanning_forest(face_counts: np.ndarray, face_indices: np.ndarray, vertices:
     nnz = _lib.animz_edge_csr(_ptr(counts), counts.size, _ptr(idx), vertices, _ptr(indptr), _ptr(indices))
     if nnz < 0:
         raise MemoryError("animz native forest: out of memory")
+    return indptr, indices[:nnz].copy()
+
+
+def spanning_forest(face_counts: np.ndarray, face_indices: np.ndarray, vertices: int) -> tuple:
+    """(indptr, indices, order, parent, level ends) of the edge graph's breadth-first forest;
+    faces already checked (counts >= 1 summing to the indices, indices in range)."""
+    indptr, indices = edge_csr(face_counts, face_indices, vertices)
     order, parent, ends = np.empty(vertices, np.int64), np.empty(vertices, np.int64), np.empty(vertices + 1, np.int64)
     levels = _lib.animz_spanning_forest(_ptr(indptr), _ptr(indices), vertices, _ptr(parent), _ptr(order), _ptr(ends))
     if levels < 0:
         raise MemoryError("animz native forest: out of memory")
-    return indptr, indices[:nnz].copy(), order, parent, ends[:levels].copy()
+    return indptr, indices, order, parent, ends[:levels].copy()
+
+
+def earlier_neighbours(indptr: np.ndarray, indices: np.ndarray, depth: np.ndarray) -> tuple:
+    """(indptr, indices) int64 of the edge graph's rows kept where the neighbour is on a
+    shallower level (``SpanningForest.earlier_neighbours``, from the native CSR)."""
+    indptr = np.ascontiguousarray(indptr, dtype=np.int64)
+    indices = np.ascontiguousarray(indices, dtype=np.int64)
+    depth = np.ascontiguousarray(depth, dtype=np.int64)
+    vertices = depth.size
+    out_ptr, out_idx = np.empty(vertices + 1, np.int64), np.empty(max(int(indptr[vertices]), 1), np.int64)
+    kept = _lib.animz_earlier_neighbours(_ptr(indptr), _ptr(indices), vertices, _ptr(depth), _ptr(out_ptr),
+                                         _ptr(out_idx))
+    return out_ptr, out_idx[:kept]
+
+
+def unzigzag_planes(planes: np.ndarray) -> np.ndarray:
+    """The int64 values of zstd-planes byte planes ((width, count) uint8): ``unzigzag`` of
+    the codes the planes spell."""
+    planes = np.ascontiguousarray(planes, dtype=np.uint8)
+    out = np.empty(planes.shape[1], np.int64)
+    _lib.animz_unzigzag_planes(_ptr(planes), planes.shape[0], planes.shape[1], _ptr(out))
+    return out
 
 
 def decode_key(planes: np.ndarray, vertices: int, axes: str, forest_order: bool, forest) -> np.ndarray:
