@@ -12,7 +12,7 @@
 
 #include "native.h"  /* the contract of every export */
 
-#define DECODE_GROUP 8  /* inter frames whose residuals are unpacked together */
+#define DECODE_GROUP 24  /* inter frames whose residuals are unpacked together */
 #define AFFINE_GROUP 4  /* the same for affine chunks, whose frames are made one after another */
 #define BLOCK 256  /* vertices per tile: a tile's frames stay in cache between axes */
 
@@ -734,9 +734,9 @@ void animz_cut_costs(const float *now, const float *prev, int64_t vertices, int6
 
 /* ---- topology ------------------------------------------------------------------------------ */
 
-/* The polygon edge graph as CSR with sorted, distinct neighbours (what edge_graph's scipy
- * matrix holds): every face edge, closing back to the face's first vertex, both ways, self
- * loops dropped. `indices` needs room for 2 * (number of face vertices). Returns the number
+/* The polygon edge graph as CSR with distinct neighbours (edge_graph's scipy matrix, each
+ * row in the order its neighbours are first listed rather than sorted): every face edge,
+ * closing back to the face's first vertex, both ways, self loops dropped. `indices` needs room for 2 * (number of face vertices). Returns the number
  * of stored neighbours, or -1 when memory runs out. Inputs are checked by the caller. */
 int64_t animz_edge_csr(const int64_t *face_counts, int64_t faces, const int64_t *face_indices,
                        int64_t vertices, int64_t *indptr, int64_t *indices) {
@@ -761,20 +761,18 @@ int64_t animz_edge_csr(const int64_t *face_counts, int64_t faces, const int64_t 
         }
     }
     /* drop repeats (an edge of two faces is listed twice; `fill` now marks the row that last
-     * kept a neighbour, stored as row + 1), compact, then sort each short row (insertion) */
+     * kept a neighbour, as row + 1) and compact; rows keep their first-listed order (the
+     * forest and the neighbour sums do not depend on it) */
     int64_t out = 0;
     memset(fill, 0, sizeof(int64_t) * (size_t)(vertices + 1));
     for (int64_t v = 0; v < vertices; v++) {
-        int64_t lo = indptr[v], hi = indptr[v + 1], begin = out;
+        int64_t lo = indptr[v], hi = indptr[v + 1];
         indptr[v] = out;
-        for (int64_t i = lo; i < hi; i++) {
+        for (int64_t i = lo; i < hi; i++) {  /* branch-free: repeats are half the entries */
             int64_t w = indices[i];
-            if (fill[w] != v + 1) { fill[w] = v + 1; indices[out++] = w; }
-        }
-        for (int64_t i = begin + 1; i < out; i++) {
-            int64_t x = indices[i], j = i - 1;
-            while (j >= begin && indices[j] > x) { indices[j + 1] = indices[j]; j--; }
-            indices[j + 1] = x;
+            indices[out] = w;
+            out += fill[w] != v + 1;
+            fill[w] = v + 1;
         }
     }
     indptr[vertices] = out;
@@ -782,71 +780,48 @@ int64_t animz_edge_csr(const int64_t *face_counts, int64_t faces, const int64_t 
     return out;
 }
 
-/* Ascending sort of distinct int64 (a level's vertices): quicksort, median of three, short
- * runs by insertion; recursion on the smaller side only (depth at most log2 n). */
-static void sort_int64(int64_t *a, int64_t n) {
-    while (n > 16) {
-        int64_t m = n / 2, x = a[0], y = a[m], z = a[n - 1];
-        int64_t pivot = x < y ? (y < z ? y : (x < z ? z : x)) : (x < z ? x : (y < z ? z : y));
-        int64_t i = 0, j = n - 1;
-        while (i <= j) {
-            while (a[i] < pivot) i++;
-            while (a[j] > pivot) j--;
-            if (i <= j) { int64_t t = a[i]; a[i] = a[j]; a[j] = t; i++; j--; }
-        }
-        if (j + 1 < n - i) { sort_int64(a, j + 1); a += i; n -= i; }
-        else { sort_int64(a + i, n - i); n = j + 1; }
-    }
-    for (int64_t i = 1; i < n; i++) {
-        int64_t x = a[i], j = i - 1;
-        while (j >= 0 && a[j] > x) { a[j + 1] = a[j]; j--; }
-        a[j + 1] = x;
-    }
-}
-
 /* spanning_forest's breadth-first forest: roots are the lowest vertex of every component, all
  * grown together level by level; a vertex's parent is its lowest neighbour on the level
- * above; each level in ascending order. Fills parent (V), order (V, level after level) and
- * level_ends (end offset of each level in order); returns the number of levels, -1 when
- * memory runs out. */
+ * above; each level in ascending order. Computed as: the depth of every vertex (its distance
+ * from its component's lowest vertex, whatever order a search visits it in), then each
+ * parent as the lowest neighbour one level up, then the order as a counting sort by depth of
+ * the vertices in ascending order (so each level comes out ascending, no sorting). Fills
+ * parent (V), order (V, level after level) and level_ends (end offset of each level in
+ * order); returns the number of levels, -1 when memory runs out. */
 int64_t animz_spanning_forest(const int64_t *indptr, const int64_t *indices, int64_t vertices,
                               int64_t *parent, int64_t *order, int64_t *level_ends) {
-    uint8_t *seen = calloc((size_t)(vertices > 0 ? vertices : 1), 1);
-    int64_t *stack = malloc(sizeof(int64_t) * (size_t)(vertices > 0 ? vertices : 1));
-    if (!seen || !stack) { free(seen); free(stack); return ANIMZ_E_NOMEM; }
-    int64_t roots = 0;
-    for (int64_t r = 0; r < vertices; r++) {  /* components, lowest vertex first */
-        if (seen[r]) continue;
-        order[roots++] = r;
-        int64_t top = 0;
-        seen[r] = 1;
-        stack[top++] = r;
-        while (top) {
-            int64_t u = stack[--top];
+    int64_t *depth = malloc(sizeof(int64_t) * (size_t)(vertices > 0 ? vertices : 1));
+    int64_t *at = malloc(sizeof(int64_t) * (size_t)(vertices + 1));
+    if (!depth || !at) { free(depth); free(at); return ANIMZ_E_NOMEM; }
+    int64_t deepest = -1;
+    for (int64_t v = 0; v < vertices; v++) depth[v] = -1;
+    for (int64_t r = 0; r < vertices; r++) {  /* components, lowest vertex first; order is the queue */
+        if (depth[r] >= 0) continue;
+        int64_t head = 0, tail = 0;
+        depth[r] = 0;
+        order[tail++] = r;
+        while (head < tail) {
+            int64_t u = order[head++], d = depth[u] + 1;
             for (int64_t k = indptr[u]; k < indptr[u + 1]; k++)
-                if (!seen[indices[k]]) { seen[indices[k]] = 1; stack[top++] = indices[k]; }
+                if (depth[indices[k]] < 0) { depth[indices[k]] = d; order[tail++] = indices[k]; }
         }
+        if (depth[order[tail - 1]] > deepest) deepest = depth[order[tail - 1]];
     }
-    memset(seen, 0, (size_t)vertices);
-    for (int64_t v = 0; v < vertices; v++) parent[v] = -1;
-    for (int64_t i = 0; i < roots; i++) seen[order[i]] = 1;
-    int64_t levels = 0, begin = 0, end = roots;
-    if (roots) level_ends[levels++] = roots;
-    while (begin < end) {
-        int64_t next = end;
-        for (int64_t i = begin; i < end; i++) {  /* ascending frontier: the lowest parent wins */
-            int64_t u = order[i];
-            for (int64_t k = indptr[u]; k < indptr[u + 1]; k++) {
-                int64_t w = indices[k];
-                if (!seen[w]) { seen[w] = 1; parent[w] = u; order[next++] = w; }
+    for (int64_t w = 0; w < vertices; w++) {
+        int64_t best = -1, up = depth[w] - 1;
+        if (up >= 0)
+            for (int64_t k = indptr[w]; k < indptr[w + 1]; k++) {
+                int64_t u = indices[k];
+                if (depth[u] == up && (best < 0 || u < best)) best = u;
             }
-        }
-        sort_int64(order + end, next - end);
-        if (next > end) level_ends[levels++] = next;
-        begin = end;
-        end = next;
+        parent[w] = best;
     }
-    free(seen); free(stack);
+    int64_t levels = deepest + 1;
+    for (int64_t d = 0; d <= levels; d++) at[d] = 0;
+    for (int64_t v = 0; v < vertices; v++) at[depth[v] + 1]++;
+    for (int64_t d = 0; d < levels; d++) { at[d + 1] += at[d]; level_ends[d] = at[d + 1]; }
+    for (int64_t v = 0; v < vertices; v++) order[at[depth[v]]++] = v;
+    free(depth); free(at);
     return levels;
 }
 

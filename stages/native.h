@@ -149,7 +149,8 @@ void animz_cut_costs(const float *now, const float *prev, int64_t vertices, int6
                      double inverse_step, const int64_t *parent, const int64_t *roots,
                      int64_t root_count, int64_t *inter_cost, int64_t *intra_cost);
 
-/* The polygon edge graph as CSR with sorted, distinct neighbours: `indptr` (V + 1),
+/* The polygon edge graph as CSR with distinct neighbours, each row in the order they are
+ * first listed by the faces (not sorted): `indptr` (V + 1),
  * `indices` (room for 2 x the number of face vertices). Returns the number of neighbours
  * stored, or ANIMZ_E_NOMEM. */
 int64_t animz_edge_csr(const int64_t *face_counts, int64_t faces, const int64_t *face_indices,

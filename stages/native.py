@@ -239,7 +239,7 @@ def cut_costs(now: np.ndarray, previous: np.ndarray, inverse_step: float, forest
 
 
 def edge_csr(face_counts: np.ndarray, face_indices: np.ndarray, vertices: int) -> tuple:
-    """(indptr, indices) int64 of the polygon edge graph (sorted, distinct neighbours); faces
+    """(indptr, indices) int64 of the polygon edge graph (distinct neighbours, unsorted); faces
     already checked (counts >= 1 summing to the indices, indices in range)."""
     counts = np.ascontiguousarray(face_counts, dtype=np.int64)
     idx = np.ascontiguousarray(face_indices, dtype=np.int64)
