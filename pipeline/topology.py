@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from stages import native
 from stages.entropy import ZstdResidualCodec
 from stages.errors import FormatError
 from stages.intra import SpanningForest, forest_from_faces
@@ -71,23 +72,34 @@ def forest_from_body(meta: dict, data: bytes, faces_loader) -> SpanningForest:
     every vertex's parent on the level before its own (roots: none)."""
     vertices, levels = int(meta["vertices"]), int(meta["levels"])
     values = _CODEC.decode(data, None, (levels + 2 * vertices,))
+    built = native.forest_from_stream(values, levels, vertices) if native.available() else \
+        _forest_from_values(values, levels, vertices)
+    if built is None:
+        raise FormatError("stored forest is not a breadth-first forest of its vertices")
+    order, parent, ends = built
+    starts = np.concatenate([[0], ends[:-1]]).astype(np.int64)
+    return SpanningForest(order=order, parent=parent, levels=tuple(order[a:b] for a, b in zip(starts, ends)),
+                          faces_loader=faces_loader)
+
+
+def _forest_from_values(values: np.ndarray, levels: int, vertices: int):
+    """``native.forest_from_stream`` on numpy: (order, parent, level ends) or None."""
     sizes = values[:levels]
     order = np.cumsum(values[levels:levels + vertices])
     parent_position = np.cumsum(values[levels + vertices:])
     ends = np.cumsum(sizes)
     if (levels and (sizes.min() < 1 or ends[-1] != vertices)) or (not levels and vertices):
-        raise FormatError("stored forest's levels do not cover its vertices")
+        return None
     if vertices and (order.min() < 0 or order.max() >= vertices or
                      np.bincount(order, minlength=vertices).max() != 1):
-        raise FormatError("stored forest's order is not a permutation of its vertices")
+        return None
     starts = ends - sizes
     lowest = np.repeat(np.concatenate([[-1], starts[:-1]]), sizes)  # the level before's span;
     if np.any((parent_position < lowest) | (parent_position >= np.repeat(starts, sizes))):  # roots: -1
-        raise FormatError("stored forest has a parent outside the level before its vertex")
+        return None
     parent = np.empty(vertices, np.int64)
     parent[order] = np.where(parent_position >= 0, order[np.maximum(parent_position, 0)], -1)
-    return SpanningForest(order=order, parent=parent, levels=tuple(order[a:b] for a, b in zip(starts, ends)),
-                          faces_loader=faces_loader)
+    return order, parent, ends
 
 
 def stored_forest(meta: dict, body: bytes, vertices: int, faces_loader):

@@ -852,5 +852,37 @@ void animz_unzigzag_planes(const uint8_t *planes, int64_t width, int64_t count, 
     for (int64_t i = 0; i < count; i++) out[i] = unzigzag(codes[i]);
 }
 
+/* A stored spanning forest (topology record key `forest`, format 1.2) from its stream's
+ * integers: `levels` level sizes, then `vertices` deltas of the order, then `vertices` deltas
+ * of each vertex's parent's position in the order (-1 for roots). Checked as it is rebuilt:
+ * the order a permutation, every parent on the level before its vertex's. Returns ANIMZ_OK,
+ * ANIMZ_E_INVALID, or ANIMZ_E_NOMEM. */
+int animz_forest_from_stream(const int64_t *values, int64_t levels, int64_t vertices, int64_t *order,
+                             int64_t *parent, int64_t *level_ends) {
+    uint8_t *seen = calloc((size_t)(vertices > 0 ? vertices : 1), 1);
+    if (!seen) return ANIMZ_E_NOMEM;
+    int64_t end = 0, v = 0, at = 0, rc = ANIMZ_OK;
+    for (int64_t k = 0; k < levels && rc == ANIMZ_OK; k++) {
+        int64_t size = values[k];
+        if (size < 1 || size > vertices - end) rc = ANIMZ_E_INVALID;
+        else level_ends[k] = end += size;
+    }
+    if (rc == ANIMZ_OK && end != vertices) rc = ANIMZ_E_INVALID;
+    for (int64_t i = 0; i < vertices && rc == ANIMZ_OK; i++) {
+        v += values[levels + i];
+        if (v < 0 || v >= vertices || seen[v]) rc = ANIMZ_E_INVALID;
+        else { seen[v] = 1; order[i] = v; }
+    }
+    int64_t k = 0, lo = -1, hi = 0;  /* the allowed parent positions of level k: [lo, hi) */
+    for (int64_t i = 0; i < vertices && rc == ANIMZ_OK; i++) {
+        if (i == level_ends[k]) { lo = k ? level_ends[k - 1] : 0; hi = level_ends[k]; k++; }
+        at += values[levels + vertices + i];
+        if (k == 0 ? at != -1 : (at < lo || at >= hi)) rc = ANIMZ_E_INVALID;
+        else parent[order[i]] = at < 0 ? -1 : order[at];
+    }
+    free(seen);
+    return (int)rc;
+}
+
 /* Bumped whenever a kernel's signature or meaning changes; the loader refuses a stale build. */
 int animz_native_version(void) { return 13; }

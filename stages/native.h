@@ -15,7 +15,8 @@
  *   then a round to float32; built with -std=c99 -fwrapv), so a file is byte-identical with
  *   or without this library (tests/test_native.py).
  * - Functions returning int return ANIMZ_OK or a negative ANIMZ_E_* code; the only failure is
- *   running out of memory for a scratch buffer (then no output is meaningful).
+ *   running out of memory for a scratch buffer (then no output is meaningful), except for
+ *   animz_forest_from_stream, which checks data read from a file (ANIMZ_E_INVALID).
  *
  * - No sentinel arguments: what a NULL output or a zero width meant before ABI version 11
  *   is a separate export (points or lattice output; planes or cost only).
@@ -25,9 +26,9 @@
 
 #include <stdint.h>
 
-enum { ANIMZ_OK = 0, ANIMZ_E_NOMEM = -1 };
+enum { ANIMZ_OK = 0, ANIMZ_E_NOMEM = -1, ANIMZ_E_INVALID = -2 };
 
-/* The ABI version (13: earlier neighbours and planes to integers added; 12: the affine
+/* The ABI version (13: earlier neighbours, planes to integers, stored forests added; 12: the affine
  * exports), stages/native.py refuses a library whose version differs from its own. */
 int animz_native_version(void);
 
@@ -165,6 +166,13 @@ int64_t animz_earlier_neighbours(const int64_t *indptr, const int64_t *indices, 
 /* The `count` integers of a zstd-planes payload (`width` planes of `count` bytes, least
  * significant first), unzigzagged into out (count): ZstdResidualCodec.decode. */
 void animz_unzigzag_planes(const uint8_t *planes, int64_t width, int64_t count, int64_t *out);
+
+/* A stored forest from its stream's integers (`levels` + 2 x `vertices`: level sizes, order
+ * deltas, parent-position deltas; FORMAT.md 1.2): `order`, `parent` (V), `level_ends`
+ * (levels). Returns ANIMZ_OK, ANIMZ_E_INVALID (not a permutation, a parent outside the level
+ * before, sizes not covering the vertices) or ANIMZ_E_NOMEM. */
+int animz_forest_from_stream(const int64_t *values, int64_t levels, int64_t vertices, int64_t *order,
+                             int64_t *parent, int64_t *level_ends);
 
 /* The breadth-first spanning forest of a CSR graph (FORMAT.md, "Spanning forest"): `parent`
  * (V, -1 for roots), `order` (V, level after level, each ascending), `level_ends` (room for

@@ -77,6 +77,8 @@ def _load():
     lib.animz_earlier_neighbours.argtypes = [ptr, ptr, i64, ptr, ptr, ptr]
     lib.animz_unzigzag_planes.restype = None
     lib.animz_unzigzag_planes.argtypes = [ptr, i64, i64, ptr]
+    lib.animz_forest_from_stream.restype = ctypes.c_int
+    lib.animz_forest_from_stream.argtypes = [ptr, i64, i64, ptr, ptr, ptr]
     lib.animz_decode_key.restype = ctypes.c_int
     lib.animz_decode_key.argtypes = [ptr, i64, i64, i32, i32, ptr, ptr, i64, ptr]
     return lib
@@ -282,6 +284,17 @@ def unzigzag_planes(planes: np.ndarray) -> np.ndarray:
     out = np.empty(planes.shape[1], np.int64)
     _lib.animz_unzigzag_planes(_ptr(planes), planes.shape[0], planes.shape[1], _ptr(out))
     return out
+
+
+def forest_from_stream(values: np.ndarray, levels: int, vertices: int):
+    """(order, parent, level ends) of a stored forest's integers, or None when they do not
+    describe one (``pipeline.topology.forest_from_body`` checks the same on numpy)."""
+    values = np.ascontiguousarray(values, dtype=np.int64)
+    order, parent, ends = np.empty(vertices, np.int64), np.empty(vertices, np.int64), np.empty(levels, np.int64)
+    rc = _lib.animz_forest_from_stream(_ptr(values), levels, vertices, _ptr(order), _ptr(parent), _ptr(ends))
+    if rc == -1:
+        raise MemoryError("animz native forest: out of memory")
+    return None if rc else (order, parent, ends)
 
 
 def decode_key(planes: np.ndarray, vertices: int, axes: str, forest_order: bool, forest) -> np.ndarray:
