@@ -9,14 +9,22 @@ from __future__ import annotations
 
 import functools
 import json
+import os
 import re
-from importlib import resources
 
 from stages.errors import FormatError
 
 
 @functools.lru_cache(maxsize=None)
 def _schema(name: str) -> dict:
+    """A plain file read beside the package where there is one: importlib.resources' readers
+    (zipfile, threading) cost a cold open ~1 ms of imports."""
+    import schemas
+    path = os.path.join(os.path.dirname(schemas.__file__), f"{name}.schema.json")
+    if os.path.isfile(path):
+        with open(path, encoding="utf-8") as fh:
+            return json.load(fh)
+    from importlib import resources
     return json.loads(resources.files("schemas").joinpath(f"{name}.schema.json").read_text())
 
 

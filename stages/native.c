@@ -313,24 +313,23 @@ static int decode_frames(const uint8_t *planes, int64_t width, int64_t frames, i
 
 /* The keyframe: its stream's byte planes (one frame in the chunk's layout) -> lattice (V x 3):
  * TreeDeltaIntra undone (roots summed in order, then each vertex = parent + residual, in
- * forest order). Returns -1 when memory runs out. */
+ * forest order), in place in out. Returns ANIMZ_OK (it needs no scratch memory). */
 int animz_decode_key(const uint8_t *planes, int64_t width, int64_t vertices, int32_t axes,
                      int32_t forest_order, const int64_t *order, const int64_t *parent,
                      int64_t root_count, int64_t *out) {
-    int64_t *res = malloc(sizeof(int64_t) * (size_t)(vertices > 0 ? 3 * vertices : 1));
-    if (!res) return ANIMZ_E_NOMEM;
-    planes_to_residuals(planes, width, 1, vertices, axes, forest_order, order, 0, 1, res);
+    /* the residuals go straight into out, then are summed there in forest order (a parent
+     * is final before its children read it): no scratch buffer to fault in */
+    planes_to_residuals(planes, width, 1, vertices, axes, forest_order, order, 0, 1, out);
     int64_t s0 = 0, s1 = 0, s2 = 0;
     for (int64_t k = 0; k < root_count; k++) {  /* order starts with the roots */
         int64_t v = order[k];
-        s0 += res[3 * v]; s1 += res[3 * v + 1]; s2 += res[3 * v + 2];
+        s0 += out[3 * v]; s1 += out[3 * v + 1]; s2 += out[3 * v + 2];
         out[3 * v] = s0; out[3 * v + 1] = s1; out[3 * v + 2] = s2;
     }
     for (int64_t p = root_count; p < vertices; p++) {
         int64_t v = order[p], u = parent[v];
-        for (int a = 0; a < 3; a++) out[3 * v + a] = out[3 * u + a] + res[3 * v + a];
+        for (int a = 0; a < 3; a++) out[3 * v + a] += out[3 * u + a];
     }
-    free(res);
     return 0;
 }
 
