@@ -275,3 +275,38 @@ def test_native_affine_decode_matches_numpy(seed, frames, segments, mode, vertic
         native._lib = saved
     assert len(calls) == (3 if upto != 0 else 2)  # the kernel ran every time (frame 0 alone is the key stream)
     assert fast == slow
+
+
+@settings(max_examples=40, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), width=st.sampled_from([1, 2, 4, 8]), count=st.integers(0, 300))
+def test_native_planes_to_integers_match_numpy(seed, width, count):
+    """ZstdResidualCodec.decode through the kernel and through numpy's unzigzag."""
+    from stages.entropy import unzigzag
+    rng = np.random.default_rng(seed)
+    planes = rng.integers(0, 256, size=(width, count), dtype=np.uint8)
+    planes[:, :1] = 255  # the extremes: all-ones codes of the width
+    codes = np.ascontiguousarray(planes.T).view({1: np.uint8, 2: np.uint16, 4: np.uint32, 8: np.uint64}[width]).ravel()
+    assert np.array_equal(native.unzigzag_planes(planes), unzigzag(codes))
+
+
+@pytest.mark.parametrize("rows,cols,seed", [(60, 70, 1), (3, 900, 2), (90, 45, 3)])
+def test_native_forest_of_large_meshes_equals_the_scipy_forest(rows, cols, seed):
+    """Wide levels (the counting sort by depth), several components, shuffled vertex ids."""
+    from stages.intra import forest_from_faces
+    rng = np.random.default_rng(seed)
+    idx = np.arange(rows * cols).reshape(rows, cols)
+    quads = np.stack([idx[:-1, :-1], idx[:-1, 1:], idx[1:, 1:], idx[1:, :-1]], -1).reshape(-1, 4)
+    quads = quads[rng.random(len(quads)) > 0.05].reshape(-1)  # holes: more components
+    n = rows * cols + 5
+    relabel = rng.permutation(n)
+    quads = relabel[quads]
+    counts = np.full(quads.size // 4, 4)
+    fast = forest_from_faces(counts, quads, n)
+    slow = spanning_forest(edge_graph(counts, quads, n))
+    assert np.array_equal(fast.order, slow.order) and np.array_equal(fast.parent, slow.parent)
+    assert [lv.tolist() for lv in fast.levels] == [lv.tolist() for lv in slow.levels]
+    ptr, ind = fast.native_neighbours
+    a = slow.earlier_neighbours
+    assert np.array_equal(ptr, a.indptr)
+    rows_of = np.repeat(np.arange(n), np.diff(ptr))
+    assert np.array_equal(ind[np.lexsort((ind, rows_of))], a.indices[np.lexsort((a.indices, rows_of))])

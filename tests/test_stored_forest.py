@@ -1,0 +1,133 @@
+"""Stored spanning forests (format 1.2, topology record key ``forest``): written for large
+meshes, read instead of rebuilding the forest, checked, and optional (files without one, and
+readers that ignore it, decode the same frames)."""
+from __future__ import annotations
+
+import os
+
+import numpy as np
+import pytest
+from hypothesis import given, settings, strategies as st
+
+import pipeline
+import pipeline.topology as topology_mod
+from helpers import make_stage
+from pipeline.encoder import EncodeOptions, encode_file
+from pipeline.topology import (_forest_from_values, forest_body, forest_for, forest_from_body, topology_from_body,
+                               topology_record)
+from stages import native
+from stages.entropy import ZstdResidualCodec
+from stages.errors import CorruptChunkError, FormatError
+from stages.read import Topology
+
+OPTIONS = EncodeOptions(relative_tolerance=1e-3, max_interval=6)
+
+
+def _encode(tmp_path, name, stored: bool, monkeypatch, src=None):
+    """One small stage encoded with the forest stored (threshold lowered) or not."""
+    src = src or make_stage(str(tmp_path / "walk.usdc"), frames=12, tracks=1, nx=10, ny=8)
+    monkeypatch.setattr(topology_mod, "STORED_FOREST_VERTICES", 1 if stored else 10**9)
+    out = str(tmp_path / name)
+    encode_file(src, out, OPTIONS)
+    return src, out
+
+
+def _topology_refs(reader):
+    return [r for r in reader.records if r.kind == 2]
+
+
+def test_stored_forest_decodes_the_frames_of_the_rebuilt_one(tmp_path, monkeypatch):
+    src, plain = _encode(tmp_path, "plain.animz", False, monkeypatch)
+    _, stored = _encode(tmp_path, "stored.animz", True, monkeypatch, src)
+    with pipeline.open(plain) as a, pipeline.open(stored) as b:
+        assert all("forest" not in r.meta for r in _topology_refs(a))
+        assert all("forest" in r.meta for r in _topology_refs(b))
+        track = a.tracks[0]
+        assert [(t, p.tobytes()) for t, p in a.frames(track=track)] == \
+            [(t, p.tobytes()) for t, p in b.frames(track=track)]
+        for t in a.times(track)[::-1]:  # single frames, cold reader each time
+            with pipeline.open(plain) as x, pipeline.open(stored) as y:
+                assert x.frame(t, track).tobytes() == y.frame(t, track).tobytes()
+        meta = b.chunks(track)[0].ref.meta
+        kept, rebuilt = b._forest(meta), forest_for(a.topology(a.times(track)[0], track), meta["vertices"])
+        assert kept.faces_loader is not None  # read from the record, not rebuilt
+        assert np.array_equal(kept.order, rebuilt.order) and np.array_equal(kept.parent, rebuilt.parent)
+        assert [lv.tolist() for lv in kept.levels] == [lv.tolist() for lv in rebuilt.levels]
+        for x, y in zip(kept.native_neighbours, rebuilt.native_neighbours):  # mean mode: faces loaded on demand
+            assert np.array_equal(np.sort(x), np.sort(y))
+        assert b.topology(b.times(track)[0], track).digest == a.topology(a.times(track)[0], track).digest
+    # what the forest costs: its stream and its metadata key, nothing else changes
+    assert os.path.getsize(stored) > os.path.getsize(plain)
+
+
+def test_small_meshes_store_no_forest(tmp_path):
+    src = make_stage(str(tmp_path / "walk.usdc"), frames=4, tracks=1)
+    out = str(tmp_path / "walk.animz")
+    encode_file(src, out, OPTIONS)
+    with pipeline.open(out) as r:
+        assert all("forest" not in ref.meta for ref in _topology_refs(r))
+
+
+def _topology(vertices=40, faces=30, seed=0):
+    rng = np.random.default_rng(seed)
+    counts = rng.integers(3, 6, size=faces).astype(np.int32)
+    idx = rng.integers(0, vertices, size=int(counts.sum())).astype(np.int32)
+    return Topology(face_counts=counts, face_indices=idx)
+
+
+def test_a_reader_ignoring_the_forest_key_still_reads_the_faces(monkeypatch):
+    """animz 0.2 reads the topology body as one zstd frame and leaves what follows it."""
+    topo = _topology()
+    monkeypatch.setattr(topology_mod, "STORED_FOREST_VERTICES", 1)
+    meta, body, _ = topology_record(0, 0, topo, forest_for(topo, 40))
+    assert meta["forest"]["bytes"] < len(body)
+    old_meta = {k: v for k, v in meta.items() if k != "forest"}
+    for m in (meta, old_meta):
+        back = topology_from_body(m, body)
+        assert np.array_equal(back.face_counts, topo.face_counts) and np.array_equal(back.face_indices, topo.face_indices)
+
+
+def _values(forest):
+    return ZstdResidualCodec(19).decode(forest_body(forest), None, (len(forest.levels) + 2 * forest.order.size,))
+
+
+@settings(max_examples=60, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), vertices=st.integers(1, 80), faces=st.integers(0, 60), flip=st.integers(0, 10**6))
+def test_stored_forest_round_trips_and_corruption_is_refused_alike(seed, vertices, faces, flip):
+    topo = _topology(vertices, faces, seed)
+    forest = forest_for(topo, vertices)
+    meta = {"vertices": vertices, "levels": len(forest.levels)}
+    back = forest_from_body(meta, forest_body(forest), None)
+    assert np.array_equal(back.order, forest.order) and np.array_equal(back.parent, forest.parent)
+    values = _values(forest)
+    bad = values.copy()
+    bad[flip % bad.size] += 1 + flip % 3  # any change breaks a permutation, a level or a parent
+    numpy_verdict = _forest_from_values(bad, len(forest.levels), vertices)
+    if native.available():
+        native_verdict = native.forest_from_stream(bad, len(forest.levels), vertices)
+        assert (native_verdict is None) == (numpy_verdict is None)
+        if native_verdict is not None:
+            assert all(np.array_equal(x, y) for x, y in zip(native_verdict, numpy_verdict))
+    if numpy_verdict is not None:  # still a valid forest (e.g. two roots swapped): kernels stay in bounds
+        order, parent, ends = numpy_verdict
+        assert sorted(order.tolist()) == list(range(vertices))
+
+
+def test_a_corrupt_stored_forest_is_a_one_line_error(tmp_path, monkeypatch):
+    """A forest stream that passes its record's checksum but is no forest (a writer's bug or
+    a forged file): refused when the chunk is read, never handed to the kernels."""
+    bogus = lambda forest: ZstdResidualCodec(19).encode(np.zeros(len(forest.levels) + 2 * forest.order.size, np.int64))
+    monkeypatch.setattr(topology_mod, "forest_body", bogus)
+    _, stored = _encode(tmp_path, "stored.animz", True, monkeypatch)
+    with pipeline.open(stored) as r:
+        with pytest.raises(CorruptChunkError, match="stored forest"):
+            r.frame(r.times()[0])
+
+
+def test_numpy_and_native_stored_forests_agree(tmp_path, monkeypatch):
+    _, stored = _encode(tmp_path, "stored.animz", True, monkeypatch)
+    with pipeline.open(stored) as r:
+        fast = [(t, p.tobytes()) for t, p in r.frames()]
+    monkeypatch.setattr(native, "_lib", None)
+    with pipeline.open(stored) as r:
+        assert [(t, p.tobytes()) for t, p in r.frames()] == fast
