@@ -13,7 +13,7 @@ from pipeline.attrchunk import decode_attribute_chunk
 from pipeline.container import KIND_ASSET, KIND_ATTRIBUTE, KIND_CHUNK, KIND_LAYER, KIND_TOPOLOGY, ContainerFile, RecordRef
 from pipeline.schema import check
 from pipeline.topology import forest_for, stored_forest, topology_from_body
-from stages.errors import CorruptChunkError, FormatError, FrameNotFoundError
+from stages.errors import CorruptChunkError, FormatError, FrameNotFoundError, InputError
 
 
 @dataclass(frozen=True)
@@ -209,6 +209,26 @@ class Reader:
                 raise FormatError(f"{self.path}: topology {meta['topology']} uses more {what} than the chunk has")
             self._forests[key] = forest_for(topology, meta["vertices"])
         return self._forests[key]
+
+    def stored_forest_problems(self) -> list:
+        """Topology records whose stored forest (format 1.2) is not the one their faces give
+        (what `animz verify` reports; decoding trusts a well-formed stored forest)."""
+        problems = []
+        for ref in self._topologies.values():
+            if "forest" not in ref.meta:
+                continue
+            where = f"{self.path}: topology {ref.meta['id']}"
+            try:
+                vertices = ref.meta["forest"]["vertices"]
+                kept = stored_forest(ref.meta, self._file.body(ref), vertices, None)
+                rebuilt = forest_for(self._load_topology(ref), vertices)
+            except (FormatError, CorruptChunkError, InputError) as exc:
+                problems.append(f"{where}: {exc}")
+                continue
+            if not (np.array_equal(kept.order, rebuilt.order) and np.array_equal(kept.parent, rebuilt.parent)
+                    and len(kept.levels) == len(rebuilt.levels)):
+                problems.append(f"{where}: the stored forest is not the faces' spanning forest")
+        return problems
 
     def decode(self, entry: ChunkEntry, cache: bool = True, upto: int | None = None) -> np.ndarray:
         """Frames of one chunk, (N, V, 3) float32 (with ``upto``, at least frames 0..upto); kept

@@ -69,6 +69,7 @@ def verify_file(path: str) -> dict:
             reader.static_layer_bytes()
         except FormatError as exc:
             bad.append(str(exc))
+        bad += reader.stored_forest_problems()
         chunks = [(reader.decode, e) for tid in range(len(reader.tracks)) for e in reader.chunks(tid)]
         chunks += [(reader.decode_attribute, e) for a in reader.attributes for e in reader.attribute_chunks(a)]
         for decode, entry in chunks:

@@ -23,6 +23,7 @@ sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."
 
 import pipeline  # noqa: E402
 from pipeline import chunk as chunk_mod  # noqa: E402
+from pipeline import topology as topology_mod  # noqa: E402
 from pipeline.encoder import EncodeOptions, encode_file  # noqa: E402
 from pipeline.streams import find_codec  # noqa: E402
 from stages.layout import ResidualLayout  # noqa: E402
@@ -159,6 +160,9 @@ def attributes_stage(path: str) -> None:
     stage.GetRootLayer().Save()
 
 
+STORED_FOREST = {"stored-forest", "stored-forest-mean"}  # cases whose topology records store the forest
+
+
 def cases(work: str, out_dir: str):
     """(name, source stage, options, forced plan or None) of the golden files of ``out_dir``'s version."""
     from helpers import make_stage
@@ -197,6 +201,9 @@ def cases(work: str, out_dir: str):
         noise_stage(single, 1)
         yield "raw-key", noise, rel, None
         yield "one-frame", single, rel, None
+    if os.path.basename(os.path.normpath(out_dir)) >= "v1.2":  # a stored forest (threshold lowered, STORED_FOREST)
+        yield "stored-forest", walk, rel, None
+        yield "stored-forest-mean", walk, rel, forced_plan("delta", "mean", ResidualLayout())
 
 
 def main(out_dir: str) -> None:
@@ -207,13 +214,15 @@ def main(out_dir: str) -> None:
             dst = os.path.join(out_dir, f"{name}.animz")
             if os.path.exists(dst):
                 raise SystemExit(f"{dst} exists: golden files are never rewritten")
-            saved = chunk_mod._best_plan
+            saved, threshold = chunk_mod._best_plan, topology_mod.STORED_FOREST_VERTICES
             if plan is not None:
                 chunk_mod._best_plan = plan
+            if name in STORED_FOREST:  # small files all the same: every mesh stores its forest
+                topology_mod.STORED_FOREST_VERTICES = 1
             try:
                 encode_file(src, dst, options)
             finally:
-                chunk_mod._best_plan = saved
+                chunk_mod._best_plan, topology_mod.STORED_FOREST_VERTICES = saved, threshold
             with pipeline.open(dst) as reader:
                 chains = sorted({json.dumps(chain_summary(e.ref.meta), sort_keys=True)
                                  for t in reader.tracks for e in reader.chunks(t)})

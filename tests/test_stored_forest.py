@@ -131,3 +131,20 @@ def test_numpy_and_native_stored_forests_agree(tmp_path, monkeypatch):
     monkeypatch.setattr(native, "_lib", None)
     with pipeline.open(stored) as r:
         assert [(t, p.tobytes()) for t, p in r.frames()] == fast
+
+
+def test_verify_reports_a_stored_forest_that_is_not_the_faces_one(tmp_path, monkeypatch):
+    """Well-formed but wrong (every level reversed is still a forest the kernels accept)."""
+    from pipeline.inspect import verify_file
+    _, good = _encode(tmp_path, "good.animz", True, monkeypatch)
+    assert verify_file(good)["bad"] == []
+    real = topology_mod.forest_body
+
+    def swapped(forest):  # two roots exchanged: still well formed, not the faces' forest
+        order = forest.order.copy()
+        order[[0, 1]] = order[[1, 0]]
+        return real(type(forest)(order=order, parent=forest.parent, levels=(order[:len(forest.levels[0])],)
+                                 + forest.levels[1:]))
+    monkeypatch.setattr(topology_mod, "forest_body", swapped)
+    _, wrong = _encode(tmp_path, "wrong.animz", True, monkeypatch)
+    assert any("not the faces' spanning forest" in b for b in verify_file(wrong)["bad"])
