@@ -15,6 +15,7 @@
 #define DECODE_GROUP 24  /* inter frames whose residuals are unpacked together */
 #define AFFINE_GROUP 4  /* the same for affine chunks, whose frames are made one after another */
 #define BLOCK 256  /* vertices per tile: a tile's frames stay in cache between axes */
+#define TILE 64    /* vertices per tile of a decode group (TILE x group x 3 int64 in L1) */
 
 /* Codes passed by stages/native.py: the index of the name in stages/layout.py AXES and in
  * stages/spatial.py MODES (defined there once). */
@@ -176,6 +177,22 @@ static void planes_to_group(const uint8_t *planes, int64_t width, int64_t frames
                             int64_t g_count, int64_t *x) {
     int64_t count = frames * vertices * 3, s_f, s_v, s_a;
     layout_strides(axes, frames, vertices, &s_f, &s_v, &s_a);
+    if (width == 1 && s_v == 1) {  /* fva, afv: rows of consecutive vertices; in tiles of
+                                      * TILE vertices, so the group rows written stay in cache */
+        for (int64_t p0 = 0; p0 < vertices; p0 += TILE) {
+            int64_t p1 = p0 + TILE < vertices ? p0 + TILE : vertices;
+            for (int64_t a = 0; a < 3; a++)
+                for (int64_t g = 0; g < g_count; g++) {
+                    const uint8_t *row = planes + a * s_a + (f0 + g) * s_f;
+                    for (int64_t p = p0; p < p1; p++) {
+                        int64_t v = forest_order ? order[p] : p;
+                        uint8_t c = row[p];
+                        x[v * g_count * 3 + 3 * g + a] = (int64_t)(c >> 1) ^ -(int64_t)(c & 1);
+                    }
+                }
+        }
+        return;
+    }
     for (int64_t p = 0; p < vertices; p++) {  /* a vertex's group is written whole, once */
         int64_t v = forest_order ? order[p] : p;
         for (int64_t a = 0; a < 3; a++) {
