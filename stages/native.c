@@ -799,9 +799,9 @@ int64_t animz_edge_csr(const int64_t *face_counts, int64_t faces, const int64_t 
 /* spanning_forest's breadth-first forest: roots are the lowest vertex of every component, all
  * grown together level by level; a vertex's parent is its lowest neighbour on the level
  * above; each level in ascending order. Computed as: the depth of every vertex (its distance
- * from its component's lowest vertex, whatever order a search visits it in), then each
- * parent as the lowest neighbour one level up, then the order as a counting sort by depth of
- * the vertices in ascending order (so each level comes out ascending, no sorting). Fills
+ * from its component's lowest vertex, whatever order a search visits it in) and, in the same
+ * search, each parent as the lowest neighbour one level up; then the order as a counting sort
+ * by depth of the vertices in ascending order (each level comes out ascending). Fills
  * parent (V), order (V, level after level) and level_ends (end offset of each level in
  * order); returns the number of levels, -1 when memory runs out. */
 int64_t animz_spanning_forest(const int64_t *indptr, const int64_t *indices, int64_t vertices,
@@ -816,21 +816,16 @@ int64_t animz_spanning_forest(const int64_t *indptr, const int64_t *indices, int
         int64_t head = 0, tail = 0;
         depth[r] = 0;
         order[tail++] = r;
+        parent[r] = -1;
         while (head < tail) {
             int64_t u = order[head++], d = depth[u] + 1;
-            for (int64_t k = indptr[u]; k < indptr[u + 1]; k++)
-                if (depth[indices[k]] < 0) { depth[indices[k]] = d; order[tail++] = indices[k]; }
+            for (int64_t k = indptr[u]; k < indptr[u + 1]; k++) {
+                int64_t w = indices[k];
+                if (depth[w] < 0) { depth[w] = d; parent[w] = u; order[tail++] = w; }
+                else if (depth[w] == d && u < parent[w]) parent[w] = u;  /* every u one level up sees w */
+            }
         }
         if (depth[order[tail - 1]] > deepest) deepest = depth[order[tail - 1]];
-    }
-    for (int64_t w = 0; w < vertices; w++) {
-        int64_t best = -1, up = depth[w] - 1;
-        if (up >= 0)
-            for (int64_t k = indptr[w]; k < indptr[w + 1]; k++) {
-                int64_t u = indices[k];
-                if (depth[u] == up && (best < 0 || u < best)) best = u;
-            }
-        parent[w] = best;
     }
     int64_t levels = deepest + 1;
     for (int64_t d = 0; d <= levels; d++) at[d] = 0;
