@@ -90,9 +90,9 @@ def _violation(v, s: dict, root: dict, at: tuple):
 
 
 def _keyword(key, rule, v, s, root, at):  # noqa: C901 - one branch per JSON Schema keyword
-    number = _TYPES["number"](v)
-    if key in _ANNOTATIONS or key in ("then", "else"):
-        return None
+    # the commonest keywords first (a cold open checks every record's metadata)
+    if key in ("required", "properties", "additionalProperties"):
+        return _object_keyword(key, rule, v, s, root, at) if isinstance(v, dict) else None
     if key == "type":
         ok = any(_TYPES[t](v) for t in rule) if isinstance(rule, list) else _TYPES[rule](v)
         return None if ok else (at, f"{v!r:.60} is not of type {rule!r}")
@@ -100,8 +100,10 @@ def _keyword(key, rule, v, s, root, at):  # noqa: C901 - one branch per JSON Sch
         return None if _equal(v, rule) else (at, f"{rule!r} was expected")
     if key == "enum":
         return None if any(_equal(v, e) for e in rule) else (at, f"{v!r:.60} is not one of {rule!r}")
+    if key in _ANNOTATIONS or key in ("then", "else"):
+        return None
     if key in ("minimum", "maximum", "exclusiveMinimum"):
-        ok = not number or {"minimum": v >= rule, "maximum": v <= rule, "exclusiveMinimum": v > rule}[key]
+        ok = not _TYPES["number"](v) or {"minimum": v >= rule, "maximum": v <= rule, "exclusiveMinimum": v > rule}[key]
         return None if ok else (at, f"{v!r} violates {key} {rule!r}")
     if key in ("minItems", "maxItems", "uniqueItems", "items"):
         return _array_keyword(key, rule, v, root, at) if isinstance(v, list) else None
@@ -116,8 +118,6 @@ def _keyword(key, rule, v, s, root, at):  # noqa: C901 - one branch per JSON Sch
             return None
         ok = len(v) >= rule if key == "minProperties" else len(v) <= rule
         return None if ok else (at, f"has {'fewer' if key == 'minProperties' else 'more'} than {rule} properties")
-    if key in ("required", "properties", "additionalProperties"):
-        return _object_keyword(key, rule, v, s, root, at) if isinstance(v, dict) else None
     if key in ("oneOf", "anyOf"):
         problems = [_violation(v, sub, root, at) for sub in rule]
         matches = problems.count(None)
