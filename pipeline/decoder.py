@@ -191,7 +191,10 @@ class Reader:
         return topology
 
     def _faces(self, ref) -> tuple:
+        """The faces behind a stored forest (the mean spatial mode reads the edge graph)."""
         topology = self._load_topology(ref)
+        if topology.face_indices.size and topology.face_indices.max() >= ref.meta["forest"]["vertices"]:
+            raise FormatError(f"{self.path}: topology {ref.meta['id']} uses more vertices than its stored forest")
         return topology.face_counts, topology.face_indices
 
     def _forest(self, meta: dict):

@@ -148,3 +148,22 @@ def test_verify_reports_a_stored_forest_that_is_not_the_faces_one(tmp_path, monk
     monkeypatch.setattr(topology_mod, "forest_body", swapped)
     _, wrong = _encode(tmp_path, "wrong.animz", True, monkeypatch)
     assert any("not the faces' spanning forest" in b for b in verify_file(wrong)["bad"])
+
+
+def test_mean_mode_chunks_read_the_faces_behind_a_stored_forest(tmp_path, monkeypatch):
+    """The rounded-mean spatial mode needs the edge graph: loaded from the faces on first use."""
+    import sys
+    sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "scripts"))
+    from make_golden import forced_plan
+    from pipeline import chunk as chunk_mod
+    from stages.layout import ResidualLayout
+    monkeypatch.setattr(chunk_mod, "_best_plan", forced_plan("delta", "mean", ResidualLayout()))
+    src, plain = _encode(tmp_path, "plain.animz", False, monkeypatch)
+    _, stored = _encode(tmp_path, "stored.animz", True, monkeypatch, src)
+    with pipeline.open(plain) as a, pipeline.open(stored) as b:
+        modes = {c["mode"] for e in b.chunks() for c in e.ref.meta["streams"][0]["codecs"] if "mode" in c}
+        assert modes == {"mean"}
+        assert [(t, p.tobytes()) for t, p in a.frames()] == [(t, p.tobytes()) for t, p in b.frames()]
+    for t in (a.times()[-1], a.times()[3]):
+        with pipeline.open(plain) as x, pipeline.open(stored) as y:
+            assert x.frame(t).tobytes() == y.frame(t).tobytes()
