@@ -12,7 +12,8 @@
 
 #include "native.h"  /* the contract of every export */
 
-#define DECODE_GROUP 24  /* inter frames whose residuals are unpacked together */
+#define DECODE_GROUP 16  /* inter frames whose residuals are unpacked together ... */
+#define GROUP_BUDGET (INT64_C(64) << 20)  /* ... within this many bytes (V x 3 int64 per frame) */
 #define AFFINE_GROUP 4  /* the same for affine chunks, whose frames are made one after another */
 #define BLOCK 256  /* vertices per tile: a tile's frames stay in cache between axes */
 #define TILE 64    /* vertices per tile of a decode group (TILE x group x 3 int64 in L1) */
@@ -267,6 +268,8 @@ static int decode_frames(const uint8_t *planes, int64_t width, int64_t frames, i
         return 0;
     }
     int64_t group = DECODE_GROUP < upto ? DECODE_GROUP : (upto > 0 ? upto : 1);
+    int64_t fits = GROUP_BUDGET / (int64_t)sizeof(int64_t) / (n > 0 ? n : 1);  /* huge meshes: smaller groups */
+    if (group > fits) group = fits > 1 ? fits : 1;
     int64_t *x = malloc(sizeof(int64_t) * (size_t)(n > 0 ? group * n : 1));
     int64_t *pos = malloc(sizeof(int64_t) * (size_t)(n > 0 ? n : 1));
     int64_t *vel = calloc((size_t)(n > 0 ? n : 1), sizeof(int64_t));
