@@ -31,9 +31,9 @@ class Topology:
     @functools.cached_property  # topology objects are shared by the frames of a track: hash once
     def digest(self) -> str:
         h = hashlib.blake2b(digest_size=16)
-        h.update(self.face_counts.astype("<i4").tobytes())
+        h.update(np.ascontiguousarray(self.face_counts, "<i4"))  # the array's bytes, no copy when int32
         h.update(b"|")
-        h.update(self.face_indices.astype("<i4").tobytes())
+        h.update(np.ascontiguousarray(self.face_indices, "<i4"))
         return h.hexdigest()
 
 
