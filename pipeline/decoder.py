@@ -229,7 +229,7 @@ class Reader:
                 problems.append(f"{where}: {exc}")
                 continue
             if not (np.array_equal(kept.order, rebuilt.order) and np.array_equal(kept.parent, rebuilt.parent)
-                    and len(kept.levels) == len(rebuilt.levels)):
+                    and [lv.size for lv in kept.levels] == [lv.size for lv in rebuilt.levels]):
                 problems.append(f"{where}: the stored forest is not the faces' spanning forest")
         return problems
 
