@@ -14,8 +14,8 @@ from pipeline.container import (KIND_ASSET, KIND_ATTRIBUTE, KIND_CHUNK, KIND_LAY
                                 ContainerFile, RecordRef)
 from pipeline.schema import check
 from pipeline.timesamples import bracket, interpolate
-from pipeline.topology import forest_for, topology_from_body
-from stages.errors import CorruptChunkError, FormatError, FrameNotFoundError
+from pipeline.topology import forest_for, stored_forest, topology_from_body
+from stages.errors import CorruptChunkError, FormatError, FrameNotFoundError, InputError
 
 
 @dataclass(frozen=True)
@@ -219,18 +219,48 @@ class Reader:
             raise FormatError(f"{self.path}: topology {ref.meta['id']} does not match its digest")
         return topology
 
+    def _faces(self, ref) -> tuple:
+        """The faces behind a stored forest (the mean spatial mode reads the edge graph)."""
+        topology = self._load_topology(ref)
+        if topology.face_indices.size and topology.face_indices.max() >= ref.meta["forest"]["vertices"]:
+            raise FormatError(f"{self.path}: topology {ref.meta['id']} uses more vertices than its stored forest")
+        return topology.face_counts, topology.face_indices
+
     def _forest(self, meta: dict):
         return self._forest_of(self._topology_record(meta), meta, "vertices")
 
     def _forest_of(self, ref, meta: dict, what: str):
         """The spanning forest of topology record ``ref`` over the chunk's values (memoised)."""
         key = (meta["topology"], meta["vertices"])
-        if key not in self._forests:
+        if key not in self._forests and "forest" in ref.meta:  # stored (format 1.2): no faces decoded
+            self._forests[key] = stored_forest(ref.meta, self._file.body(ref), meta["vertices"],
+                                               lambda: self._faces(ref))
+        if self._forests.get(key) is None:
             topology = self._load_topology(ref)
             if topology.face_indices.size and topology.face_indices.max() >= meta["vertices"]:
                 raise FormatError(f"{self.path}: topology {meta['topology']} uses more {what} than the chunk has")
             self._forests[key] = forest_for(topology, meta["vertices"])
         return self._forests[key]
+
+    def stored_forest_problems(self) -> list:
+        """Topology records whose stored forest (format 1.2) is not the one their faces give
+        (what `animz verify` reports; decoding trusts a well-formed stored forest)."""
+        problems = []
+        for ref in self._topologies.values():
+            if "forest" not in ref.meta:
+                continue
+            where = f"{self.path}: topology {ref.meta['id']}"
+            try:
+                vertices = ref.meta["forest"]["vertices"]
+                kept = stored_forest(ref.meta, self._file.body(ref), vertices, None)
+                rebuilt = forest_for(self._load_topology(ref), vertices)
+            except (FormatError, CorruptChunkError, InputError) as exc:
+                problems.append(f"{where}: {exc}")
+                continue
+            if not (np.array_equal(kept.order, rebuilt.order) and np.array_equal(kept.parent, rebuilt.parent)
+                    and [lv.size for lv in kept.levels] == [lv.size for lv in rebuilt.levels]):
+                problems.append(f"{where}: the stored forest is not the faces' spanning forest")
+        return problems
 
     def decode(self, entry: ChunkEntry, cache: bool = True, upto: int | None = None) -> np.ndarray:
         """Frames of one chunk, (N, V, 3) float32 (with ``upto``, at least frames 0..upto); kept

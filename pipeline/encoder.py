@@ -388,14 +388,14 @@ def encode_tracks(sink, reader: UsdMeshReader, attributes, options: EncodeOption
             if len(pending) >= keyframes.max_interval:
                 settle((frame.time, frame.points))
             if changed:
+                forest = forest_for(frame.topology, vertices)
                 if digest != state["digest"]:
                     sink.record(KIND_TOPOLOGY, *topology_record(track_id, ids.topologies, frame.topology,
-                                                               options.topology_level), ts)
+                                                               options.topology_level, forest), ts)
                     state["topology"] = ids.topologies
                     ids.known[digest] = ids.topologies
                     ids.topologies += 1
-                state.update(digest=digest, vertices=vertices,
-                             forest=forest_for(frame.topology, vertices))
+                state.update(digest=digest, vertices=vertices, forest=forest)
             pending.append((frame_index, frame.time, frame.points, strength))
             ts.frames += 1
             ts.vertices = vertices

@@ -12,9 +12,11 @@
 
 #include "native.h"  /* the contract of every export */
 
-#define DECODE_GROUP 8  /* inter frames whose residuals are unpacked together */
+#define DECODE_GROUP 16  /* inter frames whose residuals are unpacked together ... */
+#define GROUP_BUDGET (INT64_C(64) << 20)  /* ... within this many bytes (V x 3 int64 per frame) */
 #define AFFINE_GROUP 4  /* the same for affine chunks, whose frames are made one after another */
 #define BLOCK 256  /* vertices per tile: a tile's frames stay in cache between axes */
+#define TILE 64    /* vertices per tile of a decode group (TILE x group x 3 int64 in L1) */
 
 /* Codes passed by stages/native.py: the index of the name in stages/layout.py AXES and in
  * stages/spatial.py MODES (defined there once). */
@@ -176,9 +178,26 @@ static void planes_to_group(const uint8_t *planes, int64_t width, int64_t frames
                             int64_t g_count, int64_t *x) {
     int64_t count = frames * vertices * 3, s_f, s_v, s_a;
     layout_strides(axes, frames, vertices, &s_f, &s_v, &s_a);
-    for (int64_t a = 0; a < 3; a++)
-        for (int64_t p = 0; p < vertices; p++) {
-            int64_t v = forest_order ? order[p] : p, base = a * s_a + p * s_v + f0 * s_f;
+    if (width == 1 && s_v == 1) {  /* fva, afv: rows of consecutive vertices; in tiles of
+                                      * TILE vertices, so the group rows written stay in cache */
+        for (int64_t p0 = 0; p0 < vertices; p0 += TILE) {
+            int64_t p1 = p0 + TILE < vertices ? p0 + TILE : vertices;
+            for (int64_t a = 0; a < 3; a++)
+                for (int64_t g = 0; g < g_count; g++) {
+                    const uint8_t *row = planes + a * s_a + (f0 + g) * s_f;
+                    for (int64_t p = p0; p < p1; p++) {
+                        int64_t v = forest_order ? order[p] : p;
+                        uint8_t c = row[p];
+                        x[v * g_count * 3 + 3 * g + a] = (int64_t)(c >> 1) ^ -(int64_t)(c & 1);
+                    }
+                }
+        }
+        return;
+    }
+    for (int64_t p = 0; p < vertices; p++) {  /* a vertex's group is written whole, once */
+        int64_t v = forest_order ? order[p] : p;
+        for (int64_t a = 0; a < 3; a++) {
+            int64_t base = a * s_a + p * s_v + f0 * s_f;
             int64_t *dst = x + v * g_count * 3 + a;
             if (width == 1)  /* the common case: one byte per code */
                 for (int64_t g = 0; g < g_count; g++) {
@@ -189,6 +208,7 @@ static void planes_to_group(const uint8_t *planes, int64_t width, int64_t frames
                 for (int64_t g = 0; g < g_count; g++)
                     dst[3 * g] = unzigzag(read_code(planes, width, count, base + g * s_f));
         }
+    }
 }
 
 /* undo_spatial for a group: m = 3 * g_count values per vertex. */
@@ -248,6 +268,8 @@ static int decode_frames(const uint8_t *planes, int64_t width, int64_t frames, i
         return 0;
     }
     int64_t group = DECODE_GROUP < upto ? DECODE_GROUP : (upto > 0 ? upto : 1);
+    int64_t fits = GROUP_BUDGET / (int64_t)sizeof(int64_t) / (n > 0 ? n : 1);  /* huge meshes: smaller groups */
+    if (group > fits) group = fits > 1 ? fits : 1;
     int64_t *x = malloc(sizeof(int64_t) * (size_t)(n > 0 ? group * n : 1));
     int64_t *pos = malloc(sizeof(int64_t) * (size_t)(n > 0 ? n : 1));
     int64_t *vel = calloc((size_t)(n > 0 ? n : 1), sizeof(int64_t));
@@ -263,6 +285,29 @@ static int decode_frames(const uint8_t *planes, int64_t width, int64_t frames, i
         planes_to_group(planes, width, frames, vertices, axes, forest_order, order, f0, g_count, x);
         if (spatial != SPATIAL_NONE)
             undo_spatial_group(x, m, vertices, spatial, order, parent, nb_ptr, nb_idx, total);
+        if (!last_only && out_rows) {  /* every frame to points: the sums stay in registers */
+            float *rows[DECODE_GROUP];
+            for (int64_t g = 0; g < g_count; g++) rows[g] = out_rows[f0 + g + 1];
+            for (int64_t v = 0; v < vertices; v++) {
+                const int64_t *xv = x + v * m;
+                int64_t *pv = pos + 3 * v, *vv = vel + 3 * v;
+                int64_t p0 = pv[0], p1 = pv[1], p2 = pv[2], w0 = vv[0], w1 = vv[1], w2 = vv[2];
+                for (int64_t g = 0; g < g_count; g++) {
+                    if (temporal_order == 2) {
+                        w0 += xv[3 * g]; w1 += xv[3 * g + 1]; w2 += xv[3 * g + 2];
+                        p0 += w0; p1 += w1; p2 += w2;
+                    } else {
+                        p0 += xv[3 * g]; p1 += xv[3 * g + 1]; p2 += xv[3 * g + 2];
+                    }
+                    float *row = rows[g] + 3 * v;
+                    row[0] = (float)((double)p0 * step);
+                    row[1] = (float)((double)p1 * step);
+                    row[2] = (float)((double)p2 * step);
+                }
+                pv[0] = p0; pv[1] = p1; pv[2] = p2; vv[0] = w0; vv[1] = w1; vv[2] = w2;
+            }
+            continue;
+        }
         for (int64_t v = 0; v < vertices; v++) {
             const int64_t *xv = x + v * m;
             for (int64_t g = 0; g < g_count; g++) {
@@ -288,24 +333,23 @@ static int decode_frames(const uint8_t *planes, int64_t width, int64_t frames, i
 
 /* The keyframe: its stream's byte planes (one frame in the chunk's layout) -> lattice (V x 3):
  * TreeDeltaIntra undone (roots summed in order, then each vertex = parent + residual, in
- * forest order). Returns -1 when memory runs out. */
+ * forest order), in place in out. Returns ANIMZ_OK (it needs no scratch memory). */
 int animz_decode_key(const uint8_t *planes, int64_t width, int64_t vertices, int32_t axes,
                      int32_t forest_order, const int64_t *order, const int64_t *parent,
                      int64_t root_count, int64_t *out) {
-    int64_t *res = malloc(sizeof(int64_t) * (size_t)(vertices > 0 ? 3 * vertices : 1));
-    if (!res) return ANIMZ_E_NOMEM;
-    planes_to_residuals(planes, width, 1, vertices, axes, forest_order, order, 0, 1, res);
+    /* the residuals go straight into out, then are summed there in forest order (a parent
+     * is final before its children read it): no scratch buffer to fault in */
+    planes_to_residuals(planes, width, 1, vertices, axes, forest_order, order, 0, 1, out);
     int64_t s0 = 0, s1 = 0, s2 = 0;
     for (int64_t k = 0; k < root_count; k++) {  /* order starts with the roots */
         int64_t v = order[k];
-        s0 += res[3 * v]; s1 += res[3 * v + 1]; s2 += res[3 * v + 2];
+        s0 += out[3 * v]; s1 += out[3 * v + 1]; s2 += out[3 * v + 2];
         out[3 * v] = s0; out[3 * v + 1] = s1; out[3 * v + 2] = s2;
     }
     for (int64_t p = root_count; p < vertices; p++) {
         int64_t v = order[p], u = parent[v];
-        for (int a = 0; a < 3; a++) out[3 * v + a] = out[3 * u + a] + res[3 * v + a];
+        for (int a = 0; a < 3; a++) out[3 * v + a] += out[3 * u + a];
     }
-    free(res);
     return 0;
 }
 
@@ -771,9 +815,9 @@ void animz_cut_costs(const float *now, const float *prev, int64_t vertices, int6
 
 /* ---- topology ------------------------------------------------------------------------------ */
 
-/* The polygon edge graph as CSR with sorted, distinct neighbours (what edge_graph's scipy
- * matrix holds): every face edge, closing back to the face's first vertex, both ways, self
- * loops dropped. `indices` needs room for 2 * (number of face vertices). Returns the number
+/* The polygon edge graph as CSR with distinct neighbours (edge_graph's scipy matrix, each
+ * row in the order its neighbours are first listed rather than sorted): every face edge,
+ * closing back to the face's first vertex, both ways, self loops dropped. `indices` needs room for 2 * (number of face vertices). Returns the number
  * of stored neighbours, or -1 when memory runs out. Inputs are checked by the caller. */
 int64_t animz_edge_csr(const int64_t *face_counts, int64_t faces, const int64_t *face_indices,
                        int64_t vertices, int64_t *indptr, int64_t *indices) {
@@ -797,73 +841,124 @@ int64_t animz_edge_csr(const int64_t *face_counts, int64_t faces, const int64_t 
             for (int64_t v = 0; v < vertices; v++) fill[v] = indptr[v];
         }
     }
-    int64_t out = 0;  /* sort each row (short: insertion sort), drop repeats, compact */
+    /* drop repeats (an edge of two faces is listed twice; `fill` now marks the row that last
+     * kept a neighbour, as row + 1) and compact; rows keep their first-listed order (the
+     * forest and the neighbour sums do not depend on it) */
+    int64_t out = 0;
+    memset(fill, 0, sizeof(int64_t) * (size_t)(vertices + 1));
     for (int64_t v = 0; v < vertices; v++) {
         int64_t lo = indptr[v], hi = indptr[v + 1];
-        for (int64_t i = lo + 1; i < hi; i++) {
-            int64_t x = indices[i], j = i - 1;
-            while (j >= lo && indices[j] > x) { indices[j + 1] = indices[j]; j--; }
-            indices[j + 1] = x;
-        }
         indptr[v] = out;
-        for (int64_t i = lo; i < hi; i++)
-            if (i == lo || indices[i] != indices[i - 1]) indices[out++] = indices[i];
+        for (int64_t i = lo; i < hi; i++) {  /* branch-free: repeats are half the entries */
+            int64_t w = indices[i];
+            indices[out] = w;
+            out += fill[w] != v + 1;
+            fill[w] = v + 1;
+        }
     }
     indptr[vertices] = out;
     free(fill);
     return out;
 }
 
-static int compare_int64(const void *x, const void *y) {
-    int64_t a = *(const int64_t *)x, b = *(const int64_t *)y;
-    return (a > b) - (a < b);
-}
-
 /* spanning_forest's breadth-first forest: roots are the lowest vertex of every component, all
  * grown together level by level; a vertex's parent is its lowest neighbour on the level
- * above; each level in ascending order. Fills parent (V), order (V, level after level) and
- * level_ends (end offset of each level in order); returns the number of levels, -1 when
- * memory runs out. */
+ * above; each level in ascending order. Computed as: the depth of every vertex (its distance
+ * from its component's lowest vertex, whatever order a search visits it in) and, in the same
+ * search, each parent as the lowest neighbour one level up; then the order as a counting sort
+ * by depth of the vertices in ascending order (each level comes out ascending). Fills
+ * parent (V), order (V, level after level) and level_ends (end offset of each level in
+ * order); returns the number of levels, -1 when memory runs out. */
 int64_t animz_spanning_forest(const int64_t *indptr, const int64_t *indices, int64_t vertices,
                               int64_t *parent, int64_t *order, int64_t *level_ends) {
-    uint8_t *seen = calloc((size_t)(vertices > 0 ? vertices : 1), 1);
-    int64_t *stack = malloc(sizeof(int64_t) * (size_t)(vertices > 0 ? vertices : 1));
-    if (!seen || !stack) { free(seen); free(stack); return ANIMZ_E_NOMEM; }
-    int64_t roots = 0;
-    for (int64_t r = 0; r < vertices; r++) {  /* components, lowest vertex first */
-        if (seen[r]) continue;
-        order[roots++] = r;
-        int64_t top = 0;
-        seen[r] = 1;
-        stack[top++] = r;
-        while (top) {
-            int64_t u = stack[--top];
-            for (int64_t k = indptr[u]; k < indptr[u + 1]; k++)
-                if (!seen[indices[k]]) { seen[indices[k]] = 1; stack[top++] = indices[k]; }
-        }
-    }
-    memset(seen, 0, (size_t)vertices);
-    for (int64_t v = 0; v < vertices; v++) parent[v] = -1;
-    for (int64_t i = 0; i < roots; i++) seen[order[i]] = 1;
-    int64_t levels = 0, begin = 0, end = roots;
-    if (roots) level_ends[levels++] = roots;
-    while (begin < end) {
-        int64_t next = end;
-        for (int64_t i = begin; i < end; i++) {  /* ascending frontier: the lowest parent wins */
-            int64_t u = order[i];
+    int64_t *depth = malloc(sizeof(int64_t) * (size_t)(vertices > 0 ? vertices : 1));
+    int64_t *at = malloc(sizeof(int64_t) * (size_t)(vertices + 1));
+    if (!depth || !at) { free(depth); free(at); return ANIMZ_E_NOMEM; }
+    int64_t deepest = -1;
+    for (int64_t v = 0; v < vertices; v++) depth[v] = -1;
+    for (int64_t r = 0; r < vertices; r++) {  /* components, lowest vertex first; order is the queue */
+        if (depth[r] >= 0) continue;
+        int64_t head = 0, tail = 0;
+        depth[r] = 0;
+        order[tail++] = r;
+        parent[r] = -1;
+        while (head < tail) {
+            int64_t u = order[head++], d = depth[u] + 1;
             for (int64_t k = indptr[u]; k < indptr[u + 1]; k++) {
                 int64_t w = indices[k];
-                if (!seen[w]) { seen[w] = 1; parent[w] = u; order[next++] = w; }
+                if (depth[w] < 0) { depth[w] = d; parent[w] = u; order[tail++] = w; }
+                else if (depth[w] == d && u < parent[w]) parent[w] = u;  /* every u one level up sees w */
             }
         }
-        qsort(order + end, (size_t)(next - end), sizeof(int64_t), compare_int64);
-        if (next > end) level_ends[levels++] = next;
-        begin = end;
-        end = next;
+        if (depth[order[tail - 1]] > deepest) deepest = depth[order[tail - 1]];
     }
-    free(seen); free(stack);
+    int64_t levels = deepest + 1;
+    for (int64_t d = 0; d <= levels; d++) at[d] = 0;
+    for (int64_t v = 0; v < vertices; v++) at[depth[v] + 1]++;
+    for (int64_t d = 0; d < levels; d++) { at[d + 1] += at[d]; level_ends[d] = at[d + 1]; }
+    for (int64_t v = 0; v < vertices; v++) order[at[depth[v]]++] = v;
+    free(depth); free(at);
     return levels;
 }
 
+/* The neighbours of each vertex on shallower levels (depth[w] < depth[v]), as CSR: rows of
+ * the edge graph's CSR filtered, in their order. `out_ptr` (V + 1), `out_idx` (room for
+ * indptr[V]). Returns the number kept. */
+int64_t animz_earlier_neighbours(const int64_t *indptr, const int64_t *indices, int64_t vertices,
+                                 const int64_t *depth, int64_t *out_ptr, int64_t *out_idx) {
+    int64_t out = 0;
+    for (int64_t v = 0; v < vertices; v++) {
+        out_ptr[v] = out;
+        for (int64_t k = indptr[v]; k < indptr[v + 1]; k++)
+            if (depth[indices[k]] < depth[v]) out_idx[out++] = indices[k];
+    }
+    out_ptr[vertices] = out;
+    return out;
+}
+
+/* The integers of a zstd-planes payload (width x count planes): codes assembled plane by
+ * plane, then unzigzagged (ZstdResidualCodec.decode). */
+void animz_unzigzag_planes(const uint8_t *planes, int64_t width, int64_t count, int64_t *out) {
+    uint64_t *codes = (uint64_t *)out;
+    for (int64_t i = 0; i < count; i++) codes[i] = planes[i];
+    for (int64_t b = 1; b < width; b++) {
+        const uint8_t *plane = planes + b * count;
+        for (int64_t i = 0; i < count; i++) codes[i] |= (uint64_t)plane[i] << (8 * b);
+    }
+    for (int64_t i = 0; i < count; i++) out[i] = unzigzag(codes[i]);
+}
+
+/* A stored spanning forest (topology record key `forest`, format 1.2) from its stream's
+ * integers: `levels` level sizes, then `vertices` deltas of the order, then `vertices` deltas
+ * of each vertex's parent's position in the order (-1 for roots). Checked as it is rebuilt:
+ * the order a permutation, every parent on the level before its vertex's. Returns ANIMZ_OK,
+ * ANIMZ_E_INVALID, or ANIMZ_E_NOMEM. */
+int animz_forest_from_stream(const int64_t *values, int64_t levels, int64_t vertices, int64_t *order,
+                             int64_t *parent, int64_t *level_ends) {
+    uint8_t *seen = calloc((size_t)(vertices > 0 ? vertices : 1), 1);
+    if (!seen) return ANIMZ_E_NOMEM;
+    int64_t end = 0, v = 0, at = 0, rc = ANIMZ_OK;
+    for (int64_t k = 0; k < levels && rc == ANIMZ_OK; k++) {
+        int64_t size = values[k];
+        if (size < 1 || size > vertices - end) rc = ANIMZ_E_INVALID;
+        else level_ends[k] = end += size;
+    }
+    if (rc == ANIMZ_OK && end != vertices) rc = ANIMZ_E_INVALID;
+    for (int64_t i = 0; i < vertices && rc == ANIMZ_OK; i++) {
+        v += values[levels + i];
+        if (v < 0 || v >= vertices || seen[v]) rc = ANIMZ_E_INVALID;
+        else { seen[v] = 1; order[i] = v; }
+    }
+    int64_t k = 0, lo = -1, hi = 0;  /* the allowed parent positions of level k: [lo, hi) */
+    for (int64_t i = 0; i < vertices && rc == ANIMZ_OK; i++) {
+        if (i == level_ends[k]) { lo = k ? level_ends[k - 1] : 0; hi = level_ends[k]; k++; }
+        at += values[levels + vertices + i];
+        if (k == 0 ? at != -1 : (at < lo || at >= hi)) rc = ANIMZ_E_INVALID;
+        else parent[order[i]] = at < 0 ? -1 : order[at];
+    }
+    free(seen);
+    return (int)rc;
+}
+
 /* Bumped whenever a kernel's signature or meaning changes; the loader refuses a stale build. */
-int animz_native_version(void) { return 13; }
+int animz_native_version(void) { return 14; }

@@ -15,7 +15,8 @@
  *   then a round to float32; built with -std=c99 -fwrapv), so a file is byte-identical with
  *   or without this library (tests/test_native.py).
  * - Functions returning int return ANIMZ_OK or a negative ANIMZ_E_* code; the only failure is
- *   running out of memory for a scratch buffer (then no output is meaningful).
+ *   running out of memory for a scratch buffer (then no output is meaningful), except for
+ *   animz_forest_from_stream, which checks data read from a file (ANIMZ_E_INVALID).
  *
  * - No sentinel arguments: what a NULL output or a zero width meant before ABI version 11
  *   is a separate export (points or lattice output; planes or cost only).
@@ -25,10 +26,11 @@
 
 #include <stdint.h>
 
-enum { ANIMZ_OK = 0, ANIMZ_E_NOMEM = -1 };
+enum { ANIMZ_OK = 0, ANIMZ_E_NOMEM = -1, ANIMZ_E_INVALID = -2 };
 
-/* The ABI version (13: the int32-lattice `...32` encode exports added; 12: the affine exports),
- * stages/native.py refuses a library whose version differs from its own. */
+/* The ABI version (14: the int32-lattice `...32` encode exports, earlier neighbours, planes to
+ * integers and stored forests added; 12: the affine exports), stages/native.py refuses a
+ * library whose version differs from its own. */
 int animz_native_version(void);
 
 /* Frames 0..upto (0 <= upto <= frames) of a delta/velocity chunk as float32 points
@@ -163,11 +165,29 @@ void animz_cut_costs(const float *now, const float *prev, int64_t vertices, int6
                      double inverse_step, const int64_t *parent, const int64_t *roots,
                      int64_t root_count, int64_t *inter_cost, int64_t *intra_cost);
 
-/* The polygon edge graph as CSR with sorted, distinct neighbours: `indptr` (V + 1),
+/* The polygon edge graph as CSR with distinct neighbours, each row in the order they are
+ * first listed by the faces (not sorted): `indptr` (V + 1),
  * `indices` (room for 2 x the number of face vertices). Returns the number of neighbours
  * stored, or ANIMZ_E_NOMEM. */
 int64_t animz_edge_csr(const int64_t *face_counts, int64_t faces, const int64_t *face_indices,
                        int64_t vertices, int64_t *indptr, int64_t *indices);
+
+/* The CSR rows of `indptr`/`indices` (V + 1, the edge graph) kept where depth[w] < depth[v]
+ * (`depth`: V, the forest level of each vertex): the neighbours the mean spatial mode reads.
+ * `out_ptr` (V + 1), `out_idx` (room for indptr[V]). Returns the number kept. */
+int64_t animz_earlier_neighbours(const int64_t *indptr, const int64_t *indices, int64_t vertices,
+                                 const int64_t *depth, int64_t *out_ptr, int64_t *out_idx);
+
+/* The `count` integers of a zstd-planes payload (`width` planes of `count` bytes, least
+ * significant first), unzigzagged into out (count): ZstdResidualCodec.decode. */
+void animz_unzigzag_planes(const uint8_t *planes, int64_t width, int64_t count, int64_t *out);
+
+/* A stored forest from its stream's integers (`levels` + 2 x `vertices`: level sizes, order
+ * deltas, parent-position deltas; FORMAT.md 1.2): `order`, `parent` (V), `level_ends`
+ * (levels). Returns ANIMZ_OK, ANIMZ_E_INVALID (not a permutation, a parent outside the level
+ * before, sizes not covering the vertices) or ANIMZ_E_NOMEM. */
+int animz_forest_from_stream(const int64_t *values, int64_t levels, int64_t vertices, int64_t *order,
+                             int64_t *parent, int64_t *level_ends);
 
 /* The breadth-first spanning forest of a CSR graph (FORMAT.md, "Spanning forest"): `parent`
  * (V, -1 for roots), `order` (V, level after level, each ascending), `level_ends` (room for
