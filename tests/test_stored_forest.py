@@ -79,7 +79,7 @@ def test_a_reader_ignoring_the_forest_key_still_reads_the_faces(monkeypatch):
     """animz 0.2 reads the topology body as one zstd frame and leaves what follows it."""
     topo = _topology()
     monkeypatch.setattr(topology_mod, "STORED_FOREST_VERTICES", 1)
-    meta, body, _ = topology_record(0, 0, topo, forest_for(topo, 40))
+    meta, body, _ = topology_record(0, 0, topo, forest=forest_for(topo, 40))
     assert meta["forest"]["bytes"] < len(body)
     old_meta = {k: v for k, v in meta.items() if k != "forest"}
     for m in (meta, old_meta):
