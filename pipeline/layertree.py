@@ -8,7 +8,7 @@ import os
 import tempfile
 
 from pipeline.atomic import atomic_output
-from stages.errors import FormatError
+from stages.errors import ConfigError, FormatError
 
 
 class LayerView:
@@ -87,13 +87,23 @@ def write_layer_tree(reader, out_path: str, progress=None) -> int:
             with atomic_output(out_path) as tmp_out:
                 write_usdz(tmp_out, [(rel, _read(target)) for rel, target in files])
             return written
-        for rel, target in files[1:] + files[:1]:  # the root last: once it is there, so is the tree
-            dest = os.path.join(folder, *rel.split("/"))
+        moves = [(target, os.path.join(folder, *rel.split("/"))) for rel, target in files[1:] + files[:1]]
+        for target, dest in moves[:-1]:   # the root's name is the user's choice; no other name is
+            _check_free(target, dest, rel_to=folder)
+        for target, dest in moves:  # the root last: once it is there, so is the tree
             os.makedirs(os.path.dirname(dest), exist_ok=True)
-            if os.path.isdir(dest):
-                raise OSError(f"{dest}: a folder is in the way of a decoded layer")
             os.replace(target, dest)  # the temporary folder is beside the output: same file system
     return written
+
+
+def _check_free(target: str, dest: str, rel_to: str) -> None:
+    """Refuse (before anything is moved) a decoded layer whose place holds something else: a
+    folder, or a file of other bytes (the source's own layers, say); the same bytes (the same
+    file decoded there before) are fine."""
+    if os.path.isdir(dest) or os.path.lexists(dest) and (not os.path.isfile(dest) or _read(dest) != _read(target)):
+        name = os.path.relpath(dest, rel_to).replace(os.sep, "/")
+        raise ConfigError(f"{dest}: {'a folder' if os.path.isdir(dest) else 'another file'} is in the way of the "
+                          f"decoded layer {name}; decode into an empty folder (nothing was written)")
 
 
 def _read(path: str) -> bytes:

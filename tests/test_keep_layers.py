@@ -330,3 +330,32 @@ def test_tree_layer_names_are_checked_alike_by_both_validators(name, ok):
         except FormatError:
             verdicts.append(False)
     assert verdicts == [ok, ok]
+
+
+def test_a_decode_never_overwrites_other_files_beside_the_root(tree, tmp_path):
+    """Only the root's name is the user's to give: a file already at another layer's name (the
+    source's own layers, say) is refused in one line, before anything is written."""
+    folder = tmp_path / "busy"
+    (folder / "fx").mkdir(parents=True)
+    mine = folder / "fx" / "cloth.usdc"
+    mine.write_bytes(b"the user's own file")
+    done = run("decode", tree["dst"], "-o", folder / "shot.usda", "-q")
+    assert done.returncode == 1 and done.stderr.startswith("animz: error:")
+    assert len(done.stderr.strip().splitlines()) == 1 and "fx/cloth.usdc" in done.stderr
+    assert mine.read_bytes() == b"the user's own file"
+    assert sorted(os.listdir(folder)) == ["fx"] and os.listdir(folder / "fx") == ["cloth.usdc"]
+    again = tmp_path / "again" / "shot.usda"   # a folder the same file was decoded into: same bytes, fine
+    again.parent.mkdir()
+    assert run("decode", tree["dst"], "-o", again, "-q").returncode == 0
+    done = run("decode", tree["dst"], "-o", again, "-q")
+    assert done.returncode == 0, done.stderr
+    assert diff_stages(tree["src"], str(again), tree["tolerances"]) == []
+
+
+def test_a_folder_in_the_way_leaves_the_output_folder_as_it_was(tree, tmp_path):
+    folder = tmp_path / "blocked"
+    (folder / "payloads" / "rock.usda").mkdir(parents=True)
+    done = run("decode", tree["dst"], "-o", folder / "shot.usda", "-q")
+    assert done.returncode == 1 and "payloads/rock.usda" in done.stderr
+    assert len(done.stderr.strip().splitlines()) == 1
+    assert sorted(os.listdir(folder)) == ["payloads"] and os.listdir(folder / "payloads") == ["rock.usda"]
