@@ -74,6 +74,9 @@ def write_layer_tree(reader, out_path: str, progress=None) -> int:
     folder = os.path.dirname(os.path.abspath(out_path))
     package = out_path.lower().endswith(".usdz")
     root_name = names[0] if package else os.path.basename(out_path)
+    if root_name in names[1:]:
+        raise ConfigError(f"{out_path}: the root layer would take the place of the stored layer {root_name}; "
+                          f"give the output another name")
     written = 0
     with tempfile.TemporaryDirectory(dir=folder, prefix=".animz-tree-") as tmp:
         files = []

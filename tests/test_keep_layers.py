@@ -359,3 +359,17 @@ def test_a_folder_in_the_way_leaves_the_output_folder_as_it_was(tree, tmp_path):
     assert done.returncode == 1 and "payloads/rock.usda" in done.stderr
     assert len(done.stderr.strip().splitlines()) == 1
     assert sorted(os.listdir(folder)) == ["payloads"] and os.listdir(folder / "payloads") == ["rock.usda"]
+
+
+def test_the_root_may_not_take_another_layers_name(tmp_path):
+    animated_mesh_layer(str(tmp_path / "src" / "anim.usdc"), "/World/M")
+    root = Sdf.Layer.CreateNew(str(tmp_path / "src" / "shot.usda"))
+    root.subLayerPaths.append("anim.usdc")
+    root.Save()
+    dst = tmp_path / "s.animz"
+    assert run("encode", root.realPath, "-o", dst, "--keep-layers", "-q").returncode == 0
+    out = tmp_path / "out" / "anim.usdc"   # the root at the sublayer's place: one of them would be lost
+    out.parent.mkdir()
+    done = run("decode", dst, "-o", out, "-q")
+    assert done.returncode == 1 and "anim.usdc" in done.stderr and ".animz-tree-" not in done.stderr
+    assert len(done.stderr.strip().splitlines()) == 1 and os.listdir(out.parent) == []
