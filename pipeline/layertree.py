@@ -78,6 +78,7 @@ def write_layer_tree(reader, out_path: str, progress=None) -> int:
         raise ConfigError(f"{out_path}: the root layer would take the place of the stored layer {root_name}; "
                           f"give the output another name")
     written = 0
+    os.makedirs(folder, exist_ok=True)   # as USD makes a flattened output's folder
     with tempfile.TemporaryDirectory(dir=folder, prefix=".animz-tree-") as tmp:
         files = []
         for name in names:

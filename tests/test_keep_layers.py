@@ -373,3 +373,10 @@ def test_the_root_may_not_take_another_layers_name(tmp_path):
     done = run("decode", dst, "-o", out, "-q")
     assert done.returncode == 1 and "anim.usdc" in done.stderr and ".animz-tree-" not in done.stderr
     assert len(done.stderr.strip().splitlines()) == 1 and os.listdir(out.parent) == []
+
+
+def test_the_output_folder_is_made_as_for_a_flattened_decode(tree, tmp_path):
+    out = tmp_path / "new" / "deeper" / "shot.usda"
+    done = run("decode", tree["dst"], "-o", out, "-q")
+    assert done.returncode == 0, done.stderr
+    assert diff_stages(tree["src"], str(out), tree["tolerances"]) == []
