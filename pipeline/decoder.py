@@ -371,11 +371,15 @@ class Reader:
     def attribute_path(self, name: str, prim: str | None = None) -> str:
         """The attribute track ``name`` names: a "/Prim.attr" path, or an attribute name (with
         or without ``primvars:``) on ``prim``, or unique in the file."""
-        if name in self._attribute_ids and prim in (None, self.header["tracks"][self._attribute_ids[name]]["prim"]):
+        def prim_of(entry):   # as the tracks are named (LAYER:/Prim in a keep-layers file)
+            return self._qualified({**entry, "path": entry["prim"]})
+
+        if name in self._attribute_ids and prim in (None, prim_of(self.header["tracks"][self._attribute_ids[name]])):
             return name
         short = name[len("primvars:"):] if name.startswith("primvars:") else name
-        found = [e["path"] for e in self.header["tracks"][len(self.tracks):]
-                 if prim in (None, e["prim"]) and e["attribute"] in (short, "primvars:" + short)]
+        entries = self.header["tracks"][len(self.tracks):]   # in the order of self.attributes
+        found = [path for path, e in zip(self.attributes, entries)
+                 if prim in (None, prim_of(e)) and e["attribute"] in (short, "primvars:" + short)]
         if len(found) != 1:
             where = f" on {prim}" if prim else ""
             raise FrameNotFoundError(

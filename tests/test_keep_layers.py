@@ -1,6 +1,7 @@
 """``--keep-layers``: every layer of a production-like stage stored as its own record and written
 back as a tree that composes to the same stage, each layer the same spec by spec but for the
 compressed values within their bounds."""
+import json
 import os
 import subprocess
 import sys
@@ -380,3 +381,16 @@ def test_the_output_folder_is_made_as_for_a_flattened_decode(tree, tmp_path):
     done = run("decode", tree["dst"], "-o", out, "-q")
     assert done.returncode == 0, done.stderr
     assert diff_stages(tree["src"], str(out), tree["tolerances"]) == []
+
+
+def test_frame_finds_an_attribute_by_its_name_in_a_layer_file(tree):
+    with pipeline.open(tree["dst"]) as reader:
+        full = "fx/cloth.usdc:/Root/Cloth.velocities"
+        assert reader.attribute_path("orientations") == "fx/cloth.usdc:/Root/Rocks.orientations"
+        assert reader.attribute_path("velocities", "fx/cloth.usdc:/Root/Cloth") == full
+        assert reader.attribute_path(full) == full == reader.attribute_path(full, "fx/cloth.usdc:/Root/Cloth")
+        expected = reader.attribute_frame(2.5, full)
+    done = run("frame", tree["dst"], "2.5", "--attribute", "velocities", "--track", "fx/cloth.usdc:/Root/Cloth",
+               "--json")
+    assert done.returncode == 0, done.stderr
+    assert np.array_equal(np.array(json.loads(done.stdout)["values"], expected.dtype), expected)
