@@ -24,10 +24,14 @@ def lengths(vectors: np.ndarray) -> np.ndarray:
 
 def length_error(original: np.ndarray, decoded: np.ndarray) -> float:
     """Largest |L' - L| of two (V, 3) frames; a pair of unit lengths (within ``UNIT_SLACK``
-    of 1, as the plain octahedral coding keeps them) counts 0."""
+    of 1, as the plain octahedral coding keeps them) counts 0, as does a pair of identical
+    rows (NaN where NaN: values stored exactly)."""
     a, b = lengths(original), lengths(decoded)
     unit = (np.abs(a - 1.0) <= UNIT_SLACK) & (np.abs(b - 1.0) <= UNIT_SLACK)
-    error = np.where(unit, 0.0, np.abs(a - b))
+    x, y = np.asarray(original), np.asarray(decoded)
+    same = ((x == y) | (np.isnan(x) & np.isnan(y))).all(axis=-1)
+    with np.errstate(invalid="ignore"):   # inf - inf: NaN, counted as infinite below
+        error = np.where(unit | same, 0.0, np.abs(a - b))
     return float(np.nan_to_num(error, nan=math.inf).max()) if error.size else 0.0
 
 

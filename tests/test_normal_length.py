@@ -126,3 +126,24 @@ def test_length_error_counts_unit_pairs_as_exact():
         == pytest.approx(1.0)  # the second row: length 2 decoded as 1; the first counts 0
     assert length_error(unit[:1], np.float32([[1.0, 0, 0]])) == 0.0
     assert math.isinf(length_error(np.float32([[np.nan, 0, 0]]), np.float32([[1, 0, 0]])))
+
+
+def test_exactly_stored_non_finite_normals_verify_clean(scaled, tmp_path):
+    """A NaN or inf normal makes its chunk stored exactly: verify --source finds no length error
+    there (identical values, NaN included, count 0 as for the angle)."""
+    src, _, _ = scaled
+    other, out = str(tmp_path / "nan.usdc"), str(tmp_path / "nan.animz")
+    Usd.Stage.Open(src).Export(other)
+    stage = Usd.Stage.Open(other)
+    attr = stage.GetAttributeAtPath(NORMALS)
+    first = attr.GetTimeSamples()[0]
+    n = np.asarray(attr.Get(first), np.float32).copy()
+    n[4], n[5, 0] = np.nan, np.inf
+    attr.Set(Vt.Vec3fArray.FromNumpy(n), first)
+    stage.GetRootLayer().Save()
+    encode_file(other, out, EncodeOptions(tolerance=1e-3))
+    assert "animz.quantize.float-bits" in {c["id"] for c in _codec(out)}
+    report = verify_against_source(out, other)
+    row = next(a for a in report["attributes"] if a["path"] == NORMALS)
+    assert report["violations"] == [] and 0 <= row["max_length_error"] <= row["length_bound"]["absolute"]
+    assert length_error(n, n.copy()) == 0.0 < length_error(n, np.where(np.isfinite(n), n, 0))
