@@ -28,6 +28,8 @@ def step_for_absolute(bound: float, max_abs: float, dtype: str) -> float:
     if not (math.isfinite(bound) and bound > 0):
         raise ToleranceError(f"bound must be a positive finite number, got {bound!r}")
     reach = float(max_abs) + 2.0 * bound
+    if not reach < float(np.finfo(dtype).max):   # decoded values could round past the type's range
+        raise ToleranceError(f"bound {bound:g} at magnitude {max_abs:g} reaches past the {dtype} range")
     ulp = float(np.spacing(np.array(reach, dtype=dtype)).astype(np.float64))
     step = 2.0 * (bound - 0.5 * ulp - 8.0 * _EPS64 * reach) * (1.0 - 1e-9)
     if step <= 0 or reach / step > 2.0**40:

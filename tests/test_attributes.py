@@ -534,3 +534,19 @@ def test_verify_reports_the_file_it_checked(tmp_path):
     encode_file(src, dst, EncodeOptions(relative_tolerance=1e-3))
     report = verify_file(dst)
     assert report["path"] == dst and report["bad"] == [] and report["complete"]
+
+
+@pytest.mark.parametrize("kind,bound,length", [("generic", {"absolute": 1000.0}, None),
+                                               ("unit_vector", {"angle_deg": 0.5}, 1.0)])
+def test_half_values_near_the_top_of_their_range_stay_within_bound(kind, bound, length):
+    """float16 values whose reach (value plus twice the bound) passes 65504: no NaN step (an
+    internal error), the bound holds."""
+    rng = np.random.default_rng(3)
+    values = (rng.uniform(0.5, 1.0, (3, 12, 3)) * 6.5e4 / (math.sqrt(3.0) if kind == "unit_vector" else 1.0))
+    values = values.astype(np.float16)
+    forest = _forest(values.shape[1])
+    meta, body, error = encode_attribute_chunk(values, forest, kind, bound, 19, length=length)
+    decoded = decode_attribute_chunk(meta, body, forest)
+    assert np.isfinite(decoded).all() and decoded.dtype == np.float16
+    assert error <= next(iter(bound.values()))
+    assert max(error_in_own_terms(kind, values[f], decoded[f]) for f in range(3)) <= next(iter(bound.values()))
