@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import bisect
+import math
 from collections import OrderedDict
 from dataclasses import dataclass
 from typing import Iterator
@@ -274,7 +275,8 @@ class Reader:
         block; at or after a block until the next frame there is no value (an error).
         ``exact``: only authored times, anything else is an error."""
         tid = self._track_id(track)
-        hit = self._locate(tid, float(t))
+        t = self._time(t, self.tracks[tid])
+        hit = self._locate(tid, t)
         if hit is None:
             times = self.times(tid)
             if exact or not times.size:
@@ -294,6 +296,13 @@ class Reader:
                 self._touched.popitem(last=False)
             return self._decode_one(entry, j)
         return self.decode(entry, upto=j)[j].copy()  # a second visit: playback, keep the chunk
+
+    def _time(self, t, name: str) -> float:
+        """``t`` as a float; NaN has no value (as ``UsdAttribute.Get``), not the last sample."""
+        t = float(t)
+        if math.isnan(t):
+            raise FrameNotFoundError(f"{self.path}: {name} has no value at time nan (give a number)")
+        return t
 
     def _interpolated(self, tid: int, t: float, times: np.ndarray) -> np.ndarray:
         lower, upper, alpha = bracket(t, times, self.blocked_times(tid))
@@ -424,7 +433,7 @@ class Reader:
         sample (the stored layer holds blocks; no chunk stores them). ``exact``: only stored
         times, anything else is an error."""
         tid = self._attribute_id(path)
-        t = float(t)
+        t = self._time(t, path)
         blocked = self.header["tracks"][tid].get("blocked", ())
         if t in blocked:
             return None

@@ -310,3 +310,17 @@ def test_cli_attribute_errors_are_one_line(files, tmp_path, args, message):
 def test_cli_attribute_usage_errors(files, args):
     r = run("frame", files[1], "2", *args)
     assert r.returncode == 2 and r.stderr.startswith("animz: error: ") and len(r.stderr.strip().splitlines()) == 1
+
+
+def test_a_nan_time_is_an_error_not_the_last_sample(files, tmp_path):
+    """UsdAttribute.Get(nan) has no value; the reader said the last sample was there."""
+    _, bounded, _ = files
+    with pipeline.open(bounded) as r:
+        with pytest.raises(FrameNotFoundError, match="nan"):
+            r.attribute_frame(math.nan, "/World/M.normals")
+        with pytest.raises(FrameNotFoundError, match="nan"):
+            r.frame(math.nan, "/World/M")
+    for args in (["--attribute", "normals", "--track", "/World/M"], ["--track", "/World/M"]):
+        done = run("frame", bounded, "nan", *args, "-o", tmp_path / "o.npy")
+        assert done.returncode == 1 and done.stderr.startswith("animz: error: ") and "nan" in done.stderr
+        assert len(done.stderr.strip().splitlines()) == 1 and not os.path.exists(tmp_path / "o.npy")
