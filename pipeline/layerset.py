@@ -155,17 +155,35 @@ def stored_layer(source: SourceLayer, by_real: dict, compressed: dict, shared: l
 
 def _asset_path(source: SourceLayer, path: str, by_real: dict) -> str:
     """The asset path ``source`` authors, as the decoded tree needs it (see the module doc)."""
-    if not path or "#" in path or "<" in path or "[" in path:
-        return path  # clip templates, UDIM tiles, package paths: as authored
-    target = os.path.realpath(source.layer.ComputeAbsolutePath(path))
-    name = by_real.get(target)
-    if name is None:
-        return path if path.lower().endswith(USD_SUFFIXES) else source.layer.ComputeAbsolutePath(path)
+    if not path or "<" in path or "[" in path:
+        return path  # UDIM tiles, package paths: as authored
+    if "#" in path:
+        name = _template_name(source, path, by_real)
+        if name is None:
+            return path  # a clip template that names no stored layer: as authored
+    else:
+        target = os.path.realpath(source.layer.ComputeAbsolutePath(path))
+        name = by_real.get(target)
+        if name is None:
+            return path if path.lower().endswith(USD_SUFFIXES) else source.layer.ComputeAbsolutePath(path)
     moved = name.startswith(EXTERNAL + "/") or source.name.startswith(EXTERNAL + "/")
     if not moved and not os.path.isabs(path):
         return path
     rel = os.path.relpath(name, os.path.dirname(source.name) or ".").replace(os.sep, "/")
     return rel if rel.startswith("../") else "./" + rel
+
+
+def _template_name(source: SourceLayer, path: str, by_real: dict):
+    """A value-clip template (``clips/c.###.usdc``) as a name in the tree: its folder is where
+    the stored layers of that folder went (``_external/...`` for a folder outside the root's);
+    None when no stored layer is in that folder."""
+    folder, pattern = os.path.split(path)
+    real = os.path.realpath(source.layer.ComputeAbsolutePath(folder or "."))
+    stored = sorted(name for layer, name in by_real.items() if os.path.dirname(layer) == real)
+    if not stored:
+        return None
+    tree_folder = stored[0].rpartition("/")[0]
+    return f"{tree_folder}/{pattern}" if tree_folder else pattern
 
 
 def shared_topology(source: SourceLayer, stage, track_paths) -> list:

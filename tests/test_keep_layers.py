@@ -394,3 +394,32 @@ def test_frame_finds_an_attribute_by_its_name_in_a_layer_file(tree):
                "--json")
     assert done.returncode == 0, done.stderr
     assert np.array_equal(np.array(json.loads(done.stdout)["values"], expected.dtype), expected)
+
+
+def test_clip_templates_follow_clips_outside_the_roots_folder(tmp_path):
+    """Value clips named by a template (``c.###.usdc``) in folders outside the root's: their
+    layers are stored under _external/, and the templates must name them there (the
+    decoded stage had no clip values at all)."""
+    for i in (1, 2, 3):
+        animated_mesh_layer(str(tmp_path / "lib" / "clips" / f"c.{i:03d}.usdc"), "/ClipMesh")
+    asset = Usd.Stage.CreateNew(str(tmp_path / "lib" / "asset" / "asset.usda"))
+    for stage, prim, template in ((asset, "/Asset", "../clips/c.###.usdc"), (None, "/W/Direct", "../lib/clips/c.###.usdc")):
+        if stage is None:
+            stage = Usd.Stage.CreateNew(str(tmp_path / "shot" / "shot.usda"))
+            stage.DefinePrim("/W/A").GetReferences().AddReference("../lib/asset/asset.usda")
+        clips = Usd.ClipsAPI(stage.DefinePrim(prim, "Mesh"))
+        clips.SetClipTemplateAssetPath(template)
+        clips.SetClipTemplateStartTime(1)
+        clips.SetClipTemplateEndTime(3)
+        clips.SetClipTemplateStride(1)
+        clips.SetClipPrimPath("/ClipMesh")
+        stage.SetDefaultPrim(stage.GetPrimAtPath(Sdf.Path(prim).GetPrefixes()[0]))
+        stage.GetRootLayer().Save()
+    src, dst, out = str(tmp_path / "shot" / "shot.usda"), str(tmp_path / "s.animz"), str(tmp_path / "out" / "shot.usda")
+    encode_file(src, dst, EncodeOptions(tolerance=TOL, keep_layers=True))
+    with pipeline.open(dst) as reader:
+        write_layer_tree(reader, out)
+    decoded = Usd.Stage.Open(out)
+    for prim in ("/W/A", "/W/Direct"):
+        assert decoded.GetAttributeAtPath(f"{prim}.points").Get(2.0) is not None
+    assert diff_stages(src, out, {"points": Bound("euclidean", TOL)}) == []
