@@ -136,7 +136,8 @@ def stored_layer(source: SourceLayer, by_real: dict, compressed: dict, shared: l
 
     copy = Sdf.Layer.CreateAnonymous("animz-stored.usdc")
     copy.TransferContent(source.layer)
-    UsdUtils.ModifyAssetPaths(copy, lambda path: _asset_path(source, path, by_real))
+    with _usd_warnings_muted():  # the copy is anonymous: USD cannot list a relative template's folder from it
+        UsdUtils.ModifyAssetPaths(copy, lambda path: _asset_path(source, path, by_real))
     for path, blocked in compressed.items():
         spec_path = Sdf.Path(path)
         for t in copy.ListTimeSamplesForPath(spec_path):

@@ -396,10 +396,9 @@ def test_frame_finds_an_attribute_by_its_name_in_a_layer_file(tree):
     assert np.array_equal(np.array(json.loads(done.stdout)["values"], expected.dtype), expected)
 
 
-def test_clip_templates_follow_clips_outside_the_roots_folder(tmp_path):
-    """Value clips named by a template (``c.###.usdc``) in folders outside the root's: their
-    layers are stored under _external/, and the templates must name them there (the
-    decoded stage had no clip values at all)."""
+def outside_clips_stage(tmp_path) -> str:
+    """A root whose reference and own prim read value clips by templates from folders outside
+    the root's folder."""
     for i in (1, 2, 3):
         animated_mesh_layer(str(tmp_path / "lib" / "clips" / f"c.{i:03d}.usdc"), "/ClipMesh")
     asset = Usd.Stage.CreateNew(str(tmp_path / "lib" / "asset" / "asset.usda"))
@@ -415,7 +414,14 @@ def test_clip_templates_follow_clips_outside_the_roots_folder(tmp_path):
         clips.SetClipPrimPath("/ClipMesh")
         stage.SetDefaultPrim(stage.GetPrimAtPath(Sdf.Path(prim).GetPrefixes()[0]))
         stage.GetRootLayer().Save()
-    src, dst, out = str(tmp_path / "shot" / "shot.usda"), str(tmp_path / "s.animz"), str(tmp_path / "out" / "shot.usda")
+    return str(tmp_path / "shot" / "shot.usda")
+
+
+def test_clip_templates_follow_clips_outside_the_roots_folder(tmp_path):
+    """Value clips named by a template (``c.###.usdc``) in folders outside the root's: their
+    layers are stored under _external/, and the templates must name them there (the
+    decoded stage had no clip values at all)."""
+    src, dst, out = outside_clips_stage(tmp_path), str(tmp_path / "s.animz"), str(tmp_path / "out" / "shot.usda")
     encode_file(src, dst, EncodeOptions(tolerance=TOL, keep_layers=True))
     with pipeline.open(dst) as reader:
         write_layer_tree(reader, out)
@@ -423,3 +429,10 @@ def test_clip_templates_follow_clips_outside_the_roots_folder(tmp_path):
     for prim in ("/W/A", "/W/Direct"):
         assert decoded.GetAttributeAtPath(f"{prim}.points").Get(2.0) is not None
     assert diff_stages(src, out, {"points": Bound("euclidean", TOL)}) == []
+
+
+def test_an_encode_of_clip_templates_prints_no_usd_warning(tmp_path):
+    """The stored copy is an anonymous layer: USD cannot list a relative template's folder
+    from it and warned on stderr while the asset paths were rewritten."""
+    done = run("encode", outside_clips_stage(tmp_path), "-o", tmp_path / "s.animz", "--keep-layers", "-q")
+    assert done.returncode == 0 and done.stderr == ""
