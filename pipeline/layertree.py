@@ -5,6 +5,7 @@ that layer's tracks; or all of them in one usdz package."""
 from __future__ import annotations
 
 import os
+import posixpath
 import tempfile
 
 from pipeline.atomic import atomic_output
@@ -91,6 +92,8 @@ def write_layer_tree(reader, out_path: str, progress=None) -> int:
             with atomic_output(out_path) as tmp_out:
                 write_usdz(tmp_out, [(rel, _read(target)) for rel, target in files])
             return written
+        if root_name != names[0]:
+            _refuse_arcs_to(names[0], files, out_path)
         moves = [(target, os.path.join(folder, *rel.split("/"))) for rel, target in files[1:] + files[:1]]
         for target, dest in moves[:-1]:   # the root's name is the user's choice; no other name is
             _check_free(target, dest, rel_to=folder)
@@ -98,6 +101,19 @@ def write_layer_tree(reader, out_path: str, progress=None) -> int:
             os.makedirs(os.path.dirname(dest), exist_ok=True)
             os.replace(target, dest)  # the temporary folder is beside the output: same file system
     return written
+
+
+def _refuse_arcs_to(root: str, files: list, out_path: str) -> None:
+    """A layer of the tree (the root too) whose sublayer, reference or payload names the root
+    by its stored name would find nothing once the root is written under another name."""
+    from pxr import Sdf
+
+    for i, (rel, target) in enumerate(files):   # files[0]: the root, under the output's name
+        name = root if i == 0 else rel
+        for dep in Sdf.Layer.OpenAsAnonymous(target).GetCompositionAssetDependencies():
+            if not os.path.isabs(dep) and posixpath.normpath(posixpath.join(posixpath.dirname(name), dep)) == root:
+                raise ConfigError(f"{out_path}: layer {name} refers to the root as {root}; decode it under "
+                                  f"that name ({posixpath.basename(root)})")
 
 
 def _check_free(target: str, dest: str, rel_to: str) -> None:

@@ -436,3 +436,25 @@ def test_an_encode_of_clip_templates_prints_no_usd_warning(tmp_path):
     from it and warned on stderr while the asset paths were rewritten."""
     done = run("encode", outside_clips_stage(tmp_path), "-o", tmp_path / "s.animz", "--keep-layers", "-q")
     assert done.returncode == 0 and done.stderr == ""
+
+
+def test_a_root_other_layers_refer_to_keeps_its_name(tmp_path):
+    """A layer that references the root by its file name (a library prim of the shot) would
+    find nothing once the root is written under another name: refused in one line."""
+    animated_mesh_layer(str(tmp_path / "src" / "shot.usda"), "/Lib/Geo")
+    asset = Usd.Stage.CreateNew(str(tmp_path / "src" / "assets" / "a.usda"))
+    asset.SetDefaultPrim(asset.DefinePrim("/A"))
+    asset.GetPrimAtPath("/A").GetReferences().AddReference("../shot.usda", "/Lib")
+    asset.GetRootLayer().Save()
+    root = Sdf.Layer.FindOrOpen(str(tmp_path / "src" / "shot.usda"))
+    Sdf.CreatePrimInLayer(root, "/W/A").referenceList.Prepend(Sdf.Reference("./assets/a.usda"))
+    root.Save()
+    dst = tmp_path / "s.animz"
+    assert run("encode", root.realPath, "-o", dst, "--keep-layers", "-q", "--tolerance", TOL).returncode == 0
+    renamed = tmp_path / "out" / "decoded.usda"
+    done = run("decode", dst, "-o", renamed, "-q")
+    assert done.returncode == 1 and "shot.usda" in done.stderr and "assets/a.usda" in done.stderr
+    assert len(done.stderr.strip().splitlines()) == 1 and os.listdir(renamed.parent) == []
+    kept = tmp_path / "out" / "shot.usda"
+    assert run("decode", dst, "-o", kept, "-q").returncode == 0
+    assert diff_stages(root.realPath, str(kept), {"points": Bound("euclidean", TOL)}) == []
