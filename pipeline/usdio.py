@@ -346,8 +346,8 @@ def _sampled_attributes(layer) -> list:
 
 def frame_stage_context(reader, track: str, own: bool = False) -> tuple:
     """([(ancestor path, type name)], {upAxis, metersPerUnit}) of ``track`` in the stored layer
-    (of a keep-layers file: the track's own layer), for writing one frame as a stage of its own
-    (``own``: the prim itself last in the list)."""
+    (of a keep-layers file: the track's own layer, its units else the root's), for writing one
+    frame as a stage of its own (``own``: the prim itself last in the list)."""
     from pxr import Sdf
 
     with tempfile.TemporaryDirectory(prefix="animz-") as tmp:
@@ -356,6 +356,13 @@ def frame_stage_context(reader, track: str, own: bool = False) -> tuple:
         for path in Sdf.Path(reader.split(track)[1]).GetPrefixes()[:None if own else -1]:
             spec = layer.GetPrimAtPath(path)
             ancestors.append((str(path), spec.typeName if spec else ""))
-        root = layer.pseudoRoot
-        units = {k: root.GetInfo(k) for k in ("upAxis", "metersPerUnit") if root.HasInfo(k)}
+        units = _units(layer)
+        if reader.split(track)[0] is not None:   # a keep-layers track: what its layer leaves out, the stage's
+            os.mkdir(os.path.join(tmp, "root"))   # a folder of its own: the layer above holds static.usdc
+            units = {**_units(open_static_layer(reader.static_layer_bytes(), os.path.join(tmp, "root"))), **units}
     return ancestors, units
+
+
+def _units(layer) -> dict:
+    root = layer.pseudoRoot
+    return {k: root.GetInfo(k) for k in ("upAxis", "metersPerUnit") if root.HasInfo(k)}

@@ -458,3 +458,16 @@ def test_a_root_other_layers_refer_to_keeps_its_name(tmp_path):
     kept = tmp_path / "out" / "shot.usda"
     assert run("decode", dst, "-o", kept, "-q").returncode == 0
     assert diff_stages(root.realPath, str(kept), {"points": Bound("euclidean", TOL)}) == []
+
+
+def test_a_frame_of_a_sublayer_track_has_the_stages_up_axis(tree, tmp_path):
+    """The layer that animates a track often authors no upAxis or metersPerUnit: the frame
+    takes the root's (the composed stage's), as a flattened file's frame does."""
+    out = tmp_path / "shell.usda"
+    done = run("frame", tree["dst"], "2", "--track", "layers/shell_anim.usda:/Root/Geo/Shell", "-o", out)
+    assert done.returncode == 0, done.stderr
+    source = Usd.Stage.Open(tree["src"])
+    frame = Usd.Stage.Open(str(out))
+    assert not Sdf.Layer.FindOrOpen(source_of(tree, "layers/shell_anim.usda")).pseudoRoot.HasInfo("upAxis")
+    assert UsdGeom.GetStageUpAxis(frame) == UsdGeom.GetStageUpAxis(source) == "Z"
+    assert UsdGeom.GetStageMetersPerUnit(frame) == UsdGeom.GetStageMetersPerUnit(source)
