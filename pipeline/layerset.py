@@ -50,7 +50,9 @@ def source_layers(src: str) -> list:
     if missing:
         raise InputError(f"{src}: --keep-layers: layer {missing[0]} cannot be resolved"
                          + (f" (and {len(missing) - 1} more)" if len(missing) > 1 else ""))
-    root = Sdf.Layer.FindOrOpen(src)
+    root = Sdf.Layer.FindOrOpen(src) if os.path.isfile(src) else None
+    if root is None:
+        raise InputError(f"{src}: no such file" if not os.path.exists(src) else f"{src}: not a USD layer")
     folder = os.path.dirname(os.path.realpath(root.realPath))
     found, names = [], {}
     for layer in [root] + [l for l in layers if l.realPath and l.realPath != root.realPath]:

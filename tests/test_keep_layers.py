@@ -471,3 +471,9 @@ def test_a_frame_of_a_sublayer_track_has_the_stages_up_axis(tree, tmp_path):
     assert not Sdf.Layer.FindOrOpen(source_of(tree, "layers/shell_anim.usda")).pseudoRoot.HasInfo("upAxis")
     assert UsdGeom.GetStageUpAxis(frame) == UsdGeom.GetStageUpAxis(source) == "Z"
     assert UsdGeom.GetStageMetersPerUnit(frame) == UsdGeom.GetStageMetersPerUnit(source)
+
+
+def test_a_missing_source_is_a_one_line_error(tmp_path):
+    done = run("encode", tmp_path / "nowhere.usda", "-o", tmp_path / "x.animz", "--keep-layers", "-q")
+    assert done.returncode == 1 and done.stderr.startswith("animz: error:") and "internal" not in done.stderr
+    assert "nowhere.usda" in done.stderr and len(done.stderr.strip().splitlines()) == 1
