@@ -228,6 +228,8 @@ def write_decoded_stage(reader, out_path: str, start=None, stop=None, progress=N
             slice_time_samples(out, *frame_window(reader, start, stop), stored | {Sdf.Path(a) for a in reader.attributes})
         saver = _Saver(out if crate else None)
         for track in reader.shared_topology_tracks():
+            if not reader.times(track).size:
+                continue  # an incomplete file, cut before the track's first chunk: no frame, no topology
             topology = reader.topology(reader.times(track)[0], track=track)
             for name, values in zip(TOPOLOGY_ATTRS, (topology.face_counts, topology.face_indices)):
                 spec = out.GetAttributeAtPath(Sdf.Path(track).AppendProperty(name))

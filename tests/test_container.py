@@ -164,3 +164,18 @@ def test_schemas_are_valid():
         with open(path) as fh:
             schema = json.load(fh)
         jsonschema.validators.validator_for(schema).check_schema(schema)
+
+
+def test_a_truncated_file_decodes_to_a_stage_of_its_whole_chunks(encoded, tmp_path):
+    """A track whose topology record is there but no chunk yet (cut before its first chunk):
+    the decode writes the other frames (it stopped on an IndexError)."""
+    from pipeline.usdio import write_decoded_stage
+    dst, data, _ = encoded
+    spans = chunk_spans(dst)
+    for cut in sorted({s for s, _, _, _ in spans}):
+        path, out = str(tmp_path / "cut.animz"), str(tmp_path / f"cut{cut}.usda")
+        with open(path, "wb") as fh:
+            fh.write(data[:cut])
+        with pipeline.open(path) as reader:
+            written = write_decoded_stage(reader, out)
+        assert written == sum(len(times) for _, end, _, times in spans if end <= cut)
