@@ -77,9 +77,9 @@ class OctahedralLengthQuantizer(Codec):
         k = lattice[..., 2]
         if k.size and k.min() < 0:
             raise ValueError("octahedral-length lattice holds a negative length")
-        length = np.where(k > 0, (k - 0.5) * self.length_step, 0.0)
-        v = np.where((k > 0)[..., None], self._directions.directions(lattice[..., :2]) * length[..., None], 0.0)
-        with np.errstate(over="ignore"):
+        with np.errstate(over="ignore", invalid="ignore"):   # past the range: refused below, no warning
+            length = np.where(k > 0, (k - 0.5) * self.length_step, 0.0)
+            v = np.where((k > 0)[..., None], self._directions.directions(lattice[..., :2]) * length[..., None], 0.0)
             out = v.astype(_DTYPES[self.dtype])
         if not np.isfinite(out).all():
             raise ValueError(f"octahedral-length value outside the {self.dtype} range")

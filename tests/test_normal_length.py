@@ -147,3 +147,15 @@ def test_exactly_stored_non_finite_normals_verify_clean(scaled, tmp_path):
     row = next(a for a in report["attributes"] if a["path"] == NORMALS)
     assert report["violations"] == [] and 0 <= row["max_length_error"] <= row["length_bound"]["absolute"]
     assert length_error(n, n.copy()) == 0.0 < length_error(n, np.where(np.isfinite(n), n, 0))
+
+
+def test_a_hostile_length_step_is_one_error_without_numpy_warnings():
+    """Lengths past the float range are refused by the codec (FormatError upstream), with no
+    RuntimeWarning printed as a second line."""
+    import warnings
+    q = OctahedralLengthQuantizer(12, 1e308)
+    lattice = np.array([[[0, 0, 10]]], np.int64)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        with pytest.raises(ValueError, match="outside the float32 range"):
+            q.decode(lattice, None, (1, 1, 3))
