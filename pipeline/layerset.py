@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import hashlib
 import os
+import posixpath
 import sys
 import tempfile
 from contextlib import contextmanager
@@ -170,7 +171,8 @@ def _asset_path(source: SourceLayer, path: str, by_real: dict) -> str:
         if name is None:
             return path if path.lower().endswith(USD_SUFFIXES) else source.layer.ComputeAbsolutePath(path)
     moved = name.startswith(EXTERNAL + "/") or source.name.startswith(EXTERNAL + "/")
-    if not moved and not os.path.isabs(path):
+    lands = posixpath.normpath(posixpath.join(posixpath.dirname(source.name), path)) == name
+    if not moved and not os.path.isabs(path) and lands:  # (``../shot/a.usda`` from shot/ would not)
         return path
     rel = os.path.relpath(name, os.path.dirname(source.name) or ".").replace(os.sep, "/")
     return rel if rel.startswith("../") else "./" + rel

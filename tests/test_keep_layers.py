@@ -477,3 +477,20 @@ def test_a_missing_source_is_a_one_line_error(tmp_path):
     done = run("encode", tmp_path / "nowhere.usda", "-o", tmp_path / "x.animz", "--keep-layers", "-q")
     assert done.returncode == 1 and done.stderr.startswith("animz: error:") and "internal" not in done.stderr
     assert "nowhere.usda" in done.stderr and len(done.stderr.strip().splitlines()) == 1
+
+
+def test_an_arc_that_leaves_the_folder_and_comes_back_names_the_decoded_layer(tmp_path):
+    """``../shot/anim.usda`` from ``shot/shot.usda`` is the root folder's own ``anim.usda``:
+    kept as written, the decoded root read the source's layer instead of its decoded copy."""
+    animated_mesh_layer(str(tmp_path / "shot" / "anim.usda"), "/M")
+    root = Usd.Stage.CreateNew(str(tmp_path / "shot" / "shot.usda"))
+    root.DefinePrim("/W").GetReferences().AddReference("../shot/anim.usda")
+    root.GetRootLayer().Save()
+    dst, out = str(tmp_path / "s.animz"), tmp_path / "out" / "shot.usda"
+    encode_file(str(tmp_path / "shot" / "shot.usda"), dst, EncodeOptions(tolerance=TOL, keep_layers=True))
+    with pipeline.open(dst) as reader:
+        write_layer_tree(reader, str(out))
+    decoded = Usd.Stage.Open(str(out))
+    used = [layer.realPath for layer in decoded.GetUsedLayers() if layer.realPath]
+    assert sorted(used) == sorted([str(out), str(out.parent / "anim.usda")])
+    assert diff_stages(str(tmp_path / "shot" / "shot.usda"), str(out), {"points": Bound("euclidean", TOL)}) == []
