@@ -4,6 +4,7 @@ the flattened decoder (``usdio.write_decoded_stage``) through a view of the file
 that layer's tracks; or all of them in one usdz package."""
 from __future__ import annotations
 
+import filecmp
 import os
 import posixpath
 import tempfile
@@ -120,7 +121,8 @@ def _check_free(target: str, dest: str, rel_to: str) -> None:
     """Refuse (before anything is moved) a decoded layer whose place holds something else: a
     folder, or a file of other bytes (the source's own layers, say); the same bytes (the same
     file decoded there before) are fine."""
-    if os.path.isdir(dest) or os.path.lexists(dest) and (not os.path.isfile(dest) or _read(dest) != _read(target)):
+    if os.path.isdir(dest) or os.path.lexists(dest) and (not os.path.isfile(dest) or
+                                                     not filecmp.cmp(dest, target, shallow=False)):
         name = os.path.relpath(dest, rel_to).replace(os.sep, "/")
         raise ConfigError(f"{dest}: {'a folder' if os.path.isdir(dest) else 'another file'} is in the way of the "
                           f"decoded layer {name}; decode into an empty folder (nothing was written)")
