@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import bisect
+import math
 from collections import OrderedDict
 from dataclasses import dataclass
 from typing import Iterator
@@ -304,7 +305,8 @@ class Reader:
         block; at or after a block until the next frame there is no value (an error).
         ``exact``: only authored times, anything else is an error."""
         tid = self._track_id(track)
-        hit = self._locate(tid, float(t))
+        t = self._time(t, self.tracks[tid])
+        hit = self._locate(tid, t)
         if hit is None:
             times = self.times(tid)
             if exact or not times.size:
@@ -324,6 +326,13 @@ class Reader:
                 self._touched.popitem(last=False)
             return self._decode_one(entry, j)
         return self.decode(entry, upto=j)[j].copy()  # a second visit: playback, keep the chunk
+
+    def _time(self, t, name: str) -> float:
+        """``t`` as a float; NaN has no value (as ``UsdAttribute.Get``), not the last sample."""
+        t = float(t)
+        if math.isnan(t):
+            raise FrameNotFoundError(f"{self.path}: {name} has no value at time nan (give a number)")
+        return t
 
     def _interpolated(self, tid: int, t: float, times: np.ndarray) -> np.ndarray:
         lower, upper, alpha = bracket(t, times, self.blocked_times(tid))
@@ -401,11 +410,15 @@ class Reader:
     def attribute_path(self, name: str, prim: str | None = None) -> str:
         """The attribute track ``name`` names: a "/Prim.attr" path, or an attribute name (with
         or without ``primvars:``) on ``prim``, or unique in the file."""
-        if name in self._attribute_ids and prim in (None, self.header["tracks"][self._attribute_ids[name]]["prim"]):
+        def prim_of(entry):   # as the tracks are named (LAYER:/Prim in a keep-layers file)
+            return self._qualified({**entry, "path": entry["prim"]})
+
+        if name in self._attribute_ids and prim in (None, prim_of(self.header["tracks"][self._attribute_ids[name]])):
             return name
         short = name[len("primvars:"):] if name.startswith("primvars:") else name
-        found = [e["path"] for e in self.header["tracks"][len(self.tracks):]
-                 if prim in (None, e["prim"]) and e["attribute"] in (short, "primvars:" + short)]
+        entries = self.header["tracks"][len(self.tracks):]   # in the order of self.attributes
+        found = [path for path, e in zip(self.attributes, entries)
+                 if prim in (None, prim_of(e)) and e["attribute"] in (short, "primvars:" + short)]
         if len(found) != 1:
             where = f" on {prim}" if prim else ""
             raise FrameNotFoundError(
@@ -450,7 +463,7 @@ class Reader:
         sample (the stored layer holds blocks; no chunk stores them). ``exact``: only stored
         times, anything else is an error."""
         tid = self._attribute_id(path)
-        t = float(t)
+        t = self._time(t, path)
         blocked = self.header["tracks"][tid].get("blocked", ())
         if t in blocked:
             return None

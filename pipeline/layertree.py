@@ -4,11 +4,13 @@ the flattened decoder (``usdio.write_decoded_stage``) through a view of the file
 that layer's tracks; or all of them in one usdz package."""
 from __future__ import annotations
 
+import filecmp
 import os
+import posixpath
 import tempfile
 
 from pipeline.atomic import atomic_output
-from stages.errors import FormatError
+from stages.errors import ConfigError, FormatError
 
 
 class LayerView:
@@ -74,7 +76,11 @@ def write_layer_tree(reader, out_path: str, progress=None) -> int:
     folder = os.path.dirname(os.path.abspath(out_path))
     package = out_path.lower().endswith(".usdz")
     root_name = names[0] if package else os.path.basename(out_path)
+    if root_name in names[1:]:
+        raise ConfigError(f"{out_path}: the root layer would take the place of the stored layer {root_name}; "
+                          f"give the output another name")
     written = 0
+    os.makedirs(folder, exist_ok=True)   # as USD makes a flattened output's folder
     with tempfile.TemporaryDirectory(dir=folder, prefix=".animz-tree-") as tmp:
         files = []
         for name in names:
@@ -87,13 +93,39 @@ def write_layer_tree(reader, out_path: str, progress=None) -> int:
             with atomic_output(out_path) as tmp_out:
                 write_usdz(tmp_out, [(rel, _read(target)) for rel, target in files])
             return written
-        for rel, target in files[1:] + files[:1]:  # the root last: once it is there, so is the tree
-            dest = os.path.join(folder, *rel.split("/"))
+        if root_name != names[0]:
+            _refuse_arcs_to(names[0], files, out_path)
+        moves = [(target, os.path.join(folder, *rel.split("/"))) for rel, target in files[1:] + files[:1]]
+        for target, dest in moves[:-1]:   # the root's name is the user's choice; no other name is
+            _check_free(target, dest, rel_to=folder)
+        for target, dest in moves:  # the root last: once it is there, so is the tree
             os.makedirs(os.path.dirname(dest), exist_ok=True)
-            if os.path.isdir(dest):
-                raise OSError(f"{dest}: a folder is in the way of a decoded layer")
             os.replace(target, dest)  # the temporary folder is beside the output: same file system
     return written
+
+
+def _refuse_arcs_to(root: str, files: list, out_path: str) -> None:
+    """A layer of the tree (the root too) whose sublayer, reference or payload names the root
+    by its stored name would find nothing once the root is written under another name."""
+    from pxr import Sdf
+
+    for i, (rel, target) in enumerate(files):   # files[0]: the root, under the output's name
+        name = root if i == 0 else rel
+        for dep in Sdf.Layer.OpenAsAnonymous(target).GetCompositionAssetDependencies():
+            if not os.path.isabs(dep) and posixpath.normpath(posixpath.join(posixpath.dirname(name), dep)) == root:
+                raise ConfigError(f"{out_path}: layer {name} refers to the root as {root}; decode it under "
+                                  f"that name ({posixpath.basename(root)})")
+
+
+def _check_free(target: str, dest: str, rel_to: str) -> None:
+    """Refuse (before anything is moved) a decoded layer whose place holds something else: a
+    folder, or a file of other bytes (the source's own layers, say); the same bytes (the same
+    file decoded there before) are fine."""
+    if os.path.isdir(dest) or os.path.lexists(dest) and (not os.path.isfile(dest) or
+                                                     not filecmp.cmp(dest, target, shallow=False)):
+        name = os.path.relpath(dest, rel_to).replace(os.sep, "/")
+        raise ConfigError(f"{dest}: {'a folder' if os.path.isdir(dest) else 'another file'} is in the way of the "
+                          f"decoded layer {name}; decode into an empty folder (nothing was written)")
 
 
 def _read(path: str) -> bytes:

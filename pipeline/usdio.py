@@ -228,6 +228,8 @@ def write_decoded_stage(reader, out_path: str, start=None, stop=None, progress=N
             slice_time_samples(out, *frame_window(reader, start, stop), stored | {Sdf.Path(a) for a in reader.attributes})
         saver = _Saver(out if crate else None)
         for track in reader.shared_topology_tracks():
+            if not reader.times(track).size:
+                continue  # an incomplete file, cut before the track's first chunk: no frame, no topology
             topology = reader.topology(reader.times(track)[0], track=track)
             for name, values in zip(TOPOLOGY_ATTRS, (topology.face_counts, topology.face_indices)):
                 spec = out.GetAttributeAtPath(Sdf.Path(track).AppendProperty(name))
@@ -346,8 +348,8 @@ def _sampled_attributes(layer) -> list:
 
 def frame_stage_context(reader, track: str, own: bool = False) -> tuple:
     """([(ancestor path, type name)], {upAxis, metersPerUnit}) of ``track`` in the stored layer
-    (of a keep-layers file: the track's own layer), for writing one frame as a stage of its own
-    (``own``: the prim itself last in the list)."""
+    (of a keep-layers file: the track's own layer, its units else the root's), for writing one
+    frame as a stage of its own (``own``: the prim itself last in the list)."""
     from pxr import Sdf
 
     with tempfile.TemporaryDirectory(prefix="animz-") as tmp:
@@ -356,6 +358,13 @@ def frame_stage_context(reader, track: str, own: bool = False) -> tuple:
         for path in Sdf.Path(reader.split(track)[1]).GetPrefixes()[:None if own else -1]:
             spec = layer.GetPrimAtPath(path)
             ancestors.append((str(path), spec.typeName if spec else ""))
-        root = layer.pseudoRoot
-        units = {k: root.GetInfo(k) for k in ("upAxis", "metersPerUnit") if root.HasInfo(k)}
+        units = _units(layer)
+        if reader.split(track)[0] is not None:   # a keep-layers track: what its layer leaves out, the stage's
+            os.mkdir(os.path.join(tmp, "root"))   # a folder of its own: the layer above holds static.usdc
+            units = {**_units(open_static_layer(reader.static_layer_bytes(), os.path.join(tmp, "root"))), **units}
     return ancestors, units
+
+
+def _units(layer) -> dict:
+    root = layer.pseudoRoot
+    return {k: root.GetInfo(k) for k in ("upAxis", "metersPerUnit") if root.HasInfo(k)}

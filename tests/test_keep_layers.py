@@ -1,6 +1,7 @@
 """``--keep-layers``: every layer of a production-like stage stored as its own record and written
 back as a tree that composes to the same stage, each layer the same spec by spec but for the
 compressed values within their bounds."""
+import json
 import os
 import subprocess
 import sys
@@ -330,3 +331,166 @@ def test_tree_layer_names_are_checked_alike_by_both_validators(name, ok):
         except FormatError:
             verdicts.append(False)
     assert verdicts == [ok, ok]
+
+
+def test_a_decode_never_overwrites_other_files_beside_the_root(tree, tmp_path):
+    """Only the root's name is the user's to give: a file already at another layer's name (the
+    source's own layers, say) is refused in one line, before anything is written."""
+    folder = tmp_path / "busy"
+    (folder / "fx").mkdir(parents=True)
+    mine = folder / "fx" / "cloth.usdc"
+    mine.write_bytes(b"the user's own file")
+    done = run("decode", tree["dst"], "-o", folder / "shot.usda", "-q")
+    assert done.returncode == 1 and done.stderr.startswith("animz: error:")
+    assert len(done.stderr.strip().splitlines()) == 1 and "fx/cloth.usdc" in done.stderr
+    assert mine.read_bytes() == b"the user's own file"
+    assert sorted(os.listdir(folder)) == ["fx"] and os.listdir(folder / "fx") == ["cloth.usdc"]
+    again = tmp_path / "again" / "shot.usda"   # a folder the same file was decoded into: same bytes, fine
+    again.parent.mkdir()
+    assert run("decode", tree["dst"], "-o", again, "-q").returncode == 0
+    done = run("decode", tree["dst"], "-o", again, "-q")
+    assert done.returncode == 0, done.stderr
+    assert diff_stages(tree["src"], str(again), tree["tolerances"]) == []
+
+
+def test_a_folder_in_the_way_leaves_the_output_folder_as_it_was(tree, tmp_path):
+    folder = tmp_path / "blocked"
+    (folder / "payloads" / "rock.usda").mkdir(parents=True)
+    done = run("decode", tree["dst"], "-o", folder / "shot.usda", "-q")
+    assert done.returncode == 1 and "payloads/rock.usda" in done.stderr
+    assert len(done.stderr.strip().splitlines()) == 1
+    assert sorted(os.listdir(folder)) == ["payloads"] and os.listdir(folder / "payloads") == ["rock.usda"]
+
+
+def test_the_root_may_not_take_another_layers_name(tmp_path):
+    animated_mesh_layer(str(tmp_path / "src" / "anim.usdc"), "/World/M")
+    root = Sdf.Layer.CreateNew(str(tmp_path / "src" / "shot.usda"))
+    root.subLayerPaths.append("anim.usdc")
+    root.Save()
+    dst = tmp_path / "s.animz"
+    assert run("encode", root.realPath, "-o", dst, "--keep-layers", "-q").returncode == 0
+    out = tmp_path / "out" / "anim.usdc"   # the root at the sublayer's place: one of them would be lost
+    out.parent.mkdir()
+    done = run("decode", dst, "-o", out, "-q")
+    assert done.returncode == 1 and "anim.usdc" in done.stderr and ".animz-tree-" not in done.stderr
+    assert len(done.stderr.strip().splitlines()) == 1 and os.listdir(out.parent) == []
+
+
+def test_the_output_folder_is_made_as_for_a_flattened_decode(tree, tmp_path):
+    out = tmp_path / "new" / "deeper" / "shot.usda"
+    done = run("decode", tree["dst"], "-o", out, "-q")
+    assert done.returncode == 0, done.stderr
+    assert diff_stages(tree["src"], str(out), tree["tolerances"]) == []
+
+
+def test_frame_finds_an_attribute_by_its_name_in_a_layer_file(tree):
+    with pipeline.open(tree["dst"]) as reader:
+        full = "fx/cloth.usdc:/Root/Cloth.velocities"
+        assert reader.attribute_path("orientations") == "fx/cloth.usdc:/Root/Rocks.orientations"
+        assert reader.attribute_path("velocities", "fx/cloth.usdc:/Root/Cloth") == full
+        assert reader.attribute_path(full) == full == reader.attribute_path(full, "fx/cloth.usdc:/Root/Cloth")
+        expected = reader.attribute_frame(2.5, full)
+    done = run("frame", tree["dst"], "2.5", "--attribute", "velocities", "--track", "fx/cloth.usdc:/Root/Cloth",
+               "--json")
+    assert done.returncode == 0, done.stderr
+    assert np.array_equal(np.array(json.loads(done.stdout)["values"], expected.dtype), expected)
+
+
+def outside_clips_stage(tmp_path) -> str:
+    """A root whose reference and own prim read value clips by templates from folders outside
+    the root's folder."""
+    for i in (1, 2, 3):
+        animated_mesh_layer(str(tmp_path / "lib" / "clips" / f"c.{i:03d}.usdc"), "/ClipMesh")
+    asset = Usd.Stage.CreateNew(str(tmp_path / "lib" / "asset" / "asset.usda"))
+    for stage, prim, template in ((asset, "/Asset", "../clips/c.###.usdc"), (None, "/W/Direct", "../lib/clips/c.###.usdc")):
+        if stage is None:
+            stage = Usd.Stage.CreateNew(str(tmp_path / "shot" / "shot.usda"))
+            stage.DefinePrim("/W/A").GetReferences().AddReference("../lib/asset/asset.usda")
+        clips = Usd.ClipsAPI(stage.DefinePrim(prim, "Mesh"))
+        clips.SetClipTemplateAssetPath(template)
+        clips.SetClipTemplateStartTime(1)
+        clips.SetClipTemplateEndTime(3)
+        clips.SetClipTemplateStride(1)
+        clips.SetClipPrimPath("/ClipMesh")
+        stage.SetDefaultPrim(stage.GetPrimAtPath(Sdf.Path(prim).GetPrefixes()[0]))
+        stage.GetRootLayer().Save()
+    return str(tmp_path / "shot" / "shot.usda")
+
+
+def test_clip_templates_follow_clips_outside_the_roots_folder(tmp_path):
+    """Value clips named by a template (``c.###.usdc``) in folders outside the root's: their
+    layers are stored under _external/, and the templates must name them there (the
+    decoded stage had no clip values at all)."""
+    src, dst, out = outside_clips_stage(tmp_path), str(tmp_path / "s.animz"), str(tmp_path / "out" / "shot.usda")
+    encode_file(src, dst, EncodeOptions(tolerance=TOL, keep_layers=True))
+    with pipeline.open(dst) as reader:
+        write_layer_tree(reader, out)
+    decoded = Usd.Stage.Open(out)
+    for prim in ("/W/A", "/W/Direct"):
+        assert decoded.GetAttributeAtPath(f"{prim}.points").Get(2.0) is not None
+    assert diff_stages(src, out, {"points": Bound("euclidean", TOL)}) == []
+
+
+def test_an_encode_of_clip_templates_prints_no_usd_warning(tmp_path):
+    """The stored copy is an anonymous layer: USD cannot list a relative template's folder
+    from it and warned on stderr while the asset paths were rewritten."""
+    done = run("encode", outside_clips_stage(tmp_path), "-o", tmp_path / "s.animz", "--keep-layers", "-q")
+    assert done.returncode == 0 and done.stderr == ""
+
+
+def test_a_root_other_layers_refer_to_keeps_its_name(tmp_path):
+    """A layer that references the root by its file name (a library prim of the shot) would
+    find nothing once the root is written under another name: refused in one line."""
+    animated_mesh_layer(str(tmp_path / "src" / "shot.usda"), "/Lib/Geo")
+    asset = Usd.Stage.CreateNew(str(tmp_path / "src" / "assets" / "a.usda"))
+    asset.SetDefaultPrim(asset.DefinePrim("/A"))
+    asset.GetPrimAtPath("/A").GetReferences().AddReference("../shot.usda", "/Lib")
+    asset.GetRootLayer().Save()
+    root = Sdf.Layer.FindOrOpen(str(tmp_path / "src" / "shot.usda"))
+    Sdf.CreatePrimInLayer(root, "/W/A").referenceList.Prepend(Sdf.Reference("./assets/a.usda"))
+    root.Save()
+    dst = tmp_path / "s.animz"
+    assert run("encode", root.realPath, "-o", dst, "--keep-layers", "-q", "--tolerance", TOL).returncode == 0
+    renamed = tmp_path / "out" / "decoded.usda"
+    done = run("decode", dst, "-o", renamed, "-q")
+    assert done.returncode == 1 and "shot.usda" in done.stderr and "assets/a.usda" in done.stderr
+    assert len(done.stderr.strip().splitlines()) == 1 and os.listdir(renamed.parent) == []
+    kept = tmp_path / "out" / "shot.usda"
+    assert run("decode", dst, "-o", kept, "-q").returncode == 0
+    assert diff_stages(root.realPath, str(kept), {"points": Bound("euclidean", TOL)}) == []
+
+
+def test_a_frame_of_a_sublayer_track_has_the_stages_up_axis(tree, tmp_path):
+    """The layer that animates a track often authors no upAxis or metersPerUnit: the frame
+    takes the root's (the composed stage's), as a flattened file's frame does."""
+    out = tmp_path / "shell.usda"
+    done = run("frame", tree["dst"], "2", "--track", "layers/shell_anim.usda:/Root/Geo/Shell", "-o", out)
+    assert done.returncode == 0, done.stderr
+    source = Usd.Stage.Open(tree["src"])
+    frame = Usd.Stage.Open(str(out))
+    assert not Sdf.Layer.FindOrOpen(source_of(tree, "layers/shell_anim.usda")).pseudoRoot.HasInfo("upAxis")
+    assert UsdGeom.GetStageUpAxis(frame) == UsdGeom.GetStageUpAxis(source) == "Z"
+    assert UsdGeom.GetStageMetersPerUnit(frame) == UsdGeom.GetStageMetersPerUnit(source)
+
+
+def test_a_missing_source_is_a_one_line_error(tmp_path):
+    done = run("encode", tmp_path / "nowhere.usda", "-o", tmp_path / "x.animz", "--keep-layers", "-q")
+    assert done.returncode == 1 and done.stderr.startswith("animz: error:") and "internal" not in done.stderr
+    assert "nowhere.usda" in done.stderr and len(done.stderr.strip().splitlines()) == 1
+
+
+def test_an_arc_that_leaves_the_folder_and_comes_back_names_the_decoded_layer(tmp_path):
+    """``../shot/anim.usda`` from ``shot/shot.usda`` is the root folder's own ``anim.usda``:
+    kept as written, the decoded root read the source's layer instead of its decoded copy."""
+    animated_mesh_layer(str(tmp_path / "shot" / "anim.usda"), "/M")
+    root = Usd.Stage.CreateNew(str(tmp_path / "shot" / "shot.usda"))
+    root.DefinePrim("/W").GetReferences().AddReference("../shot/anim.usda")
+    root.GetRootLayer().Save()
+    dst, out = str(tmp_path / "s.animz"), tmp_path / "out" / "shot.usda"
+    encode_file(str(tmp_path / "shot" / "shot.usda"), dst, EncodeOptions(tolerance=TOL, keep_layers=True))
+    with pipeline.open(dst) as reader:
+        write_layer_tree(reader, str(out))
+    decoded = Usd.Stage.Open(str(out))
+    used = [layer.realPath for layer in decoded.GetUsedLayers() if layer.realPath]
+    assert sorted(used) == sorted([str(out), str(out.parent / "anim.usda")])
+    assert diff_stages(str(tmp_path / "shot" / "shot.usda"), str(out), {"points": Bound("euclidean", TOL)}) == []
