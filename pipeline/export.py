@@ -125,5 +125,16 @@ def _set_array(prim, name: str, type_text: str, values: np.ndarray) -> None:
 def frame_json(path: str, time: float, values: np.ndarray) -> dict:
     """A frame as JSON: the track or attribute path, the time, the values as nested lists
     (floats as Python floats: every float16/float32 value is exactly representable)."""
-    return {"path": path, "time": float(time), "dtype": values.dtype.name, "shape": list(values.shape),
-            "values": values.tolist()}
+    return {"path": path, "time": _finite_json(float(time)), "dtype": values.dtype.name, "shape": list(values.shape),
+            "values": _finite_json(values.tolist()) if values.dtype.kind == "f" and
+            not np.isfinite(values).all() else values.tolist()}
+
+
+_NON_FINITE = {"nan": "NaN", "inf": "Infinity", "-inf": "-Infinity"}  # as protobuf's JSON mapping writes them
+
+
+def _finite_json(value):
+    """Nested lists with NaN and infinities as strings: strict JSON has no token for them."""
+    if isinstance(value, list):
+        return [_finite_json(v) for v in value]
+    return _NON_FINITE[repr(value)] if isinstance(value, float) and not np.isfinite(value) else value

@@ -7,6 +7,7 @@ from __future__ import annotations
 import filecmp
 import os
 import posixpath
+import shutil
 import tempfile
 
 from pipeline.atomic import atomic_output
@@ -81,7 +82,8 @@ def write_layer_tree(reader, out_path: str, progress=None) -> int:
                           f"give the output another name")
     written = 0
     os.makedirs(folder, exist_ok=True)   # as USD makes a flattened output's folder
-    with tempfile.TemporaryDirectory(dir=folder, prefix=".animz-tree-") as tmp:
+    remove_stale_trees(folder)
+    with tempfile.TemporaryDirectory(dir=folder, prefix=f"{TREE_PREFIX}{os.getpid()}-") as tmp:
         files = []
         for name in names:
             rel = root_name if name == names[0] else name
@@ -102,6 +104,22 @@ def write_layer_tree(reader, out_path: str, progress=None) -> int:
             os.makedirs(os.path.dirname(dest), exist_ok=True)
             os.replace(target, dest)  # the temporary folder is beside the output: same file system
     return written
+
+
+TREE_PREFIX = ".animz-tree-"  # then the decoder's PID: a killed decoder's folder is found by it
+
+
+def remove_stale_trees(folder: str) -> None:
+    """Delete the temporary trees of keep-layers decoders that were killed (their PID is gone)."""
+    from pipeline.encoder import _running
+    try:
+        entries = os.listdir(folder)
+    except OSError:
+        return
+    for entry in entries:
+        pid = entry[len(TREE_PREFIX):].split("-", 1)[0]
+        if entry.startswith(TREE_PREFIX) and pid.isdigit() and not _running(int(pid)):
+            shutil.rmtree(os.path.join(folder, entry), ignore_errors=True)
 
 
 def _refuse_arcs_to(root: str, files: list, out_path: str) -> None:

@@ -324,3 +324,14 @@ def test_a_nan_time_is_an_error_not_the_last_sample(files, tmp_path):
         done = run("frame", bounded, "nan", *args, "-o", tmp_path / "o.npy")
         assert done.returncode == 1 and done.stderr.startswith("animz: error: ") and "nan" in done.stderr
         assert len(done.stderr.strip().splitlines()) == 1 and not os.path.exists(tmp_path / "o.npy")
+
+
+def test_frame_json_is_strict_json_with_non_finite_values():
+    from pipeline.export import frame_json
+    values = np.array([[0.5, np.nan, np.inf], [-np.inf, 1.0, 2.0]], np.float32)
+    text = json.dumps(frame_json("/M.points", float("inf"), values), allow_nan=False)  # raises on NaN tokens
+    doc = json.loads(text)
+    assert doc["values"] == [[0.5, "NaN", "Infinity"], ["-Infinity", 1.0, 2.0]] and doc["time"] == "Infinity"
+    finite = values[:, 1:2].copy()
+    finite[0, 0] = 3.0
+    assert frame_json("/M.points", 2.0, finite)["values"] == [[3.0], [1.0]]

@@ -494,3 +494,18 @@ def test_an_arc_that_leaves_the_folder_and_comes_back_names_the_decoded_layer(tm
     used = [layer.realPath for layer in decoded.GetUsedLayers() if layer.realPath]
     assert sorted(used) == sorted([str(out), str(out.parent / "anim.usda")])
     assert diff_stages(str(tmp_path / "shot" / "shot.usda"), str(out), {"points": Bound("euclidean", TOL)}) == []
+
+
+def test_a_killed_decoders_temporary_tree_is_removed_by_the_next_decode(tree, tmp_path):
+    from pipeline.layertree import TREE_PREFIX
+    child = subprocess.Popen([sys.executable, "-c", "pass"])
+    child.wait()  # a PID that no longer runs, as a killed decoder's
+    out = tmp_path / "shot.usda"
+    stale = tmp_path / f"{TREE_PREFIX}{child.pid}-abc"
+    live = tmp_path / f"{TREE_PREFIX}{os.getpid()}-xyz"  # a decoder still running keeps its own
+    for d in (stale, live):
+        (d / "sub").mkdir(parents=True)
+        (d / "sub" / "half.usdc").write_bytes(b"partial")
+    with pipeline.open(tree["dst"]) as reader:
+        write_layer_tree(reader, str(out))
+    assert not stale.exists() and live.exists() and out.exists()
