@@ -246,12 +246,17 @@ class Reader:
         """Topology records whose stored forest (format 1.2) is not the one their faces give
         (what `animz verify` reports; decoding trusts a well-formed stored forest)."""
         problems = []
+        read = {(e.ref.meta["topology"], e.ref.meta["vertices"]) for entries in self._chunks.values()
+                for e in entries if "topology" in e.ref.meta}
         for ref in self._topologies.values():
             if "forest" not in ref.meta:
                 continue
             where = f"{self.path}: topology {ref.meta['id']}"
+            vertices = ref.meta["forest"]["vertices"]
+            if (ref.meta["id"], vertices) not in read:  # decoding ignores it; its size is only declared
+                problems.append(f"{where}: the stored forest's {vertices} vertices are no chunk's vertex count")
+                continue
             try:
-                vertices = ref.meta["forest"]["vertices"]
                 kept = stored_forest(ref.meta, self._file.body(ref), vertices, None)
                 rebuilt = forest_for(self._load_topology(ref), vertices)
             except (FormatError, CorruptChunkError, InputError) as exc:

@@ -71,6 +71,8 @@ def forest_from_body(meta: dict, data: bytes, faces_loader) -> SpanningForest:
     """The stored forest, checked to be one the kernels can run on: the order a permutation,
     every vertex's parent on the level before its own (roots: none)."""
     vertices, levels = int(meta["vertices"]), int(meta["levels"])
+    if levels > vertices:  # else a small stream could declare 8 x 10^9 bytes of levels
+        raise FormatError("stored forest has more levels than vertices")
     values = _CODEC.decode(data, None, (levels + 2 * vertices,))
     built = native.forest_from_stream(values, levels, vertices) if native.available() else \
         _forest_from_values(values, levels, vertices)

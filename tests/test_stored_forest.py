@@ -167,3 +167,61 @@ def test_mean_mode_chunks_read_the_faces_behind_a_stored_forest(tmp_path, monkey
     for t in (a.times()[-1], a.times()[3]):
         with pipeline.open(plain) as x, pipeline.open(stored) as y:
             assert x.frame(t).tobytes() == y.frame(t).tobytes()
+
+
+def _bomb(values: int) -> bytes:
+    """A few kilobytes of zstd that expand to a residual stream of ``values`` zeros."""
+    import zstandard
+    cobj = zstandard.ZstdCompressor(level=1).compressobj(size=1 + 8 * values)
+    parts, left, zeros = [cobj.compress(b"\x08")], 8 * values, bytes(1 << 22)
+    while left:
+        parts.append(cobj.compress(zeros[:min(left, len(zeros))]))
+        left -= min(left, len(zeros))
+    return b"".join(parts + [cobj.flush()])
+
+
+def test_a_forest_with_more_levels_than_vertices_is_refused_before_it_is_decompressed(monkeypatch):
+    """levels is bounded by the schema alone (10^9): a small stream declaring that many values
+    must not be inflated (gigabytes) before the verdict that no forest has more levels than vertices."""
+    class NoDecode:
+        def decode(self, *args):
+            raise AssertionError("the stream was decompressed")
+    monkeypatch.setattr(topology_mod, "_CODEC", NoDecode())
+    with pytest.raises(FormatError, match="more levels than vertices"):
+        forest_from_body({"vertices": 40, "levels": 41, "bytes": 1}, _bomb(10), None)
+
+
+def _rewrite_forest(path: str, out: str, change) -> None:
+    """``path`` copied to ``out`` with each topology record's (meta, body) through ``change``."""
+    from pipeline.container import KIND_TOPOLOGY, ContainerFile, ContainerWriter
+    with ContainerFile(path) as f:
+        extra = {k: v for k, v in f.index_meta.items() if k != "records"}
+        rows = [(r.kind, r.meta, f.body(r), e) for r, e in zip(f.records, f.index_meta["records"])]
+        header = f.header
+    with open(out, "wb") as fh:
+        w = ContainerWriter(fh, header)
+        for kind, meta, body, entry in rows:
+            if kind == KIND_TOPOLOGY:
+                meta, body = change(dict(meta, forest=dict(meta["forest"])), body)
+            w.append(kind, meta, body, {k: v for k, v in entry.items() if k not in ("kind", "offset", "length")})
+        w.finish(extra)
+
+
+def test_verify_does_not_inflate_a_forest_no_chunk_reads(tmp_path, monkeypatch):
+    """A stored forest over more vertices than any chunk of its track has is ignored when
+    decoding; verify reports it without decompressing what it declares (10^9 vertices)."""
+    from pipeline.inspect import verify_file
+    _, good = _encode(tmp_path, "good.animz", True, monkeypatch)
+
+    def huge(meta, body):
+        faces = body[:len(body) - meta["forest"]["bytes"]]
+        stream = _bomb(10)
+        meta["forest"].update(vertices=10**9, levels=1, bytes=len(stream))
+        return meta, faces + stream
+    bad = str(tmp_path / "bad.animz")
+    _rewrite_forest(good, bad, huge)
+    inflated = []
+    real = topology_mod.forest_from_body
+    monkeypatch.setattr(topology_mod, "forest_from_body", lambda m, *a: inflated.append(m) or real(m, *a))
+    problems = verify_file(bad)["bad"]
+    assert any("no chunk" in p for p in problems) and inflated == []
