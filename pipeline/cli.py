@@ -57,6 +57,8 @@ def main():
     Meshes whose points are time-sampled are stored as chunks of frames (one keyframe
     interval each) in an .animz container; any frame can be decoded on its own chunk.
     """
+    from pipeline.heap import claim_process
+    claim_process()  # this process is ours: the encoder may fix the allocator's mmap threshold
 
 
 def _bounds(ctx, param, values):

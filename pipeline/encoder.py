@@ -16,7 +16,8 @@ from pipeline import chunkmeta
 from pipeline.choices import EFFORTS, MODES, PREDICTORS, TOPOLOGY_LEVELS
 from pipeline.chain import ChainContext
 from pipeline.chunk import encode_chunk, trial_bytes
-from pipeline.heap import THRESHOLD as FRAME_BLOCK, map_large_blocks
+from pipeline import heap
+from pipeline.heap import THRESHOLD as FRAME_BLOCK
 from pipeline.container import FORMAT_VERSION, KIND_ASSET, KIND_CHUNK, KIND_LAYER, KIND_TOPOLOGY, ContainerWriter
 from pipeline.schema import check  # jsonschema's verdicts (tests/test_schema.py) at a sixth of its cost
 from pipeline.summary import add_vertex_run, ratio, stage_source_bytes
@@ -373,7 +374,7 @@ def encode_tracks(sink, reader: UsdMeshReader, attributes, options: EncodeOption
 
         for frame_index, frame in enumerate(reader.frames(info.path)):
             if frame_index == 0 and frame.points.nbytes >= FRAME_BLOCK:
-                map_large_blocks()  # memory bounded by what is held, not by what was freed
+                heap.map_large_blocks_if_claimed()  # memory bounded by what is held, not by what was freed
             if ts.tolerance is None and not options.lossless:
                 ts.tolerance = options.tolerance_for(frame.points)
             digest = frame.topology.digest

@@ -140,3 +140,23 @@ def test_large_blocks_are_mapped_on_glibc():
     if platform.libc_ver()[0] != "glibc":
         pytest.skip("not glibc")
     assert map_large_blocks() is True
+
+
+def test_only_the_animz_command_sets_the_allocator(tmp_path, monkeypatch):
+    """mallopt is process-wide and cannot be undone: a program calling encode_file (a DCC's
+    Python, a service) keeps its allocator; the animz command, which owns its process, sets it."""
+    from click.testing import CliRunner
+    from helpers import make_stage
+    from pipeline import encoder as encoder_module, heap
+    from pipeline.cli import main
+    from pipeline.encoder import EncodeOptions, encode_file
+    calls = []
+    monkeypatch.setattr(encoder_module, "FRAME_BLOCK", 1)  # every track's frames count as large
+    monkeypatch.setattr(heap, "map_large_blocks", lambda *a: calls.append(a) or True)
+    monkeypatch.setattr(heap, "_CLAIMED", False, raising=False)
+    src = make_stage(str(tmp_path / "s.usdc"), frames=3, tracks=1)
+    encode_file(src, str(tmp_path / "api.animz"), EncodeOptions(relative_tolerance=1e-3))
+    assert calls == []
+    result = CliRunner().invoke(main, ["encode", src, "-o", str(tmp_path / "cli.animz"), "--relative-tolerance", "1e-3"])
+    assert result.exit_code == 0, result.output
+    assert calls != []
