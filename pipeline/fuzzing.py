@@ -11,6 +11,7 @@ import numpy as np
 from pipeline.container import ContainerFile, encode_record
 
 MUTATIONS = ("flip", "truncate", "duplicate", "swap", "lie-length", "lie-meta", "insert", "zero-run")
+FOREST_MUTATIONS = ("lie-forest", "forest-value")  # topology records with a stored forest (format 1.2)
 
 
 def records(data: bytes, path: str):
@@ -49,6 +50,36 @@ def mutate(data: bytes, spans: list, rng: random.Random, kind: str) -> bytes:
             body = data[s0 + 24 + struct.unpack_from("<I", data, s0 + 8)[0]:e0 - 4]
             b = bytearray(data[:s0] + encode_record(kind0, meta, body) + data[e0:])
     return bytes(b)
+
+
+def _forest_span(data: bytes, spans: list, rng: random.Random):
+    """(start, end, meta, body) of a random topology record holding a stored forest."""
+    from pipeline.container import KIND_TOPOLOGY
+    forests = [(s0, e0, meta) for s0, e0, kind, meta in spans if kind == KIND_TOPOLOGY and "forest" in meta]
+    s0, e0, meta = rng.choice(forests)
+    return s0, e0, meta, data[s0 + 24 + struct.unpack_from("<I", data, s0 + 8)[0]:e0 - 4]
+
+
+def mutate_forest(data: bytes, spans: list, rng: random.Random, kind: str) -> bytes:
+    """A topology record's stored forest rewritten with a valid checksum: a metadata value that
+    lies ("lie-forest"), or one integer of its stream changed ("forest-value")."""
+    from pipeline.container import KIND_TOPOLOGY
+    from stages.entropy import ZstdResidualCodec
+    s0, e0, meta, body = _forest_span(data, spans, rng)
+    meta, forest = dict(meta), dict(meta["forest"])
+    if kind == "lie-forest":
+        key = rng.choice(sorted(forest))
+        forest[key] = rng.choice([forest[key] + 1, forest[key] - 1, forest["vertices"] + 1, len(body), 0, -1,
+                                  2**31, 10**9, 2**62, 1.5, True, None, "x"])
+    else:
+        codec, size = ZstdResidualCodec(19), forest["bytes"]
+        values = codec.decode(body[len(body) - size:], None, (forest["levels"] + 2 * forest["vertices"],)).copy()
+        i = rng.randrange(values.size)
+        values[i] = rng.choice([values[i] + 1, values[i] - 1, 0, -1, 2**62, -2**62, 2**63 - 1, -2**63, forest["vertices"]])
+        stream = codec.encode(values)
+        body, forest["bytes"] = body[:len(body) - size] + stream, len(stream)
+    meta["forest"] = forest
+    return data[:s0] + encode_record(KIND_TOPOLOGY, meta, body) + data[e0:]
 
 
 def check(path: str, reference: dict) -> str:

@@ -32,3 +32,47 @@ def test_mutated_containers_never_crash_or_lie(original, tmp_path):
 
     mutated()
     assert sum(cases.values()) >= 400 and cases["error"] > 0, cases
+
+
+@pytest.fixture(scope="module")
+def stored_forest_file(tmp_path_factory):
+    """The sample encoded with its forests stored (the threshold lowered to every mesh)."""
+    import pipeline.topology as topology_mod
+    path = str(tmp_path_factory.mktemp("fzf") / "w.animz")
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(topology_mod, "STORED_FOREST_VERTICES", 1)
+        encode_file(SAMPLE, path, EncodeOptions(relative_tolerance=1e-3, max_interval=16))
+    data = open(path, "rb").read()
+    return path, data, records(data, path), reference_frames(path)
+
+
+def test_mutated_stored_forests_never_crash_or_lie_unreported(stored_forest_file, tmp_path):
+    """Forest metadata that lies and forest streams with one integer changed (checksums valid,
+    so only the reader's checks stand between them and the kernels), native and numpy: a typed
+    error or the original frames; a changed stream that is still a forest (two roots
+    exchanged) may decode other frames, and then `animz verify` must report it."""
+    import pipeline
+    from pipeline.fuzzing import FOREST_MUTATIONS, mutate_forest
+    from stages import native
+    path, data, spans, reference = stored_forest_file
+    assert any("forest" in meta for _, _, _, meta in spans)
+    cases = {"ok": 0, "error": 0, "reported": 0}
+    lib = native._lib
+
+    @settings(max_examples=150, deadline=None, database=None)
+    @given(kind=st.sampled_from(FOREST_MUTATIONS), seed=st.integers(0, 2**32 - 1), numpy=st.booleans())
+    def mutated(kind, seed, numpy):
+        target = tmp_path / "m.animz"
+        target.write_bytes(mutate_forest(data, spans, random.Random(seed), kind))
+        native._lib = None if numpy else lib
+        try:
+            cases[check(str(target), reference)] += 1
+        except AssertionError:
+            with pipeline.open(str(target)) as r:
+                assert r.stored_forest_problems(), "a wrong frame that verify does not report"
+            cases["reported"] += 1
+        finally:
+            native._lib = lib
+
+    mutated()
+    assert cases["error"] > 0, cases
