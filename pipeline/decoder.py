@@ -252,7 +252,7 @@ class Reader:
             if "forest" not in ref.meta:
                 continue
             where = f"{self.path}: topology {ref.meta['id']}"
-            vertices = ref.meta["forest"]["vertices"]
+            vertices = int(ref.meta["forest"]["vertices"])  # 3.0 is a JSON Schema integer
             if (ref.meta["id"], vertices) not in read:  # decoding ignores it; its size is only declared
                 problems.append(f"{where}: the stored forest's {vertices} vertices are no chunk's vertex count")
                 continue

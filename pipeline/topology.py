@@ -34,7 +34,7 @@ def _parts(meta: dict, body: bytes) -> tuple:
     forest = meta.get("forest")
     if forest is None:
         return body, None
-    size = forest["bytes"]
+    size = int(forest["bytes"])  # JSON Schema's integers include 3.0
     if size > len(body):
         raise FormatError("topology record is shorter than its stored forest")
     return body[:len(body) - size], body[len(body) - size:]

@@ -225,3 +225,20 @@ def test_verify_does_not_inflate_a_forest_no_chunk_reads(tmp_path, monkeypatch):
     monkeypatch.setattr(topology_mod, "forest_from_body", lambda m, *a: inflated.append(m) or real(m, *a))
     problems = verify_file(bad)["bad"]
     assert any("no chunk" in p for p in problems) and inflated == []
+
+
+def test_forest_sizes_written_as_integral_floats_read_as_integers(tmp_path, monkeypatch):
+    """JSON Schema's integers include 3.0 (and the schema check passes it): the forest's
+    sizes then index and allocate as the integers they are, like the faces' counts do."""
+    from pipeline.inspect import verify_file
+    _, good = _encode(tmp_path, "good.animz", True, monkeypatch)
+
+    def floats(meta, body):
+        meta["forest"] = {k: float(v) for k, v in meta["forest"].items()}
+        return meta, body
+    odd = str(tmp_path / "floats.animz")
+    _rewrite_forest(good, odd, floats)
+    with pipeline.open(good) as a, pipeline.open(odd) as b:
+        assert [p.tobytes() for _, p in a.frames()] == [p.tobytes() for _, p in b.frames()]
+        assert b._forest(b.chunks()[0].ref.meta).faces_loader is not None  # the stored one
+    assert verify_file(odd)["bad"] == []
