@@ -214,7 +214,11 @@ class Reader:
         return ref
 
     def _load_topology(self, ref):
-        topology = topology_from_body(ref.meta, self._file.body(ref))
+        body = self._file.body(ref)  # a checksum error names the record itself
+        try:
+            topology = topology_from_body(ref.meta, body)
+        except FormatError as exc:  # `animz decode` reads faces outside any chunk: name the record
+            raise FormatError(f"{self.path}: topology {ref.meta['id']}: {exc}") from None
         if topology.digest != ref.meta["digest"]:
             raise FormatError(f"{self.path}: topology {ref.meta['id']} does not match its digest")
         return topology

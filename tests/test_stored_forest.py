@@ -4,6 +4,7 @@ readers that ignore it, decode the same frames)."""
 from __future__ import annotations
 
 import os
+import re
 
 import numpy as np
 import pytest
@@ -242,3 +243,15 @@ def test_forest_sizes_written_as_integral_floats_read_as_integers(tmp_path, monk
         assert [p.tobytes() for _, p in a.frames()] == [p.tobytes() for _, p in b.frames()]
         assert b._forest(b.chunks()[0].ref.meta).faces_loader is not None  # the stored one
     assert verify_file(odd)["bad"] == []
+
+
+def test_a_topology_body_that_does_not_decode_is_named_in_the_error(tmp_path, monkeypatch):
+    """`animz decode` reads the faces outside any chunk: the one-line error still names the
+    file and the record (a forest longer than the body, faces cut short by its size)."""
+    _, good = _encode(tmp_path, "good.animz", True, monkeypatch)
+    bad = str(tmp_path / "bad.animz")
+    for size in (lambda meta, body: len(body) + 1, lambda meta, body: meta["forest"]["bytes"] + 1):
+        _rewrite_forest(good, bad, lambda meta, body: (dict(meta, forest=dict(meta["forest"], bytes=size(meta, body))), body))
+        with pipeline.open(bad) as r:
+            with pytest.raises(FormatError, match=rf"^{re.escape(bad)}: topology 0: "):
+                r.topology(r.times()[0])
