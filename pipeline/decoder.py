@@ -215,7 +215,11 @@ class Reader:
         return ref
 
     def _load_topology(self, ref):
-        topology = topology_from_body(ref.meta, self._file.body(ref))
+        body = self._file.body(ref)  # a checksum error names the record itself
+        try:
+            topology = topology_from_body(ref.meta, body)
+        except FormatError as exc:  # `animz decode` reads faces outside any chunk: name the record
+            raise FormatError(f"{self.path}: topology {ref.meta['id']}: {exc}") from None
         if topology.digest != ref.meta["digest"]:
             raise FormatError(f"{self.path}: topology {ref.meta['id']} does not match its digest")
         return topology
@@ -247,12 +251,17 @@ class Reader:
         """Topology records whose stored forest (format 1.2) is not the one their faces give
         (what `animz verify` reports; decoding trusts a well-formed stored forest)."""
         problems = []
+        read = {(e.ref.meta["topology"], e.ref.meta["vertices"]) for entries in self._chunks.values()
+                for e in entries if "topology" in e.ref.meta}
         for ref in self._topologies.values():
             if "forest" not in ref.meta:
                 continue
             where = f"{self.path}: topology {ref.meta['id']}"
+            vertices = int(ref.meta["forest"]["vertices"])  # 3.0 is a JSON Schema integer
+            if (ref.meta["id"], vertices) not in read:  # decoding ignores it; its size is only declared
+                problems.append(f"{where}: the stored forest's {vertices} vertices are no chunk's vertex count")
+                continue
             try:
-                vertices = ref.meta["forest"]["vertices"]
                 kept = stored_forest(ref.meta, self._file.body(ref), vertices, None)
                 rebuilt = forest_for(self._load_topology(ref), vertices)
             except (FormatError, CorruptChunkError, InputError) as exc:
