@@ -3,6 +3,7 @@
 
     python scripts/make_golden.py tests/golden/v1.0    # written by animz 0.1 (format 1.0)
     python scripts/make_golden.py tests/golden/v1.1    # written by animz 0.2 (format 1.1)
+    python scripts/make_golden.py tests/golden/v1.2    # written by animz 0.3 (format 1.2)
 
 Run once per format version, by the release that introduces it; never rerun over committed
 files (tests/test_golden.py decodes them bit-exactly forever). The plan search normally picks
