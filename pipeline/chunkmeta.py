@@ -90,12 +90,18 @@ def expand(meta: dict) -> dict:
     """The full metadata of a chunk as stored by any 1.x writer; 1.0 chunks are returned as they are."""
     if not _descriptor_form(meta):
         return meta
-    out = _map_codecs(meta, full_config)
-    rng, count = out.get("time_range"), out.get("count")
-    if "times" not in out and isinstance(rng, list) and len(rng) == 2 and isinstance(count, int) \
-            and not isinstance(count, bool) and 0 < count <= MAX_COUNT \
-            and all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in rng):
-        t0, step = float(rng[0]), float(rng[1])
-        del out["time_range"]
-        out["times"] = [t0 + k * step for k in range(count)]
+    return expand_times(_map_codecs(meta, full_config))
+
+
+def expand_times(meta: dict) -> dict:
+    """``meta`` with a valid ``time_range`` listed as ``times`` (codec configs as stored: what a
+    reader indexes the chunks by without expanding every codec config)."""
+    rng, count = meta.get("time_range"), meta.get("count")
+    if not _descriptor_form(meta) or "times" in meta or not (
+            isinstance(rng, list) and len(rng) == 2 and isinstance(count, int) and not isinstance(count, bool)
+            and 0 < count <= MAX_COUNT and all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in rng)):
+        return meta
+    t0, step = float(rng[0]), float(rng[1])
+    out = {k: v for k, v in meta.items() if k != "time_range"}
+    out["times"] = [t0 + k * step for k in range(count)]
     return out

@@ -12,6 +12,7 @@ records can be found again by scanning, so a truncated or still-growing file sta
 """
 from __future__ import annotations
 
+import functools
 import json
 import os
 import struct
@@ -55,10 +56,16 @@ def _parse_json(data: bytes, what: str):
 class RecordRef:
     kind: int
     offset: int      # of the record's first byte
-    meta: dict
+    stored_meta: dict  # as written (a chunk's may be compact: chunkmeta.py)
     body_offset: int
     body_length: int
     end: int         # offset just past the record
+
+    @functools.cached_property
+    def meta(self) -> dict:
+        """The metadata, a chunk's expanded to full codec configs at first use (a cold open
+        of one frame expands one chunk's, not every chunk's)."""
+        return expand_chunk_meta(self.stored_meta) if self.kind in (KIND_CHUNK, KIND_ATTRIBUTE) else self.stored_meta
 
 
 def encode_record(kind: int, meta: dict, body: bytes) -> bytes:
@@ -183,9 +190,7 @@ class ContainerFile:
         meta = _parse_json(meta_raw, f"{self.path}: record at byte {offset}")
         if not isinstance(meta, dict):
             raise FormatError(f"{self.path}: record at byte {offset}: metadata is not an object")
-        if kind in (KIND_CHUNK, KIND_ATTRIBUTE):
-            meta = expand_chunk_meta(meta)
-        return RecordRef(kind=kind, offset=offset, meta=meta, body_offset=offset + hs + meta_len,
+        return RecordRef(kind=kind, offset=offset, stored_meta=meta, body_offset=offset + hs + meta_len,
                          body_length=body_len, end=end)
 
     def verify(self, ref: RecordRef) -> None:

@@ -13,10 +13,14 @@ from pipeline.chunk import decode_chunk, decode_chunk_frame, decode_chunk_frames
 from pipeline.attrchunk import decode_attribute_chunk
 from pipeline.container import (KIND_ASSET, KIND_ATTRIBUTE, KIND_CHUNK, KIND_LAYER, KIND_TOPOLOGY, KIND_TREE_LAYER,
                                 ContainerFile, RecordRef)
-from pipeline.schema import check
+from pipeline.chunkmeta import expand_times
+from pipeline.schema import check, check_fields
 from pipeline.timesamples import bracket, interpolate
 from pipeline.topology import forest_for, stored_forest, topology_from_body
 from stages.errors import CorruptChunkError, FormatError, FrameNotFoundError, InputError
+
+
+INDEX_FIELDS = ("track", "first", "count", "times")  # what the reader indexes chunks by at open
 
 
 @dataclass(frozen=True)
@@ -37,6 +41,7 @@ class Reader:
     def __init__(self, path: str, cache_chunks: int = 2):
         self.path = path
         self._file = ContainerFile(path)
+        self._checked: set = set()  # offsets of the chunks whose metadata passed its schema
         try:
             check(self._file.header, "header", f"{path}: header")
             self._build()
@@ -106,22 +111,16 @@ class Reader:
                     raise FormatError(f"{self.path}: topology id {ref.meta['id']} appears twice")
                 self._topologies[ref.meta["id"]] = ref
             elif ref.kind == KIND_CHUNK:
-                check(ref.meta, "chunk", f"{self.path}: chunk at byte {ref.offset}")
-                track = ref.meta["track"]
+                track, first, times = self._index_fields(ref, "chunk", "chunk")
                 if track >= len(self.tracks):
                     raise FormatError(f"{self.path}: chunk at byte {ref.offset} names track {track}, "
                                       f"the header has {len(self.tracks)}")
-                if len(ref.meta["times"]) != ref.meta["count"]:
-                    raise FormatError(f"{self.path}: chunk at byte {ref.offset} lists "
-                                      f"{len(ref.meta['times'])} times for {ref.meta['count']} frames")
-                chunks[track].append(ChunkEntry(ref, track, ref.meta["first"], tuple(ref.meta["times"])))
+                chunks[track].append(ChunkEntry(ref, track, first, times))
             elif ref.kind == KIND_ATTRIBUTE:
-                check(ref.meta, "attribute", f"{self.path}: attribute chunk at byte {ref.offset}")
-                if ref.meta["track"] not in attribute_chunks or len(ref.meta["times"]) != ref.meta["count"]:
-                    raise FormatError(f"{self.path}: attribute chunk at byte {ref.offset} names no attribute "
-                                      f"track or lists {len(ref.meta['times'])} times for {ref.meta['count']} frames")
-                attribute_chunks[ref.meta["track"]].append(
-                    ChunkEntry(ref, ref.meta["track"], ref.meta["first"], tuple(ref.meta["times"])))
+                track, first, times = self._index_fields(ref, "attribute", "attribute chunk")
+                if track not in attribute_chunks:
+                    raise FormatError(f"{self.path}: attribute chunk at byte {ref.offset} names no attribute track")
+                attribute_chunks[track].append(ChunkEntry(ref, track, first, times))
         self._chunks = {}
         self._starts = {}
         for track, entries in {**chunks, **attribute_chunks}.items():
@@ -137,6 +136,26 @@ class Reader:
                 next_first = e.first + len(e.times)
             self._chunks[track] = kept
             self._starts[track] = [e.times[0] for e in kept]
+
+    def _index_fields(self, ref: RecordRef, schema: str, what: str) -> tuple:
+        """(track, first, times) of a chunk, checked; the rest of its metadata is checked when
+        the chunk is read (``_meta``): a cold open reads one chunk of many."""
+        meta = expand_times(ref.stored_meta)
+        where = f"{self.path}: {what} at byte {ref.offset}"
+        check_fields(meta, schema, INDEX_FIELDS, where)
+        if len(meta["times"]) != meta["count"]:
+            raise FormatError(f"{where} lists {len(meta['times'])} times for {meta['count']} frames")
+        return meta["track"], meta["first"], tuple(meta["times"])
+
+    def _meta(self, entry: ChunkEntry) -> dict:
+        """The chunk's full metadata, checked against its schema at its first use (a damaged
+        chunk stops only the reads that need it; `animz verify` reads them all)."""
+        ref = entry.ref
+        if ref.offset not in self._checked:
+            schema, what = ("chunk", "chunk") if ref.kind == KIND_CHUNK else ("attribute", "attribute chunk")
+            check(ref.meta, schema, f"{self.path}: {what} at byte {ref.offset}")
+            self._checked.add(ref.offset)
+        return ref.meta
 
     def _qualified(self, entry: dict) -> str:
         return f"{entry['layer']}:{entry['path']}" if self.keep_layers is not None else entry["path"]
@@ -160,8 +179,16 @@ class Reader:
         tid = self._track_id(track)
         return np.array([t for e in self._chunks[tid] for t in e.times], dtype=np.float64)
 
-    def chunks(self, track=None) -> list:
-        return list(self._chunks[self._track_id(track)])
+    def chunks(self, track=None, checked: bool = True) -> list:
+        """The track's chunks (ChunkEntry), their metadata checked (``checked=False``: as
+        indexed, each checked when read, for `animz verify` to report every bad one)."""
+        return self._entries(self._track_id(track), checked)
+
+    def _entries(self, tid: int, checked: bool) -> list:
+        entries = self._chunks[tid]
+        for e in entries if checked else ():
+            self._meta(e)
+        return list(entries)
 
     def shared_topology_tracks(self) -> list:
         """Tracks whose static topology the stored layer leaves to the topology records."""
@@ -247,12 +274,22 @@ class Reader:
             self._forests[key] = forest_for(topology, meta["vertices"])
         return self._forests[key]
 
+    def _readable_metas(self) -> list:
+        """The full metadata of every chunk that passes its schema (verify reports the others
+        when it reads them)."""
+        out = []
+        for entry in (e for entries in self._chunks.values() for e in entries):
+            try:
+                out.append(self._meta(entry))
+            except FormatError:
+                continue
+        return out
+
     def stored_forest_problems(self) -> list:
         """Topology records whose stored forest (format 1.2) is not the one their faces give
         (what `animz verify` reports; decoding trusts a well-formed stored forest)."""
         problems = []
-        read = {(e.ref.meta["topology"], e.ref.meta["vertices"]) for entries in self._chunks.values()
-                for e in entries if "topology" in e.ref.meta}
+        read = {(meta["topology"], meta["vertices"]) for meta in self._readable_metas() if "topology" in meta}
         for ref in self._topologies.values():
             if "forest" not in ref.meta:
                 continue
@@ -281,7 +318,7 @@ class Reader:
             self._cache.move_to_end(key)
             return self._cache[key]
         body = self._file.body(entry.ref)
-        meta = entry.ref.meta
+        meta = self._meta(entry)
         try:
             frames = decode_chunk(meta, body, self._forest(meta), upto)
         except FormatError as exc:
@@ -357,14 +394,14 @@ class Reader:
                                  track=entry.track, frames=(entry.first, len(entry.times)))
 
     def _decode_frames(self, entry: ChunkEntry) -> list:
-        meta = entry.ref.meta
+        meta = self._meta(entry)
         try:
             return decode_chunk_frames(meta, self._file.body(entry.ref), self._forest(meta))
         except FormatError as exc:
             raise self._corrupt(entry, exc) from None
 
     def _decode_one(self, entry: ChunkEntry, j: int) -> np.ndarray:
-        meta = entry.ref.meta
+        meta = self._meta(entry)
         try:
             return decode_chunk_frame(meta, self._file.body(entry.ref), self._forest(meta), j)
         except FormatError as exc:
@@ -373,7 +410,7 @@ class Reader:
     def segment_labels(self, entry: ChunkEntry):
         """Segment label per vertex of a chunk that stores them (affine and interpolation
         chunks: the encoder's segmentation of that interval), else None."""
-        meta = entry.ref.meta
+        meta = self._meta(entry)
         try:
             return decode_chunk_stream(meta, self._file.body(entry.ref), self._forest(meta), "labels")
         except FormatError as exc:
@@ -388,7 +425,7 @@ class Reader:
             raise FrameNotFoundError(f"{self.path}: track {self.tracks[tid]} has no frames")
         held = float(times[max(int(np.searchsorted(times, float(t), side="right")) - 1, 0)])
         hit = self._locate(tid, held)
-        return self._load_topology(self._topology_record(hit[0].ref.meta))
+        return self._load_topology(self._topology_record(self._meta(hit[0])))
 
     def frames(self, start=None, stop=None, track=None) -> Iterator[tuple]:
         """(time, points) for authored times ``start <= t < stop`` of ``track``, in order."""
@@ -442,12 +479,12 @@ class Reader:
     def attribute_times(self, path: str) -> np.ndarray:
         return np.array([t for e in self._chunks[self._attribute_id(path)] for t in e.times], dtype=np.float64)
 
-    def attribute_chunks(self, path: str) -> list:
-        return list(self._chunks[self._attribute_id(path)])
+    def attribute_chunks(self, path: str, checked: bool = True) -> list:
+        return self._entries(self._attribute_id(path), checked)
 
     def decode_attribute(self, entry: ChunkEntry):
         """Values of one attribute chunk, (N, V[, C]) in the attribute's dtype."""
-        meta = entry.ref.meta
+        meta = self._meta(entry)
         try:
             body = self._file.body(entry.ref)
             forest = self._attribute_forest(meta) if meta["vertices"] else None

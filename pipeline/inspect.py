@@ -74,8 +74,9 @@ def verify_file(path: str) -> dict:
             except FormatError as exc:
                 bad.append(str(exc))
         bad += reader.stored_forest_problems()
-        chunks = [(reader.decode, e) for tid in range(len(reader.tracks)) for e in reader.chunks(tid)]
-        chunks += [(reader.decode_attribute, e) for a in reader.attributes for e in reader.attribute_chunks(a)]
+        chunks = [(reader.decode, e) for tid in range(len(reader.tracks)) for e in reader.chunks(tid, checked=False)]
+        chunks += [(reader.decode_attribute, e) for a in reader.attributes
+                   for e in reader.attribute_chunks(a, checked=False)]
         for decode, entry in chunks:
             try:
                 decode(entry)

@@ -49,10 +49,22 @@ def validate(instance, name: str, what: str) -> None:
 def check(instance, name: str, what: str) -> None:
     """Raise FormatError at the first violation of schema ``name`` (no jsonschema import)."""
     schema = _schema(name)
-    problem = _violation(instance, schema, schema, ())
+    _refuse(_violation(instance, schema, schema, ()), what)
+
+
+def _refuse(problem, what: str) -> None:
     if problem is not None:
         where, message = problem
         raise FormatError(f"{what}: {'/'.join(map(str, where)) or '(top)'}: {message[:200]}")
+
+
+def check_fields(instance: dict, name: str, fields: tuple, what: str) -> None:
+    """``check`` of some top-level properties only: each present and valid by its own subschema
+    (a reader indexes chunks by a few fields and checks the rest when it reads the chunk)."""
+    schema = _schema(name)
+    for key in fields:
+        _refuse(((), f"{key!r} is a required property") if key not in instance else
+                _violation(instance[key], schema["properties"][key], schema, (key,)), what)
 
 
 _ANNOTATIONS = {"$schema", "$id", "$defs", "title", "description"}

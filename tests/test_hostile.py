@@ -153,3 +153,36 @@ def test_killed_encoder_leaves_a_complete_file_or_none_and_a_rerun_completes(tmp
     r = subprocess.run(CLI + ["encode", src, "-o", out, "-q"], capture_output=True, text=True)
     assert r.returncode == 0 and pipeline.open(out).complete
     assert [n for n in os.listdir(tmp_path) if ".tmp-" in n] == []  # stale temporaries cleaned
+
+
+def test_a_bad_chunk_far_away_stops_only_its_own_frames(tmp_path):
+    """Chunk metadata is checked when the chunk is read (a cold open reads one): a chunk whose
+    metadata breaks its schema (checksums valid) leaves the other chunks readable, fails with a
+    one-line error when read, and `animz verify` reports it."""
+    from pipeline.container import KIND_CHUNK, ContainerFile, encode_record
+    src = str(tmp_path / "s.animz")
+    encode_file(SAMPLE, src, EncodeOptions(relative_tolerance=1e-3, max_interval=16))
+    with pipeline.open(src) as r:
+        track = r.tracks[0]
+        first, last = r.chunks(track)[0], r.chunks(track)[-1]
+        good = {t: r.frame(t, track) for t in (first.times[0], first.times[-1])}
+    data = open(src, "rb").read()
+    with ContainerFile(src) as f:
+        ref = next(x for x in f.records if x.kind == KIND_CHUNK and x.offset == last.ref.offset)
+    meta = dict(ref.meta, streams=[{**ref.meta["streams"][0], "codecs": "x"}] + ref.meta["streams"][1:])
+    body = data[ref.body_offset:ref.body_offset + ref.body_length]
+    bad = str(tmp_path / "bad.animz")
+    with open(bad, "wb") as fh:  # the last chunk rewritten: the index no longer fits, records are scanned
+        fh.write(data[:ref.offset] + encode_record(KIND_CHUNK, meta, body) + data[ref.end:])
+    with pipeline.open(bad) as r:
+        for t, points in good.items():
+            assert np.array_equal(r.frame(t, track), points)
+        with pytest.raises(pipeline.decoder.FormatError, match=f"chunk at byte {ref.offset}: streams/0"):
+            r.frame(last.times[-1], track)
+        with pytest.raises(pipeline.decoder.FormatError):
+            r.chunks(track)  # what `animz info` lists is checked
+    done = subprocess.run(CLI + ["frame", bad, str(last.times[-1]), "--track", track, "-o", str(tmp_path / "f.npy")],
+                          capture_output=True, text=True)
+    assert done.returncode == 1 and done.stderr.startswith("animz: error: ") and done.stderr.count("\n") == 1, done.stderr
+    done = subprocess.run(CLI + ["verify", bad], capture_output=True, text=True)
+    assert done.returncode == 1 and f"BAD {bad}: chunk at byte {ref.offset}: streams/0" in done.stdout, done.stdout
