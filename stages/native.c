@@ -360,11 +360,24 @@ int animz_decode_key(const uint8_t *planes, int64_t width, int64_t vertices, int
 static int sum_rows(const uint8_t *planes, int64_t width, int64_t count, int64_t vertices,
                     int64_t s_f, int64_t s_a, int forest_order, const int64_t *order,
                     int temporal_order, int64_t target, int64_t *sum) {
+    int narrow = width == 1 && temporal_order != 2;
     int64_t *acc = calloc((size_t)(vertices > 0 ? vertices : 1), sizeof(int64_t));
-    if (!acc) return ANIMZ_E_NOMEM;
+    int16_t *acc16 = narrow ? malloc(sizeof(int16_t) * (size_t)(vertices > 0 ? vertices : 1)) : NULL;
+    if (!acc || (narrow && !acc16)) { free(acc); free(acc16); return ANIMZ_E_NOMEM; }
     for (int64_t a = 0; a < 3; a++) {
         memset(acc, 0, sizeof(int64_t) * (size_t)vertices);
-        for (int64_t f = 0; f < target; f++) {
+        /* one-byte codes, weight 1: summed in 16 bits (a quarter of the accumulator stays in
+         * cache), 255 frames at a time (|residual| <= 128: no overflow), then into acc */
+        for (int64_t f0 = 0; narrow && f0 < target; f0 += 255) {
+            int64_t f1 = f0 + 255 < target ? f0 + 255 : target;
+            memset(acc16, 0, sizeof(int16_t) * (size_t)vertices);
+            for (int64_t f = f0; f < f1; f++) {
+                const uint8_t *row = planes + a * s_a + f * s_f;
+                for (int64_t p = 0; p < vertices; p++) acc16[p] += (int16_t)((row[p] >> 1) ^ -(row[p] & 1));
+            }
+            for (int64_t p = 0; p < vertices; p++) acc[p] += acc16[p];
+        }
+        for (int64_t f = 0; !narrow && f < target; f++) {
             int64_t base = a * s_a + f * s_f, w = temporal_order == 2 ? target - f : 1;
             if (width == 1 && w == 1) {
                 const uint8_t *row = planes + base;
@@ -375,6 +388,7 @@ static int sum_rows(const uint8_t *planes, int64_t width, int64_t count, int64_t
         for (int64_t p = 0; p < vertices; p++) sum[3 * (forest_order ? order[p] : p) + a] = acc[p];
     }
     free(acc);
+    free(acc16);
     return 0;
 }
 

@@ -173,6 +173,29 @@ def test_single_frame_decode_equals_the_full_decode(seed, frames, order, mode, a
     assert one.shape == (n, 3) and one.view(np.uint32).tobytes() == full[j].view(np.uint32).tobytes()
 
 
+@pytest.mark.parametrize("axes", ["fva", "afv"])
+def test_single_frame_of_long_one_byte_chunks_sums_without_overflow(axes):
+    """The single-frame sum of one-byte codes runs in 16 bits, 255 frames at a time: residuals
+    of the largest magnitudes (-128, 127) over 600 frames give the numpy decode's frames."""
+    from pipeline.chunk import decode_chunk_frame
+    rng = np.random.default_rng(3)
+    forest, n = grid_forest(4, 3, extra_components=1)
+    deltas = np.where(rng.random((599, n, 3)) < 0.8, -128, 127)
+    deltas[:, 0] = -128  # one vertex at the floor all along: -32640 per 255 frames
+    lattice = np.concatenate([np.zeros((1, n, 3), np.int64), np.cumsum(deltas, axis=0)])
+    q = UniformQuantizer(step=0.01)
+    meta, body = coded_chunk(lattice, forest, q, 1, "none", ResidualLayout("forest", axes))
+    saved, native._lib = native._lib, None
+    try:
+        slow = [decode_chunk_frame(meta, body, forest, j) for j in (254, 255, 256, 510, 599)]
+    finally:
+        native._lib = saved
+    for j, want in zip((254, 255, 256, 510, 599), slow):
+        one = decode_chunk_frame(meta, body, forest, j)
+        assert one.view(np.uint32).tobytes() == want.view(np.uint32).tobytes(), j
+    assert np.array_equal(np.rint(slow[-1].astype(np.float64) / q.step), lattice[599])
+
+
 @settings(max_examples=80, deadline=None)
 @given(seed=st.integers(0, 2**32 - 1), vertices=st.integers(1, 60), faces=st.integers(0, 40))
 def test_native_forest_equals_the_scipy_forest(seed, vertices, faces):
