@@ -5,6 +5,7 @@ then squeezes to almost nothing; the low bytes keep their spatial order.
 """
 from __future__ import annotations
 
+import mmap
 from dataclasses import dataclass
 
 import numpy as np
@@ -61,18 +62,52 @@ def zstd_compress(data, level: int, long_distance: bool = False) -> bytes:
     return zstandard.ZstdCompressor(level=level).compress(data)
 
 
-def zstd_decompress(data: bytes, bound: int, what: str) -> bytes:
-    """One zstd frame holding at most ``bound`` bytes (a lying header must not make us allocate)."""
+POPULATE_BYTES = 1 << 20  # outputs from this size on may go into pages mapped in one go
+_populate = [True]  # until the process's first large output
+
+
+def zstd_decompress(data: bytes, bound: int, what: str, first_pages: bool = False):
+    """One zstd frame holding at most ``bound`` bytes (a lying header must not make us allocate).
+    ``first_pages``: the process's first large output goes into pages the kernel maps at once
+    (a buffer, not bytes; ``_into_populated``)."""
     try:
         declared = zstandard.frame_content_size(data)
     except zstandard.ZstdError as exc:
         raise FormatError(f"{what} is not a zstd frame ({exc})") from None
     if declared > bound:
         raise FormatError(f"{what} declares {declared} bytes, at most {bound} allowed")
+    if first_pages and declared >= POPULATE_BYTES and _populate[0]:
+        _populate[0] = False
+        out = _into_populated(data, declared)
+        if out is not None:
+            return out
     try:
         return zstandard.ZstdDecompressor().decompress(data, max_output_size=bound)
     except zstandard.ZstdError as exc:
         raise FormatError(f"{what} does not decompress ({exc})") from None
+
+
+def _into_populated(data: bytes, size: int):
+    """The frame's ``size`` bytes in an anonymous mmap populated at creation, or None unless
+    the frame is well formed and ends there (then ``decompress`` gives the verdict). A cold
+    process has no freed pages for its allocator to reuse, and the kernel maps a whole
+    populated range faster than it serves the decompressor's page faults one by one
+    (about 1.3 ms of 4 on a 15 MB stream); later outputs reuse freed pages."""
+    if not hasattr(mmap, "MAP_POPULATE"):
+        return None
+    try:
+        out = mmap.mmap(-1, size, flags=mmap.MAP_PRIVATE | mmap.MAP_ANONYMOUS | mmap.MAP_POPULATE)
+        reader, view, done = zstandard.ZstdDecompressor().stream_reader(data, read_across_frames=False), \
+            memoryview(out), 0
+        while done < size:
+            n = reader.readinto(view[done:])
+            if not n:
+                return None
+            done += n
+        view.release()
+        return out if reader.read(1) == b"" else None
+    except (zstandard.ZstdError, OSError, ValueError):
+        return None
 
 
 def _check_level(level):
@@ -123,7 +158,7 @@ class ZstdResidualCodec(Codec):
     def decode_planes(self, data: bytes, count: int) -> np.ndarray:
         """The stream's byte planes, (width, count) uint8, least significant first (zero-copy;
         what the native kernels read directly)."""
-        payload = zstd_decompress(data, self.max_encoded_size(count), "residual stream")
+        payload = zstd_decompress(data, self.max_encoded_size(count), "residual stream", first_pages=True)
         if not payload or payload[0] not in _WIDTHS:
             raise FormatError("residual stream has no valid width byte")
         width = payload[0]
