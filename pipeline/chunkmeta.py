@@ -7,9 +7,10 @@
 - ``times`` may be given as ``time_range`` [t0, step], the times being ``t0 + k * step`` in
   float64 for k < ``count``; written only when that gives every time exactly.
 
-The container reader expands every descriptor-form chunk (points and attribute chunks) with
-``expand`` before anything else sees it, so the rest of the reader sees full configs and listed times; chunks of format
-1.0 (role slots) are read as written. At coarse bounds and for small tracks this metadata is a
+The container reader expands a descriptor-form chunk (points and attribute chunks) with
+``expand`` when its metadata is first asked for (``RecordRef.meta``), so the rest of the reader
+sees full configs and listed times; opening needs only the times (``expand_times``). Chunks of
+format 1.0 (role slots) are read as written. At coarse bounds and for small tracks this metadata is a
 large part of a chunk, so the plan search weighs it too (``config_bytes``).
 """
 from __future__ import annotations
