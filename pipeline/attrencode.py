@@ -61,9 +61,10 @@ def encode_attribute_tracks(sink, reader, tracks, first_id: int, options, summar
 
 
 def _job(tid, track, state, pending, values, options) -> dict:
+    kind, bound = track.coding()
     return {"values": values, "times": [float(t) for _, t in pending],
             "first": pending[0][0], "track": tid, "topology": state["topology"], "digest": state["digest"],
-            "forest": state["forest"], "kind": track.kind, "bound": track.bound.as_dict(), "path": track.path,
+            "forest": state["forest"], "kind": kind, "bound": bound, "path": track.path,
             "level": options.level, "effort": options.effort, "length": track.length_limit()}
 
 

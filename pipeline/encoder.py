@@ -260,15 +260,20 @@ def encode_file(src: str, dst: str, options: EncodeOptions, progress=None, worke
     return summary
 
 
-def attribute_tracks(reader: UsdMeshReader, options: EncodeOptions) -> list:
-    """The stage's attribute tracks, each with its bound resolved (overrides, else defaults)."""
+def attribute_tracks(reader: UsdMeshReader, options: EncodeOptions, xforms: bool = True) -> list:
+    """The stage's attribute tracks, each with its bound resolved (overrides, else defaults),
+    then (``xforms``) its groups of animated xform ops (``stages.xforms``)."""
     from stages.attributes import discover, resolve_bounds
+    from stages.xforms import discover_xforms
     tracks = discover(reader.stage, [t.path for t in reader.tracks])
     cache = {}  # prim -> its position bound (a prim's attributes share it)
-    resolve_bounds(reader.stage, tracks, options.attribute_bounds,
-                   lambda prim: cache[prim] if prim in cache else
-                   cache.setdefault(prim, _position_tolerance(reader.stage, options, prim)), options.lossless)
-    return tracks
+
+    def tolerance(prim):
+        return cache[prim] if prim in cache else cache.setdefault(prim, _position_tolerance(reader.stage, options, prim))
+    resolve_bounds(reader.stage, tracks, options.attribute_bounds, tolerance, options.lossless)
+    if not xforms:
+        return tracks
+    return tracks + discover_xforms(reader.stage, options.attribute_bounds, tolerance, options.lossless)
 
 
 def _position_tolerance(stage, options: EncodeOptions, prim_path: str):
@@ -320,7 +325,7 @@ def _encode_into(fh, reader: UsdMeshReader, options: EncodeOptions, summary: Enc
     writer = ContainerWriter(fh, header)
     shared = shared_topology_tracks(reader.stage, [t.path for t in reader.tracks])
     stored = {f"{t.path}.points": t.blocked for t in reader.tracks}
-    stored.update({a.path: a.blocked for a in attributes})
+    stored.update({p: a.blocked for a in attributes for p in getattr(a, "members", None) or [a.path]})
     static = strip_animated(reader.stage, set(stored), shared, blocked=stored)
     start = writer.offset
     writer.append(KIND_LAYER, {"format": "usdc", "topology_from_records": shared}, static)

@@ -110,7 +110,49 @@ def verify_against_source(path: str, source: str) -> dict:
         for prefix, src in _source_readers(reader, source):
             _verify_points(reader, src, prefix, out)
             out["attributes"] += _verify_attributes(reader, src, out["violations"], prefix)
+            if not prefix:   # --keep-layers files keep transforms in their layers
+                out["attributes"] += _verify_xforms(reader, src, out["violations"])
     return out
+
+
+def _verify_xforms(reader, src, violations: list) -> list:
+    """Every animated xform op of the source against its group in the file, in the group's
+    measure (translations Euclidean, orientations by angle, the rest per component)."""
+    from pipeline.attrchunk import error_in_own_terms
+    from stages.read import blocked_times
+    from stages.xforms import XformGroup, animated_ops, group_frame
+
+    groups = [reader.attribute_info(p) for p in reader.attributes if "members" in reader.attribute_info(p)]
+    held = {m for g in groups for m in g["members"]}
+    for attr in animated_ops(src.stage):
+        if str(attr.GetPath()) not in held:
+            violations.append(f"{attr.GetPath()}: an animated xform op in the source, missing from {reader.path}")
+    rows = []
+    for info in groups:
+        name, (key, limit) = info["path"], next(iter(info["bound"].items()))
+        missing = [m for m in info["members"] if not src.stage.GetAttributeAtPath(m)]
+        if missing:
+            violations.append(f"{missing[0]}: in {reader.path}, not in the source")
+            continue
+        times = [float(t) for t in reader.attribute_times(name)]
+        for m in info["members"]:
+            attr = src.stage.GetAttributeAtPath(m)
+            blocked = blocked_times(attr)
+            if [float(t) for t in attr.GetTimeSamples() if float(t) not in blocked] != times:
+                violations.append(f"{m}: sample times differ from the source's")
+        group = XformGroup(path=name, prim=info["prim"], attribute=info["attribute"], type_name=info["type"],
+                           dtype="", components=0, kind="xform", interpolation="none", neighbours="none",
+                           times=(), members=tuple(info["members"]))
+        worst = 0.0
+        for time, got in reader.attribute_frames(name):
+            values = group_frame(src.stage, group, time)
+            worst = max(worst, error_in_own_terms(info["measure"], values, got.reshape(values.shape)))
+        limit = 0.0 if key == "lossless" else float(limit)
+        rows.append({"path": name, "kind": "xform", "bound": info["bound"], "max_error": worst})
+        if worst > limit:
+            violations.append(f"{name} ({info['op']}, {len(info['members'])} prims): max error {worst:g} > bound "
+                              f"{key} {limit:g}")
+    return rows
 
 
 def _length_error(original, decoded) -> float:

@@ -31,7 +31,7 @@ def encode_layers_into(fh, src: str, options, summary, progress=None, workers: i
     plans = []  # (source, point entries, attribute tracks, compressed spec paths, shared topology tracks)
     for source in sources:
         reader = _layer_reader(src, source, types)
-        attributes = attribute_tracks(reader, options)
+        attributes = attribute_tracks(reader, options, xforms=False)  # a layer's transforms stay in it
         compressed = {f"{t.path}.points": t.blocked for t in reader.tracks}
         compressed.update({a.path: a.blocked for a in attributes})
         plans.append((source, point_entries(reader, {"layer": source.name}), attributes, compressed,

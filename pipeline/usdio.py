@@ -225,7 +225,7 @@ def write_decoded_stage(reader, out_path: str, start=None, stop=None, progress=N
         out.TransferContent(static)
         if start is not None or stop is not None:
             stored = {Sdf.Path(t).AppendProperty("points") for t in reader.tracks}
-            slice_time_samples(out, *frame_window(reader, start, stop), stored | {Sdf.Path(a) for a in reader.attributes})
+            slice_time_samples(out, *frame_window(reader, start, stop), stored | {Sdf.Path(a) for a in attribute_paths(reader)})
         saver = _Saver(out if crate else None)
         for track in reader.shared_topology_tracks():
             if not reader.times(track).size:
@@ -273,11 +273,33 @@ class _Saver:
             self.pending = 0
 
 
+def attribute_paths(reader) -> list:
+    """The attribute paths whose samples the file holds (xform groups: their members')."""
+    return [m for path in reader.attributes for m in reader.attribute_info(path).get("members", [path])]
+
+
+def write_xform_samples(layer, reader, path: str, start=None, stop=None, saver=None) -> None:
+    """An xform group's decoded samples onto its members' specs (the layer kept them, with
+    their defaults, metadata and value blocks)."""
+    from pxr import Sdf
+
+    from stages.xforms import member_values
+    info = reader.attribute_info(path)
+    members = [Sdf.Path(m) for m in info["members"]]
+    for time, values in reader.attribute_frames(path, start, stop):
+        for member, value in zip(members, member_values(info["type"], values, len(members))):
+            layer.SetTimeSample(member, time, value)
+        if saver:
+            saver.wrote(values.nbytes)
+
+
 def _write_attribute_samples(layer, reader, path: str, start, stop, saver) -> None:
     """An attribute track's decoded samples, as its own value type (the layer kept its spec
     and its value blocks)."""
     from pxr import Sdf
     info = reader.attribute_info(path)
+    if "members" in info:
+        return write_xform_samples(layer, reader, path, start, stop, saver)
     attr_path = Sdf.Path(path)
     spec = layer.GetAttributeAtPath(attr_path)
     if spec is None:

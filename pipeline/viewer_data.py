@@ -145,9 +145,13 @@ class ArchiveView:
         file's layers are decoded into the temporary folder first, so that they compose."""
         from pxr import Usd
 
-        from pipeline.usdio import open_static_layer
+        from pipeline.usdio import open_static_layer, write_xform_samples
         if self.reader.keep_layers is None:
-            return Usd.Stage.Open(open_static_layer(self.reader.static_layer_bytes(), self._tmp.name))
+            stage = Usd.Stage.Open(open_static_layer(self.reader.static_layer_bytes(), self._tmp.name))
+            for path in self.reader.attributes:   # animated transforms are xform groups (format 1.2)
+                if "members" in self.reader.attribute_info(path):
+                    write_xform_samples(stage.GetRootLayer(), self.reader, path)
+            return stage
         from pipeline.layertree import write_layer_tree
         root = os.path.join(self._tmp.name, "tree", os.path.basename(self.reader.keep_layers["root"]))
         os.makedirs(os.path.dirname(root))

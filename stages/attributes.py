@@ -91,6 +91,10 @@ class AttributeTrack:
                 **({"blocked": list(self.blocked)} if self.blocked else {}),
                 **({"length_bound": self.length_bound.as_dict()} if self.length_bound else {})}
 
+    def coding(self) -> tuple:
+        """(kind, bound) the chunk coder takes."""
+        return self.kind, self.bound.as_dict()
+
     def length_limit(self) -> float | None:
         """The absolute length bound of normals that are not unit length (None: kept exactly)."""
         return self.length_bound.value if self.length_bound and self.length_bound.key == "absolute" else None
@@ -291,6 +295,9 @@ class AttributeReader:
 
     def frames(self, track: AttributeTrack) -> Iterator[tuple]:
         from pxr import Sdf, UsdGeom
+        if getattr(track, "members", None):   # an xform group (stages.xforms): prims, no neighbours
+            yield from self._group_frames(track)
+            return
         attr = self.stage.GetAttributeAtPath(Sdf.Path(track.path))
         prim = attr.GetPrim()
         sources = self._structure_attrs(prim, track.neighbours)
@@ -312,6 +319,12 @@ class AttributeReader:
                 structure = neighbour_structure(track.neighbours, sources, time, vertices, points)
                 key = vertices
             yield time, np.ascontiguousarray(values), structure
+
+    def _group_frames(self, track) -> Iterator[tuple]:
+        from stages.xforms import group_frame
+        structure = neighbour_structure("none", [], None, len(track.members), 0)
+        for time in track.times:
+            yield time, group_frame(self.stage, track, time), structure
 
     @staticmethod
     def _structure_attrs(prim, neighbours):

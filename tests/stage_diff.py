@@ -87,7 +87,7 @@ def _same(a, b, tolerance=None) -> bool:
     if tolerance is not None:
         if type(a) is not type(b):
             return False
-        x, y = np.asarray(a, np.float64), np.asarray(b, np.float64)
+        x, y = _numbers(a), _numbers(b)
         if x.shape != y.shape:
             return False
         bound = tolerance if isinstance(tolerance, Bound) else Bound("euclidean", tolerance)
@@ -98,6 +98,16 @@ def _same(a, b, tolerance=None) -> bool:
         return bool(a == b)
     except (TypeError, ValueError):
         return np.array_equal(np.asarray(a), np.asarray(b))
+
+
+def _numbers(value) -> np.ndarray:
+    """An array value as (n, ...) float64; a single value (a transform op's float, vector,
+    quaternion or matrix) as one row."""
+    if hasattr(type(value), "FromNumpy"):
+        return np.asarray(value, np.float64)
+    if hasattr(value, "imaginary"):   # Gf quaternions: (i, j, k, real), as Vt arrays hold them
+        return np.array([[*value.imaginary, value.real]], np.float64)
+    return np.asarray(value, np.float64).reshape(1, -1)
 
 
 def _info(spec) -> dict:
