@@ -88,6 +88,10 @@ def test_usd_round_trip_keeps_everything_but_compresses_points(stage_path, tmp_p
                 for t in attr.GetTimeSamples():
                     d = np.asarray(attr.Get(t), np.float64) - np.asarray(other.Get(t), np.float64)
                     assert np.linalg.norm(d, axis=1).max() <= 1e-3
+            elif attr.GetName().startswith("xformOp:") and attr.GetNumTimeSamples():   # an xform group (1.2)
+                for t in attr.GetTimeSamples():   # translations: a quarter of the tolerance
+                    d = np.asarray(attr.Get(t), np.float64) - np.asarray(other.Get(t), np.float64)
+                    assert 0 < np.linalg.norm(d) <= 1e-3 / 4 or attr.Get(t) == other.Get(t), attr.GetPath()
             else:
                 for t in attr.GetTimeSamples() or [Usd.TimeCode.Default()]:
                     assert attr.Get(t) == other.Get(t), attr.GetPath()

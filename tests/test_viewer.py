@@ -2,6 +2,7 @@
 import base64
 import io
 import json
+import os
 import signal
 import socket
 import subprocess
@@ -36,6 +37,18 @@ def walker(tmp_path_factory):
 @pytest.fixture(scope="module")
 def walker_affine(tmp_path_factory):
     return encode(tmp_path_factory.mktemp("view") / "wa.animz", "--predictor", "affine", "--max-interval", "40")
+
+
+def decoded(animz_path, folder):
+    """The decoded stage: the viewer shows its transforms (animated xform ops are coded within
+    their bounds, format 1.2), so its matrices are the expected ones, bit for bit."""
+    from pxr import Usd
+
+    from pipeline.usdio import write_decoded_stage
+    out = os.path.join(str(folder), os.path.basename(animz_path) + ".usdc")
+    with pipeline.open(animz_path) as reader:
+        write_decoded_stage(reader, out)
+    return Usd.Stage.Open(out)
 
 
 def get(server, path):
@@ -84,9 +97,9 @@ def test_info_describes_stage_tracks_and_chunks(walker):
     assert (hi - lo > 0).all()
 
 
-def test_frames_are_the_readers_frames_bit_exact(walker):
-    from pxr import Usd, UsdGeom
-    stage = Usd.Stage.Open(SAMPLE)
+def test_frames_are_the_readers_frames_bit_exact(walker, tmp_path):
+    from pxr import UsdGeom
+    stage = decoded(walker, tmp_path)
     with serving(walker) as server, pipeline.open(walker) as reader:
         for track in (BODY, FLAG):
             for t in (1.0, 17.0, 18.0, 40.0, 80.0, 17.0):  # cold chunks, a cached one, a revisit
@@ -154,7 +167,7 @@ def test_error_against_the_source(walker):
     assert status == 404 and "--source" in json.loads(body)["error"]
 
 
-def test_the_other_meshes_of_the_stage_with_their_transforms(walker):
+def test_the_other_meshes_of_the_stage_with_their_transforms(walker, tmp_path):
     from pxr import Usd, UsdGeom
     stage = Usd.Stage.Open(SAMPLE)
     ground = UsdGeom.Mesh(stage.GetPrimAtPath("/World/Ground"))
@@ -169,7 +182,8 @@ def test_the_other_meshes_of_the_stage_with_their_transforms(walker):
     assert [m["path"] for m in info["static_meshes"]] == ["/World/Ground"]
     assert points == np.asarray(ground.GetPointsAttr().Get(), "<f4").tobytes()
     assert len(triangles) == 3 * int(np.maximum(np.asarray(ground.GetFaceVertexCountsAttr().Get()) - 2, 0).sum())
-    m = UsdGeom.Xformable(stage.GetPrimAtPath("/World/Character")).ComputeLocalToWorldTransform(40)
+    shown = decoded(walker, tmp_path)   # held: a prim does not keep its stage alive
+    m = UsdGeom.Xformable(shown.GetPrimAtPath("/World/Character")).ComputeLocalToWorldTransform(40)
     assert moved == [m[i][j] for i in range(4) for j in range(4)]
 
 
@@ -308,7 +322,7 @@ def test_page_respects_z_up_and_animated_transforms(stage_path, tmp_path):
     out = str(tmp_path / "z.animz")
     r = subprocess.run(ANIMZ + ["encode", stage_path, "-o", out, "-q"], capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
-    stage = Usd.Stage.Open(stage_path)
+    stage = decoded(out, tmp_path)
     z_up = np.array([[1, 0, 0, 0], [0, 0, 1, 0], [0, -1, 0, 0], [0, 0, 0, 1]], float)  # -90 degrees about x
     with serving(out) as server, page_at(server.url) as page:
         assert server.view.info["up_axis"] == "Z"
