@@ -115,18 +115,36 @@ def verify_against_source(path: str, source: str) -> dict:
     return out
 
 
+def _stored_value(layer, attr, time):
+    """A stored sample as the stage reads it (a value block: None)."""
+    from pxr import Sdf
+    value = layer.QueryTimeSample(attr.GetPath(), time)
+    return None if isinstance(value, Sdf.ValueBlock) else value
+
+
 def _verify_xforms(reader, src, violations: list) -> list:
     """Every animated xform op of the source against its group in the file, in the group's
     measure (translations Euclidean, orientations by angle, the rest per component)."""
+    import tempfile
+
     from pipeline.attrchunk import error_in_own_terms
+    from pipeline.usdio import open_static_layer
     from stages.read import blocked_times
     from stages.xforms import XformGroup, animated_ops, group_frame
 
     groups = [reader.attribute_info(p) for p in reader.attributes if "members" in reader.attribute_info(p)]
     held = {m for g in groups for m in g["members"]}
-    for attr in animated_ops(src.stage):
-        if str(attr.GetPath()) not in held:
-            violations.append(f"{attr.GetPath()}: an animated xform op in the source, missing from {reader.path}")
+    loose = [a for a in animated_ops(src.stage) if str(a.GetPath()) not in held]
+    if loose:   # small groups: their samples stay in the stored layer, exact
+        with tempfile.TemporaryDirectory(prefix="animz-") as tmp:
+            layer = open_static_layer(reader.static_layer_bytes(), tmp)
+            for attr in loose:
+                times = list(attr.GetTimeSamples())
+                if list(layer.ListTimeSamplesForPath(attr.GetPath())) != times or \
+                        any(_stored_value(layer, attr, t) != attr.Get(t) for t in times):
+                    violations.append(f"{attr.GetPath()}: an animated xform op in the source, neither in an xform "
+                                      f"group of {reader.path} nor in its stored layer as authored")
+            del layer
     rows = []
     for info in groups:
         name, (key, limit) = info["path"], next(iter(info["bound"].items()))

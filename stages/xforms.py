@@ -7,7 +7,8 @@ sample times, value-block times and bound form one *group*: an (N, P, W) track o
 prims in path order, W the op's component count (0 for scalars, 3, 4 or 16). Its header entry
 has kind ``xform``, the members' attribute paths and ``measure``, the attribute kind whose
 coding and error measure the values take (position for translations, rotation for orient
-quaternions, generic per component otherwise).
+quaternions, generic per component otherwise). Groups whose raw samples are below
+``MIN_RAW_BYTES`` stay in the stored layer as authored.
 
 Bounds are in each op's own terms (``bound_for``): translations in scene units, rotation
 angles in degrees, scales and matrices per component, orientations as an angle. Defaults keep
@@ -27,6 +28,7 @@ from stages.read import blocked_times
 
 SHARE = 0.25   # each op's share of a descendant's position tolerance
 KIND = "xform"
+MIN_RAW_BYTES = 2048   # smaller groups stay in the stored layer: a chunk's metadata is ~600 bytes
 
 
 @dataclass
@@ -96,6 +98,8 @@ def discover_xforms(stage, overrides, position_tolerance, lossless: bool) -> lis
         attrs.sort(key=lambda a: str(a.GetPath()))
         op = str(UsdGeom.XformOp.GetOpTypeToken(UsdGeom.XformOp(attrs[0]).GetOpType()))
         dtype, components = _layout(type_name)
+        if len(attrs) * len(times) * np.dtype(dtype).itemsize * max(components, 1) < MIN_RAW_BYTES:
+            continue
         group = XformGroup(path=str(attrs[0].GetPath()), prim=str(attrs[0].GetPrim().GetPath()), attribute=name,
                            type_name=type_name, dtype=dtype, components=components, kind=KIND,
                            interpolation="none", neighbours="none", times=times, blocked=blocked,

@@ -1,0 +1,167 @@
+"""Animated xform ops as grouped attribute tracks (format 1.2, ``stages/xforms.py``)."""
+import os
+import shutil
+
+import numpy as np
+import pytest
+from pxr import Gf, Sdf, Usd
+
+import pipeline
+from pipeline.encoder import EncodeOptions, encode_file
+from pipeline.inspect import verify_against_source
+from pipeline.usdio import strip_animated, write_decoded_stage
+from production_xforms import write_crowd, write_xform_stage
+from stage_diff import Bound, diff_stages
+from stages import xforms
+from stages.errors import ConfigError
+
+MEASURES = {"position": "euclidean", "rotation": "rotation", "generic": "component"}
+
+
+@pytest.fixture
+def every_group(monkeypatch):
+    """Small groups stay raw (``MIN_RAW_BYTES``); the tests' stages are small."""
+    monkeypatch.setattr(xforms, "MIN_RAW_BYTES", 0)
+
+
+@pytest.fixture
+def ops_stage(tmp_path):
+    return write_xform_stage(str(tmp_path / "ops.usdc"), frames=8)
+
+
+def _encode(src, folder, name="x.animz", **options):
+    dst = os.path.join(str(folder), name)
+    summary = encode_file(src, dst, EncodeOptions(**{"tolerance": 1e-3, **options}))
+    return dst, summary
+
+
+def _groups(path) -> list:
+    with pipeline.open(path) as reader:
+        return [reader.attribute_info(p) for p in reader.attributes if reader.attribute_info(p)["kind"] == "xform"]
+
+
+def _decode(path, folder, start=None, stop=None) -> str:
+    out = os.path.join(str(folder), f"decoded-{start}-{stop}.usdc")
+    with pipeline.open(path) as reader:
+        write_decoded_stage(reader, out, start, stop)
+    return out
+
+
+def test_every_op_kind_round_trips_within_its_bound(ops_stage, tmp_path, every_group):
+    dst, _ = _encode(ops_stage, tmp_path)
+    groups = _groups(dst)
+    assert {g["op"] for g in groups} == {"translate", "rotateXYZ", "scale", "rotateY", "orient", "transform"}
+    assert {g["type"] for g in groups} >= {"double3", "float3", "float", "quatf", "quatd", "matrix4d"}
+    bounds = {m: Bound(MEASURES[g["measure"]], next(iter(g["bound"].values())))
+              for g in groups if "lossless" not in g["bound"] for m in g["members"]}
+    out = _decode(dst, tmp_path)
+    assert diff_stages(ops_stage, out, {"points": 1e-3, **bounds}) == []
+    # the differ is not blind: with the transforms held exact, the coded ones differ
+    assert any("xformOp" in d for d in diff_stages(ops_stage, out, {"points": 1e-3}))
+    decoded = Usd.Stage.Open(out)
+    assert isinstance(decoded.GetAttributeAtPath("/Root/A_0.xformOp:translate").Get(2), Gf.Vec3d)  # double stays double
+    assert decoded.GetAttributeAtPath("/Root/A_0.xformOp:translate:pivot").Get() == Gf.Vec3f(0.1, 0.2, 0.3)
+    assert decoded.GetAttributeAtPath("/Root/A_1.xformOp:translate").GetDocumentation() == "agent 1"
+
+
+def test_ops_group_by_name_type_and_times_members_in_path_order(ops_stage, tmp_path, every_group):
+    groups = {(g["attribute"], g["type"], g["samples"]): g["members"] for g in _groups(_encode(ops_stage, tmp_path)[0])}
+    assert groups[("xformOp:translate", "double3", 8)] == [f"/Root/A_{k}.xformOp:translate" for k in range(3)]
+    assert groups[("xformOp:translate", "double3", 4)] == ["/Root/A_3.xformOp:translate"]   # other times
+    assert groups[("xformOp:translate", "float3", 8)] == ["/Root/B_0.xformOp:translate", "/Root/B_1.xformOp:translate"]
+    assert groups[("xformOp:orient", "quatf", 8)] == ["/Root/B_0.xformOp:orient"]
+    assert groups[("xformOp:scale", "float3", 7)] == ["/Root/A_2.xformOp:scale"]              # its block
+
+
+def test_a_member_with_a_value_block_keeps_it(ops_stage, tmp_path, every_group):
+    dst, _ = _encode(ops_stage, tmp_path)
+    (blocked,) = [g for g in _groups(dst) if g.get("blocked")]
+    assert blocked["members"] == ["/Root/A_2.xformOp:scale"] and blocked["blocked"] == [3.0]
+    layer = Sdf.Layer.FindOrOpen(_decode(dst, tmp_path))
+    path = Sdf.Path("/Root/A_2.xformOp:scale")
+    assert isinstance(layer.QueryTimeSample(path, 3.0), Sdf.ValueBlock)
+    assert list(layer.ListTimeSamplesForPath(path)) == [float(t) for t in range(8)]
+
+
+def test_lossless_is_bit_exact(ops_stage, tmp_path, every_group):
+    dst, _ = _encode(ops_stage, tmp_path, tolerance=None, lossless=True)
+    assert all(g["bound"] == {"lossless": True} for g in _groups(dst)) and _groups(dst)
+    assert diff_stages(ops_stage, _decode(dst, tmp_path)) == []
+
+
+def test_small_groups_stay_in_the_stored_layer_as_authored(ops_stage, tmp_path):
+    dst, _ = _encode(ops_stage, tmp_path)
+    assert _groups(dst) == []
+    assert diff_stages(ops_stage, _decode(dst, tmp_path), {"points": 1e-3}) == []
+    assert verify_against_source(dst, ops_stage)["violations"] == []
+
+
+def test_verify_against_the_source_sees_a_changed_value(ops_stage, tmp_path, every_group):
+    dst, _ = _encode(ops_stage, tmp_path)
+    assert verify_against_source(dst, ops_stage)["violations"] == []
+    changed = str(tmp_path / "changed.usdc")
+    shutil.copyfile(ops_stage, changed)
+    stage = Usd.Stage.Open(changed)
+    (translate,) = [g for g in _groups(dst) if g["type"] == "double3" and g["samples"] == 8]
+    limit = translate["bound"]["tolerance"]
+    attr = stage.GetAttributeAtPath("/Root/A_1.xformOp:translate")
+    attr.Set(attr.Get(5) + Gf.Vec3d(3 * limit, 0, 0), 5)
+    stage.GetRootLayer().Save()
+    violations = verify_against_source(dst, changed)["violations"]
+    assert len(violations) == 1 and "xformOp:translate" in violations[0] and "> bound" in violations[0]
+
+
+def test_bound_overrides_in_the_ops_own_terms(ops_stage, tmp_path, every_group):
+    dst, _ = _encode(ops_stage, tmp_path, bounds=("rotateY=0.001deg", "xformOp:translate=1e-5",
+                                                  "/Root/A_0.xformOp:scale=lossless"))
+    by = {(g["op"], g["members"][0]): g["bound"] for g in _groups(dst)}
+    assert by[("rotateY", "/Root/B_0.xformOp:rotateY")] == {"angle_deg": 0.001}
+    assert by[("translate", "/Root/A_0.xformOp:translate")] == {"tolerance": 1e-5}
+    assert by[("scale", "/Root/A_0.xformOp:scale")] == {"lossless": True}        # a group of its own
+    assert by[("scale", "/Root/A_1.xformOp:scale")] != {"lossless": True}
+    assert verify_against_source(dst, ops_stage)["violations"] == []
+    with pytest.raises(ConfigError, match="xformOp:translate"):
+        _encode(ops_stage, tmp_path, name="bad.animz", bounds=("translate=0.5deg",))
+    with pytest.raises(ConfigError, match="angle"):
+        _encode(ops_stage, tmp_path, name="bad.animz", bounds=("rotateXYZ=0.01",))
+
+
+def test_default_rotation_bound_keeps_the_reach_within_a_quarter_of_the_tolerance(ops_stage, tmp_path, every_group):
+    from stages.xforms import descendant_bound
+    dst, _ = _encode(ops_stage, tmp_path)
+    (rotate,) = [g for g in _groups(dst) if g["op"] == "rotateXYZ"]
+    stage = Usd.Stage.Open(ops_stage)
+    reach = max(descendant_bound(stage, stage.GetPrimAtPath(m.split(".")[0]), lambda p: 1e-3)[1] for m in rotate["members"])
+    angle = np.radians(rotate["bound"]["angle_deg"]) * 3   # three Euler angles
+    assert reach > 0 and angle * reach == pytest.approx(1e-3 / 4, rel=1e-9)
+
+
+def test_encoding_is_deterministic(ops_stage, tmp_path, every_group):
+    a, _ = _encode(ops_stage, tmp_path, name="a.animz")
+    b, _ = _encode(ops_stage, tmp_path, name="b.animz")
+    assert open(a, "rb").read() == open(b, "rb").read()
+
+
+def test_decode_frames_slices_the_groups(ops_stage, tmp_path, every_group):
+    dst, _ = _encode(ops_stage, tmp_path)
+    whole, part = Usd.Stage.Open(_decode(dst, tmp_path)), Usd.Stage.Open(_decode(dst, tmp_path, 2, 5))
+    attr = "/Root/A_1.xformOp:translate"
+    assert part.GetAttributeAtPath(attr).GetTimeSamples() == [2.0, 3.0, 4.0]
+    assert all(part.GetAttributeAtPath(attr).Get(t) == whole.GetAttributeAtPath(attr).Get(t) for t in (2, 3, 4))
+
+
+def test_a_crowd_under_animated_xforms_stores_its_transforms_compressed(tmp_path):
+    """The bench-like measurement (small crowd: 30 walkers, 40 frames): the xform groups
+    against the stored layer with the samples raw (what the file held before format 1.2)."""
+    src = write_crowd(str(tmp_path / "crowd.usdc"), copies=30, frames=40)
+    dst, summary = _encode(src, tmp_path, tolerance=None)
+    groups = _groups(dst)
+    assert sorted(g["op"] for g in groups) == ["rotateY", "translate"] and all(len(g["members"]) == 30 for g in groups)
+    with pipeline.open(dst) as reader:
+        xform_bytes = sum(c.ref.end - c.ref.offset for p in reader.attributes for c in reader.attribute_chunks(p))
+        points = [f"{t}.points" for t in reader.tracks]
+    raw_layer = len(strip_animated(Usd.Stage.Open(src), set(points)))
+    before = summary.output_bytes - summary.layer_bytes - xform_bytes + raw_layer
+    assert summary.layer_bytes + xform_bytes < 0.5 * raw_layer
+    assert summary.output_bytes < before
+    assert verify_against_source(dst, src)["violations"] == []
