@@ -19,6 +19,7 @@ TESTS = os.path.join(ROOT, "tests")
 SIZES = (100, 141)          # grid side: 10,000 and 19,881 vertices
 LENGTHS = (50, 100)         # frames
 INTERVAL = 64               # the default --max-interval
+CROWD = (100, 100)          # walkers (928-vertex meshes under animated Xforms), frames
 
 _CHILD = """
 import json, resource, sys
@@ -31,6 +32,16 @@ if what == "write":
 elif what == "encode":
     from pipeline.encoder import EncodeOptions, encode_file
     out = encode_file(src, dst, EncodeOptions()).as_dict()
+elif what == "crowd":
+    import os
+    from pipeline.encoder import EncodeOptions, encode_file
+    from production_xforms import write_crowd
+    copies, frames = json.loads(arg)
+    write_crowd(src, copies, frames)
+    enc = encode_file(src, dst, EncodeOptions()).as_dict()
+    out = {"usdc_bytes": os.path.getsize(src), "animz_bytes": os.path.getsize(dst), "layer_bytes": enc["layer_bytes"],
+           "xform_bytes": sum(a["bytes"] for a in enc["attributes"] if a["kind"] == "xform"),
+           "xform_raw_bytes": sum(a["raw_bytes"] for a in enc["attributes"] if a["kind"] == "xform")}
 elif what == "decode":
     import pipeline
     from pipeline.usdio import write_decoded_stage
@@ -54,8 +65,8 @@ else:  # faithful: encode + decode + spec-by-spec comparison of a production sta
     with pipeline.open(packed) as r:
         write_decoded_stage(r, back)
         infos = [r.attribute_info(p) for p in r.attributes]
-    bounds = {i["path"]: Bound(kinds[i["kind"]], next(iter(i["bound"].values())))
-              for i in infos if "lossless" not in i["bound"]}
+    bounds = {m: Bound(kinds[i.get("measure", i["kind"])], next(iter(i["bound"].values())))
+              for i in infos if "lossless" not in i["bound"] for m in i.get("members", [i["path"]])}
     diff = diff_stages(src, back, {"points": 1e-3, **bounds})
     out = {"differences": len(diff), "first": diff[:3], "attribute_tracks": len(infos),
            "source_bytes": os.path.getsize(src), "animz_bytes": os.path.getsize(packed)}
@@ -113,6 +124,15 @@ def _cache_case(work: str, n: int, frames: int, jitter: bool = False) -> dict:
             "encode_seconds": enc["seconds"]}
 
 
+def _crowd_case(work: str) -> dict:
+    """Issue 11's crowd: the xform groups' bytes against the raw samples they replace."""
+    src, dst = os.path.join(work, "crowd.usdc"), os.path.join(work, "crowd.animz")
+    out = _child("crowd", src, dst, json.dumps(list(CROWD)))
+    for name in (src, dst):
+        os.unlink(name)
+    return {"meshes": CROWD[0], "frames": CROWD[1], **out, "ratio_vs_usdc": out["usdc_bytes"] / out["animz_bytes"]}
+
+
 def bench_production(work: str, progress=print) -> dict | None:
     if not os.path.isfile(os.path.join(TESTS, "production_attrs.py")):
         return None
@@ -123,6 +143,8 @@ def bench_production(work: str, progress=print) -> dict | None:
             out["caches"].append(_cache_case(work, n, frames))
     progress("production cache with simulation-like noise")
     out["caches"].append(_cache_case(work, SIZES[-1], LENGTHS[-1], jitter=True))
+    progress(f"crowd of {CROWD[0]} meshes under animated Xforms, {CROWD[1]} frames")
+    out["crowd"] = _crowd_case(work)
     for what in ("production", "attributes"):
         progress(f"faithful round trip: {what} stage")
         folder = os.path.join(work, f"faithful-{what}")
@@ -147,6 +169,13 @@ def markdown(result: dict) -> str:
                      f"{cell('unit_vector')} | {cell('generic')} | {cell('vector')} | "
                      f"{cell('points, layer, topology, index')} | {c['peak_rss_encode_mb']:.0f} | "
                      f"{c['peak_rss_decode_mb']:.0f} | {c['interval_raw_mb']:.0f} | {c['rss_target_mb']:.0f} |")
+    crowd = result.get("crowd")
+    if crowd:
+        lines += ["", "| stage | usdc MB | animz MB | ratio | stored layer KB | xform groups KB (raw KB) |",
+                  "|---|---:|---:|---:|---:|---:|",
+                  f"| crowd of {crowd['meshes']} meshes under animated Xforms, {crowd['frames']} frames | "
+                  f"{crowd['usdc_bytes'] / 1e6:.2f} | {crowd['animz_bytes'] / 1e6:.2f} | {crowd['ratio_vs_usdc']:.1f}x | "
+                  f"{crowd['layer_bytes'] / 1e3:.0f} | {crowd['xform_bytes'] / 1e3:.1f} ({crowd['xform_raw_bytes'] / 1e3:.0f}) |"]
     for what in ("production", "attributes"):
         f = result.get(f"faithful_{what}")
         if f:
