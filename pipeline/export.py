@@ -93,6 +93,10 @@ def write_attribute_frame(reader, path: str, time: float, values: np.ndarray, ou
     if ext != ".usda":
         raise ValueError(f"unsupported attribute frame format {ext}")
     info = reader.attribute_info(path)
+    if "members" in info:   # format 1.2: one op on each of several prims, not an array of one prim
+        from stages.errors import ConfigError
+        raise ConfigError(f"{path} is a group of {len(info['members'])} animated xform ops (values: one row per "
+                          f"prim in {info['members'][0]}, ...); write it as .npy or --json")
     layer = reader.split(path)[0]
     prim_path = f"{layer}:{info['prim']}" if layer else info["prim"]  # a keep-layers file: LAYER:PATH
     indices = f"{path}:indices" if f"{path}:indices" in reader.attributes else None

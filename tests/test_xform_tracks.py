@@ -165,3 +165,35 @@ def test_a_crowd_under_animated_xforms_stores_its_transforms_compressed(tmp_path
     assert summary.layer_bytes + xform_bytes < 0.5 * raw_layer
     assert summary.output_bytes < before
     assert verify_against_source(dst, src)["violations"] == []
+
+
+def test_the_viewer_shows_the_decoded_transforms(ops_stage, tmp_path, every_group):
+    from pxr import UsdGeom
+
+    from pipeline.viewer_browser import serving
+    dst, _ = _encode(ops_stage, tmp_path)
+    decoded = Usd.Stage.Open(_decode(dst, tmp_path))
+    source = Usd.Stage.Open(ops_stage)
+    with serving(dst) as server:
+        for path, t in (("/Root/A_1/M", 5.0), ("/Root/B_1/M", 3.0), ("/Root/C/M", 7.0)):
+            shown = server.view.matrix(path, t)
+            m = UsdGeom.Xformable(decoded.GetPrimAtPath(path)).ComputeLocalToWorldTransform(t)
+            assert shown == [m[i][j] for i in range(4) for j in range(4)]
+            original = UsdGeom.Xformable(source.GetPrimAtPath(path)).ComputeLocalToWorldTransform(t)
+            assert np.allclose(shown, np.asarray(original).ravel(), atol=1e-3)
+        still = UsdGeom.Xformable(decoded.GetPrimAtPath("/Root/A_1/M")).ComputeLocalToWorldTransform(0.0)
+        assert server.view.matrix("/Root/A_1/M", 5.0) != [still[i][j] for i in range(4) for j in range(4)]
+
+
+def test_frame_of_a_group_as_usda_is_a_one_line_error(ops_stage, tmp_path, every_group):
+    import subprocess
+    import sys
+    dst, _ = _encode(ops_stage, tmp_path)
+    out = tmp_path / "f.usda"
+    r = subprocess.run([sys.executable, "-m", "pipeline.cli", "frame", dst, "3", "--attribute",
+                        "/Root/A_0.xformOp:translate", "-o", str(out)], capture_output=True, text=True)
+    assert r.returncode == 1 and r.stderr.startswith("animz: error:") and "xform ops" in r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1 and not out.exists()
+    r = subprocess.run([sys.executable, "-m", "pipeline.cli", "frame", dst, "3", "--attribute",
+                        "/Root/A_0.xformOp:translate", "--json"], capture_output=True, text=True)
+    assert r.returncode == 0 and '"shape": [3, 3]' in r.stdout
