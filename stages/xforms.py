@@ -60,10 +60,16 @@ def _layout(type_name: str) -> tuple:
     return empty.dtype.name, int(np.prod(empty.shape[1:])) if empty.ndim > 1 else 0
 
 
-def _measure(op: str, components: int) -> str:
+def _measure(op: str) -> str:
     if op == "orient":
         return "rotation"
     return "position" if op.startswith("translate") else "generic"
+
+
+def op_type(attr) -> str:
+    """``translate``, ``rotateY``, ``orient``, ... of an xform op attribute."""
+    from pxr import UsdGeom
+    return str(UsdGeom.XformOp.GetOpTypeToken(UsdGeom.XformOp(attr).GetOpType()))
 
 
 def animated_ops(stage) -> list:
@@ -81,35 +87,31 @@ def animated_ops(stage) -> list:
 
 
 def discover_xforms(stage, overrides, position_tolerance, lossless: bool) -> list:
-    """The groups of the stage's animated xform ops, each with its bound resolved.
-    ``position_tolerance(prim_path)`` is a geometry prim's position bound (None: lossless)."""
-    from pxr import UsdGeom
+    """The groups of the stage's animated xform ops, each with its bound resolved, in the
+    order of their first members' paths. ``position_tolerance(prim_path)`` is a geometry
+    prim's position bound (None: lossless)."""
     groups: dict = {}
-    for attr in animated_ops(stage):
-        op = str(UsdGeom.XformOp.GetOpTypeToken(UsdGeom.XformOp(attr).GetOpType()))
-        type_name = str(attr.GetTypeName())
+    for attr in sorted(animated_ops(stage), key=lambda a: str(a.GetPath())):
         blocked = blocked_times(attr)
         times = tuple(float(t) for t in attr.GetTimeSamples() if float(t) not in blocked)
-        chosen = _override(overrides, str(attr.GetPath()), attr.GetName(), op)
-        key = (attr.GetName(), type_name, times, blocked, chosen)
-        groups.setdefault(key, []).append(attr)
+        chosen = _override(overrides, str(attr.GetPath()), attr.GetName(), op_type(attr))
+        groups.setdefault((attr.GetName(), str(attr.GetTypeName()), times, blocked, chosen), []).append(attr)
     out = []
-    for (name, type_name, times, blocked, chosen), attrs in sorted(groups.items(), key=lambda kv: str(kv[1][0].GetPath())):
-        attrs.sort(key=lambda a: str(a.GetPath()))
-        op = str(UsdGeom.XformOp.GetOpTypeToken(UsdGeom.XformOp(attrs[0]).GetOpType()))
+    for (name, type_name, times, blocked, chosen), attrs in groups.items():
+        op = op_type(attrs[0])
         dtype, components = _layout(type_name)
         if len(attrs) * len(times) * np.dtype(dtype).itemsize * max(components, 1) < MIN_RAW_BYTES:
             continue
         group = XformGroup(path=str(attrs[0].GetPath()), prim=str(attrs[0].GetPrim().GetPath()), attribute=name,
                            type_name=type_name, dtype=dtype, components=components, kind=KIND,
                            interpolation="none", neighbours="none", times=times, blocked=blocked,
-                           members=tuple(str(a.GetPath()) for a in attrs), op=op, measure=_measure(op, components))
+                           members=tuple(str(a.GetPath()) for a in attrs), op=op, measure=_measure(op))
         group.bound = _checked(group, chosen) if chosen else \
             _default(stage, group, attrs, position_tolerance, lossless)
         if group.bound.key == "relative":
             group.bound = Bound("absolute", group.bound.value * _largest(stage, group))
         out.append(group)
-    return out
+    return sorted(out, key=lambda g: g.path)
 
 
 def _override(overrides, path: str, name: str, op: str):
