@@ -130,7 +130,7 @@ def _verify_xforms(reader, src, violations: list) -> list:
     from pipeline.attrchunk import error_in_own_terms
     from pipeline.usdio import open_static_layer
     from stages.read import blocked_times
-    from stages.xforms import XformGroup, animated_ops, group_frame
+    from stages.xforms import animated_ops, ops_frame
 
     groups = [reader.attribute_info(p) for p in reader.attributes if "members" in reader.attribute_info(p)]
     held = {m for g in groups for m in g["members"]}
@@ -158,13 +158,10 @@ def _verify_xforms(reader, src, violations: list) -> list:
             blocked = blocked_times(attr)
             if [float(t) for t in attr.GetTimeSamples() if float(t) not in blocked] != times:
                 violations.append(f"{m}: sample times differ from the source's")
-        group = XformGroup(path=name, prim=info["prim"], attribute=info["attribute"], type_name=info["type"],
-                           dtype="", components=0, kind="xform", interpolation="none", neighbours="none",
-                           times=(), members=tuple(info["members"]))
         worst = 0.0
         for time, got in reader.attribute_frames(name):
-            values = group_frame(src.stage, group, time)
-            worst = max(worst, error_in_own_terms(info["measure"], values, got.reshape(values.shape)))
+            values = ops_frame(src.stage, info["type"], info["members"], time)
+            worst = max(worst, error_in_own_terms(info["measure"], values, got))
         limit = 0.0 if key == "lossless" else float(limit)
         rows.append({"path": name, "kind": "xform", "bound": info["bound"], "max_error": worst})
         if worst > limit:

@@ -201,10 +201,15 @@ def _largest(stage, group: XformGroup) -> float:
 
 def group_frame(stage, group: XformGroup, time: float) -> np.ndarray:
     """(P,) or (P, W) values of the group's members at ``time``."""
+    return ops_frame(stage, group.type_name, group.members, time)
+
+
+def ops_frame(stage, type_name: str, members, time: float) -> np.ndarray:
+    """(P,) or (P, W) values of the ops ``members`` (attribute paths) of ``type_name`` at
+    ``time``; matrices flattened to W = 16."""
     from pxr import Sdf
-    values = array_class(group.type_name)([stage.GetAttributeAtPath(Sdf.Path(p)).Get(time) for p in group.members])
-    values = np.asarray(values)
-    return np.ascontiguousarray(values.reshape(len(group.members), -1) if group.components else values)
+    values = np.asarray(array_class(type_name)([stage.GetAttributeAtPath(Sdf.Path(p)).Get(time) for p in members]))
+    return np.ascontiguousarray(values.reshape(len(members), -1) if values.ndim > 2 else values)
 
 
 def member_values(type_name: str, values: np.ndarray, members: int) -> list:
