@@ -197,3 +197,15 @@ def test_frame_of_a_group_as_usda_is_a_one_line_error(ops_stage, tmp_path, every
     r = subprocess.run([sys.executable, "-m", "pipeline.cli", "frame", dst, "3", "--attribute",
                         "/Root/A_0.xformOp:translate", "--json"], capture_output=True, text=True)
     assert r.returncode == 0 and '"shape": [3, 3]' in r.stdout
+
+
+def test_the_benchmarks_crowd_row(tmp_path, monkeypatch):
+    from pipeline import bench_production
+    monkeypatch.setattr(bench_production, "CROWD", (20, 30))
+    crowd = bench_production._crowd_case(str(tmp_path))
+    assert crowd["meshes"] == 20 and crowd["animz_bytes"] < crowd["usdc_bytes"]
+    assert 0 < crowd["xform_bytes"] < crowd["xform_raw_bytes"] == 20 * 30 * (24 + 4)   # double3 + float
+    row = bench_production.markdown({"caches": [], "crowd": crowd}).splitlines()[-1]
+    assert row.startswith("| crowd of 20 meshes under animated Xforms, 30 frames |")
+    assert f"{crowd['usdc_bytes'] / 1e6:.2f}" in row and f"{crowd['xform_bytes'] / 1e3:.1f}" in row
+    assert os.listdir(str(tmp_path)) == []
