@@ -111,7 +111,64 @@ def verify_against_source(path: str, source: str) -> dict:
         for prefix, src in _source_readers(reader, source):
             _verify_points(reader, src, prefix, out)
             out["attributes"] += _verify_attributes(reader, src, out["violations"], prefix)
+            if not prefix:   # --keep-layers files keep transforms in their layers
+                out["attributes"] += _verify_xforms(reader, src, out["violations"])
     return out
+
+
+def _stored_value(layer, attr, time):
+    """A stored sample as the stage reads it (a value block: None)."""
+    from pxr import Sdf
+    value = layer.QueryTimeSample(attr.GetPath(), time)
+    return None if isinstance(value, Sdf.ValueBlock) else value
+
+
+def _verify_xforms(reader, src, violations: list) -> list:
+    """Every animated xform op of the source against its group in the file, in the group's
+    measure (translations Euclidean, orientations by angle, the rest per component)."""
+    import tempfile
+
+    from pipeline.attrchunk import error_in_own_terms
+    from pipeline.usdio import open_static_layer
+    from stages.read import blocked_times
+    from stages.xforms import animated_ops, ops_frame
+
+    groups = [reader.attribute_info(p) for p in reader.attributes if "members" in reader.attribute_info(p)]
+    held = {m for g in groups for m in g["members"]}
+    loose = [a for a in animated_ops(src.stage) if str(a.GetPath()) not in held]
+    if loose:   # small groups: their samples stay in the stored layer, exact
+        with tempfile.TemporaryDirectory(prefix="animz-") as tmp:
+            layer = open_static_layer(reader.static_layer_bytes(), tmp)
+            for attr in loose:
+                times = list(attr.GetTimeSamples())
+                if list(layer.ListTimeSamplesForPath(attr.GetPath())) != times or \
+                        any(_stored_value(layer, attr, t) != attr.Get(t) for t in times):
+                    violations.append(f"{attr.GetPath()}: an animated xform op in the source, neither in an xform "
+                                      f"group of {reader.path} nor in its stored layer as authored")
+            del layer
+    rows = []
+    for info in groups:
+        name, (key, limit) = info["path"], next(iter(info["bound"].items()))
+        missing = [m for m in info["members"] if not src.stage.GetAttributeAtPath(m)]
+        if missing:
+            violations.append(f"{missing[0]}: in {reader.path}, not in the source")
+            continue
+        times = [float(t) for t in reader.attribute_times(name)]
+        for m in info["members"]:
+            attr = src.stage.GetAttributeAtPath(m)
+            blocked = blocked_times(attr)
+            if [float(t) for t in attr.GetTimeSamples() if float(t) not in blocked] != times:
+                violations.append(f"{m}: sample times differ from the source's")
+        worst = 0.0
+        for time, got in reader.attribute_frames(name):
+            values = ops_frame(src.stage, info["type"], info["members"], time)
+            worst = max(worst, error_in_own_terms(info["measure"], values, got))
+        limit = 0.0 if key == "lossless" else float(limit)
+        rows.append({"path": name, "kind": "xform", "bound": info["bound"], "max_error": worst})
+        if worst > limit:
+            violations.append(f"{name} ({info['op']}, {len(info['members'])} prims): max error {worst:g} > bound "
+                              f"{key} {limit:g}")
+    return rows
 
 
 def _length_error(original, decoded) -> float:
