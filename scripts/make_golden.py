@@ -226,9 +226,8 @@ def cases(work: str, out_dir: str):
         # a stored forest (threshold lowered, STORED_FOREST)
         yield "stored-forest", walk, rel, None
         yield "stored-forest-mean", walk, rel, forced_plan("delta", "mean", ResidualLayout())
-    if os.path.basename(os.path.normpath(out_dir)) >= "v1.3":
-        # xform groups (header kind "xform", added in animz 0.3 after v1.2 was written): 48 frames,
-        # so that translate, rotateXYZ, rotateY, orient and transform groups pass MIN_RAW_BYTES
+        # xform groups (header kind "xform"): 48 frames, so that translate, rotateXYZ, rotateY,
+        # orient and transform groups pass MIN_RAW_BYTES
         from production_xforms import write_xform_stage
         ops = write_xform_stage(os.path.join(work, "xforms.usdc"), frames=48)
         yield "xform-groups", ops, EncodeOptions(tolerance=1e-3), None
