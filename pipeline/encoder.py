@@ -220,10 +220,13 @@ class AttributeSummary(TrackSummary):
 
 
 def has_animated_geometry(src: str) -> bool:
-    """Whether the stage has a point track or any attribute track (what encode accepts)."""
+    """Whether the stage has a point track, an attribute track or a group of animated xform
+    ops large enough to be coded (what encode accepts)."""
     from stages.attributes import discover
+    from stages.xforms import discover_xforms
     reader = UsdMeshReader(src)
-    return bool(reader.tracks) or bool(discover(reader.stage, []))
+    return bool(reader.tracks) or bool(discover(reader.stage, [])) \
+        or bool(discover_xforms(reader.stage, [], lambda prim: None, lossless=True))
 
 
 def total_frames(reader: UsdMeshReader) -> int:

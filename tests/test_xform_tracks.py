@@ -209,3 +209,18 @@ def test_the_benchmarks_crowd_row(tmp_path, monkeypatch):
     assert row.startswith("| crowd of 20 meshes under animated Xforms, 30 frames |")
     assert f"{crowd['usdc_bytes'] / 1e6:.2f}" in row and f"{crowd['xform_bytes'] / 1e3:.1f}" in row
     assert os.listdir(str(tmp_path)) == []
+
+
+def test_batch_encodes_a_stage_whose_only_animation_is_transforms(tmp_path, every_group):
+    from pipeline.batch import run_batch
+    from pxr import UsdGeom
+    src = tmp_path / "src"
+    src.mkdir()
+    stage = Usd.Stage.CreateNew(str(src / "walk.usda"))
+    for k in range(3):
+        op = UsdGeom.Xform.Define(stage, f"/R/A_{k}").AddTranslateOp()
+        for t in range(4):
+            op.Set(Gf.Vec3d(k + 0.1 * t, 0, 0), t)
+    stage.GetRootLayer().Save()
+    run_batch(str(src), str(tmp_path / "out"), {"tolerance": 1e-3}, workers=1)
+    assert os.path.exists(tmp_path / "out" / "walk.animz")
