@@ -72,8 +72,13 @@ def op_type(attr) -> str:
     return str(UsdGeom.XformOp.GetOpTypeToken(UsdGeom.XformOp(attr).GetOpType()))
 
 
+FLOAT_DTYPES = ("float16", "float32", "float64")
+
+
 def animated_ops(stage) -> list:
-    """Every time-sampled xform op attribute of the stage's prims (not in instances)."""
+    """Every time-sampled xform op attribute of the stage's prims (not in instances) whose value
+    is one half, float or double scalar, vector, quaternion or matrix (an attribute named like
+    an op with another type, an array or a string, is not coded: it stays as authored)."""
     from pxr import Usd, UsdGeom
     found = []
     for prim in stage.Traverse(Usd.PrimDefaultPredicate):
@@ -81,9 +86,19 @@ def animated_ops(stage) -> list:
             continue
         for attr in prim.GetAuthoredAttributes():
             if attr.GetName().startswith("xformOp:") and UsdGeom.XformOp(attr).IsDefined() \
-                    and attr.GetNumTimeSamples() > 0:
+                    and attr.GetNumTimeSamples() > 0 and _op_value_type(attr):
                 found.append(attr)
     return found
+
+
+def _op_value_type(attr) -> bool:
+    """Whether the attribute's values are floats (one value probed: an empty string array
+    reads as float64)."""
+    type_name = attr.GetTypeName()
+    if type_name.isArray:
+        return False
+    probe = np.asarray(type_name.arrayType.type.pythonClass([type_name.defaultValue]))
+    return probe.dtype.name in FLOAT_DTYPES
 
 
 def discover_xforms(stage, overrides, position_tolerance, lossless: bool) -> list:

@@ -224,3 +224,28 @@ def test_batch_encodes_a_stage_whose_only_animation_is_transforms(tmp_path, ever
     stage.GetRootLayer().Save()
     run_batch(str(src), str(tmp_path / "out"), {"tolerance": 1e-3}, workers=1)
     assert os.path.exists(tmp_path / "out" / "walk.animz")
+
+
+@pytest.mark.parametrize("type_name", ["float3[]", "string", "int3"])
+def test_an_op_of_a_non_float_value_type_stays_in_the_stored_layer(tmp_path, every_group, type_name):
+    """Xform ops hold half, float or double scalars, vectors, quaternions or matrices; an
+    attribute named like one with another type is not an op to code: kept as authored."""
+    from pxr import UsdGeom, Vt
+    value = {"float3[]": lambda t: Vt.Vec3fArray([Gf.Vec3f(t, 0, 0)]), "string": lambda t: f"s{t}",
+             "int3": lambda t: Gf.Vec3i(t, 1, 2)}[type_name]
+    src = str(tmp_path / "odd.usda")
+    stage = Usd.Stage.CreateNew(src)
+    for k in range(3):
+        prim = UsdGeom.Xform.Define(stage, f"/R/A_{k}").GetPrim()
+        good, odd = UsdGeom.Xformable(prim).AddTranslateOp(), prim.CreateAttribute(
+            "xformOp:translate:odd", Sdf.ValueTypeNames.Find(type_name))
+        for t in range(4):
+            good.Set(Gf.Vec3d(k + 0.1 * t, 0, 0), t)
+            odd.Set(value(t), t)
+    stage.GetRootLayer().Save()
+    dst, _ = _encode(src, tmp_path)
+    assert [g["members"] for g in _groups(dst)] == [[f"/R/A_{k}.xformOp:translate" for k in range(3)]]
+    decoded_stage = Usd.Stage.Open(_decode(dst, tmp_path))
+    decoded = decoded_stage.GetAttributeAtPath("/R/A_1.xformOp:translate:odd")
+    assert [decoded.Get(t) for t in range(4)] == [value(t) for t in range(4)]
+    assert verify_against_source(dst, src)["violations"] == []
