@@ -232,7 +232,8 @@ def decode(input_path, output, frame_range, quiet):
         hi = np.inf if stop is None else stop
         all_times = [reader.times(t) for t in reader.tracks]
         total = sum(int(((times >= lo) & (times < hi)).sum()) for times in all_times)
-        if frame_range is not None and not total:
+        all_times += [reader.attribute_times(a) for a in reader.attributes]  # xform groups may be all there is
+        if frame_range is not None and not any(((times >= lo) & (times < hi)).any() for times in all_times):
             spans = sorted({f"{t[0]:g}..{t[-1]:g}" for t in all_times if t.size})
             raise click.BadParameter(f"{frame_range}: no frame in this range (authored times "
                                      f"{', '.join(spans) or 'none'})", param_hint="--frames")

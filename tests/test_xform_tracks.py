@@ -249,3 +249,27 @@ def test_an_op_of_a_non_float_value_type_stays_in_the_stored_layer(tmp_path, eve
     decoded = decoded_stage.GetAttributeAtPath("/R/A_1.xformOp:translate:odd")
     assert [decoded.Get(t) for t in range(4)] == [value(t) for t in range(4)]
     assert verify_against_source(dst, src)["violations"] == []
+
+
+def test_decode_frames_of_a_file_whose_only_tracks_are_xform_groups(tmp_path):
+    """`--frames` counts the attribute tracks' times too: a range holding only transforms'
+    samples is decoded, and one holding none is a one-line error."""
+    import subprocess
+    import sys
+    from pxr import UsdGeom
+    src = str(tmp_path / "walk.usda")
+    stage = Usd.Stage.CreateNew(src)
+    for k in range(40):
+        op = UsdGeom.Xform.Define(stage, f"/R/A_{k:02d}").AddTranslateOp()
+        for t in range(10):
+            op.Set(Gf.Vec3d(k + 0.1 * t, 0, 0), t)
+    stage.GetRootLayer().Save()
+    dst, _ = _encode(src, tmp_path)
+    out = tmp_path / "cut.usda"
+    cli = [sys.executable, "-m", "pipeline.cli", "decode", dst, "-o", str(out), "--frames"]
+    r = subprocess.run(cli + ["3:6"], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    cut = Usd.Stage.Open(str(out))
+    assert cut.GetAttributeAtPath("/R/A_07.xformOp:translate").GetTimeSamples() == [3.0, 4.0, 5.0]
+    r = subprocess.run(cli + ["30:40"], capture_output=True, text=True)
+    assert r.returncode != 0 and r.stderr.startswith("animz: error:") and "0..9" in r.stderr
