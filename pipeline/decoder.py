@@ -162,6 +162,9 @@ class Reader:
 
     def _track_id(self, track) -> int:
         if track is None:
+            if not self.tracks and self.attributes:
+                raise FrameNotFoundError(f"{self.path} has no point tracks; name one of its "
+                                         f"{len(self.attributes)} attribute tracks with --attribute (animz info lists them)")
             if len(self.tracks) != 1:
                 raise FrameNotFoundError(f"{self.path} has {len(self.tracks)} tracks; name one with "
                                          f"--track ({', '.join(self.tracks[:5])})")

@@ -273,3 +273,17 @@ def test_decode_frames_of_a_file_whose_only_tracks_are_xform_groups(tmp_path):
     assert cut.GetAttributeAtPath("/R/A_07.xformOp:translate").GetTimeSamples() == [3.0, 4.0, 5.0]
     r = subprocess.run(cli + ["30:40"], capture_output=True, text=True)
     assert r.returncode != 0 and r.stderr.startswith("animz: error:") and "0..9" in r.stderr
+
+
+def test_a_frame_of_a_file_without_point_tracks_points_to_attribute(tmp_path, every_group):
+    from pxr import UsdGeom
+    from stages.errors import FrameNotFoundError
+    src = str(tmp_path / "walk.usda")
+    stage = Usd.Stage.CreateNew(src)
+    op = UsdGeom.Xform.Define(stage, "/R/A").AddTranslateOp()
+    for t in range(4):
+        op.Set(Gf.Vec3d(0.1 * t, 0, 0), t)
+    stage.GetRootLayer().Save()
+    dst, _ = _encode(src, tmp_path)
+    with pipeline.open(dst) as reader, pytest.raises(FrameNotFoundError, match="no point tracks.*--attribute"):
+        reader.frame(2.0)
