@@ -168,7 +168,7 @@ def _process_one(job: dict, started: float) -> dict:
               "max_error": None, "error": None, "config_sha256": job["config_sha256"], "versions": job["versions"]}
     is_usd = src.lower().endswith(USD_SUFFIXES)
     try:
-        if is_usd and has_animated_geometry(src):
+        if is_usd and has_animated_geometry(src, bool(options.get("keep_layers"))):
             out_rel = os.path.splitext(rel)[0] + ".animz"
             out = os.path.join(dst_root, out_rel)
             os.makedirs(os.path.dirname(out), exist_ok=True)

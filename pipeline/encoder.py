@@ -219,14 +219,15 @@ class AttributeSummary(TrackSummary):
     raw_bytes: int = 0    # of its values as read
 
 
-def has_animated_geometry(src: str) -> bool:
-    """Whether the stage has a point track, an attribute track or a group of animated xform
-    ops large enough to be coded (what encode accepts)."""
+def has_animated_geometry(src: str, keep_layers: bool = False) -> bool:
+    """Whether the stage has a point track, an attribute track or (unless ``keep_layers``,
+    whose files keep transforms in their layers) a group of animated xform ops large enough
+    to be coded: what encode accepts."""
     from stages.attributes import discover
     from stages.xforms import discover_xforms
     reader = UsdMeshReader(src)
-    return bool(reader.tracks) or bool(discover(reader.stage, [])) \
-        or bool(discover_xforms(reader.stage, [], lambda prim: None, lossless=True))
+    return bool(reader.tracks) or bool(discover(reader.stage, [])) or (
+        not keep_layers and bool(discover_xforms(reader.stage, [], lambda prim: None, lossless=True)))
 
 
 def total_frames(reader: UsdMeshReader) -> int:

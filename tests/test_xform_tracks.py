@@ -224,6 +224,9 @@ def test_batch_encodes_a_stage_whose_only_animation_is_transforms(tmp_path, ever
     stage.GetRootLayer().Save()
     run_batch(str(src), str(tmp_path / "out"), {"tolerance": 1e-3}, workers=1)
     assert os.path.exists(tmp_path / "out" / "walk.animz")
+    # --keep-layers files keep transforms in their layers: nothing to code, skipped (not failed)
+    records = run_batch(str(src), str(tmp_path / "kept"), {"tolerance": 1e-3, "keep_layers": True}, workers=1)
+    assert [r["status"] for r in records] == ["skipped"]
 
 
 @pytest.mark.parametrize("type_name", ["float3[]", "string", "int3"])
