@@ -223,9 +223,16 @@ def write_decoded_stage(reader, out_path: str, start=None, stop=None, progress=N
         if out is None:
             raise OSError(f"USD could not write {out_path}")
         out.TransferContent(static)
-        if start is not None or stop is not None:
+        sliced = start is not None or stop is not None
+        groups = [p for p in reader.attributes if "members" in reader.attribute_info(p)]
+        if sliced:
+            # xform groups written whole, then cut like the stored layer's ops: the slice's
+            # edges get the values USD gives there (held after a group's last sample)
+            for path in groups:
+                write_xform_samples(out, reader, path)
             stored = {Sdf.Path(t).AppendProperty("points") for t in reader.tracks}
-            slice_time_samples(out, *frame_window(reader, start, stop), stored | {Sdf.Path(a) for a in attribute_paths(reader)})
+            others = [a for a in reader.attributes if a not in groups]
+            slice_time_samples(out, *frame_window(reader, start, stop), stored | {Sdf.Path(a) for a in others})
         saver = _Saver(out if crate else None)
         for track in reader.shared_topology_tracks():
             if not reader.times(track).size:
@@ -245,7 +252,8 @@ def write_decoded_stage(reader, out_path: str, start=None, stop=None, progress=N
                 if progress:
                     progress(1)
         for path in reader.attributes:
-            _write_attribute_samples(out, reader, path, start, stop, saver)
+            if not (sliced and path in groups):
+                _write_attribute_samples(out, reader, path, start, stop, saver)
         if package:
             from pipeline.packaging import write_package
             write_package(out, tmp_out, reader.packaged_files(),

@@ -290,3 +290,29 @@ def test_a_frame_of_a_file_without_point_tracks_points_to_attribute(tmp_path, ev
     dst, _ = _encode(src, tmp_path)
     with pipeline.open(dst) as reader, pytest.raises(FrameNotFoundError, match="no point tracks.*--attribute"):
         reader.frame(2.0)
+
+
+def test_decode_frames_past_an_xform_groups_last_sample_holds_its_value(tmp_path):
+    """A slice keeps the values the whole stage shows over it: a group whose samples end
+    before the slice gets its held value at the slice's start (as the stored layer's ops do)."""
+    from pxr import UsdGeom
+    from production_xforms import _mesh
+    src = str(tmp_path / "held.usda")
+    stage = Usd.Stage.CreateNew(src)
+    for k in range(40):
+        op = UsdGeom.Xform.Define(stage, f"/R/A_{k:02d}").AddTranslateOp()
+        for t in range(10):
+            op.Set(Gf.Vec3d(k + 0.1 * t, 0.3 * t, 0), t)
+    _mesh(stage, "/R/A_00/M", 20)
+    stage.GetRootLayer().Save()
+    dst, _ = _encode(src, tmp_path)
+    assert _groups(dst)
+    whole, cut = Usd.Stage.Open(_decode(dst, tmp_path)), Usd.Stage.Open(_decode(dst, tmp_path, 12, 15))
+    for t in (12, 13, 14):
+        assert cut.GetAttributeAtPath("/R/A_03.xformOp:translate").Get(t) == \
+            whole.GetAttributeAtPath("/R/A_03.xformOp:translate").Get(t)
+    part = Usd.Stage.Open(_decode(dst, tmp_path, 5, 8))
+    inside = part.GetAttributeAtPath("/R/A_03.xformOp:translate")
+    assert inside.GetTimeSamples() == [5.0, 6.0, 7.0]
+    assert [inside.Get(t) for t in (5, 6, 7)] == [whole.GetAttributeAtPath("/R/A_03.xformOp:translate").Get(t)
+                                                  for t in (5, 6, 7)]
