@@ -106,13 +106,17 @@ def _source_readers(reader, source: str) -> list:
 
 def verify_against_source(path: str, source: str) -> dict:
     """Decode every frame and compare with the source stage: the error bound of each track."""
+    from stages.xforms import animated_ops
     out = {"tracks": [], "violations": [], "attributes": []}
     with pipeline.open(path) as reader:
         for prefix, src in _source_readers(reader, source):
             _verify_points(reader, src, prefix, out)
             out["attributes"] += _verify_attributes(reader, src, out["violations"], prefix)
-            if not prefix:   # --keep-layers files keep transforms in their layers
+            if not prefix:
                 out["attributes"] += _verify_xforms(reader, src, out["violations"])
+            else:   # --keep-layers files keep transforms in their layers, as authored
+                _verify_stored_ops(reader, reader.tree_layer_bytes(prefix[:-1]), animated_ops(src.stage),
+                                   out["violations"])
     return out
 
 
@@ -123,29 +127,36 @@ def _stored_value(layer, attr, time):
     return None if isinstance(value, Sdf.ValueBlock) else value
 
 
+def _verify_stored_ops(reader, layer_bytes: bytes, ops: list, violations: list) -> None:
+    """Each animated xform op attribute of ``ops`` has its source samples in the stored layer."""
+    import tempfile
+
+    from pipeline.usdio import open_static_layer
+    if not ops:
+        return
+    with tempfile.TemporaryDirectory(prefix="animz-") as tmp:
+        layer = open_static_layer(layer_bytes, tmp)
+        for attr in ops:
+            times = list(attr.GetTimeSamples())
+            if list(layer.ListTimeSamplesForPath(attr.GetPath())) != times or \
+                    any(_stored_value(layer, attr, t) != attr.Get(t) for t in times):
+                violations.append(f"{attr.GetPath()}: an animated xform op in the source, neither in an xform "
+                                  f"group of {reader.path} nor in its stored layer as authored")
+        del layer
+
+
 def _verify_xforms(reader, src, violations: list) -> list:
     """Every animated xform op of the source against its group in the file, in the group's
     measure (translations Euclidean, orientations by angle, the rest per component)."""
-    import tempfile
-
     from pipeline.attrchunk import error_in_own_terms
-    from pipeline.usdio import open_static_layer
     from stages.read import blocked_times
     from stages.xforms import animated_ops, ops_frame
 
     groups = [reader.attribute_info(p) for p in reader.attributes if "members" in reader.attribute_info(p)]
     held = {m for g in groups for m in g["members"]}
-    loose = [a for a in animated_ops(src.stage) if str(a.GetPath()) not in held]
-    if loose:   # small groups: their samples stay in the stored layer, exact
-        with tempfile.TemporaryDirectory(prefix="animz-") as tmp:
-            layer = open_static_layer(reader.static_layer_bytes(), tmp)
-            for attr in loose:
-                times = list(attr.GetTimeSamples())
-                if list(layer.ListTimeSamplesForPath(attr.GetPath())) != times or \
-                        any(_stored_value(layer, attr, t) != attr.Get(t) for t in times):
-                    violations.append(f"{attr.GetPath()}: an animated xform op in the source, neither in an xform "
-                                      f"group of {reader.path} nor in its stored layer as authored")
-            del layer
+    # small groups: their samples stay in the stored layer, exact
+    _verify_stored_ops(reader, reader.static_layer_bytes(),
+                       [a for a in animated_ops(src.stage) if str(a.GetPath()) not in held], violations)
     rows = []
     for info in groups:
         name, (key, limit) = info["path"], next(iter(info["bound"].items()))

@@ -316,3 +316,18 @@ def test_decode_frames_past_an_xform_groups_last_sample_holds_its_value(tmp_path
     assert inside.GetTimeSamples() == [5.0, 6.0, 7.0]
     assert [inside.Get(t) for t in (5, 6, 7)] == [whole.GetAttributeAtPath("/R/A_03.xformOp:translate").Get(t)
                                                   for t in (5, 6, 7)]
+
+
+def test_verify_of_a_keep_layers_file_sees_a_changed_op(tmp_path):
+    """--keep-layers files keep transforms in their layers: `verify --source` checks them there."""
+    src = write_xform_stage(str(tmp_path / "ops.usda"), frames=8)
+    dst, _ = _encode(src, tmp_path, keep_layers=True)
+    assert verify_against_source(dst, src)["violations"] == []
+    changed_dir = tmp_path / "changed"
+    changed_dir.mkdir()
+    changed = str(changed_dir / "ops.usda")   # the same layer name
+    stage = Usd.Stage.Open(src)
+    stage.GetAttributeAtPath("/Root/B_1.xformOp:rotateY").Set(1.5, 4)
+    stage.GetRootLayer().Export(changed)
+    violations = verify_against_source(dst, changed)["violations"]
+    assert [v for v in violations if v.startswith("/Root/B_1.xformOp:rotateY:")], violations
