@@ -209,3 +209,125 @@ def test_the_benchmarks_crowd_row(tmp_path, monkeypatch):
     assert row.startswith("| crowd of 20 meshes under animated Xforms, 30 frames |")
     assert f"{crowd['usdc_bytes'] / 1e6:.2f}" in row and f"{crowd['xform_bytes'] / 1e3:.1f}" in row
     assert os.listdir(str(tmp_path)) == []
+
+
+def test_batch_encodes_a_stage_whose_only_animation_is_transforms(tmp_path, every_group):
+    from pipeline.batch import run_batch
+    from pxr import UsdGeom
+    src = tmp_path / "src"
+    src.mkdir()
+    stage = Usd.Stage.CreateNew(str(src / "walk.usda"))
+    for k in range(3):
+        op = UsdGeom.Xform.Define(stage, f"/R/A_{k}").AddTranslateOp()
+        for t in range(4):
+            op.Set(Gf.Vec3d(k + 0.1 * t, 0, 0), t)
+    stage.GetRootLayer().Save()
+    run_batch(str(src), str(tmp_path / "out"), {"tolerance": 1e-3}, workers=1)
+    assert os.path.exists(tmp_path / "out" / "walk.animz")
+    # --keep-layers files keep transforms in their layers: nothing to code, skipped (not failed)
+    records = run_batch(str(src), str(tmp_path / "kept"), {"tolerance": 1e-3, "keep_layers": True}, workers=1)
+    assert [r["status"] for r in records] == ["skipped"]
+
+
+@pytest.mark.parametrize("type_name", ["float3[]", "string", "int3"])
+def test_an_op_of_a_non_float_value_type_stays_in_the_stored_layer(tmp_path, every_group, type_name):
+    """Xform ops hold half, float or double scalars, vectors, quaternions or matrices; an
+    attribute named like one with another type is not an op to code: kept as authored."""
+    from pxr import UsdGeom, Vt
+    value = {"float3[]": lambda t: Vt.Vec3fArray([Gf.Vec3f(t, 0, 0)]), "string": lambda t: f"s{t}",
+             "int3": lambda t: Gf.Vec3i(t, 1, 2)}[type_name]
+    src = str(tmp_path / "odd.usda")
+    stage = Usd.Stage.CreateNew(src)
+    for k in range(3):
+        prim = UsdGeom.Xform.Define(stage, f"/R/A_{k}").GetPrim()
+        good, odd = UsdGeom.Xformable(prim).AddTranslateOp(), prim.CreateAttribute(
+            "xformOp:translate:odd", Sdf.ValueTypeNames.Find(type_name))
+        for t in range(4):
+            good.Set(Gf.Vec3d(k + 0.1 * t, 0, 0), t)
+            odd.Set(value(t), t)
+    stage.GetRootLayer().Save()
+    dst, _ = _encode(src, tmp_path)
+    assert [g["members"] for g in _groups(dst)] == [[f"/R/A_{k}.xformOp:translate" for k in range(3)]]
+    decoded_stage = Usd.Stage.Open(_decode(dst, tmp_path))
+    decoded = decoded_stage.GetAttributeAtPath("/R/A_1.xformOp:translate:odd")
+    assert [decoded.Get(t) for t in range(4)] == [value(t) for t in range(4)]
+    assert verify_against_source(dst, src)["violations"] == []
+
+
+def test_decode_frames_of_a_file_whose_only_tracks_are_xform_groups(tmp_path):
+    """`--frames` counts the attribute tracks' times too: a range holding only transforms'
+    samples is decoded, and one holding none is a one-line error."""
+    import subprocess
+    import sys
+    from pxr import UsdGeom
+    src = str(tmp_path / "walk.usda")
+    stage = Usd.Stage.CreateNew(src)
+    for k in range(40):
+        op = UsdGeom.Xform.Define(stage, f"/R/A_{k:02d}").AddTranslateOp()
+        for t in range(10):
+            op.Set(Gf.Vec3d(k + 0.1 * t, 0, 0), t)
+    stage.GetRootLayer().Save()
+    dst, _ = _encode(src, tmp_path)
+    out = tmp_path / "cut.usda"
+    cli = [sys.executable, "-m", "pipeline.cli", "decode", dst, "-o", str(out), "--frames"]
+    r = subprocess.run(cli + ["3:6"], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    cut = Usd.Stage.Open(str(out))
+    assert cut.GetAttributeAtPath("/R/A_07.xformOp:translate").GetTimeSamples() == [3.0, 4.0, 5.0]
+    r = subprocess.run(cli + ["30:40"], capture_output=True, text=True)
+    assert r.returncode != 0 and r.stderr.startswith("animz: error:") and "0..9" in r.stderr
+
+
+def test_a_frame_of_a_file_without_point_tracks_points_to_attribute(tmp_path, every_group):
+    from pxr import UsdGeom
+    from stages.errors import FrameNotFoundError
+    src = str(tmp_path / "walk.usda")
+    stage = Usd.Stage.CreateNew(src)
+    op = UsdGeom.Xform.Define(stage, "/R/A").AddTranslateOp()
+    for t in range(4):
+        op.Set(Gf.Vec3d(0.1 * t, 0, 0), t)
+    stage.GetRootLayer().Save()
+    dst, _ = _encode(src, tmp_path)
+    with pipeline.open(dst) as reader, pytest.raises(FrameNotFoundError, match="no point tracks.*--attribute"):
+        reader.frame(2.0)
+
+
+def test_decode_frames_past_an_xform_groups_last_sample_holds_its_value(tmp_path):
+    """A slice keeps the values the whole stage shows over it: a group whose samples end
+    before the slice gets its held value at the slice's start (as the stored layer's ops do)."""
+    from pxr import UsdGeom
+    from production_xforms import _mesh
+    src = str(tmp_path / "held.usda")
+    stage = Usd.Stage.CreateNew(src)
+    for k in range(40):
+        op = UsdGeom.Xform.Define(stage, f"/R/A_{k:02d}").AddTranslateOp()
+        for t in range(10):
+            op.Set(Gf.Vec3d(k + 0.1 * t, 0.3 * t, 0), t)
+    _mesh(stage, "/R/A_00/M", 20)
+    stage.GetRootLayer().Save()
+    dst, _ = _encode(src, tmp_path)
+    assert _groups(dst)
+    whole, cut = Usd.Stage.Open(_decode(dst, tmp_path)), Usd.Stage.Open(_decode(dst, tmp_path, 12, 15))
+    for t in (12, 13, 14):
+        assert cut.GetAttributeAtPath("/R/A_03.xformOp:translate").Get(t) == \
+            whole.GetAttributeAtPath("/R/A_03.xformOp:translate").Get(t)
+    part = Usd.Stage.Open(_decode(dst, tmp_path, 5, 8))
+    inside = part.GetAttributeAtPath("/R/A_03.xformOp:translate")
+    assert inside.GetTimeSamples() == [5.0, 6.0, 7.0]
+    assert [inside.Get(t) for t in (5, 6, 7)] == [whole.GetAttributeAtPath("/R/A_03.xformOp:translate").Get(t)
+                                                  for t in (5, 6, 7)]
+
+
+def test_verify_of_a_keep_layers_file_sees_a_changed_op(tmp_path):
+    """--keep-layers files keep transforms in their layers: `verify --source` checks them there."""
+    src = write_xform_stage(str(tmp_path / "ops.usda"), frames=8)
+    dst, _ = _encode(src, tmp_path, keep_layers=True)
+    assert verify_against_source(dst, src)["violations"] == []
+    changed_dir = tmp_path / "changed"
+    changed_dir.mkdir()
+    changed = str(changed_dir / "ops.usda")   # the same layer name
+    stage = Usd.Stage.Open(src)
+    stage.GetAttributeAtPath("/Root/B_1.xformOp:rotateY").Set(1.5, 4)
+    stage.GetRootLayer().Export(changed)
+    violations = verify_against_source(dst, changed)["violations"]
+    assert [v for v in violations if v.startswith("/Root/B_1.xformOp:rotateY:")], violations
