@@ -248,7 +248,7 @@ def encode_file(src: str, dst: str, options: EncodeOptions, progress=None, worke
         reader = UsdMeshReader(src)
         attributes = attribute_tracks(reader, options)
         if not reader.tracks and not attributes:
-            raise InputError(f"{src}: no time-sampled geometry (mesh points or numeric arrays on geometry prims)")
+            raise InputError(_nothing_to_compress(src, reader.stage))
         summary = EncodeSummary(source=src, output=dst, source_bytes=stage_source_bytes(reader.stage, src))
 
         def write(fh):
@@ -262,6 +262,17 @@ def encode_file(src: str, dst: str, options: EncodeOptions, progress=None, worke
     summary.output_bytes = os.path.getsize(dst)
     summary.seconds = _time.perf_counter() - started
     return summary
+
+
+def _nothing_to_compress(src: str, stage) -> str:
+    """Why a stage has no track: no animation on geometry at all, or transforms too small to code."""
+    from stages.xforms import MIN_RAW_BYTES, animated_ops
+    ops = animated_ops(stage)
+    if ops:
+        return (f"{src}: nothing to compress: its only animation is {len(ops)} transform op(s) with fewer than "
+                f"{MIN_RAW_BYTES} bytes of samples per group, which stay as authored (no mesh points or "
+                f"numeric arrays on geometry prims are time-sampled)")
+    return f"{src}: no time-sampled geometry (mesh points or numeric arrays on geometry prims)"
 
 
 def attribute_tracks(reader: UsdMeshReader, options: EncodeOptions, xforms: bool = True) -> list:

@@ -4,7 +4,7 @@ import shutil
 
 import numpy as np
 import pytest
-from pxr import Gf, Sdf, Usd
+from pxr import Gf, Sdf, Usd, UsdGeom
 
 import pipeline
 from pipeline.encoder import EncodeOptions, encode_file
@@ -331,3 +331,16 @@ def test_verify_of_a_keep_layers_file_sees_a_changed_op(tmp_path):
     stage.GetRootLayer().Export(changed)
     violations = verify_against_source(dst, changed)["violations"]
     assert [v for v in violations if v.startswith("/Root/B_1.xformOp:rotateY:")], violations
+
+
+def test_a_stage_animating_only_small_transforms_is_refused_saying_why(tmp_path):
+    from stages.errors import InputError
+    src = str(tmp_path / "tiny.usda")
+    stage = Usd.Stage.CreateNew(src)
+    op = UsdGeom.Xform.Define(stage, "/Rig").AddTranslateOp()
+    for t in range(4):
+        op.Set(Gf.Vec3d(t, 0, 0), t)
+    stage.GetRootLayer().Save()
+    with pytest.raises(InputError, match="only animation is 1 transform op"):
+        encode_file(src, str(tmp_path / "o.animz"), EncodeOptions(tolerance=1e-3))
+    assert not os.path.exists(tmp_path / "o.animz")
