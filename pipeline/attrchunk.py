@@ -36,27 +36,43 @@ SMALL_LATTICE = 1 << 27  # residuals of order-2 temporal + parent spatial predic
 SEARCH_LAYOUTS = (ResidualLayout("native", "fva"), ResidualLayout("native", "avf"))
 
 
-def measure_frames(kind: str, quantizer, values: np.ndarray) -> float:
+def measure_frames(kind: str, quantizer, values: np.ndarray, lattice: np.ndarray | None = None) -> float:
     """Largest error of a chunk's round trip through ``quantizer`` in the kind's own terms
-    (``error_in_own_terms``), one frame at a time (bounded memory)."""
+    (``error_in_own_terms``), one frame at a time (bounded memory); the codes go into
+    ``lattice`` (``lattice_for``) when one is given."""
     worst = 0.0
-    for f in range(values.shape[0]):
-        frame = values[f:f + 1]
-        decoded = quantizer.decode(quantizer.encode(frame), None, frame.shape)
-        worst = max(worst, error_in_own_terms(kind, frame[0], decoded[0]))
+    for original, decoded in _round_trip(quantizer, values, lattice):
+        worst = max(worst, error_in_own_terms(kind, original, decoded))
     return worst
 
 
-def quantize_frames(quantizer, values: np.ndarray) -> np.ndarray:
-    """(N, V, W) lattice, frame by frame (the kind transforms' float64 temporaries stay one
-    frame big); int32 when every value and residual fits (half the memory of int64)."""
+def _round_trip(quantizer, values: np.ndarray, lattice: np.ndarray | None):
+    """(original, decoded) frames of ``values`` through ``quantizer``, the codes of frame f
+    written to ``lattice[f]`` (when given) as ``quantize_frames`` writes them."""
+    for f in range(values.shape[0]):
+        frame = values[f:f + 1]
+        codes = quantizer.encode(frame)
+        if lattice is not None:
+            lattice[f] = codes[0]
+        yield frame[0], quantizer.decode(codes, None, frame.shape)[0]
+
+
+def lattice_for(quantizer, values: np.ndarray) -> np.ndarray:
+    """An empty (N, V, W) lattice for ``quantizer``'s codes of ``values``: int32 when every
+    value and residual fits (half the memory of int64), else int64."""
     width = quantizer.encoded_shape(values.shape)[2]
     small = isinstance(quantizer, _VECTOR_QUANTIZERS) or isinstance(quantizer, ComponentQuantizer) and \
         _max_abs_finite(values)[0] / min(quantizer.steps) < SMALL_LATTICE - 1 or \
         isinstance(quantizer, OctahedralLengthQuantizer) and \
         2.0 * _max_abs_finite(values)[0] / quantizer.length_step < SMALL_LATTICE - 1 or \
         isinstance(quantizer, IntegerQuantizer) and values.dtype.itemsize <= 2
-    lattice = np.empty(values.shape[:2] + (width,), np.int32 if small else np.int64)
+    return np.empty(values.shape[:2] + (width,), np.int32 if small else np.int64)
+
+
+def quantize_frames(quantizer, values: np.ndarray) -> np.ndarray:
+    """(N, V, W) lattice (``lattice_for``), frame by frame (the kind transforms' float64
+    temporaries stay one frame big)."""
+    lattice = lattice_for(quantizer, values)
     for f in range(values.shape[0]):
         lattice[f] = quantizer.encode(values[f:f + 1])[0]
     return lattice
@@ -78,43 +94,50 @@ def _lossless(dtype: str):
 
 
 def _by_bits(cls, bits: int, dtype: str, values, kind, limit_deg):
-    """The fewest-bits quantiser from ``bits`` up whose measured error is within the bound."""
+    """(quantiser, measured error, its lattice) with the fewest bits from ``bits`` up whose
+    measured error is within the bound, or (None, None, None). One lattice serves every
+    trial (its dtype and width do not depend on the bits)."""
+    lattice = None
     for b in range(bits, MAX_BITS + 1):
         q = cls(bits=b, dtype=dtype)
-        error = measure_frames(kind, q, values)
+        if lattice is None:
+            lattice = lattice_for(q, values)
+        error = measure_frames(kind, q, values, lattice)
         if error <= limit_deg:
-            return q, error
-    return None, None
+            return q, error, lattice
+    return None, None, None
 
 
 def _with_length(values: np.ndarray, angle: float, length: float, top: float):
-    """(octahedral-length quantiser, measured angle) with the fewest direction bits whose
-    measured errors are within ``angle`` degrees and ``length``, or (None, None). The length
-    step leaves half an output ulp per component; where the vector's rounding takes more, a
-    step half as large is tried."""
+    """(octahedral-length quantiser, measured angle, its lattice) with the fewest direction
+    bits whose measured errors are within ``angle`` degrees and ``length``, or (None, None,
+    None). The length step leaves half an output ulp per component; where the vector's
+    rounding takes more, a step half as large is tried."""
     try:
         step = step_for_absolute(length, math.sqrt(3.0) * top, values.dtype.name)
     except ToleranceError:
-        return None, None
+        return None, None, None
     for s in (step, step / 2):
+        lattice = None
         for bits in range(bits_for_angle(math.radians(angle)), MAX_BITS + 1):
             q = OctahedralLengthQuantizer(bits, s, values.dtype.name)
-            angle_off, length_off = measure_with_length(q, values)
+            if lattice is None:
+                lattice = lattice_for(q, values)   # its dtype depends on the step, not the bits
+            angle_off, length_off = measure_with_length(q, values, lattice)
             if length_off > length:
                 break   # more direction bits do not shorten the length's error
             if angle_off <= angle:
-                return q, angle_off
-    return None, None
+                return q, angle_off, lattice
+    return None, None, None
 
 
-def measure_with_length(quantizer, values: np.ndarray) -> tuple:
-    """(largest angle in degrees, largest length error) of a round trip, frame by frame."""
+def measure_with_length(quantizer, values: np.ndarray, lattice: np.ndarray | None = None) -> tuple:
+    """(largest angle in degrees, largest length error) of a round trip, frame by frame (the
+    codes into ``lattice`` when given)."""
     worst_angle = worst_length = 0.0
-    for f in range(values.shape[0]):
-        frame = values[f:f + 1]
-        decoded = quantizer.decode(quantizer.encode(frame), None, frame.shape)
-        worst_angle = max(worst_angle, error_in_own_terms("unit_vector", frame[0], decoded[0]))
-        worst_length = max(worst_length, length_error(frame[0], decoded[0]))
+    for original, decoded in _round_trip(quantizer, values, lattice):
+        worst_angle = max(worst_angle, error_in_own_terms("unit_vector", original, decoded))
+        worst_length = max(worst_length, length_error(original, decoded))
     return worst_angle, worst_length
 
 
@@ -124,38 +147,45 @@ def choose_quantizer(kind: str, bound: dict, values: np.ndarray, length: float |
     that are not unit length when ``length``, their length bound, is None) are kept exactly
     instead: the bound always holds. With ``length``, such normals are a direction within the
     angle and a length within ``length``."""
+    quantizer, error, _ = _choose(kind, bound, values, length)
+    return quantizer, error
+
+
+def _choose(kind: str, bound: dict, values: np.ndarray, length: float | None):
+    """``choose_quantizer``'s choice and the lattice its measurement wrote (None where
+    nothing was measured: ``quantize_frames`` makes it)."""
     dtype = values.dtype.name
     lossless = _lossless(dtype)
     if bound.get("lossless") or isinstance(lossless, IntegerQuantizer):
-        return lossless, 0.0
+        return lossless, 0.0, None
     top, finite = _max_abs_finite(values)
     if not finite:
-        return lossless, 0.0
+        return lossless, 0.0, None
     if kind in ("unit_vector", "rotation") and values.ndim == 3 and values.shape[-1] == (3 if kind == "unit_vector" else 4):
         angle = float(bound["angle_deg"])
         rows = values.reshape(-1, values.shape[-1])
+        q = None
         if is_unit(rows):
             if kind == "unit_vector":
-                q, error = _by_bits(OctahedralQuantizer, bits_for_angle(math.radians(angle)), dtype, values, kind, angle)
+                q, error, lattice = _by_bits(OctahedralQuantizer, bits_for_angle(math.radians(angle)), dtype, values, kind, angle)
             else:
-                q, error = _by_bits(QuaternionQuantizer, bits_for_rotation(math.radians(angle)), dtype, values, kind, angle)
+                q, error, lattice = _by_bits(QuaternionQuantizer, bits_for_rotation(math.radians(angle)), dtype, values, kind, angle)
         elif kind == "unit_vector" and length is not None:
-            q, error = _with_length(values, angle, length, top)
-        else:
-            q = None
-        return (q, error) if q is not None else (lossless, 0.0)
+            q, error, lattice = _with_length(values, angle, length, top)
+        return (q, error, lattice) if q is not None else (lossless, 0.0, None)
     limit = float(bound.get("tolerance", bound.get("absolute", 0.0)))
     per_component = limit / math.sqrt(max(values.shape[-1], 1)) if kind in POINT_LIKE and values.ndim == 3 else limit
     try:
         step = step_for_absolute(per_component, top, dtype)
     except ToleranceError:
-        return lossless, 0.0
+        return lossless, 0.0, None
     components = values.shape[-1] if values.ndim == 3 else 1
     q = ComponentQuantizer(steps=(step,) * components, dtype=dtype)
-    error = measure_frames(kind, q, values)
+    lattice = lattice_for(q, values)
+    error = measure_frames(kind, q, values, lattice)
     if error > limit:
-        return lossless, 0.0
-    return q, error
+        return lossless, 0.0, None
+    return q, error, lattice
 
 
 def _best_plan(lattice: np.ndarray, forest: SpanningForest) -> tuple:
@@ -205,8 +235,9 @@ def encode_attribute_chunk(values: np.ndarray, forest: SpanningForest, kind: str
         tolerance = None if bound.get("lossless") else float(bound["tolerance"])
         chunk = encode_chunk(values, forest, tolerance, zstd_level, ("delta", "velocity"), effort)
         return {**chunk.meta, **base}, chunk.body, chunk.max_error
-    quantizer, error = choose_quantizer(kind, bound, values, length)
-    lattice = quantize_frames(quantizer, values)
+    quantizer, error, lattice = _choose(kind, bound, values, length)
+    if lattice is None:
+        lattice = quantize_frames(quantizer, values)   # the measurement wrote none (values kept exactly)
     entropy = ZstdResidualCodec(zstd_level, long_distance=effort == "fast")
     if count > 1:
         temporal, spatial, layout = _best_plan(lattice, forest)
