@@ -57,14 +57,18 @@ def _round_trip(quantizer, values: np.ndarray, lattice: np.ndarray | None):
         yield frame[0], quantizer.decode(codes, None, frame.shape)[0]
 
 
-def lattice_for(quantizer, values: np.ndarray) -> np.ndarray:
+def lattice_for(quantizer, values: np.ndarray, top: float | None = None) -> np.ndarray:
     """An empty (N, V, W) lattice for ``quantizer``'s codes of ``values``: int32 when every
-    value and residual fits (half the memory of int64), else int64."""
+    value and residual fits (half the memory of int64), else int64 (``top``: the values'
+    largest finite magnitude, when the caller has it)."""
     width = quantizer.encoded_shape(values.shape)[2]
+    scaled = isinstance(quantizer, (ComponentQuantizer, OctahedralLengthQuantizer))
+    if scaled and top is None:
+        top = _max_abs_finite(values)[0]
     small = isinstance(quantizer, _VECTOR_QUANTIZERS) or isinstance(quantizer, ComponentQuantizer) and \
-        _max_abs_finite(values)[0] / min(quantizer.steps) < SMALL_LATTICE - 1 or \
+        top / min(quantizer.steps) < SMALL_LATTICE - 1 or \
         isinstance(quantizer, OctahedralLengthQuantizer) and \
-        2.0 * _max_abs_finite(values)[0] / quantizer.length_step < SMALL_LATTICE - 1 or \
+        2.0 * top / quantizer.length_step < SMALL_LATTICE - 1 or \
         isinstance(quantizer, IntegerQuantizer) and values.dtype.itemsize <= 2
     return np.empty(values.shape[:2] + (width,), np.int32 if small else np.int64)
 
@@ -122,7 +126,7 @@ def _with_length(values: np.ndarray, angle: float, length: float, top: float):
         for bits in range(bits_for_angle(math.radians(angle)), MAX_BITS + 1):
             q = OctahedralLengthQuantizer(bits, s, values.dtype.name)
             if lattice is None:
-                lattice = lattice_for(q, values)   # its dtype depends on the step, not the bits
+                lattice = lattice_for(q, values, top)   # its dtype depends on the step, not the bits
             angle_off, length_off = measure_with_length(q, values, lattice)
             if length_off > length:
                 break   # more direction bits do not shorten the length's error
@@ -181,7 +185,7 @@ def _choose(kind: str, bound: dict, values: np.ndarray, length: float | None):
         return lossless, 0.0, None
     components = values.shape[-1] if values.ndim == 3 else 1
     q = ComponentQuantizer(steps=(step,) * components, dtype=dtype)
-    lattice = lattice_for(q, values)
+    lattice = lattice_for(q, values, top)
     error = measure_frames(kind, q, values, lattice)
     if error > limit:
         return lossless, 0.0, None
