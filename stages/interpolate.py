@@ -21,8 +21,8 @@ from stages.errors import FormatError
 def interpolate_frames(key: np.ndarray, labels: np.ndarray, params: np.ndarray, times, target_time) -> np.ndarray:
     t0 = times[0]
     span = (target_time - t0) or 1.0
-    return np.stack([apply_affine(key, labels, params.astype(np.float64), (t - t0) / span)
-                     for t in times]).astype(np.float32)
+    params = params.astype(np.float64)   # once, not per frame
+    return np.stack([apply_affine(key, labels, params, (t - t0) / span) for t in times]).astype(np.float32)
 
 
 @register
