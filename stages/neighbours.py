@@ -9,10 +9,15 @@ import numpy as np
 from stages.read import Topology
 
 
+def _no_edges() -> Topology:
+    """No faces: every element a root of its own (the forest has no edges)."""
+    return Topology(np.zeros(0, np.int32), np.zeros(0, np.int32))
+
+
 def chain(vertices: int) -> Topology:
     """2-gons (i-1, i): each element's forest parent is the one before it."""
     if vertices < 2:
-        return Topology(np.zeros(0, np.int32), np.zeros(0, np.int32))
+        return _no_edges()
     pairs = np.stack([np.arange(vertices - 1), np.arange(1, vertices)], 1).ravel()
     return Topology(np.full(vertices - 1, 2, np.int32), pairs.astype(np.int32))
 
@@ -53,7 +58,7 @@ def neighbour_structure(neighbours: str, sources, time, vertices: int, points: i
     the prim's structure attributes (mesh counts and indices, or curve counts), ``points`` its
     point count. Falls back to a chain when the values do not match the structure."""
     if neighbours == "none":
-        return Topology(np.zeros(0, np.int32), np.zeros(0, np.int32))
+        return _no_edges()
     if neighbours == "curves":
         return curves(np.asarray(sources[0].Get(time) or [], np.int64), vertices)
     if neighbours in ("mesh", "corners"):
