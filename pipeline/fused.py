@@ -68,15 +68,10 @@ def _affine(affine, common, key, ctx, shape, last, upto, step, separate):
                                 separate=separate)
 
 
-FUSED = {
-    (UNIFORM, TEMPORAL, SPATIAL, TRANSPOSE, PLANES): functools.partial(_decode_inter, uniform=True, predictor=_temporal),
-    (FLOAT_BITS, TEMPORAL, SPATIAL, TRANSPOSE, PLANES): functools.partial(_decode_inter, uniform=False,
-                                                                          predictor=_temporal),
-    (UNIFORM, AFFINE, SPATIAL, TRANSPOSE, PLANES): functools.partial(_decode_inter, uniform=True, predictor=_affine),
-    (FLOAT_BITS, AFFINE, SPATIAL, TRANSPOSE, PLANES): functools.partial(_decode_inter, uniform=False,
-                                                                        predictor=_affine),
-    (TREE_DELTA, TRANSPOSE, PLANES): _decode_key,
-}
+FUSED = {(quantizer, temporal, SPATIAL, TRANSPOSE, PLANES):
+         functools.partial(_decode_inter, uniform=quantizer == UNIFORM, predictor=predictor)
+         for quantizer in (UNIFORM, FLOAT_BITS) for temporal, predictor in ((TEMPORAL, _temporal), (AFFINE, _affine))}
+FUSED[(TREE_DELTA, TRANSPOSE, PLANES)] = _decode_key
 
 
 def kernel_for(signature: tuple):
