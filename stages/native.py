@@ -159,7 +159,7 @@ def _decode(frames_kernel: str, frame_kernel: str, args: tuple, vertices: int, u
 
 def quantize(points: np.ndarray, step: float, dtype=np.int64) -> np.ndarray:
     """``UniformQuantizer.encode`` of float32 points; ``dtype`` int32 only when the caller has
-    checked the values fit (``stages.quantize.lattice_dtype``)."""
+    checked the values fit (``pipeline.chunk.quantize_points``)."""
     points = np.ascontiguousarray(points, dtype=np.float32)
     out = np.empty(points.shape, dtype)
     kernel = _lib.animz_quantize32 if out.dtype == np.int32 else _lib.animz_quantize
