@@ -151,7 +151,7 @@ def _segment_for_affine(lattice: np.ndarray, forest: SpanningForest):
     """Paper section 2.3 on the chunk: motion from its first to its last frame, 8-4 cells."""
     from stages.segment import MotionSphereSegmenter  # scipy: imported only when encoding affine
     segmenter = MotionSphereSegmenter("8-4", 1, static_threshold=1.0, min_size=16, max_segments=16)
-    labels = segmenter.segment(_wide(lattice[0]), _wide(lattice[-1]), forest.graph)
+    labels = segmenter.segment(lattice[0], lattice[-1], forest.graph)  # it reads them as float64 (exact)
     return labels, segmenter
 
 
