@@ -158,7 +158,7 @@ class Reader:
         return ref.meta
 
     def _qualified(self, entry: dict) -> str:
-        return f"{entry['layer']}:{entry['path']}" if self.keep_layers is not None else entry["path"]
+        return self.join(entry["layer"], entry["path"]) if self.keep_layers is not None else entry["path"]
 
     def _track_id(self, track) -> int:
         if track is None:
@@ -201,6 +201,12 @@ class Reader:
         if not isinstance(shared, list) or not all(isinstance(p, str) and p in self.tracks for p in shared):
             raise FormatError(f"{self.path}: the layer record names unknown tracks")
         return shared
+
+    @staticmethod
+    def join(layer, path: str) -> str:
+        """A keep-layers file's name of the track or attribute ``path`` of ``layer``:
+        ``LAYER:PATH``, what ``split`` takes apart."""
+        return f"{layer}:{path}"
 
     def split(self, name: str) -> tuple:
         """(layer name or None, prim or attribute path) of a track or attribute name."""

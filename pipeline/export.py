@@ -98,7 +98,7 @@ def write_attribute_frame(reader, path: str, time: float, values: np.ndarray, ou
         raise ConfigError(f"{path} is a group of {len(info['members'])} animated xform ops (values: one row per "
                           f"prim in {info['members'][0]}, ...); write it as .npy or --json")
     layer = reader.split(path)[0]
-    prim_path = f"{layer}:{info['prim']}" if layer else info["prim"]  # a keep-layers file: LAYER:PATH
+    prim_path = reader.join(layer, info["prim"]) if layer else info["prim"]
     indices = f"{path}:indices" if f"{path}:indices" in reader.attributes else None
 
     def define(stage, own_type):
