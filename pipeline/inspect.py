@@ -97,11 +97,11 @@ def _source_readers(reader, source: str) -> list:
     from stages.read import UsdMeshReader
     if reader.keep_layers is None:
         return [("", UsdMeshReader(source))]
-    from pipeline.layerset import composed_types, layer_view, source_layers
+    from pipeline.layerencode import layer_reader
+    from pipeline.layerset import composed_types, source_layers
     from stages.read import open_stage
     types = composed_types(open_stage(source))
-    return [(f"{s.name}:", UsdMeshReader(f"{source} (layer {s.name})", stage=layer_view(s, types)))
-            for s in source_layers(source)]
+    return [(f"{s.name}:", layer_reader(source, s, types)) for s in source_layers(source)]
 
 
 def verify_against_source(path: str, source: str) -> dict:

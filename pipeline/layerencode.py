@@ -14,7 +14,8 @@ from stages.read import UsdMeshReader, open_stage
 POSITION_BOUND = "each track's own, as a flattened file: from its first frame in its layer's time"
 
 
-def _layer_reader(src: str, source, types) -> UsdMeshReader:
+def layer_reader(src: str, source, types) -> UsdMeshReader:
+    """The tracks of layer ``source`` of ``src`` alone (``types``: the composed stage's prim types)."""
     return UsdMeshReader(f"{src} (layer {source.name})", stage=layer_view(source, types))
 
 
@@ -30,7 +31,7 @@ def encode_layers_into(fh, src: str, options, summary, progress=None, workers: i
     types = composed_types(open_stage(src))
     plans = []  # (source, point entries, attribute tracks, compressed spec paths, shared topology tracks)
     for source in sources:
-        reader = _layer_reader(src, source, types)
+        reader = layer_reader(src, source, types)
         attributes = attribute_tracks(reader, options, xforms=False)  # a layer's transforms stay in it
         compressed = {f"{t.path}.points": t.blocked for t in reader.tracks}
         compressed.update({a.path: a.blocked for a in attributes})
@@ -57,7 +58,7 @@ def encode_layers_into(fh, src: str, options, summary, progress=None, workers: i
         for source, entries, attributes, _, _ in plans:
             if not entries and not attributes:
                 continue
-            reader = _layer_reader(src, source, types)
+            reader = layer_reader(src, source, types)
             if [t.path for t in reader.tracks] != [e["path"] for e in entries]:
                 raise InputError(f"{src}: layer {source.name} changed while it was encoded")
             ids.prefix = f"{source.name}:"
