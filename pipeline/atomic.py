@@ -18,3 +18,34 @@ def atomic_output(path: str, keep_suffix: bool = True):
     finally:
         if os.path.exists(tmp):
             os.unlink(tmp)
+
+
+def remove_stale(folder: str, pid_of, remove) -> None:
+    """``remove(path)`` each entry of ``folder`` that is the temporary of a process that is gone:
+    ``pid_of(entry)``, the PID its name holds (digits) or None when it is no temporary."""
+    try:
+        entries = os.listdir(folder)
+    except OSError:
+        return
+    for entry in entries:
+        pid = pid_of(entry)
+        if pid is not None and pid.isdigit() and not running(int(pid)):
+            remove(os.path.join(folder, entry))
+
+
+def running(pid: int) -> bool:
+    """Whether process ``pid`` may still write: it exists and is not a zombie (a killed
+    worker stays one until something reaps it, which can take a while in a container)."""
+    try:
+        with open(f"/proc/{pid}/stat") as fh:
+            if fh.read().rsplit(")", 1)[-1].split()[0] == "Z":
+                return False
+    except (OSError, IndexError):
+        pass  # no /proc (not Linux), or the process is gone: os.kill decides
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        pass
+    return True

@@ -11,7 +11,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from pipeline import __version__
-from pipeline.atomic import atomic_output
+from pipeline.atomic import atomic_output, remove_stale, running as _running  # _running: tests use it
 from pipeline import chunkmeta
 from pipeline.choices import EFFORTS, MODES, PREDICTORS, TOPOLOGY_LEVELS
 from pipeline.chain import ChainContext
@@ -181,35 +181,15 @@ class EncodeSummary:
 def remove_stale_temporaries(dst: str) -> None:
     """Delete ``dst.tmp-PID`` files left by encoders that were killed (their PID is gone)."""
     folder, name = os.path.split(os.path.abspath(dst))
-    try:
-        entries = os.listdir(folder)
-    except OSError:
-        return
-    for entry in entries:
-        if entry.startswith(name + ".tmp-") and entry[len(name) + 5:].isdigit():
-            if not _running(int(entry[len(name) + 5:])):
-                try:
-                    os.unlink(os.path.join(folder, entry))
-                except OSError:
-                    pass
+    prefix = name + ".tmp-"
 
+    def unlink(path):
+        try:
+            os.unlink(path)
+        except OSError:
+            pass
 
-def _running(pid: int) -> bool:
-    """Whether process ``pid`` may still write: it exists and is not a zombie (a killed
-    worker stays one until something reaps it, which can take a while in a container)."""
-    try:
-        with open(f"/proc/{pid}/stat") as fh:
-            if fh.read().rsplit(")", 1)[-1].split()[0] == "Z":
-                return False
-    except (OSError, IndexError):
-        pass  # no /proc (not Linux), or the process is gone: os.kill decides
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        pass
-    return True
+    remove_stale(folder, lambda entry: entry[len(prefix):] if entry.startswith(prefix) else None, unlink)
 
 
 @dataclass

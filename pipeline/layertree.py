@@ -10,7 +10,7 @@ import posixpath
 import shutil
 import tempfile
 
-from pipeline.atomic import atomic_output
+from pipeline.atomic import atomic_output, remove_stale
 from stages.errors import ConfigError, FormatError
 
 
@@ -111,15 +111,10 @@ TREE_PREFIX = ".animz-tree-"  # then the decoder's PID: a killed decoder's folde
 
 def remove_stale_trees(folder: str) -> None:
     """Delete the temporary trees of keep-layers decoders that were killed (their PID is gone)."""
-    from pipeline.encoder import _running
-    try:
-        entries = os.listdir(folder)
-    except OSError:
-        return
-    for entry in entries:
-        pid = entry[len(TREE_PREFIX):].split("-", 1)[0]
-        if entry.startswith(TREE_PREFIX) and pid.isdigit() and not _running(int(pid)):
-            shutil.rmtree(os.path.join(folder, entry), ignore_errors=True)
+    def pid_of(entry):
+        return entry[len(TREE_PREFIX):].split("-", 1)[0] if entry.startswith(TREE_PREFIX) else None
+
+    remove_stale(folder, pid_of, lambda path: shutil.rmtree(path, ignore_errors=True))
 
 
 def _refuse_arcs_to(root: str, files: list, out_path: str) -> None:
