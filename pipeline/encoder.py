@@ -204,10 +204,11 @@ def has_animated_geometry(src: str, keep_layers: bool = False) -> bool:
     whose files keep transforms in their layers) a group of animated xform ops large enough
     to be coded: what encode accepts."""
     from stages.attributes import discover
+    from stages.read import has_point_track, open_stage
     from stages.xforms import discover_xforms
-    reader = UsdMeshReader(src)
-    return bool(reader.tracks) or bool(discover(reader.stage, [])) or (
-        not keep_layers and bool(discover_xforms(reader.stage, [], lambda prim: None, lossless=True)))
+    stage = open_stage(src)   # not a whole UsdMeshReader, which reads every points sample of every mesh
+    return has_point_track(stage) or bool(discover(stage, [])) or (
+        not keep_layers and bool(discover_xforms(stage, [], lambda prim: None, lossless=True)))
 
 
 def total_frames(reader: UsdMeshReader) -> int:

@@ -89,27 +89,40 @@ def blocked_times(attr) -> tuple:
     return tuple(float(t) for t in attr.GetTimeSamples() if attr.Get(t) is None)
 
 
+def _meshes(stage):
+    """(prim path, UsdGeom.Mesh) of each mesh of ``stage``, instance proxies too."""
+    from pxr import Usd, UsdGeom
+
+    for prim in stage.Traverse(Usd.TraverseInstanceProxies(Usd.PrimDefaultPredicate)):
+        if prim.IsA(UsdGeom.Mesh):
+            yield str(prim.GetPath()), UsdGeom.Mesh(prim)
+
+
+def has_point_track(stage) -> bool:
+    """Whether ``UsdMeshReader`` would find a point track on ``stage`` (a mesh with a points
+    sample that is not a value block), reading samples only until the first such one."""
+    for _, mesh in _meshes(stage):
+        attr = mesh.GetPointsAttr()
+        if any(attr.Get(t) is not None for t in attr.GetTimeSamples()):
+            return True
+    return False
+
+
 class UsdMeshReader:
     """Tracks and frames of one USD stage."""
 
     def __init__(self, path: str, stage=None):
         """``stage``: an open stage to read instead of opening ``path`` (which then only names
         it in messages)."""
-        from pxr import Usd, UsdGeom
-
         self.path = path
         self.stage = open_stage(path) if stage is None else stage
         self._meshes = {}
         tracks = []
-        for prim in self.stage.Traverse(Usd.TraverseInstanceProxies(Usd.PrimDefaultPredicate)):
-            if not prim.IsA(UsdGeom.Mesh):
-                continue
-            mesh = UsdGeom.Mesh(prim)
+        for key, mesh in _meshes(self.stage):
             attr = mesh.GetPointsAttr()
             blocked = blocked_times(attr)
             times = tuple(float(t) for t in attr.GetTimeSamples() if float(t) not in blocked)
             if times:
-                key = str(prim.GetPath())
                 self._meshes[key] = mesh
                 tracks.append(TrackInfo(path=key, times=times, blocked=blocked))
         self.tracks = tracks
