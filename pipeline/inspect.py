@@ -149,7 +149,7 @@ def _verify_xforms(reader, src, violations: list) -> list:
     """Every animated xform op of the source against its group in the file, in the group's
     measure (translations Euclidean, orientations by angle, the rest per component)."""
     from pipeline.attrchunk import error_in_own_terms
-    from stages.read import blocked_times
+    from stages.read import sample_times
     from stages.xforms import animated_ops, ops_frame
 
     groups = [reader.attribute_info(p) for p in reader.attributes if "members" in reader.attribute_info(p)]
@@ -166,9 +166,7 @@ def _verify_xforms(reader, src, violations: list) -> list:
             continue
         times = [float(t) for t in reader.attribute_times(name)]
         for m in info["members"]:
-            attr = src.stage.GetAttributeAtPath(m)
-            blocked = blocked_times(attr)
-            if [float(t) for t in attr.GetTimeSamples() if float(t) not in blocked] != times:
+            if list(sample_times(src.stage.GetAttributeAtPath(m))[0]) != times:
                 violations.append(f"{m}: sample times differ from the source's")
         worst = 0.0
         for time, got in reader.attribute_frames(name):

@@ -19,7 +19,7 @@ import numpy as np
 from stages.errors import ConfigError, InputError
 from stages.neighbours import neighbour_structure
 from stages.normal_length import lengths
-from stages.read import blocked_times
+from stages.read import sample_times
 
 # Kinds (what a bound means): position and vector, Euclidean per element (vector: per second);
 # unit_vector and rotation, an angle in degrees; generic, absolute per component; integer, lossless.
@@ -176,12 +176,12 @@ def discover(stage, point_tracks) -> list:
             dtype, components = numeric
             kind = _kind(prim, name, attr.GetTypeName(), dtype, components)
             interpolation = _interpolation(prim, attr)
-            blocked = blocked_times(attr)
+            times, blocked = sample_times(attr)
             found.append(AttributeTrack(
                 path=path, prim=str(prim.GetPath()), attribute=name, type_name=str(attr.GetTypeName()),
                 dtype=dtype, components=components, kind=kind, interpolation=interpolation,
                 neighbours=_neighbours(prim, attr, interpolation),
-                times=tuple(float(t) for t in attr.GetTimeSamples() if float(t) not in blocked), blocked=blocked))
+                times=times, blocked=blocked))
     return found
 
 

@@ -83,10 +83,19 @@ def open_stage(path: str):
     return stage
 
 
+def sample_times(attr) -> tuple:
+    """(times, blocked) of ``attr``'s time samples: those with a value (the frames) and those
+    that are value blocks (``attr.Set(Sdf.ValueBlock(), t)``). Reads each sample once (USD has
+    no cheaper query for blocks through composition)."""
+    times, blocked = [], []
+    for t in attr.GetTimeSamples():
+        (blocked if attr.Get(t) is None else times).append(float(t))
+    return tuple(times), tuple(blocked)
+
+
 def blocked_times(attr) -> tuple:
-    """The time samples of ``attr`` that are value blocks (``attr.Set(Sdf.ValueBlock(), t)``).
-    Reads each sample once (USD has no cheaper query for blocks through composition)."""
-    return tuple(float(t) for t in attr.GetTimeSamples() if attr.Get(t) is None)
+    """The time samples of ``attr`` that are value blocks."""
+    return sample_times(attr)[1]
 
 
 def _meshes(stage):
@@ -119,9 +128,7 @@ class UsdMeshReader:
         self._meshes = {}
         tracks = []
         for key, mesh in _meshes(self.stage):
-            attr = mesh.GetPointsAttr()
-            blocked = blocked_times(attr)
-            times = tuple(float(t) for t in attr.GetTimeSamples() if float(t) not in blocked)
+            times, blocked = sample_times(mesh.GetPointsAttr())
             if times:
                 self._meshes[key] = mesh
                 tracks.append(TrackInfo(path=key, times=times, blocked=blocked))

@@ -24,7 +24,7 @@ import numpy as np
 
 from stages.attributes import DEFAULT_ANGLE_DEG, AttributeTrack, Bound
 from stages.errors import ConfigError
-from stages.read import blocked_times
+from stages.read import sample_times
 
 SHARE = 0.25   # each op's share of a descendant's position tolerance
 KIND = "xform"
@@ -107,8 +107,7 @@ def discover_xforms(stage, overrides, position_tolerance, lossless: bool) -> lis
     prim's position bound (None: lossless)."""
     groups: dict = {}
     for attr in sorted(animated_ops(stage), key=lambda a: str(a.GetPath())):
-        blocked = blocked_times(attr)
-        times = tuple(float(t) for t in attr.GetTimeSamples() if float(t) not in blocked)
+        times, blocked = sample_times(attr)
         chosen = _override(overrides, str(attr.GetPath()), attr.GetName(), op_type(attr))
         groups.setdefault((attr.GetName(), str(attr.GetTypeName()), times, blocked, chosen), []).append(attr)
     out = []
