@@ -15,11 +15,10 @@ import hashlib
 import os
 import posixpath
 import sys
-import tempfile
 from contextlib import contextmanager
 from dataclasses import dataclass
 
-from pipeline.usdio import TOPOLOGY_ATTRS
+from pipeline.usdio import TOPOLOGY_ATTRS, exported_bytes
 from stages.errors import InputError
 from stages.read import USD_SUFFIXES
 
@@ -149,12 +148,7 @@ def stored_layer(source: SourceLayer, by_real: dict, compressed: dict, shared: l
     for track in shared:
         for name in TOPOLOGY_ATTRS:
             copy.GetAttributeAtPath(Sdf.Path(track).AppendProperty(name)).ClearDefaultValue()
-    with tempfile.TemporaryDirectory(prefix="animz-") as tmp:
-        out = os.path.join(tmp, "layer.usdc")
-        if not copy.Export(out):
-            raise OSError(f"USD could not write the stored copy of {source.name}")
-        with open(out, "rb") as fh:
-            return fh.read()
+    return exported_bytes(copy, "layer.usdc", f"USD could not write the stored copy of {source.name}")
 
 
 def _asset_path(source: SourceLayer, path: str, by_real: dict) -> str:

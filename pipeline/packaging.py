@@ -62,18 +62,12 @@ def write_package(layer, out_path: str, assets: list, root_name: str) -> None:
     """Write ``layer`` and the ``assets`` [(meta, bytes)] as a usdz at ``out_path`` (the caller
     makes it atomic), its root layer named ``root_name`` (a .usdc), asset paths that named a
     packaged file rewritten package-relative."""
-    import tempfile
-
     from pxr import UsdUtils
 
+    from pipeline.usdio import exported_bytes
     names = {meta["source"]: meta["name"] for meta, _ in assets}
     UsdUtils.ModifyAssetPaths(layer, lambda path: names.get(path, path))
-    with tempfile.TemporaryDirectory(prefix="animz-usdz-") as tmp:
-        root = os.path.join(tmp, root_name)
-        if not layer.Export(root):
-            raise OSError(f"USD could not write {out_path}")
-        with open(root, "rb") as fh:
-            files = [(root_name, fh.read())]  # a usdz's first file is its root layer
+    files = [(root_name, exported_bytes(layer, root_name, f"USD could not write {out_path}"))]  # the root first
     write_usdz(out_path, files + [(meta["name"], body) for meta, body in assets])
 
 

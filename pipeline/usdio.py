@@ -56,9 +56,16 @@ def strip_animated(stage, attr_paths: set, shared_topology_tracks=(), blocked: d
             spec = flat.GetAttributeAtPath(Sdf.Path(track).AppendProperty(name))
             if spec is not None:
                 spec.ClearDefaultValue()
+    return exported_bytes(flat, "static.usdc")
+
+
+def exported_bytes(layer, file_name: str, failure: str | None = None) -> bytes:
+    """The bytes of ``layer`` exported as ``file_name`` (its format from the suffix) in a
+    temporary folder; ``failure``: the OSError's message when USD cannot write it."""
     with tempfile.TemporaryDirectory(prefix="animz-") as tmp:
-        path = os.path.join(tmp, "static.usdc")
-        flat.Export(path)
+        path = os.path.join(tmp, file_name)
+        if not layer.Export(path) and failure is not None:
+            raise OSError(failure)
         with open(path, "rb") as fh:
             return fh.read()
 
