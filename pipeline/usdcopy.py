@@ -25,10 +25,22 @@ def _set_metadata(spec, items: dict, skip: set):
             spec.SetInfo(key, _anchored(value))
 
 
+def set_default(spec, attr) -> None:
+    """``attr``'s composed default on ``spec``: a value block when it resolves to one, else its
+    value (asset paths anchored) when it has one."""
+    from pxr import Sdf, Usd
+
+    default = attr.Get(Usd.TimeCode.Default())
+    if attr.GetResolveInfo(Usd.TimeCode.Default()).ValueIsBlocked():
+        spec.default = Sdf.ValueBlock()
+    elif default is not None:
+        spec.default = _anchored(default)
+
+
 def copy_prim(layer, prim) -> None:
     """Author ``prim`` (composed) in ``layer`` at its path: specifier, type, metadata,
     attributes (defaults, samples, blocks, connections) and relationships."""
-    from pxr import Sdf, Usd
+    from pxr import Sdf
 
     parent = layer.GetPrimAtPath(prim.GetPath().GetParentPath()) or layer.pseudoRoot
     spec = Sdf.PrimSpec(parent, prim.GetName(), prim.GetSpecifier(), prim.GetTypeName())
@@ -36,12 +48,7 @@ def copy_prim(layer, prim) -> None:
     for attr in prim.GetAuthoredAttributes():
         aspec = Sdf.AttributeSpec(spec, attr.GetName(), attr.GetTypeName(), attr.GetVariability(), attr.IsCustom())
         _set_metadata(aspec, attr.GetAllAuthoredMetadata(), PROPERTY_OWN)
-        info = attr.GetResolveInfo(Usd.TimeCode.Default())
-        default = attr.Get(Usd.TimeCode.Default())
-        if info.ValueIsBlocked():
-            aspec.default = Sdf.ValueBlock()
-        elif default is not None:
-            aspec.default = _anchored(default)
+        set_default(aspec, attr)
         for t in attr.GetTimeSamples():
             value = attr.Get(t)
             layer.SetTimeSample(aspec.path, t, Sdf.ValueBlock() if value is None else _anchored(value))

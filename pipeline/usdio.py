@@ -165,7 +165,9 @@ def _erase_samples(layer, paths):
 def _keep_default_and_blocks(layer, attr, blocked):
     """On the flattened attribute of ``attr``: its own default (or default block) and the
     blocked samples; every other sample is stored elsewhere."""
-    from pxr import Sdf, Usd
+    from pxr import Sdf
+
+    from pipeline.usdcopy import set_default
 
     spec = layer.GetAttributeAtPath(attr.GetPath())
     if spec is None:
@@ -173,12 +175,7 @@ def _keep_default_and_blocks(layer, attr, blocked):
         spec = Sdf.AttributeSpec(prim, attr.GetName(), attr.GetTypeName(), attr.GetVariability())
     spec.ClearDefaultValue()
     _erase_samples(layer, [spec.path])
-    info = attr.GetResolveInfo(Usd.TimeCode.Default())
-    default = attr.Get(Usd.TimeCode.Default())
-    if info.ValueIsBlocked():
-        spec.default = Sdf.ValueBlock()
-    elif default is not None:
-        spec.default = default
+    set_default(spec, attr)
     for t in blocked:
         layer.SetTimeSample(spec.path, t, Sdf.ValueBlock())
 
