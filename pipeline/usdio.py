@@ -162,6 +162,17 @@ def _erase_samples(layer, paths):
             layer.EraseTimeSample(path, t)
 
 
+def _attribute_spec(layer, path, type_name, variability):
+    """The spec of attribute ``path`` (an Sdf path) in ``layer``; made, with its prim (an
+    ``over`` where the layer has none), when the layer has none."""
+    from pxr import Sdf
+
+    spec = layer.GetAttributeAtPath(path)
+    if spec is None:
+        spec = Sdf.AttributeSpec(Sdf.CreatePrimInLayer(layer, path.GetPrimPath()), path.name, type_name, variability)
+    return spec
+
+
 def _keep_default_and_blocks(layer, attr, blocked):
     """On the flattened attribute of ``attr``: its own default (or default block) and the
     blocked samples; every other sample is stored elsewhere."""
@@ -169,10 +180,7 @@ def _keep_default_and_blocks(layer, attr, blocked):
 
     from pipeline.usdcopy import set_default
 
-    spec = layer.GetAttributeAtPath(attr.GetPath())
-    if spec is None:
-        prim = layer.GetPrimAtPath(attr.GetPrim().GetPath()) or Sdf.CreatePrimInLayer(layer, attr.GetPrim().GetPath())
-        spec = Sdf.AttributeSpec(prim, attr.GetName(), attr.GetTypeName(), attr.GetVariability())
+    spec = _attribute_spec(layer, attr.GetPath(), attr.GetTypeName(), attr.GetVariability())
     spec.ClearDefaultValue()
     _erase_samples(layer, [spec.path])
     set_default(spec, attr)
@@ -313,10 +321,7 @@ def _write_attribute_samples(layer, reader, path: str, start, stop, saver) -> No
     if "members" in info:
         return write_xform_samples(layer, reader, path, start, stop, saver)
     attr_path = Sdf.Path(path)
-    spec = layer.GetAttributeAtPath(attr_path)
-    if spec is None:
-        prim = layer.GetPrimAtPath(attr_path.GetPrimPath()) or Sdf.CreatePrimInLayer(layer, attr_path.GetPrimPath())
-        spec = Sdf.AttributeSpec(prim, attr_path.name, Sdf.ValueTypeNames.Find(info["type"]))
+    spec = _attribute_spec(layer, attr_path, Sdf.ValueTypeNames.Find(info["type"]), Sdf.VariabilityVarying)
     array_type = spec.typeName.type.pythonClass
     for time, values in reader.attribute_frames(path, start, stop):
         layer.SetTimeSample(attr_path, time, array_type.FromNumpy(np.ascontiguousarray(values)))
