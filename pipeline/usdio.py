@@ -332,9 +332,10 @@ def frame_window(reader, start=None, stop=None) -> tuple:
     """(first, last) authored frame time of any track (points or attribute) in ``start <= t < stop``."""
     lo = -np.inf if start is None else float(start)
     hi = np.inf if stop is None else float(stop)
-    inside = [t for track in reader.tracks for t in reader.times(track) if lo <= t < hi]
-    inside += [t for path in reader.attributes for t in reader.attribute_times(path) if lo <= t < hi]
-    if not inside:
+    times = np.concatenate([reader.times(track) for track in reader.tracks]
+                           + [reader.attribute_times(path) for path in reader.attributes] + [np.empty(0)])
+    inside = times[(lo <= times) & (times < hi)]
+    if not inside.size:
         raise FrameNotFoundError(f"{reader.path}: no frame in {start if start is not None else ''}:"
                                  f"{stop if stop is not None else ''}")
     return float(min(inside)), float(max(inside))
