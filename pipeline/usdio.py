@@ -56,9 +56,16 @@ def strip_animated(stage, attr_paths: set, shared_topology_tracks=(), blocked: d
             spec = flat.GetAttributeAtPath(Sdf.Path(track).AppendProperty(name))
             if spec is not None:
                 spec.ClearDefaultValue()
+    return exported_bytes(flat, "static.usdc")
+
+
+def exported_bytes(layer, file_name: str, failure: str | None = None) -> bytes:
+    """The bytes of ``layer`` exported as ``file_name`` (its format from the suffix) in a
+    temporary folder; ``failure``: the OSError's message when USD cannot write it."""
     with tempfile.TemporaryDirectory(prefix="animz-") as tmp:
-        path = os.path.join(tmp, "static.usdc")
-        flat.Export(path)
+        path = os.path.join(tmp, file_name)
+        if not layer.Export(path) and failure is not None:
+            raise OSError(failure)
         with open(path, "rb") as fh:
             return fh.read()
 
@@ -155,23 +162,28 @@ def _erase_samples(layer, paths):
             layer.EraseTimeSample(path, t)
 
 
+def _attribute_spec(layer, path, type_name, variability):
+    """The spec of attribute ``path`` (an Sdf path) in ``layer``; made, with its prim (an
+    ``over`` where the layer has none), when the layer has none."""
+    from pxr import Sdf
+
+    spec = layer.GetAttributeAtPath(path)
+    if spec is None:
+        spec = Sdf.AttributeSpec(Sdf.CreatePrimInLayer(layer, path.GetPrimPath()), path.name, type_name, variability)
+    return spec
+
+
 def _keep_default_and_blocks(layer, attr, blocked):
     """On the flattened attribute of ``attr``: its own default (or default block) and the
     blocked samples; every other sample is stored elsewhere."""
-    from pxr import Sdf, Usd
+    from pxr import Sdf
 
-    spec = layer.GetAttributeAtPath(attr.GetPath())
-    if spec is None:
-        prim = layer.GetPrimAtPath(attr.GetPrim().GetPath()) or Sdf.CreatePrimInLayer(layer, attr.GetPrim().GetPath())
-        spec = Sdf.AttributeSpec(prim, attr.GetName(), attr.GetTypeName(), attr.GetVariability())
+    from pipeline.usdcopy import set_default
+
+    spec = _attribute_spec(layer, attr.GetPath(), attr.GetTypeName(), attr.GetVariability())
     spec.ClearDefaultValue()
     _erase_samples(layer, [spec.path])
-    info = attr.GetResolveInfo(Usd.TimeCode.Default())
-    default = attr.Get(Usd.TimeCode.Default())
-    if info.ValueIsBlocked():
-        spec.default = Sdf.ValueBlock()
-    elif default is not None:
-        spec.default = default
+    set_default(spec, attr)
     for t in blocked:
         layer.SetTimeSample(spec.path, t, Sdf.ValueBlock())
 
@@ -309,10 +321,7 @@ def _write_attribute_samples(layer, reader, path: str, start, stop, saver) -> No
     if "members" in info:
         return write_xform_samples(layer, reader, path, start, stop, saver)
     attr_path = Sdf.Path(path)
-    spec = layer.GetAttributeAtPath(attr_path)
-    if spec is None:
-        prim = layer.GetPrimAtPath(attr_path.GetPrimPath()) or Sdf.CreatePrimInLayer(layer, attr_path.GetPrimPath())
-        spec = Sdf.AttributeSpec(prim, attr_path.name, Sdf.ValueTypeNames.Find(info["type"]))
+    spec = _attribute_spec(layer, attr_path, Sdf.ValueTypeNames.Find(info["type"]), Sdf.VariabilityVarying)
     array_type = spec.typeName.type.pythonClass
     for time, values in reader.attribute_frames(path, start, stop):
         layer.SetTimeSample(attr_path, time, array_type.FromNumpy(np.ascontiguousarray(values)))
@@ -323,9 +332,10 @@ def frame_window(reader, start=None, stop=None) -> tuple:
     """(first, last) authored frame time of any track (points or attribute) in ``start <= t < stop``."""
     lo = -np.inf if start is None else float(start)
     hi = np.inf if stop is None else float(stop)
-    inside = [t for track in reader.tracks for t in reader.times(track) if lo <= t < hi]
-    inside += [t for path in reader.attributes for t in reader.attribute_times(path) if lo <= t < hi]
-    if not inside:
+    times = np.concatenate([reader.times(track) for track in reader.tracks]
+                           + [reader.attribute_times(path) for path in reader.attributes] + [np.empty(0)])
+    inside = times[(lo <= times) & (times < hi)]
+    if not inside.size:
         raise FrameNotFoundError(f"{reader.path}: no frame in {start if start is not None else ''}:"
                                  f"{stop if stop is not None else ''}")
     return float(min(inside)), float(max(inside))

@@ -83,10 +83,38 @@ def open_stage(path: str):
     return stage
 
 
+def sample_times(attr) -> tuple:
+    """(times, blocked) of ``attr``'s time samples: those with a value (the frames) and those
+    that are value blocks (``attr.Set(Sdf.ValueBlock(), t)``). Reads each sample once (USD has
+    no cheaper query for blocks through composition)."""
+    times, blocked = [], []
+    for t in attr.GetTimeSamples():
+        (blocked if attr.Get(t) is None else times).append(float(t))
+    return tuple(times), tuple(blocked)
+
+
 def blocked_times(attr) -> tuple:
-    """The time samples of ``attr`` that are value blocks (``attr.Set(Sdf.ValueBlock(), t)``).
-    Reads each sample once (USD has no cheaper query for blocks through composition)."""
-    return tuple(float(t) for t in attr.GetTimeSamples() if attr.Get(t) is None)
+    """The time samples of ``attr`` that are value blocks."""
+    return sample_times(attr)[1]
+
+
+def _meshes(stage):
+    """(prim path, UsdGeom.Mesh) of each mesh of ``stage``, instance proxies too."""
+    from pxr import Usd, UsdGeom
+
+    for prim in stage.Traverse(Usd.TraverseInstanceProxies(Usd.PrimDefaultPredicate)):
+        if prim.IsA(UsdGeom.Mesh):
+            yield str(prim.GetPath()), UsdGeom.Mesh(prim)
+
+
+def has_point_track(stage) -> bool:
+    """Whether ``UsdMeshReader`` would find a point track on ``stage`` (a mesh with a points
+    sample that is not a value block), reading samples only until the first such one."""
+    for _, mesh in _meshes(stage):
+        attr = mesh.GetPointsAttr()
+        if any(attr.Get(t) is not None for t in attr.GetTimeSamples()):
+            return True
+    return False
 
 
 class UsdMeshReader:
@@ -95,21 +123,13 @@ class UsdMeshReader:
     def __init__(self, path: str, stage=None):
         """``stage``: an open stage to read instead of opening ``path`` (which then only names
         it in messages)."""
-        from pxr import Usd, UsdGeom
-
         self.path = path
         self.stage = open_stage(path) if stage is None else stage
         self._meshes = {}
         tracks = []
-        for prim in self.stage.Traverse(Usd.TraverseInstanceProxies(Usd.PrimDefaultPredicate)):
-            if not prim.IsA(UsdGeom.Mesh):
-                continue
-            mesh = UsdGeom.Mesh(prim)
-            attr = mesh.GetPointsAttr()
-            blocked = blocked_times(attr)
-            times = tuple(float(t) for t in attr.GetTimeSamples() if float(t) not in blocked)
+        for key, mesh in _meshes(self.stage):
+            times, blocked = sample_times(mesh.GetPointsAttr())
             if times:
-                key = str(prim.GetPath())
                 self._meshes[key] = mesh
                 tracks.append(TrackInfo(path=key, times=times, blocked=blocked))
         self.tracks = tracks
