@@ -23,6 +23,11 @@ from stages.errors import CorruptChunkError, FormatError, FrameNotFoundError, In
 INDEX_FIELDS = ("track", "first", "count", "times")  # what the reader indexes chunks by at open
 
 
+def _span(start, stop) -> tuple:
+    """``start``..``stop`` as floats, an open end infinite."""
+    return (-np.inf if start is None else float(start), np.inf if stop is None else float(stop))
+
+
 @dataclass(frozen=True)
 class ChunkEntry:
     ref: RecordRef
@@ -430,14 +435,15 @@ class Reader:
         hit = self._locate(tid, held)
         return self._load_topology(self._topology_record(self._meta(hit[0])))
 
+    def _chunks_between(self, tid: int, lo: float, hi: float) -> Iterator[ChunkEntry]:
+        """The chunks of track ``tid`` holding a time ``lo <= t < hi``, in order."""
+        return (e for e in self._chunks[tid] if not (e.times[-1] < lo or e.times[0] >= hi))
+
     def frames(self, start=None, stop=None, track=None) -> Iterator[tuple]:
         """(time, points) for authored times ``start <= t < stop`` of ``track``, in order."""
         tid = self._track_id(track)
-        lo = -np.inf if start is None else float(start)
-        hi = np.inf if stop is None else float(stop)
-        for entry in self._chunks[tid]:
-            if entry.times[-1] < lo or entry.times[0] >= hi:
-                continue
+        lo, hi = _span(start, stop)
+        for entry in self._chunks_between(tid, lo, hi):
             cached = self._cache.get(entry.ref.offset)
             if cached is not None and len(cached) == len(entry.times):
                 decoded = [f.copy() for f in cached]
@@ -544,11 +550,8 @@ class Reader:
         """(time, values) for the stored times ``start <= t < stop``, one chunk in memory (value
         blocks are the stored layer's)."""
         tid = self._attribute_id(path)
-        lo = -np.inf if start is None else float(start)
-        hi = np.inf if stop is None else float(stop)
-        for entry in self._chunks[tid]:
-            if entry.times[-1] < lo or entry.times[0] >= hi:
-                continue
+        lo, hi = _span(start, stop)
+        for entry in self._chunks_between(tid, lo, hi):
             values = self.decode_attribute(entry)
             for j, time in enumerate(entry.times):
                 if lo <= time < hi:
