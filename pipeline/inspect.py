@@ -159,7 +159,7 @@ def _verify_xforms(reader, src, violations: list) -> list:
                        [a for a in animated_ops(src.stage) if str(a.GetPath()) not in held], violations)
     rows = []
     for info in groups:
-        name, (key, limit) = info["path"], next(iter(info["bound"].items()))
+        name, (key, limit) = info["path"], _limit(info["bound"])
         missing = [m for m in info["members"] if not src.stage.GetAttributeAtPath(m)]
         if missing:
             violations.append(f"{missing[0]}: in {reader.path}, not in the source")
@@ -174,12 +174,17 @@ def _verify_xforms(reader, src, violations: list) -> list:
         for time, got in reader.attribute_frames(name):
             values = ops_frame(src.stage, info["type"], info["members"], time)
             worst = max(worst, error_in_own_terms(info["measure"], values, got))
-        limit = 0.0 if key == "lossless" else float(limit)
         rows.append({"path": name, "kind": "xform", "bound": info["bound"], "max_error": worst})
         if worst > limit:
             violations.append(f"{name} ({info['op']}, {len(info['members'])} prims): max error {worst:g} > bound "
                               f"{key} {limit:g}")
     return rows
+
+
+def _limit(bound: dict) -> tuple:
+    """(key, largest error allowed) of a stored bound ({"lossless": true}: 0)."""
+    key, limit = next(iter(bound.items()))
+    return key, 0.0 if key == "lossless" else float(limit)
 
 
 def _length_error(original, decoded) -> float:
@@ -231,7 +236,7 @@ def _verify_attributes(reader, src, violations: list, prefix: str = "") -> list:
             violations.append(f"{name}: time-sampled in the source, missing from {reader.path}")
             continue
         info = reader.attribute_info(name)
-        key, limit = next(iter(info["bound"].items()))
+        key, limit = _limit(info["bound"])
         if tuple(info.get("blocked", ())) != tuple(track.blocked):
             violations.append(f"{name}: value blocks at {list(track.blocked)} in the source, "
                               f"{info.get('blocked', [])} in {reader.path}")
@@ -246,14 +251,12 @@ def _verify_attributes(reader, src, violations: list, prefix: str = "") -> list:
             worst = max(worst, error_in_own_terms(info["kind"], values, got))
             if lengths:
                 worst_length = max(worst_length, _length_error(values, got))
-        limit = 0.0 if key == "lossless" else float(limit)
         row = {"path": name, "kind": info["kind"], "bound": info["bound"], "max_error": worst}
         rows.append(row)
         if worst > limit:
             violations.append(f"{name}: max error {worst:g} > bound {key} {limit:g}")
         if lengths:
-            length_key, length_limit = next(iter(info["length_bound"].items()))
-            length_limit = 0.0 if length_key == "lossless" else float(length_limit)
+            _, length_limit = _limit(info["length_bound"])
             row.update(length_bound=info["length_bound"], max_length_error=worst_length)
             if worst_length > length_limit:
                 violations.append(f"{name}: max length error {worst_length:g} > length bound {length_limit:g}")
