@@ -333,10 +333,14 @@ class Reader:
             raise self._corrupt(entry, exc) from None
         frames.setflags(write=False)
         if cache:
-            self._cache[key] = frames
-            while len(self._cache) > self._cache_size:
-                self._cache.popitem(last=False)
+            self._keep(key, frames)
         return frames
+
+    def _keep(self, key, value) -> None:
+        """Cache a decoded chunk, the least recently used ones beyond the cache's size dropped."""
+        self._cache[key] = value
+        while len(self._cache) > self._cache_size:
+            self._cache.popitem(last=False)
 
     def _locate(self, tid: int, time: float):
         starts = self._starts[tid]
@@ -539,9 +543,7 @@ class Reader:
         entry, j = hit
         key = ("attribute", entry.ref.offset)   # playback: the chunk stays decoded, as for points
         if key not in self._cache:
-            self._cache[key] = self.decode_attribute(entry)
-            while len(self._cache) > self._cache_size:
-                self._cache.popitem(last=False)
+            self._keep(key, self.decode_attribute(entry))
         self._cache.move_to_end(key)
         values = self._cache[key]
         return values[j].copy()
