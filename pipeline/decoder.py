@@ -184,7 +184,10 @@ class Reader:
 
     def times(self, track=None) -> np.ndarray:
         """Authored time codes of the frames this file holds for ``track``."""
-        tid = self._track_id(track)
+        return self._times_of(self._track_id(track))
+
+    def _times_of(self, tid: int) -> np.ndarray:
+        """The stored times of track ``tid`` (point or attribute track), in order."""
         return np.array([t for e in self._chunks[tid] for t in e.times], dtype=np.float64)
 
     def chunks(self, track=None, checked: bool = True) -> list:
@@ -490,7 +493,7 @@ class Reader:
         return dict(self.header["tracks"][self._attribute_id(path)])
 
     def attribute_times(self, path: str) -> np.ndarray:
-        return np.array([t for e in self._chunks[self._attribute_id(path)] for t in e.times], dtype=np.float64)
+        return self._times_of(self._attribute_id(path))
 
     def attribute_chunks(self, path: str, checked: bool = True) -> list:
         return self._entries(self._attribute_id(path), checked)
@@ -528,7 +531,7 @@ class Reader:
             return None
         hit = self._locate(tid, t)
         if hit is None:
-            times = self.attribute_times(path)
+            times = self._times_of(tid)
             if exact or not (times.size or blocked):
                 span = f"{times[0]:g}..{times[-1]:g}" if times.size else "none"
                 raise FrameNotFoundError(f"{self.path}: attribute {path} has no sample at time {t:g} "
