@@ -408,28 +408,24 @@ class Reader:
                                  f"{entry.first}..{entry.first + len(entry.times) - 1}: {exc}",
                                  track=entry.track, frames=(entry.first, len(entry.times)))
 
-    def _decode_frames(self, entry: ChunkEntry) -> list:
+    def _decode_with(self, decode, entry: ChunkEntry, *args):
+        """``decode(meta, body, forest, *args)`` of a point chunk, a format error its corruption."""
         meta = self._meta(entry)
         try:
-            return decode_chunk_frames(meta, self._file.body(entry.ref), self._forest(meta))
+            return decode(meta, self._file.body(entry.ref), self._forest(meta), *args)
         except FormatError as exc:
             raise self._corrupt(entry, exc) from None
 
+    def _decode_frames(self, entry: ChunkEntry) -> list:
+        return self._decode_with(decode_chunk_frames, entry)
+
     def _decode_one(self, entry: ChunkEntry, j: int) -> np.ndarray:
-        meta = self._meta(entry)
-        try:
-            return decode_chunk_frame(meta, self._file.body(entry.ref), self._forest(meta), j)
-        except FormatError as exc:
-            raise self._corrupt(entry, exc) from None
+        return self._decode_with(decode_chunk_frame, entry, j)
 
     def segment_labels(self, entry: ChunkEntry):
         """Segment label per vertex of a chunk that stores them (affine and interpolation
         chunks: the encoder's segmentation of that interval), else None."""
-        meta = self._meta(entry)
-        try:
-            return decode_chunk_stream(meta, self._file.body(entry.ref), self._forest(meta), "labels")
-        except FormatError as exc:
-            raise self._corrupt(entry, exc) from None
+        return self._decode_with(decode_chunk_stream, entry, "labels")
 
     def topology(self, t: float, track=None):
         """Topology (face counts and indices) of ``track`` at time ``t`` (between authored
