@@ -152,7 +152,7 @@ def _verify_xforms(reader, src, violations: list) -> list:
     from stages.read import blocked_times
     from stages.xforms import animated_ops, ops_frame
 
-    groups = [reader.attribute_info(p) for p in reader.attributes if "members" in reader.attribute_info(p)]
+    groups = [info for info in map(reader.attribute_info, reader.attributes) if "members" in info]
     held = {m for g in groups for m in g["members"]}
     # small groups: their samples stay in the stored layer, exact
     _verify_stored_ops(reader, reader.static_layer_bytes(),
