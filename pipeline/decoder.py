@@ -23,6 +23,11 @@ from stages.errors import CorruptChunkError, FormatError, FrameNotFoundError, In
 INDEX_FIELDS = ("track", "first", "count", "times")  # what the reader indexes chunks by at open
 
 
+def _span(start, stop) -> tuple:
+    """``start``..``stop`` as floats, an open end infinite."""
+    return (-np.inf if start is None else float(start), np.inf if stop is None else float(stop))
+
+
 @dataclass(frozen=True)
 class ChunkEntry:
     ref: RecordRef
@@ -179,7 +184,10 @@ class Reader:
 
     def times(self, track=None) -> np.ndarray:
         """Authored time codes of the frames this file holds for ``track``."""
-        tid = self._track_id(track)
+        return self._times_of(self._track_id(track))
+
+    def _times_of(self, tid: int) -> np.ndarray:
+        """The stored times of track ``tid`` (point or attribute track), in order."""
         return np.array([t for e in self._chunks[tid] for t in e.times], dtype=np.float64)
 
     def chunks(self, track=None, checked: bool = True) -> list:
@@ -334,10 +342,14 @@ class Reader:
             raise self._corrupt(entry, exc) from None
         frames.setflags(write=False)
         if cache:
-            self._cache[key] = frames
-            while len(self._cache) > self._cache_size:
-                self._cache.popitem(last=False)
+            self._keep(key, frames)
         return frames
+
+    def _keep(self, key, value) -> None:
+        """Cache a decoded chunk, the least recently used ones beyond the cache's size dropped."""
+        self._cache[key] = value
+        while len(self._cache) > self._cache_size:
+            self._cache.popitem(last=False)
 
     def _locate(self, tid: int, time: float):
         starts = self._starts[tid]
@@ -402,28 +414,24 @@ class Reader:
                                  f"{entry.first}..{entry.first + len(entry.times) - 1}: {exc}",
                                  track=entry.track, frames=(entry.first, len(entry.times)))
 
-    def _decode_frames(self, entry: ChunkEntry) -> list:
+    def _decode_with(self, decode, entry: ChunkEntry, *args):
+        """``decode(meta, body, forest, *args)`` of a point chunk, a format error its corruption."""
         meta = self._meta(entry)
         try:
-            return decode_chunk_frames(meta, self._file.body(entry.ref), self._forest(meta))
+            return decode(meta, self._file.body(entry.ref), self._forest(meta), *args)
         except FormatError as exc:
             raise self._corrupt(entry, exc) from None
 
+    def _decode_frames(self, entry: ChunkEntry) -> list:
+        return self._decode_with(decode_chunk_frames, entry)
+
     def _decode_one(self, entry: ChunkEntry, j: int) -> np.ndarray:
-        meta = self._meta(entry)
-        try:
-            return decode_chunk_frame(meta, self._file.body(entry.ref), self._forest(meta), j)
-        except FormatError as exc:
-            raise self._corrupt(entry, exc) from None
+        return self._decode_with(decode_chunk_frame, entry, j)
 
     def segment_labels(self, entry: ChunkEntry):
         """Segment label per vertex of a chunk that stores them (affine and interpolation
         chunks: the encoder's segmentation of that interval), else None."""
-        meta = self._meta(entry)
-        try:
-            return decode_chunk_stream(meta, self._file.body(entry.ref), self._forest(meta), "labels")
-        except FormatError as exc:
-            raise self._corrupt(entry, exc) from None
+        return self._decode_with(decode_chunk_stream, entry, "labels")
 
     def topology(self, t: float, track=None):
         """Topology (face counts and indices) of ``track`` at time ``t`` (between authored
@@ -436,14 +444,15 @@ class Reader:
         hit = self._locate(tid, held)
         return self._load_topology(self._topology_record(self._meta(hit[0])))
 
+    def _chunks_between(self, tid: int, lo: float, hi: float) -> Iterator[ChunkEntry]:
+        """The chunks of track ``tid`` holding a time ``lo <= t < hi``, in order."""
+        return (e for e in self._chunks[tid] if not (e.times[-1] < lo or e.times[0] >= hi))
+
     def frames(self, start=None, stop=None, track=None) -> Iterator[tuple]:
         """(time, points) for authored times ``start <= t < stop`` of ``track``, in order."""
         tid = self._track_id(track)
-        lo = -np.inf if start is None else float(start)
-        hi = np.inf if stop is None else float(stop)
-        for entry in self._chunks[tid]:
-            if entry.times[-1] < lo or entry.times[0] >= hi:
-                continue
+        lo, hi = _span(start, stop)
+        for entry in self._chunks_between(tid, lo, hi):
             cached = self._cache.get(entry.ref.offset)
             if cached is not None and len(cached) == len(entry.times):
                 decoded = [f.copy() for f in cached]
@@ -486,7 +495,7 @@ class Reader:
         return dict(self.header["tracks"][self._attribute_id(path)])
 
     def attribute_times(self, path: str) -> np.ndarray:
-        return np.array([t for e in self._chunks[self._attribute_id(path)] for t in e.times], dtype=np.float64)
+        return self._times_of(self._attribute_id(path))
 
     def attribute_chunks(self, path: str, checked: bool = True) -> list:
         return self._entries(self._attribute_id(path), checked)
@@ -524,7 +533,7 @@ class Reader:
             return None
         hit = self._locate(tid, t)
         if hit is None:
-            times = self.attribute_times(path)
+            times = self._times_of(tid)
             if exact or not (times.size or blocked):
                 span = f"{times[0]:g}..{times[-1]:g}" if times.size else "none"
                 raise FrameNotFoundError(f"{self.path}: attribute {path} has no sample at time {t:g} "
@@ -539,9 +548,7 @@ class Reader:
         entry, j = hit
         key = ("attribute", entry.ref.offset)   # playback: the chunk stays decoded, as for points
         if key not in self._cache:
-            self._cache[key] = self.decode_attribute(entry)
-            while len(self._cache) > self._cache_size:
-                self._cache.popitem(last=False)
+            self._keep(key, self.decode_attribute(entry))
         self._cache.move_to_end(key)
         values = self._cache[key]
         return values[j].copy()
@@ -550,11 +557,8 @@ class Reader:
         """(time, values) for the stored times ``start <= t < stop``, one chunk in memory (value
         blocks are the stored layer's)."""
         tid = self._attribute_id(path)
-        lo = -np.inf if start is None else float(start)
-        hi = np.inf if stop is None else float(stop)
-        for entry in self._chunks[tid]:
-            if entry.times[-1] < lo or entry.times[0] >= hi:
-                continue
+        lo, hi = _span(start, stop)
+        for entry in self._chunks_between(tid, lo, hi):
             values = self.decode_attribute(entry)
             for j, time in enumerate(entry.times):
                 if lo <= time < hi:
