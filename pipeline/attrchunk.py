@@ -11,14 +11,15 @@ compression, as for points. Decoding is the runner's, whatever the chains are.
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
 
 from pipeline.chain import ChainContext, decode_stream, encode_stream
-from pipeline.chunk import SEARCH_LEVEL, encode_chunk, open_chunk, pack_streams
+from pipeline.chunk import LONG_DISTANCE_BYTES, SEARCH_LEVEL, smallest_inter, encode_chunk, open_chunk, pack_streams
 from stages.components import ComponentQuantizer, FloatBitsQuantizer, IntegerQuantizer, step_for_absolute
-from stages.entropy import ZstdResidualCodec
+from stages.entropy import ZstdResidualCodec, payload as entropy_payload
 from stages.errors import FormatError, ToleranceError
 from stages.intra import SpanningForest, TreeDeltaIntra
 from stages.layout import ResidualLayout
@@ -215,12 +216,13 @@ def _best_plan(lattice: np.ndarray, forest: SpanningForest) -> tuple:
     return best[1:]
 
 
-def attribute_descriptors(shape, quantizer, temporal, spatial, layout, entropy) -> list:
-    """An attribute chunk's streams: its values (inter: the whole chain from values to bytes)
-    and the lattice of its first frame (key), as point chunks have them."""
+def attribute_descriptors(shape, quantizer, temporal, spatial, layout, entropy, inter_entropy=None) -> list:
+    """An attribute chunk's streams: its values (inter: the whole chain from values to bytes,
+    through ``inter_entropy`` if given) and the lattice of its first frame (key), as point
+    chunks have them."""
     width = quantizer.encoded_shape(tuple(shape))[2]
     return [{"name": "inter", "shape": [int(n) for n in shape],
-             "codecs": [c.get_config() for c in (quantizer, temporal, spatial, layout, entropy)]},
+             "codecs": [c.get_config() for c in (quantizer, temporal, spatial, layout, inter_entropy or entropy)]},
             {"name": "key", "shape": [1, int(shape[1]), int(width)],
              "codecs": [c.get_config() for c in (TreeDeltaIntra(), layout, entropy)]}]
 
@@ -242,16 +244,25 @@ def encode_attribute_chunk(values: np.ndarray, forest: SpanningForest, kind: str
     quantizer, error, lattice = _choose(kind, bound, values, length)
     if lattice is None:
         lattice = quantize_frames(quantizer, values)   # the measurement wrote none (values kept exactly)
-    entropy = ZstdResidualCodec(zstd_level, long_distance=effort == "fast")
+    entropy = ZstdResidualCodec(zstd_level)
     if count > 1:
         temporal, spatial, layout = _best_plan(lattice, forest)
     else:
         temporal, spatial, layout = TemporalPredictor(1), SpatialPredictor("none"), ResidualLayout()
-    descriptors = attribute_descriptors(values.shape, quantizer, temporal, spatial, layout, entropy)
     ctx = ChainContext(forest)
-    # the quantiser ran frame by frame above (bounded memory); the rest of the chain from here
-    inter = encode_stream(descriptors[0]["codecs"][1:], lattice, ctx)
+    # the quantiser ran frame by frame above (bounded memory); the rest of the chain from here,
+    # then byte or bit planes, whichever is smaller (``pipeline.chunk.smallest_inter``)
+    coded = lattice
+    for codec in (temporal, spatial, layout):
+        coded = codec.encode(coded, ctx)
     del lattice
+    planes = entropy_payload(coded)
+    del coded
+    if effort == "fast" and len(planes) >= LONG_DISTANCE_BYTES:
+        entropy = dataclasses.replace(entropy, long_distance=True)
+    inter_entropy, inter = smallest_inter(planes, entropy)
+    del planes
+    descriptors = attribute_descriptors(values.shape, quantizer, temporal, spatial, layout, entropy, inter_entropy)
     key = encode_stream(descriptors[1]["codecs"], ctx.stream("key"), ctx)
     return {**base, "streams": descriptors}, pack_streams([inter, key]), error
 

@@ -1,7 +1,8 @@
 """The named choices of the encoder, defined once for the encoder, the CLI and run configs
 (a light module: the CLI imports it without the encoder's dependencies)."""
 
-EFFORTS = {"default": 19, "fast": 3}          # effort -> its zstd level (17 is 1.2-1.9x faster, up to 7% larger at 1e-2)
+EFFORTS = {"default": 19, "fast": 1}          # effort -> its zstd level (17 is 1.2-1.9x faster, up to 7% larger at 1e-2;
+# fast: level 1 is 1.5x faster than 3 with long-distance matching, within +-3% on the classic payloads)
 TOPOLOGY_LEVELS = {"default": 19, "fast": 9}  # effort -> zstd level of its topology records (9: ~10x faster
 # than 19 on the classic meshes, topology bodies 2-5% larger, fast files at most +0.6%)
 PREDICTORS = ("delta", "velocity", "affine")  # inter-frame predictors the plan search may pick

@@ -9,6 +9,7 @@ chunk's first stream, whatever the chains are, for files of format 1.0 and 1.1 a
 """
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import struct
 from dataclasses import dataclass
@@ -19,11 +20,11 @@ from pipeline.chain import ALL, SEPARATE, ChainContext, decode_stream, encode_st
 from pipeline.choices import PREDICTORS
 from pipeline.chunkmeta import config_bytes
 from pipeline.metrics import vertex_errors
-from pipeline.plancost import sampled_size
+from pipeline.plancost import sampled_payload, sampled_size
 from pipeline.streams import chunk_descriptors
 from stages import native
 from stages.affine_predict import AffinePredictor
-from stages.entropy import ZstdResidualCodec, payload as entropy_payload
+from stages.entropy import ZstdBitPlanesCodec, ZstdResidualCodec, payload as entropy_payload
 from stages.errors import FormatError, ToleranceError
 from stages.intra import RawIntra, SpanningForest, TreeDeltaIntra
 from stages.layout import AXES, VERTEX_ORDERS, ResidualLayout
@@ -110,6 +111,7 @@ class Plan:
     size: int = 0                    # trial bytes of all streams
     side_size: int = 0               # trial bytes of the extra streams and of the predictor's configs
     coder: object = None             # the _InterCoder that made ``payload``
+    entropy: object = None           # the inter stream's entropy codec, when the plan chose it
 
 
 class _InterCoder:
@@ -274,8 +276,30 @@ def _fast_plan(lattice: np.ndarray, forest: SpanningForest, predictors, entropy)
               for o in orders for m in FAST_SPATIAL_MODES]
     coder = min(coders, key=lambda c: c.cost(head))  # first of equals: deterministic
     probe = _InterCoder(lattice[:head + 1], forest, coder.temporal, coder.spatial)
-    layout = min(FAST_LAYOUTS, key=lambda lay: len(entropy.compress(probe.payload(lay))) + _layout_bytes(lay))
-    return Plan(coder.temporal, coder.spatial, layout, coder.payload(layout), {}, {}, coder=coder)
+    layout, codec = min(((lay, c) for lay in FAST_LAYOUTS for c in entropy_codecs(entropy)),
+                        key=lambda lc: len(lc[1].compress(probe.payload(lc[0]))) + _layout_bytes(lc[0]))
+    return Plan(coder.temporal, coder.spatial, layout, coder.payload(layout), {}, {}, coder=coder, entropy=codec)
+
+
+def entropy_codecs(entropy: ZstdResidualCodec) -> tuple:
+    """The inter stream's entropy codings tried: byte planes (first of equals) and bit planes,
+    at ``entropy``'s zstd settings."""
+    return entropy, ZstdBitPlanesCodec(entropy.level, entropy.long_distance)
+
+
+# From this payload size on the fast effort's zstd also matches repeats up to 128 MiB apart
+# (crowds of one character); below it they would mostly fall within level 1's 512 KiB window
+# anyway, and long-distance matching costs 20-60% more time.
+LONG_DISTANCE_BYTES = 4 << 20
+
+
+def smallest_inter(payload, entropy: ZstdResidualCodec) -> tuple:
+    """(codec, bytes) of the inter stream: byte or bit planes, whichever zstd makes smaller
+    at the stored level. Both are compressed whole: no cheaper trial ranks them (zstd 19 finds
+    byte repeats that level 3 and frame samples miss, up to 17% apart on the classic
+    sequences), and bit planes compress 3-5x faster than byte planes at level 19."""
+    coded = [(c, c.compress(payload)) for c in entropy_codecs(entropy)]
+    return min(coded, key=lambda cd: len(cd[1]))
 
 
 def encode_key(lattice0: np.ndarray, ctx: ChainContext, intra, layout, entropy) -> tuple:
@@ -311,7 +335,7 @@ def trial_bytes(points: np.ndarray, forest: SpanningForest, tolerance: float | N
     size = CHUNK_OVERHEAD
     if lattice.shape[0] > 1:
         plan = _fast_plan(lattice, forest, predictors, trial)
-        size += len(trial.compress(plan.payload)) + plan.side_size
+        size += len(plan.entropy.compress(plan.payload)) + plan.side_size
         layout = plan.layout
     else:
         layout = ResidualLayout()
@@ -337,12 +361,12 @@ def unpack_streams(body: bytes, count: int) -> list:
 
 
 def inter_descriptors(count: int, vertices: int, quantizer, temporal, spatial, layout, entropy, segments=None,
-                      key_chain=None) -> list:
-    """The streams of a bounded chunk: its points (inter), the keyframe (``key_chain``: its
-    codec configs, tree-delta by default), and for a predictor with side data (affine) its
-    labels and parameters."""
+                      key_chain=None, inter_entropy=None) -> list:
+    """The streams of a bounded chunk: its points (inter, through ``inter_entropy`` if given),
+    the keyframe (``key_chain``: its codec configs, tree-delta by default), and for a predictor
+    with side data (affine) its labels and parameters (through ``entropy``)."""
     out = [{"name": "inter", "shape": [count, vertices, 3],
-            "codecs": [c.get_config() for c in (quantizer, temporal, spatial, layout, entropy)]},
+            "codecs": [c.get_config() for c in (quantizer, temporal, spatial, layout, inter_entropy or entropy)]},
            {"name": "key", "shape": [1, vertices, 3],
             "codecs": key_chain or [c.get_config() for c in (TreeDeltaIntra(), layout, entropy)]}]
     if segments is not None:
@@ -364,7 +388,7 @@ def encode_chunk(points: np.ndarray, forest: SpanningForest, tolerance: float | 
     max_err, sum_sq = _measure(quantizer, lattice, points, tolerance)
     count, vertices = int(points.shape[0]), int(points.shape[1])
     del points
-    entropy = ZstdResidualCodec(zstd_level, long_distance=effort == "fast")
+    entropy = ZstdResidualCodec(zstd_level)
     if lattice.shape[0] > 1:
         plan = _fast_plan(lattice, forest, predictors, entropy) if effort == "fast" else \
             _best_plan(lattice, forest, predictors)
@@ -377,16 +401,23 @@ def encode_chunk(points: np.ndarray, forest: SpanningForest, tolerance: float | 
         meta = {"count": 1, "vertices": vertices,
                 "streams": [{"name": "key", "shape": [1, vertices, 3], "codecs": [quantizer.get_config(), *key_chain]}]}
         return EncodedChunk(meta=meta, body=pack_streams([key]), max_error=max_err, sum_sq_error=sum_sq)
-    descriptors = inter_descriptors(count, vertices, quantizer, plan.temporal, plan.spatial, plan.layout, entropy,
-                                    plan.meta.get("segments"), key_chain)
     # the inter stream is the plan's payload (what the chain's encode gives, tests/test_chain.py),
     # the key the smaller of its codings; the others are the side data its predictor wrote,
     # each through its own chain
-    ctx = ChainContext(forest, arrays=plan.side)
     payload, plan.payload = plan.payload, None
-    data = [entropy.compress(payload) if payload is not None else b"", key]
+    if payload is None:
+        inter = b""
+    elif plan.entropy is None:  # the default effort: both codings whole, at the stored level
+        plan.entropy, inter = smallest_inter(payload, entropy)
+    else:  # the coding the plan chose (the fast effort's probe), long-distance matching for long payloads
+        if effort == "fast" and len(payload) >= LONG_DISTANCE_BYTES:
+            plan.entropy = dataclasses.replace(plan.entropy, long_distance=True)
+        inter = plan.entropy.compress(payload)
     del payload
-    data += [encode_stream(d["codecs"], ctx.stream(d["name"]), ctx) for d in descriptors[2:]]
+    descriptors = inter_descriptors(count, vertices, quantizer, plan.temporal, plan.spatial, plan.layout, entropy,
+                                    plan.meta.get("segments"), key_chain, plan.entropy)
+    ctx = ChainContext(forest, arrays=plan.side)
+    data = [inter, key] + [encode_stream(d["codecs"], ctx.stream(d["name"]), ctx) for d in descriptors[2:]]
     meta = {"count": count, "vertices": vertices, "streams": descriptors, **plan.meta}
     return EncodedChunk(meta=meta, body=pack_streams(data), max_error=max_err, sum_sq_error=sum_sq)
 

@@ -24,7 +24,8 @@ from pipeline.chunkmeta import expand as expand_chunk_meta
 from stages.errors import CorruptChunkError, FormatError, TruncatedError
 
 MAGIC = b"\x89ANIMZ\r\n"
-FORMAT_MAJOR, FORMAT_MINOR = 1, 2  # 1.2: tree layers, stored forests, normals with lengths (1.1: stream descriptors)
+FORMAT_MAJOR, FORMAT_MINOR = 1, 3  # 1.3: bit-plane residual streams; 1.2: tree layers, stored forests, normals with
+# lengths (1.1: stream descriptors)
 FORMAT_VERSION = (FORMAT_MAJOR, FORMAT_MINOR)
 RECORD_MAGIC = b"AZRC"
 TRAILER_MAGIC = b"AZEND\x00\x00\x01"

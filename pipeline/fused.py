@@ -17,7 +17,8 @@ from stages.errors import FormatError
 
 UNIFORM, FLOAT_BITS = "animz.quantize.uniform", "animz.quantize.float32-bits"
 TEMPORAL, AFFINE, SPATIAL = "animz.predict.temporal", "animz.predict.affine", "animz.predict.spatial"
-TREE_DELTA, TRANSPOSE, PLANES = "animz.intra.tree-delta", "animz.layout.transpose", "animz.entropy.zstd-planes"
+TREE_DELTA, TRANSPOSE = "animz.intra.tree-delta", "animz.layout.transpose"
+PLANES, BITPLANES = "animz.entropy.zstd-planes", "animz.entropy.zstd-bitplanes"  # both give byte planes
 
 
 def _decode_key(codecs, data, ctx, shape, select):
@@ -68,10 +69,11 @@ def _affine(affine, common, key, ctx, shape, last, upto, step, separate):
                                 separate=separate)
 
 
-FUSED = {(quantizer, temporal, SPATIAL, TRANSPOSE, PLANES):
+FUSED = {(quantizer, temporal, SPATIAL, TRANSPOSE, entropy):
          functools.partial(_decode_inter, uniform=quantizer == UNIFORM, predictor=predictor)
-         for quantizer in (UNIFORM, FLOAT_BITS) for temporal, predictor in ((TEMPORAL, _temporal), (AFFINE, _affine))}
-FUSED[(TREE_DELTA, TRANSPOSE, PLANES)] = _decode_key
+         for quantizer in (UNIFORM, FLOAT_BITS) for temporal, predictor in ((TEMPORAL, _temporal), (AFFINE, _affine))
+         for entropy in (PLANES, BITPLANES)}
+FUSED.update({(TREE_DELTA, TRANSPOSE, entropy): _decode_key for entropy in (PLANES, BITPLANES)})
 
 
 def kernel_for(signature: tuple):

@@ -4,6 +4,7 @@
     python scripts/make_golden.py tests/golden/v1.0    # written by animz 0.1 (format 1.0)
     python scripts/make_golden.py tests/golden/v1.1    # written by animz 0.2 (format 1.1)
     python scripts/make_golden.py tests/golden/v1.2    # written by animz 0.3 (format 1.2)
+    python scripts/make_golden.py tests/golden/v1.3    # written by animz 0.4 (format 1.3)
 
 Run once per format version, by the release that introduces it; never rerun over committed
 files (tests/test_golden.py decodes them bit-exactly forever). The plan search normally picks
@@ -27,6 +28,7 @@ from pipeline import chunk as chunk_mod  # noqa: E402
 from pipeline import topology as topology_mod  # noqa: E402
 from pipeline.encoder import EncodeOptions, encode_file  # noqa: E402
 from pipeline.streams import find_codec  # noqa: E402
+from stages.entropy import ZstdBitPlanesCodec  # noqa: E402
 from stages.layout import ResidualLayout  # noqa: E402
 from stages.spatial import SpatialPredictor  # noqa: E402
 
@@ -86,15 +88,18 @@ def chain_summary(meta: dict) -> dict:
     """The temporal predictor, spatial mode and layout of a chunk's points chain (any format)."""
     return {"temporal": find_codec(meta, ("animz.predict.temporal", "animz.predict.affine")),
             "spatial": find_codec(meta, ("animz.predict.spatial",)),
-            "layout": find_codec(meta, ("animz.layout.transpose",))}
+            "layout": find_codec(meta, ("animz.layout.transpose",)),
+            "entropy": find_codec(meta, ("animz.entropy.zstd-planes", "animz.entropy.zstd-bitplanes"))}
 
 
-def forced_plan(predictor: str, mode: str, layout: ResidualLayout):
-    """A stand-in for the plan search that always picks one chain (when the chunk allows it)."""
+def forced_plan(predictor: str, mode: str, layout: ResidualLayout, entropy=None):
+    """A stand-in for the plan search that always picks one chain (when the chunk allows it);
+    ``entropy``: the inter stream's coding too (None: the encoder's choice)."""
     def plan(lattice, forest, predictors=None, *rest):
         for temporal, residuals, side, extra in chunk_mod._candidates(lattice, forest, (predictor,)):
             coder = chunk_mod._InterCoder(lattice, forest, temporal, SpatialPredictor(mode), residuals)
-            return chunk_mod.Plan(temporal, coder.spatial, layout, coder.payload(layout), side, extra, coder=coder)
+            return chunk_mod.Plan(temporal, coder.spatial, layout, coder.payload(layout), side, extra, coder=coder,
+                                  entropy=entropy)
         raise RuntimeError(f"predictor {predictor} does not apply to this chunk")
     return plan
 
@@ -176,6 +181,12 @@ def layer_tree_stage(folder: str) -> str:
     return root
 
 
+def odd_count_stage(path: str) -> str:
+    """A 7 x 5 grid (35 vertices, 105 integers a frame, not a multiple of 8) over 5 frames."""
+    from helpers import make_stage
+    return make_stage(path, frames=5, tracks=1, nx=7, ny=5)
+
+
 STORED_FOREST = {"stored-forest", "stored-forest-mean"}  # cases whose topology records store the forest
 
 
@@ -232,6 +243,17 @@ def cases(work: str, out_dir: str):
         ops = write_xform_stage(os.path.join(work, "xforms.usdc"), frames=48)
         yield "xform-groups", ops, EncodeOptions(tolerance=1e-3), None
         yield "xform-groups-lossless", ops, EncodeOptions(lossless=True), None
+    if os.path.basename(os.path.normpath(out_dir)) >= "v1.3":
+        # bit-plane inter streams (animz.entropy.zstd-bitplanes) under every temporal predictor,
+        # spatial mode and layout kind, lossless too (width 4), and an odd count of integers
+        bits = ZstdBitPlanesCodec(19)
+        for predictor, mode in (("delta", "parent"), ("velocity", "mean"), ("affine", "none")):
+            yield f"bitplanes-{predictor}-{mode}", walk, rel, forced_plan(predictor, mode, ResidualLayout(), bits)
+        yield "bitplanes-forest-avf", walk, rel, forced_plan("delta", "parent", ResidualLayout("forest", "avf"), bits)
+        yield "bitplanes-lossless", walk, EncodeOptions(lossless=True, max_interval=8), \
+            forced_plan("delta", "parent", ResidualLayout(), bits)
+        yield "bitplanes-odd", odd_count_stage(os.path.join(work, "odd-count.usdc")), rel, \
+            forced_plan("delta", "parent", ResidualLayout("native", "afv"), bits)
 
 
 def main(out_dir: str) -> None:

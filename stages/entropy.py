@@ -1,7 +1,11 @@
 """Entropy stage: signed integer residuals <-> bytes (zigzag, narrowest width, byte planes, zstd).
 
 Splitting the integers into byte planes puts the mostly-zero high bytes together, which zstd
-then squeezes to almost nothing; the low bytes keep their spatial order.
+then squeezes to almost nothing; the low bytes keep their spatial order. Splitting them
+further into bit planes (``zstd-bitplanes``) suits residuals of a few lattice steps, where a
+byte carries less than the one bit Huffman coding spends on it at least: 3-8% smaller on
+most classic sequences at 1e-3 and 1e-4, but larger where zstd finds byte repeats (repeating
+motion, coarse bounds), so the encoder tries both.
 """
 from __future__ import annotations
 
@@ -53,6 +57,28 @@ def payload(residuals: np.ndarray) -> bytes:
     width = narrowest_width(codes)
     planes = codes.astype(_DTYPES[width]).view(np.uint8).reshape(-1, width).T
     return bytes([width]) + np.ascontiguousarray(planes).tobytes()
+
+
+def bit_planes(planes: np.ndarray) -> np.ndarray:
+    """(width, count) byte planes -> (8 * width, ceil(count / 8)) bit planes, least
+    significant bit first: byte j of plane 8b + k holds bit k of byte plane b's bytes
+    8j .. 8j + 7 in its bits 0..7 (zero past ``count``). The native kernel computes the same."""
+    width, count = planes.shape
+    stride = -(-count // 8)
+    padded = np.zeros((width, stride * 8), np.uint8)
+    padded[:, :count] = planes
+    bits = np.unpackbits(padded.reshape(width, stride, 8, 1), axis=3, bitorder="little")  # [b, j, i, k]
+    return np.packbits(bits.transpose(0, 3, 1, 2), axis=3, bitorder="little").reshape(width * 8, stride)
+
+
+def byte_planes(bits: np.ndarray, count: int):
+    """Inverse of ``bit_planes``: (width, count) byte planes, or None when a padding bit is set."""
+    width, stride = bits.shape[0] // 8, bits.shape[1]
+    unpacked = np.unpackbits(bits.reshape(width, 8, stride, 1), axis=3, bitorder="little")  # [b, k, j, i]
+    padded = np.packbits(unpacked.transpose(0, 2, 3, 1), axis=3, bitorder="little").reshape(width, stride * 8)
+    if padded[:, count:].any():
+        return None
+    return np.ascontiguousarray(padded[:, :count])
 
 
 def zstd_compress(data, level: int, long_distance: bool = False) -> bytes:
@@ -166,6 +192,49 @@ class ZstdResidualCodec(Codec):
             raise FormatError(f"residual stream holds {len(payload) - 1} bytes, "
                               f"expected {width * count}")
         return np.frombuffer(payload, dtype=np.uint8, offset=1).reshape(width, count)
+
+
+@register
+@dataclass(frozen=True)
+class ZstdBitPlanesCodec(ZstdResidualCodec):
+    """array -> bytes: as ``zstd-planes``, each byte plane split into its 8 bit planes
+    (``bit_planes``) before zstd; after the width byte, one byte of the count modulo 8 (so the
+    planes' length and it fix the count exactly)."""
+    codec_id = "animz.entropy.zstd-bitplanes"
+
+    def max_encoded_size(self, shape) -> int:
+        return 2 + 8 * 8 * -(-_count(shape) // 8)
+
+    def compress(self, payload) -> bytes:
+        """zstd of the bit planes of a ``payload``-made byte-plane payload."""
+        data = np.frombuffer(payload, np.uint8)
+        width = int(data[0])
+        planes = data[1:].reshape(width, -1)
+        count = planes.shape[1]
+        out = np.empty(2 + width * 8 * -(-count // 8), np.uint8)  # one buffer: no copy of the planes
+        out[0], out[1] = width, count % 8
+        from stages import native
+        if native.available():
+            native.bits_from_bytes(planes, out[2:].reshape(width * 8, -1))
+        else:
+            out[2:] = bit_planes(planes).ravel()
+        return zstd_compress(out, self.level, self.long_distance)
+
+    def decode_planes(self, data: bytes, count: int) -> np.ndarray:
+        payload = zstd_decompress(data, self.max_encoded_size(count), "residual stream")
+        if not payload or payload[0] not in _WIDTHS:
+            raise FormatError("residual stream has no valid width byte")
+        width, stride = payload[0], -(-count // 8)
+        if len(payload) != 2 + width * 8 * stride or payload[1] != count % 8:
+            raise FormatError(f"residual stream holds {len(payload) - 2} bytes of bit planes for "
+                              f"{'?' if len(payload) < 2 else payload[1]} mod 8 integers, expected "
+                              f"{width * 8 * stride} for {count}")
+        bits = np.frombuffer(payload, dtype=np.uint8, offset=2).reshape(width * 8, stride)
+        from stages import native
+        planes = native.bytes_from_bits(bits, count) if native.available() else byte_planes(bits, count)
+        if planes is None:
+            raise FormatError("residual stream has bits set past its last integer")
+        return planes
 
 
 @register

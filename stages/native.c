@@ -942,6 +942,48 @@ void animz_unzigzag_planes(const uint8_t *planes, int64_t width, int64_t count, 
     for (int64_t i = 0; i < count; i++) out[i] = unzigzag(codes[i]);
 }
 
+/* The 8 x 8 bit matrix of a word, transposed: bit i of byte k <-> bit k of byte i (Hacker's
+ * Delight 7-3). Its own inverse, so one rule serves both directions of the bit planes. */
+static uint64_t transpose8(uint64_t x) {
+    uint64_t t;
+    t = (x ^ (x >> 7)) & 0x00AA00AA00AA00AAULL; x ^= t ^ (t << 7);
+    t = (x ^ (x >> 14)) & 0x0000CCCC0000CCCCULL; x ^= t ^ (t << 14);
+    t = (x ^ (x >> 28)) & 0x00000000F0F0F0F0ULL; x ^= t ^ (t << 28);
+    return x;
+}
+
+static uint64_t load8(const uint8_t *p, int64_t n) {
+    uint64_t x = 0;
+    for (int64_t i = 0; i < n; i++) x |= (uint64_t)p[i] << (8 * i);
+    return x;
+}
+
+void animz_bits_from_bytes(const uint8_t *bytes, int64_t count, uint8_t *bits) {
+    int64_t stride = (count + 7) / 8;
+    for (int64_t j = 0; j < stride; j++) {
+        int64_t n = count - 8 * j < 8 ? count - 8 * j : 8;
+        uint64_t y = transpose8(load8(bytes + 8 * j, n));
+        for (int k = 0; k < 8; k++) bits[k * stride + j] = (uint8_t)(y >> (8 * k));
+    }
+}
+
+int64_t animz_bytes_from_bits(const uint8_t *bits, int64_t count, uint8_t *bytes) {
+    int64_t stride = (count + 7) / 8, full = count / 8;
+    for (int64_t j = 0; j < full; j++) {
+        uint64_t x = 0;
+        for (int k = 0; k < 8; k++) x |= (uint64_t)bits[k * stride + j] << (8 * k);
+        x = transpose8(x);
+        memcpy(bytes + 8 * j, &x, 8);  /* little-endian, as the header requires */
+    }
+    if (full == stride) return 0;
+    uint64_t x = 0;
+    for (int k = 0; k < 8; k++) x |= (uint64_t)bits[k * stride + full] << (8 * k);
+    x = transpose8(x);
+    int64_t n = count - 8 * full;
+    for (int64_t i = 0; i < n; i++) bytes[8 * full + i] = (uint8_t)(x >> (8 * i));
+    return (int64_t)(x >> (8 * n)) ? -1 : 0;  /* padding bits must be zero */
+}
+
 /* A stored spanning forest (topology record key `forest`, format 1.2) from its stream's
  * integers: `levels` level sizes, then `vertices` deltas of the order, then `vertices` deltas
  * of each vertex's parent's position in the order (-1 for roots). Checked as it is rebuilt:
@@ -975,4 +1017,4 @@ int animz_forest_from_stream(const int64_t *values, int64_t levels, int64_t vert
 }
 
 /* Bumped whenever a kernel's signature or meaning changes; the loader refuses a stale build. */
-int animz_native_version(void) { return 14; }
+int animz_native_version(void) { return 15; }

@@ -28,7 +28,7 @@
 
 enum { ANIMZ_OK = 0, ANIMZ_E_NOMEM = -1, ANIMZ_E_INVALID = -2 };
 
-/* The ABI version (14: the int32-lattice `...32` encode exports, earlier neighbours, planes to
+/* The ABI version (15: bit planes; 14: the int32-lattice `...32` encode exports, earlier neighbours, planes to
  * integers and stored forests added; 12: the affine exports), stages/native.py refuses a
  * library whose version differs from its own. */
 int animz_native_version(void);
@@ -177,6 +177,16 @@ int64_t animz_edge_csr(const int64_t *face_counts, int64_t faces, const int64_t 
  * `out_ptr` (V + 1), `out_idx` (room for indptr[V]). Returns the number kept. */
 int64_t animz_earlier_neighbours(const int64_t *indptr, const int64_t *indices, int64_t vertices,
                                  const int64_t *depth, int64_t *out_ptr, int64_t *out_idx);
+
+/* Bit planes of one byte plane (zstd-bitplanes): `count` bytes in, 8 planes of
+ * ceil(count / 8) bytes out, least significant bit first; byte j of plane k holds bit k of
+ * bytes[8j .. 8j + 7] in bits 0..7, zero bits past `count`. */
+void animz_bits_from_bytes(const uint8_t *bytes, int64_t count, uint8_t *bits);
+
+/* The inverse: 8 planes of ceil(count / 8) bytes -> `count` bytes. Returns 0, or -1 when a
+ * padding bit past `count` is set (the bytes are written either way). */
+int64_t animz_bytes_from_bits(const uint8_t *bits, int64_t count, uint8_t *bytes);
+
 
 /* The `count` integers of a zstd-planes payload (`width` planes of `count` bytes, least
  * significant first), unzigzagged into out (count): ZstdResidualCodec.decode. */

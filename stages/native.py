@@ -14,7 +14,7 @@ import numpy as np
 
 from stages.entropy import width_for
 
-VERSION = 14
+VERSION = 15
 _LIB_PATH = os.path.join(os.path.dirname(os.path.abspath(__file__)), "_native.so")
 
 
@@ -78,6 +78,10 @@ def _load():
     lib.animz_earlier_neighbours.restype = i64
     lib.animz_earlier_neighbours.argtypes = [ptr, ptr, i64, ptr, ptr, ptr]
     lib.animz_unzigzag_planes.restype = None
+    lib.animz_bits_from_bytes.restype = None
+    lib.animz_bits_from_bytes.argtypes = [ptr, i64, ptr]
+    lib.animz_bytes_from_bits.restype = i64
+    lib.animz_bytes_from_bits.argtypes = [ptr, i64, ptr]
     lib.animz_unzigzag_planes.argtypes = [ptr, i64, i64, ptr]
     lib.animz_forest_from_stream.restype = ctypes.c_int
     lib.animz_forest_from_stream.argtypes = [ptr, i64, i64, ptr, ptr, ptr]
@@ -301,6 +305,33 @@ def unzigzag_planes(planes: np.ndarray) -> np.ndarray:
     out = np.empty(planes.shape[1], np.int64)
     _lib.animz_unzigzag_planes(_ptr(planes), planes.shape[0], planes.shape[1], _ptr(out))
     return out
+
+
+def bits_from_bytes(planes: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+    """(width * 8, ceil(count / 8)) uint8 bit planes of (width, count) byte planes
+    (``stages.entropy.bit_planes``), into ``out`` (C-contiguous, that shape) if given."""
+    planes = np.ascontiguousarray(planes, dtype=np.uint8)
+    width, count = planes.shape
+    if out is None:
+        out = np.empty((width * 8, -(-count // 8)), np.uint8)
+    if out.shape != (width * 8, -(-count // 8)) or out.dtype != np.uint8 or not out.flags.c_contiguous:
+        raise ValueError("bit planes output has the wrong shape or layout")
+    for b in range(width):
+        _lib.animz_bits_from_bytes(_ptr(planes[b]), count, _ptr(out[8 * b:8 * b + 8]))
+    return out
+
+
+def bytes_from_bits(bits: np.ndarray, count: int):
+    """(width, count) uint8 byte planes of bit planes, or None when a padding bit is set
+    (``stages.entropy.byte_planes``)."""
+    bits = np.ascontiguousarray(bits, dtype=np.uint8)
+    width = bits.shape[0] // 8
+    out = np.empty((width, count), np.uint8)
+    bad = 0
+    for b in range(width):
+        plane = bits[8 * b:8 * b + 8]
+        bad |= _lib.animz_bytes_from_bits(_ptr(plane), count, _ptr(out[b]))
+    return None if bad else out
 
 
 def forest_from_stream(values: np.ndarray, levels: int, vertices: int):

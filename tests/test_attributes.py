@@ -255,7 +255,7 @@ def test_reader_api_and_header(encoded):
     _, out, _, _ = encoded
     with pipeline.open(out) as r:
         assert r.tracks == ["/Root/Cloth"]
-        assert r.header["format_version"] == [1, 2]
+        assert r.header["format_version"] == [1, 3]
         info = r.attribute_info("/Root/Cloth.normals")
         assert info["kind"] == "unit_vector" and info["type"] == "normal3f[]" and info["neighbours"] == "corners"
         values = r.attribute_frame(3.0, "/Root/Cloth.normals")
@@ -489,7 +489,8 @@ def test_attribute_chunks_are_stream_chains_decoded_by_the_runner():
     meta, body, _ = encode_attribute_chunk(values, forest, "unit_vector", {"angle_deg": 1.0}, 19)
     inter, key = meta["streams"]
     assert inter["name"] == "inter" and inter["shape"] == [5, 30, 3] and key["shape"] == [1, 30, 2]
-    assert [c["id"] for c in inter["codecs"]][::4] == ["animz.quantize.octahedral", "animz.entropy.zstd-planes"]
+    ids = [c["id"] for c in inter["codecs"]]
+    assert ids[0] == "animz.quantize.octahedral" and ids[4] in ("animz.entropy.zstd-planes", "animz.entropy.zstd-bitplanes")
     assert [c["id"] for c in key["codecs"]] == ["animz.intra.tree-delta", "animz.layout.transpose",
                                                 "animz.entropy.zstd-planes"]
     direct = decode_stream(*open_chunk(meta, body, forest, [5, 30, 3]))

@@ -70,13 +70,14 @@ def test_files_store_small_chunks_and_read_full_ones(tmp_path, stage_path):
     encode_file(stage_path, dst, EncodeOptions(relative_tolerance=1e-3))
     raw = open(dst, "rb").read()
     with ContainerFile(dst) as f:
-        assert f.header["format_version"] == [1, 2]
+        assert f.header["format_version"] == [1, 3]
         chunks = [r for r in f.records if r.kind == KIND_CHUNK]
         stored = [json.loads(raw[r.offset + 24:r.body_offset]) for r in chunks]
         assert all("time_range" in s and "times" not in s for s in stored)
         # the entropy codec stored small: short id, long_distance (false, its default) left out
-        level = {"id": "entropy.zstd-planes", **({} if EFFORTS["default"] == 19 else {"level": EFFORTS["default"]})}
-        assert all(level in s["streams"][0]["codecs"] for s in stored)
+        level = {} if EFFORTS["default"] == 19 else {"level": EFFORTS["default"]}
+        assert all(any({"id": f"entropy.zstd-{kind}", **level} in s["streams"][0]["codecs"] for kind in ("planes", "bitplanes"))
+                   for s in stored)
         assert all(len(r.meta["times"]) == r.meta["count"] for r in chunks)
         assert all(r.meta["streams"][0]["codecs"][-1] == {**ENTROPY, "level": EFFORTS["default"]} for r in chunks)
     with pipeline.open(dst) as r:

@@ -134,4 +134,4 @@ def test_fast_effort_from_the_command_line(tmp_path):
     assert all(t["max_error_over_tolerance"] <= 1.0 for t in report["tracks"])
     info = json.loads(run("info", out, "--json").stdout)
     plan = next(p for p in info["pipeline"] if p["id"] == "animz.plan.search")
-    assert plan["effort"] == "fast" and plan["zstd_level"] == 3
+    assert plan["effort"] == "fast" and plan["zstd_level"] == 1

@@ -17,7 +17,7 @@ from pipeline.chain import ChainContext  # noqa: F401  (imports every codec modu
 from stages.affine_predict import AffinePredictor
 from stages.components import ComponentQuantizer, FloatBitsQuantizer, IntegerQuantizer
 from stages.codec import ARRAY_ARRAY, ARRAY_BYTES, BYTES_BYTES, Component, codec_from_config, register, registered_codecs
-from stages.entropy import ZstdCompressor, ZstdResidualCodec
+from stages.entropy import ZstdBitPlanesCodec, ZstdCompressor, ZstdResidualCodec
 from stages.errors import FormatError
 from stages.interpolate import InterpolateCodec, interpolate_frames
 from pipeline.chunkmeta import compact_config, full_config
@@ -77,8 +77,9 @@ def _zstd_planes(codec, rng):
     values = rng.integers(-(1 << 40), 1 << 40, (257,))
     assert np.array_equal(_round_trip(codec, values, None), values)
     assert np.array_equal(_round_trip(codec, values.reshape(1, 257), None), values.reshape(1, 257))
-    with pytest.raises(FormatError):
-        codec.decode(codec.encode(values), None, (values.size + 1,))
+    for wrong in (1, 8, -1):  # any other count, within the same 8 or not
+        with pytest.raises(FormatError):
+            codec.decode(codec.encode(values), None, (values.size + wrong,))
 
 
 def _zstd(codec, rng):
@@ -217,6 +218,8 @@ CONTRACTS = {
     "animz.quantize.float32-bits": ([Float32BitsQuantizer()], [{"step": 1.0}], _float_bits),
     "animz.entropy.zstd-planes": ([ZstdResidualCodec(3), ZstdResidualCodec(19, long_distance=True)],
                                   [{"level": 0}, {"level": 99}, {"long_distance": "yes"}], _zstd_planes),
+    "animz.entropy.zstd-bitplanes": ([ZstdBitPlanesCodec(3), ZstdBitPlanesCodec(19, long_distance=True)],
+                                     [{"level": 0}, {"level": 99}, {"long_distance": "yes"}], _zstd_planes),
     "animz.compress.zstd": ([ZstdCompressor(3), ZstdCompressor(19)], [{"level": 0}, {"level": "3"}], _zstd),
     "animz.bytes.raw": ([RawBytes("<f4"), RawBytes("<i8")], [{"dtype": "float32"}, {"dtype": ">f4"}], _raw),
     "animz.intra.tree-delta": ([TreeDeltaIntra()], [{"order": 1}], _intra),

@@ -312,6 +312,28 @@ def test_native_planes_to_integers_match_numpy(seed, width, count):
     assert np.array_equal(native.unzigzag_planes(planes), unzigzag(codes))
 
 
+@settings(max_examples=40, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), width=st.sampled_from([1, 2, 4, 8]), count=st.integers(0, 300))
+def test_native_bit_planes_match_numpy(seed, width, count):
+    """zstd-bitplanes: the kernels and numpy split and join bit planes alike, and both refuse
+    a set padding bit."""
+    from stages.entropy import bit_planes, byte_planes
+    planes = np.random.default_rng(seed).integers(0, 256, size=(width, count), dtype=np.uint8)
+    bits = bit_planes(planes)
+    assert bits.shape == (8 * width, -(-count // 8))
+    assert np.array_equal(native.bits_from_bytes(planes), bits)
+    assert np.array_equal(native.bytes_from_bits(bits, count), planes)
+    assert np.array_equal(byte_planes(bits, count), planes)
+    for b in range(width):  # the documented bit order: plane 8b + k, byte j, bit i <- bit k of byte 8j + i
+        for k in (0, 7):
+            for v in range(min(count, 17)):
+                assert (bits[8 * b + k, v // 8] >> (v % 8)) & 1 == (planes[b, v] >> k) & 1
+    if count % 8:
+        bad = bits.copy()
+        bad[-1, -1] |= 0x80
+        assert native.bytes_from_bits(bad, count) is None and byte_planes(bad, count) is None
+
+
 @pytest.mark.parametrize("rows,cols,seed", [(60, 70, 1), (3, 900, 2), (90, 45, 3)])
 def test_native_forest_of_large_meshes_equals_the_scipy_forest(rows, cols, seed):
     """Wide levels (the counting sort by depth), several components, shuffled vertex ids."""

@@ -10,6 +10,8 @@ from pipeline.encoder import EncodeOptions, encode_file
 from pipeline.streams import find_codec
 from stages.read import UsdMeshReader
 
+ENTROPY_IDS = ("animz.entropy.zstd-planes", "animz.entropy.zstd-bitplanes")
+
 PREDICTOR_IDS = ("animz.predict.temporal", "animz.predict.affine")
 
 
@@ -226,10 +228,11 @@ def test_fast_effort_holds_the_bound_and_says_so(tmp_path, bound):
     summary = encode_file(SAMPLE, dst, EncodeOptions(effort="fast", **bound))
     reader = pipeline.open(dst)
     plan = next(p for p in reader.header["pipeline"] if p["id"] == "animz.plan.search")
-    assert plan["effort"] == "fast" and plan["zstd_level"] == 3
+    assert plan["effort"] == "fast" and plan["zstd_level"] == 1
     chunks = [c for tr in reader.tracks for c in reader.chunks(tr)]
-    assert all(find_codec(c.ref.meta, ("animz.entropy.zstd-planes",)) ==
-               {"id": "animz.entropy.zstd-planes", "level": 3, "long_distance": True} for c in chunks)
+    codings = [find_codec(c.ref.meta, ENTROPY_IDS) for c in chunks]
+    # the sample's payloads are far below LONG_DISTANCE_BYTES: level 1 alone
+    assert all(c in ({"id": i, "level": 1, "long_distance": False} for i in ENTROPY_IDS) for c in codings), codings
     assert all(find_codec(c.ref.meta, PREDICTOR_IDS)["id"] == "animz.predict.temporal" for c in chunks)  # no affine
     if bound.get("lossless"):
         for info in UsdMeshReader(SAMPLE).tracks:
