@@ -46,6 +46,16 @@ def test_golden_corpus_covers_every_chain_kind():
     assert {"raw-key", "one-frame"} <= {n for v, n, _ in CASES if v == "v1.1"}  # animz.intra.none, one stream
 
 
+def test_golden_corpus_covers_bit_planes_under_every_predictor():
+    """Format 1.3's zstd-bitplanes inter streams, under each temporal predictor and spatial mode,
+    lossless, and with a count of integers that is not a multiple of 8."""
+    bits = [(c["temporal"] or {}).get("id", "") + "/" + str((c["temporal"] or {}).get("order", "")) + "/" +
+            c["spatial"]["mode"] for version, _, case in CASES if version >= "v1.3" for c in case["chains"]
+            if (c.get("entropy") or {}).get("id") == "animz.entropy.zstd-bitplanes"]
+    assert {"animz.predict.temporal/1/parent", "animz.predict.temporal/2/mean", "animz.predict.affine//none"} <= set(bits)
+    assert {"bitplanes-lossless", "bitplanes-odd"} <= {n for v, n, _ in CASES if v == "v1.3"}
+
+
 def test_golden_corpus_covers_every_attribute_kind_and_quantiser():
     chains = {tuple(c) for version, _, case in CASES if version == "v1.1" for c in case["attribute_chains"]}
     assert {"animz.quantize.octahedral", "animz.quantize.quaternion", "animz.quantize.components",
