@@ -256,12 +256,15 @@ def encode_attribute_chunk(values: np.ndarray, forest: SpanningForest, kind: str
     for codec in (temporal, spatial, layout):
         coded = codec.encode(coded, ctx)
     del lattice
-    planes = entropy_payload(coded)
-    del coded
-    if effort == "fast" and len(planes) >= LONG_DISTANCE_BYTES:
-        entropy = dataclasses.replace(entropy, long_distance=True)
-    inter_entropy, inter = smallest_inter(planes, entropy)
-    del planes
+    if coded.size == 0:  # one frame: no inter values, an empty stream (as ``encode_stream`` gives)
+        inter_entropy, inter = entropy, b""
+    else:
+        planes = entropy_payload(coded)
+        del coded
+        if effort == "fast" and len(planes) >= LONG_DISTANCE_BYTES:
+            entropy = dataclasses.replace(entropy, long_distance=True)
+        inter_entropy, inter = smallest_inter(planes, entropy)
+        del planes
     descriptors = attribute_descriptors(values.shape, quantizer, temporal, spatial, layout, entropy, inter_entropy)
     key = encode_stream(descriptors[1]["codecs"], ctx.stream("key"), ctx)
     return {**base, "streams": descriptors}, pack_streams([inter, key]), error

@@ -154,6 +154,24 @@ def test_attribute_chunk_round_trip_within_bound(kind, bound, make):
         assert decoded.tobytes() == values.tobytes()
 
 
+@pytest.mark.parametrize("effort", ["default", "fast"])
+@pytest.mark.parametrize("kind,bound,make", [
+    ("unit_vector", {"angle_deg": 0.5}, lambda r: _unit(r.normal(size=(1, 50, 3)))),
+    ("generic", {"absolute": 1e-2}, lambda r: r.random((1, 50)).astype(np.float64)),
+    ("integer", {"lossless": True}, lambda r: r.integers(-5, 5, (1, 50)).astype(np.int64)),
+])
+def test_single_frame_attribute_chunk_round_trips(kind, bound, make, effort):
+    """One frame (a chunk cut at max_interval + 1 frames): no inter values, so an empty inter
+    stream, which the runner requires of a stream holding none (not a zstd frame of nothing)."""
+    values = make(np.random.default_rng(6))
+    forest = _forest(values.shape[1])
+    meta, body, error = encode_attribute_chunk(values, forest, kind, bound, 19, effort)
+    decoded = decode_attribute_chunk(meta, body, forest)
+    assert decoded.shape == values.shape and decoded.dtype == values.dtype
+    limit = 0.0 if "lossless" in bound else next(iter(bound.values()))
+    assert error_in_own_terms(kind, values[0], decoded[0]) <= limit
+
+
 def test_non_unit_normals_are_kept_exactly():
     values = np.random.default_rng(1).normal(size=(3, 20, 3)).astype(np.float32) * 2
     forest = _forest(20)
