@@ -59,26 +59,44 @@ def payload(residuals: np.ndarray) -> bytes:
     return bytes([width]) + np.ascontiguousarray(planes).tobytes()
 
 
-def bit_planes(planes: np.ndarray) -> np.ndarray:
+BITS_BLOCK = 1 << 13  # bit-plane bytes per numpy step: temporaries under 1 MiB, whatever the stream
+
+
+def bit_planes(planes: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
     """(width, count) byte planes -> (8 * width, ceil(count / 8)) bit planes, least
     significant bit first: byte j of plane 8b + k holds bit k of byte plane b's bytes
-    8j .. 8j + 7 in its bits 0..7 (zero past ``count``). The native kernel computes the same."""
+    8j .. 8j + 7 in its bits 0..7 (zero past ``count``). The native kernel computes the same.
+    Into ``out`` if given; ``BITS_BLOCK`` columns at a time (unpacked bits take 8x their bytes)."""
     width, count = planes.shape
     stride = -(-count // 8)
-    padded = np.zeros((width, stride * 8), np.uint8)
-    padded[:, :count] = planes
-    bits = np.unpackbits(padded.reshape(width, stride, 8, 1), axis=3, bitorder="little")  # [b, j, i, k]
-    return np.packbits(bits.transpose(0, 3, 1, 2), axis=3, bitorder="little").reshape(width * 8, stride)
+    if out is None:
+        out = np.empty((width * 8, stride), np.uint8)
+    for b in range(width):
+        for j in range(0, stride, BITS_BLOCK):
+            n = min(BITS_BLOCK, stride - j)
+            block = planes[b, 8 * j:8 * (j + n)]
+            if block.size < 8 * n:  # the last block: zero bits past ``count``
+                block = np.concatenate([block, np.zeros(8 * n - block.size, np.uint8)])
+            bits = np.unpackbits(block.reshape(n, 8, 1), axis=2, bitorder="little")  # [j, i, k]
+            out[8 * b:8 * b + 8, j:j + n] = np.packbits(bits.transpose(2, 0, 1), axis=2, bitorder="little")[..., 0]
+    return out
 
 
 def byte_planes(bits: np.ndarray, count: int):
-    """Inverse of ``bit_planes``: (width, count) byte planes, or None when a padding bit is set."""
+    """Inverse of ``bit_planes``: (width, count) byte planes, or None when a padding bit is set
+    (``BITS_BLOCK`` columns at a time, as there)."""
     width, stride = bits.shape[0] // 8, bits.shape[1]
-    unpacked = np.unpackbits(bits.reshape(width, 8, stride, 1), axis=3, bitorder="little")  # [b, k, j, i]
-    padded = np.packbits(unpacked.transpose(0, 2, 3, 1), axis=3, bitorder="little").reshape(width, stride * 8)
-    if padded[:, count:].any():
-        return None
-    return np.ascontiguousarray(padded[:, :count])
+    out = np.empty((width, count), np.uint8)
+    for b in range(width):
+        for j in range(0, stride, BITS_BLOCK):
+            n = min(BITS_BLOCK, stride - j)
+            unpacked = np.unpackbits(bits[8 * b:8 * b + 8, j:j + n, None], axis=2, bitorder="little")  # [k, j, i]
+            block = np.packbits(unpacked.transpose(1, 2, 0), axis=2, bitorder="little").reshape(8 * n)
+            end = min(count - 8 * j, 8 * n)
+            if block[end:].any():
+                return None
+            out[b, 8 * j:8 * j + end] = block[:end]
+    return out
 
 
 def zstd_compress(data, level: int, long_distance: bool = False) -> bytes:
@@ -217,7 +235,7 @@ class ZstdBitPlanesCodec(ZstdResidualCodec):
         if native.available():
             native.bits_from_bytes(planes, out[2:].reshape(width * 8, -1))
         else:
-            out[2:] = bit_planes(planes).ravel()
+            bit_planes(planes, out[2:].reshape(width * 8, -1))
         return zstd_compress(out, self.level, self.long_distance)
 
     def decode_planes(self, data: bytes, count: int) -> np.ndarray:

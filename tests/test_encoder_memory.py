@@ -160,3 +160,26 @@ def test_only_the_animz_command_sets_the_allocator(tmp_path, monkeypatch):
     result = CliRunner().invoke(main, ["encode", src, "-o", str(tmp_path / "cli.animz"), "--relative-tolerance", "1e-3"])
     assert result.exit_code == 0, result.output
     assert calls != []
+
+
+def test_bit_planes_on_numpy_hold_one_copy_of_the_payload(monkeypatch):
+    """Without the kernels too, compressing bit planes holds the planes' buffer and zstd's
+    output (its bound, about the payload) and no more; decoding the same (unpacked bits are
+    8x their bytes: block by block)."""
+    import tracemalloc
+    from stages.entropy import ZstdBitPlanesCodec, payload
+    monkeypatch.setattr(native, "_lib", None)
+    residuals = np.random.default_rng(3).integers(-3, 4, 4_000_000)
+    data, codec = payload(residuals), ZstdBitPlanesCodec(1)
+    tracemalloc.start()
+    try:
+        stream = codec.compress(data)
+        compress_peak = tracemalloc.get_traced_memory()[1]
+        tracemalloc.reset_peak()
+        planes = codec.decode_planes(stream, residuals.size)
+        decode_peak = tracemalloc.get_traced_memory()[1] - planes.nbytes
+    finally:
+        tracemalloc.stop()
+    assert compress_peak <= 2.5 * len(data)
+    assert decode_peak <= 2.5 * len(data)
+    assert planes.tobytes() == data[1:]

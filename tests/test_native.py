@@ -334,6 +334,26 @@ def test_native_bit_planes_match_numpy(seed, width, count):
         assert native.bytes_from_bits(bad, count) is None and byte_planes(bad, count) is None
 
 
+@settings(max_examples=30, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), width=st.sampled_from([1, 2, 8]), count=st.integers(0, 120),
+       block=st.integers(1, 4))
+def test_numpy_bit_planes_by_blocks_match_the_kernels(seed, width, count, block):
+    """The numpy fallback works ``BITS_BLOCK`` columns at a time: across block edges it gives
+    the kernels' bits, and a padding bit in the last block is still refused."""
+    from stages import entropy
+    planes = np.random.default_rng(seed).integers(0, 256, size=(width, count), dtype=np.uint8)
+    saved, entropy.BITS_BLOCK = entropy.BITS_BLOCK, block
+    try:
+        bits = entropy.bit_planes(planes)
+        assert np.array_equal(bits, native.bits_from_bytes(planes))
+        assert np.array_equal(entropy.byte_planes(bits, count), planes)
+        if count % 8:
+            bits[-1, -1] |= 0x80
+            assert entropy.byte_planes(bits, count) is None
+    finally:
+        entropy.BITS_BLOCK = saved
+
+
 @pytest.mark.parametrize("rows,cols,seed", [(60, 70, 1), (3, 900, 2), (90, 45, 3)])
 def test_native_forest_of_large_meshes_equals_the_scipy_forest(rows, cols, seed):
     """Wide levels (the counting sort by depth), several components, shuffled vertex ids."""
