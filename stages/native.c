@@ -967,21 +967,24 @@ void animz_bits_from_bytes(const uint8_t *bytes, int64_t count, uint8_t *bits) {
     }
 }
 
+static void store8(uint8_t *p, uint64_t x, int64_t n) {
+    for (int64_t i = 0; i < n; i++) p[i] = (uint8_t)(x >> (8 * i));  /* byte i = bits 8i.., any host order */
+}
+
 int64_t animz_bytes_from_bits(const uint8_t *bits, int64_t count, uint8_t *bytes) {
     int64_t stride = (count + 7) / 8, full = count / 8;
     for (int64_t j = 0; j < full; j++) {
         uint64_t x = 0;
         for (int k = 0; k < 8; k++) x |= (uint64_t)bits[k * stride + j] << (8 * k);
-        x = transpose8(x);
-        memcpy(bytes + 8 * j, &x, 8);  /* little-endian, as the header requires */
+        store8(bytes + 8 * j, transpose8(x), 8);
     }
-    if (full == stride) return 0;
+    if (full == stride) return ANIMZ_OK;
     uint64_t x = 0;
     for (int k = 0; k < 8; k++) x |= (uint64_t)bits[k * stride + full] << (8 * k);
     x = transpose8(x);
     int64_t n = count - 8 * full;
-    for (int64_t i = 0; i < n; i++) bytes[8 * full + i] = (uint8_t)(x >> (8 * i));
-    return (int64_t)(x >> (8 * n)) ? -1 : 0;  /* padding bits must be zero */
+    store8(bytes + 8 * full, x, n);
+    return (x >> (8 * n)) ? ANIMZ_E_INVALID : ANIMZ_OK;  /* padding bits must be zero */
 }
 
 /* A stored spanning forest (topology record key `forest`, format 1.2) from its stream's

@@ -16,7 +16,8 @@
  *   or without this library (tests/test_native.py).
  * - Functions returning int return ANIMZ_OK or a negative ANIMZ_E_* code; the only failure is
  *   running out of memory for a scratch buffer (then no output is meaningful), except for
- *   animz_forest_from_stream, which checks data read from a file (ANIMZ_E_INVALID).
+ *   animz_forest_from_stream and animz_bytes_from_bits, which check data read from a file
+ *   (ANIMZ_E_INVALID).
  *
  * - No sentinel arguments: what a NULL output or a zero width meant before ABI version 11
  *   is a separate export (points or lattice output; planes or cost only).
@@ -178,15 +179,15 @@ int64_t animz_edge_csr(const int64_t *face_counts, int64_t faces, const int64_t 
 int64_t animz_earlier_neighbours(const int64_t *indptr, const int64_t *indices, int64_t vertices,
                                  const int64_t *depth, int64_t *out_ptr, int64_t *out_idx);
 
-/* Bit planes of one byte plane (zstd-bitplanes): `count` bytes in, 8 planes of
- * ceil(count / 8) bytes out, least significant bit first; byte j of plane k holds bit k of
- * bytes[8j .. 8j + 7] in bits 0..7, zero bits past `count`. */
+/* Bit planes of one byte plane (zstd-bitplanes), `count` >= 0: `count` bytes in, 8 planes of
+ * ceil(count / 8) bytes out (plane k at bits[k * ceil(count / 8)]), least significant bit
+ * first; bit i of byte j of plane k is bit k of bytes[8j + i], zero past `count`. */
 void animz_bits_from_bytes(const uint8_t *bytes, int64_t count, uint8_t *bits);
 
-/* The inverse: 8 planes of ceil(count / 8) bytes -> `count` bytes. Returns 0, or -1 when a
- * padding bit past `count` is set (the bytes are written either way). */
+/* The inverse, reading data from a file: 8 planes of ceil(count / 8) bytes -> `count` bytes.
+ * Returns ANIMZ_OK, or ANIMZ_E_INVALID when a padding bit past `count` is set (the bytes are
+ * written either way). */
 int64_t animz_bytes_from_bits(const uint8_t *bits, int64_t count, uint8_t *bytes);
-
 
 /* The `count` integers of a zstd-planes payload (`width` planes of `count` bytes, least
  * significant first), unzigzagged into out (count): ZstdResidualCodec.decode. */

@@ -326,6 +326,8 @@ def bytes_from_bits(bits: np.ndarray, count: int):
     (``stages.entropy.byte_planes``)."""
     bits = np.ascontiguousarray(bits, dtype=np.uint8)
     width = bits.shape[0] // 8
+    if count < 0 or bits.ndim != 2 or bits.shape != (8 * width, -(-count // 8)):
+        raise ValueError("bit planes have the wrong shape for their count")  # the kernel would read past them
     out = np.empty((width, count), np.uint8)
     bad = 0
     for b in range(width):

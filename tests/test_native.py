@@ -334,6 +334,19 @@ def test_native_bit_planes_match_numpy(seed, width, count):
         assert native.bytes_from_bits(bad, count) is None and byte_planes(bad, count) is None
 
 
+def test_bit_plane_kernel_refuses_padding_as_invalid_data_and_wrong_shapes():
+    """native.h: ANIMZ_E_INVALID (not -1, ANIMZ_E_NOMEM) for a set padding bit; the wrapper
+    refuses planes whose shape does not fit the count (the kernel would read past them)."""
+    bits = np.zeros((8, 2), np.uint8)
+    out = np.empty(9, np.uint8)
+    assert native._lib.animz_bytes_from_bits(native._ptr(bits), 9, native._ptr(out)) == 0
+    bits[7, 1] = 0x02  # bit 1 of the last column: integer 9 of 9
+    assert native._lib.animz_bytes_from_bits(native._ptr(bits), 9, native._ptr(out)) == -2  # ANIMZ_E_INVALID
+    for shape, count in (((8, 1), 100), ((8, 3), 9), ((7, 2), 9), ((8, 0), 1)):
+        with pytest.raises(ValueError):
+            native.bytes_from_bits(np.zeros(shape, np.uint8), count)
+
+
 @settings(max_examples=30, deadline=None)
 @given(seed=st.integers(0, 2**32 - 1), width=st.sampled_from([1, 2, 8]), count=st.integers(0, 120),
        block=st.integers(1, 4))
