@@ -86,6 +86,8 @@ def byte_planes(bits: np.ndarray, count: int):
     """Inverse of ``bit_planes``: (width, count) byte planes, or None when a padding bit is set
     (``BITS_BLOCK`` columns at a time, as there)."""
     width, stride = bits.shape[0] // 8, bits.shape[1]
+    if count < 0 or bits.shape != (8 * width, -(-count // 8)):  # as the native wrapper refuses them
+        raise ValueError("bit planes have the wrong shape for their count")
     out = np.empty((width, count), np.uint8)
     for b in range(width):
         for j in range(0, stride, BITS_BLOCK):

@@ -342,9 +342,11 @@ def test_bit_plane_kernel_refuses_padding_as_invalid_data_and_wrong_shapes():
     assert native._lib.animz_bytes_from_bits(native._ptr(bits), 9, native._ptr(out)) == 0
     bits[7, 1] = 0x02  # bit 1 of the last column: integer 9 of 9
     assert native._lib.animz_bytes_from_bits(native._ptr(bits), 9, native._ptr(out)) == -2  # ANIMZ_E_INVALID
+    from stages.entropy import byte_planes
     for shape, count in (((8, 1), 100), ((8, 3), 9), ((7, 2), 9), ((8, 0), 1)):
-        with pytest.raises(ValueError):
-            native.bytes_from_bits(np.zeros(shape, np.uint8), count)
+        for join in (native.bytes_from_bits, byte_planes):  # numpy alike: no unwritten bytes returned
+            with pytest.raises(ValueError):
+                join(np.zeros(shape, np.uint8), count)
 
 
 @settings(max_examples=30, deadline=None)
