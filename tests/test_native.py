@@ -390,3 +390,32 @@ def test_native_forest_of_large_meshes_equals_the_scipy_forest(rows, cols, seed)
     assert np.array_equal(ptr, a.indptr)
     rows_of = np.repeat(np.arange(n), np.diff(ptr))
     assert np.array_equal(ind[np.lexsort((ind, rows_of))], a.indices[np.lexsort((a.indices, rows_of))])
+
+
+def test_encoded_chunks_are_the_same_bytes_without_the_kernels():
+    """Points and attribute chunks, both efforts: the encoder's choice between byte and bit
+    planes (and the bit planes themselves) do not depend on the compiled library."""
+    from helpers import grid, wave
+    from pipeline.attrchunk import encode_attribute_chunk
+    from pipeline.chunk import encode_chunk
+    from stages.intra import forest_from_faces
+    base, counts, idx = grid(23, 17)
+    forest = forest_from_faces(counts, idx, base.shape[0])
+    points = np.stack([wave(base, t) for t in range(9)]).astype(np.float32)
+    heat = np.random.default_rng(2).random((9, base.shape[0]))
+
+    def encodings():
+        out = [encode_chunk(points.copy(), forest, tolerance, level, effort=effort)
+               for tolerance in (1e-2, 1e-4) for effort, level in (("default", 19), ("fast", 1))]
+        out += [encode_attribute_chunk(heat, forest, "generic", {"absolute": 1e-3}, level, effort)
+                for effort, level in (("default", 19), ("fast", 1))]
+        return [(c.meta, c.body) if hasattr(c, "body") else c[:2] for c in out]
+    fast = encodings()
+    saved, native._lib = native._lib, None
+    try:
+        slow = encodings()
+    finally:
+        native._lib = saved
+    assert fast == slow
+    ids = {meta["streams"][0]["codecs"][-1]["id"] for meta, _ in fast}
+    assert "animz.entropy.zstd-bitplanes" in ids  # the test covers bit planes
