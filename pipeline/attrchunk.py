@@ -11,13 +11,12 @@ compression, as for points. Decoding is the runner's, whatever the chains are.
 """
 from __future__ import annotations
 
-import dataclasses
 import math
 
 import numpy as np
 
 from pipeline.chain import ChainContext, decode_stream, encode_stream
-from pipeline.chunk import LONG_DISTANCE_BYTES, SEARCH_LEVEL, smallest_inter, encode_chunk, open_chunk, pack_streams
+from pipeline.chunk import SEARCH_LEVEL, encode_chunk, open_chunk, pack_streams, smallest_inter, stored_entropy
 from stages.components import ComponentQuantizer, FloatBitsQuantizer, IntegerQuantizer, step_for_absolute
 from stages.entropy import ZstdResidualCodec, payload as entropy_payload
 from stages.errors import FormatError, ToleranceError
@@ -261,9 +260,7 @@ def encode_attribute_chunk(values: np.ndarray, forest: SpanningForest, kind: str
     else:
         planes = entropy_payload(coded)
         del coded
-        if effort == "fast" and len(planes) >= LONG_DISTANCE_BYTES:
-            entropy = dataclasses.replace(entropy, long_distance=True)
-        inter_entropy, inter = smallest_inter(planes, entropy)
+        inter_entropy, inter = smallest_inter(planes, stored_entropy(entropy, effort, len(planes)))
         del planes
     descriptors = attribute_descriptors(values.shape, quantizer, temporal, spatial, layout, entropy, inter_entropy)
     key = encode_stream(descriptors[1]["codecs"], ctx.stream("key"), ctx)

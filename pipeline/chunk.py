@@ -293,6 +293,13 @@ def entropy_codecs(entropy: ZstdResidualCodec) -> tuple:
 LONG_DISTANCE_BYTES = 4 << 20
 
 
+def stored_entropy(entropy, effort: str, size: int):
+    """``entropy`` as an inter stream of ``size`` payload bytes is stored: the fast effort adds
+    long-distance matching from ``LONG_DISTANCE_BYTES`` on."""
+    return dataclasses.replace(entropy, long_distance=True) if effort == "fast" and size >= LONG_DISTANCE_BYTES \
+        else entropy
+
+
 def smallest_inter(payload, entropy: ZstdResidualCodec) -> tuple:
     """(codec, bytes) of the inter stream: byte or bit planes, whichever zstd makes smaller
     at the stored level. Both are compressed whole: no cheaper trial ranks them (zstd 19 finds
@@ -407,11 +414,10 @@ def encode_chunk(points: np.ndarray, forest: SpanningForest, tolerance: float | 
     payload, plan.payload = plan.payload, None
     if payload is None:
         inter = b""
-    elif plan.entropy is None:  # the default effort: both codings whole, at the stored level
-        plan.entropy, inter = smallest_inter(payload, entropy)
-    else:  # the coding the plan chose (the fast effort's probe), long-distance matching for long payloads
-        if effort == "fast" and len(payload) >= LONG_DISTANCE_BYTES:
-            plan.entropy = dataclasses.replace(plan.entropy, long_distance=True)
+    elif plan.entropy is None:  # the plan search's plan: both codings whole, at the stored level
+        plan.entropy, inter = smallest_inter(payload, stored_entropy(entropy, effort, len(payload)))
+    else:  # the coding the plan chose (the fast effort's probe)
+        plan.entropy = stored_entropy(plan.entropy, effort, len(payload))
         inter = plan.entropy.compress(payload)
     del payload
     descriptors = inter_descriptors(count, vertices, quantizer, plan.temporal, plan.spatial, plan.layout, entropy,

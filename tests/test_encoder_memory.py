@@ -183,3 +183,21 @@ def test_bit_planes_on_numpy_hold_one_copy_of_the_payload(monkeypatch):
     assert compress_peak <= 2.5 * len(data)
     assert decode_peak <= 2.5 * len(data)
     assert planes.tobytes() == data[1:]
+
+
+@pytest.mark.parametrize("predictors", [("delta", "velocity"), ("affine",)])
+def test_fast_effort_adds_long_distance_matching_to_long_inter_streams_only(monkeypatch, predictors):
+    """Whichever plan the fast effort takes (its probe's, or the plan search's when only affine
+    is allowed), a long inter stream gets long-distance matching; the key never does."""
+    from pipeline.attrchunk import encode_attribute_chunk
+    points, forest = animated(frames=6, nx=12, ny=9)
+    heat = np.random.default_rng(1).random((6, forest.order.size))
+    for threshold, expected in ((0, True), (1 << 40, False)):
+        monkeypatch.setattr(chunk_module, "LONG_DISTANCE_BYTES", threshold)
+        coded = encode_chunk(points.copy(), forest, 1e-3, 1, predictors, "fast")
+        inter, key = coded.meta["streams"][:2]
+        assert inter["codecs"][-1]["long_distance"] is expected and key["codecs"][-1]["long_distance"] is False
+        assert np.abs(decode_chunk(coded.meta, coded.body, forest) - points).max() <= 1e-3
+        meta, _, _ = encode_attribute_chunk(heat, forest, "generic", {"absolute": 1e-3}, 1, "fast")
+        inter, key = meta["streams"][:2]
+        assert inter["codecs"][-1]["long_distance"] is expected and key["codecs"][-1]["long_distance"] is False
