@@ -245,10 +245,12 @@ class ZstdBitPlanesCodec(ZstdResidualCodec):
         if not payload or payload[0] not in _WIDTHS:
             raise FormatError("residual stream has no valid width byte")
         width, stride = payload[0], -(-count // 8)
-        if len(payload) != 2 + width * 8 * stride or payload[1] != count % 8:
-            raise FormatError(f"residual stream holds {len(payload) - 2} bytes of bit planes for "
-                              f"{'?' if len(payload) < 2 else payload[1]} mod 8 integers, expected "
-                              f"{width * 8 * stride} for {count}")
+        if len(payload) < 2 or payload[1] != count % 8:
+            said = "no count byte" if len(payload) < 2 else f"a count of {payload[1]} mod 8"
+            raise FormatError(f"residual stream has {said}, expected {count % 8} for {count} integers")
+        if len(payload) != 2 + width * 8 * stride:
+            raise FormatError(f"residual stream holds {len(payload) - 2} bytes of bit planes, "
+                              f"expected {width * 8 * stride} for {count} integers")
         bits = np.frombuffer(payload, dtype=np.uint8, offset=2).reshape(width * 8, stride)
         from stages import native
         planes = native.bytes_from_bits(bits, count) if native.available() else byte_planes(bits, count)

@@ -176,3 +176,34 @@ def test_first_large_output_into_populated_pages_gives_the_same_bytes_and_verdic
         assert kind == "mmap" and value == raw  # the populated path did run
     if damage in ("truncated", "trailing", "two frames"):  # not one frame ending at its size: steps aside
         assert entropy._into_populated(data, len(raw)) is None
+
+
+@pytest.mark.parametrize("content,count,says", [
+    (b"", 5, "no valid width byte"),
+    (bytes([3, 5]) + bytes(24), 5, "no valid width byte"),
+    (bytes([1]), 5, "no count byte, expected 5 for 5 integers"),
+    (bytes([1, 4]) + bytes(8), 5, "a count of 4 mod 8, expected 5"),
+    (bytes([2, 8]) + bytes(16), 8, "a count of 8 mod 8, expected 0"),
+    (bytes([1, 5]) + bytes(7), 5, "holds 7 bytes of bit planes, expected 8 for 5 integers"),
+    (bytes([2, 1]) + bytes(16), 9, "holds 16 bytes of bit planes, expected 32 for 9 integers"),
+    (bytes([1, 5]) + bytes(7) + b"\x20", 5, "bits set past its last integer"),
+    (bytes([1, 0]) + bytes(8), 0, "at most 2 allowed"),
+])
+def test_malformed_bit_plane_streams_are_format_errors_on_both_paths(content, count, says):
+    """Each fault of a zstd-bitplanes stream named in one line, the same with and without the
+    native kernels."""
+    import zstandard
+    from stages import native
+    from stages.entropy import ZstdBitPlanesCodec
+    data = zstandard.ZstdCompressor(level=3).compress(content)
+    messages = []
+    for kernels in (True, False):
+        saved = native._lib
+        native._lib = saved if kernels else None
+        try:
+            with pytest.raises(FormatError) as caught:
+                ZstdBitPlanesCodec(3).decode(data, None, (count,))
+        finally:
+            native._lib = saved
+        messages.append(str(caught.value))
+    assert says in messages[0] and messages[0] == messages[1] and "\n" not in messages[0]
