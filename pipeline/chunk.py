@@ -276,15 +276,8 @@ def _fast_plan(lattice: np.ndarray, forest: SpanningForest, predictors, entropy)
               for o in orders for m in FAST_SPATIAL_MODES]
     coder = min(coders, key=lambda c: c.cost(head))  # first of equals: deterministic
     probe = _InterCoder(lattice[:head + 1], forest, coder.temporal, coder.spatial)
-    best = None
-    for lay in FAST_LAYOUTS:  # each layout's probe payload built once, for both codings
-        data = probe.payload(lay)
-        for c in entropy_codecs(entropy):
-            n = len(c.compress(data)) + _layout_bytes(lay)
-            if best is None or n < best[0]:  # first of equals: deterministic
-                best = (n, lay, c)
-        del data
-    layout, codec = best[1:]
+    layout, codec = min(((lay, c) for lay in FAST_LAYOUTS for c in entropy_codecs(entropy)),
+                        key=lambda lc: len(lc[1].compress(probe.payload(lc[0]))) + _layout_bytes(lc[0]))
     return Plan(coder.temporal, coder.spatial, layout, coder.payload(layout), {}, {}, coder=coder, entropy=codec)
 
 

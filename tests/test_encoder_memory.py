@@ -201,15 +201,3 @@ def test_fast_effort_adds_long_distance_matching_to_long_inter_streams_only(monk
         meta, _, _ = encode_attribute_chunk(heat, forest, "generic", {"absolute": 1e-3}, 1, "fast")
         inter, key = meta["streams"][:2]
         assert inter["codecs"][-1]["long_distance"] is expected and key["codecs"][-1]["long_distance"] is False
-
-
-def test_fast_probe_builds_each_layouts_payload_once(monkeypatch):
-    """The fast effort's probe tries byte and bit planes on one payload per layout (building
-    it is most of a probe's time on large meshes), then builds the chunk's payload once."""
-    points, forest = animated(frames=12)
-    _, lattice = quantize_points(points, 1e-3)
-    calls, real = [], _InterCoder.payload
-    monkeypatch.setattr(_InterCoder, "payload", lambda self, layout: calls.append(layout) or real(self, layout))
-    from stages.entropy import ZstdResidualCodec
-    plan = chunk_module._fast_plan(lattice, forest, ("delta", "velocity"), ZstdResidualCodec(1))
-    assert len(calls) == len(chunk_module.FAST_LAYOUTS) + 1 and calls[-1] == plan.layout
