@@ -342,7 +342,9 @@ def trial_bytes(points: np.ndarray, forest: SpanningForest, tolerance: float | N
     size = CHUNK_OVERHEAD
     if lattice.shape[0] > 1:
         plan = _fast_plan(lattice, forest, predictors, trial)
-        size += len(plan.entropy.compress(plan.payload)) + plan.side_size
+        # a plan-search plan (only affine allowed) leaves the coding to the smaller, as encode_chunk does
+        inter = plan.entropy.compress(plan.payload) if plan.entropy else smallest_inter(plan.payload, trial)[1]
+        size += len(inter) + plan.side_size
         layout = plan.layout
     else:
         layout = ResidualLayout()

@@ -50,3 +50,17 @@ def test_affine_is_fitted_only_where_its_bit_cost_may_win():
     assert _affine_worth(rigid, forest, labels, rivals)
     assert not _affine_worth(jitter, forest, labels, rivals)
     assert _affine_worth(jitter, forest, labels, [])  # affine alone asked for: always tried
+
+
+def test_trial_bytes_with_only_affine_allowed():
+    """The keyframe decision's trial of a chunk when the fast plan falls back to the plan
+    search (only affine allowed): its coding is the smaller of byte and bit planes, as stored."""
+    from helpers import wave
+    from pipeline.chunk import CHUNK_OVERHEAD, encode_chunk, trial_bytes
+    base, counts, idx = grid(12, 9)
+    forest = forest_from_faces(counts, idx, len(base))
+    points = np.stack([wave(base, t) for t in range(6)]).astype(np.float32)
+    size = trial_bytes(points, forest, 1e-3, ("affine",))
+    stored = encode_chunk(points.copy(), forest, 1e-3, 3, ("affine",), "fast")
+    assert stored.meta["streams"][0]["codecs"][1]["id"] == "animz.predict.affine"
+    assert CHUNK_OVERHEAD < size and abs(size - CHUNK_OVERHEAD - len(stored.body)) <= 0.2 * len(stored.body)
