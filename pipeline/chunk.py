@@ -179,14 +179,16 @@ def _candidates(lattice: np.ndarray, forest: SpanningForest, predictors, gate: b
     With ``gate``, affine only where its bit cost on the first frames says it may win."""
     frames = lattice.shape[0]
     rivals = []
-    if "delta" in predictors or frames <= 2:
+    affine_fits = "affine" in predictors and frames > 2 and lattice.shape[1] >= 64 and \
+        max(-int(lattice.min(initial=0)), int(lattice.max(initial=0))) < (1 << 29)  # no |lattice| copy
+    velocity_fits = "velocity" in predictors and frames > 2
+    if "delta" in predictors or not (velocity_fits or affine_fits):  # delta where no allowed one applies
         rivals.append(TemporalPredictor(1))
         yield rivals[-1], None, {}, {}
-    if "velocity" in predictors and frames > 2:
+    if velocity_fits:
         rivals.append(TemporalPredictor(2))
         yield rivals[-1], None, {}, {}
-    if "affine" in predictors and frames > 2 and lattice.shape[1] >= 64 and \
-            max(-int(lattice.min(initial=0)), int(lattice.max(initial=0))) < (1 << 29):  # no |lattice| copy
+    if affine_fits:
         labels, segmenter = _segment_for_affine(lattice, forest)
         if gate and not _affine_worth(lattice, forest, labels, rivals):
             return

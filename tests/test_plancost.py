@@ -64,3 +64,17 @@ def test_trial_bytes_with_only_affine_allowed():
     stored = encode_chunk(points.copy(), forest, 1e-3, 3, ("affine",), "fast")
     assert stored.meta["streams"][0]["codecs"][1]["id"] == "animz.predict.affine"
     assert CHUNK_OVERHEAD < size and abs(size - CHUNK_OVERHEAD - len(stored.body)) <= 0.2 * len(stored.body)
+
+
+def test_only_affine_allowed_where_it_does_not_apply_codes_by_delta():
+    """Affine needs 64 vertices and 3 frames; where it does not apply, a chunk allowed only
+    affine is coded by delta (as two-frame chunks always were), not an internal error."""
+    from helpers import wave
+    from pipeline.chunk import decode_chunk, encode_chunk
+    base, counts, idx = grid(8, 6)  # 54 vertices
+    forest = forest_from_faces(counts, idx, len(base))
+    points = np.stack([wave(base, t) for t in range(6)]).astype(np.float32)
+    for effort in ("default", "fast"):
+        coded = encode_chunk(points.copy(), forest, 1e-3, 3, ("affine",), effort)
+        assert coded.meta["streams"][0]["codecs"][1] == {"id": "animz.predict.temporal", "order": 1}
+        assert np.linalg.norm(decode_chunk(coded.meta, coded.body, forest) - points, axis=-1).max() <= 1e-3
