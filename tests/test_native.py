@@ -8,7 +8,7 @@ from hypothesis import given, settings, strategies as st
 from pipeline.chain import ChainContext, encode_stream
 from pipeline.chunk import decode_chunk, inter_descriptors, pack_streams
 from stages import native
-from stages.entropy import ZstdResidualCodec
+from stages.entropy import ZstdBitPlanesCodec, ZstdResidualCodec
 from stages.intra import edge_graph, spanning_forest
 from stages.layout import AXES, VERTEX_ORDERS, ResidualLayout
 from stages.quantize import Float32BitsQuantizer, UniformQuantizer
@@ -32,10 +32,10 @@ def grid_forest(rows, cols, extra_components=0):
     return spanning_forest(edge_graph(np.full(quads.size // 4, 4), quads, n)), n
 
 
-def coded_chunk(lattice, forest, quantizer, order, mode, layout):
+def coded_chunk(lattice, forest, quantizer, order, mode, layout, inter_entropy=None):
     """A chunk of format 1.1 from a lattice, through the runner's numpy encode."""
     descriptors = inter_descriptors(lattice.shape[0], lattice.shape[1], quantizer, TemporalPredictor(order),
-                                    SpatialPredictor(mode), layout, ZstdResidualCodec(3))
+                                    SpatialPredictor(mode), layout, ZstdResidualCodec(3), inter_entropy=inter_entropy)
     ctx = ChainContext(forest)
     streams = [encode_stream(descriptors[0]["codecs"][1:], lattice, ctx)]  # from the lattice: no quantizer
     streams.append(encode_stream(descriptors[1]["codecs"], ctx.stream("key"), ctx))
@@ -56,14 +56,15 @@ def both_paths(meta, body, forest, upto=None):
 @settings(max_examples=60, deadline=None)
 @given(seed=st.integers(0, 2**32 - 1), frames=st.integers(2, 9), order=st.sampled_from([1, 2]),
        mode=st.sampled_from(MODES), vertices=st.sampled_from(VERTEX_ORDERS), axes=st.sampled_from(AXES),
-       magnitude=st.sampled_from([3, 200, 70000, 2**33]), upto=st.one_of(st.none(), st.integers(0, 10)))
-def test_native_decode_matches_numpy(seed, frames, order, mode, vertices, axes, magnitude, upto):
+       magnitude=st.sampled_from([3, 200, 70000, 2**33]), upto=st.one_of(st.none(), st.integers(0, 10)),
+       bits=st.booleans())
+def test_native_decode_matches_numpy(seed, frames, order, mode, vertices, axes, magnitude, upto, bits):
     rng = np.random.default_rng(seed)
     forest, n = grid_forest(5, 7, extra_components=3)
     walk = np.cumsum(rng.integers(-magnitude, magnitude + 1, size=(frames, n, 3)), axis=0)
     lattice = walk + rng.integers(-2**20, 2**20, size=(1, n, 3))
     meta, body = coded_chunk(lattice, forest, UniformQuantizer(step=0.00137), order, mode,
-                             ResidualLayout(vertices, axes))
+                             ResidualLayout(vertices, axes), ZstdBitPlanesCodec(3) if bits else None)
     fast, slow = both_paths(meta, body, forest, upto)
     assert fast.dtype == slow.dtype == np.float32 and fast.shape == slow.shape
     assert fast.view(np.uint32).tobytes() == slow.view(np.uint32).tobytes()
