@@ -20,7 +20,7 @@ from pipeline.chain import ALL, SEPARATE, ChainContext, decode_stream, encode_st
 from pipeline.choices import PREDICTORS
 from pipeline.chunkmeta import config_bytes
 from pipeline.metrics import vertex_errors
-from pipeline.plancost import sampled_payload, sampled_size
+from pipeline.plancost import sampled_size
 from pipeline.streams import chunk_descriptors
 from stages import native
 from stages.affine_predict import AffinePredictor

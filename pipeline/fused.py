@@ -22,7 +22,7 @@ PLANES, BITPLANES = "animz.entropy.zstd-planes", "animz.entropy.zstd-bitplanes" 
 
 
 def _decode_key(codecs, data, ctx, shape, select):
-    """tree-delta, layout, zstd-planes -> (1, V, 3) lattice of a keyframe."""
+    """tree-delta, layout, zstd-planes or zstd-bitplanes -> (1, V, 3) lattice of a keyframe."""
     intra, layout, entropy = codecs
     forest = ctx.forest
     if len(shape) != 3 or shape[0] != 1 or forest is None or forest.order.size != shape[1]:
@@ -32,7 +32,7 @@ def _decode_key(codecs, data, ctx, shape, select):
 
 
 def _decode_inter(codecs, data, ctx, shape, select, uniform: bool, predictor):
-    """quantizer, predictor, spatial, layout, zstd-planes -> float32 frames, all or selected:
+    """quantizer, predictor, spatial, layout, zstd-(bit)planes -> float32 frames, all or selected:
     one pass over the byte planes; a frame alone by summing the residuals before it (or, for
     a predictor whose frames depend on the previous one, by rebuilding those). With a
     ``uniform`` quantizer the kernel dequantises too; otherwise it gives the lattice.
