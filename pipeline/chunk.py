@@ -20,7 +20,7 @@ from pipeline.chain import ALL, SEPARATE, ChainContext, decode_stream, encode_st
 from pipeline.choices import PREDICTORS
 from pipeline.chunkmeta import config_bytes
 from pipeline.metrics import vertex_errors
-from pipeline.plancost import sampled_payload, sampled_size
+from pipeline.plancost import sampled_size
 from pipeline.streams import chunk_descriptors
 from stages import native
 from stages.affine_predict import AffinePredictor
@@ -179,14 +179,16 @@ def _candidates(lattice: np.ndarray, forest: SpanningForest, predictors, gate: b
     With ``gate``, affine only where its bit cost on the first frames says it may win."""
     frames = lattice.shape[0]
     rivals = []
-    if "delta" in predictors or frames <= 2:
+    affine_fits = "affine" in predictors and frames > 2 and lattice.shape[1] >= 64 and \
+        max(-int(lattice.min(initial=0)), int(lattice.max(initial=0))) < (1 << 29)  # no |lattice| copy
+    velocity_fits = "velocity" in predictors and frames > 2
+    if "delta" in predictors or not (velocity_fits or affine_fits):  # delta where no allowed one applies
         rivals.append(TemporalPredictor(1))
         yield rivals[-1], None, {}, {}
-    if "velocity" in predictors and frames > 2:
+    if velocity_fits:
         rivals.append(TemporalPredictor(2))
         yield rivals[-1], None, {}, {}
-    if "affine" in predictors and frames > 2 and lattice.shape[1] >= 64 and \
-            max(-int(lattice.min(initial=0)), int(lattice.max(initial=0))) < (1 << 29):  # no |lattice| copy
+    if affine_fits:
         labels, segmenter = _segment_for_affine(lattice, forest)
         if gate and not _affine_worth(lattice, forest, labels, rivals):
             return
@@ -293,6 +295,13 @@ def entropy_codecs(entropy: ZstdResidualCodec) -> tuple:
 LONG_DISTANCE_BYTES = 4 << 20
 
 
+def stored_entropy(entropy, effort: str, size: int):
+    """``entropy`` as an inter stream of ``size`` payload bytes is stored: the fast effort adds
+    long-distance matching from ``LONG_DISTANCE_BYTES`` on."""
+    return dataclasses.replace(entropy, long_distance=True) if effort == "fast" and size >= LONG_DISTANCE_BYTES \
+        else entropy
+
+
 def smallest_inter(payload, entropy: ZstdResidualCodec) -> tuple:
     """(codec, bytes) of the inter stream: byte or bit planes, whichever zstd makes smaller
     at the stored level. Both are compressed whole: no cheaper trial ranks them (zstd 19 finds
@@ -335,7 +344,9 @@ def trial_bytes(points: np.ndarray, forest: SpanningForest, tolerance: float | N
     size = CHUNK_OVERHEAD
     if lattice.shape[0] > 1:
         plan = _fast_plan(lattice, forest, predictors, trial)
-        size += len(plan.entropy.compress(plan.payload)) + plan.side_size
+        # a plan-search plan (only affine allowed) leaves the coding to the smaller, as encode_chunk does
+        inter = plan.entropy.compress(plan.payload) if plan.entropy else smallest_inter(plan.payload, trial)[1]
+        size += len(inter) + plan.side_size
         layout = plan.layout
     else:
         layout = ResidualLayout()
@@ -407,11 +418,10 @@ def encode_chunk(points: np.ndarray, forest: SpanningForest, tolerance: float | 
     payload, plan.payload = plan.payload, None
     if payload is None:
         inter = b""
-    elif plan.entropy is None:  # the default effort: both codings whole, at the stored level
-        plan.entropy, inter = smallest_inter(payload, entropy)
-    else:  # the coding the plan chose (the fast effort's probe), long-distance matching for long payloads
-        if effort == "fast" and len(payload) >= LONG_DISTANCE_BYTES:
-            plan.entropy = dataclasses.replace(plan.entropy, long_distance=True)
+    elif plan.entropy is None:  # the plan search's plan: both codings whole, at the stored level
+        plan.entropy, inter = smallest_inter(payload, stored_entropy(entropy, effort, len(payload)))
+    else:  # the coding the plan chose (the fast effort's probe)
+        plan.entropy = stored_entropy(plan.entropy, effort, len(payload))
         inter = plan.entropy.compress(payload)
     del payload
     descriptors = inter_descriptors(count, vertices, quantizer, plan.temporal, plan.spatial, plan.layout, entropy,

@@ -160,3 +160,44 @@ def test_only_the_animz_command_sets_the_allocator(tmp_path, monkeypatch):
     result = CliRunner().invoke(main, ["encode", src, "-o", str(tmp_path / "cli.animz"), "--relative-tolerance", "1e-3"])
     assert result.exit_code == 0, result.output
     assert calls != []
+
+
+def test_bit_planes_on_numpy_hold_one_copy_of_the_payload(monkeypatch):
+    """Without the kernels too, compressing bit planes holds the planes' buffer and zstd's
+    output (its bound, about the payload) and no more; decoding the same (unpacked bits are
+    8x their bytes: block by block)."""
+    import tracemalloc
+    from stages.entropy import ZstdBitPlanesCodec, payload
+    monkeypatch.setattr(native, "_lib", None)
+    residuals = np.random.default_rng(3).integers(-3, 4, 4_000_000)
+    data, codec = payload(residuals), ZstdBitPlanesCodec(1)
+    tracemalloc.start()
+    try:
+        stream = codec.compress(data)
+        compress_peak = tracemalloc.get_traced_memory()[1]
+        tracemalloc.reset_peak()
+        planes = codec.decode_planes(stream, residuals.size)
+        decode_peak = tracemalloc.get_traced_memory()[1] - planes.nbytes
+    finally:
+        tracemalloc.stop()
+    assert compress_peak <= 2.5 * len(data)
+    assert decode_peak <= 2.5 * len(data)
+    assert planes.tobytes() == data[1:]
+
+
+@pytest.mark.parametrize("predictors", [("delta", "velocity"), ("affine",)])
+def test_fast_effort_adds_long_distance_matching_to_long_inter_streams_only(monkeypatch, predictors):
+    """Whichever plan the fast effort takes (its probe's, or the plan search's when only affine
+    is allowed), a long inter stream gets long-distance matching; the key never does."""
+    from pipeline.attrchunk import encode_attribute_chunk
+    points, forest = animated(frames=6, nx=12, ny=9)
+    heat = np.random.default_rng(1).random((6, forest.order.size))
+    for threshold, expected in ((0, True), (1 << 40, False)):
+        monkeypatch.setattr(chunk_module, "LONG_DISTANCE_BYTES", threshold)
+        coded = encode_chunk(points.copy(), forest, 1e-3, 1, predictors, "fast")
+        inter, key = coded.meta["streams"][:2]
+        assert inter["codecs"][-1]["long_distance"] is expected and key["codecs"][-1]["long_distance"] is False
+        assert np.abs(decode_chunk(coded.meta, coded.body, forest) - points).max() <= 1e-3
+        meta, _, _ = encode_attribute_chunk(heat, forest, "generic", {"absolute": 1e-3}, 1, "fast")
+        inter, key = meta["streams"][:2]
+        assert inter["codecs"][-1]["long_distance"] is expected and key["codecs"][-1]["long_distance"] is False

@@ -8,7 +8,7 @@ from hypothesis import given, settings, strategies as st
 from pipeline.chain import ChainContext, encode_stream
 from pipeline.chunk import decode_chunk, inter_descriptors, pack_streams
 from stages import native
-from stages.entropy import ZstdResidualCodec
+from stages.entropy import ZstdBitPlanesCodec, ZstdResidualCodec
 from stages.intra import edge_graph, spanning_forest
 from stages.layout import AXES, VERTEX_ORDERS, ResidualLayout
 from stages.quantize import Float32BitsQuantizer, UniformQuantizer
@@ -32,10 +32,10 @@ def grid_forest(rows, cols, extra_components=0):
     return spanning_forest(edge_graph(np.full(quads.size // 4, 4), quads, n)), n
 
 
-def coded_chunk(lattice, forest, quantizer, order, mode, layout):
+def coded_chunk(lattice, forest, quantizer, order, mode, layout, inter_entropy=None):
     """A chunk of format 1.1 from a lattice, through the runner's numpy encode."""
     descriptors = inter_descriptors(lattice.shape[0], lattice.shape[1], quantizer, TemporalPredictor(order),
-                                    SpatialPredictor(mode), layout, ZstdResidualCodec(3))
+                                    SpatialPredictor(mode), layout, ZstdResidualCodec(3), inter_entropy=inter_entropy)
     ctx = ChainContext(forest)
     streams = [encode_stream(descriptors[0]["codecs"][1:], lattice, ctx)]  # from the lattice: no quantizer
     streams.append(encode_stream(descriptors[1]["codecs"], ctx.stream("key"), ctx))
@@ -56,14 +56,15 @@ def both_paths(meta, body, forest, upto=None):
 @settings(max_examples=60, deadline=None)
 @given(seed=st.integers(0, 2**32 - 1), frames=st.integers(2, 9), order=st.sampled_from([1, 2]),
        mode=st.sampled_from(MODES), vertices=st.sampled_from(VERTEX_ORDERS), axes=st.sampled_from(AXES),
-       magnitude=st.sampled_from([3, 200, 70000, 2**33]), upto=st.one_of(st.none(), st.integers(0, 10)))
-def test_native_decode_matches_numpy(seed, frames, order, mode, vertices, axes, magnitude, upto):
+       magnitude=st.sampled_from([3, 200, 70000, 2**33]), upto=st.one_of(st.none(), st.integers(0, 10)),
+       bits=st.booleans())
+def test_native_decode_matches_numpy(seed, frames, order, mode, vertices, axes, magnitude, upto, bits):
     rng = np.random.default_rng(seed)
     forest, n = grid_forest(5, 7, extra_components=3)
     walk = np.cumsum(rng.integers(-magnitude, magnitude + 1, size=(frames, n, 3)), axis=0)
     lattice = walk + rng.integers(-2**20, 2**20, size=(1, n, 3))
     meta, body = coded_chunk(lattice, forest, UniformQuantizer(step=0.00137), order, mode,
-                             ResidualLayout(vertices, axes))
+                             ResidualLayout(vertices, axes), ZstdBitPlanesCodec(3) if bits else None)
     fast, slow = both_paths(meta, body, forest, upto)
     assert fast.dtype == slow.dtype == np.float32 and fast.shape == slow.shape
     assert fast.view(np.uint32).tobytes() == slow.view(np.uint32).tobytes()
@@ -334,6 +335,41 @@ def test_native_bit_planes_match_numpy(seed, width, count):
         assert native.bytes_from_bits(bad, count) is None and byte_planes(bad, count) is None
 
 
+def test_bit_plane_kernel_refuses_padding_as_invalid_data_and_wrong_shapes():
+    """native.h: ANIMZ_E_INVALID (not -1, ANIMZ_E_NOMEM) for a set padding bit; the wrapper
+    refuses planes whose shape does not fit the count (the kernel would read past them)."""
+    bits = np.zeros((8, 2), np.uint8)
+    out = np.empty(9, np.uint8)
+    assert native._lib.animz_bytes_from_bits(native._ptr(bits), 9, native._ptr(out)) == 0
+    bits[7, 1] = 0x02  # bit 1 of the last column: integer 9 of 9
+    assert native._lib.animz_bytes_from_bits(native._ptr(bits), 9, native._ptr(out)) == -2  # ANIMZ_E_INVALID
+    from stages.entropy import byte_planes
+    for shape, count in (((8, 1), 100), ((8, 3), 9), ((7, 2), 9), ((8, 0), 1)):
+        for join in (native.bytes_from_bits, byte_planes):  # numpy alike: no unwritten bytes returned
+            with pytest.raises(ValueError):
+                join(np.zeros(shape, np.uint8), count)
+
+
+@settings(max_examples=30, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), width=st.sampled_from([1, 2, 8]), count=st.integers(0, 120),
+       block=st.integers(1, 4))
+def test_numpy_bit_planes_by_blocks_match_the_kernels(seed, width, count, block):
+    """The numpy fallback works ``BITS_BLOCK`` columns at a time: across block edges it gives
+    the kernels' bits, and a padding bit in the last block is still refused."""
+    from stages import entropy
+    planes = np.random.default_rng(seed).integers(0, 256, size=(width, count), dtype=np.uint8)
+    saved, entropy.BITS_BLOCK = entropy.BITS_BLOCK, block
+    try:
+        bits = entropy.bit_planes(planes)
+        assert np.array_equal(bits, native.bits_from_bytes(planes))
+        assert np.array_equal(entropy.byte_planes(bits, count), planes)
+        if count % 8:
+            bits[-1, -1] |= 0x80
+            assert entropy.byte_planes(bits, count) is None
+    finally:
+        entropy.BITS_BLOCK = saved
+
+
 @pytest.mark.parametrize("rows,cols,seed", [(60, 70, 1), (3, 900, 2), (90, 45, 3)])
 def test_native_forest_of_large_meshes_equals_the_scipy_forest(rows, cols, seed):
     """Wide levels (the counting sort by depth), several components, shuffled vertex ids."""
@@ -355,3 +391,32 @@ def test_native_forest_of_large_meshes_equals_the_scipy_forest(rows, cols, seed)
     assert np.array_equal(ptr, a.indptr)
     rows_of = np.repeat(np.arange(n), np.diff(ptr))
     assert np.array_equal(ind[np.lexsort((ind, rows_of))], a.indices[np.lexsort((a.indices, rows_of))])
+
+
+def test_encoded_chunks_are_the_same_bytes_without_the_kernels():
+    """Points and attribute chunks, both efforts: the encoder's choice between byte and bit
+    planes (and the bit planes themselves) do not depend on the compiled library."""
+    from helpers import grid, wave
+    from pipeline.attrchunk import encode_attribute_chunk
+    from pipeline.chunk import encode_chunk
+    from stages.intra import forest_from_faces
+    base, counts, idx = grid(23, 17)
+    forest = forest_from_faces(counts, idx, base.shape[0])
+    points = np.stack([wave(base, t) for t in range(9)]).astype(np.float32)
+    heat = np.random.default_rng(2).random((9, base.shape[0]))
+
+    def encodings():
+        out = [encode_chunk(points.copy(), forest, tolerance, level, effort=effort)
+               for tolerance in (1e-2, 1e-4) for effort, level in (("default", 19), ("fast", 1))]
+        out += [encode_attribute_chunk(heat, forest, "generic", {"absolute": 1e-3}, level, effort)
+                for effort, level in (("default", 19), ("fast", 1))]
+        return [(c.meta, c.body) if hasattr(c, "body") else c[:2] for c in out]
+    fast = encodings()
+    saved, native._lib = native._lib, None
+    try:
+        slow = encodings()
+    finally:
+        native._lib = saved
+    assert fast == slow
+    ids = {meta["streams"][0]["codecs"][-1]["id"] for meta, _ in fast}
+    assert "animz.entropy.zstd-bitplanes" in ids  # the test covers bit planes
