@@ -276,8 +276,15 @@ def _fast_plan(lattice: np.ndarray, forest: SpanningForest, predictors, entropy)
               for o in orders for m in FAST_SPATIAL_MODES]
     coder = min(coders, key=lambda c: c.cost(head))  # first of equals: deterministic
     probe = _InterCoder(lattice[:head + 1], forest, coder.temporal, coder.spatial)
-    layout, codec = min(((lay, c) for lay in FAST_LAYOUTS for c in entropy_codecs(entropy)),
-                        key=lambda lc: len(lc[1].compress(probe.payload(lc[0]))) + _layout_bytes(lc[0]))
+    best = None
+    for lay in FAST_LAYOUTS:  # each probe payload built once for both codecs, one alive at a time
+        data = probe.payload(lay)
+        for c in entropy_codecs(entropy):
+            size = len(c.compress(data)) + _layout_bytes(lay)
+            if best is None or size < best[0]:  # first of equals: deterministic
+                best = size, lay, c
+        del data
+    _, layout, codec = best
     return Plan(coder.temporal, coder.spatial, layout, coder.payload(layout), {}, {}, coder=coder, entropy=codec)
 
 
