@@ -355,6 +355,8 @@ def encode_tracks(sink, reader: UsdMeshReader, attributes, options: EncodeOption
         summary.tracks.append(ts)
         state = {"digest": None, "topology": None, "forest": None, "vertices": None}
         pending = []  # (frame index, time, points, cut-candidate strength): at most max_interval
+        costed = isinstance(keyframes, CostKeyframes)
+        previous_top = None  # max_abs_finite of the frame before (computed once a frame)
 
         def flush(count, target):
             job = _chunk_job(track_id, state, pending[:count], ts, options, target)
@@ -382,11 +384,13 @@ def encode_tracks(sink, reader: UsdMeshReader, attributes, options: EncodeOption
             vertices = frame.points.shape[0]
             changed = digest != state["digest"] or vertices != state["vertices"]
             strength = 0.0
+            top = max_abs_finite(frame.points) if costed and ts.tolerance is not None else None
             if changed:
                 settle(everything=True)
-            elif isinstance(keyframes, CostKeyframes):
+            elif costed:
                 strength = keyframes.candidate_strength(
-                    *_cut_costs(frame.points, pending[-1][2], state["forest"], ts.tolerance))
+                    *state["cut"](frame.points, pending[-1][2], None if top is None else (top, previous_top)))
+            previous_top = top
             if len(pending) >= keyframes.max_interval:
                 settle((frame.time, frame.points))
             if changed:
@@ -397,7 +401,7 @@ def encode_tracks(sink, reader: UsdMeshReader, attributes, options: EncodeOption
                     state["topology"] = ids.topologies
                     ids.known[digest] = ids.topologies
                     ids.topologies += 1
-                state.update(digest=digest, vertices=vertices, forest=forest)
+                state.update(digest=digest, vertices=vertices, forest=forest, cut=CutCosts(forest, ts.tolerance))
             pending.append((frame_index, frame.time, frame.points, strength))
             ts.frames += 1
             ts.vertices = vertices
@@ -486,27 +490,42 @@ CUT_SAMPLE_VERTICES = 16384  # the keyframe decision looks at about this many ve
 
 
 def _cut_costs(points, previous, forest, tolerance):
-    """Bits of coding ``points`` from the previous frame, and on their own (exact integers),
-    over every stride-th vertex and all roots (a cut or a teleport shows on any sample)."""
-    stride = max(1, points.shape[0] // CUT_SAMPLE_VERTICES)
-    if tolerance is None:
-        q = Float32BitsQuantizer()
-        now, before = q.encode(points), q.encode(previous)
-    else:
-        (top_now, finite_now), (top_before, finite_before) = max_abs_finite(points), max_abs_finite(previous)
-        if not (finite_now and finite_before):
-            return 0.0, 1.0  # the chunk coder reports non-finite points with its frame range
-        inverse = 1.0 / step_for_tolerance(tolerance, max(top_now, top_before))
-        if native.available() and points.dtype == previous.dtype == np.float32:
-            return native.cut_costs(points, previous, inverse, forest, stride)
-        now = np.rint(points.astype(np.float64) * inverse).astype(np.int64)
-        before = np.rint(previous.astype(np.float64) * inverse).astype(np.int64)
-    sample = np.arange(0, points.shape[0], stride)
-    ctx = ChainContext(forest)
-    inter = SpatialPredictor("parent").encode((now - before)[None], ctx)[0]
-    intra = TreeDeltaIntra().encode(now[None], ctx)[0]
-    return (residual_cost(inter[sample]),
-            residual_cost(intra[sample[forest.parent[sample] >= 0]]) + residual_cost(intra[forest.levels[0]]))
+    """Bits of coding ``points`` from the previous frame, and on their own (exact integers)."""
+    return CutCosts(forest, tolerance)(points, previous)
+
+
+class CutCosts:
+    """Bits of coding a frame from the previous one, and on its own (exact integers), over
+    every stride-th vertex and all roots (a cut or a teleport shows on any sample), for one
+    forest and tolerance: what the keyframe decision asks of every frame."""
+
+    def __init__(self, forest, tolerance):
+        self.forest, self.tolerance = forest, tolerance
+        self.kernel = native.CutCosts(forest) if native.available() and tolerance is not None else None
+
+    def __call__(self, points, previous, tops=None) -> tuple:
+        """``tops``: the frames' ``max_abs_finite`` if known (each frame's is computed once)."""
+        stride = max(1, points.shape[0] // CUT_SAMPLE_VERTICES)
+        if self.tolerance is None:
+            q = Float32BitsQuantizer()
+            now, before = q.encode(points), q.encode(previous)
+        else:
+            (top_now, finite_now), (top_before, finite_before) = tops or (max_abs_finite(points),
+                                                                          max_abs_finite(previous))
+            if not (finite_now and finite_before):
+                return 0.0, 1.0  # the chunk coder reports non-finite points with its frame range
+            inverse = 1.0 / step_for_tolerance(self.tolerance, max(top_now, top_before))
+            if self.kernel is not None and points.dtype == previous.dtype == np.float32:
+                return self.kernel(points, previous, inverse, stride)
+            now = np.rint(points.astype(np.float64) * inverse).astype(np.int64)
+            before = np.rint(previous.astype(np.float64) * inverse).astype(np.int64)
+        forest = self.forest
+        sample = np.arange(0, points.shape[0], stride)
+        ctx = ChainContext(forest)
+        inter = SpatialPredictor("parent").encode((now - before)[None], ctx)[0]
+        intra = TreeDeltaIntra().encode(now[None], ctx)[0]
+        return (residual_cost(inter[sample]),
+                residual_cost(intra[sample[forest.parent[sample] >= 0]]) + residual_cost(intra[forest.levels[0]]))
 
 
 def _saving_cut(pending, keyframes, forest, tolerance, options: EncodeOptions):

@@ -251,14 +251,25 @@ def inter_payload(lattice, forest, temporal_order: int, spatial: str, layout, gu
 def cut_costs(now: np.ndarray, previous: np.ndarray, inverse_step: float, forest, stride: int) -> tuple:
     """(inter, intra) bit costs of ``now`` after ``previous`` for the keyframe decision, over
     every ``stride``-th vertex."""
-    now = np.ascontiguousarray(now, dtype=np.float32)
-    previous = np.ascontiguousarray(previous, dtype=np.float32)
-    order, parent = forest.native_order_parent
-    roots = forest.native_roots
-    inter, intra = ctypes.c_int64(), ctypes.c_int64()
-    _lib.animz_cut_costs(_ptr(now), _ptr(previous), now.shape[0], int(stride), float(inverse_step), _ptr(parent), _ptr(roots),
-                         roots.size, ctypes.byref(inter), ctypes.byref(intra))
-    return inter.value, intra.value
+    return CutCosts(forest)(now, previous, inverse_step, stride)
+
+
+class CutCosts:
+    """``cut_costs`` on one forest, frame after frame: the forest's addresses and the outputs
+    are set up once (on a small mesh the call's ctypes overhead was a fifth of its time)."""
+
+    def __init__(self, forest):
+        _, parent = forest.native_order_parent
+        roots = forest.native_roots
+        self._inter, self._intra = ctypes.c_int64(), ctypes.c_int64()
+        self._keep = parent, roots  # the addresses below stay valid while this object lives
+        self._tail = (_ptr(parent), _ptr(roots), roots.size, ctypes.byref(self._inter), ctypes.byref(self._intra))
+
+    def __call__(self, now: np.ndarray, previous: np.ndarray, inverse_step: float, stride: int) -> tuple:
+        now = np.ascontiguousarray(now, dtype=np.float32)
+        previous = np.ascontiguousarray(previous, dtype=np.float32)
+        _lib.animz_cut_costs(_ptr(now), _ptr(previous), now.shape[0], int(stride), float(inverse_step), *self._tail)
+        return self._inter.value, self._intra.value
 
 
 def edge_csr(face_counts: np.ndarray, face_indices: np.ndarray, vertices: int) -> tuple:

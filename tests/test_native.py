@@ -11,7 +11,7 @@ from stages import native
 from stages.entropy import ZstdResidualCodec
 from stages.intra import edge_graph, spanning_forest
 from stages.layout import AXES, VERTEX_ORDERS, ResidualLayout
-from stages.quantize import Float32BitsQuantizer, UniformQuantizer
+from stages.quantize import Float32BitsQuantizer, UniformQuantizer, max_abs_finite
 from stages.spatial import MODES, SpatialPredictor
 from stages.temporal import TemporalPredictor
 
@@ -107,6 +107,8 @@ def test_native_cut_costs_match_numpy(seed, stride, jump):
     encoder.CUT_SAMPLE_VERTICES = max(1, n // stride)
     try:
         fast = encoder._cut_costs(now, before, forest, 1e-3)
+        tops = (max_abs_finite(now), max_abs_finite(before))  # what the encoder carries frame to frame
+        assert encoder.CutCosts(forest, 1e-3)(now, before, tops) == fast
         saved, native._lib = native._lib, None
         try:
             slow = encoder._cut_costs(now, before, forest, 1e-3)
