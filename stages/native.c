@@ -579,9 +579,15 @@ int animz_decode_affine_frame_lattice(const uint8_t *planes, int64_t width, int6
 
 static inline uint64_t zigzag(int64_t v) { return ((uint64_t)v << 1) ^ (uint64_t)(v >> 63); }
 
-/* Branch-free (the zero test mispredicts on residuals, 3x slower): c | 1 has c's bit length
- * for c >= 1, and 1 for c = 0, which the comparison takes back to 0. */
+/* Branch-free (the zero test mispredicts on residuals, 3x slower): lzcnt counts 64 zeros in 0;
+ * without it, c | 1 has c's bit length for c >= 1, and 1 for c = 0, which the comparison
+ * takes back to 0. */
+#if defined(__LZCNT__)
+#include <immintrin.h>
+static inline int64_t bit_length(uint64_t c) { return 64 - (int64_t)_lzcnt_u64(c); }
+#else
 static inline int64_t bit_length(uint64_t c) { return 64 - __builtin_clzll(c | 1) - (c == 0); }
+#endif
 
 /* Lattice coordinates: rint(points / step) in float64, as UniformQuantizer.encode. */
 void animz_quantize(const float *points, int64_t n, double step, int64_t *out) {
@@ -780,22 +786,28 @@ void animz_cut_costs(const float *now, const float *prev, int64_t vertices, int6
                      int64_t root_count, int64_t *inter_cost, int64_t *intra_cost) {
     int64_t inter = 0, intra = 0;
     int64_t *q = stride == 1 ? malloc(sizeof(int64_t) * (size_t)(6 * vertices + 1)) : NULL;
-    if (q) {  /* every vertex: each value put on the lattice once (a vectorised pass), then the
-               * parents read from the buffers; the same integers as the loop below */
-        int64_t *t = q + 3 * vertices;
+    if (q) {  /* every vertex: each value put on the lattice once, then block by block the
+               * residuals against the parents gathered and their bit lengths summed (vectorised
+               * passes); the same integers as the loop below */
+        int64_t *t = q + 3 * vertices, r_inter[3 * BLOCK], r_intra[3 * BLOCK];
         for (int64_t j = 0; j < 3 * vertices; j++) {
             q[j] = (int64_t)rint((double)now[j] * inverse_step);
             t[j] = q[j] - (int64_t)rint((double)prev[j] * inverse_step);
         }
-        for (int64_t v = 0; v < vertices; v++) {
-            int64_t u = parent[v];
-            if (u >= 0)
+        for (int64_t v0 = 0; v0 < vertices; v0 += BLOCK) {
+            int64_t n = vertices - v0 < BLOCK ? vertices - v0 : BLOCK;
+            for (int64_t i = 0; i < n; i++) {
+                int64_t v = v0 + i, u = parent[v];
                 for (int a = 0; a < 3; a++) {
-                    inter += bit_length(zigzag(t[3 * v + a] - t[3 * u + a]));
-                    intra += bit_length(zigzag(q[3 * v + a] - q[3 * u + a]));
+                    r_inter[3 * i + a] = u >= 0 ? t[3 * v + a] - t[3 * u + a] : t[3 * v + a];
+                    r_intra[3 * i + a] = u >= 0 ? q[3 * v + a] - q[3 * u + a] : 0;  /* roots: below */
                 }
-            else
-                for (int a = 0; a < 3; a++) inter += bit_length(zigzag(t[3 * v + a]));
+            }
+            for (int64_t j = 0; j < 3 * n; j++) {
+                uint64_t ci = zigzag(r_inter[j]), ca = zigzag(r_intra[j]);
+                inter += 64 - __builtin_clzll(ci | 1) - (ci == 0);  /* bit_length, in a form */
+                intra += 64 - __builtin_clzll(ca | 1) - (ca == 0);  /* compilers vectorise */
+            }
         }
         free(q);
         vertices = 0;  /* the sampled loop below has nothing left to do */

@@ -96,11 +96,11 @@ def test_native_path_is_taken(monkeypatch):
 
 
 @settings(max_examples=30, deadline=None)
-@given(seed=st.integers(0, 2**32 - 1), stride=st.integers(1, 5), jump=st.booleans())
-def test_native_cut_costs_match_numpy(seed, stride, jump):
+@given(seed=st.integers(0, 2**32 - 1), stride=st.integers(1, 5), jump=st.booleans(), cols=st.sampled_from((5, 100)))
+def test_native_cut_costs_match_numpy(seed, stride, jump, cols):
     from pipeline import encoder
     rng = np.random.default_rng(seed)
-    forest, n = grid_forest(6, 5, extra_components=2)
+    forest, n = grid_forest(6, cols, extra_components=2)  # 602 vertices: several of the kernel's blocks
     before = rng.normal(size=(n, 3)).astype(np.float32)
     now = (before + (rng.normal(size=(n, 3)) * (5 if jump else 0.01))).astype(np.float32)
     saved_sample = encoder.CUT_SAMPLE_VERTICES
