@@ -589,6 +589,9 @@ static inline int64_t bit_length(uint64_t c) { return 64 - (int64_t)_lzcnt_u64(c
 static inline int64_t bit_length(uint64_t c) { return 64 - __builtin_clzll(c | 1) - (c == 0); }
 #endif
 
+/* bit_length in the form compilers vectorise (vplzcntq), for loops over arrays of codes. */
+static inline int64_t bit_length_wide(uint64_t c) { return 64 - __builtin_clzll(c | 1) - (c == 0); }
+
 /* Lattice coordinates: rint(points / step) in float64, as UniformQuantizer.encode. */
 void animz_quantize(const float *points, int64_t n, double step, int64_t *out) {
     for (int64_t j = 0; j < n; j++) out[j] = (int64_t)rint((double)points[j] / step);
@@ -716,7 +719,7 @@ static int encode_inter_rows(const void *lattice, int32_t narrow, int64_t frames
             }
             uint64_t *row = codes + (f - f0) * n;
             spatial_codes(t, vertices, spatial, parent, nb_ptr, nb_idx, row);
-            for (int64_t j = 0; j < n; j++) { if (row[j] > top) top = row[j]; bits += bit_length(row[j]); }
+            for (int64_t j = 0; j < n; j++) { top = row[j] > top ? row[j] : top; bits += bit_length_wide(row[j]); }
             if (group == 1 && planes)
                 for (int64_t a = 0; a < 3; a++)
                     for (int64_t b = 0; b < width; b++) {
@@ -804,9 +807,8 @@ void animz_cut_costs(const float *now, const float *prev, int64_t vertices, int6
                 }
             }
             for (int64_t j = 0; j < 3 * n; j++) {
-                uint64_t ci = zigzag(r_inter[j]), ca = zigzag(r_intra[j]);
-                inter += 64 - __builtin_clzll(ci | 1) - (ci == 0);  /* bit_length, in a form */
-                intra += 64 - __builtin_clzll(ca | 1) - (ca == 0);  /* compilers vectorise */
+                inter += bit_length_wide(zigzag(r_inter[j]));
+                intra += bit_length_wide(zigzag(r_intra[j]));
             }
         }
         free(q);
