@@ -973,10 +973,14 @@ static uint64_t load8(const uint8_t *p, int64_t n) {
 }
 
 void animz_bits_from_bytes(const uint8_t *bytes, int64_t count, uint8_t *bits) {
-    int64_t stride = (count + 7) / 8;
+    int64_t stride = (count + 7) / 8, full = count / 8;
     for (int64_t j = 0; j < stride; j++) {
-        int64_t n = count - 8 * j < 8 ? count - 8 * j : 8;
-        uint64_t y = transpose8(load8(bytes + 8 * j, n));
+        uint64_t x;
+        if (j < full)
+            memcpy(&x, bytes + 8 * j, 8);  /* one load (little-endian, as load8), not eight */
+        else
+            x = load8(bytes + 8 * j, count - 8 * j);
+        uint64_t y = transpose8(x);
         for (int k = 0; k < 8; k++) bits[k * stride + j] = (uint8_t)(y >> (8 * k));
     }
 }
