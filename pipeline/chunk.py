@@ -48,10 +48,21 @@ def choose_quantizer(points: np.ndarray, tolerance: float | None):
     return _quantizer_and_top(points, tolerance)[0]
 
 
-def _quantizer_and_top(points: np.ndarray, tolerance: float | None) -> tuple:
+def _max_abs_finite(points) -> tuple:
+    """``max_abs_finite`` of a chunk's points: one (N, V, 3) array, or a list of its (V, 3)
+    frames (what the encoder hands over: no stacked copy of them)."""
+    if isinstance(points, np.ndarray):
+        return max_abs_finite(points)
+    if native.available() and _float32(points):
+        top, finite = native.max_abs_frames(points)
+        return (top if finite else 0.0), finite
+    return max_abs_finite(np.stack(points))
+
+
+def _quantizer_and_top(points, tolerance: float | None) -> tuple:
     if tolerance is None:
         return Float32BitsQuantizer(), None
-    top, finite = max_abs_finite(points)
+    top, finite = _max_abs_finite(points)
     if not finite:
         raise ToleranceError("points contain NaN or infinite values; only --lossless keeps them")
     return UniformQuantizer(step=step_for_tolerance(tolerance, top)), top
@@ -60,16 +71,23 @@ def _quantizer_and_top(points: np.ndarray, tolerance: float | None) -> tuple:
 INT32_REACH = float(2**31 - 2)  # |top / step| below this: every rint(point / step) fits int32
 
 
-def quantize_points(points: np.ndarray, tolerance: float | None, narrow: bool = True) -> tuple:
-    """(quantiser, lattice) of a chunk's float32 points. The lattice is int32 when the native
-    kernels read it and every value fits (half the memory of int64; they widen each value
-    before any arithmetic, so the streams are the same bytes), else int64: the exact fallback
-    (large coordinates over a fine step, lossless, or numpy alone)."""
+def _float32(points) -> bool:
+    return all(frame.dtype == np.float32 for frame in ([points] if isinstance(points, np.ndarray) else points))
+
+
+def quantize_points(points, tolerance: float | None, narrow: bool = True) -> tuple:
+    """(quantiser, lattice) of a chunk's float32 points (an (N, V, 3) array or a list of its
+    frames). The lattice is int32 when the native kernels read it and every value fits (half
+    the memory of int64; they widen each value before any arithmetic, so the streams are the
+    same bytes), else int64: the exact fallback (large coordinates over a fine step,
+    lossless, or numpy alone)."""
     quantizer, top = _quantizer_and_top(points, tolerance)
-    if narrow and top is not None and native.available() and points.dtype == np.float32 and \
+    if narrow and top is not None and native.available() and _float32(points) and \
             top / quantizer.step < INT32_REACH:
-        return quantizer, native.quantize(points, quantizer.step, np.int32)
-    return quantizer, quantizer.encode(points)
+        if isinstance(points, np.ndarray):
+            return quantizer, native.quantize(points, quantizer.step, np.int32)
+        return quantizer, native.quantize_frames(points, quantizer.step)
+    return quantizer, quantizer.encode(points if isinstance(points, np.ndarray) else np.stack(points))
 
 
 def _wide(lattice: np.ndarray) -> np.ndarray:
@@ -80,16 +98,21 @@ def _wide(lattice: np.ndarray) -> np.ndarray:
 def _measure(quantizer, lattice, points, tolerance):
     """Max and summed squared error of the float32 output, frame by frame (bounded memory)."""
     if tolerance is None:
-        for t in range(points.shape[0]):
+        for t in range(len(points)):
             if quantizer.decode(lattice[t]).view(np.uint32).tobytes() != \
                     np.ascontiguousarray(points[t]).view(np.uint32).tobytes():
                 raise AssertionError("lossless quantiser is not bit exact")  # a bug, never input
         return 0.0, 0.0
     max_err = sum_sq = 0.0
-    if native.available() and isinstance(quantizer, UniformQuantizer) and points.dtype == np.float32:
-        max_err, sum_sq = native.measure(points, lattice, quantizer.step)
+    if native.available() and isinstance(quantizer, UniformQuantizer) and _float32(points):
+        if isinstance(points, np.ndarray):
+            max_err, sum_sq = native.measure(points, lattice, quantizer.step)
+        elif lattice.dtype == np.int32:
+            max_err, sum_sq = native.measure_frames(points, lattice, quantizer.step)
+        else:
+            max_err, sum_sq = native.measure(np.stack(points), lattice, quantizer.step)
     else:
-        for t in range(points.shape[0]):
+        for t in range(len(points)):
             err = vertex_errors(points[t], quantizer.decode(lattice[t]))
             max_err = max(max_err, float(err.max(initial=0.0)))
             sum_sq += float(np.square(err).sum())
@@ -332,11 +355,12 @@ def _smallest_key(lattice0: np.ndarray, forest: SpanningForest, layout, entropy)
 CHUNK_OVERHEAD = 630
 
 
-def trial_bytes(points: np.ndarray, forest: SpanningForest, tolerance: float | None, predictors=PREDICTORS) -> int:
+def trial_bytes(points, forest: SpanningForest, tolerance: float | None, predictors=PREDICTORS) -> int:
     """What coding ``points`` as one chunk costs, for the keyframe decision: the streams of the
     fast plan (exact bit cost, then layout by trial) at the search level, the smaller key, and
-    the per-chunk overhead. The ranking of split against unsplit at this level follows the
-    stored level's (they differ by the same context the coder loses either way)."""
+    the per-chunk overhead (``points``: as ``encode_chunk``'s). The ranking of split against
+    unsplit at this level follows the stored level's (they differ by the same context the
+    coder loses either way)."""
     lattice = quantize_points(points, tolerance)[1]
     trial = ZstdResidualCodec(SEARCH_LEVEL)
     size = CHUNK_OVERHEAD
@@ -382,18 +406,19 @@ def inter_descriptors(count: int, vertices: int, quantizer, temporal, spatial, l
     return out
 
 
-def encode_chunk(points: np.ndarray, forest: SpanningForest, tolerance: float | None,
+def encode_chunk(points, forest: SpanningForest, tolerance: float | None,
                  zstd_level: int, predictors=PREDICTORS, effort: str = "default", narrow: bool = True) -> EncodedChunk:
-    """``points``: (N, V, 3) float32. ``tolerance`` None means lossless. ``effort`` "fast"
-    chooses the plan by bit cost instead of zstd trials. ``narrow`` False: an int64 lattice
-    whatever the range (the same bytes; tests compare the two).
+    """``points``: (N, V, 3) float32, or a list of N (V, 3) frames (not copied into one
+    array). ``tolerance`` None means lossless. ``effort`` "fast" chooses the plan by bit cost
+    instead of zstd trials. ``narrow`` False: an int64 lattice whatever the range (the same
+    bytes; tests compare the two).
 
     Peak memory is the lattice and a few payloads while planning, then the payload and the
     zstd context: the points are dropped once quantised (pass them as the only reference to
     release them) and the lattice before the final compression."""
     quantizer, lattice = quantize_points(points, tolerance, narrow)
     max_err, sum_sq = _measure(quantizer, lattice, points, tolerance)
-    count, vertices = int(points.shape[0]), int(points.shape[1])
+    count, vertices = int(lattice.shape[0]), int(lattice.shape[1])
     del points
     entropy = ZstdResidualCodec(zstd_level)
     if lattice.shape[0] > 1:

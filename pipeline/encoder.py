@@ -534,7 +534,7 @@ def _saving_cut(pending, keyframes, forest, tolerance, options: EncodeOptions):
     candidates = sorted(((s, i) for i, (_, _, _, s) in enumerate(pending) if s > 0 and i > 0), reverse=True)
     if not candidates:
         return None
-    points = np.stack([p for _, _, p, _ in pending])
+    points = [p for _, _, p, _ in pending]  # the frames, not a stacked copy of them
     try:
         whole = trial_bytes(points, forest, tolerance, options.predictors)
         best, saving = None, 0
@@ -549,7 +549,8 @@ def _saving_cut(pending, keyframes, forest, tolerance, options: EncodeOptions):
 
 
 def _chunk_job(track_id, state, pending, ts: TrackSummary, options: EncodeOptions, target=None) -> dict:
-    return {"points": np.stack([p for _, _, p, _ in pending]), "times": [float(t) for _, t, _, _ in pending],
+    # the frames as a list, not stacked: the chunk coder quantises them one by one (no copy)
+    return {"points": [p for _, _, p, _ in pending], "times": [float(t) for _, t, _, _ in pending],
             "first": pending[0][0], "track": track_id, "topology": state["topology"], "digest": state["digest"],
             "forest": state["forest"],
             "tolerance": ts.tolerance, "options": options, "target": target, "path": ts.path}
@@ -565,6 +566,7 @@ def code_chunk(job: dict):
     try:
         if options.mode == "interpolate":
             from pipeline.interp import encode_interp_chunk
+            points = np.stack(points)
             target_time, target_points = job["target"] if job["target"] is not None else (times[-1], points[-1])
             chunk = encode_interp_chunk(points, times, np.asarray(target_points, np.float64), target_time,
                                         job["forest"], job["tolerance"], options.level)

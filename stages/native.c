@@ -602,6 +602,10 @@ void animz_quantize32(const float *points, int64_t n, double step, int32_t *out)
     for (int64_t j = 0; j < n; j++) out[j] = (int32_t)rint((double)points[j] / step);
 }
 
+void animz_quantize_frames32(const float *const *frames, int64_t count, int64_t n, double step, int32_t *out) {
+    for (int64_t f = 0; f < count; f++) animz_quantize32(frames[f], n, step, out + f * n);
+}
+
 /* Max Euclidean error of the float32 decoding of `lattice` against `points` (`rows` x 3
  * each) and the sum of squared errors, in float64 (the max of square roots is the square
  * root of the max: sqrt is monotonic and correctly rounded). */
@@ -612,9 +616,11 @@ static inline int64_t lattice_at(const void *lattice, int32_t narrow, int64_t j)
     return narrow ? (int64_t)((const int32_t *)lattice)[j] : ((const int64_t *)lattice)[j];
 }
 
-static void measure(const float *points, const void *lattice, int32_t narrow, int64_t rows, double step,
-                    double *max_error, double *sum_sq) {
-    double mx = 0.0, total = 0.0, e2[BLOCK];
+/* measure's pass over `rows` rows, continuing its running max square and sum (one sum, row
+ * after row: frames measured one after another give the same float64 as one array). */
+static void measure_rows(const float *points, const void *lattice, int32_t narrow, int64_t rows, double step,
+                         double *max_sq, double *sum_sq) {
+    double mx = *max_sq, total = *sum_sq, e2[BLOCK];
     for (int64_t v0 = 0; v0 < rows; v0 += BLOCK) {
         int64_t m = rows - v0 < BLOCK ? rows - v0 : BLOCK, l = 3 * v0;
         const float *q = points + 3 * v0;
@@ -626,6 +632,23 @@ static void measure(const float *points, const void *lattice, int32_t narrow, in
         }
         for (int64_t i = 0; i < m; i++) { mx = e2[i] > mx ? e2[i] : mx; total += e2[i]; }
     }
+    *max_sq = mx;
+    *sum_sq = total;
+}
+
+static void measure(const float *points, const void *lattice, int32_t narrow, int64_t rows, double step,
+                    double *max_error, double *sum_sq) {
+    double mx = 0.0, total = 0.0;
+    measure_rows(points, lattice, narrow, rows, step, &mx, &total);
+    *max_error = sqrt(mx);
+    *sum_sq = total;
+}
+
+void animz_measure_frames32(const float *const *frames, const int32_t *lattice, int64_t count, int64_t vertices,
+                            double step, double *max_error, double *sum_sq) {
+    double mx = 0.0, total = 0.0;
+    for (int64_t f = 0; f < count; f++)
+        measure_rows(frames[f], lattice + f * 3 * vertices, 1, vertices, step, &mx, &total);
     *max_error = sqrt(mx);
     *sum_sq = total;
 }
@@ -653,6 +676,18 @@ double animz_max_abs(const float *x, int64_t n, int32_t *finite) {
     float value;
     memcpy(&value, &top, sizeof value);
     return (double)value;
+}
+
+double animz_max_abs_frames(const float *const *frames, int64_t count, int64_t n, int32_t *finite) {
+    double top = 0.0;
+    *finite = 1;
+    for (int64_t f = 0; f < count; f++) {
+        int32_t ok;
+        double value = animz_max_abs(frames[f], n, &ok);
+        top = value > top ? value : top;
+        *finite &= ok;
+    }
+    return top;
 }
 
 /* Spatial residuals of one frame's temporal residual row t (V x 3) into codes (V x 3 zigzag). */
@@ -1035,4 +1070,4 @@ int animz_forest_from_stream(const int64_t *values, int64_t levels, int64_t vert
 }
 
 /* Bumped whenever a kernel's signature or meaning changes; the loader refuses a stale build. */
-int animz_native_version(void) { return 15; }
+int animz_native_version(void) { return 16; }

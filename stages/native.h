@@ -28,7 +28,7 @@
 
 enum { ANIMZ_OK = 0, ANIMZ_E_NOMEM = -1, ANIMZ_E_INVALID = -2 };
 
-/* The ABI version (15: bit planes; 14: the int32-lattice `...32` encode exports, earlier neighbours, planes to
+/* The ABI version (16: the `..._frames` quantise, measure and max-abs exports; 15: bit planes; 14: the int32-lattice `...32` encode exports, earlier neighbours, planes to
  * integers and stored forests added; 12: the affine exports), stages/native.py refuses a
  * library whose version differs from its own. */
 int animz_native_version(void);
@@ -131,6 +131,14 @@ void animz_measure32(const float *points, const int32_t *lattice, int64_t rows, 
 /* The largest |x[j]|, j < n; *finite = 0 when any is NaN or infinite (the value is then
  * meaningless). */
 double animz_max_abs(const float *x, int64_t n, int32_t *finite);
+
+/* The `..._frames` variants: the points as `count` separate frames (`frames`: count pointers
+ * to n floats, n = vertices x 3), the lattice (count x n) as one array; the same results as
+ * the frames stacked into one array (the max over frames; one sum, frame after frame). */
+void animz_quantize_frames32(const float *const *frames, int64_t count, int64_t n, double step, int32_t *out);
+void animz_measure_frames32(const float *const *frames, const int32_t *lattice, int64_t count, int64_t vertices,
+                            double step, double *max_error, double *sum_sq);
+double animz_max_abs_frames(const float *const *frames, int64_t count, int64_t n, int32_t *finite);
 
 /* The inter stream of `frames` + 1 lattice frames (V x 3 each), arguments as
  * animz_decode_inter_points (`temporal_order` 0: `lattice` holds `frames` rows of temporal

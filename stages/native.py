@@ -14,7 +14,7 @@ import numpy as np
 
 from stages.entropy import width_for
 
-VERSION = 15
+VERSION = 16
 _LIB_PATH = os.path.join(os.path.dirname(os.path.abspath(__file__)), "_native.so")
 
 
@@ -69,6 +69,12 @@ def _load():
         getattr(lib, f"animz_inter_cost{suffix}").argtypes = [ptr, i64, i64, i32, i32, ptr, ptr, ptr, ptr, ptr, ptr]
     lib.animz_max_abs.restype = ctypes.c_double
     lib.animz_max_abs.argtypes = [ptr, i64, ptr]
+    lib.animz_max_abs_frames.restype = ctypes.c_double
+    lib.animz_max_abs_frames.argtypes = [ptr, i64, i64, ptr]
+    lib.animz_quantize_frames32.restype = None
+    lib.animz_quantize_frames32.argtypes = [ptr, i64, i64, ctypes.c_double, ptr]
+    lib.animz_measure_frames32.restype = None
+    lib.animz_measure_frames32.argtypes = [ptr, ptr, i64, i64, ctypes.c_double, ptr, ptr]
     lib.animz_cut_costs.restype = None
     lib.animz_cut_costs.argtypes = [ptr, ptr, i64, i64, ctypes.c_double, ptr, ptr, i64, ptr, ptr]
     lib.animz_edge_csr.restype = i64
@@ -185,6 +191,44 @@ def max_abs(points: np.ndarray) -> tuple:
     finite = ctypes.c_int32()
     value = _lib.animz_max_abs(_ptr(points), points.size, ctypes.byref(finite))
     return value, bool(finite.value)
+
+
+def _frame_rows(frames) -> tuple:
+    """(the frames as contiguous float32, one shape, kept alive; the C array of their
+    addresses) for the ``..._frames`` kernels: a chunk's frames without stacking them."""
+    kept = [np.ascontiguousarray(f, dtype=np.float32) for f in frames]
+    if not kept or any(f.shape != kept[0].shape for f in kept):
+        raise ValueError("frames must be one or more arrays of one shape")
+    return kept, (ctypes.c_void_p * len(kept))(*[f.ctypes.data for f in kept])
+
+
+def max_abs_frames(frames) -> tuple:
+    """``max_abs`` of frames as if stacked: (largest |coordinate|, all finite)."""
+    kept, rows = _frame_rows(frames)
+    finite = ctypes.c_int32()
+    value = _lib.animz_max_abs_frames(rows, len(kept), kept[0].size, ctypes.byref(finite))
+    return value, bool(finite.value)
+
+
+def quantize_frames(frames, step: float) -> np.ndarray:
+    """``quantize(np.stack(frames), step, np.int32)`` without the stacked copy (the caller has
+    checked the values fit)."""
+    kept, rows = _frame_rows(frames)
+    out = np.empty((len(kept), *kept[0].shape), np.int32)
+    _lib.animz_quantize_frames32(rows, len(kept), kept[0].size, float(step), _ptr(out))
+    return out
+
+
+def measure_frames(frames, lattice: np.ndarray, step: float) -> tuple:
+    """``measure(np.stack(frames), lattice, step)`` of an int32 lattice, to the last bit."""
+    kept, rows = _frame_rows(frames)
+    lattice = np.ascontiguousarray(lattice, dtype=np.int32)
+    if lattice.size != len(kept) * kept[0].size:
+        raise ValueError("lattice does not hold the frames' values")
+    mx, total = ctypes.c_double(), ctypes.c_double()
+    _lib.animz_measure_frames32(rows, _ptr(lattice), len(kept), kept[0].size // 3, float(step), ctypes.byref(mx),
+                                ctypes.byref(total))
+    return mx.value, total.value
 
 
 def measure(points: np.ndarray, lattice: np.ndarray, step: float) -> tuple:

@@ -69,6 +69,18 @@ def test_int32_lattice_chunk_is_byte_identical_to_int64(effort, predictors):
     assert (narrow.max_error, narrow.sum_sq_error) == (wide.max_error, wide.sum_sq_error)
 
 
+@pytest.mark.parametrize("effort", ["default", "fast"])
+@pytest.mark.parametrize("tolerance", [1e-3, None])
+def test_a_chunk_given_as_frames_is_the_chunk_given_stacked(effort, tolerance):
+    """The encoder hands a chunk's frames over as a list (no stacked copy): the same chunk,
+    error figures included, with or without the native kernels, lossless too."""
+    points, forest = animated()
+    frames = encode_chunk([p.copy() for p in points], forest, tolerance, 3, effort=effort)
+    stacked = encode_chunk(points.copy(), forest, tolerance, 3, effort=effort)
+    assert frames.body == stacked.body and frames.meta == stacked.meta
+    assert (frames.max_error, frames.sum_sq_error) == (stacked.max_error, stacked.sum_sq_error)
+
+
 def _tolerance_for_step(top: float, per_axis: float) -> float:
     """The tolerance whose lattice step (stages.quantize.step_for_tolerance) is ~2 * per_axis."""
     ulp = float(np.spacing(np.float32(top)))
@@ -86,6 +98,7 @@ def test_a_range_past_int32_takes_the_exact_int64_fallback():
     assert np.abs(lattice).max() > 2**31  # would have wrapped in int32
     coded = encode_chunk(points.copy(), forest, tolerance, 3, effort="fast")
     assert coded.body == encode_chunk(points.copy(), forest, tolerance, 3, effort="fast", narrow=False).body
+    assert coded.body == encode_chunk(list(points), forest, tolerance, 3, effort="fast").body  # as frames
     decoded = decode_chunk(coded.meta, coded.body, forest)
     assert np.linalg.norm(decoded.astype(np.float64) - points, axis=-1).max() <= tolerance
     # and just inside the range, int32 and the same values

@@ -357,3 +357,24 @@ def test_native_forest_of_large_meshes_equals_the_scipy_forest(rows, cols, seed)
     assert np.array_equal(ptr, a.indptr)
     rows_of = np.repeat(np.arange(n), np.diff(ptr))
     assert np.array_equal(ind[np.lexsort((ind, rows_of))], a.indices[np.lexsort((a.indices, rows_of))])
+
+
+@settings(max_examples=30, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), count=st.integers(1, 5), vertices=st.integers(1, 700), bad=st.booleans())
+def test_native_frame_kernels_match_the_stacked_ones(seed, count, vertices, bad):
+    """A chunk's frames quantised, measured and bounded one by one (no stacked copy): the same
+    lattice and the same float64 results, to the last bit, as the stacked array."""
+    if not native.available():
+        pytest.skip("native kernels not built")
+    rng = np.random.default_rng(seed)
+    frames = [rng.normal(size=(vertices, 3)).astype(np.float32) for _ in range(count)]
+    stacked = np.stack(frames)
+    if bad:
+        frames[-1][vertices // 2, 1] = np.inf
+        stacked[-1, vertices // 2, 1] = np.inf
+        assert native.max_abs_frames(frames)[1] is False and native.max_abs(stacked)[1] is False
+        return
+    assert native.max_abs_frames(frames) == native.max_abs(stacked)
+    lattice = native.quantize_frames(frames, 1e-3)
+    assert lattice.dtype == np.int32 and np.array_equal(lattice, native.quantize(stacked, 1e-3, np.int32))
+    assert native.measure_frames(frames, lattice, 1e-3) == native.measure(stacked, lattice, 1e-3)
