@@ -9,6 +9,9 @@
 #include <stdint.h>
 #include <stdlib.h>
 #include <string.h>
+#if defined(__LZCNT__) || defined(__AVX2__)
+#include <immintrin.h>  /* lzcnt, AVX2: where the build targets them (-march=native) */
+#endif
 
 #include "native.h"  /* the contract of every export */
 
@@ -583,7 +586,6 @@ static inline uint64_t zigzag(int64_t v) { return ((uint64_t)v << 1) ^ (uint64_t
  * without it, c | 1 has c's bit length for c >= 1, and 1 for c = 0, which the comparison
  * takes back to 0. */
 #if defined(__LZCNT__)
-#include <immintrin.h>
 static inline int64_t bit_length(uint64_t c) { return 64 - (int64_t)_lzcnt_u64(c); }
 #else
 static inline int64_t bit_length(uint64_t c) { return 64 - __builtin_clzll(c | 1) - (c == 0); }
@@ -1008,8 +1010,20 @@ static uint64_t load8(const uint8_t *p, int64_t n) {
 }
 
 void animz_bits_from_bytes(const uint8_t *bytes, int64_t count, uint8_t *bits) {
-    int64_t stride = (count + 7) / 8, full = count / 8;
-    for (int64_t j = 0; j < stride; j++) {
+    int64_t stride = (count + 7) / 8, full = count / 8, j = 0;
+#if defined(__AVX2__)
+    /* 32 bytes at a time: the byte sign bits (movemask) are bit 7 of bytes 8j .. 8j + 31 in
+     * the order the planes want, 4 output bytes; doubling every byte brings up the next bit */
+    for (; j + 4 <= full; j += 4) {
+        __m256i x = _mm256_loadu_si256((const __m256i *)(bytes + 8 * j));
+        for (int k = 7; k >= 0; k--) {
+            uint32_t m = (uint32_t)_mm256_movemask_epi8(x);
+            memcpy(bits + k * stride + j, &m, 4);  /* little-endian, as the header requires */
+            x = _mm256_add_epi8(x, x);
+        }
+    }
+#endif
+    for (; j < stride; j++) {
         uint64_t x;
         if (j < full)
             memcpy(&x, bytes + 8 * j, 8);  /* one load (little-endian, as load8), not eight */
