@@ -75,6 +75,14 @@ def _float32(points) -> bool:
     return all(frame.dtype == np.float32 for frame in ([points] if isinstance(points, np.ndarray) else points))
 
 
+def _as_frames(points):
+    """A list of float32 frames as ``native.Frames`` (their addresses taken once for the
+    kernels that bound, quantise and measure them); anything else as it is."""
+    if isinstance(points, list) and native.available() and _float32(points):
+        return native.Frames(points)
+    return points
+
+
 def quantize_points(points, tolerance: float | None, narrow: bool = True) -> tuple:
     """(quantiser, lattice) of a chunk's float32 points (an (N, V, 3) array or a list of its
     frames). The lattice is int32 when the native kernels read it and every value fits (half
@@ -361,7 +369,7 @@ def trial_bytes(points, forest: SpanningForest, tolerance: float | None, predict
     the per-chunk overhead (``points``: as ``encode_chunk``'s). The ranking of split against
     unsplit at this level follows the stored level's (they differ by the same context the
     coder loses either way)."""
-    lattice = quantize_points(points, tolerance)[1]
+    lattice = quantize_points(_as_frames(points), tolerance)[1]
     trial = ZstdResidualCodec(SEARCH_LEVEL)
     size = CHUNK_OVERHEAD
     if lattice.shape[0] > 1:
@@ -416,6 +424,7 @@ def encode_chunk(points, forest: SpanningForest, tolerance: float | None,
     Peak memory is the lattice and a few payloads while planning, then the payload and the
     zstd context: the points are dropped once quantised (pass them as the only reference to
     release them) and the lattice before the final compression."""
+    points = _as_frames(points)
     quantizer, lattice = quantize_points(points, tolerance, narrow)
     max_err, sum_sq = _measure(quantizer, lattice, points, tolerance)
     count, vertices = int(lattice.shape[0]), int(lattice.shape[1])

@@ -193,41 +193,47 @@ def max_abs(points: np.ndarray) -> tuple:
     return value, bool(finite.value)
 
 
-def _frame_rows(frames) -> tuple:
-    """(the frames as contiguous float32, one shape, kept alive; the C array of their
-    addresses) for the ``..._frames`` kernels: a chunk's frames without stacking them."""
-    kept = [np.ascontiguousarray(f, dtype=np.float32) for f in frames]
-    if not kept or any(f.shape != kept[0].shape for f in kept):
-        raise ValueError("frames must be one or more arrays of one shape")
-    return kept, (ctypes.c_void_p * len(kept))(*[f.ctypes.data for f in kept])
+class Frames(list):
+    """A chunk's frames (one shape) as contiguous float32 arrays, with the C array of their
+    addresses that the ``..._frames`` kernels read: made once for all of them."""
+
+    def __init__(self, frames):
+        super().__init__(np.ascontiguousarray(f, dtype=np.float32) for f in frames)
+        if not self or any(f.shape != self[0].shape for f in self):
+            raise ValueError("frames must be one or more arrays of one shape")
+        self.rows = (ctypes.c_void_p * len(self))(*[f.ctypes.data for f in self])
+
+
+def _frames(frames) -> Frames:
+    return frames if isinstance(frames, Frames) else Frames(frames)
 
 
 def max_abs_frames(frames) -> tuple:
     """``max_abs`` of frames as if stacked: (largest |coordinate|, all finite)."""
-    kept, rows = _frame_rows(frames)
+    frames = _frames(frames)
     finite = ctypes.c_int32()
-    value = _lib.animz_max_abs_frames(rows, len(kept), kept[0].size, ctypes.byref(finite))
+    value = _lib.animz_max_abs_frames(frames.rows, len(frames), frames[0].size, ctypes.byref(finite))
     return value, bool(finite.value)
 
 
 def quantize_frames(frames, step: float) -> np.ndarray:
     """``quantize(np.stack(frames), step, np.int32)`` without the stacked copy (the caller has
     checked the values fit)."""
-    kept, rows = _frame_rows(frames)
-    out = np.empty((len(kept), *kept[0].shape), np.int32)
-    _lib.animz_quantize_frames32(rows, len(kept), kept[0].size, float(step), _ptr(out))
+    frames = _frames(frames)
+    out = np.empty((len(frames), *frames[0].shape), np.int32)
+    _lib.animz_quantize_frames32(frames.rows, len(frames), frames[0].size, float(step), _ptr(out))
     return out
 
 
 def measure_frames(frames, lattice: np.ndarray, step: float) -> tuple:
     """``measure(np.stack(frames), lattice, step)`` of an int32 lattice, to the last bit."""
-    kept, rows = _frame_rows(frames)
+    frames = _frames(frames)
     lattice = np.ascontiguousarray(lattice, dtype=np.int32)
-    if lattice.size != len(kept) * kept[0].size:
+    if lattice.size != len(frames) * frames[0].size:
         raise ValueError("lattice does not hold the frames' values")
     mx, total = ctypes.c_double(), ctypes.c_double()
-    _lib.animz_measure_frames32(rows, _ptr(lattice), len(kept), kept[0].size // 3, float(step), ctypes.byref(mx),
-                                ctypes.byref(total))
+    _lib.animz_measure_frames32(frames.rows, _ptr(lattice), len(frames), frames[0].size // 3, float(step),
+                                ctypes.byref(mx), ctypes.byref(total))
     return mx.value, total.value
 
 
