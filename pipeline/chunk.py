@@ -10,6 +10,7 @@ chunk's first stream, whatever the chains are, for files of format 1.0 and 1.1 a
 from __future__ import annotations
 
 import dataclasses
+import functools
 import itertools
 import struct
 from dataclasses import dataclass
@@ -237,6 +238,7 @@ def _ranked(size: int, spatial_mode: str) -> float:
     return size * (1.0 + MEAN_MARGIN) if spatial_mode == "mean" else float(size)
 
 
+@functools.lru_cache(maxsize=None)  # a few layouts, asked for by every plan of every chunk
 def _layout_bytes(layout: ResidualLayout) -> int:
     """Metadata bytes of a layout choice: it is listed in the inter and the key chains."""
     return 2 * config_bytes([layout.get_config()])

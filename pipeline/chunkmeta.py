@@ -16,10 +16,11 @@ large part of a chunk, so the plan search weighs it too (``config_bytes``).
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 
 import pipeline.chain  # noqa: F401  (registers every codec: expand needs their defaults)
-from stages.codec import codec_from_config, registered_codecs
+from stages.codec import codec_class, codec_from_config, registered_codecs
 from stages.errors import FormatError
 
 MAX_COUNT = 4096  # the schema's bound on a chunk's frame count
@@ -31,10 +32,14 @@ def _json(value) -> str:
 
 
 def _defaults(codec_id: str) -> dict:
-    cls = registered_codecs().get(codec_id)
-    if cls is None:
-        return {}
-    return {f.name: f.default for f in dataclasses.fields(cls) if f.default is not dataclasses.MISSING}
+    """Parameter -> its default as JSON text, of the codec registered as ``codec_id``."""
+    cls = codec_class(codec_id)
+    return {} if cls is None else _class_defaults(cls)
+
+
+@functools.lru_cache(maxsize=None)
+def _class_defaults(cls) -> dict:  # a class's defaults never change: every chunk written asks
+    return {f.name: _json(f.default) for f in dataclasses.fields(cls) if f.default is not dataclasses.MISSING}
 
 
 def compact_config(config: dict) -> dict:
@@ -42,7 +47,7 @@ def compact_config(config: dict) -> dict:
     True, -0.0 is not 0.0) and without the id's ``animz.`` prefix."""
     codec_id = config.get("id")
     defaults = _defaults(codec_id)
-    out = {k: v for k, v in config.items() if k != "id" and (k not in defaults or _json(v) != _json(defaults[k]))}
+    out = {k: v for k, v in config.items() if k != "id" and (k not in defaults or _json(v) != defaults[k])}
     short = codec_id[len(PREFIX):] if isinstance(codec_id, str) and codec_id.startswith(PREFIX) else codec_id
     return {"id": short, **out}
 

@@ -37,6 +37,11 @@ def registered_codecs() -> dict[str, type]:
     return dict(_REGISTRY)
 
 
+def codec_class(codec_id):
+    """The codec class registered as ``codec_id``, or None (without copying the registry)."""
+    return _REGISTRY.get(codec_id) if isinstance(codec_id, str) else None
+
+
 class Component:
     """A stage with a JSON config: ``get_config`` and ``from_config`` (config = identity)."""
     codec_id: ClassVar[str] = ""   # the config's ``id``
