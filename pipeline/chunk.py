@@ -158,12 +158,16 @@ class _InterCoder:
         self.residuals = residuals    # temporal residuals, when the predictor is not a lattice one
         self.ctx = ChainContext(forest)
         self._coded = None
+        self.widths = {}  # inter frames costed natively -> their codes' byte width
 
-    def payload(self, layout: ResidualLayout):
+    def payload(self, layout: ResidualLayout, width: int = 2):
+        """``width``: the byte width expected (the native kernel's first pass writes that many
+        planes; a second runs only if the codes need more)."""
         if native.available():
             if self.residuals is None:
-                return native.inter_payload(self.lattice, self.forest, self.temporal.order, self.spatial.mode, layout)
-            return native.inter_payload(self.residuals, self.forest, 0, self.spatial.mode, layout)
+                return native.inter_payload(self.lattice, self.forest, self.temporal.order, self.spatial.mode, layout,
+                                            width)
+            return native.inter_payload(self.residuals, self.forest, 0, self.spatial.mode, layout, width)
         if self._coded is None:
             residuals = self.temporal.encode(self.lattice, self.ctx) if self.residuals is None else self.residuals
             self._coded = self.spatial.encode(residuals, self.ctx)
@@ -176,7 +180,9 @@ class _InterCoder:
                 return native.inter_cost(self.residuals[:frames], self.forest, 0, self.spatial.mode)
             return residual_cost(self.spatial.encode(self.residuals[:frames], self.ctx))
         if native.available():
-            return native.inter_cost(self.lattice, self.forest, self.temporal.order, self.spatial.mode, frames)
+            bits, self.widths[frames] = native.inter_cost_and_width(self.lattice, self.forest, self.temporal.order,
+                                                                    self.spatial.mode, frames)
+            return bits
         head = self.lattice[:frames + 1]
         return residual_cost(self.spatial.encode(self.temporal.encode(head, self.ctx), self.ctx))
 
@@ -309,16 +315,16 @@ def _fast_plan(lattice: np.ndarray, forest: SpanningForest, predictors, entropy)
               for o in orders for m in FAST_SPATIAL_MODES]
     coder = min(coders, key=lambda c: c.cost(head))  # first of equals: deterministic
     probe = _InterCoder(lattice[:head + 1], forest, coder.temporal, coder.spatial)
-    best = None
+    best, width = None, coder.widths.get(head, 2)  # the probe's width, known from its cost
     for lay in FAST_LAYOUTS:  # each probe payload built once for both codecs, one alive at a time
-        data = probe.payload(lay)
+        data = probe.payload(lay, width)
         for c in entropy_codecs(entropy):
             size = len(c.compress(data)) + _layout_bytes(lay)
             if best is None or size < best[0]:  # first of equals: deterministic
-                best = size, lay, c
+                best = size, lay, c, int(data[0])
         del data
-    _, layout, codec = best
-    return Plan(coder.temporal, coder.spatial, layout, coder.payload(layout), {}, {}, coder=coder, entropy=codec)
+    _, layout, codec, width = best  # the head's width: most often the whole chunk's too
+    return Plan(coder.temporal, coder.spatial, layout, coder.payload(layout, width), {}, {}, coder=coder, entropy=codec)
 
 
 def entropy_codecs(entropy: ZstdResidualCodec) -> tuple:

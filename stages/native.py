@@ -267,13 +267,19 @@ def _inter_args(lattice, forest, temporal_order, spatial):
 def inter_cost(lattice, forest, temporal_order: int, spatial: str, frames: int | None = None) -> int:
     """Bit cost (sum of zigzag code bit lengths) of the inter stream of ``lattice``, of its
     first ``frames`` inter frames only if given (the layout does not change it)."""
+    return inter_cost_and_width(lattice, forest, temporal_order, spatial, frames)[0]
+
+
+def inter_cost_and_width(lattice, forest, temporal_order: int, spatial: str, frames: int | None = None) -> tuple:
+    """(``inter_cost``, the byte width of those codes: what ``inter_payload`` of the same
+    frames finds, so its one pass writes no plane too many)."""
     if frames is not None:
         lattice = lattice[:int(frames) + 1]
     keep, suffix, args = _inter_args(lattice, forest, temporal_order, spatial)
     top, bits = ctypes.c_uint64(), ctypes.c_int64()
     if getattr(_lib, f"animz_inter_cost{suffix}")(*args, ctypes.byref(top), ctypes.byref(bits)) != 0:
         raise MemoryError("animz native encode: out of memory")
-    return bits.value
+    return bits.value, width_for(top.value)
 
 
 def inter_payload(lattice, forest, temporal_order: int, spatial: str, layout, guess: int = 2) -> np.ndarray:

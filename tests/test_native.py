@@ -141,6 +141,10 @@ def test_native_inter_payload_matches_numpy(seed, frames, order, mode, vertices,
         native._lib = saved
     assert fast == slow
     assert fast_cost == slow_cost
+    # the width the cost pass reports is the payload's of those frames, whatever width it is told
+    head_payload = _InterCoder(lattice[:head + 1], forest, TemporalPredictor(order), SpatialPredictor(mode))
+    assert coder.widths[head] == head_payload.payload(layout, 1)[0] == head_payload.payload(layout, 8)[0]
+    assert bytes(coder.payload(layout, 1)) == bytes(coder.payload(layout, 8)) == fast
 
 
 def test_native_quantize_and_measure_match_numpy():
