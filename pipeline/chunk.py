@@ -10,6 +10,7 @@ chunk's first stream, whatever the chains are, for files of format 1.0 and 1.1 a
 from __future__ import annotations
 
 import dataclasses
+import functools
 import itertools
 import struct
 from dataclasses import dataclass
@@ -48,10 +49,21 @@ def choose_quantizer(points: np.ndarray, tolerance: float | None):
     return _quantizer_and_top(points, tolerance)[0]
 
 
-def _quantizer_and_top(points: np.ndarray, tolerance: float | None) -> tuple:
+def _max_abs_finite(points) -> tuple:
+    """``max_abs_finite`` of a chunk's points: one (N, V, 3) array, or a list of its (V, 3)
+    frames (what the encoder hands over: no stacked copy of them)."""
+    if isinstance(points, np.ndarray):
+        return max_abs_finite(points)
+    if native.available() and _float32(points):
+        top, finite = native.max_abs_frames(points)
+        return (top if finite else 0.0), finite
+    return max_abs_finite(np.stack(points))
+
+
+def _quantizer_and_top(points, tolerance: float | None) -> tuple:
     if tolerance is None:
         return Float32BitsQuantizer(), None
-    top, finite = max_abs_finite(points)
+    top, finite = _max_abs_finite(points)
     if not finite:
         raise ToleranceError("points contain NaN or infinite values; only --lossless keeps them")
     return UniformQuantizer(step=step_for_tolerance(tolerance, top)), top
@@ -60,16 +72,31 @@ def _quantizer_and_top(points: np.ndarray, tolerance: float | None) -> tuple:
 INT32_REACH = float(2**31 - 2)  # |top / step| below this: every rint(point / step) fits int32
 
 
-def quantize_points(points: np.ndarray, tolerance: float | None, narrow: bool = True) -> tuple:
-    """(quantiser, lattice) of a chunk's float32 points. The lattice is int32 when the native
-    kernels read it and every value fits (half the memory of int64; they widen each value
-    before any arithmetic, so the streams are the same bytes), else int64: the exact fallback
-    (large coordinates over a fine step, lossless, or numpy alone)."""
+def _float32(points) -> bool:
+    return all(frame.dtype == np.float32 for frame in ([points] if isinstance(points, np.ndarray) else points))
+
+
+def _as_frames(points):
+    """A list of float32 frames as ``native.Frames`` (their addresses taken once for the
+    kernels that bound, quantise and measure them); anything else as it is."""
+    if isinstance(points, list) and native.available() and _float32(points):
+        return native.Frames(points)
+    return points
+
+
+def quantize_points(points, tolerance: float | None, narrow: bool = True) -> tuple:
+    """(quantiser, lattice) of a chunk's float32 points (an (N, V, 3) array or a list of its
+    frames). The lattice is int32 when the native kernels read it and every value fits (half
+    the memory of int64; they widen each value before any arithmetic, so the streams are the
+    same bytes), else int64: the exact fallback (large coordinates over a fine step,
+    lossless, or numpy alone)."""
     quantizer, top = _quantizer_and_top(points, tolerance)
-    if narrow and top is not None and native.available() and points.dtype == np.float32 and \
+    if narrow and top is not None and native.available() and _float32(points) and \
             top / quantizer.step < INT32_REACH:
-        return quantizer, native.quantize(points, quantizer.step, np.int32)
-    return quantizer, quantizer.encode(points)
+        if isinstance(points, np.ndarray):
+            return quantizer, native.quantize(points, quantizer.step, np.int32)
+        return quantizer, native.quantize_frames(points, quantizer.step)
+    return quantizer, quantizer.encode(points if isinstance(points, np.ndarray) else np.stack(points))
 
 
 def _wide(lattice: np.ndarray) -> np.ndarray:
@@ -80,16 +107,21 @@ def _wide(lattice: np.ndarray) -> np.ndarray:
 def _measure(quantizer, lattice, points, tolerance):
     """Max and summed squared error of the float32 output, frame by frame (bounded memory)."""
     if tolerance is None:
-        for t in range(points.shape[0]):
+        for t in range(len(points)):
             if quantizer.decode(lattice[t]).view(np.uint32).tobytes() != \
                     np.ascontiguousarray(points[t]).view(np.uint32).tobytes():
                 raise AssertionError("lossless quantiser is not bit exact")  # a bug, never input
         return 0.0, 0.0
     max_err = sum_sq = 0.0
-    if native.available() and isinstance(quantizer, UniformQuantizer) and points.dtype == np.float32:
-        max_err, sum_sq = native.measure(points, lattice, quantizer.step)
+    if native.available() and isinstance(quantizer, UniformQuantizer) and _float32(points):
+        if isinstance(points, np.ndarray):
+            max_err, sum_sq = native.measure(points, lattice, quantizer.step)
+        elif lattice.dtype == np.int32:
+            max_err, sum_sq = native.measure_frames(points, lattice, quantizer.step)
+        else:
+            max_err, sum_sq = native.measure(np.stack(points), lattice, quantizer.step)
     else:
-        for t in range(points.shape[0]):
+        for t in range(len(points)):
             err = vertex_errors(points[t], quantizer.decode(lattice[t]))
             max_err = max(max_err, float(err.max(initial=0.0)))
             sum_sq += float(np.square(err).sum())
@@ -126,12 +158,16 @@ class _InterCoder:
         self.residuals = residuals    # temporal residuals, when the predictor is not a lattice one
         self.ctx = ChainContext(forest)
         self._coded = None
+        self.widths = {}  # inter frames costed natively -> their codes' byte width
 
-    def payload(self, layout: ResidualLayout):
+    def payload(self, layout: ResidualLayout, width: int = 2):
+        """``width``: the byte width expected (the native kernel's first pass writes that many
+        planes; a second runs only if the codes need more)."""
         if native.available():
             if self.residuals is None:
-                return native.inter_payload(self.lattice, self.forest, self.temporal.order, self.spatial.mode, layout)
-            return native.inter_payload(self.residuals, self.forest, 0, self.spatial.mode, layout)
+                return native.inter_payload(self.lattice, self.forest, self.temporal.order, self.spatial.mode, layout,
+                                            width)
+            return native.inter_payload(self.residuals, self.forest, 0, self.spatial.mode, layout, width)
         if self._coded is None:
             residuals = self.temporal.encode(self.lattice, self.ctx) if self.residuals is None else self.residuals
             self._coded = self.spatial.encode(residuals, self.ctx)
@@ -144,7 +180,9 @@ class _InterCoder:
                 return native.inter_cost(self.residuals[:frames], self.forest, 0, self.spatial.mode)
             return residual_cost(self.spatial.encode(self.residuals[:frames], self.ctx))
         if native.available():
-            return native.inter_cost(self.lattice, self.forest, self.temporal.order, self.spatial.mode, frames)
+            bits, self.widths[frames] = native.inter_cost_and_width(self.lattice, self.forest, self.temporal.order,
+                                                                    self.spatial.mode, frames)
+            return bits
         head = self.lattice[:frames + 1]
         return residual_cost(self.spatial.encode(self.temporal.encode(head, self.ctx), self.ctx))
 
@@ -208,6 +246,7 @@ def _ranked(size: int, spatial_mode: str) -> float:
     return size * (1.0 + MEAN_MARGIN) if spatial_mode == "mean" else float(size)
 
 
+@functools.lru_cache(maxsize=None)  # a few layouts, asked for by every plan of every chunk
 def _layout_bytes(layout: ResidualLayout) -> int:
     """Metadata bytes of a layout choice: it is listed in the inter and the key chains."""
     return 2 * config_bytes([layout.get_config()])
@@ -278,9 +317,16 @@ def _fast_plan(lattice: np.ndarray, forest: SpanningForest, predictors, entropy)
               for o in orders for m in FAST_SPATIAL_MODES]
     coder = min(coders, key=lambda c: c.cost(head))  # first of equals: deterministic
     probe = _InterCoder(lattice[:head + 1], forest, coder.temporal, coder.spatial)
-    layout, codec = min(((lay, c) for lay in FAST_LAYOUTS for c in entropy_codecs(entropy)),
-                        key=lambda lc: len(lc[1].compress(probe.payload(lc[0]))) + _layout_bytes(lc[0]))
-    return Plan(coder.temporal, coder.spatial, layout, coder.payload(layout), {}, {}, coder=coder, entropy=codec)
+    best, width = None, coder.widths.get(head, 2)  # the probe's width, known from its cost
+    for lay in FAST_LAYOUTS:  # each probe payload built once for both codecs, one alive at a time
+        data = probe.payload(lay, width)
+        for c in entropy_codecs(entropy):
+            size = len(c.compress(data)) + _layout_bytes(lay)
+            if best is None or size < best[0]:  # first of equals: deterministic
+                best = size, lay, c, int(data[0])
+        del data
+    _, layout, codec, width = best  # the head's width: most often the whole chunk's too
+    return Plan(coder.temporal, coder.spatial, layout, coder.payload(layout, width), {}, {}, coder=coder, entropy=codec)
 
 
 def entropy_codecs(entropy: ZstdResidualCodec) -> tuple:
@@ -334,12 +380,13 @@ def _smallest_key(lattice0: np.ndarray, forest: SpanningForest, layout, entropy)
 CHUNK_OVERHEAD = 630
 
 
-def trial_bytes(points: np.ndarray, forest: SpanningForest, tolerance: float | None, predictors=PREDICTORS) -> int:
+def trial_bytes(points, forest: SpanningForest, tolerance: float | None, predictors=PREDICTORS) -> int:
     """What coding ``points`` as one chunk costs, for the keyframe decision: the streams of the
     fast plan (exact bit cost, then layout by trial) at the search level, the smaller key, and
-    the per-chunk overhead. The ranking of split against unsplit at this level follows the
-    stored level's (they differ by the same context the coder loses either way)."""
-    lattice = quantize_points(points, tolerance)[1]
+    the per-chunk overhead (``points``: as ``encode_chunk``'s). The ranking of split against
+    unsplit at this level follows the stored level's (they differ by the same context the
+    coder loses either way)."""
+    lattice = quantize_points(_as_frames(points), tolerance)[1]
     trial = ZstdResidualCodec(SEARCH_LEVEL)
     size = CHUNK_OVERHEAD
     if lattice.shape[0] > 1:
@@ -386,18 +433,20 @@ def inter_descriptors(count: int, vertices: int, quantizer, temporal, spatial, l
     return out
 
 
-def encode_chunk(points: np.ndarray, forest: SpanningForest, tolerance: float | None,
+def encode_chunk(points, forest: SpanningForest, tolerance: float | None,
                  zstd_level: int, predictors=PREDICTORS, effort: str = "default", narrow: bool = True) -> EncodedChunk:
-    """``points``: (N, V, 3) float32. ``tolerance`` None means lossless. ``effort`` "fast"
-    chooses the plan by bit cost instead of zstd trials. ``narrow`` False: an int64 lattice
-    whatever the range (the same bytes; tests compare the two).
+    """``points``: (N, V, 3) float32, or a list of N (V, 3) frames (not copied into one
+    array). ``tolerance`` None means lossless. ``effort`` "fast" chooses the plan by bit cost
+    instead of zstd trials. ``narrow`` False: an int64 lattice whatever the range (the same
+    bytes; tests compare the two).
 
     Peak memory is the lattice and a few payloads while planning, then the payload and the
     zstd context: the points are dropped once quantised (pass them as the only reference to
     release them) and the lattice before the final compression."""
+    points = _as_frames(points)
     quantizer, lattice = quantize_points(points, tolerance, narrow)
     max_err, sum_sq = _measure(quantizer, lattice, points, tolerance)
-    count, vertices = int(points.shape[0]), int(points.shape[1])
+    count, vertices = int(lattice.shape[0]), int(lattice.shape[1])
     del points
     entropy = ZstdResidualCodec(zstd_level)
     if lattice.shape[0] > 1:

@@ -9,6 +9,9 @@
 #include <stdint.h>
 #include <stdlib.h>
 #include <string.h>
+#if defined(__LZCNT__) || defined(__AVX2__)
+#include <immintrin.h>  /* lzcnt, AVX2: where the build targets them (-march=native) */
+#endif
 
 #include "native.h"  /* the contract of every export */
 
@@ -579,9 +582,17 @@ int animz_decode_affine_frame_lattice(const uint8_t *planes, int64_t width, int6
 
 static inline uint64_t zigzag(int64_t v) { return ((uint64_t)v << 1) ^ (uint64_t)(v >> 63); }
 
-/* Branch-free (the zero test mispredicts on residuals, 3x slower): c | 1 has c's bit length
- * for c >= 1, and 1 for c = 0, which the comparison takes back to 0. */
+/* Branch-free (the zero test mispredicts on residuals, 3x slower): lzcnt counts 64 zeros in 0;
+ * without it, c | 1 has c's bit length for c >= 1, and 1 for c = 0, which the comparison
+ * takes back to 0. */
+#if defined(__LZCNT__)
+static inline int64_t bit_length(uint64_t c) { return 64 - (int64_t)_lzcnt_u64(c); }
+#else
 static inline int64_t bit_length(uint64_t c) { return 64 - __builtin_clzll(c | 1) - (c == 0); }
+#endif
+
+/* bit_length in the form compilers vectorise (vplzcntq), for loops over arrays of codes. */
+static inline int64_t bit_length_wide(uint64_t c) { return 64 - __builtin_clzll(c | 1) - (c == 0); }
 
 /* Lattice coordinates: rint(points / step) in float64, as UniformQuantizer.encode. */
 void animz_quantize(const float *points, int64_t n, double step, int64_t *out) {
@@ -591,6 +602,10 @@ void animz_quantize(const float *points, int64_t n, double step, int64_t *out) {
 /* As animz_quantize into int32 (half the memory): the caller has checked every value fits. */
 void animz_quantize32(const float *points, int64_t n, double step, int32_t *out) {
     for (int64_t j = 0; j < n; j++) out[j] = (int32_t)rint((double)points[j] / step);
+}
+
+void animz_quantize_frames32(const float *const *frames, int64_t count, int64_t n, double step, int32_t *out) {
+    for (int64_t f = 0; f < count; f++) animz_quantize32(frames[f], n, step, out + f * n);
 }
 
 /* Max Euclidean error of the float32 decoding of `lattice` against `points` (`rows` x 3
@@ -603,9 +618,11 @@ static inline int64_t lattice_at(const void *lattice, int32_t narrow, int64_t j)
     return narrow ? (int64_t)((const int32_t *)lattice)[j] : ((const int64_t *)lattice)[j];
 }
 
-static void measure(const float *points, const void *lattice, int32_t narrow, int64_t rows, double step,
-                    double *max_error, double *sum_sq) {
-    double mx = 0.0, total = 0.0, e2[BLOCK];
+/* measure's pass over `rows` rows, continuing its running max square and sum (one sum, row
+ * after row: frames measured one after another give the same float64 as one array). */
+static void measure_rows(const float *points, const void *lattice, int32_t narrow, int64_t rows, double step,
+                         double *max_sq, double *sum_sq) {
+    double mx = *max_sq, total = *sum_sq, e2[BLOCK];
     for (int64_t v0 = 0; v0 < rows; v0 += BLOCK) {
         int64_t m = rows - v0 < BLOCK ? rows - v0 : BLOCK, l = 3 * v0;
         const float *q = points + 3 * v0;
@@ -617,6 +634,23 @@ static void measure(const float *points, const void *lattice, int32_t narrow, in
         }
         for (int64_t i = 0; i < m; i++) { mx = e2[i] > mx ? e2[i] : mx; total += e2[i]; }
     }
+    *max_sq = mx;
+    *sum_sq = total;
+}
+
+static void measure(const float *points, const void *lattice, int32_t narrow, int64_t rows, double step,
+                    double *max_error, double *sum_sq) {
+    double mx = 0.0, total = 0.0;
+    measure_rows(points, lattice, narrow, rows, step, &mx, &total);
+    *max_error = sqrt(mx);
+    *sum_sq = total;
+}
+
+void animz_measure_frames32(const float *const *frames, const int32_t *lattice, int64_t count, int64_t vertices,
+                            double step, double *max_error, double *sum_sq) {
+    double mx = 0.0, total = 0.0;
+    for (int64_t f = 0; f < count; f++)
+        measure_rows(frames[f], lattice + f * 3 * vertices, 1, vertices, step, &mx, &total);
     *max_error = sqrt(mx);
     *sum_sq = total;
 }
@@ -644,6 +678,18 @@ double animz_max_abs(const float *x, int64_t n, int32_t *finite) {
     float value;
     memcpy(&value, &top, sizeof value);
     return (double)value;
+}
+
+double animz_max_abs_frames(const float *const *frames, int64_t count, int64_t n, int32_t *finite) {
+    double top = 0.0;
+    *finite = 1;
+    for (int64_t f = 0; f < count; f++) {
+        int32_t ok;
+        double value = animz_max_abs(frames[f], n, &ok);
+        top = value > top ? value : top;
+        *finite &= ok;
+    }
+    return top;
 }
 
 /* Spatial residuals of one frame's temporal residual row t (V x 3) into codes (V x 3 zigzag). */
@@ -710,7 +756,7 @@ static int encode_inter_rows(const void *lattice, int32_t narrow, int64_t frames
             }
             uint64_t *row = codes + (f - f0) * n;
             spatial_codes(t, vertices, spatial, parent, nb_ptr, nb_idx, row);
-            for (int64_t j = 0; j < n; j++) { if (row[j] > top) top = row[j]; bits += bit_length(row[j]); }
+            for (int64_t j = 0; j < n; j++) { top = row[j] > top ? row[j] : top; bits += bit_length_wide(row[j]); }
             if (group == 1 && planes)
                 for (int64_t a = 0; a < 3; a++)
                     for (int64_t b = 0; b < width; b++) {
@@ -780,22 +826,27 @@ void animz_cut_costs(const float *now, const float *prev, int64_t vertices, int6
                      int64_t root_count, int64_t *inter_cost, int64_t *intra_cost) {
     int64_t inter = 0, intra = 0;
     int64_t *q = stride == 1 ? malloc(sizeof(int64_t) * (size_t)(6 * vertices + 1)) : NULL;
-    if (q) {  /* every vertex: each value put on the lattice once (a vectorised pass), then the
-               * parents read from the buffers; the same integers as the loop below */
-        int64_t *t = q + 3 * vertices;
+    if (q) {  /* every vertex: each value put on the lattice once, then block by block the
+               * residuals against the parents gathered and their bit lengths summed (vectorised
+               * passes); the same integers as the loop below */
+        int64_t *t = q + 3 * vertices, r_inter[3 * BLOCK], r_intra[3 * BLOCK];
         for (int64_t j = 0; j < 3 * vertices; j++) {
             q[j] = (int64_t)rint((double)now[j] * inverse_step);
             t[j] = q[j] - (int64_t)rint((double)prev[j] * inverse_step);
         }
-        for (int64_t v = 0; v < vertices; v++) {
-            int64_t u = parent[v];
-            if (u >= 0)
+        for (int64_t v0 = 0; v0 < vertices; v0 += BLOCK) {
+            int64_t n = vertices - v0 < BLOCK ? vertices - v0 : BLOCK;
+            for (int64_t i = 0; i < n; i++) {
+                int64_t v = v0 + i, u = parent[v];
                 for (int a = 0; a < 3; a++) {
-                    inter += bit_length(zigzag(t[3 * v + a] - t[3 * u + a]));
-                    intra += bit_length(zigzag(q[3 * v + a] - q[3 * u + a]));
+                    r_inter[3 * i + a] = u >= 0 ? t[3 * v + a] - t[3 * u + a] : t[3 * v + a];
+                    r_intra[3 * i + a] = u >= 0 ? q[3 * v + a] - q[3 * u + a] : 0;  /* roots: below */
                 }
-            else
-                for (int a = 0; a < 3; a++) inter += bit_length(zigzag(t[3 * v + a]));
+            }
+            for (int64_t j = 0; j < 3 * n; j++) {
+                inter += bit_length_wide(zigzag(r_inter[j]));
+                intra += bit_length_wide(zigzag(r_intra[j]));
+            }
         }
         free(q);
         vertices = 0;  /* the sampled loop below has nothing left to do */
@@ -959,10 +1010,26 @@ static uint64_t load8(const uint8_t *p, int64_t n) {
 }
 
 void animz_bits_from_bytes(const uint8_t *bytes, int64_t count, uint8_t *bits) {
-    int64_t stride = (count + 7) / 8;
-    for (int64_t j = 0; j < stride; j++) {
-        int64_t n = count - 8 * j < 8 ? count - 8 * j : 8;
-        uint64_t y = transpose8(load8(bytes + 8 * j, n));
+    int64_t stride = (count + 7) / 8, full = count / 8, j = 0;
+#if defined(__AVX2__)
+    /* 32 bytes at a time: the byte sign bits (movemask) are bit 7 of bytes 8j .. 8j + 31 in
+     * the order the planes want, 4 output bytes; doubling every byte brings up the next bit */
+    for (; j + 4 <= full; j += 4) {
+        __m256i x = _mm256_loadu_si256((const __m256i *)(bytes + 8 * j));
+        for (int k = 7; k >= 0; k--) {
+            uint32_t m = (uint32_t)_mm256_movemask_epi8(x);
+            memcpy(bits + k * stride + j, &m, 4);  /* little-endian, as the header requires */
+            x = _mm256_add_epi8(x, x);
+        }
+    }
+#endif
+    for (; j < stride; j++) {
+        uint64_t x;
+        if (j < full)
+            memcpy(&x, bytes + 8 * j, 8);  /* one load (little-endian, as load8), not eight */
+        else
+            x = load8(bytes + 8 * j, count - 8 * j);
+        uint64_t y = transpose8(x);
         for (int k = 0; k < 8; k++) bits[k * stride + j] = (uint8_t)(y >> (8 * k));
     }
 }
@@ -1020,4 +1087,4 @@ int animz_forest_from_stream(const int64_t *values, int64_t levels, int64_t vert
 }
 
 /* Bumped whenever a kernel's signature or meaning changes; the loader refuses a stale build. */
-int animz_native_version(void) { return 15; }
+int animz_native_version(void) { return 16; }

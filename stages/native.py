@@ -14,7 +14,7 @@ import numpy as np
 
 from stages.entropy import width_for
 
-VERSION = 15
+VERSION = 16
 _LIB_PATH = os.path.join(os.path.dirname(os.path.abspath(__file__)), "_native.so")
 
 
@@ -69,6 +69,12 @@ def _load():
         getattr(lib, f"animz_inter_cost{suffix}").argtypes = [ptr, i64, i64, i32, i32, ptr, ptr, ptr, ptr, ptr, ptr]
     lib.animz_max_abs.restype = ctypes.c_double
     lib.animz_max_abs.argtypes = [ptr, i64, ptr]
+    lib.animz_max_abs_frames.restype = ctypes.c_double
+    lib.animz_max_abs_frames.argtypes = [ptr, i64, i64, ptr]
+    lib.animz_quantize_frames32.restype = None
+    lib.animz_quantize_frames32.argtypes = [ptr, i64, i64, ctypes.c_double, ptr]
+    lib.animz_measure_frames32.restype = None
+    lib.animz_measure_frames32.argtypes = [ptr, ptr, i64, i64, ctypes.c_double, ptr, ptr]
     lib.animz_cut_costs.restype = None
     lib.animz_cut_costs.argtypes = [ptr, ptr, i64, i64, ctypes.c_double, ptr, ptr, i64, ptr, ptr]
     lib.animz_edge_csr.restype = i64
@@ -187,6 +193,50 @@ def max_abs(points: np.ndarray) -> tuple:
     return value, bool(finite.value)
 
 
+class Frames(list):
+    """A chunk's frames (one shape) as contiguous float32 arrays, with the C array of their
+    addresses that the ``..._frames`` kernels read: made once for all of them."""
+
+    def __init__(self, frames):
+        super().__init__(np.ascontiguousarray(f, dtype=np.float32) for f in frames)
+        if not self or any(f.shape != self[0].shape for f in self):
+            raise ValueError("frames must be one or more arrays of one shape")
+        self.rows = (ctypes.c_void_p * len(self))(*[f.ctypes.data for f in self])
+
+
+def _frames(frames) -> Frames:
+    return frames if isinstance(frames, Frames) else Frames(frames)
+
+
+def max_abs_frames(frames) -> tuple:
+    """``max_abs`` of frames as if stacked: (largest |coordinate|, all finite)."""
+    frames = _frames(frames)
+    finite = ctypes.c_int32()
+    value = _lib.animz_max_abs_frames(frames.rows, len(frames), frames[0].size, ctypes.byref(finite))
+    return value, bool(finite.value)
+
+
+def quantize_frames(frames, step: float) -> np.ndarray:
+    """``quantize(np.stack(frames), step, np.int32)`` without the stacked copy (the caller has
+    checked the values fit)."""
+    frames = _frames(frames)
+    out = np.empty((len(frames), *frames[0].shape), np.int32)
+    _lib.animz_quantize_frames32(frames.rows, len(frames), frames[0].size, float(step), _ptr(out))
+    return out
+
+
+def measure_frames(frames, lattice: np.ndarray, step: float) -> tuple:
+    """``measure(np.stack(frames), lattice, step)`` of an int32 lattice, to the last bit."""
+    frames = _frames(frames)
+    lattice = np.ascontiguousarray(lattice, dtype=np.int32)
+    if lattice.size != len(frames) * frames[0].size:
+        raise ValueError("lattice does not hold the frames' values")
+    mx, total = ctypes.c_double(), ctypes.c_double()
+    _lib.animz_measure_frames32(frames.rows, _ptr(lattice), len(frames), frames[0].size // 3, float(step),
+                                ctypes.byref(mx), ctypes.byref(total))
+    return mx.value, total.value
+
+
 def measure(points: np.ndarray, lattice: np.ndarray, step: float) -> tuple:
     """(max, summed square) Euclidean error of the float32 decoding of ``lattice``."""
     points = np.ascontiguousarray(points, dtype=np.float32)
@@ -217,13 +267,19 @@ def _inter_args(lattice, forest, temporal_order, spatial):
 def inter_cost(lattice, forest, temporal_order: int, spatial: str, frames: int | None = None) -> int:
     """Bit cost (sum of zigzag code bit lengths) of the inter stream of ``lattice``, of its
     first ``frames`` inter frames only if given (the layout does not change it)."""
+    return inter_cost_and_width(lattice, forest, temporal_order, spatial, frames)[0]
+
+
+def inter_cost_and_width(lattice, forest, temporal_order: int, spatial: str, frames: int | None = None) -> tuple:
+    """(``inter_cost``, the byte width of those codes: what ``inter_payload`` of the same
+    frames finds, so its one pass writes no plane too many)."""
     if frames is not None:
         lattice = lattice[:int(frames) + 1]
     keep, suffix, args = _inter_args(lattice, forest, temporal_order, spatial)
     top, bits = ctypes.c_uint64(), ctypes.c_int64()
     if getattr(_lib, f"animz_inter_cost{suffix}")(*args, ctypes.byref(top), ctypes.byref(bits)) != 0:
         raise MemoryError("animz native encode: out of memory")
-    return bits.value
+    return bits.value, width_for(top.value)
 
 
 def inter_payload(lattice, forest, temporal_order: int, spatial: str, layout, guess: int = 2) -> np.ndarray:
@@ -251,14 +307,25 @@ def inter_payload(lattice, forest, temporal_order: int, spatial: str, layout, gu
 def cut_costs(now: np.ndarray, previous: np.ndarray, inverse_step: float, forest, stride: int) -> tuple:
     """(inter, intra) bit costs of ``now`` after ``previous`` for the keyframe decision, over
     every ``stride``-th vertex."""
-    now = np.ascontiguousarray(now, dtype=np.float32)
-    previous = np.ascontiguousarray(previous, dtype=np.float32)
-    order, parent = forest.native_order_parent
-    roots = forest.native_roots
-    inter, intra = ctypes.c_int64(), ctypes.c_int64()
-    _lib.animz_cut_costs(_ptr(now), _ptr(previous), now.shape[0], int(stride), float(inverse_step), _ptr(parent), _ptr(roots),
-                         roots.size, ctypes.byref(inter), ctypes.byref(intra))
-    return inter.value, intra.value
+    return CutCosts(forest)(now, previous, inverse_step, stride)
+
+
+class CutCosts:
+    """``cut_costs`` on one forest, frame after frame: the forest's addresses and the outputs
+    are set up once (on a small mesh the call's ctypes overhead was a fifth of its time)."""
+
+    def __init__(self, forest):
+        _, parent = forest.native_order_parent
+        roots = forest.native_roots
+        self._inter, self._intra = ctypes.c_int64(), ctypes.c_int64()
+        self._keep = parent, roots  # the addresses below stay valid while this object lives
+        self._tail = (_ptr(parent), _ptr(roots), roots.size, ctypes.byref(self._inter), ctypes.byref(self._intra))
+
+    def __call__(self, now: np.ndarray, previous: np.ndarray, inverse_step: float, stride: int) -> tuple:
+        now = np.ascontiguousarray(now, dtype=np.float32)
+        previous = np.ascontiguousarray(previous, dtype=np.float32)
+        _lib.animz_cut_costs(_ptr(now), _ptr(previous), now.shape[0], int(stride), float(inverse_step), *self._tail)
+        return self._inter.value, self._intra.value
 
 
 def edge_csr(face_counts: np.ndarray, face_indices: np.ndarray, vertices: int) -> tuple:

@@ -11,7 +11,7 @@ from stages import native
 from stages.entropy import ZstdBitPlanesCodec, ZstdResidualCodec
 from stages.intra import edge_graph, spanning_forest
 from stages.layout import AXES, VERTEX_ORDERS, ResidualLayout
-from stages.quantize import Float32BitsQuantizer, UniformQuantizer
+from stages.quantize import Float32BitsQuantizer, UniformQuantizer, max_abs_finite
 from stages.spatial import MODES, SpatialPredictor
 from stages.temporal import TemporalPredictor
 
@@ -97,17 +97,19 @@ def test_native_path_is_taken(monkeypatch):
 
 
 @settings(max_examples=30, deadline=None)
-@given(seed=st.integers(0, 2**32 - 1), stride=st.integers(1, 5), jump=st.booleans())
-def test_native_cut_costs_match_numpy(seed, stride, jump):
+@given(seed=st.integers(0, 2**32 - 1), stride=st.integers(1, 5), jump=st.booleans(), cols=st.sampled_from((5, 100)))
+def test_native_cut_costs_match_numpy(seed, stride, jump, cols):
     from pipeline import encoder
     rng = np.random.default_rng(seed)
-    forest, n = grid_forest(6, 5, extra_components=2)
+    forest, n = grid_forest(6, cols, extra_components=2)  # 602 vertices: several of the kernel's blocks
     before = rng.normal(size=(n, 3)).astype(np.float32)
     now = (before + (rng.normal(size=(n, 3)) * (5 if jump else 0.01))).astype(np.float32)
     saved_sample = encoder.CUT_SAMPLE_VERTICES
     encoder.CUT_SAMPLE_VERTICES = max(1, n // stride)
     try:
         fast = encoder._cut_costs(now, before, forest, 1e-3)
+        tops = (max_abs_finite(now), max_abs_finite(before))  # what the encoder carries frame to frame
+        assert encoder.CutCosts(forest, 1e-3)(now, before, tops) == fast
         saved, native._lib = native._lib, None
         try:
             slow = encoder._cut_costs(now, before, forest, 1e-3)
@@ -140,6 +142,10 @@ def test_native_inter_payload_matches_numpy(seed, frames, order, mode, vertices,
         native._lib = saved
     assert fast == slow
     assert fast_cost == slow_cost
+    # the width the cost pass reports is the payload's of those frames, whatever width it is told
+    head_payload = _InterCoder(lattice[:head + 1], forest, TemporalPredictor(order), SpatialPredictor(mode))
+    assert coder.widths[head] == head_payload.payload(layout, 1)[0] == head_payload.payload(layout, 8)[0]
+    assert bytes(coder.payload(layout, 1)) == bytes(coder.payload(layout, 8)) == fast
 
 
 def test_native_quantize_and_measure_match_numpy():
@@ -420,3 +426,24 @@ def test_encoded_chunks_are_the_same_bytes_without_the_kernels():
     assert fast == slow
     ids = {meta["streams"][0]["codecs"][-1]["id"] for meta, _ in fast}
     assert "animz.entropy.zstd-bitplanes" in ids  # the test covers bit planes
+
+
+@settings(max_examples=30, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), count=st.integers(1, 5), vertices=st.integers(1, 700), bad=st.booleans())
+def test_native_frame_kernels_match_the_stacked_ones(seed, count, vertices, bad):
+    """A chunk's frames quantised, measured and bounded one by one (no stacked copy): the same
+    lattice and the same float64 results, to the last bit, as the stacked array."""
+    if not native.available():
+        pytest.skip("native kernels not built")
+    rng = np.random.default_rng(seed)
+    frames = [rng.normal(size=(vertices, 3)).astype(np.float32) for _ in range(count)]
+    stacked = np.stack(frames)
+    if bad:
+        frames[-1][vertices // 2, 1] = np.inf
+        stacked[-1, vertices // 2, 1] = np.inf
+        assert native.max_abs_frames(frames)[1] is False and native.max_abs(stacked)[1] is False
+        return
+    assert native.max_abs_frames(frames) == native.max_abs(stacked)
+    lattice = native.quantize_frames(frames, 1e-3)
+    assert lattice.dtype == np.int32 and np.array_equal(lattice, native.quantize(stacked, 1e-3, np.int32))
+    assert native.measure_frames(frames, lattice, 1e-3) == native.measure(stacked, lattice, 1e-3)
