@@ -304,10 +304,11 @@ FAST_HEAD_FRAMES = 8
 FAST_SPATIAL_MODES = ("none", "parent")  # linear: a frame decodes alone by summing (random access)
 
 
-def _fast_plan(lattice: np.ndarray, forest: SpanningForest, predictors, entropy) -> Plan:
+def _fast_plan(lattice: np.ndarray, forest: SpanningForest, predictors, entropy, codings=None) -> Plan:
     """Plan for speed: predictors by the exact bit cost of the first inter frames (no affine,
     no rounded-mean spatial mode, whose decoding is frame by frame), then the layout by
-    compressing those frames alone under each."""
+    compressing those frames alone under each (and each of ``codings``, by default byte and bit
+    planes at ``entropy``'s settings)."""
     frames = lattice.shape[0]
     orders = [o for o, name in ((1, "delta"), (2, "velocity")) if name in predictors and (o == 1 or frames > 2)]
     if not orders:
@@ -320,7 +321,7 @@ def _fast_plan(lattice: np.ndarray, forest: SpanningForest, predictors, entropy)
     best, width = None, coder.widths.get(head, 2)  # the probe's width, known from its cost
     for lay in FAST_LAYOUTS:  # each probe payload built once for both codecs, one alive at a time
         data = probe.payload(lay, width)
-        for c in entropy_codecs(entropy):
+        for c in codings or entropy_codecs(entropy):
             size = len(c.compress(data)) + _layout_bytes(lay)
             if best is None or size < best[0]:  # first of equals: deterministic
                 best = size, lay, c, int(data[0])
@@ -385,14 +386,15 @@ def trial_bytes(points, forest: SpanningForest, tolerance: float | None, predict
     fast plan (exact bit cost, then layout by trial) at the search level, the smaller key, and
     the per-chunk overhead (``points``: as ``encode_chunk``'s). The ranking of split against
     unsplit at this level follows the stored level's (they differ by the same context the
-    coder loses either way)."""
+    coder loses either way) for byte planes only: bit planes lose little from zstd 19 to 3 and
+    byte planes much, so trials that mix them cut where the stored file does not gain (dance
+    at 1e-2: 5 chunks instead of 4, 1.2% larger)."""
     lattice = quantize_points(_as_frames(points), tolerance)[1]
     trial = ZstdResidualCodec(SEARCH_LEVEL)
     size = CHUNK_OVERHEAD
     if lattice.shape[0] > 1:
-        plan = _fast_plan(lattice, forest, predictors, trial)
-        # a plan-search plan (only affine allowed) leaves the coding to the smaller, as encode_chunk does
-        inter = plan.entropy.compress(plan.payload) if plan.entropy else smallest_inter(plan.payload, trial)[1]
+        plan = _fast_plan(lattice, forest, predictors, trial, codings=(trial,))
+        inter = trial.compress(plan.payload)
         size += len(inter) + plan.side_size
         layout = plan.layout
     else:

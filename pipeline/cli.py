@@ -93,7 +93,7 @@ def _output_path(path: str, suffixes: tuple) -> str:
 @click.option("--effort", type=click.Choice(list(EFFORTS)), default="default", show_default=True,
               help="default: each chunk's predictors and layout chosen by trial compression, "
                    f"zstd level {EFFORTS['default']} (smallest files). fast: chosen by an exact bit-cost estimate, "
-                   f"no affine search, zstd level {EFFORTS['fast']} (~10x faster encoding, larger files; "
+                   f"no affine search, zstd level {EFFORTS['fast']} (~40x faster encoding, files 5-40% larger; "
                    "decoding is as fast either way). Both hold the tolerance.")
 @click.option("--zstd-level", type=click.IntRange(1, 22),
               help="zstandard level of the residual streams  "
