@@ -318,15 +318,21 @@ def _fast_plan(lattice: np.ndarray, forest: SpanningForest, predictors, entropy,
               for o in orders for m in FAST_SPATIAL_MODES]
     coder = min(coders, key=lambda c: c.cost(head))  # first of equals: deterministic
     probe = _InterCoder(lattice[:head + 1], forest, coder.temporal, coder.spatial)
-    best, width = None, coder.widths.get(head, 2)  # the probe's width, known from its cost
-    for lay in FAST_LAYOUTS:  # each probe payload built once for both codecs, one alive at a time
+    width = coder.widths.get(head, 2)  # the probe's width, known from its cost
+    codings = codings or entropy_codecs(entropy)
+    # the layout by the last coding (bit planes: compressed 3-4x faster than byte planes at
+    # level 1), then every coding under that layout alone
+    best = None
+    for lay in FAST_LAYOUTS:
         data = probe.payload(lay, width)
-        for c in codings or entropy_codecs(entropy):
-            size = len(c.compress(data)) + _layout_bytes(lay)
-            if best is None or size < best[0]:  # first of equals: deterministic
-                best = size, lay, c, int(data[0])
+        size = len(codings[-1].compress(data)) + _layout_bytes(lay)
+        if best is None or size < best[0]:  # first of equals: deterministic
+            best = size, lay, data
         del data
-    _, layout, codec, width = best  # the head's width: most often the whole chunk's too
+    _, layout, data = best
+    codec = min(codings, key=lambda c: len(c.compress(data)))  # first of equals: byte planes
+    width = int(data[0])  # the head's width: most often the whole chunk's too
+    del best, data
     return Plan(coder.temporal, coder.spatial, layout, coder.payload(layout, width), {}, {}, coder=coder, entropy=codec)
 
 
