@@ -307,8 +307,8 @@ FAST_SPATIAL_MODES = ("none", "parent")  # linear: a frame decodes alone by summ
 def _fast_plan(lattice: np.ndarray, forest: SpanningForest, predictors, entropy, codings=None) -> Plan:
     """Plan for speed: predictors by the exact bit cost of the first inter frames (no affine,
     no rounded-mean spatial mode, whose decoding is frame by frame), then the layout by
-    compressing those frames alone under each (and each of ``codings``, by default byte and bit
-    planes at ``entropy``'s settings)."""
+    compressing those frames alone under each with the last of ``codings`` (by default byte and
+    bit planes at ``entropy``'s settings), then the smallest of ``codings`` under that layout."""
     frames = lattice.shape[0]
     orders = [o for o, name in ((1, "delta"), (2, "velocity")) if name in predictors and (o == 1 or frames > 2)]
     if not orders:
