@@ -165,6 +165,13 @@ def _count(shape) -> int:
     return int(np.prod(shape, dtype=np.int64)) if isinstance(shape, (tuple, list)) else int(shape)
 
 
+def _width_byte(payload) -> int:
+    """The byte width a residual stream's payload starts with (a format error unless valid)."""
+    if not payload or payload[0] not in _WIDTHS:
+        raise FormatError("residual stream has no valid width byte")
+    return payload[0]
+
+
 @register
 @dataclass(frozen=True)
 class ZstdResidualCodec(Codec):
@@ -205,9 +212,7 @@ class ZstdResidualCodec(Codec):
         """The stream's byte planes, (width, count) uint8, least significant first (zero-copy;
         what the native kernels read directly)."""
         payload = zstd_decompress(data, self.max_encoded_size(count), "residual stream", first_pages=True)
-        if not payload or payload[0] not in _WIDTHS:
-            raise FormatError("residual stream has no valid width byte")
-        width = payload[0]
+        width = _width_byte(payload)
         if len(payload) != 1 + width * count:
             raise FormatError(f"residual stream holds {len(payload) - 1} bytes, "
                               f"expected {width * count}")
@@ -242,9 +247,7 @@ class ZstdBitPlanesCodec(ZstdResidualCodec):
 
     def decode_planes(self, data: bytes, count: int) -> np.ndarray:
         payload = zstd_decompress(data, self.max_encoded_size(count), "residual stream")
-        if not payload or payload[0] not in _WIDTHS:
-            raise FormatError("residual stream has no valid width byte")
-        width, stride = payload[0], -(-count // 8)
+        width, stride = _width_byte(payload), -(-count // 8)
         if len(payload) < 2 or payload[1] != count % 8:
             said = "no count byte" if len(payload) < 2 else f"a count of {payload[1]} mod 8"
             raise FormatError(f"residual stream has {said}, expected {count % 8} for {count} integers")
