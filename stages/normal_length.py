@@ -70,7 +70,7 @@ class OctahedralLengthQuantizer(Codec):
     def _encode(self, vectors: np.ndarray) -> np.ndarray:
         length = lengths(vectors)
         k = np.where(length > 0, np.floor(length / self.length_step) + 1.0, 0.0)
-        return np.concatenate([self._directions.encode(vectors[None])[0], k[..., None].astype(np.int64)], axis=-1)
+        return np.concatenate([self._directions._encode(vectors), k[..., None].astype(np.int64)], axis=-1)
 
     def _decode(self, lattice: np.ndarray) -> np.ndarray:
         lattice = np.asarray(lattice, np.int64)
