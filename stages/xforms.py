@@ -110,6 +110,14 @@ def discover_xforms(stage, overrides, position_tolerance, lossless: bool) -> lis
         times, blocked = sample_times(attr)
         chosen = _override(overrides, str(attr.GetPath()), attr.GetName(), op_type(attr))
         groups.setdefault((attr.GetName(), str(attr.GetTypeName()), times, blocked, chosen), []).append(attr)
+    found: dict = {}   # prim path -> descendant_bound: a prim's ops in several groups read its geometry once
+
+    def descendants(prim) -> tuple:
+        key = str(prim.GetPath())
+        if key not in found:
+            found[key] = descendant_bound(stage, prim, position_tolerance)
+        return found[key]
+
     out = []
     for (name, type_name, times, blocked, chosen), attrs in groups.items():
         op = op_type(attrs[0])
@@ -121,7 +129,7 @@ def discover_xforms(stage, overrides, position_tolerance, lossless: bool) -> lis
                            interpolation="none", neighbours="none", times=times, blocked=blocked,
                            members=tuple(str(a.GetPath()) for a in attrs), op=op, measure=_measure(op))
         group.bound = _checked(group, chosen) if chosen else \
-            _default(stage, group, attrs, position_tolerance, lossless)
+            _default(group, attrs, descendants, lossless)
         if group.bound.key == "relative":
             group.bound = Bound("absolute", group.bound.value * _largest(stage, group))
         out.append(group)
@@ -155,13 +163,14 @@ def _checked(group: XformGroup, bound: Bound) -> Bound:
     return bound
 
 
-def _default(stage, group: XformGroup, attrs, position_tolerance, lossless: bool) -> Bound:
-    """The tightest of the members' defaults; lossless without descendant geometry."""
+def _default(group: XformGroup, attrs, descendants, lossless: bool) -> Bound:
+    """The tightest of the members' defaults; lossless without descendant geometry.
+    ``descendants(prim)`` is ``descendant_bound`` of the prim."""
     if lossless or group.op == "transform":
         return Bound("lossless")   # matrices: no per-component bound has a world-space meaning
     worst = math.inf
     for attr in attrs:
-        tolerance, reach = descendant_bound(stage, attr.GetPrim(), position_tolerance)
+        tolerance, reach = descendants(attr.GetPrim())
         if tolerance is None:
             return Bound("lossless")
         share = SHARE * tolerance
