@@ -304,15 +304,10 @@ def inter_payload(lattice, forest, temporal_order: int, spatial: str, layout, gu
         width = need
 
 
-def cut_costs(now: np.ndarray, previous: np.ndarray, inverse_step: float, forest, stride: int) -> tuple:
-    """(inter, intra) bit costs of ``now`` after ``previous`` for the keyframe decision, over
-    every ``stride``-th vertex."""
-    return CutCosts(forest)(now, previous, inverse_step, stride)
-
-
 class CutCosts:
-    """``cut_costs`` on one forest, frame after frame: the forest's addresses and the outputs
-    are set up once (on a small mesh the call's ctypes overhead was a fifth of its time)."""
+    """(inter, intra) bit costs of ``now`` after ``previous`` for the keyframe decision, over
+    every ``stride``-th vertex, on one forest frame after frame: the forest's addresses and the
+    outputs are set up once (on a small mesh the call's ctypes overhead was a fifth of its time)."""
 
     def __init__(self, forest):
         _, parent = forest.native_order_parent
