@@ -239,10 +239,7 @@ class ZstdBitPlanesCodec(ZstdResidualCodec):
         out = np.empty(2 + width * 8 * -(-count // 8), np.uint8)  # one buffer: no copy of the planes
         out[0], out[1] = width, count % 8
         from stages import native
-        if native.available():
-            native.bits_from_bytes(planes, out[2:].reshape(width * 8, -1))
-        else:
-            bit_planes(planes, out[2:].reshape(width * 8, -1))
+        (native.bits_from_bytes if native.available() else bit_planes)(planes, out[2:].reshape(width * 8, -1))
         return zstd_compress(out, self.level, self.long_distance)
 
     def decode_planes(self, data: bytes, count: int) -> np.ndarray:
