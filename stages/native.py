@@ -84,11 +84,11 @@ def _load():
     lib.animz_earlier_neighbours.restype = i64
     lib.animz_earlier_neighbours.argtypes = [ptr, ptr, i64, ptr, ptr, ptr]
     lib.animz_unzigzag_planes.restype = None
+    lib.animz_unzigzag_planes.argtypes = [ptr, i64, i64, ptr]
     lib.animz_bits_from_bytes.restype = None
     lib.animz_bits_from_bytes.argtypes = [ptr, i64, ptr]
     lib.animz_bytes_from_bits.restype = i64
     lib.animz_bytes_from_bits.argtypes = [ptr, i64, ptr]
-    lib.animz_unzigzag_planes.argtypes = [ptr, i64, i64, ptr]
     lib.animz_forest_from_stream.restype = ctypes.c_int
     lib.animz_forest_from_stream.argtypes = [ptr, i64, i64, ptr, ptr, ptr]
     lib.animz_decode_key.restype = ctypes.c_int
