@@ -1038,17 +1038,18 @@ static void store8(uint8_t *p, uint64_t x, int64_t n) {
     for (int64_t i = 0; i < n; i++) p[i] = (uint8_t)(x >> (8 * i));  /* byte i = bits 8i.., any host order */
 }
 
+/* Byte j of each of the 8 bit planes (`stride` bytes apart) as one word, plane k in byte k. */
+static inline uint64_t column8(const uint8_t *bits, int64_t stride, int64_t j) {
+    uint64_t x = 0;
+    for (int k = 0; k < 8; k++) x |= (uint64_t)bits[k * stride + j] << (8 * k);
+    return x;
+}
+
 int64_t animz_bytes_from_bits(const uint8_t *bits, int64_t count, uint8_t *bytes) {
     int64_t stride = (count + 7) / 8, full = count / 8;
-    for (int64_t j = 0; j < full; j++) {
-        uint64_t x = 0;
-        for (int k = 0; k < 8; k++) x |= (uint64_t)bits[k * stride + j] << (8 * k);
-        store8(bytes + 8 * j, transpose8(x), 8);
-    }
+    for (int64_t j = 0; j < full; j++) store8(bytes + 8 * j, transpose8(column8(bits, stride, j)), 8);
     if (full == stride) return ANIMZ_OK;
-    uint64_t x = 0;
-    for (int k = 0; k < 8; k++) x |= (uint64_t)bits[k * stride + full] << (8 * k);
-    x = transpose8(x);
+    uint64_t x = transpose8(column8(bits, stride, full));
     int64_t n = count - 8 * full;
     store8(bytes + 8 * full, x, n);
     return (x >> (8 * n)) ? ANIMZ_E_INVALID : ANIMZ_OK;  /* padding bits must be zero */
