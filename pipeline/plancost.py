@@ -21,19 +21,13 @@ def sampled_size(payload, frames: int, layout, side_bytes: int, trial, stride: i
     their vertex runs."""
     if stride <= 1 or frames <= stride:
         return len(trial.compress(payload)) + side_bytes
-    kept = -(-frames // stride)
-    planes = memoryview(sampled_payload(payload, frames, layout, stride))[1:]  # ranked on the planes alone
-    return len(trial.compress(planes)) + side_bytes * kept // frames
-
-
-def sampled_payload(payload, frames: int, layout, stride: int = SAMPLE_STRIDE) -> bytes:
-    """The payload of every ``stride``-th inter frame alone (its width byte, then its planes)."""
     data = np.frombuffer(payload, np.uint8)
     width = int(data[0])
     perm = layout.permutation
     per_frame = (data.size - 1) // (width * frames)
     shape = [frames, per_frame // 3, 3]  # (frames, vertices, components) as the layout permutes them
-    planes = data[1:].reshape((width,) + tuple(shape[i] for i in perm))
+    planes = data[1:].reshape((width,) + tuple(shape[i] for i in perm))  # ranked on the planes alone
     index = [slice(None)] * planes.ndim
     index[1 + perm.index(0)] = slice(None, None, stride)
-    return bytes([width]) + np.ascontiguousarray(planes[tuple(index)]).tobytes()
+    kept = -(-frames // stride)
+    return len(trial.compress(np.ascontiguousarray(planes[tuple(index)]))) + side_bytes * kept // frames
