@@ -16,7 +16,7 @@ import math
 import numpy as np
 
 from pipeline.chain import ChainContext, decode_stream, encode_stream
-from pipeline.chunk import SEARCH_LEVEL, encode_chunk, open_chunk, pack_streams, smallest_inter, stored_entropy
+from pipeline.chunk import SEARCH_LEVEL, encode_chunk, open_chunk, pack_streams, stored_inter
 from stages.components import ComponentQuantizer, FloatBitsQuantizer, IntegerQuantizer, step_for_absolute
 from stages.entropy import ZstdResidualCodec, payload as entropy_payload
 from stages.errors import FormatError, ToleranceError
@@ -250,7 +250,7 @@ def encode_attribute_chunk(values: np.ndarray, forest: SpanningForest, kind: str
         temporal, spatial, layout = TemporalPredictor(1), SpatialPredictor("none"), ResidualLayout()
     ctx = ChainContext(forest)
     # the quantiser ran frame by frame above (bounded memory); the rest of the chain from here,
-    # then byte or bit planes, whichever is smaller (``pipeline.chunk.smallest_inter``)
+    # then byte or bit planes, whichever is smaller (``pipeline.chunk.stored_inter``)
     coded = lattice
     for codec in (temporal, spatial, layout):
         coded = codec.encode(coded, ctx)
@@ -260,7 +260,7 @@ def encode_attribute_chunk(values: np.ndarray, forest: SpanningForest, kind: str
     else:
         planes = entropy_payload(coded)
         del coded
-        inter_entropy, inter = smallest_inter(planes, stored_entropy(entropy, effort, len(planes)))
+        inter_entropy, inter = stored_inter(planes, entropy, effort)
         del planes
     descriptors = attribute_descriptors(values.shape, quantizer, temporal, spatial, layout, entropy, inter_entropy)
     key = encode_stream(descriptors[1]["codecs"], ctx.stream("key"), ctx)

@@ -364,6 +364,16 @@ def smallest_inter(payload, entropy: ZstdResidualCodec) -> tuple:
     return min(coded, key=lambda cd: len(cd[1]))
 
 
+def stored_inter(payload, entropy: ZstdResidualCodec, effort: str, chosen=None) -> tuple:
+    """(codec, bytes) of an inter stream as stored: through ``chosen`` (the coding the fast
+    effort's probe picked) if given, else byte or bit planes at ``entropy``'s level, whichever
+    is smaller (``smallest_inter``); either way with ``stored_entropy``'s long-distance rule."""
+    if chosen is None:
+        return smallest_inter(payload, stored_entropy(entropy, effort, len(payload)))
+    codec = stored_entropy(chosen, effort, len(payload))
+    return codec, codec.compress(payload)
+
+
 def encode_key(lattice0: np.ndarray, ctx: ChainContext, intra, layout, entropy) -> tuple:
     """(key stream descriptor codecs, bytes) of the keyframe under ``intra``."""
     codecs = [c.get_config() for c in (intra, layout, entropy)]
@@ -473,13 +483,7 @@ def encode_chunk(points, forest: SpanningForest, tolerance: float | None,
     # the key the smaller of its codings; the others are the side data its predictor wrote,
     # each through its own chain
     payload, plan.payload = plan.payload, None
-    if payload is None:
-        inter = b""
-    elif plan.entropy is None:  # the plan search's plan: both codings whole, at the stored level
-        plan.entropy, inter = smallest_inter(payload, stored_entropy(entropy, effort, len(payload)))
-    else:  # the coding the plan chose (the fast effort's probe)
-        plan.entropy = stored_entropy(plan.entropy, effort, len(payload))
-        inter = plan.entropy.compress(payload)
+    plan.entropy, inter = stored_inter(payload, entropy, effort, plan.entropy)
     del payload
     descriptors = inter_descriptors(count, vertices, quantizer, plan.temporal, plan.spatial, plan.layout, entropy,
                                     plan.meta.get("segments"), key_chain, plan.entropy)
