@@ -366,8 +366,9 @@ def encode_tracks(sink, reader: UsdMeshReader, attributes, options: EncodeOption
         def settle(target=None, everything=False):
             """Code the buffered frames up to the cut that saves the most bytes, if one
             does (then, unless ``everything``, keep the rest buffered); else all of them."""
+            rest = None  # trial bytes of the frames after the last cut (the next round's whole)
             while pending:
-                cut = _saving_cut(pending, keyframes, state["forest"], ts.tolerance, options)
+                cut, rest = _saving_cut(pending, keyframes, state["forest"], ts.tolerance, options, rest)
                 if cut is None:
                     flush(len(pending), target)
                     return
@@ -528,24 +529,27 @@ class CutCosts:
                 residual_cost(intra[sample[forest.parent[sample] >= 0]]) + residual_cost(intra[forest.levels[0]]))
 
 
-def _saving_cut(pending, keyframes, forest, tolerance, options: EncodeOptions):
-    """Index of the candidate cut in the buffered frames that saves the most bytes by trial
-    compression (the strongest ``keyframes.trials`` candidates are tried), or None."""
+def _saving_cut(pending, keyframes, forest, tolerance, options: EncodeOptions, whole: int | None = None) -> tuple:
+    """(index of the candidate cut in the buffered frames that saves the most bytes by trial
+    compression, or None; the trial bytes of the frames from that cut on). The strongest
+    ``keyframes.trials`` candidates are tried; ``whole``: the buffered frames' trial bytes
+    when known (the frames after the cut before: not compressed again)."""
     candidates = sorted(((s, i) for i, (_, _, _, s) in enumerate(pending) if s > 0 and i > 0), reverse=True)
     if not candidates:
-        return None
+        return None, None
     points = [p for _, _, p, _ in pending]  # the frames, not a stacked copy of them
     try:
-        whole = trial_bytes(points, forest, tolerance, options.predictors)
-        best, saving = None, 0
+        if whole is None:
+            whole = trial_bytes(points, forest, tolerance, options.predictors)
+        best, saving, rest = None, 0, None
         for _, i in sorted(candidates[:keyframes.trials], key=lambda c: c[1]):  # earliest of equals
-            split = trial_bytes(points[:i], forest, tolerance, options.predictors) + \
-                trial_bytes(points[i:], forest, tolerance, options.predictors)
+            after = trial_bytes(points[i:], forest, tolerance, options.predictors)
+            split = trial_bytes(points[:i], forest, tolerance, options.predictors) + after
             if whole - split > saving:
-                best, saving = i, whole - split
+                best, saving, rest = i, whole - split, after
     except ToleranceError:
-        return None  # the chunk coder reports it, naming the frames
-    return best
+        return None, None  # the chunk coder reports it, naming the frames
+    return best, rest
 
 
 def _chunk_job(track_id, state, pending, ts: TrackSummary, options: EncodeOptions, target=None) -> dict:
