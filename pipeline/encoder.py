@@ -314,14 +314,21 @@ def point_entries(reader: UsdMeshReader, extra: dict | None = None) -> list:
              **(extra or {})} for t in reader.tracks]
 
 
+def compressed_specs(reader: UsdMeshReader, attributes) -> dict:
+    """Attribute path -> blocked times of every spec the tracks compress (points, attributes,
+    each member of an xform group): what the stored layer leaves out but for value blocks."""
+    out = {f"{t.path}.points": t.blocked for t in reader.tracks}
+    out.update({p: a.blocked for a in attributes for p in getattr(a, "members", None) or [a.path]})
+    return out
+
+
 def _encode_into(fh, reader: UsdMeshReader, options: EncodeOptions, summary: EncodeSummary, progress, workers=1,
                  scheduler=None, attributes=()):
     keyframes = keyframe_placer(options)
     header = file_header(options, keyframes, point_entries(reader) + [a.header_entry() for a in attributes])
     writer = ContainerWriter(fh, header)
     shared = shared_topology_tracks(reader.stage, [t.path for t in reader.tracks])
-    stored = {f"{t.path}.points": t.blocked for t in reader.tracks}
-    stored.update({p: a.blocked for a in attributes for p in getattr(a, "members", None) or [a.path]})
+    stored = compressed_specs(reader, attributes)
     static = strip_animated(reader.stage, set(stored), shared, blocked=stored)
     start = writer.offset
     writer.append(KIND_LAYER, {"format": "usdc", "topology_from_records": shared}, static)

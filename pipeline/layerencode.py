@@ -23,8 +23,8 @@ def encode_layers_into(fh, src: str, options, summary, progress=None, workers: i
     """Header, one tree layer record per layer, then each layer's tracks. A layer's view is
     built twice (to list its tracks, then to code them), so one layer's copy is in memory at a
     time rather than all of them."""
-    from pipeline.encoder import (OrderedSink, TrackIds, attribute_tracks, encode_tracks, file_header,
-                                  keyframe_placer, point_entries)
+    from pipeline.encoder import (OrderedSink, TrackIds, attribute_tracks, compressed_specs, encode_tracks,
+                                  file_header, keyframe_placer, point_entries)
 
     sources = source_layers(src)
     summary.source_bytes = sum(os.path.getsize(s.layer.realPath) for s in sources)
@@ -33,9 +33,8 @@ def encode_layers_into(fh, src: str, options, summary, progress=None, workers: i
     for source in sources:
         reader = layer_reader(src, source, types)
         attributes = attribute_tracks(reader, options, xforms=False)  # a layer's transforms stay in it
-        compressed = {f"{t.path}.points": t.blocked for t in reader.tracks}
-        compressed.update({a.path: a.blocked for a in attributes})
-        plans.append((source, point_entries(reader, {"layer": source.name}), attributes, compressed,
+        plans.append((source, point_entries(reader, {"layer": source.name}), attributes,
+                      compressed_specs(reader, attributes),
                       shared_topology(source, reader.stage, [t.path for t in reader.tracks])))
         del reader
     if not any(points or attributes for _, points, attributes, _, _ in plans):
