@@ -329,8 +329,9 @@ def _fast_plan(lattice: np.ndarray, forest: SpanningForest, predictors, entropy,
         if best is None or size < best[0]:  # first of equals: deterministic
             best = size, lay, data
         del data
-    _, layout, data = best
-    codec = min(codings, key=lambda c: len(c.compress(data)))  # first of equals: byte planes
+    size, layout, data = best
+    sizes = [len(c.compress(data)) for c in codings[:-1]] + [size - _layout_bytes(layout)]  # the last's: known
+    codec = codings[sizes.index(min(sizes))]  # first of equals: byte planes
     width = int(data[0])  # the head's width: most often the whole chunk's too
     del best, data
     return Plan(coder.temporal, coder.spatial, layout, coder.payload(layout, width), {}, {}, coder=coder, entropy=codec)
