@@ -15,7 +15,7 @@ from pipeline.container import (KIND_ASSET, KIND_ATTRIBUTE, KIND_CHUNK, KIND_LAY
                                 ContainerFile, RecordRef)
 from pipeline.chunkmeta import expand_times
 from pipeline.schema import check, check_fields
-from pipeline.timesamples import bracket, interpolate
+from pipeline.timesamples import bracket_samples, interpolate, samples
 from pipeline.topology import forest_for, stored_forest, topology_from_body
 from stages.errors import CorruptChunkError, FormatError, FrameNotFoundError, InputError
 
@@ -128,6 +128,7 @@ class Reader:
                 attribute_chunks[track].append(ChunkEntry(ref, track, first, times))
         self._chunks = {}
         self._starts = {}
+        self._samples = {}
         for track, entries in {**chunks, **attribute_chunks}.items():
             entries.sort(key=lambda e: e.first)
             kept, next_first = [], 0
@@ -380,7 +381,7 @@ class Reader:
                 span = f"{times[0]:g}..{times[-1]:g}" if times.size else "none"
                 raise FrameNotFoundError(f"{self.path}: track {self.tracks[tid]} has no frame at time "
                                          f"{t:g} (authored times {span})")
-            return self._interpolated(tid, float(t), times)
+            return self._interpolated(tid, float(t))
         entry, j = hit
         key = entry.ref.offset
         cached = self._cache.get(key)
@@ -401,13 +402,20 @@ class Reader:
             raise FrameNotFoundError(f"{self.path}: {name} has no value at time nan (give a number)")
         return t
 
-    def _interpolated(self, tid: int, t: float, times: np.ndarray) -> np.ndarray:
-        lower, upper, alpha = bracket(t, times, self.blocked_times(tid))
+    def _interpolated(self, tid: int, t: float) -> np.ndarray:
+        lower, upper, alpha = bracket_samples(t, *self._samples_of(tid))
         if lower is None:
             raise FrameNotFoundError(f"{self.path}: track {self.tracks[tid]} is blocked at time {t:g} "
                                      f"(a value block at or before it)")
         a = self.frame(lower, tid)
         return a if upper is None else interpolate(a, self.frame(upper, tid), alpha)
+
+    def _samples_of(self, tid: int) -> tuple:
+        """Track ``tid``'s stored times and value blocks as ``bracket_samples`` reads them,
+        merged and sorted once per track (not on every time between samples)."""
+        if tid not in self._samples:
+            self._samples[tid] = samples(self._times_of(tid), self.header["tracks"][tid].get("blocked", ()))
+        return self._samples[tid]
 
     def _corrupt(self, entry: ChunkEntry, exc: Exception) -> CorruptChunkError:
         return CorruptChunkError(f"{self.path}: track {self.header['tracks'][entry.track]['path']} frames "
@@ -538,7 +546,7 @@ class Reader:
                 span = f"{times[0]:g}..{times[-1]:g}" if times.size else "none"
                 raise FrameNotFoundError(f"{self.path}: attribute {path} has no sample at time {t:g} "
                                          f"(stored times {span})")
-            lower, upper, alpha = bracket(t, times, blocked)
+            lower, upper, alpha = bracket_samples(t, *self._samples_of(tid))
             if lower is None:
                 return None
             a = self.attribute_frame(lower, path)

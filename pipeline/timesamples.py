@@ -18,8 +18,18 @@ def bracket(t: float, times, blocked=()) -> tuple:
     """(lower, upper, alpha): the samples USD reads at ``t`` among the authored ``times`` and
     the value blocks at ``blocked``. ``upper`` None: ``lower`` is held; ``lower`` None: no
     value (a block). ``times`` must not be empty."""
-    samples = sorted({*map(float, times), *map(float, blocked)})
-    blocks = set(map(float, blocked))
+    return bracket_samples(t, *samples(times, blocked))
+
+
+def samples(times, blocked=()) -> tuple:
+    """(samples, blocks): the authored ``times`` and the value blocks at ``blocked`` as one
+    sorted list, and the blocks as a set: what ``bracket_samples`` reads (a reader builds
+    them once per track)."""
+    return sorted({*map(float, times), *map(float, blocked)}), frozenset(map(float, blocked))
+
+
+def bracket_samples(t: float, samples: list, blocks) -> tuple:
+    """``bracket`` over the sorted ``samples`` and the set ``blocks`` (from ``samples``)."""
     i = bisect.bisect_right(samples, t)
     if i and samples[i - 1] == t or i == 0 or i == len(samples):
         held = samples[max(i - 1, 0)]
