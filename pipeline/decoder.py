@@ -376,12 +376,12 @@ class Reader:
         t = self._time(t, self.tracks[tid])
         hit = self._locate(tid, t)
         if hit is None:
-            times = self.times(tid)
-            if exact or not times.size:
+            if exact or not self._chunks[tid]:
+                times = self._times_of(tid)   # for the message only: between samples reads _samples_of
                 span = f"{times[0]:g}..{times[-1]:g}" if times.size else "none"
                 raise FrameNotFoundError(f"{self.path}: track {self.tracks[tid]} has no frame at time "
                                          f"{t:g} (authored times {span})")
-            return self._interpolated(tid, float(t))
+            return self._interpolated(tid, t)
         entry, j = hit
         key = entry.ref.offset
         cached = self._cache.get(key)
@@ -541,8 +541,8 @@ class Reader:
             return None
         hit = self._locate(tid, t)
         if hit is None:
-            times = self._times_of(tid)
-            if exact or not (times.size or blocked):
+            if exact or not (self._chunks[tid] or blocked):
+                times = self._times_of(tid)   # for the message only
                 span = f"{times[0]:g}..{times[-1]:g}" if times.size else "none"
                 raise FrameNotFoundError(f"{self.path}: attribute {path} has no sample at time {t:g} "
                                          f"(stored times {span})")
