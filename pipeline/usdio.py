@@ -247,13 +247,13 @@ def write_decoded_stage(reader, out_path: str, start=None, stop=None, progress=N
             slice_time_samples(out, *frame_window(reader, start, stop), stored | {Sdf.Path(a) for a in others})
         saver = _Saver(out if crate else None)
         for track in reader.shared_topology_tracks():
-            if not reader.times(track).size:
+            times = reader.times(track)
+            if not times.size:
                 continue  # an incomplete file, cut before the track's first chunk: no frame, no topology
-            topology = reader.topology(reader.times(track)[0], track=track)
+            topology = reader.topology(times[0], track=track)
             for name, values in zip(TOPOLOGY_ATTRS, (topology.face_counts, topology.face_indices)):
-                spec = out.GetAttributeAtPath(Sdf.Path(track).AppendProperty(name))
-                if spec is None:
-                    spec = Sdf.AttributeSpec(out.GetPrimAtPath(track), name, Sdf.ValueTypeNames.IntArray)
+                spec = _attribute_spec(out, Sdf.Path(track).AppendProperty(name), Sdf.ValueTypeNames.IntArray,
+                                       Sdf.VariabilityVarying)
                 spec.default = Vt.IntArray.FromNumpy(np.ascontiguousarray(values, np.int32))
         for track in reader.tracks:  # frames at their times; the layer keeps the blocked samples
             attr_path = Sdf.Path(track).AppendProperty("points")
