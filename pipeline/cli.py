@@ -219,6 +219,7 @@ def _parse_range(text):
 def decode(input_path, output, frame_range, quiet):
     """Decode an .animz file back to a USD stage with time-sampled points."""
     import pipeline
+    from pipeline.decoder import time_span
     from pipeline.usdio import write_decoded_stage
 
     _output_path(output, (".usd", ".usdc", ".usda", ".usdz"))
@@ -228,8 +229,7 @@ def decode(input_path, output, frame_range, quiet):
     with pipeline.open(input_path) as reader:
         if reader.keep_layers is not None:
             return _decode_tree(reader, output, frame_range, quiet)
-        lo = -np.inf if start is None else start
-        hi = np.inf if stop is None else stop
+        lo, hi = time_span(start, stop)
         all_times = [reader.times(t) for t in reader.tracks]
         total = sum(int(((times >= lo) & (times < hi)).sum()) for times in all_times)
         all_times += [reader.attribute_times(a) for a in reader.attributes]  # xform groups may be all there is

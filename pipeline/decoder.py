@@ -23,7 +23,7 @@ from stages.errors import CorruptChunkError, FormatError, FrameNotFoundError, In
 INDEX_FIELDS = ("track", "first", "count", "times")  # what the reader indexes chunks by at open
 
 
-def _span(start, stop) -> tuple:
+def time_span(start, stop) -> tuple:
     """``start``..``stop`` as floats, an open end infinite."""
     return (-np.inf if start is None else float(start), np.inf if stop is None else float(stop))
 
@@ -459,7 +459,7 @@ class Reader:
     def frames(self, start=None, stop=None, track=None) -> Iterator[tuple]:
         """(time, points) for authored times ``start <= t < stop`` of ``track``, in order."""
         tid = self._track_id(track)
-        lo, hi = _span(start, stop)
+        lo, hi = time_span(start, stop)
         for entry in self._chunks_between(tid, lo, hi):
             cached = self._cache.get(entry.ref.offset)
             if cached is not None and len(cached) == len(entry.times):
@@ -565,7 +565,7 @@ class Reader:
         """(time, values) for the stored times ``start <= t < stop``, one chunk in memory (value
         blocks are the stored layer's)."""
         tid = self._attribute_id(path)
-        lo, hi = _span(start, stop)
+        lo, hi = time_span(start, stop)
         for entry in self._chunks_between(tid, lo, hi):
             values = self.decode_attribute(entry)
             for j, time in enumerate(entry.times):

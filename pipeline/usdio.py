@@ -15,6 +15,7 @@ import tempfile
 import numpy as np
 
 from pipeline.atomic import atomic_output
+from pipeline.decoder import time_span
 from stages.errors import ConfigError, FormatError, FrameNotFoundError
 from stages.read import blocked_times
 
@@ -330,8 +331,7 @@ def _write_attribute_samples(layer, reader, path: str, start, stop, saver) -> No
 
 def frame_window(reader, start=None, stop=None) -> tuple:
     """(first, last) authored frame time of any track (points or attribute) in ``start <= t < stop``."""
-    lo = -np.inf if start is None else float(start)
-    hi = np.inf if stop is None else float(stop)
+    lo, hi = time_span(start, stop)
     times = np.concatenate([reader.times(track) for track in reader.tracks]
                            + [reader.attribute_times(path) for path in reader.attributes] + [np.empty(0)])
     inside = times[(lo <= times) & (times < hi)]
