@@ -215,7 +215,7 @@ def write_decoded_stage(reader, out_path: str, start=None, stop=None, progress=N
     a chunk or two whatever the shot's length. Text (.usda) layers and packages are held
     whole, then exported. A ``--keep-layers`` file (format 1.2) writes its tree of layers
     (``pipeline.layertree``), and cannot be sliced."""
-    from pxr import Sdf, Tf, Vt
+    from pxr import Sdf, Vt
 
     if getattr(reader, "keep_layers", None) is not None:
         from pipeline.layertree import write_layer_tree
@@ -228,13 +228,9 @@ def write_decoded_stage(reader, out_path: str, start=None, stop=None, progress=N
     crate = not package and os.path.splitext(out_path)[1].lower() in (".usdc", ".usd")
     with tempfile.TemporaryDirectory(prefix="animz-") as tmp, atomic_output(out_path) as tmp_out:
         static = open_static_layer(reader.static_layer_bytes(), tmp)
-        try:
-            out = Sdf.Layer.CreateNew(tmp_out) if crate else \
-                Sdf.Layer.CreateAnonymous("decoded" + (".usdc" if package else os.path.splitext(out_path)[1]))
-        except Tf.ErrorException:
-            out = None
-        if out is None:
-            raise OSError(f"USD could not write {out_path}")
+        out = usd_write(lambda: Sdf.Layer.CreateNew(tmp_out) if crate else
+                        Sdf.Layer.CreateAnonymous("decoded" + (".usdc" if package else os.path.splitext(out_path)[1])),
+                        out_path)
         out.TransferContent(static)
         sliced = start is not None or stop is not None
         groups = [p for p in reader.attributes if "members" in reader.attribute_info(p)]
@@ -271,13 +267,28 @@ def write_decoded_stage(reader, out_path: str, start=None, stop=None, progress=N
             from pipeline.packaging import write_package
             write_package(out, tmp_out, reader.packaged_files(),
                           os.path.splitext(os.path.basename(out_path))[0] + ".usdc")
-        elif not (out.Save() if crate else out.Export(tmp_out)):
-            raise OSError(f"USD could not write {out_path}")
+        else:
+            usd_write(lambda: out.Save() if crate else out.Export(tmp_out), out_path)
         del out  # release the layer before the rename (and the registry's hold on its name)
     return written
 
 
 SAVE_EVERY = 32 << 20
+
+
+def usd_write(write, out_path: str):
+    """``write()``'s result, a USD call that writes a file (``Usd.Stage.CreateNew``, a layer's
+    ``Save`` or ``Export``); its failure (False, or the error USD raises, as a text layer does)
+    an OSError naming ``out_path``: one line, not an internal error."""
+    from pxr import Tf
+
+    try:
+        result = write()
+    except Tf.ErrorException:
+        result = False
+    if result is False or result is None:
+        raise OSError(f"USD could not write {out_path}")
+    return result
 
 
 class _Saver:

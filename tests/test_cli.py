@@ -135,3 +135,17 @@ def test_fast_effort_from_the_command_line(tmp_path):
     info = json.loads(run("info", out, "--json").stdout)
     plan = next(p for p in info["pipeline"] if p["id"] == "animz.plan.search")
     assert plan["effort"] == "fast" and plan["zstd_level"] == 1
+
+
+@pytest.mark.parametrize("args", [
+    ["decode", "{animz}", "-o", "{tmp}/file/x.usda"],
+    ["decode", "{animz}", "-o", "{tmp}/file/x.usdc"],
+    ["frame", "{animz}", "3", "--track", "/World/Flag", "-o", "{tmp}/file/x.usda"],
+])
+def test_a_stage_usd_cannot_write_is_one_line_naming_the_output(tmp_path, sample_animz, args):
+    (tmp_path / "file").write_text("")  # a file where the output's folder should be
+    argv = [a.format(tmp=tmp_path, animz=sample_animz[0]) for a in args]
+    r = run(*argv)
+    assert r.returncode == 1, (r.stdout, r.stderr)
+    assert r.stderr.strip().splitlines() == [f"animz: error: USD could not write {argv[-1]}"], r.stderr
+    assert os.listdir(tmp_path) == ["file"]
