@@ -15,7 +15,7 @@ from pipeline.container import (KIND_ASSET, KIND_ATTRIBUTE, KIND_CHUNK, KIND_LAY
                                 ContainerFile, RecordRef)
 from pipeline.chunkmeta import expand_times
 from pipeline.schema import check, check_fields
-from pipeline.timesamples import bracket, interpolate
+from pipeline.timesamples import bracket_samples, interpolate, samples
 from pipeline.topology import forest_for, stored_forest, topology_from_body
 from stages.errors import CorruptChunkError, FormatError, FrameNotFoundError, InputError
 
@@ -23,7 +23,7 @@ from stages.errors import CorruptChunkError, FormatError, FrameNotFoundError, In
 INDEX_FIELDS = ("track", "first", "count", "times")  # what the reader indexes chunks by at open
 
 
-def _span(start, stop) -> tuple:
+def time_span(start, stop) -> tuple:
     """``start``..``stop`` as floats, an open end infinite."""
     return (-np.inf if start is None else float(start), np.inf if stop is None else float(stop))
 
@@ -128,6 +128,7 @@ class Reader:
                 attribute_chunks[track].append(ChunkEntry(ref, track, first, times))
         self._chunks = {}
         self._starts = {}
+        self._samples = {}
         for track, entries in {**chunks, **attribute_chunks}.items():
             entries.sort(key=lambda e: e.first)
             kept, next_first = [], 0
@@ -375,12 +376,12 @@ class Reader:
         t = self._time(t, self.tracks[tid])
         hit = self._locate(tid, t)
         if hit is None:
-            times = self.times(tid)
-            if exact or not times.size:
+            if exact or not self._chunks[tid]:
+                times = self._times_of(tid)   # for the message only: between samples reads _samples_of
                 span = f"{times[0]:g}..{times[-1]:g}" if times.size else "none"
                 raise FrameNotFoundError(f"{self.path}: track {self.tracks[tid]} has no frame at time "
                                          f"{t:g} (authored times {span})")
-            return self._interpolated(tid, float(t), times)
+            return self._interpolated(tid, t)
         entry, j = hit
         key = entry.ref.offset
         cached = self._cache.get(key)
@@ -401,13 +402,20 @@ class Reader:
             raise FrameNotFoundError(f"{self.path}: {name} has no value at time nan (give a number)")
         return t
 
-    def _interpolated(self, tid: int, t: float, times: np.ndarray) -> np.ndarray:
-        lower, upper, alpha = bracket(t, times, self.blocked_times(tid))
+    def _interpolated(self, tid: int, t: float) -> np.ndarray:
+        lower, upper, alpha = bracket_samples(t, *self._samples_of(tid))
         if lower is None:
             raise FrameNotFoundError(f"{self.path}: track {self.tracks[tid]} is blocked at time {t:g} "
                                      f"(a value block at or before it)")
         a = self.frame(lower, tid)
         return a if upper is None else interpolate(a, self.frame(upper, tid), alpha)
+
+    def _samples_of(self, tid: int) -> tuple:
+        """Track ``tid``'s stored times and value blocks as ``bracket_samples`` reads them,
+        merged and sorted once per track (not on every time between samples)."""
+        if tid not in self._samples:
+            self._samples[tid] = samples(self._times_of(tid), self.header["tracks"][tid].get("blocked", ()))
+        return self._samples[tid]
 
     def _corrupt(self, entry: ChunkEntry, exc: Exception) -> CorruptChunkError:
         return CorruptChunkError(f"{self.path}: track {self.header['tracks'][entry.track]['path']} frames "
@@ -451,7 +459,7 @@ class Reader:
     def frames(self, start=None, stop=None, track=None) -> Iterator[tuple]:
         """(time, points) for authored times ``start <= t < stop`` of ``track``, in order."""
         tid = self._track_id(track)
-        lo, hi = _span(start, stop)
+        lo, hi = time_span(start, stop)
         for entry in self._chunks_between(tid, lo, hi):
             cached = self._cache.get(entry.ref.offset)
             if cached is not None and len(cached) == len(entry.times):
@@ -533,12 +541,12 @@ class Reader:
             return None
         hit = self._locate(tid, t)
         if hit is None:
-            times = self._times_of(tid)
-            if exact or not (times.size or blocked):
+            if exact or not (self._chunks[tid] or blocked):
+                times = self._times_of(tid)   # for the message only
                 span = f"{times[0]:g}..{times[-1]:g}" if times.size else "none"
                 raise FrameNotFoundError(f"{self.path}: attribute {path} has no sample at time {t:g} "
                                          f"(stored times {span})")
-            lower, upper, alpha = bracket(t, times, blocked)
+            lower, upper, alpha = bracket_samples(t, *self._samples_of(tid))
             if lower is None:
                 return None
             a = self.attribute_frame(lower, path)
@@ -557,7 +565,7 @@ class Reader:
         """(time, values) for the stored times ``start <= t < stop``, one chunk in memory (value
         blocks are the stored layer's)."""
         tid = self._attribute_id(path)
-        lo, hi = _span(start, stop)
+        lo, hi = time_span(start, stop)
         for entry in self._chunks_between(tid, lo, hi):
             values = self.decode_attribute(entry)
             for j, time in enumerate(entry.times):
