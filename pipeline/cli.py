@@ -13,7 +13,7 @@ from pipeline import __version__
 from pipeline.choices import EFFORTS, MODES, PREDICTORS
 from pipeline.streams import QUANTIZERS, find_codec
 from pipeline.summary import ratio
-from stages.errors import AnimzError, FrameNotFoundError
+from stages.errors import AnimzError, FrameNotFoundError, IncompleteFileError
 
 
 class AnimzGroup(click.Group):
@@ -215,8 +215,11 @@ def _parse_range(text):
               help="Only time codes START <= t < END (as authored; either side may be empty): every "
                    "time-sampled attribute is cut to the frames in it, and the stage's start and end "
                    "time codes set to them.")
+@click.option("--partial", is_flag=True,
+              help="An incomplete file (cut while written, or truncated): write the frames of its complete "
+                   "chunks, with a warning on stderr. Without it such a file is refused and nothing is written.")
 @click.option("-q", "--quiet", is_flag=True, help="No progress bar.")
-def decode(input_path, output, frame_range, quiet):
+def decode(input_path, output, frame_range, partial, quiet):
     """Decode an .animz file back to a USD stage with time-sampled points."""
     import pipeline
     from pipeline.decoder import time_span
@@ -227,6 +230,10 @@ def decode(input_path, output, frame_range, quiet):
     if start is not None and stop is not None and start >= stop:
         raise click.BadParameter(f"{frame_range}: empty range (START must be below END)", param_hint="--frames")
     with pipeline.open(input_path) as reader:
+        cut = _incomplete(reader)
+        if cut and not partial:
+            raise IncompleteFileError(f"{input_path} is incomplete: {cut}; nothing written (--partial writes "
+                                      "the frames of its complete chunks)")
         if reader.keep_layers is not None:
             return _decode_tree(reader, output, frame_range, quiet)
         lo, hi = time_span(start, stop)
@@ -240,7 +247,23 @@ def decode(input_path, output, frame_range, quiet):
         with click.progressbar(length=total, label="decoding", file=sys.stderr,
                                hidden=quiet or not sys.stderr.isatty()) as bar:
             n = write_decoded_stage(reader, output, start, stop, progress=bar.update)
+    if cut:
+        _warn(f"{input_path} is incomplete: {cut}; {output} holds only the {n} frames of its complete chunks")
     click.echo(f"{output}: {n} frames in {len(reader.tracks)} track(s)")
+
+
+def _incomplete(reader):
+    """Why ``reader``'s file is incomplete (its first damage), None when it ends with a valid index."""
+    if reader.complete:
+        return None
+    if not reader.damage:
+        return "it ends without an index"
+    why = reader.damage[0]  # "truncated at byte N (PATH: what ran past the end)": the path is said already
+    return why.split(" (", 1)[0] if why.startswith("truncated at byte") else why
+
+
+def _warn(message: str) -> None:
+    click.echo(f"animz: warning: {message}", err=True)
 
 
 def _decode_tree(reader, output, frame_range, quiet):
@@ -255,6 +278,9 @@ def _decode_tree(reader, output, frame_range, quiet):
     with click.progressbar(length=total, label="decoding", file=sys.stderr,
                            hidden=quiet or not sys.stderr.isatty()) as bar:
         n = write_layer_tree(reader, output, progress=bar.update)
+    cut = _incomplete(reader)
+    if cut:
+        _warn(f"{reader.path} is incomplete: {cut}; {output} holds only the {n} frames of its complete chunks")
     click.echo(f"{output}: {n} frames in {len(reader.tracks)} track(s), {len(layer_names(reader))} layers")
 
 
@@ -283,6 +309,7 @@ def frame(input_path, time, track, attribute, exact, output, as_json):
     if output is not None:
         _output_path(output, (".npy", ".usda") if attribute else (".npy", ".ply", ".obj", ".usda"))
     with pipeline.open(input_path) as reader:
+        cut = _incomplete(reader)
         if attribute is None:
             values, what = reader.frame(time, track=track, exact=exact), "points"
             name = track or reader.tracks[0]   # frame() has refused a missing track
@@ -296,6 +323,8 @@ def frame(input_path, time, track, attribute, exact, output, as_json):
                                          f"(a value block)")
             if output:
                 write_attribute_frame(reader, path, time, values, output)
+    if cut:  # the frame is right; what the file lacks must not pass unsaid (an error alone is one line)
+        _warn(f"{input_path} is incomplete: {cut}; only the frames of its complete chunks can be read")
     if as_json:
         click.echo(json.dumps(frame_json(name, time, values)))
     else:

@@ -36,3 +36,7 @@ class CorruptChunkError(FormatError):
 
 class FrameNotFoundError(AnimzError):
     """The requested time or track is not in the container."""
+
+
+class IncompleteFileError(FormatError):
+    """A container was cut (while written, or truncated): a full decode is refused unless asked for."""

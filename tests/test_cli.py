@@ -149,3 +149,34 @@ def test_a_stage_usd_cannot_write_is_one_line_naming_the_output(tmp_path, sample
     assert r.returncode == 1, (r.stdout, r.stderr)
     assert r.stderr.strip().splitlines() == [f"animz: error: USD could not write {argv[-1]}"], r.stderr
     assert os.listdir(tmp_path) == ["file"]
+
+
+def test_a_cut_file_is_refused_unless_partial_then_written_with_a_warning(sample_animz, tmp_path):
+    """Readable when cut, but never silently short: a plain decode refuses it and writes nothing;
+    --partial writes the frames of the complete chunks and says so on stderr; frame warns."""
+    from pxr import Usd
+    from pipeline.container import KIND_CHUNK, ContainerFile
+    out, _ = sample_animz
+    with ContainerFile(out) as f:
+        ends = sorted(r.end for r in f.records if r.kind == KIND_CHUNK)
+        times = {r.end: len(r.meta["times"]) for r in f.records if r.kind == KIND_CHUNK}
+    cut, data = ends[len(ends) // 2] + 5, open(out, "rb").read()
+    path = tmp_path / "cut.animz"
+    path.write_bytes(data[:cut])
+    dst = str(tmp_path / "d.usda")
+    r = run("decode", str(path), "-o", dst)
+    lines = r.stderr.strip().splitlines()
+    assert r.returncode == 1 and len(lines) == 1 and "is incomplete" in lines[0] and "--partial" in lines[0], r.stderr
+    assert not os.path.exists(dst)
+    r = run("decode", str(path), "-o", dst, "--partial")
+    lines = r.stderr.strip().splitlines()
+    assert r.returncode == 0 and len(lines) == 1 and lines[0].startswith("animz: warning:"), r.stderr
+    kept = sum(n for end, n in times.items() if end <= cut)
+    assert f"only the {kept} frames" in lines[0]
+    stage = Usd.Stage.Open(dst)
+    assert sum(len(stage.GetAttributeAtPath(f"{p}.points").GetTimeSamples())
+               for p in ("/World/Character/Body", "/World/Flag")) == kept
+    r = run("frame", str(path), "3", "--track", "/World/Character/Body", "--json")
+    assert r.returncode == 0 and "warning" in r.stderr and json.loads(r.stdout)["time"] == 3
+    whole = run("decode", out, "-o", str(tmp_path / "w.usda"))
+    assert whole.returncode == 0 and whole.stderr == ""
