@@ -15,6 +15,10 @@ def atomic_output(path: str, keep_suffix: bool = True):
     try:
         yield tmp
         os.replace(tmp, path)
+    except OSError as exc:
+        if tmp in (exc.filename, exc.filename2):  # the user named ``path``; the temporary is ours
+            raise OSError(exc.errno, exc.strerror or str(exc), path) from exc
+        raise
     finally:
         if os.path.exists(tmp):
             os.unlink(tmp)

@@ -77,6 +77,7 @@ def test_decode_range(sample_animz, tmp_path):
     (["frame", "{animz}", "3", "-o", "{tmp}/o.npy"], "name one with --track"),
     (["frame", "{animz}", "3", "--track", "/Nope", "-o", "{tmp}/o.npy"], "no track"),
     (["import", "{tmp}/nothing", "-o", "{tmp}/o.usdc"], "no such file"),
+    (["encode", SAMPLE, "-o", "{tmp}/no/o.animz"], "no/o.animz: No such file or directory"),  # not its temporary
 ])
 def test_errors_are_one_line_and_leave_nothing(tmp_path, sample_animz, args, needle):
     (tmp_path / "junk.usda").write_text("this is not usd\n")
