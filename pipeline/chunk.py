@@ -144,6 +144,7 @@ class Plan:
     side_size: int = 0               # trial bytes of the extra streams and of the predictor's configs
     coder: object = None             # the _InterCoder that made ``payload``
     entropy: object = None           # the inter stream's entropy codec, when the plan chose it
+    rival: object = None             # the search's best plan under bit planes, when another one
 
 
 class _InterCoder:
@@ -264,22 +265,44 @@ def _best_plan(lattice: np.ndarray, forest: SpanningForest, predictors=PREDICTOR
     of every few of its frames (``pipeline/plancost.py``), the best ``SEARCH_TRIALS`` are
     compressed whole, then the winner under each of the six layouts; affine is fitted only where
     its bit cost may win.
+
+    The same sampled payloads are also ranked as bit planes, which favour other plans (level 3
+    ranks byte planes as level 19 does, but not bit planes against byte planes). Bit planes'
+    best is the plan's ``rival`` when it is another plan and smaller as bit planes, whole:
+    ``encode_chunk`` then stores it as bit planes and the plan as byte planes, and keeps the
+    smaller chunk (dance at 1e-3 4.5% smaller, samba 1.6%, cesiumman at 1e-4 2%).
     """
-    trial = ZstdResidualCodec(SEARCH_LEVEL)
+    trial, bits = ZstdResidualCodec(SEARCH_LEVEL), ZstdBitPlanesCodec(SEARCH_LEVEL)
     inter = lattice.shape[0] - 1
-    plans = []
+    plans, by_bits = [], []
     for temporal, residuals, side, extra in _candidates(lattice, forest, predictors, gate=True):
         side_bytes = sum(len(trial.encode(v)) for v in side.values())
         for mode in SPATIAL_MODES:
             coder = _InterCoder(lattice, forest, temporal, SpatialPredictor(mode), residuals)
             fixed = side_bytes + config_bytes([temporal.get_config(), coder.spatial.get_config()])
             for layout in SEARCH_LAYOUTS:
-                size = sampled_size(coder.payload(layout), inter, layout, fixed + _layout_bytes(layout), trial)
-                plans.append(Plan(temporal, coder.spatial, layout, None, side, extra, size, fixed, coder))
-                plans.sort(key=lambda p: _ranked(p.size, p.spatial.mode))  # stable: first of equals
-                del plans[SEARCH_TRIALS:]
+                data = coder.payload(layout)
+                for ranking, codec, keep in ((plans, trial, SEARCH_TRIALS), (by_bits, bits, 1)):
+                    size = sampled_size(data, inter, layout, fixed + _layout_bytes(layout), codec)
+                    ranking.append(Plan(temporal, coder.spatial, layout, None, side, extra, size, fixed, coder))
+                    ranking.sort(key=lambda p: _ranked(p.size, p.spatial.mode))  # stable: first of equals
+                    del ranking[keep:]
+                del data
+    best, rival = _finalist(plans, trial), by_bits[0]
+    if not _same_plan(rival, best):  # whole trials of more bit-plane plans: 1.5x the crowd's time
+        rival.payload = rival.coder.payload(rival.layout)
+        if len(bits.compress(rival.payload)) < len(bits.compress(best.payload)):
+            best.rival = rival
+        else:
+            rival.payload = None
+    return best
+
+
+def _finalist(plans: list, trial, i=0) -> Plan:
+    """The smallest of ``plans`` compressed whole by ``trial``, then under each layout, with its
+    payload (only the best one is kept: bounded memory on large meshes)."""
     best = None
-    for plan in plans:  # payloads rebuilt, and only the best one kept: bounded memory on large meshes
+    for plan in plans:
         data = plan.coder.payload(plan.layout)
         plan.size = len(trial.compress(data)) + plan.side_size + _layout_bytes(plan.layout)
         if best is None or _ranked(plan.size, plan.spatial.mode) < _ranked(best.size, best.spatial.mode):
@@ -297,6 +320,10 @@ def _best_plan(lattice: np.ndarray, forest: SpanningForest, predictors=PREDICTOR
                 best.layout, best.payload, best.size = layout, data, n
             del data  # not alive while the next layout's payload is built
     return best
+
+
+def _same_plan(a: Plan, b: Plan) -> bool:
+    return a.temporal == b.temporal and a.spatial == b.spatial and a.layout == b.layout
 
 
 FAST_LAYOUTS = tuple(ResidualLayout("native", axes) for axes in AXES)
@@ -473,25 +500,42 @@ def encode_chunk(points, forest: SpanningForest, tolerance: float | None,
             _best_plan(lattice, forest, predictors)
     else:
         plan = Plan(TemporalPredictor(1), SpatialPredictor("none"), ResidualLayout(), None, {}, {})
-    key_chain, key = _smallest_key(_wide(lattice[0]), forest, plan.layout, entropy)
+    finalists = [plan] + ([plan.rival] if plan.rival is not None else [])
+    keys = {p.layout: None for p in finalists}  # the key's chain lists the layout
+    for layout in keys:
+        keys[layout] = _smallest_key(_wide(lattice[0]), forest, layout, entropy)
     del lattice
-    plan.coder = None  # it holds the lattice (and an affine plan's residuals)
+    for p in finalists:
+        p.coder = p.rival = None  # they hold the lattice (and an affine plan's residuals)
     if count == 1:  # a keyframe alone: one stream, its points through the key's chain
+        key_chain, key = keys[plan.layout]
         meta = {"count": 1, "vertices": vertices,
                 "streams": [{"name": "key", "shape": [1, vertices, 3], "codecs": [quantizer.get_config(), *key_chain]}]}
         return EncodedChunk(meta=meta, body=pack_streams([key]), max_error=max_err, sum_sq_error=sum_sq)
-    # the inter stream is the plan's payload (what the chain's encode gives, tests/test_chain.py),
-    # the key the smaller of its codings; the others are the side data its predictor wrote,
-    # each through its own chain
+    # each finalist stored as the planes that ranked it (byte planes' plan alone: the smaller of
+    # byte and bit planes), the smaller chunk kept: as many zstd 19 passes as one plan takes
+    chosen = [plan.entropy] if len(finalists) == 1 else [entropy, ZstdBitPlanesCodec(entropy.level)]
+    coded = [_bounded_chunk(p, keys[p.layout], c, count, vertices, quantizer, forest, entropy, effort)
+             for p, c in zip(finalists, chosen)]
+    meta, body = min(coded, key=lambda mb: len(mb[1]) + sum(config_bytes(d["codecs"]) for d in mb[0]["streams"]))
+    return EncodedChunk(meta=meta, body=body, max_error=max_err, sum_sq_error=sum_sq)
+
+
+def _bounded_chunk(plan: Plan, key: tuple, chosen, count: int, vertices: int, quantizer, forest, entropy,
+                   effort: str) -> tuple:
+    """(metadata, body) of a bounded chunk under ``plan``: the inter stream is its payload (what
+    the chain's encode gives, tests/test_chain.py) through ``chosen`` (None: the smaller of byte
+    and bit planes, ``stored_inter``), the key the smaller of its codings; the others are the
+    side data its predictor wrote, each through its own chain. The payload is released."""
+    key_chain, key_bytes = key
     payload, plan.payload = plan.payload, None
-    plan.entropy, inter = stored_inter(payload, entropy, effort, plan.entropy)
+    plan.entropy, inter = stored_inter(payload, entropy, effort, chosen)
     del payload
     descriptors = inter_descriptors(count, vertices, quantizer, plan.temporal, plan.spatial, plan.layout, entropy,
                                     plan.meta.get("segments"), key_chain, plan.entropy)
     ctx = ChainContext(forest, arrays=plan.side)
-    data = [inter, key] + [encode_stream(d["codecs"], ctx.stream(d["name"]), ctx) for d in descriptors[2:]]
-    meta = {"count": count, "vertices": vertices, "streams": descriptors, **plan.meta}
-    return EncodedChunk(meta=meta, body=pack_streams(data), max_error=max_err, sum_sq_error=sum_sq)
+    data = [inter, key_bytes] + [encode_stream(d["codecs"], ctx.stream(d["name"]), ctx) for d in descriptors[2:]]
+    return {"count": count, "vertices": vertices, "streams": descriptors, **plan.meta}, pack_streams(data)
 
 
 def open_chunk(meta: dict, body: bytes, forest: SpanningForest, shape=None):

@@ -30,4 +30,4 @@ def sampled_size(payload, frames: int, layout, side_bytes: int, trial, stride: i
     index = [slice(None)] * planes.ndim
     index[1 + perm.index(0)] = slice(None, None, stride)
     kept = -(-frames // stride)
-    return len(trial.compress(np.ascontiguousarray(planes[tuple(index)]))) + side_bytes * kept // frames
+    return len(trial.compress_planes(planes[tuple(index)])) + side_bytes * kept // frames

@@ -197,6 +197,10 @@ class ZstdResidualCodec(Codec):
         """zstd of a payload made by ``payload`` (or by the native kernels, byte for byte)."""
         return zstd_compress(payload, self.level, self.long_distance)
 
+    def compress_planes(self, planes: np.ndarray) -> bytes:
+        """zstd of (width, ...) byte planes without the width byte: a trial's size (plan search)."""
+        return zstd_compress(np.ascontiguousarray(planes), self.level, self.long_distance)
+
     def decode(self, data: bytes, ctx=None, shape=None) -> np.ndarray:
         """Exactly the integers of ``shape`` (a shape, or a count), int64; anything else is a
         format error."""
@@ -233,8 +237,12 @@ class ZstdBitPlanesCodec(ZstdResidualCodec):
     def compress(self, payload) -> bytes:
         """zstd of the bit planes of a ``payload``-made byte-plane payload."""
         data = np.frombuffer(payload, np.uint8)
-        width = int(data[0])
-        planes = data[1:].reshape(width, -1)
+        return self.compress_planes(data[1:].reshape(int(data[0]), -1))
+
+    def compress_planes(self, planes: np.ndarray) -> bytes:
+        """The stream ``compress`` makes of a payload holding these (width, ...) byte planes."""
+        width = planes.shape[0]
+        planes = np.ascontiguousarray(planes).reshape(width, -1)
         count = planes.shape[1]
         out = np.empty(2 + width * 8 * -(-count // 8), np.uint8)  # one buffer: no copy of the planes
         out[0], out[1] = width, count % 8

@@ -7,7 +7,8 @@ import numpy as np
 from helpers import grid
 from pipeline.chunk import _affine_worth
 from pipeline.plancost import SAMPLE_STRIDE, sampled_size
-from stages.entropy import ZstdResidualCodec, payload
+from motion import grid_mesh, teleports
+from stages.entropy import ZstdBitPlanesCodec, ZstdResidualCodec, payload
 from stages.intra import forest_from_faces
 from stages.layout import ResidualLayout
 from stages.temporal import TemporalPredictor
@@ -27,6 +28,43 @@ def test_sampled_size_compresses_every_stride_th_frame():
         expected = payload(lay.encode(r[::SAMPLE_STRIDE], None))[1:]
         assert sampled_size(whole, r.shape[0], lay, 40, trial) == len(trial.compress(expected)) + 40 * 3 // 9, axes
         assert sampled_size(whole, r.shape[0], lay, 40, trial, stride=1) == len(trial.compress(whole)) + 40
+
+
+def test_sampled_size_under_bit_planes_is_the_bit_plane_stream_of_the_sampled_frames():
+    r, trial = _residuals(), ZstdBitPlanesCodec(3)
+    for axes in ("fva", "avf", "afv"):
+        lay = ResidualLayout("native", axes)
+        expected = payload(lay.encode(r[::SAMPLE_STRIDE], None))
+        assert sampled_size(payload(lay.encode(r, None)), r.shape[0], lay, 0, trial) == \
+            len(trial.compress(expected)), axes
+
+
+def _teleports():
+    """Large motion with whole-mesh jumps on 1,600 vertices, at 1e-3: a chunk whose smallest
+    plan is the one bit planes rank first (byte planes' differs)."""
+    base, counts, idx = grid_mesh(1600)
+    forest = forest_from_faces(counts, idx, len(base))
+    points = teleports(base, 24, 5, 1e-3, seed=1)
+    return points, forest, 1e-3 * float(np.linalg.norm(np.ptp(points[0], axis=0)))
+
+
+def test_the_bit_plane_rival_is_stored_where_its_chunk_is_smaller(monkeypatch):
+    """The search's second finalist (best under bit planes) is coded and kept when smaller; the
+    chunk decodes to the same frames as the byte-plane plan's, within the bound."""
+    from pipeline import chunk as chunk_module
+    points, forest, tol = _teleports()
+    lattice = chunk_module.quantize_points(points, tol)[1]
+    plan = chunk_module._best_plan(lattice, forest)
+    assert plan.rival is not None and not chunk_module._same_plan(plan, plan.rival)
+    with_rival = chunk_module.encode_chunk(points, forest, tol, 19)
+    assert with_rival.meta["streams"][0]["codecs"][-1]["id"] == ZstdBitPlanesCodec.codec_id
+    assert chunk_module.encode_chunk(points, forest, tol, 19).body == with_rival.body  # deterministic
+    monkeypatch.setattr(chunk_module, "_same_plan", lambda a, b: True)  # no rival
+    alone = chunk_module.encode_chunk(points, forest, tol, 19)
+    assert len(with_rival.body) < len(alone.body)
+    a = chunk_module.decode_chunk(with_rival.meta, with_rival.body, forest)
+    b = chunk_module.decode_chunk(alone.meta, alone.body, forest)
+    assert np.array_equal(a, b) and np.linalg.norm(a - points, axis=2).max() <= tol
 
 
 def _lattices(frames=10):
