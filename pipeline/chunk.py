@@ -332,20 +332,24 @@ FAST_SPATIAL_MODES = ("none", "parent")  # linear: a frame decodes alone by summ
 
 
 def _fast_plan(lattice: np.ndarray, forest: SpanningForest, predictors, entropy, codings=None) -> Plan:
-    """Plan for speed: predictors by the exact bit cost of the first inter frames (no affine,
-    no rounded-mean spatial mode, whose decoding is frame by frame), then the layout by
-    compressing those frames alone under each with the last of ``codings`` (by default byte and
-    bit planes at ``entropy``'s settings), then the smallest of ``codings`` under that layout."""
+    """Plan for speed: predictors by the exact bit cost of ``FAST_HEAD_FRAMES`` inter frames in
+    the middle of the chunk (no affine, no rounded-mean spatial mode, whose decoding is frame by
+    frame), then the layout by compressing those frames alone under each with the last of
+    ``codings`` (by default byte and bit planes at ``entropy``'s settings), then the smallest of
+    ``codings`` under that layout. (The first frames mislead where a shot opens on a held pose:
+    samba's fast file was 1.25x its middle-frames plan's.)"""
     frames = lattice.shape[0]
     orders = [o for o, name in ((1, "delta"), (2, "velocity")) if name in predictors and (o == 1 or frames > 2)]
     if not orders:
         return _best_plan(lattice, forest, predictors)
     head = min(frames - 1, FAST_HEAD_FRAMES)
-    coders = [_InterCoder(lattice, forest, TemporalPredictor(o), SpatialPredictor(m))
+    start = (frames - 1 - head) // 2  # the middle frames: a shot's first ones are often a held pose
+    window = lattice[start:start + head + 1]
+    coders = [_InterCoder(window, forest, TemporalPredictor(o), SpatialPredictor(m))
               for o in orders for m in FAST_SPATIAL_MODES]
-    coder = min(coders, key=lambda c: c.cost(head))  # first of equals: deterministic
-    probe = _InterCoder(lattice[:head + 1], forest, coder.temporal, coder.spatial)
-    width = coder.widths.get(head, 2)  # the probe's width, known from its cost
+    probe = min(coders, key=lambda c: c.cost(head))  # first of equals: deterministic
+    coder = _InterCoder(lattice, forest, probe.temporal, probe.spatial)
+    width = probe.widths.get(head, 2)  # the probe's width, known from its cost
     codings = codings or entropy_codecs(entropy)
     # the layout by the last coding (bit planes: compressed 3-4x faster than byte planes at
     # level 1), then every coding under that layout alone
