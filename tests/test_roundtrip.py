@@ -142,12 +142,13 @@ def test_memory_is_bounded_by_the_interval_not_the_length(tmp_path):
 
 
 def test_adaptive_keyframe_at_a_cut(tmp_path):
-    """A jump (a shot cut) in the middle starts a new interval there, and the bound holds."""
+    """A jump (a shot cut) in the middle starts a new interval there, and the bound holds (600
+    vertices: on a 120-vertex grid a keyframe costs more than the cut loses, and none is made)."""
     from pxr import Usd, UsdGeom, Vt
     from helpers import grid, wave
     path = str(tmp_path / "cut.usdc")
     stage = Usd.Stage.CreateNew(path)
-    base, counts, idx = grid(12, 10)
+    base, counts, idx = grid(30, 20)
     mesh = UsdGeom.Mesh.Define(stage, "/M")
     mesh.GetFaceVertexCountsAttr().Set(Vt.IntArray.FromNumpy(counts))
     mesh.GetFaceVertexIndicesAttr().Set(Vt.IntArray.FromNumpy(idx))
