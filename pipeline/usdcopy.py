@@ -27,14 +27,15 @@ def _set_metadata(spec, items: dict, skip: set):
 
 def set_default(spec, attr) -> None:
     """``attr``'s composed default on ``spec``: a value block when it resolves to one, else its
-    value (asset paths anchored) when it has one."""
+    value (asset paths anchored) when one is authored (a schema's fallback is not: writing it
+    would author a value the source never had)."""
     from pxr import Sdf, Usd
 
-    default = attr.Get(Usd.TimeCode.Default())
-    if attr.GetResolveInfo(Usd.TimeCode.Default()).ValueIsBlocked():
+    info = attr.GetResolveInfo(Usd.TimeCode.Default())
+    if info.ValueIsBlocked():
         spec.default = Sdf.ValueBlock()
-    elif default is not None:
-        spec.default = _anchored(default)
+    elif info.GetSource() == Usd.ResolveInfoSourceDefault:
+        spec.default = _anchored(attr.Get(Usd.TimeCode.Default()))
 
 
 def copy_prim(layer, prim) -> None:

@@ -1,0 +1,64 @@
+"""Everyday USD round-trips exactly: stages a studio has, each decoded and compared with its
+source spec by spec (``tests/stage_diff.py``), the compressed values within their bounds."""
+import os
+
+import numpy as np
+import pytest
+from pxr import Sdf, Usd, UsdGeom, Vt
+
+import pipeline
+from pipeline.encoder import EncodeOptions, encode_file
+from pipeline.usdio import write_decoded_stage
+from stage_diff import Bound, diff_stages
+
+TOL = 1e-3
+TIMES = (1.0, 2.0, 3.0, 4.0)
+MEASURES = {"unit_vector": "angle", "rotation": "rotation", "generic": "component",
+            "position": "euclidean", "vector": "euclidean"}
+
+
+def _f32(a):
+    return np.ascontiguousarray(a, np.float32)
+
+
+def round_trip(src, folder, suffix=".usdc", **options):
+    """(decoded path, diff_stages of ``src`` against it): the decode goes into another folder,
+    each attribute track within its header bound in its kind's terms."""
+    dst = os.path.join(folder, "x.animz")
+    encode_file(src, dst, EncodeOptions(**({} if options.get("lossless") else {"tolerance": TOL}), **options))
+    out = os.path.join(folder, "elsewhere", "decoded" + suffix)
+    with pipeline.open(dst) as reader:
+        write_decoded_stage(reader, out)
+        infos = [reader.attribute_info(p) for p in reader.attributes]
+    bounds = {} if options.get("lossless") else {
+        "points": TOL, **{i["path"]: Bound(MEASURES[i["kind"]], next(iter(i["bound"].values())))
+                          for i in infos if "lossless" not in i["bound"]}}
+    return out, diff_stages(src, out, bounds)
+
+
+def _instancer(stage, path, n=6):
+    inst = UsdGeom.PointInstancer.Define(stage, path)
+    proto = UsdGeom.Cube.Define(stage, path + "/Protos/Cube")
+    inst.GetPrototypesRel().SetTargets([proto.GetPath()])
+    for i, t in enumerate(TIMES):
+        inst.GetPositionsAttr().Set(Vt.Vec3fArray.FromNumpy(_f32(np.arange(3 * n).reshape(n, 3) * 0.2 + 0.05 * t)), t)
+        inst.GetProtoIndicesAttr().Set(Vt.IntArray([0] * n), t)
+        inst.GetInvisibleIdsAttr().Set(Vt.Int64Array([i % n]), t)
+    return inst
+
+
+def test_a_schema_fallback_is_not_authored_as_a_default(tmp_path):
+    """invisibleIds has a fallback ([]) and only samples here: the decoded stage used to author
+    the fallback as the attribute's default, on an active prim and on an inactive one."""
+    src = str(tmp_path / "src" / "s.usda")
+    os.makedirs(os.path.dirname(src))
+    stage = Usd.Stage.CreateNew(src)
+    _instancer(stage, "/World/I")
+    _instancer(stage, "/World/Off").GetPrim().SetActive(False)
+    stage.GetRootLayer().Save()
+    out, diff = round_trip(src, str(tmp_path))
+    assert diff == []
+    layer = Sdf.Layer.FindOrOpen(out)
+    for prim in ("/World/I", "/World/Off"):
+        spec = layer.GetAttributeAtPath(prim + ".invisibleIds")
+        assert spec is not None and not spec.HasDefaultValue(), prim
