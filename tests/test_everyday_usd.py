@@ -62,3 +62,19 @@ def test_a_schema_fallback_is_not_authored_as_a_default(tmp_path):
     for prim in ("/World/I", "/World/Off"):
         spec = layer.GetAttributeAtPath(prim + ".invisibleIds")
         assert spec is not None and not spec.HasDefaultValue(), prim
+
+
+
+@pytest.mark.parametrize("suffix", [".usdz", ".usdc", ".usda"])
+def test_a_decode_makes_the_output_folder_for_a_package_too(tmp_path, suffix):
+    """USD makes a layer's missing folder; a .usdz output into one used to fail."""
+    src = str(tmp_path / "s.usda")
+    stage = Usd.Stage.CreateNew(src)
+    _instancer(stage, "/World/I")
+    stage.GetRootLayer().Save()
+    dst = str(tmp_path / "x.animz")
+    encode_file(src, dst, EncodeOptions(tolerance=TOL))
+    out = str(tmp_path / "new" / "folder" / ("decoded" + suffix))
+    with pipeline.open(dst) as reader:
+        write_decoded_stage(reader, out)
+    assert diff_stages(src, out, {"positions": TOL}) == []
