@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import hashlib
 import os
+import re
 import struct
 import zipfile
 
@@ -66,9 +67,31 @@ def write_package(layer, out_path: str, assets: list, root_name: str) -> None:
 
     from pipeline.usdio import exported_bytes
     names = {meta["source"]: meta["name"] for meta, _ in assets}
-    UsdUtils.ModifyAssetPaths(layer, lambda path: names.get(path, path))
+    UsdUtils.ModifyAssetPaths(layer, lambda path: names.get(path) or _udim_name(path, names))
     files = [(root_name, exported_bytes(layer, root_name, f"USD could not write {out_path}"))]  # the root first
     write_usdz(out_path, files + [(meta["name"], body) for meta, body in assets])
+
+
+UDIM = "<UDIM>"
+
+
+def _udim_name(path: str, names: dict) -> str:
+    """A UDIM path into a source package (``/abs/shot.usdz[tex/a.<UDIM>.png]``) names no file of
+    its own, its tiles do: when one of them is carried, the pattern at that tile's place in the
+    decoded package, anchored to its root layer (``./``: USD anchors a UDIM path only so); else
+    ``path`` as it is."""
+    from pxr import Ar
+
+    if UDIM not in path:
+        return path
+    outer, inner = Ar.SplitPackageRelativePathOuter(path)
+    head, tail = inner.split(UDIM, 1)
+    tile = re.compile(re.escape(head) + r"\d{4}" + re.escape(tail))
+    for source, name in sorted(names.items()):
+        source_outer, source_inner = Ar.SplitPackageRelativePathOuter(source)
+        if source_outer == outer and tile.fullmatch(source_inner):
+            return "./" + name[:len(name) - len(source_inner)] + inner
+    return path
 
 
 USDZ_ALIGNMENT = 64  # usdz: every file's data starts at a multiple of 64 bytes, stored uncompressed

@@ -8,7 +8,7 @@ differ within a bound per element: a number is a Euclidean distance (point array
 ``Bound`` a distance in an attribute kind's own terms (normals by angle, orientations by
 rotation angle, colours per component); asset paths that differ in text are the same if they
 resolve to files with the same bytes (a texture anchored in the source package and in the
-decoded one).
+decoded one; a UDIM path's tiles alike).
 """
 from __future__ import annotations
 
@@ -77,11 +77,26 @@ def _asset_bytes(path: str):
     return bytes(memoryview(asset.GetBuffer())) if asset else None
 
 
+def _tile_bytes(path: str) -> dict:
+    """A UDIM path's tiles (1001-1100) that resolve, with their bytes (a UDIM path names no file)."""
+    tiles = {tile: _asset_bytes(path.replace("<UDIM>", str(tile))) for tile in range(1001, 1101)}
+    return {tile: data for tile, data in tiles.items() if data is not None}
+
+
+def _same_asset(a: str, b: str) -> bool:
+    if a == b:
+        return True
+    if "<UDIM>" in a and "<UDIM>" in b:
+        tiles = _tile_bytes(a)
+        return bool(tiles) and tiles == _tile_bytes(b)
+    return _asset_bytes(a) is not None and _asset_bytes(a) == _asset_bytes(b)
+
+
 def _same(a, b, tolerance=None) -> bool:
     if isinstance(a, Sdf.ValueBlock) or isinstance(b, Sdf.ValueBlock):
         return isinstance(a, Sdf.ValueBlock) and isinstance(b, Sdf.ValueBlock)
     if isinstance(a, Sdf.AssetPath) and isinstance(b, Sdf.AssetPath):
-        return a.path == b.path or (_asset_bytes(a.path) is not None and _asset_bytes(a.path) == _asset_bytes(b.path))
+        return _same_asset(a.path, b.path)
     if isinstance(a, Sdf.AssetPathArray) and isinstance(b, Sdf.AssetPathArray):
         return len(a) == len(b) and all(_same(x, y) for x, y in zip(a, b))
     if tolerance is not None:

@@ -78,3 +78,42 @@ def test_a_decode_makes_the_output_folder_for_a_package_too(tmp_path, suffix):
     with pipeline.open(dst) as reader:
         write_decoded_stage(reader, out)
     assert diff_stages(src, out, {"positions": TOL}) == []
+
+
+def _udim_package(folder):
+    """A usdz whose shader reads UDIM tiles (tex/a.<UDIM>.png: tiles 1001, 1002) inside it."""
+    from pxr import UsdShade, UsdUtils
+    from helpers import grid, wave
+    inner = os.path.join(folder, "pkg")
+    os.makedirs(os.path.join(inner, "tex"))
+    for tile in (1001, 1002):
+        with open(os.path.join(inner, "tex", f"a.{tile}.png"), "wb") as fh:
+            fh.write(b"tile %d" % tile)
+    stage = Usd.Stage.CreateNew(os.path.join(inner, "shot.usdc"))
+    base, counts, idx = grid(4, 3, ngon=False)
+    mesh = UsdGeom.Mesh.Define(stage, "/W/M")
+    mesh.GetFaceVertexCountsAttr().Set(Vt.IntArray.FromNumpy(counts))
+    mesh.GetFaceVertexIndicesAttr().Set(Vt.IntArray.FromNumpy(idx))
+    for t in TIMES:
+        mesh.GetPointsAttr().Set(Vt.Vec3fArray.FromNumpy(wave(base, t)), t)
+    shader = UsdShade.Shader.Define(stage, "/W/Looks/U")
+    shader.CreateInput("file", Sdf.ValueTypeNames.Asset).Set(Sdf.AssetPath("./tex/a.<UDIM>.png"))
+    stage.GetRootLayer().Save()
+    package = os.path.join(folder, "shot.usdz")
+    assert UsdUtils.CreateNewUsdzPackage(Sdf.AssetPath(os.path.join(inner, "shot.usdc")), package)
+    return package
+
+
+def test_a_udim_texture_in_a_package_points_inside_the_decoded_package(tmp_path):
+    """The tiles were carried into the decoded package, but its UDIM path still named the
+    source package: once that was moved, the decoded package had no texture."""
+    from pxr import UsdShade
+    src = _udim_package(str(tmp_path / "src"))
+    out, diff = round_trip(src, str(tmp_path), ".usdz")
+    assert diff == []
+    os.rename(src, src + ".moved")
+    stage = Usd.Stage.Open(out)
+    path = stage.GetAttributeAtPath("/W/Looks/U.inputs:file").Get().path
+    tiles = UsdShade.UdimUtils.ResolveUdimTilePaths(path, stage.GetRootLayer())
+    assert [(os.path.normpath(p), int(t)) for p, t in tiles] == \
+        [(os.path.normpath(f"{out}[tex/a.{t}.png]"), t) for t in (1001, 1002)]
