@@ -243,7 +243,8 @@ def write_decoded_stage(reader, out_path: str, start=None, stop=None, progress=N
                 write_xform_samples(out, reader, path)
             stored = {Sdf.Path(t).AppendProperty("points") for t in reader.tracks}
             others = [a for a in reader.attributes if a not in groups]
-            slice_time_samples(out, *frame_window(reader, start, stop), stored | {Sdf.Path(a) for a in others})
+            window = frame_window(reader, start, stop)
+            slice_time_samples(out, *window, stored | {Sdf.Path(a) for a in others})
         saver = _Saver(out if crate else None)
         for track in reader.shared_topology_tracks():
             times = reader.times(track)
@@ -265,6 +266,8 @@ def write_decoded_stage(reader, out_path: str, start=None, stop=None, progress=N
         for path in reader.attributes:
             if not (sliced and path in groups):
                 _write_attribute_samples(out, reader, path, start, stop, saver)
+        if sliced:
+            _write_slice_edges(out, reader, *window, saver)
         if package:
             from pipeline.packaging import write_package
             write_package(out, tmp_out, reader.packaged_files(),
@@ -340,6 +343,47 @@ def _write_attribute_samples(layer, reader, path: str, start, stop, saver) -> No
     for time, values in reader.attribute_frames(path, start, stop):
         layer.SetTimeSample(attr_path, time, array_type.FromNumpy(np.ascontiguousarray(values)))
         saver.wrote(values.nbytes)
+
+
+def _write_slice_edges(layer, reader, first: float, last: float, saver) -> None:
+    """A sample at each end of the slice [first, last] that a compressed track's samples cross
+    (and do not hold), with the value USD gives there (interpolated, held, or a block), as
+    ``slice_time_samples`` gives the stored layer's attributes: a track sampled around the
+    slice but not inside it keeps its values."""
+    from pxr import Sdf, Vt
+
+    def points(track):
+        def at(t):
+            try:
+                p = reader.frame(t, track)
+            except FrameNotFoundError:   # at or after a value block: no value, as USD
+                return None, 0
+            return Vt.Vec3fArray.FromNumpy(np.ascontiguousarray(p)), p.nbytes
+        return at
+
+    def values(path, array_type):
+        def at(t):
+            v = reader.attribute_frame(t, path)
+            return (None, 0) if v is None else (array_type.FromNumpy(np.ascontiguousarray(v)), v.nbytes)
+        return at
+
+    edges = [(Sdf.Path(track).AppendProperty("points"), reader.times(track), reader.blocked_times(track),
+              points(track)) for track in reader.tracks]
+    for path in reader.attributes:
+        info = reader.attribute_info(path)
+        if "members" not in info:   # xform groups: cut with the stored layer's ops
+            array_type = Sdf.ValueTypeNames.Find(info["type"]).type.pythonClass
+            edges.append((Sdf.Path(path), reader.attribute_times(path), info.get("blocked", ()),
+                          values(path, array_type)))
+    for attr_path, times, blocked, value_at in edges:
+        authored = np.concatenate([times, np.asarray(blocked, np.float64)])
+        if not authored.size:
+            continue
+        for bound, crosses in ((first, authored.min() < first), (last, authored.max() > last)):
+            if crosses and not np.any(authored == bound):
+                value, nbytes = value_at(bound)
+                layer.SetTimeSample(attr_path, bound, Sdf.ValueBlock() if value is None else value)
+                saver.wrote(nbytes)
 
 
 def frame_window(reader, start=None, stop=None) -> tuple:

@@ -117,3 +117,40 @@ def test_a_udim_texture_in_a_package_points_inside_the_decoded_package(tmp_path)
     tiles = UsdShade.UdimUtils.ResolveUdimTilePaths(path, stage.GetRootLayer())
     assert [(os.path.normpath(p), int(t)) for p, t in tiles] == \
         [(os.path.normpath(f"{out}[tex/a.{t}.png]"), t) for t in (1001, 1002)]
+
+
+def test_a_slice_between_a_tracks_samples_keeps_its_values(tmp_path):
+    """decode --frames 2:4 of a stage whose particles are sampled every frame and whose mesh
+    only at 1 and 7 (its normals blocked at 1.5): the mesh's compressed tracks got no sample
+    in the slice, so the sliced stage had no points at all; USD gives the lerp there (and no
+    normals after the block), and so must the slice."""
+    from helpers import grid, wave
+    src = str(tmp_path / "s.usda")
+    stage = Usd.Stage.CreateNew(src)
+    base, counts, idx = grid(4, 3, ngon=False)
+    mesh = UsdGeom.Mesh.Define(stage, "/M")
+    mesh.GetFaceVertexCountsAttr().Set(Vt.IntArray.FromNumpy(counts))
+    mesh.GetFaceVertexIndicesAttr().Set(Vt.IntArray.FromNumpy(idx))
+    for t in (1.0, 7.0):
+        mesh.GetPointsAttr().Set(Vt.Vec3fArray.FromNumpy(wave(base, t)), t)
+        mesh.GetVelocitiesAttr().Set(Vt.Vec3fArray.FromNumpy(_f32(np.full((len(base), 3), 0.1 * t))), t)
+    mesh.GetVelocitiesAttr().Set(Sdf.ValueBlock(), 1.5)
+    spray = UsdGeom.Points.Define(stage, "/P")
+    for t in (1.0, 2.0, 3.0, 4.0, 5.0):
+        spray.GetPointsAttr().Set(Vt.Vec3fArray.FromNumpy(_f32(np.arange(12).reshape(4, 3) + t)), t)
+    stage.GetRootLayer().Save()
+    dst, out = str(tmp_path / "x.animz"), str(tmp_path / "slice.usda")
+    encode_file(src, dst, EncodeOptions(lossless=True))
+    with pipeline.open(dst) as reader:
+        write_decoded_stage(reader, out, start=2, stop=4)
+    source, sliced = Usd.Stage.Open(src), Usd.Stage.Open(out)
+    assert (sliced.GetStartTimeCode(), sliced.GetEndTimeCode()) == (2.0, 3.0)
+    for path in ("/M.points", "/M.velocities", "/P.points"):
+        a, b = source.GetAttributeAtPath(path), sliced.GetAttributeAtPath(path)
+        for t in (2.0, 2.5, 3.0):   # the edges exact; between them a lerp of rounded lerps
+            x, y = a.Get(t), b.Get(t)
+            assert (x is None) == (y is None), (path, t)
+            assert x is None or np.allclose(np.asarray(x), np.asarray(y), rtol=0, atol=0 if t != 2.5 else 1e-6), \
+                (path, t)
+    assert sliced.GetAttributeAtPath("/M.points").Get(2.5) is not None
+    assert sliced.GetAttributeAtPath("/M.velocities").Get(2.5) is None
