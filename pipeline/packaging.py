@@ -82,9 +82,9 @@ def _udim_name(path: str, names: dict) -> str:
     ``path`` as it is."""
     from pxr import Ar
 
-    if UDIM not in path:
+    outer, inner = Ar.SplitPackageRelativePathOuter(path) if UDIM in path else (path, "")
+    if UDIM not in inner:   # not a UDIM path inside a package
         return path
-    outer, inner = Ar.SplitPackageRelativePathOuter(path)
     head, tail = inner.split(UDIM, 1)
     tile = re.compile(re.escape(head) + r"\d{4}" + re.escape(tail))
     for source, name in sorted(names.items()):

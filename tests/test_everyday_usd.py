@@ -154,3 +154,34 @@ def test_a_slice_between_a_tracks_samples_keeps_its_values(tmp_path):
                 (path, t)
     assert sliced.GetAttributeAtPath("/M.points").Get(2.5) is not None
     assert sliced.GetAttributeAtPath("/M.velocities").Get(2.5) is None
+
+
+def _udim_stage(folder):
+    """A loose stage (not a package) whose shader reads UDIM tiles beside it, ./tex/a.<UDIM>.png."""
+    from pxr import UsdShade
+    from helpers import grid, wave
+    os.makedirs(os.path.join(folder, "tex"))
+    for tile in (1001, 1002):
+        with open(os.path.join(folder, "tex", f"a.{tile}.png"), "wb") as fh:
+            fh.write(b"tile %d" % tile)
+    src = os.path.join(folder, "s.usda")
+    stage = Usd.Stage.CreateNew(src)
+    base, counts, idx = grid(4, 3, ngon=False)
+    mesh = UsdGeom.Mesh.Define(stage, "/W/M")
+    mesh.GetFaceVertexCountsAttr().Set(Vt.IntArray.FromNumpy(counts))
+    mesh.GetFaceVertexIndicesAttr().Set(Vt.IntArray.FromNumpy(idx))
+    for t in TIMES:
+        mesh.GetPointsAttr().Set(Vt.Vec3fArray.FromNumpy(wave(base, t)), t)
+    shader = UsdShade.Shader.Define(stage, "/W/Looks/U")
+    shader.CreateInput("file", Sdf.ValueTypeNames.Asset).Set(Sdf.AssetPath("./tex/a.<UDIM>.png"))
+    stage.GetRootLayer().Save()
+    return src
+
+
+@pytest.mark.parametrize("suffix", [".usdz", ".usdc"])
+def test_a_udim_path_outside_any_package_stays_anchored(tmp_path, suffix):
+    """The UDIM rewrite of a package's paths (previous commit) raised ValueError on a UDIM path
+    that was not inside a package, decoding to .usdz."""
+    src = _udim_stage(str(tmp_path / "src"))
+    out, diff = round_trip(src, str(tmp_path), suffix)
+    assert diff == []
