@@ -153,8 +153,8 @@ def stored_layer(source: SourceLayer, by_real: dict, compressed: dict, shared: l
 
 def _asset_path(source: SourceLayer, path: str, by_real: dict) -> str:
     """The asset path ``source`` authors, as the decoded tree needs it (see the module doc)."""
-    if not path or "<" in path or "[" in path:
-        return path  # UDIM tiles, package paths: as authored
+    if not path or "[" in path or ("<" in path and "<UDIM>" not in path):
+        return path  # package paths, other tokens: as authored (a UDIM pattern is anchored below)
     if "#" in path:
         name = _template_name(source, path, by_real)
         if name is None:

@@ -185,3 +185,14 @@ def test_a_udim_path_outside_any_package_stays_anchored(tmp_path, suffix):
     src = _udim_stage(str(tmp_path / "src"))
     out, diff = round_trip(src, str(tmp_path), suffix)
     assert diff == []
+
+
+def test_a_keep_layers_tree_anchors_a_udim_path_like_any_texture(tmp_path):
+    """--keep-layers anchors asset paths to files it does not store; a UDIM pattern stayed as
+    authored (./tex/a.<UDIM>.png), so a tree decoded into another folder lost its tiles."""
+    src = _udim_stage(str(tmp_path / "src"))
+    out, diff = round_trip(src, str(tmp_path), ".usda", keep_layers=True)
+    assert diff == []
+    layer = Sdf.Layer.FindOrOpen(out)
+    path = layer.GetAttributeAtPath("/W/Looks/U.inputs:file").default.path
+    assert path == os.path.join(str(tmp_path / "src"), "tex", "a.<UDIM>.png")
