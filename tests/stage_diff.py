@@ -110,9 +110,17 @@ def _same(a, b, tolerance=None) -> bool:
     if type(a) is not type(b):
         return False
     try:
-        return bool(a == b)
+        if bool(a == b):
+            return True
     except (TypeError, ValueError):
+        pass
+    if hasattr(type(a), "FromNumpy"):   # NaN is not equal to itself; the same bits are the same value
+        x, y = np.asarray(a), np.asarray(b)
+        return x.shape == y.shape and x.tobytes() == y.tobytes()
+    try:
         return np.array_equal(np.asarray(a), np.asarray(b))
+    except (TypeError, ValueError):
+        return False
 
 
 def _numbers(value) -> np.ndarray:

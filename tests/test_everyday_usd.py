@@ -196,3 +196,25 @@ def test_a_keep_layers_tree_anchors_a_udim_path_like_any_texture(tmp_path):
     layer = Sdf.Layer.FindOrOpen(out)
     path = layer.GetAttributeAtPath("/W/Looks/U.inputs:file").default.path
     assert path == os.path.join(str(tmp_path / "src"), "tex", "a.<UDIM>.png")
+
+
+def test_lossless_keeps_nan_points_bit_for_bit_and_the_differ_sees_it(tmp_path):
+    """NaN points (a broken simulation frame) are kept by --lossless; the differ compared them
+    with == and called every sample different."""
+    from helpers import grid, wave
+    src = str(tmp_path / "s.usda")
+    stage = Usd.Stage.CreateNew(src)
+    base, counts, idx = grid(4, 3, ngon=False)
+    mesh = UsdGeom.Mesh.Define(stage, "/M")
+    mesh.GetFaceVertexCountsAttr().Set(Vt.IntArray.FromNumpy(counts))
+    mesh.GetFaceVertexIndicesAttr().Set(Vt.IntArray.FromNumpy(idx))
+    for t in TIMES:
+        p = wave(base, t)
+        p[2] = np.nan
+        mesh.GetPointsAttr().Set(Vt.Vec3fArray.FromNumpy(p), t)
+    stage.GetRootLayer().Save()
+    out, diff = round_trip(src, str(tmp_path), lossless=True)
+    assert diff == []
+    decoded = Usd.Stage.Open(out)
+    decoded.GetAttributeAtPath("/M.points").Set(Vt.Vec3fArray.FromNumpy(wave(base, 9.0)), TIMES[1])
+    assert diff_stages(src, decoded) == [f"/M.points: time sample {TIMES[1]:g} differs"]
