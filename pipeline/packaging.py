@@ -67,9 +67,22 @@ def write_package(layer, out_path: str, assets: list, root_name: str) -> None:
 
     from pipeline.usdio import exported_bytes
     names = {meta["source"]: meta["name"] for meta, _ in assets}
-    UsdUtils.ModifyAssetPaths(layer, lambda path: names.get(path) or _udim_name(path, names))
+    UsdUtils.ModifyAssetPaths(layer, lambda path: names.get(path) or _nested_name(path, names)
+                              or _udim_name(path, names))
     files = [(root_name, exported_bytes(layer, root_name, f"USD could not write {out_path}"))]  # the root first
     write_usdz(out_path, files + [(meta["name"], body) for meta, body in assets])
+
+
+def _nested_name(path: str, names: dict):
+    """A file inside a package that a source package holds (``/abs/shot.usdz[inner.usdz[tex/x.png]]``)
+    at that package's place in the decoded one (``inner.usdz[tex/x.png]``: the inner package is
+    carried whole); None when ``path`` is no such file."""
+    from pxr import Ar
+
+    outer, inner = Ar.SplitPackageRelativePathOuter(path) if "[" in path else (path, "")
+    package, file = Ar.SplitPackageRelativePathOuter(inner) if "[" in inner else (inner, "")
+    carried = names.get(Ar.JoinPackageRelativePath(outer, package)) if file else None
+    return Ar.JoinPackageRelativePath(carried, file) if carried else None
 
 
 UDIM = "<UDIM>"

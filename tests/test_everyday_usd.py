@@ -218,3 +218,47 @@ def test_lossless_keeps_nan_points_bit_for_bit_and_the_differ_sees_it(tmp_path):
     decoded = Usd.Stage.Open(out)
     decoded.GetAttributeAtPath("/M.points").Set(Vt.Vec3fArray.FromNumpy(wave(base, 9.0)), TIMES[1])
     assert diff_stages(src, decoded) == [f"/M.points: time sample {TIMES[1]:g} differs"]
+
+
+def _package_with_texture(folder, name, prim, texture, nested=None):
+    """``folder/name.usdz``: a mesh under ``prim``, a shader reading ./tex/``texture`` packed
+    with it, and (``nested``: a usdz path) a prim referencing that package packed inside."""
+    from pxr import UsdShade, UsdUtils
+    from helpers import grid, wave
+    inner = os.path.join(folder, name + "_src")
+    os.makedirs(os.path.join(inner, "tex"))
+    with open(os.path.join(inner, "tex", texture), "wb") as fh:
+        fh.write(f"{name} {texture}".encode())
+    stage = Usd.Stage.CreateNew(os.path.join(inner, "root.usdc"))
+    base, counts, idx = grid(4, 3, ngon=False)
+    mesh = UsdGeom.Mesh.Define(stage, prim + "/M")
+    stage.SetDefaultPrim(stage.GetPrimAtPath(prim))
+    mesh.GetFaceVertexCountsAttr().Set(Vt.IntArray.FromNumpy(counts))
+    mesh.GetFaceVertexIndicesAttr().Set(Vt.IntArray.FromNumpy(idx))
+    for t in TIMES:
+        mesh.GetPointsAttr().Set(Vt.Vec3fArray.FromNumpy(wave(base, t)), t)
+    shader = UsdShade.Shader.Define(stage, prim + "/S")
+    shader.CreateInput("file", Sdf.ValueTypeNames.Asset).Set(Sdf.AssetPath(f"./tex/{texture}"))
+    if nested:
+        os.replace(nested, os.path.join(inner, "inner.usdz"))
+        stage.DefinePrim(prim + "/Nested").GetReferences().AddReference("./inner.usdz")
+    stage.GetRootLayer().Save()
+    package = os.path.join(folder, name + ".usdz")
+    assert UsdUtils.CreateNewUsdzPackage(Sdf.AssetPath(os.path.join(inner, "root.usdc")), package)
+    return package
+
+
+def test_a_texture_of_a_package_inside_the_package_resolves_in_the_decoded_one(tmp_path):
+    """A usdz holding another usdz (a referenced asset) whose shader reads its own texture: the
+    inner package was carried, but the texture's path still named the source package."""
+    folder = str(tmp_path / "src")
+    os.makedirs(folder)
+    src = _package_with_texture(folder, "outer", "/Out", "y.png",
+                                nested=_package_with_texture(folder, "inner", "/In", "x.png"))
+    out, diff = round_trip(src, str(tmp_path), ".usdz")
+    assert diff == []
+    os.rename(src, src + ".moved")
+    stage = Usd.Stage.Open(out)
+    for prim, texture in (("/Out/S", "tex/y.png"), ("/Out/Nested/S", "inner.usdz[tex/x.png]")):
+        asset = stage.GetAttributeAtPath(prim + ".inputs:file").Get()
+        assert os.path.normpath(asset.resolvedPath) == os.path.normpath(f"{out}[{texture}]"), prim
