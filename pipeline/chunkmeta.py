@@ -70,8 +70,10 @@ def config_bytes(configs) -> int:
 
 
 def _descriptor_form(meta: dict) -> bool:
+    """Streams listed as descriptors (1.1), or none at all (an attribute chunk of no values);
+    1.0 chunks list stream names."""
     streams = meta.get("streams")
-    return isinstance(streams, list) and bool(streams) and all(isinstance(s, dict) for s in streams)
+    return isinstance(streams, list) and all(isinstance(s, dict) for s in streams)
 
 
 def _map_codecs(meta: dict, fn) -> dict:
@@ -84,7 +86,7 @@ def compact(meta: dict) -> dict:
     """The stored form of a chunk's full descriptor-form metadata (``expand`` undoes it)."""
     out = _map_codecs(meta, compact_config)
     times = out["times"]
-    if len(times) > 2:
+    if len(times) > 2 and out["streams"]:   # no streams (no values): listed, as earlier readers need
         t0, step = times[0], times[1] - times[0]
         if all(t0 + k * step == t for k, t in enumerate(times)):
             del out["times"]

@@ -262,3 +262,31 @@ def test_a_texture_of_a_package_inside_the_package_resolves_in_the_decoded_one(t
     for prim, texture in (("/Out/S", "tex/y.png"), ("/Out/Nested/S", "inner.usdz[tex/x.png]")):
         asset = stage.GetAttributeAtPath(prim + ".inputs:file").Get()
         assert os.path.normpath(asset.resolvedPath) == os.path.normpath(f"{out}[{texture}]"), prim
+
+
+def test_an_attribute_empty_at_every_sample_decodes(tmp_path):
+    """Velocities and ids of particles not emitted yet: empty arrays at every one of 4 samples.
+    The chunk (no values, no streams) was written with a time_range its reader did not expand,
+    so the file could not be decoded ('times' is a required property)."""
+    src = str(tmp_path / "s.usda")
+    stage = Usd.Stage.CreateNew(src)
+    spray = UsdGeom.Points.Define(stage, "/P")
+    for t in TIMES:
+        spray.GetPointsAttr().Set(Vt.Vec3fArray(), t)
+        spray.GetVelocitiesAttr().Set(Vt.Vec3fArray(), t)
+        spray.GetIdsAttr().Set(Vt.Int64Array(), t)
+    stage.GetRootLayer().Save()
+    for options in ({}, {"lossless": True}):
+        out, diff = round_trip(src, str(tmp_path), **options)
+        assert diff == []
+        assert Usd.Stage.Open(out).GetAttributeAtPath("/P.velocities").GetTimeSamples() == list(TIMES)
+
+
+def test_a_chunk_of_no_values_with_a_time_range_is_read():
+    """What the earlier writer stored for such a chunk: its times as a time_range."""
+    from pipeline.chunkmeta import compact, expand_times
+    meta = {"track": 0, "first": 0, "count": 4, "vertices": 0, "components": 3, "dtype": "float32",
+            "streams": [], "time_range": [1.0, 1.0]}
+    assert expand_times(meta)["times"] == list(TIMES)
+    full = {k: v for k, v in expand_times(meta).items()}
+    assert compact(full)["times"] == list(TIMES)   # written listed now
