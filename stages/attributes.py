@@ -221,7 +221,7 @@ def _length_bound(stage, track: AttributeTrack, bound: Bound) -> Bound:
                           f"or lossless")
     if bound.key != "relative":
         return bound
-    v = _first_values(stage, track.path, track.times[0])
+    v = _first_values(stage, track)
     longest = lengths(np.asarray(v if v is not None else [], np.float64).reshape(-1, 3))
     longest = longest[np.isfinite(longest)]
     scale = float(longest.max()) if longest.size and longest.max() > 0 else 1.0
@@ -246,15 +246,18 @@ def _checked(track: AttributeTrack, bound: Bound) -> Bound:
     return bound
 
 
-def _first_values(stage, path: str, time: float):
+def _first_values(stage, track: AttributeTrack):
+    """The track's first sample's values; None when it has none (blocked at every sample)."""
     from pxr import Sdf
-    attr = stage.GetAttributeAtPath(Sdf.Path(path))
-    value = attr.Get(time) if attr else None
+    if not track.times:
+        return None
+    attr = stage.GetAttributeAtPath(Sdf.Path(track.path))
+    value = attr.Get(track.times[0]) if attr else None
     return None if value is None else np.asarray(value)
 
 
 def _first_range(stage, track: AttributeTrack) -> float:
-    v = _first_values(stage, track.path, track.times[0])
+    v = _first_values(stage, track)
     v = np.asarray(v if v is not None else [], np.float64)
     v = v[np.isfinite(v)]
     if v.size == 0:

@@ -290,3 +290,27 @@ def test_a_chunk_of_no_values_with_a_time_range_is_read():
     assert expand_times(meta)["times"] == list(TIMES)
     full = {k: v for k, v in expand_times(meta).items()}
     assert compact(full)["times"] == list(TIMES)   # written listed now
+
+
+@pytest.mark.parametrize("name, type_name", [("normals", Sdf.ValueTypeNames.Normal3fArray),
+                                             ("primvars:heat", Sdf.ValueTypeNames.FloatArray)])
+def test_an_attribute_blocked_at_every_sample_is_encoded(tmp_path, name, type_name):
+    """Normals blocked at every sample (an exporter that switched them off): choosing their
+    length bound read the first sample and raised IndexError; the blocks must come back."""
+    from helpers import grid, wave
+    src = str(tmp_path / "s.usda")
+    stage = Usd.Stage.CreateNew(src)
+    base, counts, idx = grid(4, 3, ngon=False)
+    mesh = UsdGeom.Mesh.Define(stage, "/M")
+    mesh.GetFaceVertexCountsAttr().Set(Vt.IntArray.FromNumpy(counts))
+    mesh.GetFaceVertexIndicesAttr().Set(Vt.IntArray.FromNumpy(idx))
+    attr = mesh.GetPrim().CreateAttribute(name, type_name)
+    for t in TIMES:
+        mesh.GetPointsAttr().Set(Vt.Vec3fArray.FromNumpy(wave(base, t)), t)
+        attr.Set(Sdf.ValueBlock(), t)
+    stage.GetRootLayer().Save()
+    out, diff = round_trip(src, str(tmp_path))
+    assert diff == []
+    decoded_stage = Usd.Stage.Open(out)
+    decoded = decoded_stage.GetAttributeAtPath(f"/M.{name}")
+    assert decoded.GetTimeSamples() == list(TIMES) and all(decoded.Get(t) is None for t in TIMES)
