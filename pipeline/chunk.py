@@ -468,7 +468,7 @@ def encode_chunk(points, forest: SpanningForest, tolerance: float | None,
     count, vertices = int(lattice.shape[0]), int(lattice.shape[1])
     del points
     entropy = ZstdResidualCodec(zstd_level)
-    if lattice.shape[0] > 1:
+    if lattice.shape[0] > 1 and vertices:
         plan = _fast_plan(lattice, forest, predictors, entropy) if effort == "fast" else \
             _best_plan(lattice, forest, predictors)
     else:
@@ -484,7 +484,8 @@ def encode_chunk(points, forest: SpanningForest, tolerance: float | None,
     # the key the smaller of its codings; the others are the side data its predictor wrote,
     # each through its own chain
     payload, plan.payload = plan.payload, None
-    plan.entropy, inter = stored_inter(payload, entropy, effort, plan.entropy)
+    # no points (a fluid's mesh before it appears): the inter stream holds no value, no bytes
+    plan.entropy, inter = stored_inter(payload, entropy, effort, plan.entropy) if vertices else (entropy, b"")
     del payload
     descriptors = inter_descriptors(count, vertices, quantizer, plan.temporal, plan.spatial, plan.layout, entropy,
                                     plan.meta.get("segments"), key_chain, plan.entropy)

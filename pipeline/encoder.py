@@ -533,7 +533,7 @@ class CutCosts:
         inter = SpatialPredictor("parent").encode((now - before)[None], ctx)[0]
         intra = TreeDeltaIntra().encode(now[None], ctx)[0]
         return (residual_cost(inter[sample]),
-                residual_cost(intra[sample[forest.parent[sample] >= 0]]) + residual_cost(intra[forest.levels[0]]))
+                residual_cost(intra[sample[forest.parent[sample] >= 0]]) + residual_cost(intra[forest.native_roots]))
 
 
 def _saving_cut(pending, keyframes, forest, tolerance, options: EncodeOptions, whole: int | None = None) -> tuple:

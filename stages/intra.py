@@ -178,7 +178,7 @@ class TreeDeltaIntra(Codec):
         pred = np.zeros_like(x)
         child = forest.parent >= 0
         pred[child] = x[forest.parent[child]]
-        roots = forest.levels[0]
+        roots = forest.native_roots
         pred[roots[1:]] = x[roots[:-1]]
         return np.ascontiguousarray((x - pred).swapaxes(0, 1))
 
@@ -186,7 +186,7 @@ class TreeDeltaIntra(Codec):
         forest = forest_of(ctx, residual.shape)
         r = residual.swapaxes(0, 1)
         out = np.empty_like(r)
-        roots = forest.levels[0]
+        roots = forest.native_roots
         out[roots] = np.cumsum(r[roots], axis=0)
         for level in forest.levels[1:]:
             out[level] = out[forest.parent[level]] + r[level]

@@ -314,3 +314,34 @@ def test_an_attribute_blocked_at_every_sample_is_encoded(tmp_path, name, type_na
     decoded_stage = Usd.Stage.Open(out)
     decoded = decoded_stage.GetAttributeAtPath(f"/M.{name}")
     assert decoded.GetTimeSamples() == list(TIMES) and all(decoded.Get(t) is None for t in TIMES)
+
+
+def _fluid(path):
+    """A fluid's surface as simulators write it: no points and no faces for the first frames,
+    then a mesh (time-sampled topology), its normals empty while it is."""
+    from helpers import grid, wave
+    stage = Usd.Stage.CreateNew(path)
+    base, counts, idx = grid(4, 3, ngon=False)
+    mesh = UsdGeom.Mesh.Define(stage, "/Fluid")
+    for t in (1.0, 2.0, 3.0, 4.0, 5.0, 6.0):
+        empty = t <= 3.0
+        mesh.GetPointsAttr().Set(Vt.Vec3fArray() if empty else Vt.Vec3fArray.FromNumpy(wave(base, t)), t)
+        mesh.GetFaceVertexCountsAttr().Set(Vt.IntArray() if empty else Vt.IntArray.FromNumpy(counts), t)
+        mesh.GetFaceVertexIndicesAttr().Set(Vt.IntArray() if empty else Vt.IntArray.FromNumpy(idx), t)
+        mesh.GetNormalsAttr().Set(Vt.Vec3fArray() if empty else Vt.Vec3fArray.FromNumpy(
+            _f32(np.tile([0.0, 0.0, 1.0], (len(base), 1)))), t)
+    stage.GetRootLayer().Save()
+    return path
+
+
+@pytest.mark.parametrize("options", [{}, {"lossless": True}, {"effort": "fast"}])
+def test_a_mesh_with_no_points_for_a_while_is_encoded(tmp_path, options):
+    """An interval of a mesh's frames with no points raised IndexError in the key coder (a
+    forest of no vertices has no roots) and in the cut search, and a lossy one wrote bytes
+    for an inter stream of no values, which the reader refused."""
+    src = _fluid(str(tmp_path / "s.usda"))
+    out, diff = round_trip(src, str(tmp_path), **options)
+    assert diff == []
+    stage = Usd.Stage.Open(out)
+    assert len(stage.GetAttributeAtPath("/Fluid.points").Get(2.0)) == 0
+    assert len(stage.GetAttributeAtPath("/Fluid.points").Get(5.0)) == 12
