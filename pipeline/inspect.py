@@ -215,7 +215,11 @@ def _verify_points(reader, src, prefix: str, out: dict) -> None:
                 if dec.tobytes() != frame.points.tobytes():
                     out["violations"].append(f"{name}: frame {frame.time:g} not bit exact")
                 continue
-            worst = max(worst, float(np.linalg.norm(dec.astype(np.float64) - frame.points, axis=1).max()))
+            if dec.shape != frame.points.shape:
+                out["violations"].append(f"{name}: frame {frame.time:g} has {len(dec)} points, the source "
+                                         f"{len(frame.points)}")
+            elif dec.size:   # a frame of no points (a fluid before it appears) has no error
+                worst = max(worst, float(np.linalg.norm(dec.astype(np.float64) - frame.points, axis=1).max()))
         out["tracks"].append({"path": name, "max_error": worst, "tolerance": tolerance})
         if tolerance is not None and worst > tolerance and not mode.get("interpolate"):
             out["violations"].append(f"{name}: max error {worst:g} > tolerance {tolerance:g}")

@@ -345,3 +345,16 @@ def test_a_mesh_with_no_points_for_a_while_is_encoded(tmp_path, options):
     stage = Usd.Stage.Open(out)
     assert len(stage.GetAttributeAtPath("/Fluid.points").Get(2.0)) == 0
     assert len(stage.GetAttributeAtPath("/Fluid.points").Get(5.0)) == 12
+
+
+def test_verify_against_the_source_of_a_mesh_with_no_points_for_a_while(tmp_path):
+    """verify --source took the max error of a frame of no points: an internal error."""
+    import subprocess
+    import sys
+    src = _fluid(str(tmp_path / "s.usda"))
+    dst = str(tmp_path / "x.animz")
+    encode_file(src, dst, EncodeOptions(tolerance=TOL))
+    done = subprocess.run([sys.executable, "-m", "pipeline.cli", "verify", dst, "--source", src],
+                          capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
+    assert "/Fluid: max error against the source" in done.stdout and "<= tolerance 0.001" in done.stdout
