@@ -1,0 +1,360 @@
+"""Everyday USD round-trips exactly: stages a studio has, each decoded and compared with its
+source spec by spec (``tests/stage_diff.py``), the compressed values within their bounds."""
+import os
+
+import numpy as np
+import pytest
+from pxr import Sdf, Usd, UsdGeom, Vt
+
+import pipeline
+from pipeline.encoder import EncodeOptions, encode_file
+from pipeline.usdio import write_decoded_stage
+from stage_diff import Bound, diff_stages
+
+TOL = 1e-3
+TIMES = (1.0, 2.0, 3.0, 4.0)
+MEASURES = {"unit_vector": "angle", "rotation": "rotation", "generic": "component",
+            "position": "euclidean", "vector": "euclidean"}
+
+
+def _f32(a):
+    return np.ascontiguousarray(a, np.float32)
+
+
+def round_trip(src, folder, suffix=".usdc", **options):
+    """(decoded path, diff_stages of ``src`` against it): the decode goes into another folder,
+    each attribute track within its header bound in its kind's terms."""
+    dst = os.path.join(folder, "x.animz")
+    encode_file(src, dst, EncodeOptions(**({} if options.get("lossless") else {"tolerance": TOL}), **options))
+    out = os.path.join(folder, "elsewhere", "decoded" + suffix)
+    with pipeline.open(dst) as reader:
+        write_decoded_stage(reader, out)
+        infos = [reader.attribute_info(p) for p in reader.attributes]
+    bounds = {} if options.get("lossless") else {
+        "points": TOL, **{i["path"]: Bound(MEASURES[i["kind"]], next(iter(i["bound"].values())))
+                          for i in infos if "lossless" not in i["bound"]}}
+    return out, diff_stages(src, out, bounds)
+
+
+def _instancer(stage, path, n=6):
+    inst = UsdGeom.PointInstancer.Define(stage, path)
+    proto = UsdGeom.Cube.Define(stage, path + "/Protos/Cube")
+    inst.GetPrototypesRel().SetTargets([proto.GetPath()])
+    for i, t in enumerate(TIMES):
+        inst.GetPositionsAttr().Set(Vt.Vec3fArray.FromNumpy(_f32(np.arange(3 * n).reshape(n, 3) * 0.2 + 0.05 * t)), t)
+        inst.GetProtoIndicesAttr().Set(Vt.IntArray([0] * n), t)
+        inst.GetInvisibleIdsAttr().Set(Vt.Int64Array([i % n]), t)
+    return inst
+
+
+def test_a_schema_fallback_is_not_authored_as_a_default(tmp_path):
+    """invisibleIds has a fallback ([]) and only samples here: the decoded stage used to author
+    the fallback as the attribute's default, on an active prim and on an inactive one."""
+    src = str(tmp_path / "src" / "s.usda")
+    os.makedirs(os.path.dirname(src))
+    stage = Usd.Stage.CreateNew(src)
+    _instancer(stage, "/World/I")
+    _instancer(stage, "/World/Off").GetPrim().SetActive(False)
+    stage.GetRootLayer().Save()
+    out, diff = round_trip(src, str(tmp_path))
+    assert diff == []
+    layer = Sdf.Layer.FindOrOpen(out)
+    for prim in ("/World/I", "/World/Off"):
+        spec = layer.GetAttributeAtPath(prim + ".invisibleIds")
+        assert spec is not None and not spec.HasDefaultValue(), prim
+
+
+
+@pytest.mark.parametrize("suffix", [".usdz", ".usdc", ".usda"])
+def test_a_decode_makes_the_output_folder_for_a_package_too(tmp_path, suffix):
+    """USD makes a layer's missing folder; a .usdz output into one used to fail."""
+    src = str(tmp_path / "s.usda")
+    stage = Usd.Stage.CreateNew(src)
+    _instancer(stage, "/World/I")
+    stage.GetRootLayer().Save()
+    dst = str(tmp_path / "x.animz")
+    encode_file(src, dst, EncodeOptions(tolerance=TOL))
+    out = str(tmp_path / "new" / "folder" / ("decoded" + suffix))
+    with pipeline.open(dst) as reader:
+        write_decoded_stage(reader, out)
+    assert diff_stages(src, out, {"positions": TOL}) == []
+
+
+def _udim_package(folder):
+    """A usdz whose shader reads UDIM tiles (tex/a.<UDIM>.png: tiles 1001, 1002) inside it."""
+    from pxr import UsdShade, UsdUtils
+    from helpers import grid, wave
+    inner = os.path.join(folder, "pkg")
+    os.makedirs(os.path.join(inner, "tex"))
+    for tile in (1001, 1002):
+        with open(os.path.join(inner, "tex", f"a.{tile}.png"), "wb") as fh:
+            fh.write(b"tile %d" % tile)
+    stage = Usd.Stage.CreateNew(os.path.join(inner, "shot.usdc"))
+    base, counts, idx = grid(4, 3, ngon=False)
+    mesh = UsdGeom.Mesh.Define(stage, "/W/M")
+    mesh.GetFaceVertexCountsAttr().Set(Vt.IntArray.FromNumpy(counts))
+    mesh.GetFaceVertexIndicesAttr().Set(Vt.IntArray.FromNumpy(idx))
+    for t in TIMES:
+        mesh.GetPointsAttr().Set(Vt.Vec3fArray.FromNumpy(wave(base, t)), t)
+    shader = UsdShade.Shader.Define(stage, "/W/Looks/U")
+    shader.CreateInput("file", Sdf.ValueTypeNames.Asset).Set(Sdf.AssetPath("./tex/a.<UDIM>.png"))
+    stage.GetRootLayer().Save()
+    package = os.path.join(folder, "shot.usdz")
+    assert UsdUtils.CreateNewUsdzPackage(Sdf.AssetPath(os.path.join(inner, "shot.usdc")), package)
+    return package
+
+
+def test_a_udim_texture_in_a_package_points_inside_the_decoded_package(tmp_path):
+    """The tiles were carried into the decoded package, but its UDIM path still named the
+    source package: once that was moved, the decoded package had no texture."""
+    from pxr import UsdShade
+    src = _udim_package(str(tmp_path / "src"))
+    out, diff = round_trip(src, str(tmp_path), ".usdz")
+    assert diff == []
+    os.rename(src, src + ".moved")
+    stage = Usd.Stage.Open(out)
+    path = stage.GetAttributeAtPath("/W/Looks/U.inputs:file").Get().path
+    tiles = UsdShade.UdimUtils.ResolveUdimTilePaths(path, stage.GetRootLayer())
+    assert [(os.path.normpath(p), int(t)) for p, t in tiles] == \
+        [(os.path.normpath(f"{out}[tex/a.{t}.png]"), t) for t in (1001, 1002)]
+
+
+def test_a_slice_between_a_tracks_samples_keeps_its_values(tmp_path):
+    """decode --frames 2:4 of a stage whose particles are sampled every frame and whose mesh
+    only at 1 and 7 (its normals blocked at 1.5): the mesh's compressed tracks got no sample
+    in the slice, so the sliced stage had no points at all; USD gives the lerp there (and no
+    normals after the block), and so must the slice."""
+    from helpers import grid, wave
+    src = str(tmp_path / "s.usda")
+    stage = Usd.Stage.CreateNew(src)
+    base, counts, idx = grid(4, 3, ngon=False)
+    mesh = UsdGeom.Mesh.Define(stage, "/M")
+    mesh.GetFaceVertexCountsAttr().Set(Vt.IntArray.FromNumpy(counts))
+    mesh.GetFaceVertexIndicesAttr().Set(Vt.IntArray.FromNumpy(idx))
+    for t in (1.0, 7.0):
+        mesh.GetPointsAttr().Set(Vt.Vec3fArray.FromNumpy(wave(base, t)), t)
+        mesh.GetVelocitiesAttr().Set(Vt.Vec3fArray.FromNumpy(_f32(np.full((len(base), 3), 0.1 * t))), t)
+    mesh.GetVelocitiesAttr().Set(Sdf.ValueBlock(), 1.5)
+    spray = UsdGeom.Points.Define(stage, "/P")
+    for t in (1.0, 2.0, 3.0, 4.0, 5.0):
+        spray.GetPointsAttr().Set(Vt.Vec3fArray.FromNumpy(_f32(np.arange(12).reshape(4, 3) + t)), t)
+    stage.GetRootLayer().Save()
+    dst, out = str(tmp_path / "x.animz"), str(tmp_path / "slice.usda")
+    encode_file(src, dst, EncodeOptions(lossless=True))
+    with pipeline.open(dst) as reader:
+        write_decoded_stage(reader, out, start=2, stop=4)
+    source, sliced = Usd.Stage.Open(src), Usd.Stage.Open(out)
+    assert (sliced.GetStartTimeCode(), sliced.GetEndTimeCode()) == (2.0, 3.0)
+    for path in ("/M.points", "/M.velocities", "/P.points"):
+        a, b = source.GetAttributeAtPath(path), sliced.GetAttributeAtPath(path)
+        for t in (2.0, 2.5, 3.0):   # the edges exact; between them a lerp of rounded lerps
+            x, y = a.Get(t), b.Get(t)
+            assert (x is None) == (y is None), (path, t)
+            assert x is None or np.allclose(np.asarray(x), np.asarray(y), rtol=0, atol=0 if t != 2.5 else 1e-6), \
+                (path, t)
+    assert sliced.GetAttributeAtPath("/M.points").Get(2.5) is not None
+    assert sliced.GetAttributeAtPath("/M.velocities").Get(2.5) is None
+
+
+def _udim_stage(folder):
+    """A loose stage (not a package) whose shader reads UDIM tiles beside it, ./tex/a.<UDIM>.png."""
+    from pxr import UsdShade
+    from helpers import grid, wave
+    os.makedirs(os.path.join(folder, "tex"))
+    for tile in (1001, 1002):
+        with open(os.path.join(folder, "tex", f"a.{tile}.png"), "wb") as fh:
+            fh.write(b"tile %d" % tile)
+    src = os.path.join(folder, "s.usda")
+    stage = Usd.Stage.CreateNew(src)
+    base, counts, idx = grid(4, 3, ngon=False)
+    mesh = UsdGeom.Mesh.Define(stage, "/W/M")
+    mesh.GetFaceVertexCountsAttr().Set(Vt.IntArray.FromNumpy(counts))
+    mesh.GetFaceVertexIndicesAttr().Set(Vt.IntArray.FromNumpy(idx))
+    for t in TIMES:
+        mesh.GetPointsAttr().Set(Vt.Vec3fArray.FromNumpy(wave(base, t)), t)
+    shader = UsdShade.Shader.Define(stage, "/W/Looks/U")
+    shader.CreateInput("file", Sdf.ValueTypeNames.Asset).Set(Sdf.AssetPath("./tex/a.<UDIM>.png"))
+    stage.GetRootLayer().Save()
+    return src
+
+
+@pytest.mark.parametrize("suffix", [".usdz", ".usdc"])
+def test_a_udim_path_outside_any_package_stays_anchored(tmp_path, suffix):
+    """The UDIM rewrite of a package's paths (previous commit) raised ValueError on a UDIM path
+    that was not inside a package, decoding to .usdz."""
+    src = _udim_stage(str(tmp_path / "src"))
+    out, diff = round_trip(src, str(tmp_path), suffix)
+    assert diff == []
+
+
+def test_a_keep_layers_tree_anchors_a_udim_path_like_any_texture(tmp_path):
+    """--keep-layers anchors asset paths to files it does not store; a UDIM pattern stayed as
+    authored (./tex/a.<UDIM>.png), so a tree decoded into another folder lost its tiles."""
+    src = _udim_stage(str(tmp_path / "src"))
+    out, diff = round_trip(src, str(tmp_path), ".usda", keep_layers=True)
+    assert diff == []
+    layer = Sdf.Layer.FindOrOpen(out)
+    path = layer.GetAttributeAtPath("/W/Looks/U.inputs:file").default.path
+    assert path == os.path.join(str(tmp_path / "src"), "tex", "a.<UDIM>.png")
+
+
+def test_lossless_keeps_nan_points_bit_for_bit_and_the_differ_sees_it(tmp_path):
+    """NaN points (a broken simulation frame) are kept by --lossless; the differ compared them
+    with == and called every sample different."""
+    from helpers import grid, wave
+    src = str(tmp_path / "s.usda")
+    stage = Usd.Stage.CreateNew(src)
+    base, counts, idx = grid(4, 3, ngon=False)
+    mesh = UsdGeom.Mesh.Define(stage, "/M")
+    mesh.GetFaceVertexCountsAttr().Set(Vt.IntArray.FromNumpy(counts))
+    mesh.GetFaceVertexIndicesAttr().Set(Vt.IntArray.FromNumpy(idx))
+    for t in TIMES:
+        p = wave(base, t)
+        p[2] = np.nan
+        mesh.GetPointsAttr().Set(Vt.Vec3fArray.FromNumpy(p), t)
+    stage.GetRootLayer().Save()
+    out, diff = round_trip(src, str(tmp_path), lossless=True)
+    assert diff == []
+    decoded = Usd.Stage.Open(out)
+    decoded.GetAttributeAtPath("/M.points").Set(Vt.Vec3fArray.FromNumpy(wave(base, 9.0)), TIMES[1])
+    assert diff_stages(src, decoded) == [f"/M.points: time sample {TIMES[1]:g} differs"]
+
+
+def _package_with_texture(folder, name, prim, texture, nested=None):
+    """``folder/name.usdz``: a mesh under ``prim``, a shader reading ./tex/``texture`` packed
+    with it, and (``nested``: a usdz path) a prim referencing that package packed inside."""
+    from pxr import UsdShade, UsdUtils
+    from helpers import grid, wave
+    inner = os.path.join(folder, name + "_src")
+    os.makedirs(os.path.join(inner, "tex"))
+    with open(os.path.join(inner, "tex", texture), "wb") as fh:
+        fh.write(f"{name} {texture}".encode())
+    stage = Usd.Stage.CreateNew(os.path.join(inner, "root.usdc"))
+    base, counts, idx = grid(4, 3, ngon=False)
+    mesh = UsdGeom.Mesh.Define(stage, prim + "/M")
+    stage.SetDefaultPrim(stage.GetPrimAtPath(prim))
+    mesh.GetFaceVertexCountsAttr().Set(Vt.IntArray.FromNumpy(counts))
+    mesh.GetFaceVertexIndicesAttr().Set(Vt.IntArray.FromNumpy(idx))
+    for t in TIMES:
+        mesh.GetPointsAttr().Set(Vt.Vec3fArray.FromNumpy(wave(base, t)), t)
+    shader = UsdShade.Shader.Define(stage, prim + "/S")
+    shader.CreateInput("file", Sdf.ValueTypeNames.Asset).Set(Sdf.AssetPath(f"./tex/{texture}"))
+    if nested:
+        os.replace(nested, os.path.join(inner, "inner.usdz"))
+        stage.DefinePrim(prim + "/Nested").GetReferences().AddReference("./inner.usdz")
+    stage.GetRootLayer().Save()
+    package = os.path.join(folder, name + ".usdz")
+    assert UsdUtils.CreateNewUsdzPackage(Sdf.AssetPath(os.path.join(inner, "root.usdc")), package)
+    return package
+
+
+def test_a_texture_of_a_package_inside_the_package_resolves_in_the_decoded_one(tmp_path):
+    """A usdz holding another usdz (a referenced asset) whose shader reads its own texture: the
+    inner package was carried, but the texture's path still named the source package."""
+    folder = str(tmp_path / "src")
+    os.makedirs(folder)
+    src = _package_with_texture(folder, "outer", "/Out", "y.png",
+                                nested=_package_with_texture(folder, "inner", "/In", "x.png"))
+    out, diff = round_trip(src, str(tmp_path), ".usdz")
+    assert diff == []
+    os.rename(src, src + ".moved")
+    stage = Usd.Stage.Open(out)
+    for prim, texture in (("/Out/S", "tex/y.png"), ("/Out/Nested/S", "inner.usdz[tex/x.png]")):
+        asset = stage.GetAttributeAtPath(prim + ".inputs:file").Get()
+        assert os.path.normpath(asset.resolvedPath) == os.path.normpath(f"{out}[{texture}]"), prim
+
+
+def test_an_attribute_empty_at_every_sample_decodes(tmp_path):
+    """Velocities and ids of particles not emitted yet: empty arrays at every one of 4 samples.
+    The chunk (no values, no streams) was written with a time_range its reader did not expand,
+    so the file could not be decoded ('times' is a required property)."""
+    src = str(tmp_path / "s.usda")
+    stage = Usd.Stage.CreateNew(src)
+    spray = UsdGeom.Points.Define(stage, "/P")
+    for t in TIMES:
+        spray.GetPointsAttr().Set(Vt.Vec3fArray(), t)
+        spray.GetVelocitiesAttr().Set(Vt.Vec3fArray(), t)
+        spray.GetIdsAttr().Set(Vt.Int64Array(), t)
+    stage.GetRootLayer().Save()
+    for options in ({}, {"lossless": True}):
+        out, diff = round_trip(src, str(tmp_path), **options)
+        assert diff == []
+        assert Usd.Stage.Open(out).GetAttributeAtPath("/P.velocities").GetTimeSamples() == list(TIMES)
+
+
+def test_a_chunk_of_no_values_with_a_time_range_is_read():
+    """What the earlier writer stored for such a chunk: its times as a time_range."""
+    from pipeline.chunkmeta import compact, expand_times
+    meta = {"track": 0, "first": 0, "count": 4, "vertices": 0, "components": 3, "dtype": "float32",
+            "streams": [], "time_range": [1.0, 1.0]}
+    assert expand_times(meta)["times"] == list(TIMES)
+    full = {k: v for k, v in expand_times(meta).items()}
+    assert compact(full)["times"] == list(TIMES)   # written listed now
+
+
+@pytest.mark.parametrize("name, type_name", [("normals", Sdf.ValueTypeNames.Normal3fArray),
+                                             ("primvars:heat", Sdf.ValueTypeNames.FloatArray)])
+def test_an_attribute_blocked_at_every_sample_is_encoded(tmp_path, name, type_name):
+    """Normals blocked at every sample (an exporter that switched them off): choosing their
+    length bound read the first sample and raised IndexError; the blocks must come back."""
+    from helpers import grid, wave
+    src = str(tmp_path / "s.usda")
+    stage = Usd.Stage.CreateNew(src)
+    base, counts, idx = grid(4, 3, ngon=False)
+    mesh = UsdGeom.Mesh.Define(stage, "/M")
+    mesh.GetFaceVertexCountsAttr().Set(Vt.IntArray.FromNumpy(counts))
+    mesh.GetFaceVertexIndicesAttr().Set(Vt.IntArray.FromNumpy(idx))
+    attr = mesh.GetPrim().CreateAttribute(name, type_name)
+    for t in TIMES:
+        mesh.GetPointsAttr().Set(Vt.Vec3fArray.FromNumpy(wave(base, t)), t)
+        attr.Set(Sdf.ValueBlock(), t)
+    stage.GetRootLayer().Save()
+    out, diff = round_trip(src, str(tmp_path))
+    assert diff == []
+    decoded_stage = Usd.Stage.Open(out)
+    decoded = decoded_stage.GetAttributeAtPath(f"/M.{name}")
+    assert decoded.GetTimeSamples() == list(TIMES) and all(decoded.Get(t) is None for t in TIMES)
+
+
+def _fluid(path):
+    """A fluid's surface as simulators write it: no points and no faces for the first frames,
+    then a mesh (time-sampled topology), its normals empty while it is."""
+    from helpers import grid, wave
+    stage = Usd.Stage.CreateNew(path)
+    base, counts, idx = grid(4, 3, ngon=False)
+    mesh = UsdGeom.Mesh.Define(stage, "/Fluid")
+    for t in (1.0, 2.0, 3.0, 4.0, 5.0, 6.0):
+        empty = t <= 3.0
+        mesh.GetPointsAttr().Set(Vt.Vec3fArray() if empty else Vt.Vec3fArray.FromNumpy(wave(base, t)), t)
+        mesh.GetFaceVertexCountsAttr().Set(Vt.IntArray() if empty else Vt.IntArray.FromNumpy(counts), t)
+        mesh.GetFaceVertexIndicesAttr().Set(Vt.IntArray() if empty else Vt.IntArray.FromNumpy(idx), t)
+        mesh.GetNormalsAttr().Set(Vt.Vec3fArray() if empty else Vt.Vec3fArray.FromNumpy(
+            _f32(np.tile([0.0, 0.0, 1.0], (len(base), 1)))), t)
+    stage.GetRootLayer().Save()
+    return path
+
+
+@pytest.mark.parametrize("options", [{}, {"lossless": True}, {"effort": "fast"}])
+def test_a_mesh_with_no_points_for_a_while_is_encoded(tmp_path, options):
+    """An interval of a mesh's frames with no points raised IndexError in the key coder (a
+    forest of no vertices has no roots) and in the cut search, and a lossy one wrote bytes
+    for an inter stream of no values, which the reader refused."""
+    src = _fluid(str(tmp_path / "s.usda"))
+    out, diff = round_trip(src, str(tmp_path), **options)
+    assert diff == []
+    stage = Usd.Stage.Open(out)
+    assert len(stage.GetAttributeAtPath("/Fluid.points").Get(2.0)) == 0
+    assert len(stage.GetAttributeAtPath("/Fluid.points").Get(5.0)) == 12
+
+
+def test_verify_against_the_source_of_a_mesh_with_no_points_for_a_while(tmp_path):
+    """verify --source took the max error of a frame of no points: an internal error."""
+    import subprocess
+    import sys
+    src = _fluid(str(tmp_path / "s.usda"))
+    dst = str(tmp_path / "x.animz")
+    encode_file(src, dst, EncodeOptions(tolerance=TOL))
+    done = subprocess.run([sys.executable, "-m", "pipeline.cli", "verify", dst, "--source", src],
+                          capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
+    assert "/Fluid: max error against the source" in done.stdout and "<= tolerance 0.001" in done.stdout
