@@ -16,12 +16,24 @@ def atomic_output(path: str, keep_suffix: bool = True):
         yield tmp
         os.replace(tmp, path)
     except OSError as exc:
-        if tmp in (exc.filename, exc.filename2):  # the user named ``path``; the temporary is ours
-            raise OSError(exc.errno, exc.strerror or str(exc), path) from exc
-        raise
+        named = naming(exc, tmp, path)
+        if named is exc:
+            raise
+        raise named from exc
     finally:
         if os.path.exists(tmp):
             os.unlink(tmp)
+
+
+def naming(exc: OSError, tmp: str, path: str) -> OSError:
+    """``exc`` as the user should read it: about ``path``, the output they named, where it was
+    about our temporary ``tmp`` (its file name or its message), or about no file at all (a full
+    disk: EFBIG, ENOSPC, a short write)."""
+    if tmp in (exc.filename, exc.filename2) or exc.filename is None and tmp not in str(exc) and path not in str(exc):
+        return OSError(exc.errno, exc.strerror or f"write failed ({exc})", path)
+    if exc.filename is None and tmp in str(exc):
+        return OSError(str(exc).replace(tmp, path))
+    return exc
 
 
 def remove_stale(folder: str, pid_of, remove) -> None:

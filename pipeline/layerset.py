@@ -148,7 +148,7 @@ def stored_layer(source: SourceLayer, by_real: dict, compressed: dict, shared: l
     for track in shared:
         for name in TOPOLOGY_ATTRS:
             copy.GetAttributeAtPath(Sdf.Path(track).AppendProperty(name)).ClearDefaultValue()
-    return exported_bytes(copy, "layer.usdc", f"USD could not write the stored copy of {source.name}")
+    return exported_bytes(copy, "layer.usdc", f"the stored copy of {source.name}")
 
 
 def _asset_path(source: SourceLayer, path: str, by_real: dict) -> str:

@@ -10,7 +10,7 @@ import posixpath
 import shutil
 import tempfile
 
-from pipeline.atomic import atomic_output, remove_stale
+from pipeline.atomic import atomic_output, naming, remove_stale
 from stages.errors import ConfigError, FormatError
 
 
@@ -89,7 +89,11 @@ def write_layer_tree(reader, out_path: str, progress=None) -> int:
             rel = root_name if name == names[0] else name
             target = os.path.join(tmp, *rel.split("/"))
             os.makedirs(os.path.dirname(target), exist_ok=True)
-            written += write_decoded_stage(LayerView(reader, name), target, progress=progress)
+            try:
+                written += write_decoded_stage(LayerView(reader, name), target, progress=progress)
+            except OSError as exc:   # about the layer's place, not our temporary folder
+                place = out_path if package or rel == root_name else os.path.join(os.path.dirname(out_path), *rel.split("/"))
+                raise naming(exc, target, place) from exc
             files.append((rel, target))
         if package:
             with atomic_output(out_path) as tmp_out:

@@ -67,7 +67,7 @@ def write_package(layer, out_path: str, assets: list, root_name: str) -> None:
     from pipeline.usdio import exported_bytes
     names = {meta["source"]: meta["name"] for meta, _ in assets}
     UsdUtils.ModifyAssetPaths(layer, lambda path: names.get(path, path))
-    files = [(root_name, exported_bytes(layer, root_name, f"USD could not write {out_path}"))]  # the root first
+    files = [(root_name, exported_bytes(layer, root_name, out_path))]  # the root first
     write_usdz(out_path, files + [(meta["name"], body) for meta, body in assets])
 
 

@@ -10,6 +10,7 @@ without the original assets.
 from __future__ import annotations
 
 import os
+import re
 import tempfile
 
 import numpy as np
@@ -60,13 +61,15 @@ def strip_animated(stage, attr_paths: set, shared_topology_tracks=(), blocked: d
     return exported_bytes(flat, "static.usdc")
 
 
-def exported_bytes(layer, file_name: str, failure: str | None = None) -> bytes:
+def exported_bytes(layer, file_name: str, what: str | None = None) -> bytes:
     """The bytes of ``layer`` exported as ``file_name`` (its format from the suffix) in a
-    temporary folder; ``failure``: the OSError's message when USD cannot write it."""
+    temporary folder; ``what``: what the OSError names when USD cannot write it (None: no check)."""
     with tempfile.TemporaryDirectory(prefix="animz-") as tmp:
         path = os.path.join(tmp, file_name)
-        if not layer.Export(path) and failure is not None:
-            raise OSError(failure)
+        if what is None:
+            layer.Export(path)
+        else:
+            usd_write(lambda: layer.Export(path), what)
         with open(path, "rb") as fh:
             return fh.read()
 
@@ -284,11 +287,17 @@ def usd_write(write, out_path: str):
 
     try:
         result = write()
-    except Tf.ErrorException:
-        result = False
+    except Tf.ErrorException as exc:
+        raise OSError(f"USD could not write {out_path}{_why(exc)}") from None
     if result is False or result is None:
         raise OSError(f"USD could not write {out_path}")
     return result
+
+
+def _why(exc) -> str:
+    """The OS's reason in a Tf error's text ("... writing file: No space left on device'"), if any."""
+    found = re.search(r"writing file: ([^'\n]+)'", str(exc))
+    return f" ({found.group(1)})" if found else ""
 
 
 class _Saver:
@@ -300,8 +309,7 @@ class _Saver:
     def wrote(self, nbytes: int) -> None:
         self.pending += nbytes
         if self.layer is not None and self.pending >= SAVE_EVERY:
-            if not self.layer.Save():
-                raise OSError(f"USD could not write {self.layer.realPath}")
+            usd_write(self.layer.Save, self.layer.realPath)   # the temporary: atomic_output names the output
             self.pending = 0
 
 

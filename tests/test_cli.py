@@ -94,6 +94,47 @@ def test_errors_are_one_line_and_leave_nothing(tmp_path, sample_animz, args, nee
     assert set(os.listdir(tmp_path)) == before
 
 
+def run_on_a_full_disk(*args, limit=8192):
+    """``animz ARGS`` with every file write failing past ``limit`` bytes, as on a full disk."""
+    import resource
+
+    def small_files():
+        resource.setrlimit(resource.RLIMIT_FSIZE, (limit, limit))
+    env = {**os.environ, "PYTHONDONTWRITEBYTECODE": "1"}   # nothing of ours may write before the CLI runs
+    return subprocess.run(ANIMZ + [str(a) for a in args], capture_output=True, text=True, env=env,
+                          preexec_fn=small_files)
+
+
+@pytest.mark.parametrize("args,output", [
+    (["decode", "{animz}", "-o", "{tmp}/d.usdc"], "d.usdc"),
+    (["decode", "{animz}", "-o", "{tmp}/d.usda"], "d.usda"),
+    (["decode", "{animz}", "-o", "{tmp}/d.usdz"], "d.usdz"),        # was a multi-line internal error
+    (["frame", "{animz}", "3", "--track", "/World/Character/Body", "-o", "{tmp}/f.npy"], "f.npy"),  # was numpy's
+    (["frame", "{animz}", "3", "--track", "/World/Character/Body", "-o", "{tmp}/f.obj"], "f.obj"),  # no name
+    (["frame", "{animz}", "3", "--track", "/World/Character/Body", "-o", "{tmp}/f.usda"], "f.usda"),
+    (["render", SAMPLE, "-o", "{tmp}/r.png"], "r.png"),
+])
+def test_a_full_disk_is_one_line_naming_the_output(tmp_path, sample_animz, args, output):
+    r = run_on_a_full_disk(*[a.format(tmp=tmp_path, animz=sample_animz[0]) for a in args])
+    lines = r.stderr.strip().splitlines()
+    assert r.returncode == 1 and len(lines) == 1 and lines[0].startswith("animz: error:"), r.stderr
+    assert str(tmp_path / output) in lines[0] and ".tmp-" not in lines[0], lines[0]
+    assert os.listdir(tmp_path) == []
+
+
+def test_an_import_on_a_full_disk_is_one_line(tmp_path):
+    folder = tmp_path / "objs"
+    folder.mkdir()
+    for k in range(3):
+        rows = [f"v {x} {y} {k * 0.1}" for x in range(30) for y in range(30)]
+        (folder / f"f{k}.obj").write_text("\n".join(rows + ["f 1 2 31", "f 2 32 31"]) + "\n")
+    out = tmp_path / "o.usdc"
+    r = run_on_a_full_disk("import", folder, "-o", out)
+    lines = r.stderr.strip().splitlines()
+    assert r.returncode == 1 and len(lines) == 1 and f"USD could not write {out}" in lines[0], r.stderr
+    assert sorted(os.listdir(tmp_path)) == ["objs"]
+
+
 def test_usage_errors_exit_2(tmp_path):
     r = run("encode", SAMPLE, "-o", str(tmp_path / "o.txt"))
     assert r.returncode == 2 and "animz" in r.stderr

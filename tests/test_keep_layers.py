@@ -279,6 +279,16 @@ def test_a_failed_decode_leaves_no_part_of_the_tree(tree, tmp_path, monkeypatch)
     assert len(calls) == 3 and os.listdir(out.parent) == []
 
 
+def test_a_full_disk_names_the_layer_not_the_temporary_tree(tree, tmp_path):
+    from test_cli import run_on_a_full_disk
+    out = tmp_path / "t" / "shot.usda"
+    done = run_on_a_full_disk("decode", tree["dst"], "-o", out, "-q", limit=4096)
+    lines = done.stderr.strip().splitlines()
+    assert done.returncode == 1 and len(lines) == 1 and lines[0].startswith("animz: error:"), done.stderr
+    assert str(out.parent) in lines[0] and ".animz-tree-" not in lines[0], lines[0]
+    assert os.listdir(out.parent) == []
+
+
 def test_run_configs_carry_keep_layers(tmp_path):
     from pipeline.batch import OPTION_KEYS, load_config
     config = tmp_path / "run.json"

@@ -10,8 +10,10 @@ def write_animated_meshes(output: str, meshes: list, fps: float, up_axis: str = 
     """``meshes``: dicts with path, face_counts, face_indices and frames (iterable of (time, points))."""
     from pxr import Sdf, Usd, UsdGeom, Vt
 
+    from pipeline.usdio import usd_write
+
     with atomic_output(output) as tmp:
-        stage = Usd.Stage.CreateNew(tmp)
+        stage = usd_write(lambda: Usd.Stage.CreateNew(tmp), output)
         stage.SetTimeCodesPerSecond(fps)
         stage.SetFramesPerSecond(fps)
         UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y if up_axis == "Y" else UsdGeom.Tokens.z)
@@ -35,5 +37,5 @@ def write_animated_meshes(output: str, meshes: list, fps: float, up_axis: str = 
             stage.SetEndTimeCode(last)
         root = stage.GetPrimAtPath(Sdf.Path(meshes[0]["path"]).GetPrefixes()[0])
         stage.SetDefaultPrim(root)
-        stage.GetRootLayer().Save()
+        usd_write(stage.GetRootLayer().Save, output)
         del stage  # release the layer before the rename
