@@ -284,7 +284,29 @@ def _decode_tree(reader, output, frame_range, quiet):
     click.echo(f"{output}: {n} frames in {len(reader.tracks)} track(s), {len(layer_names(reader))} layers")
 
 
-@main.command()
+class NegativeTimeCommand(click.Command):
+    """A command whose positional time code may be negative (``frame shot.animz -12``): click
+    reads ``-12`` as an unknown option. Such a token, unless it is an option's value or follows
+    ``--``, reaches click with a leading space, which is no option and which ``float`` ignores."""
+
+    def parse_args(self, ctx, args):
+        valued = {name for p in self.params if isinstance(p, click.Option) and not p.is_flag for name in p.opts}
+        out = []
+        for a in args:
+            free = "--" not in out and not (out and out[-1] in valued)
+            out.append(f" {a}" if free and a.startswith("-") and _is_number(a) else a)
+        return super().parse_args(ctx, out)
+
+
+def _is_number(text: str) -> bool:
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True
+
+
+@main.command(cls=NegativeTimeCommand)
 @click.argument("input_path", metavar="IN.animz", type=click.Path(dir_okay=False))
 @click.argument("time", type=float)
 @click.option("--track", help="Prim path of the mesh (needed when the file has several).")

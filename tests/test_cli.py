@@ -53,6 +53,23 @@ def test_frame_exports(sample_animz, tmp_path, ext):
         assert os.path.getsize(dst) > 1000
 
 
+@pytest.mark.parametrize("time", ["-3", "-2.5", "-1e1"])
+def test_frame_at_a_negative_time_code(sample_animz, time):
+    """A negative TIME is a time code, not an unknown option (it was "No such option '-3'")."""
+    import pipeline
+    out, _ = sample_animz
+    r = run("frame", out, time, "--track", "/World/Flag", "--json")
+    assert r.returncode == 0, r.stderr
+    got = json.loads(r.stdout)
+    assert got["time"] == float(time)
+    with pipeline.open(out) as reader:   # before the first frame: held, as UsdAttribute.Get
+        assert np.array_equal(np.asarray(got["values"], np.float32), reader.frame(float(time), "/World/Flag"))
+        assert np.array_equal(reader.frame(float(time), "/World/Flag"), reader.frame(1, "/World/Flag"))
+    assert run("frame", out, "-3", "--exact", "--track", "/World/Flag", "--json").returncode == 1
+    typo = run("frame", out, "5", "--trak", "/World/Flag", "--json")   # options are still checked
+    assert typo.returncode == 2 and "No such option '--trak'" in typo.stderr
+
+
 def test_decode_range(sample_animz, tmp_path):
     from pxr import Usd
     out, _ = sample_animz
