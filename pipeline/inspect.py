@@ -216,8 +216,11 @@ def _verify_points(reader, src, prefix: str, out: dict) -> None:
                     out["violations"].append(f"{name}: frame {frame.time:g} not bit exact")
                 continue
             worst = max(worst, float(np.linalg.norm(dec.astype(np.float64) - frame.points, axis=1).max()))
+        if mode.get("interpolate"):   # the paper's scheme has no bound: its tolerance only quantises the keys
+            out["tracks"].append({"path": name, "max_error": worst, "tolerance": None, "unbounded": True})
+            continue
         out["tracks"].append({"path": name, "max_error": worst, "tolerance": tolerance})
-        if tolerance is not None and worst > tolerance and not mode.get("interpolate"):
+        if tolerance is not None and worst > tolerance:
             out["violations"].append(f"{name}: max error {worst:g} > tolerance {tolerance:g}")
 
 

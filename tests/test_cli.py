@@ -178,6 +178,19 @@ def test_verify_against_the_source(sample_animz, tmp_path):
     assert r.returncode == 1 and "missing" in r.stdout
 
 
+def test_verify_does_not_claim_a_bound_for_an_interpolate_file(tmp_path):
+    """--mode interpolate has no error bound: verify --source printed "max error 0.81 <= tolerance
+    0.001" (and "tolerance": 0.001 in its JSON) over errors far above it."""
+    out = str(tmp_path / "i.animz")
+    assert run("encode", SAMPLE, "-o", out, "--mode", "interpolate", "--tolerance", "1e-3", "-q").returncode == 0
+    r = run("verify", out, "--source", SAMPLE, "--json")
+    tracks = json.loads(r.stdout)["against_source"]["tracks"]
+    assert r.returncode == 0 and any(t["max_error"] > 1e-3 for t in tracks)
+    assert all(t["tolerance"] is None and t["unbounded"] for t in tracks)
+    text = run("verify", out, "--source", SAMPLE).stdout
+    assert "<= tolerance" not in text and text.count("no error bound") == 2, text
+
+
 def test_new_options_refuse_bad_values(tmp_path):
     r = run("bench", "--only", "nosuch", "-o", str(tmp_path / "b"))
     assert r.returncode == 2 and "unknown sequence nosuch" in r.stderr and not (tmp_path / "b").exists()
