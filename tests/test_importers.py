@@ -63,6 +63,51 @@ def test_bad_gltf_is_refused(tmp_path):
         import_any(str(p), str(tmp_path / "o.usdc"))
     assert not (tmp_path / "o.usdc").exists()
 
+def write_morph_triangle(path, indices=(0, 1, 2), mesh=0, sampler=0):
+    """A .gltf of one triangle whose one morph target is animated over a second."""
+    import base64
+    import json
+    positions = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0]], np.float32)
+    blob = b"".join([positions.tobytes(), np.ones((3, 3), np.float32).tobytes(),
+                     np.array(indices, np.uint16).tobytes() + b"\0\0", np.array([0, 1], np.float32).tobytes(),
+                     np.array([0, 1], np.float32).tobytes()])
+    views = [{"buffer": 0, "byteOffset": o, "byteLength": n} for o, n in ((0, 36), (36, 36), (72, 6), (80, 8), (88, 8))]
+    acc = [{"bufferView": 0, "componentType": 5126, "count": 3, "type": "VEC3", "min": [0, 0, 0], "max": [1, 1, 0]},
+           {"bufferView": 1, "componentType": 5126, "count": 3, "type": "VEC3"},
+           {"bufferView": 2, "componentType": 5123, "count": 3, "type": "SCALAR"},
+           {"bufferView": 3, "componentType": 5126, "count": 2, "type": "SCALAR", "min": [0], "max": [1]},
+           {"bufferView": 4, "componentType": 5126, "count": 2, "type": "SCALAR"}]
+    doc = {"asset": {"version": "2.0"}, "scene": 0, "scenes": [{"nodes": [0]}], "nodes": [{"mesh": mesh}],
+           "meshes": [{"primitives": [{"attributes": {"POSITION": 0}, "indices": 2, "targets": [{"POSITION": 1}]}],
+                       "weights": [0]}],
+           "animations": [{"channels": [{"sampler": sampler, "target": {"node": 0, "path": "weights"}}],
+                           "samplers": [{"input": 3, "output": 4}]}],
+           "accessors": acc, "bufferViews": views,
+           "buffers": [{"byteLength": len(blob),
+                        "uri": "data:application/octet-stream;base64," + base64.b64encode(blob).decode()}]}
+    path.write_text(json.dumps(doc))
+    return str(path)
+
+
+def test_a_valid_gltf_imports(tmp_path):
+    report = import_any(write_morph_triangle(tmp_path / "ok.gltf"), str(tmp_path / "o.usdc"), fps=4)
+    assert report == {"tracks": 1, "vertices": 3, "faces": 1, "frames": 5}
+    frames = list(UsdMeshReader(str(tmp_path / "o.usdc")).frames("/Scene/mesh0_0"))
+    assert np.allclose(frames[-1].points, [[1, 1, 1], [2, 1, 1], [1, 2, 1]])  # the target at weight 1
+
+
+@pytest.mark.parametrize("broken,needle", [
+    ({"mesh": 3}, "not a valid glTF file"),        # a node's mesh that does not exist (was an IndexError)
+    ({"sampler": 2}, "not a valid glTF file"),     # a channel's sampler that does not exist
+    ({"indices": (0, 1, 7)}, "face index out of range for 3 vertices"),   # was written, a broken mesh
+])
+def test_a_malformed_gltf_is_an_input_error(tmp_path, broken, needle):
+    src = write_morph_triangle(tmp_path / "bad.gltf", **broken)
+    with pytest.raises(InputError, match=needle):
+        import_any(src, str(tmp_path / "o.usdc"))
+    assert not (tmp_path / "o.usdc").exists()
+
+
 
 GLTF_EXPECTED = [  # file, animation, vertices, triangles, frames (../shared/data/README.md)
     ("gltf-fox/Fox.glb", "Survey", 1728, 576, 103),

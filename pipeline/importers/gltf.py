@@ -135,6 +135,13 @@ def _usd_name(text: str, fallback: str) -> str:
 
 
 def import_gltf(source: str, output: str, animation=None, fps: float = 30.0) -> dict:
+    try:
+        return _import_gltf(source, output, animation, fps)
+    except (IndexError, KeyError, TypeError, AttributeError) as exc:  # a reference to nothing, a missing part
+        raise InputError(f"{source}: not a valid glTF file ({type(exc).__name__}: {str(exc)[:100]})") from None
+
+
+def _import_gltf(source: str, output: str, animation, fps: float) -> dict:
     g = Gltf(source)
     doc = g.doc
     anim = doc.animations[_pick_animation(g, animation)]
@@ -173,6 +180,8 @@ def import_gltf(source: str, output: str, animation=None, fps: float = 30.0) -> 
             base = g.accessor(prim.attributes.POSITION).astype(np.float64)
             idx = g.accessor(prim.indices).ravel().astype(np.int64) if prim.indices is not None \
                 else np.arange(base.shape[0])
+            if idx.size and (idx.min() < 0 or idx.max() >= base.shape[0]):
+                raise InputError(f"{source}: mesh {node.mesh}: a face index out of range for {base.shape[0]} vertices")
             targets = [g.accessor(t["POSITION"]).astype(np.float64) if isinstance(t, dict)
                        else g.accessor(t.POSITION).astype(np.float64) for t in (prim.targets or [])]
             joints = weights = None
