@@ -13,7 +13,7 @@ from pipeline import __version__
 from pipeline.choices import EFFORTS, MODES, PREDICTORS
 from pipeline.streams import QUANTIZERS, find_codec
 from pipeline.summary import ratio
-from stages.errors import AnimzError, FrameNotFoundError, IncompleteFileError
+from stages.errors import AnimzError, FrameNotFoundError, IncompleteFileError, InputError
 
 
 class AnimzGroup(click.Group):
@@ -463,7 +463,7 @@ def paper(data_dir, out_dir, no_render):
               help="Motion segmentation: second keyframe (default: 10 frames later, or the last).")
 @click.option("--segmentation", type=click.Choice(["motion-8-4", "motion-6-4", "spatial", "topology"]),
               default="motion-8-4", show_default=True)
-@click.option("--parts", type=int, help="Number of segments (spatial clusters; motion: merge down to).")
+@click.option("--parts", type=click.IntRange(1, None), help="Number of segments (spatial clusters; motion: merge down to).")
 @click.option("--error-from", type=click.Path(dir_okay=False),
               help="An .animz of SOURCE: draw the per-vertex error heat map instead (blue 0, red = tolerance).")
 def render(source, output, track, time_code, to_time, segmentation, parts, error_from):
@@ -479,7 +479,21 @@ def render(source, output, track, time_code, to_time, segmentation, parts, error
     if info is None:
         raise AnimzError(f"{source}: no animated mesh {track!r}")
     times = list(info.times)
-    i = times.index(time_code) if time_code in times else 0
+
+    def authored(t, default: int) -> int:   # another time drew the default one, and said nothing
+        if t is None:
+            return default
+        if t not in times:
+            raise FrameNotFoundError(f"{source}: {info.path} has no frame at time {t:g} "
+                                     f"(authored times {times[0]:g}..{times[-1]:g}; render draws authored frames)")
+        return times.index(t)
+
+    def same_count(a, b, where: str) -> None:
+        if a.shape != b.shape:
+            raise InputError(f"{source}: {info.path} has {len(a)} points at {times[i]:g} but {len(b)} {where}; "
+                             f"they cannot be compared vertex by vertex")
+
+    i = authored(time_code, 0)
     frames = {f.time: f for f in reader.frames(info.path, i, i + 1)}
     first = frames[times[i]]
     if error_from:
@@ -487,14 +501,16 @@ def render(source, output, track, time_code, to_time, segmentation, parts, error
         with pl.open(error_from) as r:
             decoded = r.frame(times[i], track=info.path)
             chunk = next(c for c in r.chunks(info.path) if times[i] in c.times)
+        same_count(first.points, decoded, f"in {error_from}")
         step = (find_codec(chunk.ref.meta, QUANTIZERS) or {}).get("step")
         errors = np.linalg.norm(decoded.astype(np.float64) - first.points, axis=1)
         vmax = step * np.sqrt(3) / 2 if step else max(errors.max(), 1e-30)
         rd.render_error(first.points, first.topology, errors, vmax, output)
         click.echo(f"{output}: error heat map at t={times[i]:g}, max {errors.max():.3g}")
         return
-    j = times.index(to_time) if to_time in times else min(i + 10, len(times) - 1)
+    j = authored(to_time, min(i + 10, len(times) - 1))
     second = next(reader.frames(info.path, j, j + 1))
+    same_count(first.points, second.points, f"at {times[j]:g} (--to)")
     labels = rd.segment_labels(first.points, second.points, first.topology, segmentation, parts)
     rd.render_segmentation(first.points, first.topology, labels, output)
     click.echo(f"{output}: {int(labels.max()) + 1} segments ({segmentation}) at t={times[i]:g}")

@@ -105,3 +105,31 @@ def test_segmentation_and_heat_map_pictures(tmp_path):
     assert r.returncode == 0, r.stderr
     assert "error heat map" in r.stdout
     assert len(np.unique(read_png(heat).reshape(-1, 3), axis=0)) > 20
+
+
+def test_render_refuses_what_it_would_draw_wrongly(tmp_path):
+    """A time that is not authored drew the first frame ("at t=1", exit 0); --parts below 1 and a
+    vertex count that differs between the two frames or from --error-from's were internal errors."""
+    from helpers import make_stage
+    out = tmp_path / "r.png"
+
+    def render(*args):
+        return subprocess.run(CLI + ["render", *map(str, args), "-o", str(out)], capture_output=True, text=True)
+    for args, code, needle in [((SAMPLE, "--time", "40.5"), 1, "no frame at time 40.5 (authored times 1..80"),
+                               ((SAMPLE, "--time", "40", "--to", "33.3"), 1, "no frame at time 33.3"),
+                               ((SAMPLE, "--parts", "-3", "--segmentation", "spatial"), 2, "--parts")]:
+        r = render(*args)
+        assert r.returncode == code and r.stderr.startswith("animz: error:") and needle in r.stderr, r.stderr
+        assert len(r.stderr.strip().splitlines()) == 1 and not out.exists()
+    small, large = make_stage(str(tmp_path / "s.usdc"), tracks=1, nx=4, ny=3), make_stage(str(tmp_path / "l.usdc"), tracks=1)
+    enc = tmp_path / "l.animz"
+    subprocess.run(CLI + ["encode", large, "-o", str(enc), "-q", "--tolerance", "1e-3"], check=True)
+    r = render(small, "--error-from", enc)
+    from pxr import Usd
+    stages = [Usd.Stage.Open(p) for p in (small, large)]
+    count = [len(s.GetAttributeAtPath("/Root/Mesh0.points").Get(1)) for s in stages]
+    assert count[0] != count[1]
+    assert r.returncode == 1 and f"has {count[0]} points at 1 but {count[1]} in" in r.stderr, r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1 and not out.exists()
+    r = render(SAMPLE, "--time", "40", "--to", "43")
+    assert r.returncode == 0 and "at t=40" in r.stdout, r.stderr
