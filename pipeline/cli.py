@@ -374,7 +374,8 @@ def info(input_path, as_json):
                + f"{report['layer_bytes']:,} bytes"
                + (f"; packaged files: {', '.join(a['name'] for a in report['assets'])}" if report["assets"] else ""))
     for t in report["tracks"]:
-        click.echo(f"  {t['path']}: {t['frames']} frames (times {t['t0']:g}..{t['t1']:g}), "
+        span = f"times {t['t0']:g}..{t['t1']:g}" if t["frames"] else "none readable"
+        click.echo(f"  {t['path']}: {t['frames']} frames ({span}), "
                    f"{vertices_text(t['vertex_runs'])}, {t['chunks']} chunks, {t['bytes']:,} bytes, "
                    f"{_bits(t['bits_per_vertex_frame'])}")
     for a in report["attributes"]:

@@ -28,8 +28,8 @@ def describe(path: str) -> dict:
             vf = sum(c.ref.meta["vertices"] * c.ref.meta["count"] for c in chunks)
             tracks.append({
                 "path": name, "frames": int(times.size),
-                "t0": float(times[0]) if times.size else 0.0,
-                "t1": float(times[-1]) if times.size else 0.0,
+                "t0": float(times[0]) if times.size else None,    # no frame (a cut file): no time, not 0
+                "t1": float(times[-1]) if times.size else None,
                 "vertices": chunks[-1].ref.meta["vertices"] if chunks else 0,
                 "vertex_runs": runs,
                 "vertices_min": min((r["vertices"] for r in runs), default=0),

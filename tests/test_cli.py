@@ -191,6 +191,23 @@ def test_verify_does_not_claim_a_bound_for_an_interpolate_file(tmp_path):
     assert "<= tolerance" not in text and text.count("no error bound") == 2, text
 
 
+def test_info_gives_no_times_for_a_track_cut_before_its_first_chunk(sample_animz, tmp_path):
+    """info said "0 frames (times 0..0)" and "t0": 0.0 for a track with no readable frame: no time is 0."""
+    from pipeline.container import KIND_CHUNK, ContainerFile
+    out, _ = sample_animz
+    with ContainerFile(out) as f:
+        first = min((r for r in f.records if r.kind == KIND_CHUNK), key=lambda r: r.offset)
+    path = tmp_path / "cut.animz"
+    path.write_bytes(open(out, "rb").read()[:first.end + 5])
+    tracks = json.loads(run("info", str(path), "--json").stdout)["tracks"]
+    empty = [t for t in tracks if t["frames"] == 0]
+    assert empty and len(empty) < len(tracks)
+    assert all(t["t0"] is None and t["t1"] is None for t in empty)
+    assert all(t["t0"] == 1.0 for t in tracks if t["frames"])
+    text = run("info", str(path)).stdout
+    assert f"{empty[0]['path']}: 0 frames (none readable)" in text and "times 0..0" not in text, text
+
+
 def test_new_options_refuse_bad_values(tmp_path):
     r = run("bench", "--only", "nosuch", "-o", str(tmp_path / "b"))
     assert r.returncode == 2 and "unknown sequence nosuch" in r.stderr and not (tmp_path / "b").exists()
