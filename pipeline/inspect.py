@@ -117,6 +117,10 @@ def verify_against_source(path: str, source: str) -> dict:
             else:   # --keep-layers files keep transforms in their layers, as authored
                 _verify_stored_ops(reader, reader.tree_layer_bytes(prefix[:-1]), animated_ops(src.stage),
                                    out["violations"])
+        checked = {t["path"] for t in out["tracks"]} | {a["path"] for a in out["attributes"]}
+        for name in reader.tracks + reader.attributes:   # what the source cannot vouch for is not fine
+            if name not in checked:
+                out["violations"].append(f"{name}: in {path}, not in the source (not checked)")
     return out
 
 
@@ -203,7 +207,9 @@ def _verify_points(reader, src, prefix: str, out: dict) -> None:
             continue
         worst, tolerance = 0.0, mode.get("tolerance")
         times = set(float(t) for t in reader.times(name))
+        extra = set(times)
         for frame in src.frames(info.path):
+            extra.discard(frame.time)
             if tolerance is None and "relative_tolerance" in mode:
                 span = np.ptp(frame.points.astype(np.float64), axis=0)
                 tolerance = mode["relative_tolerance"] * float(np.linalg.norm(span))
@@ -216,6 +222,9 @@ def _verify_points(reader, src, prefix: str, out: dict) -> None:
                     out["violations"].append(f"{name}: frame {frame.time:g} not bit exact")
                 continue
             worst = max(worst, float(np.linalg.norm(dec.astype(np.float64) - frame.points, axis=1).max()))
+        if extra:
+            out["violations"].append(f"{name}: frame {min(extra):g} in {path}, not in the source "
+                                     f"({len(extra)} such frames)")
         if mode.get("interpolate"):   # the paper's scheme has no bound: its tolerance only quantises the keys
             out["tracks"].append({"path": name, "max_error": worst, "tolerance": None, "unbounded": True})
             continue
@@ -252,6 +261,10 @@ def _verify_attributes(reader, src, violations: list, prefix: str = "") -> list:
             worst = max(worst, error_in_own_terms(info["kind"], values, got))
             if lengths:
                 worst_length = max(worst_length, _length_error(values, got))
+        else:
+            extra = next(decoded, None)
+            if extra is not None:
+                violations.append(f"{name}: sample {extra[0]:g} in {reader.path}, not in the source")
         row = {"path": name, "kind": info["kind"], "bound": info["bound"], "max_error": worst}
         rows.append(row)
         if worst > limit:

@@ -208,6 +208,23 @@ def test_info_gives_no_times_for_a_track_cut_before_its_first_chunk(sample_animz
     assert f"{empty[0]['path']}: 0 frames (none readable)" in text and "times 0..0" not in text, text
 
 
+def test_verify_against_a_source_that_lacks_part_of_the_file_fails(tmp_path):
+    """A source with fewer meshes or frames than the file passed ("0 bad", exit 0): what it
+    lacks was never checked. Now each is a violation."""
+    from helpers import make_stage
+    out = str(tmp_path / "m.animz")
+    full = make_stage(str(tmp_path / "full.usdc"), frames=12, tracks=2)
+    assert run("encode", full, "-o", out, "--tolerance", "1e-3", "-q").returncode == 0
+    assert run("verify", out, "--source", full).returncode == 0
+    one = make_stage(str(tmp_path / "one.usdc"), frames=12, tracks=1)
+    r = run("verify", out, "--source", one)
+    assert r.returncode == 1 and "BAD /Root/Mesh1: in " in r.stdout and "not in the source" in r.stdout, r.stdout
+    short = make_stage(str(tmp_path / "short.usdc"), frames=8, tracks=2)
+    r = run("verify", out, "--source", short, "--json")
+    bad = json.loads(r.stdout)["bad"]
+    assert r.returncode == 1 and any(b.startswith("/Root/Mesh0: frame 9 in ") and "4 such frames" in b for b in bad), bad
+
+
 def test_new_options_refuse_bad_values(tmp_path):
     r = run("bench", "--only", "nosuch", "-o", str(tmp_path / "b"))
     assert r.returncode == 2 and "unknown sequence nosuch" in r.stderr and not (tmp_path / "b").exists()
