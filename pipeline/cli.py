@@ -268,7 +268,7 @@ def _warn(message: str) -> None:
 
 def _decode_tree(reader, output, frame_range, quiet):
     """A keep-layers file: every stored layer written back beside the root (or into one usdz)."""
-    from pipeline.layertree import layer_names, write_layer_tree
+    from pipeline.layertree import layer_names, missing_layers, write_layer_tree
 
     if frame_range is not None:
         raise click.BadParameter("a --keep-layers file holds each layer's samples in that layer's own time "
@@ -280,7 +280,9 @@ def _decode_tree(reader, output, frame_range, quiet):
         n = write_layer_tree(reader, output, progress=bar.update)
     cut = _incomplete(reader)
     if cut:
-        _warn(f"{reader.path} is incomplete: {cut}; {output} holds only the {n} frames of its complete chunks")
+        lost = missing_layers(reader)   # a stage without them composes, silently short
+        _warn(f"{reader.path} is incomplete: {cut}; {output} holds only the {n} frames of its complete chunks"
+              + (f" and lacks the layers {', '.join(lost)} it refers to" if lost else ""))
     click.echo(f"{output}: {n} frames in {len(reader.tracks)} track(s), {len(layer_names(reader))} layers")
 
 

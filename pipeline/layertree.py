@@ -66,6 +66,25 @@ def layer_names(reader) -> list:
     return [root] + [n for n in names if n != root]
 
 
+def missing_layers(reader) -> list:
+    """Layers that the stored ones name (sublayers, references, payloads, value clips) and the
+    file does not hold: in a cut file, those whose records were past its end."""
+    from pxr import UsdUtils
+
+    from pipeline.packaging import LAYER_SUFFIXES
+    from pipeline.usdio import open_static_layer
+    names, missing = layer_names(reader), set()
+    for name in names:
+        with tempfile.TemporaryDirectory(prefix="animz-") as tmp:
+            layer = open_static_layer(reader.tree_layer_bytes(name), tmp)
+            for group in UsdUtils.ExtractExternalReferences(layer.realPath):
+                for dep in group:
+                    if not os.path.isabs(dep) and "#" not in dep and dep.lower().endswith(LAYER_SUFFIXES):
+                        missing.add(posixpath.normpath(posixpath.join(posixpath.dirname(name), dep)))
+            del layer
+    return sorted(missing - set(names))
+
+
 def write_layer_tree(reader, out_path: str, progress=None) -> int:
     """Write every stored layer (the root as ``out_path``, the others at their names beside it;
     ``.usdz``: one package holding them all); returns frames written. Nothing appears under

@@ -289,6 +289,25 @@ def test_a_full_disk_names_the_layer_not_the_temporary_tree(tree, tmp_path):
     assert os.listdir(out.parent) == []
 
 
+def test_a_partial_decode_says_which_layers_the_cut_took(tree, tmp_path):
+    """A cut among the layer records: --partial wrote a tree whose root refers to layers it
+    lacks (the stage composes without them) and warned only about frames."""
+    from pipeline.container import KIND_TREE_LAYER, ContainerFile
+    with ContainerFile(tree["dst"]) as f:
+        layers = sorted((r for r in f.records if r.kind == KIND_TREE_LAYER), key=lambda r: r.offset)
+    kept = [r.meta["name"] for r in layers[:2]]
+    cut = tmp_path / "cut.animz"
+    cut.write_bytes(open(tree["dst"], "rb").read()[:layers[1].end + 5])
+    done = run("decode", cut, "-o", tmp_path / "t" / "shot.usda", "--partial", "-q")
+    lines = done.stderr.strip().splitlines()
+    assert done.returncode == 0 and len(lines) == 1 and lines[0].startswith("animz: warning:"), done.stderr
+    assert " and lacks the layers " in lines[0], lines[0]
+    lost = lines[0].split(" and lacks the layers ")[1].removesuffix(" it refers to").split(", ")
+    assert lost and all(n in tree["names"] and n not in kept for n in lost), lost
+    whole = run("decode", tree["dst"], "-o", tmp_path / "w" / "shot.usda", "-q")
+    assert whole.returncode == 0 and whole.stderr == ""
+
+
 def test_run_configs_carry_keep_layers(tmp_path):
     from pipeline.batch import OPTION_KEYS, load_config
     config = tmp_path / "run.json"
