@@ -15,7 +15,7 @@ import math
 
 import numpy as np
 
-from pipeline.chain import ChainContext, decode_stream, encode_stream
+from pipeline.chain import ALL, ChainContext, decode_stream, encode_stream, frame
 from pipeline.chunk import SEARCH_LEVEL, encode_chunk, open_chunk, pack_streams, stored_inter
 from stages.components import ComponentQuantizer, FloatBitsQuantizer, IntegerQuantizer, step_for_absolute
 from stages.entropy import ZstdResidualCodec, payload as entropy_payload
@@ -267,15 +267,18 @@ def encode_attribute_chunk(values: np.ndarray, forest: SpanningForest, kind: str
     return {**base, "streams": descriptors}, pack_streams([inter, key]), error
 
 
-def decode_attribute_chunk(meta: dict, body: bytes, forest: SpanningForest) -> np.ndarray:
-    """(N, V, C) or (N, V) values of one attribute chunk, in the attribute's dtype."""
+def decode_attribute_chunk(meta: dict, body: bytes, forest: SpanningForest, index: int | None = None) -> np.ndarray:
+    """(N, V, C) or (N, V) values of one attribute chunk, in the attribute's dtype; with
+    ``index``, that sample alone, (V, C) or (V,) (the chain skips the later samples' work)."""
     count, vertices, components = meta["count"], meta["vertices"], meta["components"]
     shape = [count, vertices] + ([components] if components else [])
+    if index is not None and not (0 <= index < count):
+        raise IndexError(f"sample {index} is outside the chunk's {count} samples")
     if vertices == 0:
         if meta["streams"]:
             raise FormatError("an attribute chunk without values lists streams")
-        return np.zeros(shape, meta["dtype"])
-    values = decode_stream(*open_chunk(meta, body, forest, shape))
+        return np.zeros(shape if index is None else shape[1:], meta["dtype"])
+    values = decode_stream(*open_chunk(meta, body, forest, shape), ALL if index is None else frame(index))
     if values.dtype.name != meta["dtype"]:
         raise FormatError(f"attribute chunk decodes to {values.dtype.name}, its metadata says {meta['dtype']}")
     return values

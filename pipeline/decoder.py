@@ -389,11 +389,15 @@ class Reader:
             self._cache.move_to_end(key)
             return cached[j].copy()
         if key not in self._touched:  # first visit: that frame alone, the cheapest random access
-            self._touched[key] = None
-            while len(self._touched) > 64:
-                self._touched.popitem(last=False)
+            self._touch(key)
             return self._decode_one(entry, j)
         return self.decode(entry, upto=j)[j].copy()  # a second visit: playback, keep the chunk
+
+    def _touch(self, key) -> None:
+        """Remember a chunk visited once (the last 64): a second visit decodes and keeps it."""
+        self._touched[key] = None
+        while len(self._touched) > 64:
+            self._touched.popitem(last=False)
 
     def _time(self, t, name: str) -> float:
         """``t`` as a float; NaN has no value (as ``UsdAttribute.Get``), not the last sample."""
@@ -508,16 +512,18 @@ class Reader:
     def attribute_chunks(self, path: str, checked: bool = True) -> list:
         return self._entries(self._attribute_id(path), checked)
 
-    def decode_attribute(self, entry: ChunkEntry):
-        """Values of one attribute chunk, (N, V[, C]) in the attribute's dtype."""
+    def decode_attribute(self, entry: ChunkEntry, index: int | None = None):
+        """Values of one attribute chunk, (N, V[, C]) in the attribute's dtype (read-only);
+        with ``index``, that sample alone, (V[, C]), an array of the caller's."""
         meta = self._meta(entry)
         try:
             body = self._file.body(entry.ref)
             forest = self._attribute_forest(meta) if meta["vertices"] else None
-            values = decode_attribute_chunk(meta, body, forest)
+            values = decode_attribute_chunk(meta, body, forest, index)
         except FormatError as exc:
             raise self._corrupt(entry, exc) from None
-        values.setflags(write=False)
+        if index is None:
+            values.setflags(write=False)
         return values
 
     def _attribute_forest(self, meta: dict):
@@ -549,6 +555,9 @@ class Reader:
             lower, upper, alpha = bracket_samples(t, *self._samples_of(tid))
             if lower is None:
                 return None
+            below, above = self._locate(tid, lower), upper is not None and self._locate(tid, upper)
+            if below and above and below[0] is above[0]:   # both samples from one decode of their chunk
+                self._touch(("attribute", below[0].ref.offset))
             a = self.attribute_frame(lower, path)
             if upper is None:
                 return a
@@ -556,6 +565,9 @@ class Reader:
         entry, j = hit
         key = ("attribute", entry.ref.offset)   # playback: the chunk stays decoded, as for points
         if key not in self._cache:
+            if key not in self._touched:   # first visit: that sample alone (its chunk's later ones not decoded)
+                self._touch(key)
+                return np.array(self.decode_attribute(entry, j))
             self._keep(key, self.decode_attribute(entry))
         self._cache.move_to_end(key)
         values = self._cache[key]

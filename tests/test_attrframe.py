@@ -335,3 +335,33 @@ def test_frame_json_is_strict_json_with_non_finite_values():
     finite = values[:, 1:2].copy()
     finite[0, 0] = 3.0
     assert frame_json("/M.points", 2.0, finite)["values"] == [[3.0], [1.0]]
+
+
+def test_a_first_visit_decodes_only_up_to_its_sample(files, monkeypatch):
+    """Random access to an attribute sample decoded its whole chunk (114 ms for a 10,000-vertex
+    cloth's faceVarying normals at its chunk's last sample, 6 ms at its first): a first visit
+    now decodes that sample alone, a second one keeps the chunk for playback; the values are
+    the chunk's either way."""
+    from pipeline.decoder import Reader
+    src, bounded, lossless = files
+    calls = []
+    real = Reader.decode_attribute
+
+    def counting(self, entry, index=None):
+        calls.append(index)
+        return real(self, entry, index)
+    monkeypatch.setattr(Reader, "decode_attribute", counting)
+    for name in (bounded, lossless):
+        with pipeline.open(name) as whole:
+            chunks = {p: [(e, whole.decode_attribute(e)) for e in whole.attribute_chunks(p)] for p in whole.attributes}
+        for path, decoded in chunks.items():
+            for entry, values in decoded:
+                for j, t in enumerate(entry.times):
+                    with pipeline.open(name) as reader:
+                        calls.clear()
+                        first = reader.attribute_frame(t, path)
+                        assert calls == [j] and np.array_equal(first, values[j]), (path, t)
+                        first[...] = 0   # the caller's array: the reader holds nothing of it
+                        again = reader.attribute_frame(t, path)
+                        assert calls == [j, None] and np.array_equal(again, values[j])
+                        assert np.array_equal(reader.attribute_frame(t, path), values[j]) and len(calls) == 2
