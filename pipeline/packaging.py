@@ -65,10 +65,31 @@ def write_package(layer, out_path: str, assets: list, root_name: str) -> None:
     from pxr import UsdUtils
 
     from pipeline.usdio import exported_bytes
-    names = {meta["source"]: meta["name"] for meta, _ in assets}
-    UsdUtils.ModifyAssetPaths(layer, lambda path: names.get(path, path))
+    UsdUtils.ModifyAssetPaths(layer, _inside(assets))
     files = [(root_name, exported_bytes(layer, root_name, out_path))]  # the root first
     write_usdz(out_path, files + [(meta["name"], body) for meta, body in assets])
+
+
+def _inside(assets: list):
+    """``path -> path``: an asset path naming a packaged file of ``assets`` made the file's
+    place in the new package. A record's ``source`` is the package as the encoder was given it,
+    relative to where it ran ("shot.usdz[tex/a.png]"), while Flatten anchored the layer's paths
+    ("/abs/shot.usdz[tex/a.png]"): such a path is matched by its package's trailing parts."""
+    from pxr import Ar
+
+    by_inner: dict = {}
+    for meta, _ in assets:
+        package, inner = Ar.SplitPackageRelativePathOuter(meta["source"])
+        tail = [p for p in os.path.normpath(package).split(os.sep) if p not in ("", ".", "..")]
+        by_inner.setdefault(inner, []).append((os.path.isabs(package), package, tail, meta["name"]))
+
+    def rewrite(path: str) -> str:
+        package, inner = Ar.SplitPackageRelativePathOuter(path)
+        for absolute, source, tail, name in by_inner.get(inner, []) if package else ():
+            if package == source or not absolute and os.path.normpath(package).split(os.sep)[-len(tail):] == tail:
+                return name
+        return path
+    return rewrite
 
 
 USDZ_ALIGNMENT = 64  # usdz: every file's data starts at a multiple of 64 bytes, stored uncompressed

@@ -109,6 +109,27 @@ def test_usdz_texture_is_carried_and_written_back_in_a_package(tmp_path):
         write_decoded_stage(reader, again)
     assert open(again, "rb").read() == open(out, "rb").read()  # deterministic (no timestamps)
 
+@pytest.mark.parametrize("given", ["shot.usdz", "./pkg/../shot.usdz"])
+def test_a_package_encoded_by_a_relative_path_decodes_into_a_package_of_its_own(tmp_path, monkeypatch, given):
+    """The asset records keep the package as the encoder was given it ("shot.usdz[tex/...]"),
+    the flattened layer its absolute path: decode -o x.usdz left every asset pointing into the
+    source package (gone once it moves) instead of its own copy."""
+    from pxr import UsdUtils
+    make_production_usdz(str(tmp_path))
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "out").mkdir()
+    encode_file(given, "rel.animz", EncodeOptions(tolerance=TOL))
+    with pipeline.open("rel.animz") as reader:
+        assert all(not os.path.isabs(m["source"]) for m, _ in reader.packaged_files())
+        write_decoded_stage(reader, str(tmp_path / "out" / "back.usdz"))
+    os.rename(tmp_path / "shot.usdz", tmp_path / "moved.usdz")   # the source is gone: nothing may need it
+    _, assets, unresolved = UsdUtils.ComputeAllDependencies(str(tmp_path / "out" / "back.usdz"))
+    assert unresolved == [] and sorted(assets) == [str(tmp_path / "out" / f"back.usdz[{n}]")
+                                                    for n in ("ocio/config.ocio", "tex/checker.png")]
+    decoded = Usd.Stage.Open(str(tmp_path / "out" / "back.usdz"))
+    assert decoded.GetAttributeAtPath("/Root/Looks/Mat/Tex.inputs:file").Get().path == "tex/checker.png"
+
+
 
 def test_value_clips_and_sublayers_bake_without_difference(tmp_path):
     src = make_clip_stage(str(tmp_path), frames=10)
