@@ -6,10 +6,17 @@ from contextlib import contextmanager
 
 
 @contextmanager
-def atomic_output(path: str, keep_suffix: bool = True):
+def atomic_output(path: str, keep_suffix: bool = True, make_folder: bool = False):
     """Yield a temporary path beside ``path``; on success rename it to ``path``, on any error
     remove it, so the final name only ever holds a complete file. ``keep_suffix`` keeps the
-    extension last (USD picks its file format by extension)."""
+    extension last (USD picks its file format by extension); ``make_folder``: a missing folder
+    of ``path`` is made (as USD makes a layer's)."""
+    folder = os.path.dirname(path)
+    if make_folder and folder and not os.path.lexists(folder):
+        try:
+            os.makedirs(folder, exist_ok=True)
+        except OSError as exc:   # a file in the way: about the output
+            raise OSError(exc.errno, exc.strerror, path) from exc
     base, ext = os.path.splitext(path)
     tmp = f"{base}.tmp-{os.getpid()}{ext}" if keep_suffix else f"{path}.tmp-{os.getpid()}"
     try:

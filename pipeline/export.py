@@ -9,7 +9,7 @@ from pipeline.atomic import atomic_output
 
 
 def _atomic(path: str, write):
-    with atomic_output(path) as tmp:
+    with atomic_output(path, make_folder=True) as tmp:   # every suffix as .usda (USD makes the folder)
         write(tmp)
 
 

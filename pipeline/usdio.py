@@ -229,7 +229,7 @@ def write_decoded_stage(reader, out_path: str, start=None, stop=None, progress=N
     written = 0
     package = out_path.lower().endswith(".usdz")
     crate = not package and os.path.splitext(out_path)[1].lower() in (".usdc", ".usd")
-    with tempfile.TemporaryDirectory(prefix="animz-") as tmp, atomic_output(out_path) as tmp_out:
+    with tempfile.TemporaryDirectory(prefix="animz-") as tmp, atomic_output(out_path, make_folder=True) as tmp_out:
         static = open_static_layer(reader.static_layer_bytes(), tmp)
         out = usd_write(lambda: Sdf.Layer.CreateNew(tmp_out) if crate else
                         Sdf.Layer.CreateAnonymous("decoded" + (".usdc" if package else os.path.splitext(out_path)[1])),

@@ -70,6 +70,18 @@ def test_frame_at_a_negative_time_code(sample_animz, time):
     assert typo.returncode == 2 and "No such option '--trak'" in typo.stderr
 
 
+@pytest.mark.parametrize("args", [["decode", "{animz}", "-o", "{out}.usdz"], ["decode", "{animz}", "-o", "{out}.usdc"]]
+                         + [["frame", "{animz}", "3", "--track", "/World/Flag", "-o", "{out}." + e]
+                            for e in ("npy", "ply", "obj", "usda")])
+def test_decode_and_frame_make_the_output_folder_whatever_the_suffix(sample_animz, tmp_path, args):
+    """USD made a missing folder for .usdc/.usda outputs, while .usdz, .npy, .ply and .obj
+    failed with 'No such file or directory'; now every suffix makes it."""
+    out = tmp_path / "new" / "folder" / "o"
+    r = run(*[a.format(animz=sample_animz[0], out=out) for a in args])
+    assert r.returncode == 0, r.stderr
+    assert os.listdir(out.parent) == [out.name + "." + args[-1].rsplit(".", 1)[1]]
+
+
 def test_decode_range(sample_animz, tmp_path):
     from pxr import Usd
     out, _ = sample_animz
