@@ -9,8 +9,12 @@ from pipeline.atomic import atomic_output
 
 
 def _atomic(path: str, write):
+    from pipeline.usdio import reload_if_open
+
     with atomic_output(path, make_folder=True) as tmp:   # every suffix as .usda (USD makes the folder)
         write(tmp)
+    if path.lower().endswith(".usda"):
+        reload_if_open(path)
 
 
 def _faces_text(topology, prefix: str, base: int) -> str:

@@ -90,7 +90,7 @@ def write_layer_tree(reader, out_path: str, progress=None) -> int:
     ``.usdz``: one package holding them all); returns frames written. Nothing appears under
     the output names until every layer is written; the root is moved in last."""
     from pipeline.packaging import write_usdz
-    from pipeline.usdio import write_decoded_stage
+    from pipeline.usdio import reload_if_open, write_decoded_stage
 
     names = layer_names(reader)
     folder = os.path.dirname(os.path.abspath(out_path))
@@ -117,6 +117,7 @@ def write_layer_tree(reader, out_path: str, progress=None) -> int:
         if package:
             with atomic_output(out_path) as tmp_out:
                 write_usdz(tmp_out, [(rel, _read(target)) for rel, target in files])
+            reload_if_open(out_path)
             return written
         if root_name != names[0]:
             _refuse_arcs_to(names[0], files, out_path)
@@ -126,6 +127,7 @@ def write_layer_tree(reader, out_path: str, progress=None) -> int:
         for target, dest in moves:  # the root last: once it is there, so is the tree
             os.makedirs(os.path.dirname(dest), exist_ok=True)
             os.replace(target, dest)  # the temporary folder is beside the output: same file system
+            reload_if_open(dest)
     return written
 
 

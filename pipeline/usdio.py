@@ -273,7 +273,19 @@ def write_decoded_stage(reader, out_path: str, start=None, stop=None, progress=N
         else:
             usd_write(lambda: out.Save() if crate else out.Export(tmp_out), out_path)
         del out  # release the layer before the rename (and the registry's hold on its name)
+    reload_if_open(out_path)
     return written
+
+
+def reload_if_open(path: str) -> None:
+    """A layer of ``path`` that this process holds open (a stage opened before) is reloaded:
+    the file was replaced by a rename USD did not see, and ``Usd.Stage.Open(path)`` would give
+    the old contents from the layer registry."""
+    from pxr import Sdf
+
+    layer = Sdf.Layer.Find(path)
+    if layer is not None:
+        layer.Reload(force=True)
 
 
 SAVE_EVERY = 32 << 20

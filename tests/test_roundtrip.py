@@ -284,3 +284,29 @@ def test_inter_cost_counts_a_predictors_own_residuals():
     own = _InterCoder(lattice, forest, TemporalPredictor(1), SpatialPredictor("none"), zero)
     plain = _InterCoder(lattice, forest, TemporalPredictor(1), SpatialPredictor("none"))
     assert own.cost(3) < plain.cost(3)
+
+
+@pytest.mark.parametrize("ext", ["usdc", "usda", "usdz"])
+def test_a_stage_opened_before_a_decode_over_it_is_reloaded(tmp_path, ext):
+    """A pipeline that opened a decoded stage, decoded again over it and reopened it got the
+    old samples (the layer registry still held the replaced file); decode and frame -o .usda
+    now reload a layer of their output this process holds."""
+    from pipeline.export import write_frame
+    from pipeline.usdio import write_decoded_stage
+    src, dst = make_stage(str(tmp_path / "s.usdc"), frames=12), str(tmp_path / "s.animz")
+    encode_file(src, dst, EncodeOptions(tolerance=1e-3))
+    out = str(tmp_path / f"d.{ext}")
+    with pipeline.open(dst) as reader:
+        write_decoded_stage(reader, out, 1, 4)
+        before = Usd.Stage.Open(out)
+        write_decoded_stage(reader, out, 6, 9)
+        after = Usd.Stage.Open(out)
+        assert after.GetAttributeAtPath("/Root/Mesh0.points").GetTimeSamples() == [6.0, 7.0, 8.0]
+        assert before.GetStartTimeCode() == 6.0
+        one = str(tmp_path / "f.usda")
+        write_frame(reader, "/Root/Mesh0", 2, reader.frame(2, "/Root/Mesh0"), one)
+        held = Usd.Stage.Open(one)
+        write_frame(reader, "/Root/Mesh0", 9, reader.frame(9, "/Root/Mesh0"), one)
+        again = Usd.Stage.Open(one)
+        points = np.asarray(again.GetAttributeAtPath("/Root/Mesh0.points").Get(), np.float32)
+        assert np.array_equal(points, reader.frame(9, "/Root/Mesh0")) and held
