@@ -171,3 +171,21 @@ def test_skinning_keeps_the_shape_of_the_rest_pose(tmp_path, rel, max_edge_chang
         assert np.median(change) <= max_edge_change
         ratio = np.linalg.norm(np.ptp(fr.points, axis=0)) / diag0
         assert 1 / 1.5 <= ratio <= 1.5
+
+
+@pytest.mark.parametrize("prim", ["bad path", "relative/Mesh", "/1abc", "/", "/A.attr", "/A{v=x}B"])
+def test_a_bad_prim_path_is_an_input_error(tmp_path, prim):
+    """--prim that is no absolute prim path was a multi-line internal error from USD."""
+    write_frames(tmp_path, 2)
+    with pytest.raises(InputError, match="not an absolute prim path"):
+        import_any(str(tmp_path), str(tmp_path / "o.usdc"), prim=prim)
+    assert not (tmp_path / "o.usdc").exists()
+    assert import_any(str(tmp_path), str(tmp_path / "o.usdc"), prim="/A/B_2")["frames"] == 2
+
+
+@pytest.mark.parametrize("fps", [0, -24, float("nan"), 1e308])
+def test_an_fps_out_of_range_says_what_range(tmp_path, fps):
+    """--fps 1e308 was refused as 'must be positive'."""
+    write_frames(tmp_path, 2)
+    with pytest.raises(InputError, match="positive and below 1e6"):
+        import_any(str(tmp_path), str(tmp_path / "o.usdc"), fps=fps)
