@@ -69,12 +69,12 @@ def write_morph_triangle(path, indices=(0, 1, 2), mesh=0, sampler=0):
     import json
     positions = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0]], np.float32)
     blob = b"".join([positions.tobytes(), np.ones((3, 3), np.float32).tobytes(),
-                     np.array(indices, np.uint16).tobytes() + b"\0\0", np.array([0, 1], np.float32).tobytes(),
+                     np.array(indices, np.uint16).tobytes().ljust(8, b"\0"), np.array([0, 1], np.float32).tobytes(),
                      np.array([0, 1], np.float32).tobytes()])
-    views = [{"buffer": 0, "byteOffset": o, "byteLength": n} for o, n in ((0, 36), (36, 36), (72, 6), (80, 8), (88, 8))]
+    views = [{"buffer": 0, "byteOffset": o, "byteLength": n} for o, n in ((0, 36), (36, 36), (72, 2 * len(indices)), (80, 8), (88, 8))]
     acc = [{"bufferView": 0, "componentType": 5126, "count": 3, "type": "VEC3", "min": [0, 0, 0], "max": [1, 1, 0]},
            {"bufferView": 1, "componentType": 5126, "count": 3, "type": "VEC3"},
-           {"bufferView": 2, "componentType": 5123, "count": 3, "type": "SCALAR"},
+           {"bufferView": 2, "componentType": 5123, "count": len(indices), "type": "SCALAR"},
            {"bufferView": 3, "componentType": 5126, "count": 2, "type": "SCALAR", "min": [0], "max": [1]},
            {"bufferView": 4, "componentType": 5126, "count": 2, "type": "SCALAR"}]
     doc = {"asset": {"version": "2.0"}, "scene": 0, "scenes": [{"nodes": [0]}], "nodes": [{"mesh": mesh}],
@@ -100,6 +100,7 @@ def test_a_valid_gltf_imports(tmp_path):
     ({"mesh": 3}, "not a valid glTF file"),        # a node's mesh that does not exist (was an IndexError)
     ({"sampler": 2}, "not a valid glTF file"),     # a channel's sampler that does not exist
     ({"indices": (0, 1, 7)}, "face index out of range for 3 vertices"),   # was written, a broken mesh
+    ({"indices": (0, 1)}, "2 triangle indices, not a multiple of 3"),      # was written with no face
 ])
 def test_a_malformed_gltf_is_an_input_error(tmp_path, broken, needle):
     src = write_morph_triangle(tmp_path / "bad.gltf", **broken)
@@ -189,3 +190,12 @@ def test_an_fps_out_of_range_says_what_range(tmp_path, fps):
     write_frames(tmp_path, 2)
     with pytest.raises(InputError, match="positive and below 1e6"):
         import_any(str(tmp_path), str(tmp_path / "o.usdc"), fps=fps)
+
+
+@pytest.mark.parametrize("face", ["f 1 2", "f 1"])
+def test_an_obj_face_of_fewer_than_three_vertices_is_refused(tmp_path, face):
+    """'f 1 2' was imported as a face of two vertices (an invalid USD mesh, exit 0)."""
+    (tmp_path / "f1.obj").write_text(f"v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n{face}\n")
+    with pytest.raises(InputError, match="a face with . vertices"):
+        import_any(str(tmp_path), str(tmp_path / "o.usdc"))
+    assert not (tmp_path / "o.usdc").exists()

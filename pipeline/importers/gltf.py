@@ -180,6 +180,8 @@ def _import_gltf(source: str, output: str, animation, fps: float) -> dict:
             base = g.accessor(prim.attributes.POSITION).astype(np.float64)
             idx = g.accessor(prim.indices).ravel().astype(np.int64) if prim.indices is not None \
                 else np.arange(base.shape[0])
+            if idx.size % 3:   # a triangle list; the remainder would be dropped from the faces
+                raise InputError(f"{source}: mesh {node.mesh}: {idx.size} triangle indices, not a multiple of 3")
             if idx.size and (idx.min() < 0 or idx.max() >= base.shape[0]):
                 raise InputError(f"{source}: mesh {node.mesh}: a face index out of range for {base.shape[0]} vertices")
             targets = [g.accessor(t["POSITION"]).astype(np.float64) if isinstance(t, dict)

@@ -48,6 +48,8 @@ def parse_faces(flines: list, vertex_count: int, name: str):
     """(face counts, 0-based indices); 'v/vt/vn' and negative (relative) indices handled."""
     tokens = [f.split() for f in flines]
     counts = np.fromiter((len(t) for t in tokens), np.int32, len(tokens))
+    if counts.size and counts.min() < 3:   # USD would hold it as an invalid mesh
+        raise InputError(f"{name}: a face with {counts.min()} vertices (a face needs 3 or more)")
     flat = " ".join(" ".join(t) for t in tokens)
     if "/" in flat:
         flat = " ".join(tok.split("/", 1)[0] for tok in flat.split())
