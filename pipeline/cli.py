@@ -384,7 +384,7 @@ def info(input_path, as_json):
         lengths = f", length bound {json.dumps(a['length_bound'])}" if "length_bound" in a else ""
         click.echo(f"  {a['path']} ({a['kind']}, {a['type']}, bound {json.dumps(a['bound'])}{lengths}): "
                    f"{a['frames']} samples, "
-                   f"{a['values']} values, {a['chunks']} chunks, {a['bytes']:,} bytes, "
+                   f"{vertices_text(a['value_runs'], 'values')}, {a['chunks']} chunks, {a['bytes']:,} bytes, "
                    f"{a['bits_per_value_frame']:.3f} bits per value per sample")
     for d in report["damage"]:
         click.echo(f"  damage: {d}")

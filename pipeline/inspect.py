@@ -57,9 +57,13 @@ def _describe_attributes(reader) -> list:
         info, chunks = reader.attribute_info(path), reader.attribute_chunks(path)
         values = sum(c.ref.meta["vertices"] * c.ref.meta["count"] for c in chunks)
         nbytes = sum(c.ref.end - c.ref.offset for c in chunks)
+        runs = []   # values per sample over time, as a track's vertex runs ("vertices": the count)
+        for c in chunks:
+            add_vertex_run(runs, c.times[0], c.ref.meta["vertices"], len(c.times), c.times[-1])
         rows.append({"path": path, "kind": info["kind"], "type": info["type"], "bound": info["bound"],
                      "frames": sum(len(c.times) for c in chunks), "chunks": len(chunks), "bytes": nbytes,
-                     "values": chunks[-1].ref.meta["vertices"] if chunks else 0,
+                     "values": chunks[-1].ref.meta["vertices"] if chunks else 0,   # the last sample's
+                     "value_runs": runs,
                      "bits_per_value_frame": 8 * nbytes / values if values else 0.0,
                      **({"length_bound": info["length_bound"]} if "length_bound" in info else {})})
     return rows

@@ -14,16 +14,17 @@ def add_vertex_run(runs: list, time: float, vertices: int, frames: int = 1, last
         runs.append({"t0": time, "t1": last_time, "vertices": vertices, "frames": frames})
 
 
-def vertices_text(runs: list) -> str:
-    """"1600 vertices", or "900-1600 vertices (900 at 1..20, 1600 at 21..40)" when it changes."""
+def vertices_text(runs: list, noun: str = "vertices") -> str:
+    """"1600 vertices", or "900-1600 vertices (900 at 1..20, 1600 at 21..40)" when it changes
+    (``noun``: what is counted, "values" for an attribute track's runs)."""
     if not runs:
-        return "no vertices"
+        return f"no {noun}"
     counts = [r["vertices"] for r in runs]
     if min(counts) == max(counts):
-        return f"{counts[0]} vertices"
+        return f"{counts[0]} {noun}"
     parts = ", ".join(f"{r['vertices']} at {r['t0']:g}..{r['t1']:g}" for r in runs[:6])
     more = f", ... ({len(runs)} runs)" if len(runs) > 6 else ""
-    return f"{min(counts)}-{max(counts)} vertices ({parts}{more})"
+    return f"{min(counts)}-{max(counts)} {noun} ({parts}{more})"
 
 
 def ratio(numerator, denominator):

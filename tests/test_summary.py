@@ -41,3 +41,21 @@ def test_no_vertex_frames_gives_no_ratio_rather_than_a_wrong_one():
     assert report["bits_per_vertex_frame"] is None and report["ratio_vs_raw_points"] is None
     assert report["ratio_vs_source"] == 2.0
     json.dumps(report, allow_nan=False)
+
+
+def test_an_attribute_track_whose_length_changes_says_so(tmp_path):
+    """info said "12 samples, 40 values" for particles that have 20 values in half of them."""
+    import pipeline
+    from production_attrs import write_attrs_stage
+    src, dst = str(tmp_path / "a.usdc"), str(tmp_path / "a.animz")
+    write_attrs_stage(src, n=9, frames=12)
+    encode_file(src, dst, EncodeOptions(tolerance=1e-3))
+    with pipeline.open(dst) as reader:
+        lengths = [(t, len(v)) for t, v in reader.attribute_frames("/Root/Spray.widths")]
+    assert len({n for _, n in lengths}) > 1
+    row = next(a for a in describe(dst)["attributes"] if a["path"] == "/Root/Spray.widths")
+    assert sum(r["frames"] for r in row["value_runs"]) == len(lengths)
+    assert [n for r in row["value_runs"] for n in [r["vertices"]] * r["frames"]] == [n for _, n in lengths]
+    text = subprocess.run(CLI + ["info", dst], capture_output=True, text=True).stdout
+    line = next(x for x in text.splitlines() if x.strip().startswith("/Root/Spray.widths"))
+    assert vertices_text(row["value_runs"], "values") in line and "values (" in line, line
