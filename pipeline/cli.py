@@ -13,7 +13,7 @@ from pipeline import __version__
 from pipeline.choices import EFFORTS, MODES, PREDICTORS
 from pipeline.streams import QUANTIZERS, find_codec
 from pipeline.summary import ratio
-from stages.errors import AnimzError, FrameNotFoundError, IncompleteFileError
+from stages.errors import AnimzError, FrameNotFoundError, IncompleteFileError, InputError
 
 
 class AnimzGroup(click.Group):
@@ -268,7 +268,7 @@ def _warn(message: str) -> None:
 
 def _decode_tree(reader, output, frame_range, quiet):
     """A keep-layers file: every stored layer written back beside the root (or into one usdz)."""
-    from pipeline.layertree import layer_names, write_layer_tree
+    from pipeline.layertree import layer_names, missing_layers, write_layer_tree
 
     if frame_range is not None:
         raise click.BadParameter("a --keep-layers file holds each layer's samples in that layer's own time "
@@ -280,11 +280,35 @@ def _decode_tree(reader, output, frame_range, quiet):
         n = write_layer_tree(reader, output, progress=bar.update)
     cut = _incomplete(reader)
     if cut:
-        _warn(f"{reader.path} is incomplete: {cut}; {output} holds only the {n} frames of its complete chunks")
+        lost = missing_layers(reader)   # a stage without them composes, silently short
+        _warn(f"{reader.path} is incomplete: {cut}; {output} holds only the {n} frames of its complete chunks"
+              + (f" and lacks the layers {', '.join(lost)} it refers to" if lost else ""))
     click.echo(f"{output}: {n} frames in {len(reader.tracks)} track(s), {len(layer_names(reader))} layers")
 
 
-@main.command()
+class NegativeTimeCommand(click.Command):
+    """A command whose positional time code may be negative (``frame shot.animz -12``): click
+    reads ``-12`` as an unknown option. Such a token, unless it is an option's value or follows
+    ``--``, reaches click with a leading space, which is no option and which ``float`` ignores."""
+
+    def parse_args(self, ctx, args):
+        valued = {name for p in self.params if isinstance(p, click.Option) and not p.is_flag for name in p.opts}
+        out = []
+        for a in args:
+            free = "--" not in out and not (out and out[-1] in valued)
+            out.append(f" {a}" if free and a.startswith("-") and _is_number(a) else a)
+        return super().parse_args(ctx, out)
+
+
+def _is_number(text: str) -> bool:
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True
+
+
+@main.command(cls=NegativeTimeCommand)
 @click.argument("input_path", metavar="IN.animz", type=click.Path(dir_okay=False))
 @click.argument("time", type=float)
 @click.option("--track", help="Prim path of the mesh (needed when the file has several).")
@@ -352,14 +376,15 @@ def info(input_path, as_json):
                + f"{report['layer_bytes']:,} bytes"
                + (f"; packaged files: {', '.join(a['name'] for a in report['assets'])}" if report["assets"] else ""))
     for t in report["tracks"]:
-        click.echo(f"  {t['path']}: {t['frames']} frames (times {t['t0']:g}..{t['t1']:g}), "
+        span = f"times {t['t0']:g}..{t['t1']:g}" if t["frames"] else "none readable"
+        click.echo(f"  {t['path']}: {t['frames']} frames ({span}), "
                    f"{vertices_text(t['vertex_runs'])}, {t['chunks']} chunks, {t['bytes']:,} bytes, "
                    f"{_bits(t['bits_per_vertex_frame'])}")
     for a in report["attributes"]:
         lengths = f", length bound {json.dumps(a['length_bound'])}" if "length_bound" in a else ""
         click.echo(f"  {a['path']} ({a['kind']}, {a['type']}, bound {json.dumps(a['bound'])}{lengths}): "
                    f"{a['frames']} samples, "
-                   f"{a['values']} values, {a['chunks']} chunks, {a['bytes']:,} bytes, "
+                   f"{vertices_text(a['value_runs'], 'values')}, {a['chunks']} chunks, {a['bytes']:,} bytes, "
                    f"{a['bits_per_value_frame']:.3f} bits per value per sample")
     for d in report["damage"]:
         click.echo(f"  damage: {d}")
@@ -388,7 +413,8 @@ def verify(input_path, source, as_json):
         click.echo(f"{input_path}: {report['chunks_ok']} chunks ok, {len(report['bad'])} bad"
                    f"{'' if report['complete'] else ', file incomplete'}")
         for t in report.get("against_source", {}).get("tracks", []):
-            bound = f" <= tolerance {t['tolerance']:.4g}" if t["tolerance"] else ""
+            bound = (f" <= tolerance {t['tolerance']:.4g}" if t["tolerance"] else
+                     " (no error bound: an --mode interpolate file)" if t.get("unbounded") else "")
             click.echo(f"  {t['path']}: max error against the source {t['max_error']:.4g}{bound}")
         for a in report.get("against_source", {}).get("attributes", []):
             key, limit = next(iter(a["bound"].items()))
@@ -440,7 +466,7 @@ def paper(data_dir, out_dir, no_render):
               help="Motion segmentation: second keyframe (default: 10 frames later, or the last).")
 @click.option("--segmentation", type=click.Choice(["motion-8-4", "motion-6-4", "spatial", "topology"]),
               default="motion-8-4", show_default=True)
-@click.option("--parts", type=int, help="Number of segments (spatial clusters; motion: merge down to).")
+@click.option("--parts", type=click.IntRange(1, None), help="Number of segments (spatial clusters; motion: merge down to).")
 @click.option("--error-from", type=click.Path(dir_okay=False),
               help="An .animz of SOURCE: draw the per-vertex error heat map instead (blue 0, red = tolerance).")
 def render(source, output, track, time_code, to_time, segmentation, parts, error_from):
@@ -456,7 +482,21 @@ def render(source, output, track, time_code, to_time, segmentation, parts, error
     if info is None:
         raise AnimzError(f"{source}: no animated mesh {track!r}")
     times = list(info.times)
-    i = times.index(time_code) if time_code in times else 0
+
+    def authored(t, default: int) -> int:   # another time drew the default one, and said nothing
+        if t is None:
+            return default
+        if t not in times:
+            raise FrameNotFoundError(f"{source}: {info.path} has no frame at time {t:g} "
+                                     f"(authored times {times[0]:g}..{times[-1]:g}; render draws authored frames)")
+        return times.index(t)
+
+    def same_count(a, b, where: str) -> None:
+        if a.shape != b.shape:
+            raise InputError(f"{source}: {info.path} has {len(a)} points at {times[i]:g} but {len(b)} {where}; "
+                             f"they cannot be compared vertex by vertex")
+
+    i = authored(time_code, 0)
     frames = {f.time: f for f in reader.frames(info.path, i, i + 1)}
     first = frames[times[i]]
     if error_from:
@@ -464,14 +504,16 @@ def render(source, output, track, time_code, to_time, segmentation, parts, error
         with pl.open(error_from) as r:
             decoded = r.frame(times[i], track=info.path)
             chunk = next(c for c in r.chunks(info.path) if times[i] in c.times)
+        same_count(first.points, decoded, f"in {error_from}")
         step = (find_codec(chunk.ref.meta, QUANTIZERS) or {}).get("step")
         errors = np.linalg.norm(decoded.astype(np.float64) - first.points, axis=1)
         vmax = step * np.sqrt(3) / 2 if step else max(errors.max(), 1e-30)
         rd.render_error(first.points, first.topology, errors, vmax, output)
         click.echo(f"{output}: error heat map at t={times[i]:g}, max {errors.max():.3g}")
         return
-    j = times.index(to_time) if to_time in times else min(i + 10, len(times) - 1)
+    j = authored(to_time, min(i + 10, len(times) - 1))
     second = next(reader.frames(info.path, j, j + 1))
+    same_count(first.points, second.points, f"at {times[j]:g} (--to)")
     labels = rd.segment_labels(first.points, second.points, first.topology, segmentation, parts)
     rd.render_segmentation(first.points, first.topology, labels, output)
     click.echo(f"{output}: {int(labels.max()) + 1} segments ({segmentation}) at t={times[i]:g}")

@@ -28,8 +28,8 @@ def describe(path: str) -> dict:
             vf = sum(c.ref.meta["vertices"] * c.ref.meta["count"] for c in chunks)
             tracks.append({
                 "path": name, "frames": int(times.size),
-                "t0": float(times[0]) if times.size else 0.0,
-                "t1": float(times[-1]) if times.size else 0.0,
+                "t0": float(times[0]) if times.size else None,    # no frame (a cut file): no time, not 0
+                "t1": float(times[-1]) if times.size else None,
                 "vertices": chunks[-1].ref.meta["vertices"] if chunks else 0,
                 "vertex_runs": runs,
                 "vertices_min": min((r["vertices"] for r in runs), default=0),
@@ -57,9 +57,13 @@ def _describe_attributes(reader) -> list:
         info, chunks = reader.attribute_info(path), reader.attribute_chunks(path)
         values = sum(c.ref.meta["vertices"] * c.ref.meta["count"] for c in chunks)
         nbytes = sum(c.ref.end - c.ref.offset for c in chunks)
+        runs = []   # values per sample over time, as a track's vertex runs ("vertices": the count)
+        for c in chunks:
+            add_vertex_run(runs, c.times[0], c.ref.meta["vertices"], len(c.times), c.times[-1])
         rows.append({"path": path, "kind": info["kind"], "type": info["type"], "bound": info["bound"],
                      "frames": sum(len(c.times) for c in chunks), "chunks": len(chunks), "bytes": nbytes,
-                     "values": chunks[-1].ref.meta["vertices"] if chunks else 0,
+                     "values": chunks[-1].ref.meta["vertices"] if chunks else 0,   # the last sample's
+                     "value_runs": runs,
                      "bits_per_value_frame": 8 * nbytes / values if values else 0.0,
                      **({"length_bound": info["length_bound"]} if "length_bound" in info else {})})
     return rows
@@ -117,6 +121,10 @@ def verify_against_source(path: str, source: str) -> dict:
             else:   # --keep-layers files keep transforms in their layers, as authored
                 _verify_stored_ops(reader, reader.tree_layer_bytes(prefix[:-1]), animated_ops(src.stage),
                                    out["violations"])
+        checked = {t["path"] for t in out["tracks"]} | {a["path"] for a in out["attributes"]}
+        for name in reader.tracks + reader.attributes:   # what the source cannot vouch for is not fine
+            if name not in checked:
+                out["violations"].append(f"{name}: in {path}, not in the source (not checked)")
     return out
 
 
@@ -203,7 +211,9 @@ def _verify_points(reader, src, prefix: str, out: dict) -> None:
             continue
         worst, tolerance = 0.0, mode.get("tolerance")
         times = set(float(t) for t in reader.times(name))
+        extra = set(times)
         for frame in src.frames(info.path):
+            extra.discard(frame.time)
             if tolerance is None and "relative_tolerance" in mode:
                 span = np.ptp(frame.points.astype(np.float64), axis=0)
                 tolerance = mode["relative_tolerance"] * float(np.linalg.norm(span))
@@ -220,8 +230,14 @@ def _verify_points(reader, src, prefix: str, out: dict) -> None:
                                          f"{len(frame.points)}")
             elif dec.size:   # a frame of no points (a fluid before it appears) has no error
                 worst = max(worst, float(np.linalg.norm(dec.astype(np.float64) - frame.points, axis=1).max()))
+        if extra:
+            out["violations"].append(f"{name}: frame {min(extra):g} in {path}, not in the source "
+                                     f"({len(extra)} such frames)")
+        if mode.get("interpolate"):   # the paper's scheme has no bound: its tolerance only quantises the keys
+            out["tracks"].append({"path": name, "max_error": worst, "tolerance": None, "unbounded": True})
+            continue
         out["tracks"].append({"path": name, "max_error": worst, "tolerance": tolerance})
-        if tolerance is not None and worst > tolerance and not mode.get("interpolate"):
+        if tolerance is not None and worst > tolerance:
             out["violations"].append(f"{name}: max error {worst:g} > tolerance {tolerance:g}")
 
 
@@ -253,6 +269,10 @@ def _verify_attributes(reader, src, violations: list, prefix: str = "") -> list:
             worst = max(worst, error_in_own_terms(info["kind"], values, got))
             if lengths:
                 worst_length = max(worst_length, _length_error(values, got))
+        else:
+            extra = next(decoded, None)
+            if extra is not None:
+                violations.append(f"{name}: sample {extra[0]:g} in {reader.path}, not in the source")
         row = {"path": name, "kind": info["kind"], "bound": info["bound"], "max_error": worst}
         rows.append(row)
         if worst > limit:

@@ -10,7 +10,7 @@ import posixpath
 import shutil
 import tempfile
 
-from pipeline.atomic import atomic_output, remove_stale
+from pipeline.atomic import atomic_output, naming, remove_stale
 from stages.errors import ConfigError, FormatError
 
 
@@ -66,12 +66,31 @@ def layer_names(reader) -> list:
     return [root] + [n for n in names if n != root]
 
 
+def missing_layers(reader) -> list:
+    """Layers that the stored ones name (sublayers, references, payloads, value clips) and the
+    file does not hold: in a cut file, those whose records were past its end."""
+    from pxr import UsdUtils
+
+    from pipeline.packaging import LAYER_SUFFIXES
+    from pipeline.usdio import open_static_layer
+    names, missing = layer_names(reader), set()
+    for name in names:
+        with tempfile.TemporaryDirectory(prefix="animz-") as tmp:
+            layer = open_static_layer(reader.tree_layer_bytes(name), tmp)
+            for group in UsdUtils.ExtractExternalReferences(layer.realPath):
+                for dep in group:
+                    if not os.path.isabs(dep) and "#" not in dep and dep.lower().endswith(LAYER_SUFFIXES):
+                        missing.add(posixpath.normpath(posixpath.join(posixpath.dirname(name), dep)))
+            del layer
+    return sorted(missing - set(names))
+
+
 def write_layer_tree(reader, out_path: str, progress=None) -> int:
     """Write every stored layer (the root as ``out_path``, the others at their names beside it;
     ``.usdz``: one package holding them all); returns frames written. Nothing appears under
     the output names until every layer is written; the root is moved in last."""
     from pipeline.packaging import write_usdz
-    from pipeline.usdio import write_decoded_stage
+    from pipeline.usdio import reload_if_open, write_decoded_stage
 
     names = layer_names(reader)
     folder = os.path.dirname(os.path.abspath(out_path))
@@ -89,11 +108,16 @@ def write_layer_tree(reader, out_path: str, progress=None) -> int:
             rel = root_name if name == names[0] else name
             target = os.path.join(tmp, *rel.split("/"))
             os.makedirs(os.path.dirname(target), exist_ok=True)
-            written += write_decoded_stage(LayerView(reader, name), target, progress=progress)
+            try:
+                written += write_decoded_stage(LayerView(reader, name), target, progress=progress)
+            except OSError as exc:   # about the layer's place, not our temporary folder
+                place = out_path if package or rel == root_name else os.path.join(os.path.dirname(out_path), *rel.split("/"))
+                raise naming(exc, target, place) from exc
             files.append((rel, target))
         if package:
             with atomic_output(out_path) as tmp_out:
                 write_usdz(tmp_out, [(rel, _read(target)) for rel, target in files])
+            reload_if_open(out_path)
             return written
         if root_name != names[0]:
             _refuse_arcs_to(names[0], files, out_path)
@@ -103,6 +127,7 @@ def write_layer_tree(reader, out_path: str, progress=None) -> int:
         for target, dest in moves:  # the root last: once it is there, so is the tree
             os.makedirs(os.path.dirname(dest), exist_ok=True)
             os.replace(target, dest)  # the temporary folder is beside the output: same file system
+            reload_if_open(dest)
     return written
 
 

@@ -10,6 +10,7 @@ without the original assets.
 from __future__ import annotations
 
 import os
+import re
 import tempfile
 
 import numpy as np
@@ -60,13 +61,15 @@ def strip_animated(stage, attr_paths: set, shared_topology_tracks=(), blocked: d
     return exported_bytes(flat, "static.usdc")
 
 
-def exported_bytes(layer, file_name: str, failure: str | None = None) -> bytes:
+def exported_bytes(layer, file_name: str, what: str | None = None) -> bytes:
     """The bytes of ``layer`` exported as ``file_name`` (its format from the suffix) in a
-    temporary folder; ``failure``: the OSError's message when USD cannot write it."""
+    temporary folder; ``what``: what the OSError names when USD cannot write it (None: no check)."""
     with tempfile.TemporaryDirectory(prefix="animz-") as tmp:
         path = os.path.join(tmp, file_name)
-        if not layer.Export(path) and failure is not None:
-            raise OSError(failure)
+        if what is None:
+            layer.Export(path)
+        else:
+            usd_write(lambda: layer.Export(path), what)
         with open(path, "rb") as fh:
             return fh.read()
 
@@ -226,9 +229,7 @@ def write_decoded_stage(reader, out_path: str, start=None, stop=None, progress=N
     written = 0
     package = out_path.lower().endswith(".usdz")
     crate = not package and os.path.splitext(out_path)[1].lower() in (".usdc", ".usd")
-    if package:   # USD makes a layer's folder; a package's is ours to make
-        os.makedirs(os.path.dirname(os.path.abspath(out_path)), exist_ok=True)
-    with tempfile.TemporaryDirectory(prefix="animz-") as tmp, atomic_output(out_path) as tmp_out:
+    with tempfile.TemporaryDirectory(prefix="animz-") as tmp, atomic_output(out_path, make_folder=True) as tmp_out:
         static = open_static_layer(reader.static_layer_bytes(), tmp)
         out = usd_write(lambda: Sdf.Layer.CreateNew(tmp_out) if crate else
                         Sdf.Layer.CreateAnonymous("decoded" + (".usdc" if package else os.path.splitext(out_path)[1])),
@@ -275,7 +276,19 @@ def write_decoded_stage(reader, out_path: str, start=None, stop=None, progress=N
         else:
             usd_write(lambda: out.Save() if crate else out.Export(tmp_out), out_path)
         del out  # release the layer before the rename (and the registry's hold on its name)
+    reload_if_open(out_path)
     return written
+
+
+def reload_if_open(path: str) -> None:
+    """A layer of ``path`` that this process holds open (a stage opened before) is reloaded:
+    the file was replaced by a rename USD did not see, and ``Usd.Stage.Open(path)`` would give
+    the old contents from the layer registry."""
+    from pxr import Sdf
+
+    layer = Sdf.Layer.Find(path)
+    if layer is not None:
+        layer.Reload(force=True)
 
 
 SAVE_EVERY = 32 << 20
@@ -289,11 +302,17 @@ def usd_write(write, out_path: str):
 
     try:
         result = write()
-    except Tf.ErrorException:
-        result = False
+    except Tf.ErrorException as exc:
+        raise OSError(f"USD could not write {out_path}{_why(exc)}") from None
     if result is False or result is None:
         raise OSError(f"USD could not write {out_path}")
     return result
+
+
+def _why(exc) -> str:
+    """The OS's reason in a Tf error's text ("... writing file: No space left on device'"), if any."""
+    found = re.search(r"writing file: ([^'\n]+)'", str(exc))
+    return f" ({found.group(1)})" if found else ""
 
 
 class _Saver:
@@ -305,8 +324,7 @@ class _Saver:
     def wrote(self, nbytes: int) -> None:
         self.pending += nbytes
         if self.layer is not None and self.pending >= SAVE_EVERY:
-            if not self.layer.Save():
-                raise OSError(f"USD could not write {self.layer.realPath}")
+            usd_write(self.layer.Save, self.layer.realPath)   # the temporary: atomic_output names the output
             self.pending = 0
 
 

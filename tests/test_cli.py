@@ -53,6 +53,35 @@ def test_frame_exports(sample_animz, tmp_path, ext):
         assert os.path.getsize(dst) > 1000
 
 
+@pytest.mark.parametrize("time", ["-3", "-2.5", "-1e1"])
+def test_frame_at_a_negative_time_code(sample_animz, time):
+    """A negative TIME is a time code, not an unknown option (it was "No such option '-3'")."""
+    import pipeline
+    out, _ = sample_animz
+    r = run("frame", out, time, "--track", "/World/Flag", "--json")
+    assert r.returncode == 0, r.stderr
+    got = json.loads(r.stdout)
+    assert got["time"] == float(time)
+    with pipeline.open(out) as reader:   # before the first frame: held, as UsdAttribute.Get
+        assert np.array_equal(np.asarray(got["values"], np.float32), reader.frame(float(time), "/World/Flag"))
+        assert np.array_equal(reader.frame(float(time), "/World/Flag"), reader.frame(1, "/World/Flag"))
+    assert run("frame", out, "-3", "--exact", "--track", "/World/Flag", "--json").returncode == 1
+    typo = run("frame", out, "5", "--trak", "/World/Flag", "--json")   # options are still checked
+    assert typo.returncode == 2 and "No such option '--trak'" in typo.stderr
+
+
+@pytest.mark.parametrize("args", [["decode", "{animz}", "-o", "{out}.usdz"], ["decode", "{animz}", "-o", "{out}.usdc"]]
+                         + [["frame", "{animz}", "3", "--track", "/World/Flag", "-o", "{out}." + e]
+                            for e in ("npy", "ply", "obj", "usda")])
+def test_decode_and_frame_make_the_output_folder_whatever_the_suffix(sample_animz, tmp_path, args):
+    """USD made a missing folder for .usdc/.usda outputs, while .usdz, .npy, .ply and .obj
+    failed with 'No such file or directory'; now every suffix makes it."""
+    out = tmp_path / "new" / "folder" / "o"
+    r = run(*[a.format(animz=sample_animz[0], out=out) for a in args])
+    assert r.returncode == 0, r.stderr
+    assert os.listdir(out.parent) == [out.name + "." + args[-1].rsplit(".", 1)[1]]
+
+
 def test_decode_range(sample_animz, tmp_path):
     from pxr import Usd
     out, _ = sample_animz
@@ -94,6 +123,47 @@ def test_errors_are_one_line_and_leave_nothing(tmp_path, sample_animz, args, nee
     assert set(os.listdir(tmp_path)) == before
 
 
+def run_on_a_full_disk(*args, limit=8192):
+    """``animz ARGS`` with every file write failing past ``limit`` bytes, as on a full disk."""
+    import resource
+
+    def small_files():
+        resource.setrlimit(resource.RLIMIT_FSIZE, (limit, limit))
+    env = {**os.environ, "PYTHONDONTWRITEBYTECODE": "1"}   # nothing of ours may write before the CLI runs
+    return subprocess.run(ANIMZ + [str(a) for a in args], capture_output=True, text=True, env=env,
+                          preexec_fn=small_files)
+
+
+@pytest.mark.parametrize("args,output", [
+    (["decode", "{animz}", "-o", "{tmp}/d.usdc"], "d.usdc"),
+    (["decode", "{animz}", "-o", "{tmp}/d.usda"], "d.usda"),
+    (["decode", "{animz}", "-o", "{tmp}/d.usdz"], "d.usdz"),        # was a multi-line internal error
+    (["frame", "{animz}", "3", "--track", "/World/Character/Body", "-o", "{tmp}/f.npy"], "f.npy"),  # was numpy's
+    (["frame", "{animz}", "3", "--track", "/World/Character/Body", "-o", "{tmp}/f.obj"], "f.obj"),  # no name
+    (["frame", "{animz}", "3", "--track", "/World/Character/Body", "-o", "{tmp}/f.usda"], "f.usda"),
+    (["render", SAMPLE, "-o", "{tmp}/r.png"], "r.png"),
+])
+def test_a_full_disk_is_one_line_naming_the_output(tmp_path, sample_animz, args, output):
+    r = run_on_a_full_disk(*[a.format(tmp=tmp_path, animz=sample_animz[0]) for a in args])
+    lines = r.stderr.strip().splitlines()
+    assert r.returncode == 1 and len(lines) == 1 and lines[0].startswith("animz: error:"), r.stderr
+    assert str(tmp_path / output) in lines[0] and ".tmp-" not in lines[0], lines[0]
+    assert os.listdir(tmp_path) == []
+
+
+def test_an_import_on_a_full_disk_is_one_line(tmp_path):
+    folder = tmp_path / "objs"
+    folder.mkdir()
+    for k in range(3):
+        rows = [f"v {x} {y} {k * 0.1}" for x in range(30) for y in range(30)]
+        (folder / f"f{k}.obj").write_text("\n".join(rows + ["f 1 2 31", "f 2 32 31"]) + "\n")
+    out = tmp_path / "o.usdc"
+    r = run_on_a_full_disk("import", folder, "-o", out)
+    lines = r.stderr.strip().splitlines()
+    assert r.returncode == 1 and len(lines) == 1 and f"USD could not write {out}" in lines[0], r.stderr
+    assert sorted(os.listdir(tmp_path)) == ["objs"]
+
+
 def test_usage_errors_exit_2(tmp_path):
     r = run("encode", SAMPLE, "-o", str(tmp_path / "o.txt"))
     assert r.returncode == 2 and "animz" in r.stderr
@@ -118,6 +188,53 @@ def test_verify_against_the_source(sample_animz, tmp_path):
     make_stage(other, frames=5, tracks=1)
     r = run("verify", out, "--source", other)
     assert r.returncode == 1 and "missing" in r.stdout
+
+
+def test_verify_does_not_claim_a_bound_for_an_interpolate_file(tmp_path):
+    """--mode interpolate has no error bound: verify --source printed "max error 0.81 <= tolerance
+    0.001" (and "tolerance": 0.001 in its JSON) over errors far above it."""
+    out = str(tmp_path / "i.animz")
+    assert run("encode", SAMPLE, "-o", out, "--mode", "interpolate", "--tolerance", "1e-3", "-q").returncode == 0
+    r = run("verify", out, "--source", SAMPLE, "--json")
+    tracks = json.loads(r.stdout)["against_source"]["tracks"]
+    assert r.returncode == 0 and any(t["max_error"] > 1e-3 for t in tracks)
+    assert all(t["tolerance"] is None and t["unbounded"] for t in tracks)
+    text = run("verify", out, "--source", SAMPLE).stdout
+    assert "<= tolerance" not in text and text.count("no error bound") == 2, text
+
+
+def test_info_gives_no_times_for_a_track_cut_before_its_first_chunk(sample_animz, tmp_path):
+    """info said "0 frames (times 0..0)" and "t0": 0.0 for a track with no readable frame: no time is 0."""
+    from pipeline.container import KIND_CHUNK, ContainerFile
+    out, _ = sample_animz
+    with ContainerFile(out) as f:
+        first = min((r for r in f.records if r.kind == KIND_CHUNK), key=lambda r: r.offset)
+    path = tmp_path / "cut.animz"
+    path.write_bytes(open(out, "rb").read()[:first.end + 5])
+    tracks = json.loads(run("info", str(path), "--json").stdout)["tracks"]
+    empty = [t for t in tracks if t["frames"] == 0]
+    assert empty and len(empty) < len(tracks)
+    assert all(t["t0"] is None and t["t1"] is None for t in empty)
+    assert all(t["t0"] == 1.0 for t in tracks if t["frames"])
+    text = run("info", str(path)).stdout
+    assert f"{empty[0]['path']}: 0 frames (none readable)" in text and "times 0..0" not in text, text
+
+
+def test_verify_against_a_source_that_lacks_part_of_the_file_fails(tmp_path):
+    """A source with fewer meshes or frames than the file passed ("0 bad", exit 0): what it
+    lacks was never checked. Now each is a violation."""
+    from helpers import make_stage
+    out = str(tmp_path / "m.animz")
+    full = make_stage(str(tmp_path / "full.usdc"), frames=12, tracks=2)
+    assert run("encode", full, "-o", out, "--tolerance", "1e-3", "-q").returncode == 0
+    assert run("verify", out, "--source", full).returncode == 0
+    one = make_stage(str(tmp_path / "one.usdc"), frames=12, tracks=1)
+    r = run("verify", out, "--source", one)
+    assert r.returncode == 1 and "BAD /Root/Mesh1: in " in r.stdout and "not in the source" in r.stdout, r.stdout
+    short = make_stage(str(tmp_path / "short.usdc"), frames=8, tracks=2)
+    r = run("verify", out, "--source", short, "--json")
+    bad = json.loads(r.stdout)["bad"]
+    assert r.returncode == 1 and any(b.startswith("/Root/Mesh0: frame 9 in ") and "4 such frames" in b for b in bad), bad
 
 
 def test_new_options_refuse_bad_values(tmp_path):

@@ -63,6 +63,52 @@ def test_bad_gltf_is_refused(tmp_path):
         import_any(str(p), str(tmp_path / "o.usdc"))
     assert not (tmp_path / "o.usdc").exists()
 
+def write_morph_triangle(path, indices=(0, 1, 2), mesh=0, sampler=0):
+    """A .gltf of one triangle whose one morph target is animated over a second."""
+    import base64
+    import json
+    positions = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0]], np.float32)
+    blob = b"".join([positions.tobytes(), np.ones((3, 3), np.float32).tobytes(),
+                     np.array(indices, np.uint16).tobytes().ljust(8, b"\0"), np.array([0, 1], np.float32).tobytes(),
+                     np.array([0, 1], np.float32).tobytes()])
+    views = [{"buffer": 0, "byteOffset": o, "byteLength": n} for o, n in ((0, 36), (36, 36), (72, 2 * len(indices)), (80, 8), (88, 8))]
+    acc = [{"bufferView": 0, "componentType": 5126, "count": 3, "type": "VEC3", "min": [0, 0, 0], "max": [1, 1, 0]},
+           {"bufferView": 1, "componentType": 5126, "count": 3, "type": "VEC3"},
+           {"bufferView": 2, "componentType": 5123, "count": len(indices), "type": "SCALAR"},
+           {"bufferView": 3, "componentType": 5126, "count": 2, "type": "SCALAR", "min": [0], "max": [1]},
+           {"bufferView": 4, "componentType": 5126, "count": 2, "type": "SCALAR"}]
+    doc = {"asset": {"version": "2.0"}, "scene": 0, "scenes": [{"nodes": [0]}], "nodes": [{"mesh": mesh}],
+           "meshes": [{"primitives": [{"attributes": {"POSITION": 0}, "indices": 2, "targets": [{"POSITION": 1}]}],
+                       "weights": [0]}],
+           "animations": [{"channels": [{"sampler": sampler, "target": {"node": 0, "path": "weights"}}],
+                           "samplers": [{"input": 3, "output": 4}]}],
+           "accessors": acc, "bufferViews": views,
+           "buffers": [{"byteLength": len(blob),
+                        "uri": "data:application/octet-stream;base64," + base64.b64encode(blob).decode()}]}
+    path.write_text(json.dumps(doc))
+    return str(path)
+
+
+def test_a_valid_gltf_imports(tmp_path):
+    report = import_any(write_morph_triangle(tmp_path / "ok.gltf"), str(tmp_path / "o.usdc"), fps=4)
+    assert report == {"tracks": 1, "vertices": 3, "faces": 1, "frames": 5}
+    frames = list(UsdMeshReader(str(tmp_path / "o.usdc")).frames("/Scene/mesh0_0"))
+    assert np.allclose(frames[-1].points, [[1, 1, 1], [2, 1, 1], [1, 2, 1]])  # the target at weight 1
+
+
+@pytest.mark.parametrize("broken,needle", [
+    ({"mesh": 3}, "not a valid glTF file"),        # a node's mesh that does not exist (was an IndexError)
+    ({"sampler": 2}, "not a valid glTF file"),     # a channel's sampler that does not exist
+    ({"indices": (0, 1, 7)}, "face index out of range for 3 vertices"),   # was written, a broken mesh
+    ({"indices": (0, 1)}, "2 triangle indices, not a multiple of 3"),      # was written with no face
+])
+def test_a_malformed_gltf_is_an_input_error(tmp_path, broken, needle):
+    src = write_morph_triangle(tmp_path / "bad.gltf", **broken)
+    with pytest.raises(InputError, match=needle):
+        import_any(src, str(tmp_path / "o.usdc"))
+    assert not (tmp_path / "o.usdc").exists()
+
+
 
 GLTF_EXPECTED = [  # file, animation, vertices, triangles, frames (../shared/data/README.md)
     ("gltf-fox/Fox.glb", "Survey", 1728, 576, 103),
@@ -126,3 +172,30 @@ def test_skinning_keeps_the_shape_of_the_rest_pose(tmp_path, rel, max_edge_chang
         assert np.median(change) <= max_edge_change
         ratio = np.linalg.norm(np.ptp(fr.points, axis=0)) / diag0
         assert 1 / 1.5 <= ratio <= 1.5
+
+
+@pytest.mark.parametrize("prim", ["bad path", "relative/Mesh", "/1abc", "/", "/A.attr", "/A{v=x}B"])
+def test_a_bad_prim_path_is_an_input_error(tmp_path, prim):
+    """--prim that is no absolute prim path was a multi-line internal error from USD."""
+    write_frames(tmp_path, 2)
+    with pytest.raises(InputError, match="not an absolute prim path"):
+        import_any(str(tmp_path), str(tmp_path / "o.usdc"), prim=prim)
+    assert not (tmp_path / "o.usdc").exists()
+    assert import_any(str(tmp_path), str(tmp_path / "o.usdc"), prim="/A/B_2")["frames"] == 2
+
+
+@pytest.mark.parametrize("fps", [0, -24, float("nan"), 1e308])
+def test_an_fps_out_of_range_says_what_range(tmp_path, fps):
+    """--fps 1e308 was refused as 'must be positive'."""
+    write_frames(tmp_path, 2)
+    with pytest.raises(InputError, match="positive and below 1e6"):
+        import_any(str(tmp_path), str(tmp_path / "o.usdc"), fps=fps)
+
+
+@pytest.mark.parametrize("face", ["f 1 2", "f 1"])
+def test_an_obj_face_of_fewer_than_three_vertices_is_refused(tmp_path, face):
+    """'f 1 2' was imported as a face of two vertices (an invalid USD mesh, exit 0)."""
+    (tmp_path / "f1.obj").write_text(f"v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n{face}\n")
+    with pytest.raises(InputError, match="a face with . vertices"):
+        import_any(str(tmp_path), str(tmp_path / "o.usdc"))
+    assert not (tmp_path / "o.usdc").exists()
