@@ -17,6 +17,16 @@ MEASURES = {"unit_vector": "angle", "rotation": "rotation", "generic": "componen
             "position": "euclidean", "vector": "euclidean"}
 
 
+def _grid_mesh(stage, path: str):
+    """(mesh, rest points) of a 4 x 3 quad grid defined at ``path``."""
+    from helpers import grid
+    base, counts, idx = grid(4, 3, ngon=False)
+    mesh = UsdGeom.Mesh.Define(stage, path)
+    mesh.GetFaceVertexCountsAttr().Set(Vt.IntArray.FromNumpy(counts))
+    mesh.GetFaceVertexIndicesAttr().Set(Vt.IntArray.FromNumpy(idx))
+    return mesh, base
+
+
 def _f32(a):
     return np.ascontiguousarray(a, np.float32)
 
@@ -82,25 +92,10 @@ def test_a_decode_makes_the_output_folder_for_a_package_too(tmp_path, suffix):
 
 def _udim_package(folder):
     """A usdz whose shader reads UDIM tiles (tex/a.<UDIM>.png: tiles 1001, 1002) inside it."""
-    from pxr import UsdShade, UsdUtils
-    from helpers import grid, wave
-    inner = os.path.join(folder, "pkg")
-    os.makedirs(os.path.join(inner, "tex"))
-    for tile in (1001, 1002):
-        with open(os.path.join(inner, "tex", f"a.{tile}.png"), "wb") as fh:
-            fh.write(b"tile %d" % tile)
-    stage = Usd.Stage.CreateNew(os.path.join(inner, "shot.usdc"))
-    base, counts, idx = grid(4, 3, ngon=False)
-    mesh = UsdGeom.Mesh.Define(stage, "/W/M")
-    mesh.GetFaceVertexCountsAttr().Set(Vt.IntArray.FromNumpy(counts))
-    mesh.GetFaceVertexIndicesAttr().Set(Vt.IntArray.FromNumpy(idx))
-    for t in TIMES:
-        mesh.GetPointsAttr().Set(Vt.Vec3fArray.FromNumpy(wave(base, t)), t)
-    shader = UsdShade.Shader.Define(stage, "/W/Looks/U")
-    shader.CreateInput("file", Sdf.ValueTypeNames.Asset).Set(Sdf.AssetPath("./tex/a.<UDIM>.png"))
-    stage.GetRootLayer().Save()
+    from pxr import UsdUtils
+    inner = _udim_stage(os.path.join(folder, "pkg"), "shot.usdc")
     package = os.path.join(folder, "shot.usdz")
-    assert UsdUtils.CreateNewUsdzPackage(Sdf.AssetPath(os.path.join(inner, "shot.usdc")), package)
+    assert UsdUtils.CreateNewUsdzPackage(Sdf.AssetPath(inner), package)
     return package
 
 
@@ -124,13 +119,10 @@ def test_a_slice_between_a_tracks_samples_keeps_its_values(tmp_path):
     only at 1 and 7 (its normals blocked at 1.5): the mesh's compressed tracks got no sample
     in the slice, so the sliced stage had no points at all; USD gives the lerp there (and no
     normals after the block), and so must the slice."""
-    from helpers import grid, wave
+    from helpers import wave
     src = str(tmp_path / "s.usda")
     stage = Usd.Stage.CreateNew(src)
-    base, counts, idx = grid(4, 3, ngon=False)
-    mesh = UsdGeom.Mesh.Define(stage, "/M")
-    mesh.GetFaceVertexCountsAttr().Set(Vt.IntArray.FromNumpy(counts))
-    mesh.GetFaceVertexIndicesAttr().Set(Vt.IntArray.FromNumpy(idx))
+    mesh, base = _grid_mesh(stage, "/M")
     for t in (1.0, 7.0):
         mesh.GetPointsAttr().Set(Vt.Vec3fArray.FromNumpy(wave(base, t)), t)
         mesh.GetVelocitiesAttr().Set(Vt.Vec3fArray.FromNumpy(_f32(np.full((len(base), 3), 0.1 * t))), t)
@@ -156,20 +148,17 @@ def test_a_slice_between_a_tracks_samples_keeps_its_values(tmp_path):
     assert sliced.GetAttributeAtPath("/M.velocities").Get(2.5) is None
 
 
-def _udim_stage(folder):
+def _udim_stage(folder, name="s.usda"):
     """A loose stage (not a package) whose shader reads UDIM tiles beside it, ./tex/a.<UDIM>.png."""
     from pxr import UsdShade
-    from helpers import grid, wave
+    from helpers import wave
     os.makedirs(os.path.join(folder, "tex"))
     for tile in (1001, 1002):
         with open(os.path.join(folder, "tex", f"a.{tile}.png"), "wb") as fh:
             fh.write(b"tile %d" % tile)
-    src = os.path.join(folder, "s.usda")
+    src = os.path.join(folder, name)
     stage = Usd.Stage.CreateNew(src)
-    base, counts, idx = grid(4, 3, ngon=False)
-    mesh = UsdGeom.Mesh.Define(stage, "/W/M")
-    mesh.GetFaceVertexCountsAttr().Set(Vt.IntArray.FromNumpy(counts))
-    mesh.GetFaceVertexIndicesAttr().Set(Vt.IntArray.FromNumpy(idx))
+    mesh, base = _grid_mesh(stage, "/W/M")
     for t in TIMES:
         mesh.GetPointsAttr().Set(Vt.Vec3fArray.FromNumpy(wave(base, t)), t)
     shader = UsdShade.Shader.Define(stage, "/W/Looks/U")
@@ -201,13 +190,10 @@ def test_a_keep_layers_tree_anchors_a_udim_path_like_any_texture(tmp_path):
 def test_lossless_keeps_nan_points_bit_for_bit_and_the_differ_sees_it(tmp_path):
     """NaN points (a broken simulation frame) are kept by --lossless; the differ compared them
     with == and called every sample different."""
-    from helpers import grid, wave
+    from helpers import wave
     src = str(tmp_path / "s.usda")
     stage = Usd.Stage.CreateNew(src)
-    base, counts, idx = grid(4, 3, ngon=False)
-    mesh = UsdGeom.Mesh.Define(stage, "/M")
-    mesh.GetFaceVertexCountsAttr().Set(Vt.IntArray.FromNumpy(counts))
-    mesh.GetFaceVertexIndicesAttr().Set(Vt.IntArray.FromNumpy(idx))
+    mesh, base = _grid_mesh(stage, "/M")
     for t in TIMES:
         p = wave(base, t)
         p[2] = np.nan
@@ -297,13 +283,10 @@ def test_a_chunk_of_no_values_with_a_time_range_is_read():
 def test_an_attribute_blocked_at_every_sample_is_encoded(tmp_path, name, type_name):
     """Normals blocked at every sample (an exporter that switched them off): choosing their
     length bound read the first sample and raised IndexError; the blocks must come back."""
-    from helpers import grid, wave
+    from helpers import wave
     src = str(tmp_path / "s.usda")
     stage = Usd.Stage.CreateNew(src)
-    base, counts, idx = grid(4, 3, ngon=False)
-    mesh = UsdGeom.Mesh.Define(stage, "/M")
-    mesh.GetFaceVertexCountsAttr().Set(Vt.IntArray.FromNumpy(counts))
-    mesh.GetFaceVertexIndicesAttr().Set(Vt.IntArray.FromNumpy(idx))
+    mesh, base = _grid_mesh(stage, "/M")
     attr = mesh.GetPrim().CreateAttribute(name, type_name)
     for t in TIMES:
         mesh.GetPointsAttr().Set(Vt.Vec3fArray.FromNumpy(wave(base, t)), t)
