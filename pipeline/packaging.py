@@ -66,69 +66,71 @@ def write_package(layer, out_path: str, assets: list, root_name: str) -> None:
     from pxr import UsdUtils
 
     from pipeline.usdio import exported_bytes
-    names, inside = {meta["source"]: meta["name"] for meta, _ in assets}, _inside(assets)
+    records = _records(assets)
 
     def rewrite(path: str) -> str:
-        moved = inside(path)
-        return moved if moved != path else _nested_name(path, names) or _udim_name(path, names)
+        return _inside(path, records) or _nested_name(path, records) or _udim_name(path, records)
     UsdUtils.ModifyAssetPaths(layer, rewrite)
     files = [(root_name, exported_bytes(layer, root_name, out_path))]  # the root first
     write_usdz(out_path, files + [(meta["name"], body) for meta, body in assets])
 
 
-def _inside(assets: list):
-    """``path -> path``: an asset path naming a packaged file of ``assets`` made the file's
-    place in the new package. A record's ``source`` is the package as the encoder was given it,
-    relative to where it ran ("shot.usdz[tex/a.png]"), while Flatten anchored the layer's paths
-    ("/abs/shot.usdz[tex/a.png]"): such a path is matched by its package's trailing parts."""
+def _records(assets: list) -> list:
+    """(package, file inside it, its name in the decoded package) of each asset record."""
+    return [(*_split(meta["source"]), meta["name"]) for meta, _ in assets]
+
+
+def _same_package(recorded: str, package: str) -> bool:
+    """Whether ``package``, as Flatten anchored it ("/abs/shot.usdz"), is the package an asset
+    record names: a record keeps the package as the encoder was given it, relative to where it
+    ran ("shot.usdz", "./pkg/../shot.usdz"), matched by its trailing path parts."""
+    if not package or package == recorded or os.path.isabs(recorded):
+        return bool(package) and package == recorded   # an absolute record: that package alone
+    tail = [p for p in os.path.normpath(recorded).split(os.sep) if p not in ("", ".", "..")]
+    return os.path.normpath(package).split(os.sep)[-len(tail):] == tail
+
+
+def _split(path: str) -> tuple:
     from pxr import Ar
 
-    by_inner: dict = {}
-    for meta, _ in assets:
-        package, inner = Ar.SplitPackageRelativePathOuter(meta["source"])
-        tail = [p for p in os.path.normpath(package).split(os.sep) if p not in ("", ".", "..")]
-        by_inner.setdefault(inner, []).append((os.path.isabs(package), package, tail, meta["name"]))
-
-    def rewrite(path: str) -> str:
-        package, inner = Ar.SplitPackageRelativePathOuter(path)
-        for absolute, source, tail, name in by_inner.get(inner, []) if package else ():
-            if package == source or not absolute and os.path.normpath(package).split(os.sep)[-len(tail):] == tail:
-                return name
-        return path
-    return rewrite
+    return Ar.SplitPackageRelativePathOuter(path) if "[" in path else (path, "")
 
 
-def _nested_name(path: str, names: dict):
+def _inside(path: str, records: list):
+    """A path naming a packaged file at the file's place in the decoded package; None when
+    ``path`` names no recorded file."""
+    package, inner = _split(path)
+    return next((name for source, file, name in records if file == inner and _same_package(source, package)), None)
+
+
+def _nested_name(path: str, records: list):
     """A file inside a package that a source package holds (``/abs/shot.usdz[inner.usdz[tex/x.png]]``)
     at that package's place in the decoded one (``inner.usdz[tex/x.png]``: the inner package is
     carried whole); None when ``path`` is no such file."""
     from pxr import Ar
 
-    outer, inner = Ar.SplitPackageRelativePathOuter(path) if "[" in path else (path, "")
-    package, file = Ar.SplitPackageRelativePathOuter(inner) if "[" in inner else (inner, "")
-    carried = names.get(Ar.JoinPackageRelativePath(outer, package)) if file else None
+    outer, inner = _split(path)
+    package, file = _split(inner)
+    carried = _inside(Ar.JoinPackageRelativePath(outer, package), records) if file else None
     return Ar.JoinPackageRelativePath(carried, file) if carried else None
 
 
 UDIM = "<UDIM>"
 
 
-def _udim_name(path: str, names: dict) -> str:
+def _udim_name(path: str, records: list) -> str:
     """A UDIM path into a source package (``/abs/shot.usdz[tex/a.<UDIM>.png]``) names no file of
     its own, its tiles do: when one of them is carried, the pattern at that tile's place in the
     decoded package, anchored to its root layer (``./``: USD anchors a UDIM path only so); else
     ``path`` as it is."""
-    from pxr import Ar
-
-    outer, inner = Ar.SplitPackageRelativePathOuter(path) if UDIM in path else (path, "")
+    outer, inner = _split(path) if UDIM in path else (path, "")
     if UDIM not in inner:   # not a UDIM path inside a package
         return path
     head, tail = inner.split(UDIM, 1)
     tile = re.compile(re.escape(head) + r"\d{4}" + re.escape(tail))
-    for source, name in sorted(names.items()):
-        source_outer, source_inner = Ar.SplitPackageRelativePathOuter(source)
-        if source_outer == outer and tile.fullmatch(source_inner):
-            return "./" + name[:len(name) - len(source_inner)] + inner
+    for source, file, name in records:
+        if _same_package(source, outer) and tile.fullmatch(file):
+            return "./" + name[:len(name) - len(file)] + inner
     return path
 
 

@@ -99,12 +99,16 @@ def _udim_package(folder):
     return package
 
 
-def test_a_udim_texture_in_a_package_points_inside_the_decoded_package(tmp_path):
+@pytest.mark.parametrize("relative", [False, True])
+def test_a_udim_texture_in_a_package_points_inside_the_decoded_package(tmp_path, monkeypatch, relative):
     """The tiles were carried into the decoded package, but its UDIM path still named the
-    source package: once that was moved, the decoded package had no texture."""
+    source package: once that was moved, the decoded package had no texture. ``relative``: the
+    package encoded as 'shot.usdz' (its records relative, the flattened layer's paths absolute)."""
     from pxr import UsdShade
     src = _udim_package(str(tmp_path / "src"))
-    out, diff = round_trip(src, str(tmp_path), ".usdz")
+    if relative:
+        monkeypatch.chdir(tmp_path / "src")
+    out, diff = round_trip(os.path.basename(src) if relative else src, str(tmp_path), ".usdz")
     assert diff == []
     os.rename(src, src + ".moved")
     stage = Usd.Stage.Open(out)
