@@ -1,6 +1,7 @@
 """Atomic outputs: write under a temporary name beside the target, rename when complete."""
 from __future__ import annotations
 
+import errno
 import os
 from contextlib import contextmanager
 
@@ -32,11 +33,16 @@ def atomic_output(path: str, keep_suffix: bool = True, make_folder: bool = False
             os.unlink(tmp)
 
 
+FULL = (errno.ENOSPC, errno.EFBIG, errno.EDQUOT, None)   # no room for the output (None: numpy's short write)
+
+
 def naming(exc: OSError, tmp: str, path: str) -> OSError:
     """``exc`` as the user should read it: about ``path``, the output they named, where it was
-    about our temporary ``tmp`` (its file name or its message), or about no file at all (a full
-    disk: EFBIG, ENOSPC, a short write)."""
-    if tmp in (exc.filename, exc.filename2) or exc.filename is None and tmp not in str(exc) and path not in str(exc):
+    about our temporary ``tmp`` (its file name or its message), or about no file at all and
+    says the output had no room (a full disk: ENOSPC, EFBIG, a short write). Any other error
+    without a file name (an I/O error reading the source) is left as it is, not blamed on the output."""
+    if tmp in (exc.filename, exc.filename2) or (exc.filename is None and exc.errno in FULL
+                                                and tmp not in str(exc) and path not in str(exc)):
         return OSError(exc.errno, exc.strerror or f"write failed ({exc})", path)
     if exc.filename is None and tmp in str(exc):
         return OSError(str(exc).replace(tmp, path))

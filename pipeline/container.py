@@ -146,12 +146,20 @@ class ContainerFile:
     def _read_at(self, offset: int, length: int) -> bytes:
         if offset < 0 or length < 0 or offset > self.size:
             raise TruncatedError(f"{self.path}: offset {offset} lies outside the file ({self.size} bytes)")
-        self._fh.seek(offset)
-        data = self._fh.read(length)
+        data = self._read_raw(offset, length)
         if len(data) != length:
             raise TruncatedError(f"{self.path}: file ends at byte {offset + len(data)}, "
                                  f"a structure needs bytes up to {offset + length}")
         return data
+
+    def _read_raw(self, offset: int, length: int) -> bytes:
+        """Up to ``length`` bytes at ``offset``; an OS error names this file (a read error must
+        not pass for one of the output being written)."""
+        try:
+            self._fh.seek(offset)
+            return self._fh.read(length)
+        except OSError as exc:
+            raise OSError(exc.errno, exc.strerror or str(exc), self.path) from exc
 
     def _read_header(self):
         if self.size < _FILE_HEAD.size + _CRC.size:
@@ -266,8 +274,7 @@ class ContainerFile:
         step = 1 << 20
         pos = start
         while pos < self.size:
-            self._fh.seek(pos)
-            block = self._fh.read(step + len(RECORD_MAGIC) - 1)
+            block = self._read_raw(pos, step + len(RECORD_MAGIC) - 1)
             hit = block.find(RECORD_MAGIC)
             if hit >= 0:
                 return pos + hit

@@ -164,6 +164,50 @@ def test_an_import_on_a_full_disk_is_one_line(tmp_path):
     assert sorted(os.listdir(tmp_path)) == ["objs"]
 
 
+class _FailingReads:
+    """A file object whose reads fail as a bad disk's do (EIO, no file name)."""
+
+    def __init__(self, fh):
+        self._fh = fh
+
+    def __getattr__(self, name):
+        return getattr(self._fh, name)
+
+    def read(self, *args):
+        import errno
+        raise OSError(errno.EIO, os.strerror(errno.EIO))
+
+
+def test_a_read_error_of_the_source_is_not_blamed_on_the_output(tmp_path, sample_animz, monkeypatch):
+    """atomic_output names the output in an OSError about no file (a full disk); a read error of
+    the .animz during decode has no file name either, and was reported as the output's."""
+    from click.testing import CliRunner
+    from pipeline import container
+    from pipeline.cli import main
+    opened = container.ContainerFile.__init__
+
+    def failing_after_open(self, path):
+        opened(self, path)
+        self._fh = _FailingReads(self._fh)
+    monkeypatch.setattr(container.ContainerFile, "__init__", failing_after_open)
+    out = tmp_path / "o.usdc"
+    r = CliRunner().invoke(main, ["decode", sample_animz[0], "-o", str(out), "-q"])
+    assert r.exit_code == 1 and r.output.strip() == f"animz: error: {sample_animz[0]}: Input/output error", r.output
+    assert os.listdir(tmp_path) == []
+
+
+@pytest.mark.parametrize("code,blamed", [("EIO", False), ("ENOSPC", True), ("EFBIG", True)])
+def test_only_a_full_output_is_named_for_an_error_about_no_file(tmp_path, code, blamed):
+    import errno
+    from pipeline.atomic import atomic_output
+    out = str(tmp_path / "o.usdc")
+    with pytest.raises(OSError) as caught:
+        with atomic_output(out):
+            raise OSError(getattr(errno, code), os.strerror(getattr(errno, code)))
+    assert caught.value.errno == getattr(errno, code) and (caught.value.filename == out) == blamed
+    assert os.listdir(tmp_path) == []
+
+
 def test_usage_errors_exit_2(tmp_path):
     r = run("encode", SAMPLE, "-o", str(tmp_path / "o.txt"))
     assert r.returncode == 2 and "animz" in r.stderr
