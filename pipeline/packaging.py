@@ -23,11 +23,14 @@ def _packages(stage) -> list:
     """Paths of the usdz packages the stage's layers come from, the root's first."""
     from pxr import Ar
 
-    found = []
+    found, seen = [], set()
     for layer in [stage.GetRootLayer(), *stage.GetUsedLayers()]:
         outer = Ar.SplitPackageRelativePathOuter(layer.identifier)[0] if layer.identifier else ""
-        if outer.lower().endswith(".usdz") and os.path.isfile(outer) and outer not in found:
+        # one package once: the root's as it was given (a relative "shot.usdz"), its other layers'
+        # anchored ("/abs/shot.usdz[inner.usdz[...]]")
+        if outer.lower().endswith(".usdz") and os.path.isfile(outer) and os.path.abspath(outer) not in seen:
             found.append(outer)
+            seen.add(os.path.abspath(outer))
     return found
 
 

@@ -238,15 +238,22 @@ def _package_with_texture(folder, name, prim, texture, nested=None):
     return package
 
 
-def test_a_texture_of_a_package_inside_the_package_resolves_in_the_decoded_one(tmp_path):
+@pytest.mark.parametrize("relative", [False, True])
+def test_a_texture_of_a_package_inside_the_package_resolves_in_the_decoded_one(tmp_path, monkeypatch, relative):
     """A usdz holding another usdz (a referenced asset) whose shader reads its own texture: the
-    inner package was carried, but the texture's path still named the source package."""
+    inner package was carried, but the texture's path still named the source package.
+    ``relative``: encoded as 'outer.usdz', whose inner layer USD names '/abs/outer.usdz[...]':
+    every file of the package was stored twice (and carried twice into the decoded one)."""
     folder = str(tmp_path / "src")
     os.makedirs(folder)
     src = _package_with_texture(folder, "outer", "/Out", "y.png",
                                 nested=_package_with_texture(folder, "inner", "/In", "x.png"))
-    out, diff = round_trip(src, str(tmp_path), ".usdz")
+    if relative:
+        monkeypatch.chdir(folder)
+    out, diff = round_trip(os.path.basename(src) if relative else src, str(tmp_path), ".usdz")
     assert diff == []
+    with pipeline.open(str(tmp_path / "x.animz")) as reader:
+        assert [meta["name"] for meta, _ in reader.packaged_files()] == ["inner.usdz", "tex/y.png"]
     os.rename(src, src + ".moved")
     stage = Usd.Stage.Open(out)
     for prim, texture in (("/Out/S", "tex/y.png"), ("/Out/Nested/S", "inner.usdz[tex/x.png]")):
