@@ -248,7 +248,8 @@ def decode(input_path, output, frame_range, partial, quiet):
                                hidden=quiet or not sys.stderr.isatty()) as bar:
             n = write_decoded_stage(reader, output, start, stop, progress=bar.update)
     if cut:
-        _warn(f"{input_path} is incomplete: {cut}; {output} holds only the {n} frames of its complete chunks")
+        sliced = f" in --frames {frame_range}" if frame_range is not None else ""   # not all the file's
+        _warn(f"{input_path} is incomplete: {cut}; {output} holds only the {n} frames{sliced} of its complete chunks")
     click.echo(f"{output}: {n} frames in {len(reader.tracks)} track(s)")
 
 

@@ -313,18 +313,25 @@ def test_a_stage_usd_cannot_write_is_one_line_naming_the_output(tmp_path, sample
     assert os.listdir(tmp_path) == ["file"]
 
 
+def _cut_in_the_middle(animz, path):
+    """``animz`` cut 5 bytes into the chunk after its middle one, written to ``path``:
+    (the cut's offset, {chunk end: its frame count})."""
+    from pipeline.container import KIND_CHUNK, ContainerFile
+    with ContainerFile(animz) as f:
+        ends = sorted(r.end for r in f.records if r.kind == KIND_CHUNK)
+        times = {r.end: len(r.meta["times"]) for r in f.records if r.kind == KIND_CHUNK}
+    cut = ends[len(ends) // 2] + 5
+    path.write_bytes(open(animz, "rb").read()[:cut])
+    return cut, times
+
+
 def test_a_cut_file_is_refused_unless_partial_then_written_with_a_warning(sample_animz, tmp_path):
     """Readable when cut, but never silently short: a plain decode refuses it and writes nothing;
     --partial writes the frames of the complete chunks and says so on stderr; frame warns."""
     from pxr import Usd
-    from pipeline.container import KIND_CHUNK, ContainerFile
     out, _ = sample_animz
-    with ContainerFile(out) as f:
-        ends = sorted(r.end for r in f.records if r.kind == KIND_CHUNK)
-        times = {r.end: len(r.meta["times"]) for r in f.records if r.kind == KIND_CHUNK}
-    cut, data = ends[len(ends) // 2] + 5, open(out, "rb").read()
     path = tmp_path / "cut.animz"
-    path.write_bytes(data[:cut])
+    cut, times = _cut_in_the_middle(out, path)
     dst = str(tmp_path / "d.usda")
     r = run("decode", str(path), "-o", dst)
     lines = r.stderr.strip().splitlines()
@@ -342,3 +349,14 @@ def test_a_cut_file_is_refused_unless_partial_then_written_with_a_warning(sample
     assert r.returncode == 0 and "warning" in r.stderr and json.loads(r.stdout)["time"] == 3
     whole = run("decode", out, "-o", str(tmp_path / "w.usda"))
     assert whole.returncode == 0 and whole.stderr == ""
+
+
+def test_a_partial_slice_says_the_frames_are_those_of_the_slice(sample_animz, tmp_path):
+    """decode --partial --frames 1:5 of a cut file held all 8 frames of the slice, and the
+    warning said it 'holds only the 8 frames of its complete chunks' as if the rest were lost."""
+    path = tmp_path / "cut.animz"
+    _cut_in_the_middle(sample_animz[0], path)
+    r = run("decode", str(path), "-o", str(tmp_path / "d.usda"), "--partial", "--frames", "1:5")
+    lines = r.stderr.strip().splitlines()
+    assert r.returncode == 0 and len(lines) == 1 and lines[0].startswith("animz: warning:"), r.stderr
+    assert lines[0].endswith("holds only the 8 frames in --frames 1:5 of its complete chunks"), lines[0]
