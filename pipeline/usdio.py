@@ -397,11 +397,10 @@ def _write_slice_edges(layer, reader, first: float, last: float, saver) -> None:
         authored = np.concatenate([times, np.asarray(blocked, np.float64)])
         if not authored.size:
             continue
-        for bound, crosses in ((first, authored.min() < first), (last, authored.max() > last)):
-            if crosses and not np.any(authored == bound):
-                value, nbytes = value_at(bound)
-                layer.SetTimeSample(attr_path, bound, Sdf.ValueBlock() if value is None else value)
-                saver.wrote(nbytes)
+        for bound in crossed_ends(authored, first, last):
+            value, nbytes = value_at(bound)
+            layer.SetTimeSample(attr_path, bound, Sdf.ValueBlock() if value is None else value)
+            saver.wrote(nbytes)
 
 
 def frame_window(reader, start=None, stop=None) -> tuple:
@@ -434,10 +433,9 @@ def slice_time_samples(layer, first: float, last: float, frames_elsewhere=frozen
         attr = composed.GetAttributeAtPath(path)
         edges = {}
         if path not in frames_elsewhere:
-            for bound, crosses in ((first, min(times) < first), (last, max(times) > last)):
-                if crosses and bound not in times:
-                    value = attr.Get(bound)
-                    edges[bound] = Sdf.ValueBlock() if value is None else value
+            for bound in crossed_ends(times, first, last):
+                value = attr.Get(bound)
+                edges[bound] = Sdf.ValueBlock() if value is None else value
         edits.append((path, outside, edges))
     del composed
     for path, outside, edges in edits:
@@ -446,6 +444,14 @@ def slice_time_samples(layer, first: float, last: float, frames_elsewhere=frozen
         for t, value in edges.items():
             layer.SetTimeSample(path, t, value)
     layer.startTimeCode, layer.endTimeCode = first, last
+
+
+def crossed_ends(times, first: float, last: float) -> list:
+    """The ends of the slice [first, last] that samples at ``times`` cross without one there:
+    each needs a sample with the value USD gives at it."""
+    times = np.asarray(times, np.float64)
+    return [bound for bound, crosses in ((first, times.min() < first), (last, times.max() > last))
+            if crosses and not np.any(times == bound)]
 
 
 def _sampled_attributes(layer) -> list:
