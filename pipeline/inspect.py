@@ -19,9 +19,7 @@ def describe(path: str) -> dict:
         for tid, name in enumerate(reader.tracks):
             chunks = reader.chunks(tid)
             times = reader.times(tid)
-            runs = []
-            for c in chunks:
-                add_vertex_run(runs, c.times[0], c.ref.meta["vertices"], len(c.times), c.times[-1])
+            runs = _runs(chunks)
             topology_bytes = sum(r.end - r.offset for r in records
                                  if r.kind == KIND_TOPOLOGY and r.meta.get("track") == tid)
             nbytes = sum(c.ref.end - c.ref.offset for c in chunks) + topology_bytes
@@ -50,6 +48,14 @@ def describe(path: str) -> dict:
                 "attributes": _describe_attributes(reader)}
 
 
+def _runs(chunks) -> list:
+    """Vertices (or an attribute's values) per frame over time, as runs of one count."""
+    runs = []
+    for c in chunks:
+        add_vertex_run(runs, c.times[0], c.ref.meta["vertices"], len(c.times), c.times[-1])
+    return runs
+
+
 def _describe_attributes(reader) -> list:
     """Attribute tracks: kind, bound, samples, values per sample, chunks and bytes."""
     rows = []
@@ -57,9 +63,7 @@ def _describe_attributes(reader) -> list:
         info, chunks = reader.attribute_info(path), reader.attribute_chunks(path)
         values = sum(c.ref.meta["vertices"] * c.ref.meta["count"] for c in chunks)
         nbytes = sum(c.ref.end - c.ref.offset for c in chunks)
-        runs = []   # values per sample over time, as a track's vertex runs ("vertices": the count)
-        for c in chunks:
-            add_vertex_run(runs, c.times[0], c.ref.meta["vertices"], len(c.times), c.times[-1])
+        runs = _runs(chunks)   # values per sample over time ("vertices": the count)
         rows.append({"path": path, "kind": info["kind"], "type": info["type"], "bound": info["bound"],
                      "frames": sum(len(c.times) for c in chunks), "chunks": len(chunks), "bytes": nbytes,
                      "values": chunks[-1].ref.meta["vertices"] if chunks else 0,   # the last sample's
