@@ -40,20 +40,27 @@ def packaged_files(stage) -> list:
     out, names = [], set()
     for k, package in enumerate(_packages(stage)):
         prefix = "" if k == 0 else os.path.splitext(os.path.basename(package))[0] + f"_{k}/"
-        with zipfile.ZipFile(package) as zf:
-            for inner in sorted(zf.namelist()):
-                if inner.endswith("/") or inner.lower().endswith(LAYER_SUFFIXES):
-                    continue
-                body = zf.read(inner)
-                name = prefix + inner
-                if name in names:
-                    continue
-                names.add(name)
-                meta = {"name": name, "source": f"{package}[{inner}]", "bytes": len(body),
-                        "sha256": hashlib.sha256(body).hexdigest()}
-                validate(meta, "asset", f"{package}: packaged file {inner!r}")
-                out.append((meta, body))
+        try:
+            files = _package_files(package)
+        except OSError as exc:   # about the package (an encode's output must not take the blame)
+            raise OSError(exc.errno, exc.strerror or str(exc), exc.filename or package) from exc
+        for inner, body in files:
+            name = prefix + inner
+            if name in names:
+                continue
+            names.add(name)
+            meta = {"name": name, "source": f"{package}[{inner}]", "bytes": len(body),
+                    "sha256": hashlib.sha256(body).hexdigest()}
+            validate(meta, "asset", f"{package}: packaged file {inner!r}")
+            out.append((meta, body))
     return out
+
+
+def _package_files(package: str) -> list:
+    """(path inside, bytes) of every file of ``package`` that is no layer, in name order."""
+    with zipfile.ZipFile(package) as zf:
+        return [(inner, zf.read(inner)) for inner in sorted(zf.namelist())
+                if not (inner.endswith("/") or inner.lower().endswith(LAYER_SUFFIXES))]
 
 
 def check_asset(meta: dict, body: bytes, what: str) -> None:

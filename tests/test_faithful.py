@@ -278,3 +278,20 @@ def test_a_reader_without_asset_records_still_decodes_every_chunk(tmp_path, monk
     with pipeline.open(dst) as reader:
         assert any("unknown kind 5" in d for d in reader.damage)
         assert np.array_equal(reader.frame(TIMES[0], MESH), expected)
+
+
+def test_a_read_error_of_a_source_package_names_the_package(tmp_path, monkeypatch):
+    """Its packaged files are read while the output is written; an I/O error there has no file
+    name, and was reported as the output's ('x.animz: Input/output error', say)."""
+    import errno
+    from click.testing import CliRunner
+    from pipeline.cli import main
+    src = make_production_usdz(str(tmp_path))
+
+    def failing_read(self, name, pwd=None):
+        raise OSError(errno.EIO, os.strerror(errno.EIO))
+    monkeypatch.setattr(zipfile.ZipFile, "read", failing_read)
+    out = tmp_path / "x.animz"
+    r = CliRunner().invoke(main, ["encode", src, "-o", str(out), "--tolerance", "1e-3"])
+    assert r.exit_code == 1 and r.output.strip() == f"animz: error: {src}: Input/output error", r.output
+    assert not out.exists()
