@@ -575,7 +575,7 @@ def code_chunk(job: dict):
         return code_attribute_chunk(job)
     options, points, times = job["options"], job["points"], job["times"]
     try:
-        if options.mode == "interpolate":
+        if options.mode == "interpolate" and job["forest"].order.size:  # no vertices: nothing to move
             from pipeline.interp import encode_interp_chunk
             points = np.stack(points)
             target_time, target_points = job["target"] if job["target"] is not None else (times[-1], points[-1])

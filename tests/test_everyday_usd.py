@@ -341,6 +341,21 @@ def test_a_mesh_with_no_points_for_a_while_is_encoded(tmp_path, options):
     assert len(stage.GetAttributeAtPath("/Fluid.points").Get(5.0)) == 12
 
 
+def test_the_paper_s_interpolate_mode_codes_a_mesh_with_no_points_for_a_while(tmp_path):
+    """--mode interpolate segmented an interval of no vertices (labels.max() of nothing: an
+    internal error); such an interval is a bounded chunk of empty streams, the rest the paper's."""
+    import subprocess
+    import sys
+    src = _fluid(str(tmp_path / "s.usda"))
+    dst = str(tmp_path / "x.animz")
+    encode_file(src, dst, EncodeOptions(tolerance=TOL, mode="interpolate"))
+    with pipeline.open(dst) as reader:
+        assert [len(reader.frame(t)) for t in (1.0, 3.0, 4.0, 6.0)] == [0, 0, 12, 12]
+    done = subprocess.run([sys.executable, "-m", "pipeline.cli", "verify", dst, "--source", src],
+                          capture_output=True, text=True)
+    assert done.returncode == 0 and "no error bound" in done.stdout, (done.stdout, done.stderr)
+
+
 def test_verify_against_the_source_of_a_mesh_with_no_points_for_a_while(tmp_path):
     """verify --source took the max error of a frame of no points: an internal error."""
     import subprocess
