@@ -19,7 +19,7 @@ import numpy as np
 
 from pipeline.chain import ALL, SEPARATE, ChainContext, decode_stream, encode_stream, frame, through
 from pipeline.choices import PREDICTORS
-from pipeline.chunkmeta import config_bytes
+from pipeline.chunkmeta import config_bytes, meta_bytes
 from pipeline.metrics import vertex_errors
 from pipeline.plancost import sampled_size
 from pipeline.streams import chunk_descriptors
@@ -521,7 +521,7 @@ def encode_chunk(points, forest: SpanningForest, tolerance: float | None,
     chosen = [plan.entropy] if len(finalists) == 1 else [entropy, ZstdBitPlanesCodec(entropy.level)]
     coded = [_bounded_chunk(p, keys[p.layout], c, count, vertices, quantizer, forest, entropy, effort)
              for p, c in zip(finalists, chosen)]
-    meta, body = min(coded, key=lambda mb: len(mb[1]) + sum(config_bytes(d["codecs"]) for d in mb[0]["streams"]))
+    meta, body = min(coded, key=lambda mb: len(mb[1]) + meta_bytes(mb[0]))  # an affine one's segmenter too
     return EncodedChunk(meta=meta, body=body, max_error=max_err, sum_sq_error=sum_sq)
 
 

@@ -69,6 +69,12 @@ def config_bytes(configs) -> int:
     return len(_json([compact_config(c) for c in configs]))
 
 
+def meta_bytes(meta: dict) -> int:
+    """Bytes a chunk's descriptor-form metadata takes as stored, the writer's fields (track,
+    times) aside: what two codings of one chunk differ by beside their bodies."""
+    return len(_json(_map_codecs(meta, compact_config)))
+
+
 def _descriptor_form(meta: dict) -> bool:
     """Streams listed as descriptors (1.1), or none at all (an attribute chunk of no values);
     1.0 chunks list stream names."""

@@ -2,6 +2,8 @@
 the affine gate lets affine through where it predicts and keeps it out where it cannot."""
 from __future__ import annotations
 
+import json
+
 import numpy as np
 
 from helpers import grid
@@ -65,6 +67,37 @@ def test_the_bit_plane_rival_is_stored_where_its_chunk_is_smaller(monkeypatch):
     a = chunk_module.decode_chunk(with_rival.meta, with_rival.body, forest)
     b = chunk_module.decode_chunk(alone.meta, alone.body, forest)
     assert np.array_equal(a, b) and np.linalg.norm(a - points, axis=2).max() <= tol
+
+
+
+def test_the_finalists_are_weighed_with_all_their_metadata(monkeypatch):
+    """The smaller of the two finalists' chunks counts everything stored that differs between
+    them: an affine chunk's segment count, segmenter config and side streams' names and shapes,
+    not only the streams' codec configs (they are 200 bytes here, its body 10 fewer)."""
+    from pipeline import chunk as chunk_module
+    from pipeline.chunkmeta import compact
+    points, forest, tol = _teleports()
+    inter = {"name": "inter", "shape": [24, 1600, 3], "codecs": [{"id": "animz.entropy.zstd-planes", "level": 19}]}
+    plain = ({"count": 24, "vertices": 1600, "streams": [inter]}, b"p" * 1000)
+    affine = ({"count": 24, "vertices": 1600, "segments": 16, "segmenter": {"id": "animz.segment.x" + "x" * 150},
+               "streams": [inter, {"name": "labels", "shape": [1600], "codecs": []}]}, b"a" * 990)
+
+    def bounded_chunk(plan, *args):
+        return affine if plan.rival_of else plain
+    search = chunk_module._best_plan
+
+    def with_rival(*args):
+        plan = search(*args)
+        plan.rival = plan.rival or chunk_module.dataclasses.replace(plan)
+        plan.rival.rival_of = plan
+        return plan
+    monkeypatch.setattr(chunk_module.Plan, "rival_of", None, raising=False)
+    monkeypatch.setattr(chunk_module, "_best_plan", with_rival)
+    monkeypatch.setattr(chunk_module, "_bounded_chunk", bounded_chunk)
+    stored = [len(body) + len(json.dumps(compact({**meta, "times": [0.0]}), separators=(",", ":")))
+              for meta, body in (plain, affine)]
+    assert stored[0] < stored[1]
+    assert chunk_module.encode_chunk(points, forest, tol, 19).body == plain[1]
 
 
 def _lattices(frames=10):
