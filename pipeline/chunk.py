@@ -298,7 +298,7 @@ def _best_plan(lattice: np.ndarray, forest: SpanningForest, predictors=PREDICTOR
     return best
 
 
-def _finalist(plans: list, trial, i=0) -> Plan:
+def _finalist(plans: list, trial) -> Plan:
     """The smallest of ``plans`` compressed whole by ``trial``, then under each layout, with its
     payload (only the best one is kept: bounded memory on large meshes)."""
     best = None
