@@ -348,7 +348,8 @@ def _fast_plan(lattice: np.ndarray, forest: SpanningForest, predictors, entropy,
     coders = [_InterCoder(window, forest, TemporalPredictor(o), SpatialPredictor(m))
               for o in orders for m in FAST_SPATIAL_MODES]
     probe = min(coders, key=lambda c: c.cost(head))  # first of equals: deterministic
-    coder = _InterCoder(lattice, forest, probe.temporal, probe.spatial)
+    whole = window.shape[0] == frames  # a chunk of at most FAST_HEAD_FRAMES inter frames: probed whole
+    coder = probe if whole else _InterCoder(lattice, forest, probe.temporal, probe.spatial)
     width = probe.widths.get(head, 2)  # the probe's width, known from its cost
     codings = codings or entropy_codecs(entropy)
     # the layout by the last coding (bit planes: compressed 3-4x faster than byte planes at
@@ -364,8 +365,10 @@ def _fast_plan(lattice: np.ndarray, forest: SpanningForest, predictors, entropy,
     sizes = [len(c.compress(data)) for c in codings[:-1]] + [size - _layout_bytes(layout)]  # the last's: known
     codec = codings[sizes.index(min(sizes))]  # first of equals: byte planes
     width = int(data[0])  # the head's width: most often the whole chunk's too
-    del best, data
-    return Plan(coder.temporal, coder.spatial, layout, coder.payload(layout, width), {}, {}, coder=coder, entropy=codec)
+    del best
+    payload = data if whole else coder.payload(layout, width)  # a whole probe's: not built again
+    del data
+    return Plan(coder.temporal, coder.spatial, layout, payload, {}, {}, coder=coder, entropy=codec)
 
 
 def entropy_codecs(entropy: ZstdResidualCodec) -> tuple:
