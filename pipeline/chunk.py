@@ -19,7 +19,7 @@ import numpy as np
 
 from pipeline.chain import ALL, SEPARATE, ChainContext, decode_stream, encode_stream, frame, through
 from pipeline.choices import PREDICTORS
-from pipeline.chunkmeta import config_bytes
+from pipeline.chunkmeta import config_bytes, meta_bytes
 from pipeline.metrics import vertex_errors
 from pipeline.plancost import sampled_size
 from pipeline.streams import chunk_descriptors
@@ -298,7 +298,7 @@ def _best_plan(lattice: np.ndarray, forest: SpanningForest, predictors=PREDICTOR
     return best
 
 
-def _finalist(plans: list, trial, i=0) -> Plan:
+def _finalist(plans: list, trial) -> Plan:
     """The smallest of ``plans`` compressed whole by ``trial``, then under each layout, with its
     payload (only the best one is kept: bounded memory on large meshes)."""
     best = None
@@ -348,7 +348,8 @@ def _fast_plan(lattice: np.ndarray, forest: SpanningForest, predictors, entropy,
     coders = [_InterCoder(window, forest, TemporalPredictor(o), SpatialPredictor(m))
               for o in orders for m in FAST_SPATIAL_MODES]
     probe = min(coders, key=lambda c: c.cost(head))  # first of equals: deterministic
-    coder = _InterCoder(lattice, forest, probe.temporal, probe.spatial)
+    whole = window.shape[0] == frames  # a chunk of at most FAST_HEAD_FRAMES inter frames: probed whole
+    coder = probe if whole else _InterCoder(lattice, forest, probe.temporal, probe.spatial)
     width = probe.widths.get(head, 2)  # the probe's width, known from its cost
     codings = codings or entropy_codecs(entropy)
     # the layout by the last coding (bit planes: compressed 3-4x faster than byte planes at
@@ -364,8 +365,10 @@ def _fast_plan(lattice: np.ndarray, forest: SpanningForest, predictors, entropy,
     sizes = [len(c.compress(data)) for c in codings[:-1]] + [size - _layout_bytes(layout)]  # the last's: known
     codec = codings[sizes.index(min(sizes))]  # first of equals: byte planes
     width = int(data[0])  # the head's width: most often the whole chunk's too
-    del best, data
-    return Plan(coder.temporal, coder.spatial, layout, coder.payload(layout, width), {}, {}, coder=coder, entropy=codec)
+    del best
+    payload = data if whole else coder.payload(layout, width)  # a whole probe's: not built again
+    del data
+    return Plan(coder.temporal, coder.spatial, layout, payload, {}, {}, coder=coder, entropy=codec)
 
 
 def entropy_codecs(entropy: ZstdResidualCodec) -> tuple:
@@ -521,7 +524,7 @@ def encode_chunk(points, forest: SpanningForest, tolerance: float | None,
     chosen = [plan.entropy] if len(finalists) == 1 else [entropy, ZstdBitPlanesCodec(entropy.level)]
     coded = [_bounded_chunk(p, keys[p.layout], c, count, vertices, quantizer, forest, entropy, effort)
              for p, c in zip(finalists, chosen)]
-    meta, body = min(coded, key=lambda mb: len(mb[1]) + sum(config_bytes(d["codecs"]) for d in mb[0]["streams"]))
+    meta, body = min(coded, key=lambda mb: len(mb[1]) + meta_bytes(mb[0]))  # an affine one's segmenter too
     return EncodedChunk(meta=meta, body=body, max_error=max_err, sum_sq_error=sum_sq)
 
 
