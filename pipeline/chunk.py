@@ -493,9 +493,10 @@ def encode_chunk(points, forest: SpanningForest, tolerance: float | None,
     instead of zstd trials. ``narrow`` False: an int64 lattice whatever the range (the same
     bytes; tests compare the two).
 
-    Peak memory is the lattice and a few payloads while planning, then the payload and the
-    zstd context: the points are dropped once quantised (pass them as the only reference to
-    release them) and the lattice before the final compression."""
+    Peak memory is the lattice and a few payloads while planning, then the finalists' payloads
+    (one, or two with a bit-plane rival) and the zstd context: the points are dropped once
+    quantised (pass them as the only reference to release them) and the lattice before the
+    final compression."""
     points = _as_frames(points)
     quantizer, lattice = quantize_points(points, tolerance, narrow)
     max_err, sum_sq = _measure(quantizer, lattice, points, tolerance)
