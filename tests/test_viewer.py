@@ -223,9 +223,9 @@ def test_a_raw_request_outside_the_static_folder_is_refused(walker):
 def test_scrubbing_decodes_exactly_the_chunks_visited(walker):
     with serving(walker) as server, pipeline.open(walker) as reader:
         firsts = {t: [e.first for e in reader.chunks(BODY) if t in e.times][0] for t in (5.0, 40.0, 41.0, 75.0)}
-        for t in (5.0, 40.0, 41.0, 75.0, 6.0):
-            assert get(server, frame_url(BODY, t))[0] == 200
-        stats = wait_idle(server)
+        for t in (5.0, 40.0, 41.0, 75.0, 6.0):  # a user who looks at each frame a while: the
+            assert get(server, frame_url(BODY, t))[0] == 200  # read-ahead skips a chunk left before
+            stats = wait_idle(server)                         # it got to it (under load, it did)
         revisit = get(server, frame_url(BODY, 42))[1]
     decoded = [first for track, first in stats["decoded_chunks"]]
     alone = [first for track, first in stats["decoded_frames_alone"]]
