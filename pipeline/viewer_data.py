@@ -207,13 +207,14 @@ class ArchiveView:
                 first_src = next(self.source.frames(name, 0, 1)).points
             else:
                 first_src = first
-            tolerance = track_tolerance(mode, first_src)
+            unbounded = bool(mode.get("interpolate"))  # the paper's scheme: its tolerance quantises keys only
+            tolerance = None if unbounded else track_tolerance(mode, first_src)
             m = np.array(self.matrix(name, times[0])).reshape(4, 4)
             world = first.astype(np.float64) @ m[:3, :3] + m[3, :3]  # USD: row vectors
             if world.size:
                 lo, hi = np.minimum(lo, world.min(0)), np.maximum(hi, world.max(0))
             tracks.append({"path": name, "index": tid, "times": times.tolist(),
-                           "vertices": chunks[-1].ref.meta["vertices"], "tolerance": tolerance,
+                           "vertices": chunks[-1].ref.meta["vertices"], "tolerance": tolerance, "unbounded": unbounded,
                            "error_available": name in self._source_times,
                            "chunks": [self._chunk_info(e) for e in chunks]})
         statics = self._static_meshes()

@@ -97,6 +97,21 @@ def test_info_describes_stage_tracks_and_chunks(walker):
     assert (hi - lo > 0).all()
 
 
+def test_an_interpolate_file_claims_no_bound(tmp_path):
+    """--mode interpolate has no error bound (its tolerance quantises the keys): the page was
+    given that tolerance and painted every vertex as over it; it now scales each frame's errors."""
+    path = encode(tmp_path / "i.animz", "--mode", "interpolate")
+    with serving(path, source=SAMPLE) as server:
+        info = json.loads(get(server, "/api/info")[2])
+        body = [t for t in info["tracks"] if t["path"] == BODY][0]
+        code, headers, _ = get(server, f"/api/error?track={BODY}&t=40")
+    assert body["unbounded"] is True and body["tolerance"] is None
+    assert code == 200 and float(headers["X-Animz-Max-Error"]) > 0
+    with serving(encode(tmp_path / "b.animz"), source=SAMPLE) as server:
+        bounded = json.loads(get(server, "/api/info")[2])["tracks"][0]
+    assert bounded["unbounded"] is False and bounded["tolerance"] > 0
+
+
 def test_frames_are_the_readers_frames_bit_exact(walker, tmp_path):
     from pxr import UsdGeom
     stage = decoded(walker, tmp_path)

@@ -195,7 +195,9 @@ function paint(track, colours, count) {
     geometry.setAttribute('color', attr);
   }
   const a = attr.array, c = new THREE.Color();
-  const tol = track.tolerance || 0;
+  // no bound (--mode interpolate): each frame's errors scaled to its largest
+  const tol = track.unbounded && colours.errors ? colours.errors.reduce((m, e) => Math.max(m, e), 0)
+    : (track.tolerance || 0);
   const labels = colours.labels instanceof Int32Array ? colours.labels : null;
   const hues = labels ? Array.from({ length: labels.reduce((m, l) => Math.max(m, l), 0) + 1 }, (_, k) => palette(k)) : [];
   for (let v = 0; v < count; v++) {
@@ -353,10 +355,11 @@ function drawLegend() {
   $('legend').style.display = on ? 'block' : 'none';
   if (!on) return;
   const tol = track.tolerance || 0;
-  $('legend-title').textContent = `error vs source (${track.path})`;
+  $('legend-title').textContent = track.unbounded
+    ? `error vs source (${track.path}; no bound: each frame to its largest)` : `error vs source (${track.path})`;
   $('legend-lo').textContent = '0';
-  $('legend-mid').textContent = (tol / 2).toPrecision(3);
-  $('legend-hi').textContent = `${tol.toPrecision(3)} units`;
+  $('legend-mid').textContent = track.unbounded ? '' : (tol / 2).toPrecision(3);
+  $('legend-hi').textContent = track.unbounded ? 'largest' : `${tol.toPrecision(3)} units`;
 }
 
 // --- playback ------------------------------------------------------------------------------
