@@ -12,17 +12,19 @@ def atomic_output(path: str, keep_suffix: bool = True, make_folder: bool = False
     remove it, so the final name only ever holds a complete file. ``keep_suffix`` keeps the
     extension last (USD picks its file format by extension); ``make_folder``: a missing folder
     of ``path`` is made (as USD makes a layer's)."""
-    folder = os.path.dirname(path)
-    if make_folder and folder and not os.path.lexists(folder):
+    made = _missing_folders(os.path.dirname(path)) if make_folder else []
+    if made:
         try:
-            os.makedirs(folder, exist_ok=True)
+            os.makedirs(made[0], exist_ok=True)
         except OSError as exc:   # a file in the way: about the output
             raise OSError(exc.errno, exc.strerror, path) from exc
     base, ext = os.path.splitext(path)
     tmp = f"{base}.tmp-{os.getpid()}{ext}" if keep_suffix else f"{path}.tmp-{os.getpid()}"
+    done = False
     try:
         yield tmp
         os.replace(tmp, path)
+        done = True
     except OSError as exc:
         named = naming(exc, tmp, path)
         if named is exc:
@@ -31,6 +33,24 @@ def atomic_output(path: str, keep_suffix: bool = True, make_folder: bool = False
     finally:
         if os.path.exists(tmp):
             os.unlink(tmp)
+        if not done:  # the folders made for it go too, as they were (empty ones only)
+            for folder in made:
+                try:
+                    os.rmdir(folder)
+                except OSError:
+                    break
+
+
+def _missing_folders(folder: str) -> list:
+    """``folder`` and its ancestors that do not exist yet, deepest first."""
+    missing = []
+    while folder and not os.path.lexists(folder):
+        missing.append(folder)
+        parent = os.path.dirname(folder)
+        if parent == folder:
+            break
+        folder = parent
+    return missing
 
 
 FULL = (errno.ENOSPC, errno.EFBIG, errno.EDQUOT, None)   # no room for the output (None: numpy's short write)

@@ -142,6 +142,8 @@ def run_on_a_full_disk(*args, limit=8192):
     (["frame", "{animz}", "3", "--track", "/World/Character/Body", "-o", "{tmp}/f.obj"], "f.obj"),  # no name
     (["frame", "{animz}", "3", "--track", "/World/Character/Body", "-o", "{tmp}/f.usda"], "f.usda"),
     (["render", SAMPLE, "-o", "{tmp}/r.png"], "r.png"),
+    (["decode", "{animz}", "-o", "{tmp}/new/deeper/d.usdz"], "new/deeper/d.usdz"),  # the folders made go too
+    (["frame", "{animz}", "3", "--track", "/World/Character/Body", "-o", "{tmp}/new/f.npy"], "new/f.npy"),
 ])
 def test_a_full_disk_is_one_line_naming_the_output(tmp_path, sample_animz, args, output):
     r = run_on_a_full_disk(*[a.format(tmp=tmp_path, animz=sample_animz[0]) for a in args])
