@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import errno
 import os
-from contextlib import contextmanager
+from contextlib import contextmanager, nullcontext
 
 
 @contextmanager
@@ -11,34 +11,45 @@ def atomic_output(path: str, keep_suffix: bool = True, make_folder: bool = False
     """Yield a temporary path beside ``path``; on success rename it to ``path``, on any error
     remove it, so the final name only ever holds a complete file. ``keep_suffix`` keeps the
     extension last (USD picks its file format by extension); ``make_folder``: a missing folder
-    of ``path`` is made (as USD makes a layer's)."""
-    made = _missing_folders(os.path.dirname(path)) if make_folder else []
+    of ``path`` is made (as USD makes a layer's), and removed again if the write fails."""
+    base, ext = os.path.splitext(path)
+    tmp = f"{base}.tmp-{os.getpid()}{ext}" if keep_suffix else f"{path}.tmp-{os.getpid()}"
+    with made_folder(os.path.dirname(path), about=path) if make_folder else nullcontext():
+        try:
+            yield tmp
+            os.replace(tmp, path)
+        except OSError as exc:
+            named = naming(exc, tmp, path)
+            if named is exc:
+                raise
+            raise named from exc
+        finally:
+            if os.path.exists(tmp):
+                os.unlink(tmp)
+
+
+@contextmanager
+def made_folder(folder: str, about: str | None = None):
+    """``folder`` made, with its missing parents, for the block; the folders made are removed
+    again when the block fails (empty ones, deepest first), so a failed output into a new folder
+    leaves nothing behind. ``about``: the output an error making them names (a file in the way)."""
+    made = _missing_folders(folder)
     if made:
         try:
             os.makedirs(made[0], exist_ok=True)
-        except OSError as exc:   # a file in the way: about the output
-            raise OSError(exc.errno, exc.strerror, path) from exc
-    base, ext = os.path.splitext(path)
-    tmp = f"{base}.tmp-{os.getpid()}{ext}" if keep_suffix else f"{path}.tmp-{os.getpid()}"
-    done = False
+        except OSError as exc:
+            if about is None:
+                raise
+            raise OSError(exc.errno, exc.strerror, about) from exc
     try:
-        yield tmp
-        os.replace(tmp, path)
-        done = True
-    except OSError as exc:
-        named = naming(exc, tmp, path)
-        if named is exc:
-            raise
-        raise named from exc
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        if not done:  # the folders made for it go too, as they were (empty ones only)
-            for folder in made:
-                try:
-                    os.rmdir(folder)
-                except OSError:
-                    break
+        yield
+    except BaseException:
+        for each in made:
+            try:
+                os.rmdir(each)
+            except OSError:
+                break
+        raise
 
 
 def _missing_folders(folder: str) -> list:

@@ -10,7 +10,7 @@ import posixpath
 import shutil
 import tempfile
 
-from pipeline.atomic import atomic_output, naming, remove_stale
+from pipeline.atomic import atomic_output, made_folder, naming, remove_stale
 from stages.errors import ConfigError, FormatError
 
 
@@ -100,34 +100,35 @@ def write_layer_tree(reader, out_path: str, progress=None) -> int:
         raise ConfigError(f"{out_path}: the root layer would take the place of the stored layer {root_name}; "
                           f"give the output another name")
     written = 0
-    os.makedirs(folder, exist_ok=True)   # as USD makes a flattened output's folder
-    remove_stale_trees(folder)
-    with tempfile.TemporaryDirectory(dir=folder, prefix=f"{TREE_PREFIX}{os.getpid()}-") as tmp:
-        files = []
-        for name in names:
-            rel = root_name if name == names[0] else name
-            target = os.path.join(tmp, *rel.split("/"))
-            os.makedirs(os.path.dirname(target), exist_ok=True)
-            try:
-                written += write_decoded_stage(LayerView(reader, name), target, progress=progress)
-            except OSError as exc:   # about the layer's place, not our temporary folder
-                place = out_path if package or rel == root_name else os.path.join(os.path.dirname(out_path), *rel.split("/"))
-                raise naming(exc, target, place) from exc
-            files.append((rel, target))
-        if package:
-            with atomic_output(out_path) as tmp_out:
-                write_usdz(tmp_out, [(rel, _read(target)) for rel, target in files])
-            reload_if_open(out_path)
-            return written
-        if root_name != names[0]:
-            _refuse_arcs_to(names[0], files, out_path)
-        moves = [(target, os.path.join(folder, *rel.split("/"))) for rel, target in files[1:] + files[:1]]
-        for target, dest in moves[:-1]:   # the root's name is the user's choice; no other name is
-            _check_free(target, dest, rel_to=folder)
-        for target, dest in moves:  # the root last: once it is there, so is the tree
-            os.makedirs(os.path.dirname(dest), exist_ok=True)
-            os.replace(target, dest)  # the temporary folder is beside the output: same file system
-            reload_if_open(dest)
+    with made_folder(folder):   # as USD makes a flattened output's folder (gone again if the tree fails)
+        remove_stale_trees(folder)
+        with tempfile.TemporaryDirectory(dir=folder, prefix=f"{TREE_PREFIX}{os.getpid()}-") as tmp:
+            files = []
+            for name in names:
+                rel = root_name if name == names[0] else name
+                target = os.path.join(tmp, *rel.split("/"))
+                os.makedirs(os.path.dirname(target), exist_ok=True)
+                try:
+                    written += write_decoded_stage(LayerView(reader, name), target, progress=progress)
+                except OSError as exc:   # about the layer's place, not our temporary folder
+                    place = out_path if package or rel == root_name else \
+                        os.path.join(os.path.dirname(out_path), *rel.split("/"))
+                    raise naming(exc, target, place) from exc
+                files.append((rel, target))
+            if package:
+                with atomic_output(out_path) as tmp_out:
+                    write_usdz(tmp_out, [(rel, _read(target)) for rel, target in files])
+                reload_if_open(out_path)
+                return written
+            if root_name != names[0]:
+                _refuse_arcs_to(names[0], files, out_path)
+            moves = [(target, os.path.join(folder, *rel.split("/"))) for rel, target in files[1:] + files[:1]]
+            for target, dest in moves[:-1]:   # the root's name is the user's choice; no other name is
+                _check_free(target, dest, rel_to=folder)
+            for target, dest in moves:  # the root last: once it is there, so is the tree
+                os.makedirs(os.path.dirname(dest), exist_ok=True)
+                os.replace(target, dest)  # the temporary folder is beside the output: same file system
+                reload_if_open(dest)
     return written
 
 

@@ -281,12 +281,12 @@ def test_a_failed_decode_leaves_no_part_of_the_tree(tree, tmp_path, monkeypatch)
 
 def test_a_full_disk_names_the_layer_not_the_temporary_tree(tree, tmp_path):
     from test_cli import run_on_a_full_disk
-    out = tmp_path / "t" / "shot.usda"
+    out = tmp_path / "t" / "deeper" / "shot.usda"
     done = run_on_a_full_disk("decode", tree["dst"], "-o", out, "-q", limit=4096)
     lines = done.stderr.strip().splitlines()
     assert done.returncode == 1 and len(lines) == 1 and lines[0].startswith("animz: error:"), done.stderr
     assert str(out.parent) in lines[0] and ".animz-tree-" not in lines[0], lines[0]
-    assert os.listdir(out.parent) == []
+    assert os.listdir(tmp_path) == []   # the folders made for the tree go too, as a flattened decode's
 
 
 def test_a_partial_decode_says_which_layers_the_cut_took(tree, tmp_path):
@@ -483,7 +483,7 @@ def test_a_root_other_layers_refer_to_keeps_its_name(tmp_path):
     renamed = tmp_path / "out" / "decoded.usda"
     done = run("decode", dst, "-o", renamed, "-q")
     assert done.returncode == 1 and "shot.usda" in done.stderr and "assets/a.usda" in done.stderr
-    assert len(done.stderr.strip().splitlines()) == 1 and os.listdir(renamed.parent) == []
+    assert len(done.stderr.strip().splitlines()) == 1 and not renamed.parent.exists()   # the folder made goes too
     kept = tmp_path / "out" / "shot.usda"
     assert run("decode", dst, "-o", kept, "-q").returncode == 0
     assert diff_stages(root.realPath, str(kept), {"points": Bound("euclidean", TOL)}) == []
