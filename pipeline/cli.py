@@ -235,7 +235,7 @@ def decode(input_path, output, frame_range, partial, quiet):
             raise IncompleteFileError(f"{input_path} is incomplete: {cut}; nothing written (--partial writes "
                                       "the frames of its complete chunks)")
         if reader.keep_layers is not None:
-            return _decode_tree(reader, output, frame_range, quiet)
+            return _decode_tree(reader, output, frame_range, quiet, cut)
         lo, hi = time_span(start, stop)
         all_times = [reader.times(t) for t in reader.tracks]
         total = sum(int(((times >= lo) & (times < hi)).sum()) for times in all_times)
@@ -248,8 +248,7 @@ def decode(input_path, output, frame_range, partial, quiet):
                                hidden=quiet or not sys.stderr.isatty()) as bar:
             n = write_decoded_stage(reader, output, start, stop, progress=bar.update)
     if cut:
-        sliced = f" in --frames {frame_range}" if frame_range is not None else ""   # not all the file's
-        _warn(f"{input_path} is incomplete: {cut}; {output} holds only the {n} frames{sliced} of its complete chunks")
+        _warn_partial(input_path, cut, output, n, frame_range)
     click.echo(f"{output}: {n} frames in {len(reader.tracks)} track(s)")
 
 
@@ -267,8 +266,17 @@ def _warn(message: str) -> None:
     click.echo(f"animz: warning: {message}", err=True)
 
 
-def _decode_tree(reader, output, frame_range, quiet):
-    """A keep-layers file: every stored layer written back beside the root (or into one usdz)."""
+def _warn_partial(input_path, cut: str, output, n: int, frame_range=None, lost=()) -> None:
+    """decode --partial's warning: what ``output`` holds of the cut file (and, a keep-layers
+    tree, the layers it lacks)."""
+    sliced = f" in --frames {frame_range}" if frame_range is not None else ""   # not all the file's
+    _warn(f"{input_path} is incomplete: {cut}; {output} holds only the {n} frames{sliced} of its complete chunks"
+          + (f" and lacks the layers {', '.join(lost)} it refers to" if lost else ""))
+
+
+def _decode_tree(reader, output, frame_range, quiet, cut):
+    """A keep-layers file: every stored layer written back beside the root (or into one usdz);
+    ``cut``: why the file is incomplete (``_incomplete``), None when it is not."""
     from pipeline.layertree import layer_names, missing_layers, write_layer_tree
 
     if frame_range is not None:
@@ -279,11 +287,8 @@ def _decode_tree(reader, output, frame_range, quiet):
     with click.progressbar(length=total, label="decoding", file=sys.stderr,
                            hidden=quiet or not sys.stderr.isatty()) as bar:
         n = write_layer_tree(reader, output, progress=bar.update)
-    cut = _incomplete(reader)
-    if cut:
-        lost = missing_layers(reader)   # a stage without them composes, silently short
-        _warn(f"{reader.path} is incomplete: {cut}; {output} holds only the {n} frames of its complete chunks"
-              + (f" and lacks the layers {', '.join(lost)} it refers to" if lost else ""))
+    if cut:   # a stage without the layers it lacks composes, silently short
+        _warn_partial(reader.path, cut, output, n, lost=missing_layers(reader))
     click.echo(f"{output}: {n} frames in {len(reader.tracks)} track(s), {len(layer_names(reader))} layers")
 
 
