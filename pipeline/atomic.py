@@ -80,6 +80,12 @@ def naming(exc: OSError, tmp: str, path: str) -> OSError:
     return exc
 
 
+def read_error(exc: OSError, source: str) -> OSError:
+    """``exc``, raised reading ``source`` (an .animz, a source package), naming it when it names
+    no file (a bad disk's EIO): not to pass for an error of the output being written (``naming``)."""
+    return OSError(exc.errno, exc.strerror or str(exc), exc.filename or source)
+
+
 def remove_stale(folder: str, pid_of, remove) -> None:
     """``remove(path)`` each entry of ``folder`` that is the temporary of a process that is gone:
     ``pid_of(entry)``, the PID its name holds (digits) or None when it is no temporary."""

@@ -20,6 +20,7 @@ import zlib
 from dataclasses import dataclass
 from typing import BinaryIO, Iterator
 
+from pipeline.atomic import read_error
 from pipeline.chunkmeta import expand as expand_chunk_meta
 from stages.errors import CorruptChunkError, FormatError, TruncatedError
 
@@ -159,7 +160,7 @@ class ContainerFile:
             self._fh.seek(offset)
             return self._fh.read(length)
         except OSError as exc:
-            raise OSError(exc.errno, exc.strerror or str(exc), self.path) from exc
+            raise read_error(exc, self.path) from exc
 
     def _read_header(self):
         if self.size < _FILE_HEAD.size + _CRC.size:

@@ -13,6 +13,7 @@ import re
 import struct
 import zipfile
 
+from pipeline.atomic import read_error
 from pipeline.schema import check, validate
 from stages.errors import FormatError
 
@@ -43,7 +44,7 @@ def packaged_files(stage) -> list:
         try:
             files = _package_files(package)
         except OSError as exc:   # about the package (an encode's output must not take the blame)
-            raise OSError(exc.errno, exc.strerror or str(exc), exc.filename or package) from exc
+            raise read_error(exc, package) from exc
         for inner, body in files:
             name = prefix + inner
             if name in names:
