@@ -51,7 +51,7 @@ def write_frame(reader, track, time, points: np.ndarray, path: str) -> None:
         track = track or reader.tracks[0]
 
         def write(p):
-            _write_stage(p, path, reader, track, lambda stage, _: _define_mesh(stage, reader, track, time, points))
+            _write_stage(p, reader, track, lambda stage, _: _define_mesh(stage, reader, track, time, points))
     else:
         raise ValueError(f"unsupported frame format {ext}")
     _atomic(path, write)
@@ -68,23 +68,22 @@ def _define_mesh(stage, reader, track: str, time: float, points: np.ndarray):
     return mesh.GetPrim()
 
 
-def _write_stage(p: str, out: str, reader, prim_path: str, define) -> None:
-    """A stage of its own at ``p`` (the temporary of ``out``, which a failed save names):
-    ``prim_path``'s (a track name) parents typed as in the source, the prim ``define(stage, its
-    source type)`` makes, the stored layer's upAxis and metersPerUnit."""
+def _write_stage(p: str, reader, prim_path: str, define) -> None:
+    """A stage of its own at ``p``: ``prim_path``'s (a track name) parents typed as in the source, the prim
+    ``define(stage, its source type)`` makes, the stored layer's upAxis and metersPerUnit."""
     from pxr import Usd
 
     from pipeline.usdio import frame_stage_context, usd_write
     ancestors, units = frame_stage_context(reader, prim_path, own=True)
     (_, own_type), ancestors = ancestors[-1], ancestors[:-1]
-    stage = usd_write(lambda: Usd.Stage.CreateNew(p), out)
+    stage = usd_write(lambda: Usd.Stage.CreateNew(p), p)
     for path, type_name in ancestors:  # parents typed as in the source (Xform, typeless)
         stage.DefinePrim(path, type_name)
     prim = define(stage, own_type)
     for key, value in units.items():
         stage.SetMetadata(key, value)
     stage.SetDefaultPrim(stage.GetPrimAtPath(ancestors[0][0]) if ancestors else prim)
-    usd_write(stage.GetRootLayer().Save, out)
+    usd_write(stage.GetRootLayer().Save, p)
 
 
 def write_attribute_frame(reader, path: str, time: float, values: np.ndarray, out: str) -> None:
@@ -121,7 +120,7 @@ def write_attribute_frame(reader, path: str, time: float, values: np.ndarray, ou
             _set_array(prim, index_info["attribute"], index_info["type"], held)
         return prim
 
-    _atomic(out, lambda p: _write_stage(p, out, reader, prim_path, define))
+    _atomic(out, lambda p: _write_stage(p, reader, prim_path, define))
 
 
 def _set_array(prim, name: str, type_text: str, values: np.ndarray) -> None:

@@ -233,7 +233,7 @@ def write_decoded_stage(reader, out_path: str, start=None, stop=None, progress=N
         static = open_static_layer(reader.static_layer_bytes(), tmp)
         out = usd_write(lambda: Sdf.Layer.CreateNew(tmp_out) if crate else
                         Sdf.Layer.CreateAnonymous("decoded" + (".usdc" if package else os.path.splitext(out_path)[1])),
-                        out_path)
+                        tmp_out)
         out.TransferContent(static)
         sliced = start is not None or stop is not None
         groups = [p for p in reader.attributes if "members" in reader.attribute_info(p)]
@@ -274,7 +274,7 @@ def write_decoded_stage(reader, out_path: str, start=None, stop=None, progress=N
             write_package(out, tmp_out, reader.packaged_files(),
                           os.path.splitext(os.path.basename(out_path))[0] + ".usdc")
         else:
-            usd_write(lambda: out.Save() if crate else out.Export(tmp_out), out_path)
+            usd_write(lambda: out.Save() if crate else out.Export(tmp_out), tmp_out)
         del out  # release the layer before the rename (and the registry's hold on its name)
     reload_if_open(out_path)
     return written
@@ -295,9 +295,10 @@ SAVE_EVERY = 32 << 20
 
 
 def usd_write(write, out_path: str):
-    """``write()``'s result, a USD call that writes a file (``Usd.Stage.CreateNew``, a layer's
-    ``Save`` or ``Export``); its failure (False, or the error USD raises, as a text layer does)
-    an OSError naming ``out_path``: one line, not an internal error."""
+    """``write()``'s result, a USD call that writes the file ``out_path`` (``Usd.Stage.CreateNew``,
+    a layer's ``Save`` or ``Export``); its failure (False, or the error USD raises, as a text layer
+    does) an OSError naming ``out_path``: one line, not an internal error. The temporary of an
+    ``atomic_output`` is named as such: ``atomic.naming`` puts the output's name in its place."""
     from pxr import Tf
 
     try:
@@ -324,7 +325,7 @@ class _Saver:
     def wrote(self, nbytes: int) -> None:
         self.pending += nbytes
         if self.layer is not None and self.pending >= SAVE_EVERY:
-            usd_write(self.layer.Save, self.layer.realPath)   # the temporary: atomic_output names the output
+            usd_write(self.layer.Save, self.layer.realPath)
             self.pending = 0
 
 

@@ -13,7 +13,7 @@ def write_animated_meshes(output: str, meshes: list, fps: float, up_axis: str = 
     from pipeline.usdio import usd_write
 
     with atomic_output(output) as tmp:
-        stage = usd_write(lambda: Usd.Stage.CreateNew(tmp), output)
+        stage = usd_write(lambda: Usd.Stage.CreateNew(tmp), tmp)
         stage.SetTimeCodesPerSecond(fps)
         stage.SetFramesPerSecond(fps)
         UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y if up_axis == "Y" else UsdGeom.Tokens.z)
@@ -37,5 +37,5 @@ def write_animated_meshes(output: str, meshes: list, fps: float, up_axis: str = 
             stage.SetEndTimeCode(last)
         root = stage.GetPrimAtPath(Sdf.Path(meshes[0]["path"]).GetPrefixes()[0])
         stage.SetDefaultPrim(root)
-        usd_write(stage.GetRootLayer().Save, output)
+        usd_write(stage.GetRootLayer().Save, tmp)
         del stage  # release the layer before the rename
