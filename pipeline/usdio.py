@@ -63,13 +63,11 @@ def strip_animated(stage, attr_paths: set, shared_topology_tracks=(), blocked: d
 
 def exported_bytes(layer, file_name: str, what: str | None = None) -> bytes:
     """The bytes of ``layer`` exported as ``file_name`` (its format from the suffix) in a
-    temporary folder; ``what``: what the OSError names when USD cannot write it (None: no check)."""
+    temporary folder; ``what``: what the OSError names when USD cannot write it (None: that
+    temporary file, as for the static layer an encode exports, whose folder may be the full one)."""
     with tempfile.TemporaryDirectory(prefix="animz-") as tmp:
         path = os.path.join(tmp, file_name)
-        if what is None:
-            layer.Export(path)
-        else:
-            usd_write(lambda: layer.Export(path), what)
+        usd_write(lambda: layer.Export(path), what or path)
         with open(path, "rb") as fh:
             return fh.read()
 

@@ -153,6 +153,17 @@ def test_a_full_disk_is_one_line_naming_the_output(tmp_path, sample_animz, args,
     assert os.listdir(tmp_path) == []
 
 
+def test_an_encode_on_a_full_disk_is_one_line_naming_the_output(tmp_path):
+    """The static layer is exported to a temporary file before the first chunk: its failed
+    export was a multi-line internal error (Tf.ErrorException), not an OSError."""
+    out = tmp_path / "e.animz"
+    r = run_on_a_full_disk("encode", SAMPLE, "-o", out, "-q", limit=4000)
+    lines = r.stderr.strip().splitlines()
+    assert r.returncode == 1 and len(lines) == 1 and lines[0].startswith(f"animz: error: {out}: "), r.stderr
+    assert "USD could not write" in lines[0] and "File too large" in lines[0], lines[0]
+    assert os.listdir(tmp_path) == []
+
+
 def test_an_import_on_a_full_disk_is_one_line(tmp_path):
     folder = tmp_path / "objs"
     folder.mkdir()
