@@ -255,13 +255,10 @@ def encode_attribute_chunk(values: np.ndarray, forest: SpanningForest, kind: str
     for codec in (temporal, spatial, layout):
         coded = codec.encode(coded, ctx)
     del lattice
-    if coded.size == 0:  # one frame: no inter values, an empty stream (as ``encode_stream`` gives)
-        inter_entropy, inter = entropy, b""
-    else:
-        planes = entropy_payload(coded)
-        del coded
-        inter_entropy, inter = stored_inter(planes, entropy, effort)
-        del planes
+    planes = entropy_payload(coded) if coded.size else None  # one frame: no inter values, no bytes
+    del coded
+    inter_entropy, inter = stored_inter(planes, entropy, effort)
+    del planes
     descriptors = attribute_descriptors(values.shape, quantizer, temporal, spatial, layout, entropy, inter_entropy)
     key = encode_stream(descriptors[1]["codecs"], ctx.stream("key"), ctx)
     return {**base, "streams": descriptors}, pack_streams([inter, key]), error

@@ -383,30 +383,23 @@ def entropy_codecs(entropy: ZstdResidualCodec) -> tuple:
 LONG_DISTANCE_BYTES = 4 << 20
 
 
-def stored_entropy(entropy, effort: str, size: int):
-    """``entropy`` as an inter stream of ``size`` payload bytes is stored: the fast effort adds
-    long-distance matching from ``LONG_DISTANCE_BYTES`` on."""
-    return dataclasses.replace(entropy, long_distance=True) if effort == "fast" and size >= LONG_DISTANCE_BYTES \
-        else entropy
-
-
-def smallest_inter(payload, entropy: ZstdResidualCodec) -> tuple:
-    """(codec, bytes) of the inter stream: byte or bit planes, whichever zstd makes smaller
-    at the stored level. Both are compressed whole: no cheaper trial ranks them (zstd 19 finds
-    byte repeats that level 3 and frame samples miss, up to 17% apart on the classic
-    sequences), and bit planes compress 3-5x faster than byte planes at level 19."""
-    coded = [(c, c.compress(payload)) for c in entropy_codecs(entropy)]
-    return min(coded, key=lambda cd: len(cd[1]))
-
-
 def stored_inter(payload, entropy: ZstdResidualCodec, effort: str, chosen=None) -> tuple:
     """(codec, bytes) of an inter stream as stored: through ``chosen`` (the coding the fast
     effort's probe picked) if given, else byte or bit planes at ``entropy``'s level, whichever
-    is smaller (``smallest_inter``); either way with ``stored_entropy``'s long-distance rule."""
-    if chosen is None:
-        return smallest_inter(payload, stored_entropy(entropy, effort, len(payload)))
-    codec = stored_entropy(chosen, effort, len(payload))
-    return codec, codec.compress(payload)
+    zstd makes smaller. Both are compressed whole: no cheaper trial ranks them (zstd 19 finds
+    byte repeats that level 3 and frame samples miss, up to 17% apart on the classic
+    sequences), and bit planes compress 3-5x faster than byte planes at level 19. The fast
+    effort adds long-distance matching from ``LONG_DISTANCE_BYTES`` of payload on. A payload
+    of None (no values: one frame, or no vertices) is an empty stream, as FORMAT.md has it."""
+    if payload is None:
+        return entropy, b""
+    if effort == "fast" and len(payload) >= LONG_DISTANCE_BYTES:
+        entropy, chosen = (dataclasses.replace(c, long_distance=True) if c is not None else None
+                           for c in (entropy, chosen))
+    if chosen is not None:
+        return chosen, chosen.compress(payload)
+    coded = [(c, c.compress(payload)) for c in entropy_codecs(entropy)]
+    return min(coded, key=lambda cd: len(cd[1]))
 
 
 def encode_key(lattice0: np.ndarray, ctx: ChainContext, intra, layout, entropy) -> tuple:
@@ -537,8 +530,7 @@ def _bounded_chunk(plan: Plan, key: tuple, chosen, count: int, vertices: int, qu
     side data its predictor wrote, each through its own chain. The payload is released."""
     key_chain, key_bytes = key
     payload, plan.payload = plan.payload, None
-    # no points (a fluid's mesh before it appears): the inter stream holds no value, no bytes
-    plan.entropy, inter = stored_inter(payload, entropy, effort, chosen) if vertices else (entropy, b"")
+    plan.entropy, inter = stored_inter(payload, entropy, effort, chosen)  # no points: no payload, no bytes
     del payload
     descriptors = inter_descriptors(count, vertices, quantizer, plan.temporal, plan.spatial, plan.layout, entropy,
                                     plan.meta.get("segments"), key_chain, plan.entropy)
