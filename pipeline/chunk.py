@@ -145,6 +145,7 @@ class Plan:
     coder: object = None             # the _InterCoder that made ``payload``
     entropy: object = None           # the inter stream's entropy codec, when the plan chose it
     rival: object = None             # the search's best plan under bit planes, when another one
+    packed: bytes = None             # ``payload`` through ``entropy``, when the fast probe measured it (whole)
 
 
 class _InterCoder:
@@ -357,18 +358,21 @@ def _fast_plan(lattice: np.ndarray, forest: SpanningForest, predictors, entropy,
     best = None
     for lay in FAST_LAYOUTS:
         data = probe.payload(lay, width)
-        size = len(codings[-1].compress(data)) + _layout_bytes(lay)
+        packed = codings[-1].compress(data)
+        size = len(packed) + _layout_bytes(lay)
         if best is None or size < best[0]:  # first of equals: deterministic
-            best = size, lay, data
-        del data
-    size, layout, data = best
-    sizes = [len(c.compress(data)) for c in codings[:-1]] + [size - _layout_bytes(layout)]  # the last's: known
-    codec = codings[sizes.index(min(sizes))]  # first of equals: byte planes
+            best = size, lay, data, packed
+        del data, packed
+    _, layout, data, packed = best
+    coded = [c.compress(data) for c in codings[:-1]] + [packed]  # the last's: known
+    pick = min(range(len(coded)), key=lambda i: len(coded[i]))  # first of equals: byte planes
     width = int(data[0])  # the head's width: most often the whole chunk's too
-    del best
-    payload = data if whole else coder.payload(layout, width)  # a whole probe's: not built again
+    del best, packed
+    # a whole probe's payload and its compression are the plan's: not built again
+    payload = data if whole else coder.payload(layout, width)
     del data
-    return Plan(coder.temporal, coder.spatial, layout, payload, {}, {}, coder=coder, entropy=codec)
+    return Plan(coder.temporal, coder.spatial, layout, payload, {}, {}, coder=coder, entropy=codings[pick],
+                packed=coded[pick] if whole else None)
 
 
 def entropy_codecs(entropy: ZstdResidualCodec) -> tuple:
@@ -383,21 +387,23 @@ def entropy_codecs(entropy: ZstdResidualCodec) -> tuple:
 LONG_DISTANCE_BYTES = 4 << 20
 
 
-def stored_inter(payload, entropy: ZstdResidualCodec, effort: str, chosen=None) -> tuple:
+def stored_inter(payload, entropy: ZstdResidualCodec, effort: str, chosen=None, packed=None) -> tuple:
     """(codec, bytes) of an inter stream as stored: through ``chosen`` (the coding the fast
     effort's probe picked) if given, else byte or bit planes at ``entropy``'s level, whichever
     zstd makes smaller. Both are compressed whole: no cheaper trial ranks them (zstd 19 finds
     byte repeats that level 3 and frame samples miss, up to 17% apart on the classic
     sequences), and bit planes compress 3-5x faster than byte planes at level 19. The fast
     effort adds long-distance matching from ``LONG_DISTANCE_BYTES`` of payload on. A payload
-    of None (no values: one frame, or no vertices) is an empty stream, as FORMAT.md has it."""
+    of None (no values: one frame, or no vertices) is an empty stream, as FORMAT.md has it.
+    ``packed``: the payload through ``chosen`` already (the fast probe's, when it was whole)."""
     if payload is None:
         return entropy, b""
     if effort == "fast" and len(payload) >= LONG_DISTANCE_BYTES:
         entropy, chosen = (dataclasses.replace(c, long_distance=True) if c is not None else None
                            for c in (entropy, chosen))
+        packed = None  # not through that coding
     if chosen is not None:
-        return chosen, chosen.compress(payload)
+        return chosen, packed if packed is not None else chosen.compress(payload)
     coded = [(c, c.compress(payload)) for c in entropy_codecs(entropy)]
     return min(coded, key=lambda cd: len(cd[1]))
 
@@ -438,8 +444,7 @@ def trial_bytes(points, forest: SpanningForest, tolerance: float | None, predict
     size = CHUNK_OVERHEAD
     if lattice.shape[0] > 1:
         plan = _fast_plan(lattice, forest, predictors, trial, codings=(trial,))
-        inter = trial.compress(plan.payload)
-        size += len(inter) + plan.side_size
+        size += len(plan.packed if plan.packed is not None else trial.compress(plan.payload)) + plan.side_size
         layout = plan.layout
     else:
         layout = ResidualLayout()
@@ -530,7 +535,8 @@ def _bounded_chunk(plan: Plan, key: tuple, chosen, count: int, vertices: int, qu
     side data its predictor wrote, each through its own chain. The payload is released."""
     key_chain, key_bytes = key
     payload, plan.payload = plan.payload, None
-    plan.entropy, inter = stored_inter(payload, entropy, effort, chosen)  # no points: no payload, no bytes
+    packed, plan.packed = (plan.packed if chosen is plan.entropy else None), None
+    plan.entropy, inter = stored_inter(payload, entropy, effort, chosen, packed)  # no points: no payload, no bytes
     del payload
     descriptors = inter_descriptors(count, vertices, quantizer, plan.temporal, plan.spatial, plan.layout, entropy,
                                     plan.meta.get("segments"), key_chain, plan.entropy)
