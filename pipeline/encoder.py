@@ -497,11 +497,6 @@ class OrderedSink:
 CUT_SAMPLE_VERTICES = 16384  # the keyframe decision looks at about this many vertices a frame
 
 
-def _cut_costs(points, previous, forest, tolerance):
-    """Bits of coding ``points`` from the previous frame, and on their own (exact integers)."""
-    return CutCosts(forest, tolerance)(points, previous)
-
-
 class CutCosts:
     """Bits of coding a frame from the previous one, and on its own (exact integers), over
     every stride-th vertex and all roots (a cut or a teleport shows on any sample), for one

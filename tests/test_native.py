@@ -107,12 +107,12 @@ def test_native_cut_costs_match_numpy(seed, stride, jump, cols):
     saved_sample = encoder.CUT_SAMPLE_VERTICES
     encoder.CUT_SAMPLE_VERTICES = max(1, n // stride)
     try:
-        fast = encoder._cut_costs(now, before, forest, 1e-3)
+        fast = encoder.CutCosts(forest, 1e-3)(now, before)
         tops = (max_abs_finite(now), max_abs_finite(before))  # what the encoder carries frame to frame
         assert encoder.CutCosts(forest, 1e-3)(now, before, tops) == fast
         saved, native._lib = native._lib, None
         try:
-            slow = encoder._cut_costs(now, before, forest, 1e-3)
+            slow = encoder.CutCosts(forest, 1e-3)(now, before)
         finally:
             native._lib = saved
     finally:
