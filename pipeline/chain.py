@@ -31,6 +31,7 @@ import stages.quaternion  # noqa: F401
 import stages.raw  # noqa: F401
 import stages.spatial  # noqa: F401
 import stages.temporal  # noqa: F401
+import stages.weld  # noqa: F401
 from pipeline import fused
 from stages.codec import ARRAY_ARRAY, ARRAY_BYTES, BYTES_BYTES, Codec, codec_from_config
 from stages.errors import FormatError
@@ -79,6 +80,12 @@ class ChainContext:
             return self
         other = copy.copy(self)  # shares the streams and their memo
         other.limit = limit
+        return other
+
+    def with_forest(self, forest):
+        """The same chunk's streams seen on another mesh (a welded chunk's inner codecs)."""
+        other = copy.copy(self)
+        other.forest = forest
         return other
 
     def stream(self, name: str) -> np.ndarray:
@@ -159,6 +166,7 @@ def encode_stream(codecs, array: np.ndarray, ctx: ChainContext) -> bytes:
     top = _boundary(codecs)
     for codec in codecs[:top]:
         array = codec.encode(array, ctx)
+        ctx = codec.inner_context(ctx)
     if np.asarray(array).size == 0:
         return b""
     data = codecs[top].encode(array, ctx)
@@ -178,28 +186,32 @@ def decode_stream(descriptor: dict, data: bytes, ctx: ChainContext, select: Sele
     empty = math.prod(shapes[top]) == 0
     if empty and data:
         raise FormatError(f"stream {name!r} holds no value but carries {len(data)} bytes")
-    scoped = [ctx.with_limit(limit) for limit in _limits(codecs[:top], shapes, select.limit)]
+    contexts = [ctx]  # per codec, what it codes on (a welded chunk's inner codecs: the welded mesh)
+    for codec in codecs[:top]:
+        contexts.append(codec.inner_context(contexts[-1]))
+    scoped = [c.with_limit(limit) for c, limit in zip(contexts, _limits(codecs[:top], shapes, select.limit))]
     head = _head(codecs[:top], shapes, scoped) if select.limit is not None else None
     kernel, start = (None, top + 1) if empty or head else fused.kernel_for(tuple(c.codec_id for c in codecs))
     if kernel is not None and shapes[start][2:] != (3,):
         kernel = None  # the kernels are written for (..., V, 3) point lattices; attribute lattices have 1 to 4
-    whole = kernel is not None and start == 0
+    # the kernel selects the frames itself when the codecs before it decode any selection alone
+    whole = kernel is not None and all(c.framewise for c in codecs[:start])
     try:
         if head:
             value, start = head
         elif kernel is not None:
-            value = kernel(codecs[start:], data, ctx, shapes[start], select if whole else ALL)
+            value = kernel(codecs[start:], data, contexts[start], shapes[start], select if whole else ALL)
         elif empty:
             value, start = np.zeros(shapes[top], np.int64), top
         else:
             bound = codecs[top].max_encoded_size(shapes[top])
             for codec in reversed(codecs[top + 1:]):
-                data = codec.decode(data, ctx, (bound,))
-            value, start = codecs[top].decode(data, ctx, shapes[top]), top
-        if whole:
-            return value
+                data = codec.decode(data, contexts[top], (bound,))
+            value, start = codecs[top].decode(data, contexts[top], shapes[top]), top
         for i in reversed(range(start)):
             value = codecs[i].decode(value, scoped[i], shapes[i])
+        if whole:
+            return value
     except FormatError:
         raise
     except ValueError as exc:  # e.g. a lattice value outside the float32 range

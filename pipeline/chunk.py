@@ -32,6 +32,7 @@ from stages.layout import AXES, VERTEX_ORDERS, ResidualLayout
 from stages.quantize import Float32BitsQuantizer, UniformQuantizer, max_abs_finite, step_for_tolerance
 from stages.spatial import MODES as SPATIAL_MODES, SpatialPredictor
 from stages.temporal import TemporalPredictor, residual_cost
+from stages.weld import WeldCodec, weld_codes, weld_groups, welded_forest
 
 _LEN = struct.Struct("<I")
 SEARCH_LEVEL = 3
@@ -501,6 +502,12 @@ def encode_chunk(points, forest: SpanningForest, tolerance: float | None,
     count, vertices = int(lattice.shape[0]), int(lattice.shape[1])
     del points
     entropy = ZstdResidualCodec(zstd_level)
+    welds = weld_codes(lattice)  # copies of one trajectory (split seams, soups): coded once
+    if welds is not None:
+        firsts = np.flatnonzero(welds == 0)
+        forest = welded_forest(forest, weld_groups(welds, vertices, firsts.size), firsts.size)
+        lattice = np.ascontiguousarray(lattice[:, firsts])
+    inner = int(lattice.shape[1])  # the vertices the streams code
     if lattice.shape[0] > 1 and vertices:
         plan = _fast_plan(lattice, forest, predictors, entropy) if effort == "fast" else \
             _best_plan(lattice, forest, predictors)
@@ -521,10 +528,24 @@ def encode_chunk(points, forest: SpanningForest, tolerance: float | None,
     # each finalist stored as the planes that ranked it (byte planes' plan alone: the smaller of
     # byte and bit planes), the smaller chunk kept: as many zstd 19 passes as one plan takes
     chosen = [plan.entropy] if len(finalists) == 1 else [entropy, ZstdBitPlanesCodec(entropy.level)]
-    coded = [_bounded_chunk(p, keys[p.layout], c, count, vertices, quantizer, forest, entropy, effort)
+    coded = [_bounded_chunk(p, keys[p.layout], c, count, inner, quantizer, forest, entropy, effort)
              for p, c in zip(finalists, chosen)]
     meta, body = min(coded, key=lambda mb: len(mb[1]) + meta_bytes(mb[0]))  # an affine one's segmenter too
+    if welds is not None:
+        meta, body = _welded(meta, body, welds, entropy)
     return EncodedChunk(meta=meta, body=body, max_error=max_err, sum_sq_error=sum_sq)
+
+
+def _welded(meta: dict, body: bytes, welds: np.ndarray, entropy) -> tuple:
+    """(metadata, body) of a chunk coded on its welded vertices, as the chunk of all of them:
+    the points' chain begins with ``animz.weld``, whose ``welds`` stream goes last."""
+    streams = [dict(s) for s in meta["streams"]]
+    points = streams[0]
+    streams[0] = {**points, "shape": [points["shape"][0], int(welds.size), *points["shape"][2:]],
+                  "codecs": [WeldCodec(int(points["shape"][1])).get_config(), *points["codecs"]]}
+    streams.append({"name": "welds", "shape": [int(welds.size)], "codecs": [entropy.get_config()]})
+    data = unpack_streams(body, len(meta["streams"])) + [encode_stream(streams[-1]["codecs"], welds, ChainContext())]
+    return {**meta, "vertices": int(welds.size), "streams": streams}, pack_streams(data)
 
 
 def _bounded_chunk(plan: Plan, key: tuple, chosen, count: int, vertices: int, quantizer, forest, entropy,
@@ -564,8 +585,14 @@ def open_chunk(meta: dict, body: bytes, forest: SpanningForest, shape=None):
 
 def decode_chunk_stream(meta: dict, body: bytes, forest: SpanningForest, name: str):
     """The decoded array of one of the chunk's side streams (e.g. ``labels``), None if it has none."""
-    _, _, ctx = open_chunk(meta, body, forest)
-    return ctx.stream(name) if ctx.has(name) else None
+    points, _, ctx = open_chunk(meta, body, forest)
+    if not ctx.has(name):
+        return None
+    value = ctx.stream(name)
+    weld = next((c for c in points["codecs"] if c.get("id") == WeldCodec.codec_id), None)
+    if weld is not None and name == "labels":  # per welded vertex: each vertex gets its group's
+        value = WeldCodec.from_config(weld).decode(value[None], ctx)[0]
+    return value
 
 
 def decode_chunk_frame(meta: dict, body: bytes, forest: SpanningForest, index: int) -> np.ndarray:

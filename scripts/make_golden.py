@@ -5,6 +5,7 @@
     python scripts/make_golden.py tests/golden/v1.1    # written by animz 0.2 (format 1.1)
     python scripts/make_golden.py tests/golden/v1.2    # written by animz 0.3 (format 1.2)
     python scripts/make_golden.py tests/golden/v1.3    # written by animz 0.4 (format 1.3)
+    python scripts/make_golden.py tests/golden/v1.4    # written by animz 0.5 (format 1.4)
 
 Run once per format version, by the release that introduces it; never rerun over committed
 files (tests/test_golden.py decodes them bit-exactly forever). The plan search normally picks
@@ -86,10 +87,12 @@ def topology_hashes(path: str) -> dict:
 
 def chain_summary(meta: dict) -> dict:
     """The temporal predictor, spatial mode and layout of a chunk's points chain (any format)."""
-    return {"temporal": find_codec(meta, ("animz.predict.temporal", "animz.predict.affine")),
-            "spatial": find_codec(meta, ("animz.predict.spatial",)),
-            "layout": find_codec(meta, ("animz.layout.transpose",)),
-            "entropy": find_codec(meta, ("animz.entropy.zstd-planes", "animz.entropy.zstd-bitplanes"))}
+    out = {"temporal": find_codec(meta, ("animz.predict.temporal", "animz.predict.affine")),
+           "spatial": find_codec(meta, ("animz.predict.spatial",)),
+           "layout": find_codec(meta, ("animz.layout.transpose",)),
+           "entropy": find_codec(meta, ("animz.entropy.zstd-planes", "animz.entropy.zstd-bitplanes"))}
+    weld = find_codec(meta, ("animz.weld",))  # format 1.4; listed only where present
+    return {**out, "weld": weld} if weld is not None else out
 
 
 def forced_plan(predictor: str, mode: str, layout: ResidualLayout, entropy=None):
@@ -187,7 +190,39 @@ def odd_count_stage(path: str) -> str:
     return make_stage(path, frames=5, tracks=1, nx=7, ny=5)
 
 
-STORED_FOREST = {"stored-forest", "stored-forest-mean"}  # cases whose topology records store the forest
+def welded_stage(path: str, soup: bool, velocities: bool = False) -> str:
+    """A 10 x 8 grid in a wave, split at two seams (its seam vertices copied, as UV seams do) or
+    as a triangle soup (every face its own corners): chunks coded on welded vertices (1.4);
+    ``velocities``: a vertex ``velocities`` attribute too (float32 vectors: the point chains)."""
+    from pxr import Usd, UsdGeom, Vt
+    from helpers import grid, wave
+    from pipeline.importers.usdwrite import write_animated_meshes
+
+    base, counts, idx = grid(10, 8, ngon=False)
+    if soup:
+        base, idx = base[idx], np.arange(idx.size)
+    else:
+        starts = np.cumsum(counts) - counts
+        for column in (base[3, 0], base[6, 0]):
+            seam = np.flatnonzero(np.isclose(base[:, 0], column))
+            copy_of = dict(zip(seam.tolist(), range(len(base), len(base) + seam.size)))
+            for s, c in zip(starts, counts):
+                if base[idx[s:s + c], 0].mean() > column:
+                    idx[s:s + c] = [copy_of.get(int(v), int(v)) for v in idx[s:s + c]]
+            base = np.concatenate([base, base[seam]])
+    frames = [wave(base.astype(np.float32), 1.0 + f) for f in range(12)]
+    write_animated_meshes(path, [{"path": "/Root/Welded", "face_counts": counts, "face_indices": idx,
+                                  "frames": ((1.0 + t, p) for t, p in enumerate(frames))}], fps=24)
+    if velocities:
+        stage = Usd.Stage.Open(path)
+        attr = UsdGeom.Mesh(stage.GetPrimAtPath("/Root/Welded")).CreateVelocitiesAttr()
+        for t in range(11):
+            attr.Set(Vt.Vec3fArray.FromNumpy(np.ascontiguousarray((frames[t + 1] - frames[t]) * 24)), 1.0 + t)
+        stage.GetRootLayer().Save()
+    return path
+
+
+STORED_FOREST = {"stored-forest", "stored-forest-mean", "weld-stored-forest"}  # cases whose topology records store the forest
 
 
 def cases(work: str, out_dir: str):
@@ -254,6 +289,20 @@ def cases(work: str, out_dir: str):
             forced_plan("delta", "parent", ResidualLayout(), bits)
         yield "bitplanes-odd", odd_count_stage(os.path.join(work, "odd-count.usdc")), rel, \
             forced_plan("delta", "parent", ResidualLayout("native", "afv"), bits)
+    if os.path.basename(os.path.normpath(out_dir)) >= "v1.4":
+        # welded chunks (animz.weld): seams and a soup, each effort, the side streams of affine
+        # on the welded mesh, its forest order, lossless, a stored forest, vector attributes
+        split = welded_stage(os.path.join(work, "split.usdc"), soup=False)
+        soup = welded_stage(os.path.join(work, "soup.usdc"), soup=True)
+        yield "weld-split", split, rel, None
+        yield "weld-soup-fast", soup, EncodeOptions(relative_tolerance=1e-3, effort="fast", max_interval=8), None
+        yield "weld-affine-mean", split, rel, forced_plan("affine", "mean", ResidualLayout())
+        yield "weld-bitplanes-forest-avf", soup, rel, \
+            forced_plan("delta", "parent", ResidualLayout("forest", "avf"), ZstdBitPlanesCodec(19))
+        yield "weld-lossless", soup, EncodeOptions(lossless=True, max_interval=8), None
+        yield "weld-stored-forest", split, rel, None
+        yield "weld-velocities", welded_stage(os.path.join(work, "soup-v.usdc"), soup=True, velocities=True), \
+            EncodeOptions(tolerance=1e-3, max_interval=8), None
 
 
 def main(out_dir: str) -> None:

@@ -69,6 +69,7 @@ class Codec(Component):
     """A component a file is decoded with: registered, rebuilt from its stored config."""
     kind: ClassVar[str] = ARRAY_ARRAY
     needs: ClassVar[tuple] = ()    # names of the chunk's other streams its decoding reads
+    framewise: ClassVar[bool] = False  # decodes any selection of frames (one, a list, the first k) alone
 
     def encoded_shape(self, shape: tuple) -> tuple:
         """Shape of ``encode``'s output for an input of ``shape`` (array->array codecs)."""
@@ -79,6 +80,11 @@ class Codec(Component):
         an output of ``shape`` (None: all of them). Frame-wise codecs keep the count."""
         encoded = self.encoded_shape(shape)
         return frames if len(encoded) and encoded[0] == shape[0] else None
+
+    def inner_context(self, ctx):
+        """The chain context of the codecs after this one (encode order); the same one unless
+        this codec changes what they code on (``animz.weld``: the welded mesh)."""
+        return ctx
 
     def decode_head(self, ctx, shape):
         """The ``ctx.limit`` leading frames of the decoded value when they need none of the

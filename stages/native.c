@@ -1088,4 +1088,30 @@ int animz_forest_from_stream(const int64_t *values, int64_t levels, int64_t vert
 }
 
 /* Bumped whenever a kernel's signature or meaning changes; the loader refuses a stale build. */
-int animz_native_version(void) { return 16; }
+int animz_native_version(void) { return 17; }
+
+/* first_equal_rows: FNV-1a over each row's bytes picks a slot of an open-addressing table of
+ * at least 2 x count slots (linear probing); a slot holds row + 1 of the first row of its bytes. */
+int64_t animz_first_equal_rows(const uint8_t *rows, int64_t count, int64_t row_bytes, int64_t *first) {
+    int64_t size = 16;
+    while (size < 2 * count) size <<= 1;
+    int64_t *slots = calloc((size_t)size, sizeof(int64_t));
+    if (!slots) return ANIMZ_E_NOMEM;
+    int64_t repeats = 0;
+    for (int64_t i = 0; i < count; i++) {
+        const uint8_t *row = rows + i * row_bytes;
+        uint64_t h = 1469598103934665603ULL;
+        for (int64_t b = 0; b < row_bytes; b++) h = (h ^ row[b]) * 1099511628211ULL;
+        int64_t s = (int64_t)(h & (uint64_t)(size - 1));
+        for (;;) {
+            int64_t held = slots[s];
+            if (held == 0) { slots[s] = i + 1; first[i] = i; break; }
+            if (memcmp(rows + (held - 1) * row_bytes, row, (size_t)row_bytes) == 0) {
+                first[i] = held - 1; repeats++; break;
+            }
+            s = (s + 1) & (size - 1);
+        }
+    }
+    free(slots);
+    return repeats;
+}

@@ -14,7 +14,7 @@ import numpy as np
 
 from stages.entropy import width_for
 
-VERSION = 16
+VERSION = 17
 _LIB_PATH = os.path.join(os.path.dirname(os.path.abspath(__file__)), "_native.so")
 
 
@@ -78,6 +78,8 @@ def _load():
     lib.animz_cut_costs.restype = None
     lib.animz_cut_costs.argtypes = [ptr, ptr, i64, i64, ctypes.c_double, ptr, ptr, i64, ptr, ptr]
     lib.animz_edge_csr.restype = i64
+    lib.animz_first_equal_rows.restype = i64
+    lib.animz_first_equal_rows.argtypes = [ptr, i64, i64, ptr]
     lib.animz_edge_csr.argtypes = [ptr, i64, ptr, i64, ptr, ptr]
     lib.animz_spanning_forest.restype = i64
     lib.animz_spanning_forest.argtypes = [ptr, ptr, i64, ptr, ptr, ptr]
@@ -321,6 +323,16 @@ class CutCosts:
         previous = np.ascontiguousarray(previous, dtype=np.float32)
         _lib.animz_cut_costs(_ptr(now), _ptr(previous), now.shape[0], int(stride), float(inverse_step), *self._tail)
         return self._inter.value, self._intra.value
+
+
+def first_equal_rows(rows: np.ndarray) -> np.ndarray:
+    """Per row of a 2-D array, the index of the first row equal to it (``stages.weld``'s rule)."""
+    rows = np.ascontiguousarray(rows)
+    first = np.empty(rows.shape[0], np.int64)
+    if _lib.animz_first_equal_rows(_ptr(rows), rows.shape[0], rows.strides[0] if rows.shape[0] else 0,
+                                   _ptr(first)) < 0:
+        raise MemoryError("animz native weld: out of memory")
+    return first
 
 
 def edge_csr(face_counts: np.ndarray, face_indices: np.ndarray, vertices: int) -> tuple:

@@ -32,6 +32,7 @@ from stages.raw import RawBytes
 from stages.segment import MotionSphereSegmenter
 from stages.spatial import SpatialPredictor
 from stages.temporal import TemporalPredictor
+from stages.weld import WeldCodec, codes_of, trajectory_groups
 
 
 def _strip(n=40):
@@ -212,6 +213,19 @@ def _interpolate(codec, rng):
                      frames.shape)
 
 
+def _weld(codec, rng):
+    lat = _lattice(rng, vertices=40)
+    lat[:, 40 - (40 - codec.vertices):] = lat[:, :40 - codec.vertices]  # the last ones copy the first
+    codes = codes_of(trajectory_groups(lat))
+    ctx = ChainContext(forest=_strip(40), arrays={"welds": codes})
+    assert int((codes == 0).sum()) == codec.vertices
+    assert np.array_equal(_round_trip(codec, lat, ctx), lat)
+    assert ctx.stream("welds") is codes and codec.inner_context(ctx).forest.order.size == codec.vertices
+    for bad in (codes[:-1], np.r_[1, codes[1:]], np.r_[codes[:-1], 99]):  # short, first not new, too far back
+        with pytest.raises(FormatError):
+            codec.decode(lat[:, :codec.vertices], ChainContext(arrays={"welds": bad}), lat.shape)
+
+
 CONTRACTS = {
     "animz.quantize.uniform": ([UniformQuantizer(0.25), UniformQuantizer(1e-3)],
                                [{"step": 0}, {"step": -1.0}, {"step": "x"}, {}], _uniform),
@@ -253,6 +267,7 @@ CONTRACTS = {
                                   _float_bits_any),
     "animz.quantize.integer": ([IntegerQuantizer(d) for d in ("bool", "uint8", "int32", "int64")],
                                [{"dtype": "float32"}, {"dtype": "int128"}], _integer),
+    "animz.weld": ([WeldCodec(20), WeldCodec(30)], [{"vertices": 0}, {"vertices": "3"}, {"vertices": True}], _weld),
 }
 
 

@@ -56,6 +56,19 @@ def test_golden_corpus_covers_bit_planes_under_every_predictor():
     assert {"bitplanes-lossless", "bitplanes-odd"} <= {n for v, n, _ in CASES if v == "v1.3"}
 
 
+def test_golden_corpus_covers_welded_chunks():
+    """Format 1.4's animz.weld under both efforts, affine (labels per welded vertex), the forest
+    order of the welded mesh, bit planes, lossless, a stored forest and vector attributes."""
+    welded = {n: case for v, n, case in CASES if v >= "v1.4" and any(c.get("weld") for c in case["chains"])}
+    assert {"weld-split", "weld-soup-fast", "weld-affine-mean", "weld-bitplanes-forest-avf", "weld-lossless",
+            "weld-stored-forest"} <= set(welded)
+    chains = [c for case in welded.values() for c in case["chains"] if c.get("weld")]
+    assert {"animz.predict.affine", "animz.predict.temporal"} <= {c["temporal"]["id"] for c in chains}
+    assert ("forest", "avf") in {(c["layout"]["vertices"], c["layout"]["axes"]) for c in chains}
+    assert "animz.entropy.zstd-bitplanes" in {c["entropy"]["id"] for c in chains}
+    assert any(["vector", "animz.weld"] in case["attribute_chains"] for v, n, case in CASES if v >= "v1.4")
+
+
 def test_golden_corpus_covers_every_attribute_kind_and_quantiser():
     chains = {tuple(c) for version, _, case in CASES if version == "v1.1" for c in case["attribute_chains"]}
     assert {"animz.quantize.octahedral", "animz.quantize.quaternion", "animz.quantize.components",

@@ -1,0 +1,164 @@
+"""Welded vertices: a chunk whose vertices move in groups of identical lattice trajectories
+codes each group once (format 1.4).
+
+Meshes split at UV seams and hard edges (most glTF and game assets), and triangle soups, carry
+several copies of one point: cesiumman 3,273 vertices for 2,338 trajectories, fox-run 1,728
+for 290. A copy's lattice trajectory equals its group's, so coding one vertex per group and
+copying it back loses nothing, and the welded mesh (faces through the same map) joins what the
+split cut apart, where spatial prediction then reaches across the seams.
+
+``welds`` stream: per vertex v, ``new(v) - group(v)``, where groups are numbered in order of
+their first vertex and ``new(v)`` is the number of groups whose first vertex comes before v: 0
+for the first vertex of a group, else how many groups back its group began (small where copies
+are near each other in the vertex order).
+"""
+from __future__ import annotations
+
+import collections
+from dataclasses import dataclass
+from typing import ClassVar
+
+import numpy as np
+
+from stages import native
+from stages.codec import Codec, register
+from stages.errors import FormatError
+from stages.intra import forest_from_faces
+
+# Welding pays once it drops this share of the vertices, at least MIN_WELDED of them, in a
+# chunk of at least MIN_FRAMES frames: the map and its metadata cost about 2 bytes a copy and
+# 80 bytes, a copy saves its residuals (BrainStem, 4.7% copies: 3.8% smaller; a 304-vertex grid
+# with 16 copies on one seam: 0.4% larger welded).
+MIN_SHARE, MIN_WELDED, MIN_FRAMES = 1 / 64, 32, 4
+
+
+def weld_codes(lattice: np.ndarray):
+    """The ``welds`` codes of an (N, V, W) lattice, or None when welding would not pay: vertices
+    whose trajectories are equal in every frame and component share a group."""
+    vertices = lattice.shape[1]
+    if lattice.shape[0] < MIN_FRAMES or vertices < MIN_WELDED:
+        return None
+    first = _groups(lattice[0])  # cheap: most meshes have no two vertices at one point
+    if vertices - int((first == np.arange(vertices)).sum()) < max(MIN_WELDED, vertices * MIN_SHARE):
+        return None
+    lead = trajectory_groups(lattice)  # the group's first vertex
+    if vertices - int((lead == np.arange(vertices)).sum()) < max(MIN_WELDED, vertices * MIN_SHARE):
+        return None
+    return codes_of(lead)
+
+
+def codes_of(lead: np.ndarray) -> np.ndarray:
+    """The ``welds`` codes of the groups given by each vertex's group's first vertex."""
+    is_new = lead == np.arange(lead.size)
+    number = np.cumsum(is_new) - 1           # group number of each group's first vertex
+    before = number + 1 - is_new             # groups begun before v
+    return (before - number[lead]).astype(np.int64)
+
+
+def trajectory_groups(lattice: np.ndarray) -> np.ndarray:
+    """Per vertex of an (N, V, W) lattice, the first vertex of equal trajectory."""
+    return _groups(lattice.transpose(1, 0, 2).reshape(lattice.shape[1], -1))
+
+
+def _groups(rows: np.ndarray) -> np.ndarray:
+    """Per row, the index of the first row equal to it (exact comparison of the values): by a
+    hash table in C (0.3 ms for 100k rows of 3), else by sorting."""
+    rows = np.ascontiguousarray(rows)
+    if native.available() and rows.shape[0]:
+        return native.first_equal_rows(rows)
+    keys = rows.view(np.dtype((np.void, rows.dtype.itemsize * rows.shape[1]))).ravel()
+    _, first, inverse = np.unique(keys, return_index=True, return_inverse=True)
+    return first[inverse.ravel()]
+
+
+def weld_groups(codes: np.ndarray, vertices: int, welded: int) -> np.ndarray:
+    """Each vertex's group (0 .. ``welded`` - 1) from ``welds`` codes, checked."""
+    codes = np.asarray(codes)
+    if codes.shape != (vertices,) or vertices < 1:
+        raise FormatError(f"welds stream of shape {list(codes.shape)} does not fit {vertices} vertices")
+    codes = codes.astype(np.int64, copy=False)
+    is_new = codes == 0
+    before = np.cumsum(is_new) - is_new
+    groups = before - codes
+    if codes.min() < 0 or groups.min() < 0 or int(is_new.sum()) != welded:
+        raise FormatError(f"welds stream does not map {vertices} vertices onto {welded}")
+    return groups
+
+
+@dataclass
+class _Cache:
+    """The last welded forests built (a file's chunks mostly share one map)."""
+    entries: collections.OrderedDict
+
+
+_FORESTS = _Cache(collections.OrderedDict())
+CACHED_FORESTS = 8
+
+
+def welded_forest(forest, groups: np.ndarray, welded: int):
+    """The spanning forest of the welded mesh: the faces with each vertex replaced by its group
+    (edges within a group dropped), as the encoder built it."""
+    key = (id(forest), groups.tobytes())
+    hit = _FORESTS.entries.get(key)
+    if hit is not None and hit[0] is forest:
+        _FORESTS.entries.move_to_end(key)
+        return hit[1]
+    counts, indices = _faces(forest)
+    out = forest_from_faces(counts, groups[indices], welded)
+    _FORESTS.entries[key] = (forest, out)
+    while len(_FORESTS.entries) > CACHED_FORESTS:
+        _FORESTS.entries.popitem(last=False)
+    return out
+
+
+def _faces(forest) -> tuple:
+    if forest.faces is not None or forest.faces_loader is not None:
+        return forest.face_arrays
+    coo = forest.graph.tocoo()  # a forest built from an edge graph: its edges as two-vertex faces
+    return np.full(coo.row.size, 2, np.int64), np.stack([coo.row, coo.col], axis=1).ravel().astype(np.int64)
+
+
+@register
+@dataclass(frozen=True)
+class WeldCodec(Codec):
+    """(N, V, W) -> (N, U, W): one vertex per group of the ``welds`` stream, its first. The
+    codecs after it in the chain (and the chunk's other streams they read) see the welded mesh:
+    ``inner_context``."""
+    codec_id: ClassVar[str] = "animz.weld"
+    needs: ClassVar[tuple] = ("welds",)
+    framewise: ClassVar[bool] = True  # decodes any selection of frames alone
+    vertices: int = 1                 # U, the welded vertex count
+
+    def __post_init__(self):
+        if not (isinstance(self.vertices, int) and not isinstance(self.vertices, bool) and self.vertices >= 1):
+            raise ValueError(f"vertices must be a positive integer, got {self.vertices!r}")
+
+    def encoded_shape(self, shape: tuple) -> tuple:
+        if len(shape) < 2 or shape[1] < self.vertices:
+            raise FormatError(f"cannot weld data of shape {list(shape)} onto {self.vertices} vertices")
+        return (shape[0], self.vertices, *shape[2:])
+
+    def _groups(self, ctx) -> np.ndarray:
+        codes = ctx.stream("welds")
+        return weld_groups(codes, int(np.asarray(codes).shape[0]), self.vertices)
+
+    def encode(self, values: np.ndarray, ctx) -> np.ndarray:
+        firsts = np.flatnonzero(np.asarray(ctx.stream("welds")) == 0)
+        self._groups(ctx)  # checked
+        return np.ascontiguousarray(values[:, firsts])
+
+    def decode(self, value, ctx, shape=None):
+        """``value``: (N, U, W) frames, one (U, W) frame, or a list of frames."""
+        groups = self._groups(ctx)
+        if shape is not None and len(shape) >= 2 and shape[1] != groups.size:
+            raise FormatError(f"welds stream maps {groups.size} vertices, the stream has {shape[1]}")
+        if isinstance(value, list):
+            return [np.ascontiguousarray(v[groups]) for v in value]
+        value = np.asarray(value)
+        return np.ascontiguousarray(value[groups] if value.ndim == 2 else value[:, groups])
+
+    def inner_context(self, ctx):
+        """``ctx`` with the welded mesh's forest: what the codecs after this one code on."""
+        if ctx.forest is None:
+            raise FormatError("welded vertices need the mesh's spanning forest")
+        return ctx.with_forest(welded_forest(ctx.forest, self._groups(ctx), self.vertices))

@@ -1,0 +1,187 @@
+"""Welded chunks (format 1.4): vertices with one lattice trajectory are coded once.
+
+A mesh split at a seam (its seam vertices copied, as glTF and game assets have them at UV
+seams and hard edges) and a triangle soup: the chunks are welded, decode within the bound, each
+copy decodes to exactly its original's point (the seam stays closed), random access and the
+numpy path give the same frames, and the files are smaller than the same chunks unwelded.
+"""
+from __future__ import annotations
+
+import hashlib
+
+import numpy as np
+import pytest
+
+import stages.weld
+from helpers import grid
+from pipeline.container import KIND_CHUNK, ContainerFile
+from pipeline.decoder import Reader
+from pipeline.encoder import EncodeOptions, encode_file
+from pipeline.importers.usdwrite import write_animated_meshes
+from stages import native
+from stages.weld import weld_codes, weld_groups
+
+FRAMES = 24
+
+
+def _wave(points: np.ndarray, frames: int = FRAMES) -> np.ndarray:
+    t = np.arange(frames)[:, None]
+    out = np.repeat(points[None], frames, axis=0).astype(np.float64)
+    out[..., 2] += 0.3 * np.sin(0.4 * t + 3 * points[None, :, 0]) * np.cos(2 * points[None, :, 1])
+    out[..., 0] += 0.02 * t
+    return out.astype(np.float32)
+
+
+def _split(points, counts, idx, column: float):
+    """The mesh cut along x = ``column``: faces right of it use copies of the seam vertices."""
+    seam = np.flatnonzero(np.isclose(points[:, 0], column))
+    copy_of = {int(v): len(points) + k for k, v in enumerate(seam)}
+    starts = np.cumsum(counts) - counts
+    idx = idx.copy()
+    for f, (s, c) in enumerate(zip(starts, counts)):
+        corners = idx[s:s + c]
+        if points[corners, 0].mean() > column:
+            idx[s:s + c] = [copy_of.get(int(v), int(v)) for v in corners]
+    return np.concatenate([points, points[seam]]), idx
+
+
+def _soup(points, counts, idx):
+    """Every face with its own corners."""
+    return points[idx], np.arange(idx.size)
+
+
+def _stage(path, frames, counts, idx):
+    write_animated_meshes(str(path), [{"path": "/Mesh", "face_counts": counts, "face_indices": idx,
+                                       "frames": list(enumerate(frames))}], fps=24)
+
+
+def _meshes():
+    points, counts, idx = grid(16, 16, ngon=False)
+    points = points.astype(np.float64) / 15.0
+    split_points, split_idx = points, idx
+    for column in (3, 7, 11):  # three seams: 48 copies of 304 vertices
+        split_points, split_idx = _split(split_points, counts, split_idx, points[column, 0])
+    soup_points, soup_idx = _soup(points, counts, idx)
+    return {"split": (split_points, counts, split_idx), "soup": (soup_points, counts, soup_idx)}
+
+
+def _chunk_metas(path):
+    with ContainerFile(str(path)) as f:
+        return [r.meta for r in f.records if r.kind == KIND_CHUNK]
+
+
+def _frames(path):
+    reader = Reader(str(path))
+    return np.stack([np.asarray(p) for _, p in reader.frames()]), reader
+
+
+@pytest.mark.parametrize("effort", ["default", "fast"])
+@pytest.mark.parametrize("kind", ["split", "soup"])
+def test_welded_chunks_decode_within_the_bound_and_keep_copies_together(tmp_path, kind, effort):
+    points, counts, idx = _meshes()[kind]
+    frames = _wave(points)
+    src = tmp_path / "in.usdc"
+    _stage(src, frames, counts, idx)
+    out = tmp_path / "out.animz"
+    tol = 1e-3
+    encode_file(str(src), str(out), EncodeOptions(tolerance=tol, effort=effort))
+    metas = _chunk_metas(out)
+    assert metas and all(m["streams"][0]["codecs"][0]["id"] == "animz.weld" for m in metas)
+    assert [s["name"] for s in metas[0]["streams"]][-1] == "welds"
+    decoded, reader = _frames(out)
+    assert decoded.shape == frames.shape
+    assert np.linalg.norm(decoded.astype(np.float64) - frames, axis=2).max() <= tol
+    # copies of one point decode to the same bytes: a seam stays closed
+    groups = {}
+    for v, key in enumerate(map(bytes, np.ascontiguousarray(frames.transpose(1, 0, 2)).reshape(len(points), -1))):
+        groups.setdefault(key, []).append(v)
+    copies = [g for g in groups.values() if len(g) > 1]
+    assert copies
+    for g in copies:
+        assert (decoded[:, g] == decoded[:, g[:1]]).all()
+    for t in (0, 1, 7, FRAMES - 1):  # random access: the same frame alone
+        assert np.array_equal(np.asarray(Reader(str(out)).frame(float(t))), decoded[t])
+
+
+@pytest.mark.skipif(not native.available(), reason="native kernels not built: the numpy path is the only one")
+def test_welded_chunks_numpy_path_gives_the_same_frames(tmp_path):
+    points, counts, idx = _meshes()["split"]
+    src, out = tmp_path / "in.usdc", tmp_path / "out.animz"
+    _stage(src, _wave(points), counts, idx)
+    encode_file(str(src), str(out), EncodeOptions(tolerance=1e-3))
+    fused, _ = _frames(out)
+    saved, native._lib = native._lib, None
+    try:
+        numpy_frames, reader = _frames(out)
+        single = np.asarray(reader.frame(5.0))
+    finally:
+        native._lib = saved
+    assert np.array_equal(fused, numpy_frames) and np.array_equal(single, fused[5])
+
+
+@pytest.mark.parametrize("kind", ["split", "soup"])
+def test_welding_makes_the_file_smaller_and_is_deterministic(tmp_path, monkeypatch, kind):
+    points, counts, idx = _meshes()[kind]
+    src = tmp_path / "in.usdc"
+    _stage(src, _wave(points), counts, idx)
+    sizes = {}
+    for name in ("a", "b"):
+        encode_file(str(src), str(tmp_path / f"{name}.animz"), EncodeOptions(tolerance=1e-3))
+    digest = {n: hashlib.sha256((tmp_path / f"{n}.animz").read_bytes()).hexdigest() for n in "ab"}
+    assert digest["a"] == digest["b"]
+    sizes["welded"] = (tmp_path / "a.animz").stat().st_size
+    monkeypatch.setattr("pipeline.chunk.weld_codes", lambda lattice: None)
+    encode_file(str(src), str(tmp_path / "plain.animz"), EncodeOptions(tolerance=1e-3))
+    sizes["plain"] = (tmp_path / "plain.animz").stat().st_size
+    assert all(m["streams"][0]["codecs"][0]["id"] != "animz.weld" for m in _chunk_metas(tmp_path / "plain.animz"))
+    assert sizes["welded"] < {"split": 0.97, "soup": 0.6}[kind] * sizes["plain"], sizes
+
+
+def test_copies_that_part_are_not_welded():
+    rng = np.random.default_rng(3)
+    lattice = rng.integers(-50, 50, (6, 200, 3)).astype(np.int32)
+    lattice[:, 120:160] = lattice[:, 0:40]     # 40 copies for the whole chunk
+    lattice[:, 160:200] = lattice[:, 40:80]
+    lattice[4:, 160:200] += 1                  # ... and 40 that part at frame 4
+    codes = weld_codes(lattice)
+    groups = weld_groups(codes, 200, int((codes == 0).sum()))
+    assert int((codes == 0).sum()) == 160
+    assert np.array_equal(groups[120:160], groups[0:40]) and len(set(groups[160:200]) & set(groups[40:80])) == 0
+    firsts = np.flatnonzero(codes == 0)
+    assert np.array_equal(lattice[:, firsts][:, groups], lattice)
+
+
+def test_few_copies_are_not_worth_a_map():
+    rng = np.random.default_rng(4)
+    lattice = rng.integers(-50, 50, (6, 1000, 3)).astype(np.int32)
+    lattice[:, 990:] = lattice[:, :10]  # 1% of the vertices: the map would cost more than they save
+    assert weld_codes(lattice) is None
+    lattice[:, 950:] = lattice[:, :50]
+    assert weld_codes(lattice) is not None
+    assert weld_codes(lattice[:3]) is None  # nor a chunk of fewer than 4 frames
+
+
+def test_a_bad_welds_stream_is_refused(tmp_path):
+    from stages.errors import FormatError
+    with pytest.raises(FormatError):
+        weld_groups(np.array([0, 0, 3]), 3, 2)   # further back than there are groups
+    with pytest.raises(FormatError):
+        weld_groups(np.array([0, 0, 1]), 3, 3)   # not as many groups as the codec says
+    with pytest.raises(FormatError):
+        weld_groups(np.array([0, -1, 0]), 3, 2)
+    assert stages.weld.weld_groups(np.array([0, 0, 1, 2]), 4, 2).tolist() == [0, 1, 1, 0]
+
+
+@pytest.mark.skipif(not native.available(), reason="native kernels not built: the numpy path is the only one")
+def test_native_and_numpy_groups_agree():
+    rng = np.random.default_rng(5)
+    for dtype, shape in ((np.int32, (3000, 3)), (np.int64, (500, 60)), (np.int32, (1, 3)), (np.int32, (0, 3))):
+        rows = rng.integers(-3, 3, shape).astype(dtype)  # many equal rows among few values
+        fast = stages.weld._groups(rows)
+        saved, native._lib = native._lib, None
+        try:
+            slow = stages.weld._groups(rows)
+        finally:
+            native._lib = saved
+        assert np.array_equal(fast, slow)
+        assert all((rows[fast[i]] == rows[i]).all() and fast[i] <= i for i in range(len(rows)))
