@@ -420,7 +420,8 @@ def verify(input_path, source, as_json):
                    f"{'' if report['complete'] else ', file incomplete'}")
         for t in report.get("against_source", {}).get("tracks", []):
             bound = (f" <= tolerance {t['tolerance']:.4g}" if t["tolerance"] else
-                     " (no error bound: an --mode interpolate file)" if t.get("unbounded") else "")
+                     " (no error bound: an --mode interpolate file)" if t.get("unbounded") else
+                     " (kept exactly: no frame has a non-zero bounding box)" if t.get("exact") else "")
             click.echo(f"  {t['path']}: max error against the source {t['max_error']:.4g}{bound}")
         for a in report.get("against_source", {}).get("attributes", []):
             key, limit = next(iter(a["bound"].items()))

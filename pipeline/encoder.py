@@ -1,6 +1,7 @@
 """Streaming encoder: USD stage -> .animz, one keyframe interval in memory at a time."""
 from __future__ import annotations
 
+import itertools
 import math
 import os
 import time as _time
@@ -115,6 +116,23 @@ class EncodeOptions:
             raise ToleranceError("relative tolerance needs a first frame with a non-zero bounding box; "
                                  "use --tolerance")
         return rel * diag
+
+    def tolerance_of(self, points) -> float | None:
+        """``tolerance_for`` the first of ``points`` (a track's frames' points, read up to it) that
+        spans a non-zero bounding box (fluids and particle caches start empty or at one emitter
+        point); None (kept exactly, as an attribute track with no extent is) if none does."""
+        if self.lossless or self.tolerance is not None:
+            return self.tolerance_for(np.zeros((0, 3), np.float32))
+        for first in points:
+            if spans(first) or not np.isfinite(first).all():  # non-finite: refused
+                return self.tolerance_for(first)
+        return None
+
+
+def spans(points: np.ndarray) -> bool:
+    """Whether finite ``points`` span a non-zero bounding box (what a relative tolerance is of)."""
+    points = np.asarray(points, np.float64)
+    return bool(points.size) and bool(np.isfinite(points).all()) and bool(np.ptp(points, axis=0).any())
 
 
 @dataclass
@@ -285,7 +303,7 @@ def _position_tolerance(stage, options: EncodeOptions, prim_path: str):
     times = attr.GetTimeSamples()
     for value in (attr.Get(t) for t in times) if times else [attr.Get()]:
         first = np.asarray(value if value is not None else [], np.float64).reshape(-1, 3)
-        if first.size and np.isfinite(first).all() and np.ptp(first, axis=0).any():
+        if spans(first):
             return options.tolerance_for(first)
     return None  # never any extent: nothing to be relative to, kept exactly
 
@@ -383,11 +401,10 @@ def encode_tracks(sink, reader: UsdMeshReader, attributes, options: EncodeOption
                 if not everything:
                     return
 
-        for frame_index, frame in enumerate(reader.frames(info.path)):
+        ts.tolerance, frames = _tolerance_and_frames(options, reader.frames(info.path))
+        for frame_index, frame in enumerate(frames):
             if frame_index == 0 and frame.points.nbytes >= FRAME_BLOCK:
                 heap.map_large_blocks_if_claimed()  # memory bounded by what is held, not by what was freed
-            if ts.tolerance is None and not options.lossless:
-                ts.tolerance = options.tolerance_for(frame.points)
             digest = frame.topology.digest
             vertices = frame.points.shape[0]
             changed = digest != state["digest"] or vertices != state["vertices"]
@@ -423,6 +440,18 @@ def encode_tracks(sink, reader: UsdMeshReader, attributes, options: EncodeOption
         from pipeline.attrencode import encode_attribute_tracks
         ids.topologies = encode_attribute_tracks(sink, reader, attributes, ids.attribute, options, summary,
                                                  keyframes, ids.known, ids.topologies, ids.prefix)
+
+
+def _tolerance_and_frames(options: EncodeOptions, frames) -> tuple:
+    """(a point track's tolerance, all its frames): the frames ``options.tolerance_of`` reads to
+    find it are held meanwhile (those before the first with extent: empty or degenerate, small)."""
+    frames, held = iter(frames), []
+
+    def points():
+        for frame in frames:
+            held.append(frame)
+            yield frame.points
+    return options.tolerance_of(points()), itertools.chain(held, frames)
 
 
 class OrderedSink:
@@ -570,7 +599,8 @@ def code_chunk(job: dict):
         return code_attribute_chunk(job)
     options, points, times = job["options"], job["points"], job["times"]
     try:
-        if options.mode == "interpolate" and job["forest"].order.size:  # no vertices: nothing to move
+        # no vertices: nothing to move; no tolerance (no frame with extent): kept exactly
+        if options.mode == "interpolate" and job["forest"].order.size and job["tolerance"] is not None:
             from pipeline.interp import encode_interp_chunk
             points = np.stack(points)
             target_time, target_points = job["target"] if job["target"] is not None else (times[-1], points[-1])

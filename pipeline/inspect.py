@@ -207,6 +207,8 @@ def _length_error(original, decoded) -> float:
 def _verify_points(reader, src, prefix: str, out: dict) -> None:
     import numpy as np
 
+    from pipeline.encoder import spans
+
     path, mode = reader.path, reader.header["mode"]
     for info in src.tracks:
         name = prefix + info.path
@@ -218,7 +220,7 @@ def _verify_points(reader, src, prefix: str, out: dict) -> None:
         extra = set(times)
         for frame in src.frames(info.path):
             extra.discard(frame.time)
-            if tolerance is None and "relative_tolerance" in mode:
+            if tolerance is None and "relative_tolerance" in mode and spans(frame.points):  # as the encoder
                 span = np.ptp(frame.points.astype(np.float64), axis=0)
                 tolerance = mode["relative_tolerance"] * float(np.linalg.norm(span))
             if frame.time not in times:
@@ -237,6 +239,11 @@ def _verify_points(reader, src, prefix: str, out: dict) -> None:
         if extra:
             out["violations"].append(f"{name}: frame {min(extra):g} in {path}, not in the source "
                                      f"({len(extra)} such frames)")
+        if tolerance is None and "relative_tolerance" in mode:  # no frame with extent: kept exactly
+            out["tracks"].append({"path": name, "max_error": worst, "tolerance": None, "exact": True})
+            if worst > 0:
+                out["violations"].append(f"{name}: max error {worst:g}, not kept exactly (no frame has extent)")
+            continue
         if mode.get("interpolate"):   # the paper's scheme has no bound: its tolerance only quantises the keys
             out["tracks"].append({"path": name, "max_error": worst, "tolerance": None, "unbounded": True})
             continue

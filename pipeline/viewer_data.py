@@ -9,6 +9,7 @@ labels), never JSON numbers.
 """
 from __future__ import annotations
 
+import itertools
 import json
 import math
 import os
@@ -44,16 +45,18 @@ def predictor_name(meta: dict) -> str:
     return ids[temporal["id"]] or ("velocity" if temporal.get("order") == 2 else "delta")
 
 
-def track_tolerance(mode: dict, first_points: np.ndarray):
-    """The track's bound as the encoder derived it (0 for lossless, None when unknown)."""
+def track_tolerance(mode: dict, points):
+    """The track's bound as the encoder derived it from its frames' ``points`` (an iterable, read
+    up to the first with extent): 0 for lossless or kept exactly, None when unknown."""
     from pipeline.encoder import EncodeOptions
     if mode.get("lossless"):
         return 0.0
     try:
         options = EncodeOptions(**{k: mode[k] for k in ("tolerance", "relative_tolerance") if k in mode})
-        return options.tolerance_for(first_points)
+        tolerance = options.tolerance_of(points)
     except ToleranceError:
         return None
+    return 0.0 if tolerance is None else tolerance
 
 
 class ChunkCache:
@@ -204,11 +207,11 @@ class ArchiveView:
                 continue
             first = self.reader.decode(chunks[0], cache=False, upto=0)[0]  # the keyframe alone
             if self.source and name in self._source_times:
-                first_src = next(self.source.frames(name, 0, 1)).points
-            else:
-                first_src = first
+                points = (f.points for f in self.source.frames(name))
+            else:  # the first keyframe, then (it has no extent: rarely) every frame
+                points = itertools.chain([first], (p for c in chunks for p in self.reader.decode(c, cache=False)))
             unbounded = bool(mode.get("interpolate"))  # the paper's scheme: its tolerance quantises keys only
-            tolerance = None if unbounded else track_tolerance(mode, first_src)
+            tolerance = None if unbounded else track_tolerance(mode, points)
             m = np.array(self.matrix(name, times[0])).reshape(4, 4)
             world = first.astype(np.float64) @ m[:3, :3] + m[3, :3]  # USD: row vectors
             if world.size:

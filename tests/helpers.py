@@ -107,3 +107,20 @@ def make_usdz(usdc_path: str, usdz_path: str) -> str:
         raise RuntimeError("usdz packaging failed")
     assert zipfile.is_zipfile(usdz_path)
     return usdz_path
+
+
+def fluid_stage(path: str) -> str:
+    """A fluid's surface as simulators write it: no points and no faces for the first frames,
+    then a mesh (time-sampled topology), its normals empty while it is."""
+    stage = Usd.Stage.CreateNew(path)
+    base, counts, idx = grid(4, 3, ngon=False)
+    mesh = UsdGeom.Mesh.Define(stage, "/Fluid")
+    for t in (1.0, 2.0, 3.0, 4.0, 5.0, 6.0):
+        empty = t <= 3.0
+        mesh.GetPointsAttr().Set(Vt.Vec3fArray() if empty else Vt.Vec3fArray.FromNumpy(wave(base, t)), t)
+        mesh.GetFaceVertexCountsAttr().Set(Vt.IntArray() if empty else Vt.IntArray.FromNumpy(counts), t)
+        mesh.GetFaceVertexIndicesAttr().Set(Vt.IntArray() if empty else Vt.IntArray.FromNumpy(idx), t)
+        mesh.GetNormalsAttr().Set(Vt.Vec3fArray() if empty else Vt.Vec3fArray.FromNumpy(
+            np.tile(np.float32([0, 0, 1]), (len(base), 1))), t)
+    stage.GetRootLayer().Save()
+    return path

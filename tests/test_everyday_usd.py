@@ -9,6 +9,7 @@ from pxr import Sdf, Usd, UsdGeom, Vt
 import pipeline
 from pipeline.encoder import EncodeOptions, encode_file
 from pipeline.usdio import write_decoded_stage
+from helpers import fluid_stage
 from stage_diff import Bound, diff_stages
 
 TOL = 1e-3
@@ -310,30 +311,12 @@ def test_an_attribute_blocked_at_every_sample_is_encoded(tmp_path, name, type_na
     assert decoded.GetTimeSamples() == list(TIMES) and all(decoded.Get(t) is None for t in TIMES)
 
 
-def _fluid(path):
-    """A fluid's surface as simulators write it: no points and no faces for the first frames,
-    then a mesh (time-sampled topology), its normals empty while it is."""
-    from helpers import grid, wave
-    stage = Usd.Stage.CreateNew(path)
-    base, counts, idx = grid(4, 3, ngon=False)
-    mesh = UsdGeom.Mesh.Define(stage, "/Fluid")
-    for t in (1.0, 2.0, 3.0, 4.0, 5.0, 6.0):
-        empty = t <= 3.0
-        mesh.GetPointsAttr().Set(Vt.Vec3fArray() if empty else Vt.Vec3fArray.FromNumpy(wave(base, t)), t)
-        mesh.GetFaceVertexCountsAttr().Set(Vt.IntArray() if empty else Vt.IntArray.FromNumpy(counts), t)
-        mesh.GetFaceVertexIndicesAttr().Set(Vt.IntArray() if empty else Vt.IntArray.FromNumpy(idx), t)
-        mesh.GetNormalsAttr().Set(Vt.Vec3fArray() if empty else Vt.Vec3fArray.FromNumpy(
-            _f32(np.tile([0.0, 0.0, 1.0], (len(base), 1)))), t)
-    stage.GetRootLayer().Save()
-    return path
-
-
 @pytest.mark.parametrize("options", [{}, {"lossless": True}, {"effort": "fast"}])
 def test_a_mesh_with_no_points_for_a_while_is_encoded(tmp_path, options):
     """An interval of a mesh's frames with no points raised IndexError in the key coder (a
     forest of no vertices has no roots) and in the cut search, and a lossy one wrote bytes
     for an inter stream of no values, which the reader refused."""
-    src = _fluid(str(tmp_path / "s.usda"))
+    src = fluid_stage(str(tmp_path / "s.usda"))
     out, diff = round_trip(src, str(tmp_path), **options)
     assert diff == []
     stage = Usd.Stage.Open(out)
@@ -346,7 +329,7 @@ def test_the_paper_s_interpolate_mode_codes_a_mesh_with_no_points_for_a_while(tm
     internal error); such an interval is a bounded chunk of empty streams, the rest the paper's."""
     import subprocess
     import sys
-    src = _fluid(str(tmp_path / "s.usda"))
+    src = fluid_stage(str(tmp_path / "s.usda"))
     dst = str(tmp_path / "x.animz")
     encode_file(src, dst, EncodeOptions(tolerance=TOL, mode="interpolate"))
     with pipeline.open(dst) as reader:
@@ -360,10 +343,55 @@ def test_verify_against_the_source_of_a_mesh_with_no_points_for_a_while(tmp_path
     """verify --source took the max error of a frame of no points: an internal error."""
     import subprocess
     import sys
-    src = _fluid(str(tmp_path / "s.usda"))
+    src = fluid_stage(str(tmp_path / "s.usda"))
     dst = str(tmp_path / "x.animz")
     encode_file(src, dst, EncodeOptions(tolerance=TOL))
     done = subprocess.run([sys.executable, "-m", "pipeline.cli", "verify", dst, "--source", src],
                           capture_output=True, text=True)
     assert done.returncode == 0, done.stderr
     assert "/Fluid: max error against the source" in done.stdout and "<= tolerance 0.001" in done.stdout
+
+
+def _cli(*args):
+    import subprocess
+    import sys
+    return subprocess.run([sys.executable, "-m", "pipeline.cli", *args], capture_output=True, text=True)
+
+
+def test_a_relative_tolerance_is_of_the_first_frame_with_extent(tmp_path):
+    """The default relative tolerance refused a mesh whose first frame has no points (a fluid,
+    a particle cache); it is relative to the first frame with a non-zero bounding box, and
+    encode and verify --source report that tolerance."""
+    import json
+    from helpers import grid, wave
+    src, dst = fluid_stage(str(tmp_path / "s.usda")), str(tmp_path / "x.animz")
+    first = _f32(wave(grid(4, 3, ngon=False)[0], 4.0)).astype(np.float64)  # frame 4: the first with points
+    expect = 1e-3 * float(np.linalg.norm(np.ptp(first, axis=0)))
+    done = _cli("encode", src, "-o", dst, "--json")
+    assert done.returncode == 0, done.stderr
+    track = json.loads(done.stdout)["tracks"][0]
+    assert track["tolerance"] == pytest.approx(expect, rel=1e-12) and 0 < track["max_error"] <= expect
+    done = _cli("verify", dst, "--source", src, "--json")
+    assert done.returncode == 0, done.stdout
+    row = json.loads(done.stdout)["against_source"]["tracks"][0]
+    assert row["tolerance"] == pytest.approx(expect, rel=1e-12) and row["max_error"] == track["max_error"]
+
+
+@pytest.mark.parametrize("mode", ["bounded", "interpolate"])
+def test_a_mesh_never_with_extent_is_kept_exactly_at_a_relative_tolerance(tmp_path, mode):
+    """No frame with a non-zero bounding box (a lone emitter point, after no points at all):
+    nothing to be relative to, so the track is kept exactly, as an attribute track is."""
+    src, dst = str(tmp_path / "s.usda"), str(tmp_path / "x.animz")
+    stage = Usd.Stage.CreateNew(src)
+    mesh = UsdGeom.Mesh.Define(stage, "/Emitter")
+    dots = {t: _f32([[0.1 * t, 1.0 / 3.0, -t]] if t > 1 else np.zeros((0, 3))) for t in TIMES}
+    for t, p in dots.items():
+        mesh.GetPointsAttr().Set(Vt.Vec3fArray.FromNumpy(p), t)
+    stage.GetRootLayer().Save()
+    done = _cli("encode", src, "-o", dst, "--mode", mode)
+    assert done.returncode == 0, done.stderr
+    assert "/Emitter" in done.stdout and "lossless (bit exact)" in done.stdout
+    with pipeline.open(dst) as reader:
+        assert all(reader.frame(t, "/Emitter").tobytes() == p.tobytes() for t, p in dots.items())
+    done = _cli("verify", dst, "--source", src)
+    assert done.returncode == 0 and "kept exactly" in done.stdout, (done.stdout, done.stderr)

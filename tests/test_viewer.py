@@ -112,6 +112,22 @@ def test_an_interpolate_file_claims_no_bound(tmp_path):
     assert bounded["unbounded"] is False and bounded["tolerance"] > 0
 
 
+def test_a_fluid_s_tolerance_is_of_its_first_frame_with_extent(tmp_path):
+    """A mesh with no points at first (a fluid): the page's bound is the encoder's, relative to
+    the first frame with extent, of the source or decoded (the viewer asked the first frame alone)."""
+    from helpers import fluid_stage
+    from pipeline.inspect import verify_against_source
+    src, dst = fluid_stage(str(tmp_path / "f.usda")), str(tmp_path / "f.animz")
+    r = subprocess.run(ANIMZ + ["encode", src, "-o", dst, "-q", "--json"], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    expect = json.loads(r.stdout)["tracks"][0]["tolerance"]
+    assert expect > 0 and verify_against_source(dst, src)["tracks"][0]["tolerance"] == expect
+    for source in (src, None):
+        with serving(dst, source=source) as server:
+            assert json.loads(get(server, "/api/info")[2])["tracks"][0]["tolerance"] == \
+                pytest.approx(expect, rel=1e-2 if source is None else 1e-12)  # decoded: within the bound
+
+
 def test_frames_are_the_readers_frames_bit_exact(walker, tmp_path):
     from pxr import UsdGeom
     stage = decoded(walker, tmp_path)
