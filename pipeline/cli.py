@@ -295,15 +295,27 @@ def _decode_tree(reader, output, frame_range, quiet, cut):
 class NegativeTimeCommand(click.Command):
     """A command whose positional time code may be negative (``frame shot.animz -12``): click
     reads ``-12`` as an unknown option. Such a token, unless it is an option's value or follows
-    ``--``, reaches click with a leading space, which is no option and which ``float`` ignores."""
+    ``--``, reaches click with a leading space, which is no option and which ``float`` ignores;
+    an extra argument is named as typed, without it."""
 
     def parse_args(self, ctx, args):
         valued = {name for p in self.params if isinstance(p, click.Option) and not p.is_flag for name in p.opts}
-        out = []
+        out, padded = [], set()
         for a in args:
             free = "--" not in out and not (out and out[-1] in valued)
-            out.append(f" {a}" if free and a.startswith("-") and _is_number(a) else a)
-        return super().parse_args(ctx, out)
+            if free and a.startswith("-") and _is_number(a):
+                a = f" {a}"
+                padded.add(a)
+            out.append(a)
+        allowed, ctx.allow_extra_args = ctx.allow_extra_args, True  # click's check, but naming what was typed
+        try:
+            extra = super().parse_args(ctx, out)
+        finally:
+            ctx.allow_extra_args = allowed
+        if extra and not allowed and not ctx.resilient_parsing:
+            typed = " ".join(a[1:] if a in padded else a for a in extra)
+            ctx.fail(f"Got unexpected extra argument{'s' if len(extra) > 1 else ''} ({typed})")
+        return extra
 
 
 def _is_number(text: str) -> bool:

@@ -70,6 +70,17 @@ def test_frame_at_a_negative_time_code(sample_animz, time):
     assert typo.returncode == 2 and "No such option '--trak'" in typo.stderr
 
 
+@pytest.mark.parametrize("extra", [["-4"], ["-4", "7", "-5.5"]])
+def test_an_extra_negative_argument_is_named_as_typed(sample_animz, extra):
+    """``frame f.animz -3 -4``: the extra argument showed as ' -4', the padding that keeps a
+    negative time code from being read as an option."""
+    r = run("frame", sample_animz[0], "-3", *extra, "--json")
+    s = "s" if len(extra) > 1 else ""
+    assert r.returncode == 2 and r.stdout == ""
+    assert r.stderr.startswith(f"animz: error: Got unexpected extra argument{s} ({' '.join(extra)}) (see ")
+    assert r.stderr.count("\n") == 1 and r.stderr.endswith(" frame --help)\n")
+
+
 @pytest.mark.parametrize("args", [["decode", "{animz}", "-o", "{out}.usdz"], ["decode", "{animz}", "-o", "{out}.usdc"]]
                          + [["frame", "{animz}", "3", "--track", "/World/Flag", "-o", "{out}." + e]
                             for e in ("npy", "ply", "obj", "usda")])
