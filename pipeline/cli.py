@@ -146,11 +146,12 @@ def encode(input_path, output, tolerance, relative_tolerance, lossless, max_inte
     if keep_layers:  # a layer that cannot be resolved fails here, before USD warns while composing
         from pipeline.layerset import source_layers
         source_layers(input_path)
-    frames = total_frames(UsdMeshReader(input_path))
+    reader = None if keep_layers else UsdMeshReader(input_path)  # handed on: its samples are scanned once
+    frames = total_frames(reader or UsdMeshReader(input_path))
     with click.progressbar(length=frames, label="encoding", file=sys.stderr,
                            hidden=quiet or as_json or not sys.stderr.isatty()) as bar:
         summary = encode_file(input_path, output, options, progress=bar.update, workers=workers,
-                              scheduler=scheduler)
+                              scheduler=scheduler, reader=reader)
     report = summary.as_dict()
     if as_json:
         click.echo(json.dumps(report, indent=2))

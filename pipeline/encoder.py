@@ -234,8 +234,10 @@ def total_frames(reader: UsdMeshReader) -> int:
 
 
 def encode_file(src: str, dst: str, options: EncodeOptions, progress=None, workers: int = 1,
-                scheduler: str | None = None) -> EncodeSummary:
-    """Encode ``src`` to ``dst`` atomically: the output name only ever holds a complete file."""
+                scheduler: str | None = None, reader: UsdMeshReader | None = None) -> EncodeSummary:
+    """Encode ``src`` to ``dst`` atomically: the output name only ever holds a complete file.
+    ``reader``: ``src`` already open (its construction reads every points sample to find the
+    value blocks; not for ``keep_layers``, which reads each layer)."""
     started = _time.perf_counter()
     if options.keep_layers:
         from pipeline.layerencode import encode_layers_into
@@ -244,7 +246,7 @@ def encode_file(src: str, dst: str, options: EncodeOptions, progress=None, worke
         def write(fh):
             encode_layers_into(fh, src, options, summary, progress, workers, scheduler)
     else:
-        reader = UsdMeshReader(src)
+        reader = reader or UsdMeshReader(src)
         attributes = attribute_tracks(reader, options)
         if not reader.tracks and not attributes:
             raise InputError(_nothing_to_compress(src, reader.stage))

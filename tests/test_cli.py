@@ -53,6 +53,36 @@ def test_frame_exports(sample_animz, tmp_path, ext):
         assert os.path.getsize(dst) > 1000
 
 
+COUNT_POINTS_READS = """
+import collections, json, sys
+from pxr import Usd
+reads = collections.Counter()
+get = Usd.Attribute.Get
+def counted(attr, *time):
+    if attr.GetName() == "points" and time:
+        reads[str(attr.GetPath()), float(time[0])] += 1
+    return get(attr, *time)
+Usd.Attribute.Get = counted
+from pipeline.cli import main
+try:
+    main(sys.argv[1:])
+finally:
+    print(json.dumps(sorted(collections.Counter(reads.values()).items())), file=sys.stderr)
+"""
+
+
+def test_encode_reads_each_points_sample_once_beside_the_block_scan(tmp_path):
+    """The command opened the stage once to count frames for its progress bar and encode_file
+    again: each points sample was read three times (two scans for value blocks, then the
+    values). Now twice: one scan (USD tells a block only by reading the sample), then the values."""
+    r = subprocess.run([sys.executable, "-c", COUNT_POINTS_READS, "encode", SAMPLE, "-o", str(tmp_path / "x.animz"),
+                        "-q"], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    from stages.read import UsdMeshReader
+    samples = sum(len(t.times) for t in UsdMeshReader(SAMPLE).tracks)   # no value blocks: all frames
+    assert json.loads(r.stderr.splitlines()[-1]) == [[2, samples]]
+
+
 @pytest.mark.parametrize("time", ["-3", "-2.5", "-1e1"])
 def test_frame_at_a_negative_time_code(sample_animz, time):
     """A negative TIME is a time code, not an unknown option (it was "No such option '-3'")."""
