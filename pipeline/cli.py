@@ -146,11 +146,12 @@ def encode(input_path, output, tolerance, relative_tolerance, lossless, max_inte
     if keep_layers:  # a layer that cannot be resolved fails here, before USD warns while composing
         from pipeline.layerset import source_layers
         source_layers(input_path)
-    frames = total_frames(UsdMeshReader(input_path))
+    reader = None if keep_layers else UsdMeshReader(input_path)  # handed on: its samples are scanned once
+    frames = total_frames(reader or UsdMeshReader(input_path))
     with click.progressbar(length=frames, label="encoding", file=sys.stderr,
                            hidden=quiet or as_json or not sys.stderr.isatty()) as bar:
         summary = encode_file(input_path, output, options, progress=bar.update, workers=workers,
-                              scheduler=scheduler)
+                              scheduler=scheduler, reader=reader)
     report = summary.as_dict()
     if as_json:
         click.echo(json.dumps(report, indent=2))
@@ -295,15 +296,27 @@ def _decode_tree(reader, output, frame_range, quiet, cut):
 class NegativeTimeCommand(click.Command):
     """A command whose positional time code may be negative (``frame shot.animz -12``): click
     reads ``-12`` as an unknown option. Such a token, unless it is an option's value or follows
-    ``--``, reaches click with a leading space, which is no option and which ``float`` ignores."""
+    ``--``, reaches click with a leading space, which is no option and which ``float`` ignores;
+    an extra argument is named as typed, without it."""
 
     def parse_args(self, ctx, args):
         valued = {name for p in self.params if isinstance(p, click.Option) and not p.is_flag for name in p.opts}
-        out = []
+        out, padded = [], set()
         for a in args:
             free = "--" not in out and not (out and out[-1] in valued)
-            out.append(f" {a}" if free and a.startswith("-") and _is_number(a) else a)
-        return super().parse_args(ctx, out)
+            if free and a.startswith("-") and _is_number(a):
+                a = f" {a}"
+                padded.add(a)
+            out.append(a)
+        allowed, ctx.allow_extra_args = ctx.allow_extra_args, True  # click's check, but naming what was typed
+        try:
+            extra = super().parse_args(ctx, out)
+        finally:
+            ctx.allow_extra_args = allowed
+        if extra and not allowed and not ctx.resilient_parsing:
+            typed = " ".join(a[1:] if a in padded else a for a in extra)
+            ctx.fail(f"Got unexpected extra argument{'s' if len(extra) > 1 else ''} ({typed})")
+        return extra
 
 
 def _is_number(text: str) -> bool:
@@ -420,7 +433,8 @@ def verify(input_path, source, as_json):
                    f"{'' if report['complete'] else ', file incomplete'}")
         for t in report.get("against_source", {}).get("tracks", []):
             bound = (f" <= tolerance {t['tolerance']:.4g}" if t["tolerance"] else
-                     " (no error bound: an --mode interpolate file)" if t.get("unbounded") else "")
+                     " (no error bound: an --mode interpolate file)" if t.get("unbounded") else
+                     " (kept exactly: no frame has a non-zero bounding box)" if t.get("exact") else "")
             click.echo(f"  {t['path']}: max error against the source {t['max_error']:.4g}{bound}")
         for a in report.get("against_source", {}).get("attributes", []):
             key, limit = next(iter(a["bound"].items()))
