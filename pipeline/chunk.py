@@ -330,9 +330,7 @@ def _same_plan(a: Plan, b: Plan) -> bool:
 
 FAST_LAYOUTS = tuple(ResidualLayout("native", axes) for axes in AXES)
 FAST_HEAD_FRAMES = 8
-FAST_SPATIAL_MODES = ("none", "parent")
-import os as _os
-FAST_ZSTD_MODES = int(_os.environ.get("ANIMZ_FZ", "0"))  # linear: a frame decodes alone by summing (random access)
+FAST_SPATIAL_MODES = ("none", "parent")  # linear: a frame decodes alone by summing (random access)
 
 
 def _fast_plan(lattice: np.ndarray, forest: SpanningForest, predictors, entropy, codings=None) -> Plan:
@@ -351,33 +349,22 @@ def _fast_plan(lattice: np.ndarray, forest: SpanningForest, predictors, entropy,
     window = lattice[start:start + head + 1]
     coders = [_InterCoder(window, forest, TemporalPredictor(o), SpatialPredictor(m))
               for o in orders for m in FAST_SPATIAL_MODES]
-    if FAST_ZSTD_MODES == 1:
-        probes = [min((c for c in coders if c.spatial.mode == m), key=lambda c: c.cost(head)) for m in FAST_SPATIAL_MODES]
-    else:
-        probes = [min(coders, key=lambda c: c.cost(head))]  # first of equals: deterministic
+    probe = min(coders, key=lambda c: c.cost(head))  # first of equals: deterministic
     whole = window.shape[0] == frames  # a chunk of at most FAST_HEAD_FRAMES inter frames: probed whole
+    coder = probe if whole else _InterCoder(lattice, forest, probe.temporal, probe.spatial)
+    width = probe.widths.get(head, 2)  # the probe's width, known from its cost
     codings = codings or entropy_codecs(entropy)
     # the layout by the last coding (bit planes: compressed 3-4x faster than byte planes at
     # level 1), then every coding under that layout alone
     best = None
-    for candidate in probes:
-        w = candidate.widths.get(head, 2)  # the probe's width, known from its cost
-        for lay in FAST_LAYOUTS:
-            data = candidate.payload(lay, w)
-            packed = codings[-1].compress(data)
-            size = len(packed) + _layout_bytes(lay)
-            if best is None or size < best[0]:  # first of equals: deterministic
-                best = size, lay, data, packed, candidate
-            del data, packed
-    if FAST_ZSTD_MODES == 2:
-        other = min((c for c in coders if c.spatial.mode != best[4].spatial.mode), key=lambda c: c.cost(head))
-        data = other.payload(best[1], other.widths.get(head, 2))
+    for lay in FAST_LAYOUTS:
+        data = probe.payload(lay, width)
         packed = codings[-1].compress(data)
-        if len(packed) + _layout_bytes(best[1]) < best[0]:
-            best = len(packed) + _layout_bytes(best[1]), best[1], data, packed, other
+        size = len(packed) + _layout_bytes(lay)
+        if best is None or size < best[0]:  # first of equals: deterministic
+            best = size, lay, data, packed
         del data, packed
-    _, layout, data, packed, probe = best
-    coder = probe if whole else _InterCoder(lattice, forest, probe.temporal, probe.spatial)
+    _, layout, data, packed = best
     coded = [c.compress(data) for c in codings[:-1]] + [packed]  # the last's: known
     pick = min(range(len(coded)), key=lambda i: len(coded[i]))  # first of equals: byte planes
     width = int(data[0])  # the head's width: most often the whole chunk's too
