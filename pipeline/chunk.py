@@ -591,7 +591,7 @@ def decode_chunk_stream(meta: dict, body: bytes, forest: SpanningForest, name: s
     value = ctx.stream(name)
     weld = next((c for c in points["codecs"] if c.get("id") == WeldCodec.codec_id), None)
     if weld is not None and name == "labels":  # per welded vertex: each vertex gets its group's
-        value = WeldCodec.from_config(weld).decode(value[None], ctx)[0]
+        value = value[WeldCodec.from_config(weld).groups(ctx)]
     return value
 
 

@@ -138,18 +138,19 @@ class WeldCodec(Codec):
             raise FormatError(f"cannot weld data of shape {list(shape)} onto {self.vertices} vertices")
         return (shape[0], self.vertices, *shape[2:])
 
-    def _groups(self, ctx) -> np.ndarray:
+    def groups(self, ctx) -> np.ndarray:
+        """Each vertex's group, from the chunk's ``welds`` stream (checked)."""
         codes = ctx.stream("welds")
         return weld_groups(codes, int(np.asarray(codes).shape[0]), self.vertices)
 
     def encode(self, values: np.ndarray, ctx) -> np.ndarray:
         firsts = np.flatnonzero(np.asarray(ctx.stream("welds")) == 0)
-        self._groups(ctx)  # checked
+        self.groups(ctx)  # checked
         return np.ascontiguousarray(values[:, firsts])
 
     def decode(self, value, ctx, shape=None):
         """``value``: (N, U, W) frames, one (U, W) frame, or a list of frames."""
-        groups = self._groups(ctx)
+        groups = self.groups(ctx)
         if shape is not None and len(shape) >= 2 and shape[1] != groups.size:
             raise FormatError(f"welds stream maps {groups.size} vertices, the stream has {shape[1]}")
         if isinstance(value, list):
@@ -161,4 +162,4 @@ class WeldCodec(Codec):
         """``ctx`` with the welded mesh's forest: what the codecs after this one code on."""
         if ctx.forest is None:
             raise FormatError("welded vertices need the mesh's spanning forest")
-        return ctx.with_forest(welded_forest(ctx.forest, self._groups(ctx), self.vertices))
+        return ctx.with_forest(welded_forest(ctx.forest, self.groups(ctx), self.vertices))

@@ -185,3 +185,20 @@ def test_native_and_numpy_groups_agree():
             native._lib = saved
         assert np.array_equal(fast, slow)
         assert all((rows[fast[i]] == rows[i]).all() and fast[i] <= i for i in range(len(rows)))
+
+
+def test_segment_labels_of_a_welded_affine_chunk_are_per_vertex():
+    """The viewer colours vertices by segment: a welded chunk's labels (per welded vertex) come
+    back one per vertex, copies with their group's (golden v1.4 weld-affine-mean)."""
+    import os
+    path = os.path.join(os.path.dirname(__file__), "golden", "v1.4", "weld-affine-mean.animz")
+    reader = Reader(path)
+    entries = reader.chunks()
+    assert entries
+    for entry in entries:
+        labels = reader.segment_labels(entry)
+        vertices = entry.ref.meta["vertices"]
+        assert labels is not None and labels.shape == (vertices,)
+        frames = np.stack([np.asarray(p) for _, p in reader.frames()])
+        lead = stages.weld.trajectory_groups(frames.view(np.int32))
+        assert np.array_equal(labels, labels[lead]) and (lead != np.arange(vertices)).any()
