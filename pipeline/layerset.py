@@ -14,11 +14,10 @@ from __future__ import annotations
 import hashlib
 import os
 import posixpath
-import sys
-from contextlib import contextmanager
 from dataclasses import dataclass
 
 from pipeline.usdio import TOPOLOGY_ATTRS, exported_bytes
+from pipeline.usdwarnings import EVERY_WARNING, usd_warnings_dropped
 from stages.errors import InputError
 from stages.read import USD_SUFFIXES
 
@@ -41,7 +40,7 @@ def source_layers(src: str) -> list:
         raise InputError(f"{src}: --keep-layers reads loose layers; a .usdz package is stored flattened "
                          f"(encode without --keep-layers)")
     try:
-        with _usd_warnings_muted():  # what does not resolve is reported below, in one line
+        with usd_warnings_dropped(EVERY_WARNING):  # what does not resolve is reported below, in one line
             layers, _, unresolved = UsdUtils.ComputeAllDependencies(Sdf.AssetPath(src))
     except Tf.ErrorException as exc:
         raise InputError(f"{src}: the layer structure cannot be read ({str(exc).strip().splitlines()[-1][:200]})") \
@@ -67,20 +66,6 @@ def source_layers(src: str) -> list:
                              f"is of another format (encode without --keep-layers)")
         found.append(SourceLayer(names[real], layer))
     return [found[0]] + sorted(found[1:], key=lambda s: s.name)
-
-
-@contextmanager
-def _usd_warnings_muted():
-    """USD prints its warnings on file descriptor 2 from C++; hold them back for a moment."""
-    sys.stderr.flush()
-    saved = os.dup(2)
-    try:
-        with open(os.devnull, "w") as null:
-            os.dup2(null.fileno(), 2)
-            yield
-    finally:
-        os.dup2(saved, 2)
-        os.close(saved)
 
 
 def _name(real: str, folder: str) -> str:
@@ -138,7 +123,7 @@ def stored_layer(source: SourceLayer, by_real: dict, compressed: dict, shared: l
 
     copy = Sdf.Layer.CreateAnonymous("animz-stored.usdc")
     copy.TransferContent(source.layer)
-    with _usd_warnings_muted():  # the copy is anonymous: USD cannot list a relative template's folder from it
+    with usd_warnings_dropped(EVERY_WARNING):  # the copy is anonymous: USD cannot list a relative template's folder from it
         UsdUtils.ModifyAssetPaths(copy, lambda path: _asset_path(source, path, by_real))
     for path, blocked in compressed.items():
         spec_path = Sdf.Path(path)

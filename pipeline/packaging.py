@@ -77,11 +77,13 @@ def write_package(layer, out_path: str, assets: list, root_name: str) -> None:
     from pxr import UsdUtils
 
     from pipeline.usdio import exported_bytes
+    from pipeline.usdwarnings import usd_warnings_dropped
     records = _records(assets)
 
     def rewrite(path: str) -> str:
         return _inside(path, records) or _nested_name(path, records) or _udim_name(path, records)
-    UsdUtils.ModifyAssetPaths(layer, rewrite)
+    with usd_warnings_dropped():  # USD resolves a UDIM pattern's first tile in a package: ambiguous, and moot
+        UsdUtils.ModifyAssetPaths(layer, rewrite)
     files = [(root_name, exported_bytes(layer, root_name, out_path))]  # the root first
     write_usdz(out_path, files + [(meta["name"], body) for meta, body in assets])
 

@@ -299,8 +299,10 @@ def usd_write(write, out_path: str):
     ``atomic_output`` is named as such: ``atomic.naming`` puts the output's name in its place."""
     from pxr import Tf
 
+    from pipeline.usdwarnings import usd_warnings_dropped
     try:
-        result = write()
+        with usd_warnings_dropped():  # a crate of timecodes upgraded to the version they need
+            result = write()
     except Tf.ErrorException as exc:
         raise OSError(f"USD could not write {out_path}{_why(exc)}") from None
     if result is False or result is None:

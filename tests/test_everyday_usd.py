@@ -367,3 +367,54 @@ def test_verify_against_the_source_of_a_mesh_with_no_points_for_a_while(tmp_path
                           capture_output=True, text=True)
     assert done.returncode == 0, done.stderr
     assert "/Fluid: max error against the source" in done.stdout and "<= tolerance 0.001" in done.stdout
+
+
+def _timecode_stage(folder):
+    """A mesh with a ``timecode[]`` attribute (a default and samples): a crate holding one
+    must be crate 0.9, and USD warns on stderr each time it upgrades a layer it writes."""
+    from helpers import wave
+    os.makedirs(folder)
+    src = os.path.join(folder, "s.usda")
+    stage = Usd.Stage.CreateNew(src)
+    mesh, base = _grid_mesh(stage, "/W/M")
+    cues = mesh.GetPrim().CreateAttribute("cues", Sdf.ValueTypeNames.TimeCodeArray)
+    cues.Set(Vt.TimeCodeArray([1.0, 2.0, 3.0]))
+    for t in TIMES:
+        mesh.GetPointsAttr().Set(Vt.Vec3fArray.FromNumpy(wave(base, t)), t)
+        cues.Set(Vt.TimeCodeArray([t, t + 1.0]), t)
+    stage.GetRootLayer().Save()
+    return src
+
+
+def _cli(*args):
+    import subprocess
+    import sys
+    return subprocess.run([sys.executable, "-m", "pipeline.cli", *map(str, args)], capture_output=True, text=True)
+
+
+@pytest.mark.parametrize("stage,keep_layers", [("timecode", False), ("timecode", True), ("udim package", False),
+                                               ("udim loose", False)])
+def test_a_clean_encode_and_decode_print_nothing_on_stderr(tmp_path, stage, keep_layers):
+    """One line per problem, nothing else: USD's warnings that a crate holding timecodes was
+    upgraded to version 0.9 (every encode and decode of such a stage) and that a UDIM pattern
+    inside a package resolved its first tile ambiguously (decode to .usdz) reached stderr."""
+    src = {"timecode": _timecode_stage, "udim package": _udim_package,
+           "udim loose": _udim_stage}[stage](str(tmp_path / "src"))
+    dst = tmp_path / "x.animz"
+    done = _cli("encode", src, "-o", dst, "--tolerance", TOL, *(["--keep-layers"] if keep_layers else []))
+    assert done.returncode == 0 and done.stderr == "", done.stderr
+    for suffix in (".usdz", ".usdc", ".usda"):
+        out = tmp_path / "out" / ("decoded" + suffix)
+        done = _cli("decode", dst, "-o", out)
+        assert done.returncode == 0 and done.stderr == "", (suffix, done.stderr)
+        assert Usd.Stage.Open(str(out)).GetPrimAtPath("/W/M")
+
+
+def test_only_harmless_usd_warnings_are_dropped(capfd):
+    """The warnings held back around a USD call are written out, but for the harmless ones."""
+    from pipeline.usdwarnings import usd_warnings_dropped
+    with usd_warnings_dropped():
+        os.write(2, b"Warning: in RequestWriteVersionUpgrade -- Upgrading crate file </t/x.usdc> from version "
+                    b"0.8.0 to 0.9.0: A timecode or timecode[] value type was detected\n")
+        os.write(2, b"Warning: in SomethingElse -- a warning the user needs\n")
+    assert capfd.readouterr().err == "Warning: in SomethingElse -- a warning the user needs\n"
