@@ -221,8 +221,11 @@ def _parse_range(text):
 @click.option("-q", "--quiet", is_flag=True, help="No progress bar.")
 def decode(input_path, output, frame_range, partial, quiet):
     """Decode an .animz file back to a USD stage with time-sampled points."""
+    import warnings
+
     import pipeline
     from pipeline.decoder import time_span
+    from pipeline.packaging import MissingAssetWarning
     from pipeline.usdio import write_decoded_stage
 
     _output_path(output, (".usd", ".usdc", ".usda", ".usdz"))
@@ -245,8 +248,15 @@ def decode(input_path, output, frame_range, partial, quiet):
             raise click.BadParameter(f"{frame_range}: no frame in this range (authored times "
                                      f"{', '.join(spans) or 'none'})", param_hint="--frames")
         with click.progressbar(length=total, label="decoding", file=sys.stderr,
-                               hidden=quiet or not sys.stderr.isatty()) as bar:
+                               hidden=quiet or not sys.stderr.isatty()) as bar, \
+                warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always", MissingAssetWarning)
             n = write_decoded_stage(reader, output, start, stop, progress=bar.update)
+    for warning in caught:   # one line each, after the progress bar
+        if issubclass(warning.category, MissingAssetWarning):
+            _warn(str(warning.message))
+        else:
+            warnings.showwarning(warning.message, warning.category, warning.filename, warning.lineno)
     if cut:
         _warn_partial(input_path, cut, output, n, frame_range)
     click.echo(f"{output}: {n} frames in {len(reader.tracks)} track(s)")

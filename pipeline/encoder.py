@@ -22,7 +22,7 @@ from pipeline.container import FORMAT_VERSION, KIND_ASSET, KIND_CHUNK, KIND_LAYE
 from pipeline.schema import check  # jsonschema's verdicts (tests/test_schema.py) at a sixth of its cost
 from pipeline.summary import add_vertex_run, ratio, stage_source_bytes
 from pipeline.topology import chunk_entry, forest_for, topology_record
-from pipeline.packaging import packaged_files
+from pipeline.packaging import carried_files
 from pipeline.usdio import shared_topology_tracks, strip_animated
 from stages.entropy import ZstdResidualCodec
 from stages.errors import ConfigError, InputError, ToleranceError
@@ -141,7 +141,7 @@ class EncodeSummary:
     seconds: float = 0.0
     tracks: list = field(default_factory=list)
     layer_bytes: int = 0   # the stored USD layer record
-    asset_bytes: int = 0   # packaged files (usdz textures) carried
+    asset_bytes: int = 0   # files the stage uses that are no layers (textures) carried
     attributes: list = field(default_factory=list)
     raw_attribute_bytes: int = 0
 
@@ -333,7 +333,7 @@ def _encode_into(fh, reader: UsdMeshReader, options: EncodeOptions, summary: Enc
     start = writer.offset
     writer.append(KIND_LAYER, {"format": "usdc", "topology_from_records": shared}, static)
     summary.layer_bytes = writer.offset - start
-    for meta, body in packaged_files(reader.stage):
+    for meta, body in carried_files(reader.stage, static):
         start = writer.offset
         writer.append(KIND_ASSET, meta, body, {"name": meta["name"]})
         summary.asset_bytes += writer.offset - start

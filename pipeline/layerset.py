@@ -60,7 +60,7 @@ def source_layers(src: str) -> list:
             continue
         if "[" in layer.identifier:
             raise InputError(f"{src}: --keep-layers: layer {layer.identifier} lies inside a package")
-        names[real] = _name(real, folder)
+        names[real] = tree_name(real, folder)
         if not names[real].lower().endswith((".usd", ".usda", ".usdc")):
             raise InputError(f"{src}: --keep-layers stores USD layers (.usd, .usda, .usdc); {layer.identifier} "
                              f"is of another format (encode without --keep-layers)")
@@ -68,8 +68,10 @@ def source_layers(src: str) -> list:
     return [found[0]] + sorted(found[1:], key=lambda s: s.name)
 
 
-def _name(real: str, folder: str) -> str:
-    rel = os.path.relpath(real, folder)
+def tree_name(real: str, folder: str | None) -> str:
+    """The name of the file ``real`` in a decoded tree or package whose root layer is in
+    ``folder`` (None: a folder no file is in)."""
+    rel = os.path.relpath(real, folder) if folder is not None else os.pardir
     if rel == os.pardir or rel.startswith(os.pardir + os.sep) or os.path.isabs(rel):
         outside = hashlib.blake2b(os.path.dirname(real).encode(), digest_size=4).hexdigest()
         return f"{EXTERNAL}/{outside}/{os.path.basename(real)}"

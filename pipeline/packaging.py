@@ -1,16 +1,20 @@
-"""Files packaged with a source stage (usdz textures and the like): read for asset records,
-written back into a usdz package on decode.
+"""Files a source stage uses that are no layers (textures, colour configs), in usdz packages
+or loose beside it: read for asset records, written back into a usdz package on decode.
 
-Flattening anchors an asset inside a package as ``/abs/shot.usdz[tex/checker.png]``; the
-asset record keeps that string (``source``) and the file's path inside the package (``name``),
-so a decoded package can point at its own copy again (``tex/checker.png``).
+Flattening anchors an asset inside a package as ``/abs/shot.usdz[tex/checker.png]`` and a
+loose one as ``/abs/tex/checker.png``; the asset record keeps that string (``source``) and
+the file's path inside the decoded package (``name``: its path inside its package, or a loose
+file's relative to the root layer's folder), so a decoded package can point at its own copy
+again (``tex/checker.png``).
 """
 from __future__ import annotations
 
+import glob
 import hashlib
 import os
 import re
 import struct
+import tempfile
 import zipfile
 
 from pipeline.atomic import read_error
@@ -18,6 +22,10 @@ from pipeline.schema import check, validate
 from stages.errors import FormatError
 
 LAYER_SUFFIXES = (".usd", ".usda", ".usdc")  # flattened into the stored layer, not carried
+
+
+class MissingAssetWarning(UserWarning):
+    """A decoded package lacks a file its stage names: it was not there when encoded, nor is now."""
 
 
 def _packages(stage) -> list:
@@ -50,11 +58,86 @@ def packaged_files(stage) -> list:
             if name in names:
                 continue
             names.add(name)
-            meta = {"name": name, "source": f"{package}[{inner}]", "bytes": len(body),
-                    "sha256": hashlib.sha256(body).hexdigest()}
-            validate(meta, "asset", f"{package}: packaged file {inner!r}")
-            out.append((meta, body))
+            out.append(_record(name, f"{package}[{inner}]", body, f"{package}: packaged file {inner!r}"))
     return out
+
+
+def carried_files(stage, static: bytes) -> list:
+    """(asset record metadata, bytes) of the files ``stage`` uses that are no layers: those of its
+    packages (``packaged_files``), then the loose files the asset paths of its stored layer
+    ``static`` name (a decode to .usdz reports those that are missing)."""
+    from pxr import Ar
+
+    from pipeline.usdio import open_static_layer
+    packaged = packaged_files(stage)
+    with tempfile.TemporaryDirectory(prefix="animz-") as tmp:
+        paths = loose_asset_paths(open_static_layer(static, tmp))
+    root = Ar.SplitPackageRelativePathOuter(stage.GetRootLayer().realPath)[0]
+    folder = os.path.dirname(os.path.realpath(root)) if root else None
+    return packaged + loose_files(paths, folder, {meta["name"] for meta, _ in packaged})[0]
+
+
+def _record(name: str, source: str, body: bytes, what: str, verify=validate) -> tuple:
+    meta = {"name": name, "source": source, "bytes": len(body), "sha256": hashlib.sha256(body).hexdigest()}
+    verify(meta, "asset", what)
+    return meta, body
+
+
+def loose_asset_paths(layer) -> list:
+    """The asset paths ``layer`` authors that name files outside any package (anchored, as
+    Flatten anchors them: absolute), USD layers left out (flattened into it); sorted, each once."""
+    from pxr import UsdUtils
+
+    from pipeline.usdwarnings import usd_warnings_dropped
+    found = set()
+
+    def visit(path: str) -> str:
+        if path and "[" not in path and os.path.isabs(path) and not path.lower().endswith(LAYER_SUFFIXES):
+            found.add(path)
+        return path
+    with usd_warnings_dropped():
+        UsdUtils.ModifyAssetPaths(layer, visit)
+    return sorted(found)
+
+
+def loose_files(paths, folder, taken=()) -> tuple:
+    """(asset records [(meta, bytes)] of the files ``paths`` name (a UDIM pattern: its tiles),
+    the paths that name no file). Names are relative to ``folder``, the root layer's (None, or
+    a name already ``taken``: under ``_external/``, as ``--keep-layers`` names layers)."""
+    from pipeline.layerset import tree_name
+
+    records, missing, names = [], [], set(taken)
+    for path in paths:
+        files = _udim_tiles(path) if UDIM in path else [path] if os.path.isfile(path) else []
+        if not files:
+            missing.append(path)
+        for source in files:
+            real = os.path.join(os.path.realpath(os.path.dirname(source)), os.path.basename(source))
+            name = _package_name(tree_name(real, folder))
+            name = _package_name(tree_name(real, None)) if name in names else name
+            if name in names:
+                continue   # the file of another spelling of the same path, carried already
+            try:
+                with open(source, "rb") as fh:
+                    body = fh.read()
+            except OSError as exc:
+                raise read_error(exc, source) from exc
+            names.add(name)
+            records.append(_record(name, source, body, f"{source}: a file the stage uses", check))  # a decoder's too
+    return records, missing
+
+
+def _package_name(name: str) -> str:
+    """``name`` with the characters a path inside a package cannot hold (``[ ] \\``) as ``_``."""
+    return re.sub(r"[\[\]\\]", "_", name)
+
+
+def _udim_tiles(pattern: str) -> list:
+    """The tiles of a UDIM pattern outside any package whose file names hold ``<UDIM>``, sorted."""
+    head, tail = pattern.split(UDIM, 1)
+    if os.sep in tail:
+        return []   # a pattern in a folder's name: tiles in several folders, not carried
+    return sorted(p for p in glob.glob(glob.escape(head) + "[0-9]" * 4 + glob.escape(tail)) if os.path.isfile(p))
 
 
 def _package_files(package: str) -> list:
@@ -70,22 +153,29 @@ def check_asset(meta: dict, body: bytes, what: str) -> None:
         raise FormatError(f"{what}: packaged file {meta['name']!r} does not match its digest")
 
 
-def write_package(layer, out_path: str, assets: list, root_name: str) -> None:
+def write_package(layer, out_path: str, assets: list, root_name: str) -> list:
     """Write ``layer`` and the ``assets`` [(meta, bytes)] as a usdz at ``out_path`` (the caller
     makes it atomic), its root layer named ``root_name`` (a .usdc), asset paths that named a
-    packaged file rewritten package-relative."""
+    carried file rewritten package-relative. A loose file that no record carries (a file
+    encoded before animz carried loose files) is packed from where the path names it; returns
+    the paths that name no file there, left as they are."""
     from pxr import UsdUtils
 
     from pipeline.usdio import exported_bytes
     from pipeline.usdwarnings import usd_warnings_dropped
-    records = _records(assets)
 
     def rewrite(path: str) -> str:
         return _inside(path, records) or _nested_name(path, records) or _udim_name(path, records)
+    records = _records(assets)
+    found, missing = loose_files([p for p in loose_asset_paths(layer) if rewrite(p) == p], None,
+                                 {meta["name"] for meta, _ in assets})
+    assets = assets + found
+    records = _records(assets)
     with usd_warnings_dropped():  # USD resolves a UDIM pattern's first tile in a package: ambiguous, and moot
         UsdUtils.ModifyAssetPaths(layer, rewrite)
     files = [(root_name, exported_bytes(layer, root_name, out_path))]  # the root first
     write_usdz(out_path, files + [(meta["name"], body) for meta, body in assets])
+    return missing
 
 
 def _records(assets: list) -> list:
@@ -132,18 +222,24 @@ UDIM = "<UDIM>"
 
 
 def _udim_name(path: str, records: list) -> str:
-    """A UDIM path into a source package (``/abs/shot.usdz[tex/a.<UDIM>.png]``) names no file of
-    its own, its tiles do: when one of them is carried, the pattern at that tile's place in the
-    decoded package, anchored to its root layer (``./``: USD anchors a UDIM path only so); else
-    ``path`` as it is."""
-    outer, inner = _split(path) if UDIM in path else (path, "")
-    if UDIM not in inner:   # not a UDIM path inside a package
+    """A UDIM path (``/abs/shot.usdz[tex/a.<UDIM>.png]``, or a loose ``/abs/tex/a.<UDIM>.png``)
+    names no file of its own, its tiles do: when one of them is carried, the pattern at that
+    tile's place in the decoded package, anchored to its root layer (``./``: USD anchors a UDIM
+    path only so); else ``path`` as it is."""
+    if UDIM not in path:
         return path
-    head, tail = inner.split(UDIM, 1)
+    outer, inner = _split(path)
+    pattern = inner or os.path.basename(path)   # a loose pattern: the tile's file name
+    if UDIM not in pattern:
+        return path   # in a package's or a folder's name: not carried
+    head, tail = pattern.split(UDIM, 1)
     tile = re.compile(re.escape(head) + r"\d{4}" + re.escape(tail))
     for source, file, name in records:
-        if _same_package(source, outer) and tile.fullmatch(file):
+        if inner and _same_package(source, outer) and tile.fullmatch(file):
             return "./" + name[:len(name) - len(file)] + inner
+        if not inner and not file and os.path.dirname(source) == os.path.dirname(path) \
+                and tile.fullmatch(os.path.basename(source)):
+            return "./" + name[:len(name) - len(os.path.basename(source))] + pattern
     return path
 
 

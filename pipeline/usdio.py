@@ -12,6 +12,7 @@ from __future__ import annotations
 import os
 import re
 import tempfile
+import warnings
 
 import numpy as np
 
@@ -268,9 +269,12 @@ def write_decoded_stage(reader, out_path: str, start=None, stop=None, progress=N
         if sliced:
             _write_slice_edges(out, reader, *window, saver)
         if package:
-            from pipeline.packaging import write_package
-            write_package(out, tmp_out, reader.packaged_files(),
-                          os.path.splitext(os.path.basename(out_path))[0] + ".usdc")
+            from pipeline.packaging import MissingAssetWarning, write_package
+            missing = write_package(out, tmp_out, reader.packaged_files(),
+                                    os.path.splitext(os.path.basename(out_path))[0] + ".usdc")
+            for path in missing:
+                warnings.warn(f"{out_path}: {path} is not in the package (no such file); its asset path is left "
+                              f"as it was", MissingAssetWarning)
         else:
             usd_write(lambda: out.Save() if crate else out.Export(tmp_out), tmp_out)
         del out  # release the layer before the rename (and the registry's hold on its name)

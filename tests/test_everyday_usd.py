@@ -418,3 +418,108 @@ def test_only_harmless_usd_warnings_are_dropped(capfd):
                     b"0.8.0 to 0.9.0: A timecode or timecode[] value type was detected\n")
         os.write(2, b"Warning: in SomethingElse -- a warning the user needs\n")
     assert capfd.readouterr().err == "Warning: in SomethingElse -- a warning the user needs\n"
+
+
+def _textured_stage(folder, missing=False):
+    """The loose UDIM stage plus a texture beside it (./tex/checker.png), one outside its
+    folder (../lib/wood.png) and, ``missing``, one that is nowhere (./tex/gone.png)."""
+    from pxr import UsdShade
+    src = _udim_stage(folder)
+    os.makedirs(os.path.join(folder, "..", "lib"))
+    for name, body in (("tex/checker.png", b"checker"), ("../lib/wood.png", b"wood")):
+        with open(os.path.join(folder, name), "wb") as fh:
+            fh.write(body)
+    stage = Usd.Stage.Open(src)
+    shader = UsdShade.Shader.Define(stage, "/W/Looks/T")
+    shader.CreateInput("file", Sdf.ValueTypeNames.Asset).Set(Sdf.AssetPath("./tex/checker.png"))
+    stage.GetPrimAtPath("/W/M").CreateAttribute("user:texture", Sdf.ValueTypeNames.Asset).Set(
+        Sdf.AssetPath("../lib/wood.png"))
+    if missing:
+        stage.GetPrimAtPath("/W/M").CreateAttribute("user:gone", Sdf.ValueTypeNames.Asset).Set(
+            Sdf.AssetPath("./tex/gone.png"))
+    stage.GetRootLayer().Save()
+    return src
+
+
+def _package_assets(package):
+    """(the asset paths the package's stage authors, by attribute) after checking that every
+    file it uses resolves inside it."""
+    from pxr import UsdUtils
+    _, assets, unresolved = UsdUtils.ComputeAllDependencies(package)
+    assert unresolved == [] and all(a.startswith(package + "[") for a in assets), (assets, unresolved)
+    stage = Usd.Stage.Open(package)
+    return {p: stage.GetAttributeAtPath(p).Get().path
+            for p in ("/W/Looks/T.inputs:file", "/W/Looks/U.inputs:file", "/W/M.user:texture")}
+
+
+def test_a_loose_stage_s_textures_are_packed_into_a_decoded_package(tmp_path):
+    """decode -o x.usdz of a loose source wrote a package whose textures still named the source
+    folder (anchored), lost once it moved: the files are carried and the package points inside."""
+    import shutil
+    import zipfile
+    from pxr import UsdShade
+    src = _textured_stage(str(tmp_path / "shot" / "src"))
+    dst, out = tmp_path / "x.animz", str(tmp_path / "out" / "decoded.usdz")
+    done = _cli("encode", src, "-o", dst, "--tolerance", TOL)
+    assert done.returncode == 0 and done.stderr == "", done.stderr
+    shutil.rmtree(tmp_path / "shot")   # the source folder and the one beside it are gone
+    done = _cli("decode", dst, "-o", out)
+    assert done.returncode == 0 and done.stderr == "", done.stderr
+    paths = _package_assets(out)
+    external = paths["/W/M.user:texture"]
+    assert paths["/W/Looks/T.inputs:file"] == "tex/checker.png" and paths["/W/Looks/U.inputs:file"] == \
+        "./tex/a.<UDIM>.png" and external.startswith("_external/") and external.endswith("/wood.png")
+    with zipfile.ZipFile(out) as zf:
+        assert [zf.read(n) for n in ("tex/checker.png", "tex/a.1001.png", "tex/a.1002.png", external)] == \
+            [b"checker", b"tile 1001", b"tile 1002", b"wood"]
+    stage = Usd.Stage.Open(out)
+    tiles = UsdShade.UdimUtils.ResolveUdimTilePaths(paths["/W/Looks/U.inputs:file"], stage.GetRootLayer())
+    assert [(os.path.normpath(p), int(t)) for p, t in tiles] == \
+        [(os.path.normpath(f"{out}[tex/a.{t}.png]"), t) for t in (1001, 1002)]
+    assert stage.GetAttributeAtPath("/W/Looks/T.inputs:file").Get().resolvedPath == f"{out}[tex/checker.png]"
+
+
+def test_a_loose_output_keeps_the_anchored_texture_paths(tmp_path):
+    """decode -o x.usdc writes no files beside the layer: its asset paths stay anchored to the source."""
+    src = _textured_stage(str(tmp_path / "shot" / "src"))
+    out, diff = round_trip(src, str(tmp_path), ".usdc")
+    assert diff == []
+    layer = Sdf.Layer.FindOrOpen(out)
+    assert layer.GetAttributeAtPath("/W/Looks/T.inputs:file").default.path == \
+        os.path.join(str(tmp_path / "shot" / "src"), "tex", "checker.png")
+
+
+def test_a_texture_missing_when_decoded_to_a_package_is_one_warning(tmp_path):
+    """A texture the source names but nobody has: the package is written with the others and
+    the path left as it was, and stderr says so in one line; a loose output says nothing."""
+    src = _textured_stage(str(tmp_path / "shot" / "src"), missing=True)
+    dst, out = tmp_path / "x.animz", tmp_path / "out" / "decoded.usdz"
+    assert _cli("encode", src, "-o", dst, "--tolerance", TOL).stderr == ""
+    done = _cli("decode", dst, "-o", out)
+    gone = os.path.join(str(tmp_path / "shot" / "src"), "tex", "gone.png")
+    assert done.returncode == 0 and done.stderr == \
+        f"animz: warning: {out}: {gone} is not in the package (no such file); its asset path is left as it was\n"
+    stage = Usd.Stage.Open(str(out))
+    assert stage.GetAttributeAtPath("/W/M.user:gone").Get().path == gone
+    assert stage.GetAttributeAtPath("/W/Looks/T.inputs:file").Get().path == "tex/checker.png"
+    done = _cli("decode", dst, "-o", tmp_path / "out" / "decoded.usdc")
+    assert done.returncode == 0 and done.stderr == ""
+
+
+def test_a_file_without_loose_records_packs_the_textures_still_where_they_were(tmp_path, monkeypatch):
+    """A file written before animz carried loose files (its asset records only a package's) is
+    packed from the anchored paths when they still name files, and warns for those that do not."""
+    from pipeline import encoder, packaging
+    src = _textured_stage(str(tmp_path / "shot" / "src"))
+    monkeypatch.setattr(encoder, "carried_files", lambda stage, static: packaging.packaged_files(stage))
+    dst = str(tmp_path / "x.animz")
+    encode_file(src, dst, EncodeOptions(tolerance=TOL))
+    with pipeline.open(dst) as reader:
+        assert reader.packaged_files() == []
+        out = str(tmp_path / "out" / "decoded.usdz")
+        write_decoded_stage(reader, out)
+        paths = _package_assets(out)
+        assert all(p.startswith(("_external/", "./_external/")) for p in paths.values())   # its folder unknown
+        os.remove(os.path.join(str(tmp_path / "shot" / "lib"), "wood.png"))
+        with pytest.warns(packaging.MissingAssetWarning, match="wood.png is not in the package"):
+            write_decoded_stage(reader, str(tmp_path / "out" / "again.usdz"))
