@@ -20,7 +20,11 @@ def usd_warnings_dropped(drop: re.Pattern = HARMLESS):
     """What is written on file descriptor 2 while the block runs, held back, then written out
     but for the lines ``drop`` finds something in."""
     sys.stderr.flush()
-    saved = os.dup(2)
+    try:
+        saved = os.dup(2)
+    except OSError:   # no file descriptor 2 (a process started with it closed): nothing to hold
+        yield
+        return
     with tempfile.TemporaryFile() as held:
         os.dup2(held.fileno(), 2)
         try:
