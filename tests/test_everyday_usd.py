@@ -523,3 +523,21 @@ def test_a_file_without_loose_records_packs_the_textures_still_where_they_were(t
         os.remove(os.path.join(str(tmp_path / "shot" / "lib"), "wood.png"))
         with pytest.warns(packaging.MissingAssetWarning, match="wood.png is not in the package"):
             write_decoded_stage(reader, str(tmp_path / "out" / "again.usdz"))
+
+
+
+def test_usd_writes_without_a_file_descriptor_2(tmp_path, monkeypatch):
+    """A process started with file descriptor 2 closed: holding USD's warnings back must not
+    fail every USD write (os.dup(2): EBADF)."""
+    import errno
+    from pipeline import usdwarnings
+    from pipeline.usdio import usd_write
+
+    def closed(fd):
+        raise OSError(errno.EBADF, os.strerror(errno.EBADF))
+    monkeypatch.setattr(usdwarnings.os, "dup", closed)
+    out = str(tmp_path / "x.usdc")
+    layer = Sdf.Layer.CreateAnonymous("x.usdc")
+    layer.pseudoRoot.SetInfo("comment", "written")
+    usd_write(lambda: layer.Export(out), out)
+    assert Sdf.Layer.FindOrOpen(out).comment == "written"
