@@ -209,7 +209,8 @@ def open_static_layer(data: bytes, workdir: str):
 
 def write_decoded_stage(reader, out_path: str, start=None, stop=None, progress=None) -> int:
     """Write the decoded stage to ``out_path`` (format from its suffix; ``.usdz`` writes a
-    package with the files the source's packages carried); returns frames written. With
+    package with the files the source used, packaged or loose: ``packaging.write_package``,
+    a ``MissingAssetWarning`` for each it lacks); returns frames written. With
     ``start``/``stop`` every time-sampled attribute is cut to the frames in the slice.
 
     Crate outputs (.usdc, .usd) are written in place and saved every ``SAVE_EVERY`` bytes of
