@@ -31,7 +31,10 @@ def test_vertex_counts_over_time_source_bytes_and_track_bytes(tmp_path):
         assert by_path[t["path"]]["vertex_runs"] == t["vertex_runs"]
     stored = info["layer_bytes"] + sum(t["bytes"] for t in report["tracks"])
     assert stored == report["layer_bytes"] + sum(t["bytes"] for t in report["tracks"])
-    assert stored < info["bytes"] < stored + 2048  # the rest: header, index, trailer
+    # the files beside the stage (textures, its colour config), carried as asset records
+    assert sorted(a["name"] for a in info["assets"]) == ["assets/prop/wood.png", "ocio/config.ocio", "tex/checker.png"]
+    assert report["asset_bytes"] > sum(a["bytes"] for a in info["assets"])
+    assert stored < info["bytes"] - report["asset_bytes"] < stored + 2048  # the rest: header, index, trailer
     r = subprocess.run(CLI + ["info", dst], capture_output=True, text=True)
     assert "12-30 vertices" in r.stdout and "stored USD layer" in r.stdout
 
