@@ -12,6 +12,7 @@ from __future__ import annotations
 import os
 import re
 import tempfile
+import warnings
 
 import numpy as np
 
@@ -208,7 +209,8 @@ def open_static_layer(data: bytes, workdir: str):
 
 def write_decoded_stage(reader, out_path: str, start=None, stop=None, progress=None) -> int:
     """Write the decoded stage to ``out_path`` (format from its suffix; ``.usdz`` writes a
-    package with the files the source's packages carried); returns frames written. With
+    package with the files the source used, packaged or loose: ``packaging.write_package``,
+    a ``MissingAssetWarning`` for each it lacks); returns frames written. With
     ``start``/``stop`` every time-sampled attribute is cut to the frames in the slice.
 
     Crate outputs (.usdc, .usd) are written in place and saved every ``SAVE_EVERY`` bytes of
@@ -268,9 +270,12 @@ def write_decoded_stage(reader, out_path: str, start=None, stop=None, progress=N
         if sliced:
             _write_slice_edges(out, reader, *window, saver)
         if package:
-            from pipeline.packaging import write_package
-            write_package(out, tmp_out, reader.packaged_files(),
-                          os.path.splitext(os.path.basename(out_path))[0] + ".usdc")
+            from pipeline.packaging import MissingAssetWarning, write_package
+            missing = write_package(out, tmp_out, reader.packaged_files(),
+                                    os.path.splitext(os.path.basename(out_path))[0] + ".usdc")
+            for path in missing:
+                warnings.warn(f"{out_path}: {path} is not in the package (no such file); its asset path is left "
+                              f"as it was", MissingAssetWarning)
         else:
             usd_write(lambda: out.Save() if crate else out.Export(tmp_out), tmp_out)
         del out  # release the layer before the rename (and the registry's hold on its name)
@@ -299,8 +304,10 @@ def usd_write(write, out_path: str):
     ``atomic_output`` is named as such: ``atomic.naming`` puts the output's name in its place."""
     from pxr import Tf
 
+    from pipeline.usdwarnings import usd_warnings_dropped
     try:
-        result = write()
+        with usd_warnings_dropped():  # a crate of timecodes upgraded to the version they need
+            result = write()
     except Tf.ErrorException as exc:
         raise OSError(f"USD could not write {out_path}{_why(exc)}") from None
     if result is False or result is None:

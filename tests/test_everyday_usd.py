@@ -395,3 +395,177 @@ def test_a_mesh_never_with_extent_is_kept_exactly_at_a_relative_tolerance(tmp_pa
         assert all(reader.frame(t, "/Emitter").tobytes() == p.tobytes() for t, p in dots.items())
     done = _cli("verify", dst, "--source", src)
     assert done.returncode == 0 and "kept exactly" in done.stdout, (done.stdout, done.stderr)
+
+
+def _timecode_stage(folder):
+    """A mesh with a ``timecode[]`` attribute (a default and samples): a crate holding one
+    must be crate 0.9, and USD warns on stderr each time it upgrades a layer it writes."""
+    from helpers import wave
+    os.makedirs(folder)
+    src = os.path.join(folder, "s.usda")
+    stage = Usd.Stage.CreateNew(src)
+    mesh, base = _grid_mesh(stage, "/W/M")
+    cues = mesh.GetPrim().CreateAttribute("cues", Sdf.ValueTypeNames.TimeCodeArray)
+    cues.Set(Vt.TimeCodeArray([1.0, 2.0, 3.0]))
+    for t in TIMES:
+        mesh.GetPointsAttr().Set(Vt.Vec3fArray.FromNumpy(wave(base, t)), t)
+        cues.Set(Vt.TimeCodeArray([t, t + 1.0]), t)
+    stage.GetRootLayer().Save()
+    return src
+
+
+def _cli(*args):
+    import subprocess
+    import sys
+    return subprocess.run([sys.executable, "-m", "pipeline.cli", *map(str, args)], capture_output=True, text=True)
+
+
+@pytest.mark.parametrize("stage,keep_layers", [("timecode", False), ("timecode", True), ("udim package", False),
+                                               ("udim loose", False)])
+def test_a_clean_encode_and_decode_print_nothing_on_stderr(tmp_path, stage, keep_layers):
+    """One line per problem, nothing else: USD's warnings that a crate holding timecodes was
+    upgraded to version 0.9 (every encode and decode of such a stage) and that a UDIM pattern
+    inside a package resolved its first tile ambiguously (decode to .usdz) reached stderr."""
+    src = {"timecode": _timecode_stage, "udim package": _udim_package,
+           "udim loose": _udim_stage}[stage](str(tmp_path / "src"))
+    dst = tmp_path / "x.animz"
+    done = _cli("encode", src, "-o", dst, "--tolerance", TOL, *(["--keep-layers"] if keep_layers else []))
+    assert done.returncode == 0 and done.stderr == "", done.stderr
+    for suffix in (".usdz", ".usdc", ".usda"):
+        out = tmp_path / "out" / ("decoded" + suffix)
+        done = _cli("decode", dst, "-o", out)
+        assert done.returncode == 0 and done.stderr == "", (suffix, done.stderr)
+        assert Usd.Stage.Open(str(out)).GetPrimAtPath("/W/M")
+
+
+def test_only_harmless_usd_warnings_are_dropped(capfd):
+    """The warnings held back around a USD call are written out, but for the harmless ones."""
+    from pipeline.usdwarnings import usd_warnings_dropped
+    with usd_warnings_dropped():
+        os.write(2, b"Warning: in RequestWriteVersionUpgrade -- Upgrading crate file </t/x.usdc> from version "
+                    b"0.8.0 to 0.9.0: A timecode or timecode[] value type was detected\n")
+        os.write(2, b"Warning: in SomethingElse -- a warning the user needs\n")
+    assert capfd.readouterr().err == "Warning: in SomethingElse -- a warning the user needs\n"
+
+
+def _textured_stage(folder, missing=False):
+    """The loose UDIM stage plus a texture beside it (./tex/checker.png), one outside its
+    folder (../lib/wood.png) and, ``missing``, one that is nowhere (./tex/gone.png)."""
+    from pxr import UsdShade
+    src = _udim_stage(folder)
+    os.makedirs(os.path.join(folder, "..", "lib"))
+    for name, body in (("tex/checker.png", b"checker"), ("../lib/wood.png", b"wood")):
+        with open(os.path.join(folder, name), "wb") as fh:
+            fh.write(body)
+    stage = Usd.Stage.Open(src)
+    shader = UsdShade.Shader.Define(stage, "/W/Looks/T")
+    shader.CreateInput("file", Sdf.ValueTypeNames.Asset).Set(Sdf.AssetPath("./tex/checker.png"))
+    stage.GetPrimAtPath("/W/M").CreateAttribute("user:texture", Sdf.ValueTypeNames.Asset).Set(
+        Sdf.AssetPath("../lib/wood.png"))
+    if missing:
+        stage.GetPrimAtPath("/W/M").CreateAttribute("user:gone", Sdf.ValueTypeNames.Asset).Set(
+            Sdf.AssetPath("./tex/gone.png"))
+    stage.GetRootLayer().Save()
+    return src
+
+
+def _package_assets(package):
+    """(the asset paths the package's stage authors, by attribute) after checking that every
+    file it uses resolves inside it."""
+    from pxr import UsdUtils
+    _, assets, unresolved = UsdUtils.ComputeAllDependencies(package)
+    assert unresolved == [] and all(a.startswith(package + "[") for a in assets), (assets, unresolved)
+    stage = Usd.Stage.Open(package)
+    return {p: stage.GetAttributeAtPath(p).Get().path
+            for p in ("/W/Looks/T.inputs:file", "/W/Looks/U.inputs:file", "/W/M.user:texture")}
+
+
+def test_a_loose_stage_s_textures_are_packed_into_a_decoded_package(tmp_path):
+    """decode -o x.usdz of a loose source wrote a package whose textures still named the source
+    folder (anchored), lost once it moved: the files are carried and the package points inside."""
+    import shutil
+    import zipfile
+    from pxr import UsdShade
+    src = _textured_stage(str(tmp_path / "shot" / "src"))
+    dst, out = tmp_path / "x.animz", str(tmp_path / "out" / "decoded.usdz")
+    done = _cli("encode", src, "-o", dst, "--tolerance", TOL)
+    assert done.returncode == 0 and done.stderr == "", done.stderr
+    shutil.rmtree(tmp_path / "shot")   # the source folder and the one beside it are gone
+    done = _cli("decode", dst, "-o", out)
+    assert done.returncode == 0 and done.stderr == "", done.stderr
+    paths = _package_assets(out)
+    external = paths["/W/M.user:texture"]
+    assert paths["/W/Looks/T.inputs:file"] == "tex/checker.png" and paths["/W/Looks/U.inputs:file"] == \
+        "./tex/a.<UDIM>.png" and external.startswith("_external/") and external.endswith("/wood.png")
+    with zipfile.ZipFile(out) as zf:
+        assert [zf.read(n) for n in ("tex/checker.png", "tex/a.1001.png", "tex/a.1002.png", external)] == \
+            [b"checker", b"tile 1001", b"tile 1002", b"wood"]
+    stage = Usd.Stage.Open(out)
+    tiles = UsdShade.UdimUtils.ResolveUdimTilePaths(paths["/W/Looks/U.inputs:file"], stage.GetRootLayer())
+    assert [(os.path.normpath(p), int(t)) for p, t in tiles] == \
+        [(os.path.normpath(f"{out}[tex/a.{t}.png]"), t) for t in (1001, 1002)]
+    assert stage.GetAttributeAtPath("/W/Looks/T.inputs:file").Get().resolvedPath == f"{out}[tex/checker.png]"
+
+
+def test_a_loose_output_keeps_the_anchored_texture_paths(tmp_path):
+    """decode -o x.usdc writes no files beside the layer: its asset paths stay anchored to the source."""
+    src = _textured_stage(str(tmp_path / "shot" / "src"))
+    out, diff = round_trip(src, str(tmp_path), ".usdc")
+    assert diff == []
+    layer = Sdf.Layer.FindOrOpen(out)
+    assert layer.GetAttributeAtPath("/W/Looks/T.inputs:file").default.path == \
+        os.path.join(str(tmp_path / "shot" / "src"), "tex", "checker.png")
+
+
+def test_a_texture_missing_when_decoded_to_a_package_is_one_warning(tmp_path):
+    """A texture the source names but nobody has: the package is written with the others and
+    the path left as it was, and stderr says so in one line; a loose output says nothing."""
+    src = _textured_stage(str(tmp_path / "shot" / "src"), missing=True)
+    dst, out = tmp_path / "x.animz", tmp_path / "out" / "decoded.usdz"
+    assert _cli("encode", src, "-o", dst, "--tolerance", TOL).stderr == ""
+    done = _cli("decode", dst, "-o", out)
+    gone = os.path.join(str(tmp_path / "shot" / "src"), "tex", "gone.png")
+    assert done.returncode == 0 and done.stderr == \
+        f"animz: warning: {out}: {gone} is not in the package (no such file); its asset path is left as it was\n"
+    stage = Usd.Stage.Open(str(out))
+    assert stage.GetAttributeAtPath("/W/M.user:gone").Get().path == gone
+    assert stage.GetAttributeAtPath("/W/Looks/T.inputs:file").Get().path == "tex/checker.png"
+    done = _cli("decode", dst, "-o", tmp_path / "out" / "decoded.usdc")
+    assert done.returncode == 0 and done.stderr == ""
+
+
+def test_a_file_without_loose_records_packs_the_textures_still_where_they_were(tmp_path, monkeypatch):
+    """A file written before animz carried loose files (its asset records only a package's) is
+    packed from the anchored paths when they still name files, and warns for those that do not."""
+    from pipeline import encoder, packaging
+    src = _textured_stage(str(tmp_path / "shot" / "src"))
+    monkeypatch.setattr(encoder, "carried_files", lambda stage, static: packaging.packaged_files(stage))
+    dst = str(tmp_path / "x.animz")
+    encode_file(src, dst, EncodeOptions(tolerance=TOL))
+    with pipeline.open(dst) as reader:
+        assert reader.packaged_files() == []
+        out = str(tmp_path / "out" / "decoded.usdz")
+        write_decoded_stage(reader, out)
+        paths = _package_assets(out)
+        assert all(p.startswith(("_external/", "./_external/")) for p in paths.values())   # its folder unknown
+        os.remove(os.path.join(str(tmp_path / "shot" / "lib"), "wood.png"))
+        with pytest.warns(packaging.MissingAssetWarning, match="wood.png is not in the package"):
+            write_decoded_stage(reader, str(tmp_path / "out" / "again.usdz"))
+
+
+
+def test_usd_writes_without_a_file_descriptor_2(tmp_path, monkeypatch):
+    """A process started with file descriptor 2 closed: holding USD's warnings back must not
+    fail every USD write (os.dup(2): EBADF)."""
+    import errno
+    from pipeline import usdwarnings
+    from pipeline.usdio import usd_write
+
+    def closed(fd):
+        raise OSError(errno.EBADF, os.strerror(errno.EBADF))
+    monkeypatch.setattr(usdwarnings.os, "dup", closed)
+    out = str(tmp_path / "x.usdc")
+    layer = Sdf.Layer.CreateAnonymous("x.usdc")
+    layer.pseudoRoot.SetInfo("comment", "written")
+    usd_write(lambda: layer.Export(out), out)
+    assert Sdf.Layer.FindOrOpen(out).comment == "written"
