@@ -16,7 +16,7 @@ import math
 import numpy as np
 
 from pipeline.chain import ALL, ChainContext, decode_stream, encode_stream, frame
-from pipeline.chunk import SEARCH_LEVEL, encode_chunk, open_chunk, pack_streams, stored_inter
+from pipeline.chunk import SEARCH_LEVEL, encode_chunk, open_chunk, pack_streams, stored_inter, welded_chunk
 from stages.components import ComponentQuantizer, FloatBitsQuantizer, IntegerQuantizer, step_for_absolute
 from stages.entropy import ZstdResidualCodec, payload as entropy_payload
 from stages.errors import FormatError, ToleranceError
@@ -28,6 +28,7 @@ from stages.quantize import max_abs_finite
 from stages.quaternion import QuaternionQuantizer, bits_for_rotation, rotation_angle
 from stages.spatial import SpatialPredictor
 from stages.temporal import TemporalPredictor
+from stages.weld import weld_codes, weld_groups, welded_forest
 
 POINT_LIKE = ("position", "vector")
 _VECTOR_QUANTIZERS = (OctahedralQuantizer, QuaternionQuantizer)
@@ -196,6 +197,11 @@ def _best_plan(lattice: np.ndarray, forest: SpanningForest) -> tuple:
     """(temporal, spatial, layout) whose inter stream is smallest at a fast zstd level, over
     the chunk's first ``SEARCH_FRAMES`` inter frames (time and memory stay a fraction of the
     chunk's; attribute motion is as steady as the points' within an interval)."""
+    return _ranked_plan(lattice, forest)[1:]
+
+
+def _ranked_plan(lattice: np.ndarray, forest: SpanningForest) -> tuple:
+    """(trial bytes, temporal, spatial, layout) of ``_best_plan``."""
     trial = ZstdResidualCodec(SEARCH_LEVEL)
     ctx = ChainContext(forest)
     best = None
@@ -212,7 +218,27 @@ def _best_plan(lattice: np.ndarray, forest: SpanningForest) -> tuple:
                     best = (size, temporal, spatial, layout)
             del coded
         del residuals
-    return best[1:]
+    return best
+
+
+WELD_META_BYTES = 100  # the weld codec and the welds stream's descriptor in the chunk's metadata
+
+
+def _welded_plan(lattice: np.ndarray, forest: SpanningForest, unwelded: int):
+    """(welds, welded forest, welded lattice, plan) when the chunk's copies (faceVarying values
+    of smooth vertices, equal in every corner; particles waiting at an emitter) coded once
+    and the map of them cost fewer trial bytes than ``unwelded``; else None. zstd already
+    codes a copy as a match, so the gain is the map's cost away from nothing (measured on
+    small tracks: up to 19% larger welded by the point rule alone)."""
+    welds = weld_codes(lattice)
+    if welds is None:
+        return None
+    firsts = np.flatnonzero(welds == 0)
+    inner = welded_forest(forest, weld_groups(welds, lattice.shape[1], firsts.size), firsts.size)
+    lattice = np.ascontiguousarray(lattice[:, firsts])
+    size, *plan = _ranked_plan(lattice, inner)
+    cost = size + len(ZstdResidualCodec(SEARCH_LEVEL).encode(welds)) + WELD_META_BYTES
+    return (welds, inner, lattice, plan) if cost < unwelded else None
 
 
 def attribute_descriptors(shape, quantizer, temporal, spatial, layout, entropy, inter_entropy=None) -> list:
@@ -244,8 +270,13 @@ def encode_attribute_chunk(values: np.ndarray, forest: SpanningForest, kind: str
     if lattice is None:
         lattice = quantize_frames(quantizer, values)   # the measurement wrote none (values kept exactly)
     entropy = ZstdResidualCodec(zstd_level)
+    shape, welds = tuple(values.shape), None
     if count > 1:
-        temporal, spatial, layout = _best_plan(lattice, forest)
+        size, temporal, spatial, layout = _ranked_plan(lattice, forest)
+        welded = _welded_plan(lattice, forest, size)
+        if welded is not None:
+            welds, forest, lattice, (temporal, spatial, layout) = welded
+            shape = (count, int(lattice.shape[1]), *shape[2:])
     else:
         temporal, spatial, layout = TemporalPredictor(1), SpatialPredictor("none"), ResidualLayout()
     ctx = ChainContext(forest)
@@ -259,9 +290,10 @@ def encode_attribute_chunk(values: np.ndarray, forest: SpanningForest, kind: str
     del coded
     inter_entropy, inter = stored_inter(planes, entropy, effort)
     del planes
-    descriptors = attribute_descriptors(values.shape, quantizer, temporal, spatial, layout, entropy, inter_entropy)
+    descriptors = attribute_descriptors(shape, quantizer, temporal, spatial, layout, entropy, inter_entropy)
     key = encode_stream(descriptors[1]["codecs"], ctx.stream("key"), ctx)
-    return {**base, "streams": descriptors}, pack_streams([inter, key]), error
+    meta, body = {**base, "streams": descriptors}, pack_streams([inter, key])
+    return (meta, body, error) if welds is None else (*welded_chunk(meta, body, welds, entropy), error)
 
 
 def decode_attribute_chunk(meta: dict, body: bytes, forest: SpanningForest, index: int | None = None) -> np.ndarray:

@@ -532,11 +532,11 @@ def encode_chunk(points, forest: SpanningForest, tolerance: float | None,
              for p, c in zip(finalists, chosen)]
     meta, body = min(coded, key=lambda mb: len(mb[1]) + meta_bytes(mb[0]))  # an affine one's segmenter too
     if welds is not None:
-        meta, body = _welded(meta, body, welds, entropy)
+        meta, body = welded_chunk(meta, body, welds, entropy)
     return EncodedChunk(meta=meta, body=body, max_error=max_err, sum_sq_error=sum_sq)
 
 
-def _welded(meta: dict, body: bytes, welds: np.ndarray, entropy) -> tuple:
+def welded_chunk(meta: dict, body: bytes, welds: np.ndarray, entropy) -> tuple:
     """(metadata, body) of a chunk coded on its welded vertices, as the chunk of all of them:
     the points' chain begins with ``animz.weld``, whose ``welds`` stream goes last."""
     streams = [dict(s) for s in meta["streams"]]

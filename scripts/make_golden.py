@@ -191,19 +191,19 @@ def odd_count_stage(path: str) -> str:
 
 
 def welded_stage(path: str, soup: bool, velocities: bool = False) -> str:
-    """A 10 x 8 grid in a wave, split at two seams (its seam vertices copied, as UV seams do) or
+    """An 18 x 16 grid in a wave, split at two seams (its seam vertices copied, as UV seams do) or
     as a triangle soup (every face its own corners): chunks coded on welded vertices (1.4);
     ``velocities``: a vertex ``velocities`` attribute too (float32 vectors: the point chains)."""
     from pxr import Usd, UsdGeom, Vt
     from helpers import grid, wave
     from pipeline.importers.usdwrite import write_animated_meshes
 
-    base, counts, idx = grid(10, 8, ngon=False)
+    base, counts, idx = grid(18, 16, ngon=False)
     if soup:
         base, idx = base[idx], np.arange(idx.size)
     else:
         starts = np.cumsum(counts) - counts
-        for column in (base[3, 0], base[6, 0]):
+        for column in (base[5, 0], base[11, 0]):
             seam = np.flatnonzero(np.isclose(base[:, 0], column))
             copy_of = dict(zip(seam.tolist(), range(len(base), len(base) + seam.size)))
             for s, c in zip(starts, counts):
@@ -303,6 +303,10 @@ def cases(work: str, out_dir: str):
         yield "weld-stored-forest", split, rel, None
         yield "weld-velocities", welded_stage(os.path.join(work, "soup-v.usdc"), soup=True, velocities=True), \
             EncodeOptions(tolerance=1e-3, max_interval=8), None
+        # faceVarying normals of smooth vertices (octahedral values, welded by trial) and a scalar
+        from production_attrs import write_attrs_stage
+        yield "weld-normals", write_attrs_stage(os.path.join(work, "smooth.usdc"), n=14, frames=8, extras=False), \
+            EncodeOptions(tolerance=1e-3), None
 
 
 def main(out_dir: str) -> None:

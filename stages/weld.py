@@ -25,18 +25,20 @@ from stages.codec import Codec, register
 from stages.errors import FormatError
 from stages.intra import forest_from_faces
 
-# Welding pays once it drops this share of the vertices, at least MIN_WELDED of them, in a
-# chunk of at least MIN_FRAMES frames: the map and its metadata cost about 2 bytes a copy and
-# 80 bytes, a copy saves its residuals (BrainStem, 4.7% copies: 3.8% smaller; a 304-vertex grid
-# with 16 copies on one seam: 0.4% larger welded).
-MIN_SHARE, MIN_WELDED, MIN_FRAMES = 1 / 64, 32, 4
+# Welding pays once it drops this share of the vertices, at least MIN_WELDED of them, of a
+# chunk of MIN_VERTICES or more over MIN_FRAMES frames or more: the map and its metadata cost
+# about 2 bytes a copy and 80 bytes, and zstd already codes a copy as a match of a few bytes
+# (BrainStem, 4.7% copies: 3.8% smaller; 40-60 particles waiting at an emitter: 8% larger
+# welded; a 304-vertex grid with 16 copies on one seam: 0.4% larger).
+MIN_SHARE, MIN_WELDED, MIN_VERTICES, MIN_FRAMES = 1 / 64, 32, 256, 4
 
 
 def weld_codes(lattice: np.ndarray):
-    """The ``welds`` codes of an (N, V, W) lattice, or None when welding would not pay: vertices
+    """The ``welds`` codes of an (N, V, W) or (N, V) lattice, or None when welding would not pay: vertices
     whose trajectories are equal in every frame and component share a group."""
+    lattice = lattice[..., None] if lattice.ndim == 2 else lattice  # scalars: (N, V)
     vertices = lattice.shape[1]
-    if lattice.shape[0] < MIN_FRAMES or vertices < MIN_WELDED:
+    if lattice.shape[0] < MIN_FRAMES or vertices < MIN_VERTICES:
         return None
     first = _groups(lattice[0])  # cheap: most meshes have no two vertices at one point
     if vertices - int((first == np.arange(vertices)).sum()) < max(MIN_WELDED, vertices * MIN_SHARE):
@@ -57,7 +59,7 @@ def codes_of(lead: np.ndarray) -> np.ndarray:
 
 def trajectory_groups(lattice: np.ndarray) -> np.ndarray:
     """Per vertex of an (N, V, W) lattice, the first vertex of equal trajectory."""
-    return _groups(lattice.transpose(1, 0, 2).reshape(lattice.shape[1], -1))
+    return _groups(np.swapaxes(lattice, 0, 1).reshape(lattice.shape[1], -1))
 
 
 def _groups(rows: np.ndarray) -> np.ndarray:
@@ -149,14 +151,16 @@ class WeldCodec(Codec):
         return np.ascontiguousarray(values[:, firsts])
 
     def decode(self, value, ctx, shape=None):
-        """``value``: (N, U, W) frames, one (U, W) frame, or a list of frames."""
+        """``value``: frames (N, U[, W]) as ``shape`` (N, V[, W]) has them, one frame (U[, W]),
+        or a list of frames."""
         groups = self.groups(ctx)
         if shape is not None and len(shape) >= 2 and shape[1] != groups.size:
             raise FormatError(f"welds stream maps {groups.size} vertices, the stream has {shape[1]}")
         if isinstance(value, list):
             return [np.ascontiguousarray(v[groups]) for v in value]
         value = np.asarray(value)
-        return np.ascontiguousarray(value[groups] if value.ndim == 2 else value[:, groups])
+        frames = shape is None or value.ndim == len(shape)  # else one frame of them
+        return np.ascontiguousarray(value[:, groups] if frames else value[groups])
 
     def inner_context(self, ctx):
         """``ctx`` with the welded mesh's forest: what the codecs after this one code on."""

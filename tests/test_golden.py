@@ -66,7 +66,8 @@ def test_golden_corpus_covers_welded_chunks():
     assert {"animz.predict.affine", "animz.predict.temporal"} <= {c["temporal"]["id"] for c in chains}
     assert ("forest", "avf") in {(c["layout"]["vertices"], c["layout"]["axes"]) for c in chains}
     assert "animz.entropy.zstd-bitplanes" in {c["entropy"]["id"] for c in chains}
-    assert any(["vector", "animz.weld"] in case["attribute_chains"] for v, n, case in CASES if v >= "v1.4")
+    welded_attributes = [c for v, n, case in CASES if v >= "v1.4" for c in case["attribute_chains"]]
+    assert ["vector", "animz.weld"] in welded_attributes and ["unit_vector", "animz.weld"] in welded_attributes
 
 
 def test_golden_corpus_covers_every_attribute_kind_and_quantiser():

@@ -36,7 +36,8 @@ def scaled(tmp_path_factory):
 
 def _codec(path, attr=NORMALS):
     with pipeline.open(path) as r:
-        return [e.ref.meta["streams"][0]["codecs"][0] for e in r.attribute_chunks(attr)]
+        return [next(c for c in e.ref.meta["streams"][0]["codecs"] if c["id"] != "animz.weld")  # the quantiser
+                for e in r.attribute_chunks(attr)]
 
 
 def test_non_unit_normals_within_both_bounds(scaled):

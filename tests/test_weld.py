@@ -139,13 +139,13 @@ def test_welding_makes_the_file_smaller_and_is_deterministic(tmp_path, monkeypat
 
 def test_copies_that_part_are_not_welded():
     rng = np.random.default_rng(3)
-    lattice = rng.integers(-50, 50, (6, 200, 3)).astype(np.int32)
+    lattice = rng.integers(-50, 50, (6, 400, 3)).astype(np.int32)
     lattice[:, 120:160] = lattice[:, 0:40]     # 40 copies for the whole chunk
     lattice[:, 160:200] = lattice[:, 40:80]
     lattice[4:, 160:200] += 1                  # ... and 40 that part at frame 4
     codes = weld_codes(lattice)
-    groups = weld_groups(codes, 200, int((codes == 0).sum()))
-    assert int((codes == 0).sum()) == 160
+    groups = weld_groups(codes, 400, int((codes == 0).sum()))
+    assert int((codes == 0).sum()) == 360
     assert np.array_equal(groups[120:160], groups[0:40]) and len(set(groups[160:200]) & set(groups[40:80])) == 0
     firsts = np.flatnonzero(codes == 0)
     assert np.array_equal(lattice[:, firsts][:, groups], lattice)
@@ -202,3 +202,27 @@ def test_segment_labels_of_a_welded_affine_chunk_are_per_vertex():
         frames = np.stack([np.asarray(p) for _, p in reader.frames()])
         lead = stages.weld.trajectory_groups(frames.view(np.int32))
         assert np.array_equal(labels, labels[lead]) and (lead != np.arange(vertices)).any()
+
+
+def test_face_varying_normals_of_smooth_vertices_are_welded(tmp_path):
+    """faceVarying normals hold each smooth vertex's normal once per corner: welded as an
+    octahedral attribute chunk, within the angle bound, corners of a vertex decode alike."""
+    from production_attrs import write_attrs_stage
+    from pxr import Usd
+    from stages.octahedral import angle_between
+    src = write_attrs_stage(str(tmp_path / "s.usdc"), n=14, frames=8, extras=False)
+    out = tmp_path / "s.animz"
+    encode_file(src, str(out), EncodeOptions(tolerance=1e-3))
+    reader = Reader(str(out))
+    path = "/Root/Cloth.normals"
+    chunks = reader.attribute_chunks(path)
+    assert chunks and chunks[0].ref.meta["streams"][0]["codecs"][0]["id"] == "animz.weld"
+    stage = Usd.Stage.Open(src)
+    attr = stage.GetAttributeAtPath(path)
+    idx = np.asarray(stage.GetAttributeAtPath("/Root/Cloth.faceVertexIndices").Get())
+    for t, values in reader.attribute_frames(path):
+        source = np.asarray(attr.Get(t), np.float64)
+        assert np.degrees(angle_between(np.asarray(values, np.float64), source)).max() <= 0.5
+        for v in (int(idx[5]), int(idx[40])):  # every corner of a vertex: one normal
+            corners = np.flatnonzero(idx == v)
+            assert len(corners) > 1 and (np.asarray(values)[corners] == np.asarray(values)[corners[0]]).all()
