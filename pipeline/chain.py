@@ -199,8 +199,9 @@ def decode_stream(descriptor: dict, data: bytes, ctx: ChainContext, select: Sele
     try:
         if head:
             value, start = head
-        elif kernel is not None:
-            value = kernel(codecs[start:], data, contexts[start], shapes[start], select if whole else ALL)
+        elif kernel is not None:  # before frame-wise codecs, frames as one array (one gather, not one each)
+            inner = select if start == 0 or not select.separate else Select(select.upto)
+            value = kernel(codecs[start:], data, contexts[start], shapes[start], inner if whole else ALL)
         elif empty:
             value, start = np.zeros(shapes[top], np.int64), top
         else:
@@ -211,7 +212,7 @@ def decode_stream(descriptor: dict, data: bytes, ctx: ChainContext, select: Sele
         for i in reversed(range(start)):
             value = codecs[i].decode(value, scoped[i], shapes[i])
         if whole:
-            return value
+            return list(value) if select.separate and not isinstance(value, list) else value
     except FormatError:
         raise
     except ValueError as exc:  # e.g. a lattice value outside the float32 range

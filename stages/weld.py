@@ -40,11 +40,19 @@ def weld_codes(lattice: np.ndarray):
     vertices = lattice.shape[1]
     if lattice.shape[0] < MIN_FRAMES or vertices < MIN_VERTICES:
         return None
-    first = _groups(lattice[0])  # cheap: most meshes have no two vertices at one point
-    if vertices - int((first == np.arange(vertices)).sum()) < max(MIN_WELDED, vertices * MIN_SHARE):
+    least = max(MIN_WELDED, vertices * MIN_SHARE)
+    frames = lattice.shape[0]
+    # cheap first: equal in the first, middle and last frames (at coarse bounds many vertices
+    # share one lattice point in a frame: 2,927 of chicken's 3,030 at 1e-2, none all along)
+    probe = _groups(np.concatenate([lattice[0], lattice[frames // 2], lattice[-1]], axis=1))
+    here = np.arange(vertices)
+    copies = np.flatnonzero(probe != here)
+    if copies.size < least:
         return None
-    lead = trajectory_groups(lattice)  # the group's first vertex
-    if vertices - int((lead == np.arange(vertices)).sum()) < max(MIN_WELDED, vertices * MIN_SHARE):
+    candidates = np.union1d(copies, probe[copies])  # every vertex of a group of two or more
+    lead = here.copy()
+    lead[candidates] = candidates[trajectory_groups(lattice[:, candidates])]
+    if vertices - int((lead == here).sum()) < least:
         return None
     return codes_of(lead)
 
@@ -156,11 +164,11 @@ class WeldCodec(Codec):
         groups = self.groups(ctx)
         if shape is not None and len(shape) >= 2 and shape[1] != groups.size:
             raise FormatError(f"welds stream maps {groups.size} vertices, the stream has {shape[1]}")
-        if isinstance(value, list):
-            return [np.ascontiguousarray(v[groups]) for v in value]
+        if isinstance(value, list):  # one gather of them all: 4x quicker than frame by frame
+            return list(np.take(np.stack(value), groups, axis=1)) if value else []
         value = np.asarray(value)
         frames = shape is None or value.ndim == len(shape)  # else one frame of them
-        return np.ascontiguousarray(value[:, groups] if frames else value[groups])
+        return np.take(value, groups, axis=1 if frames else 0)
 
     def inner_context(self, ctx):
         """``ctx`` with the welded mesh's forest: what the codecs after this one code on."""
