@@ -224,13 +224,13 @@ def _ranked_plan(lattice: np.ndarray, forest: SpanningForest) -> tuple:
 WELD_META_BYTES = 100  # the weld codec and the welds stream's descriptor in the chunk's metadata
 
 
-def _welded_plan(lattice: np.ndarray, forest: SpanningForest, unwelded: int):
+def _welded_plan(lattice: np.ndarray, values: np.ndarray, forest: SpanningForest, unwelded: int):
     """(welds, welded forest, welded lattice, plan) when the chunk's copies (faceVarying values
     of smooth vertices, equal in every corner; particles waiting at an emitter) coded once
     and the map of them cost fewer trial bytes than ``unwelded``; else None. zstd already
     codes a copy as a match, so the gain is the map's cost away from nothing (measured on
     small tracks: up to 19% larger welded by the point rule alone)."""
-    welds = weld_codes(lattice)
+    welds = weld_codes(lattice, values)
     if welds is None:
         return None
     firsts = np.flatnonzero(welds == 0)
@@ -273,7 +273,7 @@ def encode_attribute_chunk(values: np.ndarray, forest: SpanningForest, kind: str
     shape, welds = tuple(values.shape), None
     if count > 1:
         size, temporal, spatial, layout = _ranked_plan(lattice, forest)
-        welded = _welded_plan(lattice, forest, size)
+        welded = _welded_plan(lattice, values, forest, size)
         if welded is not None:
             welds, forest, lattice, (temporal, spatial, layout) = welded
             shape = (count, int(lattice.shape[1]), *shape[2:])

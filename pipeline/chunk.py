@@ -500,9 +500,9 @@ def encode_chunk(points, forest: SpanningForest, tolerance: float | None,
     quantizer, lattice = quantize_points(points, tolerance, narrow)
     max_err, sum_sq = _measure(quantizer, lattice, points, tolerance)
     count, vertices = int(lattice.shape[0]), int(lattice.shape[1])
+    welds = weld_codes(lattice, points)  # copies of one trajectory (split seams, soups): coded once
     del points
     entropy = ZstdResidualCodec(zstd_level)
-    welds = weld_codes(lattice)  # copies of one trajectory (split seams, soups): coded once
     if welds is not None:
         firsts = np.flatnonzero(welds == 0)
         forest = welded_forest(forest, weld_groups(welds, vertices, firsts.size), firsts.size)

@@ -1088,9 +1088,10 @@ int animz_forest_from_stream(const int64_t *values, int64_t levels, int64_t vert
 }
 
 /* Bumped whenever a kernel's signature or meaning changes; the loader refuses a stale build. */
-int animz_native_version(void) { return 17; }
+int animz_native_version(void) { return 18; }
 
-/* first_equal_rows: FNV-1a over each row's bytes picks a slot of an open-addressing table of
+/* first_equal_rows: a multiply-xorshift hash of each row's 8-byte words (FNV-1a for the bytes
+ * after them) picks a slot of an open-addressing table of
  * at least 2 x count slots (linear probing); a slot holds row + 1 of the first row of its bytes. */
 int64_t animz_first_equal_rows(const uint8_t *rows, int64_t count, int64_t row_bytes, int64_t *first) {
     int64_t size = 16;
@@ -1100,8 +1101,14 @@ int64_t animz_first_equal_rows(const uint8_t *rows, int64_t count, int64_t row_b
     int64_t repeats = 0;
     for (int64_t i = 0; i < count; i++) {
         const uint8_t *row = rows + i * row_bytes;
-        uint64_t h = 1469598103934665603ULL;
-        for (int64_t b = 0; b < row_bytes; b++) h = (h ^ row[b]) * 1099511628211ULL;
+        uint64_t h = 1469598103934665603ULL, w;
+        int64_t b = 0;
+        for (; b + 8 <= row_bytes; b += 8) {  /* 8 bytes a step: trajectories are hundreds long */
+            memcpy(&w, row + b, 8);
+            h = (h ^ w) * 0x9E3779B97F4A7C15ULL;
+            h ^= h >> 29;
+        }
+        for (; b < row_bytes; b++) h = (h ^ row[b]) * 1099511628211ULL;
         int64_t s = (int64_t)(h & (uint64_t)(size - 1));
         for (;;) {
             int64_t held = slots[s];
@@ -1113,5 +1120,44 @@ int64_t animz_first_equal_rows(const uint8_t *rows, int64_t count, int64_t row_b
         }
     }
     free(slots);
+    return repeats;
+}
+
+/* first_equal_columns: first_equal_rows over the trajectories of `candidates`, read in place
+ * from the frame-major lattice (no gathered copy): each candidate's hash runs over its row of
+ * every frame, equality compares those rows frame by frame. */
+int64_t animz_first_equal_columns(const uint8_t *lattice, int64_t frames, int64_t vertices, int64_t row_bytes,
+                                  const int64_t *candidates, int64_t count, int64_t *first) {
+    int64_t size = 16;
+    while (size < 2 * count) size <<= 1;
+    int64_t *slots = calloc((size_t)size, sizeof(int64_t));
+    uint64_t *hashes = malloc(sizeof(uint64_t) * (size_t)(count > 0 ? count : 1));
+    if (!slots || !hashes) { free(slots); free(hashes); return ANIMZ_E_NOMEM; }
+    const int64_t frame_bytes = vertices * row_bytes;
+    for (int64_t i = 0; i < count; i++) hashes[i] = 1469598103934665603ULL;
+    for (int64_t f = 0; f < frames; f++) {  /* frame-major: the lattice is read in its order */
+        const uint8_t *frame = lattice + f * frame_bytes;
+        for (int64_t i = 0; i < count; i++) {
+            const uint8_t *row = frame + candidates[i] * row_bytes;
+            uint64_t h = hashes[i];
+            for (int64_t b = 0; b < row_bytes; b++) h = (h ^ row[b]) * 1099511628211ULL;
+            hashes[i] = h;
+        }
+    }
+    int64_t repeats = 0;
+    for (int64_t i = 0; i < count; i++) {
+        int64_t s = (int64_t)(hashes[i] & (uint64_t)(size - 1));
+        for (;;) {
+            int64_t held = slots[s];
+            if (held == 0) { slots[s] = i + 1; first[i] = i; break; }
+            const uint8_t *a = lattice + candidates[held - 1] * row_bytes, *c = lattice + candidates[i] * row_bytes;
+            int64_t f = 0;
+            while (f < frames && memcmp(a + f * frame_bytes, c + f * frame_bytes, (size_t)row_bytes) == 0) f++;
+            if (f == frames) { first[i] = held - 1; repeats++; break; }
+            s = (s + 1) & (size - 1);
+        }
+    }
+    free(slots);
+    free(hashes);
     return repeats;
 }

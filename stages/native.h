@@ -29,7 +29,7 @@
 
 enum { ANIMZ_OK = 0, ANIMZ_E_NOMEM = -1, ANIMZ_E_INVALID = -2 };
 
-/* The ABI version (17: first_equal_rows; 16: the `..._frames` quantise, measure and max-abs exports; 15: bit planes; 14: the int32-lattice `...32` encode exports, earlier neighbours, planes to
+/* The ABI version (18: first_equal_columns; 17: first_equal_rows; 16: the `..._frames` quantise, measure and max-abs exports; 15: bit planes; 14: the int32-lattice `...32` encode exports, earlier neighbours, planes to
  * integers and stored forests added; 12: the affine exports), stages/native.py refuses a
  * library whose version differs from its own. */
 int animz_native_version(void);
@@ -185,6 +185,13 @@ int64_t animz_edge_csr(const int64_t *face_counts, int64_t faces, const int64_t 
  * row with the same bytes into first[i] (i itself for a row seen first): exact comparison,
  * through a hash table. Returns how many rows repeat an earlier one, or ANIMZ_E_NOMEM. */
 int64_t animz_first_equal_rows(const uint8_t *rows, int64_t count, int64_t row_bytes, int64_t *first);
+
+/* first_equal_rows over trajectories: `lattice` is `frames` frames of `vertices` rows of
+ * `row_bytes` bytes; for each of the `count` vertices `candidates[i]`, first[i] = the smallest
+ * j such that candidate j's rows equal candidate i's in every frame (i itself for the first).
+ * Returns how many repeat an earlier one, or ANIMZ_E_NOMEM. */
+int64_t animz_first_equal_columns(const uint8_t *lattice, int64_t frames, int64_t vertices, int64_t row_bytes,
+                                  const int64_t *candidates, int64_t count, int64_t *first);
 
 /* The CSR rows of `indptr`/`indices` (V + 1, the edge graph) kept where depth[w] < depth[v]
  * (`depth`: V, the forest level of each vertex): the neighbours the mean spatial mode reads.

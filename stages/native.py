@@ -14,7 +14,7 @@ import numpy as np
 
 from stages.entropy import width_for
 
-VERSION = 17
+VERSION = 18
 _LIB_PATH = os.path.join(os.path.dirname(os.path.abspath(__file__)), "_native.so")
 
 
@@ -80,6 +80,8 @@ def _load():
     lib.animz_edge_csr.restype = i64
     lib.animz_first_equal_rows.restype = i64
     lib.animz_first_equal_rows.argtypes = [ptr, i64, i64, ptr]
+    lib.animz_first_equal_columns.restype = i64
+    lib.animz_first_equal_columns.argtypes = [ptr, i64, i64, i64, ptr, i64, ptr]
     lib.animz_edge_csr.argtypes = [ptr, i64, ptr, i64, ptr, ptr]
     lib.animz_spanning_forest.restype = i64
     lib.animz_spanning_forest.argtypes = [ptr, ptr, i64, ptr, ptr, ptr]
@@ -331,6 +333,19 @@ def first_equal_rows(rows: np.ndarray) -> np.ndarray:
     first = np.empty(rows.shape[0], np.int64)
     if _lib.animz_first_equal_rows(_ptr(rows), rows.shape[0], rows.strides[0] if rows.shape[0] else 0,
                                    _ptr(first)) < 0:
+        raise MemoryError("animz native weld: out of memory")
+    return first
+
+
+def first_equal_columns(lattice: np.ndarray, candidates: np.ndarray) -> np.ndarray:
+    """Per candidate vertex of an (N, V, W) lattice, the index (into ``candidates``) of the
+    first candidate whose trajectory equals its own, read in place."""
+    lattice = np.ascontiguousarray(lattice)
+    candidates = np.ascontiguousarray(candidates, dtype=np.int64)
+    first = np.empty(candidates.size, np.int64)
+    row = lattice.strides[1] if lattice.shape[1] else 0
+    if _lib.animz_first_equal_columns(_ptr(lattice), lattice.shape[0], lattice.shape[1], row, _ptr(candidates),
+                                      candidates.size, _ptr(first)) < 0:
         raise MemoryError("animz native weld: out of memory")
     return first
 

@@ -33,28 +33,37 @@ from stages.intra import forest_from_faces
 MIN_SHARE, MIN_WELDED, MIN_VERTICES, MIN_FRAMES = 1 / 64, 32, 256, 4
 
 
-def weld_codes(lattice: np.ndarray):
-    """The ``welds`` codes of an (N, V, W) or (N, V) lattice, or None when welding would not pay: vertices
-    whose trajectories are equal in every frame and component share a group."""
+def weld_codes(lattice: np.ndarray, values=None):
+    """The ``welds`` codes of an (N, V, W) or (N, V) lattice, or None when welding would not pay:
+    vertices whose trajectories are equal in every frame and component share a group, among
+    those whose ``values`` (the frames quantised, if given) are bit for bit equal in the
+    first, middle and last frames (else: whose lattice rows are)."""
     lattice = lattice[..., None] if lattice.ndim == 2 else lattice  # scalars: (N, V)
     vertices = lattice.shape[1]
     if lattice.shape[0] < MIN_FRAMES or vertices < MIN_VERTICES:
         return None
     least = max(MIN_WELDED, vertices * MIN_SHARE)
-    frames = lattice.shape[0]
-    # cheap first: equal in the first, middle and last frames (at coarse bounds many vertices
-    # share one lattice point in a frame: 2,927 of chicken's 3,030 at 1e-2, none all along)
-    probe = _groups(np.concatenate([lattice[0], lattice[frames // 2], lattice[-1]], axis=1))
+    # cheap first: equal in the first, middle and last frames. The values tell copies best: at
+    # coarse bounds many vertices share a lattice point in a few frames (chicken at 1e-3: 373
+    # of 3,030 in those three, none all along; at 1e-2, 2,506)
+    source = lattice if values is None else values
+    probe = _groups(_rows_of(source, (0, lattice.shape[0] // 2, lattice.shape[0] - 1)))
     here = np.arange(vertices)
     copies = np.flatnonzero(probe != here)
     if copies.size < least:
         return None
     candidates = np.union1d(copies, probe[copies])  # every vertex of a group of two or more
     lead = here.copy()
-    lead[candidates] = candidates[trajectory_groups(lattice[:, candidates])]
+    lead[candidates] = candidates[_candidate_groups(lattice, candidates)]
     if vertices - int((lead == here).sum()) < least:
         return None
     return codes_of(lead)
+
+
+def _rows_of(frames, picks) -> np.ndarray:
+    """(V, k x W) rows of the frames ``picks`` side by side (compared as bytes: floats by bits)."""
+    rows = [np.asarray(frames[i]) for i in picks]
+    return np.concatenate([r.reshape(r.shape[0], -1) for r in rows], axis=1)
 
 
 def codes_of(lead: np.ndarray) -> np.ndarray:
@@ -68,6 +77,14 @@ def codes_of(lead: np.ndarray) -> np.ndarray:
 def trajectory_groups(lattice: np.ndarray) -> np.ndarray:
     """Per vertex of an (N, V, W) lattice, the first vertex of equal trajectory."""
     return _groups(np.swapaxes(lattice, 0, 1).reshape(lattice.shape[1], -1))
+
+
+def _candidate_groups(lattice: np.ndarray, candidates: np.ndarray) -> np.ndarray:
+    """``trajectory_groups`` of the ``candidates`` vertices alone (indices into them): read in
+    place by the C kernel, else gathered."""
+    if native.available() and candidates.size and lattice.shape[2]:
+        return native.first_equal_columns(lattice, candidates)
+    return trajectory_groups(lattice[:, candidates])
 
 
 def _groups(rows: np.ndarray) -> np.ndarray:

@@ -130,7 +130,7 @@ def test_welding_makes_the_file_smaller_and_is_deterministic(tmp_path, monkeypat
     digest = {n: hashlib.sha256((tmp_path / f"{n}.animz").read_bytes()).hexdigest() for n in "ab"}
     assert digest["a"] == digest["b"]
     sizes["welded"] = (tmp_path / "a.animz").stat().st_size
-    monkeypatch.setattr("pipeline.chunk.weld_codes", lambda lattice: None)
+    monkeypatch.setattr("pipeline.chunk.weld_codes", lambda lattice, values=None: None)
     encode_file(str(src), str(tmp_path / "plain.animz"), EncodeOptions(tolerance=1e-3))
     sizes["plain"] = (tmp_path / "plain.animz").stat().st_size
     assert all(m["streams"][0]["codecs"][0]["id"] != "animz.weld" for m in _chunk_metas(tmp_path / "plain.animz"))
@@ -226,3 +226,32 @@ def test_face_varying_normals_of_smooth_vertices_are_welded(tmp_path):
         for v in (int(idx[5]), int(idx[40])):  # every corner of a vertex: one normal
             corners = np.flatnonzero(idx == v)
             assert len(corners) > 1 and (np.asarray(values)[corners] == np.asarray(values)[corners[0]]).all()
+
+
+@pytest.mark.skipif(not native.available(), reason="native kernels not built: the numpy path is the only one")
+def test_native_and_numpy_candidate_groups_agree():
+    rng = np.random.default_rng(6)
+    for dtype in (np.int32, np.int64):
+        lattice = rng.integers(-2, 2, (7, 300, 3)).astype(dtype)
+        lattice[:, 200:260] = lattice[:, 10:70]                # copies in every frame
+        lattice[:, 260:] = lattice[:, 70:110]
+        lattice[5, 280:] += 1                                  # ... and some that part in one frame
+        candidates = np.arange(0, 300, 2)
+        fast = stages.weld._candidate_groups(lattice, candidates)
+        slow = stages.weld.trajectory_groups(lattice[:, candidates])
+        assert np.array_equal(fast, slow) and (fast != np.arange(candidates.size)).any()
+
+
+def test_copies_are_found_by_their_values_not_a_shared_lattice_point():
+    """At a coarse bound near vertices share a lattice point in the probe's frames: given the
+    values, only vertices equal bit for bit are candidates (cheaper); copies still weld."""
+    rng = np.random.default_rng(8)
+    values = rng.normal(size=(6, 400, 3)).astype(np.float32)
+    values[:, 300:] = values[:, :100]                      # 100 exact copies
+    lattice = np.round(values / 10).astype(np.int32)      # coarse: nearly all share a point
+    by_values = weld_codes(lattice, list(values))         # the copies and their originals alone
+    assert by_values is not None and int((by_values != 0).sum()) == 199
+    with_lattice = weld_codes(lattice)                    # every vertex on one coarse point
+    assert with_lattice is not None and int((with_lattice != 0).sum()) > 300
+    fine = np.round(values * 1e4).astype(np.int32)
+    assert int((weld_codes(fine, list(values)) != 0).sum()) == 100
