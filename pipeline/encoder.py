@@ -24,7 +24,7 @@ from pipeline.schema import check  # jsonschema's verdicts (tests/test_schema.py
 from pipeline.summary import add_vertex_run, ratio, stage_source_bytes
 from pipeline.topology import chunk_entry, forest_for, topology_record
 from pipeline.packaging import carried_files
-from pipeline.usdio import shared_topology_tracks, strip_animated
+from pipeline.usdio import exported_bytes, shared_topology_tracks, stripped_layer
 from stages.entropy import ZstdResidualCodec
 from stages.errors import ConfigError, InputError, ToleranceError
 from stages import native
@@ -349,11 +349,12 @@ def _encode_into(fh, reader: UsdMeshReader, options: EncodeOptions, summary: Enc
     writer = ContainerWriter(fh, header)
     shared = shared_topology_tracks(reader.stage, [t.path for t in reader.tracks])
     stored = compressed_specs(reader, attributes)
-    static = strip_animated(reader.stage, set(stored), shared, blocked=stored)
+    layer = stripped_layer(reader.stage, set(stored), shared, blocked=stored)
+    static = exported_bytes(layer, "static.usdc")
     start = writer.offset
     writer.append(KIND_LAYER, {"format": "usdc", "topology_from_records": shared}, static)
     summary.layer_bytes = writer.offset - start
-    for meta, body in carried_files(reader.stage, static):
+    for meta, body in carried_files(reader.stage, layer):  # its asset paths, read after the export
         start = writer.offset
         writer.append(KIND_ASSET, meta, body, {"name": meta["name"]})
         summary.asset_bytes += writer.offset - start

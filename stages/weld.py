@@ -47,8 +47,10 @@ def weld_codes(lattice: np.ndarray, values=None):
     # coarse bounds many vertices share a lattice point in a few frames (chicken at 1e-3: 373
     # of 3,030 in those three, none all along; at 1e-2, 2,506)
     source = lattice if values is None else values
-    probe = _groups(_rows_of(source, (0, lattice.shape[0] // 2, lattice.shape[0] - 1)))
     here = np.arange(vertices)
+    if int((_groups(_rows_of(source, (0,))) != here).sum()) < least:  # the first frame alone: cheaper
+        return None
+    probe = _groups(_rows_of(source, (0, lattice.shape[0] // 2, lattice.shape[0] - 1)))
     copies = np.flatnonzero(probe != here)
     if copies.size < least:
         return None
@@ -63,7 +65,8 @@ def weld_codes(lattice: np.ndarray, values=None):
 def _rows_of(frames, picks) -> np.ndarray:
     """(V, k x W) rows of the frames ``picks`` side by side (compared as bytes: floats by bits)."""
     rows = [np.asarray(frames[i]) for i in picks]
-    return np.concatenate([r.reshape(r.shape[0], -1) for r in rows], axis=1)
+    rows = [r.reshape(r.shape[0], -1) for r in rows]
+    return rows[0] if len(rows) == 1 else np.concatenate(rows, axis=1)
 
 
 def codes_of(lead: np.ndarray) -> np.ndarray:
