@@ -60,22 +60,52 @@ def allowed(baseline, structure, tracks):
     return SLACK * baseline + structure + FILE_ALLOWANCE + TRACK_ALLOWANCE * tracks
 
 
-def make_track(kind, vertices, frames, motion, tolerance_rel, seed):
+def make_track(kind, vertices, frames, motion, tolerance_rel, seed, split="grid"):
+    """``split``: the grid as it is, cut at seams (the seam vertices copied, as UV seams and
+    hard edges are in glTF and game assets), or a triangle soup (every face its own corners):
+    the motion is the grid's, so copies move together, and animz welds them (format 1.4)."""
     base, counts, idx = grid_mesh(vertices)
-    return GENERATORS[kind](base, frames, motion, tolerance_rel, seed), counts, idx
+    frames = GENERATORS[kind](base, frames, motion, tolerance_rel, seed)
+    if split == "soup":
+        return np.ascontiguousarray(frames[:, idx]), counts, np.arange(idx.size)
+    if split == "seams" and len(base) > 3:
+        seam = np.flatnonzero(np.isin(np.round(base[:, 0], 6), np.unique(np.round(base[:, 0], 6))[1:-1:3]))
+        copy = dict(zip(seam.tolist(), range(len(base), len(base) + seam.size)))
+        starts = np.cumsum(counts) - counts
+        idx = idx.copy()
+        for s, c in zip(starts, counts):  # faces right of a seam vertex take its copy
+            corners = idx[s:s + c]
+            right = base[corners, 0].mean()
+            idx[s:s + c] = [copy.get(int(v), int(v)) if right > base[v, 0] else int(v) for v in corners]
+        return np.ascontiguousarray(np.concatenate([frames, frames[:, seam]], axis=1)), counts, idx
+    return frames, counts, idx
 
 
 shots = st.tuples(st.sampled_from(sorted(GENERATORS)), st.sampled_from([3, 40, 600, 2500]),
-                  st.sampled_from([1, 2, 5, 17, 40, 64]), st.floats(25, 100), st.integers(0, 2 ** 16))
+                  st.sampled_from([1, 2, 5, 17, 40, 64]), st.floats(25, 100), st.integers(0, 2 ** 16),
+                  st.sampled_from(["grid", "seams", "soup"]))
 
 
 @settings(max_examples=14, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow])
 @given(shot=shots, tolerance_rel=st.sampled_from([1e-2, 1e-3, 1e-4]), tracks=st.integers(1, 3))
 def test_never_larger_than_the_baseline(tmp_path_factory, shot, tolerance_rel, tracks):
-    kind, vertices, frames, motion, seed = shot
-    shot_tracks = [make_track(kind, vertices, frames, motion, tolerance_rel, seed + k) for k in range(tracks)]
+    kind, vertices, frames, motion, seed, split = shot
+    shot_tracks = [make_track(kind, vertices, frames, motion, tolerance_rel, seed + k, split) for k in range(tracks)]
     size, baseline, structure, _ = encode_tracks(str(tmp_path_factory.mktemp("floor")), shot_tracks, tolerance_rel)
     assert size <= allowed(baseline, structure, tracks), (size, baseline, structure)
+
+
+@pytest.mark.parametrize("split", ["seams", "soup"])
+@pytest.mark.parametrize("kind, tolerance_rel", [("walk", 1e-2), ("walk", 1e-3), ("noise", 1e-3), ("static", 1e-3),
+                                                 ("teleports", 1e-4)])
+def test_welded_meshes_never_larger_than_the_baseline(tmp_path, split, kind, tolerance_rel):
+    """Copies of points (seams, soups) are welded; the floor holds on them as on any mesh."""
+    tracks = [make_track(kind, 600, 40, 30, tolerance_rel, 2, split)]
+    size, baseline, structure, _ = encode_tracks(str(tmp_path), tracks, tolerance_rel)
+    assert size <= allowed(baseline, structure, 1), (size, baseline, structure)
+    with ContainerFile(str(tmp_path / "floor.animz")) as f:
+        welded = [r.meta["streams"][0]["codecs"][0]["id"] == "animz.weld" for r in f.records if r.kind == KIND_CHUNK]
+    assert any(welded)
 
 
 def test_many_tiny_tracks(tmp_path):
