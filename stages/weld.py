@@ -128,6 +128,8 @@ CACHED_FORESTS = 8
 def welded_forest(forest, groups: np.ndarray, welded: int):
     """The spanning forest of the welded mesh: the faces with each vertex replaced by its group
     (edges within a group dropped), as the encoder built it."""
+    if groups.size != forest.order.size:  # a welds stream's own shape is not the mesh's
+        raise FormatError(f"welds stream maps {groups.size} vertices, the mesh has {forest.order.size}")
     key = (id(forest), groups.tobytes())
     hit = _FORESTS.entries.get(key)
     if hit is not None and hit[0] is forest:

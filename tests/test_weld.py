@@ -255,3 +255,66 @@ def test_copies_are_found_by_their_values_not_a_shared_lattice_point():
     assert with_lattice is not None and int((with_lattice != 0).sum()) > 300
     fine = np.round(values * 1e4).astype(np.int32)
     assert int((weld_codes(fine, list(values)) != 0).sum()) == 100
+
+
+def _rewritten(src, out, change):
+    """``src`` copied to ``out`` with its first chunk's (metadata, {stream name: bytes})
+    through ``change`` (a clean file: index and checksums right)."""
+    import copy
+    from pipeline.chunk import pack_streams, unpack_streams
+    from pipeline.container import ContainerWriter
+    with ContainerFile(str(src)) as f:
+        extra = {k: v for k, v in f.index_meta.items() if k != "records"}
+        rows = [(r.kind, r.meta, f.body(r), e) for r, e in zip(f.records, f.index_meta["records"])]
+        header = f.header
+    with open(out, "wb") as fh:
+        writer, done = ContainerWriter(fh, header), False
+        for kind, meta, body, entry in rows:
+            if kind == KIND_CHUNK and not done:
+                names = [s["name"] for s in meta["streams"]]
+                meta, streams = change(copy.deepcopy(meta), dict(zip(names, unpack_streams(body, len(names)))))
+                body, done = pack_streams([streams[s["name"]] for s in meta["streams"]]), True
+            writer.append(kind, meta, body, {k: v for k, v in entry.items() if k not in ("kind", "offset", "length")})
+        writer.finish(extra)
+
+
+def _with_welds(codes_of_welds, codecs=None):
+    """A change for ``_rewritten``: the welds stream replaced by ``codes_of_welds(codes)``
+    (through ``codecs``, default its own chain)."""
+    from pipeline.chain import ChainContext, encode_stream
+    from stages.entropy import ZstdResidualCodec
+
+    def change(meta, streams):
+        d = next(s for s in meta["streams"] if s["name"] == "welds")
+        codes = codes_of_welds(ZstdResidualCodec(19).decode(streams["welds"], None, tuple(d["shape"])).copy())
+        d["shape"], d["codecs"] = list(codes.shape), codecs or d["codecs"]
+        streams["welds"] = encode_stream(d["codecs"], codes, ChainContext())
+        return meta, streams
+    return change
+
+
+GOLDEN_SPLIT = __import__("os").path.join(__import__("os").path.dirname(__file__), "golden", "v1.4", "weld-split.animz")
+
+
+def _refused_by_the_cli(path, tmp_path):
+    import subprocess
+    import sys
+    cli = [sys.executable, "-m", "pipeline.cli"]
+    for args in (["frame", str(path), "2", "-o", str(tmp_path / "f.npy")], ["decode", str(path), "-o", str(tmp_path / "o.usdc")]):
+        done = subprocess.run(cli + args, capture_output=True, text=True)
+        assert done.returncode == 1 and done.stderr.startswith("animz: error: ") and done.stderr.count("\n") == 1, \
+            done.stderr
+        assert "internal error" not in done.stderr
+    return done.stderr
+
+
+@pytest.mark.parametrize("cut", [1, 7])
+def test_a_welds_stream_shorter_than_the_mesh_is_refused(tmp_path, cut):
+    """A welds stream (and its shape) of fewer entries than the chunk's vertices: one line,
+    not an IndexError while the welded forest is built."""
+    bad = tmp_path / "short.animz"
+    _rewritten(GOLDEN_SPLIT, bad, _with_welds(lambda codes: codes[:-cut]))
+    from stages.errors import FormatError
+    with pytest.raises(FormatError, match="welds"):
+        _frames(bad)
+    _refused_by_the_cli(bad, tmp_path)
