@@ -106,6 +106,8 @@ def weld_groups(codes: np.ndarray, vertices: int, welded: int) -> np.ndarray:
     codes = np.asarray(codes)
     if codes.shape != (vertices,) or vertices < 1:
         raise FormatError(f"welds stream of shape {list(codes.shape)} does not fit {vertices} vertices")
+    if codes.dtype.kind not in "iu":  # a float chain would truncate into some other valid map
+        raise FormatError(f"welds stream holds {codes.dtype.name} values, not integers")
     codes = codes.astype(np.int64, copy=False)
     is_new = codes == 0
     before = np.cumsum(is_new) - is_new

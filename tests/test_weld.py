@@ -318,3 +318,18 @@ def test_a_welds_stream_shorter_than_the_mesh_is_refused(tmp_path, cut):
     with pytest.raises(FormatError, match="welds"):
         _frames(bad)
     _refused_by_the_cli(bad, tmp_path)
+
+
+def test_a_welds_stream_of_floats_is_refused(tmp_path):
+    """The welds stream holds integers: one stored as float32 (1.25 would truncate to a group
+    one back) is refused, not read as the integers it rounds to."""
+    def fractional(codes):
+        out = codes.astype("<f4")
+        out[codes > 0] += 0.25
+        return out
+    bad = tmp_path / "floats.animz"
+    _rewritten(GOLDEN_SPLIT, bad, _with_welds(fractional, [{"id": "animz.bytes.raw", "dtype": "<f4"}]))
+    from stages.errors import FormatError
+    with pytest.raises(FormatError, match="welds"):
+        _frames(bad)
+    _refused_by_the_cli(bad, tmp_path)
