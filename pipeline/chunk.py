@@ -591,7 +591,11 @@ def decode_chunk_stream(meta: dict, body: bytes, forest: SpanningForest, name: s
     value = ctx.stream(name)
     weld = next((c for c in points["codecs"] if c.get("id") == WeldCodec.codec_id), None)
     if weld is not None and name == "labels":  # per welded vertex: each vertex gets its group's
-        value = value[WeldCodec.from_config(weld).groups(ctx)]
+        codec = WeldCodec.from_config(weld)
+        if np.asarray(value).shape != (codec.vertices,):
+            raise FormatError(f"labels stream of shape {list(np.asarray(value).shape)} does not fit "
+                              f"{codec.vertices} welded vertices")
+        value = value[codec.groups(ctx)]
     return value
 
 

@@ -333,3 +333,25 @@ def test_a_welds_stream_of_floats_is_refused(tmp_path):
     with pytest.raises(FormatError, match="welds"):
         _frames(bad)
     _refused_by_the_cli(bad, tmp_path)
+
+
+@pytest.mark.parametrize("shape", [[5], [144, 2]])
+def test_labels_of_a_welded_chunk_not_one_per_welded_vertex_are_refused(tmp_path, shape):
+    """The viewer's segment colours of a welded affine chunk whose labels stream is not (U):
+    the chunk is reported damaged (FormatError), not an IndexError expanding the labels."""
+    import os
+    from pipeline.chain import ChainContext, encode_stream
+    from stages.entropy import ZstdResidualCodec
+    from stages.errors import FormatError
+
+    def change(meta, streams):
+        d = next(s for s in meta["streams"] if s["name"] == "labels")
+        labels = ZstdResidualCodec(19).decode(streams["labels"], None, tuple(d["shape"]))
+        labels = labels[:int(np.prod(shape))].reshape(shape)
+        d["shape"], streams["labels"] = list(shape), encode_stream(d["codecs"], labels, ChainContext())
+        return meta, streams
+    bad = tmp_path / "labels.animz"
+    _rewritten(os.path.join(os.path.dirname(__file__), "golden", "v1.4", "weld-affine-mean.animz"), bad, change)
+    reader = Reader(str(bad))
+    with pytest.raises(FormatError, match="labels"):
+        reader.segment_labels(reader.chunks()[0])
