@@ -15,6 +15,7 @@ are near each other in the vertex order).
 from __future__ import annotations
 
 import collections
+import threading
 from dataclasses import dataclass
 from typing import ClassVar
 
@@ -119,11 +120,13 @@ def weld_groups(codes: np.ndarray, vertices: int, welded: int) -> np.ndarray:
 
 @dataclass
 class _Cache:
-    """The last welded forests built (a file's chunks mostly share one map)."""
+    """The last welded forests built (a file's chunks mostly share one map); ``lock``: one
+    process-wide cache, read and evicted by threads at once (a Dask worker's, a server's)."""
     entries: collections.OrderedDict
+    lock: threading.Lock
 
 
-_FORESTS = _Cache(collections.OrderedDict())
+_FORESTS = _Cache(collections.OrderedDict(), threading.Lock())
 CACHED_FORESTS = 8
 
 
@@ -133,15 +136,17 @@ def welded_forest(forest, groups: np.ndarray, welded: int):
     if groups.size != forest.order.size:  # a welds stream's own shape is not the mesh's
         raise FormatError(f"welds stream maps {groups.size} vertices, the mesh has {forest.order.size}")
     key = (id(forest), groups.tobytes())
-    hit = _FORESTS.entries.get(key)
-    if hit is not None and hit[0] is forest:
-        _FORESTS.entries.move_to_end(key)
-        return hit[1]
+    with _FORESTS.lock:
+        hit = _FORESTS.entries.get(key)
+        if hit is not None and hit[0] is forest:
+            _FORESTS.entries.move_to_end(key)
+            return hit[1]
     counts, indices = _faces(forest)
-    out = forest_from_faces(counts, groups[indices], welded)
-    _FORESTS.entries[key] = (forest, out)
-    while len(_FORESTS.entries) > CACHED_FORESTS:
-        _FORESTS.entries.popitem(last=False)
+    out = forest_from_faces(counts, groups[indices], welded)  # built unlocked: threads may build one twice
+    with _FORESTS.lock:
+        _FORESTS.entries[key] = (forest, out)
+        while len(_FORESTS.entries) > CACHED_FORESTS:
+            _FORESTS.entries.popitem(last=False)
     return out
 
 

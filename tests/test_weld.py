@@ -355,3 +355,34 @@ def test_labels_of_a_welded_chunk_not_one_per_welded_vertex_are_refused(tmp_path
     reader = Reader(str(bad))
     with pytest.raises(FormatError, match="labels"):
         reader.segment_labels(reader.chunks()[0])
+
+
+def test_welded_forests_are_shared_safely_between_threads():
+    """The welded-forest cache is one per process: threads (a Dask worker's, a server's
+    readers) that build and evict forests at once must not fail on each other's eviction
+    (a KeyError between a hit and its move to the end, before the lock)."""
+    import sys
+    import threading
+    from stages.intra import forest_from_faces
+    saved = sys.getswitchinterval()
+    sys.setswitchinterval(1e-6)  # switch threads often: the race shows within a second
+    vertices = 30
+    forests = [forest_from_faces(np.full(vertices // 3, 3), np.arange(vertices), vertices) for _ in range(12)]
+    groups, failures = np.arange(vertices) // 2, []
+
+    def work(k):
+        try:
+            for i in range(8000):
+                out = stages.weld.welded_forest(forests[(7 * i + k) % len(forests)], groups, vertices // 2)
+                assert out.order.size == vertices // 2
+        except Exception as exc:  # noqa: BLE001  (any failure of a thread is the test's)
+            failures.append(repr(exc)[:80])
+    try:
+        threads = [threading.Thread(target=work, args=(k,)) for k in range(8)]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join()
+    finally:
+        sys.setswitchinterval(saved)
+    assert failures == []
