@@ -255,3 +255,134 @@ def test_copies_are_found_by_their_values_not_a_shared_lattice_point():
     assert with_lattice is not None and int((with_lattice != 0).sum()) > 300
     fine = np.round(values * 1e4).astype(np.int32)
     assert int((weld_codes(fine, list(values)) != 0).sum()) == 100
+
+
+def _rewritten(src, out, change):
+    """``src`` copied to ``out`` with its first chunk's (metadata, {stream name: bytes})
+    through ``change`` (a clean file: index and checksums right)."""
+    import copy
+    from pipeline.chunk import pack_streams, unpack_streams
+    from pipeline.container import ContainerWriter
+    with ContainerFile(str(src)) as f:
+        extra = {k: v for k, v in f.index_meta.items() if k != "records"}
+        rows = [(r.kind, r.meta, f.body(r), e) for r, e in zip(f.records, f.index_meta["records"])]
+        header = f.header
+    with open(out, "wb") as fh:
+        writer, done = ContainerWriter(fh, header), False
+        for kind, meta, body, entry in rows:
+            if kind == KIND_CHUNK and not done:
+                names = [s["name"] for s in meta["streams"]]
+                meta, streams = change(copy.deepcopy(meta), dict(zip(names, unpack_streams(body, len(names)))))
+                body, done = pack_streams([streams[s["name"]] for s in meta["streams"]]), True
+            writer.append(kind, meta, body, {k: v for k, v in entry.items() if k not in ("kind", "offset", "length")})
+        writer.finish(extra)
+
+
+def _with_welds(codes_of_welds, codecs=None):
+    """A change for ``_rewritten``: the welds stream replaced by ``codes_of_welds(codes)``
+    (through ``codecs``, default its own chain)."""
+    from pipeline.chain import ChainContext, encode_stream
+    from stages.entropy import ZstdResidualCodec
+
+    def change(meta, streams):
+        d = next(s for s in meta["streams"] if s["name"] == "welds")
+        codes = codes_of_welds(ZstdResidualCodec(19).decode(streams["welds"], None, tuple(d["shape"])).copy())
+        d["shape"], d["codecs"] = list(codes.shape), codecs or d["codecs"]
+        streams["welds"] = encode_stream(d["codecs"], codes, ChainContext())
+        return meta, streams
+    return change
+
+
+GOLDEN_SPLIT = __import__("os").path.join(__import__("os").path.dirname(__file__), "golden", "v1.4", "weld-split.animz")
+
+
+def _refused_by_the_cli(path, tmp_path):
+    import subprocess
+    import sys
+    cli = [sys.executable, "-m", "pipeline.cli"]
+    for args in (["frame", str(path), "2", "-o", str(tmp_path / "f.npy")], ["decode", str(path), "-o", str(tmp_path / "o.usdc")]):
+        done = subprocess.run(cli + args, capture_output=True, text=True)
+        assert done.returncode == 1 and done.stderr.startswith("animz: error: ") and done.stderr.count("\n") == 1, \
+            done.stderr
+        assert "internal error" not in done.stderr
+    return done.stderr
+
+
+@pytest.mark.parametrize("cut", [1, 7])
+def test_a_welds_stream_shorter_than_the_mesh_is_refused(tmp_path, cut):
+    """A welds stream (and its shape) of fewer entries than the chunk's vertices: one line,
+    not an IndexError while the welded forest is built."""
+    bad = tmp_path / "short.animz"
+    _rewritten(GOLDEN_SPLIT, bad, _with_welds(lambda codes: codes[:-cut]))
+    from stages.errors import FormatError
+    with pytest.raises(FormatError, match="welds"):
+        _frames(bad)
+    _refused_by_the_cli(bad, tmp_path)
+
+
+def test_a_welds_stream_of_floats_is_refused(tmp_path):
+    """The welds stream holds integers: one stored as float32 (1.25 would truncate to a group
+    one back) is refused, not read as the integers it rounds to."""
+    def fractional(codes):
+        out = codes.astype("<f4")
+        out[codes > 0] += 0.25
+        return out
+    bad = tmp_path / "floats.animz"
+    _rewritten(GOLDEN_SPLIT, bad, _with_welds(fractional, [{"id": "animz.bytes.raw", "dtype": "<f4"}]))
+    from stages.errors import FormatError
+    with pytest.raises(FormatError, match="welds"):
+        _frames(bad)
+    _refused_by_the_cli(bad, tmp_path)
+
+
+@pytest.mark.parametrize("shape", [[5], [144, 2]])
+def test_labels_of_a_welded_chunk_not_one_per_welded_vertex_are_refused(tmp_path, shape):
+    """The viewer's segment colours of a welded affine chunk whose labels stream is not (U):
+    the chunk is reported damaged (FormatError), not an IndexError expanding the labels."""
+    import os
+    from pipeline.chain import ChainContext, encode_stream
+    from stages.entropy import ZstdResidualCodec
+    from stages.errors import FormatError
+
+    def change(meta, streams):
+        d = next(s for s in meta["streams"] if s["name"] == "labels")
+        labels = ZstdResidualCodec(19).decode(streams["labels"], None, tuple(d["shape"]))
+        labels = labels[:int(np.prod(shape))].reshape(shape)
+        d["shape"], streams["labels"] = list(shape), encode_stream(d["codecs"], labels, ChainContext())
+        return meta, streams
+    bad = tmp_path / "labels.animz"
+    _rewritten(os.path.join(os.path.dirname(__file__), "golden", "v1.4", "weld-affine-mean.animz"), bad, change)
+    reader = Reader(str(bad))
+    with pytest.raises(FormatError, match="labels"):
+        reader.segment_labels(reader.chunks()[0])
+
+
+def test_welded_forests_are_shared_safely_between_threads():
+    """The welded-forest cache is one per process: threads (a Dask worker's, a server's
+    readers) that build and evict forests at once must not fail on each other's eviction
+    (a KeyError between a hit and its move to the end, before the lock)."""
+    import sys
+    import threading
+    from stages.intra import forest_from_faces
+    saved = sys.getswitchinterval()
+    sys.setswitchinterval(1e-6)  # switch threads often: the race shows within a second
+    vertices = 30
+    forests = [forest_from_faces(np.full(vertices // 3, 3), np.arange(vertices), vertices) for _ in range(12)]
+    groups, failures = np.arange(vertices) // 2, []
+
+    def work(k):
+        try:
+            for i in range(8000):
+                out = stages.weld.welded_forest(forests[(7 * i + k) % len(forests)], groups, vertices // 2)
+                assert out.order.size == vertices // 2
+        except Exception as exc:  # noqa: BLE001  (any failure of a thread is the test's)
+            failures.append(repr(exc)[:80])
+    try:
+        threads = [threading.Thread(target=work, args=(k,)) for k in range(8)]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join()
+    finally:
+        sys.setswitchinterval(saved)
+    assert failures == []
