@@ -121,7 +121,7 @@ def _output_path(path: str, suffixes: tuple) -> str:
                    "its own record, its time-sampled arrays compressed in the layer's own time; decode "
                    "writes the layer tree back. Default: one flattened, self-contained layer.")
 @click.option("--workers", default=1, show_default=True, type=click.IntRange(1, 256),
-              help="Processes coding chunks in parallel; the output is byte-identical for any number.")
+              help="Threads coding chunks in parallel; the output is byte-identical for any number.")
 @click.option("--scheduler", metavar="ADDRESS",
               help="Code the chunks on a Dask cluster (tcp://host:8786); same bytes as locally.")
 @click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON.")

@@ -6,7 +6,7 @@ import math
 import os
 import time as _time
 from collections import deque
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -458,7 +458,7 @@ def _tolerance_and_frames(options: EncodeOptions, frames) -> tuple:
 
 
 class OrderedSink:
-    """Writes records in stream order while chunks are coded by a pool of worker processes.
+    """Writes records in stream order while chunks are coded by a pool of worker threads.
 
     Chunk coding is a pure function of its frames and options, so the file is byte-identical
     whatever the number of workers; at most ``workers`` chunks are in flight (bounded memory).
@@ -477,7 +477,10 @@ class OrderedSink:
             workers = max(workers, sum(self.client.nthreads().values()))
             self.pool = self.client
         else:
-            self.pool = ProcessPoolExecutor(max_workers=workers) if workers > 1 else None
+            # threads, not processes: the C kernels and zstd release the GIL, and a chunk's frames
+            # need not be pickled to another process, which cost the fast effort more than coding
+            # them (the crowd: 2 worker processes 0.67x one, 2 threads 1.33x; default effort the same)
+            self.pool = ThreadPoolExecutor(max_workers=workers) if workers > 1 else None
         self.limit = max(workers, 1)
 
     def __enter__(self):
