@@ -28,7 +28,7 @@ from stages.quantize import max_abs_finite
 from stages.quaternion import QuaternionQuantizer, bits_for_rotation, rotation_angle
 from stages.spatial import SpatialPredictor
 from stages.temporal import TemporalPredictor
-from stages.weld import weld_codes, weld_groups, welded_forest
+from stages.weld import weld, weld_codes
 
 POINT_LIKE = ("position", "vector")
 _VECTOR_QUANTIZERS = (OctahedralQuantizer, QuaternionQuantizer)
@@ -233,9 +233,7 @@ def _welded_plan(lattice: np.ndarray, values: np.ndarray, forest: SpanningForest
     welds = weld_codes(lattice, values)
     if welds is None:
         return None
-    firsts = np.flatnonzero(welds == 0)
-    inner = welded_forest(forest, weld_groups(welds, lattice.shape[1], firsts.size), firsts.size)
-    lattice = np.ascontiguousarray(lattice[:, firsts])
+    lattice, inner = weld(lattice, forest, welds)
     size, *plan = _ranked_plan(lattice, inner)
     cost = size + len(ZstdResidualCodec(SEARCH_LEVEL).encode(welds)) + WELD_META_BYTES
     return (welds, inner, lattice, plan) if cost < unwelded else None

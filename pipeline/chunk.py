@@ -32,7 +32,7 @@ from stages.layout import AXES, VERTEX_ORDERS, ResidualLayout
 from stages.quantize import Float32BitsQuantizer, UniformQuantizer, max_abs_finite, step_for_tolerance
 from stages.spatial import MODES as SPATIAL_MODES, SpatialPredictor
 from stages.temporal import TemporalPredictor, residual_cost
-from stages.weld import WeldCodec, weld_codes, weld_groups, welded_forest
+from stages.weld import WeldCodec, weld, weld_codes
 
 _LEN = struct.Struct("<I")
 SEARCH_LEVEL = 3
@@ -504,9 +504,7 @@ def encode_chunk(points, forest: SpanningForest, tolerance: float | None,
     del points
     entropy = ZstdResidualCodec(zstd_level)
     if welds is not None:
-        firsts = np.flatnonzero(welds == 0)
-        forest = welded_forest(forest, weld_groups(welds, vertices, firsts.size), firsts.size)
-        lattice = np.ascontiguousarray(lattice[:, firsts])
+        lattice, forest = weld(lattice, forest, welds)
     inner = int(lattice.shape[1])  # the vertices the streams code
     if lattice.shape[0] > 1 and vertices:
         plan = _fast_plan(lattice, forest, predictors, entropy) if effort == "fast" else \
@@ -591,11 +589,7 @@ def decode_chunk_stream(meta: dict, body: bytes, forest: SpanningForest, name: s
     value = ctx.stream(name)
     weld = next((c for c in points["codecs"] if c.get("id") == WeldCodec.codec_id), None)
     if weld is not None and name == "labels":  # per welded vertex: each vertex gets its group's
-        codec = WeldCodec.from_config(weld)
-        if np.asarray(value).shape != (codec.vertices,):
-            raise FormatError(f"labels stream of shape {list(np.asarray(value).shape)} does not fit "
-                              f"{codec.vertices} welded vertices")
-        value = value[codec.groups(ctx)]
+        value = WeldCodec.from_config(weld).per_vertex(value, ctx, name)
     return value
 
 

@@ -1090,74 +1090,72 @@ int animz_forest_from_stream(const int64_t *values, int64_t levels, int64_t vert
 /* Bumped whenever a kernel's signature or meaning changes; the loader refuses a stale build. */
 int animz_native_version(void) { return 18; }
 
-/* first_equal_rows: a multiply-xorshift hash of each row's 8-byte words (FNV-1a for the bytes
- * after them) picks a slot of an open-addressing table of
- * at least 2 x count slots (linear probing); a slot holds row + 1 of the first row of its bytes. */
-int64_t animz_first_equal_rows(const uint8_t *rows, int64_t count, int64_t row_bytes, int64_t *first) {
-    int64_t size = 16;
-    while (size < 2 * count) size <<= 1;
-    int64_t *slots = calloc((size_t)size, sizeof(int64_t));
-    if (!slots) return ANIMZ_E_NOMEM;
-    int64_t repeats = 0;
-    for (int64_t i = 0; i < count; i++) {
-        const uint8_t *row = rows + i * row_bytes;
-        uint64_t h = 1469598103934665603ULL, w;
-        int64_t b = 0;
-        for (; b + 8 <= row_bytes; b += 8) {  /* 8 bytes a step: trajectories are hundreds long */
-            memcpy(&w, row + b, 8);
-            h = (h ^ w) * 0x9E3779B97F4A7C15ULL;
-            h ^= h >> 29;
-        }
-        for (; b < row_bytes; b++) h = (h ^ row[b]) * 1099511628211ULL;
-        int64_t s = (int64_t)(h & (uint64_t)(size - 1));
-        for (;;) {
-            int64_t held = slots[s];
-            if (held == 0) { slots[s] = i + 1; first[i] = i; break; }
-            if (memcmp(rows + (held - 1) * row_bytes, row, (size_t)row_bytes) == 0) {
-                first[i] = held - 1; repeats++; break;
-            }
-            s = (s + 1) & (size - 1);
-        }
+/* The hash of `bytes` bytes chained onto `h`: 8-byte words by multiply-xorshift, the bytes
+ * after them by FNV-1a (rows, and a trajectory frame after frame). */
+static uint64_t chain_hash(uint64_t h, const uint8_t *data, int64_t bytes) {
+    uint64_t w;
+    int64_t b = 0;
+    for (; b + 8 <= bytes; b += 8) {
+        memcpy(&w, data + b, 8);
+        h = (h ^ w) * 0x9E3779B97F4A7C15ULL;
+        h ^= h >> 29;
     }
-    free(slots);
-    return repeats;
+    for (; b < bytes; b++) h = (h ^ data[b]) * 1099511628211ULL;
+    return h;
 }
 
-/* first_equal_columns: first_equal_rows over the trajectories of `candidates`, read in place
- * from the frame-major lattice (no gathered copy): each candidate's hash runs over its row of
- * every frame, equality compares those rows frame by frame. */
-int64_t animz_first_equal_columns(const uint8_t *lattice, int64_t frames, int64_t vertices, int64_t row_bytes,
-                                  const int64_t *candidates, int64_t count, int64_t *first) {
+/* Item i's bytes: `frames` pieces of `piece` bytes, `stride` apart, from base + offsets[i]. */
+typedef struct { const uint8_t *base; const int64_t *offsets; int64_t frames, piece, stride; } items_t;
+
+static int same_items(const items_t *it, int64_t a, int64_t b) {
+    const uint8_t *x = it->base + it->offsets[a], *y = it->base + it->offsets[b];
+    for (int64_t f = 0; f < it->frames; f++)
+        if (memcmp(x + f * it->stride, y + f * it->stride, (size_t)it->piece) != 0) return 0;
+    return 1;
+}
+
+/* first[i] = the first item equal to item i, through an open-addressing table of at least
+ * 2 x count slots (linear probing; a slot holds item + 1); returns the repeats or NOMEM. */
+static int64_t first_equal_items(const items_t *it, int64_t count, int64_t *first) {
     int64_t size = 16;
     while (size < 2 * count) size <<= 1;
     int64_t *slots = calloc((size_t)size, sizeof(int64_t));
     uint64_t *hashes = malloc(sizeof(uint64_t) * (size_t)(count > 0 ? count : 1));
     if (!slots || !hashes) { free(slots); free(hashes); return ANIMZ_E_NOMEM; }
-    const int64_t frame_bytes = vertices * row_bytes;
     for (int64_t i = 0; i < count; i++) hashes[i] = 1469598103934665603ULL;
-    for (int64_t f = 0; f < frames; f++) {  /* frame-major: the lattice is read in its order */
-        const uint8_t *frame = lattice + f * frame_bytes;
-        for (int64_t i = 0; i < count; i++) {
-            const uint8_t *row = frame + candidates[i] * row_bytes;
-            uint64_t h = hashes[i];
-            for (int64_t b = 0; b < row_bytes; b++) h = (h ^ row[b]) * 1099511628211ULL;
-            hashes[i] = h;
-        }
-    }
+    for (int64_t f = 0; f < it->frames; f++)  /* frame by frame: a lattice is read in its order */
+        for (int64_t i = 0; i < count; i++)
+            hashes[i] = chain_hash(hashes[i], it->base + it->offsets[i] + f * it->stride, it->piece);
     int64_t repeats = 0;
     for (int64_t i = 0; i < count; i++) {
-        int64_t s = (int64_t)(hashes[i] & (uint64_t)(size - 1));
-        for (;;) {
+        for (int64_t s = (int64_t)(hashes[i] & (uint64_t)(size - 1));; s = (s + 1) & (size - 1)) {
             int64_t held = slots[s];
             if (held == 0) { slots[s] = i + 1; first[i] = i; break; }
-            const uint8_t *a = lattice + candidates[held - 1] * row_bytes, *c = lattice + candidates[i] * row_bytes;
-            int64_t f = 0;
-            while (f < frames && memcmp(a + f * frame_bytes, c + f * frame_bytes, (size_t)row_bytes) == 0) f++;
-            if (f == frames) { first[i] = held - 1; repeats++; break; }
-            s = (s + 1) & (size - 1);
+            if (same_items(it, held - 1, i)) { first[i] = held - 1; repeats++; break; }
         }
     }
     free(slots);
     free(hashes);
     return repeats;
+}
+
+int64_t animz_first_equal_rows(const uint8_t *rows, int64_t count, int64_t row_bytes, int64_t *first) {
+    int64_t *offsets = malloc(sizeof(int64_t) * (size_t)(count > 0 ? count : 1));
+    if (!offsets) return ANIMZ_E_NOMEM;
+    for (int64_t i = 0; i < count; i++) offsets[i] = i * row_bytes;
+    items_t it = {rows, offsets, 1, row_bytes, 0};
+    int64_t out = first_equal_items(&it, count, first);
+    free(offsets);
+    return out;
+}
+
+int64_t animz_first_equal_columns(const uint8_t *lattice, int64_t frames, int64_t vertices, int64_t row_bytes,
+                                  const int64_t *candidates, int64_t count, int64_t *first) {
+    int64_t *offsets = malloc(sizeof(int64_t) * (size_t)(count > 0 ? count : 1));
+    if (!offsets) return ANIMZ_E_NOMEM;
+    for (int64_t i = 0; i < count; i++) offsets[i] = candidates[i] * row_bytes;
+    items_t it = {lattice, offsets, frames, row_bytes, vertices * row_bytes};
+    int64_t out = first_equal_items(&it, count, first);
+    free(offsets);
+    return out;
 }

@@ -118,16 +118,18 @@ def weld_groups(codes: np.ndarray, vertices: int, welded: int) -> np.ndarray:
     return groups
 
 
-@dataclass
-class _Cache:
-    """The last welded forests built (a file's chunks mostly share one map); ``lock``: one
-    process-wide cache, read and evicted by threads at once (a Dask worker's, a server's)."""
-    entries: collections.OrderedDict
-    lock: threading.Lock
-
-
-_FORESTS = _Cache(collections.OrderedDict(), threading.Lock())
+# The last welded forests built (a file's chunks mostly share one map), read and evicted by
+# threads at once (encode workers, a Dask worker's, a server's): under the lock.
+_FORESTS, _FORESTS_LOCK = collections.OrderedDict(), threading.Lock()
 CACHED_FORESTS = 8
+
+
+def weld(lattice: np.ndarray, forest, codes: np.ndarray) -> tuple:
+    """(the lattice of the groups' first vertices, the welded mesh's forest): what the codecs
+    after ``animz.weld`` code, from the ``welds`` ``codes`` of ``weld_codes``."""
+    firsts = np.flatnonzero(codes == 0)
+    return (np.ascontiguousarray(lattice[:, firsts]),
+            welded_forest(forest, weld_groups(codes, lattice.shape[1], firsts.size), firsts.size))
 
 
 def welded_forest(forest, groups: np.ndarray, welded: int):
@@ -136,17 +138,17 @@ def welded_forest(forest, groups: np.ndarray, welded: int):
     if groups.size != forest.order.size:  # a welds stream's own shape is not the mesh's
         raise FormatError(f"welds stream maps {groups.size} vertices, the mesh has {forest.order.size}")
     key = (id(forest), groups.tobytes())
-    with _FORESTS.lock:
-        hit = _FORESTS.entries.get(key)
+    with _FORESTS_LOCK:
+        hit = _FORESTS.get(key)
         if hit is not None and hit[0] is forest:
-            _FORESTS.entries.move_to_end(key)
+            _FORESTS.move_to_end(key)
             return hit[1]
     counts, indices = _faces(forest)
     out = forest_from_faces(counts, groups[indices], welded)  # built unlocked: threads may build one twice
-    with _FORESTS.lock:
-        _FORESTS.entries[key] = (forest, out)
-        while len(_FORESTS.entries) > CACHED_FORESTS:
-            _FORESTS.entries.popitem(last=False)
+    with _FORESTS_LOCK:
+        _FORESTS[key] = (forest, out)
+        while len(_FORESTS) > CACHED_FORESTS:
+            _FORESTS.popitem(last=False)
     return out
 
 
@@ -198,6 +200,14 @@ class WeldCodec(Codec):
         value = np.asarray(value)
         frames = shape is None or value.ndim == len(shape)  # else one frame of them
         return np.take(value, groups, axis=1 if frames else 0)
+
+    def per_vertex(self, values, ctx, name: str) -> np.ndarray:
+        """Side stream ``name`` of one value per welded vertex (segment labels), one per vertex."""
+        values = np.asarray(values)
+        if values.shape != (self.vertices,):
+            raise FormatError(f"{name} stream of shape {list(values.shape)} does not fit "
+                              f"{self.vertices} welded vertices")
+        return values[self.groups(ctx)]
 
     def inner_context(self, ctx):
         """``ctx`` with the welded mesh's forest: what the codecs after this one code on."""
