@@ -207,7 +207,7 @@ def _length_error(original, decoded) -> float:
 def _verify_points(reader, src, prefix: str, out: dict) -> None:
     import numpy as np
 
-    from pipeline.encoder import spans
+    from pipeline.encoder import EncodeOptions, spans
 
     path, mode = reader.path, reader.header["mode"]
     for info in src.tracks:
@@ -221,8 +221,7 @@ def _verify_points(reader, src, prefix: str, out: dict) -> None:
         for frame in src.frames(info.path):
             extra.discard(frame.time)
             if tolerance is None and "relative_tolerance" in mode and spans(frame.points):  # as the encoder
-                span = np.ptp(frame.points.astype(np.float64), axis=0)
-                tolerance = mode["relative_tolerance"] * float(np.linalg.norm(span))
+                tolerance = EncodeOptions(relative_tolerance=mode["relative_tolerance"]).tolerance_for(frame.points)
             if frame.time not in times:
                 out["violations"].append(f"{name}: frame {frame.time:g} missing")
                 continue

@@ -106,8 +106,7 @@ def write_layer_tree(reader, out_path: str, progress=None) -> int:
             files = []
             for name in names:
                 rel = root_name if name == names[0] else name
-                target = os.path.join(tmp, *rel.split("/"))
-                os.makedirs(os.path.dirname(target), exist_ok=True)
+                target = os.path.join(tmp, *rel.split("/"))  # write_decoded_stage makes its folder
                 try:
                     written += write_decoded_stage(LayerView(reader, name), target, progress=progress)
                 except OSError as exc:   # about the layer's place, not our temporary folder

@@ -14,7 +14,6 @@ import hashlib
 import os
 import re
 import struct
-import tempfile
 import zipfile
 
 from pipeline.atomic import read_error
@@ -65,17 +64,12 @@ def packaged_files(stage) -> list:
 def carried_files(stage, static) -> list:
     """(asset record metadata, bytes) of the files ``stage`` uses that are no layers: those of its
     packages (``packaged_files``), then the loose files the asset paths of its stored layer
-    ``static`` name (a decode to .usdz reports those that are missing). ``static``: the layer
-    (the encoder's, once exported: not reopened from its bytes) or its usdc bytes."""
+    ``static`` (the Sdf layer, once exported) name (a decode to .usdz reports those that are
+    missing)."""
     from pxr import Ar
 
-    from pipeline.usdio import open_static_layer
     packaged = packaged_files(stage)
-    if isinstance(static, (bytes, bytearray)):
-        with tempfile.TemporaryDirectory(prefix="animz-") as tmp:
-            paths = loose_asset_paths(open_static_layer(static, tmp))
-    else:
-        paths = loose_asset_paths(static)
+    paths = loose_asset_paths(static)
     root = Ar.SplitPackageRelativePathOuter(stage.GetRootLayer().realPath)[0]
     folder = os.path.dirname(os.path.realpath(root)) if root else None
     return packaged + loose_files(paths, folder, {meta["name"] for meta, _ in packaged})[0]
