@@ -4,7 +4,8 @@ Encode: float32 frames --quantise--> int64 lattice --intra (frame 0) / temporal 
 delta, velocity or per-segment affine) --spatial--> residuals --layout--> stream order
 --entropy--> streams (inter, key; labels and params for affine chunks), each described in the
 metadata by its codec chain. The encoder ranks the (temporal, spatial, layout) choices by
-trials at a fast zstd level (sampled ones first) and keeps the smallest. Decoding is the runner's (``pipeline/chain.py``) on the
+trials at a fast zstd level (sampled ones first) and keeps the smallest, over the nearest lattice
+points or, within the bound, the ones its predictors guess (``pipeline/rdo.py``). Decoding is the runner's (``pipeline/chain.py``) on the
 chunk's first stream, whatever the chains are, for files of format 1.0 and 1.1 alike.
 """
 from __future__ import annotations
@@ -22,6 +23,7 @@ from pipeline.choices import PREDICTORS
 from pipeline.chunkmeta import config_bytes, meta_bytes
 from pipeline.metrics import vertex_errors
 from pipeline.plancost import sampled_size
+from pipeline.rdo import choose_lattice, members_of
 from pipeline.streams import chunk_descriptors
 from stages import native
 from stages.affine_predict import AffinePredictor
@@ -32,7 +34,7 @@ from stages.layout import AXES, VERTEX_ORDERS, ResidualLayout
 from stages.quantize import Float32BitsQuantizer, UniformQuantizer, max_abs_finite, step_for_tolerance
 from stages.spatial import MODES as SPATIAL_MODES, SpatialPredictor
 from stages.temporal import TemporalPredictor, residual_cost
-from stages.weld import WeldCodec, weld, weld_codes
+from stages.weld import WeldCodec, weld, weld_codes, weld_groups
 
 _LEN = struct.Struct("<I")
 SEARCH_LEVEL = 3
@@ -147,6 +149,7 @@ class Plan:
     entropy: object = None           # the inter stream's entropy codec, when the plan chose it
     rival: object = None             # the search's best plan under bit planes, when another one
     packed: bytes = None             # ``payload`` through ``entropy``, when the fast probe measured it (whole)
+    error: tuple = None              # (max, summed squared) error of its lattice, when not the nearest points'
 
 
 class _InterCoder:
@@ -493,18 +496,23 @@ def encode_chunk(points, forest: SpanningForest, tolerance: float | None,
     bytes; tests compare the two).
 
     Peak memory is the lattice and a few payloads while planning, then the finalists' payloads
-    (one, or two with a bit-plane rival) and the zstd context: the points are dropped once
-    quantised (pass them as the only reference to release them) and the lattice before the
-    final compression."""
+    (one, or two with a bit-plane rival, each beside its payload over the chosen lattice where
+    trials do not tell them apart) and the zstd context: the points are dropped (pass them as
+    the only reference to release them) once quantised by the fast effort and lossless coding,
+    once the lattice points are chosen (``pipeline/rdo.py``) otherwise, and the lattice before
+    the final compression."""
     points = _as_frames(points)
     quantizer, lattice = quantize_points(points, tolerance, narrow)
     max_err, sum_sq = _measure(quantizer, lattice, points, tolerance)
     count, vertices = int(lattice.shape[0]), int(lattice.shape[1])
     welds = weld_codes(lattice, points)  # copies of one trajectory (split seams, soups): coded once
-    del points
+    choosing = effort != "fast" and tolerance is not None and count > 1 and vertices > 0
+    points = points if choosing else None  # read again only to choose the lattice points (pipeline/rdo.py)
     entropy = ZstdResidualCodec(zstd_level)
+    groups = None
     if welds is not None:
         lattice, forest = weld(lattice, forest, welds)
+        groups = weld_groups(welds, vertices, int(lattice.shape[1]))
     inner = int(lattice.shape[1])  # the vertices the streams code
     if lattice.shape[0] > 1 and vertices:
         plan = _fast_plan(lattice, forest, predictors, entropy) if effort == "fast" else \
@@ -512,26 +520,71 @@ def encode_chunk(points, forest: SpanningForest, tolerance: float | None,
     else:
         plan = Plan(TemporalPredictor(1), SpatialPredictor("none"), ResidualLayout(), None, {}, {})
     finalists = [plan] + ([plan.rival] if plan.rival is not None else [])
-    keys = {p.layout: None for p in finalists}  # the key's chain lists the layout
+    # each finalist stored as the planes that ranked it (byte planes' plan alone: the smaller of
+    # byte and bit planes), the smaller chunk kept: as many zstd 19 passes as one plan takes
+    codings = [plan.entropy] if len(finalists) == 1 else [entropy, ZstdBitPlanesCodec(entropy.level)]
+    stored = list(zip(finalists, codings))
+    if choosing:
+        stored = _with_chosen_lattices(stored, points, lattice, quantizer, tolerance, forest, groups, entropy)
+    del points
+    keys = {p.layout: None for p, _ in stored}  # the key's chain lists the layout
     for layout in keys:
         keys[layout] = _smallest_key(_wide(lattice[0]), forest, layout, entropy)
     del lattice
-    for p in finalists:
+    for p, _ in stored:
         p.coder = p.rival = None  # they hold the lattice (and an affine plan's residuals)
     if count == 1:  # a keyframe alone: one stream, its points through the key's chain
         key_chain, key = keys[plan.layout]
         meta = {"count": 1, "vertices": vertices,
                 "streams": [{"name": "key", "shape": [1, vertices, 3], "codecs": [quantizer.get_config(), *key_chain]}]}
         return EncodedChunk(meta=meta, body=pack_streams([key]), max_error=max_err, sum_sq_error=sum_sq)
-    # each finalist stored as the planes that ranked it (byte planes' plan alone: the smaller of
-    # byte and bit planes), the smaller chunk kept: as many zstd 19 passes as one plan takes
-    chosen = [plan.entropy] if len(finalists) == 1 else [entropy, ZstdBitPlanesCodec(entropy.level)]
-    coded = [_bounded_chunk(p, keys[p.layout], c, count, inner, quantizer, forest, entropy, effort)
-             for p, c in zip(finalists, chosen)]
-    meta, body = min(coded, key=lambda mb: len(mb[1]) + meta_bytes(mb[0]))  # an affine one's segmenter too
+    coded = [(p.error, _bounded_chunk(p, keys[p.layout], c, count, inner, quantizer, forest, entropy, effort))
+             for p, c in stored]
+    error, (meta, body) = min(coded, key=lambda e_mb: len(e_mb[1][1]) + meta_bytes(e_mb[1][0]))  # an affine one's segmenter too
+    if error is not None:
+        max_err, sum_sq = error
     if welds is not None:
         meta, body = welded_chunk(meta, body, welds, entropy)
     return EncodedChunk(meta=meta, body=body, max_error=max_err, sum_sq_error=sum_sq)
+
+
+# A finalist's payload over the chosen lattice (pipeline/rdo.py) replaces its payload over the
+# nearest points where whole trials at the search level put it this much smaller in each
+# coding it is stored as, is dropped where they put it this much larger, and is stored beside
+# it otherwise (zstd 19 finds byte repeats in the nearest points' residuals that level 3 misses:
+# chicken at 1e-2 has chunks 2.4% apart at level 19 that level 3 puts 25% apart the other way).
+CHOSEN_MARGIN = 0.03
+
+
+def _with_chosen_lattices(stored: list, points, lattice, quantizer, tolerance: float, forest, groups,
+                          entropy) -> list:
+    """``stored`` ((plan, coding) pairs; coding None: the smaller of byte and bit planes) with
+    each lattice predictor's plan over the lattice its predictors guess, beside or instead of
+    it as trials say (``CHOSEN_MARGIN``). ``groups``: each point's lattice row in a welded chunk."""
+    out = []
+    members = None if groups is None else members_of(int(lattice.shape[1]), groups)
+    for plan, coding in stored:
+        if not isinstance(plan.temporal, TemporalPredictor):  # affine: its own residuals
+            out.append((plan, coding))
+            continue
+        chosen = choose_lattice(points, lattice, quantizer.step, tolerance, forest, plan.temporal.order,
+                                plan.spatial.mode, members)
+        twin = dataclasses.replace(plan, coder=None, rival=None, packed=None,
+                                   payload=_InterCoder(chosen, forest, plan.temporal, plan.spatial).payload(plan.layout),
+                                   error=_measure(quantizer, chosen if groups is None else np.take(chosen, groups, axis=1),
+                                                  points, tolerance))
+        del chosen
+        trials = entropy_codecs(ZstdResidualCodec(SEARCH_LEVEL)) if coding is None else \
+            (dataclasses.replace(coding, level=SEARCH_LEVEL),)
+        near = [len(c.compress(plan.payload)) for c in trials]
+        mine = [len(c.compress(twin.payload)) for c in trials]
+        if all(m < n * (1 - CHOSEN_MARGIN) for m, n in zip(mine, near)):
+            out.append((twin, coding))
+        elif all(n < m * (1 - CHOSEN_MARGIN) for m, n in zip(mine, near)):
+            out.append((plan, coding))
+        else:
+            out += [(plan, coding), (twin, coding)]
+    return out
 
 
 def welded_chunk(meta: dict, body: bytes, welds: np.ndarray, entropy) -> tuple:

@@ -1088,7 +1088,7 @@ int animz_forest_from_stream(const int64_t *values, int64_t levels, int64_t vert
 }
 
 /* Bumped whenever a kernel's signature or meaning changes; the loader refuses a stale build. */
-int animz_native_version(void) { return 18; }
+int animz_native_version(void) { return 19; }
 
 /* The hash of `bytes` bytes chained onto `h`: 8-byte words by multiply-xorshift, the bytes
  * after them by FNV-1a (rows, and a trajectory frame after frame). */
@@ -1158,4 +1158,85 @@ int64_t animz_first_equal_columns(const uint8_t *lattice, int64_t frames, int64_
     int64_t out = first_equal_items(&it, count, first);
     free(offsets);
     return out;
+}
+
+/* Bound-keeping lattice choice (pipeline/rdo.py is the reference). Each axis offers the
+ * nearest lattice value n and its neighbour o on the side of the point; of the 8 corners so
+ * formed, the candidates are those whose float32 decoding is within the bound (e2 <= limit_sq)
+ * for every member point of the row, and the nearest corner (index 0) always. Frame by
+ * frame, rows in forest order, the corner with the least L1 distance to the row's prediction
+ * is kept (ties: the smaller worst e2, then the lower corner index), so that the residuals
+ * of (temporal_order, spatial) are small. Frame 0 is kept as it is. */
+static void corner_errors(const float *const *frames, int64_t t, int64_t row, const int64_t *member_ptr,
+                          const int64_t *members, double step, const int64_t *n, const int64_t *o, double *e2) {
+    for (int c = 0; c < 8; c++) e2[c] = 0.0;
+    for (int64_t m = member_ptr[row]; m < member_ptr[row + 1]; m++) {
+        const float *x = frames[t] + 3 * members[m];
+        double dn[3], dd[3];
+        for (int a = 0; a < 3; a++) {
+            double xn = (double)(float)((double)n[a] * step) - (double)x[a];
+            double xo = (double)(float)((double)o[a] * step) - (double)x[a];
+            dn[a] = xn * xn;
+            dd[a] = xo * xo;
+        }
+        for (int c = 0; c < 8; c++) {
+            double s = (c & 1 ? dd[0] : dn[0]) + (c & 2 ? dd[1] : dn[1]);
+            s = s + (c & 4 ? dd[2] : dn[2]);
+            e2[c] = s > e2[c] ? s : e2[c];
+        }
+    }
+}
+
+int animz_choose_lattice(const float *const *frames, int64_t count, int64_t rows, double step, double limit_sq,
+                         const int64_t *member_ptr, const int64_t *members, const int64_t *order, int32_t spatial,
+                         const int64_t *parent, const int64_t *nb_ptr, const int64_t *nb_idx,
+                         int32_t temporal_order, void *lattice, int32_t narrow) {
+    int64_t *res = malloc(sizeof(int64_t) * (size_t)(3 * (rows > 0 ? rows : 1)));
+    if (!res) return ANIMZ_E_NOMEM;
+    int64_t n3 = 3 * rows;
+    for (int64_t t = 1; t < count; t++) {
+        int64_t now = t * n3, prev = now - n3, back = prev - n3;
+        for (int64_t k = 0; k < rows; k++) {
+            int64_t v = order[k], tp[3], sp[3] = {0, 0, 0}, n[3], o[3];
+            const float *x = frames[t] + 3 * members[member_ptr[v]];
+            for (int a = 0; a < 3; a++) {
+                int64_t p1 = lattice_at(lattice, narrow, prev + 3 * v + a);
+                tp[a] = temporal_order == 2 && t >= 2 ? 2 * p1 - lattice_at(lattice, narrow, back + 3 * v + a) : p1;
+                n[a] = lattice_at(lattice, narrow, now + 3 * v + a);
+                o[a] = (double)x[a] / step >= (double)n[a] ? n[a] + 1 : n[a] - 1;
+            }
+            if (spatial == 1 && parent[v] >= 0) {
+                for (int a = 0; a < 3; a++) sp[a] = res[3 * parent[v] + a];
+            } else if (spatial == 2 && nb_ptr[v + 1] > nb_ptr[v]) {
+                int64_t c = nb_ptr[v + 1] - nb_ptr[v], s[3] = {0, 0, 0};
+                for (int64_t j = nb_ptr[v]; j < nb_ptr[v + 1]; j++)
+                    for (int a = 0; a < 3; a++) s[a] += res[3 * nb_idx[j] + a];
+                for (int a = 0; a < 3; a++) sp[a] = floor_div(s[a] + c / 2, c);
+            }
+            double e2[8];
+            corner_errors(frames, t, v, member_ptr, members, step, n, o, e2);
+            int best = 0;
+            int64_t best_l1 = -1;
+            for (int c = 0; c < 8; c++) {
+                if (c && !(e2[c] <= limit_sq)) continue;
+                int64_t l1 = 0;
+                for (int a = 0; a < 3; a++) {
+                    int64_t d = ((c >> a) & 1 ? o[a] : n[a]) - tp[a] - sp[a];
+                    l1 += d < 0 ? -d : d;
+                }
+                if (best_l1 < 0 || l1 < best_l1 || (l1 == best_l1 && e2[c] < e2[best])) {
+                    best = c;
+                    best_l1 = l1;
+                }
+            }
+            for (int a = 0; a < 3; a++) {
+                int64_t q = (best >> a) & 1 ? o[a] : n[a];
+                res[3 * v + a] = q - tp[a];
+                if (narrow) ((int32_t *)lattice)[now + 3 * v + a] = (int32_t)q;
+                else ((int64_t *)lattice)[now + 3 * v + a] = q;
+            }
+        }
+    }
+    free(res);
+    return ANIMZ_OK;
 }

@@ -29,7 +29,7 @@
 
 enum { ANIMZ_OK = 0, ANIMZ_E_NOMEM = -1, ANIMZ_E_INVALID = -2 };
 
-/* The ABI version (18: first_equal_columns; 17: first_equal_rows; 16: the `..._frames` quantise, measure and max-abs exports; 15: bit planes; 14: the int32-lattice `...32` encode exports, earlier neighbours, planes to
+/* The ABI version (19: choose_lattice; 18: first_equal_columns; 17: first_equal_rows; 16: the `..._frames` quantise, measure and max-abs exports; 15: bit planes; 14: the int32-lattice `...32` encode exports, earlier neighbours, planes to
  * integers and stored forests added; 12: the affine exports), stages/native.py refuses a
  * library whose version differs from its own. */
 int animz_native_version(void);
@@ -225,5 +225,22 @@ int animz_forest_from_stream(const int64_t *values, int64_t levels, int64_t vert
  * V + 1 offsets). Returns the number of levels, or ANIMZ_E_NOMEM. */
 int64_t animz_spanning_forest(const int64_t *indptr, const int64_t *indices, int64_t vertices,
                               int64_t *parent, int64_t *order, int64_t *level_ends);
+
+/* Frames 1..count-1 of `lattice` (count x rows x 3, int32 when `narrow`, else int64; it holds
+ * the nearest lattice points on entry) replaced, frame by frame and row by row in forest
+ * `order`, by the lattice point that keeps every member point of the row within the bound
+ * (the float32 decoding's squared Euclidean error, summed over axes 0, 1 then 2, <= limit_sq)
+ * and is nearest, in L1, to the row's prediction under (temporal_order 1 or 2, spatial 0
+ * none, 1 parent, 2 mean) from the rows already chosen. The candidates are the 8 corners of
+ * each axis' nearest value n and its neighbour on the side of the row's first member point
+ * (n + 1 when point / step >= n, else n - 1; corner c takes the neighbour on axis a when bit
+ * a of c is set), the nearest corner always allowed; ties go to the smaller worst error, then
+ * the lower corner. `frames`: count pointers to point arrays; `member_ptr` (rows + 1) and
+ * `members`: the point rows of each lattice row (a welded row has several).
+ * pipeline/rdo.py is the reference. Returns ANIMZ_OK or ANIMZ_E_NOMEM. */
+int animz_choose_lattice(const float *const *frames, int64_t count, int64_t rows, double step, double limit_sq,
+                         const int64_t *member_ptr, const int64_t *members, const int64_t *order, int32_t spatial,
+                         const int64_t *parent, const int64_t *nb_ptr, const int64_t *nb_idx,
+                         int32_t temporal_order, void *lattice, int32_t narrow);
 
 #endif

@@ -120,21 +120,29 @@ def test_affine_cost_by_the_kernel_equals_the_numpy_cost():
 
 
 @needs_native
-def test_the_chunk_coder_releases_the_points_once_quantised(monkeypatch):
+@pytest.mark.parametrize("effort", ["default", "fast"])
+def test_the_chunk_coder_releases_the_points_before_the_final_compression(monkeypatch, effort):
+    """The fast effort drops the points once quantised (before planning); the default effort
+    once it has chosen its lattices (pipeline/rdo.py reads them), before any zstd 19 pass."""
     points, forest = animated()
     refs, seen = [], []
-    planner = chunk_module._best_plan
+    planner, storer = chunk_module._best_plan if effort == "default" else chunk_module._fast_plan, \
+        chunk_module.stored_inter
 
-    def spy(lattice, *args):
-        gc.collect()
-        seen.append(refs[0]() is None)
-        return planner(lattice, *args)
+    def spy(function, name):
+        def call(*args, **kwargs):
+            gc.collect()
+            seen.append((name, refs[0]() is None))
+            return function(*args, **kwargs)
+        return call
 
-    monkeypatch.setattr(chunk_module, "_best_plan", spy)
+    monkeypatch.setattr(chunk_module, planner.__name__, spy(planner, "plan"))
+    monkeypatch.setattr(chunk_module, "stored_inter", spy(storer, "store"))
     job = {"points": points.copy()}
     refs.append(weakref.ref(job["points"]))
-    coded = encode_chunk(job.pop("points"), forest, 1e-3, 3)  # its only reference, as code_chunk does
-    assert seen == [True] and coded.body
+    coded = encode_chunk(job.pop("points"), forest, 1e-3, 3, effort=effort)  # its only reference, as code_chunk does
+    assert coded.body and seen[0] == ("plan", effort == "fast") and seen[1:] and \
+        all(released for name, released in seen[1:] if name == "store")
 
 
 def test_fast_topology_level_decodes_to_the_same_faces():

@@ -1,0 +1,130 @@
+"""The encoder's choice of lattice points within the bound (pipeline/rdo.py)."""
+import numpy as np
+import pytest
+
+from helpers import grid, wave
+from pipeline import chunk as chunk_module
+from pipeline.chunk import _InterCoder, decode_chunk, encode_chunk, quantize_points
+from pipeline.metrics import vertex_errors
+from pipeline.rdo import choose_lattice, members_of
+from stages import native
+from stages.intra import forest_from_faces
+from stages.layout import ResidualLayout
+from stages.spatial import MODES, SpatialPredictor
+from stages.temporal import TemporalPredictor, residual_cost
+
+needs_native = pytest.mark.skipif(not native.available(), reason="native kernels not built")
+
+
+def moving_grid(frames=12, nx=14, ny=11, seed=0, noise=0.0):
+    """A waving grid (neighbours move alike) with optional per-vertex jitter."""
+    base, counts, idx = grid(nx, ny)
+    rng = np.random.default_rng(seed)
+    points = np.stack([wave(base, 0.7 * t) for t in range(frames)]).astype(np.float32)
+    points += (noise * rng.standard_normal(points.shape)).astype(np.float32)
+    return points, forest_from_faces(counts, idx, base.shape[0])
+
+
+def decoded_errors(lattice, step, points):
+    decoded = np.multiply(lattice, step, dtype=np.float64).astype(np.float32)
+    return np.stack([vertex_errors(points[t], decoded[t]) for t in range(len(points))])
+
+
+@pytest.mark.parametrize("order", [1, 2])
+@pytest.mark.parametrize("spatial", MODES)
+def test_chosen_points_hold_the_bound_and_keep_frame_zero(order, spatial):
+    points, forest = moving_grid(noise=0.002)
+    tol = 0.01
+    quantizer, nearest = quantize_points(points, tol)
+    chosen = choose_lattice(points, nearest, quantizer.step, tol, forest, order, spatial)
+    assert chosen.dtype == nearest.dtype and chosen.shape == nearest.shape
+    assert np.array_equal(chosen[0], nearest[0])
+    assert decoded_errors(chosen, quantizer.step, points).max() <= tol
+    assert np.abs(chosen.astype(np.int64) - nearest).max() <= 1  # a corner of the nearest point's cell
+    assert (chosen != nearest).any()  # the bound leaves a choice, and the rule takes it
+
+
+@pytest.mark.parametrize("order", [1, 2])
+@pytest.mark.parametrize("spatial", ["parent", "mean"])
+def test_chosen_points_cost_fewer_bits_under_their_predictors(order, spatial):
+    points, forest = moving_grid(frames=16)
+    tol = 0.02
+    quantizer, nearest = quantize_points(points, tol)
+    chosen = choose_lattice(points, nearest, quantizer.step, tol, forest, order, spatial)
+    cost = [_InterCoder(lat, forest, TemporalPredictor(order), SpatialPredictor(spatial)).cost(15)
+            for lat in (nearest, chosen)]
+    assert cost[1] < 0.9 * cost[0], cost
+
+
+@needs_native
+@pytest.mark.parametrize("seed", [0, 1, 2])
+@pytest.mark.parametrize("spatial", MODES)
+def test_native_and_numpy_choose_the_same_points(seed, spatial):
+    points, forest = moving_grid(frames=7, seed=seed, noise=0.004)
+    tol = 0.008 * (seed + 1)
+    for narrow in (True, False):
+        quantizer, nearest = quantize_points(points, tol, narrow)
+        for order in (1, 2):
+            a = choose_lattice(points, nearest, quantizer.step, tol, forest, order, spatial, use_native=True)
+            b = choose_lattice(list(points), nearest, quantizer.step, tol, forest, order, spatial, use_native=False)
+            assert a.dtype == b.dtype == nearest.dtype and np.array_equal(a, b)
+
+
+@pytest.mark.parametrize("use_native", [True, False])
+def test_a_welded_row_holds_the_bound_for_every_copy(use_native):
+    if use_native and not native.available():
+        pytest.skip("native kernels not built")
+    points, forest = moving_grid(frames=6, nx=6, ny=5)
+    tol = 0.02
+    rows = points.shape[1]
+    # each of the first 10 rows has a copy whose point differs by up to a third of the bound
+    copies = np.arange(10)
+    rng = np.random.default_rng(5)
+    extra = points[:, copies] + (tol / 3 * rng.uniform(-1, 1, size=(6, 10, 3))).astype(np.float32)
+    all_points = np.concatenate([points, extra], axis=1)
+    groups = np.concatenate([np.arange(rows), copies])
+    quantizer, nearest_all = quantize_points(all_points, tol, narrow=False)
+    nearest = nearest_all[:, :rows].copy()
+    nearest_all[:, rows:] = nearest[:, copies]  # the copies decode as their row (a weld)
+    chosen = choose_lattice(all_points, nearest, quantizer.step, tol * 1.5, forest, 1, "parent",
+                            members_of(rows, groups), use_native=use_native)
+    errors = decoded_errors(chosen[:, groups], quantizer.step, all_points)
+    assert errors.max() <= tol * 1.5
+
+
+def test_the_encoder_stores_the_chosen_points_where_they_are_smaller(monkeypatch):
+    points, forest = moving_grid(frames=20, nx=30, ny=24, noise=0.002)
+    tol = 0.004
+    coded = encode_chunk(points, forest, tol, 19)
+    monkeypatch.setattr(chunk_module, "_with_chosen_lattices", lambda stored, *args: stored)
+    nearest = encode_chunk(points, forest, tol, 19)
+    assert len(coded.body) < 0.9 * len(nearest.body)
+    decoded = decode_chunk(coded.meta, coded.body, forest)
+    errors = np.stack([vertex_errors(points[t], decoded[t]) for t in range(len(points))])
+    assert errors.max() <= tol
+    assert coded.max_error == pytest.approx(float(errors.max()), rel=0, abs=0)  # measured on what it stores
+    assert coded.sum_sq_error == pytest.approx(float(np.square(errors).sum()), rel=1e-9)
+    assert coded.max_error > nearest.max_error  # the chosen points sit nearer the bound
+
+
+def test_points_the_predictors_guess_exactly_stay_the_nearest():
+    """A rigid translation by a whole number of lattice steps a frame: delta + parent predicts
+    every nearest point exactly, so no other corner is nearer the prediction."""
+    base, counts, idx = grid(16, 12)
+    forest = forest_from_faces(counts, idx, base.shape[0])
+    quantizer, _ = quantize_points(base[None].astype(np.float32), 0.01)
+    rng = np.random.default_rng(3)
+    jitter = rng.uniform(-1, 1, size=base.shape) * quantizer.step * 0.4
+    points = np.stack([base + jitter + [t * 7 * quantizer.step, 0, 0] for t in range(12)]).astype(np.float32)
+    _, nearest = quantize_points(points, 0.01)
+    coded = encode_chunk(points, forest, 0.01, 19)
+    assert np.array_equal(quantizer.encode(decode_chunk(coded.meta, coded.body, forest)), nearest)
+
+
+def test_fast_effort_and_lossless_keep_the_nearest_points():
+    points, forest = moving_grid(frames=10)
+    quantizer, nearest = quantize_points(points, 0.02)
+    fast = encode_chunk(points, forest, 0.02, 1, effort="fast")
+    assert np.array_equal(quantizer.encode(decode_chunk(fast.meta, fast.body, forest)), nearest)
+    lossless = encode_chunk(points, forest, None, 19)
+    assert np.array_equal(decode_chunk(lossless.meta, lossless.body, forest), points)
