@@ -23,7 +23,7 @@ from pipeline.choices import PREDICTORS
 from pipeline.chunkmeta import config_bytes, meta_bytes
 from pipeline.metrics import vertex_errors
 from pipeline.plancost import sampled_size
-from pipeline.rdo import choose_lattice, members_of
+from pipeline import rdo
 from pipeline.streams import chunk_descriptors
 from stages import native
 from stages.affine_predict import AffinePredictor
@@ -506,14 +506,16 @@ def encode_chunk(points, forest: SpanningForest, tolerance: float | None,
     max_err, sum_sq = _measure(quantizer, lattice, points, tolerance)
     count, vertices = int(lattice.shape[0]), int(lattice.shape[1])
     welds = weld_codes(lattice, points)  # copies of one trajectory (split seams, soups): coded once
-    choosing = effort != "fast" and tolerance is not None and count > 1 and vertices > 0
-    points = points if choosing else None  # read again only to choose the lattice points (pipeline/rdo.py)
     entropy = ZstdResidualCodec(zstd_level)
     groups = None
     if welds is not None:
         lattice, forest = weld(lattice, forest, welds)
         groups = weld_groups(welds, vertices, int(lattice.shape[1]))
     inner = int(lattice.shape[1])  # the vertices the streams code
+    chosen = None
+    if effort != "fast" and tolerance is not None and count > 1 and vertices:
+        chosen = _chosen_points(points, lattice, quantizer, tolerance, forest, groups, predictors)
+    del points
     if lattice.shape[0] > 1 and vertices:
         plan = _fast_plan(lattice, forest, predictors, entropy) if effort == "fast" else \
             _best_plan(lattice, forest, predictors)
@@ -524,9 +526,9 @@ def encode_chunk(points, forest: SpanningForest, tolerance: float | None,
     # byte and bit planes), the smaller chunk kept: as many zstd 19 passes as one plan takes
     codings = [plan.entropy] if len(finalists) == 1 else [entropy, ZstdBitPlanesCodec(entropy.level)]
     stored = list(zip(finalists, codings))
-    if choosing:
-        stored = _with_chosen_lattices(stored, points, lattice, quantizer, tolerance, forest, groups, entropy)
-    del points
+    if chosen:
+        stored = _with_chosen_points(stored, chosen, lattice, forest, entropy)
+        del chosen
     keys = {p.layout: None for p, _ in stored}  # the key's chain lists the layout
     for layout in keys:
         keys[layout] = _smallest_key(_wide(lattice[0]), forest, layout, entropy)
@@ -548,43 +550,90 @@ def encode_chunk(points, forest: SpanningForest, tolerance: float | None,
     return EncodedChunk(meta=meta, body=body, max_error=max_err, sum_sq_error=sum_sq)
 
 
-# A finalist's payload over the chosen lattice (pipeline/rdo.py) replaces its payload over the
-# nearest points where whole trials at the search level put it this much smaller in each
-# coding it is stored as, is dropped where they put it this much larger, and is stored beside
-# it otherwise (zstd 19 finds byte repeats in the nearest points' residuals that level 3 misses:
-# chicken at 1e-2 has chunks 2.4% apart at level 19 that level 3 puts 25% apart the other way).
+@dataclass
+class ChosenPoints:
+    """The lattice points ``pipeline/rdo.py`` keeps for one (temporal, spatial) choice, as codes
+    (one byte a vertex and frame: the points can go before planning), and their errors."""
+    temporal: TemporalPredictor
+    spatial: SpatialPredictor
+    codes: np.ndarray
+    error: tuple  # (max, summed squared) over the chunk's points
+
+
+CHOSEN_CANDIDATES = 2  # predictor choices whose points are chosen over the whole chunk
+
+
+def _chosen_points(points, lattice, quantizer, tolerance: float, forest, groups, predictors):
+    """The chosen points for the ``CHOSEN_CANDIDATES`` lattice predictor choices whose residuals
+    over them cost the fewest bits on ``FAST_HEAD_FRAMES`` inter frames in the middle of the
+    chunk (the fast probe's window; the mean mode ranked as ``_ranked`` has it), or None when
+    no lattice predictor is allowed. ``groups``: each point's lattice row in a welded chunk."""
+    frames = lattice.shape[0]
+    orders = [o for o, name in ((1, "delta"), (2, "velocity")) if name in predictors and (o == 1 or frames > 2)]
+    if not orders:
+        return None
+    members = None if groups is None else rdo.members_of(int(lattice.shape[1]), groups)
+    head = min(frames - 1, FAST_HEAD_FRAMES)
+    window = slice((frames - 1 - head) // 2, (frames - 1 - head) // 2 + head + 1)
+    ranked = []
+    for order, mode in itertools.product(orders, SPATIAL_MODES):
+        codes = rdo.choose_lattice(points[window], lattice[window], quantizer.step, tolerance, forest, order, mode,
+                                   members)[0]
+        coder = _InterCoder(rdo.apply(lattice[window], codes), forest, TemporalPredictor(order), SpatialPredictor(mode))
+        ranked.append((_ranked(coder.cost(head), mode), len(ranked), order, mode))
+    first = lattice[:1] if groups is None else np.take(lattice[:1], groups, axis=1)
+    first_err, first_sq = _measure(quantizer, first, points[:1], tolerance)  # frame 0 keeps the nearest points
+    out = []
+    for _, _, order, mode in sorted(ranked)[:CHOSEN_CANDIDATES]:  # first of equals: deterministic
+        codes, max_err, sum_sq = rdo.choose_lattice(points, lattice, quantizer.step, tolerance, forest, order, mode,
+                                                    members)
+        out.append(ChosenPoints(TemporalPredictor(order), SpatialPredictor(mode), codes,
+                                (max(max_err, first_err), sum_sq + first_sq)))
+    return out
+
+
+# The plan over the chosen points replaces the finalists over the nearest points where whole
+# trials at the search level put it this much smaller than each of them in both codings, is
+# dropped where they put it this much larger, and is stored beside them otherwise (zstd 19
+# finds byte repeats in the nearest points' residuals that level 3 misses: chicken at 1e-2 has
+# chunks 2.4% apart at level 19 that level 3 puts 25% apart the other way).
 CHOSEN_MARGIN = 0.03
 
 
-def _with_chosen_lattices(stored: list, points, lattice, quantizer, tolerance: float, forest, groups,
-                          entropy) -> list:
-    """``stored`` ((plan, coding) pairs; coding None: the smaller of byte and bit planes) with
-    each lattice predictor's plan over the lattice its predictors guess, beside or instead of
-    it as trials say (``CHOSEN_MARGIN``). ``groups``: each point's lattice row in a welded chunk."""
-    out = []
-    members = None if groups is None else members_of(int(lattice.shape[1]), groups)
-    for plan, coding in stored:
-        if not isinstance(plan.temporal, TemporalPredictor):  # affine: its own residuals
-            out.append((plan, coding))
-            continue
-        chosen = choose_lattice(points, lattice, quantizer.step, tolerance, forest, plan.temporal.order,
-                                plan.spatial.mode, members)
-        twin = dataclasses.replace(plan, coder=None, rival=None, packed=None,
-                                   payload=_InterCoder(chosen, forest, plan.temporal, plan.spatial).payload(plan.layout),
-                                   error=_measure(quantizer, chosen if groups is None else np.take(chosen, groups, axis=1),
-                                                  points, tolerance))
-        del chosen
-        trials = entropy_codecs(ZstdResidualCodec(SEARCH_LEVEL)) if coding is None else \
-            (dataclasses.replace(coding, level=SEARCH_LEVEL),)
-        near = [len(c.compress(plan.payload)) for c in trials]
-        mine = [len(c.compress(twin.payload)) for c in trials]
-        if all(m < n * (1 - CHOSEN_MARGIN) for m, n in zip(mine, near)):
-            out.append((twin, coding))
-        elif all(n < m * (1 - CHOSEN_MARGIN) for m, n in zip(mine, near)):
-            out.append((plan, coding))
-        else:
-            out += [(plan, coding), (twin, coding)]
-    return out
+def _with_chosen_points(stored: list, chosen: list, lattice, forest, entropy) -> list:
+    """``stored`` ((plan, coding) pairs over the nearest points; coding None: the smaller of
+    byte and bit planes) with the plan over the ``chosen`` points that trials make smallest,
+    under the layout of one of them, instead of them or beside them as trials say
+    (``CHOSEN_MARGIN``); ``entropy``: the stored zstd level's byte planes."""
+    layouts = list(dict.fromkeys(p.layout for p, _ in stored))
+    trials = entropy_codecs(ZstdResidualCodec(SEARCH_LEVEL))  # byte planes, bit planes
+    best = None  # (trial bytes per coding, chosen points, layout): payloads are not kept (memory)
+    for c in chosen:
+        with rdo.moved(lattice, c.codes):  # in place: no second lattice
+            coder = _InterCoder(lattice, forest, c.temporal, c.spatial)
+            for layout in layouts:
+                payload = coder.payload(layout)
+                sizes = [len(trial.compress(payload)) for trial in trials]
+                del payload
+                if best is None or min(sizes) < min(best[0]):  # first of equals: the probe's order
+                    best = sizes, c, layout
+            del coder
+    twin_sizes, c, layout = best
+    with rdo.moved(lattice, c.codes):
+        twin = Plan(c.temporal, c.spatial, layout, _InterCoder(lattice, forest, c.temporal, c.spatial).payload(layout),
+                    {}, {}, error=c.error)
+    pairs = []  # per coding: (its index, the twin's trial bytes, the nearest finalists' best)
+    for i, trial in enumerate(trials):
+        rivals = [p for p, coding in stored if coding is None or type(coding) is type(trial)]
+        if rivals:
+            pairs.append((i, twin_sizes[i], min(len(trial.compress(p.payload)) for p in rivals)))
+    if all(m < n * (1 - CHOSEN_MARGIN) for _, m, n in pairs):
+        return [(twin, None)]
+    if all(n < m * (1 - CHOSEN_MARGIN) for _, m, n in pairs):
+        return stored
+    # beside them, as the planes its own trials make smaller: one more zstd 19 pass, not two
+    pick = min(pairs, key=lambda imn: imn[1])[0]  # first of equals: byte planes
+    return stored + [(twin, entropy_codecs(entropy)[pick])]
 
 
 def welded_chunk(meta: dict, body: bytes, welds: np.ndarray, entropy) -> tuple:

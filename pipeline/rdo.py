@@ -9,10 +9,13 @@ temporal and spatial predictors predict from the points kept before it: a vertex
 as its parent does then codes zeros. Only the encoder changes; a chunk stores the lattice it
 chose and decodes as before.
 
-``choose_lattice`` is the rule; ``stages/native.c`` ``animz_choose_lattice`` computes the same
-integers (tests/test_rdo.py compares them).
+``choose_lattice`` is the rule, as one code a vertex and frame (so that the points need not
+outlive it: bounded memory), ``apply`` makes the lattice; ``stages/native.c``
+``animz_choose_lattice`` computes the same codes (tests/test_rdo.py compares them).
 """
 from __future__ import annotations
+
+import contextlib
 
 import numpy as np
 
@@ -36,37 +39,74 @@ def members_of(rows: int, groups: np.ndarray | None = None) -> tuple:
     return member_ptr, members
 
 
+# code -> the (3,) offset of the chosen point from the nearest: code = sum over a of 3^a (offset + 1)
+OFFSETS = np.array([[c % 3 - 1, c // 3 % 3 - 1, c // 9 - 1] for c in range(27)], np.int8)
+NEAREST = 13
+
+
 def choose_lattice(frames, lattice: np.ndarray, step: float, tolerance: float, forest, temporal_order: int,
-                   spatial: str, members: tuple | None = None, use_native: bool | None = None) -> np.ndarray:
-    """A copy of ``lattice`` ((N, U, 3), the nearest points of ``frames``: N point arrays of
-    (P, 3) float32, or one array) whose frames 1.. are chosen by the rule above for the
-    predictors (``temporal_order`` 1 or 2, ``spatial`` none, parent or mean) over ``forest``
-    (of the U rows). Per row, the candidates are the 8 corners of each axis' nearest value n
-    and its neighbour on the side of the row's first point (n + 1 when point / step >= n);
-    those within the bound for every point of the row are allowed, the nearest always; ties
-    go to the smaller worst error, then the lower corner. ``members``: ``members_of``'s pair
-    (default: row u is point u). Frame 0 is kept."""
-    out = np.array(lattice, copy=True, order="C")
-    if out.shape[0] < 2 or out.shape[1] == 0:
-        return out
-    member_ptr, member_rows = members if members is not None else members_of(out.shape[1])
+                   spatial: str, members: tuple | None = None, use_native: bool | None = None) -> tuple:
+    """(codes, max error, summed squared error): which lattice point the rule above keeps for
+    each row of each frame of ``lattice`` ((N, U, 3), the nearest points of ``frames``: N point
+    arrays of (P, 3) float32, or one array), as (N, U) uint8 codes of ``OFFSETS`` (frame 0:
+    ``NEAREST``), for the predictors (``temporal_order`` 1 or 2, ``spatial`` none, parent or
+    mean) over ``forest`` (of the U rows); the errors are of frames 1.. (``apply`` makes the
+    lattice). Per row, the candidates are the 8 corners of each axis' nearest value n and its
+    neighbour on the side of the row's first point (n + 1 when point / step >= n); those
+    within the bound for every point of the row are allowed, the nearest always; ties go to
+    the smaller worst error, then the lower corner. ``members``: ``members_of``'s pair
+    (default: row u is point u)."""
+    count, rows = lattice.shape[:2]
+    member_ptr, member_rows = members if members is not None else members_of(rows)
     limit = tolerance * tolerance * LIMIT_SHRINK
+    if count < 2 or rows == 0:
+        return np.full((count, rows), NEAREST, np.uint8), 0.0, 0.0
     if native.available() if use_native is None else use_native:
-        native.choose_lattice(frames, out, step, limit, member_ptr, member_rows, forest, temporal_order, spatial)
-        return out
-    wide = out.astype(np.int64)
-    _choose(frames, wide, step, limit, member_ptr, member_rows, forest, temporal_order, spatial)
-    return wide.astype(out.dtype)
+        codes, max_sq, sum_sq = native.choose_lattice(frames, lattice, step, limit, member_ptr, member_rows, forest,
+                                                      temporal_order, spatial)
+    else:
+        codes, max_sq, sum_sq = _choose(frames, lattice, step, limit, member_ptr, member_rows, forest,
+                                        temporal_order, spatial)
+    return codes, float(np.sqrt(max_sq)), sum_sq
 
 
-def _choose(frames, lat, step, limit, member_ptr, members, forest, temporal_order, spatial):
-    """The reference, in place on the int64 ``lat``: vectorised over a forest level at a time
-    (a vertex reads only shallower levels, so this is the native kernel's forest order)."""
+def apply(lattice: np.ndarray, codes: np.ndarray) -> np.ndarray:
+    """The chosen lattice: ``lattice`` (the nearest points) moved by each row's code, in its dtype."""
+    out = np.array(lattice, copy=True, order="C")
+    _move(out, codes, 1)
+    return out
+
+
+@contextlib.contextmanager
+def moved(lattice: np.ndarray, codes: np.ndarray):
+    """``lattice`` (the nearest points) holds the chosen points inside the block, and the
+    nearest ones again after it (integers: exactly): one lattice in memory, not two."""
+    _move(lattice, codes, 1)
+    try:
+        yield lattice
+    finally:
+        _move(lattice, codes, -1)
+
+
+def _move(lattice: np.ndarray, codes: np.ndarray, sign: int) -> None:
+    for t in range(lattice.shape[0]):  # a frame's int8 offsets at a time: no lattice-sized temporary
+        if sign > 0:
+            lattice[t] += OFFSETS[codes[t]]
+        else:
+            lattice[t] -= OFFSETS[codes[t]]
+
+
+def _choose(frames, lattice, step, limit, member_ptr, members, forest, temporal_order, spatial):
+    """The reference: vectorised over a forest level at a time (a vertex reads only shallower
+    levels, so this is the native kernel's forest order)."""
+    lat = lattice.astype(np.int64)  # becomes the chosen lattice, frame by frame
     rows = lat.shape[1]
     owner = np.repeat(np.arange(rows), np.diff(member_ptr))  # the row of each entry of ``members``
     starts = member_ptr[:-1]
     firsts = members[starts]
     res = np.zeros((rows, 3), np.int64)
+    codes = np.full(lat.shape[:2], NEAREST, np.uint8)
+    max_sq = sum_sq = 0.0
     if spatial == "mean":
         nb = forest.earlier_neighbours
         nb_count = np.maximum(np.diff(nb.indptr), 1)[:, None]
@@ -77,11 +117,13 @@ def _choose(frames, lat, step, limit, member_ptr, members, forest, temporal_orde
         sq = [np.square(_decoded(m, step)[owner] - x[members]) for m in (n, o)]
         e2 = np.where(_BITS[:, 0], sq[1][:, None, 0], sq[0][:, None, 0]) + \
             np.where(_BITS[:, 1], sq[1][:, None, 1], sq[0][:, None, 1])
-        e2 = e2 + np.where(_BITS[:, 2], sq[1][:, None, 2], sq[0][:, None, 2])
+        e2 = e2 + np.where(_BITS[:, 2], sq[1][:, None, 2], sq[0][:, None, 2])  # (members, 8)
         worst = np.maximum.reduceat(e2, starts, axis=0)  # (U, 8): over each row's points
+        total = np.add.reduceat(e2, starts, axis=0)
         valid = (worst <= limit) | (np.arange(8) == 0)
         cand = np.where(_BITS[None], o[:, None, :], n[:, None, :])  # (U, 8, 3)
         tp = 2 * lat[t - 1] - lat[t - 2] if temporal_order == 2 and t >= 2 else lat[t - 1].copy()
+        best = np.zeros(rows, np.int64)
         for depth, level in enumerate(forest.levels):
             pred = tp[level].copy()
             if spatial == "parent" and depth:
@@ -92,10 +134,15 @@ def _choose(frames, lat, step, limit, member_ptr, members, forest, temporal_orde
             l1 = np.abs(cand[level] - pred[:, None, :]).sum(-1)
             l1 = np.where(valid[level], l1, np.iinfo(np.int64).max)
             tie = l1 == l1.min(axis=1)[:, None]
-            best = np.where(tie, worst[level], np.inf).argmin(axis=1)  # first of equals: the lower corner
-            q = cand[level][np.arange(level.size), best]
+            best[level] = np.where(tie, worst[level], np.inf).argmin(axis=1)  # first of equals: the lower corner
+            q = cand[level][np.arange(level.size), best[level]]
             lat[t, level] = q
             res[level] = q - tp[level]
+        codes[t] = ((lat[t] - n + 1) * [1, 3, 9]).sum(axis=1)
+        pick = np.arange(rows), best
+        max_sq = max(max_sq, float(worst[pick].max(initial=0.0)))
+        sum_sq += float(total[pick].sum())
+    return codes, max_sq, sum_sq
 
 
 def _decoded(lattice: np.ndarray, step: float) -> np.ndarray:

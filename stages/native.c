@@ -1160,16 +1160,11 @@ int64_t animz_first_equal_columns(const uint8_t *lattice, int64_t frames, int64_
     return out;
 }
 
-/* Bound-keeping lattice choice (pipeline/rdo.py is the reference). Each axis offers the
- * nearest lattice value n and its neighbour o on the side of the point; of the 8 corners so
- * formed, the candidates are those whose float32 decoding is within the bound (e2 <= limit_sq)
- * for every member point of the row, and the nearest corner (index 0) always. Frame by
- * frame, rows in forest order, the corner with the least L1 distance to the row's prediction
- * is kept (ties: the smaller worst e2, then the lower corner index), so that the residuals
- * of (temporal_order, spatial) are small. Frame 0 is kept as it is. */
+/* Bound-keeping lattice choice (pipeline/rdo.py is the reference; native.h states it). */
 static void corner_errors(const float *const *frames, int64_t t, int64_t row, const int64_t *member_ptr,
-                          const int64_t *members, double step, const int64_t *n, const int64_t *o, double *e2) {
-    for (int c = 0; c < 8; c++) e2[c] = 0.0;
+                          const int64_t *members, double step, const int64_t *n, const int64_t *o, double *worst,
+                          double *total) {
+    for (int c = 0; c < 8; c++) worst[c] = total[c] = 0.0;
     for (int64_t m = member_ptr[row]; m < member_ptr[row + 1]; m++) {
         const float *x = frames[t] + 3 * members[m];
         double dn[3], dd[3];
@@ -1182,7 +1177,8 @@ static void corner_errors(const float *const *frames, int64_t t, int64_t row, co
         for (int c = 0; c < 8; c++) {
             double s = (c & 1 ? dd[0] : dn[0]) + (c & 2 ? dd[1] : dn[1]);
             s = s + (c & 4 ? dd[2] : dn[2]);
-            e2[c] = s > e2[c] ? s : e2[c];
+            worst[c] = s > worst[c] ? s : worst[c];
+            total[c] += s;
         }
     }
 }
@@ -1190,19 +1186,25 @@ static void corner_errors(const float *const *frames, int64_t t, int64_t row, co
 int animz_choose_lattice(const float *const *frames, int64_t count, int64_t rows, double step, double limit_sq,
                          const int64_t *member_ptr, const int64_t *members, const int64_t *order, int32_t spatial,
                          const int64_t *parent, const int64_t *nb_ptr, const int64_t *nb_idx,
-                         int32_t temporal_order, void *lattice, int32_t narrow) {
-    int64_t *res = malloc(sizeof(int64_t) * (size_t)(3 * (rows > 0 ? rows : 1)));
-    if (!res) return ANIMZ_E_NOMEM;
+                         int32_t temporal_order, const void *lattice, int32_t narrow, uint8_t *codes,
+                         double *stats) {
     int64_t n3 = 3 * rows;
+    /* the chosen frames t-2, t-1 and t (a ring), and frame t's temporal residuals */
+    int64_t *ring = malloc(sizeof(int64_t) * (size_t)(4 * (n3 > 0 ? n3 : 1)));
+    if (!ring) return ANIMZ_E_NOMEM;
+    int64_t *res = ring + 3 * n3;
+    double max_sq = 0.0, sum_sq = 0.0;
+    for (int64_t j = 0; j < n3; j++) ring[j] = lattice_at(lattice, narrow, j);
+    for (int64_t v = 0; v < rows; v++) codes[v] = 13;
     for (int64_t t = 1; t < count; t++) {
-        int64_t now = t * n3, prev = now - n3, back = prev - n3;
+        int64_t *now = ring + (t % 3) * n3, *prev = ring + ((t - 1) % 3) * n3, *back = ring + ((t + 1) % 3) * n3;
         for (int64_t k = 0; k < rows; k++) {
             int64_t v = order[k], tp[3], sp[3] = {0, 0, 0}, n[3], o[3];
             const float *x = frames[t] + 3 * members[member_ptr[v]];
             for (int a = 0; a < 3; a++) {
-                int64_t p1 = lattice_at(lattice, narrow, prev + 3 * v + a);
-                tp[a] = temporal_order == 2 && t >= 2 ? 2 * p1 - lattice_at(lattice, narrow, back + 3 * v + a) : p1;
-                n[a] = lattice_at(lattice, narrow, now + 3 * v + a);
+                int64_t p1 = prev[3 * v + a];
+                tp[a] = temporal_order == 2 && t >= 2 ? 2 * p1 - back[3 * v + a] : p1;
+                n[a] = lattice_at(lattice, narrow, t * n3 + 3 * v + a);
                 o[a] = (double)x[a] / step >= (double)n[a] ? n[a] + 1 : n[a] - 1;
             }
             if (spatial == 1 && parent[v] >= 0) {
@@ -1213,30 +1215,36 @@ int animz_choose_lattice(const float *const *frames, int64_t count, int64_t rows
                     for (int a = 0; a < 3; a++) s[a] += res[3 * nb_idx[j] + a];
                 for (int a = 0; a < 3; a++) sp[a] = floor_div(s[a] + c / 2, c);
             }
-            double e2[8];
-            corner_errors(frames, t, v, member_ptr, members, step, n, o, e2);
+            double worst[8], total[8];
+            corner_errors(frames, t, v, member_ptr, members, step, n, o, worst, total);
             int best = 0;
             int64_t best_l1 = -1;
             for (int c = 0; c < 8; c++) {
-                if (c && !(e2[c] <= limit_sq)) continue;
+                if (c && !(worst[c] <= limit_sq)) continue;
                 int64_t l1 = 0;
                 for (int a = 0; a < 3; a++) {
                     int64_t d = ((c >> a) & 1 ? o[a] : n[a]) - tp[a] - sp[a];
                     l1 += d < 0 ? -d : d;
                 }
-                if (best_l1 < 0 || l1 < best_l1 || (l1 == best_l1 && e2[c] < e2[best])) {
+                if (best_l1 < 0 || l1 < best_l1 || (l1 == best_l1 && worst[c] < worst[best])) {
                     best = c;
                     best_l1 = l1;
                 }
             }
-            for (int a = 0; a < 3; a++) {
+            int code = 0;
+            for (int a = 2; a >= 0; a--) {
                 int64_t q = (best >> a) & 1 ? o[a] : n[a];
+                now[3 * v + a] = q;
                 res[3 * v + a] = q - tp[a];
-                if (narrow) ((int32_t *)lattice)[now + 3 * v + a] = (int32_t)q;
-                else ((int64_t *)lattice)[now + 3 * v + a] = q;
+                code = 3 * code + (int)(q - n[a] + 1);
             }
+            codes[t * rows + v] = (uint8_t)code;
+            max_sq = worst[best] > max_sq ? worst[best] : max_sq;
+            sum_sq += total[best];
         }
     }
-    free(res);
+    free(ring);
+    stats[0] = max_sq;
+    stats[1] = sum_sq;
     return ANIMZ_OK;
 }

@@ -226,21 +226,24 @@ int animz_forest_from_stream(const int64_t *values, int64_t levels, int64_t vert
 int64_t animz_spanning_forest(const int64_t *indptr, const int64_t *indices, int64_t vertices,
                               int64_t *parent, int64_t *order, int64_t *level_ends);
 
-/* Frames 1..count-1 of `lattice` (count x rows x 3, int32 when `narrow`, else int64; it holds
- * the nearest lattice points on entry) replaced, frame by frame and row by row in forest
- * `order`, by the lattice point that keeps every member point of the row within the bound
- * (the float32 decoding's squared Euclidean error, summed over axes 0, 1 then 2, <= limit_sq)
- * and is nearest, in L1, to the row's prediction under (temporal_order 1 or 2, spatial 0
- * none, 1 parent, 2 mean) from the rows already chosen. The candidates are the 8 corners of
- * each axis' nearest value n and its neighbour on the side of the row's first member point
- * (n + 1 when point / step >= n, else n - 1; corner c takes the neighbour on axis a when bit
- * a of c is set), the nearest corner always allowed; ties go to the smaller worst error, then
- * the lower corner. `frames`: count pointers to point arrays; `member_ptr` (rows + 1) and
- * `members`: the point rows of each lattice row (a welded row has several).
- * pipeline/rdo.py is the reference. Returns ANIMZ_OK or ANIMZ_E_NOMEM. */
+/* The lattice points of frames 1..count-1 that keep every member point of a row within the
+ * bound (the float32 decoding's squared Euclidean error, summed over axes 0, 1 then 2,
+ * <= limit_sq) and are nearest, in L1, to the row's prediction under (temporal_order 1 or 2,
+ * spatial 0 none, 1 parent, 2 mean) from the points already chosen, frame by frame and row
+ * by row in forest `order`. `lattice` (count x rows x 3, int32 when `narrow`, else int64)
+ * holds the nearest points n; the candidates are the 8 corners of each axis' n and its
+ * neighbour on the side of the row's first member point (n + 1 when point / step >= n, else
+ * n - 1; corner c takes the neighbour on axis a when bit a of c is set), the nearest corner
+ * always allowed; ties go to the smaller worst error, then the lower corner. Frame 0 is n.
+ * Out: codes[t * rows + v] = sum over a of 3^a (chosen - n + 1) (13: n itself; count x rows),
+ * stats[0] the largest squared error of a member point over frames 1.., stats[1] their sum
+ * (frame by frame, rows in `order`, members in order). `frames`: count pointers to point
+ * arrays; `member_ptr` (rows + 1) and `members`: the point rows of each lattice row (a welded
+ * row has several). pipeline/rdo.py is the reference. Returns ANIMZ_OK or ANIMZ_E_NOMEM. */
 int animz_choose_lattice(const float *const *frames, int64_t count, int64_t rows, double step, double limit_sq,
                          const int64_t *member_ptr, const int64_t *members, const int64_t *order, int32_t spatial,
                          const int64_t *parent, const int64_t *nb_ptr, const int64_t *nb_idx,
-                         int32_t temporal_order, void *lattice, int32_t narrow);
+                         int32_t temporal_order, const void *lattice, int32_t narrow, uint8_t *codes,
+                         double *stats);
 
 #endif

@@ -85,7 +85,7 @@ def _load():
     lib.animz_edge_csr.argtypes = [ptr, i64, ptr, i64, ptr, ptr]
     lib.animz_choose_lattice.restype = ctypes.c_int
     lib.animz_choose_lattice.argtypes = [ptr, i64, i64, ctypes.c_double, ctypes.c_double, ptr, ptr, ptr, i32, ptr, ptr,
-                                         ptr, i32, ptr, i32]
+                                         ptr, i32, ptr, i32, ptr, ptr]
     lib.animz_spanning_forest.restype = i64
     lib.animz_spanning_forest.argtypes = [ptr, ptr, i64, ptr, ptr, ptr]
     lib.animz_earlier_neighbours.restype = i64
@@ -354,21 +354,26 @@ def first_equal_columns(lattice: np.ndarray, candidates: np.ndarray) -> np.ndarr
 
 
 def choose_lattice(frames, lattice: np.ndarray, step: float, limit_sq: float, member_ptr: np.ndarray,
-                   members: np.ndarray, forest, temporal_order: int, spatial: str) -> None:
-    """``pipeline.rdo.choose_lattice`` in place on ``lattice`` (C-contiguous int32 or int64):
-    ``frames`` a list of (P, 3) float32 point arrays or an (N, P, 3) array."""
+                   members: np.ndarray, forest, temporal_order: int, spatial: str) -> tuple:
+    """``pipeline.rdo.choose_lattice``: (codes (N, U) uint8, largest squared error, their sum);
+    ``frames`` a list of (P, 3) float32 point arrays or an (N, P, 3) array, ``lattice`` int32
+    or int64."""
     rows = [np.ascontiguousarray(f, dtype=np.float32) for f in frames]
     pointers = (ctypes.c_void_p * max(len(rows), 1))(*[r.ctypes.data for r in rows])
     member_ptr = np.ascontiguousarray(member_ptr, dtype=np.int64)
     members = np.ascontiguousarray(members, dtype=np.int64)
-    if not (lattice.flags.c_contiguous and lattice.dtype in (np.int32, np.int64)):
-        raise ValueError("choose_lattice writes a C-contiguous int32 or int64 lattice in place")
+    if lattice.dtype != np.int32:
+        lattice = np.ascontiguousarray(lattice, dtype=np.int64)
+    lattice = np.ascontiguousarray(lattice)
+    codes = np.empty(lattice.shape[:2], np.uint8)
+    stats = np.zeros(2, np.float64)
     order, parent, nb_ptr, nb_idx = _forest_args(forest, spatial)
     if _lib.animz_choose_lattice(pointers, lattice.shape[0], lattice.shape[1], float(step), float(limit_sq),
                                  _ptr(member_ptr), _ptr(members), _ptr(order), _SPATIAL[spatial], _ptr(parent),
                                  _ptr(nb_ptr), _ptr(nb_idx), int(temporal_order), _ptr(lattice),
-                                 int(lattice.dtype == np.int32)) != 0:
+                                 int(lattice.dtype == np.int32), _ptr(codes), _ptr(stats)) != 0:
         raise MemoryError("animz native lattice choice: out of memory")
+    return codes, float(stats[0]), float(stats[1])
 
 
 def edge_csr(face_counts: np.ndarray, face_indices: np.ndarray, vertices: int) -> tuple:

@@ -121,9 +121,9 @@ def test_affine_cost_by_the_kernel_equals_the_numpy_cost():
 
 @needs_native
 @pytest.mark.parametrize("effort", ["default", "fast"])
-def test_the_chunk_coder_releases_the_points_before_the_final_compression(monkeypatch, effort):
-    """The fast effort drops the points once quantised (before planning); the default effort
-    once it has chosen its lattices (pipeline/rdo.py reads them), before any zstd 19 pass."""
+def test_the_chunk_coder_releases_the_points_before_planning(monkeypatch, effort):
+    """Once quantised, and for the default effort once its lattice points are chosen
+    (pipeline/rdo.py keeps a byte a vertex and frame instead): before planning and storing."""
     points, forest = animated()
     refs, seen = [], []
     planner, storer = chunk_module._best_plan if effort == "default" else chunk_module._fast_plan, \
@@ -141,8 +141,7 @@ def test_the_chunk_coder_releases_the_points_before_the_final_compression(monkey
     job = {"points": points.copy()}
     refs.append(weakref.ref(job["points"]))
     coded = encode_chunk(job.pop("points"), forest, 1e-3, 3, effort=effort)  # its only reference, as code_chunk does
-    assert coded.body and seen[0] == ("plan", effort == "fast") and seen[1:] and \
-        all(released for name, released in seen[1:] if name == "store")
+    assert coded.body and len(seen) >= 2 and all(released for _, released in seen)
 
 
 def test_fast_topology_level_decodes_to_the_same_faces():

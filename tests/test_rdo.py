@@ -6,7 +6,7 @@ from helpers import grid, wave
 from pipeline import chunk as chunk_module
 from pipeline.chunk import _InterCoder, decode_chunk, encode_chunk, quantize_points
 from pipeline.metrics import vertex_errors
-from pipeline.rdo import choose_lattice, members_of
+from pipeline.rdo import OFFSETS, apply, choose_lattice, members_of, moved
 from stages import native
 from stages.intra import forest_from_faces
 from stages.layout import ResidualLayout
@@ -36,10 +36,13 @@ def test_chosen_points_hold_the_bound_and_keep_frame_zero(order, spatial):
     points, forest = moving_grid(noise=0.002)
     tol = 0.01
     quantizer, nearest = quantize_points(points, tol)
-    chosen = choose_lattice(points, nearest, quantizer.step, tol, forest, order, spatial)
+    codes, max_err, sum_sq = choose_lattice(points, nearest, quantizer.step, tol, forest, order, spatial)
+    chosen = apply(nearest, codes)
     assert chosen.dtype == nearest.dtype and chosen.shape == nearest.shape
     assert np.array_equal(chosen[0], nearest[0])
-    assert decoded_errors(chosen, quantizer.step, points).max() <= tol
+    errors = decoded_errors(chosen, quantizer.step, points)
+    assert errors.max() <= tol
+    assert max_err == errors[1:].max() and sum_sq == pytest.approx(float(np.square(errors[1:]).sum()), rel=1e-12)
     assert np.abs(chosen.astype(np.int64) - nearest).max() <= 1  # a corner of the nearest point's cell
     assert (chosen != nearest).any()  # the bound leaves a choice, and the rule takes it
 
@@ -50,7 +53,7 @@ def test_chosen_points_cost_fewer_bits_under_their_predictors(order, spatial):
     points, forest = moving_grid(frames=16)
     tol = 0.02
     quantizer, nearest = quantize_points(points, tol)
-    chosen = choose_lattice(points, nearest, quantizer.step, tol, forest, order, spatial)
+    chosen = apply(nearest, choose_lattice(points, nearest, quantizer.step, tol, forest, order, spatial)[0])
     cost = [_InterCoder(lat, forest, TemporalPredictor(order), SpatialPredictor(spatial)).cost(15)
             for lat in (nearest, chosen)]
     assert cost[1] < 0.9 * cost[0], cost
@@ -67,7 +70,8 @@ def test_native_and_numpy_choose_the_same_points(seed, spatial):
         for order in (1, 2):
             a = choose_lattice(points, nearest, quantizer.step, tol, forest, order, spatial, use_native=True)
             b = choose_lattice(list(points), nearest, quantizer.step, tol, forest, order, spatial, use_native=False)
-            assert a.dtype == b.dtype == nearest.dtype and np.array_equal(a, b)
+            assert a[0].dtype == b[0].dtype == np.uint8 and np.array_equal(a[0], b[0])
+            assert a[1] == b[1] and a[2] == pytest.approx(b[2], rel=1e-12)
 
 
 @pytest.mark.parametrize("use_native", [True, False])
@@ -86,17 +90,18 @@ def test_a_welded_row_holds_the_bound_for_every_copy(use_native):
     quantizer, nearest_all = quantize_points(all_points, tol, narrow=False)
     nearest = nearest_all[:, :rows].copy()
     nearest_all[:, rows:] = nearest[:, copies]  # the copies decode as their row (a weld)
-    chosen = choose_lattice(all_points, nearest, quantizer.step, tol * 1.5, forest, 1, "parent",
-                            members_of(rows, groups), use_native=use_native)
-    errors = decoded_errors(chosen[:, groups], quantizer.step, all_points)
-    assert errors.max() <= tol * 1.5
+    codes, max_err, _ = choose_lattice(all_points, nearest, quantizer.step, tol * 1.5, forest, 1, "parent",
+                                       members_of(rows, groups), use_native=use_native)
+    errors = decoded_errors(apply(nearest, codes)[:, groups], quantizer.step, all_points)
+    assert errors.max() <= tol * 1.5 and max_err == errors[1:].max()
+    assert (codes != 13).any()
 
 
 def test_the_encoder_stores_the_chosen_points_where_they_are_smaller(monkeypatch):
     points, forest = moving_grid(frames=20, nx=30, ny=24, noise=0.002)
     tol = 0.004
     coded = encode_chunk(points, forest, tol, 19)
-    monkeypatch.setattr(chunk_module, "_with_chosen_lattices", lambda stored, *args: stored)
+    monkeypatch.setattr(chunk_module, "_with_chosen_points", lambda stored, *args: stored)
     nearest = encode_chunk(points, forest, tol, 19)
     assert len(coded.body) < 0.9 * len(nearest.body)
     decoded = decode_chunk(coded.meta, coded.body, forest)
@@ -128,3 +133,16 @@ def test_fast_effort_and_lossless_keep_the_nearest_points():
     assert np.array_equal(quantizer.encode(decode_chunk(fast.meta, fast.body, forest)), nearest)
     lossless = encode_chunk(points, forest, None, 19)
     assert np.array_equal(decode_chunk(lossless.meta, lossless.body, forest), points)
+
+
+def test_moved_holds_the_chosen_points_inside_and_restores_the_nearest_exactly():
+    rng = np.random.default_rng(9)
+    nearest = rng.integers(-(1 << 30), 1 << 30, size=(5, 40, 3)).astype(np.int32)
+    codes = rng.integers(0, 27, size=(5, 40)).astype(np.uint8)
+    lattice = nearest.copy()
+    with pytest.raises(RuntimeError):
+        with moved(lattice, codes):
+            assert np.array_equal(lattice, apply(nearest, codes))
+            assert np.array_equal(lattice.astype(np.int64) - nearest, OFFSETS[codes])
+            raise RuntimeError("restored on the way out too")
+    assert lattice.dtype == np.int32 and np.array_equal(lattice, nearest)
