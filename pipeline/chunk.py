@@ -512,7 +512,7 @@ def encode_chunk(points, forest: SpanningForest, tolerance: float | None,
         lattice, forest = weld(lattice, forest, welds)
         groups = weld_groups(welds, vertices, int(lattice.shape[1]))
     inner = int(lattice.shape[1])  # the vertices the streams code
-    chosen = None
+    chosen = []
     if effort != "fast" and tolerance is not None and count > 1 and vertices:
         chosen = _chosen_points(points, lattice, quantizer, tolerance, forest, groups, predictors)
     del points
@@ -566,30 +566,48 @@ CHOSEN_CANDIDATES = 2  # predictor choices whose points are chosen over the whol
 def _chosen_points(points, lattice, quantizer, tolerance: float, forest, groups, predictors):
     """The chosen points for the ``CHOSEN_CANDIDATES`` lattice predictor choices whose residuals
     over them cost the fewest bits on ``FAST_HEAD_FRAMES`` inter frames in the middle of the
-    chunk (the fast probe's window; the mean mode ranked as ``_ranked`` has it), or None when
-    no lattice predictor is allowed. ``groups``: each point's lattice row in a welded chunk."""
+    chunk (the fast probe's window; the mean mode ranked as ``_ranked`` has it); none when no
+    lattice predictor is allowed or the best does not pay on those frames (``_chosen_pays``).
+    ``groups``: each point's lattice row in a welded chunk."""
     frames = lattice.shape[0]
     orders = [o for o, name in ((1, "delta"), (2, "velocity")) if name in predictors and (o == 1 or frames > 2)]
     if not orders:
-        return None
+        return []
     members = None if groups is None else rdo.members_of(int(lattice.shape[1]), groups)
     head = min(frames - 1, FAST_HEAD_FRAMES)
     window = slice((frames - 1 - head) // 2, (frames - 1 - head) // 2 + head + 1)
-    ranked = []
+    ranked = []  # (bit cost, index, order, mode, codes over the window)
     for order, mode in itertools.product(orders, SPATIAL_MODES):
         codes = rdo.choose_lattice(points[window], lattice[window], quantizer.step, tolerance, forest, order, mode,
                                    members)[0]
         coder = _InterCoder(rdo.apply(lattice[window], codes), forest, TemporalPredictor(order), SpatialPredictor(mode))
-        ranked.append((_ranked(coder.cost(head), mode), len(ranked), order, mode))
+        ranked.append((_ranked(coder.cost(head), mode), len(ranked), order, mode, codes))
+    ranked.sort(key=lambda r: r[:2])  # first of equals: the product's order
+    if not _chosen_pays(lattice[window], ranked[0][4], forest, *ranked[0][2:4]):
+        return []
     first = lattice[:1] if groups is None else np.take(lattice[:1], groups, axis=1)
     first_err, first_sq = _measure(quantizer, first, points[:1], tolerance)  # frame 0 keeps the nearest points
     out = []
-    for _, _, order, mode in sorted(ranked)[:CHOSEN_CANDIDATES]:  # first of equals: deterministic
+    for _, _, order, mode, _ in ranked[:CHOSEN_CANDIDATES]:
         codes, max_err, sum_sq = rdo.choose_lattice(points, lattice, quantizer.step, tolerance, forest, order, mode,
                                                     members)
         out.append(ChosenPoints(TemporalPredictor(order), SpatialPredictor(mode), codes,
                                 (max(max_err, first_err), sum_sq + first_sq)))
     return out
+
+
+def _chosen_pays(lattice, codes, forest, order: int, mode: str) -> bool:
+    """Whether the probe's best choice over its chosen points (``codes`` of ``lattice``, the
+    probe's frames) beats the nearest points there at the search level, byte or bit planes
+    whichever is smaller: bit costs do not see the exact repeats zstd finds in the nearest
+    points' residuals (the bench's crowd of one character: its chosen points were 1.6-3.6x
+    larger), and choosing over the whole chunk costs more than planning it."""
+    layout = ResidualLayout("native", "fva")
+    sizes = []
+    for lat in (lattice, rdo.apply(lattice, codes)):
+        data = _InterCoder(lat, forest, TemporalPredictor(order), SpatialPredictor(mode)).payload(layout)
+        sizes.append(min(len(c.compress(data)) for c in entropy_codecs(ZstdResidualCodec(SEARCH_LEVEL))))
+    return sizes[1] < sizes[0]
 
 
 # The plan over the chosen points replaces the finalists over the nearest points where whole

@@ -52,7 +52,8 @@ def choose_lattice(frames, lattice: np.ndarray, step: float, tolerance: float, f
     ``NEAREST``), for the predictors (``temporal_order`` 1 or 2, ``spatial`` none, parent or
     mean) over ``forest`` (of the U rows); the errors are of frames 1.. (``apply`` makes the
     lattice). Per row, the candidates are the 8 corners of each axis' nearest value n and its
-    neighbour on the side of the row's first point (n + 1 when point / step >= n); those
+    neighbour on the side of the row's first point (n + 1 when the point is at or above n's
+    decoding); those
     within the bound for every point of the row are allowed, the nearest always; ties go to
     the smaller worst error, then the lower corner. ``members``: ``members_of``'s pair
     (default: row u is point u)."""
@@ -89,6 +90,9 @@ def moved(lattice: np.ndarray, codes: np.ndarray):
 
 
 def _move(lattice: np.ndarray, codes: np.ndarray, sign: int) -> None:
+    if native.available() and lattice.flags.c_contiguous and lattice.dtype in (np.int32, np.int64):
+        native.move_lattice(lattice, codes, sign)
+        return
     for t in range(lattice.shape[0]):  # a frame's int8 offsets at a time: no lattice-sized temporary
         if sign > 0:
             lattice[t] += OFFSETS[codes[t]]
@@ -113,7 +117,7 @@ def _choose(frames, lattice, step, limit, member_ptr, members, forest, temporal_
     for t in range(1, lat.shape[0]):
         x = np.asarray(frames[t], dtype=np.float32).astype(np.float64)
         n = lat[t].copy()
-        o = np.where(x[firsts] / step >= n, n + 1, n - 1)
+        o = np.where(x[firsts] >= _decoded(n, step), n + 1, n - 1)
         sq = [np.square(_decoded(m, step)[owner] - x[members]) for m in (n, o)]
         e2 = np.where(_BITS[:, 0], sq[1][:, None, 0], sq[0][:, None, 0]) + \
             np.where(_BITS[:, 1], sq[1][:, None, 1], sq[0][:, None, 1])

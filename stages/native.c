@@ -1161,16 +1161,29 @@ int64_t animz_first_equal_columns(const uint8_t *lattice, int64_t frames, int64_
 }
 
 /* Bound-keeping lattice choice (pipeline/rdo.py is the reference; native.h states it). */
+static inline double decoded(int64_t k, double step) { return (double)(float)((double)k * step); }
+
+/* worst[c] / total[c]: the largest / summed squared error of corner c over the row's points;
+ * up: bit a set when axis a's neighbour is n + 1 (the first point at or above n's decoding). */
 static void corner_errors(const float *const *frames, int64_t t, int64_t row, const int64_t *member_ptr,
-                          const int64_t *members, double step, const int64_t *n, const int64_t *o, double *worst,
+                          const int64_t *members, double step, const int64_t *n, unsigned *up, double *worst,
                           double *total) {
+    double dec_n[3], dec_up[3], dec_down[3];
+    for (int a = 0; a < 3; a++) {
+        dec_n[a] = decoded(n[a], step);
+        dec_up[a] = decoded(n[a] + 1, step);
+        dec_down[a] = decoded(n[a] - 1, step);
+    }
+    const float *first = frames[t] + 3 * members[member_ptr[row]];
+    *up = 0;
+    for (int a = 0; a < 3; a++) *up |= (unsigned)((double)first[a] >= dec_n[a]) << a;
     for (int c = 0; c < 8; c++) worst[c] = total[c] = 0.0;
     for (int64_t m = member_ptr[row]; m < member_ptr[row + 1]; m++) {
         const float *x = frames[t] + 3 * members[m];
         double dn[3], dd[3];
         for (int a = 0; a < 3; a++) {
-            double xn = (double)(float)((double)n[a] * step) - (double)x[a];
-            double xo = (double)(float)((double)o[a] * step) - (double)x[a];
+            double xn = dec_n[a] - (double)x[a];
+            double xo = (*up >> a & 1 ? dec_up[a] : dec_down[a]) - (double)x[a];
             dn[a] = xn * xn;
             dd[a] = xo * xo;
         }
@@ -1199,44 +1212,47 @@ int animz_choose_lattice(const float *const *frames, int64_t count, int64_t rows
     for (int64_t t = 1; t < count; t++) {
         int64_t *now = ring + (t % 3) * n3, *prev = ring + ((t - 1) % 3) * n3, *back = ring + ((t + 1) % 3) * n3;
         for (int64_t k = 0; k < rows; k++) {
-            int64_t v = order[k], tp[3], sp[3] = {0, 0, 0}, n[3], o[3];
-            const float *x = frames[t] + 3 * members[member_ptr[v]];
+            int64_t v = order[k], pred[3], tp[3], n[3];
             for (int a = 0; a < 3; a++) {
                 int64_t p1 = prev[3 * v + a];
                 tp[a] = temporal_order == 2 && t >= 2 ? 2 * p1 - back[3 * v + a] : p1;
+                pred[a] = tp[a];
                 n[a] = lattice_at(lattice, narrow, t * n3 + 3 * v + a);
-                o[a] = (double)x[a] / step >= (double)n[a] ? n[a] + 1 : n[a] - 1;
             }
             if (spatial == 1 && parent[v] >= 0) {
-                for (int a = 0; a < 3; a++) sp[a] = res[3 * parent[v] + a];
+                for (int a = 0; a < 3; a++) pred[a] += res[3 * parent[v] + a];
             } else if (spatial == 2 && nb_ptr[v + 1] > nb_ptr[v]) {
                 int64_t c = nb_ptr[v + 1] - nb_ptr[v], s[3] = {0, 0, 0};
                 for (int64_t j = nb_ptr[v]; j < nb_ptr[v + 1]; j++)
                     for (int a = 0; a < 3; a++) s[a] += res[3 * nb_idx[j] + a];
-                for (int a = 0; a < 3; a++) sp[a] = floor_div(s[a] + c / 2, c);
+                for (int a = 0; a < 3; a++) pred[a] += floor_div(s[a] + c / 2, c);
             }
             double worst[8], total[8];
-            corner_errors(frames, t, v, member_ptr, members, step, n, o, worst, total);
-            int best = 0;
-            int64_t best_l1 = -1;
-            for (int c = 0; c < 8; c++) {
-                if (c && !(worst[c] <= limit_sq)) continue;
-                int64_t l1 = 0;
-                for (int a = 0; a < 3; a++) {
-                    int64_t d = ((c >> a) & 1 ? o[a] : n[a]) - tp[a] - sp[a];
-                    l1 += d < 0 ? -d : d;
-                }
-                if (best_l1 < 0 || l1 < best_l1 || (l1 == best_l1 && worst[c] < worst[best])) {
-                    best = c;
-                    best_l1 = l1;
-                }
+            unsigned up;
+            corner_errors(frames, t, v, member_ptr, members, step, n, &up, worst, total);
+            int64_t side[3], dn[3], dd[3];  /* per axis: the neighbour's offset, |n - pred|, |neighbour - pred| */
+            for (int a = 0; a < 3; a++) {
+                side[a] = up >> a & 1 ? 1 : -1;
+                dn[a] = n[a] - pred[a] < 0 ? pred[a] - n[a] : n[a] - pred[a];
+                int64_t o = n[a] + side[a] - pred[a];
+                dd[a] = o < 0 ? -o : o;
+            }
+            int best = 0;  /* branch-free: which corners pass is data, not a pattern */
+            int64_t best_l1 = dn[0] + dn[1] + dn[2];
+            double best_w = worst[0];
+            for (int c = 1; c < 8; c++) {
+                int64_t l1 = (c & 1 ? dd[0] : dn[0]) + (c & 2 ? dd[1] : dn[1]) + (c & 4 ? dd[2] : dn[2]);
+                int better = (worst[c] <= limit_sq) & ((l1 < best_l1) | ((l1 == best_l1) & (worst[c] < best_w)));
+                best = better ? c : best;
+                best_l1 = better ? l1 : best_l1;
+                best_w = better ? worst[c] : best_w;
             }
             int code = 0;
             for (int a = 2; a >= 0; a--) {
-                int64_t q = (best >> a) & 1 ? o[a] : n[a];
-                now[3 * v + a] = q;
-                res[3 * v + a] = q - tp[a];
-                code = 3 * code + (int)(q - n[a] + 1);
+                int64_t d = best >> a & 1 ? side[a] : 0;
+                now[3 * v + a] = n[a] + d;
+                res[3 * v + a] = n[a] + d - tp[a];
+                code = 3 * code + (int)(d + 1);
             }
             codes[t * rows + v] = (uint8_t)code;
             max_sq = worst[best] > max_sq ? worst[best] : max_sq;
@@ -1247,4 +1263,18 @@ int animz_choose_lattice(const float *const *frames, int64_t count, int64_t rows
     stats[0] = max_sq;
     stats[1] = sum_sq;
     return ANIMZ_OK;
+}
+
+void animz_move_lattice(void *lattice, int32_t narrow, const uint8_t *codes, int64_t rows, int32_t sign) {
+    static const int8_t step[27][3] = {
+        {-1,-1,-1},{0,-1,-1},{1,-1,-1},{-1,0,-1},{0,0,-1},{1,0,-1},{-1,1,-1},{0,1,-1},{1,1,-1},
+        {-1,-1,0},{0,-1,0},{1,-1,0},{-1,0,0},{0,0,0},{1,0,0},{-1,1,0},{0,1,0},{1,1,0},
+        {-1,-1,1},{0,-1,1},{1,-1,1},{-1,0,1},{0,0,1},{1,0,1},{-1,1,1},{0,1,1},{1,1,1}};
+    for (int64_t r = 0; r < rows; r++) {
+        const int8_t *d = step[codes[r] < 27 ? codes[r] : 13];
+        for (int a = 0; a < 3; a++) {
+            if (narrow) ((int32_t *)lattice)[3 * r + a] += sign * d[a];
+            else ((int64_t *)lattice)[3 * r + a] += sign * d[a];
+        }
+    }
 }

@@ -232,8 +232,8 @@ int64_t animz_spanning_forest(const int64_t *indptr, const int64_t *indices, int
  * spatial 0 none, 1 parent, 2 mean) from the points already chosen, frame by frame and row
  * by row in forest `order`. `lattice` (count x rows x 3, int32 when `narrow`, else int64)
  * holds the nearest points n; the candidates are the 8 corners of each axis' n and its
- * neighbour on the side of the row's first member point (n + 1 when point / step >= n, else
- * n - 1; corner c takes the neighbour on axis a when bit a of c is set), the nearest corner
+ * neighbour on the side of the row's first member point (n + 1 when the point >= n's
+ * decoding, else n - 1; corner c takes the neighbour on axis a when bit a of c is set), the nearest corner
  * always allowed; ties go to the smaller worst error, then the lower corner. Frame 0 is n.
  * Out: codes[t * rows + v] = sum over a of 3^a (chosen - n + 1) (13: n itself; count x rows),
  * stats[0] the largest squared error of a member point over frames 1.., stats[1] their sum
@@ -245,5 +245,9 @@ int animz_choose_lattice(const float *const *frames, int64_t count, int64_t rows
                          const int64_t *parent, const int64_t *nb_ptr, const int64_t *nb_idx,
                          int32_t temporal_order, const void *lattice, int32_t narrow, uint8_t *codes,
                          double *stats);
+
+/* `rows` rows of 3 (int32 when `narrow`, else int64) moved by `sign` (1 or -1) times the
+ * offsets of their codes (animz_choose_lattice's; a code above 26 is taken as 13: no move). */
+void animz_move_lattice(void *lattice, int32_t narrow, const uint8_t *codes, int64_t rows, int32_t sign);
 
 #endif

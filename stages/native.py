@@ -86,6 +86,8 @@ def _load():
     lib.animz_choose_lattice.restype = ctypes.c_int
     lib.animz_choose_lattice.argtypes = [ptr, i64, i64, ctypes.c_double, ctypes.c_double, ptr, ptr, ptr, i32, ptr, ptr,
                                          ptr, i32, ptr, i32, ptr, ptr]
+    lib.animz_move_lattice.restype = None
+    lib.animz_move_lattice.argtypes = [ptr, i32, ptr, i64, i32]
     lib.animz_spanning_forest.restype = i64
     lib.animz_spanning_forest.argtypes = [ptr, ptr, i64, ptr, ptr, ptr]
     lib.animz_earlier_neighbours.restype = i64
@@ -374,6 +376,14 @@ def choose_lattice(frames, lattice: np.ndarray, step: float, limit_sq: float, me
                                  int(lattice.dtype == np.int32), _ptr(codes), _ptr(stats)) != 0:
         raise MemoryError("animz native lattice choice: out of memory")
     return codes, float(stats[0]), float(stats[1])
+
+
+def move_lattice(lattice: np.ndarray, codes: np.ndarray, sign: int) -> None:
+    """``pipeline.rdo``'s move, in place on a C-contiguous int32 or int64 (N, U, 3) lattice."""
+    codes = np.ascontiguousarray(codes, dtype=np.uint8)
+    if not (lattice.flags.c_contiguous and lattice.dtype in (np.int32, np.int64)) or codes.shape != lattice.shape[:2]:
+        raise ValueError("move_lattice moves a C-contiguous int32 or int64 lattice in place, a code per row")
+    _lib.animz_move_lattice(_ptr(lattice), int(lattice.dtype == np.int32), _ptr(codes), codes.size, int(sign))
 
 
 def edge_csr(face_counts: np.ndarray, face_indices: np.ndarray, vertices: int) -> tuple:

@@ -146,3 +146,26 @@ def test_moved_holds_the_chosen_points_inside_and_restores_the_nearest_exactly()
             assert np.array_equal(lattice.astype(np.int64) - nearest, OFFSETS[codes])
             raise RuntimeError("restored on the way out too")
     assert lattice.dtype == np.int32 and np.array_equal(lattice, nearest)
+
+
+def tiled(tiles: int):
+    """One waving, jittered grid repeated ``tiles`` times side by side (a crowd of one character)."""
+    base, counts, idx = grid(12, 10)
+    rng = np.random.default_rng(1)
+    jitter = rng.normal(0, 0.003, size=(16,) + base.shape)
+    one = np.stack([wave(base, 0.5 * t) + jitter[t] for t in range(16)])
+    points = np.concatenate([one + [3.0 * k, 0, 0] for k in range(tiles)], axis=1).astype(np.float32)
+    faces = np.concatenate([idx + k * base.shape[0] for k in range(tiles)])
+    return points, forest_from_faces(np.tile(counts, tiles), faces, points.shape[1])
+
+
+@pytest.mark.parametrize("tiles, chosen", [(1, True), (30, False)])
+def test_points_are_chosen_only_where_the_probe_frames_say_they_pay(tiles, chosen):
+    """A crowd of one character: zstd finds each copy's residuals repeated over the nearest
+    points, which bit costs do not see; the chosen points break the repeats."""
+    points, forest = tiled(tiles)
+    quantizer, lattice = quantize_points(points, 0.004)
+    picked = chunk_module._chosen_points(points, lattice, quantizer, 0.004, forest, None, ("delta", "velocity"))
+    assert bool(picked) is chosen
+    assert len(picked) <= chunk_module.CHOSEN_CANDIDATES
+    assert all(c.codes.shape == lattice.shape[:2] and (c.codes[0] == 13).all() for c in picked)
