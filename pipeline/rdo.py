@@ -62,6 +62,7 @@ def choose_lattice(frames, lattice: np.ndarray, step: float, tolerance: float, f
     limit = tolerance * tolerance * LIMIT_SHRINK
     if count < 2 or rows == 0:
         return np.full((count, rows), NEAREST, np.uint8), 0.0, 0.0
+    _check_fit(frames, lattice, member_ptr, member_rows)
     if native.available() if use_native is None else use_native:
         codes, max_sq, sum_sq = native.choose_lattice(frames, lattice, step, limit, member_ptr, member_rows, forest,
                                                       temporal_order, spatial)
@@ -89,7 +90,24 @@ def moved(lattice: np.ndarray, codes: np.ndarray):
         _move(lattice, codes, -1)
 
 
+def _check_fit(frames, lattice: np.ndarray, member_ptr: np.ndarray, members: np.ndarray) -> None:
+    """Refuse frames, lattice and members that do not fit each other: the kernel would read
+    past its arrays."""
+    count, rows = lattice.shape[:2]
+    shapes = {np.shape(f) for f in frames}
+    shape = shapes.pop() if len(shapes) == 1 else ()
+    if len(frames) != count or len(shape) != 2 or shape[1] != 3 or lattice.shape[2:] != (3,):
+        raise ValueError(f"choose_lattice needs {count} frames of (points, 3), one for each frame of the lattice")
+    points = shape[0]
+    member_ptr, members = np.asarray(member_ptr), np.asarray(members)
+    if member_ptr.shape != (rows + 1,) or member_ptr[0] != 0 or member_ptr[-1] != members.size or \
+            (np.diff(member_ptr) < 1).any() or (members.size and not 0 <= members.min() <= members.max() < points):
+        raise ValueError("choose_lattice needs one or more points, within the frames, for every lattice row")
+
+
 def _move(lattice: np.ndarray, codes: np.ndarray, sign: int) -> None:
+    if codes.shape != lattice.shape[:2] or (codes.size and not 0 <= codes.min() <= codes.max() < len(OFFSETS)):
+        raise ValueError("moving a lattice takes a code of OFFSETS for each row of it")  # before any row moves
     if native.available() and lattice.flags.c_contiguous and lattice.dtype in (np.int32, np.int64):
         native.move_lattice(lattice, codes, sign)
         return

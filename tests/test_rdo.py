@@ -169,3 +169,39 @@ def test_points_are_chosen_only_where_the_probe_frames_say_they_pay(tiles, chose
     assert bool(picked) is chosen
     assert len(picked) <= chunk_module.CHOSEN_CANDIDATES
     assert all(c.codes.shape == lattice.shape[:2] and (c.codes[0] == 13).all() for c in picked)
+
+
+@pytest.mark.parametrize("use_native", [True, False])
+def test_moved_refuses_codes_that_do_not_fit_before_moving_anything(use_native, monkeypatch):
+    """Codes for fewer frames than the lattice, or above 26, are refused whole: a lattice is
+    never left half moved, and the numpy and native moves agree."""
+    if use_native and not native.available():
+        pytest.skip("native kernels not built")
+    monkeypatch.setattr(native, "available", lambda: use_native)
+    rng = np.random.default_rng(4)
+    nearest = rng.integers(-1000, 1000, size=(4, 9, 3)).astype(np.int32)
+    good = rng.integers(0, 27, size=(4, 9)).astype(np.uint8)
+    for codes in (good[:3], np.where(np.arange(9) == 5, 27, good).astype(np.uint8)):
+        lattice = nearest.copy()
+        with pytest.raises(ValueError):
+            with moved(lattice, codes):
+                pass
+        assert np.array_equal(lattice, nearest)
+
+
+@pytest.mark.parametrize("use_native", [True, False])
+def test_choose_lattice_refuses_inputs_that_do_not_match(use_native):
+    """Frames, lattice and members that do not fit each other are refused (the kernel would
+    read past its arrays), by the numpy reference alike."""
+    if use_native and not native.available():
+        pytest.skip("native kernels not built")
+    points, forest = moving_grid(frames=5, nx=4, ny=4)
+    quantizer, nearest = quantize_points(points, 0.01)
+    rows = nearest.shape[1]
+    no_member = np.arange(rows)
+    no_member[-1] = 0  # the last row has no point
+    bad = [(points[:2], None), (points[:, :3], None), (points, members_of(rows, no_member)),
+           (points, (np.arange(rows + 1), np.arange(rows) + 1))]
+    for frames, members in bad:
+        with pytest.raises(ValueError):
+            choose_lattice(frames, nearest, quantizer.step, 0.01, forest, 1, "parent", members, use_native=use_native)
