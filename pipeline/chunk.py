@@ -513,7 +513,8 @@ def encode_chunk(points, forest: SpanningForest, tolerance: float | None,
         groups = weld_groups(welds, vertices, int(lattice.shape[1]))
     inner = int(lattice.shape[1])  # the vertices the streams code
     chosen = []
-    if effort != "fast" and tolerance is not None and count > 1 and vertices:
+    # the rule bounds the float32 points it reads: float64 ones lie between them
+    if effort != "fast" and tolerance is not None and count > 1 and vertices and _float32(points):
         chosen = _chosen_points(points, lattice, quantizer, tolerance, forest, groups, predictors)
     del points
     if lattice.shape[0] > 1 and vertices:

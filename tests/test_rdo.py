@@ -205,3 +205,17 @@ def test_choose_lattice_refuses_inputs_that_do_not_match(use_native):
     for frames, members in bad:
         with pytest.raises(ValueError):
             choose_lattice(frames, nearest, quantizer.step, 0.01, forest, 1, "parent", members, use_native=use_native)
+
+
+def test_points_that_are_not_float32_keep_the_bound():
+    """The rule holds the bound on the float32 points (what the kernel reads); float64 points
+    lie between them, so a chosen point at the bound could miss it (1.0000057 x tolerance here):
+    they keep the nearest points, measured against themselves."""
+    points, forest = moving_grid(frames=12, nx=40, ny=30, noise=0.002, seed=3)
+    rng = np.random.default_rng(3)
+    points = points.astype(np.float64) + rng.uniform(-1, 1, points.shape) * 6e-8
+    tol = 0.001
+    coded = encode_chunk(points, forest, tol, 3)
+    decoded = decode_chunk(coded.meta, coded.body, forest)
+    errors = np.stack([vertex_errors(points[t], decoded[t]) for t in range(len(points))])
+    assert errors.max() <= tol and coded.max_error == float(errors.max())
