@@ -20,6 +20,7 @@ import contextlib
 import numpy as np
 
 from stages import native
+from stages.quantize import UniformQuantizer
 
 # The squared-error limit is the tolerance's square shrunk by this factor, so that the max
 # error the encoder measures (a correctly rounded square root) never exceeds the tolerance.
@@ -129,14 +130,15 @@ def _choose(frames, lattice, step, limit, member_ptr, members, forest, temporal_
     res = np.zeros((rows, 3), np.int64)
     codes = np.full(lat.shape[:2], NEAREST, np.uint8)
     max_sq = sum_sq = 0.0
+    decoded = UniformQuantizer(step=step).decode  # what the decoder gives, float32
     if spatial == "mean":
         nb = forest.earlier_neighbours
         nb_count = np.maximum(np.diff(nb.indptr), 1)[:, None]
     for t in range(1, lat.shape[0]):
         x = np.asarray(frames[t], dtype=np.float32).astype(np.float64)
         n = lat[t].copy()
-        o = np.where(x[firsts] >= _decoded(n, step), n + 1, n - 1)
-        sq = [np.square(_decoded(m, step)[owner] - x[members]) for m in (n, o)]
+        o = np.where(x[firsts] >= decoded(n), n + 1, n - 1)
+        sq = [np.square(decoded(m)[owner].astype(np.float64) - x[members]) for m in (n, o)]
         e2 = np.where(_BITS[:, 0], sq[1][:, None, 0], sq[0][:, None, 0]) + \
             np.where(_BITS[:, 1], sq[1][:, None, 1], sq[0][:, None, 1])
         e2 = e2 + np.where(_BITS[:, 2], sq[1][:, None, 2], sq[0][:, None, 2])  # (members, 8)
@@ -166,7 +168,3 @@ def _choose(frames, lattice, step, limit, member_ptr, members, forest, temporal_
         sum_sq += float(total[pick].sum())
     return codes, max_sq, sum_sq
 
-
-def _decoded(lattice: np.ndarray, step: float) -> np.ndarray:
-    """What the quantiser decodes, as float64: one double multiply, rounded to float32."""
-    return np.multiply(lattice, step, dtype=np.float64).astype(np.float32).astype(np.float64)
