@@ -527,6 +527,7 @@ def encode_chunk(points, forest: SpanningForest, tolerance: float | None,
     # byte and bit planes), the smaller chunk kept: as many zstd 19 passes as one plan takes
     codings = [plan.entropy] if len(finalists) == 1 else [entropy, ZstdBitPlanesCodec(entropy.level)]
     stored = list(zip(finalists, codings))
+    del plan, finalists  # a finalist the chosen points replace goes (its payload, its coder's lattice)
     if chosen:
         stored = _with_chosen_points(stored, chosen, lattice, forest, entropy)
         del chosen
@@ -537,7 +538,7 @@ def encode_chunk(points, forest: SpanningForest, tolerance: float | None,
     for p, _ in stored:
         p.coder = p.rival = None  # they hold the lattice (and an affine plan's residuals)
     if count == 1:  # a keyframe alone: one stream, its points through the key's chain
-        key_chain, key = keys[plan.layout]
+        key_chain, key = keys[stored[0][0].layout]
         meta = {"count": 1, "vertices": vertices,
                 "streams": [{"name": "key", "shape": [1, vertices, 3], "codecs": [quantizer.get_config(), *key_chain]}]}
         return EncodedChunk(meta=meta, body=pack_streams([key]), max_error=max_err, sum_sq_error=sum_sq)

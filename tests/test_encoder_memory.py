@@ -221,3 +221,37 @@ def test_fast_effort_adds_long_distance_matching_to_long_inter_streams_only(monk
         meta, _, _ = encode_attribute_chunk(heat, forest, "generic", {"absolute": 1e-3}, 1, "fast")
         inter, key = meta["streams"][:2]
         assert inter["codecs"][-1]["long_distance"] is expected and key["codecs"][-1]["long_distance"] is False
+
+
+@needs_native
+def test_the_lattice_is_released_before_the_final_compression_when_the_chosen_points_replace_the_plan(monkeypatch):
+    """Where the plan over the chosen points replaces the finalists, the finalists (their
+    payloads, and their coders holding the lattice) go too, before the zstd 19 pass."""
+    base, counts, idx = grid(30, 24)
+    rng = np.random.default_rng(0)
+    points = np.stack([wave(base, 0.7 * t) for t in range(20)]) + 0.002 * rng.standard_normal((20,) + base.shape)
+    points, forest = points.astype(np.float32), forest_from_faces(counts, idx, base.shape[0])
+    refs, seen, replaced = [], [], []
+    quantize, with_chosen, storer = chunk_module.quantize_points, chunk_module._with_chosen_points, \
+        chunk_module.stored_inter
+
+    def quantized(*args):
+        quantizer, lattice = quantize(*args)
+        refs.append(weakref.ref(lattice))
+        return quantizer, lattice
+
+    def chosen(stored, *args):
+        out = with_chosen(stored, *args)
+        replaced.append(len(out) == 1 and out[0][0].error is not None)
+        return out
+
+    def store(*args, **kwargs):
+        gc.collect()
+        seen.append(refs[0]() is None)
+        return storer(*args, **kwargs)
+
+    monkeypatch.setattr(chunk_module, "quantize_points", quantized)
+    monkeypatch.setattr(chunk_module, "_with_chosen_points", chosen)
+    monkeypatch.setattr(chunk_module, "stored_inter", store)
+    coded = encode_chunk(points, forest, 0.004, 19)
+    assert replaced == [True] and coded.body and seen == [True]
