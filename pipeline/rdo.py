@@ -63,7 +63,7 @@ def choose_lattice(frames, lattice: np.ndarray, step: float, tolerance: float, f
     limit = tolerance * tolerance * LIMIT_SHRINK
     if count < 2 or rows == 0:
         return np.full((count, rows), NEAREST, np.uint8), 0.0, 0.0
-    _check_fit(frames, lattice, member_ptr, member_rows)
+    _check_fit(frames, lattice, member_ptr, member_rows, forest)
     if native.available() if use_native is None else use_native:
         codes, max_sq, sum_sq = native.choose_lattice(frames, lattice, step, limit, member_ptr, member_rows, forest,
                                                       temporal_order, spatial)
@@ -91,9 +91,9 @@ def moved(lattice: np.ndarray, codes: np.ndarray):
         _move(lattice, codes, -1)
 
 
-def _check_fit(frames, lattice: np.ndarray, member_ptr: np.ndarray, members: np.ndarray) -> None:
-    """Refuse frames, lattice and members that do not fit each other: the kernel would read
-    past its arrays."""
+def _check_fit(frames, lattice: np.ndarray, member_ptr: np.ndarray, members: np.ndarray, forest) -> None:
+    """Refuse frames, lattice, members and forest that do not fit each other: the kernel would
+    read past its arrays."""
     count, rows = lattice.shape[:2]
     shapes = {np.shape(f) for f in frames}
     shape = shapes.pop() if len(shapes) == 1 else ()
@@ -104,6 +104,8 @@ def _check_fit(frames, lattice: np.ndarray, member_ptr: np.ndarray, members: np.
     if member_ptr.shape != (rows + 1,) or member_ptr[0] != 0 or member_ptr[-1] != members.size or \
             (np.diff(member_ptr) < 1).any() or (members.size and not 0 <= members.min() <= members.max() < points):
         raise ValueError("choose_lattice needs one or more points, within the frames, for every lattice row")
+    if forest.order.size != rows:
+        raise ValueError(f"choose_lattice needs a forest of the lattice's {rows} rows, not {forest.order.size}")
 
 
 def _move(lattice: np.ndarray, codes: np.ndarray, sign: int) -> None:

@@ -205,6 +205,9 @@ def test_choose_lattice_refuses_inputs_that_do_not_match(use_native):
     for frames, members in bad:
         with pytest.raises(ValueError):
             choose_lattice(frames, nearest, quantizer.step, 0.01, forest, 1, "parent", members, use_native=use_native)
+    _, smaller = moving_grid(frames=5, nx=3, ny=4)
+    with pytest.raises(ValueError):
+        choose_lattice(points, nearest, quantizer.step, 0.01, smaller, 1, "mean", use_native=use_native)
 
 
 def test_points_that_are_not_float32_keep_the_bound():
