@@ -498,9 +498,9 @@ def encode_chunk(points, forest: SpanningForest, tolerance: float | None,
     Peak memory is the lattice and a few payloads while planning, then the finalists' payloads
     (one, or two with a bit-plane rival, each beside its payload over the chosen lattice where
     trials do not tell them apart) and the zstd context: the points are dropped (pass them as
-    the only reference to release them) once quantised by the fast effort and lossless coding,
-    once the lattice points are chosen (``pipeline/rdo.py``) otherwise, and the lattice before
-    the final compression."""
+    the only reference to release them) once quantised by the fast effort, lossless coding and
+    points not float32 (they keep the nearest lattice points), once the lattice points are
+    chosen (``pipeline/rdo.py``) otherwise, and the lattice before the final compression."""
     points = _as_frames(points)
     quantizer, lattice = quantize_points(points, tolerance, narrow)
     max_err, sum_sq = _measure(quantizer, lattice, points, tolerance)
