@@ -604,7 +604,7 @@ def _chosen_pays(lattice, codes, forest, order: int, mode: str) -> bool:
     whichever is smaller: bit costs do not see the exact repeats zstd finds in the nearest
     points' residuals (the bench's crowd of one character: its chosen points were 1.6-3.6x
     larger), and choosing over the whole chunk costs more than planning it."""
-    layout = ResidualLayout("native", "fva")
+    layout = SEARCH_LAYOUTS[0]
     sizes = []
     for lat in (lattice, rdo.apply(lattice, codes)):
         data = _InterCoder(lat, forest, TemporalPredictor(order), SpatialPredictor(mode)).payload(layout)

@@ -20,6 +20,7 @@ import contextlib
 import numpy as np
 
 from stages import native
+from stages.spatial import rounded_mean
 from stages.quantize import UniformQuantizer
 
 # The squared-error limit is the tolerance's square shrunk by this factor, so that the max
@@ -54,9 +55,8 @@ def choose_lattice(frames, lattice: np.ndarray, step: float, tolerance: float, f
     mean) over ``forest`` (of the U rows); the errors are of frames 1.. (``apply`` makes the
     lattice). Per row, the candidates are the 8 corners of each axis' nearest value n and its
     neighbour on the side of the row's first point (n + 1 when the point is at or above n's
-    decoding); those
-    within the bound for every point of the row are allowed, the nearest always; ties go to
-    the smaller worst error, then the lower corner. ``members``: ``members_of``'s pair
+    decoding); those within the bound for every point of the row are allowed, the nearest
+    always; ties go to the smaller worst error, then the lower corner. ``members``: ``members_of``'s pair
     (default: row u is point u)."""
     count, rows = lattice.shape[:2]
     member_ptr, member_rows = members if members is not None else members_of(rows)
@@ -135,7 +135,7 @@ def _choose(frames, lattice, step, limit, member_ptr, members, forest, temporal_
     decoded = UniformQuantizer(step=step).decode  # what the decoder gives, float32
     if spatial == "mean":
         nb = forest.earlier_neighbours
-        nb_count = np.maximum(np.diff(nb.indptr), 1)[:, None]
+        nb_count = np.diff(nb.indptr)
     for t in range(1, lat.shape[0]):
         x = np.asarray(frames[t], dtype=np.float32).astype(np.float64)
         n = lat[t].copy()
@@ -155,8 +155,7 @@ def _choose(frames, lattice, step, limit, member_ptr, members, forest, temporal_
             if spatial == "parent" and depth:
                 pred += res[forest.parent[level]]
             elif spatial == "mean" and depth:
-                c = nb_count[level]
-                pred += np.floor_divide(nb[level] @ res + c // 2, c)
+                pred += rounded_mean(nb[level] @ res, nb_count[level])
             l1 = np.abs(cand[level] - pred[:, None, :]).sum(-1)
             l1 = np.where(valid[level], l1, np.iinfo(np.int64).max)
             tie = l1 == l1.min(axis=1)[:, None]

@@ -18,7 +18,9 @@ from stages.intra import forest_of
 MODES = ("none", "parent", "mean")
 
 
-def _rounded_mean(total: np.ndarray, count: np.ndarray) -> np.ndarray:
+def rounded_mean(total: np.ndarray, count: np.ndarray) -> np.ndarray:
+    """The mean mode's prediction: each row of neighbour sums ``total`` over its ``count``
+    (0 counts as 1), rounded half up in integers (exact, as the C kernels compute it)."""
     c = np.maximum(count, 1)[:, None]
     return np.floor_divide(total + c // 2, c)
 
@@ -49,7 +51,7 @@ class SpatialPredictor(Codec):
             a = forest.earlier_neighbours
             count = np.diff(a.indptr)
             for f in range(residuals.shape[0]):
-                out[f] = residuals[f] - _rounded_mean(a @ residuals[f], count)
+                out[f] = residuals[f] - rounded_mean(a @ residuals[f], count)
         return out
 
     def decode(self, spatial: np.ndarray, ctx, shape=None) -> np.ndarray:
@@ -68,5 +70,5 @@ class SpatialPredictor(Codec):
                 x[level] += x[forest.parent[level]]
         else:
             for level, rows, count in forest.earlier_by_level:
-                x[level] = s[level] + _rounded_mean(rows @ x, count)
+                x[level] = s[level] + rounded_mean(rows @ x, count)
         return x.reshape(vertices, frames, components).transpose(1, 0, 2)
