@@ -7,7 +7,9 @@ values --quantise by kind (octahedral unit vectors, smallest-three quaternions, 
 uniform steps, float bits, integers)--> int64 lattice (N, V, W) --temporal (previous frame or
 constant velocity; frame 0 is the ``key`` stream: tree-delta along the forest)--> --spatial
 (parent)--> --layout--> zstd planes; the (temporal, spatial, layout) choice is made by trial
-compression, as for points. Decoding is the runner's, whatever the chains are.
+compression, as for points. Unit normals (octahedral) are also coded over the lattice points,
+within the angle bound, that the predictors guess (``pipeline/rdo.py``), where that is smaller.
+Decoding is the runner's, whatever the chains are.
 """
 from __future__ import annotations
 
@@ -16,7 +18,8 @@ import math
 import numpy as np
 
 from pipeline.chain import ALL, ChainContext, decode_stream, encode_stream, frame
-from pipeline.chunk import SEARCH_LEVEL, encode_chunk, open_chunk, pack_streams, stored_inter, welded_chunk
+from pipeline import rdo
+from pipeline.chunk import SEARCH_LEVEL, encode_chunk, entropy_codecs, open_chunk, pack_streams, stored_inter, welded_chunk
 from stages.components import ComponentQuantizer, FloatBitsQuantizer, IntegerQuantizer, step_for_absolute
 from stages.entropy import ZstdResidualCodec, payload as entropy_payload
 from stages.errors import FormatError, ToleranceError
@@ -28,7 +31,7 @@ from stages.quantize import max_abs_finite
 from stages.quaternion import QuaternionQuantizer, bits_for_rotation, rotation_angle
 from stages.spatial import SpatialPredictor
 from stages.temporal import TemporalPredictor
-from stages.weld import weld, weld_codes
+from stages.weld import weld, weld_codes, weld_groups
 
 POINT_LIKE = ("position", "vector")
 _VECTOR_QUANTIZERS = (OctahedralQuantizer, QuaternionQuantizer)
@@ -239,6 +242,59 @@ def _welded_plan(lattice: np.ndarray, values: np.ndarray, forest: SpanningForest
     return (welds, inner, lattice, plan) if cost < unwelded else None
 
 
+def _planes(lattice, ctx, temporal, spatial, layout):
+    """The inter stream's payload of ``lattice`` through (temporal, spatial, layout), the key
+    put in ``ctx``; None for one frame (no inter values, no bytes)."""
+    coded = lattice
+    for codec in (temporal, spatial, layout):
+        coded = codec.encode(coded, ctx)
+    return entropy_payload(coded) if coded.size else None
+
+
+def _chosen_directions(values, lattice, quantizer, angle_deg: float, forest, temporal, spatial, groups):
+    """The octahedral lattice points within ``angle_deg`` of every value of their row that
+    the chunk's predictors guess (``pipeline.rdo.choose_among``): the octahedral grid the bound
+    allows is up to 2x finer than it needs (bits are whole), so a direction has neighbours
+    within the bound. ``groups``: each value's lattice row in a welded chunk."""
+    offsets = rdo.offsets_around(lattice.shape[2])
+    rows = lattice.shape[1]
+    members = np.arange(values.shape[1]) if groups is None else np.argsort(groups, kind="stable")
+    starts = np.zeros(rows, np.int64) if groups is None else np.r_[0, np.cumsum(np.bincount(groups, minlength=rows))[:-1]]
+    owner = np.arange(rows) if groups is None else groups[members]
+    limit = angle_deg * (1.0 - 1e-9)
+
+    def errors(t, candidates):
+        outside = (np.abs(candidates) > quantizer.scale).any(axis=-1)  # off the octahedral square
+        k = candidates.shape[1]
+        inside = np.clip(candidates, -quantizer.scale, quantizer.scale).reshape(1, -1, candidates.shape[2])
+        decoded = quantizer.decode(inside).reshape(-1, k, 3)  # one frame of U x K values: one call
+        x = values[t][members].astype(np.float64)
+        angle = angle_between(np.repeat(x, k, axis=0), decoded[owner].reshape(-1, 3).astype(np.float64))
+        per_value = np.degrees(angle).reshape(-1, k) / limit
+        worst = per_value if groups is None else np.maximum.reduceat(per_value, starts, axis=0)
+        return np.where(outside, np.inf, worst)
+
+    return rdo.choose_among(lattice, forest, temporal.order, spatial.mode, offsets, errors)
+
+
+def _directions_error(kind: str, quantizer, values, lattice, groups) -> float:
+    """The largest error of ``lattice`` against ``values`` in the kind's terms, as measured."""
+    rows = lattice if groups is None else np.take(lattice, groups, axis=1)
+    return max(error_in_own_terms(kind, values[t], quantizer.decode(rows[t:t + 1])[0]) for t in range(len(values)))
+
+
+CHOSEN_MARGIN = 0.03  # as pipeline.chunk's: trials this far apart in both codings decide alone
+
+
+def _stored_too(planes, theirs) -> bool:
+    """Whether the chosen directions' payload is worth a zstd 19 pass beside the nearest's:
+    not where level-3 trials put it this much larger in both codings. (Where they put it this
+    much smaller, the nearest's pass could be skipped too; attribute chunks are small.)"""
+    trials = entropy_codecs(ZstdResidualCodec(SEARCH_LEVEL))
+    near, mine = ([len(c.compress(p)) for c in trials] for p in (planes, theirs))
+    return not all(n < m * (1 - CHOSEN_MARGIN) for n, m in zip(near, mine))
+
+
 def attribute_descriptors(shape, quantizer, temporal, spatial, layout, entropy, inter_entropy=None) -> list:
     """An attribute chunk's streams: its values (inter: the whole chain from values to bytes,
     through ``inter_entropy`` if given) and the lattice of its first frame (key), as point
@@ -280,13 +336,24 @@ def encode_attribute_chunk(values: np.ndarray, forest: SpanningForest, kind: str
     ctx = ChainContext(forest)
     # the quantiser ran frame by frame above (bounded memory); the rest of the chain from here,
     # then byte or bit planes, whichever is smaller (``pipeline.chunk.stored_inter``)
-    coded = lattice
-    for codec in (temporal, spatial, layout):
-        coded = codec.encode(coded, ctx)
+    planes = _planes(lattice, ctx, temporal, spatial, layout)
+    coded = [stored_inter(planes, entropy, effort)]
+    if effort != "fast" and count > 1 and type(quantizer) is OctahedralQuantizer:
+        groups = None if welds is None else weld_groups(welds, vertices, int(lattice.shape[1]))
+        # chosen for spatial prediction (what they pay under; delta alone they did not:
+        # 1.05x), then planned again over them
+        chosen = _chosen_directions(values, lattice, quantizer, float(bound["angle_deg"]), forest, temporal,
+                                    SpatialPredictor("parent"), groups)
+        plan = _ranked_plan(chosen, forest)[1:]
+        theirs = _planes(chosen, ctx, *plan)
+        mine_error = _directions_error(kind, quantizer, values, chosen, groups)
+        if mine_error <= float(bound["angle_deg"]) and _stored_too(planes, theirs):
+            coded.append(stored_inter(theirs, entropy, effort))
+            if len(coded[1][1]) < len(coded[0][1]):  # the key is the same: frame 0 keeps its nearest points
+                coded, error, (temporal, spatial, layout) = coded[1:], mine_error, plan
+        del chosen, theirs
     del lattice
-    planes = entropy_payload(coded) if coded.size else None  # one frame: no inter values, no bytes
-    del coded
-    inter_entropy, inter = stored_inter(planes, entropy, effort)
+    inter_entropy, inter = coded[0]
     del planes
     descriptors = attribute_descriptors(shape, quantizer, temporal, spatial, layout, entropy, inter_entropy)
     key = encode_stream(descriptors[1]["codecs"], ctx.stream("key"), ctx)

@@ -169,3 +169,49 @@ def _choose(frames, lattice, step, limit, member_ptr, members, forest, temporal_
         sum_sq += float(total[pick].sum())
     return codes, max_sq, sum_sq
 
+
+
+def offsets_around(width: int) -> np.ndarray:
+    """(3^W, W) offsets in {-1, 0, 1}^W, the nearest point (all zeros) first, then by how many
+    axes they move (the tie order of ``choose_among``)."""
+    grid = np.array(np.meshgrid(*[[0, -1, 1]] * width, indexing="ij")).reshape(width, -1).T
+    return grid[np.argsort(np.count_nonzero(grid, axis=1), kind="stable")].astype(np.int64)
+
+
+def choose_among(lattice: np.ndarray, forest, temporal_order: int, spatial: str, offsets: np.ndarray,
+                 errors, use_native: bool | None = None) -> np.ndarray:
+    """``choose_lattice``'s rule for any lattice (N, U, W) whose bound is not Euclidean in the
+    lattice (octahedral normals): the candidates are the nearest point plus each of
+    ``offsets`` (``offsets_around``), ``errors(t, candidates)`` gives each candidate's error
+    over the bound ((U, K) floats; <= 1 is allowed, the nearest always), ties go to the smaller
+    error, then the earlier offset. Frame by frame (``errors`` sees one frame's (U, K, W)
+    candidates at a time: bounded memory); returns the chosen lattice, int64."""
+    lat = np.array(lattice, dtype=np.int64, copy=True)
+    res = np.zeros(lat.shape[1:], np.int64)
+    fast = native.available() if use_native is None else use_native
+    if spatial == "mean" and not fast:
+        nb = forest.earlier_neighbours
+        nb_count = np.diff(nb.indptr)
+    for t in range(1, lat.shape[0]):
+        cand = lat[t][:, None, :] + offsets[None]  # (U, K, W)
+        err = np.asarray(errors(t, cand), dtype=np.float64)
+        if fast:
+            order = temporal_order if t >= 2 else 1
+            lat[t] = native.choose_frame(err, offsets, lat[t], lat[t - 1], lat[t - 2 if t >= 2 else t - 1], order,
+                                         forest, spatial)
+            continue
+        err = np.where((err <= 1.0) | (np.arange(offsets.shape[0]) == 0), err, np.inf)
+        tp = 2 * lat[t - 1] - lat[t - 2] if temporal_order == 2 and t >= 2 else lat[t - 1].copy()
+        for depth, level in enumerate(forest.levels):
+            pred = tp[level].copy()
+            if spatial == "parent" and depth:
+                pred += res[forest.parent[level]]
+            elif spatial == "mean" and depth:
+                pred += rounded_mean(nb[level] @ res, nb_count[level])
+            l1 = np.abs(cand[level] - pred[:, None, :]).sum(-1).astype(np.float64)
+            l1 = np.where(np.isfinite(err[level]), l1, np.inf)
+            tie = l1 == l1.min(axis=1)[:, None]
+            best = np.where(tie, err[level], np.inf).argmin(axis=1)  # first of equals: the earlier offset
+            lat[t, level] = cand[level][np.arange(level.size), best]
+            res[level] = lat[t, level] - tp[level]
+    return lat

@@ -1278,3 +1278,53 @@ void animz_move_lattice(void *lattice, int32_t narrow, const uint8_t *codes, int
         }
     }
 }
+
+/* One frame of pipeline/rdo.py choose_among (native.h states it). */
+int animz_choose_frame(const double *errors, int64_t candidates, const int64_t *offsets, int64_t width,
+                       int64_t rows, const int64_t *nearest, const int64_t *prev, const int64_t *back,
+                       int32_t temporal_order, const int64_t *order, int32_t spatial, const int64_t *parent,
+                       const int64_t *nb_ptr, const int64_t *nb_idx, int64_t *out) {
+    int64_t *res = malloc(sizeof(int64_t) * (size_t)((rows > 0 ? rows : 1) * width));
+    int64_t *pred = malloc(sizeof(int64_t) * (size_t)(width > 0 ? width : 1));
+    if (!res || !pred) { free(res); free(pred); return ANIMZ_E_NOMEM; }
+    for (int64_t k = 0; k < rows; k++) {
+        int64_t v = order[k];
+        const int64_t *n = nearest + v * width;
+        for (int64_t a = 0; a < width; a++) {
+            int64_t p1 = prev[v * width + a];
+            pred[a] = temporal_order == 2 ? 2 * p1 - back[v * width + a] : p1;
+            res[v * width + a] = pred[a];  /* the temporal prediction until the row is chosen */
+        }
+        if (spatial == 1 && parent[v] >= 0) {
+            for (int64_t a = 0; a < width; a++) pred[a] += res[parent[v] * width + a];
+        } else if (spatial == 2 && nb_ptr[v + 1] > nb_ptr[v]) {
+            int64_t c = nb_ptr[v + 1] - nb_ptr[v];
+            for (int64_t a = 0; a < width; a++) {
+                int64_t s = 0;
+                for (int64_t j = nb_ptr[v]; j < nb_ptr[v + 1]; j++) s += res[nb_idx[j] * width + a];
+                pred[a] += floor_div(s + c / 2, c);
+            }
+        }
+        const double *e = errors + v * candidates;
+        int64_t best = 0, best_l1 = -1;
+        for (int64_t c = 0; c < candidates; c++) {
+            if (c && !(e[c] <= 1.0)) continue;
+            int64_t l1 = 0;
+            for (int64_t a = 0; a < width; a++) {
+                int64_t d = n[a] + offsets[c * width + a] - pred[a];
+                l1 += d < 0 ? -d : d;
+            }
+            if (best_l1 < 0 || l1 < best_l1 || (l1 == best_l1 && e[c] < e[best])) {
+                best = c;
+                best_l1 = l1;
+            }
+        }
+        for (int64_t a = 0; a < width; a++) {
+            out[v * width + a] = n[a] + offsets[best * width + a];
+            res[v * width + a] = out[v * width + a] - res[v * width + a];
+        }
+    }
+    free(res);
+    free(pred);
+    return ANIMZ_OK;
+}

@@ -29,7 +29,7 @@
 
 enum { ANIMZ_OK = 0, ANIMZ_E_NOMEM = -1, ANIMZ_E_INVALID = -2 };
 
-/* The ABI version (19: choose_lattice; 18: first_equal_columns; 17: first_equal_rows; 16: the `..._frames` quantise, measure and max-abs exports; 15: bit planes; 14: the int32-lattice `...32` encode exports, earlier neighbours, planes to
+/* The ABI version (19: choose_lattice, move_lattice, choose_frame; 18: first_equal_columns; 17: first_equal_rows; 16: the `..._frames` quantise, measure and max-abs exports; 15: bit planes; 14: the int32-lattice `...32` encode exports, earlier neighbours, planes to
  * integers and stored forests added; 12: the affine exports), stages/native.py refuses a
  * library whose version differs from its own. */
 int animz_native_version(void);
@@ -249,5 +249,19 @@ int animz_choose_lattice(const float *const *frames, int64_t count, int64_t rows
 /* `rows` rows of 3 (int32 when `narrow`, else int64) moved by `sign` (1 or -1) times the
  * offsets of their codes (animz_choose_lattice's; a code above 26 is taken as 13: no move). */
 void animz_move_lattice(void *lattice, int32_t narrow, const uint8_t *codes, int64_t rows, int32_t sign);
+
+/* One frame of the choice among `candidates` lattice points a row (pipeline/rdo.py
+ * choose_among, any width): row v's candidates are nearest[v] + offsets[c] (offsets:
+ * candidates x width, offset 0 all zeros), allowed where errors[v * candidates + c] <= 1 (the
+ * nearest always); in forest `order`, each row keeps the allowed one nearest in L1 to its
+ * prediction: the temporal one from the chosen frames prev (t-1) and back (t-2, read for
+ * temporal_order 2 only) plus the spatial one (0 none, 1 parent, 2 mean) from the rows chosen
+ * before it in this frame; ties go to the smaller error, then the lower candidate. All
+ * arrays rows x width int64 but errors (rows x candidates); the frame into `out`.
+ * Returns ANIMZ_OK or ANIMZ_E_NOMEM. */
+int animz_choose_frame(const double *errors, int64_t candidates, const int64_t *offsets, int64_t width,
+                       int64_t rows, const int64_t *nearest, const int64_t *prev, const int64_t *back,
+                       int32_t temporal_order, const int64_t *order, int32_t spatial, const int64_t *parent,
+                       const int64_t *nb_ptr, const int64_t *nb_idx, int64_t *out);
 
 #endif

@@ -86,6 +86,8 @@ def _load():
     lib.animz_choose_lattice.restype = ctypes.c_int
     lib.animz_choose_lattice.argtypes = [ptr, i64, i64, ctypes.c_double, ctypes.c_double, ptr, ptr, ptr, i32, ptr, ptr,
                                          ptr, i32, ptr, i32, ptr, ptr]
+    lib.animz_choose_frame.restype = ctypes.c_int
+    lib.animz_choose_frame.argtypes = [ptr, i64, ptr, i64, i64, ptr, ptr, ptr, i32, ptr, i32, ptr, ptr, ptr, ptr]
     lib.animz_move_lattice.restype = None
     lib.animz_move_lattice.argtypes = [ptr, i32, ptr, i64, i32]
     lib.animz_spanning_forest.restype = i64
@@ -376,6 +378,27 @@ def choose_lattice(frames, lattice: np.ndarray, step: float, limit_sq: float, me
                                  int(lattice.dtype == np.int32), _ptr(codes), _ptr(stats)) != 0:
         raise MemoryError("animz native lattice choice: out of memory")
     return codes, float(stats[0]), float(stats[1])
+
+
+def choose_frame(errors: np.ndarray, offsets: np.ndarray, nearest: np.ndarray, prev: np.ndarray, back: np.ndarray,
+                 temporal_order: int, forest, spatial: str) -> np.ndarray:
+    """One frame of ``pipeline.rdo.choose_among``: (U, W) int64 chosen from ``nearest`` (U, W)
+    and the candidates' ``errors`` (U, K) over the bound; ``prev``/``back`` the chosen frames
+    t-1 and t-2 (``back`` read for temporal order 2 only)."""
+    errors = np.ascontiguousarray(errors, dtype=np.float64)
+    offsets = np.ascontiguousarray(offsets, dtype=np.int64)
+    nearest, prev, back = (np.ascontiguousarray(a, dtype=np.int64) for a in (nearest, prev, back))
+    rows, width = nearest.shape
+    if errors.shape != (rows, offsets.shape[0]) or offsets.shape[1:] != (width,) or prev.shape != nearest.shape \
+            or back.shape != nearest.shape or forest.order.size != rows:
+        raise ValueError("choose_frame: errors, offsets, frames and forest do not fit")
+    order, parent, nb_ptr, nb_idx = _forest_args(forest, spatial)
+    out = np.empty_like(nearest)
+    if _lib.animz_choose_frame(_ptr(errors), offsets.shape[0], _ptr(offsets), width, rows, _ptr(nearest), _ptr(prev),
+                               _ptr(back), int(temporal_order), _ptr(order), _SPATIAL[spatial], _ptr(parent),
+                               _ptr(nb_ptr), _ptr(nb_idx), _ptr(out)) != 0:
+        raise MemoryError("animz native lattice choice: out of memory")
+    return out
 
 
 def move_lattice(lattice: np.ndarray, codes: np.ndarray, sign: int) -> None:

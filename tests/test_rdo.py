@@ -6,7 +6,7 @@ from helpers import grid, wave
 from pipeline import chunk as chunk_module
 from pipeline.chunk import _InterCoder, decode_chunk, encode_chunk, quantize_points
 from pipeline.metrics import vertex_errors
-from pipeline.rdo import OFFSETS, apply, choose_lattice, members_of, moved
+from pipeline.rdo import OFFSETS, apply, choose_among, choose_lattice, members_of, moved, offsets_around
 from stages import native
 from stages.intra import forest_from_faces
 from stages.layout import ResidualLayout
@@ -222,3 +222,95 @@ def test_points_that_are_not_float32_keep_the_bound():
     decoded = decode_chunk(coded.meta, coded.body, forest)
     errors = np.stack([vertex_errors(points[t], decoded[t]) for t in range(len(points))])
     assert errors.max() <= tol and coded.max_error == float(errors.max())
+
+
+@pytest.mark.parametrize("spatial", MODES)
+@pytest.mark.parametrize("order", [1, 2])
+def test_choose_among_native_and_numpy_agree_and_keep_allowed_candidates(spatial, order):
+    if not native.available():
+        pytest.skip("native kernels not built")
+    rng = np.random.default_rng(4)
+    _, forest = moving_grid(frames=2, nx=9, ny=7)
+    rows = forest.order.size
+    nearest = np.cumsum(rng.integers(-3, 4, size=(6, rows, 2)), axis=0)
+    offsets = offsets_around(2)
+    tables = rng.uniform(0, 1.6, size=(6, rows, offsets.shape[0]))
+
+    def errors(t, candidates):
+        assert candidates.shape == (rows, 9, 2) and np.array_equal(candidates[:, 0], a_lat[t])
+        return tables[t]
+
+    a_lat = nearest
+    a = choose_among(nearest, forest, order, spatial, offsets, errors, use_native=True)
+    b = choose_among(nearest, forest, order, spatial, offsets, errors, use_native=False)
+    assert np.array_equal(a, b) and np.array_equal(a[0], nearest[0])
+    moved = a - nearest
+    code = np.array([[np.flatnonzero((offsets == m).all(axis=1))[0] for m in frame] for frame in moved])
+    picked = np.take_along_axis(tables, code[..., None], axis=2)[..., 0]
+    assert ((picked <= 1) | (code == 0))[1:].all() and (code[1:] != 0).any()
+
+
+def smooth_normals(frames=20, nx=40, ny=30):
+    """Unit vertex normals of the waving grid (area-weighted face normals), float32."""
+    points, forest = moving_grid(frames=frames, nx=nx, ny=ny)
+    counts, idx = forest.face_arrays
+    starts = np.r_[0, np.cumsum(counts)[:-1]]
+    tri = np.array([(idx[s], idx[s + k], idx[s + k + 1]) for s, c in zip(starts, counts) for k in range(1, c - 1)])
+    out = []
+    for p in points.astype(np.float64):
+        face = np.cross(p[tri[:, 1]] - p[tri[:, 0]], p[tri[:, 2]] - p[tri[:, 0]])
+        normal = np.zeros_like(p)
+        for j in range(3):
+            np.add.at(normal, tri[:, j], face)
+        out.append(normal / np.linalg.norm(normal, axis=1, keepdims=True))
+    return np.stack(out).astype(np.float32), forest
+
+
+def split(values, forest, jitter=0.0):
+    """Every vertex twice, the copies' faces the originals' (a faceVarying split), their
+    values ``jitter`` off."""
+    counts, idx = forest.face_arrays
+    extra = values + jitter * np.random.default_rng(0).standard_normal(values.shape)
+    extra /= np.linalg.norm(extra, axis=2, keepdims=True)
+    n = len(values)
+    extra[[0, (n - 1) // 2, n // 2, n - 1]] = values[[0, (n - 1) // 2, n // 2, n - 1]]  # where welding looks
+    both = np.concatenate([values, extra.astype(np.float32)], axis=1)
+    return both, forest_from_faces(np.r_[counts, counts], np.r_[idx, idx + values.shape[1]], both.shape[1])
+
+
+def directions_coded(monkeypatch, values, forest, effort="default", chosen=True):
+    from pipeline import attrchunk
+    if not chosen:
+        monkeypatch.setattr(attrchunk, "_stored_too", lambda planes, theirs: False)
+    meta, body, error = attrchunk.encode_attribute_chunk(values, forest, "unit_vector", {"angle_deg": 0.5}, 19, effort)
+    decoded = attrchunk.decode_attribute_chunk(meta, body, forest)
+    real = max(attrchunk.error_in_own_terms("unit_vector", values[t], decoded[t]) for t in range(len(values)))
+    monkeypatch.undo()
+    return meta, body, error, real
+
+
+@pytest.mark.parametrize("welded", [False, True])
+def test_chosen_directions_hold_the_angle_bound_and_are_smaller(monkeypatch, welded):
+    values, forest = smooth_normals()
+    if welded:
+        values, forest = split(values, forest)
+    meta, body, error, real = directions_coded(monkeypatch, values, forest)
+    _, nearest_body, nearest_error, _ = directions_coded(monkeypatch, values, forest, chosen=False)
+    assert ("animz.weld" in str(meta)) is welded
+    assert error == real <= 0.5 and error > nearest_error  # measured on what is stored, nearer the bound
+    assert len(body) < 0.97 * len(nearest_body)
+
+
+def test_chosen_directions_bound_every_copy_of_a_welded_row(monkeypatch):
+    values, forest = split(*smooth_normals(), jitter=2e-7)  # copies a few float32 steps off between
+    half = values.shape[1] // 2
+    assert (values[:, :half] != values[:, half:]).any()
+    meta, _, error, real = directions_coded(monkeypatch, values, forest)
+    assert "animz.weld" in str(meta) and error == real <= 0.5
+
+
+def test_fast_effort_keeps_the_nearest_directions(monkeypatch):
+    values, forest = smooth_normals(frames=8)
+    fast = directions_coded(monkeypatch, values, forest, effort="fast")
+    near = directions_coded(monkeypatch, values, forest, effort="fast", chosen=False)
+    assert fast[1] == near[1] and fast[2] < 0.5
