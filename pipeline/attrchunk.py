@@ -258,20 +258,23 @@ def _chosen_directions(values, lattice, quantizer, angle_deg: float, forest, tem
     within the bound. ``groups``: each value's lattice row in a welded chunk."""
     offsets = rdo.offsets_around(lattice.shape[2])
     rows = lattice.shape[1]
-    members = np.arange(values.shape[1]) if groups is None else np.argsort(groups, kind="stable")
-    starts = np.zeros(rows, np.int64) if groups is None else np.r_[0, np.cumsum(np.bincount(groups, minlength=rows))[:-1]]
-    owner = np.arange(rows) if groups is None else groups[members]
+    firsts = np.arange(rows) if groups is None else np.flatnonzero(np.r_[True, groups[1:] > np.maximum.accumulate(groups)[:-1]])
     limit = angle_deg * (1.0 - 1e-9)
+
+    def over_bound(x, decoded):  # (M, 3) values against (M, K, 3) candidates: (M, K) errors / bound
+        k = decoded.shape[1]
+        angle = angle_between(np.repeat(x.astype(np.float64), k, axis=0), decoded.reshape(-1, 3).astype(np.float64))
+        return np.degrees(angle).reshape(-1, k) / limit
 
     def errors(t, candidates):
         outside = (np.abs(candidates) > quantizer.scale).any(axis=-1)  # off the octahedral square
-        k = candidates.shape[1]
         inside = np.clip(candidates, -quantizer.scale, quantizer.scale).reshape(1, -1, candidates.shape[2])
-        decoded = quantizer.decode(inside).reshape(-1, k, 3)  # one frame of U x K values: one call
-        x = values[t][members].astype(np.float64)
-        angle = angle_between(np.repeat(x, k, axis=0), decoded[owner].reshape(-1, 3).astype(np.float64))
-        per_value = np.degrees(angle).reshape(-1, k) / limit
-        worst = per_value if groups is None else np.maximum.reduceat(per_value, starts, axis=0)
+        decoded = quantizer.decode(inside).reshape(rows, -1, 3)  # one frame of U x K values: one call
+        worst = over_bound(values[t][firsts], decoded)  # each row's first value
+        if groups is not None:  # copies (welded rows) are mostly bit-equal to it: only the others
+            other = np.flatnonzero((values[t] != values[t][firsts][groups]).any(axis=1))
+            if other.size:
+                np.maximum.at(worst, groups[other], over_bound(values[t][other], decoded[groups[other]]))
         return np.where(outside, np.inf, worst)
 
     return rdo.choose_among(lattice, forest, temporal.order, spatial.mode, offsets, errors)
@@ -286,13 +289,17 @@ def _directions_error(kind: str, quantizer, values, lattice, groups) -> float:
 CHOSEN_MARGIN = 0.03  # as pipeline.chunk's: trials this far apart in both codings decide alone
 
 
-def _stored_too(planes, theirs) -> bool:
-    """Whether the chosen directions' payload is worth a zstd 19 pass beside the nearest's:
-    not where level-3 trials put it this much larger in both codings. (Where they put it this
-    much smaller, the nearest's pass could be skipped too; attribute chunks are small.)"""
+def _by_trials(plans: list, theirs: tuple) -> list:
+    """``plans`` (one (payload, plan, error) over the nearest points) with ``theirs`` over the
+    chosen ones instead, beside, or not, as level-3 trials of both codings say: one zstd 19
+    pass where they agree by ``CHOSEN_MARGIN``, both otherwise."""
     trials = entropy_codecs(ZstdResidualCodec(SEARCH_LEVEL))
-    near, mine = ([len(c.compress(p)) for c in trials] for p in (planes, theirs))
-    return not all(n < m * (1 - CHOSEN_MARGIN) for n, m in zip(near, mine))
+    near, mine = ([len(c.compress(p[0])) for c in trials] for p in (plans[0], theirs))
+    if all(m < n * (1 - CHOSEN_MARGIN) for n, m in zip(near, mine)):
+        return [theirs]
+    if all(n < m * (1 - CHOSEN_MARGIN) for n, m in zip(near, mine)):
+        return plans
+    return plans + [theirs]
 
 
 def attribute_descriptors(shape, quantizer, temporal, spatial, layout, entropy, inter_entropy=None) -> list:
@@ -336,25 +343,23 @@ def encode_attribute_chunk(values: np.ndarray, forest: SpanningForest, kind: str
     ctx = ChainContext(forest)
     # the quantiser ran frame by frame above (bounded memory); the rest of the chain from here,
     # then byte or bit planes, whichever is smaller (``pipeline.chunk.stored_inter``)
-    planes = _planes(lattice, ctx, temporal, spatial, layout)
-    coded = [stored_inter(planes, entropy, effort)]
+    plans = [(_planes(lattice, ctx, temporal, spatial, layout), (temporal, spatial, layout), error)]
     if effort != "fast" and count > 1 and type(quantizer) is OctahedralQuantizer:
         groups = None if welds is None else weld_groups(welds, vertices, int(lattice.shape[1]))
         # chosen for spatial prediction (what they pay under; delta alone they did not:
         # 1.05x), then planned again over them
         chosen = _chosen_directions(values, lattice, quantizer, float(bound["angle_deg"]), forest, temporal,
                                     SpatialPredictor("parent"), groups)
-        plan = _ranked_plan(chosen, forest)[1:]
-        theirs = _planes(chosen, ctx, *plan)
         mine_error = _directions_error(kind, quantizer, values, chosen, groups)
-        if mine_error <= float(bound["angle_deg"]) and _stored_too(planes, theirs):
-            coded.append(stored_inter(theirs, entropy, effort))
-            if len(coded[1][1]) < len(coded[0][1]):  # the key is the same: frame 0 keeps its nearest points
-                coded, error, (temporal, spatial, layout) = coded[1:], mine_error, plan
-        del chosen, theirs
+        if mine_error <= float(bound["angle_deg"]):
+            plan = _ranked_plan(chosen, forest)[1:]
+            # the key stream is the same: frame 0 keeps its nearest points
+            plans = _by_trials(plans, (_planes(chosen, ctx, *plan), plan, mine_error))
+        del chosen
     del lattice
-    inter_entropy, inter = coded[0]
-    del planes
+    coded = [(stored_inter(p, entropy, effort), plan, err) for p, plan, err in plans]
+    del plans
+    (inter_entropy, inter), (temporal, spatial, layout), error = min(coded, key=lambda c: len(c[0][1]))
     descriptors = attribute_descriptors(shape, quantizer, temporal, spatial, layout, entropy, inter_entropy)
     key = encode_stream(descriptors[1]["codecs"], ctx.stream("key"), ctx)
     meta, body = {**base, "streams": descriptors}, pack_streams([inter, key])

@@ -281,7 +281,7 @@ def split(values, forest, jitter=0.0):
 def directions_coded(monkeypatch, values, forest, effort="default", chosen=True):
     from pipeline import attrchunk
     if not chosen:
-        monkeypatch.setattr(attrchunk, "_stored_too", lambda planes, theirs: False)
+        monkeypatch.setattr(attrchunk, "_by_trials", lambda plans, theirs: plans)
     meta, body, error = attrchunk.encode_attribute_chunk(values, forest, "unit_vector", {"angle_deg": 0.5}, 19, effort)
     decoded = attrchunk.decode_attribute_chunk(meta, body, forest)
     real = max(attrchunk.error_in_own_terms("unit_vector", values[t], decoded[t]) for t in range(len(values)))
