@@ -133,9 +133,7 @@ def _choose(frames, lattice, step, limit, member_ptr, members, forest, temporal_
     codes = np.full(lat.shape[:2], NEAREST, np.uint8)
     max_sq = sum_sq = 0.0
     decoded = UniformQuantizer(step=step).decode  # what the decoder gives, float32
-    if spatial == "mean":
-        nb = forest.earlier_neighbours
-        nb_count = np.diff(nb.indptr)
+    nb, nb_count = _earlier(forest, spatial)
     for t in range(1, lat.shape[0]):
         x = np.asarray(frames[t], dtype=np.float32).astype(np.float64)
         n = lat[t].copy()
@@ -148,14 +146,10 @@ def _choose(frames, lattice, step, limit, member_ptr, members, forest, temporal_
         total = np.add.reduceat(e2, starts, axis=0)
         valid = (worst <= limit) | (np.arange(8) == 0)
         cand = np.where(_BITS[None], o[:, None, :], n[:, None, :])  # (U, 8, 3)
-        tp = 2 * lat[t - 1] - lat[t - 2] if temporal_order == 2 and t >= 2 else lat[t - 1].copy()
+        tp = _temporal(lat, t, temporal_order)
         best = np.zeros(rows, np.int64)
         for depth, level in enumerate(forest.levels):
-            pred = tp[level].copy()
-            if spatial == "parent" and depth:
-                pred += res[forest.parent[level]]
-            elif spatial == "mean" and depth:
-                pred += rounded_mean(nb[level] @ res, nb_count[level])
+            pred = _prediction(tp, res, level, depth, forest, spatial, nb, nb_count)
             l1 = np.abs(cand[level] - pred[:, None, :]).sum(-1)
             l1 = np.where(valid[level], l1, np.iinfo(np.int64).max)
             tie = l1 == l1.min(axis=1)[:, None]
@@ -189,9 +183,7 @@ def choose_among(lattice: np.ndarray, forest, temporal_order: int, spatial: str,
     lat = np.array(lattice, dtype=np.int64, copy=True)
     res = np.zeros(lat.shape[1:], np.int64)
     fast = native.available() if use_native is None else use_native
-    if spatial == "mean" and not fast:
-        nb = forest.earlier_neighbours
-        nb_count = np.diff(nb.indptr)
+    nb, nb_count = _earlier(forest, spatial) if not fast else (None, None)
     for t in range(1, lat.shape[0]):
         cand = lat[t][:, None, :] + offsets[None]  # (U, K, W)
         err = np.asarray(errors(t, cand), dtype=np.float64)
@@ -201,13 +193,9 @@ def choose_among(lattice: np.ndarray, forest, temporal_order: int, spatial: str,
                                          forest, spatial)
             continue
         err = np.where((err <= 1.0) | (np.arange(offsets.shape[0]) == 0), err, np.inf)
-        tp = 2 * lat[t - 1] - lat[t - 2] if temporal_order == 2 and t >= 2 else lat[t - 1].copy()
+        tp = _temporal(lat, t, temporal_order)
         for depth, level in enumerate(forest.levels):
-            pred = tp[level].copy()
-            if spatial == "parent" and depth:
-                pred += res[forest.parent[level]]
-            elif spatial == "mean" and depth:
-                pred += rounded_mean(nb[level] @ res, nb_count[level])
+            pred = _prediction(tp, res, level, depth, forest, spatial, nb, nb_count)
             l1 = np.abs(cand[level] - pred[:, None, :]).sum(-1).astype(np.float64)
             l1 = np.where(np.isfinite(err[level]), l1, np.inf)
             tie = l1 == l1.min(axis=1)[:, None]
@@ -215,3 +203,27 @@ def choose_among(lattice: np.ndarray, forest, temporal_order: int, spatial: str,
             lat[t, level] = cand[level][np.arange(level.size), best]
             res[level] = lat[t, level] - tp[level]
     return lat
+
+
+def _earlier(forest, spatial: str) -> tuple:
+    """(the earlier-neighbour matrix, its row counts) the mean mode reads; (None, None) else."""
+    if spatial != "mean":
+        return None, None
+    nb = forest.earlier_neighbours
+    return nb, np.diff(nb.indptr)
+
+
+def _temporal(lat, t: int, temporal_order: int) -> np.ndarray:
+    """Frame t's temporal prediction from the frames chosen before it (order 1 at t = 1)."""
+    return 2 * lat[t - 1] - lat[t - 2] if temporal_order == 2 and t >= 2 else lat[t - 1].copy()
+
+
+def _prediction(tp, res, level, depth: int, forest, spatial: str, nb, nb_count) -> np.ndarray:
+    """A forest level's prediction: its temporal one plus its spatial one from the temporal
+    residuals ``res`` of the shallower levels chosen before it."""
+    pred = tp[level].copy()
+    if spatial == "parent" and depth:
+        pred += res[forest.parent[level]]
+    elif spatial == "mean" and depth:
+        pred += rounded_mean(nb[level] @ res, nb_count[level])
+    return pred

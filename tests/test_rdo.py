@@ -253,7 +253,7 @@ def test_choose_among_native_and_numpy_agree_and_keep_allowed_candidates(spatial
 def smooth_normals(frames=20, nx=40, ny=30):
     """Unit vertex normals of the waving grid (area-weighted face normals), float32."""
     points, forest = moving_grid(frames=frames, nx=nx, ny=ny)
-    counts, idx = forest.face_arrays
+    counts, idx = grid(nx, ny)[1:]
     starts = np.r_[0, np.cumsum(counts)[:-1]]
     tri = np.array([(idx[s], idx[s + k], idx[s + k + 1]) for s, c in zip(starts, counts) for k in range(1, c - 1)])
     out = []
@@ -266,10 +266,10 @@ def smooth_normals(frames=20, nx=40, ny=30):
     return np.stack(out).astype(np.float32), forest
 
 
-def split(values, forest, jitter=0.0):
+def split(values, forest, jitter=0.0, nx=40, ny=30):
     """Every vertex twice, the copies' faces the originals' (a faceVarying split), their
-    values ``jitter`` off."""
-    counts, idx = forest.face_arrays
+    values ``jitter`` off (``smooth_normals``' grid)."""
+    counts, idx = grid(nx, ny)[1:]
     extra = values + jitter * np.random.default_rng(0).standard_normal(values.shape)
     extra /= np.linalg.norm(extra, axis=2, keepdims=True)
     n = len(values)
