@@ -19,7 +19,8 @@ import numpy as np
 
 from pipeline.chain import ALL, ChainContext, decode_stream, encode_stream, frame
 from pipeline import rdo
-from pipeline.chunk import SEARCH_LEVEL, encode_chunk, entropy_codecs, open_chunk, pack_streams, stored_inter, welded_chunk
+from pipeline.chunk import (SEARCH_LEVEL, chosen_verdict, encode_chunk, entropy_codecs, open_chunk, pack_streams,
+                            stored_inter, welded_chunk)
 from stages.components import ComponentQuantizer, FloatBitsQuantizer, IntegerQuantizer, step_for_absolute
 from stages.entropy import ZstdResidualCodec, payload as entropy_payload
 from stages.errors import FormatError, ToleranceError
@@ -31,7 +32,7 @@ from stages.quantize import max_abs_finite
 from stages.quaternion import QuaternionQuantizer, bits_for_rotation, rotation_angle
 from stages.spatial import SpatialPredictor
 from stages.temporal import TemporalPredictor
-from stages.weld import weld, weld_codes, weld_groups
+from stages.weld import weld, weld_codes
 
 POINT_LIKE = ("position", "vector")
 _VECTOR_QUANTIZERS = (OctahedralQuantizer, QuaternionQuantizer)
@@ -228,7 +229,7 @@ WELD_META_BYTES = 100  # the weld codec and the welds stream's descriptor in the
 
 
 def _welded_plan(lattice: np.ndarray, values: np.ndarray, forest: SpanningForest, unwelded: int):
-    """(welds, welded forest, welded lattice, plan) when the chunk's copies (faceVarying values
+    """(welds, welded forest, welded lattice, each vertex's group, plan) when the chunk's copies (faceVarying values
     of smooth vertices, equal in every corner; particles waiting at an emitter) coded once
     and the map of them cost fewer trial bytes than ``unwelded``; else None. zstd already
     codes a copy as a match, so the gain is the map's cost away from nothing (measured on
@@ -236,10 +237,10 @@ def _welded_plan(lattice: np.ndarray, values: np.ndarray, forest: SpanningForest
     welds = weld_codes(lattice, values)
     if welds is None:
         return None
-    lattice, inner = weld(lattice, forest, welds)
+    lattice, inner, groups = weld(lattice, forest, welds)
     size, *plan = _ranked_plan(lattice, inner)
     cost = size + len(ZstdResidualCodec(SEARCH_LEVEL).encode(welds)) + WELD_META_BYTES
-    return (welds, inner, lattice, plan) if cost < unwelded else None
+    return (welds, inner, lattice, groups, plan) if cost < unwelded else None
 
 
 def _planes(lattice, ctx, temporal, spatial, layout):
@@ -258,7 +259,8 @@ def _chosen_directions(values, lattice, quantizer, angle_deg: float, forest, tem
     within the bound. ``groups``: each value's lattice row in a welded chunk."""
     offsets = rdo.offsets_around(lattice.shape[2])
     rows = lattice.shape[1]
-    firsts = np.arange(rows) if groups is None else np.flatnonzero(np.r_[True, groups[1:] > np.maximum.accumulate(groups)[:-1]])
+    member_ptr, members = rdo.members_of(rows, groups)
+    firsts = members[member_ptr[:-1]]  # each row's first value
     limit = angle_deg * (1.0 - 1e-9)
 
     def over_bound(x, decoded):  # (M, 3) values against (M, K, 3) candidates: (M, K) errors / bound
@@ -286,20 +288,14 @@ def _directions_error(kind: str, quantizer, values, lattice, groups) -> float:
     return max(error_in_own_terms(kind, values[t], quantizer.decode(rows[t:t + 1])[0]) for t in range(len(values)))
 
 
-CHOSEN_MARGIN = 0.03  # as pipeline.chunk's: trials this far apart in both codings decide alone
-
-
 def _by_trials(plans: list, theirs: tuple) -> list:
     """``plans`` (one (payload, plan, error) over the nearest points) with ``theirs`` over the
-    chosen ones instead, beside, or not, as level-3 trials of both codings say: one zstd 19
-    pass where they agree by ``CHOSEN_MARGIN``, both otherwise."""
+    chosen ones instead, beside, or not, as level-3 trials of both codings say
+    (``pipeline.chunk.chosen_verdict``): one zstd 19 pass where they agree, both otherwise."""
     trials = entropy_codecs(ZstdResidualCodec(SEARCH_LEVEL))
     near, mine = ([len(c.compress(p[0])) for c in trials] for p in (plans[0], theirs))
-    if all(m < n * (1 - CHOSEN_MARGIN) for n, m in zip(near, mine)):
-        return [theirs]
-    if all(n < m * (1 - CHOSEN_MARGIN) for n, m in zip(near, mine)):
-        return plans
-    return plans + [theirs]
+    verdict = chosen_verdict(mine, near)
+    return [theirs] if verdict == "chosen" else plans if verdict == "nearest" else plans + [theirs]
 
 
 def attribute_descriptors(shape, quantizer, temporal, spatial, layout, entropy, inter_entropy=None) -> list:
@@ -331,12 +327,12 @@ def encode_attribute_chunk(values: np.ndarray, forest: SpanningForest, kind: str
     if lattice is None:
         lattice = quantize_frames(quantizer, values)   # the measurement wrote none (values kept exactly)
     entropy = ZstdResidualCodec(zstd_level)
-    shape, welds = tuple(values.shape), None
+    shape, welds, groups = tuple(values.shape), None, None
     if count > 1:
         size, temporal, spatial, layout = _ranked_plan(lattice, forest)
         welded = _welded_plan(lattice, values, forest, size)
         if welded is not None:
-            welds, forest, lattice, (temporal, spatial, layout) = welded
+            welds, forest, lattice, groups, (temporal, spatial, layout) = welded
             shape = (count, int(lattice.shape[1]), *shape[2:])
     else:
         temporal, spatial, layout = TemporalPredictor(1), SpatialPredictor("none"), ResidualLayout()
@@ -345,7 +341,6 @@ def encode_attribute_chunk(values: np.ndarray, forest: SpanningForest, kind: str
     # then byte or bit planes, whichever is smaller (``pipeline.chunk.stored_inter``)
     plans = [(_planes(lattice, ctx, temporal, spatial, layout), (temporal, spatial, layout), error)]
     if effort != "fast" and count > 1 and type(quantizer) is OctahedralQuantizer:
-        groups = None if welds is None else weld_groups(welds, vertices, int(lattice.shape[1]))
         # chosen for spatial prediction (what they pay under; delta alone they did not:
         # 1.05x), then planned again over them
         chosen = _chosen_directions(values, lattice, quantizer, float(bound["angle_deg"]), forest, temporal,

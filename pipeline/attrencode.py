@@ -1,7 +1,8 @@
 """The encoder's loop over attribute tracks: one interval of one track in memory at a time,
 cut at a value-count or neighbour-structure change and at ``max_interval`` frames, coded by
 the same ordered sink (worker pool, stream order) as the point tracks. Value blocks are not
-read here: the stored layer keeps them (``strip_animated``), the header lists their times."""
+read here: the stored layer keeps them (``pipeline.usdio.stripped_layer``), the header lists
+their times."""
 from __future__ import annotations
 
 import numpy as np

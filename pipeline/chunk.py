@@ -34,7 +34,7 @@ from stages.layout import AXES, VERTEX_ORDERS, ResidualLayout
 from stages.quantize import Float32BitsQuantizer, UniformQuantizer, max_abs_finite, step_for_tolerance
 from stages.spatial import MODES as SPATIAL_MODES, SpatialPredictor
 from stages.temporal import TemporalPredictor, residual_cost
-from stages.weld import WeldCodec, weld, weld_codes, weld_groups
+from stages.weld import WeldCodec, weld, weld_codes
 
 _LEN = struct.Struct("<I")
 SEARCH_LEVEL = 3
@@ -336,6 +336,14 @@ FAST_HEAD_FRAMES = 8
 FAST_SPATIAL_MODES = ("none", "parent")  # linear: a frame decodes alone by summing (random access)
 
 
+def _probe_window(frames: int) -> tuple:
+    """(the slice of the ``FAST_HEAD_FRAMES`` + 1 frames in the middle of a chunk of ``frames``,
+    its inter frames): what the probes read (a shot's first frames are often a held pose)."""
+    head = min(frames - 1, FAST_HEAD_FRAMES)
+    start = (frames - 1 - head) // 2
+    return slice(start, start + head + 1), head
+
+
 def _fast_plan(lattice: np.ndarray, forest: SpanningForest, predictors, entropy, codings=None) -> Plan:
     """Plan for speed: predictors by the exact bit cost of ``FAST_HEAD_FRAMES`` inter frames in
     the middle of the chunk (no affine, no rounded-mean spatial mode, whose decoding is frame by
@@ -347,9 +355,8 @@ def _fast_plan(lattice: np.ndarray, forest: SpanningForest, predictors, entropy,
     orders = [o for o, name in ((1, "delta"), (2, "velocity")) if name in predictors and (o == 1 or frames > 2)]
     if not orders:
         return _best_plan(lattice, forest, predictors)
-    head = min(frames - 1, FAST_HEAD_FRAMES)
-    start = (frames - 1 - head) // 2  # the middle frames: a shot's first ones are often a held pose
-    window = lattice[start:start + head + 1]
+    frames_window, head = _probe_window(frames)
+    window = lattice[frames_window]
     coders = [_InterCoder(window, forest, TemporalPredictor(o), SpatialPredictor(m))
               for o in orders for m in FAST_SPATIAL_MODES]
     probe = min(coders, key=lambda c: c.cost(head))  # first of equals: deterministic
@@ -509,8 +516,7 @@ def encode_chunk(points, forest: SpanningForest, tolerance: float | None,
     entropy = ZstdResidualCodec(zstd_level)
     groups = None
     if welds is not None:
-        lattice, forest = weld(lattice, forest, welds)
-        groups = weld_groups(welds, vertices, int(lattice.shape[1]))
+        lattice, forest, groups = weld(lattice, forest, welds)
     inner = int(lattice.shape[1])  # the vertices the streams code
     chosen = []
     # the rule bounds the float32 points it reads: float64 ones lie between them
@@ -576,8 +582,7 @@ def _chosen_points(points, lattice, quantizer, tolerance: float, forest, groups,
     if not orders:
         return []
     members = None if groups is None else rdo.members_of(int(lattice.shape[1]), groups)
-    head = min(frames - 1, FAST_HEAD_FRAMES)
-    window = slice((frames - 1 - head) // 2, (frames - 1 - head) // 2 + head + 1)
+    window, head = _probe_window(frames)
     ranked = []  # (bit cost, index, order, mode, codes over the window)
     for order, mode in itertools.product(orders, SPATIAL_MODES):
         codes = rdo.choose_lattice(points[window], lattice[window], quantizer.step, tolerance, forest, order, mode,
@@ -647,13 +652,23 @@ def _with_chosen_points(stored: list, chosen: list, lattice, forest, entropy) ->
         rivals = [p for p, coding in stored if coding is None or type(coding) is type(trial)]
         if rivals:
             pairs.append((i, twin_sizes[i], min(len(trial.compress(p.payload)) for p in rivals)))
-    if all(m < n * (1 - CHOSEN_MARGIN) for _, m, n in pairs):
-        return [(twin, None)]
-    if all(n < m * (1 - CHOSEN_MARGIN) for _, m, n in pairs):
-        return stored
+    verdict = chosen_verdict([m for _, m, _ in pairs], [n for _, _, n in pairs])
+    if verdict != "both":
+        return [(twin, None)] if verdict == "chosen" else stored
     # beside them, as the planes its own trials make smaller: one more zstd 19 pass, not two
     pick = min(pairs, key=lambda imn: imn[1])[0]  # first of equals: byte planes
     return stored + [(twin, entropy_codecs(entropy)[pick])]
+
+
+def chosen_verdict(mine: list, near: list) -> str:
+    """"chosen" where the trial bytes over the chosen points are ``CHOSEN_MARGIN`` below the
+    nearest points' in every coding, "nearest" where that far above, else "both" (store both
+    and keep the smaller): the rule of point and attribute chunks alike."""
+    if all(m < n * (1 - CHOSEN_MARGIN) for m, n in zip(mine, near)):
+        return "chosen"
+    if all(n < m * (1 - CHOSEN_MARGIN) for m, n in zip(mine, near)):
+        return "nearest"
+    return "both"
 
 
 def welded_chunk(meta: dict, body: bytes, welds: np.ndarray, entropy) -> tuple:

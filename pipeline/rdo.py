@@ -9,9 +9,12 @@ temporal and spatial predictors predict from the points kept before it: a vertex
 as its parent does then codes zeros. Only the encoder changes; a chunk stores the lattice it
 chose and decodes as before.
 
-``choose_lattice`` is the rule, as one code a vertex and frame (so that the points need not
-outlive it: bounded memory), ``apply`` makes the lattice; ``stages/native.c``
-``animz_choose_lattice`` computes the same codes (tests/test_rdo.py compares them).
+``choose_lattice`` is the rule for points (a Euclidean bound on the cube lattice), as one code
+a vertex and frame (so that the points need not outlive it: bounded memory); ``apply`` and
+``moved`` make the lattice. ``choose_among`` is the same rule for any lattice whose candidates'
+errors the caller computes (octahedral normals, ``pipeline/attrchunk.py``). ``stages/native.c``
+computes the same choices (``animz_choose_lattice``, ``animz_choose_frame``; tests/test_rdo.py
+compares them).
 """
 from __future__ import annotations
 
@@ -150,10 +153,7 @@ def _choose(frames, lattice, step, limit, member_ptr, members, forest, temporal_
         best = np.zeros(rows, np.int64)
         for depth, level in enumerate(forest.levels):
             pred = _prediction(tp, res, level, depth, forest, spatial, nb, nb_count)
-            l1 = np.abs(cand[level] - pred[:, None, :]).sum(-1)
-            l1 = np.where(valid[level], l1, np.iinfo(np.int64).max)
-            tie = l1 == l1.min(axis=1)[:, None]
-            best[level] = np.where(tie, worst[level], np.inf).argmin(axis=1)  # first of equals: the lower corner
+            best[level] = _nearest_allowed(cand[level], pred, valid[level], worst[level])
             q = cand[level][np.arange(level.size), best[level]]
             lat[t, level] = q
             res[level] = q - tp[level]
@@ -162,7 +162,6 @@ def _choose(frames, lattice, step, limit, member_ptr, members, forest, temporal_
         max_sq = max(max_sq, float(worst[pick].max(initial=0.0)))
         sum_sq += float(total[pick].sum())
     return codes, max_sq, sum_sq
-
 
 
 def offsets_around(width: int) -> np.ndarray:
@@ -196,10 +195,7 @@ def choose_among(lattice: np.ndarray, forest, temporal_order: int, spatial: str,
         tp = _temporal(lat, t, temporal_order)
         for depth, level in enumerate(forest.levels):
             pred = _prediction(tp, res, level, depth, forest, spatial, nb, nb_count)
-            l1 = np.abs(cand[level] - pred[:, None, :]).sum(-1).astype(np.float64)
-            l1 = np.where(np.isfinite(err[level]), l1, np.inf)
-            tie = l1 == l1.min(axis=1)[:, None]
-            best = np.where(tie, err[level], np.inf).argmin(axis=1)  # first of equals: the earlier offset
+            best = _nearest_allowed(cand[level], pred, np.isfinite(err[level]), err[level])
             lat[t, level] = cand[level][np.arange(level.size), best]
             res[level] = lat[t, level] - tp[level]
     return lat
@@ -227,3 +223,12 @@ def _prediction(tp, res, level, depth: int, forest, spatial: str, nb, nb_count) 
     elif spatial == "mean" and depth:
         pred += rounded_mean(nb[level] @ res, nb_count[level])
     return pred
+
+
+def _nearest_allowed(candidates, pred, allowed, errors) -> np.ndarray:
+    """Per row of a level, the index of the ``allowed`` candidate ((n, K, W)) nearest in L1 to
+    its prediction; ties go to the smaller error, then the lower index (argmin's first)."""
+    l1 = np.abs(candidates - pred[:, None, :]).sum(-1)
+    l1 = np.where(allowed, l1, np.iinfo(np.int64).max)
+    tie = l1 == l1.min(axis=1)[:, None]
+    return np.where(tie, errors, np.inf).argmin(axis=1)

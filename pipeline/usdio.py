@@ -36,19 +36,15 @@ def shared_topology_tracks(stage, track_paths) -> list:
     return shared
 
 
-def strip_animated(stage, attr_paths: set, shared_topology_tracks=(), blocked: dict | None = None) -> bytes:
-    """``stripped_layer`` as usdc bytes."""
-    return exported_bytes(stripped_layer(stage, attr_paths, shared_topology_tracks, blocked), "static.usdc")
-
-
 def stripped_layer(stage, attr_paths: set, shared_topology_tracks=(), blocked: dict | None = None):
     """The composed stage flattened as ``Usd.Stage.Flatten`` does (every specifier, type and
     metadata field kept, asset paths anchored to absolute paths, composition and value clips
     baked), with instances baked too (every instance proxy a prim of its own, so tracks keep
-    their paths), as usdc bytes. The attributes of ``attr_paths`` (whose samples are stored
-    elsewhere) keep only their default and their value blocks (``blocked``: path -> blocked
-    times, read from the stage when absent); the topology of ``shared_topology_tracks`` is
-    left out (the topology records hold it); an anonymous Sdf layer."""
+    their paths), as an anonymous Sdf layer (``exported_bytes`` gives its usdc bytes). The
+    attributes of ``attr_paths`` (whose samples are stored elsewhere) keep only their default
+    and their value blocks (``blocked``: path -> blocked times, read from the stage when
+    absent); the topology of ``shared_topology_tracks`` is left out (the topology records
+    hold it)."""
     from pxr import Sdf
 
     attr_paths = sorted(attr_paths)

@@ -1196,6 +1196,23 @@ static void corner_errors(const float *const *frames, int64_t t, int64_t row, co
     }
 }
 
+/* The spatial prediction added to pred[0..width) for row v, from the temporal residuals `res`
+ * (rows x width) of the rows chosen before it: 1 parent, 2 the rounded mean of its shallower
+ * neighbours (pipeline/rdo.py, stages/spatial.py), 0 none. */
+static void add_spatial(int64_t *pred, int64_t width, int64_t v, const int64_t *res, int32_t spatial,
+                        const int64_t *parent, const int64_t *nb_ptr, const int64_t *nb_idx) {
+    if (spatial == 1 && parent[v] >= 0) {
+        for (int64_t a = 0; a < width; a++) pred[a] += res[parent[v] * width + a];
+    } else if (spatial == 2 && nb_ptr[v + 1] > nb_ptr[v]) {
+        int64_t c = nb_ptr[v + 1] - nb_ptr[v];
+        for (int64_t a = 0; a < width; a++) {
+            int64_t sum = 0;
+            for (int64_t j = nb_ptr[v]; j < nb_ptr[v + 1]; j++) sum += res[nb_idx[j] * width + a];
+            pred[a] += floor_div(sum + c / 2, c);
+        }
+    }
+}
+
 int animz_choose_lattice(const float *const *frames, int64_t count, int64_t rows, double step, double limit_sq,
                          const int64_t *member_ptr, const int64_t *members, const int64_t *order, int32_t spatial,
                          const int64_t *parent, const int64_t *nb_ptr, const int64_t *nb_idx,
@@ -1219,14 +1236,7 @@ int animz_choose_lattice(const float *const *frames, int64_t count, int64_t rows
                 pred[a] = tp[a];
                 n[a] = lattice_at(lattice, narrow, t * n3 + 3 * v + a);
             }
-            if (spatial == 1 && parent[v] >= 0) {
-                for (int a = 0; a < 3; a++) pred[a] += res[3 * parent[v] + a];
-            } else if (spatial == 2 && nb_ptr[v + 1] > nb_ptr[v]) {
-                int64_t c = nb_ptr[v + 1] - nb_ptr[v], s[3] = {0, 0, 0};
-                for (int64_t j = nb_ptr[v]; j < nb_ptr[v + 1]; j++)
-                    for (int a = 0; a < 3; a++) s[a] += res[3 * nb_idx[j] + a];
-                for (int a = 0; a < 3; a++) pred[a] += floor_div(s[a] + c / 2, c);
-            }
+            add_spatial(pred, 3, v, res, spatial, parent, nb_ptr, nb_idx);
             double worst[8], total[8];
             unsigned up;
             corner_errors(frames, t, v, member_ptr, members, step, n, &up, worst, total);
@@ -1266,15 +1276,12 @@ int animz_choose_lattice(const float *const *frames, int64_t count, int64_t rows
 }
 
 void animz_move_lattice(void *lattice, int32_t narrow, const uint8_t *codes, int64_t rows, int32_t sign) {
-    static const int8_t step[27][3] = {
-        {-1,-1,-1},{0,-1,-1},{1,-1,-1},{-1,0,-1},{0,0,-1},{1,0,-1},{-1,1,-1},{0,1,-1},{1,1,-1},
-        {-1,-1,0},{0,-1,0},{1,-1,0},{-1,0,0},{0,0,0},{1,0,0},{-1,1,0},{0,1,0},{1,1,0},
-        {-1,-1,1},{0,-1,1},{1,-1,1},{-1,0,1},{0,0,1},{1,0,1},{-1,1,1},{0,1,1},{1,1,1}};
     for (int64_t r = 0; r < rows; r++) {
-        const int8_t *d = step[codes[r] < 27 ? codes[r] : 13];
-        for (int a = 0; a < 3; a++) {
-            if (narrow) ((int32_t *)lattice)[3 * r + a] += sign * d[a];
-            else ((int64_t *)lattice)[3 * r + a] += sign * d[a];
+        int code = codes[r] < 27 ? codes[r] : 13;
+        for (int a = 0; a < 3; a++, code /= 3) {  /* code = sum over a of 3^a (offset + 1) */
+            int d = sign * (code % 3 - 1);
+            if (narrow) ((int32_t *)lattice)[3 * r + a] += d;
+            else ((int64_t *)lattice)[3 * r + a] += d;
         }
     }
 }
@@ -1295,16 +1302,7 @@ int animz_choose_frame(const double *errors, int64_t candidates, const int64_t *
             pred[a] = temporal_order == 2 ? 2 * p1 - back[v * width + a] : p1;
             res[v * width + a] = pred[a];  /* the temporal prediction until the row is chosen */
         }
-        if (spatial == 1 && parent[v] >= 0) {
-            for (int64_t a = 0; a < width; a++) pred[a] += res[parent[v] * width + a];
-        } else if (spatial == 2 && nb_ptr[v + 1] > nb_ptr[v]) {
-            int64_t c = nb_ptr[v + 1] - nb_ptr[v];
-            for (int64_t a = 0; a < width; a++) {
-                int64_t s = 0;
-                for (int64_t j = nb_ptr[v]; j < nb_ptr[v + 1]; j++) s += res[nb_idx[j] * width + a];
-                pred[a] += floor_div(s + c / 2, c);
-            }
-        }
+        add_spatial(pred, width, v, res, spatial, parent, nb_ptr, nb_idx);
         const double *e = errors + v * candidates;
         int64_t best = 0, best_l1 = -1;
         for (int64_t c = 0; c < candidates; c++) {

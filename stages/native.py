@@ -362,20 +362,17 @@ def choose_lattice(frames, lattice: np.ndarray, step: float, limit_sq: float, me
     """``pipeline.rdo.choose_lattice``: (codes (N, U) uint8, largest squared error, their sum);
     ``frames`` a list of (P, 3) float32 point arrays or an (N, P, 3) array, ``lattice`` int32
     or int64."""
-    rows = [np.ascontiguousarray(f, dtype=np.float32) for f in frames]
-    pointers = (ctypes.c_void_p * max(len(rows), 1))(*[r.ctypes.data for r in rows])
+    frames = _frames(frames)
     member_ptr = np.ascontiguousarray(member_ptr, dtype=np.int64)
     members = np.ascontiguousarray(members, dtype=np.int64)
-    if lattice.dtype != np.int32:
-        lattice = np.ascontiguousarray(lattice, dtype=np.int64)
-    lattice = np.ascontiguousarray(lattice)
+    lattice, suffix = _lattice(lattice)
     codes = np.empty(lattice.shape[:2], np.uint8)
     stats = np.zeros(2, np.float64)
     order, parent, nb_ptr, nb_idx = _forest_args(forest, spatial)
-    if _lib.animz_choose_lattice(pointers, lattice.shape[0], lattice.shape[1], float(step), float(limit_sq),
+    if _lib.animz_choose_lattice(frames.rows, lattice.shape[0], lattice.shape[1], float(step), float(limit_sq),
                                  _ptr(member_ptr), _ptr(members), _ptr(order), _SPATIAL[spatial], _ptr(parent),
-                                 _ptr(nb_ptr), _ptr(nb_idx), int(temporal_order), _ptr(lattice),
-                                 int(lattice.dtype == np.int32), _ptr(codes), _ptr(stats)) != 0:
+                                 _ptr(nb_ptr), _ptr(nb_idx), int(temporal_order), _ptr(lattice), int(suffix == "32"),
+                                 _ptr(codes), _ptr(stats)) != 0:
         raise MemoryError("animz native lattice choice: out of memory")
     return codes, float(stats[0]), float(stats[1])
 

@@ -125,11 +125,12 @@ CACHED_FORESTS = 8
 
 
 def weld(lattice: np.ndarray, forest, codes: np.ndarray) -> tuple:
-    """(the lattice of the groups' first vertices, the welded mesh's forest): what the codecs
-    after ``animz.weld`` code, from the ``welds`` ``codes`` of ``weld_codes``."""
+    """(the lattice of the groups' first vertices, the welded mesh's forest, each vertex's
+    group): what the codecs after ``animz.weld`` code, from the ``welds`` ``codes`` of
+    ``weld_codes``."""
     firsts = np.flatnonzero(codes == 0)
-    return (np.ascontiguousarray(lattice[:, firsts]),
-            welded_forest(forest, weld_groups(codes, lattice.shape[1], firsts.size), firsts.size))
+    groups = weld_groups(codes, lattice.shape[1], firsts.size)
+    return np.ascontiguousarray(lattice[:, firsts]), welded_forest(forest, groups, firsts.size), groups
 
 
 def welded_forest(forest, groups: np.ndarray, welded: int):

@@ -9,7 +9,7 @@ from pxr import Gf, Sdf, Usd, UsdGeom
 import pipeline
 from pipeline.encoder import EncodeOptions, encode_file
 from pipeline.inspect import verify_against_source
-from pipeline.usdio import strip_animated, write_decoded_stage
+from pipeline.usdio import exported_bytes, stripped_layer, write_decoded_stage
 from production_xforms import write_crowd, write_xform_stage
 from stage_diff import Bound, diff_stages
 from stages import xforms
@@ -160,7 +160,7 @@ def test_a_crowd_under_animated_xforms_stores_its_transforms_compressed(tmp_path
     with pipeline.open(dst) as reader:
         xform_bytes = sum(c.ref.end - c.ref.offset for p in reader.attributes for c in reader.attribute_chunks(p))
         points = [f"{t}.points" for t in reader.tracks]
-    raw_layer = len(strip_animated(Usd.Stage.Open(src), set(points)))
+    raw_layer = len(exported_bytes(stripped_layer(Usd.Stage.Open(src), set(points)), "static.usdc"))
     before = summary.output_bytes - summary.layer_bytes - xform_bytes + raw_layer
     assert summary.layer_bytes + xform_bytes < 0.5 * raw_layer
     assert summary.output_bytes < before
