@@ -258,26 +258,11 @@ def _chosen_directions(values, lattice, quantizer, angle_deg: float, forest, tem
     allows is up to 2x finer than it needs (bits are whole), so a direction has neighbours
     within the bound. ``groups``: each value's lattice row in a welded chunk."""
     offsets = rdo.offsets_around(lattice.shape[2])
-    rows = lattice.shape[1]
-    member_ptr, members = rdo.members_of(rows, groups)
-    firsts = members[member_ptr[:-1]]  # each row's first value
-    limit = angle_deg * (1.0 - 1e-9)
+    member_ptr, members = rdo.members_of(lattice.shape[1], groups)
+    chord = 2.0 * math.sin(math.radians(angle_deg * (1.0 - 1e-9)) / 2.0)  # the bound's, a little inside
 
-    def over_bound(x, decoded):  # (M, 3) values against (M, K, 3) candidates: (M, K) errors / bound
-        k = decoded.shape[1]
-        angle = angle_between(np.repeat(x.astype(np.float64), k, axis=0), decoded.reshape(-1, 3).astype(np.float64))
-        return np.degrees(angle).reshape(-1, k) / limit
-
-    def errors(t, candidates):
-        outside = (np.abs(candidates) > quantizer.scale).any(axis=-1)  # off the octahedral square
-        inside = np.clip(candidates, -quantizer.scale, quantizer.scale).reshape(1, -1, candidates.shape[2])
-        decoded = quantizer.decode(inside).reshape(rows, -1, 3)  # one frame of U x K values: one call
-        worst = over_bound(values[t][firsts], decoded)  # each row's first value
-        if groups is not None:  # copies (welded rows) are mostly bit-equal to it: only the others
-            other = np.flatnonzero((values[t] != values[t][firsts][groups]).any(axis=1))
-            if other.size:
-                np.maximum.at(worst, groups[other], over_bound(values[t][other], decoded[groups[other]]))
-        return np.where(outside, np.inf, worst)
+    def errors(t, candidates):  # candidates[:, 0]: the nearest points
+        return rdo.octahedral_errors(values[t], member_ptr, members, candidates[:, 0], offsets, quantizer, chord * chord)
 
     return rdo.choose_among(lattice, forest, temporal.order, spatial.mode, offsets, errors)
 

@@ -171,6 +171,42 @@ def offsets_around(width: int) -> np.ndarray:
     return grid[np.argsort(np.count_nonzero(grid, axis=1), kind="stable")].astype(np.int64)
 
 
+def octahedral_errors(values: np.ndarray, member_ptr: np.ndarray, members: np.ndarray, nearest: np.ndarray,
+                      offsets: np.ndarray, quantizer, chord_sq: float, use_native: bool | None = None) -> np.ndarray:
+    """``choose_among``'s errors for one frame of unit vectors on ``quantizer``'s octahedral
+    lattice: (U, K), row r's candidates ``nearest[r] + offsets`` as ``quantizer.decode`` gives
+    them, each the largest squared chord between a normalised value of the row
+    (``values[members[member_ptr[r]:member_ptr[r + 1]]]``) and the normalised candidate, over
+    ``chord_sq`` (the bound's); off the square or not finite, inf. Squared chords order
+    candidates as their angles do and are exactly rounded sums and products, so the C kernel
+    gives these floats bit for bit (no arctan)."""
+    fast = native.available() if use_native is None else use_native
+    if fast and values.dtype == np.float32 and quantizer.dtype == "float32":
+        return native.octahedral_errors(values, member_ptr, members, nearest, offsets, quantizer.scale, chord_sq)
+    rows, k = nearest.shape[0], offsets.shape[0]
+    cand = nearest[:, None, :].astype(np.int64) + offsets[None]
+    outside = (np.abs(cand) > quantizer.scale).any(axis=-1)
+    inside = np.clip(cand, -quantizer.scale, quantizer.scale).reshape(1, -1, 2)
+    decoded = _unit(quantizer.decode(inside)[0]).reshape(rows, k, 3)  # one frame of U x K: one call
+    row_of = np.repeat(np.arange(rows), np.diff(member_ptr))
+    first = values[members[member_ptr[:-1]]][row_of]
+    own = (values[members] != first).any(axis=1)  # a value equal to its row's first: measured once
+    own[member_ptr[:-1]] = True
+    picked, at = members[own], row_of[own]
+    diff = _unit(values[picked])[:, None, :] - decoded[at]
+    chord = (diff[..., 0] * diff[..., 0] + diff[..., 1] * diff[..., 1] + diff[..., 2] * diff[..., 2]) / chord_sq
+    worst = np.zeros((rows, k))
+    np.maximum.at(worst, at, chord)
+    return np.where(np.isfinite(worst) & ~outside, worst, np.inf)
+
+
+def _unit(v: np.ndarray) -> np.ndarray:
+    """Rows of 3 normalised in float64, by components in the kernel's order."""
+    x, y, z = (v[..., a].astype(np.float64) for a in range(3))
+    n = np.sqrt(x * x + y * y + z * z)
+    return np.stack([x / n, y / n, z / n], axis=-1)
+
+
 def choose_among(lattice: np.ndarray, forest, temporal_order: int, spatial: str, offsets: np.ndarray,
                  errors, use_native: bool | None = None) -> np.ndarray:
     """``choose_lattice``'s rule for any lattice (N, U, W) whose bound is not Euclidean in the

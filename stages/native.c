@@ -5,6 +5,7 @@
  * multiply then a round to float32), so files decode to the same bytes with or without it;
  * tests/test_native.py checks that on random inputs.
  */
+#include <float.h>
 #include <math.h>
 #include <stdint.h>
 #include <stdlib.h>
@@ -1088,7 +1089,7 @@ int animz_forest_from_stream(const int64_t *values, int64_t levels, int64_t vert
 }
 
 /* Bumped whenever a kernel's signature or meaning changes; the loader refuses a stale build. */
-int animz_native_version(void) { return 19; }
+int animz_native_version(void) { return 20; }
 
 /* The hash of `bytes` bytes chained onto `h`: 8-byte words by multiply-xorshift, the bytes
  * after them by FNV-1a (rows, and a trajectory frame after frame). */
@@ -1325,4 +1326,52 @@ int animz_choose_frame(const double *errors, int64_t candidates, const int64_t *
     free(res);
     free(pred);
     return ANIMZ_OK;
+}
+
+/* A float32 3-vector normalised in float64, as the reference's numpy writes it. */
+static void unit_of(const float *f, double *u) {
+    double x = f[0], y = f[1], z = f[2];
+    double n = sqrt(x * x + y * y + z * z);
+    u[0] = x / n;
+    u[1] = y / n;
+    u[2] = z / n;
+}
+
+/* Errors of octahedral candidates (native.h states it). */
+void animz_octahedral_errors(const float *values, int64_t rows, const int64_t *member_ptr, const int64_t *members,
+                             const int64_t *nearest, int64_t candidates, const int64_t *offsets, int64_t scale,
+                             double chord_sq, double *out) {
+    for (int64_t r = 0; r < rows; r++) {
+        double *e = out + r * candidates;
+        const float *first = values + 3 * members[member_ptr[r]];
+        for (int64_t c = 0; c < candidates; c++) {
+            int64_t a = nearest[2 * r] + offsets[2 * c], b = nearest[2 * r + 1] + offsets[2 * c + 1];
+            if (a > scale || a < -scale || b > scale || b < -scale) {
+                e[c] = INFINITY;
+                continue;
+            }
+            double px = (double)a / (double)scale, py = (double)b / (double)scale;
+            double z = 1.0 - fabs(px) - fabs(py);
+            double x = px, y = py;
+            if (z < 0) {  /* the lower half, folded over the upper one */
+                x = (1.0 - fabs(py)) * (px < 0 ? -1.0 : 1.0);
+                y = (1.0 - fabs(px)) * (py < 0 ? -1.0 : 1.0);
+            }
+            double n = sqrt(x * x + y * y + z * z);
+            float dec[3] = {(float)(x / n), (float)(y / n), (float)(z / n)};
+            double d[3], u[3];
+            unit_of(dec, d);
+            double worst = 0.0;
+            for (int64_t j = member_ptr[r]; j < member_ptr[r + 1]; j++) {
+                const float *v = values + 3 * members[j];
+                if (j > member_ptr[r] && v[0] == first[0] && v[1] == first[1] && v[2] == first[2]) continue;
+                unit_of(v, u);
+                double dx = u[0] - d[0], dy = u[1] - d[1], dz = u[2] - d[2];
+                double s = (dx * dx + dy * dy + dz * dz) / chord_sq;
+                if (!(s <= DBL_MAX)) { worst = INFINITY; break; }
+                if (s > worst) worst = s;
+            }
+            e[c] = worst;
+        }
+    }
 }

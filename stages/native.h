@@ -29,7 +29,7 @@
 
 enum { ANIMZ_OK = 0, ANIMZ_E_NOMEM = -1, ANIMZ_E_INVALID = -2 };
 
-/* The ABI version (19: choose_lattice, move_lattice, choose_frame; 18: first_equal_columns; 17: first_equal_rows; 16: the `..._frames` quantise, measure and max-abs exports; 15: bit planes; 14: the int32-lattice `...32` encode exports, earlier neighbours, planes to
+/* The ABI version (20: octahedral_errors; 19: choose_lattice, move_lattice, choose_frame; 18: first_equal_columns; 17: first_equal_rows; 16: the `..._frames` quantise, measure and max-abs exports; 15: bit planes; 14: the int32-lattice `...32` encode exports, earlier neighbours, planes to
  * integers and stored forests added; 12: the affine exports), stages/native.py refuses a
  * library whose version differs from its own. */
 int animz_native_version(void);
@@ -263,5 +263,18 @@ int animz_choose_frame(const double *errors, int64_t candidates, const int64_t *
                        int64_t rows, const int64_t *nearest, const int64_t *prev, const int64_t *back,
                        int32_t temporal_order, const int64_t *order, int32_t spatial, const int64_t *parent,
                        const int64_t *nb_ptr, const int64_t *nb_idx, int64_t *out);
+
+/* The errors animz_choose_frame reads for one frame of octahedral unit vectors
+ * (pipeline/attrchunk.py octahedral_errors is the reference): row r's candidates are
+ * nearest[r] + offsets[c] (int64, 2 a row; offsets: candidates x 2), each decoded as
+ * stages/octahedral.py does (float64 directions rounded to float32); its error is the largest
+ * squared chord between a normalised float32 value of the row (values[members[j]] for j in
+ * member_ptr[r] .. member_ptr[r + 1], 3 floats each) and the normalised candidate, over
+ * `chord_sq` (the bound's); a value equal to the row's first is not measured again. A
+ * candidate off the square (|coordinate| > scale), a non-finite error: INFINITY. `out`: rows
+ * x candidates. */
+void animz_octahedral_errors(const float *values, int64_t rows, const int64_t *member_ptr, const int64_t *members,
+                             const int64_t *nearest, int64_t candidates, const int64_t *offsets, int64_t scale,
+                             double chord_sq, double *out);
 
 #endif

@@ -14,7 +14,7 @@ import numpy as np
 
 from stages.entropy import width_for
 
-VERSION = 19
+VERSION = 20
 _LIB_PATH = os.path.join(os.path.dirname(os.path.abspath(__file__)), "_native.so")
 
 
@@ -88,6 +88,8 @@ def _load():
                                          ptr, i32, ptr, i32, ptr, ptr]
     lib.animz_choose_frame.restype = ctypes.c_int
     lib.animz_choose_frame.argtypes = [ptr, i64, ptr, i64, i64, ptr, ptr, ptr, i32, ptr, i32, ptr, ptr, ptr, ptr]
+    lib.animz_octahedral_errors.restype = None
+    lib.animz_octahedral_errors.argtypes = [ptr, i64, ptr, ptr, ptr, i64, ptr, i64, ctypes.c_double, ptr]
     lib.animz_move_lattice.restype = None
     lib.animz_move_lattice.argtypes = [ptr, i32, ptr, i64, i32]
     lib.animz_spanning_forest.restype = i64
@@ -395,6 +397,24 @@ def choose_frame(errors: np.ndarray, offsets: np.ndarray, nearest: np.ndarray, p
                                _ptr(back), int(temporal_order), _ptr(order), _SPATIAL[spatial], _ptr(parent),
                                _ptr(nb_ptr), _ptr(nb_idx), _ptr(out)) != 0:
         raise MemoryError("animz native lattice choice: out of memory")
+    return out
+
+
+def octahedral_errors(values: np.ndarray, member_ptr: np.ndarray, members: np.ndarray, nearest: np.ndarray,
+                      offsets: np.ndarray, scale: int, chord_sq: float) -> np.ndarray:
+    """``pipeline.rdo.octahedral_errors`` for float32 values and float32 decoding: (U, K)."""
+    values = np.ascontiguousarray(values, dtype=np.float32)
+    member_ptr, members, nearest, offsets = (np.ascontiguousarray(a, dtype=np.int64)
+                                             for a in (member_ptr, members, nearest, offsets))
+    rows = nearest.shape[0]
+    if values.ndim != 2 or values.shape[1] != 3 or nearest.shape != (rows, 2) or offsets.ndim != 2 \
+            or offsets.shape[1] != 2 or member_ptr.shape != (rows + 1,) or member_ptr[0] != 0 \
+            or member_ptr[-1] != members.size or (rows and np.diff(member_ptr).min() < 1) \
+            or (members.size and (members.min() < 0 or members.max() >= values.shape[0])):
+        raise ValueError("octahedral_errors: values, rows, members and offsets do not fit")
+    out = np.empty((rows, offsets.shape[0]), np.float64)
+    _lib.animz_octahedral_errors(_ptr(values), rows, _ptr(member_ptr), _ptr(members), _ptr(nearest),
+                                 offsets.shape[0], _ptr(offsets), int(scale), float(chord_sq), _ptr(out))
     return out
 
 

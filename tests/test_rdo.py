@@ -314,3 +314,68 @@ def test_fast_effort_keeps_the_nearest_directions(monkeypatch):
     fast = directions_coded(monkeypatch, values, forest, effort="fast")
     near = directions_coded(monkeypatch, values, forest, effort="fast", chosen=False)
     assert fast[1] == near[1] and fast[2] < 0.5
+
+
+def octahedral_case(seed=5, rows=300, copies=3, bits=9):
+    """Unit float32 values, each row's copies a little apart (some equal), the row's nearest
+    octahedral point, and rows at the square's edge (candidates off it)."""
+    from stages.octahedral import OctahedralQuantizer
+    rng = np.random.default_rng(seed)
+    q = OctahedralQuantizer(bits=bits)
+    base = rng.standard_normal((rows, 3))
+    base[:20] = [0.0, 0.0, -1.0] + 1e-3 * base[:20]  # the south pole: the square's corners
+    values = np.repeat(base, copies, axis=0) + rng.standard_normal((rows * copies, 3)) * 1e-3
+    values[::2] = np.repeat(base, copies, axis=0)[::2]
+    values = (values / np.linalg.norm(values, axis=1, keepdims=True)).astype(np.float32)
+    groups = np.repeat(np.arange(rows), copies)
+    member_ptr, members = members_of(rows, groups)
+    nearest = q.encode(values[members[member_ptr[:-1]]][None])[0]
+    return q, values, member_ptr, members, nearest
+
+
+@needs_native
+def test_octahedral_errors_native_and_numpy_agree_bit_for_bit():
+    from pipeline.rdo import octahedral_errors
+    q, values, member_ptr, members, nearest = octahedral_case()
+    offsets = offsets_around(2)
+    a = octahedral_errors(values, member_ptr, members, nearest, offsets, q, 1e-4, use_native=True)
+    b = octahedral_errors(values, member_ptr, members, nearest, offsets, q, 1e-4, use_native=False)
+    assert a.shape == (300, 9) and np.array_equal(a, b)
+    assert np.isinf(a).any() and np.isfinite(a[:, 0]).all()  # off the square: inf; the nearest is on it
+
+
+def test_octahedral_errors_allow_what_the_angle_allows():
+    """The squared-chord errors order candidates as their angles do: a candidate is allowed
+    (<= 1) exactly where every value of its row is within the angle, away from the limit."""
+    import math
+    from pipeline.rdo import octahedral_errors
+    from stages.octahedral import angle_between
+    q, values, member_ptr, members, nearest = octahedral_case(bits=10)
+    offsets = offsets_around(2)
+    limit = 0.4  # degrees: about a step and a half of 10 bits, so the neighbours straddle it
+    chord = 2 * math.sin(math.radians(limit) / 2)
+    err = octahedral_errors(values, member_ptr, members, nearest, offsets, q, chord * chord)
+    cand = nearest[:, None, :] + offsets[None]
+    on = (np.abs(cand) <= q.scale).all(axis=-1)
+    decoded = q.decode(np.clip(cand, -q.scale, q.scale).reshape(1, -1, 2))[0].reshape(300, 9, 3)
+    rows = np.repeat(np.arange(300), np.diff(member_ptr))
+    angles = np.degrees(angle_between(np.repeat(values[members], 9, axis=0),
+                                      decoded[rows].reshape(-1, 3))).reshape(-1, 9)
+    worst = np.zeros((300, 9))
+    np.maximum.at(worst, rows, angles)
+    clear = np.abs(worst - limit) > 1e-6
+    assert ((err <= 1) == (worst <= limit))[on & clear].all() and np.isinf(err[~on]).all()
+    assert (err[on] <= 1).any() and (err[on] > 1).any()
+    assert (np.argsort(err, axis=1, kind="stable") == np.argsort(np.where(on, worst, np.inf), axis=1,
+                                                                 kind="stable"))[clear.all(axis=1)].all()
+
+
+@needs_native
+def test_octahedral_errors_refuse_inputs_that_do_not_fit():
+    q, values, member_ptr, members, nearest = octahedral_case(rows=10)
+    offsets = offsets_around(2)
+    bad = [(values[:5], member_ptr, members, nearest), (values, member_ptr[:-1], members, nearest),
+           (values, member_ptr, members, nearest[:, :1]), (values, member_ptr, members + 100, nearest)]
+    for v, ptr, mem, near in bad:
+        with pytest.raises(ValueError, match="do not fit"):
+            native.octahedral_errors(v, ptr, mem, near, offsets, q.scale, 1e-4)
