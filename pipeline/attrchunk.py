@@ -19,8 +19,9 @@ import numpy as np
 
 from pipeline.chain import ALL, ChainContext, decode_stream, encode_stream, frame
 from pipeline import rdo
+from pipeline.choices import CHOOSING
 from pipeline.chunk import (SEARCH_LEVEL, chosen_verdict, encode_chunk, entropy_codecs, open_chunk, pack_streams,
-                            stored_inter, welded_chunk)
+                            stored_inter, stored_level, welded_chunk)
 from stages.components import ComponentQuantizer, FloatBitsQuantizer, IntegerQuantizer, step_for_absolute
 from stages.entropy import ZstdResidualCodec, payload as entropy_payload
 from stages.errors import FormatError, ToleranceError
@@ -311,7 +312,7 @@ def encode_attribute_chunk(values: np.ndarray, forest: SpanningForest, kind: str
     quantizer, error, lattice = _choose(kind, bound, values, length)
     if lattice is None:
         lattice = quantize_frames(quantizer, values)   # the measurement wrote none (values kept exactly)
-    entropy = ZstdResidualCodec(zstd_level)
+    entropy = ZstdResidualCodec(stored_level(zstd_level, lattice.size))
     shape, welds, groups = tuple(values.shape), None, None
     if count > 1:
         size, temporal, spatial, layout = _ranked_plan(lattice, forest)
@@ -325,7 +326,7 @@ def encode_attribute_chunk(values: np.ndarray, forest: SpanningForest, kind: str
     # the quantiser ran frame by frame above (bounded memory); the rest of the chain from here,
     # then byte or bit planes, whichever is smaller (``pipeline.chunk.stored_inter``)
     plans = [(_planes(lattice, ctx, temporal, spatial, layout), (temporal, spatial, layout), error)]
-    if effort != "fast" and count > 1 and type(quantizer) is OctahedralQuantizer:
+    if effort in CHOOSING and count > 1 and type(quantizer) is OctahedralQuantizer:
         # chosen for spatial prediction (what they pay under; delta alone they did not:
         # 1.05x), then planned again over them
         chosen = _chosen_directions(values, lattice, quantizer, float(bound["angle_deg"]), forest, temporal,

@@ -58,7 +58,7 @@ def distortion(original, decoded, tolerance, edist_frames=12):
 def animz_run(usd_path, out_path, tolerance, runs, **options):
     from pipeline import open as open_animz
     from pipeline.encoder import EncodeOptions, encode_file
-    opts = EncodeOptions(lossless=True) if tolerance is None else EncodeOptions(tolerance=tolerance, **options)
+    opts = EncodeOptions(lossless=True, **options) if tolerance is None else EncodeOptions(tolerance=tolerance, **options)
     enc_s, summary = _median_time(lambda: encode_file(usd_path, out_path, opts), runs)
 
     def decode_all():
@@ -135,6 +135,8 @@ def bench_sequence(name, usd_path, tolerance_rel, runs, workdir, peers=True, los
     if lossless:
         n, back, enc_s, dec_s = animz_run(usd_path, out, None, 1)
         row("animz lossless", None, n, back, None, enc_s, dec_s, {"timing_runs": 1})
+        n, back, enc_s, dec_s = animz_run(usd_path, out, None, 1, effort="best")
+        row("animz lossless --effort best", None, n, back, None, enc_s, dec_s, {"timing_runs": 1})
     for rel in tolerance_rel:
         tol = rel * diag  # the data README's convention: the whole sequence's bounding box
         n, back, enc_s, dec_s = animz_run(usd_path, out, tol, runs if rel == 1e-3 else 1)
@@ -143,6 +145,9 @@ def bench_sequence(name, usd_path, tolerance_rel, runs, workdir, peers=True, los
         if rel == 1e-3:
             r.update(random_access(out))
             r["full_decode_s"] = vf / r["decode_vf_per_s"]
+        n, back, enc_s, dec_s = animz_run(usd_path, out, tol, runs if rel == 1e-3 else 1, effort="best")
+        row("animz --effort best", rel, n, back, tol, enc_s, dec_s, {"timing_runs": runs if rel == 1e-3 else 1,
+                                                                    "points_bytes": points_bytes(out)})
         n, back, enc_s, dec_s = animz_run(usd_path, out, tol, runs if rel == 1e-3 else 1, effort="fast")
         row("animz --effort fast", rel, n, back, tol, enc_s, dec_s, {"timing_runs": runs if rel == 1e-3 else 1})
         if not peers:
@@ -202,25 +207,27 @@ def markdown(rows) -> str:
 
 
 def summary_lines(rows) -> list:
-    """animz bytes / best peer bytes, per sequence and tolerance (the issue's target: <= 0.5)."""
+    """animz bytes / best peer bytes, per sequence, tolerance and effort (the default and best)."""
     out = []
     for (seq, rel) in sorted({(r["sequence"], r["tolerance_rel"]) for r in rows if r["tolerance_rel"]}):
         group = [r for r in rows if r["sequence"] == seq and r["tolerance_rel"] == rel]
-        ours = next((r for r in group if r["peer"] == "animz"), None)
         bounded = [r for r in group if not r["peer"].startswith("animz") and r["peer"] != "paper interpolate (no bound)"]
-        if ours and bounded:
-            best = min(bounded, key=lambda r: r["bytes"])
-            base = next((r for r in group if r["peer"].startswith("delta+zstd19")), None)
-            pts = ours.get("points_bytes", ours["bytes"])
-            out.append(f"{seq} @ {rel:g}: animz/best peer ({best['peer']}) = {ours['bytes'] / best['bytes']:.3f}"
-                       + (f", animz/baseline = {ours['bytes'] / base['bytes']:.3f}" if base else "")
-                       + f"; points only: animz/best peer = {pts / best['bytes']:.3f}")
+        base = next((r for r in group if r["peer"].startswith("delta+zstd19")), None)
+        for peer in ("animz", "animz --effort best"):
+            ours = next((r for r in group if r["peer"] == peer), None)
+            if ours and bounded:
+                best = min(bounded, key=lambda r: r["bytes"])
+                pts = ours.get("points_bytes", ours["bytes"])
+                out.append(f"{seq} @ {rel:g}: {peer}/best peer ({best['peer']}) = {ours['bytes'] / best['bytes']:.3f}"
+                           + (f", {peer}/baseline = {ours['bytes'] / base['bytes']:.3f}" if base else "")
+                           + f"; points only: {peer}/best peer = {pts / best['bytes']:.3f}")
     for seq in sorted({r["sequence"] for r in rows}):
-        ours = next((r for r in rows if r["sequence"] == seq and r["peer"] == "animz lossless"), None)
         others = [r for r in rows if r["sequence"] == seq and r["peer"] in LOSSLESS_PEERS]
-        if ours and others:
-            out.append(f"{seq} lossless: animz / " + ", ".join(f"{r['peer']} = {ours['bytes'] / r['bytes']:.3f}"
-                                                                for r in others))
+        for peer in ("animz lossless", "animz lossless --effort best"):
+            ours = next((r for r in rows if r["sequence"] == seq and r["peer"] == peer), None)
+            if ours and others:
+                out.append(f"{seq} lossless: {peer} / " + ", ".join(f"{r['peer']} = {ours['bytes'] / r['bytes']:.3f}"
+                                                                     for r in others))
     return out
 
 

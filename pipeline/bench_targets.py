@@ -5,6 +5,7 @@ of the run's timing runs; they vary with the machine, so the row says what it wa
 """
 from __future__ import annotations
 
+import json
 import os
 import statistics
 import subprocess
@@ -26,12 +27,25 @@ def time_paper(data_dir: str) -> float | None:
         return time.perf_counter() - t0
 
 
+REFERENCE = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "bench", "reference",
+                         "issue13-default-bytes.json")
+
+
+def reference_bytes(path: str = REFERENCE) -> dict:
+    """{(sequence, tolerance_rel): bytes} of the default effort when the issue was filed, {} if absent."""
+    if not os.path.isfile(path):
+        return {}
+    with open(path) as fh:
+        data = json.load(fh)["bytes"]
+    return {(seq, float(rel)): int(n) for seq, by_rel in data.items() for rel, n in by_rel.items()}
+
+
 def _rows(rows, peer, tol=1e-3, names=CLASSIC):
     return [r for r in rows if r["peer"] == peer and r["tolerance_rel"] == tol and r["sequence"] in names]
 
 
-def target_table(report: dict) -> list:
-    """(target, figure, met) rows from a bench report."""
+def target_table(report: dict, reference: dict | None = None) -> list:
+    """(target, figure, met) rows from a bench report; ``reference``: ``reference_bytes()``'s."""
     rows, large, out = report["rows"], report.get("large") or {}, []
 
     def add(target, value, met, fmt):
@@ -42,6 +56,12 @@ def target_table(report: dict) -> list:
     if default:
         add("default effort encode >= 5 M vertex-frames/s (classic, 1e-3, slowest)",
             min(r["encode_vf_per_s"] for r in default) / 1e6, lambda v: v >= 5, "{:.2f} M/s")
+    then = reference or {}
+    sizes = [r["bytes"] / then[(r["sequence"], r["tolerance_rel"])] for r in rows
+             if r["peer"] == "animz" and (r["sequence"], r["tolerance_rel"]) in then]
+    if sizes:
+        add(f"default effort files <= 1.03 x the default's when the issue was filed (largest of {len(sizes)})",
+            max(sizes), lambda v: v <= 1.03, "{:.3f}x")
     if large.get("frames_100"):
         big = large["frames_100"]
         add("default effort encode >= 5 M vf/s (100k-vertex crowd)", big["encode_vf_per_s"] / 1e6,
@@ -73,7 +93,7 @@ def target_table(report: dict) -> list:
 
 
 def markdown(report: dict) -> str:
-    table = target_table(report)
+    table = target_table(report, reference_bytes())
     if not table:
         return ""
     return "\n".join(["| target | this run | |", "|---|---:|---|"] + [f"| {t} | {v} | {m} |" for t, v, m in table])

@@ -19,7 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from pipeline.chain import ALL, SEPARATE, ChainContext, decode_stream, encode_stream, frame, through
-from pipeline.choices import PREDICTORS
+from pipeline.choices import CHOOSING, PREDICTORS, PROBED
 from pipeline.chunkmeta import config_bytes, meta_bytes
 from pipeline.metrics import vertex_errors
 from pipeline.plancost import sampled_size
@@ -333,7 +333,9 @@ def _same_plan(a: Plan, b: Plan) -> bool:
 
 FAST_LAYOUTS = tuple(ResidualLayout("native", axes) for axes in AXES)
 FAST_HEAD_FRAMES = 8
-FAST_SPATIAL_MODES = ("none", "parent")  # linear: a frame decodes alone by summing (random access)
+# linear: a frame decodes alone by summing (random access); parent first, so that ties (static
+# and tiny meshes) take the chain's default mode, which the metadata leaves out (14 bytes)
+FAST_SPATIAL_MODES = ("parent", "none")
 
 
 def _probe_window(frames: int) -> tuple:
@@ -344,7 +346,7 @@ def _probe_window(frames: int) -> tuple:
     return slice(start, start + head + 1), head
 
 
-def _fast_plan(lattice: np.ndarray, forest: SpanningForest, predictors, entropy, codings=None) -> Plan:
+def _fast_plan(lattice: np.ndarray, forest: SpanningForest, predictors, entropy, codings=None, only=None) -> Plan:
     """Plan for speed: predictors by the exact bit cost of ``FAST_HEAD_FRAMES`` inter frames in
     the middle of the chunk (no affine, no rounded-mean spatial mode, whose decoding is frame by
     frame), then the layout by compressing those frames alone under each with the last of
@@ -357,8 +359,8 @@ def _fast_plan(lattice: np.ndarray, forest: SpanningForest, predictors, entropy,
         return _best_plan(lattice, forest, predictors)
     frames_window, head = _probe_window(frames)
     window = lattice[frames_window]
-    coders = [_InterCoder(window, forest, TemporalPredictor(o), SpatialPredictor(m))
-              for o in orders for m in FAST_SPATIAL_MODES]
+    pairs = [(o, m) for o in orders for m in FAST_SPATIAL_MODES] if only is None else [only]
+    coders = [_InterCoder(window, forest, TemporalPredictor(o), SpatialPredictor(m)) for o, m in pairs]
     probe = min(coders, key=lambda c: c.cost(head))  # first of equals: deterministic
     whole = window.shape[0] == frames  # a chunk of at most FAST_HEAD_FRAMES inter frames: probed whole
     coder = probe if whole else _InterCoder(lattice, forest, probe.temporal, probe.spatial)
@@ -392,7 +394,7 @@ def entropy_codecs(entropy: ZstdResidualCodec) -> tuple:
     return entropy, ZstdBitPlanesCodec(entropy.level, entropy.long_distance)
 
 
-# From this payload size on the fast effort's zstd also matches repeats up to 128 MiB apart
+# From this payload size on the probed efforts' zstd also matches repeats up to 128 MiB apart
 # (crowds of one character); below it they would mostly fall within level 1's 512 KiB window
 # anyway, and long-distance matching costs 20-60% more time.
 LONG_DISTANCE_BYTES = 4 << 20
@@ -403,13 +405,14 @@ def stored_inter(payload, entropy: ZstdResidualCodec, effort: str, chosen=None, 
     effort's probe picked) if given, else byte or bit planes at ``entropy``'s level, whichever
     zstd makes smaller. Both are compressed whole: no cheaper trial ranks them (zstd 19 finds
     byte repeats that level 3 and frame samples miss, up to 17% apart on the classic
-    sequences), and bit planes compress 3-5x faster than byte planes at level 19. The fast
-    effort adds long-distance matching from ``LONG_DISTANCE_BYTES`` of payload on. A payload
-    of None (no values: one frame, or no vertices) is an empty stream, as FORMAT.md has it.
+    sequences), and bit planes compress 3-5x faster than byte planes at level 19. The probed
+    efforts (``pipeline.choices.PROBED``) add long-distance matching from
+    ``LONG_DISTANCE_BYTES`` of payload on. A payload of None (no values: one frame, or no
+    vertices) is an empty stream, as FORMAT.md has it.
     ``packed``: the payload through ``chosen`` already (the fast probe's, when it was whole)."""
     if payload is None:
         return entropy, b""
-    if effort == "fast" and len(payload) >= LONG_DISTANCE_BYTES:
+    if effort in PROBED and len(payload) >= LONG_DISTANCE_BYTES:
         entropy, chosen = (dataclasses.replace(c, long_distance=True) if c is not None else None
                            for c in (entropy, chosen))
         packed = None  # not through that coding
@@ -498,9 +501,11 @@ def inter_descriptors(count: int, vertices: int, quantizer, temporal, spatial, l
 def encode_chunk(points, forest: SpanningForest, tolerance: float | None,
                  zstd_level: int, predictors=PREDICTORS, effort: str = "default", narrow: bool = True) -> EncodedChunk:
     """``points``: (N, V, 3) float32, or a list of N (V, 3) frames (not copied into one
-    array). ``tolerance`` None means lossless. ``effort`` "fast" chooses the plan by bit cost
-    instead of zstd trials. ``narrow`` False: an int64 lattice whatever the range (the same
-    bytes; tests compare the two).
+    array). ``tolerance`` None means lossless. ``effort`` (``pipeline.choices``): "best" plans
+    by zstd trials over the nearest and the chosen lattice points; "default" takes the fast
+    probe's plan (exact bit costs) over the points chosen for the probe's best predictors;
+    "fast" the probe's plan over the nearest points. ``narrow`` False: an int64 lattice whatever
+    the range (the same bytes; tests compare the two).
 
     Peak memory is the lattice and a few payloads while planning, then the finalists' payloads
     (one, or two with a bit-plane rival, each beside its payload over the chosen lattice where
@@ -513,19 +518,26 @@ def encode_chunk(points, forest: SpanningForest, tolerance: float | None,
     max_err, sum_sq = _measure(quantizer, lattice, points, tolerance)
     count, vertices = int(lattice.shape[0]), int(lattice.shape[1])
     welds = weld_codes(lattice, points)  # copies of one trajectory (split seams, soups): coded once
-    entropy = ZstdResidualCodec(zstd_level)
+    entropy = ZstdResidualCodec(stored_level(zstd_level, lattice.size))
     groups = None
     if welds is not None:
         lattice, forest, groups = weld(lattice, forest, welds)
     inner = int(lattice.shape[1])  # the vertices the streams code
     chosen = []
+    probed = effort in PROBED
     # the rule bounds the float32 points it reads: float64 ones lie between them
-    if effort != "fast" and tolerance is not None and count > 1 and vertices and _float32(points):
-        chosen = _chosen_points(points, lattice, quantizer, tolerance, forest, groups, predictors)
+    if effort in CHOOSING and tolerance is not None and count > 1 and vertices and _float32(points):
+        chosen = _chosen_points(points, lattice, quantizer, tolerance, forest, groups, predictors, quick=probed)
     del points
+    chosen_error = only = None
+    if probed and chosen:  # kept without trials, coded by the predictors they were chosen for
+        rdo.move(lattice, chosen[0].codes)
+        chosen_error, only = chosen[0].error, (chosen[0].temporal.order, chosen[0].spatial.mode)
+        chosen = []
     if lattice.shape[0] > 1 and vertices:
-        plan = _fast_plan(lattice, forest, predictors, entropy) if effort == "fast" else \
+        plan = _fast_plan(lattice, forest, predictors, entropy, only=only) if probed else \
             _best_plan(lattice, forest, predictors)
+        plan.error = chosen_error
     else:
         plan = Plan(TemporalPredictor(1), SpatialPredictor("none"), ResidualLayout(), None, {}, {})
     finalists = [plan] + ([plan.rival] if plan.rival is not None else [])
@@ -558,6 +570,18 @@ def encode_chunk(points, forest: SpanningForest, tolerance: float | None,
     return EncodedChunk(meta=meta, body=body, max_error=max_err, sum_sq_error=sum_sq)
 
 
+# Chunks of fewer lattice values are stored at zstd 19 (or the level asked for, if higher)
+# whatever the effort: 19 is their chain's default level, which their metadata then leaves
+# out (a level 1 inter and key chain cost 26 bytes more, the floor's margin on 3-vertex
+# chunks), and compressing 16 KiB at 19 takes about a millisecond.
+SMALL_CHUNK_VALUES = 1 << 12
+
+
+def stored_level(level: int, values: int) -> int:
+    """The zstd level of a chunk of ``values`` lattice values asked to store at ``level``."""
+    return max(level, 19) if values < SMALL_CHUNK_VALUES else level
+
+
 @dataclass
 class ChosenPoints:
     """The lattice points ``pipeline/rdo.py`` keeps for one (temporal, spatial) choice, as codes
@@ -569,33 +593,42 @@ class ChosenPoints:
 
 
 CHOSEN_CANDIDATES = 2  # predictor choices whose points are chosen over the whole chunk
+QUICK_TRIAL = ZstdBitPlanesCodec(1)  # how the default effort ranks its choices: as it stores them
 
 
-def _chosen_points(points, lattice, quantizer, tolerance: float, forest, groups, predictors):
+def _chosen_points(points, lattice, quantizer, tolerance: float, forest, groups, predictors, quick: bool = False):
     """The chosen points for the ``CHOSEN_CANDIDATES`` lattice predictor choices whose residuals
     over them cost the fewest bits on ``FAST_HEAD_FRAMES`` inter frames in the middle of the
     chunk (the fast probe's window; the mean mode ranked as ``_ranked`` has it); none when no
     lattice predictor is allowed or the best does not pay on those frames (``_chosen_pays``).
-    ``groups``: each point's lattice row in a welded chunk."""
+    ``groups``: each point's lattice row in a welded chunk. ``quick`` (the default effort): the
+    best choice alone, among delta and velocity with parent prediction, ranked by
+    ``QUICK_TRIAL``."""
     frames = lattice.shape[0]
     orders = [o for o, name in ((1, "delta"), (2, "velocity")) if name in predictors and (o == 1 or frames > 2)]
     if not orders:
         return []
     members = None if groups is None else rdo.members_of(int(lattice.shape[1]), groups)
     window, head = _probe_window(frames)
-    ranked = []  # (bit cost, index, order, mode, codes over the window)
-    for order, mode in itertools.product(orders, SPATIAL_MODES):
+    ranked = []  # (cost, index, order, mode, codes over the window)
+    # quick: the parent mode alone (the fast probe's bit costs put "none" first on some of
+    # chicken's chunks, 1.4% larger whole), the order by a trial of the stored coding (bit costs
+    # put velocity first on a chunk of cow at 1e-3, 4% larger whole)
+    modes = ("parent",) if quick else SPATIAL_MODES
+    for order, mode in itertools.product(orders, modes):
         codes = rdo.choose_lattice(points[window], lattice[window], quantizer.step, tolerance, forest, order, mode,
                                    members)[0]
         coder = _InterCoder(rdo.apply(lattice[window], codes), forest, TemporalPredictor(order), SpatialPredictor(mode))
-        ranked.append((_ranked(coder.cost(head), mode), len(ranked), order, mode, codes))
+        size = len(QUICK_TRIAL.compress(coder.payload(SEARCH_LAYOUTS[0]))) if quick else \
+            _ranked(coder.cost(head), mode)
+        ranked.append((size, len(ranked), order, mode, codes))
     ranked.sort(key=lambda r: r[:2])  # first of equals: the product's order
     if not _chosen_pays(lattice[window], ranked[0][4], forest, *ranked[0][2:4]):
         return []
     first = lattice[:1] if groups is None else np.take(lattice[:1], groups, axis=1)
     first_err, first_sq = _measure(quantizer, first, points[:1], tolerance)  # frame 0 keeps the nearest points
     out = []
-    for _, _, order, mode, _ in ranked[:CHOSEN_CANDIDATES]:
+    for _, _, order, mode, _ in ranked[:1 if quick else CHOSEN_CANDIDATES]:
         codes, max_err, sum_sq = rdo.choose_lattice(points, lattice, quantizer.step, tolerance, forest, order, mode,
                                                     members)
         out.append(ChosenPoints(TemporalPredictor(order), SpatialPredictor(mode), codes,

@@ -91,13 +91,16 @@ def _output_path(path: str, suffixes: tuple) -> str:
                    "Intervals also start at topology changes, and where a cut saves bytes (a frame "
                    "the motion predicts badly, judged by trial compression).")
 @click.option("--effort", type=click.Choice(list(EFFORTS)), default="default", show_default=True,
-              help="default: each chunk's predictors and layout chosen by trial compression, "
-                   f"zstd level {EFFORTS['default']} (smallest files). fast: chosen by an exact bit-cost estimate, "
-                   f"no affine search, zstd level {EFFORTS['fast']} (~40x faster encoding, files 5-40% larger; "
-                   "decoding is as fast either way). Both hold the tolerance.")
+              help="default: each chunk's lattice points chosen within the bound for the predictor a "
+                   "quick probe picks (delta or velocity, with parent prediction), zstd level "
+                   f"{EFFORTS['default']}. best: every chunk's predictors, layout and points chosen by "
+                   f"trial compression, zstd level {EFFORTS['best']} (smallest files: 3-22% smaller than "
+                   "default, 10-15x slower). fast: the probe's plan over the nearest lattice points, "
+                   f"zstd level {EFFORTS['fast']} (2-3x faster than default, files 4-30% larger). "
+                   "Decoding is as fast whichever made the file; all hold the tolerance.")
 @click.option("--zstd-level", type=click.IntRange(1, 22),
               help="zstandard level of the residual streams  "
-                   f"[default: {EFFORTS['default']}, or {EFFORTS['fast']} with --effort fast]")
+                   f"[default: the effort's, {EFFORTS['best']} with --effort best, else {EFFORTS['default']}]")
 @click.option("--predictor", "predictors", multiple=True, type=click.Choice(list(PREDICTORS)),
               help="Allow only these inter-frame predictors (repeatable). Default: all; each chunk "
                    "uses whichever gives the fewest bytes (affine = the paper's per-segment motion).")

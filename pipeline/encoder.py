@@ -47,7 +47,7 @@ class EncodeOptions:
     zstd_level: int | None = None   # None: the effort's level (choices.EFFORTS)
     predictors: tuple = PREDICTORS  # the inter-frame predictors the per-chunk search may pick
     mode: str = "bounded"           # or "interpolate": the paper's scheme, no error bound
-    effort: str = "default"         # "fast": plan by bit cost, no affine search, zstd 1
+    effort: str = "default"         # choices.EFFORTS: "default", "best" (trial search, zstd 19), "fast"
     bounds: tuple = ()              # attribute bounds, "NAME=VALUE" (or a dict NAME -> VALUE); last wins
     keep_layers: bool = False       # store every layer as its own record, not one flattened layer
 

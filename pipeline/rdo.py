@@ -83,6 +83,11 @@ def apply(lattice: np.ndarray, codes: np.ndarray) -> np.ndarray:
     return out
 
 
+def move(lattice: np.ndarray, codes: np.ndarray) -> None:
+    """``lattice`` (the nearest points) becomes the chosen one, in place."""
+    _move(lattice, codes, 1)
+
+
 @contextlib.contextmanager
 def moved(lattice: np.ndarray, codes: np.ndarray):
     """``lattice`` (the nearest points) holds the chosen points inside the block, and the

@@ -14,6 +14,7 @@ replacing the search, so every decode path the format has is covered by a commit
 """
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import os
@@ -318,8 +319,9 @@ def main(out_dir: str) -> None:
             if os.path.exists(dst):
                 raise SystemExit(f"{dst} exists: golden files are never rewritten")
             saved, threshold = chunk_mod._best_plan, topology_mod.STORED_FOREST_VERTICES
-            if plan is not None:
+            if plan is not None:  # it stands in for the search: the best effort's planner
                 chunk_mod._best_plan = plan
+                options = dataclasses.replace(options, effort="best")
             if name in STORED_FOREST:  # small files all the same: every mesh stores its forest
                 topology_mod.STORED_FOREST_VERTICES = 1
             try:

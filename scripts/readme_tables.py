@@ -6,54 +6,63 @@ import json
 import sys
 
 COLUMNS = ("usdc", "zstd-19 raw", "draco per frame", "meshopt+zstd per frame", "pca+residual",
-           "sz3 per axis", "zfp per axis", "delta+zstd19 (baseline)", "animz affine only", "animz --effort fast", "animz")
+           "sz3 per axis", "zfp per axis", "delta+zstd19 (baseline)", "animz affine only", "animz --effort fast", "animz",
+           "animz --effort best")
 PEERS = ("draco per frame", "meshopt+zstd per frame", "pca+residual", "sz3 per axis", "zfp per axis",
          "delta+zstd19 (baseline)")
 LOSSLESS = ("zstd-19 raw", "fpzip lossless", "pcodec lossless")
+BEST = "animz --effort best"
 
 
 def bpvf_table(rows, rel):
     seqs = [s for s in dict.fromkeys(r["sequence"] for r in rows) if s != "sample"]
     out = [f"Bits per vertex per frame at a bound of {rel:g} x the sequence's bounding-box diagonal "
            "(usdc and zstd-19: lossless):", "",
-           "| sequence | " + " | ".join(COLUMNS) + " | animz / baseline | animz / best peer "
-           "| points only: animz / best peer |",
-           "|---|" + "---:|" * (len(COLUMNS) + 3)]
+           "| sequence | " + " | ".join(COLUMNS) + " | animz / baseline | best / baseline | animz / best peer "
+           "| best / best peer | points only: best / best peer |",
+           "|---|" + "---:|" * (len(COLUMNS) + 5)]
     for seq in seqs:
         def find(peer):
             return next((r for r in rows if r["sequence"] == seq and r["peer"] == peer
                          and (r["tolerance_rel"] in (rel, None))), None)
         cells = [f"{find(c)['bpvf']:.2f}" if find(c) else "-" for c in COLUMNS]
-        ours, base = find("animz"), find("delta+zstd19 (baseline)")
+        ours, top, base = find("animz"), find(BEST), find("delta+zstd19 (baseline)")
         best = min((find(p) for p in PEERS if find(p)), key=lambda r: r["bytes"])
-        pts = ours.get("points_bytes")
+        pts = top.get("points_bytes")
         out.append(f"| {seq} | " + " | ".join(cells) +
-                   f" | {ours['bytes'] / base['bytes']:.2f} | {ours['bytes'] / best['bytes']:.2f} | "
+                   f" | {ours['bytes'] / base['bytes']:.2f} | {top['bytes'] / base['bytes']:.2f}"
+                   f" | {ours['bytes'] / best['bytes']:.2f} | {top['bytes'] / best['bytes']:.2f} | "
                    + (f"{pts / best['bytes']:.2f} |" if pts else "- |"))
     return "\n".join(out)
 
 
 def speed_table(rows):
     out = ["Throughput at 1e-3, M vertex-frames/s (median of 3, one process):", "",
-           "| sequence | animz encode | animz decode | fast encode | fast decode | fast / default bytes |",
-           "|---|---:|---:|---:|---:|---:|"]
+           "| sequence | default encode | default decode | best encode | fast encode | fast decode "
+           "| best / default bytes | fast / default bytes |",
+           "|---|---:|---:|---:|---:|---:|---:|---:|"]
     for seq in [s for s in dict.fromkeys(r["sequence"] for r in rows) if s != "sample"]:
         d = next(r for r in rows if r["sequence"] == seq and r["peer"] == "animz" and r["tolerance_rel"] == 1e-3)
         f = next(r for r in rows if r["sequence"] == seq and r["peer"] == "animz --effort fast"
                  and r["tolerance_rel"] == 1e-3)
+        b = next(r for r in rows if r["sequence"] == seq and r["peer"] == BEST and r["tolerance_rel"] == 1e-3)
         out.append(f"| {seq} | {d['encode_vf_per_s'] / 1e6:.2f} | {d['decode_vf_per_s'] / 1e6:.1f} | "
-                   f"{f['encode_vf_per_s'] / 1e6:.2f} | {f['decode_vf_per_s'] / 1e6:.1f} | {f['bytes'] / d['bytes']:.2f} |")
+                   f"{b['encode_vf_per_s'] / 1e6:.2f} | {f['encode_vf_per_s'] / 1e6:.2f} | "
+                   f"{f['decode_vf_per_s'] / 1e6:.1f} | {b['bytes'] / d['bytes']:.2f} | {f['bytes'] / d['bytes']:.2f} |")
     return "\n".join(out)
 
 
 def lossless_line(rows):
     parts = []
     for seq in [s for s in dict.fromkeys(r["sequence"] for r in rows) if s != "sample"]:
-        ours = next(r for r in rows if r["sequence"] == seq and r["peer"] == "animz lossless")
-        ratios = [f"{ours['bytes'] / r['bytes']:.2f}" for peer in LOSSLESS for r in rows
-                  if r["sequence"] == seq and r["peer"] == peer]
-        parts.append(f"{seq} {' / '.join(ratios)}")
-    return ("Lossless, animz / zstd-19 on the raw float32 / fpzip / pcodec: " + ", ".join(parts) + ".")
+        ratios = []
+        for mine in ("animz lossless", "animz lossless --effort best"):
+            ours = next(r for r in rows if r["sequence"] == seq and r["peer"] == mine)
+            ratios.append(" / ".join(f"{ours['bytes'] / r['bytes']:.2f}" for peer in LOSSLESS for r in rows
+                                     if r["sequence"] == seq and r["peer"] == peer))
+        parts.append(f"{seq} {ratios[0]} ({ratios[1]})")
+    return ("Lossless, animz / zstd-19 on the raw float32 / fpzip / pcodec (in brackets: --effort best): "
+            + ", ".join(parts) + ".")
 
 
 def main(path="bench/results/results.json"):

@@ -154,7 +154,7 @@ def test_attribute_chunk_round_trip_within_bound(kind, bound, make):
         assert decoded.tobytes() == values.tobytes()
 
 
-@pytest.mark.parametrize("effort", ["default", "fast"])
+@pytest.mark.parametrize("effort", ["default", "best", "fast"])
 @pytest.mark.parametrize("kind,bound,make", [
     ("unit_vector", {"angle_deg": 0.5}, lambda r: _unit(r.normal(size=(1, 50, 3)))),
     ("generic", {"absolute": 1e-2}, lambda r: r.random((1, 50)).astype(np.float64)),

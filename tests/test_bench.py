@@ -57,11 +57,19 @@ def test_lossless_peers_are_bit_exact():
 
 
 def test_target_table_says_met_or_not_from_the_figures():
-    from pipeline.bench_targets import target_table
+    from pipeline.bench_targets import reference_bytes, target_table
     rows = [{"peer": "animz", "tolerance_rel": 1e-3, "sequence": s, "encode_vf_per_s": v, "decode_vf_per_s": 2e8}
             for s, v in (("chicken", 6e6), ("horse", 4e6))]
     report = {"rows": rows, "large": {"batch_speedup_2_over_1": 1.9}, "paper_seconds": 130.0}
-    table = {t: (v, m) for t, v, m in target_table(report)}
+    for row, n in zip(rows, (1030, 2100)):
+        row["bytes"] = n
+    table = {t: (v, m) for t, v, m in target_table(report, {("chicken", 1e-3): 1000, ("horse", 1e-3): 2000})}
+    assert table["default effort files <= 1.03 x the default's when the issue was filed (largest of 2)"] == \
+        ("1.050x", "not met")
+    rows[1]["bytes"] = 2050
+    assert ("1.030x", "met") in {(v, m) for _, v, m in target_table(report, {("chicken", 1e-3): 1000,
+                                                                             ("horse", 1e-3): 2000})}
+    assert len(reference_bytes()) == 24  # 8 sequences x 3 bounds, committed with the bench
     assert table["default effort encode >= 5 M vertex-frames/s (classic, 1e-3, slowest)"] == ("4.00 M/s", "not met")
     assert table["batch, 2 workers vs 1 >= 1.8x"] == ("1.90x", "met")
     assert table["make paper < 2 minutes (Table 1 and every figure)"][1] == "not met"

@@ -38,8 +38,9 @@ def _chunk_meta(chunk, times):
 
 
 @pytest.mark.parametrize("predictors,tolerance,effort", [
-    (("delta",), 1e-3, "default"), (("velocity",), 1e-4, "default"), (("affine",), 1e-3, "default"),
-    (("delta", "velocity", "affine"), None, "default"), (("delta", "velocity"), 1e-3, "fast")])
+    (("delta",), 1e-3, "best"), (("velocity",), 1e-4, "best"), (("affine",), 1e-3, "best"),
+    (("delta", "velocity", "affine"), None, "best"), (("delta", "velocity"), 1e-3, "fast"),
+    (("delta", "velocity"), 1e-3, "default")])
 def test_descriptors_reproduce_the_stored_bytes(predictors, tolerance, effort):
     """Each stream's numpy chain, run forwards from the chunk's points (and the labels the
     segmenter chose), gives the stored bytes exactly: the description is the format."""

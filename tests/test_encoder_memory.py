@@ -56,7 +56,7 @@ def test_int32_kernels_give_the_int64_kernels_bytes(seed):
 
 
 @needs_native
-@pytest.mark.parametrize("effort", ["default", "fast"])
+@pytest.mark.parametrize("effort", ["default", "best", "fast"])
 @pytest.mark.parametrize("predictors", [("delta", "velocity", "affine"), ("affine",), ("velocity",)])
 def test_int32_lattice_chunk_is_byte_identical_to_int64(effort, predictors):
     points, forest = animated()
@@ -69,7 +69,7 @@ def test_int32_lattice_chunk_is_byte_identical_to_int64(effort, predictors):
     assert (narrow.max_error, narrow.sum_sq_error) == (wide.max_error, wide.sum_sq_error)
 
 
-@pytest.mark.parametrize("effort", ["default", "fast"])
+@pytest.mark.parametrize("effort", ["default", "best", "fast"])
 @pytest.mark.parametrize("tolerance", [1e-3, None])
 def test_a_chunk_given_as_frames_is_the_chunk_given_stacked(effort, tolerance):
     """The encoder hands a chunk's frames over as a list (no stacked copy): the same chunk,
@@ -120,13 +120,13 @@ def test_affine_cost_by_the_kernel_equals_the_numpy_cost():
 
 
 @needs_native
-@pytest.mark.parametrize("effort", ["default", "fast"])
+@pytest.mark.parametrize("effort", ["best", "default", "fast"])
 def test_the_chunk_coder_releases_the_points_before_planning(monkeypatch, effort):
-    """Once quantised, and for the default effort once its lattice points are chosen
-    (pipeline/rdo.py keeps a byte a vertex and frame instead): before planning and storing."""
+    """Once quantised, and for the best and default efforts once their lattice points are
+    chosen (pipeline/rdo.py keeps a byte a vertex and frame instead): before planning and storing."""
     points, forest = animated()
     refs, seen = [], []
-    planner, storer = chunk_module._best_plan if effort == "default" else chunk_module._fast_plan, \
+    planner, storer = chunk_module._best_plan if effort == "best" else chunk_module._fast_plan, \
         chunk_module.stored_inter
 
     def spy(function, name):
@@ -253,5 +253,5 @@ def test_the_lattice_is_released_before_the_final_compression_when_the_chosen_po
     monkeypatch.setattr(chunk_module, "quantize_points", quantized)
     monkeypatch.setattr(chunk_module, "_with_chosen_points", chosen)
     monkeypatch.setattr(chunk_module, "stored_inter", store)
-    coded = encode_chunk(points, forest, 0.004, 19)
+    coded = encode_chunk(points, forest, 0.004, 19, effort="best")
     assert replaced == [True] and coded.body and seen == [True]

@@ -27,11 +27,13 @@ from pipeline.importers.usdwrite import write_animated_meshes
 
 SLACK = 1.01
 FILE_ALLOWANCE = 100
-# 650, not the 450 of role-slot metadata: a chunk lists its streams' codec chains (format 1.1
+# 700, not the 450 of role-slot metadata: a chunk lists its streams' codec chains (format 1.1
 # descriptors, ~490-530 B stored for a multi-frame bounded chunk even with default parameters
-# and id prefixes left out, against 210-350 B for compact role slots); measured worst case here
-# 612 B per track (3 tracks of 3-vertex noise at 1e-2), + 28 B framing and ~85 B index entry.
-TRACK_ALLOWANCE = 650
+# and id prefixes left out, against 210-350 B for compact role slots), + 28 B framing and
+# ~85 B index entry; measured worst case here 666 B per track (one 3-vertex static track of 2
+# frames at 1e-2, every effort: 612 B for 3 tracks of 3-vertex noise, until the test ran each
+# effort and met it).
+TRACK_ALLOWANCE = 700
 
 
 def encode_tracks(tmp, tracks, tolerance_rel, **options):
@@ -86,12 +88,14 @@ shots = st.tuples(st.sampled_from(sorted(GENERATORS)), st.sampled_from([3, 40, 6
                   st.sampled_from(["grid", "seams", "soup"]))
 
 
+@pytest.mark.parametrize("effort", ["default", "best", "fast"])
 @settings(max_examples=14, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow])
 @given(shot=shots, tolerance_rel=st.sampled_from([1e-2, 1e-3, 1e-4]), tracks=st.integers(1, 3))
-def test_never_larger_than_the_baseline(tmp_path_factory, shot, tolerance_rel, tracks):
+def test_never_larger_than_the_baseline(tmp_path_factory, shot, tolerance_rel, tracks, effort):
     kind, vertices, frames, motion, seed, split = shot
     shot_tracks = [make_track(kind, vertices, frames, motion, tolerance_rel, seed + k, split) for k in range(tracks)]
-    size, baseline, structure, _ = encode_tracks(str(tmp_path_factory.mktemp("floor")), shot_tracks, tolerance_rel)
+    size, baseline, structure, _ = encode_tracks(str(tmp_path_factory.mktemp("floor")), shot_tracks, tolerance_rel,
+                                                 effort=effort)
     assert size <= allowed(baseline, structure, tracks), (size, baseline, structure)
 
 

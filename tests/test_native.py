@@ -413,9 +413,9 @@ def test_encoded_chunks_are_the_same_bytes_without_the_kernels():
 
     def encodings():
         out = [encode_chunk(points.copy(), forest, tolerance, level, effort=effort)
-               for tolerance in (1e-2, 1e-4) for effort, level in (("default", 19), ("fast", 1))]
+               for tolerance in (1e-2, 1e-4) for effort, level in (("best", 19), ("default", 1), ("fast", 1))]
         out += [encode_attribute_chunk(heat, forest, "generic", {"absolute": 1e-3}, level, effort)
-                for effort, level in (("default", 19), ("fast", 1))]
+                for effort, level in (("best", 19), ("default", 1), ("fast", 1))]
         return [(c.meta, c.body) if hasattr(c, "body") else c[:2] for c in out]
     fast = encodings()
     saved, native._lib = native._lib, None

@@ -58,11 +58,11 @@ def test_the_bit_plane_rival_is_stored_where_its_chunk_is_smaller(monkeypatch):
     lattice = chunk_module.quantize_points(points, tol)[1]
     plan = chunk_module._best_plan(lattice, forest)
     assert plan.rival is not None and not chunk_module._same_plan(plan, plan.rival)
-    with_rival = chunk_module.encode_chunk(points, forest, tol, 19)
+    with_rival = chunk_module.encode_chunk(points, forest, tol, 19, effort="best")
     assert with_rival.meta["streams"][0]["codecs"][-1]["id"] == ZstdBitPlanesCodec.codec_id
-    assert chunk_module.encode_chunk(points, forest, tol, 19).body == with_rival.body  # deterministic
+    assert chunk_module.encode_chunk(points, forest, tol, 19, effort="best").body == with_rival.body  # deterministic
     monkeypatch.setattr(chunk_module, "_same_plan", lambda a, b: True)  # no rival
-    alone = chunk_module.encode_chunk(points, forest, tol, 19)
+    alone = chunk_module.encode_chunk(points, forest, tol, 19, effort="best")
     assert len(with_rival.body) < len(alone.body)
     a = chunk_module.decode_chunk(with_rival.meta, with_rival.body, forest)
     b = chunk_module.decode_chunk(alone.meta, alone.body, forest)

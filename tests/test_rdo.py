@@ -100,9 +100,9 @@ def test_a_welded_row_holds_the_bound_for_every_copy(use_native):
 def test_the_encoder_stores_the_chosen_points_where_they_are_smaller(monkeypatch):
     points, forest = moving_grid(frames=20, nx=30, ny=24, noise=0.002)
     tol = 0.004
-    coded = encode_chunk(points, forest, tol, 19)
+    coded = encode_chunk(points, forest, tol, 19, effort="best")
     monkeypatch.setattr(chunk_module, "_with_chosen_points", lambda stored, *args: stored)
-    nearest = encode_chunk(points, forest, tol, 19)
+    nearest = encode_chunk(points, forest, tol, 19, effort="best")
     assert len(coded.body) < 0.9 * len(nearest.body)
     decoded = decode_chunk(coded.meta, coded.body, forest)
     errors = np.stack([vertex_errors(points[t], decoded[t]) for t in range(len(points))])
@@ -159,16 +159,48 @@ def tiled(tiles: int):
     return points, forest_from_faces(np.tile(counts, tiles), faces, points.shape[1])
 
 
+@pytest.mark.parametrize("quick", [False, True])
 @pytest.mark.parametrize("tiles, chosen", [(1, True), (30, False)])
-def test_points_are_chosen_only_where_the_probe_frames_say_they_pay(tiles, chosen):
+def test_points_are_chosen_only_where_the_probe_frames_say_they_pay(tiles, chosen, quick):
     """A crowd of one character: zstd finds each copy's residuals repeated over the nearest
     points, which bit costs do not see; the chosen points break the repeats."""
     points, forest = tiled(tiles)
     quantizer, lattice = quantize_points(points, 0.004)
-    picked = chunk_module._chosen_points(points, lattice, quantizer, 0.004, forest, None, ("delta", "velocity"))
+    picked = chunk_module._chosen_points(points, lattice, quantizer, 0.004, forest, None, ("delta", "velocity"),
+                                         quick=quick)
     assert bool(picked) is chosen
-    assert len(picked) <= chunk_module.CHOSEN_CANDIDATES
+    assert len(picked) <= (1 if quick else chunk_module.CHOSEN_CANDIDATES)
     assert all(c.codes.shape == lattice.shape[:2] and (c.codes[0] == 13).all() for c in picked)
+    assert not quick or all(c.spatial.mode == "parent" for c in picked)
+
+
+def test_the_default_effort_keeps_its_chosen_points_under_their_own_predictors():
+    """The probe's choice over the whole chunk, planned by the fast probe for those predictors
+    alone: smaller than the fast effort's nearest points, within the bound, errors exact."""
+    points, forest = moving_grid(frames=20, nx=30, ny=24, noise=0.002)
+    tol = 0.004
+    coded = encode_chunk(points, forest, tol, 1)
+    fast = encode_chunk(points, forest, tol, 1, effort="fast")
+    assert len(coded.body) < 0.9 * len(fast.body)
+    codecs = {c["id"]: c for c in coded.meta["streams"][0]["codecs"]}
+    assert codecs["animz.predict.spatial"]["mode"] == "parent"
+    decoded = decode_chunk(coded.meta, coded.body, forest)
+    errors = np.stack([vertex_errors(points[t], decoded[t]) for t in range(len(points))])
+    assert coded.max_error == float(errors.max()) <= tol and coded.max_error > fast.max_error
+    assert coded.sum_sq_error == pytest.approx(float(np.square(errors).sum()), rel=1e-9)
+    quantizer, nearest = quantize_points(points, tol)
+    assert not np.array_equal(quantizer.encode(decoded), nearest)
+
+
+def test_small_chunks_are_stored_at_level_19_whatever_the_effort():
+    """Their chains then leave the level out (the floor's margin on tiny meshes)."""
+    points, forest = moving_grid(frames=3, nx=4, ny=3)
+    for effort in ("default", "fast"):
+        coded = encode_chunk(points, forest, 0.01, 1, effort=effort)
+        levels = {c.get("level") for s in coded.meta["streams"] for c in s["codecs"] if "zstd" in c["id"]}
+        assert levels == {19}
+    large = encode_chunk(*moving_grid(frames=20, nx=30, ny=24), 0.01, 1, effort="fast")
+    assert {c.get("level") for c in large.meta["streams"][0]["codecs"] if "zstd" in c["id"]} == {1}
 
 
 @pytest.mark.parametrize("use_native", [True, False])

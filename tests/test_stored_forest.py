@@ -3,6 +3,7 @@ meshes, read instead of rebuilding the forest, checked, and optional (files with
 readers that ignore it, decode the same frames)."""
 from __future__ import annotations
 
+import dataclasses
 import os
 import re
 
@@ -24,12 +25,12 @@ from stages.read import Topology
 OPTIONS = EncodeOptions(relative_tolerance=1e-3, max_interval=6)
 
 
-def _encode(tmp_path, name, stored: bool, monkeypatch, src=None):
+def _encode(tmp_path, name, stored: bool, monkeypatch, src=None, options=OPTIONS):
     """One small stage encoded with the forest stored (threshold lowered) or not."""
     src = src or make_stage(str(tmp_path / "walk.usdc"), frames=12, tracks=1, nx=10, ny=8)
     monkeypatch.setattr(topology_mod, "STORED_FOREST_VERTICES", 1 if stored else 10**9)
     out = str(tmp_path / name)
-    encode_file(src, out, OPTIONS)
+    encode_file(src, out, options)
     return src, out
 
 
@@ -159,8 +160,9 @@ def test_mean_mode_chunks_read_the_faces_behind_a_stored_forest(tmp_path, monkey
     from pipeline import chunk as chunk_mod
     from stages.layout import ResidualLayout
     monkeypatch.setattr(chunk_mod, "_best_plan", forced_plan("delta", "mean", ResidualLayout()))
-    src, plain = _encode(tmp_path, "plain.animz", False, monkeypatch)
-    _, stored = _encode(tmp_path, "stored.animz", True, monkeypatch, src)
+    best = dataclasses.replace(OPTIONS, effort="best")  # the forced plan stands in for its search
+    src, plain = _encode(tmp_path, "plain.animz", False, monkeypatch, options=best)
+    _, stored = _encode(tmp_path, "stored.animz", True, monkeypatch, src, options=best)
     with pipeline.open(plain) as a, pipeline.open(stored) as b:
         modes = {c["mode"] for e in b.chunks() for c in e.ref.meta["streams"][0]["codecs"] if "mode" in c}
         assert modes == {"mean"}

@@ -75,7 +75,7 @@ def _frames(path):
     return np.stack([np.asarray(p) for _, p in reader.frames()]), reader
 
 
-@pytest.mark.parametrize("effort", ["default", "fast"])
+@pytest.mark.parametrize("effort", ["default", "best", "fast"])
 @pytest.mark.parametrize("kind", ["split", "soup"])
 def test_welded_chunks_decode_within_the_bound_and_keep_copies_together(tmp_path, kind, effort):
     points, counts, idx = _meshes()[kind]
