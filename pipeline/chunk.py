@@ -529,23 +529,25 @@ def encode_chunk(points, forest: SpanningForest, tolerance: float | None,
     if effort in CHOOSING and tolerance is not None and count > 1 and vertices and _float32(points):
         chosen = _chosen_points(points, lattice, quantizer, tolerance, forest, groups, predictors, quick=probed)
     del points
-    chosen_error = only = None
-    if probed and chosen:  # kept without trials, coded by the predictors they were chosen for
+    nearest = None
+    if probed and chosen:
+        # the chosen points, coded by the predictors they were chosen for, beside the fast plan
+        # over the nearest points (exact repeats that the probe's frames did not show: the
+        # sample's rigid parts at 1e-2 were 1.3x larger over chosen points), the smaller kept
+        nearest = _fast_plan(lattice, forest, predictors, entropy)
         rdo.move(lattice, chosen[0].codes)
-        chosen_error, only = chosen[0].error, (chosen[0].temporal.order, chosen[0].spatial.mode)
-        chosen = []
-    if lattice.shape[0] > 1 and vertices:
-        plan = _fast_plan(lattice, forest, predictors, entropy, only=only) if probed else \
-            _best_plan(lattice, forest, predictors)
-        plan.error = chosen_error
+        plan = _fast_plan(lattice, forest, predictors, entropy, only=(chosen[0].temporal.order, chosen[0].spatial.mode))
+        plan.error, chosen = chosen[0].error, []
+    elif lattice.shape[0] > 1 and vertices:
+        plan = _fast_plan(lattice, forest, predictors, entropy) if probed else _best_plan(lattice, forest, predictors)
     else:
         plan = Plan(TemporalPredictor(1), SpatialPredictor("none"), ResidualLayout(), None, {}, {})
     finalists = [plan] + ([plan.rival] if plan.rival is not None else [])
     # each finalist stored as the planes that ranked it (byte planes' plan alone: the smaller of
     # byte and bit planes), the smaller chunk kept: as many zstd 19 passes as one plan takes
     codings = [plan.entropy] if len(finalists) == 1 else [entropy, ZstdBitPlanesCodec(entropy.level)]
-    stored = list(zip(finalists, codings))
-    del plan, finalists  # a finalist the chosen points replace goes (its payload, its coder's lattice)
+    stored = list(zip(finalists, codings)) + ([(nearest, nearest.entropy)] if nearest is not None else [])
+    del plan, finalists, nearest  # a finalist the chosen points replace goes (its payload, its coder's lattice)
     if chosen:
         stored = _with_chosen_points(stored, chosen, lattice, forest, entropy)
         del chosen

@@ -411,3 +411,13 @@ def test_octahedral_errors_refuse_inputs_that_do_not_fit():
     for v, ptr, mem, near in bad:
         with pytest.raises(ValueError, match="do not fit"):
             native.octahedral_errors(v, ptr, mem, near, offsets, q.scale, 1e-4)
+
+
+def test_the_default_effort_keeps_the_nearest_points_where_they_store_smaller(monkeypatch):
+    """A crowd of one character whose probe frames said the chosen points pay: the fast plan
+    over the nearest points is stored beside them, and the smaller chunk kept (the fast one)."""
+    points, forest = tiled(30)
+    fast = encode_chunk(points, forest, 0.004, 1, effort="fast")
+    monkeypatch.setattr(chunk_module, "_chosen_pays", lambda *args: True)
+    coded = encode_chunk(points, forest, 0.004, 1)
+    assert coded.body == fast.body and coded.max_error == fast.max_error
