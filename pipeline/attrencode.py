@@ -66,7 +66,7 @@ def _job(tid, track, state, pending, values, options) -> dict:
     return {"values": values, "times": [float(t) for _, t in pending],
             "first": pending[0][0], "track": tid, "topology": state["topology"], "digest": state["digest"],
             "forest": state["forest"], "kind": kind, "bound": bound, "path": track.path,
-            "level": options.level, "effort": options.effort, "length": track.length_limit()}
+            "level": options.level, "effort": options.coding_effort, "length": track.length_limit()}
 
 
 def code_attribute_chunk(job: dict):

@@ -97,7 +97,8 @@ def _output_path(path: str, suffixes: tuple) -> str:
                    f"trial compression, zstd level {EFFORTS['best']} (smallest files: 3-22% smaller than "
                    "default, 10-15x slower). fast: the probe's plan over the nearest lattice points, "
                    f"zstd level {EFFORTS['fast']} (2-3x faster than default, files 4-30% larger). "
-                   "Decoding is as fast whichever made the file; all hold the tolerance.")
+                   "With --lossless, default is best (no points to choose). Decoding is as fast "
+                   "whichever made the file; all hold the tolerance.")
 @click.option("--zstd-level", type=click.IntRange(1, 22),
               help="zstandard level of the residual streams  "
                    f"[default: the effort's, {EFFORTS['best']} with --effort best, else {EFFORTS['default']}]")

@@ -80,14 +80,21 @@ class EncodeOptions:
             raise ConfigError(f"predictors must be among {', '.join(PREDICTORS)}, got {sorted(unknown)}")
 
     @property
+    def coding_effort(self) -> str:
+        """The effort the chunks are coded with: lossless coding takes the best effort's search
+        for "default" (no lattice points to choose, and the fast probe's plan at zstd 1 was
+        1.2-1.7x its files on the classic meshes, horse larger than zstd 19 on the raw floats)."""
+        return "best" if self.lossless and self.effort == "default" else self.effort
+
+    @property
     def level(self) -> int:
         """The zstd level of the stored streams."""
-        return self.zstd_level if self.zstd_level is not None else EFFORTS[self.effort]
+        return self.zstd_level if self.zstd_level is not None else EFFORTS[self.coding_effort]
 
     @property
     def topology_level(self) -> int:
         """The zstd level of the topology records (the effort's; not --zstd-level)."""
-        return TOPOLOGY_LEVELS[self.effort]
+        return TOPOLOGY_LEVELS[self.coding_effort]
 
     @property
     def attribute_bounds(self) -> list:
@@ -322,7 +329,7 @@ def file_header(options: EncodeOptions, keyframes, tracks: list, extra: dict | N
         "format": "animz", "format_version": list(FORMAT_VERSION), "writer": f"animz {__version__}",
         "mode": {**options.bound, **({"interpolate": True} if options.mode == "interpolate" else {})},
         "pipeline": [keyframes.get_config(), {"id": "animz.plan.search", "predictors": list(options.predictors),
-                                                "effort": options.effort, "zstd_level": options.level}],
+                                                "effort": options.coding_effort, "zstd_level": options.level}],
         "tracks": tracks, **(extra or {}),
     }
     check(header, "header", "container header")
@@ -615,7 +622,7 @@ def code_chunk(job: dict):
         else:
             del points  # handed over as their only reference: released once quantised
             chunk = encode_chunk(job.pop("points"), job["forest"], job["tolerance"], options.level,
-                                 options.predictors, options.effort)
+                                 options.predictors, options.coding_effort)
     except ToleranceError as exc:
         last = job["first"] + len(times) - 1
         raise ToleranceError(f"{job['path']} frames {job['first']}..{last}: {exc}") from None

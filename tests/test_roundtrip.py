@@ -311,3 +311,15 @@ def test_a_stage_opened_before_a_decode_over_it_is_reloaded(tmp_path, ext):
         again = Usd.Stage.Open(one)
         points = np.asarray(again.GetAttributeAtPath("/Root/Mesh0.points").Get(), np.float32)
         assert np.array_equal(points, reader.frame(9, "/Root/Mesh0")) and held
+
+
+def test_lossless_default_effort_is_the_best_search(tmp_path):
+    """No lattice points to choose: lossless coding at the default effort is the best effort's
+    (the fast probe's plan at zstd 1 was up to 1.7x its files), the same bytes."""
+    src = make_stage(str(tmp_path / "walk.usdc"), frames=10, tracks=1, nx=12, ny=9)
+    out = {}
+    for effort in ("default", "best", "fast"):
+        out[effort] = str(tmp_path / f"{effort}.animz")
+        encode_file(src, out[effort], EncodeOptions(lossless=True, effort=effort))
+    data = {e: open(p, "rb").read() for e, p in out.items()}
+    assert data["default"] == data["best"] != data["fast"]
