@@ -94,9 +94,10 @@ def _output_path(path: str, suffixes: tuple) -> str:
               help="default: each chunk's lattice points chosen within the bound for the predictor a "
                    "quick probe picks (delta or velocity, with parent prediction), zstd level "
                    f"{EFFORTS['default']}. best: every chunk's predictors, layout and points chosen by "
-                   f"trial compression, zstd level {EFFORTS['best']} (smallest files: 3-22% smaller than "
-                   "default, 10-15x slower). fast: the probe's plan over the nearest lattice points, "
-                   f"zstd level {EFFORTS['fast']} (2-3x faster than default, files 4-30% larger). "
+                   f"trial compression, zstd level {EFFORTS['best']} (smallest files: 3-18% smaller than "
+                   "default, 11-16x slower on the classic meshes). fast: the probe's plan over the "
+                   f"nearest lattice points, zstd level {EFFORTS['fast']} (about 4x faster than default, "
+                   "files 1-30% larger at 1e-3). "
                    "With --lossless, default is best (no points to choose). Decoding is as fast "
                    "whichever made the file; all hold the tolerance.")
 @click.option("--zstd-level", type=click.IntRange(1, 22),

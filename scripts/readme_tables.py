@@ -55,13 +55,13 @@ def speed_table(rows):
 def lossless_line(rows):
     parts = []
     for seq in [s for s in dict.fromkeys(r["sequence"] for r in rows) if s != "sample"]:
-        ratios = []
-        for mine in ("animz lossless", "animz lossless --effort best"):
-            ours = next(r for r in rows if r["sequence"] == seq and r["peer"] == mine)
-            ratios.append(" / ".join(f"{ours['bytes'] / r['bytes']:.2f}" for peer in LOSSLESS for r in rows
-                                     if r["sequence"] == seq and r["peer"] == peer))
-        parts.append(f"{seq} {ratios[0]} ({ratios[1]})")
-    return ("Lossless, animz / zstd-19 on the raw float32 / fpzip / pcodec (in brackets: --effort best): "
+        ours = next(r for r in rows if r["sequence"] == seq and r["peer"] == "animz lossless")
+        best = next((r for r in rows if r["sequence"] == seq and r["peer"] == "animz lossless --effort best"), None)
+        assert best is None or best["bytes"] == ours["bytes"]  # lossless default is best
+        ratios = [f"{ours['bytes'] / r['bytes']:.2f}" for peer in LOSSLESS for r in rows
+                  if r["sequence"] == seq and r["peer"] == peer]
+        parts.append(f"{seq} {' / '.join(ratios)}")
+    return ("Lossless (the default effort codes it as best), animz / zstd-19 on the raw float32 / fpzip / pcodec: "
             + ", ".join(parts) + ".")
 
 
