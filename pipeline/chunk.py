@@ -398,6 +398,10 @@ def entropy_codecs(entropy: ZstdResidualCodec) -> tuple:
 # (crowds of one character); below it they would mostly fall within level 1's 512 KiB window
 # anyway, and long-distance matching costs 20-60% more time.
 LONG_DISTANCE_BYTES = 4 << 20
+# ... and the default effort also tries this level on them, keeping the smaller: the bench's
+# crowd 0.51 -> 0.37 bpvf at the same speed (level 3: 0.41); on the classic meshes' smaller
+# payloads level 3 and 6 were never smaller than 1, and 5-10% slower
+DEEPER_LEVEL = 6
 
 
 def stored_inter(payload, entropy: ZstdResidualCodec, effort: str, chosen=None, packed=None) -> tuple:
@@ -407,8 +411,9 @@ def stored_inter(payload, entropy: ZstdResidualCodec, effort: str, chosen=None, 
     byte repeats that level 3 and frame samples miss, up to 17% apart on the classic
     sequences), and bit planes compress 3-5x faster than byte planes at level 19. The probed
     efforts (``pipeline.choices.PROBED``) add long-distance matching from
-    ``LONG_DISTANCE_BYTES`` of payload on. A payload of None (no values: one frame, or no
-    vertices) is an empty stream, as FORMAT.md has it.
+    ``LONG_DISTANCE_BYTES`` of payload on, where the default effort also tries ``chosen`` at
+    ``DEEPER_LEVEL``. A payload of None (no values: one frame, or no vertices) is an empty
+    stream, as FORMAT.md has it.
     ``packed``: the payload through ``chosen`` already (the fast probe's, when it was whole)."""
     if payload is None:
         return entropy, b""
@@ -417,7 +422,11 @@ def stored_inter(payload, entropy: ZstdResidualCodec, effort: str, chosen=None, 
                            for c in (entropy, chosen))
         packed = None  # not through that coding
     if chosen is not None:
-        return chosen, packed if packed is not None else chosen.compress(payload)
+        coded = [(chosen, packed if packed is not None else chosen.compress(payload))]
+        if effort == "default" and len(payload) >= LONG_DISTANCE_BYTES and chosen.level < DEEPER_LEVEL:
+            deeper = dataclasses.replace(chosen, level=DEEPER_LEVEL)
+            coded.append((deeper, deeper.compress(payload)))
+        return min(coded, key=lambda cd: len(cd[1]))  # first of equals: the probe's
     coded = [(c, c.compress(payload)) for c in entropy_codecs(entropy)]
     return min(coded, key=lambda cd: len(cd[1]))
 

@@ -421,3 +421,22 @@ def test_the_default_effort_keeps_the_nearest_points_where_they_store_smaller(mo
     monkeypatch.setattr(chunk_module, "_chosen_pays", lambda *args: True)
     coded = encode_chunk(points, forest, 0.004, 1)
     assert coded.body == fast.body and coded.max_error == fast.max_error
+
+
+def test_the_default_effort_stores_large_payloads_at_the_deeper_level_where_smaller(monkeypatch):
+    """From LONG_DISTANCE_BYTES of payload on, the default effort tries DEEPER_LEVEL beside the
+    probe's level and keeps the smaller stream (recorded with its level); fast does not."""
+    from stages.entropy import ZstdBitPlanesCodec, ZstdResidualCodec
+    points, forest = moving_grid(frames=12, nx=30, ny=24)
+    lattice = quantize_points(points, 0.002)[1]
+    payload = _InterCoder(lattice, forest, TemporalPredictor(1), SpatialPredictor("parent")).payload(
+        ResidualLayout())
+    monkeypatch.setattr(chunk_module, "LONG_DISTANCE_BYTES", 1)
+    probe = ZstdBitPlanesCodec(1)
+    sizes = {lv: len(chunk_module.dataclasses.replace(probe, level=lv, long_distance=True).compress(payload))
+             for lv in (1, chunk_module.DEEPER_LEVEL)}
+    codec, data = chunk_module.stored_inter(payload, ZstdResidualCodec(1), "default", probe)
+    assert len(data) == min(sizes.values()) and codec.level == min(sizes, key=lambda lv: (sizes[lv], lv))
+    assert sizes[chunk_module.DEEPER_LEVEL] != sizes[1]
+    codec, data = chunk_module.stored_inter(payload, ZstdResidualCodec(1), "fast", probe)
+    assert codec.level == 1 and len(data) == sizes[1]
