@@ -381,10 +381,12 @@ def _fast_plan(lattice: np.ndarray, forest: SpanningForest, predictors, entropy,
     pick = min(range(len(coded)), key=lambda i: len(coded[i]))  # first of equals: byte planes
     width = int(data[0])  # the head's width: most often the whole chunk's too
     del best, packed
-    # a whole probe's payload and its compression are the plan's: not built again
+    # a whole probe's payload and its compression are the plan's: not built again. The coder
+    # is not kept: it holds the lattice (the default effort moves it to the chosen points
+    # while this plan waits) and, on numpy, the whole chunk's int64 residuals
     payload = data if whole else coder.payload(layout, width)
     del data
-    return Plan(coder.temporal, coder.spatial, layout, payload, {}, {}, coder=coder, entropy=codings[pick],
+    return Plan(coder.temporal, coder.spatial, layout, payload, {}, {}, entropy=codings[pick],
                 packed=coded[pick] if whole else None)
 
 

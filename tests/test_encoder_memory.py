@@ -255,3 +255,27 @@ def test_the_lattice_is_released_before_the_final_compression_when_the_chosen_po
     monkeypatch.setattr(chunk_module, "stored_inter", store)
     coded = encode_chunk(points, forest, 0.004, 19, effort="best")
     assert replaced == [True] and coded.body and seen == [True]
+
+
+def test_the_default_effort_plans_its_chosen_points_without_the_nearest_plans_coder(monkeypatch):
+    """The nearest points' plan is kept beside the chosen points' as its payload alone: its
+    coder sees the lattice moved under it, and on numpy holds the whole chunk's residuals
+    (int64: twice an int32 lattice), which would live through the second plan."""
+    monkeypatch.setattr(native, "_lib", None)
+    base, counts, idx = grid(30, 24)
+    rng = np.random.default_rng(0)
+    points = np.stack([wave(base, 0.7 * t) for t in range(20)]) + 0.002 * rng.standard_normal((20,) + base.shape)
+    points, forest = points.astype(np.float32), forest_from_faces(counts, idx, base.shape[0])
+    planner, live, calls = chunk_module._fast_plan, [], []
+
+    def plan(*args, **kwargs):
+        if kwargs.get("only") is not None:  # the chosen points' plan: what else holds residuals
+            calls.append(kwargs["only"])
+            gc.collect()
+            live.extend(o for o in gc.get_objects() if isinstance(o, _InterCoder) and o._coded is not None)
+        return planner(*args, **kwargs)
+
+    monkeypatch.setattr(chunk_module, "_fast_plan", plan)
+    coded = encode_chunk(points, forest, 0.004, 1)
+    assert coded.body and coded.max_error <= 0.004 and calls == [(1, "parent")]
+    assert not [c for c in live if c._coded.shape[0] == len(points) - 1], [c._coded.shape for c in live]
