@@ -265,7 +265,7 @@ int animz_choose_frame(const double *errors, int64_t candidates, const int64_t *
                        const int64_t *nb_ptr, const int64_t *nb_idx, int64_t *out);
 
 /* The errors animz_choose_frame reads for one frame of octahedral unit vectors
- * (pipeline/attrchunk.py octahedral_errors is the reference): row r's candidates are
+ * (pipeline/rdo.py octahedral_errors is the reference): row r's candidates are
  * nearest[r] + offsets[c] (int64, 2 a row; offsets: candidates x 2), each decoded as
  * stages/octahedral.py does (float64 directions rounded to float32); its error is the largest
  * squared chord between a normalised float32 value of the row (values[members[j]] for j in
