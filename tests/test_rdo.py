@@ -440,3 +440,39 @@ def test_the_default_effort_stores_large_payloads_at_the_deeper_level_where_smal
     assert sizes[chunk_module.DEEPER_LEVEL] != sizes[1]
     codec, data = chunk_module.stored_inter(payload, ZstdResidualCodec(1), "fast", probe)
     assert codec.level == 1 and len(data) == sizes[1]
+
+
+def error_cases():
+    """(points, forest, tolerance): welded copies, chunks of 2 and 3 frames, points far from
+    the origin, tolerances from 1e-2 to 1e-4, and a crowd of one character (whose nearest
+    points store smaller than its chosen ones)."""
+    rng = np.random.default_rng(7)
+    for frames, copies, offset, tol in [(2, 1, 0.0, 1e-2), (12, 3, 0.0, 1e-3), (12, 2, 1e3, 1e-3),
+                                        (20, 1, 0.0, 1e-4), (3, 1, -5e2, 1e-4), (3, 2, 0.0, 3e-3)]:
+        base, counts, idx = grid(int(rng.integers(10, 16)), int(rng.integers(10, 12)))
+        one = np.stack([wave(base, 0.5 * t) for t in range(frames)]) + rng.normal(0, tol, (frames,) + base.shape)
+        points = (np.concatenate([one] * copies, axis=1) + offset).astype(np.float32)
+        faces = np.concatenate([idx + k * base.shape[0] for k in range(copies)])
+        yield points, forest_from_faces(np.tile(counts, copies), faces, points.shape[1]), tol
+    yield (*tiled(30), 0.004)
+
+
+@pytest.mark.parametrize("effort", ["default", "best", "fast"])
+@pytest.mark.parametrize("pays", [None, True])
+def test_every_effort_reports_the_decoded_chunks_own_errors(monkeypatch, effort, pays):
+    """Each chunk of ``error_cases`` decodes within the tolerance, and its reported errors are
+    the decoded points' own, whichever candidate is kept (``pays``: the chosen points are
+    stored beside the nearest ones wherever they are chosen)."""
+    if pays is not None:
+        monkeypatch.setattr(chunk_module, "_chosen_pays", lambda *args: pays)
+    kept = set()
+    for points, forest, tol in error_cases():
+        coded = encode_chunk(points, forest, tol, 1, effort=effort)
+        decoded = decode_chunk(coded.meta, coded.body, forest)
+        errors = np.stack([vertex_errors(points[t], decoded[t]) for t in range(len(points))])
+        assert coded.max_error == float(errors.max()) <= tol, (points.shape, tol)
+        assert coded.sum_sq_error == pytest.approx(float(np.square(errors).sum()), rel=1e-9)
+        quantizer, nearest = quantize_points(points, tol)
+        kept.add(("weld" in str(coded.meta), bool(np.array_equal(quantizer.encode(decoded), nearest))))
+    assert (True, effort == "fast") in kept  # welded chunks among them
+    assert effort == "fast" or {(False, True), (False, False)} <= kept  # both candidates kept somewhere
