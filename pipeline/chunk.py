@@ -352,7 +352,8 @@ def _fast_plan(lattice: np.ndarray, forest: SpanningForest, predictors, entropy,
     frame), then the layout by compressing those frames alone under each with the last of
     ``codings`` (by default byte and bit planes at ``entropy``'s settings), then the smallest of
     ``codings`` under that layout. (The first frames mislead where a shot opens on a held pose:
-    samba's fast file was 1.22x its middle-frames plan's at 1e-3.)"""
+    samba's fast file was 1.22x its middle-frames plan's at 1e-3.) ``only``: one (temporal
+    order, spatial mode) instead of the ranking (the predictors lattice points were chosen for)."""
     frames = lattice.shape[0]
     orders = [o for o, name in ((1, "delta"), (2, "velocity")) if name in predictors and (o == 1 or frames > 2)]
     if not orders:
