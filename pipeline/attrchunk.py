@@ -20,7 +20,7 @@ import numpy as np
 from pipeline.chain import ALL, ChainContext, decode_stream, encode_stream, frame
 from pipeline import rdo
 from pipeline.choices import CHOOSING
-from pipeline.chunk import (SEARCH_LEVEL, chosen_verdict, encode_chunk, entropy_codecs, open_chunk, pack_streams,
+from pipeline.chunk import (SEARCH_CODINGS, SEARCH_LEVEL, chosen_verdict, encode_chunk, open_chunk, pack_streams,
                             stored_inter, stored_level, welded_chunk)
 from stages.components import ComponentQuantizer, FloatBitsQuantizer, IntegerQuantizer, step_for_absolute
 from stages.entropy import ZstdResidualCodec, payload as entropy_payload
@@ -278,8 +278,7 @@ def _by_trials(plans: list, theirs: tuple) -> list:
     """``plans`` (one (payload, plan, error) over the nearest points) with ``theirs`` over the
     chosen ones instead, beside, or not, as level-3 trials of both codings say
     (``pipeline.chunk.chosen_verdict``): one zstd 19 pass where they agree, both otherwise."""
-    trials = entropy_codecs(ZstdResidualCodec(SEARCH_LEVEL))
-    near, mine = ([len(c.compress(p[0])) for c in trials] for p in (plans[0], theirs))
+    near, mine = ([len(c.compress(p[0])) for c in SEARCH_CODINGS] for p in (plans[0], theirs))
     verdict = chosen_verdict(mine, near)
     return [theirs] if verdict == "chosen" else plans if verdict == "nearest" else plans + [theirs]
 

@@ -277,7 +277,7 @@ def _best_plan(lattice: np.ndarray, forest: SpanningForest, predictors=PREDICTOR
     ``encode_chunk`` then stores it as bit planes and the plan as byte planes, and keeps the
     smaller chunk (dance at 1e-3 4.5% smaller, samba 1.6%, cesiumman at 1e-4 2%).
     """
-    trial, bits = ZstdResidualCodec(SEARCH_LEVEL), ZstdBitPlanesCodec(SEARCH_LEVEL)
+    trial, bits = SEARCH_CODINGS
     inter = lattice.shape[0] - 1
     plans, by_bits = [], []
     for temporal, residuals, side, extra in _candidates(lattice, forest, predictors, gate=True):
@@ -346,6 +346,12 @@ def _probe_window(frames: int) -> tuple:
     return slice(start, start + head + 1), head
 
 
+def _lattice_orders(predictors, frames: int) -> list:
+    """The temporal orders of the allowed lattice predictors (delta 1, velocity 2) for a chunk
+    of ``frames`` (velocity needs two frames before the one it predicts)."""
+    return [o for o, name in ((1, "delta"), (2, "velocity")) if name in predictors and (o == 1 or frames > 2)]
+
+
 def _fast_plan(lattice: np.ndarray, forest: SpanningForest, predictors, entropy, codings=None, only=None) -> Plan:
     """Plan for speed: predictors by the exact bit cost of ``FAST_HEAD_FRAMES`` inter frames in
     the middle of the chunk (no affine, no rounded-mean spatial mode, whose decoding is frame by
@@ -355,7 +361,7 @@ def _fast_plan(lattice: np.ndarray, forest: SpanningForest, predictors, entropy,
     samba's fast file was 1.22x its middle-frames plan's at 1e-3.) ``only``: one (temporal
     order, spatial mode) instead of the ranking (the predictors lattice points were chosen for)."""
     frames = lattice.shape[0]
-    orders = [o for o, name in ((1, "delta"), (2, "velocity")) if name in predictors and (o == 1 or frames > 2)]
+    orders = _lattice_orders(predictors, frames)
     if not orders:
         return _best_plan(lattice, forest, predictors)
     frames_window, head = _probe_window(frames)
@@ -395,6 +401,9 @@ def entropy_codecs(entropy: ZstdResidualCodec) -> tuple:
     """The inter stream's entropy codings tried: byte planes (first of equals) and bit planes,
     at ``entropy``'s zstd settings."""
     return entropy, ZstdBitPlanesCodec(entropy.level, entropy.long_distance)
+
+
+SEARCH_CODINGS = entropy_codecs(ZstdResidualCodec(SEARCH_LEVEL))  # what trials compress with
 
 
 # From this payload size on the probed efforts' zstd also matches repeats up to 128 MiB apart
@@ -619,7 +628,7 @@ def _chosen_points(points, lattice, quantizer, tolerance: float, forest, groups,
     best choice alone, among delta and velocity with parent prediction, ranked by
     ``QUICK_TRIAL``."""
     frames = lattice.shape[0]
-    orders = [o for o, name in ((1, "delta"), (2, "velocity")) if name in predictors and (o == 1 or frames > 2)]
+    orders = _lattice_orders(predictors, frames)
     if not orders:
         return []
     members = None if groups is None else rdo.members_of(int(lattice.shape[1]), groups)
@@ -660,7 +669,7 @@ def _chosen_pays(lattice, codes, forest, order: int, mode: str) -> bool:
     sizes = []
     for lat in (lattice, rdo.apply(lattice, codes)):
         data = _InterCoder(lat, forest, TemporalPredictor(order), SpatialPredictor(mode)).payload(layout)
-        sizes.append(min(len(c.compress(data)) for c in entropy_codecs(ZstdResidualCodec(SEARCH_LEVEL))))
+        sizes.append(min(len(c.compress(data)) for c in SEARCH_CODINGS))
     return sizes[1] < sizes[0]
 
 
@@ -678,7 +687,7 @@ def _with_chosen_points(stored: list, chosen: list, lattice, forest, entropy) ->
     under the layout of one of them, instead of them or beside them as trials say
     (``CHOSEN_MARGIN``); ``entropy``: the stored zstd level's byte planes."""
     layouts = list(dict.fromkeys(p.layout for p, _ in stored))
-    trials = entropy_codecs(ZstdResidualCodec(SEARCH_LEVEL))  # byte planes, bit planes
+    trials = SEARCH_CODINGS
     best = None  # (trial bytes per coding, chosen points, layout): payloads are not kept (memory)
     for c in chosen:
         with rdo.moved(lattice, c.codes):  # in place: no second lattice

@@ -107,10 +107,7 @@ def _check_fit(frames, lattice: np.ndarray, member_ptr: np.ndarray, members: np.
     shape = shapes.pop() if len(shapes) == 1 else ()
     if len(frames) != count or len(shape) != 2 or shape[1] != 3 or lattice.shape[2:] != (3,):
         raise ValueError(f"choose_lattice needs {count} frames of (points, 3), one for each frame of the lattice")
-    points = shape[0]
-    member_ptr, members = np.asarray(member_ptr), np.asarray(members)
-    if member_ptr.shape != (rows + 1,) or member_ptr[0] != 0 or member_ptr[-1] != members.size or \
-            (np.diff(member_ptr) < 1).any() or (members.size and not 0 <= members.min() <= members.max() < points):
+    if not native.members_fit(member_ptr, members, rows, shape[0]):
         raise ValueError("choose_lattice needs one or more points, within the frames, for every lattice row")
     if forest.order.size != rows:
         raise ValueError(f"choose_lattice needs a forest of the lattice's {rows} rows, not {forest.order.size}")

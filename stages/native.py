@@ -400,6 +400,15 @@ def choose_frame(errors: np.ndarray, offsets: np.ndarray, nearest: np.ndarray, p
     return out
 
 
+def members_fit(member_ptr: np.ndarray, members: np.ndarray, rows: int, points: int) -> bool:
+    """Whether ``member_ptr`` (rows + 1) and ``members`` give each of ``rows`` lattice rows one
+    or more of ``points`` point rows (``pipeline.rdo.members_of``'s layout): what the choice
+    kernels read without bounds checks."""
+    member_ptr, members = np.asarray(member_ptr), np.asarray(members)
+    return member_ptr.shape == (rows + 1,) and member_ptr[0] == 0 and member_ptr[-1] == members.size and \
+        not (np.diff(member_ptr) < 1).any() and (not members.size or 0 <= members.min() <= members.max() < points)
+
+
 def octahedral_errors(values: np.ndarray, member_ptr: np.ndarray, members: np.ndarray, nearest: np.ndarray,
                       offsets: np.ndarray, scale: int, chord_sq: float) -> np.ndarray:
     """``pipeline.rdo.octahedral_errors`` for float32 values and float32 decoding: (U, K)."""
@@ -408,9 +417,7 @@ def octahedral_errors(values: np.ndarray, member_ptr: np.ndarray, members: np.nd
                                              for a in (member_ptr, members, nearest, offsets))
     rows = nearest.shape[0]
     if values.ndim != 2 or values.shape[1] != 3 or nearest.shape != (rows, 2) or offsets.ndim != 2 \
-            or offsets.shape[1] != 2 or member_ptr.shape != (rows + 1,) or member_ptr[0] != 0 \
-            or member_ptr[-1] != members.size or (rows and np.diff(member_ptr).min() < 1) \
-            or (members.size and (members.min() < 0 or members.max() >= values.shape[0])):
+            or offsets.shape[1] != 2 or not members_fit(member_ptr, members, rows, values.shape[0]):
         raise ValueError("octahedral_errors: values, rows, members and offsets do not fit")
     out = np.empty((rows, offsets.shape[0]), np.float64)
     _lib.animz_octahedral_errors(_ptr(values), rows, _ptr(member_ptr), _ptr(members), _ptr(nearest),
