@@ -414,6 +414,20 @@ LONG_DISTANCE_BYTES = 4 << 20
 # crowd 0.51 -> 0.37 bpvf at the same speed (level 3: 0.41); on the classic meshes' smaller
 # payloads level 3 and 6 were never smaller than 1, and 5-10% slower
 DEEPER_LEVEL = 6
+# Below this payload size the default effort also tries ``SMALL_PAYLOAD_LEVEL``, keeping the
+# smaller: a few milliseconds a chunk (4.5 ms for 175 KiB), and repeats that level 1 misses
+# (the sample's rigid parts at 1e-4: 13,417 -> 10,953 bytes; level 19: 10,905 in 17 ms)
+SMALL_PAYLOAD_BYTES = 256 << 10
+SMALL_PAYLOAD_LEVEL = 15
+
+
+def deeper_level(size: int, effort: str, level: int):
+    """The zstd level the default effort also tries on a payload of ``size`` bytes stored at
+    ``level``, or None."""
+    if effort != "default":
+        return None
+    deeper = SMALL_PAYLOAD_LEVEL if size < SMALL_PAYLOAD_BYTES else DEEPER_LEVEL if size >= LONG_DISTANCE_BYTES else None
+    return deeper if deeper is not None and level < deeper else None
 
 
 def stored_inter(payload, entropy: ZstdResidualCodec, effort: str, chosen=None, packed=None) -> tuple:
@@ -423,9 +437,9 @@ def stored_inter(payload, entropy: ZstdResidualCodec, effort: str, chosen=None, 
     byte repeats that level 3 and frame samples miss, up to 17% apart on the classic
     sequences), and bit planes compress 3-5x faster than byte planes at level 19. The probed
     efforts (``pipeline.choices.PROBED``) add long-distance matching from
-    ``LONG_DISTANCE_BYTES`` of payload on, where the default effort also tries ``chosen`` at
-    ``DEEPER_LEVEL``. A payload of None (no values: one frame, or no vertices) is an empty
-    stream, as FORMAT.md has it.
+    ``LONG_DISTANCE_BYTES`` of payload on; the default effort also tries each coding at
+    ``deeper_level`` where it has one. A payload of None (no values: one frame, or no
+    vertices) is an empty stream, as FORMAT.md has it.
     ``packed``: the payload through ``chosen`` already (the fast probe's, when it was whole)."""
     if payload is None:
         return entropy, b""
@@ -433,20 +447,27 @@ def stored_inter(payload, entropy: ZstdResidualCodec, effort: str, chosen=None, 
         entropy, chosen = (dataclasses.replace(c, long_distance=True) if c is not None else None
                            for c in (entropy, chosen))
         packed = None  # not through that coding
-    if chosen is not None:
-        coded = [(chosen, packed if packed is not None else chosen.compress(payload))]
-        if effort == "default" and len(payload) >= LONG_DISTANCE_BYTES and chosen.level < DEEPER_LEVEL:
-            deeper = dataclasses.replace(chosen, level=DEEPER_LEVEL)
-            coded.append((deeper, deeper.compress(payload)))
-        return min(coded, key=lambda cd: len(cd[1]))  # first of equals: the probe's
-    coded = [(c, c.compress(payload)) for c in entropy_codecs(entropy)]
-    return min(coded, key=lambda cd: len(cd[1]))
+    codings = [chosen] if chosen is not None else list(entropy_codecs(entropy))
+    coded = [(c, packed if packed is not None and c is chosen else c.compress(payload)) for c in codings]
+    deeper = deeper_level(len(payload), effort, entropy.level if chosen is None else chosen.level)
+    if deeper is not None:
+        coded += [(d, d.compress(payload)) for d in (dataclasses.replace(c, level=deeper) for c in codings)]
+    return min(coded, key=lambda cd: len(cd[1]))  # first of equals: the probe's, then the lower level
 
 
 def encode_key(lattice0: np.ndarray, ctx: ChainContext, intra, layout, entropy) -> tuple:
     """(key stream descriptor codecs, bytes) of the keyframe under ``intra``."""
     codecs = [c.get_config() for c in (intra, layout, entropy)]
     return codecs, encode_stream(codecs, lattice0[None], ctx)
+
+
+def key_coding(entropy: ZstdResidualCodec, effort: str, values: int) -> ZstdResidualCodec:
+    """The entropy coding of a chunk's keyframe of ``values`` lattice values, at ``entropy``'s
+    for its inter stream: the default effort holds a key to the small chunks' rule
+    (``stored_level``) on its own, as its time is that of a small chunk (the sample's keys at
+    1e-4: 3,023 -> 2,616 bytes; no key of the classic meshes is that small)."""
+    level = stored_level(entropy.level, values) if effort == "default" else entropy.level
+    return dataclasses.replace(entropy, level=level) if level != entropy.level else entropy
 
 
 KEY_CODINGS = (TreeDeltaIntra(), RawIntra())  # first of equals wins: deterministic
@@ -573,8 +594,9 @@ def encode_chunk(points, forest: SpanningForest, tolerance: float | None,
         stored = _with_chosen_points(stored, chosen, lattice, forest, entropy)
         del chosen
     keys = {p.layout: None for p, _ in stored}  # the key's chain lists the layout
+    key_entropy = key_coding(entropy, effort, int(lattice[0].size))
     for layout in keys:
-        keys[layout] = _smallest_key(_wide(lattice[0]), forest, layout, entropy)
+        keys[layout] = _smallest_key(_wide(lattice[0]), forest, layout, key_entropy)
     del lattice
     for p, _ in stored:
         p.coder = p.rival = None  # they hold the lattice (and an affine plan's residuals)

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 import pipeline
-from pipeline import chunkmeta
+from pipeline import chunk, chunkmeta
 from pipeline.choices import EFFORTS
 from pipeline.container import KIND_CHUNK, ContainerFile
 from pipeline.encoder import EncodeOptions, encode_file
@@ -74,12 +74,15 @@ def test_files_store_small_chunks_and_read_full_ones(tmp_path, stage_path):
         chunks = [r for r in f.records if r.kind == KIND_CHUNK]
         stored = [json.loads(raw[r.offset + 24:r.body_offset]) for r in chunks]
         assert all("time_range" in s and "times" not in s for s in stored)
-        # the entropy codec stored small: short id, long_distance (false, its default) left out
-        level = {} if EFFORTS["default"] == 19 else {"level": EFFORTS["default"]}
-        assert all(any({"id": f"entropy.zstd-{kind}", **level} in s["streams"][0]["codecs"] for kind in ("planes", "bitplanes"))
-                   for s in stored)
+        # the entropy codec stored small: short id, long_distance (false, its default) left out,
+        # the level only where it is not 19 (a small payload's deeper level, chunk.deeper_level)
+        levels = (EFFORTS["default"], chunk.SMALL_PAYLOAD_LEVEL)
+        small = [s["streams"][0]["codecs"][-1] for s in stored]
+        assert all(c["id"] in ("entropy.zstd-planes", "entropy.zstd-bitplanes") and set(c) <= {"id", "level"}
+                   and c.get("level", 19) in levels and c.get("level") != 19 for c in small)
         assert all(len(r.meta["times"]) == r.meta["count"] for r in chunks)
-        assert all(r.meta["streams"][0]["codecs"][-1] == {**ENTROPY, "level": EFFORTS["default"]} for r in chunks)
+        full = [r.meta["streams"][0]["codecs"][-1] for r in chunks]
+        assert all(c == {**ENTROPY, "id": "animz." + s["id"], "level": s.get("level", 19)} for c, s in zip(full, small))
     with pipeline.open(dst) as r:
         assert np.array_equal(r.times(r.tracks[0]), np.arange(1.0, 41.0))
 

@@ -419,6 +419,9 @@ def test_the_default_effort_keeps_the_nearest_points_where_they_store_smaller(mo
     points, forest = tiled(30)
     fast = encode_chunk(points, forest, 0.004, 1, effort="fast")
     monkeypatch.setattr(chunk_module, "_chosen_pays", lambda *args: True)
+    # stored as fast stores them: what is compared is the points and plan kept
+    monkeypatch.setattr(chunk_module, "deeper_level", lambda *args: None)
+    monkeypatch.setattr(chunk_module, "key_coding", lambda entropy, *args: entropy)
     coded = encode_chunk(points, forest, 0.004, 1)
     assert coded.body == fast.body and coded.max_error == fast.max_error
 
@@ -432,6 +435,7 @@ def test_the_default_effort_stores_large_payloads_at_the_deeper_level_where_smal
     payload = _InterCoder(lattice, forest, TemporalPredictor(1), SpatialPredictor("parent")).payload(
         ResidualLayout())
     monkeypatch.setattr(chunk_module, "LONG_DISTANCE_BYTES", 1)
+    monkeypatch.setattr(chunk_module, "SMALL_PAYLOAD_BYTES", 0)
     probe = ZstdBitPlanesCodec(1)
     sizes = {lv: len(chunk_module.dataclasses.replace(probe, level=lv, long_distance=True).compress(payload))
              for lv in (1, chunk_module.DEEPER_LEVEL)}
@@ -440,6 +444,48 @@ def test_the_default_effort_stores_large_payloads_at_the_deeper_level_where_smal
     assert sizes[chunk_module.DEEPER_LEVEL] != sizes[1]
     codec, data = chunk_module.stored_inter(payload, ZstdResidualCodec(1), "fast", probe)
     assert codec.level == 1 and len(data) == sizes[1]
+
+
+def test_the_default_effort_stores_small_payloads_at_the_small_level_where_smaller():
+    """Below SMALL_PAYLOAD_BYTES the default effort tries SMALL_PAYLOAD_LEVEL beside the
+    probe's level, for the probe's coding or for both plane codings, and keeps the smaller
+    stream with its level; fast and best store at their own level."""
+    from stages.entropy import ZstdBitPlanesCodec, ZstdResidualCodec
+    points, forest = tiled(12)
+    lattice = quantize_points(points, 0.004)[1]
+    payload = _InterCoder(lattice, forest, TemporalPredictor(1), SpatialPredictor("parent")).payload(
+        ResidualLayout())
+    assert len(payload) < chunk_module.SMALL_PAYLOAD_BYTES
+    level = chunk_module.SMALL_PAYLOAD_LEVEL
+    probe = ZstdBitPlanesCodec(1)
+    sizes = {lv: len(chunk_module.dataclasses.replace(probe, level=lv).compress(payload)) for lv in (1, level)}
+    assert sizes[level] < sizes[1]  # the case has repeats that level 1 misses
+    codec, data = chunk_module.stored_inter(payload, ZstdResidualCodec(1), "default", probe)
+    assert (codec, len(data)) == (ZstdBitPlanesCodec(level), sizes[level])
+    every = {(type(c), lv): len(type(c)(lv).compress(payload)) for c in (ZstdResidualCodec(1), probe) for lv in (1, level)}
+    codec, data = chunk_module.stored_inter(payload, ZstdResidualCodec(1), "default")
+    assert len(data) == min(every.values()) and every[(type(codec), codec.level)] == len(data)
+    for effort in ("fast", "best"):
+        codec, data = chunk_module.stored_inter(payload, ZstdResidualCodec(1), effort, probe)
+        assert codec.level == 1 and len(data) == sizes[1]
+    assert chunk_module.deeper_level(len(payload), "default", level) is None  # nothing deeper to try
+
+
+def test_the_default_effort_stores_small_keys_at_the_small_chunks_level():
+    """A keyframe of fewer than SMALL_CHUNK_VALUES values is stored at zstd 19 by the default
+    effort, a larger one at the chunk's level; fast keeps the chunk's level."""
+    from stages.entropy import ZstdResidualCodec
+    one = ZstdResidualCodec(1)
+    small = chunk_module.SMALL_CHUNK_VALUES - 1
+    assert chunk_module.key_coding(one, "default", small) == ZstdResidualCodec(19)
+    assert chunk_module.key_coding(one, "default", small + 1) == one
+    assert chunk_module.key_coding(one, "fast", small) == one
+    points, forest = tiled(8)
+    assert points.shape[1] * 3 < chunk_module.SMALL_CHUNK_VALUES < points.size
+    for effort, level in (("default", 19), ("fast", 1)):
+        meta = encode_chunk(points, forest, 0.004, 1, effort=effort).meta
+        key = next(s for s in meta["streams"] if s["name"] == "key")
+        assert key["codecs"][-1].get("level") == level, effort
 
 
 def error_cases():
