@@ -105,6 +105,15 @@ def random_access(path, runs=3):
     return out
 
 
+def plain_speed(frames, tolerance, runs) -> float:
+    """Vertex-frames a second of ``peers.plain_encode`` (quantise, delta, zstd 1) on these
+    frames, median of ``runs``: what this machine does in the time animz is timed against, so
+    that speed targets set on another machine can be read as ratios."""
+    from pipeline import peers as P
+    seconds, _ = _median_time(lambda: P.plain_encode(frames, tolerance), runs)
+    return frames.shape[0] * frames.shape[1] / seconds
+
+
 def bench_sequence(name, usd_path, tolerance_rel, runs, workdir, peers=True, lossless=True):
     from pipeline import peers as P
     track, frames, topology = load_frames(usd_path)
@@ -158,7 +167,9 @@ def bench_sequence(name, usd_path, tolerance_rel, runs, workdir, peers=True, los
                          ("sz3 per axis", lambda: P.sz3_per_axis(frames, tol)),
                          ("zfp per axis", lambda: P.zfp_per_axis(frames, tol))):
             n, back = fn()
-            row(peer, rel, n, back, tol)
+            r = row(peer, rel, n, back, tol)
+            if rel == 1e-3 and peer.endswith("(baseline)"):
+                r["plain_encode_vf_per_s"] = plain_speed(frames, tol, runs)
         if faces is not None:
             n, back = P.draco_per_frame(frames, tol, faces)
             row("draco per frame", rel, n, back, tol)
@@ -308,6 +319,10 @@ def bench_large(work: str, runs: int, progress=print) -> dict:
                                         for _ in range(max(1, runs - 1)))
             dec_s, _ = _median_time(decode_all, runs)
             fast_dec_s, _ = _median_time(lambda: decode_all(fast), runs)
+            points = load_frames(usd)[1]
+            lo, hi = points[0].min(axis=0), points[0].max(axis=0)  # --relative-tolerance's diagonal
+            row["plain_encode_vf_per_s"] = plain_speed(points, 1e-3 * float(np.linalg.norm(hi - lo)), runs)
+            del points
             row.update(encode_vf_per_s=vf / enc_s, encode_vf_per_s_2_workers=vf / enc2_s, decode_vf_per_s=vf / dec_s,
                        fast_bytes=os.path.getsize(fast), fast_bpvf=8 * os.path.getsize(fast) / vf,
                        fast_encode_vf_per_s=vf / fast_s, fast_encode_vf_per_s_2_workers=vf / fast2_s,

@@ -40,6 +40,19 @@ def reference_bytes(path: str = REFERENCE) -> dict:
     return {(seq, float(rel)): int(n) for seq, by_rel in data.items() for rel, n in by_rel.items()}
 
 
+# The issue's speed targets were set on a machine where its plain encoder (peers.plain_encode)
+# ran at 18 M vf/s: the bench times that encoder too, so that each speed target can also be
+# read as a ratio to it, whatever machine the run is on
+ISSUE_PLAIN_VF_PER_S = 18e6
+
+
+def _relative(rows, peer, names=CLASSIC) -> list:
+    """Per sequence: ``peer``'s encode speed over the plain encoder's, at 1e-3."""
+    plain = {r["sequence"]: r.get("plain_encode_vf_per_s") for r in _rows(rows, "delta+zstd19 (baseline)", names=names)}
+    return [r["encode_vf_per_s"] / plain[r["sequence"]] for r in _rows(rows, peer, names=names)
+            if plain.get(r["sequence"]) and r.get("encode_vf_per_s")]
+
+
 def _rows(rows, peer, tol=1e-3, names=CLASSIC):
     return [r for r in rows if r["peer"] == peer and r["tolerance_rel"] == tol and r["sequence"] in names]
 
@@ -56,6 +69,12 @@ def target_table(report: dict, reference: dict | None = None) -> list:
     if default:
         add("default effort encode >= 5 M vertex-frames/s (classic, 1e-3, slowest)",
             min(r["encode_vf_per_s"] for r in default) / 1e6, lambda v: v >= 5, "{:.2f} M/s")
+    for peer, effort, target in (("animz", "default", 5e6), ("animz --effort fast", "fast", 30e6)):
+        ratios, want = _relative(rows, peer), target / ISSUE_PLAIN_VF_PER_S
+        if ratios:
+            add(f"{effort} effort encode / the plain encoder in this run >= {want:.2f} (the issue's "
+                f"{target / 1e6:g} M/s over its 18 M/s; classic, 1e-3, slowest)", min(ratios),
+                lambda v, want=want: v >= want, "{:.3f}")
     then = reference or {}
     sizes = [r["bytes"] / then[(r["sequence"], r["tolerance_rel"])] for r in rows
              if r["peer"] == "animz" and (r["sequence"], r["tolerance_rel"]) in then]
@@ -68,6 +87,11 @@ def target_table(report: dict, reference: dict | None = None) -> list:
             lambda v: v >= 5, "{:.2f} M/s")
         add("fast effort encode >= 30 M vf/s (100k-vertex crowd)", big["fast_encode_vf_per_s"] / 1e6,
             lambda v: v >= 30, "{:.1f} M/s")
+        if big.get("plain_encode_vf_per_s"):
+            for key, effort, target in (("encode_vf_per_s", "default", 5e6), ("fast_encode_vf_per_s", "fast", 30e6)):
+                want = target / ISSUE_PLAIN_VF_PER_S
+                add(f"{effort} effort encode / the plain encoder in this run >= {want:.2f} (100k-vertex crowd)",
+                    big[key] / big["plain_encode_vf_per_s"], lambda v, want=want: v >= want, "{:.3f}")
         interval_mb = big["vertices"] * 50 * 12 / 2**20   # the crowd is coded in 50-frame intervals
         add(f"encoder peak RSS <= 3 x one interval ({interval_mb:.0f} MB) + 200 MB",
             big["peak_rss_encode_mb"], lambda v: v <= 3 * interval_mb + 200, "{:.0f} MB")

@@ -39,6 +39,15 @@ def delta_zstd(frames, tolerance, level=19):
     return len(data) + 8, q.decode(back)  # + the step
 
 
+def plain_encode(frames, tolerance, level=1) -> int:
+    """Bytes of the plainest bounded encoder, as the issue "Fast by default" timed it beside
+    animz: numpy quantise to the bound, previous-frame delta, one zstd call at ``level``
+    (encode only, from points in memory). The bench times it as the machine's own yardstick."""
+    lattice = lattice_step(frames, tolerance).encode(frames)
+    lattice[1:] = np.diff(lattice, axis=0)
+    return len(zstandard.ZstdCompressor(level=level).compress(lattice.astype(np.int32).tobytes())) + 8
+
+
 def draco_per_frame(frames, tolerance, faces):
     """Google Draco per frame (connectivity included, as a per-frame .drc would store it);
     quantisation bits: the fewest whose decoded error meets the bound. Draco reorders vertices

@@ -74,3 +74,34 @@ def test_target_table_says_met_or_not_from_the_figures():
     assert table["batch, 2 workers vs 1 >= 1.8x"] == ("1.90x", "met")
     assert table["make paper < 2 minutes (Table 1 and every figure)"][1] == "not met"
     assert table["decode >= 50 M vf/s on 3k-10k-vertex meshes (classic, 1e-3, slowest)"] == ("200 M/s", "met")
+    assert not any("plain encoder" in t for t in table)  # no yardstick timed: no ratio rows
+
+
+def test_target_table_reads_speed_targets_as_ratios_to_the_plain_encoder():
+    """Where the run timed the plain encoder, each speed target is also read as a ratio to it:
+    the issue's 5 and 30 M/s over the 18 M/s its plain encoder ran at."""
+    from pipeline.bench_targets import target_table
+    rows = [{"peer": peer, "tolerance_rel": 1e-3, "sequence": s, "encode_vf_per_s": v, "bytes": 1}
+            for peer, s, v in (("animz", "chicken", 3e6), ("animz", "horse", 2e6), ("animz --effort fast", "horse", 20e6))]
+    for r in rows:
+        r["decode_vf_per_s"] = 1e8
+    rows += [{"peer": "delta+zstd19 (baseline)", "tolerance_rel": 1e-3, "sequence": s, "plain_encode_vf_per_s": v}
+             for s, v in (("chicken", 9e6), ("horse", 8e6))]
+    large = {"frames_100": {"vertices": 10, "encode_vf_per_s": 2e6, "fast_encode_vf_per_s": 9e6, "plain_encode_vf_per_s": 6e6,
+                            "peak_rss_encode_mb": 1, "decode_vf_per_s": 1}}
+    table = {t: (v, m) for t, v, m in target_table({"rows": rows, "large": large}, {})}
+    assert table["default effort encode / the plain encoder in this run >= 0.28 (the issue's 5 M/s over its "
+                 "18 M/s; classic, 1e-3, slowest)"] == ("0.250", "not met")  # horse: 2 / 8
+    assert table["fast effort encode / the plain encoder in this run >= 1.67 (the issue's 30 M/s over its "
+                 "18 M/s; classic, 1e-3, slowest)"] == ("2.500", "met")
+    assert table["default effort encode / the plain encoder in this run >= 0.28 (100k-vertex crowd)"] == ("0.333", "met")
+    assert table["fast effort encode / the plain encoder in this run >= 1.67 (100k-vertex crowd)"] == ("1.500", "not met")
+
+
+def test_the_plain_encoder_is_the_baseline_at_level_1():
+    """peers.plain_encode stores what the baseline stores (same lattice, same deltas), at zstd 1."""
+    from pipeline import peers
+    frames = np.cumsum(np.random.default_rng(3).normal(0, 0.01, (6, 50, 3)), axis=0).astype(np.float32)
+    n19, _ = peers.delta_zstd(frames, 1e-3)
+    assert peers.plain_encode(frames, 1e-3, level=19) == n19
+    assert peers.plain_encode(frames, 1e-3) != n19
