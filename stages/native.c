@@ -1178,6 +1178,20 @@ static void corner_errors(const float *const *frames, int64_t t, int64_t row, co
     const float *first = frames[t] + 3 * members[member_ptr[row]];
     *up = 0;
     for (int a = 0; a < 3; a++) *up |= (unsigned)((double)first[a] >= dec_n[a]) << a;
+    if (member_ptr[row + 1] - member_ptr[row] == 1) {  /* one point (no weld): its sums are its own */
+        double dn[3], dd[3];
+        for (int a = 0; a < 3; a++) {
+            double xn = dec_n[a] - (double)first[a];
+            double xo = (*up >> a & 1 ? dec_up[a] : dec_down[a]) - (double)first[a];
+            dn[a] = xn * xn;
+            dd[a] = xo * xo;
+        }
+        for (int c = 0; c < 8; c++) {  /* the same sum, in the same order, as the loop below */
+            double s = (c & 1 ? dd[0] : dn[0]) + (c & 2 ? dd[1] : dn[1]);
+            worst[c] = total[c] = s + (c & 4 ? dd[2] : dn[2]);
+        }
+        return;
+    }
     for (int c = 0; c < 8; c++) worst[c] = total[c] = 0.0;
     for (int64_t m = member_ptr[row]; m < member_ptr[row + 1]; m++) {
         const float *x = frames[t] + 3 * members[m];
