@@ -410,10 +410,13 @@ SEARCH_CODINGS = entropy_codecs(ZstdResidualCodec(SEARCH_LEVEL))  # what trials 
 # (crowds of one character); below it they would mostly fall within level 1's 512 KiB window
 # anyway, and long-distance matching costs 20-60% more time.
 LONG_DISTANCE_BYTES = 4 << 20
-# ... and the default effort also tries this level on them, keeping the smaller: the bench's
-# crowd 0.51 -> 0.37 bpvf at the same speed (level 3: 0.41); on the classic meshes' smaller
-# payloads level 3 and 6 were never smaller than 1, and 5-10% slower
-DEEPER_LEVEL = 6
+# ... and the default effort also tries this level on them, without long-distance matching,
+# keeping the smaller: the bench's crowd 0.51 -> 0.37 bpvf at the same speed at level 6 with
+# it; a chunk of the crowd's at 6 is 199,954 bytes with it, 197,577 without (in half the
+# time), 186,309 at 9 without (as fast as 6 with it). On the classic meshes' smaller payloads
+# level 3 and 6 were never smaller than 1, and 5-10% slower. Their keys get this level too
+# (``key_coding``): the crowd's, 36 -> 26 KB, 10 ms more a chunk.
+DEEPER_LEVEL = 9
 # Below this payload size the default effort also tries ``SMALL_PAYLOAD_LEVEL``, keeping the
 # smaller: a few milliseconds a chunk (4.5 ms for 175 KiB), and repeats that level 1 misses
 # (the sample's rigid parts at 1e-4: 13,417 -> 10,953 bytes; level 19: 10,905 in 17 ms)
@@ -451,7 +454,8 @@ def stored_inter(payload, entropy: ZstdResidualCodec, effort: str, chosen=None, 
     coded = [(c, packed if packed is not None and c is chosen else c.compress(payload)) for c in codings]
     deeper = deeper_level(len(payload), effort, entropy.level if chosen is None else chosen.level)
     if deeper is not None:
-        coded += [(d, d.compress(payload)) for d in (dataclasses.replace(c, level=deeper) for c in codings)]
+        coded += [(d, d.compress(payload)) for d in (dataclasses.replace(c, level=deeper, long_distance=False)
+                                                     for c in codings)]
     return min(coded, key=lambda cd: len(cd[1]))  # first of equals: the probe's, then the lower level
 
 
@@ -461,12 +465,17 @@ def encode_key(lattice0: np.ndarray, ctx: ChainContext, intra, layout, entropy) 
     return codecs, encode_stream(codecs, lattice0[None], ctx)
 
 
-def key_coding(entropy: ZstdResidualCodec, effort: str, values: int) -> ZstdResidualCodec:
-    """The entropy coding of a chunk's keyframe of ``values`` lattice values, at ``entropy``'s
-    for its inter stream: the default effort holds a key to the small chunks' rule
-    (``stored_level``) on its own, as its time is that of a small chunk (the sample's keys at
-    1e-4: 3,023 -> 2,616 bytes; no key of the classic meshes is that small)."""
-    level = stored_level(entropy.level, values) if effort == "default" else entropy.level
+def key_coding(entropy: ZstdResidualCodec, effort: str, values: int, chunk_values: int) -> ZstdResidualCodec:
+    """The entropy coding of the keyframe (``values`` lattice values) of a chunk of
+    ``chunk_values``, at ``entropy``'s for its inter stream. The default effort holds a key to
+    the small chunks' rule (``stored_level``) on its own, as its time is that of a small chunk
+    (the sample's keys at 1e-4: 3,023 -> 2,616 bytes; no key of the classic meshes is that
+    small), and a large chunk's key (``LONG_DISTANCE_BYTES`` values or more) to its deeper
+    level (``DEEPER_LEVEL``), a key being one frame of it."""
+    level = entropy.level
+    if effort == "default":
+        level = stored_level(level, values)
+        level = max(level, DEEPER_LEVEL) if chunk_values >= LONG_DISTANCE_BYTES else level
     return dataclasses.replace(entropy, level=level) if level != entropy.level else entropy
 
 
@@ -594,7 +603,7 @@ def encode_chunk(points, forest: SpanningForest, tolerance: float | None,
         stored = _with_chosen_points(stored, chosen, lattice, forest, entropy)
         del chosen
     keys = {p.layout: None for p, _ in stored}  # the key's chain lists the layout
-    key_entropy = key_coding(entropy, effort, int(lattice[0].size))
+    key_entropy = key_coding(entropy, effort, int(lattice[0].size), int(lattice.size))
     for layout in keys:
         keys[layout] = _smallest_key(_wide(lattice[0]), forest, layout, key_entropy)
     del lattice

@@ -427,8 +427,9 @@ def test_the_default_effort_keeps_the_nearest_points_where_they_store_smaller(mo
 
 
 def test_the_default_effort_stores_large_payloads_at_the_deeper_level_where_smaller(monkeypatch):
-    """From LONG_DISTANCE_BYTES of payload on, the default effort tries DEEPER_LEVEL beside the
-    probe's level and keeps the smaller stream (recorded with its level); fast does not."""
+    """From LONG_DISTANCE_BYTES of payload on, the default effort tries DEEPER_LEVEL (without
+    long-distance matching) beside the probe's level (with it) and keeps the smaller stream,
+    recorded with its level and matching; fast does not."""
     from stages.entropy import ZstdBitPlanesCodec, ZstdResidualCodec
     points, forest = moving_grid(frames=12, nx=30, ny=24)
     lattice = quantize_points(points, 0.002)[1]
@@ -437,10 +438,12 @@ def test_the_default_effort_stores_large_payloads_at_the_deeper_level_where_smal
     monkeypatch.setattr(chunk_module, "LONG_DISTANCE_BYTES", 1)
     monkeypatch.setattr(chunk_module, "SMALL_PAYLOAD_BYTES", 0)
     probe = ZstdBitPlanesCodec(1)
-    sizes = {lv: len(chunk_module.dataclasses.replace(probe, level=lv, long_distance=True).compress(payload))
-             for lv in (1, chunk_module.DEEPER_LEVEL)}
+    deeper = chunk_module.DEEPER_LEVEL
+    sizes = {lv: len(chunk_module.dataclasses.replace(probe, level=lv, long_distance=lv == 1).compress(payload))
+             for lv in (1, deeper)}
     codec, data = chunk_module.stored_inter(payload, ZstdResidualCodec(1), "default", probe)
     assert len(data) == min(sizes.values()) and codec.level == min(sizes, key=lambda lv: (sizes[lv], lv))
+    assert codec.long_distance == (codec.level == 1)
     assert sizes[chunk_module.DEEPER_LEVEL] != sizes[1]
     codec, data = chunk_module.stored_inter(payload, ZstdResidualCodec(1), "fast", probe)
     assert codec.level == 1 and len(data) == sizes[1]
@@ -473,13 +476,18 @@ def test_the_default_effort_stores_small_payloads_at_the_small_level_where_small
 
 def test_the_default_effort_stores_small_keys_at_the_small_chunks_level():
     """A keyframe of fewer than SMALL_CHUNK_VALUES values is stored at zstd 19 by the default
-    effort, a larger one at the chunk's level; fast keeps the chunk's level."""
+    effort, one of a chunk of LONG_DISTANCE_BYTES values or more at DEEPER_LEVEL, others at the
+    chunk's level; fast keeps the chunk's level."""
     from stages.entropy import ZstdResidualCodec
     one = ZstdResidualCodec(1)
     small = chunk_module.SMALL_CHUNK_VALUES - 1
-    assert chunk_module.key_coding(one, "default", small) == ZstdResidualCodec(19)
-    assert chunk_module.key_coding(one, "default", small + 1) == one
-    assert chunk_module.key_coding(one, "fast", small) == one
+    large = chunk_module.LONG_DISTANCE_BYTES
+    assert chunk_module.key_coding(one, "default", small, 10 * small) == ZstdResidualCodec(19)
+    assert chunk_module.key_coding(one, "default", small + 1, 10 * small) == one
+    assert chunk_module.key_coding(one, "default", large // 50, large) == ZstdResidualCodec(chunk_module.DEEPER_LEVEL)
+    assert chunk_module.key_coding(one, "default", large // 50, large - 1) == one
+    assert chunk_module.key_coding(one, "fast", small, 10 * small) == one
+    assert chunk_module.key_coding(one, "fast", large // 50, large) == one
     points, forest = tiled(8)
     assert points.shape[1] * 3 < chunk_module.SMALL_CHUNK_VALUES < points.size
     for effort, level in (("default", 19), ("fast", 1)):
