@@ -382,11 +382,16 @@ def run_local(jobs: list, workers: int, write) -> None:
         in_flight: dict = {}
         try:
             while batch or in_flight:
+                broken = False
                 while batch and len(in_flight) < (1 if alone else workers):
                     i, job = batch.popleft()
-                    in_flight[pool.submit(process_one, job)] = (i, job)
+                    try:
+                        in_flight[pool.submit(process_one, job)] = (i, job)
+                    except BrokenProcessPool:  # a worker died since the last wait: not run, not at fault
+                        suspects.append((i, job))
+                        broken = True
+                        break
                 finished, _ = wait(in_flight, return_when=FIRST_COMPLETED)
-                broken = False
                 for future in finished:
                     i, job = in_flight.pop(future)
                     try:

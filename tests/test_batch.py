@@ -6,6 +6,7 @@ import signal
 import subprocess
 import sys
 import time
+from concurrent.futures import ProcessPoolExecutor
 
 import pytest
 
@@ -204,6 +205,32 @@ def test_crashes_internal_and_unpicklable_errors_are_failed_rows_and_the_batch_g
     assert [r["source"] for r in written] == [r["source"] for r in records]
     for rec in written:
         validate(rec, "manifest", "manifest")
+
+
+def test_a_pool_that_breaks_between_a_wait_and_a_submit_loses_no_file(tmp_path, monkeypatch):
+    """A worker can die after a wait returned and before the next submit, which then raises
+    BrokenProcessPool itself (seen under load): the refused file is run again, as those in
+    flight are, and every file gets its row, encoded."""
+    import pipeline.batch as batch_module
+    from concurrent.futures.process import BrokenProcessPool
+    src = tmp_path / "src"
+    src.mkdir()
+    for i in range(4):
+        make_stage(str(src / f"s{i}.usdc"), frames=3 + i, tracks=1)
+    refusals = []
+
+    class Breaking(ProcessPoolExecutor):
+        def submit(self, fn, /, *args, **kwargs):
+            if not refusals and getattr(self, "_submitted", 0) == 2:  # the third submit, once
+                refusals.append(args[0]["rel"])
+                raise BrokenProcessPool("a child process terminated abruptly")
+            self._submitted = getattr(self, "_submitted", 0) + 1
+            return super().submit(fn, *args, **kwargs)
+    monkeypatch.setattr(batch_module, "ProcessPoolExecutor", Breaking)
+    records = run_batch(str(src), str(tmp_path / "dst"), {"tolerance": 1e-3}, workers=2)
+    assert len(refusals) == 1
+    assert sorted(r["source"] for r in records) == [f"s{i}.usdc" for i in range(4)]
+    assert all(r["status"] == "encoded" for r in records), records
 
 
 def test_longest_first_schedules_the_largest_sources_first(tmp_path):
