@@ -340,13 +340,17 @@ def bench_large(work: str, runs: int, progress=print) -> dict:
     make_crowd(os.path.join(src, "crowd0.usdc"), 12)
     for k in range(1, 8):
         os.link(os.path.join(src, "crowd0.usdc"), os.path.join(src, f"crowd{k}.usdc"))
-    times = {}
-    for workers in (1, 2):
-        t0 = time.perf_counter()
-        run_batch(src, os.path.join(work, f"batch-out{workers}"), {"relative_tolerance": 1e-3}, workers=workers)
-        times[workers] = time.perf_counter() - t0
+    trials = {1: [], 2: []}
+    for trial in range(runs):  # alternating, each into a fresh folder: one run's speedup varied 1.56-2.05x here
+        for workers in (1, 2):
+            t0 = time.perf_counter()
+            run_batch(src, os.path.join(work, f"batch-out{workers}-{trial}"), {"relative_tolerance": 1e-3},
+                      workers=workers)
+            trials[workers].append(time.perf_counter() - t0)
+    times = {workers: statistics.median(t) for workers, t in trials.items()}
     result["batch_8_files_seconds"] = times
     result["batch_speedup_2_over_1"] = times[1] / times[2]
+    result["batch_timing_runs"] = runs
     result["rss_ratio_500_over_100_encode"] = result["frames_500"]["peak_rss_encode_mb"] / result["frames_100"]["peak_rss_encode_mb"]
     result["rss_ratio_500_over_100_decode"] = result["frames_500"]["peak_rss_decode_mb"] / result["frames_100"]["peak_rss_decode_mb"]
     return result
