@@ -1164,6 +1164,23 @@ int64_t animz_first_equal_columns(const uint8_t *lattice, int64_t frames, int64_
 /* Bound-keeping lattice choice (pipeline/rdo.py is the reference; native.h states it). */
 static inline double decoded(int64_t k, double step) { return (double)(float)((double)k * step); }
 
+/* s[c]: the squared error of corner c for point x (per axis the nearest value's decoding, or
+ * its neighbour's on the side `up` gives), summed x, y, then z. */
+static inline void point_corner_errors(const float *x, const double *dec_n, const double *dec_up,
+                                       const double *dec_down, unsigned up, double *s) {
+    double dn[3], dd[3];
+    for (int a = 0; a < 3; a++) {
+        double xn = dec_n[a] - (double)x[a];
+        double xo = (up >> a & 1 ? dec_up[a] : dec_down[a]) - (double)x[a];
+        dn[a] = xn * xn;
+        dd[a] = xo * xo;
+    }
+    for (int c = 0; c < 8; c++) {
+        double sum = (c & 1 ? dd[0] : dn[0]) + (c & 2 ? dd[1] : dn[1]);
+        s[c] = sum + (c & 4 ? dd[2] : dn[2]);
+    }
+}
+
 /* worst[c] / total[c]: the largest / summed squared error of corner c over the row's points;
  * up: bit a set when axis a's neighbour is n + 1 (the first point at or above n's decoding). */
 static void corner_errors(const float *const *frames, int64_t t, int64_t row, const int64_t *member_ptr,
@@ -1178,35 +1195,18 @@ static void corner_errors(const float *const *frames, int64_t t, int64_t row, co
     const float *first = frames[t] + 3 * members[member_ptr[row]];
     *up = 0;
     for (int a = 0; a < 3; a++) *up |= (unsigned)((double)first[a] >= dec_n[a]) << a;
-    if (member_ptr[row + 1] - member_ptr[row] == 1) {  /* one point (no weld): its sums are its own */
-        double dn[3], dd[3];
-        for (int a = 0; a < 3; a++) {
-            double xn = dec_n[a] - (double)first[a];
-            double xo = (*up >> a & 1 ? dec_up[a] : dec_down[a]) - (double)first[a];
-            dn[a] = xn * xn;
-            dd[a] = xo * xo;
-        }
-        for (int c = 0; c < 8; c++) {  /* the same sum, in the same order, as the loop below */
-            double s = (c & 1 ? dd[0] : dn[0]) + (c & 2 ? dd[1] : dn[1]);
-            worst[c] = total[c] = s + (c & 4 ? dd[2] : dn[2]);
-        }
+    if (member_ptr[row + 1] - member_ptr[row] == 1) {  /* one point (no weld): its own errors, no loop */
+        point_corner_errors(first, dec_n, dec_up, dec_down, *up, worst);
+        for (int c = 0; c < 8; c++) total[c] = worst[c];
         return;
     }
     for (int c = 0; c < 8; c++) worst[c] = total[c] = 0.0;
     for (int64_t m = member_ptr[row]; m < member_ptr[row + 1]; m++) {
-        const float *x = frames[t] + 3 * members[m];
-        double dn[3], dd[3];
-        for (int a = 0; a < 3; a++) {
-            double xn = dec_n[a] - (double)x[a];
-            double xo = (*up >> a & 1 ? dec_up[a] : dec_down[a]) - (double)x[a];
-            dn[a] = xn * xn;
-            dd[a] = xo * xo;
-        }
+        double s[8];
+        point_corner_errors(frames[t] + 3 * members[m], dec_n, dec_up, dec_down, *up, s);
         for (int c = 0; c < 8; c++) {
-            double s = (c & 1 ? dd[0] : dn[0]) + (c & 2 ? dd[1] : dn[1]);
-            s = s + (c & 4 ? dd[2] : dn[2]);
-            worst[c] = s > worst[c] ? s : worst[c];
-            total[c] += s;
+            worst[c] = s[c] > worst[c] ? s[c] : worst[c];
+            total[c] += s[c];
         }
     }
 }
