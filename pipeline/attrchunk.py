@@ -20,8 +20,8 @@ import numpy as np
 from pipeline.chain import ALL, ChainContext, decode_stream, encode_stream, frame
 from pipeline import rdo
 from pipeline.choices import CHOOSING
-from pipeline.chunk import (SEARCH_CODINGS, SEARCH_LEVEL, chosen_verdict, encode_chunk, open_chunk, pack_streams,
-                            stored_inter, stored_level, welded_chunk)
+from pipeline.chunk import (SEARCH_CODINGS, SEARCH_LEVEL, chosen_verdict, encode_chunk, key_coding, open_chunk,
+                            pack_streams, stored_inter, stored_level, welded_chunk)
 from stages.components import ComponentQuantizer, FloatBitsQuantizer, IntegerQuantizer, step_for_absolute
 from stages.entropy import ZstdResidualCodec, payload as entropy_payload
 from stages.errors import FormatError, ToleranceError
@@ -336,11 +336,12 @@ def encode_attribute_chunk(values: np.ndarray, forest: SpanningForest, kind: str
             # the key stream is the same: frame 0 keeps its nearest points
             plans = _by_trials(plans, (_planes(chosen, ctx, *plan), plan, mine_error))
         del chosen
+    key_entropy = key_coding(entropy, effort, int(lattice[0].size), int(lattice.size))  # as point chunks' keys
     del lattice
     coded = [(stored_inter(p, entropy, effort), plan, err) for p, plan, err in plans]
     del plans
     (inter_entropy, inter), (temporal, spatial, layout), error = min(coded, key=lambda c: len(c[0][1]))
-    descriptors = attribute_descriptors(shape, quantizer, temporal, spatial, layout, entropy, inter_entropy)
+    descriptors = attribute_descriptors(shape, quantizer, temporal, spatial, layout, key_entropy, inter_entropy)
     key = encode_stream(descriptors[1]["codecs"], ctx.stream("key"), ctx)
     meta, body = {**base, "streams": descriptors}, pack_streams([inter, key])
     return (meta, body, error) if welds is None else (*welded_chunk(meta, body, welds, entropy), error)

@@ -569,3 +569,24 @@ def test_half_values_near_the_top_of_their_range_stay_within_bound(kind, bound, 
     assert np.isfinite(decoded).all() and decoded.dtype == np.float16
     assert error <= next(iter(bound.values()))
     assert max(error_in_own_terms(kind, values[f], decoded[f]) for f in range(3)) <= next(iter(bound.values()))
+
+
+@pytest.mark.parametrize("kind,bound,make", [
+    ("generic", {"absolute": 1e-3}, lambda r: np.cumsum(r.normal(0, 0.01, (20, 600, 2)), axis=0).astype(np.float32)),
+    ("unit_vector", {"angle_deg": 0.5}, lambda r: _unit(r.normal(size=(20, 600, 3)))),
+])
+def test_attribute_keys_follow_the_point_chunks_key_rule(kind, bound, make):
+    """The default effort stores an attribute chunk's key as a point chunk's (``key_coding``):
+    a key of fewer than 4,096 values in a larger chunk at zstd 19, fast at the chunk's level;
+    both decode within the bound."""
+    from pipeline.chunk import SMALL_CHUNK_VALUES
+    values = make(np.random.default_rng(8))
+    assert values.shape[1] * 2 < SMALL_CHUNK_VALUES < values.shape[0] * values.shape[1] * 2
+    forest = _forest(values.shape[1])
+    for effort, level in (("default", 19), ("fast", 1)):
+        meta, body, error = encode_attribute_chunk(values, forest, kind, bound, 1, effort)
+        key = next(s for s in meta["streams"] if s["name"] == "key")
+        assert key["codecs"][-1]["level"] == level, effort
+        decoded = decode_attribute_chunk(meta, body, forest)
+        limit = next(iter(bound.values()))
+        assert max(error_in_own_terms(kind, values[f], decoded[f]) for f in range(values.shape[0])) <= limit
