@@ -387,8 +387,13 @@ def run_local(jobs: list, workers: int, write) -> None:
                     i, job = batch.popleft()
                     try:
                         in_flight[pool.submit(process_one, job)] = (i, job)
-                    except BrokenProcessPool:  # a worker died since the last wait: not run, not at fault
-                        suspects.append((i, job))
+                    except (BrokenProcessPool, RuntimeError) as exc:  # a worker died since the last
+                        # wait (the pool breaks, then shuts down: either refuses): not run, not at
+                        # fault; a fresh pool of one that refuses fails the file (no endless retry)
+                        if alone:
+                            done[i] = failed_record(job, failure_message(exc))
+                        else:
+                            suspects.append((i, job))
                         broken = True
                         break
                 finished, _ = wait(in_flight, return_when=FIRST_COMPLETED)

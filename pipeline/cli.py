@@ -101,7 +101,9 @@ def _output_path(path: str, suffixes: tuple) -> str:
                    "With --lossless, default is best (no points to choose). Decoding is as fast "
                    "whichever made the file; all hold the tolerance.")
 @click.option("--zstd-level", type=click.IntRange(1, 22),
-              help="zstandard level of the residual streams  "
+              help="zstandard level of the residual streams; chunks under 4,096 values are stored at "
+                   "19 or more, and the default effort also tries deeper levels on small and large "
+                   "payloads and stores small keys at 19 (schemas/FORMAT.md)  "
                    f"[default: the effort's, {EFFORTS['best']} with --effort best, else {EFFORTS['default']}]")
 @click.option("--predictor", "predictors", multiple=True, type=click.Choice(list(PREDICTORS)),
               help="Allow only these inter-frame predictors (repeatable). Default: all; each chunk "

@@ -207,10 +207,12 @@ def test_crashes_internal_and_unpicklable_errors_are_failed_rows_and_the_batch_g
         validate(rec, "manifest", "manifest")
 
 
-def test_a_pool_that_breaks_between_a_wait_and_a_submit_loses_no_file(tmp_path, monkeypatch):
+@pytest.mark.parametrize("refusal", ["broken", "shut down"])
+def test_a_pool_that_breaks_between_a_wait_and_a_submit_loses_no_file(tmp_path, monkeypatch, refusal):
     """A worker can die after a wait returned and before the next submit, which then raises
-    BrokenProcessPool itself (seen under load): the refused file is run again, as those in
-    flight are, and every file gets its row, encoded."""
+    BrokenProcessPool itself (seen under load), or RuntimeError once the broken pool has shut
+    down: the refused file is run again, as those in flight are, and every file gets its row,
+    encoded."""
     import pipeline.batch as batch_module
     from concurrent.futures.process import BrokenProcessPool
     src = tmp_path / "src"
@@ -223,7 +225,8 @@ def test_a_pool_that_breaks_between_a_wait_and_a_submit_loses_no_file(tmp_path, 
         def submit(self, fn, /, *args, **kwargs):
             if not refusals and getattr(self, "_submitted", 0) == 2:  # the third submit, once
                 refusals.append(args[0]["rel"])
-                raise BrokenProcessPool("a child process terminated abruptly")
+                raise BrokenProcessPool("a child process terminated abruptly") if refusal == "broken" else \
+                    RuntimeError("cannot schedule new futures after shutdown")
             self._submitted = getattr(self, "_submitted", 0) + 1
             return super().submit(fn, *args, **kwargs)
     monkeypatch.setattr(batch_module, "ProcessPoolExecutor", Breaking)
@@ -231,6 +234,24 @@ def test_a_pool_that_breaks_between_a_wait_and_a_submit_loses_no_file(tmp_path, 
     assert len(refusals) == 1
     assert sorted(r["source"] for r in records) == [f"s{i}.usdc" for i in range(4)]
     assert all(r["status"] == "encoded" for r in records), records
+
+
+def test_a_pool_that_refuses_every_submit_fails_each_file_once(tmp_path, monkeypatch):
+    """No endless retry: a file that a fresh pool of one refuses gets a failed row with the
+    refusal's message, and the batch goes on to the end."""
+    import pipeline.batch as batch_module
+    src = tmp_path / "src"
+    src.mkdir()
+    for i in range(3):
+        make_stage(str(src / f"s{i}.usdc"), frames=3, tracks=1)
+
+    class Refusing(ProcessPoolExecutor):
+        def submit(self, fn, /, *args, **kwargs):
+            raise RuntimeError("cannot schedule new futures after shutdown")
+    monkeypatch.setattr(batch_module, "ProcessPoolExecutor", Refusing)
+    records = run_batch(str(src), str(tmp_path / "dst"), {"tolerance": 1e-3}, workers=2)
+    assert sorted(r["source"] for r in records) == ["s0.usdc", "s1.usdc", "s2.usdc"]
+    assert all(r["status"] == "failed" and "cannot schedule new futures" in r["error"] for r in records), records
 
 
 def test_longest_first_schedules_the_largest_sources_first(tmp_path):

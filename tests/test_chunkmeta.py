@@ -75,8 +75,9 @@ def test_files_store_small_chunks_and_read_full_ones(tmp_path, stage_path):
         stored = [json.loads(raw[r.offset + 24:r.body_offset]) for r in chunks]
         assert all("time_range" in s and "times" not in s for s in stored)
         # the entropy codec stored small: short id, long_distance (false, its default) left out,
-        # the level only where it is not 19 (a small payload's deeper level, chunk.deeper_level)
-        levels = (EFFORTS["default"], chunk.SMALL_PAYLOAD_LEVEL)
+        # the level only where it is not 19 (the effort's, a small payload's deeper level
+        # (chunk.deeper_level), or 19 for a small chunk, left out)
+        levels = (EFFORTS["default"], chunk.SMALL_PAYLOAD_LEVEL, 19)
         small = [s["streams"][0]["codecs"][-1] for s in stored]
         assert all(c["id"] in ("entropy.zstd-planes", "entropy.zstd-bitplanes") and set(c) <= {"id", "level"}
                    and c.get("level", 19) in levels and c.get("level") != 19 for c in small)
