@@ -44,6 +44,7 @@ def reference_bytes(path: str = REFERENCE) -> dict:
 # ran at 18 M vf/s: the bench times that encoder too, so that each speed target can also be
 # read as a ratio to it, whatever machine the run is on
 ISSUE_PLAIN_VF_PER_S = 18e6
+SPEED_TARGETS = {"default": 5e6, "fast": 30e6}  # the issue's encode speeds, vertex-frames/s
 
 
 def _relative(rows, peer, names=CLASSIC) -> list:
@@ -68,8 +69,10 @@ def target_table(report: dict, reference: dict | None = None) -> list:
     fast = _rows(rows, "animz --effort fast")
     if default:
         add("default effort encode >= 5 M vertex-frames/s (classic, 1e-3, slowest)",
-            min(r["encode_vf_per_s"] for r in default) / 1e6, lambda v: v >= 5, "{:.2f} M/s")
-    for peer, effort, target in (("animz", "default", 5e6), ("animz --effort fast", "fast", 30e6)):
+            min(r["encode_vf_per_s"] for r in default) / 1e6, lambda v: v >= SPEED_TARGETS["default"] / 1e6,
+            "{:.2f} M/s")
+    for peer, effort in (("animz", "default"), ("animz --effort fast", "fast")):
+        target = SPEED_TARGETS[effort]
         ratios, want = _relative(rows, peer), target / ISSUE_PLAIN_VF_PER_S
         if ratios:
             add(f"{effort} effort encode / the plain encoder in this run >= {want:.2f} (the issue's "
@@ -84,12 +87,12 @@ def target_table(report: dict, reference: dict | None = None) -> list:
     if large.get("frames_100"):
         big = large["frames_100"]
         add("default effort encode >= 5 M vf/s (100k-vertex crowd)", big["encode_vf_per_s"] / 1e6,
-            lambda v: v >= 5, "{:.2f} M/s")
+            lambda v: v >= SPEED_TARGETS["default"] / 1e6, "{:.2f} M/s")
         add("fast effort encode >= 30 M vf/s (100k-vertex crowd)", big["fast_encode_vf_per_s"] / 1e6,
-            lambda v: v >= 30, "{:.1f} M/s")
+            lambda v: v >= SPEED_TARGETS["fast"] / 1e6, "{:.1f} M/s")
         if big.get("plain_encode_vf_per_s"):
-            for key, effort, target in (("encode_vf_per_s", "default", 5e6), ("fast_encode_vf_per_s", "fast", 30e6)):
-                want = target / ISSUE_PLAIN_VF_PER_S
+            for key, effort in (("encode_vf_per_s", "default"), ("fast_encode_vf_per_s", "fast")):
+                want = SPEED_TARGETS[effort] / ISSUE_PLAIN_VF_PER_S
                 add(f"{effort} effort encode / the plain encoder in this run >= {want:.2f} (100k-vertex crowd)",
                     big[key] / big["plain_encode_vf_per_s"], lambda v, want=want: v >= want, "{:.3f}")
         interval_mb = big["vertices"] * 50 * 12 / 2**20   # the crowd is coded in 50-frame intervals
@@ -99,7 +102,7 @@ def target_table(report: dict, reference: dict | None = None) -> list:
             lambda v: v >= 100, "{:.0f} M/s")
     if fast:
         add("fast effort encode >= 30 M vf/s (classic, 1e-3, slowest)",
-            min(r["encode_vf_per_s"] for r in fast) / 1e6, lambda v: v >= 30, "{:.1f} M/s")
+            min(r["encode_vf_per_s"] for r in fast) / 1e6, lambda v: v >= SPEED_TARGETS["fast"] / 1e6, "{:.1f} M/s")
     if default:
         add("decode >= 50 M vf/s on 3k-10k-vertex meshes (classic, 1e-3, slowest)",
             min(r["decode_vf_per_s"] for r in default) / 1e6, lambda v: v >= 50, "{:.0f} M/s")

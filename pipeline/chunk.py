@@ -429,8 +429,13 @@ def deeper_level(size: int, effort: str, level: int):
     ``level``, or None."""
     if effort != "default":
         return None
-    deeper = SMALL_PAYLOAD_LEVEL if size < SMALL_PAYLOAD_BYTES else DEEPER_LEVEL if size >= LONG_DISTANCE_BYTES else None
-    return deeper if deeper is not None and level < deeper else None
+    if size < SMALL_PAYLOAD_BYTES:
+        deeper = SMALL_PAYLOAD_LEVEL
+    elif size >= LONG_DISTANCE_BYTES:
+        deeper = DEEPER_LEVEL
+    else:
+        return None
+    return deeper if level < deeper else None
 
 
 def stored_inter(payload, entropy: ZstdResidualCodec, effort: str, chosen=None, packed=None) -> tuple:

@@ -27,13 +27,17 @@ def zstd_raw(frames, tolerance=None, level=19):
     return len(data), back
 
 
-def delta_zstd(frames, tolerance, level=19):
-    """The simple baseline: quantise to the bound, subtract the previous frame, zstd level 19."""
+def _delta_stream(frames, tolerance, level) -> tuple:
+    """(zstd bytes, quantiser): quantise to the bound, subtract the previous frame, one zstd call."""
     q = lattice_step(frames, tolerance)
     lattice = q.encode(frames)
-    deltas = lattice.copy()
-    deltas[1:] = np.diff(lattice, axis=0)
-    data = zstandard.ZstdCompressor(level=level).compress(deltas.astype(np.int32).tobytes())
+    lattice[1:] = np.diff(lattice, axis=0)
+    return zstandard.ZstdCompressor(level=level).compress(lattice.astype(np.int32).tobytes()), q
+
+
+def delta_zstd(frames, tolerance, level=19):
+    """The simple baseline: quantise to the bound, subtract the previous frame, zstd level 19."""
+    data, q = _delta_stream(frames, tolerance, level)
     back = np.cumsum(np.frombuffer(zstandard.ZstdDecompressor().decompress(data), np.int32)
                      .reshape(frames.shape).astype(np.int64), axis=0)
     return len(data) + 8, q.decode(back)  # + the step
@@ -43,9 +47,7 @@ def plain_encode(frames, tolerance, level=1) -> int:
     """Bytes of the plainest bounded encoder, as the issue "Fast by default" timed it beside
     animz: numpy quantise to the bound, previous-frame delta, one zstd call at ``level``
     (encode only, from points in memory). The bench times it as the machine's own yardstick."""
-    lattice = lattice_step(frames, tolerance).encode(frames)
-    lattice[1:] = np.diff(lattice, axis=0)
-    return len(zstandard.ZstdCompressor(level=level).compress(lattice.astype(np.int32).tobytes())) + 8
+    return len(_delta_stream(frames, tolerance, level)[0]) + 8
 
 
 def draco_per_frame(frames, tolerance, faces):
