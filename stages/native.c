@@ -17,7 +17,8 @@
 #include "native.h"  /* the contract of every export */
 
 #define DECODE_GROUP 16  /* inter frames whose residuals are unpacked together ... */
-#define GROUP_BUDGET (INT64_C(64) << 20)  /* ... within this many bytes (V x 3 int64 per frame) */
+#define GROUP_BUDGET (INT64_C(4) << 20)  /* ... within this many bytes (V x 3 int64 per frame): a
+                                          * large mesh's group stays in cache and in freed heap */
 #define AFFINE_GROUP 4  /* the same for affine chunks, whose frames are made one after another */
 #define BLOCK 256  /* vertices per tile: a tile's frames stay in cache between axes */
 #define TILE 64    /* vertices per tile of a decode group (TILE x group x 3 int64 in L1) */

@@ -71,6 +71,24 @@ def test_native_decode_matches_numpy(seed, frames, order, mode, vertices, axes, 
     assert fast.shape[0] == (frames if upto is None else min(upto, frames - 1) + 1)
 
 
+@pytest.mark.parametrize("mode", MODES)
+@pytest.mark.parametrize("order", [1, 2])
+def test_native_decode_of_a_large_mesh_in_smaller_groups_matches_numpy(mode, order):
+    """30,002 vertices: a group of 16 frames' residuals would pass the kernel's budget
+    (GROUP_BUDGET, 4 MiB), so it decodes 5 frames a group, the last group shorter."""
+    rng = np.random.default_rng(7)
+    forest, n = grid_forest(150, 200, extra_components=2)
+    lattice = np.cumsum(rng.integers(-40, 41, size=(20, n, 3)), axis=0) + rng.integers(-2**20, 2**20, size=(1, n, 3))
+    meta, body = coded_chunk(lattice, forest, UniformQuantizer(step=0.00137), order, mode,
+                             ResidualLayout("forest", "afv"))
+    for upto in (13, None):
+        fast, slow = both_paths(meta, body, forest, upto)
+        assert fast.view(np.uint32).tobytes() == slow.view(np.uint32).tobytes()
+    from pipeline.chunk import decode_chunk_frame, decode_chunk_frames
+    assert np.stack(decode_chunk_frames(meta, body, forest)).tobytes() == slow.tobytes()
+    assert decode_chunk_frame(meta, body, forest, 17).tobytes() == slow[17].tobytes()
+
+
 @settings(max_examples=20, deadline=None)
 @given(seed=st.integers(0, 2**32 - 1), mode=st.sampled_from(MODES), axes=st.sampled_from(AXES))
 def test_native_lossless_decode_is_bit_exact(seed, mode, axes):
