@@ -9,6 +9,7 @@ from typing import Iterator
 
 import numpy as np
 
+from pipeline import heap
 from pipeline.chunk import decode_chunk, decode_chunk_frame, decode_chunk_frames, decode_chunk_stream
 from pipeline.attrchunk import decode_attribute_chunk
 from pipeline.container import (KIND_ASSET, KIND_ATTRIBUTE, KIND_CHUNK, KIND_LAYER, KIND_TOPOLOGY, KIND_TREE_LAYER,
@@ -44,6 +45,7 @@ class Reader:
     ``attribute_frame(t, path, exact=False)`` (interpolated as USD does) and ``attribute_frames(path, start, stop)``."""
 
     def __init__(self, path: str, cache_chunks: int = 2):
+        heap.reuse_freed_memory_if_claimed()  # the frames the caller frees, reused: no page faults
         self.path = path
         self._file = ContainerFile(path)
         self._checked: set = set()  # offsets of the chunks whose metadata passed its schema

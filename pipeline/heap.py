@@ -1,4 +1,5 @@
-"""Keep the encoder's resident set at what it holds: large blocks straight from the OS.
+"""The allocator in animz's own process: the encoder's large blocks straight from the OS, a
+reader's freed frames reused.
 
 glibc serves blocks under its mmap threshold from the heap, and raises that threshold (up to
 32 MiB) each time a large mapped block is freed. An interval's frames (a megabyte each on a
@@ -8,9 +9,16 @@ every block of at least ``THRESHOLD`` bytes and unmaps it when freed. The encode
 only for tracks whose frames are that large: below, the heap's reuse is faster (no page
 faults) and the fragmentation small.
 
-The setting is process-wide and glibc cannot return to its dynamic threshold, so only the
-animz command, which owns its process, allows it (``claim_process``); a program calling
-``encode_file`` keeps its allocator as it was.
+Decoding wants the opposite (``reuse_freed_memory``): the frames a reader hands out are freed
+by its caller one by one, and glibc gives each new one fresh pages (a mapping for a block of
+128 KiB or more, the heap's top trimmed past 128 KiB free), each page a fault: about 3 us on
+the VMs measured, a third of ``Reader.frames()`` on the 100k-vertex crowd and more on small
+meshes' chunks. Thresholds raised to their largest make the next frames reuse those blocks.
+
+The settings are process-wide and glibc cannot return to its dynamic threshold, so only the
+animz command, which owns its process, allows them (``claim_process``; a program that owns
+its process may call it too); a program calling ``encode_file`` or ``open`` keeps its
+allocator as it was.
 """
 from __future__ import annotations
 
@@ -19,7 +27,9 @@ import functools
 import sys
 
 THRESHOLD = 1 << 20
-_M_MMAP_THRESHOLD = -3  # glibc's mallopt parameter
+REUSE_MMAP_THRESHOLD = 32 << 20   # glibc's largest (64-bit): smaller blocks come from the heap
+REUSE_TRIM_THRESHOLD = 256 << 20  # and this much freed heap is kept for the next blocks
+_M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3  # glibc's mallopt parameters
 _CLAIMED = False
 
 
@@ -34,14 +44,38 @@ def map_large_blocks_if_claimed() -> bool:
     return _CLAIMED and map_large_blocks()
 
 
+def reuse_freed_memory_if_claimed() -> bool:
+    """``reuse_freed_memory`` in a process animz owns; elsewhere nothing. Whether set."""
+    return _CLAIMED and reuse_freed_memory()
+
+
 @functools.lru_cache(maxsize=None)  # once a process: encodes in a loop pay nothing
 def map_large_blocks(threshold: int = THRESHOLD) -> bool:
     """Fix the allocator's mmap threshold (glibc only; elsewhere nothing to do). Whether set."""
-    if not sys.platform.startswith("linux"):
+    mallopt = _mallopt()
+    return mallopt is not None and mallopt(_M_MMAP_THRESHOLD, int(threshold)) == 1
+
+
+@functools.lru_cache(maxsize=None)  # once a process: every reader opened after pays nothing
+def reuse_freed_memory() -> bool:
+    """Keep freed blocks for the next ones: the trim threshold raised and, unless the encoder
+    fixed it first (``map_large_blocks``, which then stands), the mmap threshold. Whether set."""
+    mallopt = _mallopt()
+    if mallopt is None:
         return False
+    kept = mallopt(_M_TRIM_THRESHOLD, REUSE_TRIM_THRESHOLD) == 1
+    if map_large_blocks.cache_info().currsize == 0:
+        kept = mallopt(_M_MMAP_THRESHOLD, REUSE_MMAP_THRESHOLD) == 1 and kept
+    return kept
+
+
+def _mallopt():
+    """glibc's mallopt, or None (another platform or C library: no such thresholds)."""
+    if not sys.platform.startswith("linux"):
+        return None
     try:
         mallopt = ctypes.CDLL("libc.so.6").mallopt
-    except (OSError, AttributeError):  # musl and others: no mallopt, and no such threshold
-        return False
+    except (OSError, AttributeError):  # musl and others: no mallopt
+        return None
     mallopt.argtypes, mallopt.restype = [ctypes.c_int, ctypes.c_int], ctypes.c_int
-    return mallopt(_M_MMAP_THRESHOLD, int(threshold)) == 1
+    return mallopt

@@ -182,6 +182,36 @@ def test_only_the_animz_command_sets_the_allocator(tmp_path, monkeypatch):
     assert calls != []
 
 
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="glibc's thresholds")
+def test_a_reader_in_animzs_own_process_reuses_the_frames_its_caller_freed(tmp_path):
+    """Claimed (the animz command), a second decode of a file whose frames are 145 KB (a new
+    mapping each, or the heap's trimmed top, under glibc's defaults) faults in almost no new
+    pages; unclaimed, the allocator is left as it was and most frames are new pages again."""
+    import subprocess
+    from helpers import make_stage
+    from pipeline.encoder import EncodeOptions, encode_file
+    src = make_stage(str(tmp_path / "s.usdc"), frames=30, tracks=1, nx=110, ny=110)
+    out = str(tmp_path / "s.animz")
+    encode_file(src, out, EncodeOptions(relative_tolerance=1e-3))
+    code = ("import resource, sys, pipeline\n"
+            "from pipeline import heap\n"
+            "if sys.argv[2] == 'claimed': heap.claim_process()\n"
+            "def run():\n"
+            "    with pipeline.open(sys.argv[1]) as r:\n"
+            "        for _ in r.frames(): pass\n"
+            "run(); before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt; run()\n"
+            "print(resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before, heap.reuse_freed_memory.cache_info().currsize)")
+    faults = {}
+    for process in ("claimed", "not claimed"):
+        printed = subprocess.run([sys.executable, "-c", code, out, process], capture_output=True, text=True,
+                                 check=True).stdout.split()
+        faults[process] = [int(v) for v in printed]
+    pages = 30 * 110 * 110 * 12 // 4096  # the frames' pages
+    assert faults["not claimed"][1] == 0 and faults["claimed"][1] == 1
+    assert faults["not claimed"][0] > pages / 2
+    assert faults["claimed"][0] < pages / 10
+
+
 def test_bit_planes_on_numpy_hold_one_copy_of_the_payload(monkeypatch):
     """Without the kernels too, compressing bit planes holds the planes' buffer and zstd's
     output (its bound, about the payload) and no more; decoding the same (unpacked bits are
