@@ -352,14 +352,19 @@ def _lattice_orders(predictors, frames: int) -> list:
     return [o for o, name in ((1, "delta"), (2, "velocity")) if name in predictors and (o == 1 or frames > 2)]
 
 
-def _fast_plan(lattice: np.ndarray, forest: SpanningForest, predictors, entropy, codings=None, only=None) -> Plan:
+def _fast_plan(lattice: np.ndarray, forest: SpanningForest, predictors, entropy, codings=None, only=None,
+               by_trial: bool = False) -> Plan:
     """Plan for speed: predictors by the exact bit cost of ``FAST_HEAD_FRAMES`` inter frames in
     the middle of the chunk (no affine, no rounded-mean spatial mode, whose decoding is frame by
     frame), then the layout by compressing those frames alone under each with the last of
     ``codings`` (by default byte and bit planes at ``entropy``'s settings), then the smallest of
     ``codings`` under that layout. (The first frames mislead where a shot opens on a held pose:
     samba's fast file was 1.22x its middle-frames plan's at 1e-3.) ``only``: one (temporal
-    order, spatial mode) instead of the ranking (the predictors lattice points were chosen for)."""
+    order, spatial mode) instead of the ranking (the predictors lattice points were chosen for).
+    ``by_trial``: the predictors ranked by compressing those frames with the last coding under
+    the first layout instead (exact bit costs miss the repeats zstd finds: on the bench's
+    crowd, copies of one walker, no spatial prediction costs more bits than parent prediction
+    and is 16% smaller at level 9)."""
     frames = lattice.shape[0]
     orders = _lattice_orders(predictors, frames)
     if not orders:
@@ -368,17 +373,25 @@ def _fast_plan(lattice: np.ndarray, forest: SpanningForest, predictors, entropy,
     window = lattice[frames_window]
     pairs = [(o, m) for o in orders for m in FAST_SPATIAL_MODES] if only is None else [only]
     coders = [_InterCoder(window, forest, TemporalPredictor(o), SpatialPredictor(m)) for o, m in pairs]
-    probe = min(coders, key=lambda c: c.cost(head))  # first of equals: deterministic
+    codings = codings or entropy_codecs(entropy)
+    tried = None  # the probe's trial under the first layout: the layout search's first try
+    if by_trial and len(coders) > 1:
+        trials = [(c.payload(FAST_LAYOUTS[0]),) for c in coders]
+        trials = [(data, codings[-1].compress(data)) for (data,) in trials]
+        pick = min(range(len(coders)), key=lambda i: len(trials[i][1]))  # first of equals: deterministic
+        probe, tried = coders[pick], trials[pick]
+        del trials
+    else:
+        probe = min(coders, key=lambda c: c.cost(head))  # first of equals: deterministic
     whole = window.shape[0] == frames  # a chunk of at most FAST_HEAD_FRAMES inter frames: probed whole
     coder = probe if whole else _InterCoder(lattice, forest, probe.temporal, probe.spatial)
     width = probe.widths.get(head, 2)  # the probe's width, known from its cost
-    codings = codings or entropy_codecs(entropy)
     # the layout by the last coding (bit planes: compressed 3-4x faster than byte planes at
     # level 1), then every coding under that layout alone
     best = None
     for lay in FAST_LAYOUTS:
-        data = probe.payload(lay, width)
-        packed = codings[-1].compress(data)
+        data, packed = tried if tried is not None and lay == FAST_LAYOUTS[0] else (probe.payload(lay, width), None)
+        packed = codings[-1].compress(data) if packed is None else packed
         size = len(packed) + _layout_bytes(lay)
         if best is None or size < best[0]:  # first of equals: deterministic
             best = size, lay, data, packed
@@ -414,9 +427,11 @@ LONG_DISTANCE_BYTES = 4 << 20
 # keeping the smaller: the bench's crowd 0.51 -> 0.37 bpvf at the same speed at level 6 with
 # it; a chunk of the crowd's at 6 is 199,954 bytes with it, 197,577 without (in half the
 # time), 186,309 at 9 without (as fast as 6 with it). On the classic meshes' smaller payloads
-# level 3 and 6 were never smaller than 1, and 5-10% slower. Their keys get this level too
-# (``key_coding``): the crowd's, 36 -> 26 KB, 10 ms more a chunk.
+# level 3 and 6 were never smaller than 1, and 5-10% slower.
 DEEPER_LEVEL = 9
+# Their keys are stored at this level (``key_coding``): a key of the crowd's is 34,005 bytes at
+# level 3, 26,076 at 9 in 23 ms, 22,393 at 12 in 20 ms (15: 19,365 in 65 ms; 19: 16,654 in 206).
+LARGE_KEY_LEVEL = 12
 # Below this payload size the default effort also tries ``SMALL_PAYLOAD_LEVEL``, keeping the
 # smaller: a few milliseconds a chunk (4.5 ms for 175 KiB), and repeats that level 1 misses
 # (the sample's rigid parts at 1e-4: 13,417 -> 10,953 bytes; level 19: 10,905 in 17 ms)
@@ -475,12 +490,12 @@ def key_coding(entropy: ZstdResidualCodec, effort: str, values: int, chunk_value
     ``chunk_values``, at ``entropy``'s for its inter stream. The default effort holds a key to
     the small chunks' rule (``stored_level``) on its own, as its time is that of a small chunk
     (the sample's keys at 1e-4: 3,023 -> 2,616 bytes; no key of the classic meshes is that
-    small), and a large chunk's key (``LONG_DISTANCE_BYTES`` values or more) to its deeper
-    level (``DEEPER_LEVEL``), a key being one frame of it."""
+    small), and a large chunk's key (``LONG_DISTANCE_BYTES`` values or more) to
+    ``LARGE_KEY_LEVEL``, a key being one frame of it."""
     level = entropy.level
     if effort == "default":
         level = stored_level(level, values)
-        level = max(level, DEEPER_LEVEL) if chunk_values >= LONG_DISTANCE_BYTES else level
+        level = max(level, LARGE_KEY_LEVEL) if chunk_values >= LONG_DISTANCE_BYTES else level
     return dataclasses.replace(entropy, level=level) if level != entropy.level else entropy
 
 
@@ -590,12 +605,13 @@ def encode_chunk(points, forest: SpanningForest, tolerance: float | None,
         # the chosen points, coded by the predictors they were chosen for, beside the fast plan
         # over the nearest points (exact repeats that the probe's frames did not show: the
         # sample's rigid parts at 1e-2 were 1.3x larger over chosen points), the smaller kept
-        nearest = _fast_plan(lattice, forest, predictors, entropy)
+        nearest = _fast_plan(lattice, forest, predictors, entropy, by_trial=effort == "default")
         rdo.move(lattice, chosen[0].codes)
         plan = _fast_plan(lattice, forest, predictors, entropy, only=(chosen[0].temporal.order, chosen[0].spatial.mode))
         plan.error, chosen = chosen[0].error, []
     elif lattice.shape[0] > 1 and vertices:
-        plan = _fast_plan(lattice, forest, predictors, entropy) if probed else _best_plan(lattice, forest, predictors)
+        plan = _fast_plan(lattice, forest, predictors, entropy, by_trial=effort == "default") if probed \
+            else _best_plan(lattice, forest, predictors)
     else:
         plan = Plan(TemporalPredictor(1), SpatialPredictor("none"), ResidualLayout(), None, {}, {})
     finalists = [plan] + ([plan.rival] if plan.rival is not None else [])

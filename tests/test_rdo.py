@@ -1,4 +1,6 @@
 """The encoder's choice of lattice points within the bound (pipeline/rdo.py)."""
+import os
+
 import numpy as np
 import pytest
 
@@ -415,9 +417,13 @@ def test_octahedral_errors_refuse_inputs_that_do_not_fit():
 
 def test_the_default_effort_keeps_the_nearest_points_where_they_store_smaller(monkeypatch):
     """A crowd of one character whose probe frames said the chosen points pay: the fast plan
-    over the nearest points is stored beside them, and the smaller chunk kept (the fast one)."""
+    over the nearest points is stored beside them, and the smaller chunk kept (the fast one,
+    its plan ranked by trial as the default effort ranks it)."""
     points, forest = tiled(30)
-    fast = encode_chunk(points, forest, 0.004, 1, effort="fast")
+    real = chunk_module._fast_plan
+    with monkeypatch.context() as m:
+        m.setattr(chunk_module, "_fast_plan", lambda *args, **kwargs: real(*args, **{**kwargs, "by_trial": True}))
+        fast = encode_chunk(points, forest, 0.004, 1, effort="fast")
     monkeypatch.setattr(chunk_module, "_chosen_pays", lambda *args: True)
     # stored as fast stores them: what is compared is the points and plan kept
     monkeypatch.setattr(chunk_module, "deeper_level", lambda *args: None)
@@ -449,6 +455,31 @@ def test_the_default_effort_stores_large_payloads_at_the_deeper_level_where_smal
     assert codec.level == 1 and len(data) == sizes[1]
 
 
+def test_the_default_effort_ranks_its_nearest_points_plan_by_trial(tmp_path, monkeypatch):
+    """A crowd of one walker (22 copies, each its own phase): exact bit costs put parent
+    prediction first, zstd finds more in no spatial prediction; the default effort's plan over
+    the nearest points is ranked by compressing the probe's frames, so the file is smaller
+    than with the bit-cost ranking; fast keeps the bit costs."""
+    from pipeline.bench import make_crowd
+    from pipeline.encoder import EncodeOptions, encode_file
+    src, out = str(tmp_path / "crowd.usdc"), str(tmp_path / "crowd.animz")
+    make_crowd(src, 12, copies=22)
+    real, asked = chunk_module._fast_plan, []
+
+    def plan(*args, by_trial=False, **kwargs):
+        asked.append(by_trial)
+        return real(*args, by_trial=by_trial and ranked_by_trial, **kwargs)
+    monkeypatch.setattr(chunk_module, "_fast_plan", plan)
+    sizes = {}
+    for ranked_by_trial in (True, False):
+        encode_file(src, out, EncodeOptions(relative_tolerance=1e-3))
+        sizes[ranked_by_trial] = os.path.getsize(out)
+    assert sizes[True] < 0.95 * sizes[False]
+    asked.clear()
+    encode_file(src, out, EncodeOptions(relative_tolerance=1e-3, effort="fast"))
+    assert asked and not any(asked)
+
+
 def test_the_default_effort_stores_small_payloads_at_the_small_level_where_smaller():
     """Below SMALL_PAYLOAD_BYTES the default effort tries SMALL_PAYLOAD_LEVEL beside the
     probe's level, for the probe's coding or for both plane codings, and keeps the smaller
@@ -476,7 +507,7 @@ def test_the_default_effort_stores_small_payloads_at_the_small_level_where_small
 
 def test_the_default_effort_stores_small_keys_at_the_small_chunks_level():
     """A keyframe of fewer than SMALL_CHUNK_VALUES values is stored at zstd 19 by the default
-    effort, one of a chunk of LONG_DISTANCE_BYTES values or more at DEEPER_LEVEL, others at the
+    effort, one of a chunk of LONG_DISTANCE_BYTES values or more at LARGE_KEY_LEVEL, others at the
     chunk's level; fast keeps the chunk's level."""
     from stages.entropy import ZstdResidualCodec
     one = ZstdResidualCodec(1)
@@ -484,7 +515,7 @@ def test_the_default_effort_stores_small_keys_at_the_small_chunks_level():
     large = chunk_module.LONG_DISTANCE_BYTES
     assert chunk_module.key_coding(one, "default", small, 10 * small) == ZstdResidualCodec(19)
     assert chunk_module.key_coding(one, "default", small + 1, 10 * small) == one
-    assert chunk_module.key_coding(one, "default", large // 50, large) == ZstdResidualCodec(chunk_module.DEEPER_LEVEL)
+    assert chunk_module.key_coding(one, "default", large // 50, large) == ZstdResidualCodec(chunk_module.LARGE_KEY_LEVEL)
     assert chunk_module.key_coding(one, "default", large // 50, large - 1) == one
     assert chunk_module.key_coding(one, "fast", small, 10 * small) == one
     assert chunk_module.key_coding(one, "fast", large // 50, large) == one
