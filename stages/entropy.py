@@ -109,22 +109,31 @@ def zstd_compress(data, level: int, long_distance: bool = False) -> bytes:
 
 
 POPULATE_BYTES = 1 << 20  # outputs from this size on may go into pages mapped in one go
+HUGE_PAGE_BYTES = 1 << 22  # numpy asks for transparent huge pages for arrays from this size on
 _populate = [True]  # until the process's first large output
 
 
-def zstd_decompress(data: bytes, bound: int, what: str, first_pages: bool = False):
+def zstd_decompress(data: bytes, bound: int, what: str, large_pages: bool = False):
     """One zstd frame holding at most ``bound`` bytes (a lying header must not make us allocate).
-    ``first_pages``: the process's first large output goes into pages the kernel maps at once
-    (a buffer, not bytes; ``_into_populated``)."""
+    ``large_pages`` (residual planes, read in place): a large output goes where pages cost
+    fewer faults, as a buffer, not bytes. From ``HUGE_PAGE_BYTES`` on, a numpy array: numpy
+    asks the kernel for transparent huge pages, so a 15 MB stream of the crowd decompresses
+    cold in 3-5 ms against 11 ms into bytes (a fault a 4 KiB page, about 3 us each on a VM)
+    and 8 ms into populated pages. From ``POPULATE_BYTES`` on, the process's first output
+    goes into pages the kernel maps at once (``_populated``); later ones reuse freed pages."""
     try:
         declared = zstandard.frame_content_size(data)
     except zstandard.ZstdError as exc:
         raise FormatError(f"{what} is not a zstd frame ({exc})") from None
     if declared > bound:
         raise FormatError(f"{what} declares {declared} bytes, at most {bound} allowed")
-    if first_pages and declared >= POPULATE_BYTES and _populate[0]:
-        _populate[0] = False
-        out = _into_populated(data, declared)
+    if large_pages and declared >= POPULATE_BYTES:
+        out = None
+        if declared >= HUGE_PAGE_BYTES:
+            out = _into(np.empty(declared, np.uint8), data)
+        elif _populate[0]:
+            _populate[0] = False
+            out = _into(_populated(declared), data)
         if out is not None:
             return out
     try:
@@ -133,25 +142,34 @@ def zstd_decompress(data: bytes, bound: int, what: str, first_pages: bool = Fals
         raise FormatError(f"{what} does not decompress ({exc})") from None
 
 
-def _into_populated(data: bytes, size: int):
-    """The frame's ``size`` bytes in an anonymous mmap populated at creation, or None unless
-    the frame is well formed and ends there (then ``decompress`` gives the verdict). A cold
-    process has no freed pages for its allocator to reuse, and the kernel maps a whole
-    populated range faster than it serves the decompressor's page faults one by one
-    (about 1.3 ms of 4 on a 15 MB stream); later outputs reuse freed pages."""
+def _populated(size: int):
+    """An anonymous mmap of ``size`` bytes populated at creation, or None: a cold process has
+    no freed pages for its allocator to reuse, and the kernel maps a whole populated range
+    faster than it serves the decompressor's page faults one by one (about 1.3 ms of 4 on a
+    15 MB stream)."""
     if not hasattr(mmap, "MAP_POPULATE"):
         return None
     try:
-        out = mmap.mmap(-1, size, flags=mmap.MAP_PRIVATE | mmap.MAP_ANONYMOUS | mmap.MAP_POPULATE)
+        return mmap.mmap(-1, size, flags=mmap.MAP_PRIVATE | mmap.MAP_ANONYMOUS | mmap.MAP_POPULATE)
+    except OSError:
+        return None
+
+
+def _into(out, data: bytes):
+    """``out`` (a writable buffer of the frame's declared size) holding the frame, as a
+    memoryview; None unless the frame is well formed and ends there (then ``decompress``
+    gives the verdict)."""
+    if out is None:
+        return None
+    try:
         reader, view, done = zstandard.ZstdDecompressor().stream_reader(data, read_across_frames=False), \
-            memoryview(out), 0
-        while done < size:
+            memoryview(out).cast("B"), 0
+        while done < view.nbytes:
             n = reader.readinto(view[done:])
             if not n:
                 return None
             done += n
-        view.release()
-        return out if reader.read(1) == b"" else None
+        return view if reader.read(1) == b"" else None
     except (zstandard.ZstdError, OSError, ValueError):
         return None
 
@@ -215,7 +233,7 @@ class ZstdResidualCodec(Codec):
     def decode_planes(self, data: bytes, count: int) -> np.ndarray:
         """The stream's byte planes, (width, count) uint8, least significant first (zero-copy;
         what the native kernels read directly)."""
-        payload = zstd_decompress(data, self.max_encoded_size(count), "residual stream", first_pages=True)
+        payload = zstd_decompress(data, self.max_encoded_size(count), "residual stream", large_pages=True)
         width = _width_byte(payload)
         if len(payload) != 1 + width * count:
             raise FormatError(f"residual stream holds {len(payload) - 1} bytes, "
@@ -251,7 +269,7 @@ class ZstdBitPlanesCodec(ZstdResidualCodec):
         return zstd_compress(out, self.level, self.long_distance)
 
     def decode_planes(self, data: bytes, count: int) -> np.ndarray:
-        payload = zstd_decompress(data, self.max_encoded_size(count), "residual stream")
+        payload = zstd_decompress(data, self.max_encoded_size(count), "residual stream", large_pages=True)
         width, stride = _width_byte(payload), -(-count // 8)
         if len(payload) < 2 or payload[1] != count % 8:
             said = "no count byte" if len(payload) < 2 else f"a count of {payload[1]} mod 8"

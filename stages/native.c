@@ -362,9 +362,19 @@ int animz_decode_key(const uint8_t *planes, int64_t width, int64_t vertices, int
  * target - f for order 2) for layouts whose vertices are consecutive (fva, afv): one row of
  * `vertices` codes per (frame, axis), added into a per-axis accumulator. Modulo 2^64, so in
  * any order the same as the per-vertex sums. Returns -1 when memory runs out. */
+/* Where one frame's summed residuals go: into sum (V x 3) for the spatial undo, or with sum
+ * NULL (nothing to undo) key + sum straight into points (times step, float32) or lattice. */
+typedef struct { int64_t *sum; const int64_t *key; double step; float *points; int64_t *lattice; } sums_t;
+
+static inline void put_sum(const sums_t *to, int64_t j, int64_t acc) {
+    if (to->sum) to->sum[j] = acc;
+    else if (to->points) to->points[j] = (float)((double)(to->key[j] + acc) * to->step);
+    else to->lattice[j] = to->key[j] + acc;
+}
+
 static int sum_rows(const uint8_t *planes, int64_t width, int64_t count, int64_t vertices,
                     int64_t s_f, int64_t s_a, int forest_order, const int64_t *order,
-                    int temporal_order, int64_t target, int64_t *sum) {
+                    int temporal_order, int64_t target, const sums_t *to) {
     int narrow = width == 1 && temporal_order != 2;
     int64_t *acc = calloc((size_t)(vertices > 0 ? vertices : 1), sizeof(int64_t));
     int16_t *acc16 = narrow ? malloc(sizeof(int16_t) * (size_t)(vertices > 0 ? vertices : 1)) : NULL;
@@ -390,7 +400,7 @@ static int sum_rows(const uint8_t *planes, int64_t width, int64_t count, int64_t
             } else
                 for (int64_t p = 0; p < vertices; p++) acc[p] += w * unzigzag(read_code(planes, width, count, base + p));
         }
-        for (int64_t p = 0; p < vertices; p++) sum[3 * (forest_order ? order[p] : p) + a] = acc[p];
+        for (int64_t p = 0; p < vertices; p++) put_sum(to, 3 * (forest_order ? order[p] : p) + a, acc[p]);
     }
     free(acc);
     free(acc16);
@@ -413,11 +423,13 @@ static int decode_frame(const uint8_t *planes, int64_t width, int64_t frames, in
         return decode_frames(planes, width, frames, vertices, axes, forest_order, order, spatial, parent,
                              nb_ptr, nb_idx, temporal_order, key, target, step,
                              out_points ? &out_points : NULL, out_lattice, 1);
-    int64_t *sum = calloc((size_t)(n > 0 ? n : 1), sizeof(int64_t));
-    if (!sum) return ANIMZ_E_NOMEM;
+    /* no spatial prediction: the sums go straight out (no V x 3 buffer to fault in) */
+    int64_t *sum = spatial == SPATIAL_NONE ? NULL : calloc((size_t)(n > 0 ? n : 1), sizeof(int64_t));
+    if (spatial != SPATIAL_NONE && !sum) return ANIMZ_E_NOMEM;
+    sums_t to = {sum, key, step, out_points, out_lattice};
     layout_strides(axes, frames, vertices, &s_f, &s_v, &s_a);
     if (s_v == 1) {  /* frames are rows of consecutive vertices: sum row by row, vectorised */
-        if (sum_rows(planes, width, count, vertices, s_f, s_a, forest_order, order, temporal_order, target, sum)) {
+        if (sum_rows(planes, width, count, vertices, s_f, s_a, forest_order, order, temporal_order, target, &to)) {
             free(sum);
             return ANIMZ_E_NOMEM;
         }
@@ -435,9 +447,11 @@ static int decode_frame(const uint8_t *planes, int64_t width, int64_t frames, in
                 } else
                     for (int64_t f = 0; f < target; f++)
                         acc += unzigzag(read_code(planes, width, count, base + f * s_f));
-                sum[3 * v + a] = acc;
+                put_sum(&to, 3 * v + a, acc);
             }
     }
+    if (!sum)
+        return 0;
     undo_spatial(sum, vertices, spatial, order, parent, nb_ptr, nb_idx);
     for (int64_t j = 0; j < n; j++) {
         int64_t pos = key[j] + sum[j];
@@ -1048,8 +1062,26 @@ static inline uint64_t column8(const uint8_t *bits, int64_t stride, int64_t j) {
 }
 
 int64_t animz_bytes_from_bits(const uint8_t *bits, int64_t count, uint8_t *bytes) {
-    int64_t stride = (count + 7) / 8, full = count / 8;
-    for (int64_t j = 0; j < full; j++) store8(bytes + 8 * j, transpose8(column8(bits, stride, j)), 8);
+    int64_t stride = (count + 7) / 8, full = count / 8, j = 0;
+#if defined(__AVX2__)
+    /* 32 bytes at a time (codes 8j .. 8j + 31): byte m of plane k spread over codes 8m .. 8m + 7,
+     * each code's bit k set where its bit of that byte is (bits_from_bytes undone) */
+    const __m256i spread = _mm256_setr_epi8(0, 0, 0, 0, 0, 0, 0, 0, 1, 1, 1, 1, 1, 1, 1, 1,
+                                            2, 2, 2, 2, 2, 2, 2, 2, 3, 3, 3, 3, 3, 3, 3, 3);
+    const __m256i bit_of_code = _mm256_set1_epi64x((long long)0x8040201008040201ULL);
+    for (; j + 4 <= full; j += 4) {
+        __m256i out = _mm256_setzero_si256();
+        for (int k = 0; k < 8; k++) {
+            uint32_t w;
+            memcpy(&w, bits + k * stride + j, 4);
+            __m256i x = _mm256_and_si256(_mm256_shuffle_epi8(_mm256_set1_epi32((int)w), spread), bit_of_code);
+            __m256i on = _mm256_cmpeq_epi8(x, bit_of_code);
+            out = _mm256_or_si256(out, _mm256_and_si256(on, _mm256_set1_epi8((char)(1 << k))));
+        }
+        _mm256_storeu_si256((__m256i *)(bytes + 8 * j), out);
+    }
+#endif
+    for (; j < full; j++) store8(bytes + 8 * j, transpose8(column8(bits, stride, j)), 8);
     if (full == stride) return ANIMZ_OK;
     uint64_t x = transpose8(column8(bits, stride, full));
     int64_t n = count - 8 * full;

@@ -149,33 +149,36 @@ def test_configs_round_trip_through_the_registry():
         codec_from_config({"id": "animz.quantize.uniform", "step": 1.0, "extra": 2})
 
 
+@pytest.mark.parametrize("size,buffer", [(3 << 19, "mmap"), (5 << 20, "ndarray")])
 @pytest.mark.parametrize("damage", ["none", "truncated", "trailing", "two frames", "flipped"])
-def test_first_large_output_into_populated_pages_gives_the_same_bytes_and_verdicts(damage, monkeypatch):
-    """A process's first large zstd output may go into pages mapped at once: the same bytes as
-    ``decompress`` for a well-formed frame, and for a damaged one the verdict ``decompress``
-    gives (the populated path steps aside)."""
+def test_large_outputs_into_cheaper_pages_give_the_same_bytes_and_verdicts(damage, size, buffer, monkeypatch):
+    """A large residual stream goes into pages that cost fewer faults (a process's first of
+    1.5 MB into pages mapped at once, one of 4 MiB or more into a numpy array, which asks for
+    huge pages): the same bytes as ``decompress`` for a well-formed frame, and for a damaged
+    one the verdict ``decompress`` gives (the buffer path steps aside)."""
     import zstandard
     from stages import entropy
     rng = np.random.default_rng(5)
-    raw = bytes([1]) + rng.integers(0, 4, size=3 << 19, dtype=np.uint8).tobytes()  # 1.5 MB
+    raw = bytes([1]) + rng.integers(0, 4, size=size, dtype=np.uint8).tobytes()
     frame = zstandard.ZstdCompressor(level=3).compress(raw)
     data = {"none": frame, "truncated": frame[:-7], "trailing": frame + b"xyz", "two frames": frame + frame,
             "flipped": frame[:200] + bytes([frame[200] ^ 0x5A]) + frame[201:]}[damage]
 
-    def outcome(first_pages):
+    def outcome(large_pages):
         monkeypatch.setattr(entropy, "_populate", [True])
         try:
-            out = entropy.zstd_decompress(data, 1 << 22, "residual stream", first_pages)
+            out = entropy.zstd_decompress(data, 1 << 24, "residual stream", large_pages)
         except FormatError as exc:
             return "error", str(exc)
-        return type(out).__name__, bytes(out)
+        return type(getattr(out, "obj", out)).__name__, bytes(out)
 
     kind, value = outcome(True)
     assert (kind == "error") == (outcome(False)[0] == "error") and value == outcome(False)[1]
     if damage == "none":
-        assert kind == "mmap" and value == raw  # the populated path did run
+        assert kind == buffer and value == raw  # the buffer path did run
+        assert outcome(False)[0] == "bytes"
     if damage in ("truncated", "trailing", "two frames"):  # not one frame ending at its size: steps aside
-        assert entropy._into_populated(data, len(raw)) is None
+        assert entropy._into(np.empty(len(raw), np.uint8), data) is None
 
 
 @pytest.mark.parametrize("content,count,says", [
