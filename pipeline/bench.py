@@ -295,7 +295,9 @@ def bench_large(work: str, runs: int, progress=print) -> dict:
         options = ["-q", "--json", "--relative-tolerance", "1e-3", "--max-interval", "50"]
         enc, printed = peak_rss_mb(cli + ["encode", usd, "-o", out, *options])
         first_run_s = json.loads(printed)["seconds"]
-        code = "import pipeline,sys; r=pipeline.open(sys.argv[1]); [None for _ in r.frames()]"
+        # as `animz decode` reads it: the process claimed, so freed frames are reused (pipeline/heap.py)
+        code = ("import pipeline,sys; from pipeline import heap; heap.claim_process(); "
+                "r=pipeline.open(sys.argv[1]); [None for _ in r.frames()]")
         dec, _ = peak_rss_mb([sys.executable, "-c", code, out])
         vf = vertices * frames
         row = {"vertices": vertices, "frames": frames, "bytes": os.path.getsize(out),

@@ -376,16 +376,19 @@ def _fast_plan(lattice: np.ndarray, forest: SpanningForest, predictors, entropy,
     codings = codings or entropy_codecs(entropy)
     tried = None  # the probe's trial under the first layout: the layout search's first try
     if by_trial and len(coders) > 1:
-        trials = [(c.payload(FAST_LAYOUTS[0]),) for c in coders]
-        trials = [(data, codings[-1].compress(data)) for (data,) in trials]
-        pick = min(range(len(coders)), key=lambda i: len(trials[i][1]))  # first of equals: deterministic
-        probe, tried = coders[pick], trials[pick]
-        del trials
+        for c in coders:  # one trial held at a time, the best one kept
+            data = c.payload(FAST_LAYOUTS[0])
+            packed = codings[-1].compress(data)
+            if tried is None or len(packed) < len(tried[1]):  # first of equals: deterministic
+                probe, tried = c, (data, packed)
+            del data, packed
+        width = int(tried[0][0])  # its codes' byte width
     else:
         probe = min(coders, key=lambda c: c.cost(head))  # first of equals: deterministic
+        width = probe.widths.get(head, 2)  # the probe's width, known from its cost
+    del coders  # on numpy each holds its window's residuals
     whole = window.shape[0] == frames  # a chunk of at most FAST_HEAD_FRAMES inter frames: probed whole
     coder = probe if whole else _InterCoder(lattice, forest, probe.temporal, probe.spatial)
-    width = probe.widths.get(head, 2)  # the probe's width, known from its cost
     # the layout by the last coding (bit planes: compressed 3-4x faster than byte planes at
     # level 1), then every coding under that layout alone
     best = None
@@ -397,6 +400,7 @@ def _fast_plan(lattice: np.ndarray, forest: SpanningForest, predictors, entropy,
             best = size, lay, data, packed
         del data, packed
     _, layout, data, packed = best
+    tried = None
     coded = [c.compress(data) for c in codings[:-1]] + [packed]  # the last's: known
     pick = min(range(len(coded)), key=lambda i: len(coded[i]))  # first of equals: byte planes
     width = int(data[0])  # the head's width: most often the whole chunk's too

@@ -58,7 +58,7 @@ def main():
     interval each) in an .animz container; any frame can be decoded on its own chunk.
     """
     from pipeline.heap import claim_process
-    claim_process()  # this process is ours: the encoder may fix the allocator's mmap threshold
+    claim_process()  # this process is ours: the encoder and readers may set the allocator (pipeline/heap.py)
 
 
 def _bounds(ctx, param, values):

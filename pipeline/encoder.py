@@ -384,6 +384,7 @@ class TrackIds:
 def encode_tracks(sink, reader: UsdMeshReader, attributes, options: EncodeOptions, summary: EncodeSummary,
                   progress, keyframes, ids: TrackIds) -> None:
     """Append the point tracks and attribute tracks of ``reader``'s stage to ``sink``."""
+    heap.encoding_if_claimed()  # freed memory goes back to the system, whatever a reader kept
     for k, info in enumerate(reader.tracks):
         track_id = ids.point + k
         ts = TrackSummary(path=ids.prefix + info.path)

@@ -24,17 +24,21 @@ from __future__ import annotations
 
 import ctypes
 import functools
+import os
 import sys
 
 THRESHOLD = 1 << 20
 REUSE_MMAP_THRESHOLD = 32 << 20   # glibc's largest (64-bit): smaller blocks come from the heap
 REUSE_TRIM_THRESHOLD = 256 << 20  # and this much freed heap is kept for the next blocks
+DEFAULT_TRIM_THRESHOLD = 128 << 10  # glibc's own: an encode gives freed heap back again
 _M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3  # glibc's mallopt parameters
 _CLAIMED = False
+_REUSING = False  # the reader's setting is on (a fork inherits it with the allocator's state)
 
 
 def claim_process() -> None:
-    """The process is animz's own (the command line): the encoder may set its allocator."""
+    """The process is animz's own (the command line): its encoder and readers may set its
+    allocator (``map_large_blocks``, ``reuse_freed_memory``)."""
     global _CLAIMED
     _CLAIMED = True
 
@@ -45,33 +49,49 @@ def map_large_blocks_if_claimed() -> bool:
 
 
 def reuse_freed_memory_if_claimed() -> bool:
-    """``reuse_freed_memory`` in a process animz owns; elsewhere nothing. Whether set."""
-    return _CLAIMED and reuse_freed_memory()
+    """``reuse_freed_memory`` in a process animz owns (once, until an encode); elsewhere
+    nothing. Whether on."""
+    return _CLAIMED and (_REUSING or reuse_freed_memory())
 
 
-@functools.lru_cache(maxsize=None)  # once a process: encodes in a loop pay nothing
+def encoding_if_claimed() -> None:
+    """An encode starts in a process animz owns: freed heap goes back to the system again
+    (the trim threshold at glibc's default) after a reader kept it (an `animz batch` that
+    opened its outputs to skip them, the bench's decodes between its encodes)."""
+    global _REUSING
+    if _CLAIMED and _REUSING:
+        mallopt = _mallopt()
+        if mallopt is not None:
+            mallopt(_M_TRIM_THRESHOLD, DEFAULT_TRIM_THRESHOLD)
+        _REUSING = False
+
+
 def map_large_blocks(threshold: int = THRESHOLD) -> bool:
     """Fix the allocator's mmap threshold (glibc only; elsewhere nothing to do). Whether set."""
     mallopt = _mallopt()
     return mallopt is not None and mallopt(_M_MMAP_THRESHOLD, int(threshold)) == 1
 
 
-@functools.lru_cache(maxsize=None)  # once a process: every reader opened after pays nothing
 def reuse_freed_memory() -> bool:
-    """Keep freed blocks for the next ones: the trim threshold raised and, unless the encoder
-    fixed it first (``map_large_blocks``, which then stands), the mmap threshold. Whether set."""
+    """Keep freed blocks for the next ones: the mmap threshold at its largest, then (only if
+    that held: setting either stops glibc's dynamic threshold) the trim threshold raised.
+    Whether set."""
+    global _REUSING
     mallopt = _mallopt()
-    if mallopt is None:
+    if mallopt is None or mallopt(_M_MMAP_THRESHOLD, REUSE_MMAP_THRESHOLD) != 1:
         return False
-    kept = mallopt(_M_TRIM_THRESHOLD, REUSE_TRIM_THRESHOLD) == 1
-    if map_large_blocks.cache_info().currsize == 0:
-        kept = mallopt(_M_MMAP_THRESHOLD, REUSE_MMAP_THRESHOLD) == 1 and kept
-    return kept
+    _REUSING = mallopt(_M_TRIM_THRESHOLD, REUSE_TRIM_THRESHOLD) == 1
+    return _REUSING
 
 
+@functools.lru_cache(maxsize=None)
 def _mallopt():
     """glibc's mallopt, or None (another platform or C library: no such thresholds)."""
-    if not sys.platform.startswith("linux"):
+    try:  # glibc names itself here (musl and others do not)
+        glibc = sys.platform.startswith("linux") and os.confstr("CS_GNU_LIBC_VERSION").startswith("glibc")
+    except (ValueError, OSError, AttributeError):
+        glibc = False
+    if not glibc:
         return None
     try:
         mallopt = ctypes.CDLL("libc.so.6").mallopt

@@ -182,14 +182,16 @@ def test_only_the_animz_command_sets_the_allocator(tmp_path, monkeypatch):
     assert calls != []
 
 
-@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="glibc's thresholds")
 def test_a_reader_in_animzs_own_process_reuses_the_frames_its_caller_freed(tmp_path):
     """Claimed (the animz command), a second decode of a file whose frames are 145 KB (a new
     mapping each, or the heap's trimmed top, under glibc's defaults) faults in almost no new
     pages; unclaimed, the allocator is left as it was and most frames are new pages again."""
     import subprocess
     from helpers import make_stage
+    from pipeline import heap
     from pipeline.encoder import EncodeOptions, encode_file
+    if heap._mallopt() is None:
+        pytest.skip("not glibc: no such thresholds")
     src = make_stage(str(tmp_path / "s.usdc"), frames=30, tracks=1, nx=110, ny=110)
     out = str(tmp_path / "s.animz")
     encode_file(src, out, EncodeOptions(relative_tolerance=1e-3))
@@ -200,7 +202,7 @@ def test_a_reader_in_animzs_own_process_reuses_the_frames_its_caller_freed(tmp_p
             "    with pipeline.open(sys.argv[1]) as r:\n"
             "        for _ in r.frames(): pass\n"
             "run(); before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt; run()\n"
-            "print(resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before, heap.reuse_freed_memory.cache_info().currsize)")
+            "print(resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before, int(heap._REUSING))")
     faults = {}
     for process in ("claimed", "not claimed"):
         printed = subprocess.run([sys.executable, "-c", code, out, process], capture_output=True, text=True,
@@ -210,6 +212,35 @@ def test_a_reader_in_animzs_own_process_reuses_the_frames_its_caller_freed(tmp_p
     assert faults["not claimed"][1] == 0 and faults["claimed"][1] == 1
     assert faults["not claimed"][0] > pages / 2
     assert faults["claimed"][0] < pages / 10
+
+
+def test_a_reader_sets_the_allocator_once_and_an_encode_gives_freed_memory_back(tmp_path, monkeypatch):
+    """In a process animz owns, the first reader raises the mmap threshold, then the trim
+    threshold (only if the first held); later readers set nothing; an encode puts the trim
+    threshold back to glibc's default (a batch that opened its outputs, the bench's encodes
+    between decodes), and the next reader raises it again. mallopt recorded, not called."""
+    import pipeline
+    from helpers import make_stage
+    from pipeline import heap
+    from pipeline.encoder import EncodeOptions, encode_file
+    calls, answer = [], [1]
+    monkeypatch.setattr(heap, "_mallopt", lambda: lambda param, value: calls.append((param, value)) or answer[0])
+    monkeypatch.setattr(heap, "_CLAIMED", True)
+    monkeypatch.setattr(heap, "_REUSING", False)
+    src, out = make_stage(str(tmp_path / "s.usdc"), frames=3, tracks=1), str(tmp_path / "s.animz")
+    encode_file(src, out, EncodeOptions(relative_tolerance=1e-3))
+    assert calls == []  # nothing to give back
+    for _ in range(2):
+        pipeline.open(out).close()
+    assert calls == [(heap._M_MMAP_THRESHOLD, heap.REUSE_MMAP_THRESHOLD), (heap._M_TRIM_THRESHOLD, heap.REUSE_TRIM_THRESHOLD)]
+    encode_file(src, out, EncodeOptions(relative_tolerance=1e-3))
+    assert calls[2:] == [(heap._M_TRIM_THRESHOLD, heap.DEFAULT_TRIM_THRESHOLD)] and not heap._REUSING
+    pipeline.open(out).close()
+    assert calls[3:] == calls[:2]
+    calls.clear()
+    monkeypatch.setattr(heap, "_REUSING", False)
+    answer[0] = 0  # the mmap threshold refused: the trim threshold is left alone
+    assert heap.reuse_freed_memory() is False and calls == [(heap._M_MMAP_THRESHOLD, heap.REUSE_MMAP_THRESHOLD)]
 
 
 def test_bit_planes_on_numpy_hold_one_copy_of_the_payload(monkeypatch):
