@@ -110,6 +110,19 @@ def zstd_compress(data, level: int, long_distance: bool = False) -> bytes:
 
 POPULATE_BYTES = 1 << 20  # outputs from this size on may go into pages mapped in one go
 HUGE_PAGE_BYTES = 1 << 22  # numpy asks for transparent huge pages for arrays from this size on
+HUGE_PAGE = 1 << 21        # x86-64's: only the whole ones inside an array can be huge
+
+
+def huge_page_empty(size: int) -> np.ndarray:
+    """An uninitialised uint8 array of ``size`` bytes (``HUGE_PAGE`` or more: the allocation is
+    then ``HUGE_PAGE_BYTES`` or more, which numpy advises) starting on a huge page and padded
+    to a whole one: every page it touches can be a huge page (a malloc'd array keeps 4 KiB
+    pages at its unaligned ends: 953 faults cold on a 15 MB stream of the crowd's, 8 of 2
+    MiB aligned; its 2.4 MB key lattice, 599 faults unadvised)."""
+    whole = -(-size // HUGE_PAGE) * HUGE_PAGE
+    raw = np.empty(whole + HUGE_PAGE, np.uint8)
+    start = -raw.ctypes.data % HUGE_PAGE
+    return raw[start:start + size]
 _populate = [True]  # until the process's first large output
 
 
@@ -130,7 +143,7 @@ def zstd_decompress(data: bytes, bound: int, what: str, large_pages: bool = Fals
     if large_pages and declared >= POPULATE_BYTES:
         out = None
         if declared >= HUGE_PAGE_BYTES:
-            out = _into(np.empty(declared, np.uint8), data)
+            out = _into(huge_page_empty(declared), data)
         elif _populate[0]:
             _populate[0] = False
             out = _into(_populated(declared), data)

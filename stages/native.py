@@ -12,7 +12,7 @@ import os
 
 import numpy as np
 
-from stages.entropy import width_for
+from stages.entropy import HUGE_PAGE, HUGE_PAGE_BYTES, huge_page_empty, width_for
 
 VERSION = 20
 _LIB_PATH = os.path.join(os.path.dirname(os.path.abspath(__file__)), "_native.so")
@@ -500,7 +500,8 @@ def bytes_from_bits(bits: np.ndarray, count: int):
     width = bits.shape[0] // 8
     if count < 0 or bits.ndim != 2 or bits.shape != (8 * width, -(-count // 8)):
         raise ValueError("bit planes have the wrong shape for their count")  # the kernel would read past them
-    out = np.empty((width, count), np.uint8)
+    size = width * count  # large planes start on a huge page (stages.entropy.huge_page_empty)
+    out = huge_page_empty(size).reshape(width, count) if size >= HUGE_PAGE_BYTES else np.empty((width, count), np.uint8)
     bad = 0
     for b in range(width):
         plane = bits[8 * b:8 * b + 8]
@@ -523,7 +524,9 @@ def decode_key(planes: np.ndarray, vertices: int, axes: str, forest_order: bool,
     """Keyframe lattice (V, 3) from its stream's byte planes ((width, V*3) uint8)."""
     planes = np.ascontiguousarray(planes, dtype=np.uint8)
     order, parent = forest.native_order_parent
-    out = np.empty((vertices, 3), np.int64)
+    size = vertices * 3 * 8
+    out = huge_page_empty(size).view(np.int64).reshape(vertices, 3) if size >= HUGE_PAGE \
+        else np.empty((vertices, 3), np.int64)
     if _lib.animz_decode_key(_ptr(planes), planes.shape[0], vertices, _AXES[axes], int(forest_order), _ptr(order),
                              _ptr(parent), forest.native_roots.size, _ptr(out)) != 0:
         raise MemoryError("animz native decode: out of memory")

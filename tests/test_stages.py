@@ -210,3 +210,15 @@ def test_malformed_bit_plane_streams_are_format_errors_on_both_paths(content, co
             native._lib = saved
         messages.append(str(caught.value))
     assert says in messages[0] and messages[0] == messages[1] and "\n" not in messages[0]
+
+
+@pytest.mark.parametrize("size", [1 << 21, (1 << 21) + 1, 15_005_762])
+def test_huge_page_arrays_start_on_a_huge_page_and_hold_their_size(size):
+    """Large residual planes and key lattices start on a 2 MiB boundary, so every page they
+    touch can be a huge page; they are plain writable contiguous arrays of the size asked."""
+    from stages.entropy import HUGE_PAGE, huge_page_empty
+    a = huge_page_empty(size)
+    assert a.shape == (size,) and a.dtype == np.uint8 and a.flags.c_contiguous and a.flags.writeable
+    assert a.ctypes.data % HUGE_PAGE == 0
+    a[-1] = 7
+    assert a.base is not None and a.base.nbytes >= size + (a.ctypes.data - a.base.ctypes.data)
