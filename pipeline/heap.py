@@ -30,7 +30,10 @@ import sys
 THRESHOLD = 1 << 20
 REUSE_MMAP_THRESHOLD = 32 << 20   # glibc's largest (64-bit): smaller blocks come from the heap
 REUSE_TRIM_THRESHOLD = 256 << 20  # and this much freed heap is kept for the next blocks
-DEFAULT_TRIM_THRESHOLD = 128 << 10  # glibc's own: an encode gives freed heap back again
+# an encode's: glibc's own dynamic one at its largest (twice the mmap threshold's), so freed
+# heap beyond it goes back to the system; its default 128 KiB, fixed, gave a cow encode after
+# a decode 7,900-8,500 page faults against 1,400 dynamic and 0-20 at this (medians of 5)
+ENCODE_TRIM_THRESHOLD = 2 * REUSE_MMAP_THRESHOLD
 _M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3  # glibc's mallopt parameters
 _CLAIMED = False
 _REUSING = False  # the reader's setting is on (a fork inherits it with the allocator's state)
@@ -55,14 +58,14 @@ def reuse_freed_memory_if_claimed() -> bool:
 
 
 def encoding_if_claimed() -> None:
-    """An encode starts in a process animz owns: freed heap goes back to the system again
-    (the trim threshold at glibc's default) after a reader kept it (an `animz batch` that
-    opened its outputs to skip them, the bench's decodes between its encodes)."""
+    """An encode starts in a process animz owns: freed heap beyond ``ENCODE_TRIM_THRESHOLD``
+    goes back to the system again after a reader kept more (an `animz batch` that opened its
+    outputs to skip them, the bench's decodes between its encodes)."""
     global _REUSING
     if _CLAIMED and _REUSING:
         mallopt = _mallopt()
         if mallopt is not None:
-            mallopt(_M_TRIM_THRESHOLD, DEFAULT_TRIM_THRESHOLD)
+            mallopt(_M_TRIM_THRESHOLD, ENCODE_TRIM_THRESHOLD)
         _REUSING = False
 
 

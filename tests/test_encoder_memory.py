@@ -216,8 +216,8 @@ def test_a_reader_in_animzs_own_process_reuses_the_frames_its_caller_freed(tmp_p
 
 def test_a_reader_sets_the_allocator_once_and_an_encode_gives_freed_memory_back(tmp_path, monkeypatch):
     """In a process animz owns, the first reader raises the mmap threshold, then the trim
-    threshold (only if the first held); later readers set nothing; an encode puts the trim
-    threshold back to glibc's default (a batch that opened its outputs, the bench's encodes
+    threshold (only if the first held); later readers set nothing; an encode lowers the trim
+    threshold to glibc's dynamic largest (a batch that opened its outputs, the bench's encodes
     between decodes), and the next reader raises it again. mallopt recorded, not called."""
     import pipeline
     from helpers import make_stage
@@ -234,7 +234,7 @@ def test_a_reader_sets_the_allocator_once_and_an_encode_gives_freed_memory_back(
         pipeline.open(out).close()
     assert calls == [(heap._M_MMAP_THRESHOLD, heap.REUSE_MMAP_THRESHOLD), (heap._M_TRIM_THRESHOLD, heap.REUSE_TRIM_THRESHOLD)]
     encode_file(src, out, EncodeOptions(relative_tolerance=1e-3))
-    assert calls[2:] == [(heap._M_TRIM_THRESHOLD, heap.DEFAULT_TRIM_THRESHOLD)] and not heap._REUSING
+    assert calls[2:] == [(heap._M_TRIM_THRESHOLD, heap.ENCODE_TRIM_THRESHOLD)] and not heap._REUSING
     pipeline.open(out).close()
     assert calls[3:] == calls[:2]
     calls.clear()
