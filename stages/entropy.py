@@ -113,6 +113,20 @@ HUGE_PAGE_BYTES = 1 << 22  # numpy asks for transparent huge pages for arrays fr
 HUGE_PAGE = 1 << 21        # x86-64's: only the whole ones inside an array can be huge
 
 
+FEW_FAULTS_BYTES = 1 << 20  # arrays a cold reader fills from this size on go on huge pages
+
+
+def few_faults_empty(shape, dtype) -> np.ndarray:
+    """``np.empty(shape, dtype)``, on huge pages (``huge_page_empty``) from ``FEW_FAULTS_BYTES``
+    on: a cold process's stored forest of the crowd (1.6 MB of values, then its order and
+    parent) took 970 page faults of 4 KiB, 6.3 ms."""
+    dtype = np.dtype(dtype)
+    size = int(np.prod(shape, dtype=np.int64)) * dtype.itemsize
+    if size < FEW_FAULTS_BYTES:
+        return np.empty(shape, dtype)
+    return huge_page_empty(max(size, HUGE_PAGE))[:size].view(dtype).reshape(shape)
+
+
 def huge_page_empty(size: int) -> np.ndarray:
     """An uninitialised uint8 array of ``size`` bytes (``HUGE_PAGE`` or more: the allocation is
     then ``HUGE_PAGE_BYTES`` or more, which numpy advises) starting on a huge page and padded

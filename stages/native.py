@@ -12,7 +12,7 @@ import os
 
 import numpy as np
 
-from stages.entropy import HUGE_PAGE, HUGE_PAGE_BYTES, huge_page_empty, width_for
+from stages.entropy import few_faults_empty, width_for
 
 VERSION = 20
 _LIB_PATH = os.path.join(os.path.dirname(os.path.abspath(__file__)), "_native.so")
@@ -168,7 +168,7 @@ def _decode(frames_kernel: str, frame_kernel: str, args: tuple, vertices: int, u
         lattice = np.empty((vertices, 3) if single else (frames + 1, vertices, 3), np.int64)
         rc = getattr(_lib, f"animz_decode_{name}_lattice")(*args, frames, _ptr(lattice))
     elif single:
-        points = np.empty((vertices, 3), np.float32)
+        points = few_faults_empty((vertices, 3), np.float32)  # a frame alone: often a cold process's
         rc = getattr(_lib, f"animz_decode_{name}_points")(*args, frames, float(step), _ptr(points))
     else:
         points = [np.empty((vertices, 3), np.float32) for _ in range(frames + 1)] if separate \
@@ -474,7 +474,7 @@ def unzigzag_planes(planes: np.ndarray) -> np.ndarray:
     """The int64 values of zstd-planes byte planes ((width, count) uint8): ``unzigzag`` of
     the codes the planes spell."""
     planes = np.ascontiguousarray(planes, dtype=np.uint8)
-    out = np.empty(planes.shape[1], np.int64)
+    out = few_faults_empty(planes.shape[1], np.int64)
     _lib.animz_unzigzag_planes(_ptr(planes), planes.shape[0], planes.shape[1], _ptr(out))
     return out
 
@@ -500,8 +500,7 @@ def bytes_from_bits(bits: np.ndarray, count: int):
     width = bits.shape[0] // 8
     if count < 0 or bits.ndim != 2 or bits.shape != (8 * width, -(-count // 8)):
         raise ValueError("bit planes have the wrong shape for their count")  # the kernel would read past them
-    size = width * count  # large planes start on a huge page (stages.entropy.huge_page_empty)
-    out = huge_page_empty(size).reshape(width, count) if size >= HUGE_PAGE_BYTES else np.empty((width, count), np.uint8)
+    out = few_faults_empty((width, count), np.uint8)
     bad = 0
     for b in range(width):
         plane = bits[8 * b:8 * b + 8]
@@ -513,7 +512,8 @@ def forest_from_stream(values: np.ndarray, levels: int, vertices: int):
     """(order, parent, level ends) of a stored forest's integers, or None when they do not
     describe one (``pipeline.topology.forest_from_body`` checks the same on numpy)."""
     values = np.ascontiguousarray(values, dtype=np.int64)
-    order, parent, ends = np.empty(vertices, np.int64), np.empty(vertices, np.int64), np.empty(levels, np.int64)
+    both = few_faults_empty((2, vertices), np.int64)  # order and parent on one huge page where large
+    order, parent, ends = both[0], both[1], np.empty(levels, np.int64)
     rc = _lib.animz_forest_from_stream(_ptr(values), levels, vertices, _ptr(order), _ptr(parent), _ptr(ends))
     if rc == -1:
         raise MemoryError("animz native forest: out of memory")
@@ -524,9 +524,7 @@ def decode_key(planes: np.ndarray, vertices: int, axes: str, forest_order: bool,
     """Keyframe lattice (V, 3) from its stream's byte planes ((width, V*3) uint8)."""
     planes = np.ascontiguousarray(planes, dtype=np.uint8)
     order, parent = forest.native_order_parent
-    size = vertices * 3 * 8
-    out = huge_page_empty(size).view(np.int64).reshape(vertices, 3) if size >= HUGE_PAGE \
-        else np.empty((vertices, 3), np.int64)
+    out = few_faults_empty((vertices, 3), np.int64)
     if _lib.animz_decode_key(_ptr(planes), planes.shape[0], vertices, _AXES[axes], int(forest_order), _ptr(order),
                              _ptr(parent), forest.native_roots.size, _ptr(out)) != 0:
         raise MemoryError("animz native decode: out of memory")

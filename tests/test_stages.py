@@ -222,3 +222,16 @@ def test_huge_page_arrays_start_on_a_huge_page_and_hold_their_size(size):
     assert a.ctypes.data % HUGE_PAGE == 0
     a[-1] = 7
     assert a.base is not None and a.base.nbytes >= size + (a.ctypes.data - a.base.ctypes.data)
+
+
+@pytest.mark.parametrize("shape,dtype", [((10, 3), np.int64), ((102_080, 3), np.float32), ((2, 102_080), np.int64),
+                                         ((0,), np.int64)])
+def test_few_faults_arrays_are_plain_arrays_on_huge_pages_when_large(shape, dtype):
+    """The cold reader's arrays of a megabyte or more (forest, key, planes, a frame alone) go on
+    huge pages; smaller ones are np.empty's; either is the shape and dtype asked, writable."""
+    from stages.entropy import FEW_FAULTS_BYTES, HUGE_PAGE, few_faults_empty
+    a = few_faults_empty(shape, dtype)
+    assert a.shape == shape and a.dtype == dtype and a.flags.c_contiguous and a.flags.writeable
+    assert (a.ctypes.data % HUGE_PAGE == 0) == (a.nbytes >= FEW_FAULTS_BYTES)
+    a[...] = 3
+    assert (a == 3).all()
