@@ -116,13 +116,15 @@ HUGE_PAGE = 1 << 21        # x86-64's: only the whole ones inside an array can b
 FEW_FAULTS_BYTES = 1 << 20  # arrays a cold reader fills from this size on go on huge pages
 
 
-def few_faults_empty(shape, dtype) -> np.ndarray:
-    """``np.empty(shape, dtype)``, on huge pages (``huge_page_empty``) from ``FEW_FAULTS_BYTES``
-    on: a cold process's stored forest of the crowd (1.6 MB of values, then its order and
-    parent) took 970 page faults of 4 KiB, 6.3 ms."""
+def few_faults_empty(shape, dtype, at: int = FEW_FAULTS_BYTES) -> np.ndarray:
+    """``np.empty(shape, dtype)``, on huge pages (``huge_page_empty``) from ``at`` bytes on: a
+    cold process's stored forest of the crowd (1.6 MB of values, then its order and parent)
+    took 970 page faults of 4 KiB, 6.3 ms. Arrays made for every chunk pass a larger ``at``:
+    in animz's own process the heap serves them without faults, and a 1 MB one on huge pages
+    took a second decode 271 faults there (0-5 on the heap)."""
     dtype = np.dtype(dtype)
     size = int(np.prod(shape, dtype=np.int64)) * dtype.itemsize
-    if size < FEW_FAULTS_BYTES:
+    if size < at:
         return np.empty(shape, dtype)
     return huge_page_empty(max(size, HUGE_PAGE))[:size].view(dtype).reshape(shape)
 

@@ -12,7 +12,7 @@ import os
 
 import numpy as np
 
-from stages.entropy import few_faults_empty, width_for
+from stages.entropy import HUGE_PAGE_BYTES, few_faults_empty, width_for
 
 VERSION = 20
 _LIB_PATH = os.path.join(os.path.dirname(os.path.abspath(__file__)), "_native.so")
@@ -500,7 +500,7 @@ def bytes_from_bits(bits: np.ndarray, count: int):
     width = bits.shape[0] // 8
     if count < 0 or bits.ndim != 2 or bits.shape != (8 * width, -(-count // 8)):
         raise ValueError("bit planes have the wrong shape for their count")  # the kernel would read past them
-    out = few_faults_empty((width, count), np.uint8)
+    out = few_faults_empty((width, count), np.uint8, at=HUGE_PAGE_BYTES)  # one a chunk: large ones only
     bad = 0
     for b in range(width):
         plane = bits[8 * b:8 * b + 8]
