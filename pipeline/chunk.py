@@ -393,8 +393,11 @@ def _fast_plan(lattice: np.ndarray, forest: SpanningForest, predictors, entropy,
     # level 1), then every coding under that layout alone
     best = None
     for lay in FAST_LAYOUTS:
-        data, packed = tried if tried is not None and lay == FAST_LAYOUTS[0] else (probe.payload(lay, width), None)
-        packed = codings[-1].compress(data) if packed is None else packed
+        if tried is not None and lay == FAST_LAYOUTS[0]:
+            data, packed = tried
+        else:
+            data = probe.payload(lay, width)
+            packed = codings[-1].compress(data)
         size = len(packed) + _layout_bytes(lay)
         if best is None or size < best[0]:  # first of equals: deterministic
             best = size, lay, data, packed

@@ -111,9 +111,8 @@ def zstd_compress(data, level: int, long_distance: bool = False) -> bytes:
 POPULATE_BYTES = 1 << 20  # outputs from this size on may go into pages mapped in one go
 HUGE_PAGE_BYTES = 1 << 22  # numpy asks for transparent huge pages for arrays from this size on
 HUGE_PAGE = 1 << 21        # x86-64's: only the whole ones inside an array can be huge
-
-
 FEW_FAULTS_BYTES = 1 << 20  # arrays a cold reader fills from this size on go on huge pages
+_populate = [True]  # until the process's first large output
 
 
 def few_faults_empty(shape, dtype, at: int = FEW_FAULTS_BYTES) -> np.ndarray:
@@ -139,7 +138,6 @@ def huge_page_empty(size: int) -> np.ndarray:
     raw = np.empty(whole + HUGE_PAGE, np.uint8)
     start = -raw.ctypes.data % HUGE_PAGE
     return raw[start:start + size]
-_populate = [True]  # until the process's first large output
 
 
 def zstd_decompress(data: bytes, bound: int, what: str, large_pages: bool = False):

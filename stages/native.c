@@ -358,12 +358,8 @@ int animz_decode_key(const uint8_t *planes, int64_t width, int64_t vertices, int
     return 0;
 }
 
-/* sum[v][a] = sum over inter frames f < target of w_f * residual_f[v][a] (w_f = 1, or
- * target - f for order 2) for layouts whose vertices are consecutive (fva, afv): one row of
- * `vertices` codes per (frame, axis), added into a per-axis accumulator. Modulo 2^64, so in
- * any order the same as the per-vertex sums. Returns -1 when memory runs out. */
 /* Where one frame's summed residuals go: into sum (V x 3) for the spatial undo, or with sum
- * NULL (nothing to undo) key + sum straight into points (times step, float32) or lattice. */
+ * NULL (nothing to undo, or undone) key + sum into points (times step, float32) or lattice. */
 typedef struct { int64_t *sum; const int64_t *key; double step; float *points; int64_t *lattice; } sums_t;
 
 static inline void put_sum(const sums_t *to, int64_t j, int64_t acc) {
@@ -372,6 +368,11 @@ static inline void put_sum(const sums_t *to, int64_t j, int64_t acc) {
     else to->lattice[j] = to->key[j] + acc;
 }
 
+/* sum[v][a] = sum over inter frames f < target of w_f * residual_f[v][a] (w_f = 1, or
+ * target - f for order 2), put where `to` says, for layouts whose vertices are consecutive
+ * (fva, afv): one row of `vertices` codes per (frame, axis), added into a per-axis
+ * accumulator. Modulo 2^64, so in any order the same as the per-vertex sums. Returns -1
+ * when memory runs out. */
 static int sum_rows(const uint8_t *planes, int64_t width, int64_t count, int64_t vertices,
                     int64_t s_f, int64_t s_a, int forest_order, const int64_t *order,
                     int temporal_order, int64_t target, const sums_t *to) {
@@ -453,11 +454,8 @@ static int decode_frame(const uint8_t *planes, int64_t width, int64_t frames, in
     if (!sum)
         return 0;
     undo_spatial(sum, vertices, spatial, order, parent, nb_ptr, nb_idx);
-    for (int64_t j = 0; j < n; j++) {
-        int64_t pos = key[j] + sum[j];
-        if (out_points) out_points[j] = (float)((double)pos * step);
-        else out_lattice[j] = pos;
-    }
+    sums_t out = {NULL, key, step, out_points, out_lattice};  /* undone: key + sum, as above */
+    for (int64_t j = 0; j < n; j++) put_sum(&out, j, sum[j]);
     free(sum);
     return 0;
 }
