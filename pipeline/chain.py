@@ -29,6 +29,7 @@ import stages.octahedral  # noqa: F401
 import stages.quantize  # noqa: F401
 import stages.quaternion  # noqa: F401
 import stages.raw  # noqa: F401
+import stages.reference  # noqa: F401
 import stages.spatial  # noqa: F401
 import stages.temporal  # noqa: F401
 import stages.weld  # noqa: F401
@@ -65,11 +66,13 @@ def frame(j: int) -> Select:
 
 class ChainContext:
     """What codecs may read besides their input: the mesh's spanning forest, the chunk's
-    times, the chunk's other streams by name (decoded lazily, once) and, while a stream is
-    decoded, ``limit``: how many of its leading frames are wanted (None: all)."""
+    times, the chunk's other streams by name (decoded lazily, once), ``reference``: the earlier
+    frames of the track a chunk is coded against (``animz.reference``: a list of frame indices ->
+    their float32 points), and, while a stream is decoded, ``limit``: how many of its leading
+    frames are wanted (None: all)."""
 
-    def __init__(self, forest=None, times=None, descriptors=(), data=None, arrays=None):
-        self.forest, self.times, self.limit = forest, times, None
+    def __init__(self, forest=None, times=None, descriptors=(), data=None, arrays=None, reference=None):
+        self.forest, self.times, self.limit, self.reference = forest, times, None, reference
         self._descriptors = {d["name"]: d for d in descriptors}
         self._data = data or {}
         self._arrays = dict(arrays or {})

@@ -31,6 +31,7 @@ from stages.entropy import ZstdBitPlanesCodec, ZstdResidualCodec, payload as ent
 from stages.errors import FormatError, ToleranceError
 from stages.intra import RawIntra, SpanningForest, TreeDeltaIntra
 from stages.layout import AXES, VERTEX_ORDERS, ResidualLayout
+from stages.reference import ReferenceCodec
 from stages.quantize import Float32BitsQuantizer, UniformQuantizer, max_abs_finite, step_for_tolerance
 from stages.spatial import MODES as SPATIAL_MODES, SpatialPredictor
 from stages.temporal import TemporalPredictor, residual_cost
@@ -73,6 +74,21 @@ def _quantizer_and_top(points, tolerance: float | None) -> tuple:
 
 
 INT32_REACH = float(2**31 - 2)  # |top / step| below this: every rint(point / step) fits int32
+
+
+# The fast effort ranks its predictors by trial too below this many lattice values, where a
+# trial costs little: bit costs miss the repeats zstd finds (a 13-frame loop of 600 vertices
+# at 1e-3: parent prediction on bit planes 8,738 bytes, none on byte planes 4,784, the
+# baseline 8,394); no chunk of the classic meshes is that small.
+SMALL_TRIAL_VALUES = 1 << 17
+
+
+def _by_trial(effort: str, values: int) -> bool:
+    return effort == "default" or values < SMALL_TRIAL_VALUES
+
+
+def _values(points) -> int:
+    return int(points.size) if isinstance(points, np.ndarray) else sum(int(np.asarray(f).size) for f in points)
 
 
 def _float32(points) -> bool:
@@ -562,12 +578,14 @@ def unpack_streams(body: bytes, count: int) -> list:
 
 
 def inter_descriptors(count: int, vertices: int, quantizer, temporal, spatial, layout, entropy, segments=None,
-                      key_chain=None, inter_entropy=None) -> list:
-    """The streams of a bounded chunk: its points (inter, through ``inter_entropy`` if given),
-    the keyframe (``key_chain``: its codec configs, tree-delta by default), and for a predictor
-    with side data (affine) its labels and parameters (through ``entropy``)."""
+                      key_chain=None, inter_entropy=None, reference=None) -> list:
+    """The streams of a bounded chunk: its points (inter, through ``inter_entropy`` if given,
+    and ``reference`` after the quantiser if given), the keyframe (``key_chain``: its codec
+    configs, tree-delta by default), and for a predictor with side data (affine) its labels
+    and parameters (through ``entropy``)."""
+    head = (quantizer,) if reference is None else (quantizer, reference)
     out = [{"name": "inter", "shape": [count, vertices, 3],
-            "codecs": [c.get_config() for c in (quantizer, temporal, spatial, layout, inter_entropy or entropy)]},
+            "codecs": [c.get_config() for c in (*head, temporal, spatial, layout, inter_entropy or entropy)]},
            {"name": "key", "shape": [1, vertices, 3],
             "codecs": key_chain or [c.get_config() for c in (TreeDeltaIntra(), layout, entropy)]}]
     if segments is not None:
@@ -577,7 +595,8 @@ def inter_descriptors(count: int, vertices: int, quantizer, temporal, spatial, l
 
 
 def encode_chunk(points, forest: SpanningForest, tolerance: float | None,
-                 zstd_level: int, predictors=PREDICTORS, effort: str = "default", narrow: bool = True) -> EncodedChunk:
+                 zstd_level: int, predictors=PREDICTORS, effort: str = "default", narrow: bool = True,
+                 reference=None) -> EncodedChunk:
     """``points``: (N, V, 3) float32, or a list of N (V, 3) frames (not copied into one
     array). ``tolerance`` None means lossless. ``effort`` (``pipeline.choices``): "best" plans
     by zstd trials over the nearest and the chosen lattice points; "default" takes the fast
@@ -590,12 +609,27 @@ def encode_chunk(points, forest: SpanningForest, tolerance: float | None,
     trials do not tell them apart) and the zstd context: the points are dropped (pass them as
     the only reference to release them) once quantised by the fast effort, lossless coding and
     points not float32 (they keep the nearest lattice points), once the lattice points are
-    chosen (``pipeline/rdo.py``) otherwise, and the lattice before the final compression."""
+    chosen (``pipeline/rdo.py``) otherwise, and the lattice before the final compression.
+
+    ``reference``: (the track's frame index each frame is coded against, those frames' decoded
+    float32 points: (N, V, 3) or N (V, 3) frames): the chunk codes its lattice minus theirs (``animz.reference``),
+    taking a referenced point wherever it is within the bound, without welding or choosing."""
     points = _as_frames(points)
+    if effort != "best" and _values(points) < SMALL_CHUNK_VALUES:
+        # planned by trials whatever the effort, as they are stored at zstd 19: the probe's few
+        # middle frames mislead on so few (a 5-frame loop of 40 vertices at 1e-2: 600 body
+        # bytes, against 336 by trials and the baseline's 565), and trials take a millisecond
+        effort = "best"
     quantizer, lattice = quantize_points(points, tolerance, narrow)
-    max_err, sum_sq = _measure(quantizer, lattice, points, tolerance)
+    referenced = None
+    if reference is None:
+        max_err, sum_sq = _measure(quantizer, lattice, points, tolerance)
+    else:  # the residuals to the referenced lattice are what the chain codes
+        referenced = ReferenceCodec(tuple(int(f) for f in reference[0]), quantizer.get_config())
+        lattice, (max_err, sum_sq) = referenced_residuals(quantizer, lattice, points, reference[1], tolerance)
     count, vertices = int(lattice.shape[0]), int(lattice.shape[1])
-    welds = weld_codes(lattice, points)  # copies of one trajectory (split seams, soups): coded once
+    # copies of one trajectory (split seams, soups): coded once
+    welds = None if referenced is not None else weld_codes(lattice, points)
     entropy = ZstdResidualCodec(stored_level(zstd_level, lattice.size))
     groups = None
     if welds is not None:
@@ -604,20 +638,31 @@ def encode_chunk(points, forest: SpanningForest, tolerance: float | None,
     chosen = []
     probed = effort in PROBED
     # the rule bounds the float32 points it reads: float64 ones lie between them
-    if effort in CHOOSING and tolerance is not None and count > 1 and vertices and _float32(points):
+    if effort in CHOOSING and referenced is None and tolerance is not None and count > 1 and vertices \
+            and _float32(points):
         chosen = _chosen_points(points, lattice, quantizer, tolerance, forest, groups, predictors, quick=probed)
     del points
+    floor = None
+    if probed and referenced is None and count > 1 and vertices and lattice.size < SMALL_TRIAL_VALUES \
+            and "delta" in predictors:
+        # the simple baseline's own plan (delta, no spatial prediction, nearest points) beside
+        # the probe's, the smaller kept: on a small chunk the repeats zstd finds decide, which
+        # the probe's frames cannot show (a 13-frame loop of 2,500 vertices at 1e-2: parent
+        # prediction on bit planes 15,824 bytes, the baseline 15,521)
+        floor = _fast_plan(lattice, forest, predictors, entropy, only=(1, "none"))
     nearest = None
     if probed and chosen:
         # the chosen points, coded by the predictors they were chosen for, beside the fast plan
         # over the nearest points (exact repeats that the probe's frames did not show: the
         # sample's rigid parts at 1e-2 were 1.3x larger over chosen points), the smaller kept
-        nearest = _fast_plan(lattice, forest, predictors, entropy, by_trial=effort == "default")
+        nearest = _fast_plan(lattice, forest, predictors, entropy, by_trial=_by_trial(effort, lattice.size))
         rdo.move(lattice, chosen[0].codes)
         plan = _fast_plan(lattice, forest, predictors, entropy, only=(chosen[0].temporal.order, chosen[0].spatial.mode))
         plan.error, chosen = chosen[0].error, []
+    elif lattice.shape[0] > 1 and vertices and referenced is not None and "delta" in predictors and not lattice.any():
+        plan = _fast_plan(lattice, forest, predictors, entropy, only=(1, "none"))  # an exact repeat: all zeros
     elif lattice.shape[0] > 1 and vertices:
-        plan = _fast_plan(lattice, forest, predictors, entropy, by_trial=effort == "default") if probed \
+        plan = _fast_plan(lattice, forest, predictors, entropy, by_trial=_by_trial(effort, lattice.size)) if probed \
             else _best_plan(lattice, forest, predictors)
     else:
         plan = Plan(TemporalPredictor(1), SpatialPredictor("none"), ResidualLayout(), None, {}, {})
@@ -630,6 +675,10 @@ def encode_chunk(points, forest: SpanningForest, tolerance: float | None,
     if chosen:
         stored = _with_chosen_points(stored, chosen, lattice, forest, entropy)
         del chosen
+    if floor is not None:
+        # byte planes, as the baseline's bytes, at a level that finds its repeats (level 1 does not)
+        stored.append((floor, dataclasses.replace(entropy, level=max(entropy.level, SMALL_PAYLOAD_LEVEL))))
+        del floor
     keys = {p.layout: None for p, _ in stored}  # the key's chain lists the layout
     key_entropy = key_coding(entropy, effort, int(lattice[0].size), int(lattice.size))
     for layout in keys:
@@ -640,16 +689,48 @@ def encode_chunk(points, forest: SpanningForest, tolerance: float | None,
     if count == 1:  # a keyframe alone: one stream, its points through the key's chain
         key_chain, key = keys[stored[0][0].layout]
         meta = {"count": 1, "vertices": vertices,
-                "streams": [{"name": "key", "shape": [1, vertices, 3], "codecs": [quantizer.get_config(), *key_chain]}]}
+                "streams": [{"name": "key", "shape": [1, vertices, 3],
+                             "codecs": [c.get_config() for c in (quantizer, referenced) if c] + list(key_chain)}]}
         return EncodedChunk(meta=meta, body=pack_streams([key]), max_error=max_err, sum_sq_error=sum_sq)
-    coded = [(p.error, _bounded_chunk(p, keys[p.layout], c, count, inner, quantizer, forest, entropy, effort))
-             for p, c in stored]
+    coded = [(p.error, _bounded_chunk(p, keys[p.layout], c, count, inner, quantizer, forest, entropy, effort,
+                                      referenced)) for p, c in stored]
     error, (meta, body) = min(coded, key=lambda e_mb: len(e_mb[1][1]) + meta_bytes(e_mb[1][0]))  # an affine one's segmenter too
     if error is not None:
         max_err, sum_sq = error
     if welds is not None:
         meta, body = welded_chunk(meta, body, welds, entropy)
     return EncodedChunk(meta=meta, body=body, max_error=max_err, sum_sq_error=sum_sq)
+
+
+def referenced_residuals(quantizer, lattice, points, reference, tolerance: float | None) -> tuple:
+    """(what the chain codes for a chunk coded against ``reference``, the referenced frames'
+    float32 points, (N, V, 3) or N (V, 3) frames: its lattice minus theirs, each vertex of a
+    frame first put on its referenced frame's lattice point wherever that decodes within
+    ``tolerance`` of it (None, lossless: the exact lattice), so that an exact or near repeat is
+    zeros; (max error, summed squared error) of the points that lattice decodes to). A frame
+    at a time, in place: no chunk-sized temporaries. Where the two points are one, the
+    nearest, it is within the bound already: only the others are measured. int32 where
+    ``lattice`` is and twice the referenced points' reach fits (the difference then does too;
+    the kernels widen each value: the same bytes)."""
+    frames = list(reference)
+    if len(frames) != lattice.shape[0] or any(np.shape(f) != lattice.shape[1:] for f in frames):
+        raise ValueError(f"{len(frames)} referenced frames for a chunk of {lattice.shape}")
+    narrow = lattice.dtype == np.int32 and isinstance(quantizer, UniformQuantizer) and native.available() and \
+        _float32(frames) and 2 * max(_max_abs_finite(frames)[0], 1.0) / quantizer.step < INT32_REACH
+    lattice = lattice if narrow else _wide(lattice)
+    max_err = sum_sq = 0.0
+    for f, frame in enumerate(frames):
+        under = native.quantize(frame, quantizer.step, np.int32) if narrow else \
+            np.asarray(quantizer.encode(np.asarray(frame)[None]), np.int64)[0]
+        if tolerance is not None:
+            other = np.flatnonzero((under != lattice[f]).any(-1))
+            if other.size:
+                near = vertex_errors(quantizer.decode(under[other]), np.asarray(points[f])[other]) <= tolerance
+                lattice[f][other[near]] = under[other[near]]
+        error = _measure(quantizer, lattice[f:f + 1], [points[f]], tolerance)
+        max_err, sum_sq = max(max_err, error[0]), sum_sq + error[1]
+        lattice[f] -= under
+    return lattice, (max_err, sum_sq)
 
 
 # Chunks of fewer lattice values are stored at zstd 19 (or the level asked for, if higher)
@@ -799,7 +880,7 @@ def welded_chunk(meta: dict, body: bytes, welds: np.ndarray, entropy) -> tuple:
 
 
 def _bounded_chunk(plan: Plan, key: tuple, chosen, count: int, vertices: int, quantizer, forest, entropy,
-                   effort: str) -> tuple:
+                   effort: str, reference=None) -> tuple:
     """(metadata, body) of a bounded chunk under ``plan``: the inter stream is its payload (what
     the chain's encode gives, tests/test_chain.py) through ``chosen`` (None: the smaller of byte
     and bit planes, ``stored_inter``), the key the smaller of its codings; the others are the
@@ -810,15 +891,33 @@ def _bounded_chunk(plan: Plan, key: tuple, chosen, count: int, vertices: int, qu
     plan.entropy, inter = stored_inter(payload, entropy, effort, chosen, packed)  # no points: no payload, no bytes
     del payload
     descriptors = inter_descriptors(count, vertices, quantizer, plan.temporal, plan.spatial, plan.layout, entropy,
-                                    plan.meta.get("segments"), key_chain, plan.entropy)
+                                    plan.meta.get("segments"), key_chain, plan.entropy, reference)
     ctx = ChainContext(forest, arrays=plan.side)
     data = [inter, key_bytes] + [encode_stream(d["codecs"], ctx.stream(d["name"]), ctx) for d in descriptors[2:]]
     return {"count": count, "vertices": vertices, "streams": descriptors, **plan.meta}, pack_streams(data)
 
 
-def open_chunk(meta: dict, body: bytes, forest: SpanningForest, shape=None):
+def referenced_frames(meta: dict) -> list:
+    """The track's frame indices a chunk is coded against (``animz.reference``), in its order."""
+    out = []
+    for d in meta.get("streams", ()) if isinstance(meta.get("streams"), list) else ():
+        for c in (d.get("codecs") or ()) if isinstance(d, dict) else ():
+            if isinstance(c, dict) and c.get("id") in (ReferenceCodec.codec_id, "reference") \
+                    and isinstance(c.get("frames"), list):
+                out += [f for f in c["frames"] if isinstance(f, int) and not isinstance(f, bool)]
+    return out
+
+
+def references_others(meta: dict) -> bool:
+    """Whether a chunk is coded against frames of other chunks (``animz.reference``)."""
+    return any(isinstance(c, dict) and c.get("id") in (ReferenceCodec.codec_id, "reference")
+               for d in meta.get("streams", ()) if isinstance(d, dict) for c in d.get("codecs", ()) or ())
+
+
+def open_chunk(meta: dict, body: bytes, forest: SpanningForest, shape=None, reference=None):
     """(the first stream's descriptor, its bytes, the chain context holding the others);
-    ``shape``: what the first stream must decode to (default: the (N, V, 3) points)."""
+    ``shape``: what the first stream must decode to (default: the (N, V, 3) points);
+    ``reference``: the track's earlier frames by index (``animz.reference``)."""
     count, vertices = meta["count"], meta["vertices"]
     shape = [count, vertices, 3] if shape is None else list(shape)
     if forest.order.size != vertices:
@@ -829,13 +928,13 @@ def open_chunk(meta: dict, body: bytes, forest: SpanningForest, shape=None):
     if descriptors[0].get("shape") != shape:
         raise FormatError(f"chunk's first stream has shape {descriptors[0].get('shape')}, expected {shape}")
     data = dict(zip(names, unpack_streams(body, len(names))))
-    ctx = ChainContext(forest, meta.get("times"), descriptors, data)
+    ctx = ChainContext(forest, meta.get("times"), descriptors, data, reference=reference)
     return descriptors[0], data[descriptors[0]["name"]], ctx
 
 
-def decode_chunk_stream(meta: dict, body: bytes, forest: SpanningForest, name: str):
+def decode_chunk_stream(meta: dict, body: bytes, forest: SpanningForest, name: str, reference=None):
     """The decoded array of one of the chunk's side streams (e.g. ``labels``), None if it has none."""
-    points, _, ctx = open_chunk(meta, body, forest)
+    points, _, ctx = open_chunk(meta, body, forest, reference=reference)
     if not ctx.has(name):
         return None
     value = ctx.stream(name)
@@ -845,23 +944,25 @@ def decode_chunk_stream(meta: dict, body: bytes, forest: SpanningForest, name: s
     return value
 
 
-def decode_chunk_frame(meta: dict, body: bytes, forest: SpanningForest, index: int) -> np.ndarray:
+def decode_chunk_frame(meta: dict, body: bytes, forest: SpanningForest, index: int, reference=None) -> np.ndarray:
     """Frame ``index`` of one chunk alone, (V, 3) float32 (through the fused kernel, delta and
     velocity chunks sum the residuals before it instead of rebuilding those frames)."""
     if not (0 <= index < meta["count"]):
         raise IndexError(f"frame {index} is outside the chunk's {meta['count']} frames")
-    return _points(decode_stream(*open_chunk(meta, body, forest), frame(index)))
+    return _points(decode_stream(*open_chunk(meta, body, forest, reference=reference), frame(index)))
 
 
-def decode_chunk_frames(meta: dict, body: bytes, forest: SpanningForest) -> list:
+def decode_chunk_frames(meta: dict, body: bytes, forest: SpanningForest, reference=None) -> list:
     """The chunk's frames as separate (V, 3) float32 arrays (sequential reading: no copies)."""
-    return _points(decode_stream(*open_chunk(meta, body, forest), SEPARATE))
+    return _points(decode_stream(*open_chunk(meta, body, forest, reference=reference), SEPARATE))
 
 
-def decode_chunk(meta: dict, body: bytes, forest: SpanningForest, upto: int | None = None) -> np.ndarray:
+def decode_chunk(meta: dict, body: bytes, forest: SpanningForest, upto: int | None = None,
+                 reference=None) -> np.ndarray:
     """(N, V, 3) float32 frames of one chunk; with ``upto``, only frames 0..upto (random access
     to an early frame skips the work for the later ones)."""
-    return _points(decode_stream(*open_chunk(meta, body, forest), ALL if upto is None else through(upto)))
+    return _points(decode_stream(*open_chunk(meta, body, forest, reference=reference),
+                                 ALL if upto is None else through(upto)))
 
 
 def _points(value):

@@ -10,7 +10,8 @@ from typing import Iterator
 import numpy as np
 
 from pipeline import heap
-from pipeline.chunk import decode_chunk, decode_chunk_frame, decode_chunk_frames, decode_chunk_stream
+from pipeline.chunk import (decode_chunk, decode_chunk_frame, decode_chunk_frames, decode_chunk_stream,
+                            referenced_frames, references_others)
 from pipeline.attrchunk import decode_attribute_chunk
 from pipeline.container import (KIND_ASSET, KIND_ATTRIBUTE, KIND_CHUNK, KIND_LAYER, KIND_TOPOLOGY, KIND_TREE_LAYER,
                                 ContainerFile, RecordRef)
@@ -59,6 +60,7 @@ class Reader:
         self._touched: OrderedDict = OrderedDict()  # chunks a single frame was read from
         self._cache_size = cache_chunks
         self._forests: dict = {}
+        self._base_offsets: dict = {}  # track -> offsets of the chunks others are coded against
 
     def close(self):
         self._file.close()
@@ -340,7 +342,7 @@ class Reader:
         body = self._file.body(entry.ref)
         meta = self._meta(entry)
         try:
-            frames = decode_chunk(meta, body, self._forest(meta), upto)
+            frames = decode_chunk(meta, body, self._forest(meta), upto, reference=self._referenced(entry))
         except FormatError as exc:
             raise self._corrupt(entry, exc) from None
         frames.setflags(write=False)
@@ -432,9 +434,58 @@ class Reader:
         """``decode(meta, body, forest, *args)`` of a point chunk, a format error its corruption."""
         meta = self._meta(entry)
         try:
-            return decode(meta, self._file.body(entry.ref), self._forest(meta), *args)
+            return decode(meta, self._file.body(entry.ref), self._forest(meta), *args,
+                          reference=self._referenced(entry))
         except FormatError as exc:
             raise self._corrupt(entry, exc) from None
+
+    def _referenced(self, entry: ChunkEntry):
+        """What a chunk of ``entry``'s track coded against earlier frames reads them through
+        (``animz.reference``): frame indices -> their (k, V, 3) float32 points, from earlier
+        chunks of the track that reference none (one frame: that frame alone; more: their chunk
+        decoded and kept, consecutive frames of it as a view)."""
+        def frames(indices):
+            located = [self._base_frame(entry, int(f)) for f in indices]
+            if len(located) == 1:
+                return self._decode_one(*located[0])[None]
+            return [self._kept_frames(b)[k] for b, k in located]
+        return frames
+
+    def _kept_frames(self, entry: ChunkEntry) -> list:
+        """A chunk's frames as separate read-only (V, 3) arrays, kept in the cache (frame-sized
+        blocks: the allocator reuses them, where one (N, V, 3) array would be new pages)."""
+        key = ("frames", entry.ref.offset)
+        if key not in self._cache:
+            frames = self._decode_frames(entry)
+            for f in frames:
+                f.setflags(write=False)
+            self._keep(key, frames)
+        self._cache.move_to_end(key)
+        return self._cache[key]
+
+    def _bases(self, tid: int) -> set:
+        """Offsets of the chunks of track ``tid`` that later chunks are coded against."""
+        if tid not in self._base_offsets:
+            found = set()
+            for entry in self._chunks[tid]:
+                try:
+                    found.update(self._base_frame(entry, f)[0].ref.offset for f in set(referenced_frames(self._meta(entry))))
+                except FormatError:
+                    pass  # that chunk's decoding says so
+            self._base_offsets[tid] = found
+        return self._base_offsets[tid]
+
+    def _base_frame(self, entry: ChunkEntry, f: int) -> tuple:
+        """(the chunk holding frame ``f`` of ``entry``'s track, f's index in it), checked to lie
+        before ``entry`` in a chunk that references no other."""
+        entries = self._chunks[entry.track]
+        i = bisect.bisect_right([e.first for e in entries], f) - 1
+        if i < 0 or f >= entries[i].first + len(entries[i].times) or f >= entry.first:
+            raise FormatError(f"it is coded against frame {f}, which no earlier chunk of its track holds")
+        base = entries[i]
+        if references_others(self._meta(base)):
+            raise FormatError(f"it is coded against frame {f}, whose chunk is coded against others")
+        return base, f - base.first
 
     def _decode_frames(self, entry: ChunkEntry) -> list:
         return self._decode_with(decode_chunk_frames, entry)
@@ -468,6 +519,8 @@ class Reader:
         lo, hi = time_span(start, stop)
         for entry in self._chunks_between(tid, lo, hi):
             cached = self._cache.get(entry.ref.offset)
+            if cached is None and entry.ref.offset in self._bases(tid):  # later chunks read it too: kept
+                cached = self._kept_frames(entry)
             if cached is not None and len(cached) == len(entry.times):
                 decoded = [f.copy() for f in cached]
             else:  # sequential reading holds one chunk at a time, each frame its own array

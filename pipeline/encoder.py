@@ -17,7 +17,7 @@ from pipeline import chunkmeta
 from pipeline.choices import EFFORTS, MODES, PREDICTORS, TOPOLOGY_LEVELS
 from pipeline.chain import ChainContext
 from pipeline.chunk import encode_chunk, trial_bytes
-from pipeline import heap
+from pipeline import heap, references
 from pipeline.heap import THRESHOLD as FRAME_BLOCK
 from pipeline.container import FORMAT_VERSION, KIND_ASSET, KIND_CHUNK, KIND_LAYER, KIND_TOPOLOGY, ContainerWriter
 from pipeline.schema import check  # jsonschema's verdicts (tests/test_schema.py) at a sixth of its cost
@@ -50,6 +50,7 @@ class EncodeOptions:
     effort: str = "default"         # choices.EFFORTS: "default", "best" (trial search, zstd 19), "fast"
     bounds: tuple = ()              # attribute bounds, "NAME=VALUE" (or a dict NAME -> VALUE); last wins
     keep_layers: bool = False       # store every layer as its own record, not one flattened layer
+    references: bool = True         # chunks may be coded against an earlier chunk's frames (animz.reference)
 
     def __post_init__(self):
         given = sum(x is not None and x is not False for x in
@@ -389,15 +390,23 @@ def encode_tracks(sink, reader: UsdMeshReader, attributes, options: EncodeOption
         track_id = ids.point + k
         ts = TrackSummary(path=ids.prefix + info.path)
         summary.tracks.append(ts)
-        state = {"digest": None, "topology": None, "forest": None, "vertices": None}
+        state = {"digest": None, "topology": None, "forest": None, "vertices": None, "base": None}
         pending = []  # (frame index, time, points, cut-candidate strength): at most max_interval
         costed = isinstance(keyframes, CostKeyframes)
         previous_top = None  # max_abs_finite of the frame before (computed once a frame)
 
         def flush(count, target):
             job = _chunk_job(track_id, state, pending[:count], ts, options, target)
+            base = state["base"]
+            if base is not None and references.offered(base["signature"], job["points"][0], ts.tolerance):
+                job["base"] = base["shared"]  # one dict for all its offered chunks: decoded once
+            elif options.mode == "bounded" and options.references:
+                base = {"signature": references.signature(job["points"]), "shared": {"first": job["first"]}}
             del pending[:count]  # the job holds the frames now: not twice in memory while it is coded
-            sink.chunk(job, ts)
+            result = sink.chunk(job, ts)
+            if base is not None and "result" not in base["shared"]:  # the base of the next ones
+                base["shared"]["result"] = result
+                state["base"] = base
 
         def settle(target=None, everything=False):
             """Code the buffered frames up to the cut that saves the most bytes, if one
@@ -423,6 +432,7 @@ def encode_tracks(sink, reader: UsdMeshReader, attributes, options: EncodeOption
             top = max_abs_finite(frame.points) if costed and ts.tolerance is not None else None
             if changed:
                 settle(everything=True)
+                state["base"] = None  # a new topology: chunks reference within one run only
             elif costed:
                 strength = keyframes.candidate_strength(
                     *state["cut"](frame.points, pending[-1][2], None if top is None else (top, previous_top)))
@@ -516,6 +526,7 @@ class OrderedSink:
             result = self.pool.submit(code_chunk, job) if self.pool else code_chunk(job)
         self.queue.append(("chunk", result, (ts, kind)))
         self._drain(self.limit)
+        return result  # (a future of) the chunk's record: an offered chunk's base
 
     def _drain(self, keep: int):
         while self.queue:
@@ -620,6 +631,8 @@ def code_chunk(job: dict):
             target_time, target_points = job["target"] if job["target"] is not None else (times[-1], points[-1])
             chunk = encode_interp_chunk(points, times, np.asarray(target_points, np.float64), target_time,
                                         job["forest"], job["tolerance"], options.level)
+        elif "base" in job:
+            chunk = _offered_chunk(job, options)
         else:
             del points  # handed over as their only reference: released once quantised
             chunk = encode_chunk(job.pop("points"), job["forest"], job["tolerance"], options.level,
@@ -633,3 +646,26 @@ def code_chunk(job: dict):
     meta = chunkmeta.compact(meta)
     entry = chunk_entry(job["track"], job["first"], times)
     return meta, chunk.body, entry, chunk.max_error, chunk.sum_sq_error
+
+
+def _offered_chunk(job: dict, options: EncodeOptions):
+    """An offered chunk (``pipeline/references.py``): coded against its base's frames, and on its
+    own unless that is already under ``ACCEPT_BITS`` a lattice value; the smaller kept."""
+    points, forest, tolerance = job.pop("points"), job["forest"], job["tolerance"]
+    base = job["base"]
+    frames = references.base_frames(base, forest)
+    chosen = references.choose(frames, points, tolerance)
+    referenced = None
+    if chosen is not None:
+        reference = ([base["first"] + k for k in chosen], [frames[k] for k in chosen])  # views: no copy
+        referenced = encode_chunk(points, forest, tolerance, options.level, options.predictors,
+                                  options.coding_effort, reference=reference)
+        del reference
+        values = len(points) * points[0].size
+        if 8 * (len(referenced.body) + chunkmeta.meta_bytes(referenced.meta)) <= references.ACCEPT_BITS * values:
+            return referenced
+    alone = encode_chunk(points, forest, tolerance, options.level, options.predictors, options.coding_effort)
+    if referenced is None:
+        return alone
+    return min((alone, referenced), key=lambda c: len(c.body) + chunkmeta.meta_bytes(c.meta))
+

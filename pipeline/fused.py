@@ -10,6 +10,7 @@ under and the shape their decoding must give; when it covers only a chain's tail
 """
 from __future__ import annotations
 
+import dataclasses
 import functools
 
 from stages import native
@@ -18,6 +19,7 @@ from stages.errors import FormatError
 UNIFORM, FLOAT_BITS = "animz.quantize.uniform", "animz.quantize.float32-bits"
 TEMPORAL, AFFINE, SPATIAL = "animz.predict.temporal", "animz.predict.affine", "animz.predict.spatial"
 TREE_DELTA, TRANSPOSE = "animz.intra.tree-delta", "animz.layout.transpose"
+REFERENCE = "animz.reference"
 PLANES, BITPLANES = "animz.entropy.zstd-planes", "animz.entropy.zstd-bitplanes"  # both give byte planes
 
 
@@ -58,8 +60,8 @@ def _decode_inter(codecs, data, ctx, shape, select, uniform: bool, predictor):
     return list(frames) if select.separate and not isinstance(frames, list) else frames
 
 
-def _temporal(temporal, common, key, ctx, shape, last, upto, step, separate):
-    return native.decode_inter(*common, temporal.order, key, upto, step, separate=separate)
+def _temporal(temporal, common, key, ctx, shape, last, upto, step, separate, reference=None):
+    return native.decode_inter(*common, temporal.order, key, upto, step, separate=separate, reference=reference)
 
 
 def _affine(affine, common, key, ctx, shape, last, upto, step, separate):
@@ -73,6 +75,47 @@ FUSED = {(quantizer, temporal, SPATIAL, TRANSPOSE, entropy):
          functools.partial(_decode_inter, uniform=quantizer == UNIFORM, predictor=predictor)
          for quantizer in (UNIFORM, FLOAT_BITS) for temporal, predictor in ((TEMPORAL, _temporal), (AFFINE, _affine))
          for entropy in (PLANES, BITPLANES)}
+
+
+class _Lattice:
+    """The identity in a quantiser's place: the frames stay on the lattice."""
+    @staticmethod
+    def decode(lattice):
+        return lattice
+
+
+def _decode_referenced(codecs, data, ctx, shape, select, predictor):
+    """reference, predictor, spatial, layout, zstd-(bit)planes -> int64 lattice frames, all or
+    selected: the residuals' frames as ``_decode_inter`` gives them, plus the lattice of the
+    frames they are coded against (``animz.reference``)."""
+    reference, *rest = codecs
+    frames = _decode_inter((_Lattice, *rest), data, ctx, shape, select, uniform=False, predictor=predictor)
+    if select.single:
+        return reference.add(frames[None], ctx, [min(select.upto, shape[0] - 1)])[0]
+    return reference.add(frames, ctx, range(frames.shape[0]))
+
+
+def _decode_referenced_points(codecs, data, ctx, shape, select):
+    """uniform quantiser, reference, temporal, spatial, layout, zstd-(bit)planes -> float32
+    frames, all or selected: the kernel adds each referenced point's lattice value as it
+    dequantises (the keyframe alone: the numpy codecs)."""
+    quantizer, reference, *rest = codecs
+    if len(reference.frames) != shape[0]:
+        raise FormatError(f"animz.reference: {len(reference.frames)} references for {shape[0]} frames")
+    last = shape[0] - 1 if select.upto is None else min(select.upto, shape[0] - 1)
+    if last == 0:
+        frames = quantizer.decode(reference.decode(ctx.stream("key"), ctx.with_limit(1), shape))
+        return frames[0] if select.single else (list(frames) if select.separate else frames)
+    points = reference.points(ctx, [last] if select.single else range(last + 1))
+    return _decode_inter((quantizer, *rest), data, ctx, shape, select, uniform=True,
+                         predictor=functools.partial(_temporal, reference=points))
+
+
+FUSED.update({(REFERENCE, temporal, SPATIAL, TRANSPOSE, entropy):
+              functools.partial(_decode_referenced, predictor=predictor)
+              for temporal, predictor in ((TEMPORAL, _temporal), (AFFINE, _affine)) for entropy in (PLANES, BITPLANES)})
+FUSED.update({(UNIFORM, REFERENCE, TEMPORAL, SPATIAL, TRANSPOSE, entropy): _decode_referenced_points
+              for entropy in (PLANES, BITPLANES)})
 FUSED.update({(TREE_DELTA, TRANSPOSE, entropy): _decode_key for entropy in (PLANES, BITPLANES)})
 
 

@@ -6,6 +6,7 @@
     python scripts/make_golden.py tests/golden/v1.2    # written by animz 0.3 (format 1.2)
     python scripts/make_golden.py tests/golden/v1.3    # written by animz 0.4 (format 1.3)
     python scripts/make_golden.py tests/golden/v1.4    # written by animz 0.5 (format 1.4)
+    python scripts/make_golden.py tests/golden/v1.5    # written by animz 0.8 (format 1.5)
 
 Run once per format version, by the release that introduces it; never rerun over committed
 files (tests/test_golden.py decodes them bit-exactly forever). The plan search normally picks
@@ -92,8 +93,11 @@ def chain_summary(meta: dict) -> dict:
            "spatial": find_codec(meta, ("animz.predict.spatial",)),
            "layout": find_codec(meta, ("animz.layout.transpose",)),
            "entropy": find_codec(meta, ("animz.entropy.zstd-planes", "animz.entropy.zstd-bitplanes"))}
-    weld = find_codec(meta, ("animz.weld",))  # format 1.4; listed only where present
-    return {**out, "weld": weld} if weld is not None else out
+    for name, ids in (("weld", ("animz.weld",)), ("reference", ("animz.reference",))):  # 1.4, 1.5: where present
+        found = find_codec(meta, ids)
+        if found is not None:
+            out[name] = {k: v for k, v in found.items() if k != "frames"} if name == "reference" else found
+    return out
 
 
 def forced_plan(predictor: str, mode: str, layout: ResidualLayout, entropy=None):
@@ -189,6 +193,24 @@ def odd_count_stage(path: str) -> str:
     """A 7 x 5 grid (35 vertices, 105 integers a frame, not a multiple of 8) over 5 frames."""
     from helpers import make_stage
     return make_stage(path, frames=5, tracks=1, nx=7, ny=5)
+
+
+def loop_stage(path: str, jitter: float = 0.0) -> str:
+    """A 14 x 12 grid in a wave of 10 frames, looped for 36 (chunks of 12 coded against the first,
+    1.5); ``jitter``: every later loop moved by up to that many times 1e-3 of the diagonal."""
+    from helpers import grid, wave
+    from pipeline.importers.usdwrite import write_animated_meshes
+
+    base, counts, idx = grid(14, 12, ngon=False)
+    loop = [wave(base.astype(np.float32), 1.0 + 0.6 * f) for f in range(10)]
+    rng = np.random.default_rng(5)
+    diag = float(np.linalg.norm(np.ptp(loop[0], axis=0)))
+    frames = [loop[t % 10] + (0 if t < 10 else rng.uniform(-1, 1, loop[0].shape) * jitter * 1e-3 * diag / 2)
+              for t in range(36)]
+    write_animated_meshes(path, [{"path": "/Root/Loop", "face_counts": counts, "face_indices": idx,
+                                  "frames": ((float(t), np.asarray(p, np.float32)) for t, p in enumerate(frames))}],
+                          fps=24)
+    return path
 
 
 def welded_stage(path: str, soup: bool, velocities: bool = False) -> str:
@@ -308,6 +330,22 @@ def cases(work: str, out_dir: str):
         from production_attrs import write_attrs_stage
         yield "weld-normals", write_attrs_stage(os.path.join(work, "smooth.usdc"), n=14, frames=8, extras=False), \
             EncodeOptions(tolerance=1e-3), None
+    if os.path.basename(os.path.normpath(out_dir)) >= "v1.5":
+        # chunks coded against earlier frames (animz.reference): an exact loop, a loop within a
+        # quarter of the bound of the first, lossless, fast, and forced chains on the near loop
+        # (residuals not zero) through each kernel path: delta + none, velocity + mean, parent
+        # on bit planes, affine (lattice, then the reference)
+        exact, near = loop_stage(os.path.join(work, "loop.usdc")), loop_stage(os.path.join(work, "near.usdc"), 0.25)
+        loop = EncodeOptions(relative_tolerance=1e-3, max_interval=12)
+        yield "reference-loop", exact, loop, None
+        yield "reference-near", near, loop, None
+        yield "reference-lossless", exact, EncodeOptions(lossless=True, max_interval=12), None
+        yield "reference-fast", exact, dataclasses.replace(loop, effort="fast"), None
+        yield "reference-delta-none", near, loop, forced_plan("delta", "none", ResidualLayout())
+        yield "reference-velocity-mean", near, loop, forced_plan("velocity", "mean", ResidualLayout())
+        yield "reference-bitplanes-parent", near, loop, \
+            forced_plan("delta", "parent", ResidualLayout("forest", "avf"), ZstdBitPlanesCodec(19))
+        yield "reference-affine", near, loop, forced_plan("affine", "none", ResidualLayout())
 
 
 def main(out_dir: str) -> None:

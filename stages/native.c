@@ -87,12 +87,21 @@ static void planes_to_residuals(const uint8_t *planes, int64_t width, int64_t fr
     }
 }
 
+/* A lattice value as float32 points (UniformQuantizer.decode); in a frame coded against an
+ * earlier one (animz.reference, `ref` that frame's points, else NULL), plus that point's
+ * lattice value as animz_quantize computes it. */
+static inline float dequantize(int64_t q, const float *ref, int64_t j, double step) {
+    if (ref) q += (int64_t)rint((double)ref[j] / step);
+    return (float)((double)q * step);
+}
+
 /* Spatial mode none: vertices are independent, so each (vertex, axis) runs through time on
  * its own: residual, temporal sum, dequantisation and store in one pass, no buffer. */
 static void decode_independent(const uint8_t *planes, int64_t width, int64_t frames,
                                int64_t vertices, int axes, int forest_order, const int64_t *order,
                                int temporal_order, const int64_t *key, int64_t upto,
-                               double step, float *const *out_rows, int64_t *out_lattice) {
+                               double step, float *const *out_rows, int64_t *out_lattice,
+                               const float *const *ref_rows) {
     int64_t count = frames * vertices * 3, n = vertices * 3, s_f, s_v, s_a;
     layout_strides(axes, frames, vertices, &s_f, &s_v, &s_a);
     for (int64_t p0 = 0; p0 < vertices; p0 += BLOCK) {
@@ -102,11 +111,11 @@ static void decode_independent(const uint8_t *planes, int64_t width, int64_t fra
                 int64_t v = forest_order ? order[p] : p, base = a * s_a + p * s_v, j = v * 3 + a;
                 int64_t pos = key[j], vel = 0;
                 if (out_rows) {
-                    out_rows[0][j] = (float)((double)pos * step);
+                    out_rows[0][j] = dequantize(pos, ref_rows ? ref_rows[0] : NULL, j, step);
                     for (int64_t f = 0; f < upto; f++) {
                         int64_t r = unzigzag(read_code(planes, width, count, base + f * s_f));
                         if (temporal_order == 2) { vel += r; pos += vel; } else pos += r;
-                        out_rows[f + 1][j] = (float)((double)pos * step);
+                        out_rows[f + 1][j] = dequantize(pos, ref_rows ? ref_rows[f + 1] : NULL, j, step);
                     }
                 } else {
                     int64_t *o = out_lattice + j;
@@ -156,7 +165,7 @@ static int decode_frames(const uint8_t *planes, int64_t width, int64_t frames, i
                          int32_t spatial, const int64_t *parent, const int64_t *nb_ptr,
                          const int64_t *nb_idx, int32_t temporal_order, const int64_t *key,
                          int64_t upto, double step, float *const *out_rows, int64_t *out_lattice,
-                         int last_only);
+                         int last_only, const float *const *ref_rows);
 
 int animz_decode_inter_points(const uint8_t *planes, int64_t width, int64_t frames, int64_t vertices,
                               int32_t axes, int32_t forest_order, const int64_t *order,
@@ -164,7 +173,19 @@ int animz_decode_inter_points(const uint8_t *planes, int64_t width, int64_t fram
                               const int64_t *nb_idx, int32_t temporal_order, const int64_t *key,
                               int64_t upto, double step, float *const *out_rows) {
     return decode_frames(planes, width, frames, vertices, axes, forest_order, order, spatial, parent,
-                         nb_ptr, nb_idx, temporal_order, key, upto, step, out_rows, NULL, 0);
+                         nb_ptr, nb_idx, temporal_order, key, upto, step, out_rows, NULL, 0, NULL);
+}
+
+/* animz_decode_inter_points for a chunk coded against earlier frames (animz.reference):
+ * ref_rows, upto + 1 pointers, the points each output frame is coded against. */
+int animz_decode_inter_referenced(const uint8_t *planes, int64_t width, int64_t frames, int64_t vertices,
+                                  int32_t axes, int32_t forest_order, const int64_t *order,
+                                  int32_t spatial, const int64_t *parent, const int64_t *nb_ptr,
+                                  const int64_t *nb_idx, int32_t temporal_order, const int64_t *key,
+                                  int64_t upto, double step, float *const *out_rows,
+                                  const float *const *ref_rows) {
+    return decode_frames(planes, width, frames, vertices, axes, forest_order, order, spatial, parent,
+                         nb_ptr, nb_idx, temporal_order, key, upto, step, out_rows, NULL, 0, ref_rows);
 }
 
 int animz_decode_inter_lattice(const uint8_t *planes, int64_t width, int64_t frames, int64_t vertices,
@@ -173,7 +194,7 @@ int animz_decode_inter_lattice(const uint8_t *planes, int64_t width, int64_t fra
                                const int64_t *nb_idx, int32_t temporal_order, const int64_t *key,
                                int64_t upto, int64_t *out_lattice) {
     return decode_frames(planes, width, frames, vertices, axes, forest_order, order, spatial, parent,
-                         nb_ptr, nb_idx, temporal_order, key, upto, 0.0, NULL, out_lattice, 0);
+                         nb_ptr, nb_idx, temporal_order, key, upto, 0.0, NULL, out_lattice, 0, NULL);
 }
 
 /* Residuals of frames f0..f0+g_count-1 as x[v][g][a]: a group's frames of one vertex are
@@ -259,17 +280,18 @@ static void undo_spatial_group(int64_t *x, int64_t m, int64_t vertices, int spat
     }
 }
 
-/* Frames 0..upto into out (or, with last_only, frame upto alone into a one-frame out). */
+/* Frames 0..upto into out (or, with last_only, frame upto alone into a one-frame out);
+ * ref_rows (or NULL): per output frame, the points it is coded against (animz.reference). */
 static int decode_frames(const uint8_t *planes, int64_t width, int64_t frames, int64_t vertices,
                          int32_t axes, int32_t forest_order, const int64_t *order,
                          int32_t spatial, const int64_t *parent, const int64_t *nb_ptr,
                          const int64_t *nb_idx, int32_t temporal_order, const int64_t *key,
                          int64_t upto, double step, float *const *out_rows, int64_t *out_lattice,
-                         int last_only) {
+                         int last_only, const float *const *ref_rows) {
     int64_t n = vertices * 3;
     if (spatial == SPATIAL_NONE && !last_only) {
         decode_independent(planes, width, frames, vertices, axes, forest_order, order,
-                           temporal_order, key, upto, step, out_rows, out_lattice);
+                           temporal_order, key, upto, step, out_rows, out_lattice, ref_rows);
         return 0;
     }
     int64_t group = DECODE_GROUP < upto ? DECODE_GROUP : (upto > 0 ? upto : 1);
@@ -282,7 +304,8 @@ static int decode_frames(const uint8_t *planes, int64_t width, int64_t frames, i
     if (!x || !pos || !vel) { free(x); free(pos); free(vel); return ANIMZ_E_NOMEM; }
     memcpy(pos, key, sizeof(int64_t) * (size_t)n);
     if (!last_only || upto == 0) {
-        if (out_rows) for (int64_t j = 0; j < n; j++) out_rows[0][j] = (float)((double)pos[j] * step);
+        if (out_rows)
+            for (int64_t j = 0; j < n; j++) out_rows[0][j] = dequantize(pos[j], ref_rows ? ref_rows[0] : NULL, j, step);
         else if (out_lattice) memcpy(out_lattice, pos, sizeof(int64_t) * (size_t)n);
     }
     for (int64_t f0 = 0; f0 < upto; f0 += group) {
@@ -292,7 +315,11 @@ static int decode_frames(const uint8_t *planes, int64_t width, int64_t frames, i
             undo_spatial_group(x, m, vertices, spatial, order, parent, nb_ptr, nb_idx, total);
         if (!last_only && out_rows) {  /* every frame to points: the sums stay in registers */
             float *rows[DECODE_GROUP];
-            for (int64_t g = 0; g < g_count; g++) rows[g] = out_rows[f0 + g + 1];
+            const float *refs[DECODE_GROUP];
+            for (int64_t g = 0; g < g_count; g++) {
+                rows[g] = out_rows[f0 + g + 1];
+                refs[g] = ref_rows ? ref_rows[f0 + g + 1] : NULL;
+            }
             for (int64_t v = 0; v < vertices; v++) {
                 const int64_t *xv = x + v * m;
                 int64_t *pv = pos + 3 * v, *vv = vel + 3 * v;
@@ -305,9 +332,9 @@ static int decode_frames(const uint8_t *planes, int64_t width, int64_t frames, i
                         p0 += xv[3 * g]; p1 += xv[3 * g + 1]; p2 += xv[3 * g + 2];
                     }
                     float *row = rows[g] + 3 * v;
-                    row[0] = (float)((double)p0 * step);
-                    row[1] = (float)((double)p1 * step);
-                    row[2] = (float)((double)p2 * step);
+                    row[0] = dequantize(p0, refs[g], 3 * v, step);
+                    row[1] = dequantize(p1, refs[g], 3 * v + 1, step);
+                    row[2] = dequantize(p2, refs[g], 3 * v + 2, step);
                 }
                 pv[0] = p0; pv[1] = p1; pv[2] = p2; vv[0] = w0; vv[1] = w1; vv[2] = w2;
             }
@@ -320,12 +347,13 @@ static int decode_frames(const uint8_t *planes, int64_t width, int64_t frames, i
                 int write = !last_only || f == upto;
                 int64_t at = (last_only ? 0 : f * n) + 3 * v;
                 float *row = out_rows ? out_rows[last_only ? 0 : f] + 3 * v : NULL;
+                const float *ref = ref_rows ? ref_rows[last_only ? 0 : f] : NULL;
                 for (int a = 0; a < 3; a++) {
                     int64_t j = 3 * v + a;
                     if (temporal_order == 2) { vel[j] += xv[3 * g + a]; pos[j] += vel[j]; }
                     else pos[j] += xv[3 * g + a];
                     if (write) {
-                        if (row) row[a] = (float)((double)pos[j] * step);
+                        if (row) row[a] = dequantize(pos[j], ref, j, step);
                         else out_lattice[at + a] = pos[j];
                     }
                 }
@@ -360,11 +388,14 @@ int animz_decode_key(const uint8_t *planes, int64_t width, int64_t vertices, int
 
 /* Where one frame's summed residuals go: into sum (V x 3) for the spatial undo, or with sum
  * NULL (nothing to undo, or undone) key + sum into points (times step, float32) or lattice. */
-typedef struct { int64_t *sum; const int64_t *key; double step; float *points; int64_t *lattice; } sums_t;
+typedef struct {
+    int64_t *sum; const int64_t *key; double step; float *points; int64_t *lattice;
+    const float *ref;  /* the points the frame is coded against (animz.reference), or NULL */
+} sums_t;
 
 static inline void put_sum(const sums_t *to, int64_t j, int64_t acc) {
     if (to->sum) to->sum[j] = acc;
-    else if (to->points) to->points[j] = (float)((double)(to->key[j] + acc) * to->step);
+    else if (to->points) to->points[j] = dequantize(to->key[j] + acc, to->ref, j, to->step);
     else to->lattice[j] = to->key[j] + acc;
 }
 
@@ -418,16 +449,17 @@ static int decode_frame(const uint8_t *planes, int64_t width, int64_t frames, in
                         int32_t axes, int32_t forest_order, const int64_t *order,
                         int32_t spatial, const int64_t *parent, const int64_t *nb_ptr,
                         const int64_t *nb_idx, int32_t temporal_order, const int64_t *key,
-                        int64_t target, double step, float *out_points, int64_t *out_lattice) {
+                        int64_t target, double step, float *out_points, int64_t *out_lattice,
+                        const float *ref_points) {
     int64_t n = vertices * 3, count = frames * n, s_f, s_v, s_a;
     if (spatial == SPATIAL_MEAN)  /* rounding is not linear: frame by frame, keep the last */
         return decode_frames(planes, width, frames, vertices, axes, forest_order, order, spatial, parent,
                              nb_ptr, nb_idx, temporal_order, key, target, step,
-                             out_points ? &out_points : NULL, out_lattice, 1);
+                             out_points ? &out_points : NULL, out_lattice, 1, ref_points ? &ref_points : NULL);
     /* no spatial prediction: the sums go straight out (no V x 3 buffer to fault in) */
     int64_t *sum = spatial == SPATIAL_NONE ? NULL : calloc((size_t)(n > 0 ? n : 1), sizeof(int64_t));
     if (spatial != SPATIAL_NONE && !sum) return ANIMZ_E_NOMEM;
-    sums_t to = {sum, key, step, out_points, out_lattice};
+    sums_t to = {sum, key, step, out_points, out_lattice, ref_points};
     layout_strides(axes, frames, vertices, &s_f, &s_v, &s_a);
     if (s_v == 1) {  /* frames are rows of consecutive vertices: sum row by row, vectorised */
         if (sum_rows(planes, width, count, vertices, s_f, s_a, forest_order, order, temporal_order, target, &to)) {
@@ -454,7 +486,7 @@ static int decode_frame(const uint8_t *planes, int64_t width, int64_t frames, in
     if (!sum)
         return 0;
     undo_spatial(sum, vertices, spatial, order, parent, nb_ptr, nb_idx);
-    sums_t out = {NULL, key, step, out_points, out_lattice};  /* undone: key + sum, as above */
+    sums_t out = {NULL, key, step, out_points, out_lattice, ref_points};  /* undone: key + sum, as above */
     for (int64_t j = 0; j < n; j++) put_sum(&out, j, sum[j]);
     free(sum);
     return 0;
@@ -466,7 +498,18 @@ int animz_decode_frame_points(const uint8_t *planes, int64_t width, int64_t fram
                               const int64_t *nb_idx, int32_t temporal_order, const int64_t *key,
                               int64_t target, double step, float *out_points) {
     return decode_frame(planes, width, frames, vertices, axes, forest_order, order, spatial, parent,
-                        nb_ptr, nb_idx, temporal_order, key, target, step, out_points, NULL);
+                        nb_ptr, nb_idx, temporal_order, key, target, step, out_points, NULL, NULL);
+}
+
+/* animz_decode_frame_points for a chunk coded against earlier frames (animz.reference):
+ * ref_points, the points frame `target` is coded against. */
+int animz_decode_frame_referenced(const uint8_t *planes, int64_t width, int64_t frames, int64_t vertices,
+                                  int32_t axes, int32_t forest_order, const int64_t *order,
+                                  int32_t spatial, const int64_t *parent, const int64_t *nb_ptr,
+                                  const int64_t *nb_idx, int32_t temporal_order, const int64_t *key,
+                                  int64_t target, double step, float *out_points, const float *ref_points) {
+    return decode_frame(planes, width, frames, vertices, axes, forest_order, order, spatial, parent,
+                        nb_ptr, nb_idx, temporal_order, key, target, step, out_points, NULL, ref_points);
 }
 
 int animz_decode_frame_lattice(const uint8_t *planes, int64_t width, int64_t frames, int64_t vertices,
@@ -475,7 +518,7 @@ int animz_decode_frame_lattice(const uint8_t *planes, int64_t width, int64_t fra
                                const int64_t *nb_idx, int32_t temporal_order, const int64_t *key,
                                int64_t target, int64_t *out_lattice) {
     return decode_frame(planes, width, frames, vertices, axes, forest_order, order, spatial, parent,
-                        nb_ptr, nb_idx, temporal_order, key, target, 0.0, NULL, out_lattice);
+                        nb_ptr, nb_idx, temporal_order, key, target, 0.0, NULL, out_lattice, NULL);
 }
 
 /* An affine-predicted chunk (stages/affine_predict.py), frames 0..upto: frame t from the decoded
@@ -1120,7 +1163,7 @@ int animz_forest_from_stream(const int64_t *values, int64_t levels, int64_t vert
 }
 
 /* Bumped whenever a kernel's signature or meaning changes; the loader refuses a stale build. */
-int animz_native_version(void) { return 20; }
+int animz_native_version(void) { return 21; }
 
 /* The hash of `bytes` bytes chained onto `h`: 8-byte words by multiply-xorshift, the bytes
  * after them by FNV-1a (rows, and a trajectory frame after frame). */

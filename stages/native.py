@@ -14,7 +14,7 @@ import numpy as np
 
 from stages.entropy import HUGE_PAGE_BYTES, few_faults_empty, width_for
 
-VERSION = 20
+VERSION = 21
 _LIB_PATH = os.path.join(os.path.dirname(os.path.abspath(__file__)), "_native.so")
 
 
@@ -67,6 +67,9 @@ def _load():
             [ptr, i64, i64, i32, i32, ptr, ptr, ptr, ptr, i32, i32, i64, ptr, ptr, ptr]
         getattr(lib, f"animz_inter_cost{suffix}").restype = ctypes.c_int
         getattr(lib, f"animz_inter_cost{suffix}").argtypes = [ptr, i64, i64, i32, i32, ptr, ptr, ptr, ptr, ptr, ptr]
+    for name in ("inter", "frame"):  # chunks coded against earlier frames (animz.reference)
+        getattr(lib, f"animz_decode_{name}_referenced").argtypes = decode + [ctypes.c_double, ptr, ptr]
+        getattr(lib, f"animz_decode_{name}_referenced").restype = ctypes.c_int
     lib.animz_max_abs.restype = ctypes.c_double
     lib.animz_max_abs.argtypes = [ptr, i64, ptr]
     lib.animz_max_abs_frames.restype = ctypes.c_double
@@ -124,18 +127,24 @@ def _ptr(a: np.ndarray) -> int:
 
 def decode_inter(planes: np.ndarray, frames: int, vertices: int, axes: str, forest_order: bool,
                  forest, spatial: str, temporal_order: int, key: np.ndarray, upto: int,
-                 step: float | None, separate: bool = False):
+                 step: float | None, separate: bool = False, reference=None):
     """Frames 0..upto of a delta/velocity chunk from the inter stream's byte planes
     (``planes``: (width, frames*vertices*3) uint8); ``upto`` = -j: frame j alone, (V, 3).
     ``step`` given: float32 points, (upto+1, V, 3), or with ``separate`` a list of (V, 3)
     arrays (fresh frame-sized allocations reuse freed memory; one big array would be new
-    pages each chunk); None: the int64 lattice."""
+    pages each chunk); None: the int64 lattice. ``reference`` (with ``step``): the float32
+    points each output frame is coded against (``animz.reference``), (upto+1 or 1, V, 3)."""
     planes = np.ascontiguousarray(planes, dtype=np.uint8)
     key = np.ascontiguousarray(key, dtype=np.int64)
     order, parent, nb_ptr, nb_idx = _forest_args(forest, spatial)
     args = (_ptr(planes), planes.shape[0], frames, vertices, _AXES[axes], int(forest_order), _ptr(order),
             _SPATIAL[spatial], _ptr(parent), _ptr(nb_ptr), _ptr(nb_idx), temporal_order, _ptr(key))
-    return _decode("inter", "frame", args, vertices, upto, step, separate)
+    if reference is not None:  # (k, V, 3) or k separate (V, 3) frames: row pointers, no stacked copy
+        reference = [np.ascontiguousarray(r, dtype=np.float32) for r in reference]
+        if step is None or len(reference) != (1 if upto < 0 else upto + 1) or \
+                any(r.shape != (vertices, 3) for r in reference):
+            raise ValueError(f"{len(reference)} referenced frames, not one for each frame up to {upto}")
+    return _decode("inter", "frame", args, vertices, upto, step, separate, reference)
 
 
 def decode_affine(planes: np.ndarray, frames: int, vertices: int, axes: str, forest_order: bool, forest,
@@ -157,9 +166,10 @@ def decode_affine(planes: np.ndarray, frames: int, vertices: int, axes: str, for
     return _decode("affine", "affine_frame", args, vertices, upto, step, separate)
 
 
-def _decode(frames_kernel: str, frame_kernel: str, args: tuple, vertices: int, upto: int, step, separate: bool):
+def _decode(frames_kernel: str, frame_kernel: str, args: tuple, vertices: int, upto: int, step, separate: bool,
+            reference=None):
     """Allocate the output ``decode_inter`` describes and run the export that fills it:
-    animz_decode_{frames_kernel or, for upto = -j, frame_kernel}_{points or lattice}."""
+    animz_decode_{frames_kernel or, for upto = -j, frame_kernel}_{points, referenced or lattice}."""
     single = upto < 0  # -target: that frame alone
     frames = -upto if single else upto
     name = frame_kernel if single else frames_kernel
@@ -169,12 +179,20 @@ def _decode(frames_kernel: str, frame_kernel: str, args: tuple, vertices: int, u
         rc = getattr(_lib, f"animz_decode_{name}_lattice")(*args, frames, _ptr(lattice))
     elif single:
         points = few_faults_empty((vertices, 3), np.float32)  # a frame alone: often a cold process's
-        rc = getattr(_lib, f"animz_decode_{name}_points")(*args, frames, float(step), _ptr(points))
+        if reference is None:
+            rc = getattr(_lib, f"animz_decode_{name}_points")(*args, frames, float(step), _ptr(points))
+        else:
+            rc = getattr(_lib, f"animz_decode_{name}_referenced")(*args, frames, float(step), _ptr(points),
+                                                                  _ptr(reference[0]))
     else:
         points = [np.empty((vertices, 3), np.float32) for _ in range(frames + 1)] if separate \
             else np.empty((frames + 1, vertices, 3), np.float32)
         rows = (ctypes.c_void_p * (frames + 1))(*[p.ctypes.data for p in points])
-        rc = getattr(_lib, f"animz_decode_{name}_points")(*args, frames, float(step), rows)
+        if reference is None:
+            rc = getattr(_lib, f"animz_decode_{name}_points")(*args, frames, float(step), rows)
+        else:
+            refs = (ctypes.c_void_p * (frames + 1))(*[r.ctypes.data for r in reference])
+            rc = getattr(_lib, f"animz_decode_{name}_referenced")(*args, frames, float(step), rows, refs)
     if rc != 0:
         raise MemoryError("animz native decode: out of memory")
     return points if points is not None else lattice

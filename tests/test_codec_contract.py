@@ -29,6 +29,7 @@ from stages.octahedral import OctahedralQuantizer, angle_between
 from stages.quantize import Float32BitsQuantizer, UniformQuantizer
 from stages.quaternion import QuaternionQuantizer, rotation_angle
 from stages.raw import RawBytes
+from stages.reference import ReferenceCodec
 from stages.segment import MotionSphereSegmenter
 from stages.spatial import SpatialPredictor
 from stages.temporal import TemporalPredictor
@@ -226,7 +227,39 @@ def _weld(codec, rng):
             codec.decode(lat[:, :codec.vertices], ChainContext(arrays={"welds": bad}), lat.shape)
 
 
+def _reference(codec, rng):
+    quantizer = codec_from_config(codec.lattice)
+    lat = _lattice(rng, frames=len(codec.frames), vertices=30)
+    earlier = {f: quantizer.decode(_lattice(rng, frames=1, vertices=30))[0] for f in set(codec.frames)}
+    asked = []
+
+    def frames(indices):
+        asked.append(list(indices))
+        return np.stack([earlier[f] for f in indices])
+    ctx = ChainContext(reference=frames)
+    under = quantizer.encode(np.stack([earlier[f] for f in codec.frames]))
+    assert np.array_equal(codec.encode(lat, ctx), lat - under)  # the residual to each frame's reference
+    assert np.array_equal(_round_trip(codec, lat, ctx), lat)
+    residuals = lat - under
+    asked.clear()
+    assert np.array_equal(codec.decode(residuals[2], ctx.with_limit(3), lat.shape), lat[2])  # frame 2 alone
+    assert asked == [[codec.frames[2]]]  # reads the one frame it is coded against
+    assert np.array_equal(codec.decode(residuals[:2], ctx.with_limit(2), lat.shape), lat[:2])
+    with pytest.raises(FormatError):  # the frames it is coded against are part of its decoding
+        codec.decode(residuals, ChainContext(), lat.shape)
+    with pytest.raises(FormatError):
+        codec.decode(residuals, ChainContext(reference=lambda idx: np.stack([earlier[f] for f in idx])[:, :29]),
+                     lat.shape)
+
+
 CONTRACTS = {
+    "animz.reference": ([ReferenceCodec((0, 1, 1, 2, 0), UniformQuantizer(0.25).get_config()),
+                         ReferenceCodec((3, 4, 5, 6, 7), Float32BitsQuantizer().get_config())],
+                        [{"frames": [], "lattice": {"id": "animz.quantize.float32-bits"}},
+                         {"frames": [-1], "lattice": {"id": "animz.quantize.float32-bits"}},
+                         {"frames": [True], "lattice": {"id": "animz.quantize.float32-bits"}},
+                         {"frames": [0], "lattice": {"id": "animz.quantize.uniform", "step": 0}},
+                         {"frames": [0], "lattice": "uniform"}, {"frames": [0]}], _reference),
     "animz.quantize.uniform": ([UniformQuantizer(0.25), UniformQuantizer(1e-3)],
                                [{"step": 0}, {"step": -1.0}, {"step": "x"}, {}], _uniform),
     "animz.quantize.float32-bits": ([Float32BitsQuantizer()], [{"step": 1.0}], _float_bits),

@@ -70,6 +70,20 @@ def test_golden_corpus_covers_welded_chunks():
     assert ["vector", "animz.weld"] in welded_attributes and ["unit_vector", "animz.weld"] in welded_attributes
 
 
+def test_golden_corpus_covers_chunks_coded_against_earlier_frames():
+    """Format 1.5's animz.reference: an exact and a near loop, lossless, fast, and forced chains
+    through each kernel path (delta and velocity, none, parent and mean, bit planes, affine)."""
+    cases = {n: case for v, n, case in CASES if v >= "v1.5" and any(c.get("reference") for c in case["chains"])}
+    assert {"reference-loop", "reference-near", "reference-lossless", "reference-fast", "reference-delta-none",
+            "reference-velocity-mean", "reference-bitplanes-parent", "reference-affine"} <= set(cases)
+    chains = [c for case in cases.values() for c in case["chains"] if c.get("reference")]
+    assert {"none", "parent", "mean"} <= {c["spatial"]["mode"] for c in chains}
+    assert {"animz.predict.affine", "animz.predict.temporal"} <= {c["temporal"]["id"] for c in chains}
+    assert {1, 2} <= {c["temporal"].get("order") for c in chains if c["temporal"]["id"] == "animz.predict.temporal"}
+    assert "animz.entropy.zstd-bitplanes" in {c["entropy"]["id"] for c in chains}
+    assert "animz.quantize.float32-bits" in {c["reference"]["lattice"]["id"] for c in chains}
+
+
 def test_golden_corpus_covers_every_attribute_kind_and_quantiser():
     chains = {tuple(c) for version, _, case in CASES if version == "v1.1" for c in case["attribute_chains"]}
     assert {"animz.quantize.octahedral", "animz.quantize.quaternion", "animz.quantize.components",

@@ -1,0 +1,178 @@
+"""Chunks coded against earlier frames (``animz.reference``, format 1.5): a looping cycle longer
+than a keyframe interval, which the single-stream baseline matches against its first loop and a
+chunk alone cannot see.
+
+Generated here (no licence-limited data): a walk cycle of P frames baked for many loops, exact
+(as a looping crowd cycle is baked) or within a quarter of the bound of it (re-simulated).
+"""
+import os
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings, strategies as st
+
+import pipeline
+from motion import grid_mesh
+from pipeline import peers
+from pipeline.chunk import referenced_frames, references_others
+from pipeline.container import KIND_CHUNK, ContainerFile, ContainerWriter
+from pipeline.encoder import EncodeOptions, encode_file
+from pipeline.importers.usdwrite import write_animated_meshes
+from pipeline.topology import chunk_entry
+from stages.errors import CorruptChunkError
+from test_floor import allowed
+
+
+def looping(vertices: int, period: int, frames: int, tolerance_rel: float, jitter: float = 0.0, seed: int = 0):
+    """(frames, counts, indices): one gait cycle of ``period`` frames, repeated; ``jitter``:
+    uniform noise of that many tolerances on every loop after the first."""
+    base, counts, idx = grid_mesh(vertices)
+    rng = np.random.default_rng(seed)
+    diag = float(np.linalg.norm(np.ptp(base, axis=0)))
+    phase = rng.uniform(0, 2 * np.pi, len(base)) * 0.3 + 6 * base[:, 0]
+    cycle = []
+    for t in range(period):
+        a = 2 * np.pi * t / period
+        p = base.copy()
+        p[:, 1] += 0.05 * diag * np.sin(a + phase)
+        p[:, 2] += 0.03 * diag * np.cos(a + phase)
+        cycle.append(p)
+    out = np.stack([cycle[t % period] for t in range(frames)])
+    if jitter:
+        noise = rng.uniform(-1, 1, out.shape) * jitter * tolerance_rel * diag / np.sqrt(3)
+        out[period:] += noise[period:]
+    return out.astype(np.float32), counts, idx
+
+
+def encode(tmp, track, tolerance_rel=None, **options):
+    usd, out = os.path.join(tmp, "loop.usdc"), os.path.join(tmp, f"loop{len(os.listdir(tmp))}.animz")
+    frames, counts, idx = track
+    write_animated_meshes(usd, [{"path": "/Loop/Mesh", "face_counts": counts, "face_indices": idx,
+                                 "frames": ((float(t), p) for t, p in enumerate(frames))}], fps=24)
+    bound = {"lossless": True} if tolerance_rel is None else {"relative_tolerance": tolerance_rel}
+    summary = encode_file(usd, out, EncodeOptions(**bound, **options))
+    return out, summary.tracks[0].tolerance
+
+
+def chunk_metas(path):
+    with ContainerFile(path) as f:
+        return [r.meta for r in f.records if r.kind == KIND_CHUNK]
+
+
+def decoded(path):
+    with pipeline.open(path) as r:
+        return np.stack([p for _, p in r.frames()])
+
+
+@pytest.mark.parametrize("tolerance_rel", [1e-2, 1e-3, 1e-4, None])
+def test_a_loop_longer_than_an_interval_codes_its_repeats_against_the_first(tmp_path, tolerance_rel):
+    track = looping(600, 24, 150, tolerance_rel or 1e-3)
+    out, tolerance = encode(str(tmp_path), track, tolerance_rel, max_interval=32)
+    metas = chunk_metas(out)
+    assert not references_others(metas[0]) and sum(map(references_others, metas)) >= 3
+    back = decoded(out)
+    if tolerance is None:
+        assert back.tobytes() == track[0].tobytes()
+    else:
+        assert np.linalg.norm(back.astype(np.float64) - track[0], axis=2).max() <= tolerance
+    alone, _ = encode(str(tmp_path), track, tolerance_rel, max_interval=32, references=False)
+    assert not any(map(references_others, chunk_metas(alone)))
+    assert os.path.getsize(out) < 0.6 * os.path.getsize(alone), (os.path.getsize(out), os.path.getsize(alone))
+    with pipeline.open(out) as r:  # a frame alone (first visits, then a chunk kept) is the frame in sequence
+        times = r.times()
+        for t in list(times[::7]) + list(times[3::11]):
+            assert r.frame(t).tobytes() == back[int(t)].tobytes()
+
+
+def test_a_near_loop_takes_the_earlier_points_within_the_bound(tmp_path):
+    """Re-simulated loops differ from the first by a quarter of the bound: each point coded is
+    the earlier loop's where that is within the bound of it, so the residuals are zeros."""
+    track = looping(600, 24, 150, 1e-3, jitter=0.25, seed=3)
+    out, tolerance = encode(str(tmp_path), track, 1e-3, max_interval=32)
+    assert sum(map(references_others, chunk_metas(out))) >= 3
+    assert np.linalg.norm(decoded(out).astype(np.float64) - track[0], axis=2).max() <= tolerance
+    alone, _ = encode(str(tmp_path), track, 1e-3, max_interval=32, references=False)
+    assert os.path.getsize(out) < 0.6 * os.path.getsize(alone)
+
+
+def test_motion_that_does_not_repeat_is_coded_as_before(tmp_path):
+    """No chunk is offered a base when its first frame repeats none: the same bytes as without."""
+    base, counts, idx = grid_mesh(600)
+    rng = np.random.default_rng(1)
+    frames = (base + np.cumsum(rng.normal(0, 2e-3, (100,) + base.shape), axis=0)).astype(np.float32)
+    out, _ = encode(str(tmp_path), (frames, counts, idx), 1e-3, max_interval=32)
+    alone, _ = encode(str(tmp_path), (frames, counts, idx), 1e-3, max_interval=32, references=False)
+    assert open(out, "rb").read() == open(alone, "rb").read()
+
+
+@pytest.mark.parametrize("effort", ["default", "best", "fast"])
+@settings(max_examples=6, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow])
+@given(period=st.sampled_from([5, 17, 24, 40]), loops=st.integers(2, 5), vertices=st.sampled_from([40, 600, 2500]),
+       tolerance_rel=st.sampled_from([1e-2, 1e-3, 1e-4]), jitter=st.sampled_from([0.0, 0.2]))
+def test_looping_motion_is_never_larger_than_the_single_stream_baseline(tmp_path_factory, period, loops, vertices,
+                                                                        tolerance_rel, jitter, effort):
+    """The baseline codes the whole shot as one stream, whose matches reach back to the first
+    loop; animz starts a keyframe every interval for random access and codes the later loops
+    against the first: at most 1% + the floor's allowance per chunk above the baseline."""
+    track = looping(vertices, period, period * loops + 3, tolerance_rel, jitter)
+    tmp = str(tmp_path_factory.mktemp("loop"))
+    out, tolerance = encode(tmp, track, tolerance_rel, effort=effort)
+    baseline = peers.delta_zstd(track[0].astype(np.float64), tolerance)[0]
+    with ContainerFile(out) as f:
+        structure = f.records[0].offset + sum(r.end - r.offset for r in f.records if r.kind != KIND_CHUNK)
+        chunks = sum(r.kind == KIND_CHUNK for r in f.records)
+    assert os.path.getsize(out) <= allowed(baseline, structure, chunks), (os.path.getsize(out), baseline, structure)
+
+
+def test_workers_write_the_same_bytes(tmp_path):
+    track = looping(2500, 24, 150, 1e-3)
+    one, _ = encode(str(tmp_path), track, 1e-3, max_interval=32)
+    usd = os.path.join(str(tmp_path), "loop.usdc")
+    two = os.path.join(str(tmp_path), "two.animz")
+    encode_file(usd, two, EncodeOptions(relative_tolerance=1e-3, max_interval=32), workers=2)
+    assert open(one, "rb").read() == open(two, "rb").read()
+
+
+def _rewritten(src, dst, edit):
+    """``src`` with each chunk's metadata passed through ``edit`` (the records rewritten, so
+    their checksums hold)."""
+    with ContainerFile(src) as f, open(dst, "wb") as fh:
+        w = ContainerWriter(fh, f.header)
+        for r in f.records:
+            if r.kind in (KIND_CHUNK,):
+                meta = edit(dict(r.meta))
+                w.append(r.kind, meta, f.body(r), chunk_entry(meta["track"], meta["first"], meta["times"]))
+            elif r.kind != 4:  # the index is written by finish
+                w.append(r.kind, r.meta, f.body(r), None)
+        w.finish()
+    return dst
+
+
+def _reframed(meta, frames):
+    streams = []
+    for s in meta["streams"]:
+        codecs = [dict(c, frames=frames(c["frames"])) if c.get("id") in ("reference", "animz.reference") else c
+                  for c in s["codecs"]]
+        streams.append({**s, "codecs": codecs})
+    return {**meta, "streams": streams}
+
+
+def test_a_reference_the_reader_cannot_follow_is_a_corrupt_chunk(tmp_path):
+    track = looping(600, 24, 150, 1e-3)
+    out, _ = encode(str(tmp_path), track, 1e-3, max_interval=32)
+    metas = chunk_metas(out)
+    later = [m for m in metas if references_others(m)][-1]
+    own = later["first"]
+    cases = {
+        "ahead": lambda m: _reframed(m, lambda fs: [own] * len(fs)) if m["first"] == own else m,
+        "chained": lambda m: _reframed(m, lambda fs: [own - 1] * len(fs)) if m["first"] == own else m,
+    }
+    for name, edit in cases.items():
+        bad = _rewritten(out, str(tmp_path / f"{name}.animz"), edit)
+        with pipeline.open(bad) as r:
+            assert r.frame(r.times()[0]).shape == (track[0].shape[1], 3)  # the other chunks read
+            with pytest.raises(CorruptChunkError, match="coded against frame"):
+                r.frame(float(own + 1))
+            with pytest.raises(CorruptChunkError):
+                list(r.frames())
+    assert all(f < own for f in referenced_frames(later))
