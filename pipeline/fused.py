@@ -33,12 +33,13 @@ def _decode_key(codecs, data, ctx, shape, select):
     return native.decode_key(planes, shape[1], layout.axes, layout.vertices == "forest", forest)[None]
 
 
-def _decode_inter(codecs, data, ctx, shape, select, uniform: bool, predictor):
+def _decode_inter(codecs, data, ctx, shape, select, uniform: bool, predictor, planes=None):
     """quantizer, predictor, spatial, layout, zstd-(bit)planes -> float32 frames, all or selected:
     one pass over the byte planes; a frame alone by summing the residuals before it (or, for
     a predictor whose frames depend on the previous one, by rebuilding those). With a
     ``uniform`` quantizer the kernel dequantises too; otherwise it gives the lattice.
-    ``predictor`` runs the kernel of the temporal codec (the chain's second)."""
+    ``predictor`` runs the kernel of the temporal codec (the chain's second); ``planes``: the
+    byte planes, when decoded already."""
     quantizer, temporal, spatial, layout, entropy = codecs
     count, vertices = shape[0], shape[1]
     key = ctx.stream("key")
@@ -49,7 +50,7 @@ def _decode_inter(codecs, data, ctx, shape, select, uniform: bool, predictor):
     if last == 0:  # the keyframe: its stream alone
         frames = quantizer.decode(key)
     else:
-        planes = entropy.decode_planes(data, (count - 1) * vertices * 3)
+        planes = entropy.decode_planes(data, (count - 1) * vertices * 3) if planes is None else planes
         common = (planes, count - 1, vertices, layout.axes, layout.vertices == "forest", ctx.forest, spatial.mode)
         frames = predictor(temporal, common, key[0], ctx, shape, last, -last if select.single else last, step,
                            select.separate and step is not None)
@@ -107,8 +108,12 @@ def _decode_referenced_points(codecs, data, ctx, shape, select):
         frames = quantizer.decode(reference.decode(ctx.stream("key"), ctx.with_limit(1), shape))
         return frames[0] if select.single else (list(frames) if select.separate else frames)
     points = reference.points(ctx, [last] if select.single else range(last + 1))
+    planes = rest[-1].decode_planes(data, (shape[0] - 1) * shape[1] * 3)
+    if not ctx.stream("key").any() and not planes.any():  # an exact repeat: nothing to sum
+        frames = native.requantize(points, quantizer.step, separate=select.separate)
+        return frames[0] if select.single else frames
     return _decode_inter((quantizer, *rest), data, ctx, shape, select, uniform=True,
-                         predictor=functools.partial(_temporal, reference=points))
+                         predictor=functools.partial(_temporal, reference=points), planes=planes)
 
 
 FUSED.update({(REFERENCE, temporal, SPATIAL, TRANSPOSE, entropy):

@@ -91,7 +91,13 @@ static void planes_to_residuals(const uint8_t *planes, int64_t width, int64_t fr
  * earlier one (animz.reference, `ref` that frame's points, else NULL), plus that point's
  * lattice value as animz_quantize computes it. */
 static inline float dequantize(int64_t q, const float *ref, int64_t j, double step) {
-    if (ref) q += (int64_t)rint((double)ref[j] / step);
+    if (ref) {
+        /* rint(x / step) by a multiply where x * (1 / step) is within a quarter of an integer:
+         * the quotient (within 3 ulps of it, |x / step| < 2^40) rounds to the same one. Points
+         * decoded on the lattice lie on it: the divide is the rare case. */
+        double x = (double)ref[j], t = x * (1.0 / step), n = rint(t);
+        q += fabs(t - n) < 0.25 ? (int64_t)n : (int64_t)rint(x / step);
+    }
     return (float)((double)q * step);
 }
 
@@ -110,12 +116,19 @@ static void decode_independent(const uint8_t *planes, int64_t width, int64_t fra
             for (int64_t p = p0; p < p1; p++) {
                 int64_t v = forest_order ? order[p] : p, base = a * s_a + p * s_v, j = v * 3 + a;
                 int64_t pos = key[j], vel = 0;
-                if (out_rows) {
-                    out_rows[0][j] = dequantize(pos, ref_rows ? ref_rows[0] : NULL, j, step);
+                if (out_rows && !ref_rows) {  /* the loops apart: no test in the plain one */
+                    out_rows[0][j] = (float)((double)pos * step);
                     for (int64_t f = 0; f < upto; f++) {
                         int64_t r = unzigzag(read_code(planes, width, count, base + f * s_f));
                         if (temporal_order == 2) { vel += r; pos += vel; } else pos += r;
-                        out_rows[f + 1][j] = dequantize(pos, ref_rows ? ref_rows[f + 1] : NULL, j, step);
+                        out_rows[f + 1][j] = (float)((double)pos * step);
+                    }
+                } else if (out_rows) {
+                    out_rows[0][j] = dequantize(pos, ref_rows[0], j, step);
+                    for (int64_t f = 0; f < upto; f++) {
+                        int64_t r = unzigzag(read_code(planes, width, count, base + f * s_f));
+                        if (temporal_order == 2) { vel += r; pos += vel; } else pos += r;
+                        out_rows[f + 1][j] = dequantize(pos, ref_rows[f + 1], j, step);
                     }
                 } else {
                     int64_t *o = out_lattice + j;
@@ -332,9 +345,15 @@ static int decode_frames(const uint8_t *planes, int64_t width, int64_t frames, i
                         p0 += xv[3 * g]; p1 += xv[3 * g + 1]; p2 += xv[3 * g + 2];
                     }
                     float *row = rows[g] + 3 * v;
-                    row[0] = dequantize(p0, refs[g], 3 * v, step);
-                    row[1] = dequantize(p1, refs[g], 3 * v + 1, step);
-                    row[2] = dequantize(p2, refs[g], 3 * v + 2, step);
+                    if (!ref_rows) {  /* the plain case first: no per-value test */
+                        row[0] = (float)((double)p0 * step);
+                        row[1] = (float)((double)p1 * step);
+                        row[2] = (float)((double)p2 * step);
+                    } else {
+                        row[0] = dequantize(p0, refs[g], 3 * v, step);
+                        row[1] = dequantize(p1, refs[g], 3 * v + 1, step);
+                        row[2] = dequantize(p2, refs[g], 3 * v + 2, step);
+                    }
                 }
                 pv[0] = p0; pv[1] = p1; pv[2] = p2; vv[0] = w0; vv[1] = w1; vv[2] = w2;
             }
@@ -654,6 +673,17 @@ static inline int64_t bit_length_wide(uint64_t c) { return 64 - __builtin_clzll(
 /* Lattice coordinates: rint(points / step) in float64, as UniformQuantizer.encode. */
 void animz_quantize(const float *points, int64_t n, double step, int64_t *out) {
     for (int64_t j = 0; j < n; j++) out[j] = (int64_t)rint((double)points[j] / step);
+}
+
+/* Frames coded against earlier ones with nothing left to code (animz.reference, all residuals
+ * zero): each referenced point on the lattice and back, float32(rint(x / step) * step), the
+ * value animz_decode_inter_referenced gives them. One frame a row, each pointer of count. */
+void animz_requantize(const float *const *rows, int64_t count, int64_t n, double step, float *const *out_rows) {
+    for (int64_t f = 0; f < count; f++) {
+        const float *x = rows[f];
+        float *out = out_rows[f];
+        for (int64_t j = 0; j < n; j++) out[j] = (float)(rint((double)x[j] / step) * step);
+    }
 }
 
 /* As animz_quantize into int32 (half the memory): the caller has checked every value fits. */

@@ -67,6 +67,8 @@ def _load():
             [ptr, i64, i64, i32, i32, ptr, ptr, ptr, ptr, i32, i32, i64, ptr, ptr, ptr]
         getattr(lib, f"animz_inter_cost{suffix}").restype = ctypes.c_int
         getattr(lib, f"animz_inter_cost{suffix}").argtypes = [ptr, i64, i64, i32, i32, ptr, ptr, ptr, ptr, ptr, ptr]
+    lib.animz_requantize.restype = None
+    lib.animz_requantize.argtypes = [ptr, i64, i64, ctypes.c_double, ptr]
     for name in ("inter", "frame"):  # chunks coded against earlier frames (animz.reference)
         getattr(lib, f"animz_decode_{name}_referenced").argtypes = decode + [ctypes.c_double, ptr, ptr]
         getattr(lib, f"animz_decode_{name}_referenced").restype = ctypes.c_int
@@ -196,6 +198,21 @@ def _decode(frames_kernel: str, frame_kernel: str, args: tuple, vertices: int, u
     if rc != 0:
         raise MemoryError("animz native decode: out of memory")
     return points if points is not None else lattice
+
+
+def requantize(frames, step: float, separate: bool = False):
+    """float32 ``frames`` ((k, V, 3) or k (V, 3) arrays) on the lattice of ``step`` and back:
+    a chunk coded against them whose residuals are all zero. A (k, V, 3) array, or with
+    ``separate`` k (V, 3) arrays."""
+    frames = [np.ascontiguousarray(f, dtype=np.float32) for f in frames]
+    if any(f.shape != frames[0].shape for f in frames):
+        raise ValueError("frames of more than one shape")
+    out = [np.empty(frames[0].shape, np.float32) for _ in frames] if separate else \
+        few_faults_empty((len(frames), *frames[0].shape), np.float32)
+    rows = (ctypes.c_void_p * len(frames))(*[f.ctypes.data for f in frames])
+    outs = (ctypes.c_void_p * len(frames))(*[o.ctypes.data for o in out])
+    _lib.animz_requantize(rows, len(frames), frames[0].size, float(step), outs)
+    return out
 
 
 def quantize(points: np.ndarray, step: float, dtype=np.int64) -> np.ndarray:

@@ -176,3 +176,27 @@ def test_a_reference_the_reader_cannot_follow_is_a_corrupt_chunk(tmp_path):
             with pytest.raises(CorruptChunkError):
                 list(r.frames())
     assert all(f < own for f in referenced_frames(later))
+
+
+@pytest.mark.parametrize("jitter", [0.0, 0.25])
+def test_the_kernels_decode_what_the_numpy_codecs_do(tmp_path, jitter):
+    """An exact repeat (every residual zero: its referenced points requantised) and a near one
+    (the kernel adds each referenced point's lattice value), all frames and each frame alone."""
+    from stages import native
+    if not native.available():
+        pytest.skip("native kernels not built")
+    out, _ = encode(str(tmp_path), looping(600, 24, 150, 1e-3, jitter=jitter, seed=2), 1e-3, max_interval=32)
+    fast = decoded(out)
+    with pipeline.open(out) as r:
+        times = r.times()[::5]
+    alone = []
+    for t in times:  # a new reader each: every one a frame alone (a first visit)
+        with pipeline.open(out) as r:
+            alone.append(r.frame(t).tobytes())
+    saved, native._lib = native._lib, None
+    try:
+        slow = decoded(out)
+    finally:
+        native._lib = saved
+    assert fast.tobytes() == slow.tobytes()
+    assert alone == [slow[int(t)].tobytes() for t in times]
