@@ -17,7 +17,7 @@ from stages.errors import AnimzError, ConfigError
 from stages.read import USD_SUFFIXES
 
 OPTION_KEYS = ("tolerance", "relative_tolerance", "lossless", "mode", "max_interval", "zstd_level", "predictors",
-               "effort", "bounds", "keep_layers")
+               "effort", "bounds", "keep_layers", "references")
 
 
 def load_config(path: str | None) -> dict:

@@ -127,6 +127,11 @@ def _output_path(path: str, suffixes: tuple) -> str:
               help="Store every layer of the stage (sublayers, references, payloads, value clips) as "
                    "its own record, its time-sampled arrays compressed in the layer's own time; decode "
                    "writes the layer tree back. Default: one flattened, self-contained layer.")
+@click.option("--references/--no-references", default=True, show_default=True,
+              help="Let a chunk be coded against an earlier chunk's frames where it repeats them (a "
+                   "looping cycle longer than --max-interval: its later loops cost next to nothing; "
+                   "a frame then decodes with at most one other chunk). --no-references: every "
+                   "chunk decodes alone, as format 1.4 wrote them.")
 @click.option("--workers", default=1, show_default=True, type=click.IntRange(1, 256),
               help="Threads coding chunks in parallel; the output is byte-identical for any number.")
 @click.option("--scheduler", metavar="ADDRESS",
@@ -134,7 +139,7 @@ def _output_path(path: str, suffixes: tuple) -> str:
 @click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON.")
 @click.option("-q", "--quiet", is_flag=True, help="No progress bar.")
 def encode(input_path, output, tolerance, relative_tolerance, lossless, max_interval, effort, zstd_level, predictors,
-           mode, bounds, keep_layers, workers, scheduler, as_json, quiet):
+           mode, bounds, keep_layers, references, workers, scheduler, as_json, quiet):
     """Compress the animated meshes of a USD stage (.usd, .usda, .usdc, .usdz).
 
     Every vertex of every frame decodes within the tolerance of the original float32 point
@@ -148,7 +153,7 @@ def encode(input_path, output, tolerance, relative_tolerance, lossless, max_inte
     _output_path(output, (".animz",))
     options = EncodeOptions(tolerance=tolerance, relative_tolerance=relative_tolerance,
                             lossless=lossless, max_interval=max_interval, zstd_level=zstd_level,
-                            effort=effort, mode=mode, bounds=bounds, keep_layers=keep_layers,
+                            effort=effort, mode=mode, bounds=bounds, keep_layers=keep_layers, references=references,
                             **({"predictors": tuple(predictors)} if predictors else {}))
     if keep_layers:  # a layer that cannot be resolved fails here, before USD warns while composing
         from pipeline.layerset import source_layers

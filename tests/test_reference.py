@@ -200,3 +200,25 @@ def test_the_kernels_decode_what_the_numpy_codecs_do(tmp_path, jitter):
         native._lib = saved
     assert fast.tobytes() == slow.tobytes()
     assert alone == [slow[int(t)].tobytes() for t in times]
+
+
+def test_no_references_from_the_command_line_and_the_run_config(tmp_path):
+    """``--no-references`` (run config ``"references": false``): every chunk decodes alone."""
+    import json
+    from click.testing import CliRunner
+    from pipeline.batch import load_config, run_batch
+    from pipeline.cli import main
+    encode(str(tmp_path), looping(600, 24, 150, 1e-3), 1e-3, max_interval=32)
+    usd = str(tmp_path / "loop.usdc")
+    for flag, referencing in (("--references", True), ("--no-references", False)):
+        out = str(tmp_path / f"cli{flag}.animz")
+        result = CliRunner().invoke(main, ["encode", usd, "-o", out, "-q", "--max-interval", "32", flag])
+        assert result.exit_code == 0, result.output
+        assert any(map(references_others, chunk_metas(out))) == referencing
+    src, dst = tmp_path / "src", tmp_path / "dst"
+    src.mkdir()
+    os.link(usd, src / "loop.usdc")
+    config = tmp_path / "run.json"
+    config.write_text(json.dumps({"max_interval": 32, "references": False}))
+    run_batch(str(src), str(dst), load_config(str(config)))
+    assert not any(map(references_others, chunk_metas(str(dst / "loop.animz"))))
