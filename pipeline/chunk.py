@@ -76,15 +76,9 @@ def _quantizer_and_top(points, tolerance: float | None) -> tuple:
 INT32_REACH = float(2**31 - 2)  # |top / step| below this: every rint(point / step) fits int32
 
 
-# The fast effort ranks its predictors by trial too below this many lattice values, where a
-# trial costs little: bit costs miss the repeats zstd finds (a 13-frame loop of 600 vertices
-# at 1e-3: parent prediction on bit planes 8,738 bytes, none on byte planes 4,784, the
-# baseline 8,394); no chunk of the classic meshes is that small.
-SMALL_TRIAL_VALUES = 1 << 17
-
-
-def _by_trial(effort: str, values: int) -> bool:
-    return effort == "default" or values < SMALL_TRIAL_VALUES
+# Below this many lattice values the probed efforts also store the simple baseline's own plan
+# (``encode_chunk``): a few milliseconds a chunk; no chunk of the classic meshes is that small.
+FLOOR_PLAN_VALUES = 1 << 17
 
 
 def _values(points) -> int:
@@ -643,26 +637,27 @@ def encode_chunk(points, forest: SpanningForest, tolerance: float | None,
         chosen = _chosen_points(points, lattice, quantizer, tolerance, forest, groups, predictors, quick=probed)
     del points
     floor = None
-    if probed and referenced is None and count > 1 and vertices and lattice.size < SMALL_TRIAL_VALUES \
+    if probed and referenced is None and count > 1 and vertices and lattice.size < FLOOR_PLAN_VALUES \
             and "delta" in predictors:
         # the simple baseline's own plan (delta, no spatial prediction, nearest points) beside
         # the probe's, the smaller kept: on a small chunk the repeats zstd finds decide, which
-        # the probe's frames cannot show (a 13-frame loop of 2,500 vertices at 1e-2: parent
-        # prediction on bit planes 15,824 bytes, the baseline 15,521)
+        # the probe's frames and bit costs cannot show (13-frame loops, 1e-2: of 2,500
+        # vertices, parent prediction on bit planes 15,824 bytes, the baseline 15,521; of 600
+        # at 1e-3 under fast, 8,738 against 8,394, none on byte planes 4,784)
         floor = _fast_plan(lattice, forest, predictors, entropy, only=(1, "none"))
     nearest = None
     if probed and chosen:
         # the chosen points, coded by the predictors they were chosen for, beside the fast plan
         # over the nearest points (exact repeats that the probe's frames did not show: the
         # sample's rigid parts at 1e-2 were 1.3x larger over chosen points), the smaller kept
-        nearest = _fast_plan(lattice, forest, predictors, entropy, by_trial=_by_trial(effort, lattice.size))
+        nearest = _fast_plan(lattice, forest, predictors, entropy, by_trial=effort == "default")
         rdo.move(lattice, chosen[0].codes)
         plan = _fast_plan(lattice, forest, predictors, entropy, only=(chosen[0].temporal.order, chosen[0].spatial.mode))
         plan.error, chosen = chosen[0].error, []
     elif lattice.shape[0] > 1 and vertices and referenced is not None and "delta" in predictors and not lattice.any():
         plan = _fast_plan(lattice, forest, predictors, entropy, only=(1, "none"))  # an exact repeat: all zeros
     elif lattice.shape[0] > 1 and vertices:
-        plan = _fast_plan(lattice, forest, predictors, entropy, by_trial=_by_trial(effort, lattice.size)) if probed \
+        plan = _fast_plan(lattice, forest, predictors, entropy, by_trial=effort == "default") if probed \
             else _best_plan(lattice, forest, predictors)
     else:
         plan = Plan(TemporalPredictor(1), SpatialPredictor("none"), ResidualLayout(), None, {}, {})

@@ -47,7 +47,7 @@ def within(a: np.ndarray, b: np.ndarray, tolerance: float | None) -> np.ndarray:
 def offered(base_signature: np.ndarray, first: np.ndarray, tolerance: float | None) -> bool:
     """Whether a chunk beginning with frame ``first`` is offered the base of ``base_signature``."""
     pick = sample(first.shape[0], SAMPLE_VERTICES)
-    if base_signature.shape[1] != pick.size:
+    if base_signature.shape[1] != pick.size or not pick.size:  # another vertex count, or none
         return False
     return bool(within(base_signature, np.asarray(first)[pick][None], tolerance).max() >= OFFER_SHARE)
 

@@ -143,3 +143,21 @@ def test_long_sequence_against_the_windowed_baseline(tmp_path):
     tolerance = encode_tracks.tolerances[0]
     windowed = sum(peers.delta_zstd(frames[s:s + 32], tolerance)[0] for s in range(0, 100, 32))
     assert chunks == 4 and size <= SLACK * windowed + structure + FILE_ALLOWANCE + TRACK_ALLOWANCE * chunks
+
+
+@pytest.mark.parametrize("effort", ["default", "fast"])
+def test_a_small_chunk_keeps_the_baseline_plan_where_it_is_smaller(effort, monkeypatch):
+    """A 13-frame loop of 2,500 vertices at 1e-2: the probe's plan (parent prediction on bit
+    planes) misses the repeats the baseline's stream matches; its own plan is tried beside it."""
+    from pipeline import chunk as chunk_module
+    from stages.intra import forest_from_faces
+    from test_reference import looping
+    frames, counts, idx = looping(2500, 5, 13, 1e-2)
+    tolerance = 1e-2 * float(np.linalg.norm(np.ptp(frames[0].astype(np.float64), axis=0)))
+    forest = forest_from_faces(counts, idx, frames.shape[1])
+    baseline = peers.delta_zstd(frames.astype(np.float64), tolerance)[0]
+    sizes = {}
+    for tried in (True, False):
+        monkeypatch.setattr(chunk_module, "FLOOR_PLAN_VALUES", (1 << 17) if tried else 0)
+        sizes[tried] = len(chunk_module.encode_chunk(list(frames), forest, tolerance, 1, effort=effort).body)
+    assert sizes[False] > baseline > sizes[True] * 1.5, (sizes, baseline)

@@ -201,7 +201,7 @@ def test_small_chunks_are_stored_at_level_19_whatever_the_effort():
         coded = encode_chunk(points, forest, 0.01, 1, effort=effort)
         levels = {c.get("level") for s in coded.meta["streams"] for c in s["codecs"] if "zstd" in c["id"]}
         assert levels == {19}
-    # beyond SMALL_TRIAL_VALUES (below it the baseline's plan is tried at level 15 too)
+    # beyond FLOOR_PLAN_VALUES (below it the baseline's plan is tried at level 15 too)
     large = encode_chunk(*moving_grid(frames=20, nx=60, ny=40), 0.01, 1, effort="fast")
     assert {c.get("level") for c in large.meta["streams"][0]["codecs"] if "zstd" in c["id"]} == {1}
 
