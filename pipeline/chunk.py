@@ -645,6 +645,7 @@ def encode_chunk(points, forest: SpanningForest, tolerance: float | None,
         # vertices, parent prediction on bit planes 15,824 bytes, the baseline 15,521; of 600
         # at 1e-3 under fast, 8,738 against 8,394, none on byte planes 4,784)
         floor = _fast_plan(lattice, forest, predictors, entropy, only=(1, "none"))
+        floor.coder = floor.rival = None  # its payload alone: the lattice may move under it
     nearest = None
     if probed and chosen:
         # the chosen points, coded by the predictors they were chosen for, beside the fast plan

@@ -271,7 +271,7 @@ def test_fast_effort_adds_long_distance_matching_to_long_inter_streams_only(monk
     """Whichever plan the fast effort takes (its probe's, or the plan search's when only affine
     is allowed), a long inter stream gets long-distance matching; the key never does."""
     from pipeline.attrchunk import encode_attribute_chunk
-    points, forest = animated(frames=6, nx=12, ny=9)
+    points, forest = animated(frames=6, nx=24, ny=18)  # above SMALL_CHUNK_VALUES: the fast plan
     heat = np.random.default_rng(1).random((6, forest.order.size))
     for threshold, expected in ((0, True), (1 << 40, False)):
         monkeypatch.setattr(chunk_module, "LONG_DISTANCE_BYTES", threshold)
@@ -338,5 +338,6 @@ def test_the_default_effort_plans_its_chosen_points_without_the_nearest_plans_co
 
     monkeypatch.setattr(chunk_module, "_fast_plan", plan)
     coded = encode_chunk(points, forest, 0.004, 1)
-    assert coded.body and coded.max_error <= 0.004 and calls == [(1, "parent")]
+    # the simple baseline's plan first (a chunk under FLOOR_PLAN_VALUES), then the chosen points'
+    assert coded.body and coded.max_error <= 0.004 and calls == [(1, "none"), (1, "parent")]
     assert not [c for c in live if c._coded.shape[0] == len(points) - 1], [c._coded.shape for c in live]
