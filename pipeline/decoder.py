@@ -446,9 +446,14 @@ class Reader:
         decoded and kept, consecutive frames of it as a view)."""
         def frames(indices):
             located = [self._base_frame(entry, int(f)) for f in indices]
-            if len(located) == 1:
-                return self._decode_one(*located[0])[None]
-            return [self._kept_frames(b)[k] for b, k in located]
+            try:
+                if len(located) == 1:
+                    return self._decode_one(*located[0])[None]
+                return [self._kept_frames(b)[k] for b, k in located]
+            except CorruptChunkError as exc:  # one line naming both chunks, not the base's error nested
+                base = located[0][0]
+                raise FormatError(f"it is coded against frames {base.first}..{base.first + len(base.times) - 1}, "
+                                  f"whose chunk does not decode ({str(exc).rsplit(': ', 1)[-1]})") from None
         return frames
 
     def _kept_frames(self, entry: ChunkEntry) -> list:

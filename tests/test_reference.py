@@ -222,3 +222,23 @@ def test_no_references_from_the_command_line_and_the_run_config(tmp_path):
     config.write_text(json.dumps({"max_interval": 32, "references": False}))
     run_batch(str(src), str(dst), load_config(str(config)))
     assert not any(map(references_others, chunk_metas(str(dst / "loop.animz"))))
+
+
+def test_a_damaged_base_is_named_by_the_chunks_coded_against_it(tmp_path):
+    """A flipped byte in the base: it fails its checksum, and each chunk coded against it is
+    reported in one line naming the base's frames; no frame of them decodes."""
+    from pipeline.inspect import verify_file
+    out, _ = encode(str(tmp_path), looping(600, 24, 150, 1e-3), 1e-3, max_interval=32)
+    data = bytearray(open(out, "rb").read())
+    with pipeline.open(out) as r:
+        base = r.chunks(r.tracks[0])[0]
+        later = [e for e in r.chunks(r.tracks[0]) if references_others(r._meta(e))]
+    data[base.ref.body_offset + base.ref.body_length // 2] ^= 0x10
+    bad = tmp_path / "bad.animz"
+    bad.write_bytes(bytes(data))
+    report = verify_file(str(bad))
+    assert len(report["bad"]) == 1 + len(later)
+    with pipeline.open(str(bad)) as r:
+        with pytest.raises(CorruptChunkError, match=r"coded against frames 0\.\.\d+, whose chunk does not decode "
+                                                    r"\(.*fails its checksum\)$"):
+            r.frame(float(later[0].first + 1))
