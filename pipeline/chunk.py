@@ -31,7 +31,7 @@ from stages.entropy import ZstdBitPlanesCodec, ZstdResidualCodec, payload as ent
 from stages.errors import FormatError, ToleranceError
 from stages.intra import RawIntra, SpanningForest, TreeDeltaIntra
 from stages.layout import AXES, VERTEX_ORDERS, ResidualLayout
-from stages.reference import ReferenceCodec
+from stages.reference import ReferenceCodec, check_lattice
 from stages.quantize import Float32BitsQuantizer, UniformQuantizer, max_abs_finite, step_for_tolerance
 from stages.spatial import MODES as SPATIAL_MODES, SpatialPredictor
 from stages.temporal import TemporalPredictor, residual_cost
@@ -923,6 +923,9 @@ def open_chunk(meta: dict, body: bytes, forest: SpanningForest, shape=None, refe
         raise FormatError("chunk stream names do not match its stream descriptors")
     if descriptors[0].get("shape") != shape:
         raise FormatError(f"chunk's first stream has shape {descriptors[0].get('shape')}, expected {shape}")
+    for d in descriptors:
+        if isinstance(d.get("codecs"), list):
+            check_lattice(d["codecs"])
     data = dict(zip(names, unpack_streams(body, len(names))))
     ctx = ChainContext(forest, meta.get("times"), descriptors, data, reference=reference)
     return descriptors[0], data[descriptors[0]["name"]], ctx

@@ -16,6 +16,7 @@ from pipeline.attrchunk import decode_attribute_chunk
 from pipeline.container import (KIND_ASSET, KIND_ATTRIBUTE, KIND_CHUNK, KIND_LAYER, KIND_TOPOLOGY, KIND_TREE_LAYER,
                                 ContainerFile, RecordRef)
 from pipeline.chunkmeta import expand_times
+from stages.reference import BoundFrames, bound_of
 from pipeline.schema import check, check_fields
 from pipeline.timesamples import bracket_samples, interpolate, samples
 from pipeline.topology import forest_for, stored_forest, topology_from_body
@@ -61,6 +62,7 @@ class Reader:
         self._cache_size = cache_chunks
         self._forests: dict = {}
         self._base_offsets: dict = {}  # track -> offsets of the chunks others are coded against
+        self._firsts: dict = {}        # track -> its chunks' first frames (where a referenced frame is)
 
     def close(self):
         self._file.close()
@@ -443,30 +445,36 @@ class Reader:
         """What a chunk of ``entry``'s track coded against earlier frames reads them through
         (``animz.reference``): frame indices -> their (k, V, 3) float32 points, from earlier
         chunks of the track that reference none (one frame: that frame alone; more: their chunk
-        decoded and kept, consecutive frames of it as a view)."""
+        decoded and kept, with the bound of its points)."""
         def frames(indices):
             located = [self._base_frame(entry, int(f)) for f in indices]
             try:
                 if len(located) == 1:
                     return self._decode_one(*located[0])[None]
-                return [self._kept_frames(b)[k] for b, k in located]
+                kept = [self._kept_frames(b) for b, _ in located]
             except CorruptChunkError as exc:  # one line naming both chunks, not the base's error nested
                 base = located[0][0]
                 raise FormatError(f"it is coded against frames {base.first}..{base.first + len(base.times) - 1}, "
                                   f"whose chunk does not decode ({str(exc).rsplit(': ', 1)[-1]})") from None
+            bounds = [k.top_finite for k in {id(k): k for k in kept}.values()]  # each measured once
+            return BoundFrames([k[j] for k, (_, j) in zip(kept, located)],
+                               (max(t for t, _ in bounds), all(f for _, f in bounds)))
         return frames
 
     def _kept_frames(self, entry: ChunkEntry) -> list:
         """A chunk's frames as separate read-only (V, 3) arrays, kept in the cache (frame-sized
         blocks: the allocator reuses them, where one (N, V, 3) array would be new pages)."""
         key = ("frames", entry.ref.offset)
-        if key not in self._cache:
+        frames = self._cache.get(key)
+        if frames is None:
             frames = self._decode_frames(entry)
             for f in frames:
                 f.setflags(write=False)
-            self._keep(key, frames)
-        self._cache.move_to_end(key)
-        return self._cache[key]
+            frames = BoundFrames(frames, bound_of(frames))  # measured once for every chunk reading them
+            self._keep(key, frames)  # (a reader without a cache decodes them again next time)
+        elif key in self._cache:
+            self._cache.move_to_end(key)
+        return frames
 
     def _bases(self, tid: int) -> set:
         """Offsets of the chunks of track ``tid`` that later chunks are coded against."""
@@ -484,12 +492,19 @@ class Reader:
         """(the chunk holding frame ``f`` of ``entry``'s track, f's index in it), checked to lie
         before ``entry`` in a chunk that references no other."""
         entries = self._chunks[entry.track]
-        i = bisect.bisect_right([e.first for e in entries], f) - 1
+        firsts = self._firsts.get(entry.track)
+        if firsts is None:
+            firsts = self._firsts[entry.track] = [e.first for e in entries]
+        i = bisect.bisect_right(firsts, f) - 1
         if i < 0 or f >= entries[i].first + len(entries[i].times) or f >= entry.first:
             raise FormatError(f"it is coded against frame {f}, which no earlier chunk of its track holds")
         base = entries[i]
-        if references_others(self._meta(base)):
+        meta = self._meta(base)
+        if references_others(meta):
             raise FormatError(f"it is coded against frame {f}, whose chunk is coded against others")
+        if meta.get("vertices") != self._meta(entry).get("vertices"):
+            raise FormatError(f"it is coded against frame {f}, whose chunk has {meta.get('vertices')} vertices, "
+                              f"not its {self._meta(entry).get('vertices')}")
         return base, f - base.first
 
     def _decode_frames(self, entry: ChunkEntry) -> list:

@@ -90,10 +90,14 @@ def _decode_referenced(codecs, data, ctx, shape, select, predictor):
     selected: the residuals' frames as ``_decode_inter`` gives them, plus the lattice of the
     frames they are coded against (``animz.reference``)."""
     reference, *rest = codecs
-    frames = _decode_inter((_Lattice, *rest), data, ctx, shape, select, uniform=False, predictor=predictor)
+    if len(reference.frames) != shape[0]:
+        raise FormatError(f"animz.reference: {len(reference.frames)} references for {shape[0]} frames")
+    whole = dataclasses.replace(select, separate=False)  # one array: the references added at once
+    frames = _decode_inter((_Lattice, *rest), data, ctx, shape, whole, uniform=False, predictor=predictor)
     if select.single:
         return reference.add(frames[None], ctx, [min(select.upto, shape[0] - 1)])[0]
-    return reference.add(frames, ctx, range(frames.shape[0]))
+    frames = reference.add(frames, ctx, range(frames.shape[0]))
+    return list(frames) if select.separate else frames
 
 
 def _decode_referenced_points(codecs, data, ctx, shape, select):
@@ -107,9 +111,12 @@ def _decode_referenced_points(codecs, data, ctx, shape, select):
     if last == 0:
         frames = quantizer.decode(reference.decode(ctx.stream("key"), ctx.with_limit(1), shape))
         return frames[0] if select.single else (list(frames) if select.separate else frames)
-    points = reference.points(ctx, [last] if select.single else range(last + 1))
+    points = reference.points(ctx, [last] if select.single else range(last + 1), shape)  # checked for the kernels
     planes = rest[-1].decode_planes(data, (shape[0] - 1) * shape[1] * 3)
-    if not ctx.stream("key").any() and not planes.any():  # an exact repeat: nothing to sum
+    key = ctx.stream("key")
+    if tuple(key.shape) != (1, shape[1], 3):
+        raise FormatError(f"inter frames of shape {list(shape)} do not fit their key")
+    if not key.any() and not planes.any():  # an exact repeat: nothing to sum
         frames = native.requantize(points, quantizer.step, separate=select.separate)
         return frames[0] if select.single else frames
     return _decode_inter((quantizer, *rest), data, ctx, shape, select, uniform=True,

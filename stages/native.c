@@ -682,7 +682,9 @@ void animz_requantize(const float *const *rows, int64_t count, int64_t n, double
     for (int64_t f = 0; f < count; f++) {
         const float *x = rows[f];
         float *out = out_rows[f];
-        for (int64_t j = 0; j < n; j++) out[j] = (float)(rint((double)x[j] / step) * step);
+        /* + 0.0: +0.0 where rint gives -0.0 (x in (-step/2, 0]), as the general path's int64 does;
+         * an exact integer otherwise, so the same value (and it vectorises, a conversion would not) */
+        for (int64_t j = 0; j < n; j++) out[j] = (float)((rint((double)x[j] / step) + 0.0) * step);
     }
 }
 

@@ -18,6 +18,40 @@ import numpy as np
 
 from stages.codec import Codec, codec_from_config, register
 from stages.errors import FormatError
+from stages.quantize import max_abs_finite
+
+REACH = 2.0 ** 40  # lattice steps a referenced point may lie from 0 (step_for_tolerance's reach)
+
+
+class BoundFrames(list):
+    """Frames with ``top_finite``: (largest |coordinate|, all finite) of them, or of frames they
+    were taken from (a bound for these)."""
+
+    def __init__(self, frames, top_finite):
+        super().__init__(frames)
+        self.top_finite = top_finite
+
+
+def bound_of(frames) -> tuple:
+    """``max_abs_finite`` over ``frames``: not finite if any is not."""
+    tops = [max_abs_finite(f) for f in frames]
+    return max(t for t, _ in tops) if tops else 0.0, all(f for _, f in tops)
+
+
+LATTICES = ("animz.quantize.uniform", "animz.quantize.float32-bits")  # the point quantisers
+
+
+def check_lattice(codecs) -> None:
+    """Refuse a chain whose ``animz.reference`` does not follow a quantiser of the same config
+    (its ``lattice``): the kernels read the step from the quantiser, numpy from ``lattice``."""
+    ids = [c.get("id") if isinstance(c, dict) else None for c in codecs]
+    for i, codec_id in enumerate(ids):
+        if codec_id in (ReferenceCodec.codec_id, "reference"):
+            before = codecs[i - 1] if i else None
+            lattice = codecs[i].get("lattice")
+            if not isinstance(before, dict) or not isinstance(lattice, dict) or \
+                    dict(codec_from_config(before).get_config()) != dict(codec_from_config(lattice).get_config()):
+                raise FormatError("animz.reference must follow the quantiser its lattice names")
 
 
 @register
@@ -35,15 +69,19 @@ class ReferenceCodec(Codec):
             raise ValueError(f"frames must be a non-empty list of frame indices, got {frames!r:.80}")
         if not isinstance(self.lattice, dict) or not isinstance(self.lattice.get("id"), str):
             raise ValueError(f"lattice must be a quantiser config, got {self.lattice!r:.80}")
+        if self.lattice.get("id") not in LATTICES:
+            raise ValueError(f"lattice must be a point quantiser ({', '.join(LATTICES)}), got {self.lattice.get('id')!r}")
         codec_from_config(self.lattice)  # a config that builds no codec is refused here, not at decode
         object.__setattr__(self, "frames", tuple(frames))
 
     def get_config(self):
         return {"id": self.codec_id, "frames": list(self.frames), "lattice": dict(self.lattice)}
 
-    def points(self, ctx, indices):
+    def points(self, ctx, indices, shape=None):
         """The decoded points of the frames frames ``indices`` of the chunk are coded against:
-        (k, V, 3) float32, or a list of k (V, 3) float32 frames."""
+        (k, V, 3) float32, or a list of k (V, 3) float32 frames; each checked to be (V, 3) when
+        ``shape`` (the chunk's) is given and, on a uniform lattice, finite and within the
+        lattice's reach (2^40 steps), as the kernels need them."""
         get = getattr(ctx, "reference", None)
         if get is None:
             raise FormatError("animz.reference: the frames this chunk is coded against are not at hand")
@@ -52,24 +90,33 @@ class ReferenceCodec(Codec):
         except IndexError:
             raise FormatError(f"animz.reference: {len(self.frames)} references for more frames") from None
         points = get(wanted)  # an array, or a list of (V, 3) frames
-        if any(not isinstance(p, np.ndarray) or p.dtype != np.float32 for p in points):
-            raise FormatError("animz.reference: referenced frames are not float32 points")
+        for p in points:
+            if not isinstance(p, np.ndarray) or p.dtype != np.float32:
+                raise FormatError("animz.reference: referenced frames are not float32 points")
+            if shape is not None and p.shape != tuple(shape[1:]):
+                raise FormatError(f"animz.reference: a referenced frame of shape {list(p.shape)}, "
+                                  f"not {list(shape[1:])}")
+        if self.lattice.get("id") == "animz.quantize.uniform":
+            # a reader's kept frames carry their bound (measured once); others are measured here
+            top, finite = getattr(points, "top_finite", None) or bound_of(points)
+            if not finite or top / float(self.lattice.get("step", 1.0)) >= REACH:
+                raise FormatError("animz.reference: a referenced frame is not finite or beyond the lattice")
         return points
 
-    def reference_lattice(self, ctx, indices) -> np.ndarray:
+    def reference_lattice(self, ctx, indices, shape=None) -> np.ndarray:
         """int64 lattice of the frames frames ``indices`` of the chunk are coded against."""
-        points = self.points(ctx, indices)
+        points = self.points(ctx, indices, shape)
         points = points if isinstance(points, np.ndarray) else np.stack(points)
         return np.asarray(codec_from_config(self.lattice).encode(points), np.int64)
 
     def encode(self, lattice: np.ndarray, ctx=None) -> np.ndarray:
         if lattice.shape[0] != len(self.frames):
             raise ValueError(f"{lattice.shape[0]} frames for {len(self.frames)} references")
-        return np.asarray(lattice, np.int64) - self.reference_lattice(ctx, range(lattice.shape[0]))
+        return np.asarray(lattice, np.int64) - self.reference_lattice(ctx, range(lattice.shape[0]), lattice.shape)
 
     def add(self, residuals: np.ndarray, ctx, indices) -> np.ndarray:
         """``residuals`` of frames ``indices`` of the chunk plus the lattice they are coded against."""
-        reference = self.reference_lattice(ctx, indices)
+        reference = self.reference_lattice(ctx, indices, (None, *residuals.shape[1:]))
         if reference.shape != residuals.shape:
             raise FormatError(f"animz.reference: referenced frames of shape {list(reference.shape)}, "
                               f"residuals {list(residuals.shape)}")

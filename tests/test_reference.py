@@ -242,3 +242,45 @@ def test_a_damaged_base_is_named_by_the_chunks_coded_against_it(tmp_path):
         with pytest.raises(CorruptChunkError, match=r"coded against frames 0\.\.\d+, whose chunk does not decode "
                                                     r"\(.*fails its checksum\)$"):
             r.frame(float(later[0].first + 1))
+
+
+def test_a_reader_without_a_cache_decodes_chunks_coded_against_others(tmp_path):
+    """``cache_chunks=0`` (the viewer's readers): the base's frames are decoded for each use."""
+    out, _ = encode(str(tmp_path), looping(600, 24, 150, 1e-3), 1e-3, max_interval=32)
+    back = decoded(out)
+    from pipeline.decoder import Reader
+    with Reader(out, cache_chunks=0) as r:
+        assert np.stack([p for _, p in r.frames()]).tobytes() == back.tobytes()
+        later = [e for e in r.chunks(r.tracks[0]) if references_others(r._meta(e))][0]
+        assert r.decode(later).tobytes() == back[later.first:later.first + len(later.times)].tobytes()
+
+
+def test_a_lattice_other_than_the_quantisers_is_refused(tmp_path):
+    """The kernels read the step from the quantiser, numpy from ``lattice``: they must agree."""
+    out, _ = encode(str(tmp_path), looping(600, 24, 150, 1e-3), 1e-3, max_interval=32)
+
+    def doubled(meta):
+        streams = []
+        for s in meta["streams"]:
+            codecs = [dict(c, lattice=dict(c["lattice"], step=2 * c["lattice"]["step"]))
+                      if c.get("id") in ("reference", "animz.reference") else c for c in s["codecs"]]
+            streams.append({**s, "codecs": codecs})
+        return {**meta, "streams": streams}
+    bad = _rewritten(out, str(tmp_path / "lattice.animz"), doubled)
+    with pipeline.open(bad) as r:
+        later = [e for e in r.chunks(r.tracks[0]) if references_others(r._meta(e))][0]
+        with pytest.raises(CorruptChunkError, match="must follow the quantiser its lattice names"):
+            r.frame(float(later.first + 1))
+
+
+def test_requantised_points_are_those_of_the_general_path():
+    """All residuals zero: float32(q * step) with q = rint(x / step) through int64 (+0.0 where
+    rint gives -0.0), as the kernel that adds residuals gives."""
+    from stages import native
+    if not native.available():
+        pytest.skip("native kernels not built")
+    step = 0.01
+    x = np.array([[-0.004, 0.0, 0.004], [-0.0, 1.2345, -7.005]], np.float32)
+    out = native.requantize([x], step)[0]
+    expected = (np.rint(x.astype(np.float64) / step).astype(np.int64) * step).astype(np.float32)
+    assert out.tobytes() == expected.tobytes() and not np.signbit(out[0, 0])
