@@ -24,7 +24,7 @@ from pipeline.chunkmeta import config_bytes, meta_bytes
 from pipeline.metrics import vertex_errors
 from pipeline.plancost import sampled_size
 from pipeline import rdo
-from pipeline.streams import chunk_descriptors
+from pipeline.streams import chunk_descriptors, find_codec
 from stages import native
 from stages.affine_predict import AffinePredictor
 from stages.entropy import ZstdBitPlanesCodec, ZstdResidualCodec, payload as entropy_payload
@@ -32,7 +32,8 @@ from stages.errors import FormatError, ToleranceError
 from stages.intra import RawIntra, SpanningForest, TreeDeltaIntra
 from stages.layout import AXES, VERTEX_ORDERS, ResidualLayout
 from stages.reference import ReferenceCodec, check_lattice
-from stages.quantize import Float32BitsQuantizer, UniformQuantizer, max_abs_finite, step_for_tolerance
+from stages.quantize import (Float32BitsQuantizer, UniformQuantizer, max_abs_finite_frames,
+                             step_for_tolerance)
 from stages.spatial import MODES as SPATIAL_MODES, SpatialPredictor
 from stages.temporal import TemporalPredictor, residual_cost
 from stages.weld import WeldCodec, weld, weld_codes
@@ -53,21 +54,10 @@ def choose_quantizer(points: np.ndarray, tolerance: float | None):
     return _quantizer_and_top(points, tolerance)[0]
 
 
-def _max_abs_finite(points) -> tuple:
-    """``max_abs_finite`` of a chunk's points: one (N, V, 3) array, or a list of its (V, 3)
-    frames (what the encoder hands over: no stacked copy of them)."""
-    if isinstance(points, np.ndarray):
-        return max_abs_finite(points)
-    if native.available() and _float32(points):
-        top, finite = native.max_abs_frames(points)
-        return (top if finite else 0.0), finite
-    return max_abs_finite(np.stack(points))
-
-
 def _quantizer_and_top(points, tolerance: float | None) -> tuple:
     if tolerance is None:
         return Float32BitsQuantizer(), None
-    top, finite = _max_abs_finite(points)
+    top, finite = max_abs_finite_frames(points)
     if not finite:
         raise ToleranceError("points contain NaN or infinite values; only --lossless keeps them")
     return UniformQuantizer(step=step_for_tolerance(tolerance, top)), top
@@ -79,10 +69,6 @@ INT32_REACH = float(2**31 - 2)  # |top / step| below this: every rint(point / st
 # Below this many lattice values the probed efforts also store the simple baseline's own plan
 # (``encode_chunk``): a few milliseconds a chunk; no chunk of the classic meshes is that small.
 FLOOR_PLAN_VALUES = 1 << 17
-
-
-def _values(points) -> int:
-    return int(points.size) if isinstance(points, np.ndarray) else sum(int(np.asarray(f).size) for f in points)
 
 
 def _float32(points) -> bool:
@@ -609,12 +595,12 @@ def encode_chunk(points, forest: SpanningForest, tolerance: float | None,
     float32 points: (N, V, 3) or N (V, 3) frames): the chunk codes its lattice minus theirs (``animz.reference``),
     taking a referenced point wherever it is within the bound, without welding or choosing."""
     points = _as_frames(points)
-    if effort != "best" and _values(points) < SMALL_CHUNK_VALUES:
+    quantizer, lattice = quantize_points(points, tolerance, narrow)
+    if effort != "best" and lattice.size < SMALL_CHUNK_VALUES:
         # planned by trials whatever the effort, as they are stored at zstd 19: the probe's few
         # middle frames mislead on so few (a 5-frame loop of 40 vertices at 1e-2: 600 body
         # bytes, against 336 by trials and the baseline's 565), and trials take a millisecond
         effort = "best"
-    quantizer, lattice = quantize_points(points, tolerance, narrow)
     referenced = None
     if reference is None:
         max_err, sum_sq = _measure(quantizer, lattice, points, tolerance)
@@ -712,7 +698,7 @@ def referenced_residuals(quantizer, lattice, points, reference, tolerance: float
     if len(frames) != lattice.shape[0] or any(np.shape(f) != lattice.shape[1:] for f in frames):
         raise ValueError(f"{len(frames)} referenced frames for a chunk of {lattice.shape}")
     narrow = lattice.dtype == np.int32 and isinstance(quantizer, UniformQuantizer) and native.available() and \
-        _float32(frames) and 2 * max(_max_abs_finite(frames)[0], 1.0) / quantizer.step < INT32_REACH
+        _float32(frames) and 2 * max(max_abs_finite_frames(frames)[0], 1.0) / quantizer.step < INT32_REACH
     lattice = lattice if narrow else _wide(lattice)
     max_err = sum_sq = 0.0
     for f, frame in enumerate(frames):
@@ -895,19 +881,13 @@ def _bounded_chunk(plan: Plan, key: tuple, chosen, count: int, vertices: int, qu
 
 def referenced_frames(meta: dict) -> list:
     """The track's frame indices a chunk is coded against (``animz.reference``), in its order."""
-    out = []
-    for d in meta.get("streams", ()) if isinstance(meta.get("streams"), list) else ():
-        for c in (d.get("codecs") or ()) if isinstance(d, dict) else ():
-            if isinstance(c, dict) and c.get("id") in (ReferenceCodec.codec_id, "reference") \
-                    and isinstance(c.get("frames"), list):
-                out += [f for f in c["frames"] if isinstance(f, int) and not isinstance(f, bool)]
-    return out
+    frames = (find_codec(meta, (ReferenceCodec.codec_id,)) or {}).get("frames")
+    return [f for f in frames if isinstance(f, int) and not isinstance(f, bool)] if isinstance(frames, list) else []
 
 
 def references_others(meta: dict) -> bool:
     """Whether a chunk is coded against frames of other chunks (``animz.reference``)."""
-    return any(isinstance(c, dict) and c.get("id") in (ReferenceCodec.codec_id, "reference")
-               for d in meta.get("streams", ()) if isinstance(d, dict) for c in d.get("codecs", ()) or ())
+    return find_codec(meta, (ReferenceCodec.codec_id,)) is not None
 
 
 def open_chunk(meta: dict, body: bytes, forest: SpanningForest, shape=None, reference=None):

@@ -502,9 +502,10 @@ class Reader:
         meta = self._meta(base)
         if references_others(meta):
             raise FormatError(f"it is coded against frame {f}, whose chunk is coded against others")
-        if meta.get("vertices") != self._meta(entry).get("vertices"):
+        vertices = self._meta(entry).get("vertices")
+        if meta.get("vertices") != vertices:
             raise FormatError(f"it is coded against frame {f}, whose chunk has {meta.get('vertices')} vertices, "
-                              f"not its {self._meta(entry).get('vertices')}")
+                              f"not its {vertices}")
         return base, f - base.first
 
     def _decode_frames(self, entry: ChunkEntry) -> list:

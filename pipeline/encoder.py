@@ -397,16 +397,16 @@ def encode_tracks(sink, reader: UsdMeshReader, attributes, options: EncodeOption
 
         def flush(count, target):
             job = _chunk_job(track_id, state, pending[:count], ts, options, target)
-            base = state["base"]
+            base, new = state["base"], None
             if base is not None and references.offered(base["signature"], job["points"][0], ts.tolerance):
                 job["base"] = base["shared"]  # one dict for all its offered chunks: decoded once
-            elif options.mode == "bounded" and options.references:
-                base = {"signature": references.signature(job["points"]), "shared": {"first": job["first"]}}
+            elif options.mode == "bounded" and options.references:  # this chunk: the base of the next
+                new = {"signature": references.signature(job["points"]), "shared": {"first": job["first"]}}
             del pending[:count]  # the job holds the frames now: not twice in memory while it is coded
             result = sink.chunk(job, ts)
-            if base is not None and "result" not in base["shared"]:  # the base of the next ones
-                base["shared"]["result"] = result
-                state["base"] = base
+            if new is not None:
+                new["shared"]["result"] = result
+                state["base"] = new
 
         def settle(target=None, everything=False):
             """Code the buffered frames up to the cut that saves the most bytes, if one

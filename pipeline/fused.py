@@ -90,8 +90,7 @@ def _decode_referenced(codecs, data, ctx, shape, select, predictor):
     selected: the residuals' frames as ``_decode_inter`` gives them, plus the lattice of the
     frames they are coded against (``animz.reference``)."""
     reference, *rest = codecs
-    if len(reference.frames) != shape[0]:
-        raise FormatError(f"animz.reference: {len(reference.frames)} references for {shape[0]} frames")
+    reference.check_count(shape[0])
     whole = dataclasses.replace(select, separate=False)  # one array: the references added at once
     frames = _decode_inter((_Lattice, *rest), data, ctx, shape, whole, uniform=False, predictor=predictor)
     if select.single:
@@ -105,8 +104,7 @@ def _decode_referenced_points(codecs, data, ctx, shape, select):
     frames, all or selected: the kernel adds each referenced point's lattice value as it
     dequantises (the keyframe alone: the numpy codecs)."""
     quantizer, reference, *rest = codecs
-    if len(reference.frames) != shape[0]:
-        raise FormatError(f"animz.reference: {len(reference.frames)} references for {shape[0]} frames")
+    reference.check_count(shape[0])
     last = shape[0] - 1 if select.upto is None else min(select.upto, shape[0] - 1)
     if last == 0:
         frames = quantizer.decode(reference.decode(ctx.stream("key"), ctx.with_limit(1), shape))

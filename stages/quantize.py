@@ -49,6 +49,17 @@ def max_abs_finite(points: np.ndarray) -> tuple:
     return (float(np.abs(points).max(initial=0.0)) if finite else 0.0), finite
 
 
+def max_abs_finite_frames(points) -> tuple:
+    """``max_abs_finite`` of one (N, V, 3) array, or of a list of (V, 3) frames (no stacked
+    copy of them)."""
+    if isinstance(points, np.ndarray):
+        return max_abs_finite(points)
+    if native.available() and all(f.dtype == np.float32 for f in points):
+        top, finite = native.max_abs_frames(points)
+        return (top if finite else 0.0), finite
+    return max_abs_finite(np.stack(points))
+
+
 @register
 @dataclass(frozen=True)
 class UniformQuantizer(Codec):

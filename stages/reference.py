@@ -12,13 +12,14 @@ an exact repeat is all zeros. The frames it names lie in earlier chunks that ref
 """
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from stages.codec import Codec, codec_from_config, register
 from stages.errors import FormatError
-from stages.quantize import max_abs_finite
+from stages.quantize import max_abs_finite_frames
 
 REACH = 2.0 ** 40  # lattice steps a referenced point may lie from 0 (step_for_tolerance's reach)
 
@@ -33,9 +34,8 @@ class BoundFrames(list):
 
 
 def bound_of(frames) -> tuple:
-    """``max_abs_finite`` over ``frames``: not finite if any is not."""
-    tops = [max_abs_finite(f) for f in frames]
-    return max(t for t, _ in tops) if tops else 0.0, all(f for _, f in tops)
+    """``max_abs_finite`` over ``frames`` (an array or a list of frames)."""
+    return max_abs_finite_frames(frames) if len(frames) else (0.0, True)
 
 
 LATTICES = ("animz.quantize.uniform", "animz.quantize.float32-bits")  # the point quantisers
@@ -44,11 +44,10 @@ LATTICES = ("animz.quantize.uniform", "animz.quantize.float32-bits")  # the poin
 def check_lattice(codecs) -> None:
     """Refuse a chain whose ``animz.reference`` does not follow a quantiser of the same config
     (its ``lattice``): the kernels read the step from the quantiser, numpy from ``lattice``."""
-    ids = [c.get("id") if isinstance(c, dict) else None for c in codecs]
-    for i, codec_id in enumerate(ids):
-        if codec_id in (ReferenceCodec.codec_id, "reference"):
+    for i, codec in enumerate(codecs):
+        if isinstance(codec, dict) and codec.get("id") in (ReferenceCodec.codec_id, "reference"):
             before = codecs[i - 1] if i else None
-            lattice = codecs[i].get("lattice")
+            lattice = codec.get("lattice")
             if not isinstance(before, dict) or not isinstance(lattice, dict) or \
                     dict(codec_from_config(before).get_config()) != dict(codec_from_config(lattice).get_config()):
                 raise FormatError("animz.reference must follow the quantiser its lattice names")
@@ -71,8 +70,17 @@ class ReferenceCodec(Codec):
             raise ValueError(f"lattice must be a quantiser config, got {self.lattice!r:.80}")
         if self.lattice.get("id") not in LATTICES:
             raise ValueError(f"lattice must be a point quantiser ({', '.join(LATTICES)}), got {self.lattice.get('id')!r}")
-        codec_from_config(self.lattice)  # a config that builds no codec is refused here, not at decode
+        self.quantizer  # a config that builds no codec is refused here, not at decode
         object.__setattr__(self, "frames", tuple(frames))
+
+    @functools.cached_property
+    def quantizer(self):
+        """The codec ``lattice`` names (built once)."""
+        return codec_from_config(self.lattice)
+
+    def check_count(self, frames: int) -> None:
+        if frames != len(self.frames):
+            raise FormatError(f"animz.reference: {len(self.frames)} references for {frames} frames")
 
     def get_config(self):
         return {"id": self.codec_id, "frames": list(self.frames), "lattice": dict(self.lattice)}
@@ -107,7 +115,7 @@ class ReferenceCodec(Codec):
         """int64 lattice of the frames frames ``indices`` of the chunk are coded against."""
         points = self.points(ctx, indices, shape)
         points = points if isinstance(points, np.ndarray) else np.stack(points)
-        return np.asarray(codec_from_config(self.lattice).encode(points), np.int64)
+        return np.asarray(self.quantizer.encode(points), np.int64)
 
     def encode(self, lattice: np.ndarray, ctx=None) -> np.ndarray:
         if lattice.shape[0] != len(self.frames):
@@ -116,15 +124,11 @@ class ReferenceCodec(Codec):
 
     def add(self, residuals: np.ndarray, ctx, indices) -> np.ndarray:
         """``residuals`` of frames ``indices`` of the chunk plus the lattice they are coded against."""
-        reference = self.reference_lattice(ctx, indices, (None, *residuals.shape[1:]))
-        if reference.shape != residuals.shape:
-            raise FormatError(f"animz.reference: referenced frames of shape {list(reference.shape)}, "
-                              f"residuals {list(residuals.shape)}")
-        return residuals + reference
+        return residuals + self.reference_lattice(ctx, indices, (None, *residuals.shape[1:]))
 
     def decode(self, residuals: np.ndarray, ctx=None, shape=None) -> np.ndarray:
-        if shape is not None and shape[0] != len(self.frames):
-            raise FormatError(f"animz.reference: {len(self.frames)} references for {shape[0]} frames")
+        if shape is not None:
+            self.check_count(shape[0])
         if shape is not None and residuals.ndim == len(shape) - 1:  # one frame alone: the last wanted
             return self.add(residuals[None], ctx, [(ctx.limit or shape[0]) - 1])[0]
         return self.add(residuals, ctx, range(residuals.shape[0]))
