@@ -390,23 +390,30 @@ def encode_tracks(sink, reader: UsdMeshReader, attributes, options: EncodeOption
         track_id = ids.point + k
         ts = TrackSummary(path=ids.prefix + info.path)
         summary.tracks.append(ts)
-        state = {"digest": None, "topology": None, "forest": None, "vertices": None, "base": None}
+        state = {"digest": None, "topology": None, "forest": None, "vertices": None, "bases": [],
+                 "decoded": references.decoded_bases()}
         pending = []  # (frame index, time, points, cut-candidate strength): at most max_interval
         costed = isinstance(keyframes, CostKeyframes)
         previous_top = None  # max_abs_finite of the frame before (computed once a frame)
 
         def flush(count, target):
             job = _chunk_job(track_id, state, pending[:count], ts, options, target)
-            base, new = state["base"], None
-            if base is not None and references.offered(base["signature"], job["points"][0], ts.tolerance):
-                job["base"] = base["shared"]  # one dict for all its offered chunks: decoded once
-            elif options.mode == "bounded" and options.references:  # this chunk: the base of the next
+            bases, new = state["bases"], None
+            offer = references.offered([b["signature"] for b in bases], [b["shared"]["first"] for b in bases],
+                                       job["first"], job["points"], ts.tolerance) if bases else []
+            if offer:  # one dict per chunk for all the chunks offered it: decoded once while they come
+                job["bases"] = [(bases[b]["shared"], repeats) for b, repeats in offer]
+                job["decoded"] = state["decoded"]
+                for b, _ in offer:
+                    bases[b]["offered"] = True
+            if options.mode == "bounded" and options.references:  # a base of the next, if coded on its own
                 new = {"signature": references.signature(job["points"]), "shared": {"first": job["first"]}}
             del pending[:count]  # the job holds the frames now: not twice in memory while it is coded
             result = sink.chunk(job, ts)
             if new is not None:
                 new["shared"]["result"] = result
-                state["base"] = new
+                bases.append(new)
+                bases[:] = references.kept(bases)
 
         def settle(target=None, everything=False):
             """Code the buffered frames up to the cut that saves the most bytes, if one
@@ -432,7 +439,7 @@ def encode_tracks(sink, reader: UsdMeshReader, attributes, options: EncodeOption
             top = max_abs_finite(frame.points) if costed and ts.tolerance is not None else None
             if changed:
                 settle(everything=True)
-                state["base"] = None  # a new topology: chunks reference within one run only
+                state["bases"], state["decoded"] = [], references.decoded_bases()  # chunks reference within one run
             elif costed:
                 strength = keyframes.candidate_strength(
                     *state["cut"](frame.points, pending[-1][2], None if top is None else (top, previous_top)))
@@ -631,7 +638,7 @@ def code_chunk(job: dict):
             target_time, target_points = job["target"] if job["target"] is not None else (times[-1], points[-1])
             chunk = encode_interp_chunk(points, times, np.asarray(target_points, np.float64), target_time,
                                         job["forest"], job["tolerance"], options.level)
-        elif "base" in job:
+        elif "bases" in job:
             chunk = _offered_chunk(job, options)
         else:
             del points  # handed over as their only reference: released once quantised
@@ -649,15 +656,17 @@ def code_chunk(job: dict):
 
 
 def _offered_chunk(job: dict, options: EncodeOptions):
-    """An offered chunk (``pipeline/references.py``): coded against its base's frames, and on its
+    """An offered chunk (``pipeline/references.py``): coded against its bases' frames, and on its
     own unless that is already under ``ACCEPT_BITS`` a lattice value; the smaller kept."""
     points, forest, tolerance = job.pop("points"), job["forest"], job["tolerance"]
-    base = job["base"]
-    frames = references.base_frames(base, forest)
-    chosen = references.choose(frames, points, tolerance)
+    offers = [(base, repeats) for base, repeats in job["bases"] if references.is_base(base)]
+    bases = sorted(references.covering(offers), key=lambda base: base["first"])  # in track order
+    frames = [references.base_frames(base, forest, job["decoded"]) for base in bases]
+    chosen = references.choose(frames, [base["first"] for base in bases], job["first"], points, tolerance) \
+        if bases else None
     referenced = None
     if chosen is not None:
-        reference = ([base["first"] + k for k in chosen], [frames[k] for k in chosen])  # views: no copy
+        reference = ([bases[b]["first"] + k for b, k in chosen], [frames[b][k] for b, k in chosen])  # views
         referenced = encode_chunk(points, forest, tolerance, options.level, options.predictors,
                                   options.coding_effort, reference=reference)
         del reference

@@ -1,16 +1,21 @@
 """Which earlier frames a chunk is coded against (``animz.reference``, format 1.5): the
 encoder's side.
 
-A track's chunks take turns as *bases*: the first chunk of a run of one topology is one, and
-so is every chunk whose first frame repeats none of the current base's frames (a sample of
-its vertices within the bound, or bit for bit when lossless). A chunk whose first frame does
-is *offered* the base: it is coded against the base's decoded frames (each frame against the
-one its sampled vertices match best) as well as on its own, and keeps the smaller. An offered
-chunk is never a base, so no chunk depends on one that depends on another, and which chunks
-are offered depends on the source frames alone: the file is the same whatever the workers.
+Every chunk of a run of one topology that is coded on its own is a *base*: later chunks may
+be coded against its frames. A chunk whose first frame repeats a frame of an earlier chunk of
+the run (a sample of its vertices within the bound, or bit for bit when lossless; frames at
+least ``MIN_GAP`` before it: a continuation is not a repeat) is *offered* the earlier chunks
+that repeat any of a few of its frames. Of those that are bases it takes up to
+``CANDIDATES`` that between them repeat the most of those frames (a loop longer than an
+interval repeats frames of two chunks), is coded against their decoded frames (each frame
+against the one its sampled vertices match best) as well as on its own, and keeps the
+smaller; coded on its own, it is a base too. No chunk depends on one that depends on another,
+and what a chunk is offered and keeps depends on the source frames alone (an offered chunk
+waits for the chunks it is offered): the file is the same whatever the workers.
 """
 from __future__ import annotations
 
+import collections
 import threading
 
 import numpy as np
@@ -21,6 +26,12 @@ SAMPLE_VERTICES = 64     # the offer looks at about this many vertices of a fram
 CHOICE_VERTICES = 256    # each frame's reference is chosen over about this many
 OFFER_SHARE = 0.5        # the first frame repeats a base frame: at least this share within the bound
 ACCEPT_BITS = 0.01       # a referenced chunk under this many bits a lattice value is kept untried
+CANDIDATES = 2           # bases a chunk is coded against at most: their decoded frames are held while it is
+OFFERED = 8              # coded; the earlier chunks offered, among which the bases covering it are taken
+PROBE_FRAMES = 8         # the chunk's frames (evenly spread, the first among them) the bases are judged on
+MIN_GAP = 8              # a frame repeats frames this many frames before it or more
+RECENT = 4               # a run's latest chunks kept for offers, with those offered before: at most
+MAX_KEPT = 16            # this many (each holds its record, its body as large as the chunk's)
 
 
 def sample(vertices: int, count: int) -> np.ndarray:
@@ -44,42 +55,120 @@ def within(a: np.ndarray, b: np.ndarray, tolerance: float | None) -> np.ndarray:
     return same.mean(-1)
 
 
-def offered(base_signature: np.ndarray, first: np.ndarray, tolerance: float | None) -> bool:
-    """Whether a chunk beginning with frame ``first`` is offered the base of ``base_signature``."""
-    pick = sample(first.shape[0], SAMPLE_VERTICES)
-    if base_signature.shape[1] != pick.size or not pick.size:  # another vertex count, or none
-        return False
-    return bool(within(base_signature, np.asarray(first)[pick][None], tolerance).max() >= OFFER_SHARE)
+def offered(signatures: list, firsts: list, first: int, frames: list, tolerance: float | None) -> list:
+    """The earlier chunks, of ``signatures`` (``firsts``: each one's first track frame), that a
+    chunk of ``frames`` from track frame ``first`` on is offered, as (index, which of
+    ``PROBE_FRAMES`` of its frames they repeat), most first: none unless its first frame
+    repeats a frame of one; else those repeating any, at most ``OFFERED`` (of equals, those
+    repeating its first frame best, then the earlier)."""
+    pick = sample(frames[0].shape[0], SAMPLE_VERTICES)
+    if not pick.size:
+        return []
+    at = sample(len(frames), PROBE_FRAMES)  # frame 0 first
+    probe = np.stack([np.asarray(frames[i])[pick] for i in at])
+    found = []  # (index, probe frames repeated, the first frame's best share)
+    for b, (sig, start) in enumerate(zip(signatures, firsts)):
+        if sig.shape[1] != pick.size:  # another vertex count
+            continue
+        share = within(sig[None], probe[:, None], tolerance)  # (probe frame, chunk frame)
+        share[start + np.arange(len(sig))[None] > first + at[:, None] - MIN_GAP] = 0.0
+        best = share.max(axis=1)
+        if (best >= OFFER_SHARE).any():
+            found.append((b, tuple(bool(x) for x in best >= OFFER_SHARE), float(best[0])))
+    if not any(share >= OFFER_SHARE for _, _, share in found):
+        return []
+    found.sort(key=lambda f: (-sum(f[1]), -f[2], f[0]))
+    return [(b, repeats) for b, repeats, _ in found[:OFFERED]]
 
 
-def choose(base: np.ndarray, frames: list, tolerance: float | None):
-    """Per frame of the chunk, the index of the base frame it is coded against (the next of the
-    previous frame's when that one matches as well as the best), or None when the frames
-    repeat the base's on average less than ``OFFER_SHARE``."""
-    pick = sample(base.shape[1], CHOICE_VERTICES)
-    ref = base[:, pick]
+def kept(chunks: list) -> list:
+    """Of a run's earlier chunks (the encoder's entries, in order), those later chunks may be
+    offered: the ``RECENT`` latest and those offered before (a loop's first cycle), at most
+    ``MAX_KEPT``. The others' records are let go: where nothing repeats, memory holds a few."""
+    return [c for i, c in enumerate(chunks) if c.get("offered") or i >= len(chunks) - RECENT][-MAX_KEPT:]
+
+
+def covering(offers: list) -> list:
+    """Of ``offers`` ((base, which probe frames it repeats), most first), up to ``CANDIDATES``
+    that together repeat the most probe frames, each next one for those the earlier miss (of
+    equals, the earlier offered)."""
+    taken, missed = [], None
+    for _ in range(CANDIDATES):
+        gains = [(sum(r and (missed is None or m) for r, m in zip(repeats, missed or repeats)), -i)
+                 for i, (_, repeats) in enumerate(offers) if i not in taken]
+        if not gains or max(gains)[0] == 0:
+            break
+        i = -max(gains)[1]
+        taken.append(i)
+        missed = [not r and (missed is None or m) for r, m in zip(offers[i][1], missed or offers[i][1])]
+    return [offers[i][0] for i in taken]
+
+
+def choose(bases: list, firsts: list, first: int, frames: list, tolerance: float | None):
+    """Per frame of the chunk of ``frames`` from track frame ``first`` on, (base, index in it)
+    of the frame it is coded against, among the decoded frames of ``bases`` (in track order;
+    ``firsts``: each one's first track frame) ``MIN_GAP`` or more before it: the one its
+    sampled vertices match best, or the track frame after the previous frame's when that
+    matches as well; None when the frames repeat theirs on average less than ``OFFER_SHARE``."""
+    pick = sample(bases[0].shape[1], CHOICE_VERTICES)
+    rows = [(b, k) for b, base in enumerate(bases) for k in range(len(base))]
+    track = np.array([firsts[b] + k for b, k in rows])
+    row_of = {int(f): r for r, f in enumerate(track)}
+    ref = np.concatenate([np.asarray(base)[:, pick] for base in bases])
     chosen, shares = [], []
-    for frame in frames:
+    for i, frame in enumerate(frames):
         share = within(ref, np.asarray(frame)[pick][None], tolerance)
+        share[track > first + i - MIN_GAP] = 0.0  # a continuation, not a repeat
         best = int(share.argmax())
-        if chosen and chosen[-1] + 1 < len(share) and share[chosen[-1] + 1] >= share[best]:
-            best = chosen[-1] + 1
+        if chosen:
+            b, k = rows[chosen[-1]]
+            after = row_of.get(firsts[b] + k + 1)
+            if after is not None and track[after] <= first + i - MIN_GAP and share[after] >= share[best]:
+                best = after
         chosen.append(best)
         shares.append(float(share[best]))
-    return chosen if np.mean(shares) >= OFFER_SHARE else None
+    return [rows[r] for r in chosen] if np.mean(shares) >= OFFER_SHARE else None
 
 
-_lock = threading.Lock()  # offered chunks coded by worker threads share their base's decoding
+_lock = threading.Lock()  # offered chunks coded by worker threads share their bases' decoding
+KEEP_DECODED = CANDIDATES + 1  # bases whose decoded frames stay for the next offered chunks
 
 
-def base_frames(base: dict, forest) -> np.ndarray:
-    """(M, V, 3) float32: the base chunk's frames as the reader decodes them, decoded once for
-    every chunk offered that ``base`` (a dict the encoder hands to each of them)."""
+def _record(base: dict) -> tuple:
+    """(expanded metadata, body) of an earlier chunk's record: waited for outside the lock (the
+    chunk may be an offered one, still being coded)."""
+    result = base["result"]
+    meta, body = (result.result() if hasattr(result, "result") else result)[:2]
+    return expand_chunk_meta(meta), body
+
+
+def is_base(base: dict) -> bool:
+    """Whether an earlier chunk (its dict) is coded on its own: a chunk may be coded against it."""
+    from pipeline.chunk import references_others
+    if "base" not in base:
+        base["base"] = not references_others(_record(base)[0])
+    return base["base"]
+
+
+def decoded_bases() -> collections.OrderedDict:
+    """What a track's offered chunks share: the bases whose decoded frames are kept (by id,
+    the latest used last)."""
+    return collections.OrderedDict()
+
+
+def base_frames(base: dict, forest, kept: collections.OrderedDict) -> np.ndarray:
+    """(M, V, 3) float32: a base's frames as the reader decodes them, decoded once for the
+    chunks offered it in a row (``base``: the dict the encoder hands to each of them; the
+    latest ``KEEP_DECODED`` bases of ``kept``, the track's ``decoded_bases``, keep theirs)."""
     from pipeline.chunk import decode_chunk
+    meta, body = _record(base)
     with _lock:
         frames = base.get("frames")
-        if frames is None:
-            result = base["result"]
-            meta, body = (result.result() if hasattr(result, "result") else result)[:2]
-            frames = base["frames"] = decode_chunk(expand_chunk_meta(meta), body, forest)
-    return frames
+        if frames is not None:
+            kept.move_to_end(id(base))
+        else:
+            frames = base["frames"] = decode_chunk(meta, body, forest)
+            kept[id(base)] = base
+            while len(kept) > KEEP_DECODED:
+                kept.popitem(last=False)[1].pop("frames")  # decoded again if offered again
+        return frames

@@ -195,18 +195,19 @@ def odd_count_stage(path: str) -> str:
     return make_stage(path, frames=5, tracks=1, nx=7, ny=5)
 
 
-def loop_stage(path: str, jitter: float = 0.0) -> str:
-    """A 14 x 12 grid in a wave of 10 frames, looped for 36 (chunks of 12 coded against the first,
-    1.5); ``jitter``: every later loop moved by up to that many times 1e-3 of the diagonal."""
+def loop_stage(path: str, jitter: float = 0.0, period: int = 10, count: int = 36) -> str:
+    """A 14 x 12 grid in a wave of ``period`` frames, looped for ``count`` (chunks of 12 coded
+    against the first, 1.5; a period of 20: against two); ``jitter``: every later loop moved by
+    up to that many times 1e-3 of the diagonal."""
     from helpers import grid, wave
     from pipeline.importers.usdwrite import write_animated_meshes
 
     base, counts, idx = grid(14, 12, ngon=False)
-    loop = [wave(base.astype(np.float32), 1.0 + 0.6 * f) for f in range(10)]
+    loop = [wave(base.astype(np.float32), 1.0 + 0.6 * f * (10 / period)) for f in range(period)]
     rng = np.random.default_rng(5)
     diag = float(np.linalg.norm(np.ptp(loop[0], axis=0)))
-    frames = [loop[t % 10] + (0 if t < 10 else rng.uniform(-1, 1, loop[0].shape) * jitter * 1e-3 * diag / 2)
-              for t in range(36)]
+    frames = [loop[t % period] + (0 if t < period else rng.uniform(-1, 1, loop[0].shape) * jitter * 1e-3 * diag / 2)
+              for t in range(count)]
     write_animated_meshes(path, [{"path": "/Root/Loop", "face_counts": counts, "face_indices": idx,
                                   "frames": ((float(t), np.asarray(p, np.float32)) for t, p in enumerate(frames))}],
                           fps=24)
@@ -346,14 +347,21 @@ def cases(work: str, out_dir: str):
         yield "reference-bitplanes-parent", near, loop, \
             forced_plan("delta", "parent", ResidualLayout("forest", "avf"), ZstdBitPlanesCodec(19))
         yield "reference-affine", near, loop, forced_plan("affine", "none", ResidualLayout())
+        # a cycle longer than an interval (animz 0.8.1): a chunk's frames coded against two chunks
+        yield "reference-two-bases", loop_stage(os.path.join(work, "long.usdc"), period=20, count=56), loop, None
 
 
-def main(out_dir: str) -> None:
+def main(out_dir: str, add: bool = False) -> None:
+    """Write every case of ``out_dir``'s version; ``add``: only those it lacks, beside the
+    files it has (a case added in a later release of the same format version)."""
     os.makedirs(out_dir, exist_ok=True)
-    expected = {}
+    listed = os.path.join(out_dir, "expected.json")
+    expected = json.load(open(listed)) if add and os.path.exists(listed) else {}
     with tempfile.TemporaryDirectory() as work:
         for name, src, options, plan in cases(work, out_dir):
             dst = os.path.join(out_dir, f"{name}.animz")
+            if add and name in expected and os.path.exists(dst):
+                continue
             if os.path.exists(dst):
                 raise SystemExit(f"{dst} exists: golden files are never rewritten")
             saved, threshold = chunk_mod._best_plan, topology_mod.STORED_FOREST_VERTICES
@@ -380,4 +388,5 @@ def main(out_dir: str) -> None:
 
 
 if __name__ == "__main__":
-    main(sys.argv[1] if len(sys.argv) > 1 else os.path.join("tests", "golden", "v1.0"))
+    args = [a for a in sys.argv[1:] if a != "--add"]
+    main(args[0] if args else os.path.join("tests", "golden", "v1.0"), add="--add" in sys.argv[1:])

@@ -84,6 +84,18 @@ def test_golden_corpus_covers_chunks_coded_against_earlier_frames():
     assert "animz.quantize.float32-bits" in {c["reference"]["lattice"]["id"] for c in chains}
 
 
+def test_golden_corpus_has_a_chunk_coded_against_two_chunks():
+    """A cycle longer than an interval (animz 0.8.1): one chunk's frames lie in two bases."""
+    import pipeline
+    from pipeline.chunk import referenced_frames
+    name, case = next((n, c) for v, n, c in CASES if v == "v1.5" and n == "reference-two-bases")
+    with pipeline.open(_path("v1.5", case)) as r:
+        metas = [e.ref.meta for e in r.chunks()]
+    firsts = [m["first"] for m in metas]
+    spans = [{max(i for i, f in enumerate(firsts) if f <= frame) for frame in referenced_frames(m)} for m in metas]
+    assert max(map(len, spans)) == 2, spans
+
+
 def test_golden_corpus_covers_every_attribute_kind_and_quantiser():
     chains = {tuple(c) for version, _, case in CASES if version == "v1.1" for c in case["attribute_chains"]}
     assert {"animz.quantize.octahedral", "animz.quantize.quaternion", "animz.quantize.components",

@@ -9,7 +9,7 @@ import os
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings, strategies as st
+from hypothesis import HealthCheck, example, given, settings, strategies as st
 
 import pipeline
 from motion import grid_mesh
@@ -114,6 +114,10 @@ def test_looping_motion_is_never_larger_than_the_single_stream_baseline(tmp_path
     """The baseline codes the whole shot as one stream, whose matches reach back to the first
     loop; animz starts a keyframe every interval for random access and codes the later loops
     against the first: at most 1% + the floor's allowance per chunk above the baseline."""
+    assert_within_the_floor(tmp_path_factory, period, loops, vertices, tolerance_rel, jitter, effort)
+
+
+def assert_within_the_floor(tmp_path_factory, period, loops, vertices, tolerance_rel, jitter, effort):
     track = looping(vertices, period, period * loops + 3, tolerance_rel, jitter)
     tmp = str(tmp_path_factory.mktemp("loop"))
     out, tolerance = encode(tmp, track, tolerance_rel, effort=effort)
@@ -124,12 +128,79 @@ def test_looping_motion_is_never_larger_than_the_single_stream_baseline(tmp_path
     assert os.path.getsize(out) <= allowed(baseline, structure, chunks), (os.path.getsize(out), baseline, structure)
 
 
-def test_workers_write_the_same_bytes(tmp_path):
-    track = looping(2500, 24, 150, 1e-3)
-    one, _ = encode(str(tmp_path), track, 1e-3, max_interval=32)
+def test_a_loop_longer_than_an_interval_is_coded_against_several_chunks(tmp_path):
+    """A 100-frame cycle in 64-frame intervals: a later chunk's frames lie in two earlier
+    chunks (one of which was itself offered a repeat and kept on its own), each frame coded
+    against the one it repeats."""
+    track = looping(600, 100, 303, 1e-3)
+    out, tolerance = encode(str(tmp_path), track, 1e-3)
+    metas = chunk_metas(out)
+    firsts = [m["first"] for m in metas]
+    spans = [{max(i for i, f in enumerate(firsts) if f <= frame) for frame in referenced_frames(m)}
+             for m in metas if references_others(m)]
+    assert any(len(s) >= 2 for s in spans), spans
+    assert not any(references_others(metas[i]) for s in spans for i in s)  # bases only
+    back = decoded(out)
+    assert np.linalg.norm(back.astype(np.float64) - track[0], axis=2).max() <= tolerance
+    alone, _ = encode(str(tmp_path), track, 1e-3, references=False)
+    assert os.path.getsize(out) < 0.6 * os.path.getsize(alone), (os.path.getsize(out), os.path.getsize(alone))
+
+
+@pytest.mark.parametrize("effort", ["default", "best", "fast"])
+@settings(max_examples=4, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow])
+@given(period=st.sampled_from([70, 100, 150]), loops=st.integers(2, 3), vertices=st.sampled_from([40, 600, 2500]),
+       tolerance_rel=st.sampled_from([1e-2, 1e-3, 1e-4]), jitter=st.sampled_from([0.0, 0.2]))
+@example(period=100, loops=3, vertices=2500, tolerance_rel=1e-2, jitter=0.0)
+def test_a_loop_longer_than_an_interval_is_never_larger_than_the_baseline(tmp_path_factory, period, loops, vertices,
+                                                                        tolerance_rel, jitter, effort):
+    """As above, with cycles longer than the 64-frame interval: a later chunk repeats frames of
+    two earlier ones (a 100-frame cycle of 2,500 vertices at 1e-2 was 1.61x the baseline when
+    chunks were coded against the latest base alone)."""
+    assert_within_the_floor(tmp_path_factory, period, loops, vertices, tolerance_rel, jitter, effort)
+
+
+def test_the_bases_taken_cover_the_most_probe_frames():
+    from pipeline.references import covering
+    a, b, c = ({"first": f} for f in (0, 64, 128))
+    # b repeats what a does; c the frames a misses: a, then c
+    offers = [(a, (True, True, True, False, False)), (b, (True, True, True, False, False)),
+              (c, (False, False, False, True, True))]
+    assert covering(offers) == [a, c]
+    assert covering([(b, (True, False)), (a, (True, False))]) == [b]  # nothing more to cover: one
+    assert covering([]) == []
+
+
+def test_the_encoder_keeps_the_latest_chunks_and_those_offered_before():
+    from pipeline.references import MAX_KEPT, RECENT, kept
+    chunks = [{"first": 64 * i, "offered": i in (0, 2)} for i in range(10)]
+    assert [c["first"] // 64 for c in kept(chunks)] == [0, 2] + list(range(10 - RECENT, 10))
+    many = [{"first": i, "offered": True} for i in range(40)]
+    assert kept(many) == many[-MAX_KEPT:]
+
+
+@pytest.mark.parametrize("period, interval", [(24, 32), (50, 16)])
+def test_workers_write_the_same_bytes(tmp_path, period, interval):
+    """Threads code chunks out of order; an offered chunk waits for the chunks it is offered,
+    some of them offered chunks being coded (a cycle of 50 frames in intervals of 16)."""
+    track = looping(2500, period, 150, 1e-3)
+    one, _ = encode(str(tmp_path), track, 1e-3, max_interval=interval)
+    assert sum(map(references_others, chunk_metas(one))) >= 3
     usd = os.path.join(str(tmp_path), "loop.usdc")
     two = os.path.join(str(tmp_path), "two.animz")
-    encode_file(usd, two, EncodeOptions(relative_tolerance=1e-3, max_interval=32), workers=2)
+    encode_file(usd, two, EncodeOptions(relative_tolerance=1e-3, max_interval=interval), workers=2)
+    assert open(one, "rb").read() == open(two, "rb").read()
+
+
+def test_a_dask_cluster_writes_the_same_bytes(tmp_path):
+    """Each offered chunk's task receives the records of the chunks it is offered."""
+    distributed = pytest.importorskip("distributed")
+    track = looping(600, 50, 150, 1e-3)
+    one, _ = encode(str(tmp_path), track, 1e-3, max_interval=16)
+    metas = chunk_metas(one)
+    assert sum(map(references_others, metas)) >= 3
+    usd, two = os.path.join(str(tmp_path), "loop.usdc"), os.path.join(str(tmp_path), "dask.animz")
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
+        encode_file(usd, two, EncodeOptions(relative_tolerance=1e-3, max_interval=16), scheduler=cluster.scheduler_address)
     assert open(one, "rb").read() == open(two, "rb").read()
 
 
