@@ -79,12 +79,19 @@ def points_bytes(path) -> int:
 def random_access(path, runs=3):
     """Cold: a new process imports animz, then opens the file and decodes one frame, timed
     apart (the interpreter and numpy import are the same for any file format). Frames: the
-    middle one, and the costliest one (the last of the longest keyframe interval)."""
+    middle one, and the costliest: the last of the longest keyframe interval, and where chunks
+    are coded against others (format 1.5) the last of the longest of those too (its own
+    interval up to it and the frame it is coded against, in its base), the slower kept."""
     from pipeline import open as open_animz
+    from pipeline.chunk import references_others
     with open_animz(path) as r:
         times = r.times()
-        longest = max(r.chunks(), key=lambda e: len(e.times))
+        chunks = r.chunks()
+        longest = max(chunks, key=lambda e: len(e.times))
+        against = [e for e in chunks if references_others(e.ref.meta)]
     picks = {"middle": float(times[len(times) // 2]), "worst": float(longest.times[-1])}
+    if against:
+        picks["worst_referenced"] = float(max(against, key=lambda e: len(e.times)).times[-1])
     code = ("import time; t=time.perf_counter(); import pipeline, pipeline.decoder; u=time.perf_counter(); "
             "r=pipeline.open(%r); r.frame(%r); print(u-t, time.perf_counter()-u)")
     out = {}
@@ -95,6 +102,10 @@ def random_access(path, runs=3):
         out[f"cold_import_s_{name}"] = statistics.median(float(a) for a, _ in samples)
         out[f"frame_time_{name}"] = t
     out["cold_open_and_frame_s"] = out["cold_open_and_frame_s_middle"]
+    if against and out["cold_open_and_frame_s_worst_referenced"] > out["cold_open_and_frame_s_worst"]:
+        for key in ("cold_open_and_frame_s", "cold_import_s", "frame_time"):
+            out[f"{key}_worst_alone"] = out[f"{key}_worst"]
+            out[f"{key}_worst"] = out[f"{key}_worst_referenced"]
     with open_animz(path) as r:
         mid = picks["middle"]
         r.frame(mid)
