@@ -419,8 +419,9 @@ def info(input_path, as_json):
     for t in report["tracks"]:
         span = f"times {t['t0']:g}..{t['t1']:g}" if t["frames"] else "none readable"
         click.echo(f"  {t['path']}: {t['frames']} frames ({span}), "
-                   f"{vertices_text(t['vertex_runs'])}, {t['chunks']} chunks, {t['bytes']:,} bytes, "
-                   f"{_bits(t['bits_per_vertex_frame'])}")
+                   f"{vertices_text(t['vertex_runs'])}, {t['chunks']} chunks"
+                   + (f" ({t['referencing_chunks']} coded against earlier frames)" if t["referencing_chunks"] else "")
+                   + f", {t['bytes']:,} bytes, {_bits(t['bits_per_vertex_frame'])}")
     for a in report["attributes"]:
         lengths = f", length bound {json.dumps(a['length_bound'])}" if "length_bound" in a else ""
         click.echo(f"  {a['path']} ({a['kind']}, {a['type']}, bound {json.dumps(a['bound'])}{lengths}): "

@@ -4,6 +4,7 @@ from __future__ import annotations
 import os
 
 import pipeline
+from pipeline.chunk import references_others
 from pipeline.container import KIND_ASSET, KIND_LAYER, KIND_TOPOLOGY, KIND_TREE_LAYER
 from pipeline.streams import QUANTIZERS, find_codec
 from pipeline.summary import add_vertex_run, ratio
@@ -33,6 +34,8 @@ def describe(path: str) -> dict:
                 "vertices_min": min((r["vertices"] for r in runs), default=0),
                 "vertices_max": max((r["vertices"] for r in runs), default=0),
                 "chunks": len(chunks), "bytes": nbytes, "topology_bytes": topology_bytes,
+                # chunks coded against earlier frames (1.5): a frame of one reads a frame of another
+                "referencing_chunks": sum(references_others(c.ref.meta) for c in chunks),
                 "bits_per_vertex_frame": ratio(8 * nbytes, vf),
                 "quantizer": find_codec(chunks[0].ref.meta, QUANTIZERS) if chunks else None,
             })

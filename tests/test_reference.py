@@ -140,6 +140,8 @@ def test_a_loop_longer_than_an_interval_is_coded_against_several_chunks(tmp_path
              for m in metas if references_others(m)]
     assert any(len(s) >= 2 for s in spans), spans
     assert not any(references_others(metas[i]) for s in spans for i in s)  # bases only
+    from pipeline.inspect import describe
+    assert describe(out)["tracks"][0]["referencing_chunks"] == len(spans) >= 2
     back = decoded(out)
     assert np.linalg.norm(back.astype(np.float64) - track[0], axis=2).max() <= tolerance
     alone, _ = encode(str(tmp_path), track, 1e-3, references=False)
