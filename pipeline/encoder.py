@@ -400,14 +400,16 @@ def encode_tracks(sink, reader: UsdMeshReader, attributes, options: EncodeOption
             job = _chunk_job(track_id, state, pending[:count], ts, options, target)
             bases, new = state["bases"], None
             offer = references.offered([b["signature"] for b in bases], [b["shared"]["first"] for b in bases],
-                                       job["first"], job["points"], ts.tolerance) if bases else []
+                                       [b["certain"] for b in bases], job["first"], job["points"],
+                                       ts.tolerance) if bases else []
             if offer:  # one dict per chunk for all the chunks offered it: decoded once while they come
                 job["bases"] = [(bases[b]["shared"], repeats) for b, repeats in offer]
                 job["decoded"] = state["decoded"]
                 for b, _ in offer:
                     bases[b]["offered"] = True
             if options.mode == "bounded" and options.references:  # a base of the next, if coded on its own
-                new = {"signature": references.signature(job["points"]), "shared": {"first": job["first"]}}
+                new = {"signature": references.signature(job["points"]), "shared": {"first": job["first"]},
+                       "certain": not offer}
             del pending[:count]  # the job holds the frames now: not twice in memory while it is coded
             result = sink.chunk(job, ts)
             if new is not None:
@@ -659,8 +661,7 @@ def _offered_chunk(job: dict, options: EncodeOptions):
     """An offered chunk (``pipeline/references.py``): coded against its bases' frames, and on its
     own unless that is already under ``ACCEPT_BITS`` a lattice value; the smaller kept."""
     points, forest, tolerance = job.pop("points"), job["forest"], job["tolerance"]
-    offers = [(base, repeats) for base, repeats in job["bases"] if references.is_base(base)]
-    bases = sorted(references.covering(offers), key=lambda base: base["first"])  # in track order
+    bases = sorted(references.covering(job["bases"], references.is_base), key=lambda base: base["first"])
     frames = [references.base_frames(base, forest, job["decoded"]) for base in bases]
     chosen = references.choose(frames, [base["first"] for base in bases], job["first"], points, tolerance) \
         if bases else None

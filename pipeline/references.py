@@ -55,12 +55,15 @@ def within(a: np.ndarray, b: np.ndarray, tolerance: float | None) -> np.ndarray:
     return same.mean(-1)
 
 
-def offered(signatures: list, firsts: list, first: int, frames: list, tolerance: float | None) -> list:
-    """The earlier chunks, of ``signatures`` (``firsts``: each one's first track frame), that a
+def offered(signatures: list, firsts: list, certain: list, first: int, frames: list,
+            tolerance: float | None) -> list:
+    """The earlier chunks, of ``signatures`` (``firsts``: each one's first track frame;
+    ``certain``: whether it is a base for sure, coded when nothing was offered it), that a
     chunk of ``frames`` from track frame ``first`` on is offered, as (index, which of
-    ``PROBE_FRAMES`` of its frames they repeat), most first: none unless its first frame
-    repeats a frame of one; else those repeating any, at most ``OFFERED`` (of equals, those
-    repeating its first frame best, then the earlier)."""
+    ``PROBE_FRAMES`` of its frames they repeat), best first: none unless its first frame
+    repeats a frame of one; else those repeating any (the most first; of equals, the certain
+    bases, then those repeating its first frame best, then the earlier): every certain base,
+    the others up to ``OFFERED`` in all (whether they are bases is known only once coded)."""
     pick = sample(frames[0].shape[0], SAMPLE_VERTICES)
     if not pick.size:
         return []
@@ -77,30 +80,44 @@ def offered(signatures: list, firsts: list, first: int, frames: list, tolerance:
             found.append((b, tuple(bool(x) for x in best >= OFFER_SHARE), float(best[0])))
     if not any(share >= OFFER_SHARE for _, _, share in found):
         return []
-    found.sort(key=lambda f: (-sum(f[1]), -f[2], f[0]))
-    return [(b, repeats) for b, repeats, _ in found[:OFFERED]]
+    found.sort(key=lambda f: (-sum(f[1]), not certain[f[0]], -f[2], f[0]))
+    room = OFFERED - sum(certain[b] for b, _, _ in found)
+    maybe = {b for b, _, _ in found if not certain[b]}
+    kept_maybe = set(sorted(maybe, key=[b for b, _, _ in found].index)[:max(room, 0)])
+    return [(b, repeats) for b, repeats, _ in found if certain[b] or b in kept_maybe]
 
 
 def kept(chunks: list) -> list:
-    """Of a run's earlier chunks (the encoder's entries, in order), those later chunks may be
-    offered: the ``RECENT`` latest and those offered before (a loop's first cycle), at most
-    ``MAX_KEPT``. The others' records are let go: where nothing repeats, memory holds a few."""
-    return [c for i, c in enumerate(chunks) if c.get("offered") or i >= len(chunks) - RECENT][-MAX_KEPT:]
+    """Of a run's earlier chunks (the encoder's entries, in order: ``offered`` when offered to
+    a later chunk, ``certain`` when a base for sure), those later chunks may be offered: the
+    ``RECENT`` latest and those offered before (a loop's cycles), at most ``MAX_KEPT``, the
+    oldest that may not be bases let go first, then the oldest bases. The others' records are
+    let go: where nothing repeats, memory holds a few."""
+    keep = [i for i, c in enumerate(chunks) if c.get("offered") or i >= len(chunks) - RECENT]
+    older = keep[:-RECENT]
+    drop = [i for i in older if not chunks[i].get("certain")] + [i for i in older if chunks[i].get("certain")]
+    gone = set(drop[:max(len(keep) - MAX_KEPT, 0)])
+    return [chunks[i] for i in keep if i not in gone]
 
 
-def covering(offers: list) -> list:
-    """Of ``offers`` ((base, which probe frames it repeats), most first), up to ``CANDIDATES``
+def covering(offers: list, usable=lambda base: True) -> list:
+    """Of ``offers`` ((base, which probe frames it repeats), best first), up to ``CANDIDATES``
     that together repeat the most probe frames, each next one for those the earlier miss (of
-    equals, the earlier offered)."""
-    taken, missed = [], None
-    for _ in range(CANDIDATES):
-        gains = [(sum(r and (missed is None or m) for r, m in zip(repeats, missed or repeats)), -i)
-                 for i, (_, repeats) in enumerate(offers) if i not in taken]
+    equals, the earlier offered), skipping those that are not ``usable`` (asked only of a
+    chunk about to be taken: asking waits until that chunk is coded)."""
+    taken, skipped = [], set()
+    missed = set(range(len(offers[0][1]))) if offers else set()
+    while len(taken) < CANDIDATES:
+        gains = [(sum(offers[i][1][k] for k in missed), -i) for i in range(len(offers))
+                 if i not in skipped and i not in taken]
         if not gains or max(gains)[0] == 0:
             break
         i = -max(gains)[1]
+        if not usable(offers[i][0]):
+            skipped.add(i)
+            continue
         taken.append(i)
-        missed = [not r and (missed is None or m) for r, m in zip(offers[i][1], missed or offers[i][1])]
+        missed -= {k for k, r in enumerate(offers[i][1]) if r}
     return [offers[i][0] for i in taken]
 
 

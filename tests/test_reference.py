@@ -178,6 +178,9 @@ def test_the_encoder_keeps_the_latest_chunks_and_those_offered_before():
     assert [c["first"] // 64 for c in kept(chunks)] == [0, 2] + list(range(10 - RECENT, 10))
     many = [{"first": i, "offered": True} for i in range(40)]
     assert kept(many) == many[-MAX_KEPT:]
+    # over the cap, those that may not be bases go first: a loop's first cycle stays
+    cycles = [{"first": i, "offered": True, "certain": i < 3, "signature": np.zeros((2, 2, 3))} for i in range(40)]
+    assert [c["first"] for c in kept(cycles)] == [0, 1, 2] + list(range(40 - MAX_KEPT + 3, 40))
 
 
 @pytest.mark.parametrize("period, interval", [(24, 32), (50, 16)])
