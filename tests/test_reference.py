@@ -148,6 +148,18 @@ def test_a_loop_longer_than_an_interval_is_coded_against_several_chunks(tmp_path
     assert os.path.getsize(out) < 0.6 * os.path.getsize(alone), (os.path.getsize(out), os.path.getsize(alone))
 
 
+def test_a_long_loop_keeps_its_first_cycle_as_bases(tmp_path):
+    """24 loops of a 50-frame cycle in 16-frame intervals (75 chunks): after the first cycle's
+    four chunks every chunk is coded against them, however many chunks the encoder has kept
+    (it kept 16, the first cycle dropped first: 143,445 bytes against 74,222)."""
+    track = looping(300, 50, 1200, 1e-3)
+    out, tolerance = encode(str(tmp_path), track, 1e-3, max_interval=16)
+    metas = chunk_metas(out)
+    alone = [m["first"] for m in metas if not references_others(m)]
+    assert len(metas) == 75 and alone == [0, 16, 32, 48], alone
+    assert np.linalg.norm(decoded(out).astype(np.float64) - track[0], axis=2).max() <= tolerance
+
+
 @pytest.mark.parametrize("effort", ["default", "best", "fast"])
 @settings(max_examples=4, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow])
 @given(period=st.sampled_from([70, 100, 150]), loops=st.integers(2, 3), vertices=st.sampled_from([40, 600, 2500]),
