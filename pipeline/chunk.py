@@ -36,7 +36,7 @@ from stages.quantize import (Float32BitsQuantizer, UniformQuantizer, max_abs_fin
                              step_for_tolerance)
 from stages.spatial import MODES as SPATIAL_MODES, SpatialPredictor
 from stages.temporal import TemporalPredictor, residual_cost
-from stages.weld import WeldCodec, weld, weld_codes
+from stages.weld import MIN_FRAMES as MIN_WELD_FRAMES, MIN_VERTICES as MIN_WELD_VERTICES, WeldCodec, weld, weld_codes
 
 _LEN = struct.Struct("<I")
 SEARCH_LEVEL = 3
@@ -576,7 +576,7 @@ def inter_descriptors(count: int, vertices: int, quantizer, temporal, spatial, l
 
 def encode_chunk(points, forest: SpanningForest, tolerance: float | None,
                  zstd_level: int, predictors=PREDICTORS, effort: str = "default", narrow: bool = True,
-                 reference=None) -> EncodedChunk:
+                 reference=None, weld_small: bool | None = None) -> EncodedChunk:
     """``points``: (N, V, 3) float32, or a list of N (V, 3) frames (not copied into one
     array). ``tolerance`` None means lossless. ``effort`` (``pipeline.choices``): "best" plans
     by zstd trials over the nearest and the chosen lattice points; "default" takes the fast
@@ -593,8 +593,16 @@ def encode_chunk(points, forest: SpanningForest, tolerance: float | None,
 
     ``reference``: (the track's frame index each frame is coded against, those frames' decoded
     float32 points: (N, V, 3) or N (V, 3) frames): the chunk codes its lattice minus theirs (``animz.reference``),
-    taking a referenced point wherever it is within the bound, without welding or choosing."""
+    taking a referenced point wherever it is within the bound, without welding or choosing.
+
+    A mesh of fewer than ``weld.MIN_VERTICES`` vertices with copies of points (a small
+    triangle soup) is coded welded and not, the smaller kept (``weld_small`` True or False:
+    that one alone)."""
     points = _as_frames(points)
+    if weld_small is None and reference is None and _small_with_copies(points):
+        both = [encode_chunk(points, forest, tolerance, zstd_level, predictors, effort, narrow, weld_small=w)
+                for w in (True, False)]
+        return min(both, key=lambda c: len(c.body) + meta_bytes(c.meta))
     quantizer, lattice = quantize_points(points, tolerance, narrow)
     if effort != "best" and lattice.size < SMALL_CHUNK_VALUES:
         # planned by trials whatever the effort, as they are stored at zstd 19: the probe's few
@@ -609,7 +617,8 @@ def encode_chunk(points, forest: SpanningForest, tolerance: float | None,
         lattice, (max_err, sum_sq) = referenced_residuals(quantizer, lattice, points, reference[1], tolerance)
     count, vertices = int(lattice.shape[0]), int(lattice.shape[1])
     # copies of one trajectory (split seams, soups): coded once
-    welds = None if referenced is not None else weld_codes(lattice, points)
+    welds = None if referenced is not None or weld_small is False else \
+        weld_codes(lattice, points, **({"min_vertices": SMALL_WELD_VERTICES} if weld_small else {}))
     entropy = ZstdResidualCodec(stored_level(zstd_level, lattice.size))
     groups = None
     if welds is not None:
@@ -682,6 +691,19 @@ def encode_chunk(points, forest: SpanningForest, tolerance: float | None,
     if welds is not None:
         meta, body = welded_chunk(meta, body, welds, entropy)
     return EncodedChunk(meta=meta, body=body, max_error=max_err, sum_sq_error=sum_sq)
+
+
+SMALL_WELD_VERTICES = 4  # the smallest mesh tried welded (the test below its weld rule's)
+
+
+def _small_with_copies(points) -> bool:
+    """Whether ``points`` (frames) is a mesh too small for the weld rule, with points that are
+    copies of others all along (bit for bit)."""
+    vertices = points[0].shape[0] if len(points) else 0
+    if not SMALL_WELD_VERTICES <= vertices < MIN_WELD_VERTICES or len(points) < MIN_WELD_FRAMES:
+        return False
+    bits = np.stack([np.asarray(f, np.float32).view(np.int32) for f in points])
+    return weld_codes(bits, min_vertices=SMALL_WELD_VERTICES) is not None
 
 
 def referenced_residuals(quantizer, lattice, points, reference, tolerance: float | None) -> tuple:

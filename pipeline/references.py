@@ -10,8 +10,9 @@ that repeat any of a few of its frames. Of those that are bases it takes up to
 interval repeats frames of two chunks), is coded against their decoded frames (each frame
 against the one its sampled vertices match best) as well as on its own, and keeps the
 smaller; coded on its own, it is a base too. No chunk depends on one that depends on another,
-and what a chunk is offered and keeps depends on the source frames alone (an offered chunk
-waits for the chunks it is offered): the file is the same whatever the workers.
+and what a chunk is offered and keeps depends on the source frames and the earlier chunks'
+records alone, never on which is coded first (an offered chunk waits for the records it
+reads): the file is the same whatever the workers.
 """
 from __future__ import annotations
 

@@ -68,9 +68,15 @@ def test_corrupted_chunk_is_reported_and_others_still_decode(encoded, tmp_path):
     other = chunk_spans(dst)[3]
     assert np.array_equal(reader.frame(other[3][0], track=reader.tracks[other[2]]),
                           reference[reader.tracks[other[2]]][other[3][0]])
+    from pipeline.chunk import referenced_frames
     from pipeline.inspect import verify_file
     report = verify_file(path)
-    assert len(report["bad"]) == 1 and "frames" in report["bad"][0]
+    with ContainerFile(dst) as f:  # chunks coded against the damaged one's frames (format 1.5) fail with it
+        chunks = [r.meta for r in f.records if r.kind == KIND_CHUNK]
+        damaged = range(chunks[2]["first"], chunks[2]["first"] + chunks[2]["count"])
+        against = [m for m in chunks if m["track"] == track and set(referenced_frames(m)) & set(damaged)]
+    assert len(report["bad"]) == 1 + len(against) and "checksum" in report["bad"][0]
+    assert all("whose chunk does not decode" in line for line in report["bad"][1:])
 
 
 def test_random_bit_flips_never_give_wrong_frames(encoded, tmp_path):

@@ -16,7 +16,7 @@ import os
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings, strategies as st
+from hypothesis import HealthCheck, example, given, settings, strategies as st
 
 import pipeline
 from motion import GENERATORS, grid_mesh
@@ -91,6 +91,9 @@ shots = st.tuples(st.sampled_from(sorted(GENERATORS)), st.sampled_from([3, 40, 6
 @pytest.mark.parametrize("effort", ["default", "best", "fast"])
 @settings(max_examples=14, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow])
 @given(shot=shots, tolerance_rel=st.sampled_from([1e-2, 1e-3, 1e-4]), tracks=st.integers(1, 3))
+# a soup of 144 points too small for the weld rule, noise: the baseline's int32 rows match the
+# copies, byte planes cannot (1.22x under fast, 1.19x default, until small soups were tried welded)
+@example(shot=("noise", 40, 64, 24.64, 45020, "soup"), tolerance_rel=1e-4, tracks=1)
 def test_never_larger_than_the_baseline(tmp_path_factory, shot, tolerance_rel, tracks, effort):
     kind, vertices, frames, motion, seed, split = shot
     shot_tracks = [make_track(kind, vertices, frames, motion, tolerance_rel, seed + k, split) for k in range(tracks)]
