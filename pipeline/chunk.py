@@ -595,8 +595,9 @@ def encode_chunk(points, forest: SpanningForest, tolerance: float | None,
     float32 points: (N, V, 3) or N (V, 3) frames): the chunk codes its lattice minus theirs (``animz.reference``),
     taking a referenced point wherever it is within the bound, without welding or choosing.
 
-    A mesh of fewer than ``weld.MIN_VERTICES`` vertices with copies of points (a small
-    triangle soup) is coded welded and not, the smaller kept (``weld_small`` True or False:
+    A chunk too small for the weld rule (fewer than ``weld.MIN_VERTICES`` vertices or
+    ``weld.MIN_FRAMES`` frames) with copies of points (a small triangle soup, a shot of one
+    or two frames) is coded welded and not, the smaller kept (``weld_small`` True or False:
     that one alone)."""
     points = _as_frames(points)
     if weld_small is None and reference is None and _small_with_copies(points):
@@ -618,7 +619,7 @@ def encode_chunk(points, forest: SpanningForest, tolerance: float | None,
     count, vertices = int(lattice.shape[0]), int(lattice.shape[1])
     # copies of one trajectory (split seams, soups): coded once
     welds = None if referenced is not None or weld_small is False else \
-        weld_codes(lattice, points, **({"min_vertices": SMALL_WELD_VERTICES} if weld_small else {}))
+        weld_codes(lattice, points, **({"min_vertices": SMALL_WELD_VERTICES, "min_frames": 1} if weld_small else {}))
     entropy = ZstdResidualCodec(stored_level(zstd_level, lattice.size))
     groups = None
     if welds is not None:
@@ -679,10 +680,13 @@ def encode_chunk(points, forest: SpanningForest, tolerance: float | None,
         p.coder = p.rival = None  # they hold the lattice (and an affine plan's residuals)
     if count == 1:  # a keyframe alone: one stream, its points through the key's chain
         key_chain, key = keys[stored[0][0].layout]
-        meta = {"count": 1, "vertices": vertices,
-                "streams": [{"name": "key", "shape": [1, vertices, 3],
+        meta = {"count": 1, "vertices": inner,
+                "streams": [{"name": "key", "shape": [1, inner, 3],
                              "codecs": [c.get_config() for c in (quantizer, referenced) if c] + list(key_chain)}]}
-        return EncodedChunk(meta=meta, body=pack_streams([key]), max_error=max_err, sum_sq_error=sum_sq)
+        body = pack_streams([key])
+        if welds is not None:  # one frame of a soup (tried welded: ``weld_small``)
+            meta, body = welded_chunk(meta, body, welds, entropy)
+        return EncodedChunk(meta=meta, body=body, max_error=max_err, sum_sq_error=sum_sq)
     coded = [(p.error, _bounded_chunk(p, keys[p.layout], c, count, inner, quantizer, forest, entropy, effort,
                                       referenced)) for p, c in stored]
     error, (meta, body) = min(coded, key=lambda e_mb: len(e_mb[1][1]) + meta_bytes(e_mb[1][0]))  # an affine one's segmenter too
@@ -697,13 +701,13 @@ SMALL_WELD_VERTICES = 4  # the smallest mesh tried welded (the test below its we
 
 
 def _small_with_copies(points) -> bool:
-    """Whether ``points`` (frames) is a mesh too small for the weld rule, with points that are
-    copies of others all along (bit for bit)."""
+    """Whether ``points`` (frames) is a chunk too small for the weld rule (too few vertices or
+    frames), with points that are copies of others all along (bit for bit)."""
     vertices = points[0].shape[0] if len(points) else 0
-    if not SMALL_WELD_VERTICES <= vertices < MIN_WELD_VERTICES or len(points) < MIN_WELD_FRAMES:
+    if vertices < SMALL_WELD_VERTICES or (vertices >= MIN_WELD_VERTICES and len(points) >= MIN_WELD_FRAMES):
         return False
     bits = np.stack([np.asarray(f, np.float32).view(np.int32) for f in points])
-    return weld_codes(bits, min_vertices=SMALL_WELD_VERTICES) is not None
+    return weld_codes(bits, min_vertices=SMALL_WELD_VERTICES, min_frames=1) is not None
 
 
 def referenced_residuals(quantizer, lattice, points, reference, tolerance: float | None) -> tuple:

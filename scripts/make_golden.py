@@ -214,15 +214,16 @@ def loop_stage(path: str, jitter: float = 0.0, period: int = 10, count: int = 36
     return path
 
 
-def welded_stage(path: str, soup: bool, velocities: bool = False) -> str:
-    """An 18 x 16 grid in a wave, split at two seams (its seam vertices copied, as UV seams do) or
-    as a triangle soup (every face its own corners): chunks coded on welded vertices (1.4);
-    ``velocities``: a vertex ``velocities`` attribute too (float32 vectors: the point chains)."""
+def welded_stage(path: str, soup: bool, velocities: bool = False, count: int = 12, size=(18, 16)) -> str:
+    """An 18 x 16 grid (``size``) in a wave of ``count`` frames, split at two seams (its seam
+    vertices copied, as UV seams do) or as a triangle soup (every face its own corners): chunks
+    coded on welded vertices (1.4); ``velocities``: a vertex ``velocities`` attribute too
+    (float32 vectors: the point chains)."""
     from pxr import Usd, UsdGeom, Vt
     from helpers import grid, wave
     from pipeline.importers.usdwrite import write_animated_meshes
 
-    base, counts, idx = grid(18, 16, ngon=False)
+    base, counts, idx = grid(*size, ngon=False)
     if soup:
         base, idx = base[idx], np.arange(idx.size)
     else:
@@ -234,7 +235,7 @@ def welded_stage(path: str, soup: bool, velocities: bool = False) -> str:
                 if base[idx[s:s + c], 0].mean() > column:
                     idx[s:s + c] = [copy_of.get(int(v), int(v)) for v in idx[s:s + c]]
             base = np.concatenate([base, base[seam]])
-    frames = [wave(base.astype(np.float32), 1.0 + f) for f in range(12)]
+    frames = [wave(base.astype(np.float32), 1.0 + f) for f in range(count)]
     write_animated_meshes(path, [{"path": "/Root/Welded", "face_counts": counts, "face_indices": idx,
                                   "frames": ((1.0 + t, p) for t, p in enumerate(frames))}], fps=24)
     if velocities:
@@ -349,6 +350,12 @@ def cases(work: str, out_dir: str):
         yield "reference-affine", near, loop, forced_plan("affine", "none", ResidualLayout())
         # a cycle longer than an interval (animz 0.8.1): a chunk's frames coded against two chunks
         yield "reference-two-bases", loop_stage(os.path.join(work, "long.usdc"), period=20, count=56), loop, None
+        # chunks too small for the weld rule, welded where a trial pays (animz 0.8.1): a soup of
+        # one frame (a welded keyframe alone), lossy and lossless, and a soup of 80 points
+        one = welded_stage(os.path.join(work, "soup-one.usdc"), soup=True, count=1)
+        yield "weld-one-frame", one, rel, None
+        yield "weld-one-frame-lossless", one, EncodeOptions(lossless=True), None
+        yield "weld-small-soup", welded_stage(os.path.join(work, "soup-small.usdc"), soup=True, size=(6, 5)), rel, None
 
 
 def main(out_dir: str, add: bool = False) -> None:

@@ -34,16 +34,16 @@ from stages.intra import forest_from_faces
 MIN_SHARE, MIN_WELDED, MIN_VERTICES, MIN_FRAMES = 1 / 64, 32, 256, 4
 
 
-def weld_codes(lattice: np.ndarray, values=None, min_vertices: int = MIN_VERTICES):
+def weld_codes(lattice: np.ndarray, values=None, min_vertices: int = MIN_VERTICES, min_frames: int = MIN_FRAMES):
     """The ``welds`` codes of an (N, V, W) or (N, V) lattice, or None when welding would not pay:
     vertices whose trajectories are equal in every frame and component share a group, among
     those whose ``values`` (the frames quantised, if given) are bit for bit equal in the
-    first, middle and last frames (else: whose lattice rows are). ``min_vertices``: below it,
-    None (a weld's metadata and side stream can cost more than it saves: smaller meshes are
-    welded only where a trial shows it pays)."""
+    first, middle and last frames (else: whose lattice rows are). ``min_vertices``,
+    ``min_frames``: below them, None (a weld's metadata and side stream can cost more than it
+    saves: smaller meshes and shorter chunks are welded only where a trial shows it pays)."""
     lattice = lattice[..., None] if lattice.ndim == 2 else lattice  # scalars: (N, V)
     vertices = lattice.shape[1]
-    if lattice.shape[0] < MIN_FRAMES or vertices < min_vertices:
+    if lattice.shape[0] < min_frames or vertices < min_vertices:
         return None
     least = max(MIN_WELDED, vertices * MIN_SHARE)
     # cheap first: equal in the first, middle and last frames. The values tell copies best: at

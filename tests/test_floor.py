@@ -94,6 +94,9 @@ shots = st.tuples(st.sampled_from(sorted(GENERATORS)), st.sampled_from([3, 40, 6
 # a soup of 144 points too small for the weld rule, noise: the baseline's int32 rows match the
 # copies, byte planes cannot (1.22x under fast, 1.19x default, until small soups were tried welded)
 @example(shot=("noise", 40, 64, 24.64, 45020, "soup"), tolerance_rel=1e-4, tracks=1)
+# soups of one and two frames, too short for the weld rule (1.97x and 1.59x until tried welded)
+@example(shot=("noise", 600, 1, 36.6, 60346, "soup"), tolerance_rel=1e-3, tracks=1)
+@example(shot=("noise", 600, 2, 36.6, 60346, "soup"), tolerance_rel=1e-3, tracks=1)
 def test_never_larger_than_the_baseline(tmp_path_factory, shot, tolerance_rel, tracks, effort):
     kind, vertices, frames, motion, seed, split = shot
     shot_tracks = [make_track(kind, vertices, frames, motion, tolerance_rel, seed + k, split) for k in range(tracks)]

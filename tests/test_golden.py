@@ -63,7 +63,7 @@ def test_golden_corpus_covers_welded_chunks():
     assert {"weld-split", "weld-soup-fast", "weld-affine-mean", "weld-bitplanes-forest-avf", "weld-lossless",
             "weld-stored-forest"} <= set(welded)
     chains = [c for case in welded.values() for c in case["chains"] if c.get("weld")]
-    assert {"animz.predict.affine", "animz.predict.temporal"} <= {c["temporal"]["id"] for c in chains}
+    assert {"animz.predict.affine", "animz.predict.temporal"} <= {c["temporal"]["id"] for c in chains if c.get("temporal")}
     assert ("forest", "avf") in {(c["layout"]["vertices"], c["layout"]["axes"]) for c in chains}
     assert "animz.entropy.zstd-bitplanes" in {c["entropy"]["id"] for c in chains}
     welded_attributes = [c for v, n, case in CASES if v >= "v1.4" for c in case["attribute_chains"]]
@@ -78,7 +78,7 @@ def test_golden_corpus_covers_chunks_coded_against_earlier_frames():
             "reference-velocity-mean", "reference-bitplanes-parent", "reference-affine"} <= set(cases)
     chains = [c for case in cases.values() for c in case["chains"] if c.get("reference")]
     assert {"none", "parent", "mean"} <= {c["spatial"]["mode"] for c in chains}
-    assert {"animz.predict.affine", "animz.predict.temporal"} <= {c["temporal"]["id"] for c in chains}
+    assert {"animz.predict.affine", "animz.predict.temporal"} <= {c["temporal"]["id"] for c in chains if c.get("temporal")}
     assert {1, 2} <= {c["temporal"].get("order") for c in chains if c["temporal"]["id"] == "animz.predict.temporal"}
     assert "animz.entropy.zstd-bitplanes" in {c["entropy"]["id"] for c in chains}
     assert "animz.quantize.float32-bits" in {c["reference"]["lattice"]["id"] for c in chains}
