@@ -619,7 +619,7 @@ def encode_chunk(points, forest: SpanningForest, tolerance: float | None,
     count, vertices = int(lattice.shape[0]), int(lattice.shape[1])
     # copies of one trajectory (split seams, soups): coded once
     welds = None if referenced is not None or weld_small is False else \
-        weld_codes(lattice, points, **({"min_vertices": SMALL_WELD_VERTICES, "min_frames": 1} if weld_small else {}))
+        weld_codes(lattice, points, **(SMALL_WELD if weld_small else {}))
     entropy = ZstdResidualCodec(stored_level(zstd_level, lattice.size))
     groups = None
     if welds is not None:
@@ -697,17 +697,16 @@ def encode_chunk(points, forest: SpanningForest, tolerance: float | None,
     return EncodedChunk(meta=meta, body=body, max_error=max_err, sum_sq_error=sum_sq)
 
 
-SMALL_WELD_VERTICES = 4  # the smallest mesh tried welded (the test below its weld rule's)
+SMALL_WELD = {"min_vertices": 4, "min_frames": 1}  # weld_codes' limits for a chunk tried welded
 
 
 def _small_with_copies(points) -> bool:
     """Whether ``points`` (frames) is a chunk too small for the weld rule (too few vertices or
     frames), with points that are copies of others all along (bit for bit)."""
-    vertices = points[0].shape[0] if len(points) else 0
-    if vertices < SMALL_WELD_VERTICES or (vertices >= MIN_WELD_VERTICES and len(points) >= MIN_WELD_FRAMES):
+    if not len(points) or (points[0].shape[0] >= MIN_WELD_VERTICES and len(points) >= MIN_WELD_FRAMES):
         return False
     bits = np.stack([np.asarray(f, np.float32).view(np.int32) for f in points])
-    return weld_codes(bits, min_vertices=SMALL_WELD_VERTICES, min_frames=1) is not None
+    return weld_codes(bits, **SMALL_WELD) is not None  # (its own limits refuse the tiniest)
 
 
 def referenced_residuals(quantizer, lattice, points, reference, tolerance: float | None) -> tuple:

@@ -399,9 +399,7 @@ def encode_tracks(sink, reader: UsdMeshReader, attributes, options: EncodeOption
         def flush(count, target):
             job = _chunk_job(track_id, state, pending[:count], ts, options, target)
             bases, new = state["bases"], None
-            offer = references.offered([b["signature"] for b in bases], [b["shared"]["first"] for b in bases],
-                                       [b["certain"] for b in bases], job["first"], job["points"],
-                                       ts.tolerance) if bases else []
+            offer = references.offered(bases, job["first"], job["points"], ts.tolerance) if bases else []
             if offer:  # one dict per chunk for all the chunks offered it: decoded once while they come
                 job["bases"] = [(bases[b]["shared"], repeats) for b, repeats in offer]
                 job["decoded"] = state["decoded"]

@@ -56,22 +56,23 @@ def within(a: np.ndarray, b: np.ndarray, tolerance: float | None) -> np.ndarray:
     return same.mean(-1)
 
 
-def offered(signatures: list, firsts: list, certain: list, first: int, frames: list,
-            tolerance: float | None) -> list:
-    """The earlier chunks, of ``signatures`` (``firsts``: each one's first track frame;
-    ``certain``: whether it is a base for sure, coded when nothing was offered it), that a
-    chunk of ``frames`` from track frame ``first`` on is offered, as (index, which of
-    ``PROBE_FRAMES`` of its frames they repeat), best first: none unless its first frame
-    repeats a frame of one; else those repeating any (the most first; of equals, the certain
-    bases, then those repeating its first frame best, then the earlier): every certain base,
-    the others up to ``OFFERED`` in all (whether they are bases is known only once coded)."""
+def offered(chunks: list, first: int, frames: list, tolerance: float | None) -> list:
+    """The earlier chunks, of ``chunks`` (the encoder's entries: ``signature``, ``shared``
+    with its ``first`` track frame, ``certain`` when a base for sure, coded when nothing was
+    offered it), that a chunk of ``frames`` from track frame ``first`` on is offered, as
+    (index, which of ``PROBE_FRAMES`` of its frames they repeat), best first: none unless its
+    first frame repeats a frame of one; else those repeating any (the most first; of equals,
+    the certain bases, then those repeating its first frame best, then the earlier): every
+    certain base, the others up to ``OFFERED`` in all (whether they are bases is known only
+    once coded)."""
     pick = sample(frames[0].shape[0], SAMPLE_VERTICES)
     if not pick.size:
         return []
     at = sample(len(frames), PROBE_FRAMES)  # frame 0 first
     probe = np.stack([np.asarray(frames[i])[pick] for i in at])
     found = []  # (index, probe frames repeated, the first frame's best share)
-    for b, (sig, start) in enumerate(zip(signatures, firsts)):
+    for b, chunk in enumerate(chunks):
+        sig, start = chunk["signature"], chunk["shared"]["first"]
         if sig.shape[1] != pick.size:  # another vertex count
             continue
         share = within(sig[None], probe[:, None], tolerance)  # (probe frame, chunk frame)
@@ -81,11 +82,13 @@ def offered(signatures: list, firsts: list, certain: list, first: int, frames: l
             found.append((b, tuple(bool(x) for x in best >= OFFER_SHARE), float(best[0])))
     if not any(share >= OFFER_SHARE for _, _, share in found):
         return []
-    found.sort(key=lambda f: (-sum(f[1]), not certain[f[0]], -f[2], f[0]))
-    room = OFFERED - sum(certain[b] for b, _, _ in found)
-    maybe = {b for b, _, _ in found if not certain[b]}
-    kept_maybe = set(sorted(maybe, key=[b for b, _, _ in found].index)[:max(room, 0)])
-    return [(b, repeats) for b, repeats, _ in found if certain[b] or b in kept_maybe]
+    found.sort(key=lambda f: (-sum(f[1]), not chunks[f[0]]["certain"], -f[2], f[0]))
+    room, out = OFFERED - sum(chunks[b]["certain"] for b, _, _ in found), []
+    for b, repeats, _ in found:
+        if chunks[b]["certain"] or room > 0:
+            room -= not chunks[b]["certain"]
+            out.append((b, repeats))
+    return out
 
 
 def kept(chunks: list) -> list:
@@ -153,11 +156,13 @@ KEEP_DECODED = CANDIDATES + 1  # bases whose decoded frames stay for the next of
 
 
 def _record(base: dict) -> tuple:
-    """(expanded metadata, body) of an earlier chunk's record: waited for outside the lock (the
-    chunk may be an offered one, still being coded)."""
-    result = base["result"]
-    meta, body = (result.result() if hasattr(result, "result") else result)[:2]
-    return expand_chunk_meta(meta), body
+    """(expanded metadata, body) of an earlier chunk's record, expanded once: waited for
+    outside the lock (the chunk may be an offered one, still being coded)."""
+    if "record" not in base:
+        result = base["result"]
+        meta, body = (result.result() if hasattr(result, "result") else result)[:2]
+        base["record"] = (expand_chunk_meta(meta), body)  # (two threads may both: the same value)
+    return base["record"]
 
 
 def is_base(base: dict) -> bool:
@@ -174,19 +179,19 @@ def decoded_bases() -> collections.OrderedDict:
     return collections.OrderedDict()
 
 
-def base_frames(base: dict, forest, kept: collections.OrderedDict) -> np.ndarray:
+def base_frames(base: dict, forest, decoded: collections.OrderedDict) -> np.ndarray:
     """(M, V, 3) float32: a base's frames as the reader decodes them, decoded once for the
     chunks offered it in a row (``base``: the dict the encoder hands to each of them; the
-    latest ``KEEP_DECODED`` bases of ``kept``, the track's ``decoded_bases``, keep theirs)."""
+    latest ``KEEP_DECODED`` bases of ``decoded``, the track's ``decoded_bases``, keep theirs)."""
     from pipeline.chunk import decode_chunk
     meta, body = _record(base)
     with _lock:
         frames = base.get("frames")
         if frames is not None:
-            kept.move_to_end(id(base))
+            decoded.move_to_end(id(base))
         else:
             frames = base["frames"] = decode_chunk(meta, body, forest)
-            kept[id(base)] = base
-            while len(kept) > KEEP_DECODED:
-                kept.popitem(last=False)[1].pop("frames")  # decoded again if offered again
+            decoded[id(base)] = base
+            while len(decoded) > KEEP_DECODED:
+                decoded.popitem(last=False)[1].pop("frames")  # decoded again if offered again
         return frames
