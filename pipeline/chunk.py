@@ -730,7 +730,8 @@ def referenced_residuals(quantizer, lattice, points, reference, tolerance: float
         under = native.quantize(frame, quantizer.step, np.int32) if narrow else \
             np.asarray(quantizer.encode(np.asarray(frame)[None]), np.int64)[0]
         if tolerance is not None:
-            other = np.flatnonzero((under != lattice[f]).any(-1))
+            ne = under != lattice[f]  # .any(-1) over 3 columns is 6x slower than or-ing them
+            other = np.flatnonzero(ne[:, 0] | ne[:, 1] | ne[:, 2])
             if other.size:
                 near = vertex_errors(quantizer.decode(under[other]), np.asarray(points[f])[other]) <= tolerance
                 lattice[f][other[near]] = under[other[near]]
