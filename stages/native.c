@@ -810,6 +810,72 @@ static void spatial_codes(const int64_t *t, int64_t vertices, int spatial, const
 
 #define GROUP 16  /* frames per transposition group of the trajectory-major layout */
 
+/* spatial_codes, the running max and cost, and the frame-major layouts' plane writes, block
+ * by block of a frame's temporal row `t` through an L1-sized buffer (the same codes, bytes
+ * and sums as three passes through a row of codes, which outgrows L2 on large meshes).
+ * `parent` NULL: no spatial prediction; `order` NULL: native vertex order; `dst` NULL: cost only. */
+#define ROW_BLOCK 512
+static void fused_row(const int64_t *t, int64_t vertices, const int64_t *parent, const int64_t *order,
+                      uint8_t *dst, int64_t width, int64_t count, int64_t s_a, uint64_t *top, int64_t *bits) {
+    uint64_t hi = *top, c[3 * ROW_BLOCK];
+    int64_t sum = *bits;
+    for (int64_t p0 = 0; p0 < vertices; p0 += ROW_BLOCK) {
+        int64_t m = vertices - p0 < ROW_BLOCK ? vertices - p0 : ROW_BLOCK;
+        for (int64_t i = 0; i < m; i++) {  /* c[a * ROW_BLOCK + i]: axis-major, as the planes */
+            int64_t v = order ? order[p0 + i] : p0 + i, u = parent ? parent[v] : -1;
+            for (int a = 0; a < 3; a++)
+                c[a * ROW_BLOCK + i] = zigzag(t[3 * v + a] - (u >= 0 ? t[3 * u + a] : 0));
+        }
+        for (int a = 0; a < 3; a++) {
+            const uint64_t *ca = c + a * ROW_BLOCK;
+            for (int64_t i = 0; i < m; i++) { hi = ca[i] > hi ? ca[i] : hi; sum += bit_length_wide(ca[i]); }
+            if (dst)
+                for (int64_t b = 0; b < width; b++) {
+                    uint8_t *out = dst + b * count + a * s_a + p0;
+                    for (int64_t i = 0; i < m; i++) out[i] = (uint8_t)(ca[i] >> (8 * b));
+                }
+        }
+    }
+    *top = hi;
+    *bits = sum;
+}
+
+/* temporal_row: frame f's temporal residuals (order 0: the row itself) of `n` values. */
+static void temporal_row(const void *lattice, int32_t narrow, int64_t f, int64_t n, int32_t temporal_order,
+                         int64_t *t) {
+    int64_t next = (f + 1) * n, cur = f * n, prev = (f - 1) * n;
+    if (temporal_order == 0) {
+        for (int64_t j = 0; j < n; j++) t[j] = lattice_at(lattice, narrow, cur + j);
+    } else if (temporal_order == 2 && f > 0) {
+        for (int64_t j = 0; j < n; j++)
+            t[j] = lattice_at(lattice, narrow, next + j) - 2 * lattice_at(lattice, narrow, cur + j)
+                   + lattice_at(lattice, narrow, prev + j);
+    } else {
+        for (int64_t j = 0; j < n; j++)
+            t[j] = lattice_at(lattice, narrow, next + j) - lattice_at(lattice, narrow, cur + j);
+    }
+}
+
+/* encode_inter_rows for the frame-major layouts (fva, afv) without the mean mode: each
+ * frame's temporal row, then fused_row (no row of codes). */
+static int encode_rows_frame_major(const void *lattice, int32_t narrow, int64_t frames, int64_t vertices,
+                                   int32_t temporal_order, const int64_t *parent, const int64_t *order,
+                                   int64_t width, uint8_t *planes, int64_t s_f, int64_t s_a,
+                                   uint64_t *max_code, int64_t *cost) {
+    int64_t n = vertices * 3, count = frames * n, bits = 0;
+    uint64_t top = 0;
+    int64_t *t = malloc(sizeof(int64_t) * (size_t)(n > 0 ? n : 1));
+    if (!t) return ANIMZ_E_NOMEM;
+    for (int64_t f = 0; f < frames; f++) {
+        temporal_row(lattice, narrow, f, n, temporal_order, t);
+        fused_row(t, vertices, parent, order, planes ? planes + f * s_f : NULL, width, count, s_a, &top, &bits);
+    }
+    free(t);
+    *max_code = top;
+    *cost = bits;
+    return 0;
+}
+
 /* The inter stream of a chunk of `frames`+1 lattice frames (temporal_order 0: of `frames`
  * rows of temporal residuals), frame by frame: temporal row, spatial codes, then the low `width`
  * bytes of every code into the planes (the trajectory-major layout through a group buffer,
@@ -826,6 +892,10 @@ static int encode_inter_rows(const void *lattice, int32_t narrow, int64_t frames
     uint64_t top = 0;
     layout_strides(axes, frames, vertices, &s_f, &s_v, &s_a);
     int64_t group = axes == AXES_AVF ? GROUP : 1;
+    if (group == 1 && spatial != SPATIAL_MEAN)
+        return encode_rows_frame_major(lattice, narrow, frames, vertices, temporal_order,
+                                       spatial == SPATIAL_PARENT ? parent : NULL, forest_order ? order : NULL,
+                                       width, planes, s_f, s_a, max_code, cost);
     int64_t *t = malloc(sizeof(int64_t) * (size_t)(n > 0 ? n : 1));
     uint64_t *codes = malloc(sizeof(uint64_t) * (size_t)(n > 0 ? n * group : 1));
     if (!t || !codes) { free(t); free(codes); return ANIMZ_E_NOMEM; }

@@ -141,12 +141,17 @@ def test_native_cut_costs_match_numpy(seed, stride, jump, cols):
 @settings(max_examples=40, deadline=None)
 @given(seed=st.integers(0, 2**32 - 1), frames=st.integers(2, 20), order=st.sampled_from([1, 2]),
        mode=st.sampled_from(MODES), vertices=st.sampled_from(VERTEX_ORDERS), axes=st.sampled_from(AXES),
-       magnitude=st.sampled_from([1, 100, 40000, 2**30]))
-def test_native_inter_payload_matches_numpy(seed, frames, order, mode, vertices, axes, magnitude):
+       magnitude=st.sampled_from([1, 100, 40000, 2**30]), rows=st.sampled_from([7, 37]),
+       narrow=st.booleans())
+def test_native_inter_payload_matches_numpy(seed, frames, order, mode, vertices, axes, magnitude, rows, narrow):
+    """37 rows: 741 vertices, a block of the frame-major kernel's 512 and a partial one;
+    ``narrow``: an int32 lattice, as the encoder hands most chunks over."""
     from pipeline.chunk import _InterCoder
     rng = np.random.default_rng(seed)
-    forest, n = grid_forest(7, 6, extra_components=1)
+    forest, n = grid_forest(rows, 20 if rows > 7 else 6, extra_components=1)
     lattice = np.cumsum(rng.integers(-magnitude, magnitude + 1, size=(frames, n, 3)), axis=0)
+    if narrow:
+        lattice = (lattice % (1 << 28) - (1 << 27)).astype(np.int32)  # int32: differences fit in int64
     coder = _InterCoder(lattice, forest, TemporalPredictor(order), SpatialPredictor(mode))
     layout = ResidualLayout(vertices, axes)
     fast = bytes(coder.payload(layout))
