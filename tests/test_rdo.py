@@ -456,6 +456,30 @@ def test_the_default_effort_stores_large_payloads_at_the_deeper_level_where_smal
     assert codec.level == 1 and len(data) == sizes[1]
 
 
+def test_the_default_effort_skips_the_deeper_level_where_level_1_is_2_to_the_10_smaller(monkeypatch):
+    """An exact repeat of its base (all zeros, the crowd's second chunk): level 1 makes it
+    more than 2^DEEPER_RATIO_BITS times smaller, so the deeper level, which could save at most
+    those bytes, is not tried; a payload just under that ratio is."""
+    from stages.entropy import ZstdResidualCodec, payload as entropy_payload
+    monkeypatch.setattr(chunk_module, "LONG_DISTANCE_BYTES", 1)
+    monkeypatch.setattr(chunk_module, "SMALL_PAYLOAD_BYTES", 0)
+    levels = []
+    real = ZstdResidualCodec.compress
+
+    def counted(self, payload):
+        levels.append(self.level)
+        return real(self, payload)
+    monkeypatch.setattr(ZstdResidualCodec, "compress", counted)
+    zeros = entropy_payload(np.zeros(1 << 20, np.int64))
+    codec, data = chunk_module.stored_inter(zeros, ZstdResidualCodec(1), "default")
+    assert chunk_module.DEEPER_LEVEL not in levels and codec.level == 1
+    assert len(data) <= len(zeros) >> chunk_module.DEEPER_RATIO_BITS
+    levels.clear()
+    noise = entropy_payload(np.random.default_rng(3).integers(-2, 2, 1 << 20))  # 2 bits a value: ~4x
+    chunk_module.stored_inter(noise, ZstdResidualCodec(1), "default")
+    assert chunk_module.DEEPER_LEVEL in levels
+
+
 def test_the_default_effort_ranks_its_nearest_points_plan_by_trial(tmp_path, monkeypatch):
     """A crowd of one walker (22 copies, each its own phase): exact bit costs put parent
     prediction first, zstd finds more in no spatial prediction; the default effort's plan over
