@@ -118,7 +118,7 @@ def test_stored_forest_round_trips_and_corruption_is_refused_alike(seed, vertice
 def test_a_corrupt_stored_forest_is_a_one_line_error(tmp_path, monkeypatch):
     """A forest stream that passes its record's checksum but is no forest (a writer's bug or
     a forged file): refused when the chunk is read, never handed to the kernels."""
-    bogus = lambda forest: ZstdResidualCodec(19).encode(np.zeros(len(forest.levels) + 2 * forest.order.size, np.int64))
+    bogus = lambda forest, level=19: ZstdResidualCodec(level).encode(np.zeros(len(forest.levels) + 2 * forest.order.size, np.int64))
     monkeypatch.setattr(topology_mod, "forest_body", bogus)
     _, stored = _encode(tmp_path, "stored.animz", True, monkeypatch)
     with pipeline.open(stored) as r:
@@ -142,7 +142,7 @@ def test_verify_reports_a_stored_forest_that_is_not_the_faces_one(tmp_path, monk
     assert verify_file(good)["bad"] == []
     real = topology_mod.forest_body
 
-    def swapped(forest):  # two roots exchanged: still well formed, not the faces' forest
+    def swapped(forest, level=19):  # two roots exchanged: still well formed, not the faces' forest
         order = forest.order.copy()
         order[[0, 1]] = order[[1, 0]]
         return real(type(forest)(order=order, parent=forest.parent, levels=(order[:len(forest.levels[0])],)
@@ -257,3 +257,19 @@ def test_a_topology_body_that_does_not_decode_is_named_in_the_error(tmp_path, mo
         with pipeline.open(bad) as r:
             with pytest.raises(FormatError, match=rf"^{re.escape(bad)}: topology 0: "):
                 r.topology(r.times()[0])
+
+
+@pytest.mark.parametrize("effort", ["fast", "default", "best"])
+def test_the_stored_forest_is_at_the_efforts_topology_level(tmp_path, monkeypatch, effort):
+    """The forest stream at the effort's topology level (fast 3), as the faces: 19 cost a fast
+    encode of the 100k-vertex crowd 4% of its time for bytes 3 gives within a few per cent."""
+    from pipeline.choices import TOPOLOGY_LEVELS
+    _, stored = _encode(tmp_path, f"{effort}.animz", True, monkeypatch,
+                        options=dataclasses.replace(OPTIONS, effort=effort))
+    with pipeline.open(stored) as r:
+        ref = _topology_refs(r)[0]
+        body, size = r._file.body(ref), ref.meta["forest"]["bytes"]
+        forest = forest_for(r.topology(r.times()[0]), ref.meta["forest"]["vertices"])
+    assert body[len(body) - size:] == forest_body(forest, TOPOLOGY_LEVELS[effort])
+    if effort == "fast":  # the level shows in the bytes: not what 19 writes
+        assert body[len(body) - size:] != forest_body(forest, 19)
