@@ -1,5 +1,5 @@
 """animz pipeline: composes the stages into the streaming encoder, the container and the decoder."""
-__version__ = "0.8.1"
+__version__ = "0.9.0"
 
 
 def open(path: str):  # noqa: A001 - the documented entry point is pipeline.open

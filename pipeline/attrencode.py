@@ -44,7 +44,8 @@ def encode_attribute_tracks(sink, reader, tracks, first_id: int, options, summar
                 flush()
             if changed:
                 if structure.digest not in known:
-                    sink.record(KIND_TOPOLOGY, *topology_record(tid, topologies, structure, options.topology_level), ts)
+                    sink.record(KIND_TOPOLOGY, *topology_record(tid, topologies, structure, options.topology_level,
+                                                                windows=options.topology_windows), ts)
                     known[structure.digest] = topologies
                     topologies += 1
                 state.update(digest=structure.digest, vertices=values.shape[0], topology=known[structure.digest],

@@ -10,6 +10,9 @@ EFFORTS = {"default": 1, "fast": 1, "best": 19}
 # effort -> zstd level of its topology records (fast 3: on horse ~1.1 ms less than 9, which was
 # 8% of a fast encode, files +0.1-0.8%; default 15: within 0.4% of 19 at a third of its time)
 TOPOLOGY_LEVELS = {"default": 15, "fast": 3, "best": 19}
+# effort -> the windows of corner copies its topology records try (stages/corners.py), beside
+# the index deltas of format 1.0
+CORNER_WINDOWS = {"default": (16, 127), "fast": (16,), "best": (8, 16, 32, 127)}
 PROBED = ("default", "fast")    # efforts whose chunks the fast probe plans (bit costs, no affine)
 CHOOSING = ("default", "best")  # efforts that choose lattice points within the bound
 PREDICTORS = ("delta", "velocity", "affine")  # inter-frame predictors the plan search may pick

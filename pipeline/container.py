@@ -25,7 +25,7 @@ from pipeline.chunkmeta import expand as expand_chunk_meta
 from stages.errors import CorruptChunkError, FormatError, TruncatedError
 
 MAGIC = b"\x89ANIMZ\r\n"
-FORMAT_MAJOR, FORMAT_MINOR = 1, 5  # 1.5: chunks coded against earlier frames; 1.4: welded vertices; 1.3: bit-plane residual streams; 1.2: tree layers, stored forests, normals with
+FORMAT_MAJOR, FORMAT_MINOR = 1, 6  # 1.6: faces as corner copies; 1.5: chunks coded against earlier frames; 1.4: welded vertices; 1.3: bit-plane residual streams; 1.2: tree layers, stored forests, normals with
 # lengths (1.1: stream descriptors)
 FORMAT_VERSION = (FORMAT_MAJOR, FORMAT_MINOR)
 RECORD_MAGIC = b"AZRC"

@@ -14,7 +14,7 @@ import numpy as np
 from pipeline import __version__
 from pipeline.atomic import atomic_output, remove_stale, running as _running  # _running: tests use it
 from pipeline import chunkmeta
-from pipeline.choices import EFFORTS, MODES, PREDICTORS, TOPOLOGY_LEVELS
+from pipeline.choices import CORNER_WINDOWS, EFFORTS, MODES, PREDICTORS, TOPOLOGY_LEVELS
 from pipeline.chain import ChainContext
 from pipeline.chunk import encode_chunk, trial_bytes
 from pipeline import heap, references
@@ -96,6 +96,11 @@ class EncodeOptions:
     def topology_level(self) -> int:
         """The zstd level of the topology records (the effort's; not --zstd-level)."""
         return TOPOLOGY_LEVELS[self.coding_effort]
+
+    @property
+    def topology_windows(self) -> tuple:
+        """The corner-copy windows the topology records try (the effort's)."""
+        return CORNER_WINDOWS[self.coding_effort]
 
     @property
     def attribute_bounds(self) -> list:
@@ -450,7 +455,8 @@ def encode_tracks(sink, reader: UsdMeshReader, attributes, options: EncodeOption
                 forest = forest_for(frame.topology, vertices)
                 if digest != state["digest"]:
                     sink.record(KIND_TOPOLOGY, *topology_record(track_id, ids.topologies, frame.topology,
-                                                               options.topology_level, forest), ts)
+                                                               options.topology_level, forest,
+                                                               options.topology_windows), ts)
                     state["topology"] = ids.topologies
                     ids.known[digest] = ids.topologies
                     ids.topologies += 1

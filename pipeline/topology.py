@@ -2,15 +2,18 @@
 
 Body: one residual stream (the entropy stage) holding the face counts minus 3, then each face
 vertex index minus the one before it: mesh index streams are local, so the deltas are small.
-Large meshes (format 1.2) append a second residual stream, the spanning forest the chunks
-use (metadata key ``forest``), so that opening a file for one frame neither decodes the
-faces nor rebuilds the forest.
+Or (format 1.6, metadata key ``corners``) two: the face counts minus 3 and each corner's
+symbol (``stages/corners.py``: a copy of a recent corner, or 0), then the explicit indices'
+deltas; the encoder keeps whichever is smaller. Large meshes (format 1.2) append a residual
+stream of the spanning forest the chunks use (metadata key ``forest``), so that opening a
+file for one frame neither decodes the faces nor rebuilds the forest.
 """
 from __future__ import annotations
 
 import numpy as np
 
 from stages import native
+from stages.corners import copy_distances, corner_indices, corner_symbols
 from stages.entropy import ZstdResidualCodec
 from stages.errors import FormatError
 from stages.intra import SpanningForest, forest_from_faces
@@ -20,9 +23,40 @@ _CODEC = ZstdResidualCodec(19)  # decoding reads any level
 
 
 def topology_body(topology: Topology, level: int = 19) -> bytes:
+    """The faces' stream of format 1.0: counts minus 3, then index deltas."""
     counts = topology.face_counts.astype(np.int64) - 3
     deltas = np.diff(topology.face_indices.astype(np.int64), prepend=0)
     return ZstdResidualCodec(level).encode(np.concatenate([counts, deltas]))
+
+
+FACES_TRIAL_LEVEL = 3  # the codings are ranked at this zstd level, the one kept stored at the effort's
+
+
+def faces_part(topology: Topology, level: int = 19, windows=()) -> tuple:
+    """(bytes, extra metadata) of the faces, at zstd ``level``: the 1.0 stream (no metadata),
+    or the corner copies under one of ``windows`` (``corners``: the first stream's length),
+    whichever ``FACES_TRIAL_LEVEL`` makes smallest (of equals, the 1.0 stream, which every
+    reader decodes; then the first window). Ranked at 3, a classic mesh's codings cost 1-6 ms
+    against 2-12 ms each at 15, and 3 picks the window 15 does or one within 1% of it (at
+    1, samba's took 127, 4% larger than 16). Faces whose 1.0 stream takes under a bit an
+    index (the crowd's tiled grid: 111 bytes for 612,480) are not tried as corner copies."""
+    counts = topology.face_counts.astype(np.int64) - 3
+    legacy = [np.concatenate([counts, np.diff(topology.face_indices.astype(np.int64), prepend=0)])]
+    candidates = [(legacy, None)]
+    trial_level = min(level, FACES_TRIAL_LEVEL)
+    trial = ZstdResidualCodec(trial_level)
+    first = [trial.encode(v) for v in legacy]
+    if windows and 8 * len(first[0]) > topology.face_indices.size:  # else under a bit an index
+        distances = copy_distances(topology.face_indices)
+        for window in windows:
+            symbols, deltas = corner_symbols(topology.face_indices, window, distances)
+            candidates.append(([np.concatenate([counts, symbols]), deltas], window))
+    coded = [(first, None)] + [([trial.encode(v) for v in streams], window) for streams, window in candidates[1:]]
+    parts, window = min(coded, key=lambda c: sum(map(len, c[0])))
+    if trial_level != level:
+        streams = next(st for st, w in candidates if w == window)
+        parts = [ZstdResidualCodec(level).encode(v) for v in streams]
+    return b"".join(parts), ({} if window is None else {"corners": {"bytes": len(parts[0])}})
 
 
 STORED_FOREST_VERTICES = 50_000  # from here on rebuilding the forest costs a cold open > 3 ms;
@@ -42,9 +76,20 @@ def _parts(meta: dict, body: bytes) -> tuple:
 
 def topology_from_body(meta: dict, body: bytes) -> Topology:
     faces, indices = int(meta["faces"]), int(meta["indices"])
-    values = _CODEC.decode(_parts(meta, body)[0], None, (faces + indices,))
+    part = _parts(meta, body)[0]
+    corners = meta.get("corners")
+    if corners is None:
+        values = _CODEC.decode(part, None, (faces + indices,))
+        idx = np.cumsum(values[faces:])
+    else:
+        size = int(corners["bytes"])
+        if size > len(part):
+            raise FormatError("topology record is shorter than its corner symbols")
+        values = _CODEC.decode(part[:size], None, (faces + indices,))
+        symbols = values[faces:]
+        explicit = int(np.count_nonzero(symbols == 0))
+        idx = corner_indices(symbols, _CODEC.decode(part[size:], None, (explicit,)))
     counts = values[:faces] + 3
-    idx = np.cumsum(values[faces:])
     if (counts.size and counts.min() < 1) or counts.sum() != indices or \
             (idx.size and (idx.min() < 0 or idx.max() >= 2**31)):
         raise FormatError("topology record decodes to invalid faces")
@@ -115,15 +160,17 @@ def stored_forest(meta: dict, body: bytes, vertices: int, faces_loader):
 
 
 def topology_record(track: int, record_id: int, topology: Topology, level: int = 19,
-                    forest: SpanningForest | None = None) -> tuple:
+                    forest: SpanningForest | None = None, windows=()) -> tuple:
     """(metadata, body, index entry) of the topology record ``record_id`` of ``track``, its
-    faces at zstd ``level``; with ``forest`` (the chunks' forest, on meshes of
-    ``STORED_FOREST_VERTICES`` or more), that too, at the same level: a forest's stream is
+    faces at zstd ``level`` (``faces_part``: corner copies tried under ``windows``); with
+    ``forest`` (the chunks' forest, on meshes of ``STORED_FOREST_VERTICES`` or more), that
+    too, at the same level: a forest's stream is
     as small at 3 or 15 as at 19 (samba's 15,067 / 15,090 / 15,122 bytes, dance's 4,559 /
     3,974 / 3,956), and 19 took the 100k-vertex crowd's 22 ms, 4% of a fast encode."""
     meta = {"track": track, "id": record_id, "digest": topology.digest,
             "faces": int(topology.face_counts.size), "indices": int(topology.face_indices.size)}
-    body = topology_body(topology, level)
+    body, extra = faces_part(topology, level, windows)
+    meta.update(extra)
     if forest is not None and forest.order.size >= STORED_FOREST_VERTICES:
         stream = forest_body(forest, level)
         meta["forest"] = {"vertices": int(forest.order.size), "levels": len(forest.levels), "bytes": len(stream)}

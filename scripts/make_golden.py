@@ -7,6 +7,7 @@
     python scripts/make_golden.py tests/golden/v1.3    # written by animz 0.4 (format 1.3)
     python scripts/make_golden.py tests/golden/v1.4    # written by animz 0.5 (format 1.4)
     python scripts/make_golden.py tests/golden/v1.5    # written by animz 0.8 (format 1.5)
+    python scripts/make_golden.py tests/golden/v1.6    # written by animz 0.9 (format 1.6)
 
 Run once per format version, by the release that introduces it; never rerun over committed
 files (tests/test_golden.py decodes them bit-exactly forever). The plan search normally picks
@@ -129,6 +130,29 @@ def topology_change_stage(path: str) -> None:
     stage.GetRootLayer().Save()
 
 
+def shuffled_stage(path: str, change: bool = False) -> str:
+    """A grid mesh (quads and n-gons) whose vertices are numbered at random, so that its
+    faces are smaller as corner copies (format 1.6); ``change``: another grid, numbered
+    otherwise, from frame 5 on (a second topology record)."""
+    from pxr import Usd, UsdGeom, Vt
+    from helpers import grid, wave
+
+    stage = Usd.Stage.CreateNew(path)
+    mesh = UsdGeom.Mesh.Define(stage, "/Shuffled")
+    for f in range(10):
+        base, counts, idx = grid(12, 10) if f < 5 or not change else grid(13, 10)
+        perm = np.random.default_rng(base.shape[0]).permutation(base.shape[0])
+        points = np.empty_like(base)
+        points[perm] = wave(base, 1.0 + f)
+        t = 1.0 + f
+        if f in (0, 5):
+            mesh.GetFaceVertexCountsAttr().Set(Vt.IntArray.FromNumpy(counts), t)
+            mesh.GetFaceVertexIndicesAttr().Set(Vt.IntArray.FromNumpy(perm[idx].astype(np.int32)), t)
+        mesh.GetPointsAttr().Set(Vt.Vec3fArray.FromNumpy(np.ascontiguousarray(points, np.float32)), t)
+    stage.GetRootLayer().Save()
+    return path
+
+
 def lossless_stage(path: str) -> None:
     """Points with NaN payloads, infinities and signed zeros: lossless keeps their bits."""
     from pxr import Usd, UsdGeom, Vt
@@ -247,7 +271,7 @@ def welded_stage(path: str, soup: bool, velocities: bool = False, count: int = 1
     return path
 
 
-STORED_FOREST = {"stored-forest", "stored-forest-mean", "weld-stored-forest"}  # cases whose topology records store the forest
+STORED_FOREST = {"stored-forest", "stored-forest-mean", "weld-stored-forest", "corners-stored-forest"}  # cases whose topology records store the forest
 
 
 def cases(work: str, out_dir: str):
@@ -356,6 +380,13 @@ def cases(work: str, out_dir: str):
         yield "weld-one-frame", one, rel, None
         yield "weld-one-frame-lossless", one, EncodeOptions(lossless=True), None
         yield "weld-small-soup", welded_stage(os.path.join(work, "soup-small.usdc"), soup=True, size=(6, 5)), rel, None
+    if os.path.basename(os.path.normpath(out_dir)) >= "v1.6":
+        # faces as corner copies (topology key "corners"): alone, before a stored forest, and
+        # in both records of a topology change (quads and n-gons throughout)
+        shuffled = shuffled_stage(os.path.join(work, "shuffled.usdc"))
+        yield "corners", shuffled, rel, None
+        yield "corners-stored-forest", shuffled, rel, None
+        yield "corners-topology-change", shuffled_stage(os.path.join(work, "shuffled2.usdc"), change=True), rel, None
 
 
 def main(out_dir: str, add: bool = False) -> None:

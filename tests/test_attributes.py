@@ -273,7 +273,7 @@ def test_reader_api_and_header(encoded):
     _, out, _, _ = encoded
     with pipeline.open(out) as r:
         assert r.tracks == ["/Root/Cloth"]
-        assert r.header["format_version"] == [1, 5]
+        assert r.header["format_version"] == [1, 6]
         info = r.attribute_info("/Root/Cloth.normals")
         assert info["kind"] == "unit_vector" and info["type"] == "normal3f[]" and info["neighbours"] == "corners"
         values = r.attribute_frame(3.0, "/Root/Cloth.normals")

@@ -70,7 +70,7 @@ def test_files_store_small_chunks_and_read_full_ones(tmp_path, stage_path):
     encode_file(stage_path, dst, EncodeOptions(relative_tolerance=1e-3))
     raw = open(dst, "rb").read()
     with ContainerFile(dst) as f:
-        assert f.header["format_version"] == [1, 5]
+        assert f.header["format_version"] == [1, 6]
         chunks = [r for r in f.records if r.kind == KIND_CHUNK]
         stored = [json.loads(raw[r.offset + 24:r.body_offset]) for r in chunks]
         assert all("time_range" in s and "times" not in s for s in stored)
