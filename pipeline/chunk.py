@@ -433,7 +433,8 @@ LONG_DISTANCE_BYTES = 4 << 20
 # level 3 and 6 were never smaller than 1, and 5-10% slower.
 DEEPER_LEVEL = 9
 # ... unless level 1 made the payload 2^10 times smaller already: it can then save at most
-# those few bytes (the crowd's exact repeat of its base, 15 MB: 478 bytes at 1, 479 at 9 in 22 ms)
+# those few bytes (the crowd's exact repeat of its base, 15 MB: 478 bytes at 1, 479 at 9 in
+# 22 ms); small payloads (``SMALL_PAYLOAD_LEVEL``) are tried deeper whatever their ratio
 DEEPER_RATIO_BITS = 10
 # Their keys are stored at this level (``key_coding``): a key of the crowd's is 34,005 bytes at
 # level 3, 26,076 at 9 in 23 ms, 22,393 at 12 in 20 ms (15: 19,365 in 65 ms; 19: 16,654 in 206).
@@ -479,7 +480,8 @@ def stored_inter(payload, entropy: ZstdResidualCodec, effort: str, chosen=None, 
     codings = [chosen] if chosen is not None else list(entropy_codecs(entropy))
     coded = [(c, packed if packed is not None and c is chosen else c.compress(payload)) for c in codings]
     deeper = deeper_level(len(payload), effort, entropy.level if chosen is None else chosen.level)
-    if deeper is not None and min(len(b) for _, b in coded) > len(payload) >> DEEPER_RATIO_BITS:
+    squeezed = deeper == DEEPER_LEVEL and min(len(b) for _, b in coded) <= len(payload) >> DEEPER_RATIO_BITS
+    if deeper is not None and not squeezed:
         coded += [(d, d.compress(payload)) for d in (dataclasses.replace(c, level=deeper, long_distance=False)
                                                      for c in codings)]
     return min(coded, key=lambda cd: len(cd[1]))  # first of equals: the probe's, then the lower level

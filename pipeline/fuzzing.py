@@ -12,6 +12,7 @@ from pipeline.container import ContainerFile, encode_record
 
 MUTATIONS = ("flip", "truncate", "duplicate", "swap", "lie-length", "lie-meta", "insert", "zero-run")
 FOREST_MUTATIONS = ("lie-forest", "forest-value")  # topology records with a stored forest (format 1.2)
+CORNERS_MUTATIONS = ("lie-corners", "corners-value")  # topology records of corner copies (format 1.6)
 
 
 def records(data: bytes, path: str):
@@ -79,6 +80,34 @@ def mutate_forest(data: bytes, spans: list, rng: random.Random, kind: str) -> by
         stream = codec.encode(values)
         body, forest["bytes"] = body[:len(body) - size] + stream, len(stream)
     meta["forest"] = forest
+    return data[:s0] + encode_record(KIND_TOPOLOGY, meta, body) + data[e0:]
+
+
+def mutate_corners(data: bytes, spans: list, rng: random.Random, kind: str) -> bytes:
+    """A topology record of corner copies rewritten with a valid checksum (its digest left as
+    it was): its first stream's length lying ("lie-corners"), or one integer of either stream
+    changed ("corners-value": a count, a symbol or an explicit delta)."""
+    from pipeline.container import KIND_TOPOLOGY
+    from stages.entropy import ZstdResidualCodec
+    found = [(s0, e0, meta) for s0, e0, kind_, meta in spans if kind_ == KIND_TOPOLOGY and "corners" in meta]
+    s0, e0, meta = rng.choice(found)
+    body = data[s0 + 24 + struct.unpack_from("<I", data, s0 + 8)[0]:e0 - 4]
+    meta, size = dict(meta), meta["corners"]["bytes"]
+    if kind == "lie-corners":
+        meta["corners"] = {"bytes": rng.choice([size + 1, size - 1, len(body), 1, 0, -1, 2**62, 1.5, None, "x"])}
+    else:
+        codec = ZstdResidualCodec(19)
+        end = len(body) - meta["forest"]["bytes"] if "forest" in meta else len(body)
+        head = codec.decode(body[:size], None, (meta["faces"] + meta["indices"],)).copy()
+        explicit = int(np.count_nonzero(head[meta["faces"]:] == 0))
+        tail = codec.decode(body[size:end], None, (explicit,)).copy()
+        values = rng.choice([v for v in (head, tail) if v.size])
+        i = rng.randrange(values.size)
+        values[i] = rng.choice([values[i] + 1, values[i] - 1, 0, -1, 1, 2**62, -2**62, 2**63 - 1, -2**63,
+                                meta["indices"], 2**31])
+        first = codec.encode(head)
+        body = first + codec.encode(tail) + body[end:]
+        meta["corners"] = {"bytes": len(first)}
     return data[:s0] + encode_record(KIND_TOPOLOGY, meta, body) + data[e0:]
 
 

@@ -40,13 +40,15 @@ def faces_part(topology: Topology, level: int = 19, windows=()) -> tuple:
     against 2-12 ms each at 15, and 3 picks the window 15 does or one within 1% of it (at
     1, samba's took 127, 4% larger than 16). Faces whose 1.0 stream takes under a bit an
     index (the crowd's tiled grid: 111 bytes for 612,480) are not tried as corner copies."""
+    if not windows:
+        return topology_body(topology, level), {}
     counts = topology.face_counts.astype(np.int64) - 3
     legacy = [np.concatenate([counts, np.diff(topology.face_indices.astype(np.int64), prepend=0)])]
     candidates = [(legacy, None)]
     trial_level = min(level, FACES_TRIAL_LEVEL)
     trial = ZstdResidualCodec(trial_level)
     first = [trial.encode(v) for v in legacy]
-    if windows and 8 * len(first[0]) > topology.face_indices.size:  # else under a bit an index
+    if 8 * len(first[0]) > topology.face_indices.size:  # else under a bit an index
         distances = copy_distances(topology.face_indices)
         for window in windows:
             symbols, deltas = corner_symbols(topology.face_indices, window, distances)
@@ -90,7 +92,9 @@ def topology_from_body(meta: dict, body: bytes) -> Topology:
         explicit = int(np.count_nonzero(symbols == 0))
         idx = corner_indices(symbols, _CODEC.decode(part[size:], None, (explicit,)))
     counts = values[:faces] + 3
-    if (counts.size and counts.min() < 1) or counts.sum() != indices or \
+    # each count within 1..indices before they are summed: counts near 2^62 would wrap the
+    # int64 sum to ``indices`` (and truncate to 0 or less in int32)
+    if (counts.size and (counts.min() < 1 or counts.max() > indices)) or counts.sum() != indices or \
             (idx.size and (idx.min() < 0 or idx.max() >= 2**31)):
         raise FormatError("topology record decodes to invalid faces")
     return Topology(face_counts=counts.astype(np.int32), face_indices=idx.astype(np.int32))

@@ -21,12 +21,10 @@ WINDOWS = (8, 16, 32, 127)  # distances the encoder may try (127: a symbol's zig
 def copy_distances(indices: np.ndarray) -> np.ndarray:
     """Each corner's distance back to the last corner with the same index (0: none)."""
     idx = np.asarray(indices)
-    n = idx.size
-    pos = np.arange(n, dtype=np.int64)
     by_value = np.argsort(idx, kind="stable")  # equal indices in corner order
     v = idx[by_value]
     same = v[1:] == v[:-1]
-    distance = np.zeros(n, np.int64)
+    distance = np.zeros(idx.size, np.int64)
     later = by_value[1:][same]
     distance[later] = later - by_value[:-1][same]
     return distance

@@ -124,3 +124,19 @@ def fluid_stage(path: str) -> str:
             np.tile(np.float32([0, 0, 1]), (len(base), 1))), t)
     stage.GetRootLayer().Save()
     return path
+
+
+def shuffled_stage(path: str, nx: int = 30, ny: int = 20, frames: int = 4) -> str:
+    """One animated grid mesh whose vertices are numbered at random."""
+    base, counts, idx = grid(nx, ny)
+    perm = np.random.default_rng(2).permutation(base.shape[0])
+    stage = Usd.Stage.CreateNew(path)
+    mesh = UsdGeom.Mesh.Define(stage, "/Mesh")
+    mesh.GetFaceVertexCountsAttr().Set(Vt.IntArray.FromNumpy(counts))
+    mesh.GetFaceVertexIndicesAttr().Set(Vt.IntArray.FromNumpy(perm[idx].astype(np.int32)))
+    for t in range(frames):
+        points = np.empty_like(base)
+        points[perm] = wave(base, t, 1.0)
+        mesh.GetPointsAttr().Set(Vt.Vec3fArray.FromNumpy(np.ascontiguousarray(points, np.float32)), t)
+    stage.GetRootLayer().Save()
+    return path

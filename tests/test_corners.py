@@ -8,6 +8,7 @@ from hypothesis import given, settings, strategies as st
 
 from pipeline.topology import faces_part, topology_body, topology_from_body, topology_record
 from stages.corners import WINDOWS, corner_indices, corner_symbols
+from stages.entropy import ZstdResidualCodec
 from stages.errors import FormatError
 from stages.read import Topology
 
@@ -116,30 +117,13 @@ def test_a_corners_length_past_the_body_is_refused():
         topology_from_body(short, body)
 
 
-def shuffled_stage(path: str, nx: int = 30, ny: int = 20, frames: int = 4) -> str:
-    """One animated grid mesh whose vertices are numbered at random."""
-    from pxr import Usd, UsdGeom, Vt
-    from helpers import grid, wave
-    base, counts, idx = grid(nx, ny)
-    perm = np.random.default_rng(2).permutation(base.shape[0])
-    stage = Usd.Stage.CreateNew(path)
-    mesh = UsdGeom.Mesh.Define(stage, "/Mesh")
-    mesh.GetFaceVertexCountsAttr().Set(Vt.IntArray.FromNumpy(counts))
-    mesh.GetFaceVertexIndicesAttr().Set(Vt.IntArray.FromNumpy(perm[idx].astype(np.int32)))
-    for t in range(frames):
-        points = np.empty_like(base)
-        points[perm] = wave(base, t, 1.0)
-        mesh.GetPointsAttr().Set(Vt.Vec3fArray.FromNumpy(np.ascontiguousarray(points, np.float32)), t)
-    stage.GetRootLayer().Save()
-    return path
-
-
 def test_the_efforts_write_corner_copies(tmp_path):
     """Every effort writes corner copies where they pay, and every file decodes to its
     source's faces (the digest) and to the points of the same file written without them."""
     import pipeline
     import pipeline.topology as topology_mod
     from pipeline.encoder import EncodeOptions, encode_file
+    from helpers import shuffled_stage
     src = shuffled_stage(str(tmp_path / "shuffled.usdc"))
     for effort in ("fast", "default", "best"):
         out = str(tmp_path / f"{effort}.animz")
@@ -181,3 +165,17 @@ def test_a_damaged_corners_record_is_refused_or_decodes_valid_faces(data):
         return
     assert back.face_counts.min(initial=1) >= 1 and back.face_counts.sum() == meta["indices"]
     assert back.face_indices.min(initial=0) >= 0
+
+
+def test_counts_that_wrap_their_sum_are_refused():
+    """Face counts near 2^62 each >= 1 whose int64 sum wraps to the record's index count (and
+    which int32 would truncate to 0 or less): refused, on both codings."""
+    codec = ZstdResidualCodec(3)
+    counts = np.array([2**62 + 2**31, 2**62 - 2**31, 2**62, 2**62, 3], np.int64)  # sum wraps to 3
+    assert int(np.sum(counts)) == 3
+    plain = {"faces": 5, "indices": 3}
+    with pytest.raises(FormatError, match="invalid faces"):
+        topology_from_body(plain, codec.encode(np.concatenate([counts - 3, [0, 1, 1]])))
+    head = codec.encode(np.concatenate([counts - 3, [0, 0, 0]]))
+    with pytest.raises(FormatError, match="invalid faces"):
+        topology_from_body(dict(plain, corners={"bytes": len(head)}), head + codec.encode(np.array([0, 1, 1])))

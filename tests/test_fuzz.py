@@ -76,3 +76,44 @@ def test_mutated_stored_forests_never_crash_or_lie_unreported(stored_forest_file
 
     mutated()
     assert cases["error"] > 0, cases
+
+
+@pytest.fixture(scope="module")
+def corners_file(tmp_path_factory):
+    """A mesh numbered at random (its faces coded as corner copies), its forest stored too."""
+    import pipeline.topology as topology_mod
+    from helpers import shuffled_stage
+    work = tmp_path_factory.mktemp("fzc")
+    path = str(work / "c.animz")
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(topology_mod, "STORED_FOREST_VERTICES", 1)
+        encode_file(shuffled_stage(str(work / "s.usdc"), nx=12, ny=9, frames=6), path,
+                    EncodeOptions(relative_tolerance=1e-3, max_interval=4))
+    data = open(path, "rb").read()
+    return path, data, records(data, path), reference_frames(path)
+
+
+def test_mutated_corner_copies_never_crash_or_lie(corners_file, tmp_path):
+    """Corner-copy records whose length lies or with one integer changed (checksums valid):
+    a typed error or the original frames, through the faces (``topology``) as well."""
+    import pipeline
+    from pipeline.fuzzing import CORNERS_MUTATIONS, mutate_corners
+    from stages.errors import AnimzError
+    path, data, spans, reference = corners_file
+    assert any("corners" in meta for _, _, _, meta in spans)
+    cases = {"ok": 0, "error": 0}
+
+    @settings(max_examples=150, deadline=None, database=None)
+    @given(kind=st.sampled_from(CORNERS_MUTATIONS), seed=st.integers(0, 2**32 - 1))
+    def mutated(kind, seed):
+        target = tmp_path / "m.animz"
+        target.write_bytes(mutate_corners(data, spans, random.Random(seed), kind))
+        cases[check(str(target), reference)] += 1
+        try:
+            with pipeline.open(str(target)) as r:
+                r.topology(r.times()[0])
+        except AnimzError:
+            pass
+
+    mutated()
+    assert cases["error"] > 0, cases

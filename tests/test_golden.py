@@ -96,6 +96,23 @@ def test_golden_corpus_has_a_chunk_coded_against_two_chunks():
     assert max(map(len, spans)) == 2, spans
 
 
+def test_golden_corpus_covers_corner_copies():
+    """Format 1.6's topology key ``corners``: alone, before a stored forest, in both records of
+    a topology change, and n-gons among the faces; decoded to the faces' digests."""
+    import pipeline
+    found = {}
+    for version, name, case in CASES:
+        if version >= "v1.6" and name.startswith("corners"):
+            with pipeline.open(_path(version, case)) as r:
+                refs = [x for x in r.records if x.kind == 2]
+                found[name] = [(sorted(x.meta), r._load_topology(x)) for x in refs]
+    assert set(found) == {"corners", "corners-stored-forest", "corners-topology-change"}
+    assert all("corners" in keys for recs in found.values() for keys, _ in recs)
+    assert any("forest" in keys for keys, _ in found["corners-stored-forest"])
+    assert len(found["corners-topology-change"]) == 2
+    assert any((t.face_counts > 4).any() for recs in found.values() for _, t in recs)
+
+
 def test_golden_corpus_covers_every_attribute_kind_and_quantiser():
     chains = {tuple(c) for version, _, case in CASES if version == "v1.1" for c in case["attribute_chains"]}
     assert {"animz.quantize.octahedral", "animz.quantize.quaternion", "animz.quantize.components",

@@ -478,6 +478,11 @@ def test_the_default_effort_skips_the_deeper_level_where_level_1_is_2_to_the_10_
     noise = entropy_payload(np.random.default_rng(3).integers(-2, 2, 1 << 20))  # 2 bits a value: ~4x
     chunk_module.stored_inter(noise, ZstdResidualCodec(1), "default")
     assert chunk_module.DEEPER_LEVEL in levels
+    levels.clear()  # a small payload is tried at its deeper level whatever its ratio
+    monkeypatch.setattr(chunk_module, "LONG_DISTANCE_BYTES", 1 << 30)
+    monkeypatch.setattr(chunk_module, "SMALL_PAYLOAD_BYTES", 1 << 30)
+    chunk_module.stored_inter(zeros, ZstdResidualCodec(1), "default")
+    assert chunk_module.SMALL_PAYLOAD_LEVEL in levels
 
 
 def test_the_default_effort_ranks_its_nearest_points_plan_by_trial(tmp_path, monkeypatch):
