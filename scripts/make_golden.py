@@ -274,8 +274,14 @@ def welded_stage(path: str, soup: bool, velocities: bool = False, count: int = 1
 STORED_FOREST = {"stored-forest", "stored-forest-mean", "weld-stored-forest", "corners-stored-forest"}  # cases whose topology records store the forest
 
 
+def folder_version(folder: str) -> tuple:
+    """(1, 6) of a folder named ``v1.6``: compared as numbers (as strings, v1.10 < v1.6)."""
+    return tuple(int(part) for part in os.path.basename(os.path.normpath(folder)).lstrip("v").split("."))
+
+
 def cases(work: str, out_dir: str):
     """(name, source stage, options, forced plan or None) of the golden files of ``out_dir``'s version."""
+    version = folder_version(out_dir)
     from helpers import make_stage
     from production_attrs import write_points_only
 
@@ -306,13 +312,13 @@ def cases(work: str, out_dir: str):
     yield "attributes-lossless", attrs, EncodeOptions(lossless=True), None
     particles = write_points_only(os.path.join(work, "particles.usdc"), frames=6, count=12, emitted=True)
     yield "attributes-particles", particles, EncodeOptions(tolerance=1e-3), None
-    if os.path.basename(os.path.normpath(out_dir)) >= "v1.1":
+    if version >= (1, 1):
         noise, single = os.path.join(work, "noise.usdc"), os.path.join(work, "single.usdc")
         noise_stage(noise, 6)
         noise_stage(single, 1)
         yield "raw-key", noise, rel, None
         yield "one-frame", single, rel, None
-    if os.path.basename(os.path.normpath(out_dir)) >= "v1.2":
+    if version >= (1, 2):
         from production_attrs import scale_normals, write_attrs_stage
         scaled = scale_normals(write_attrs_stage(os.path.join(work, "scaled.usdc"), n=6, frames=6, extras=False))
         yield "attributes-normal-length", scaled, EncodeOptions(tolerance=1e-3), None   # octahedral-length
@@ -327,7 +333,7 @@ def cases(work: str, out_dir: str):
         ops = write_xform_stage(os.path.join(work, "xforms.usdc"), frames=48)
         yield "xform-groups", ops, EncodeOptions(tolerance=1e-3), None
         yield "xform-groups-lossless", ops, EncodeOptions(lossless=True), None
-    if os.path.basename(os.path.normpath(out_dir)) >= "v1.3":
+    if version >= (1, 3):
         # bit-plane inter streams (animz.entropy.zstd-bitplanes) under every temporal predictor,
         # spatial mode and layout kind, lossless too (width 4), and an odd count of integers
         bits = ZstdBitPlanesCodec(19)
@@ -338,7 +344,7 @@ def cases(work: str, out_dir: str):
             forced_plan("delta", "parent", ResidualLayout(), bits)
         yield "bitplanes-odd", odd_count_stage(os.path.join(work, "odd-count.usdc")), rel, \
             forced_plan("delta", "parent", ResidualLayout("native", "afv"), bits)
-    if os.path.basename(os.path.normpath(out_dir)) >= "v1.4":
+    if version >= (1, 4):
         # welded chunks (animz.weld): seams and a soup, each effort, the side streams of affine
         # on the welded mesh, its forest order, lossless, a stored forest, vector attributes
         split = welded_stage(os.path.join(work, "split.usdc"), soup=False)
@@ -356,7 +362,7 @@ def cases(work: str, out_dir: str):
         from production_attrs import write_attrs_stage
         yield "weld-normals", write_attrs_stage(os.path.join(work, "smooth.usdc"), n=14, frames=8, extras=False), \
             EncodeOptions(tolerance=1e-3), None
-    if os.path.basename(os.path.normpath(out_dir)) >= "v1.5":
+    if version >= (1, 5):
         # chunks coded against earlier frames (animz.reference): an exact loop, a loop within a
         # quarter of the bound of the first, lossless, fast, and forced chains on the near loop
         # (residuals not zero) through each kernel path: delta + none, velocity + mean, parent
@@ -380,7 +386,7 @@ def cases(work: str, out_dir: str):
         yield "weld-one-frame", one, rel, None
         yield "weld-one-frame-lossless", one, EncodeOptions(lossless=True), None
         yield "weld-small-soup", welded_stage(os.path.join(work, "soup-small.usdc"), soup=True, size=(6, 5)), rel, None
-    if os.path.basename(os.path.normpath(out_dir)) >= "v1.6":
+    if version >= (1, 6):
         # faces as corner copies (topology key "corners"): alone, before a stored forest, and
         # in both records of a topology change (quads and n-gons throughout)
         shuffled = shuffled_stage(os.path.join(work, "shuffled.usdc"))

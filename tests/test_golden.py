@@ -30,6 +30,11 @@ CASES = [(os.path.basename(folder), name, case)
          for name, case in sorted(json.load(open(os.path.join(folder, "expected.json"))).items())]
 
 
+def _version(folder: str) -> tuple:
+    """(1, 6) of ``v1.6``: folder versions compared as numbers (as strings, v1.10 < v1.6)."""
+    return tuple(int(part) for part in folder.lstrip("v").split("."))
+
+
 def _path(version, case):
     return os.path.join(GOLDEN, version, case["file"])
 
@@ -50,7 +55,7 @@ def test_golden_corpus_covers_bit_planes_under_every_predictor():
     """Format 1.3's zstd-bitplanes inter streams, under each temporal predictor and spatial mode,
     lossless, and with a count of integers that is not a multiple of 8."""
     bits = [(c["temporal"] or {}).get("id", "") + "/" + str((c["temporal"] or {}).get("order", "")) + "/" +
-            c["spatial"]["mode"] for version, _, case in CASES if version >= "v1.3" for c in case["chains"]
+            c["spatial"]["mode"] for version, _, case in CASES if _version(version) >= (1, 3) for c in case["chains"]
             if (c.get("entropy") or {}).get("id") == "animz.entropy.zstd-bitplanes"]
     assert {"animz.predict.temporal/1/parent", "animz.predict.temporal/2/mean", "animz.predict.affine//none"} <= set(bits)
     assert {"bitplanes-lossless", "bitplanes-odd"} <= {n for v, n, _ in CASES if v == "v1.3"}
@@ -59,21 +64,21 @@ def test_golden_corpus_covers_bit_planes_under_every_predictor():
 def test_golden_corpus_covers_welded_chunks():
     """Format 1.4's animz.weld under both efforts, affine (labels per welded vertex), the forest
     order of the welded mesh, bit planes, lossless, a stored forest and vector attributes."""
-    welded = {n: case for v, n, case in CASES if v >= "v1.4" and any(c.get("weld") for c in case["chains"])}
+    welded = {n: case for v, n, case in CASES if _version(v) >= (1, 4) and any(c.get("weld") for c in case["chains"])}
     assert {"weld-split", "weld-soup-fast", "weld-affine-mean", "weld-bitplanes-forest-avf", "weld-lossless",
             "weld-stored-forest"} <= set(welded)
     chains = [c for case in welded.values() for c in case["chains"] if c.get("weld")]
     assert {"animz.predict.affine", "animz.predict.temporal"} <= {c["temporal"]["id"] for c in chains if c.get("temporal")}
     assert ("forest", "avf") in {(c["layout"]["vertices"], c["layout"]["axes"]) for c in chains}
     assert "animz.entropy.zstd-bitplanes" in {c["entropy"]["id"] for c in chains}
-    welded_attributes = [c for v, n, case in CASES if v >= "v1.4" for c in case["attribute_chains"]]
+    welded_attributes = [c for v, n, case in CASES if _version(v) >= (1, 4) for c in case["attribute_chains"]]
     assert ["vector", "animz.weld"] in welded_attributes and ["unit_vector", "animz.weld"] in welded_attributes
 
 
 def test_golden_corpus_covers_chunks_coded_against_earlier_frames():
     """Format 1.5's animz.reference: an exact and a near loop, lossless, fast, and forced chains
     through each kernel path (delta and velocity, none, parent and mean, bit planes, affine)."""
-    cases = {n: case for v, n, case in CASES if v >= "v1.5" and any(c.get("reference") for c in case["chains"])}
+    cases = {n: case for v, n, case in CASES if _version(v) >= (1, 5) and any(c.get("reference") for c in case["chains"])}
     assert {"reference-loop", "reference-near", "reference-lossless", "reference-fast", "reference-delta-none",
             "reference-velocity-mean", "reference-bitplanes-parent", "reference-affine"} <= set(cases)
     chains = [c for case in cases.values() for c in case["chains"] if c.get("reference")]
@@ -102,7 +107,7 @@ def test_golden_corpus_covers_corner_copies():
     import pipeline
     found = {}
     for version, name, case in CASES:
-        if version >= "v1.6" and name.startswith("corners"):
+        if _version(version) >= (1, 6) and name.startswith("corners"):
             with pipeline.open(_path(version, case)) as r:
                 refs = [x for x in r.records if x.kind == 2]
                 found[name] = [(sorted(x.meta), r._load_topology(x)) for x in refs]
