@@ -39,7 +39,7 @@ def faces_part(topology: Topology, level: int = 19, windows=()) -> tuple:
     reader decodes; then the first window). Ranked at 3, a classic mesh's codings cost 1-6 ms
     against 2-12 ms each at 15, and 3 picks the window 15 does or one within 1% of it (at
     1, samba's took 127, 4% larger than 16). Faces whose 1.0 stream takes under a bit an
-    index (the crowd's tiled grid: 111 bytes for 612,480) are not tried as corner copies."""
+    index (the crowd's tiled grid: 111 bytes for 374,880) are not tried as corner copies."""
     if not windows:
         return topology_body(topology, level), {}
     counts = topology.face_counts.astype(np.int64) - 3
