@@ -840,7 +840,8 @@ static void fused_row(const int64_t *t, int64_t vertices, const int64_t *parent,
     *bits = sum;
 }
 
-/* temporal_row: frame f's temporal residuals (order 0: the row itself) of `n` values. */
+/* Frame f's temporal residuals, `n` values (order 0: the rows are temporal residuals already,
+ * as affine hands them over; order 2 from the second frame on). */
 static void temporal_row(const void *lattice, int32_t narrow, int64_t f, int64_t n, int32_t temporal_order,
                          int64_t *t) {
     int64_t next = (f + 1) * n, cur = f * n, prev = (f - 1) * n;
@@ -902,17 +903,7 @@ static int encode_inter_rows(const void *lattice, int32_t narrow, int64_t frames
     for (int64_t f0 = 0; f0 < frames; f0 += group) {
         int64_t g_end = f0 + group < frames ? f0 + group : frames;
         for (int64_t f = f0; f < g_end; f++) {
-            int64_t next = (f + 1) * n, cur = f * n, prev = (f - 1) * n;
-            if (temporal_order == 0) {  /* the rows are temporal residuals already (affine) */
-                for (int64_t j = 0; j < n; j++) t[j] = lattice_at(lattice, narrow, cur + j);
-            } else if (temporal_order == 2 && f > 0) {
-                for (int64_t j = 0; j < n; j++)
-                    t[j] = lattice_at(lattice, narrow, next + j) - 2 * lattice_at(lattice, narrow, cur + j)
-                           + lattice_at(lattice, narrow, prev + j);
-            } else {
-                for (int64_t j = 0; j < n; j++)
-                    t[j] = lattice_at(lattice, narrow, next + j) - lattice_at(lattice, narrow, cur + j);
-            }
+            temporal_row(lattice, narrow, f, n, temporal_order, t);
             uint64_t *row = codes + (f - f0) * n;
             spatial_codes(t, vertices, spatial, parent, nb_ptr, nb_idx, row);
             for (int64_t j = 0; j < n; j++) { top = row[j] > top ? row[j] : top; bits += bit_length_wide(row[j]); }
