@@ -7,7 +7,8 @@ deltas, each from the explicit one before it. Both ways are whole-array numpy pa
 encoder finds each corner's last equal one by a stable sort, the decoder follows the copies
 back to their explicit corner by pointer doubling (log2 of the longest chain passes, each
 over the copies not yet there).
-On the classic meshes the faces' stream shrinks by 15-35% against one of index deltas.
+On the classic meshes the faces' stream shrinks by 5-36% against one of index deltas (a mesh
+numbered at random by far more).
 """
 from __future__ import annotations
 
