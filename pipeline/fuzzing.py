@@ -53,11 +53,11 @@ def mutate(data: bytes, spans: list, rng: random.Random, kind: str) -> bytes:
     return bytes(b)
 
 
-def _forest_span(data: bytes, spans: list, rng: random.Random):
-    """(start, end, meta, body) of a random topology record holding a stored forest."""
+def _topology_span(data: bytes, spans: list, rng: random.Random, key: str):
+    """(start, end, meta, body) of a random topology record whose metadata has ``key``."""
     from pipeline.container import KIND_TOPOLOGY
-    forests = [(s0, e0, meta) for s0, e0, kind, meta in spans if kind == KIND_TOPOLOGY and "forest" in meta]
-    s0, e0, meta = rng.choice(forests)
+    found = [(s0, e0, meta) for s0, e0, kind, meta in spans if kind == KIND_TOPOLOGY and key in meta]
+    s0, e0, meta = rng.choice(found)
     return s0, e0, meta, data[s0 + 24 + struct.unpack_from("<I", data, s0 + 8)[0]:e0 - 4]
 
 
@@ -66,7 +66,7 @@ def mutate_forest(data: bytes, spans: list, rng: random.Random, kind: str) -> by
     lies ("lie-forest"), or one integer of its stream changed ("forest-value")."""
     from pipeline.container import KIND_TOPOLOGY
     from stages.entropy import ZstdResidualCodec
-    s0, e0, meta, body = _forest_span(data, spans, rng)
+    s0, e0, meta, body = _topology_span(data, spans, rng, "forest")
     meta, forest = dict(meta), dict(meta["forest"])
     if kind == "lie-forest":
         key = rng.choice(sorted(forest))
@@ -89,9 +89,7 @@ def mutate_corners(data: bytes, spans: list, rng: random.Random, kind: str) -> b
     changed ("corners-value": a count, a symbol or an explicit delta)."""
     from pipeline.container import KIND_TOPOLOGY
     from stages.entropy import ZstdResidualCodec
-    found = [(s0, e0, meta) for s0, e0, kind_, meta in spans if kind_ == KIND_TOPOLOGY and "corners" in meta]
-    s0, e0, meta = rng.choice(found)
-    body = data[s0 + 24 + struct.unpack_from("<I", data, s0 + 8)[0]:e0 - 4]
+    s0, e0, meta, body = _topology_span(data, spans, rng, "corners")
     meta, size = dict(meta), meta["corners"]["bytes"]
     if kind == "lie-corners":
         meta["corners"] = {"bytes": rng.choice([size + 1, size - 1, len(body), 1, 0, -1, 2**62, 1.5, None, "x"])}

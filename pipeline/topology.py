@@ -22,11 +22,15 @@ from stages.read import Topology
 _CODEC = ZstdResidualCodec(19)  # decoding reads any level
 
 
-def topology_body(topology: Topology, level: int = 19) -> bytes:
-    """The faces' stream of format 1.0: counts minus 3, then index deltas."""
+def _delta_values(topology: Topology) -> np.ndarray:
+    """The integers of format 1.0's faces stream: counts minus 3, then index deltas."""
     counts = topology.face_counts.astype(np.int64) - 3
-    deltas = np.diff(topology.face_indices.astype(np.int64), prepend=0)
-    return ZstdResidualCodec(level).encode(np.concatenate([counts, deltas]))
+    return np.concatenate([counts, np.diff(topology.face_indices.astype(np.int64), prepend=0)])
+
+
+def topology_body(topology: Topology, level: int = 19) -> bytes:
+    """The faces' stream of format 1.0."""
+    return ZstdResidualCodec(level).encode(_delta_values(topology))
 
 
 FACES_TRIAL_LEVEL = 3  # the codings are ranked at this zstd level, the one kept stored at the effort's
@@ -42,21 +46,19 @@ def faces_part(topology: Topology, level: int = 19, windows=()) -> tuple:
     index (the crowd's tiled grid: 111 bytes for 374,880) are not tried as corner copies."""
     if not windows:
         return topology_body(topology, level), {}
-    counts = topology.face_counts.astype(np.int64) - 3
-    legacy = [np.concatenate([counts, np.diff(topology.face_indices.astype(np.int64), prepend=0)])]
-    candidates = [(legacy, None)]
     trial_level = min(level, FACES_TRIAL_LEVEL)
     trial = ZstdResidualCodec(trial_level)
-    first = [trial.encode(v) for v in legacy]
-    if 8 * len(first[0]) > topology.face_indices.size:  # else under a bit an index
+    legacy = [_delta_values(topology)]
+    candidates = [(legacy, None, [trial.encode(legacy[0])])]  # (streams, window, their trial bytes)
+    if 8 * len(candidates[0][2][0]) > topology.face_indices.size:  # else under a bit an index
+        counts = topology.face_counts.astype(np.int64) - 3
         distances = copy_distances(topology.face_indices)
         for window in windows:
             symbols, deltas = corner_symbols(topology.face_indices, window, distances)
-            candidates.append(([np.concatenate([counts, symbols]), deltas], window))
-    coded = [(first, None)] + [([trial.encode(v) for v in streams], window) for streams, window in candidates[1:]]
-    parts, window = min(coded, key=lambda c: sum(map(len, c[0])))
+            streams = [np.concatenate([counts, symbols]), deltas]
+            candidates.append((streams, window, [trial.encode(v) for v in streams]))
+    streams, window, parts = min(candidates, key=lambda c: sum(map(len, c[2])))
     if trial_level != level:
-        streams = next(st for st, w in candidates if w == window)
         parts = [ZstdResidualCodec(level).encode(v) for v in streams]
     return b"".join(parts), ({} if window is None else {"corners": {"bytes": len(parts[0])}})
 

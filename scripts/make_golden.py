@@ -130,29 +130,6 @@ def topology_change_stage(path: str) -> None:
     stage.GetRootLayer().Save()
 
 
-def shuffled_stage(path: str, change: bool = False) -> str:
-    """A grid mesh (quads and n-gons) whose vertices are numbered at random, so that its
-    faces are smaller as corner copies (format 1.6); ``change``: another grid, numbered
-    otherwise, from frame 5 on (a second topology record)."""
-    from pxr import Usd, UsdGeom, Vt
-    from helpers import grid, wave
-
-    stage = Usd.Stage.CreateNew(path)
-    mesh = UsdGeom.Mesh.Define(stage, "/Shuffled")
-    for f in range(10):
-        base, counts, idx = grid(12, 10) if f < 5 or not change else grid(13, 10)
-        perm = np.random.default_rng(base.shape[0]).permutation(base.shape[0])
-        points = np.empty_like(base)
-        points[perm] = wave(base, 1.0 + f)
-        t = 1.0 + f
-        if f in (0, 5):
-            mesh.GetFaceVertexCountsAttr().Set(Vt.IntArray.FromNumpy(counts), t)
-            mesh.GetFaceVertexIndicesAttr().Set(Vt.IntArray.FromNumpy(perm[idx].astype(np.int32)), t)
-        mesh.GetPointsAttr().Set(Vt.Vec3fArray.FromNumpy(np.ascontiguousarray(points, np.float32)), t)
-    stage.GetRootLayer().Save()
-    return path
-
-
 def lossless_stage(path: str) -> None:
     """Points with NaN payloads, infinities and signed zeros: lossless keeps their bits."""
     from pxr import Usd, UsdGeom, Vt
@@ -389,6 +366,7 @@ def cases(work: str, out_dir: str):
     if version >= (1, 6):
         # faces as corner copies (topology key "corners"): alone, before a stored forest, and
         # in both records of a topology change (quads and n-gons throughout)
+        from helpers import shuffled_stage
         shuffled = shuffled_stage(os.path.join(work, "shuffled.usdc"))
         yield "corners", shuffled, rel, None
         yield "corners-stored-forest", shuffled, rel, None

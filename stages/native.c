@@ -781,31 +781,46 @@ double animz_max_abs_frames(const float *const *frames, int64_t count, int64_t n
     return top;
 }
 
+/* Vertex v's three spatial codes of a frame's temporal residual row t (V x 3) into out[0],
+ * out[stride], out[2 * stride]: the one rule of each spatial mode for every encode loop.
+ * Loops call it through SPATIAL_LOOP, so that each mode's loop is compiled with the mode a
+ * constant (a test of it per vertex made the passes 1.3-1.5x slower). */
+static inline __attribute__((always_inline)) void vertex_codes(const int64_t *t, int64_t v, int spatial, const int64_t *parent,
+                                const int64_t *nb_ptr, const int64_t *nb_idx, uint64_t *out, int64_t stride) {
+    const int64_t *tv = t + 3 * v;
+    if (spatial == SPATIAL_NONE) {
+        for (int a = 0; a < 3; a++) out[a * stride] = zigzag(tv[a]);
+    } else if (spatial == SPATIAL_PARENT) {
+        int64_t u = parent[v];
+        for (int a = 0; a < 3; a++) out[a * stride] = zigzag(tv[a] - (u >= 0 ? t[3 * u + a] : 0));
+    } else {
+        int64_t lo = nb_ptr[v], hi = nb_ptr[v + 1], c = hi - lo;
+        int64_t s0 = 0, s1 = 0, s2 = 0;
+        for (int64_t k = lo; k < hi; k++) {
+            const int64_t *q = t + 3 * nb_idx[k];
+            s0 += q[0]; s1 += q[1]; s2 += q[2];
+        }
+        int64_t d = c > 0 ? c : 1;
+        out[0] = zigzag(tv[0] - floor_div(s0 + c / 2, d));
+        out[stride] = zigzag(tv[1] - floor_div(s1 + c / 2, d));
+        out[2 * stride] = zigzag(tv[2] - floor_div(s2 + c / 2, d));
+    }
+}
+
+/* BODY once per spatial mode, MODE the mode there as a constant. */
+#define SPATIAL_LOOP(spatial, MODE, BODY)                                   \
+    switch (spatial) {                                                      \
+    case SPATIAL_NONE: { const int MODE = SPATIAL_NONE; BODY; } break;      \
+    case SPATIAL_PARENT: { const int MODE = SPATIAL_PARENT; BODY; } break;  \
+    default: { const int MODE = SPATIAL_MEAN; BODY; } break;                \
+    }
+
 /* Spatial residuals of one frame's temporal residual row t (V x 3) into codes (V x 3 zigzag). */
 static void spatial_codes(const int64_t *t, int64_t vertices, int spatial, const int64_t *parent,
                           const int64_t *nb_ptr, const int64_t *nb_idx, uint64_t *codes) {
-    if (spatial == SPATIAL_NONE) {
-        for (int64_t j = 0; j < 3 * vertices; j++) codes[j] = zigzag(t[j]);
-    } else if (spatial == SPATIAL_PARENT) {
-        for (int64_t v = 0; v < vertices; v++) {
-            int64_t u = parent[v];
-            for (int a = 0; a < 3; a++)
-                codes[3 * v + a] = zigzag(t[3 * v + a] - (u >= 0 ? t[3 * u + a] : 0));
-        }
-    } else {
-        for (int64_t v = 0; v < vertices; v++) {
-            int64_t lo = nb_ptr[v], hi = nb_ptr[v + 1], c = hi - lo;
-            int64_t s0 = 0, s1 = 0, s2 = 0;
-            for (int64_t k = lo; k < hi; k++) {
-                const int64_t *q = t + 3 * nb_idx[k];
-                s0 += q[0]; s1 += q[1]; s2 += q[2];
-            }
-            int64_t d = c > 0 ? c : 1;
-            codes[3 * v] = zigzag(t[3 * v] - floor_div(s0 + c / 2, d));
-            codes[3 * v + 1] = zigzag(t[3 * v + 1] - floor_div(s1 + c / 2, d));
-            codes[3 * v + 2] = zigzag(t[3 * v + 2] - floor_div(s2 + c / 2, d));
-        }
-    }
+    SPATIAL_LOOP(spatial, mode,
+                 for (int64_t v = 0; v < vertices; v++)
+                     vertex_codes(t, v, mode, parent, nb_ptr, nb_idx, codes + 3 * v, 1))
 }
 
 #define GROUP 16  /* frames per transposition group of the trajectory-major layout */
@@ -813,19 +828,18 @@ static void spatial_codes(const int64_t *t, int64_t vertices, int spatial, const
 /* spatial_codes, the running max and cost, and the frame-major layouts' plane writes, block
  * by block of a frame's temporal row `t` through an L1-sized buffer (the same codes, bytes
  * and sums as three passes through a row of codes, which outgrows L2 on large meshes).
- * `parent` NULL: no spatial prediction; `order` NULL: native vertex order; `dst` NULL: cost only. */
+ * `order` NULL: native vertex order; `dst` NULL: cost only. */
 #define ROW_BLOCK 512
-static void fused_row(const int64_t *t, int64_t vertices, const int64_t *parent, const int64_t *order,
+static void fused_row(const int64_t *t, int64_t vertices, int spatial, const int64_t *parent,
+                      const int64_t *nb_ptr, const int64_t *nb_idx, const int64_t *order,
                       uint8_t *dst, int64_t width, int64_t count, int64_t s_a, uint64_t *top, int64_t *bits) {
     uint64_t hi = *top, c[3 * ROW_BLOCK];
     int64_t sum = *bits;
     for (int64_t p0 = 0; p0 < vertices; p0 += ROW_BLOCK) {
         int64_t m = vertices - p0 < ROW_BLOCK ? vertices - p0 : ROW_BLOCK;
-        for (int64_t i = 0; i < m; i++) {  /* c[a * ROW_BLOCK + i]: axis-major, as the planes */
-            int64_t v = order ? order[p0 + i] : p0 + i, u = parent ? parent[v] : -1;
-            for (int a = 0; a < 3; a++)
-                c[a * ROW_BLOCK + i] = zigzag(t[3 * v + a] - (u >= 0 ? t[3 * u + a] : 0));
-        }
+        SPATIAL_LOOP(spatial, mode,  /* c[a * ROW_BLOCK + i]: axis-major, as the planes */
+                     for (int64_t i = 0; i < m; i++)
+                         vertex_codes(t, order ? order[p0 + i] : p0 + i, mode, parent, nb_ptr, nb_idx, c + i, ROW_BLOCK))
         for (int a = 0; a < 3; a++) {
             const uint64_t *ca = c + a * ROW_BLOCK;
             for (int64_t i = 0; i < m; i++) { hi = ca[i] > hi ? ca[i] : hi; sum += bit_length_wide(ca[i]); }
@@ -857,10 +871,11 @@ static void temporal_row(const void *lattice, int32_t narrow, int64_t f, int64_t
     }
 }
 
-/* encode_inter_rows for the frame-major layouts (fva, afv) without the mean mode: each
- * frame's temporal row, then fused_row (no row of codes). */
+/* encode_inter_rows for the frame-major layouts (fva, afv): each frame's temporal row, then
+ * fused_row (no row of codes). */
 static int encode_rows_frame_major(const void *lattice, int32_t narrow, int64_t frames, int64_t vertices,
-                                   int32_t temporal_order, const int64_t *parent, const int64_t *order,
+                                   int32_t temporal_order, int spatial, const int64_t *parent,
+                                   const int64_t *nb_ptr, const int64_t *nb_idx, const int64_t *order,
                                    int64_t width, uint8_t *planes, int64_t s_f, int64_t s_a,
                                    uint64_t *max_code, int64_t *cost) {
     int64_t n = vertices * 3, count = frames * n, bits = 0;
@@ -869,7 +884,8 @@ static int encode_rows_frame_major(const void *lattice, int32_t narrow, int64_t 
     if (!t) return ANIMZ_E_NOMEM;
     for (int64_t f = 0; f < frames; f++) {
         temporal_row(lattice, narrow, f, n, temporal_order, t);
-        fused_row(t, vertices, parent, order, planes ? planes + f * s_f : NULL, width, count, s_a, &top, &bits);
+        fused_row(t, vertices, spatial, parent, nb_ptr, nb_idx, order, planes ? planes + f * s_f : NULL, width,
+                  count, s_a, &top, &bits);
     }
     free(t);
     *max_code = top;
@@ -892,11 +908,10 @@ static int encode_inter_rows(const void *lattice, int32_t narrow, int64_t frames
     int64_t n = vertices * 3, count = frames * n, s_f, s_v, s_a, bits = 0;
     uint64_t top = 0;
     layout_strides(axes, frames, vertices, &s_f, &s_v, &s_a);
-    int64_t group = axes == AXES_AVF ? GROUP : 1;
-    if (group == 1 && spatial != SPATIAL_MEAN)
-        return encode_rows_frame_major(lattice, narrow, frames, vertices, temporal_order,
-                                       spatial == SPATIAL_PARENT ? parent : NULL, forest_order ? order : NULL,
-                                       width, planes, s_f, s_a, max_code, cost);
+    if (axes != AXES_AVF)
+        return encode_rows_frame_major(lattice, narrow, frames, vertices, temporal_order, spatial, parent, nb_ptr,
+                                       nb_idx, forest_order ? order : NULL, width, planes, s_f, s_a, max_code, cost);
+    int64_t group = GROUP;
     int64_t *t = malloc(sizeof(int64_t) * (size_t)(n > 0 ? n : 1));
     uint64_t *codes = malloc(sizeof(uint64_t) * (size_t)(n > 0 ? n * group : 1));
     if (!t || !codes) { free(t); free(codes); return ANIMZ_E_NOMEM; }
@@ -907,17 +922,8 @@ static int encode_inter_rows(const void *lattice, int32_t narrow, int64_t frames
             uint64_t *row = codes + (f - f0) * n;
             spatial_codes(t, vertices, spatial, parent, nb_ptr, nb_idx, row);
             for (int64_t j = 0; j < n; j++) { top = row[j] > top ? row[j] : top; bits += bit_length_wide(row[j]); }
-            if (group == 1 && planes)
-                for (int64_t a = 0; a < 3; a++)
-                    for (int64_t b = 0; b < width; b++) {
-                        uint8_t *dst = planes + b * count + f * s_f + a * s_a;
-                        for (int64_t p = 0; p < vertices; p++) {
-                            int64_t v = forest_order ? order[p] : p;
-                            dst[p] = (uint8_t)(row[3 * v + a] >> (8 * b));
-                        }
-                    }
         }
-        if (group > 1 && planes)
+        if (planes)
             for (int64_t a = 0; a < 3; a++)
                 for (int64_t p = 0; p < vertices; p++) {
                     int64_t v = forest_order ? order[p] : p;

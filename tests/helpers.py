@@ -126,17 +126,21 @@ def fluid_stage(path: str) -> str:
     return path
 
 
-def shuffled_stage(path: str, nx: int = 30, ny: int = 20, frames: int = 4) -> str:
-    """One animated grid mesh whose vertices are numbered at random."""
-    base, counts, idx = grid(nx, ny)
-    perm = np.random.default_rng(2).permutation(base.shape[0])
+def shuffled_stage(path: str, nx: int = 12, ny: int = 10, frames: int = 10, change: bool = False) -> str:
+    """A grid mesh (quads and n-gons) in a wave, its vertices numbered at random, so that its
+    faces are smaller as corner copies (format 1.6); ``change``: a grid a column wider,
+    numbered otherwise, from frame 5 on (a second topology record)."""
     stage = Usd.Stage.CreateNew(path)
-    mesh = UsdGeom.Mesh.Define(stage, "/Mesh")
-    mesh.GetFaceVertexCountsAttr().Set(Vt.IntArray.FromNumpy(counts))
-    mesh.GetFaceVertexIndicesAttr().Set(Vt.IntArray.FromNumpy(perm[idx].astype(np.int32)))
-    for t in range(frames):
+    mesh = UsdGeom.Mesh.Define(stage, "/Shuffled")
+    for f in range(frames):
+        base, counts, idx = grid(nx + 1, ny) if change and f >= 5 else grid(nx, ny)
+        perm = np.random.default_rng(base.shape[0]).permutation(base.shape[0])
         points = np.empty_like(base)
-        points[perm] = wave(base, t, 1.0)
+        points[perm] = wave(base, 1.0 + f)
+        t = 1.0 + f
+        if f in (0, 5):
+            mesh.GetFaceVertexCountsAttr().Set(Vt.IntArray.FromNumpy(counts), t)
+            mesh.GetFaceVertexIndicesAttr().Set(Vt.IntArray.FromNumpy(perm[idx].astype(np.int32)), t)
         mesh.GetPointsAttr().Set(Vt.Vec3fArray.FromNumpy(np.ascontiguousarray(points, np.float32)), t)
     stage.GetRootLayer().Save()
     return path

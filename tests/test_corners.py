@@ -124,7 +124,7 @@ def test_the_efforts_write_corner_copies(tmp_path):
     import pipeline.topology as topology_mod
     from pipeline.encoder import EncodeOptions, encode_file
     from helpers import shuffled_stage
-    src = shuffled_stage(str(tmp_path / "shuffled.usdc"))
+    src = shuffled_stage(str(tmp_path / "shuffled.usdc"), nx=30, ny=20, frames=4)
     for effort in ("fast", "default", "best"):
         out = str(tmp_path / f"{effort}.animz")
         encode_file(src, out, EncodeOptions(relative_tolerance=1e-3, effort=effort))
